@@ -1,0 +1,56 @@
+"""Shared per-frame result of the face stage (models -> dms).
+
+Coordinates are in pixels of the frame that was passed in (x to the right, y down). Landmark z is in the
+same pixel scale as x (FaceMesh's relative depth scaled like x), negative towards the camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# FaceMesh (468 points) indices, in dlib order p1..p6 for each eye (corner, two upper, corner, two lower),
+# measured against dlib-68 on astronaut.png (see shared docs/vision-notes.md section 4).
+RIGHT_EYE_IDX: tuple[int, ...] = (33, 160, 158, 133, 153, 144)  # subject's right eye = image left
+LEFT_EYE_IDX: tuple[int, ...] = (362, 385, 387, 263, 373, 380)
+# Inner lips ordered: left corner, three upper points left to right, right corner, three lower points left to
+# right, so the paper's pairs (p12,p16), (p13,p17), (p14,p18) are vertical opposites.
+INNER_MOUTH_IDX: tuple[int, ...] = (78, 82, 13, 312, 308, 87, 14, 317)
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What the face stage found in one frame.
+
+    ``face_present`` False is the explicit "no face" result: every array field is then None and
+    ``reason`` says why ("no face detected", "face lost", "invalid frame: ...").
+    """
+
+    face_present: bool
+    num_faces: int  # faces the detector saw in this frame (0 when it did not run and tracking held)
+    box_xyxy: np.ndarray | None = None  # (4,) float64 px: x0, y0, x1, y1 of the driver's face
+    detector_score: float | None = None  # BlazeFace score in [0, 1]; None when the face was tracked
+    presence_score: float | None = None  # FaceMesh face-presence probability in [0, 1]
+    landmarks: np.ndarray | None = None  # (468, 3) float64 px
+    detector_ran: bool = False  # True when BlazeFace ran on this frame
+    reason: str | None = None  # why there is no face (None when face_present)
+
+    @property
+    def right_eye(self) -> np.ndarray | None:
+        """(6, 2) px, dlib order p1..p6."""
+        return None if self.landmarks is None else self.landmarks[list(RIGHT_EYE_IDX), :2]
+
+    @property
+    def left_eye(self) -> np.ndarray | None:
+        """(6, 2) px, dlib order p1..p6."""
+        return None if self.landmarks is None else self.landmarks[list(LEFT_EYE_IDX), :2]
+
+    @property
+    def inner_mouth(self) -> np.ndarray | None:
+        """(8, 2) px: left corner, upper L->R, right corner, lower L->R."""
+        return None if self.landmarks is None else self.landmarks[list(INNER_MOUTH_IDX), :2]
+
+    @staticmethod
+    def no_face(reason: str, num_faces: int = 0, detector_ran: bool = False) -> FrameResult:
+        return FrameResult(face_present=False, num_faces=num_faces, detector_ran=detector_ran, reason=reason)
