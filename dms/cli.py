@@ -1,0 +1,12 @@
+"""Sub-commands of the dms package: ``hmvfas dms`` (the pipeline) and ``hmvfas eval`` (evaluations)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    from dms import eval_cli, pipeline_cli
+
+    pipeline_cli.register(sub)
+    eval_cli.register(sub)
