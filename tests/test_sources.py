@@ -18,7 +18,7 @@ VIDEOS = DATA / "videos"
 
 
 def _write_video(path: Path, n: int, fps: float = 25.0, size: tuple[int, int] = (64, 48)) -> None:
-    fourcc = cv2.VideoWriter_fourcc(*("MJPG" if path.suffix == ".avi" else "mp4v"))
+    fourcc = cv2.VideoWriter.fourcc(*("MJPG" if path.suffix == ".avi" else "mp4v"))
     writer = cv2.VideoWriter(str(path), fourcc, fps, size)
     assert writer.isOpened()
     for i in range(n):
@@ -105,7 +105,7 @@ class FakeCamera:
     def __init__(self, n: int, opened: bool = True, period_s: float = 0.0) -> None:
         self.n, self.opened, self.period_s, self.k, self.released = n, opened, period_s, 0, False
 
-    def isOpened(self) -> bool:  # noqa: N802
+    def isOpened(self) -> bool:
         return self.opened
 
     def read(self) -> tuple[bool, Any]:
@@ -149,7 +149,8 @@ def test_fake_camera_uses_device_clock_and_stops_after_failures() -> None:
 
 
 def test_camera_latest_frame_semantics_with_slow_consumer() -> None:
-    with open_source(0, capture_factory=lambda _t: FakeCamera(40, period_s=0.005), camera_max_failures=1) as src:
+    factory = lambda _t: FakeCamera(40, period_s=0.005)  # noqa: E731
+    with open_source(0, capture_factory=factory, camera_max_failures=1) as src:
         got = []
         for f in src:
             got.append(f.index)
