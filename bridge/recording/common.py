@@ -1,0 +1,130 @@
+"""Pieces both recorders share: reading duck-typed fields, scalar logging, the stream + worker lifecycle."""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any, TypeVar
+
+from bridge.recording import layout
+from bridge.recording.config import RecordingConfig
+from bridge.recording.sinks import LiveViewer, OpenStream, open_stream
+from bridge.recording.worker import LogWorker, WorkerStats
+
+T = TypeVar("T")
+
+
+def finite(value: Any) -> float | None:
+    """``value`` as a float when it is a finite number, else None (unknown values leave a gap in the plot)."""
+    if isinstance(value, bool):
+        return float(value)
+    if value is None or isinstance(value, str):
+        return None
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def fields_of(obj: Any) -> Iterator[tuple[str, Any]]:
+    """(name, value) of a dataclass, mapping or plain object's public attributes."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            yield f.name, getattr(obj, f.name)
+    elif isinstance(obj, Mapping):
+        yield from ((str(k), v) for k, v in obj.items())
+    else:
+        yield from ((k, v) for k, v in vars(obj).items() if not k.startswith("_"))
+
+
+def latency_fields(obj: Any) -> Iterator[tuple[str, float]]:
+    """Every finite ``*_ms`` field (stage latencies), name without the suffix."""
+    for name, value in fields_of(obj):
+        if name.endswith("_ms"):
+            v = finite(value)
+            if v is not None:
+                yield name[: -len("_ms")], v
+
+
+def text_of(value: Any) -> str:
+    """An enum's value or any object's str (for modes and reasons)."""
+    return str(getattr(value, "value", value))
+
+
+class Recorder:
+    """Base: one RecordingStream with its sinks, fed by one LogWorker; context manager; closes at exit."""
+
+    def __init__(self, config: RecordingConfig, handle: Callable[[Any], None],
+                 strip_image: Callable[[Any], Any] | None = None, name: str = "rerun-log") -> None:
+        self.config = config
+        self._open: OpenStream | None = None
+        if config.enabled:
+            self._open = open_stream(config, layout.default_blueprint())
+        self.stream: Any = self._open.stream if self._open is not None else None
+        self._worker: LogWorker[Any] | None = None
+        if self._open is not None:
+            self._worker = LogWorker(handle, maxsize=config.queue_size, policy=config.queue_policy,
+                                     strip_image=strip_image, name=name)
+            atexit.register(self.close)
+        self._closed = False
+
+    @property
+    def enabled(self) -> bool:
+        return self._worker is not None
+
+    @property
+    def viewer(self) -> LiveViewer | None:
+        return self._open.viewer if self._open is not None else None
+
+    @property
+    def stats(self) -> WorkerStats:
+        return self._worker.stats if self._worker is not None else WorkerStats()
+
+    def _submit(self, item: Any, droppable: bool = True) -> bool:
+        return self._worker.submit(item, droppable=droppable) if self._worker is not None else False
+
+    def _style(self, paths: Mapping[str, tuple[str, tuple[int, int, int]]] | None = None) -> None:
+        import rerun as rr
+
+        for path, (name, color) in (paths or {}).items():
+            self.stream.log(path, rr.SeriesLines(names=name, colors=[color], widths=1.5), static=True)
+
+    def scalar(self, path: str, value: Any) -> None:
+        import rerun as rr
+
+        v = finite(value)
+        if v is not None:
+            self.stream.log(path, rr.Scalars(v))
+
+    def _summary(self) -> str:
+        s = self.stats
+        return (f"recorder: {s.handled} items logged, {s.images_dropped} images and {s.items_dropped} "
+                f"items dropped (queue max depth {s.max_depth}), {s.errors} errors, "
+                f"mean {s.mean_handle_ms:.2f} ms per item")
+
+    def close(self, stop_viewer: bool = True) -> None:
+        """Write out everything queued, flush the sinks, move the .rrd into place (safe to call twice)."""
+        if self._closed:
+            return
+        self._closed = True
+        atexit.unregister(self.close)
+        if self._worker is not None:
+            self._worker.close()
+        if self._open is not None:
+            import rerun as rr
+
+            if self.stats.items_dropped or self.stats.images_dropped or self.stats.errors:
+                self.stream.set_time(layout.TL_WALL, timestamp=time.time())
+                summary = rr.TextLog(self._summary(), level=rr.TextLogLevel.WARN)
+                self.stream.log(layout.RECORDER_EVENTS, summary)
+            self._open.close(stop_viewer=stop_viewer)
+
+    def __enter__(self: T) -> T:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,148 @@
+"""ControlRecorder: the controller process's steps (authority, accelerations, speeds, gap, errors, gains,
+fail-safe modes) in Rerun, on the ``sim_time`` timeline and the shared ``wall_time`` axis.
+
+``state`` is a ``control.types.ControlState`` read by attribute name (t_s, reaction_time_s, eta,
+a_driver_mps2, a_machine_mps2, u_mps2, a_mps2, v_mps, v_lead_mps, gap_m, desired_gap_m, e1_m, e2_mps,
+adaptive_gains, mode, mode_reason, collision, and any ``*_ms`` latency).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bridge.recording import layout
+from bridge.recording.common import Recorder, finite, latency_fields, text_of
+from bridge.recording.config import RecordingConfig
+
+# ControlState field -> entity path
+CONTROL_SCALARS: dict[str, str] = {
+    "reaction_time_s": layout.CONTROL_R,
+    "eta": layout.ETA,
+    "a_driver_mps2": layout.A_DRIVER,
+    "a_machine_mps2": layout.A_MACHINE,
+    "u_mps2": layout.U_APPLIED,
+    "a_mps2": layout.A_ACTUAL,
+    "v_mps": layout.V_EGO,
+    "v_lead_mps": layout.V_LEAD,
+    "gap_m": layout.GAP,
+    "desired_gap_m": layout.DESIRED_GAP,
+    "e1_m": layout.E1,
+    "e2_mps": layout.E2,
+}
+CONTROL_SERIES = {p: layout.SERIES[p] for p in CONTROL_SCALARS.values()}
+NOMINAL_MODES = ("nominal", "normal", "shared")
+
+
+@dataclass(frozen=True)
+class _StateItem:
+    state: Any
+    wall_time_s: float
+
+
+@dataclass(frozen=True)
+class _ModeItem:
+    t_s: float | None
+    old_mode: str | None
+    new_mode: str
+    reason: str | None
+    wall_time_s: float
+
+
+def gain_items(gains: Any) -> list[tuple[str, float]]:
+    """(name, value) of adaptive gains given as a mapping, a dataclass/object, or a sequence (k0, k1, ...)."""
+    if gains is None:
+        return []
+    if isinstance(gains, Mapping):
+        pairs = [(str(k), v) for k, v in gains.items()]
+    elif hasattr(gains, "__dataclass_fields__") or hasattr(gains, "__dict__"):
+        pairs = [(k, v) for k, v in vars(gains).items() if not k.startswith("_")]
+    else:
+        arr = np.asarray(gains, dtype=np.float64).reshape(-1)
+        pairs = [(f"k{i}", v) for i, v in enumerate(arr)]
+    out = []
+    for name, value in pairs:
+        v = finite(value)
+        if v is not None:
+            out.append((name, v))
+    return out
+
+
+def mode_level(mode: str) -> str:
+    return "INFO" if mode.lower() in NOMINAL_MODES else "WARN"
+
+
+class ControlRecorder(Recorder):
+    """Logs the controller process. Disabled (every call a no-op) when the config has no sink."""
+
+    def __init__(self, config: RecordingConfig) -> None:
+        super().__init__(config, self._handle, name="rerun-control")
+        self._mode: str | None = None
+        self._collided = False
+        if self.enabled:
+            self._style(CONTROL_SERIES)
+
+    # --- hot path -----------------------------------------------------------------------------
+    def log(self, state: Any, wall_time_s: float | None = None) -> bool:
+        """Queue one controller step. False when it was dropped (the logging thread is behind)."""
+        if not self.enabled:
+            return False
+        return self._submit(_StateItem(state, time.time() if wall_time_s is None else wall_time_s))
+
+    def log_mode_change(self, new_mode: Any, reason: str | None = None, *, old_mode: Any = None,
+                        t_s: float | None = None, wall_time_s: float | None = None) -> None:
+        """Queue a fail-safe mode change as a text log entry (never dropped). Mode changes seen in
+        successive ``log(state)`` calls are logged automatically; an explicit call is not repeated."""
+        if not self.enabled:
+            return
+        wall = time.time() if wall_time_s is None else wall_time_s
+        self._submit(_ModeItem(t_s, None if old_mode is None else text_of(old_mode), text_of(new_mode),
+                               reason, wall), droppable=False)
+
+    # --- worker -----------------------------------------------------------------------------
+    def _handle(self, item: _StateItem | _ModeItem) -> None:
+        if isinstance(item, _ModeItem):
+            self._set_times(item.wall_time_s, item.t_s)
+            self._mode_event(item.old_mode if item.old_mode is not None else self._mode, item.new_mode,
+                             item.reason)
+        else:
+            self._handle_state(item)
+
+    def _set_times(self, wall: float, t_s: Any) -> None:
+        self.stream.set_time(layout.TL_WALL, timestamp=wall)
+        t = finite(t_s)
+        if t is not None:
+            self.stream.set_time(layout.TL_SIM, duration=t)
+
+    def _mode_event(self, old: str | None, new: str, reason: Any) -> None:
+        import rerun as rr
+
+        if new == self._mode:
+            return
+        text = f"mode {old or 'start'} -> {new}" + (f": {reason}" if reason else "")
+        self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(text, level=mode_level(new)))
+        self._mode = new
+
+    def _handle_state(self, item: _StateItem) -> None:
+        import rerun as rr
+
+        st = item.state
+        self._set_times(item.wall_time_s, getattr(st, "t_s", None))
+        for field, path in CONTROL_SCALARS.items():
+            self.scalar(path, getattr(st, field, None))
+        for name, value in gain_items(getattr(st, "adaptive_gains", None)):
+            self.stream.log(f"{layout.GAINS}/{name}", rr.Scalars(value))
+        for stage, ms in latency_fields(st):
+            self.stream.log(f"{layout.CONTROL_LATENCY}/{stage}", rr.Scalars(ms))
+        mode = getattr(st, "mode", None)
+        if mode is not None:
+            self._mode_event(self._mode, text_of(mode), getattr(st, "mode_reason", None))
+        if bool(getattr(st, "collision", False)) and not self._collided:
+            gap = finite(getattr(st, "gap_m", None))
+            where = f" (gap {gap:.2f} m)" if gap is not None else ""
+            self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(f"collision{where}", level="ERROR"))
+            self._collided = True

@@ -1,0 +1,304 @@
+"""Where recordings go: .rrd files (written atomically), the native viewer, the web viewer, and the
+multi-process plan of ``hmvfas run``.
+
+One recording from two processes: ``RecordingHost`` (in the parent) fixes one recording id, starts the live
+viewer once (web server bound to 127.0.0.1, or the native viewer) and hands each child a config with
+(a) its own part file ``<final>.<role>.part.rrd`` with the shared recording id and (b) the viewer's gRPC URL.
+``finish()`` merges the parts with ``rerun rrd merge`` into the final file (same recording id, so it is one
+recording) and removes the parts.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from bridge.errors import BridgeError
+from bridge.recording.config import RecordingConfig
+
+
+def rerun_binary() -> str:
+    """The real viewer binary shipped in the rerun-sdk wheel (not the Python wrapper, which spawns it)."""
+    try:
+        import rerun_cli
+    except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
+        raise BridgeError("rerun-sdk is not installed (pip install rerun-sdk)") from exc
+    binary = Path(rerun_cli.__file__).resolve().parent / "rerun"
+    if binary.is_file():
+        return str(binary)
+    found = shutil.which("rerun")
+    if found is None:
+        raise BridgeError("the rerun viewer binary was not found")
+    return found
+
+
+def grpc_url(host: str, port: int) -> str:
+    """The SDK URL of a viewer/proxy's gRPC endpoint."""
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
+    """The browser URL that opens the web viewer connected to the proxy."""
+    from urllib.parse import quote
+
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    return f"http://{host}:{web_port}/?url={quote(grpc_url(host, grpc_port), safe='')}"
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free right now on ``host`` (for tests and ``--rerun-*-port 0``)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def _port_open(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
+class LiveViewer:
+    """A viewer process we started: web viewer + gRPC proxy (``serve``) or the native viewer (``spawn``)."""
+
+    def __init__(self, argv: Sequence[str], connect_host: str, grpc_port: int, web_url: str | None) -> None:
+        self.argv = list(argv)
+        self.is_web = web_url is not None
+        self.grpc_port = grpc_port
+        self.url = grpc_url(connect_host, grpc_port)
+        self.web_url = web_url
+        self._connect_host = connect_host
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    @classmethod
+    def serve_web(cls, bind: str, web_port: int, grpc_port: int, memory_limit: str = "2GiB") -> LiveViewer:
+        """The CLI web server honours ``--bind`` (the SDK's serve_grpc/serve_web_viewer bind 0.0.0.0)."""
+        web_port = web_port or free_port()
+        grpc_port = grpc_port or free_port()
+        argv = [rerun_binary(), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
+                "--port", str(grpc_port), "--server-memory-limit", memory_limit]
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        return cls(argv, host, grpc_port, web_viewer_url(bind, web_port, grpc_port))
+
+    @classmethod
+    def native(cls, grpc_port: int) -> LiveViewer:
+        grpc_port = grpc_port or free_port()
+        argv = [rerun_binary(), "--port", str(grpc_port), "--expect-data-soon"]
+        return cls(argv, "127.0.0.1", grpc_port, None)
+
+    def start(self, timeout_s: float = 20.0) -> None:
+        if _port_open(self._connect_host, self.grpc_port):
+            raise BridgeError(f"port {self.grpc_port} is already in use; pick another with --rerun-grpc-port")
+        env = dict(os.environ, RERUN_ANALYTICS="0")  # no telemetry banner or calls
+        self._proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, env=env, start_new_session=True)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._proc.poll() is not None:
+                err = (self._proc.stderr.read() if self._proc.stderr else b"").decode(errors="replace")
+                last = err.strip().splitlines()[-1] if err.strip() else f"exit code {self._proc.returncode}"
+                raise BridgeError(f"the Rerun viewer did not start: {last}")
+            if _port_open(self._connect_host, self.grpc_port):
+                return
+            time.sleep(0.05)
+        self.stop()
+        raise BridgeError(f"the Rerun viewer did not open port {self.grpc_port} within {timeout_s:.0f} s")
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def wait_until_interrupted(self) -> None:
+        """Keep serving until Ctrl-C (or until the viewer exits), then stop it."""
+        try:
+            while self.running:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=timeout_s)
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+def start_viewer(config: RecordingConfig) -> LiveViewer | None:
+    """Start the live viewer the config asks for (None when it streams to an existing one or to no viewer)."""
+    if config.connect_url is not None:
+        return None
+    viewer: LiveViewer | None = None
+    if config.serve:
+        viewer = LiveViewer.serve_web(config.serve_bind, config.web_port, config.grpc_port)
+    elif config.spawn:
+        viewer = LiveViewer.native(config.grpc_port)
+    if viewer is not None:
+        viewer.start()
+    return viewer
+
+
+def temp_path_for(path: Path) -> Path:
+    """Temporary file beside ``path`` (same directory, so ``os.replace`` is atomic)."""
+    return path.with_name(f".{path.stem}.{os.getpid()}.{time.monotonic_ns()}.tmp.rrd")
+
+
+@dataclass
+class OpenStream:
+    """A RecordingStream with its sinks; ``close`` flushes everything and moves the .rrd into place."""
+
+    stream: Any
+    rrd_tmp: Path | None
+    rrd_path: Path | None
+    viewer: LiveViewer | None
+
+    def close(self, stop_viewer: bool = True) -> None:
+        """Flush and close the sinks. A web viewer this process started is stopped unless ``stop_viewer``
+        is False (then call ``viewer.wait_until_interrupted()``); a native viewer window is left open."""
+        try:
+            self.stream.flush(timeout_sec=30.0)
+        finally:
+            self.stream.disconnect()
+            if self.rrd_tmp is not None and self.rrd_path is not None and self.rrd_tmp.exists():
+                os.replace(self.rrd_tmp, self.rrd_path)
+            if stop_viewer and self.viewer is not None and self.viewer.is_web:
+                self.viewer.stop()
+
+
+def open_stream(config: RecordingConfig, blueprint: Any | None = None) -> OpenStream:
+    """Create the config's RecordingStream (never the global one) with all its sinks."""
+    import rerun as rr
+
+    viewer = start_viewer(config)
+    url = config.connect_url or (viewer.url if viewer is not None else None)
+    stream = rr.RecordingStream(config.application_id, recording_id=config.recording_id)
+    sinks: list[Any] = []
+    tmp: Path | None = None
+    if config.rrd_path is not None:
+        path = config.rrd_path
+        if not path.parent.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = temp_path_for(path)
+        sinks.append(rr.FileSink(str(tmp)))
+    if url is not None:
+        sinks.append(rr.GrpcSink(url))
+    if sinks:
+        stream.set_sinks(*sinks, default_blueprint=blueprint if config.send_blueprint else None)
+    return OpenStream(stream=stream, rrd_tmp=tmp, rrd_path=config.rrd_path, viewer=viewer)
+
+
+def merge_rrd(parts: Sequence[Path], out: Path) -> Path:
+    """Merge .rrd files into ``out`` atomically with ``rerun rrd merge`` (one recording id: one recording)."""
+    existing = [p for p in parts if p.exists() and p.stat().st_size > 0]
+    if not existing:
+        raise BridgeError(f"no recording parts to merge into {out}")
+    tmp = temp_path_for(out)
+    proc = subprocess.run([rerun_binary(), "rrd", "merge", *map(str, existing), "-o", str(tmp)],
+                          capture_output=True, text=True, env=dict(os.environ, RERUN_ANALYTICS="0"))
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        tail = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
+        raise BridgeError(f"merging the recording parts failed: {tail}")
+    os.replace(tmp, out)
+    return out
+
+
+class RecordingHost:
+    """The parent side of a multi-process recording (``hmvfas run``): one id, one viewer, one final file.
+
+    Usage::
+
+        with RecordingHost(config) as host:
+            argv_v = [..., *host.child_argv("vision")]
+            argv_c = [..., *host.child_argv("control")]
+            ... run both children to completion (or Ctrl-C) ...
+            host.wait_while_serving()   # optional: keep the web viewer up until Ctrl-C
+        # on exit: parts merged into config.rrd_path, the web viewer stopped
+    """
+
+    def __init__(self, config: RecordingConfig) -> None:
+        self.config = config.with_recording_id()
+        self.viewer: LiveViewer | None = None
+        self._roles: list[str] = []
+
+    @property
+    def recording_id(self) -> str:
+        assert self.config.recording_id is not None
+        return self.config.recording_id
+
+    def start(self) -> RecordingHost:
+        self.viewer = start_viewer(self.config)
+        return self
+
+    def part_path(self, role: str) -> Path | None:
+        path = self.config.rrd_path
+        return None if path is None else path.with_name(f"{path.stem}.{role}.part.rrd")
+
+    def child_config(self, role: str) -> RecordingConfig:
+        """The config a child process with ``role`` ("vision", "control") records with."""
+        if role not in self._roles:
+            self._roles.append(role)
+        url = self.config.connect_url or (self.viewer.url if self.viewer is not None else None)
+        return replace(self.config, rrd_path=self.part_path(role), spawn=False, serve=False, connect_url=url)
+
+    def child_argv(self, role: str) -> list[str]:
+        """Command-line flags for a child started with ``add_rerun_arguments`` flags."""
+        c = self.child_config(role)
+        argv: list[str] = ["--rerun-recording-id", self.recording_id]
+        if c.rrd_path is not None:
+            argv += ["--rerun", str(c.rrd_path)]
+        if c.connect_url is not None:
+            argv += ["--rerun-connect", c.connect_url]
+        if not c.frames:
+            argv.append("--no-frames")
+        if c.blur_faces:
+            argv.append("--blur-faces")
+        argv += ["--rerun-jpeg-quality", str(c.jpeg_quality), "--rerun-queue", str(c.queue_size)]
+        return argv
+
+    def finish(self) -> Path | None:
+        """Merge the children's part files into the final .rrd (None when no file was asked for)."""
+        final = self.config.rrd_path
+        if final is None:
+            return None
+        parts = [p for p in (self.part_path(r) for r in self._roles) if p is not None]
+        merge_rrd(parts, final)
+        for p in parts:
+            p.unlink(missing_ok=True)
+        return final
+
+    def wait_while_serving(self) -> None:
+        """With a web viewer: keep it serving until Ctrl-C. Otherwise return at once."""
+        if self.viewer is not None and self.viewer.is_web:
+            self.viewer.wait_until_interrupted()
+
+    def stop(self) -> None:
+        """Stop the web viewer (a native viewer window stays open for the user)."""
+        if self.viewer is not None and self.viewer.is_web:
+            self.viewer.stop()
+        self.viewer = None
+
+    def __enter__(self) -> RecordingHost:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.finish()
+        finally:
+            self.stop()

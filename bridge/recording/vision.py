@@ -1,0 +1,221 @@
+"""VisionRecorder: the vision process's frames, face, features, R, events and stage latencies in Rerun.
+
+``log(record, frame_image_bgr, face_result)`` is called on the hot path: it only takes the wall time, copies
+the frame reference into a queue item and returns. The worker thread blurs (``--blur-faces``), JPEG-encodes
+and logs. ``record`` is a ``dms.records.FrameRecord`` (one row of frames.csv) and ``face_result`` a
+``models.types.FrameResult``; both are read by attribute name, so any object with those fields works.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from bridge.recording import layout
+from bridge.recording.common import Recorder, finite, latency_fields, text_of
+from bridge.recording.config import RecordingConfig
+from bridge.recording.images import blur_face, encode_jpeg
+from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX
+
+EYE_IDX = np.array(RIGHT_EYE_IDX + LEFT_EYE_IDX)
+MOUTH_IDX = np.array(INNER_MOUTH_IDX)
+
+# FrameRecord field -> entity path (scalars; missing or non-finite values are not logged)
+VISION_SCALARS: dict[str, str] = {
+    "efv": layout.EFV,
+    "efv_left": layout.EFV_LEFT,
+    "efv_right": layout.EFV_RIGHT,
+    "perclos": layout.PERCLOS,
+    "mfv": layout.MFV,
+    "h_f": layout.H_F,
+    "face_present": layout.FACE_PRESENT,
+    "reaction_time_s": layout.REACTION_TIME,
+    "reaction_confidence": layout.REACTION_CONFIDENCE,
+}
+VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS.values()}
+
+
+@dataclass(frozen=True)
+class _FrameItem:
+    record: Any
+    image: np.ndarray | None
+    face: Any
+    wall_time_s: float
+
+
+@dataclass(frozen=True)
+class _EventsItem:
+    events: tuple[Any, ...]
+    wall_time_s: float
+    frame_index: int | None
+    source_time_s: float | None
+
+
+def _strip(item: Any) -> Any:
+    if isinstance(item, _FrameItem) and item.image is not None:
+        return replace(item, image=None)
+    return None
+
+
+def event_text(event: Any) -> tuple[str, str]:
+    """(text, level) of a driver event: a string, a mapping, or an object with kind/name and timing fields."""
+    if isinstance(event, str):
+        return event, "INFO"
+
+    def get(*names: str) -> Any:
+        for n in names:
+            v = event.get(n) if isinstance(event, Mapping) else getattr(event, n, None)
+            if v is not None:
+                return v
+        return None
+
+    kind = text_of(get("kind", "name", "type", "event") or type(event).__name__)
+    parts = [kind]
+    start = finite(get("start_s", "t_s", "timestamp_s", "time_s"))
+    if start is not None:
+        parts.append(f"at {start:.2f} s")
+    duration = finite(get("duration_s"))
+    if duration is not None:
+        parts.append(f"lasting {1000 * duration:.0f} ms")
+    frame = get("frame_index", "start_frame")
+    if frame is not None:
+        parts.append(f"(frame {frame})")
+    detail = get("detail", "message", "reason")
+    if detail is not None:
+        parts.append(f": {detail}")
+    level = text_of(get("level") or ("WARN" if any(w in kind.lower() for w in ("yawn", "closure", "closed"))
+                                     else "INFO")).upper()
+    return " ".join(parts), level
+
+
+class VisionRecorder(Recorder):
+    """Logs the vision process. Disabled (every call a no-op) when the config has no sink."""
+
+    def __init__(self, config: RecordingConfig) -> None:
+        super().__init__(config, self._handle, strip_image=_strip, name="rerun-vision")
+        self._last_face: bool | None = None
+        self._last_unknown: str | None = None
+        self._last_frame: int | None = None
+        self._last_source_s: float | None = None
+        if self.enabled:
+            self._style(VISION_SERIES)
+
+    # --- hot path -----------------------------------------------------------------------------
+    def log(self, record: Any, frame_image_bgr: np.ndarray | None = None, face_result: Any = None,
+            wall_time_s: float | None = None) -> bool:
+        """Queue one frame. Returns False when it was dropped because the logging thread is behind."""
+        if not self.enabled:
+            return False
+        wall = time.time() if wall_time_s is None else wall_time_s
+        frame = getattr(record, "frame_index", None)
+        self._last_frame = None if frame is None else int(frame)
+        self._last_source_s = finite(getattr(record, "timestamp_s", None))
+        image = None
+        if self.config.frames and frame_image_bgr is not None:
+            image = np.array(frame_image_bgr, copy=True)  # the source may reuse its buffer
+        return self._submit(_FrameItem(record, image, face_result, wall))
+
+    def log_events(self, events: Iterable[Any], wall_time_s: float | None = None) -> None:
+        """Queue driver events (blink, yawn, eye closure...) as text log entries; never dropped."""
+        evs = tuple(events)
+        if not self.enabled or not evs:
+            return
+        wall = time.time() if wall_time_s is None else wall_time_s
+        self._submit(_EventsItem(evs, wall, self._last_frame, self._last_source_s), droppable=False)
+
+    # --- worker -----------------------------------------------------------------------------
+    def _handle(self, item: _FrameItem | _EventsItem) -> None:
+        if isinstance(item, _EventsItem):
+            self._handle_events(item)
+        else:
+            self._handle_frame(item)
+
+    def _set_times(self, wall: float, frame: Any, source_s: Any) -> None:
+        s = self.stream
+        s.set_time(layout.TL_WALL, timestamp=wall)
+        if frame is not None:
+            s.set_time(layout.TL_FRAME, sequence=int(frame))
+        src = finite(source_s)
+        if src is not None:
+            s.set_time(layout.TL_SOURCE, duration=src)
+
+    def _handle_events(self, item: _EventsItem) -> None:
+        import rerun as rr
+
+        self._set_times(item.wall_time_s, item.frame_index, item.source_time_s)
+        for ev in item.events:
+            text, level = event_text(ev)
+            self.stream.log(layout.VISION_EVENTS, rr.TextLog(text, level=level))
+
+    def _handle_frame(self, item: _FrameItem) -> None:
+        import rerun as rr
+
+        rec, face = item.record, item.face
+        frame = getattr(rec, "frame_index", None)
+        source_s = getattr(rec, "timestamp_s", None)
+        self._set_times(item.wall_time_s, frame, source_s)
+        s = self.stream
+        box = getattr(face, "box_xyxy", None) if face is not None else None
+        present = bool(getattr(face, "face_present", getattr(rec, "face_present", False)))
+
+        if item.image is not None:
+            img = blur_face(item.image, box if present else None) if self.config.blur_faces else item.image
+            if self.config.jpeg_quality > 0:
+                s.log(layout.IMAGE, rr.EncodedImage(contents=encode_jpeg(img, self.config.jpeg_quality),
+                                                    media_type="image/jpeg"))
+            else:
+                s.log(layout.IMAGE, rr.Image(img, color_model="BGR" if img.ndim == 3 else "L"))
+
+        if present and face is not None:
+            self._log_face(face)
+        elif self._last_face is not False:
+            s.log(layout.FACE, rr.Clear(recursive=True))  # no stale box on frames without a face
+
+        for field, path in VISION_SCALARS.items():
+            self.scalar(path, getattr(rec, field, None))
+        for stage, ms in latency_fields(rec):
+            s.log(f"{layout.VISION_LATENCY}/{stage}", rr.Scalars(ms))
+
+        self._log_transitions(rec, present)
+
+    def _log_face(self, face: Any) -> None:
+        import rerun as rr
+
+        s = self.stream
+        box = getattr(face, "box_xyxy", None)
+        if box is not None:
+            b = np.asarray(box, dtype=np.float64).reshape(4)
+            score = finite(getattr(face, "presence_score", None))
+            label = "face" if score is None else f"face {score:.2f}"
+            s.log(layout.FACE_BOX, rr.Boxes2D(mins=[b[:2]], sizes=[b[2:] - b[:2]], labels=[label],
+                                             colors=[layout.BOX_COLOR]))
+        lm = getattr(face, "landmarks", None)
+        if lm is not None:
+            pts = np.asarray(lm, dtype=np.float64)[:, :2]
+            s.log(layout.FACE_LANDMARKS, rr.Points2D(pts, radii=1.0, colors=[layout.LANDMARK_COLOR]))
+            if len(pts) > max(EYE_IDX.max(), MOUTH_IDX.max()):
+                s.log(layout.FACE_EYES, rr.Points2D(pts[EYE_IDX], radii=2.5, colors=[layout.EYE_COLOR]))
+                s.log(layout.FACE_MOUTH, rr.Points2D(pts[MOUTH_IDX], radii=2.5, colors=[layout.MOUTH_COLOR]))
+
+    def _log_transitions(self, rec: Any, present: bool) -> None:
+        import rerun as rr
+
+        s = self.stream
+        if self._last_face is not None and present != self._last_face:
+            reason = getattr(rec, "unknown_reason", None) or getattr(rec, "reason", None)
+            text = "face found" if present else f"face lost{f': {reason}' if reason else ''}"
+            s.log(layout.VISION_EVENTS, rr.TextLog(text, level="INFO" if present else "WARN"))
+        self._last_face = present
+        unknown = None
+        if finite(getattr(rec, "reaction_time_s", None)) is None:
+            unknown = text_of(getattr(rec, "unknown_reason", None) or "unknown")
+        if unknown != self._last_unknown:
+            if unknown is not None:
+                s.log(layout.VISION_EVENTS, rr.TextLog(f"R unknown: {unknown}", level="WARN"))
+            elif self._last_unknown is not None:
+                s.log(layout.VISION_EVENTS, rr.TextLog("R estimate available", level="INFO"))
+        self._last_unknown = unknown
