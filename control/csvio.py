@@ -1,0 +1,174 @@
+"""CSV input (lead profiles, reaction-time traces incl. the dms ``frames.csv``) and atomic output."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control.errors import ControlError
+
+TIME_COLUMNS = ("t_s", "timestamp_s", "time_s")
+REACTION_COLUMNS = ("reaction_time_s", "R_s", "r_s")
+LEAD_COLUMNS = ("v_lead_mps",)
+
+
+@dataclass(frozen=True)
+class Table:
+    path: Path
+    header: list[str]
+    rows: list[tuple[int, list[str]]]  # (line number, cells)
+
+
+def read_table(path: str | Path) -> Table:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise ControlError(f"CSV file not found: {p}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ControlError(f"cannot read CSV {p}: {exc}") from None
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise ControlError(f"{p}: empty CSV (no header)") from None
+    except csv.Error as exc:
+        raise ControlError(f"{p}:1: malformed CSV: {exc}") from None
+    header = [h.strip() for h in header]
+    rows: list[tuple[int, list[str]]] = []
+    try:
+        for cells in reader:
+            if not cells or all(not c.strip() for c in cells):
+                continue
+            if len(cells) != len(header):
+                raise ControlError(f"{p}:{reader.line_num}: expected {len(header)} fields, got {len(cells)}")
+            rows.append((reader.line_num, cells))
+    except csv.Error as exc:
+        raise ControlError(f"{p}:{reader.line_num}: malformed CSV: {exc}") from None
+    if not rows:
+        raise ControlError(f"{p}: no data rows")
+    return Table(path=p, header=header, rows=rows)
+
+
+def _find(table: Table, names: Sequence[str], what: str, required: bool = True) -> int | None:
+    for name in names:
+        if name in table.header:
+            return table.header.index(name)
+    if required:
+        raise ControlError(f"{table.path}: no {what} column (expected one of {', '.join(names)})")
+    return None
+
+
+def _number(table: Table, line: int, col: int, cells: list[str], allow_empty: bool) -> float:
+    raw = cells[col].strip()
+    name = table.header[col]
+    if raw == "" or raw.lower() in ("nan", "none", "null"):
+        if allow_empty:
+            return math.nan
+        raise ControlError(f"{table.path}:{line}: empty {name}")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ControlError(f"{table.path}:{line}: {name} = {raw!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ControlError(f"{table.path}:{line}: {name} = {raw!r} is not finite")
+    return value
+
+
+def _times(table: Table, col: int) -> NDArray[np.float64]:
+    t = np.empty(len(table.rows))
+    prev = -math.inf
+    for i, (line, cells) in enumerate(table.rows):
+        value = _number(table, line, col, cells, allow_empty=False)
+        if value < prev:
+            raise ControlError(f"{table.path}:{line}: {table.header[col]} decreases ({value} after {prev})")
+        t[i] = prev = value
+    return t
+
+
+def _reactions(table: Table, col: int) -> NDArray[np.float64]:
+    r = np.empty(len(table.rows))
+    for i, (line, cells) in enumerate(table.rows):
+        value = _number(table, line, col, cells, allow_empty=True)
+        if value < 0.0:
+            raise ControlError(f"{table.path}:{line}: negative {table.header[col]} = {value}")
+        r[i] = value
+    return r
+
+
+@dataclass(frozen=True)
+class ReactionTrace:
+    """R samples (NaN = unknown) at times relative to the first row, s."""
+
+    t_s: NDArray[np.float64]
+    r_s: NDArray[np.float64]
+    source: str
+
+
+def read_reaction_trace(path: str | Path) -> ReactionTrace:
+    """Read ``t_s``/``timestamp_s`` and ``reaction_time_s`` (empty or NaN = unknown; e.g. dms frames.csv)."""
+    table = read_table(path)
+    tc = _find(table, TIME_COLUMNS, "time")
+    rc = _find(table, REACTION_COLUMNS, "reaction-time")
+    assert tc is not None and rc is not None
+    t = _times(table, tc)
+    return ReactionTrace(t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path))
+
+
+@dataclass(frozen=True)
+class LeadTrace:
+    t_s: NDArray[np.float64]
+    v_lead_mps: NDArray[np.float64]
+    reaction: ReactionTrace | None
+
+
+def read_lead_csv(path: str | Path) -> LeadTrace:
+    """Read a lead profile (``t_s``, ``v_lead_mps``) and, if present, a ``reaction_time_s`` column."""
+    table = read_table(path)
+    tc = _find(table, TIME_COLUMNS, "time")
+    vc = _find(table, LEAD_COLUMNS, "lead-speed")
+    assert tc is not None and vc is not None
+    t = _times(table, tc)
+    v = np.empty(len(table.rows))
+    for i, (line, cells) in enumerate(table.rows):
+        value = _number(table, line, vc, cells, allow_empty=False)
+        if value < 0.0:
+            raise ControlError(f"{table.path}:{line}: negative v_lead_mps = {value}")
+        v[i] = value
+    rc = _find(table, REACTION_COLUMNS, "reaction-time", required=False)
+    reaction = (
+        None if rc is None else ReactionTrace(t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path))
+    )
+    return LeadTrace(t_s=t, v_lead_mps=v, reaction=reaction)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to a temp file in the same folder, then os.replace it onto ``path``."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_csv_atomic(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[object]]) -> None:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow(["" if (isinstance(x, float) and math.isnan(x)) else x for x in row])
+    write_text_atomic(path, buf.getvalue())
