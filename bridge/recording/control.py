@@ -19,28 +19,45 @@ from bridge.recording import layout
 from bridge.recording.common import Recorder, finite, latency_fields, text_of
 from bridge.recording.config import RecordingConfig
 
-# ControlState field -> entity path
-CONTROL_SCALARS: dict[str, str] = {
-    "reaction_time_s": layout.CONTROL_R,
-    "eta": layout.ETA,
-    "a_driver_mps2": layout.A_DRIVER,
-    "a_machine_mps2": layout.A_MACHINE,
-    "u_mps2": layout.U_APPLIED,
-    "a_mps2": layout.A_ACTUAL,
-    "v_mps": layout.V_EGO,
-    "v_lead_mps": layout.V_LEAD,
-    "gap_m": layout.GAP,
-    "desired_gap_m": layout.DESIRED_GAP,
-    "e1_m": layout.E1,
-    "e2_mps": layout.E2,
+# entity path -> field names, first present wins (control.types.ControlState, then ControlStateMsg)
+CONTROL_SCALARS: dict[str, tuple[str, ...]] = {
+    layout.CONTROL_R: ("reaction_time_s",),
+    layout.ETA: ("eta",),
+    layout.A_DRIVER: ("a_driver_mps2",),
+    layout.A_MACHINE: ("a_machine_mps2",),
+    layout.U_APPLIED: ("u_mps2", "a_applied_mps2"),
+    layout.A_ACTUAL: ("a_mps2",),
+    layout.V_EGO: ("v_mps", "speed_mps"),
+    layout.V_LEAD: ("v_lead_mps", "lead_speed_mps"),
+    layout.GAP: ("gap_m",),
+    layout.DESIRED_GAP: ("desired_gap_m",),
+    layout.E1: ("e1_m",),
+    layout.E2: ("e2_mps",),
+    layout.ESTIMATE_AGE: ("estimate_age_s",),
 }
-CONTROL_SERIES = {p: layout.SERIES[p] for p in CONTROL_SCALARS.values()}
+CONTROL_SERIES = {p: layout.SERIES[p] for p in CONTROL_SCALARS}
+
+
+def first_attr(obj: Any, names: tuple[str, ...]) -> Any:
+    """The first of ``names`` that ``obj`` has and is not None (None when none is)."""
+    for name in names:
+        value = getattr(obj, name, None)
+        if value is not None:
+            return value
+    return None
 NOMINAL_MODES = ("nominal", "normal", "shared")
 
 
 @dataclass(frozen=True)
 class _StateItem:
     state: Any
+    wall_time_s: float
+
+
+@dataclass(frozen=True)
+class _TextItem:
+    text: str
+    level: str
     wall_time_s: float
 
 
@@ -83,6 +100,7 @@ class ControlRecorder(Recorder):
         super().__init__(config, self._handle, name="rerun-control")
         self._mode: str | None = None
         self._collided = False
+        self._auto_mode_events = True  # off once the caller reports mode changes itself
         if self.enabled:
             self._style(CONTROL_SERIES)
 
@@ -91,21 +109,41 @@ class ControlRecorder(Recorder):
         """Queue one controller step. False when it was dropped (the logging thread is behind)."""
         if not self.enabled:
             return False
-        return self._submit(_StateItem(state, time.time() if wall_time_s is None else wall_time_s))
+        if wall_time_s is None:
+            wall_time_s = finite(getattr(state, "wall_time_s", None)) or time.time()
+        return self._submit(_StateItem(state, wall_time_s))
+
+    def log_step(self, msg: Any) -> None:
+        """``bridge.controller_node.StepLogger``: one step (a ControlStateMsg or a ControlState)."""
+        self.log(msg)
+
+    def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None) -> None:
+        """``StepLogger``: a controller event line (mode changes, ...); switches off automatic mode events."""
+        if not self.enabled:
+            return
+        self._auto_mode_events = False
+        wall = time.time() if wall_time_s is None else wall_time_s
+        self._submit(_TextItem(text, "WARN" if warn else "INFO", wall), droppable=False)
 
     def log_mode_change(self, new_mode: Any, reason: str | None = None, *, old_mode: Any = None,
                         t_s: float | None = None, wall_time_s: float | None = None) -> None:
         """Queue a fail-safe mode change as a text log entry (never dropped). Mode changes seen in
-        successive ``log(state)`` calls are logged automatically; an explicit call is not repeated."""
+        successive ``log(state)`` calls are logged automatically until the first explicit call."""
         if not self.enabled:
             return
+        self._auto_mode_events = False
         wall = time.time() if wall_time_s is None else wall_time_s
         self._submit(_ModeItem(t_s, None if old_mode is None else text_of(old_mode), text_of(new_mode),
                                reason, wall), droppable=False)
 
     # --- worker -----------------------------------------------------------------------------
-    def _handle(self, item: _StateItem | _ModeItem) -> None:
-        if isinstance(item, _ModeItem):
+    def _handle(self, item: _StateItem | _ModeItem | _TextItem) -> None:
+        if isinstance(item, _TextItem):
+            import rerun as rr
+
+            self.stream.set_time(layout.TL_WALL, timestamp=item.wall_time_s)
+            self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(item.text, level=item.level))
+        elif isinstance(item, _ModeItem):
             self._set_times(item.wall_time_s, item.t_s)
             self._mode_event(item.old_mode if item.old_mode is not None else self._mode, item.new_mode,
                              item.reason)
@@ -131,17 +169,21 @@ class ControlRecorder(Recorder):
         import rerun as rr
 
         st = item.state
-        self._set_times(item.wall_time_s, getattr(st, "t_s", None))
-        for field, path in CONTROL_SCALARS.items():
-            self.scalar(path, getattr(st, field, None))
-        for name, value in gain_items(getattr(st, "adaptive_gains", None)):
+        self._set_times(item.wall_time_s, first_attr(st, ("t_s", "sim_time_s")))
+        for path, names in CONTROL_SCALARS.items():
+            self.scalar(path, first_attr(st, names))
+        for name, value in gain_items(first_attr(st, ("adaptive_gains", "gains"))):
             self.stream.log(f"{layout.GAINS}/{name}", rr.Scalars(value))
         for stage, ms in latency_fields(st):
             self.stream.log(f"{layout.CONTROL_LATENCY}/{stage}", rr.Scalars(ms))
         mode = getattr(st, "mode", None)
-        if mode is not None:
-            self._mode_event(self._mode, text_of(mode), getattr(st, "mode_reason", None))
-        if bool(getattr(st, "collision", False)) and not self._collided:
+        if mode is not None and self._auto_mode_events:
+            self._mode_event(self._mode, text_of(mode), first_attr(st, ("mode_reason", "reason")))
+        collided = bool(getattr(st, "collision", False))
+        gap_now = finite(getattr(st, "gap_m", None))
+        if not hasattr(st, "collision") and gap_now is not None:
+            collided = gap_now <= 0.0
+        if collided and not self._collided:
             gap = finite(getattr(st, "gap_m", None))
             where = f" (gap {gap:.2f} m)" if gap is not None else ""
             self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(f"collision{where}", level="ERROR"))

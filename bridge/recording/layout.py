@@ -34,6 +34,14 @@ PERCLOS = "driver/eye/perclos"
 MFV = "driver/mouth/mfv"
 H_F = "driver/motion/h_f"
 FACE_PRESENT = "driver/face_present"  # 1 = face, 0 = none
+YAW = "driver/head/yaw_deg"
+PITCH = "driver/head/pitch_deg"
+ROLL = "driver/head/roll_deg"
+EYE_CLOSED = "driver/flags/eye_closed"  # 0/1 flags of the temporal state
+BLINK = "driver/flags/blink"
+YAWN = "driver/flags/yawn"
+LONG_CLOSURE = "driver/flags/long_closure"
+LOOKING_AWAY = "driver/flags/looking_away"
 REACTION_TIME = "driver/reaction/r_s"  # R, s (absent where unknown)
 REACTION_CONFIDENCE = "driver/reaction/confidence"  # [0, 1]
 
@@ -54,6 +62,7 @@ DESIRED_GAP = "control/gap/desired"  # m
 E1 = "control/error/e1_m"  # gap error, m
 E2 = "control/error/e2_mps"  # speed error, m/s
 GAINS = "control/gains"  # control/gains/<name>, one Scalars entity per adaptive gain
+ESTIMATE_AGE = "control/estimate_age_s"  # age of the driver-state estimate the controller used, s
 CONTROL_LATENCY = "latency/control"
 
 # --- events ----------------------------------------------------------------------------------------------
@@ -71,6 +80,14 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     MFV: ("MFV", (255, 80, 200)),
     H_F: ("H_F motion entropy", (180, 255, 80)),
     FACE_PRESENT: ("face present", (160, 160, 160)),
+    YAW: ("yaw (deg)", (255, 120, 120)),
+    PITCH: ("pitch (deg)", (120, 255, 120)),
+    ROLL: ("roll (deg)", (120, 120, 255)),
+    EYE_CLOSED: ("eye closed", (0, 200, 255)),
+    BLINK: ("blink", (80, 255, 255)),
+    YAWN: ("yawn", (255, 80, 200)),
+    LONG_CLOSURE: ("long closure", (255, 40, 40)),
+    LOOKING_AWAY: ("looking away", (255, 200, 0)),
     REACTION_TIME: ("R (s)", (255, 60, 60)),
     REACTION_CONFIDENCE: ("R confidence", (255, 200, 200)),
     CONTROL_R: ("R used by controller (s)", (255, 60, 60)),
@@ -85,6 +102,7 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     DESIRED_GAP: ("desired gap", (255, 90, 90)),
     E1: ("e1 gap error (m)", (255, 120, 0)),
     E2: ("e2 speed error (m/s)", (0, 160, 255)),
+    ESTIMATE_AGE: ("estimate age (s)", (200, 120, 255)),
 }
 
 # Highlight colours of the overlay (RGB).
@@ -105,8 +123,11 @@ def default_blueprint() -> Any:
         origin="/driver", contents=["/driver/mouth/**", "/driver/motion/**", f"/{FACE_PRESENT}"],
         name="Mouth MFV, motion H_F",
     )
+    flags = rrb.TimeSeriesView(origin="/driver/flags", name="Driver flags")
+    head = rrb.TimeSeriesView(origin="/driver/head", name="Head pose (deg)")
     reaction = rrb.TimeSeriesView(
-        origin="/", contents=["/driver/reaction/**", f"/{CONTROL_R}", f"/{ETA}"], name="R, confidence, eta",
+        origin="/", contents=["/driver/reaction/**", f"/{CONTROL_R}", f"/{ETA}", f"/{ESTIMATE_AGE}"],
+        name="R, confidence, eta",
     )
     accel = rrb.TimeSeriesView(origin="/control/accel", name="Accelerations (m/s²)")
     gap = rrb.TimeSeriesView(origin="/control/gap", name="Gap (m)")
@@ -117,7 +138,7 @@ def default_blueprint() -> Any:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(camera, events, row_shares=[3, 2]),
-            rrb.Vertical(eye, mouth, reaction),
+            rrb.Vertical(eye, rrb.Tabs(mouth, flags, head), reaction),
             rrb.Vertical(accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency)),
             column_shares=[4, 3, 3],
         ),

@@ -78,12 +78,14 @@ class LiveViewer:
         self._proc: subprocess.Popen[bytes] | None = None
 
     @classmethod
-    def serve_web(cls, bind: str, web_port: int, grpc_port: int, memory_limit: str = "2GiB") -> LiveViewer:
-        """The CLI web server honours ``--bind`` (the SDK's serve_grpc/serve_web_viewer bind 0.0.0.0)."""
+    def serve_web(cls, bind: str, web_port: int, grpc_port: int, memory_limit: str = "2GiB",
+                  files: Sequence[Path] = ()) -> LiveViewer:
+        """The CLI web server honours ``--bind`` (the SDK's serve_grpc/serve_web_viewer bind 0.0.0.0).
+        With ``files`` it serves those recordings (and still accepts live streams)."""
         web_port = web_port or free_port()
         grpc_port = grpc_port or free_port()
         argv = [rerun_binary(), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
-                "--port", str(grpc_port), "--server-memory-limit", memory_limit]
+                "--port", str(grpc_port), "--server-memory-limit", memory_limit, *map(str, files)]
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         return cls(argv, host, grpc_port, web_viewer_url(bind, web_port, grpc_port))
 

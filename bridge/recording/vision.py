@@ -33,6 +33,14 @@ VISION_SCALARS: dict[str, str] = {
     "mfv": layout.MFV,
     "h_f": layout.H_F,
     "face_present": layout.FACE_PRESENT,
+    "yaw_deg": layout.YAW,
+    "pitch_deg": layout.PITCH,
+    "roll_deg": layout.ROLL,
+    "eye_closed": layout.EYE_CLOSED,
+    "blink_active": layout.BLINK,
+    "yawn_active": layout.YAWN,
+    "long_closure_active": layout.LONG_CLOSURE,
+    "looking_away": layout.LOOKING_AWAY,
     "reaction_time_s": layout.REACTION_TIME,
     "reaction_confidence": layout.REACTION_CONFIDENCE,
 }
@@ -75,20 +83,23 @@ def event_text(event: Any) -> tuple[str, str]:
 
     kind = text_of(get("kind", "name", "type", "event") or type(event).__name__)
     parts = [kind]
-    start = finite(get("start_s", "t_s", "timestamp_s", "time_s"))
+    start = finite(get("onset_s", "start_s", "t_s", "timestamp_s", "time_s"))
     if start is not None:
         parts.append(f"at {start:.2f} s")
     duration = finite(get("duration_s"))
     if duration is not None:
         parts.append(f"lasting {1000 * duration:.0f} ms")
-    frame = get("frame_index", "start_frame")
+    frame = get("onset_frame", "frame_index", "start_frame")
     if frame is not None:
         parts.append(f"(frame {frame})")
+    peak = finite(get("peak"))
+    if peak is not None:
+        parts.append(f"peak {peak:.3g}")
     detail = get("detail", "message", "reason")
     if detail is not None:
         parts.append(f": {detail}")
-    level = text_of(get("level") or ("WARN" if any(w in kind.lower() for w in ("yawn", "closure", "closed"))
-                                     else "INFO")).upper()
+    warn = any(w in kind.lower() for w in ("yawn", "closure", "closed", "away"))
+    level = text_of(get("level") or ("WARN" if warn else "INFO")).upper()
     return " ".join(parts), level
 
 
@@ -110,7 +121,9 @@ class VisionRecorder(Recorder):
         """Queue one frame. Returns False when it was dropped because the logging thread is behind."""
         if not self.enabled:
             return False
-        wall = time.time() if wall_time_s is None else wall_time_s
+        if wall_time_s is None:
+            wall_time_s = finite(getattr(record, "wall_time_s", None)) or time.time()
+        wall = wall_time_s
         frame = getattr(record, "frame_index", None)
         self._last_frame = None if frame is None else int(frame)
         self._last_source_s = finite(getattr(record, "timestamp_s", None))
