@@ -1,25 +1,288 @@
-"""Sub-commands owned by the bridge: ``demo`` (and, later, ``control``, ``run``, ``router``)."""
+"""Sub-commands owned by the bridge: ``control``, ``vision``, ``run``, ``router`` and ``demo``.
+
+Heavy imports (zenoh, torch, rerun) happen inside the handlers so ``hmvfas --help`` stays fast.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEMO_CLIP = REPO_ROOT / "sample_videos" / "bbaf2n.mpg"
+DEMO_DURATION_S = 60.0
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _add_rerun(p: argparse.ArgumentParser) -> None:
+    from bridge.recording.config import add_rerun_arguments
+
+    add_rerun_arguments(p)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", default=None, help="vehicle id used in the key expressions (default: ego)")
+    p.add_argument(
+        "--bridge-config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="bridge settings overriding bridge/defaults.toml (stale limit, lease, ...)",
+    )
+    p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
+
+
+def _add_control_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scenario", default="eq62", help="lead profile: eq62 (default), sudden, or a PATH.csv lead profile"
+    )
+    p.add_argument(
+        "--controller",
+        default="aftsmc",
+        help="machine controller (default aftsmc; see `hmvfas simulate --help` for the list)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="control configuration overriding control/defaults.toml",
+    )
+    p.add_argument(
+        "--duration",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="scenario length in simulation seconds (default: the config's sim.duration_s, 100 s)",
+    )
+    p.add_argument(
+        "--time-scale",
+        type=_positive,
+        default=1.0,
+        metavar="X",
+        help="simulation seconds per wall-clock second (default 1 = real time; 2 runs twice as fast: "
+        "the stale limit stays in wall-clock seconds)",
+    )
+    p.add_argument(
+        "--stale-limit",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="fail-safe when the newest valid R is older than this (wall-clock s, default 0.5)",
+    )
 
 
 def register(sub: Any) -> None:
+    from bridge.zsession import add_zenoh_arguments
+
+    # ---------------------------------------------------------------- control
+    c = sub.add_parser(
+        "control",
+        help="the controller process: shared vehicle-following control fed by R over Zenoh",
+        description="Run the vehicle-following loop at its step (10 ms) paced in real time, using the "
+        "freshest valid driver reaction time R received over Zenoh (key hmvfas/<vehicle>/driver/state). "
+        "When the estimate is stale, unknown, or the vision liveliness token is gone, the controller enters "
+        "fail-safe (eta = 1) within the stale limit and leaves it when fresh estimates return. "
+        "With --reaction-trace it replays a "
+        "recorded frames.csv offline (no Zenoh, simulated clock). Prints a metrics table at the end.",
+    )
+    _add_control_options(c)
+    c.add_argument(
+        "--reaction-trace",
+        type=Path,
+        default=None,
+        metavar="frames.csv",
+        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown)",
+    )
+    c.add_argument(
+        "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
+    )
+    c.add_argument(
+        "--wait-for-vision",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wait up to S s for a first valid estimate before the scenario starts (default 10)",
+    )
+    c.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/control"),
+        help="output folder: control_trace.csv, summary.json (default out/control)",
+    )
+    _add_common(c)
+    add_zenoh_arguments(c)
+    _add_rerun(c)
+    c.set_defaults(func=_control)
+
+    # ---------------------------------------------------------------- vision
+    v = sub.add_parser(
+        "vision",
+        help="the vision process: driver monitoring on a video/camera, estimates published over Zenoh",
+        description="Run the driver-monitoring pipeline on SOURCE and publish each frame's estimate on "
+        "hmvfas/<vehicle>/driver/state, with a liveliness token (hmvfas/<vehicle>/driver/alive) and a "
+        "queryable answering the latest state.",
+    )
+    v.add_argument("source", help="video file, image folder, or camera index (0, 1, ...)")
+    v.add_argument(
+        "--live", action="store_true", help="release file frames at their timestamps (as a camera)"
+    )
+    v.add_argument(
+        "--loop", action="store_true", help="restart a file source at its end (for long scenarios)"
+    )
+    v.add_argument(
+        "--dms-config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="driver-monitoring configuration overriding dms/defaults.toml",
+    )
+    v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
+    v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    _add_common(v)
+    add_zenoh_arguments(v)
+    _add_rerun(v)
+    v.set_defaults(func=_vision)
+
+    # ---------------------------------------------------------------- run
+    r = sub.add_parser(
+        "run",
+        help="the whole system: vision + controller processes joined over Zenoh on loopback",
+        description="Start the controller and the vision process, connected peer to peer on 127.0.0.1 "
+        "(no multicast, no router). Ctrl-C stops both cleanly. With --rerun both processes write one "
+        "recording.",
+    )
+    r.add_argument("source", help="video file, image folder, or camera index")
+    r.add_argument(
+        "--live", action="store_true", help="release file frames at their timestamps (as a camera)"
+    )
+    r.add_argument("--loop", action="store_true", help="restart a file source at its end")
+    r.add_argument(
+        "--dms-config", type=Path, default=None, metavar="FILE.toml", help="driver-monitoring config"
+    )
+    _add_control_options(r)
+    r.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/run"),
+        help="output folder: control/ (trace, summary) and vision/ (frames.csv) (default out/run)",
+    )
+    r.add_argument("--port", type=int, default=None, help="loopback TCP port for Zenoh (default: a free one)")
+    r.add_argument(
+        "--zenoh-config",
+        type=Path,
+        default=None,
+        metavar="PATH.json5",
+        help="Zenoh configuration given to both processes",
+    )
+    r.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="longest wait for the first estimate (model loading) before the scenario starts",
+    )
+    _add_common(r)
+    _add_rerun(r)
+    r.set_defaults(func=_run)
+
+    # ---------------------------------------------------------------- router
+    ro = sub.add_parser(
+        "router",
+        help="a Zenoh router in a Python process (for several machines)",
+        description="Run a Zenoh router until Ctrl-C. Other processes join it with "
+        "`--mode client --connect tcp/HOST:PORT` (or as peers with --connect).",
+    )
+    ro.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to bind (default tcp/127.0.0.1:7447; use tcp/0.0.0.0:7447 for the network)",
+    )
+    ro.add_argument(
+        "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
+    )
+    ro.set_defaults(func=_router)
+
+    # ---------------------------------------------------------------- demo
     demo = sub.add_parser(
         "demo",
-        help="run the main job on the bundled sample video (used by `make demo`)",
-        description="Run the demo: until the vision bridge exists, the eq-62 controller comparison "
-        "for R = 0.2, 1.2 and 2.0 s, with plots written to --out.",
+        help="the whole system on the bundled sample video (used by `make demo`)",
+        description=f"Run `hmvfas run {DEMO_CLIP.relative_to(REPO_ROOT)} --live --loop --scenario eq62` for "
+        f"{DEMO_DURATION_S:.0f} s of the eq62 scenario in real time, recording to OUT/demo.rrd, then print "
+        "where the recording and the results are.",
     )
-    demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
+    demo.add_argument(
+        "--duration",
+        type=_positive,
+        default=DEMO_DURATION_S,
+        metavar="S",
+        help=f"simulated seconds of the eq62 scenario (default {DEMO_DURATION_S:.0f})",
+    )
+    demo.add_argument(
+        "--time-scale",
+        type=_positive,
+        default=1.0,
+        metavar="X",
+        help="simulation seconds per wall-clock second (default 1)",
+    )
     demo.set_defaults(func=_demo)
 
 
-def _demo(args: argparse.Namespace) -> int:
-    from control import cli as control_cli
+def _control(args: argparse.Namespace) -> int:
+    from bridge.controller_main import main_control
 
-    return control_cli.main_simulate(
-        ["--scenario", "eq62", "--reaction-time", "0.2", "1.2", "2.0", "--controller", "all", "--out", args.out]
-    )
+    return main_control(args)
+
+
+def _vision(args: argparse.Namespace) -> int:
+    from bridge.vision_main import main_vision
+
+    return main_vision(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from bridge.run_main import main_run
+
+    return main_run(args)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from bridge.run_main import main_router
+
+    return main_router(args)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from bridge.cli import build_parser
+
+    out: Path = args.out
+    argv = [
+        "run",
+        str(DEMO_CLIP),
+        "--live",
+        "--loop",
+        "--scenario",
+        "eq62",
+        "--duration",
+        str(args.duration),
+        "--time-scale",
+        str(args.time_scale),
+        "--out",
+        str(out),
+        "--rerun",
+        str(out / "demo.rrd"),
+    ]
+    print("hmvfas demo: " + " ".join(["hmvfas", *argv]), file=sys.stderr, flush=True)
+    run_args = build_parser().parse_args(argv)
+    return int(run_args.func(run_args))

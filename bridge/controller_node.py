@@ -1,0 +1,345 @@
+"""The controller process: the shared-control loop paced in real time, fed by the freshest valid estimate.
+
+Each step (default 10 ms of simulation time, ``period = dt / time_scale`` of wall time):
+
+1. take a :class:`~bridge.receiver.Snapshot` of the receiver (newest valid message, when it arrived, whether
+   the vision liveliness token exists);
+2. the watchdog turns it into a mode: ``normal`` with the estimate's R, or ``failsafe`` (the loop is
+   stepped with R = None, which the control loop declares as full machine authority, eta = 1) when the
+   estimate is older than the stale limit (default 0.5 s), unknown, or the vision token is gone;
+3. step the control loop, publish the controller state, hand it to the optional logger;
+4. sleep until the next absolute deadline (never a busy wait, so Zenoh's callback threads keep the GIL).
+
+A step that finishes after the start of the next period is a deadline miss (counted; the loop then runs the
+late steps at once, so simulation time stays exact and the run ends at most a few periods late).
+Mode changes are logged as one line each and kept in the summary. The same :class:`StepDriver` runs the
+offline replay of a recorded estimate (``hmvfas control --reaction-trace frames.csv``) on a simulated clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+from bridge.receiver import DriverStateReceiver, Snapshot
+from bridge.schema import ControlStateMsg
+
+log = logging.getLogger("hmvfas.controller")
+
+NORMAL = "normal"
+FAILSAFE = "failsafe"
+
+
+class StepLoop(Protocol):
+    """control.loop.SharedControlLoop: one step of plant and controllers for a given R (None = fail-safe)."""
+
+    def step(self, reaction_time_s: float | None, reason: str | None) -> Any: ...
+
+
+class WatchdogLike(Protocol):
+    """control.watchdog.Watchdog."""
+
+    def evaluate(
+        self,
+        now_s: float,
+        last_valid_estimate_time_s: float | None,
+        reaction_time_s: float | None,
+        vision_alive: bool,
+    ) -> tuple[Any, str | None]: ...
+
+
+class StepLogger(Protocol):
+    """What the controller hands each step to (e.g. the Rerun controller logger)."""
+
+    def log_step(self, msg: ControlStateMsg) -> None: ...
+
+    def log_event(self, text: str, *, warn: bool = False) -> None: ...
+
+
+def mode_name(mode: Any) -> str:
+    """Normalise the watchdog's mode (a str or an Enum) to "normal" / "failsafe"."""
+    text = str(getattr(mode, "value", mode)).lower().replace("-", "").replace("_", "")
+    return FAILSAFE if "fail" in text else NORMAL
+
+
+def _num(state: Any, *names: str, default: float = 0.0) -> float:
+    for name in names:
+        value = getattr(state, name, None)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    return default
+
+
+def _gains(state: Any) -> dict[str, float]:
+    raw = getattr(state, "gains", None) or getattr(state, "adaptive_gains", None) or {}
+    pairs = list(raw.items()) if isinstance(raw, dict) else [(f"xi{i}", v) for i, v in enumerate(raw)]
+    return {str(k): float(v) for k, v in pairs if isinstance(v, int | float) and math.isfinite(float(v))}
+
+
+def to_message(
+    state: Any,
+    *,
+    vehicle: str,
+    seq: int,
+    wall_time_s: float,
+    reaction_time_s: float | None,
+    mode: str,
+    reason: str | None,
+    estimate_age_s: float | None,
+) -> ControlStateMsg:
+    """Map one control.types.ControlState to the wire message (non-finite values become 0 / None)."""
+
+    def fin(x: float) -> float:
+        return x if math.isfinite(x) else 0.0
+
+    return ControlStateMsg(
+        vehicle=vehicle,
+        seq=seq,
+        sim_time_s=fin(_num(state, "t_s", "time_s", "t")),
+        wall_time_s=wall_time_s,
+        reaction_time_s=reaction_time_s,
+        eta=min(max(fin(_num(state, "eta")), 0.0), 1.0),
+        a_driver_mps2=fin(_num(state, "a_driver_mps2", "a_drv_mps2", "a_drv")),
+        a_machine_mps2=fin(_num(state, "a_machine_mps2", "h_mps2", "h")),
+        a_applied_mps2=fin(_num(state, "u_mps2", "a_applied_mps2", "u")),
+        speed_mps=fin(_num(state, "v_mps", "speed_mps", "v")),
+        lead_speed_mps=fin(_num(state, "v_lead_mps", "vl_mps", "lead_speed_mps", "vL")),
+        gap_m=fin(_num(state, "s_m", "gap_m", "s")),
+        e1_m=fin(_num(state, "e1_m", "E1_m", "e1")),
+        e2_mps=fin(_num(state, "e2_mps", "E2_mps", "e2")),
+        gains=_gains(state),
+        mode=mode,
+        reason=reason,
+        estimate_age_s=None
+        if estimate_age_s is None or not math.isfinite(estimate_age_s)
+        else estimate_age_s,
+    )
+
+
+@dataclass(frozen=True)
+class Transition:
+    step: int
+    sim_time_s: float
+    wall_time_s: float
+    clock_s: float  # the driver's clock (time.monotonic() live, simulated time in replay), s
+    from_mode: str
+    to_mode: str
+    reason: str | None
+
+
+@dataclass
+class RunResult:
+    """Everything one controller run produced."""
+
+    rows: list[ControlStateMsg] = field(default_factory=list)
+    transitions: list[Transition] = field(default_factory=list)
+    steps_planned: int = 0
+    deadline_misses: int = 0
+    start_lateness_s: list[float] = field(default_factory=list)  # step start - its deadline, s (live only)
+    interrupted: bool = False
+    collided: bool = False
+    receive: dict[str, Any] = field(default_factory=dict)
+    waited_for_vision_s: float = 0.0
+
+    @property
+    def failsafe_steps(self) -> int:
+        return sum(1 for r in self.rows if r.mode == FAILSAFE)
+
+    def summary(self, dt_s: float) -> dict[str, Any]:
+        gaps = [r.gap_m for r in self.rows]
+        late = sorted(self.start_lateness_s)
+
+        def pct(p: float) -> float | None:
+            return late[min(len(late) - 1, int(p * len(late)))] if late else None
+
+        return {
+            "steps": len(self.rows),
+            "steps_planned": self.steps_planned,
+            "dt_s": dt_s,
+            "interrupted": self.interrupted,
+            "collision": self.collided,
+            "min_gap_m": min(gaps) if gaps else None,
+            "failsafe_steps": self.failsafe_steps,
+            "failsafe_time_s": self.failsafe_steps * dt_s,
+            "deadline_misses": self.deadline_misses,
+            "deadline_miss_ratio": self.deadline_misses / len(self.rows) if self.rows else 0.0,
+            "start_lateness_p50_s": pct(0.5),
+            "start_lateness_p99_s": pct(0.99),
+            "start_lateness_max_s": late[-1] if late else None,
+            "waited_for_vision_s": self.waited_for_vision_s,
+            "transitions": [asdict(t) for t in self.transitions],
+            "receive": self.receive,
+        }
+
+
+class StepDriver:
+    """Watchdog + control loop + bookkeeping for one step; shared by the live run and the replay."""
+
+    def __init__(
+        self,
+        loop: StepLoop,
+        watchdog: WatchdogLike,
+        *,
+        vehicle: str,
+        logger: StepLogger | None = None,
+        publish: Callable[[ControlStateMsg], None] | None = None,
+    ) -> None:
+        self.loop = loop
+        self.watchdog = watchdog
+        self.vehicle = vehicle
+        self.logger = logger
+        self.publish = publish
+        self.result = RunResult()
+        self._mode: str | None = None
+
+    def step(
+        self,
+        k: int,
+        clock_s: float,
+        wall_time_s: float,
+        reaction_time_s: float | None,
+        last_valid_s: float | None,
+        vision_alive: bool,
+    ) -> ControlStateMsg:
+        raw_mode, reason = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
+        mode = mode_name(raw_mode)
+        r_used = reaction_time_s if mode == NORMAL else None
+        state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"))
+        age = None if last_valid_s is None else max(clock_s - last_valid_s, 0.0)
+        msg = to_message(
+            state,
+            vehicle=self.vehicle,
+            seq=k,
+            wall_time_s=wall_time_s,
+            reaction_time_s=r_used,
+            mode=mode,
+            reason=reason if mode == FAILSAFE else None,
+            estimate_age_s=age,
+        )
+        if mode != self._mode:
+            tr = Transition(
+                k,
+                msg.sim_time_s,
+                wall_time_s,
+                clock_s,
+                self._mode or "start",
+                mode,
+                reason if mode == FAILSAFE else None,
+            )
+            self.result.transitions.append(tr)
+            text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (
+                f" ({reason})" if tr.reason else ""
+            )
+            log.warning(text) if mode == FAILSAFE else log.info(text)
+            if self.logger is not None:
+                self.logger.log_event(text, warn=mode == FAILSAFE)
+            self._mode = mode
+        self.result.rows.append(msg)
+        if msg.gap_m <= 0.0:
+            self.result.collided = True
+        if self.publish is not None:
+            self.publish(msg)
+        if self.logger is not None:
+            self.logger.log_step(msg)
+        return msg
+
+
+def wait_for_estimate(
+    receiver: DriverStateReceiver, session: Any, timeout_s: float, stop: threading.Event
+) -> float:
+    """Wait until a valid estimate arrives (asking the queryable now and then); returns the time waited, s."""
+    t0 = time.monotonic()
+    next_query = t0
+    while not stop.is_set():
+        now = time.monotonic()
+        if receiver.snapshot().last_valid_recv_s is not None or now - t0 >= timeout_s:
+            break
+        if now >= next_query:
+            receiver.fetch_latest(session, timeout_s=0.2)
+            next_query = time.monotonic() + 0.5
+        stop.wait(0.02)
+    return time.monotonic() - t0
+
+
+def run_live(
+    driver: StepDriver, receiver: DriverStateReceiver, n_steps: int, period_s: float, stop: threading.Event
+) -> RunResult:
+    """Pace ``n_steps`` steps in real time (absolute deadlines, sleep-based) until done or ``stop`` is set."""
+    res = driver.result
+    res.steps_planned = n_steps
+    t0 = time.monotonic()
+    for k in range(n_steps):
+        if stop.is_set():
+            res.interrupted = True
+            break
+        deadline = t0 + k * period_s
+        delay = deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        start = time.monotonic()
+        res.start_lateness_s.append(max(start - deadline, 0.0))
+        snap: Snapshot = receiver.snapshot()
+        r = snap.latest.reaction_time_s if snap.latest is not None else None
+        driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive)
+        if time.monotonic() > deadline + period_s:
+            res.deadline_misses += 1
+        if res.collided:
+            log.error("collision at t=%.2f s: stopping", res.rows[-1].sim_time_s)
+            break
+    res.receive = receiver.stats()
+    return res
+
+
+def run_replay(
+    driver: StepDriver,
+    trace: Sequence[tuple[float, float | None]],
+    n_steps: int,
+    dt_s: float,
+    *,
+    loop_trace: bool = False,
+) -> RunResult:
+    """Re-run the controller on a recorded estimate, on simulated time.
+
+    ``trace`` is (timestamp_s, R or None) rows in time order (frames.csv); times are taken relative to the
+    first row. At step k (t = k dt) the estimate is the newest row with time <= t; the watchdog sees that
+    row's time as the arrival time of the last valid estimate, so gaps in the trace longer than the stale
+    limit and unknown rows give fail-safe exactly as a live run would. ``loop_trace`` repeats the trace
+    (like --loop).
+    """
+    res = driver.result
+    res.steps_planned = n_steps
+    if not trace:
+        rows: list[tuple[float, float | None]] = []
+        span = 0.0
+    else:
+        t_first = trace[0][0]
+        rows = [(t - t_first, r) for t, r in trace]
+        frame_dt = (rows[-1][0] / (len(rows) - 1)) if len(rows) > 1 else dt_s
+        span = rows[-1][0] + frame_dt
+    i = -1
+    offset = 0.0
+    last_valid: float | None = None
+    for k in range(n_steps):
+        now = k * dt_s
+        while rows:
+            nxt, off = i + 1, offset
+            if nxt >= len(rows):
+                if not loop_trace:
+                    break
+                nxt, off = 0, offset + span
+            t_row = rows[nxt][0] + off
+            if t_row > now + 1e-9:
+                break
+            i, offset = nxt, off
+            if rows[i][1] is not None:
+                last_valid = t_row
+        r = rows[i][1] if i >= 0 else None
+        driver.step(k, now, now, r, last_valid, True)
+        if res.collided:
+            break
+    return res

@@ -1,0 +1,202 @@
+"""The controller's receiving side: validated latest-value driver state, liveliness, and receive statistics.
+
+Zenoh delivers each sample to a short callback on its own thread; the callback validates the payload
+(:mod:`bridge.schema`), counts it, and keeps only the newest valid estimate in a lock-protected slot.
+Nothing is queued, so a slow control loop can never stall the session (the head-of-line blocking of an
+undrained FIFO). Invalid payloads are counted by reason, logged (rate-limited) and dropped: they never
+reach the controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from bridge import keys
+from bridge.schema import DriverStateMsg, MessageRejected, RejectCounter, decode_driver_state
+
+log = logging.getLogger("hmvfas.controller")
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the control loop reads at one step (all times ``time.monotonic()`` of this process, s)."""
+
+    latest: DriverStateMsg | None  # newest accepted message (R may be None = unknown)
+    latest_recv_s: float | None
+    last_valid_recv_s: float | None  # when the newest message with a known R arrived
+    vision_alive: bool
+    accepted: int
+
+
+@dataclass
+class SequenceStats:
+    """In-order / loss accounting of one publisher's sequence numbers (a restart at seq 0 is allowed)."""
+
+    received: int = 0
+    lost: int = 0  # gaps in the sequence
+    out_of_order: int = 0  # older than the newest seen (dropped)
+    duplicates: int = 0
+    restarts: int = 0
+    last_seq: int | None = None
+
+    def accept(self, seq: int) -> bool:
+        """Record ``seq``; False when the message is older than one already used (then drop it)."""
+        if self.last_seq is not None:
+            if seq == self.last_seq:
+                self.duplicates += 1
+                return False
+            if seq < self.last_seq:
+                if seq != 0:
+                    self.out_of_order += 1
+                    return False
+                self.restarts += 1  # a new publisher process starts at 0
+            elif seq > self.last_seq + 1:
+                self.lost += seq - self.last_seq - 1
+        self.received += 1
+        self.last_seq = seq
+        return True
+
+
+@dataclass
+class _State:
+    latest: DriverStateMsg | None = None
+    latest_recv_s: float | None = None
+    last_valid_recv_s: float | None = None
+    alive_tokens: set[str] = field(default_factory=set)
+    seq: SequenceStats = field(default_factory=SequenceStats)
+    rejects: RejectCounter = field(default_factory=RejectCounter)
+    latencies_s: list[float] = field(default_factory=list)  # publish -> receive, wall clock (same host)
+
+
+class DriverStateReceiver:
+    """Subscribes to one vehicle's driver state and liveliness; thread-safe snapshot for the control loop.
+
+    ``keep_latencies`` stores publish->receive latencies (``time.time()`` on both sides, meaningful when both
+    processes share a clock) for the benchmark and tests; ``on_accept`` is called (on the Zenoh thread) with
+    each accepted message, e.g. to log it to Rerun.
+    """
+
+    def __init__(
+        self,
+        vehicle: str,
+        *,
+        keep_latencies: bool = False,
+        on_accept: Callable[[DriverStateMsg, float], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.vehicle = keys.check_vehicle_id(vehicle)
+        self._lock = threading.Lock()
+        self._s = _State()
+        self._keep_latencies = keep_latencies
+        self._on_accept = on_accept
+        self._clock = clock
+        self._last_reject_log_s = -1e9
+        self._subs: list[Any] = []
+
+    # ------------------------------------------------------------------ Zenoh wiring
+    def attach(self, session: Any) -> None:
+        """Declare the state subscriber and the liveliness subscriber (with history) on ``session``."""
+        self._subs.append(session.declare_subscriber(keys.driver_state(self.vehicle), self._on_sample))
+        self._subs.append(
+            session.liveliness().declare_subscriber(
+                keys.driver_alive(self.vehicle), self._on_liveliness, history=True
+            )
+        )
+
+    def fetch_latest(self, session: Any, timeout_s: float = 0.5) -> bool:
+        """Ask the vision queryable for its latest state (covers puts lost before the link was up)."""
+        got = False
+        for reply in session.get(keys.driver_state(self.vehicle), timeout=timeout_s):
+            if reply.ok is not None:
+                self.handle_payload(bytes(reply.ok.payload.to_bytes()))
+                got = True
+        return got
+
+    def detach(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # already closed with its session
+                pass
+        self._subs.clear()
+
+    def _on_sample(self, sample: Any) -> None:
+        self.handle_payload(bytes(sample.payload.to_bytes()))
+
+    def _on_liveliness(self, sample: Any) -> None:
+        import zenoh
+
+        key = str(sample.key_expr)
+        now = self._clock()
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._s.alive_tokens.add(key)
+            else:
+                self._s.alive_tokens.discard(key)
+            alive = bool(self._s.alive_tokens)
+        log.info("vision token %s at %.3f: %s", "PUT" if alive else "DELETE", now, key)
+
+    # ------------------------------------------------------------------ validation (also used by tests)
+    def handle_payload(self, payload: bytes) -> DriverStateMsg | None:
+        """Validate one payload; keep it if valid and newer; count it either way. Never raises."""
+        now = self._clock()
+        try:
+            msg = decode_driver_state(payload, self.vehicle)
+        except MessageRejected as exc:
+            with self._lock:
+                self._s.rejects.add(exc.reason)
+                n = self._s.rejects.rejected
+            if now - self._last_reject_log_s > 1.0:  # rate-limited: at most one line a second
+                self._last_reject_log_s = now
+                log.warning("dropped invalid driver-state message (%d so far): %s", n, exc)
+            return None
+        except Exception as exc:  # defensive: validation must never kill the receiver thread
+            with self._lock:
+                self._s.rejects.add("not_json")
+            log.warning("dropped undecodable driver-state message: %s", exc)
+            return None
+        with self._lock:
+            self._s.rejects.accepted += 1
+            if not self._s.seq.accept(msg.seq):
+                return None
+            self._s.latest = msg
+            self._s.latest_recv_s = now
+            if msg.reaction_time_s is not None:
+                self._s.last_valid_recv_s = now
+            if self._keep_latencies:
+                self._s.latencies_s.append(time.time() - msg.publish_time_s)
+        if self._on_accept is not None:
+            self._on_accept(msg, now)
+        return msg
+
+    # ------------------------------------------------------------------ reading
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            s = self._s
+            return Snapshot(
+                s.latest, s.latest_recv_s, s.last_valid_recv_s, bool(s.alive_tokens), s.rejects.accepted
+            )
+
+    def stats(self) -> dict[str, Any]:
+        with self._lock:
+            s = self._s
+            return {
+                "accepted": s.rejects.accepted,
+                "rejected": s.rejects.rejected,
+                "rejected_by_reason": {k: v for k, v in s.rejects.counts.items() if v},
+                "received_in_order": s.seq.received,
+                "lost": s.seq.lost,
+                "out_of_order": s.seq.out_of_order,
+                "duplicates": s.seq.duplicates,
+                "publisher_restarts": s.seq.restarts,
+                "last_seq": s.seq.last_seq,
+            }
+
+    def latencies_s(self) -> list[float]:
+        with self._lock:
+            return list(self._s.latencies_s)

@@ -1,0 +1,362 @@
+"""Versioned JSON messages between the two processes, and their strict validation on receipt.
+
+Two message kinds share one envelope ``{"schema": 1, "kind": ..., "vehicle": ...}``:
+
+``driver_state`` (vision -> controller, key ``hmvfas/<vehicle>/driver/state``)
+    seq (publish counter of the sending process, int >= 0, consecutive: gaps = lost messages),
+    frame_index (source frame index, int >= 0), source_timestamp_s (frame time in the source clock, s),
+    wall_time_s (time.time() when the estimate was made, s), publish_time_s (time.time() just before the
+    put, s), face_present (bool),
+    reaction_time_s (R in s, 0..10, or null = unknown), unknown_reason (str when R is null, else null),
+    confidence (0..1), features ({name: finite number}, at most 64).
+
+``control_state`` (controller -> anyone, key ``hmvfas/<vehicle>/control/state``)
+    seq (step index), sim_time_s, wall_time_s, reaction_time_s (R used, or null in fail-safe), eta (0..1),
+    a_driver_mps2, a_machine_mps2, a_applied_mps2, speed_mps, lead_speed_mps, gap_m, e1_m, e2_mps,
+    gains ({name: finite number}), mode ("normal" | "failsafe"), reason (str or null),
+    estimate_age_s (s or null).
+
+Validation (``decode_driver_state`` / ``decode_control_state``) checks, in order: payload size (<= 16 KiB),
+UTF-8 JSON object, NaN/Infinity literals, schema version, kind, unknown or missing fields, types (bool is
+never accepted as a number), finite numbers and ranges. Anything wrong raises :class:`MessageRejected`
+with a short ``reason`` code used for counting; the receiver counts, logs and drops it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from bridge.errors import BridgeError
+from dms.types import DriverState
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 16 * 1024
+MAX_FEATURES = 64
+MAX_TEXT_CHARS = 200
+MAX_REACTION_TIME_S = 10.0
+MODES = ("normal", "failsafe")
+_NAME_RE = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+
+# rejection reason codes (the keys of RejectCounter.counts)
+REASONS = (
+    "oversized",
+    "not_json",
+    "not_object",
+    "non_finite",
+    "wrong_version",
+    "wrong_kind",
+    "missing_field",
+    "unknown_field",
+    "bad_type",
+    "out_of_range",
+    "vehicle_mismatch",
+)
+
+
+class MessageRejected(BridgeError):
+    """A received payload failed validation; ``reason`` is one of :data:`REASONS`."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class DriverStateMsg:
+    """A validated ``driver_state`` message."""
+
+    vehicle: str
+    seq: int
+    frame_index: int
+    source_timestamp_s: float
+    wall_time_s: float
+    publish_time_s: float
+    face_present: bool
+    reaction_time_s: float | None
+    unknown_reason: str | None
+    confidence: float
+    features: Mapping[str, float] = field(default_factory=dict)
+
+    def to_driver_state(self) -> DriverState:
+        return DriverState(
+            sequence=self.frame_index,
+            source_timestamp_s=self.source_timestamp_s,
+            wall_time_s=self.wall_time_s,
+            face_present=self.face_present,
+            reaction_time_s=self.reaction_time_s,
+            confidence=self.confidence,
+            unknown_reason=self.unknown_reason,
+            features=dict(self.features),
+        )
+
+
+@dataclass(frozen=True)
+class ControlStateMsg:
+    """A validated ``control_state`` message (one controller step)."""
+
+    vehicle: str
+    seq: int
+    sim_time_s: float
+    wall_time_s: float
+    reaction_time_s: float | None
+    eta: float
+    a_driver_mps2: float
+    a_machine_mps2: float
+    a_applied_mps2: float
+    speed_mps: float
+    lead_speed_mps: float
+    gap_m: float
+    e1_m: float
+    e2_mps: float
+    gains: Mapping[str, float]
+    mode: str
+    reason: str | None
+    estimate_age_s: float | None
+
+
+@dataclass
+class RejectCounter:
+    """Counts of accepted and rejected payloads, by rejection reason (owned by one receiver)."""
+
+    accepted: int = 0
+    counts: dict[str, int] = field(default_factory=lambda: {r: 0 for r in REASONS})
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.counts.values())
+
+    def add(self, reason: str) -> None:
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+
+    def summary(self) -> str:
+        parts = [f"{k}={v}" for k, v in self.counts.items() if v]
+        detail = f" ({', '.join(parts)})" if parts else ""
+        return f"accepted={self.accepted} rejected={self.rejected}{detail}"
+
+
+# ----------------------------------------------------------------------------------------------- encoding
+
+
+def _finite(name: str, x: float) -> float:
+    x = float(x)
+    if not math.isfinite(x):
+        raise BridgeError(f"cannot encode {name}={x}: not a finite number")
+    return x
+
+
+def _dumps(obj: Mapping[str, Any]) -> bytes:
+    data = json.dumps(obj, allow_nan=False, separators=(",", ":")).encode("utf-8")
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise BridgeError(f"message of {len(data)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte limit")
+    return data
+
+
+def _clip_text(text: str | None) -> str | None:
+    return None if text is None else str(text)[:MAX_TEXT_CHARS]
+
+
+def _finite_map(name: str, values: Mapping[str, float]) -> dict[str, float]:
+    """Finite entries only (a NaN feature is left out rather than sent), at most MAX_FEATURES."""
+    out: dict[str, float] = {}
+    for k, v in values.items():
+        if len(out) >= MAX_FEATURES:
+            break
+        if isinstance(k, str) and _NAME_RE.fullmatch(k) and _is_number(v) and math.isfinite(float(v)):
+            out[k] = float(v)
+    return out
+
+
+def encode_driver_state(
+    state: DriverState, vehicle: str, publish_time_s: float, seq: int | None = None
+) -> bytes:
+    """Serialise one DriverState (raises BridgeError on a non-finite R, timestamp or confidence).
+
+    ``seq`` is the publisher's message counter (default: the state's own sequence); the state's sequence is
+    sent as ``frame_index``.
+    """
+    r = state.reaction_time_s
+    reason = state.unknown_reason
+    if r is not None:
+        r = _finite("reaction_time_s", r)
+        if not 0.0 <= r <= MAX_REACTION_TIME_S:
+            raise BridgeError(f"cannot encode reaction_time_s={r}: outside [0, {MAX_REACTION_TIME_S}] s")
+        reason = None
+    elif not reason:
+        reason = "unknown"
+    conf = min(max(_finite("confidence", state.confidence), 0.0), 1.0)
+    return _dumps(
+        {
+            "schema": SCHEMA_VERSION,
+            "kind": "driver_state",
+            "vehicle": vehicle,
+            "seq": int(state.sequence if seq is None else seq),
+            "frame_index": int(state.sequence),
+            "source_timestamp_s": _finite("source_timestamp_s", state.source_timestamp_s),
+            "wall_time_s": _finite("wall_time_s", state.wall_time_s),
+            "publish_time_s": _finite("publish_time_s", publish_time_s),
+            "face_present": bool(state.face_present),
+            "reaction_time_s": r,
+            "unknown_reason": _clip_text(reason),
+            "confidence": conf,
+            "features": _finite_map("features", state.features),
+        }
+    )
+
+
+def encode_control_state(msg: ControlStateMsg) -> bytes:
+    """Serialise one controller step (raises BridgeError on a non-finite number)."""
+    obj: dict[str, Any] = {"schema": SCHEMA_VERSION, "kind": "control_state"}
+    for name, spec in _CONTROL_FIELDS.items():
+        value = getattr(msg, name)
+        if spec[0] == "number" and value is not None:
+            value = _finite(name, value)
+        elif spec[0] == "numbers":
+            value = _finite_map(name, value)
+        elif spec[0] == "text":
+            value = _clip_text(value)
+        obj[name] = value
+    return _dumps(obj)
+
+
+# ----------------------------------------------------------------------------------------------- decoding
+
+# field name -> (type, nullable, (lo, hi) range or None)
+_Spec = tuple[str, bool, tuple[float, float] | None]
+_DRIVER_FIELDS: dict[str, _Spec] = {
+    "vehicle": ("vehicle", False, None),
+    "seq": ("int", False, (0, 2**63 - 1)),
+    "frame_index": ("int", False, (0, 2**63 - 1)),
+    "source_timestamp_s": ("number", False, None),
+    "wall_time_s": ("number", False, None),
+    "publish_time_s": ("number", False, None),
+    "face_present": ("bool", False, None),
+    "reaction_time_s": ("number", True, (0.0, MAX_REACTION_TIME_S)),
+    "unknown_reason": ("text", True, None),
+    "confidence": ("number", False, (0.0, 1.0)),
+    "features": ("numbers", False, None),
+}
+_CONTROL_FIELDS: dict[str, _Spec] = {
+    "vehicle": ("vehicle", False, None),
+    "seq": ("int", False, (0, 2**63 - 1)),
+    "sim_time_s": ("number", False, None),
+    "wall_time_s": ("number", False, None),
+    "reaction_time_s": ("number", True, (0.0, MAX_REACTION_TIME_S)),
+    "eta": ("number", False, (0.0, 1.0)),
+    "a_driver_mps2": ("number", False, None),
+    "a_machine_mps2": ("number", False, None),
+    "a_applied_mps2": ("number", False, None),
+    "speed_mps": ("number", False, None),
+    "lead_speed_mps": ("number", False, None),
+    "gap_m": ("number", False, None),
+    "e1_m": ("number", False, None),
+    "e2_mps": ("number", False, None),
+    "gains": ("numbers", False, None),
+    "mode": ("mode", False, None),
+    "reason": ("text", True, None),
+    "estimate_age_s": ("number", True, (0.0, math.inf)),
+}
+
+
+def _reject_constant(token: str) -> float:
+    raise MessageRejected("non_finite", f"JSON literal {token} is not allowed")
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _check_field(name: str, value: Any, spec: _Spec) -> Any:
+    kind, nullable, bounds = spec
+    if value is None:
+        if nullable:
+            return None
+        raise MessageRejected("bad_type", f"{name} must not be null")
+    if kind in ("number", "int"):
+        if not _is_number(value) or (kind == "int" and not isinstance(value, int)):
+            what = "an integer" if kind == "int" else "a number"
+            raise MessageRejected("bad_type", f"{name} must be {what}")
+        if kind == "number":
+            value = float(value)
+            if not math.isfinite(value):
+                raise MessageRejected("non_finite", f"{name} is not finite")
+        if bounds is not None and not bounds[0] <= value <= bounds[1]:
+            raise MessageRejected("out_of_range", f"{name}={value} outside [{bounds[0]}, {bounds[1]}]")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise MessageRejected("bad_type", f"{name} must be true or false")
+        return value
+    if kind in ("text", "vehicle", "mode"):
+        if not isinstance(value, str):
+            raise MessageRejected("bad_type", f"{name} must be a string")
+        if kind == "text" and len(value) > MAX_TEXT_CHARS:
+            raise MessageRejected("out_of_range", f"{name} longer than {MAX_TEXT_CHARS} characters")
+        if kind == "vehicle" and not _NAME_RE.fullmatch(value):
+            raise MessageRejected("bad_type", f"{name} is not a valid vehicle id")
+        if kind == "mode" and value not in MODES:
+            raise MessageRejected("out_of_range", f"{name}={value!r} not one of {MODES}")
+        return value
+    # "numbers": {name: finite number}
+    if not isinstance(value, dict):
+        raise MessageRejected("bad_type", f"{name} must be an object")
+    if len(value) > MAX_FEATURES:
+        raise MessageRejected("out_of_range", f"{name} has more than {MAX_FEATURES} entries")
+    out: dict[str, float] = {}
+    for k, v in value.items():
+        if not _NAME_RE.fullmatch(k):
+            raise MessageRejected("bad_type", f"{name} key {k[:40]!r} is not a valid name")
+        if not _is_number(v):
+            raise MessageRejected("bad_type", f"{name}.{k} must be a number")
+        if not math.isfinite(float(v)):
+            raise MessageRejected("non_finite", f"{name}.{k} is not finite")
+        out[k] = float(v)
+    return out
+
+
+def _decode(payload: bytes, kind: str, fields: Mapping[str, _Spec], vehicle: str | None) -> dict[str, Any]:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageRejected("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
+    try:
+        obj = json.loads(payload.decode("utf-8"), parse_constant=_reject_constant)
+    except MessageRejected:
+        raise
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise MessageRejected("not_json", str(exc)[:80]) from None
+    if not isinstance(obj, dict):
+        raise MessageRejected("not_object", f"top level is {type(obj).__name__}")
+    version = obj.get("schema")
+    if not isinstance(version, int) or isinstance(version, bool) or version != SCHEMA_VERSION:
+        raise MessageRejected("wrong_version", f"schema {version!r}, expected {SCHEMA_VERSION}")
+    if obj.get("kind") != kind:
+        raise MessageRejected("wrong_kind", f"kind {obj.get('kind')!r}, expected {kind!r}")
+    extra = set(obj) - set(fields) - {"schema", "kind"}
+    if extra:
+        raise MessageRejected("unknown_field", ", ".join(sorted(extra))[:80])
+    missing = [f for f in fields if f not in obj]
+    if missing:
+        raise MessageRejected("missing_field", ", ".join(missing))
+    out = {name: _check_field(name, obj[name], spec) for name, spec in fields.items()}
+    if vehicle is not None and out["vehicle"] != vehicle:
+        raise MessageRejected("vehicle_mismatch", f"vehicle {out['vehicle']!r}, expected {vehicle!r}")
+    return out
+
+
+def decode_driver_state(payload: bytes, vehicle: str | None = None) -> DriverStateMsg:
+    """Validate and decode a ``driver_state`` payload; raise MessageRejected when anything is wrong."""
+    d = _decode(payload, "driver_state", _DRIVER_FIELDS, vehicle)
+    if d["reaction_time_s"] is None and not d["unknown_reason"]:
+        raise MessageRejected("missing_field", "unknown_reason is required when reaction_time_s is null")
+    if d["reaction_time_s"] is not None and d["unknown_reason"] is not None:
+        raise MessageRejected("bad_type", "unknown_reason must be null when reaction_time_s is given")
+    return DriverStateMsg(**d)
+
+
+def decode_control_state(payload: bytes, vehicle: str | None = None) -> ControlStateMsg:
+    """Validate and decode a ``control_state`` payload; raise MessageRejected when anything is wrong."""
+    return ControlStateMsg(**_decode(payload, "control_state", _CONTROL_FIELDS, vehicle))

@@ -1,0 +1,103 @@
+"""A stand-in vision process: publishes synthetic driver states at a fixed rate over Zenoh.
+
+For transport tests, the benchmark and controller studies without a camera::
+
+    python -m bridge.synthetic_vision --connect tcp/127.0.0.1:7447 --rate 30 --reaction-time 1.2 --count 300
+
+Each message has seq 0, 1, 2, ..., face present, confidence 1 and the given R (``--reaction-time none`` sends
+"unknown"). Pacing uses absolute deadlines with ``time.sleep`` (never a busy wait). Exits 0 after ``--count``
+messages (0 = run until SIGINT/SIGTERM).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections.abc import Sequence
+
+from bridge.zsession import add_zenoh_arguments, open_session, settings_from_args
+
+
+def _reaction_time(text: str) -> float | None:
+    return None if text.lower() in ("none", "unknown", "") else float(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m bridge.synthetic_vision", description=__doc__.split("\n")[0])
+    p.add_argument("--vehicle", default="ego", help="vehicle id (default ego)")
+    p.add_argument("--rate", type=float, default=30.0, help="messages per second (default 30)")
+    p.add_argument("--count", type=int, default=0, help="messages to send, 0 = until stopped (default 0)")
+    p.add_argument(
+        "--reaction-time",
+        type=_reaction_time,
+        default=1.2,
+        metavar="R|none",
+        help="reaction time to publish, s, or 'none' for unknown (default 1.2)",
+    )
+    p.add_argument(
+        "--wait-subscriber",
+        type=float,
+        default=10.0,
+        help="wait up to this long for a subscriber before publishing, s (default 10)",
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=0.2,
+        help="extra wait after the subscriber appears, s (first puts on a new link can be lost)",
+    )
+    p.add_argument("--linger", type=float, default=0.3, help="stay connected this long after the last put, s")
+    add_zenoh_arguments(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from bridge.vision_node import VisionPublisher
+    from dms.types import DriverState
+
+    args = build_parser().parse_args(argv)
+    stop = {"flag": False}
+
+    def _stop(signum: int, frame: object) -> None:
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    session = open_session(settings_from_args(args))
+    try:
+        with VisionPublisher(session, args.vehicle) as pub:
+            matched = pub.wait_for_subscriber(args.wait_subscriber)
+            time.sleep(args.settle)
+            print(f"synthetic_vision ready matched={matched}", flush=True)
+            period = 1.0 / args.rate
+            t0 = time.monotonic()
+            k = 0
+            while not stop["flag"] and (args.count <= 0 or k < args.count):
+                delay = t0 + k * period - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                r = args.reaction_time
+                pub.publish(
+                    DriverState(
+                        sequence=k,
+                        source_timestamp_s=k * period,
+                        wall_time_s=time.time(),
+                        face_present=r is not None,
+                        reaction_time_s=r,
+                        confidence=1.0 if r is not None else 0.0,
+                        unknown_reason=None if r is not None else "synthetic unknown",
+                        features={"perclos": 0.1},
+                    )
+                )
+                k += 1
+            time.sleep(args.linger)
+            print(f"synthetic_vision sent={k}", flush=True)
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

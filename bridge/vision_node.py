@@ -1,0 +1,90 @@
+"""The vision side of the bridge: publish each driver-state estimate, stay visible, answer "latest state".
+
+:class:`VisionPublisher` owns, on one Zenoh session: the publisher on ``hmvfas/<vehicle>/driver/state``
+(JSON, real-time priority, express, congestion control DROP so a stuck subscriber never blocks the camera),
+the liveliness token ``hmvfas/<vehicle>/driver/alive`` (its disappearance tells the controller at once that
+the vision process is gone), and a queryable on the state key that answers with the latest payload (a late or
+reconnecting controller gets the current state without waiting for the next frame, and the first puts after
+a link comes up, which Zenoh may lose, are covered).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+from bridge import keys
+from bridge.schema import encode_driver_state
+from dms.types import DriverState
+
+
+class VisionPublisher:
+    """Publishes DriverState estimates for one vehicle (use as a context manager, or call ``close``)."""
+
+    def __init__(self, session: Any, vehicle: str) -> None:
+        import zenoh
+
+        self.vehicle = keys.check_vehicle_id(vehicle)
+        self._key = keys.driver_state(vehicle)
+        self._lock = threading.Lock()
+        self._latest: bytes | None = None
+        self.published = 0
+        self._pub = session.declare_publisher(
+            self._key,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        self._queryable = session.declare_queryable(self._key, self._on_query)
+        self._token = session.liveliness().declare_token(keys.driver_alive(vehicle))
+
+    def _on_query(self, query: Any) -> None:
+        import zenoh
+
+        with self._lock:
+            latest = self._latest
+        if latest is None:
+            query.reply_err(b"no driver state yet")
+        else:
+            query.reply(self._key, latest, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def publish(self, state: DriverState) -> bytes:
+        """Encode and put one estimate (publish time stamped just before the put); returns the payload.
+
+        The message ``seq`` counts this publisher's messages (0, 1, 2, ...) so the receiver can tell lost
+        messages from frames the live source skipped; the frame index travels as ``frame_index``.
+        """
+        payload = encode_driver_state(state, self.vehicle, publish_time_s=time.time(), seq=self.published)
+        with self._lock:
+            self._latest = payload
+        self._pub.put(payload)
+        self.published += 1
+        return payload
+
+    def put_raw(self, payload: bytes) -> None:
+        """Put an arbitrary payload on the state key (tests and fault injection only)."""
+        self._pub.put(payload)
+
+    def wait_for_subscriber(self, timeout_s: float) -> bool:
+        """True once a matching subscriber exists (then the link is up), False after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._pub.matching_status.matching:
+                return True
+            time.sleep(0.01)
+        return False
+
+    def close(self) -> None:
+        for entity in (self._token, self._queryable, self._pub):
+            try:
+                entity.undeclare()
+            except Exception:  # the session may already be closed
+                pass
+
+    def __enter__(self) -> VisionPublisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,161 @@
+"""Zenoh configuration and session opening.
+
+Defaults are safe for one machine: peer mode, multicast and gossip scouting off (nothing is discovered,
+only the endpoints given are used), listen endpoints bound to loopback, and a short link lease (1 s instead of
+Zenoh's 10 s) so that a hung peer is declared dead quickly. ``--zenoh-config PATH.json5`` loads a full Zenoh
+configuration (TLS, access control, ...) as the base; explicitly given ``--listen`` / ``--connect`` /
+``--mode`` still win.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bridge.errors import BridgeError
+
+MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How one process joins Zenoh. Endpoints look like ``tcp/127.0.0.1:7447``."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_path: Path | None = None  # a JSON5 Zenoh configuration used as the base
+    lease_ms: int = 1000  # link lease: a silent peer is dropped after this long, ms
+    keep_alive: int = 4  # keep-alive messages per lease period
+    connect_retry_ms: int = 100  # first retry period of an unreachable connect endpoint, ms
+    multicast: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)  # further "path/to/key": value insertions
+
+
+def _check_endpoint(ep: str) -> str:
+    proto, sep, rest = ep.partition("/")
+    if not sep or not proto or not rest:
+        raise BridgeError(f"invalid Zenoh endpoint {ep!r}: expected PROTO/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    return ep
+
+
+def build_config(settings: ZenohSettings) -> Any:
+    """A ``zenoh.Config`` for ``settings`` (raises BridgeError for a bad file, endpoint or value)."""
+    import zenoh
+
+    if settings.mode not in MODES:
+        raise BridgeError(f"invalid Zenoh mode {settings.mode!r}: choose one of {', '.join(MODES)}")
+    try:
+        if settings.config_path is not None:
+            path = Path(settings.config_path)
+            if not path.is_file():
+                raise BridgeError(f"Zenoh configuration {path} not found")
+            cfg = zenoh.Config.from_file(str(path))
+        else:
+            cfg = zenoh.Config()
+            cfg.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+            cfg.insert_json5("scouting/gossip/enabled", json.dumps(settings.multicast))
+            cfg.insert_json5("transport/link/tx/lease", str(int(settings.lease_ms)))
+            cfg.insert_json5("transport/link/tx/keep_alive", str(int(settings.keep_alive)))
+            retry = {
+                "period_init_ms": int(settings.connect_retry_ms),
+                "period_max_ms": 1000,
+                "period_increase_factor": 2,
+            }
+            cfg.insert_json5("connect/retry", json.dumps(retry))
+            if not settings.listen and settings.mode != "client":
+                # never listen on every interface by default (Zenoh's own default is tcp/[::]:0)
+                cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+        if settings.config_path is None or settings.mode != "peer":
+            cfg.insert_json5("mode", json.dumps(settings.mode))
+        if settings.listen:
+            cfg.insert_json5("listen/endpoints", json.dumps([_check_endpoint(e) for e in settings.listen]))
+        if settings.connect:
+            cfg.insert_json5("connect/endpoints", json.dumps([_check_endpoint(e) for e in settings.connect]))
+        for key, value in settings.extra.items():
+            cfg.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise BridgeError(f"invalid Zenoh configuration: {exc}") from None
+    return cfg
+
+
+def open_session(settings: ZenohSettings) -> Any:
+    """Open a Zenoh session. An unreachable connect endpoint does not fail: the session keeps retrying."""
+    import zenoh
+
+    cfg = build_config(settings)
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise BridgeError(f"cannot open Zenoh session: {str(exc).splitlines()[0]}") from None
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free on ``host`` right now (the OS picks it; a small race remains)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for_tcp(host: str, port: int, timeout_s: float) -> bool:
+    """True once something accepts TCP connections on host:port, False after ``timeout_s``."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
+    """The shared ``--connect/--listen/--mode/--zenoh-config`` options."""
+    g = parser.add_argument_group("Zenoh")
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to dial, e.g. tcp/192.168.1.10:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to bind, e.g. tcp/0.0.0.0:7447 (repeatable; default: loopback, random port)",
+    )
+    g.add_argument("--mode", choices=MODES, default=default_mode, help=f"Zenoh mode (default {default_mode})")
+    g.add_argument(
+        "--zenoh-config",
+        type=Path,
+        default=None,
+        metavar="PATH.json5",
+        help="full Zenoh configuration (TLS, access control); --connect/--listen/--mode override it",
+    )
+    g.add_argument(
+        "--lease-ms",
+        type=int,
+        default=None,
+        help="link lease: a hung peer is declared gone after this long (ms, default 1000)",
+    )
+
+
+def settings_from_args(args: Any, default_lease_ms: int = 1000) -> ZenohSettings:
+    """ZenohSettings from the options of :func:`add_zenoh_arguments`."""
+    lease = default_lease_ms if args.lease_ms is None else int(args.lease_ms)
+    if lease <= 0:
+        raise BridgeError("--lease-ms must be positive")
+    return ZenohSettings(
+        mode=args.mode,
+        listen=tuple(args.listen),
+        connect=tuple(args.connect),
+        config_path=args.zenoh_config,
+        lease_ms=lease,
+    )

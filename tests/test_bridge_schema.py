@@ -1,0 +1,223 @@
+"""Message schema: round trips, and every kind of bad payload rejected with its reason (never raised past)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bridge import keys
+from bridge.errors import BridgeError
+from bridge.receiver import DriverStateReceiver, SequenceStats
+from bridge.schema import (
+    MAX_PAYLOAD_BYTES,
+    SCHEMA_VERSION,
+    ControlStateMsg,
+    MessageRejected,
+    decode_control_state,
+    decode_driver_state,
+    encode_control_state,
+    encode_driver_state,
+)
+from dms.types import DriverState
+
+
+def _state(**kw: object) -> DriverState:
+    base: dict[str, object] = dict(
+        sequence=7,
+        source_timestamp_s=1.25,
+        wall_time_s=1.7e9,
+        face_present=True,
+        reaction_time_s=1.2,
+        confidence=0.8,
+        features={"perclos": 0.12, "efv": 0.3},
+    )
+    base.update(kw)
+    return DriverState(**base)  # type: ignore[arg-type]
+
+
+def _good() -> dict[str, object]:
+    return json.loads(encode_driver_state(_state(), "ego", publish_time_s=1.7e9 + 0.001))
+
+
+def _bytes(obj: object) -> bytes:
+    return json.dumps(obj).encode()
+
+
+def test_keys_layout_and_vehicle_validation() -> None:
+    assert keys.driver_state("car-1") == "hmvfas/car-1/driver/state"
+    assert keys.driver_alive("car-1") == "hmvfas/car-1/driver/alive"
+    assert keys.control_state("car-1") == "hmvfas/car-1/control/state"
+    for bad in ("", "a/b", "a*", "x" * 65, "ü"):
+        with pytest.raises(BridgeError):
+            keys.driver_state(bad)
+
+
+def test_driver_state_round_trip() -> None:
+    s = _state()
+    msg = decode_driver_state(encode_driver_state(s, "ego", publish_time_s=123.5), "ego")
+    assert msg.publish_time_s == 123.5
+    assert msg.to_driver_state() == s
+
+
+def test_unknown_estimate_round_trip_keeps_reason() -> None:
+    s = _state(reaction_time_s=None, unknown_reason="no face", face_present=False, confidence=0.0)
+    msg = decode_driver_state(encode_driver_state(s, "ego", publish_time_s=1.0))
+    assert msg.reaction_time_s is None and msg.unknown_reason == "no face"
+
+
+def test_encoder_refuses_nan_and_drops_nan_features() -> None:
+    with pytest.raises(BridgeError):
+        encode_driver_state(_state(reaction_time_s=math.nan), "ego", 1.0)
+    msg = decode_driver_state(encode_driver_state(_state(features={"a": math.nan, "b": 2.0}), "ego", 1.0))
+    assert dict(msg.features) == {"b": 2.0}
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"x" * (MAX_PAYLOAD_BYTES + 1), "oversized"),
+        (b"{not json", "not_json"),
+        (b"\xff\xfe", "not_json"),
+        (b"[1, 2]", "not_object"),
+        (b'{"schema": 1, "reaction_time_s": NaN}', "non_finite"),
+        (b'{"schema": 1, "reaction_time_s": Infinity}', "non_finite"),
+    ],
+)
+def test_raw_payloads_rejected(payload: bytes, reason: str) -> None:
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(payload)
+    assert info.value.reason == reason
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"schema": SCHEMA_VERSION + 1}, "wrong_version"),
+        ({"schema": "1"}, "wrong_version"),
+        ({"schema": True}, "wrong_version"),
+        ({"kind": "control_state"}, "wrong_kind"),
+        ({"extra": 1}, "unknown_field"),
+        ({"seq": -1}, "out_of_range"),
+        ({"seq": 1.5}, "bad_type"),
+        ({"seq": True}, "bad_type"),
+        ({"reaction_time_s": "1.2"}, "bad_type"),
+        ({"reaction_time_s": 1e999}, "non_finite"),  # json reads 1e999 as inf
+        ({"reaction_time_s": 11.0}, "out_of_range"),
+        ({"reaction_time_s": -0.1}, "out_of_range"),
+        ({"confidence": 1.5}, "out_of_range"),
+        ({"face_present": 1}, "bad_type"),
+        ({"features": {"perclos": "high"}}, "bad_type"),
+        ({"features": {"perclos": 1e999}}, "non_finite"),
+        ({"features": [1, 2]}, "bad_type"),
+        ({"vehicle": "other"}, "vehicle_mismatch"),
+        ({"reaction_time_s": None, "unknown_reason": None}, "missing_field"),
+        ({"unknown_reason": "x"}, "bad_type"),  # a reason with a known R is contradictory
+    ],
+)
+def test_field_errors_rejected(change: dict[str, object], reason: str) -> None:
+    obj = _good()
+    obj.update(change)
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes(obj), "ego")
+    assert info.value.reason == reason
+
+
+def test_missing_field_rejected() -> None:
+    obj = _good()
+    del obj["confidence"]
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes(obj))
+    assert info.value.reason == "missing_field"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300) | st.text(max_size=200).map(str.encode))
+def test_receiver_never_raises_on_arbitrary_bytes(payload: bytes) -> None:
+    rx = DriverStateReceiver("ego")
+    rx.handle_payload(payload)
+    stats = rx.stats()
+    assert stats["accepted"] + stats["rejected"] == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.dictionaries(
+        st.sampled_from(sorted(_good())),
+        st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=5),
+        max_size=6,
+    )
+)
+def test_receiver_never_raises_on_mutated_fields(change: dict[str, object]) -> None:
+    obj = _good()
+    obj.update(change)
+    rx = DriverStateReceiver("ego")
+    msg = rx.handle_payload(json.dumps(obj).encode())
+    if msg is not None:  # whatever got through is fully valid
+        assert msg.reaction_time_s is None or 0.0 <= msg.reaction_time_s <= 10.0
+        assert 0.0 <= msg.confidence <= 1.0 and math.isfinite(msg.publish_time_s)
+
+
+def test_receiver_counts_by_reason_and_keeps_last_valid() -> None:
+    rx = DriverStateReceiver("ego")
+    good = encode_driver_state(_state(sequence=0), "ego", 1.0)
+    assert rx.handle_payload(good) is not None
+    for bad in (
+        b"{",
+        b"x" * (MAX_PAYLOAD_BYTES + 5),
+        _bytes({**_good(), "schema": 99}),
+        b'{"schema": 1, "confidence": NaN}',
+    ):
+        assert rx.handle_payload(bad) is None
+    st_ = rx.stats()
+    assert st_["accepted"] == 1 and st_["rejected"] == 4
+    assert st_["rejected_by_reason"] == {"not_json": 1, "oversized": 1, "wrong_version": 1, "non_finite": 1}
+    snap = rx.snapshot()
+    assert snap.latest is not None and snap.latest.seq == 0 and snap.latest.reaction_time_s == 1.2
+
+
+def test_sequence_stats() -> None:
+    s = SequenceStats()
+    assert [s.accept(q) for q in (0, 1, 2, 5, 4, 5, 0, 1)] == [
+        True,
+        True,
+        True,
+        True,
+        False,
+        False,
+        True,
+        True,
+    ]
+    assert (s.received, s.lost, s.out_of_order, s.duplicates, s.restarts) == (6, 2, 1, 1, 1)
+
+
+def test_control_state_round_trip_and_mode_check() -> None:
+    msg = ControlStateMsg(
+        vehicle="ego",
+        seq=3,
+        sim_time_s=0.03,
+        wall_time_s=5.0,
+        reaction_time_s=None,
+        eta=1.0,
+        a_driver_mps2=0.1,
+        a_machine_mps2=-0.2,
+        a_applied_mps2=-0.2,
+        speed_mps=20.0,
+        lead_speed_mps=20.0,
+        gap_m=33.0,
+        e1_m=0.0,
+        e2_mps=0.0,
+        gains={"xi0": 0.1},
+        mode="failsafe",
+        reason="estimate stale",
+        estimate_age_s=0.6,
+    )
+    assert decode_control_state(encode_control_state(msg), "ego") == msg
+    obj = json.loads(encode_control_state(msg))
+    obj["mode"] = "turbo"
+    with pytest.raises(MessageRejected) as info:
+        decode_control_state(_bytes(obj))
+    assert info.value.reason == "out_of_range"
