@@ -50,6 +50,7 @@ class Frame:
     timestamp_s: float  # s, source clock: container PTS (CAP_PROP_POS_MSEC) for files, camera clock
     image: np.ndarray  # H x W x 3 uint8 BGR
     capture_wall_s: float  # time.monotonic() when the frame was decoded / captured / released (live), s
+    decode_ms: float = 0.0  # wall time the decode thread spent reading and converting this frame, ms
 
 
 class Capture(Protocol):
@@ -411,9 +412,16 @@ class FrameSource:
         try:
             start_wall: float | None = None
             start_ts = 0.0
-            for index, (ts, image) in enumerate(self._reader.frames()):
-                if self._stop.is_set():
+            frames = self._reader.frames()
+            index = -1
+            while True:
+                t_read = time.perf_counter()
+                item = next(frames, None)
+                decode_ms = (time.perf_counter() - t_read) * 1000.0
+                if item is None or self._stop.is_set():
                     break
+                index += 1
+                ts, image = item
                 if self._pace:
                     if start_wall is None:
                         start_wall, start_ts = self._clock(), ts
@@ -427,7 +435,9 @@ class FrameSource:
                         break
                 self.frames_decoded = index + 1
                 wall = time.monotonic()
-                frame = Frame(index=index, timestamp_s=float(ts), image=image, capture_wall_s=wall)
+                frame = Frame(
+                    index=index, timestamp_s=float(ts), image=image, capture_wall_s=wall, decode_ms=decode_ms
+                )
                 if not self._handover.put(frame):
                     break
         except DmsError as exc:

@@ -1,0 +1,253 @@
+"""Run outputs: ``frames.csv``, ``events.json`` and ``summary.json``, written atomically.
+
+Rows are appended to a hidden work file in the output folder as frames finish; at every checkpoint (every
+``checkpoint_s`` seconds, and when the run ends for any reason) the work file is copied to a temporary file
+in the same folder and moved over ``frames.csv`` with ``os.replace``, and ``events.json`` / ``summary.json``
+are rewritten the same way. A reader therefore sees either the previous or the next complete file, never a
+half-written one. An interrupted run (Ctrl-C, SIGTERM) closes with ``summary.json`` marked
+``"complete": false`` and every frame finished so far in ``frames.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field, is_dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from dms.errors import DmsError
+from dms.records import COLUMNS, FrameRecord
+
+FRAMES_CSV = "frames.csv"
+EVENTS_JSON = "events.json"
+SUMMARY_JSON = "summary.json"
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+
+
+def _jsonable(obj: Any) -> Any:
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(asdict(obj))
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def read_frames_csv(path: Path) -> list[FrameRecord]:
+    """Parse a ``frames.csv`` back into records."""
+    with path.open(newline="", encoding="utf-8") as fh:
+        return [FrameRecord.from_row(row) for row in csv.DictReader(fh)]
+
+
+def percentiles(
+    values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)
+) -> dict[str, float | None]:
+    arr = np.asarray(list(values), dtype=float)
+    out: dict[str, float | None] = {}
+    for q in qs:
+        out[f"p{q:g}"] = float(np.percentile(arr, q)) if arr.size else None
+    out["max"] = float(arr.max()) if arr.size else None
+    out["mean"] = float(arr.mean()) if arr.size else None
+    return out
+
+
+@dataclass
+class SummaryAccumulator:
+    """Running aggregates over records (O(1) per frame except the latency samples kept for percentiles)."""
+
+    frames: int = 0
+    face_frames: int = 0
+    calibrated_frames: int = 0
+    known_r: int = 0
+    r_sum_s: float = 0.0
+    perclos_sum: float = 0.0
+    perclos_n: int = 0
+    last_perclos: float | None = None
+    first_ts_s: float | None = None
+    last_ts_s: float | None = None
+    stage_ms_sum: dict[str, float] = field(default_factory=dict)
+    latency_ms: list[float] = field(default_factory=list)
+    reasons: dict[str, int] = field(default_factory=dict)
+
+    def add(self, r: FrameRecord) -> None:
+        self.frames += 1
+        self.face_frames += r.face_present
+        self.calibrated_frames += r.calibrated
+        if r.reaction_time_s is not None:
+            self.known_r += 1
+            self.r_sum_s += r.reaction_time_s
+        elif r.unknown_reason:
+            self.reasons[r.unknown_reason] = self.reasons.get(r.unknown_reason, 0) + 1
+        if r.perclos is not None:
+            self.perclos_sum += r.perclos
+            self.perclos_n += 1
+            self.last_perclos = r.perclos
+        if self.first_ts_s is None:
+            self.first_ts_s = r.timestamp_s
+        self.last_ts_s = r.timestamp_s
+        for name in ("decode_ms", "face_ms", "features_ms", "estimate_ms"):
+            self.stage_ms_sum[name] = self.stage_ms_sum.get(name, 0.0) + getattr(r, name)
+        self.latency_ms.append(r.latency_ms)
+
+
+class RunWriter:
+    """Writes one run's output folder; use as a context manager around the record loop.
+
+    ``write(record)`` appends a row; ``add_events`` records finished events; ``close(complete=...)`` (or
+    leaving the ``with`` block) makes the final checkpoint. Leaving by an exception marks the run incomplete
+    with the exception's name as ``stopped_by`` unless :meth:`mark_stopped` said otherwise.
+    """
+
+    def __init__(
+        self, out_dir: Path, *, info: Mapping[str, Any] | None = None, checkpoint_s: float = 2.0
+    ) -> None:
+        self.out_dir = Path(out_dir)
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DmsError(f"cannot create output folder {self.out_dir}: {exc.strerror}") from exc
+        if not os.access(self.out_dir, os.W_OK):
+            raise DmsError(f"output folder {self.out_dir} is not writable")
+        self.info: dict[str, Any] = dict(info or {})
+        self.checkpoint_s = checkpoint_s
+        self.acc = SummaryAccumulator()
+        self.events: list[dict[str, Any]] = []
+        self.extra: dict[str, Any] = {}
+        self._stopped_by: str | None = None
+        self._t0_wall = time.time()
+        self._t0 = time.monotonic()
+        self._work = self.out_dir / f".{FRAMES_CSV}.work"
+        self._fh = self._work.open("w", newline="", encoding="utf-8")
+        self._csv = csv.DictWriter(self._fh, fieldnames=list(COLUMNS), lineterminator="\n")
+        self._csv.writeheader()
+        self._last_ckpt = time.monotonic()
+        self._closed = False
+        self.checkpoint(complete=False)
+
+    # -- feeding
+    def write(self, record: FrameRecord) -> None:
+        self._csv.writerow(record.to_row())
+        self.acc.add(record)
+        if time.monotonic() - self._last_ckpt >= self.checkpoint_s:
+            self.checkpoint(complete=False)
+
+    def add_events(self, events: Iterable[Any]) -> None:
+        for ev in events:
+            d = _jsonable(ev)
+            if not isinstance(d, dict):
+                d = {"kind": str(ev)}
+            self.events.append(d)
+
+    def mark_stopped(self, reason: str) -> None:
+        """Name why the run is stopping early (e.g. "SIGTERM", "KeyboardInterrupt")."""
+        self._stopped_by = reason
+
+    # -- checkpoints
+    def checkpoint(self, *, complete: bool) -> None:
+        self._fh.flush()
+        fd, tmp = tempfile.mkstemp(prefix=f".{FRAMES_CSV}.", suffix=".tmp", dir=self.out_dir)
+        os.close(fd)
+        try:
+            shutil.copyfile(self._work, tmp)
+            os.replace(tmp, self.out_dir / FRAMES_CSV)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
+        atomic_write_json(self.out_dir / SUMMARY_JSON, self.summary(complete=complete))
+        self._last_ckpt = time.monotonic()
+
+    def summary(self, *, complete: bool) -> dict[str, Any]:
+        a = self.acc
+        elapsed = time.monotonic() - self._t0
+        counts: dict[str, int] = {}
+        durations: dict[str, float] = {}
+        for ev in self.events:
+            kind = str(ev.get("kind", "?"))
+            counts[kind] = counts.get(kind, 0) + 1
+            durations[kind] = durations.get(kind, 0.0) + float(ev.get("duration_s") or 0.0)
+        span_s = (a.last_ts_s - a.first_ts_s) if a.first_ts_s is not None and a.last_ts_s is not None else 0.0
+        minutes = span_s / 60.0
+        rates = {k: (v / minutes if minutes > 0 else None) for k, v in counts.items()}
+        out: dict[str, Any] = dict(self.info)
+        out.update(
+            {
+                "complete": complete,
+                "stopped_by": None if complete else self._stopped_by,
+                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self._t0_wall)),
+                "frames_processed": a.frames,
+                "frames_with_face": a.face_frames,
+                "face_present_fraction": (a.face_frames / a.frames) if a.frames else None,
+                "no_face_anywhere": a.frames > 0 and a.face_frames == 0,
+                "frames_calibrated": a.calibrated_frames,
+                "frames_with_r": a.known_r,
+                "mean_reaction_time_s": (a.r_sum_s / a.known_r) if a.known_r else None,
+                "unknown_reasons": dict(sorted(a.reasons.items())),
+                "mean_perclos": (a.perclos_sum / a.perclos_n) if a.perclos_n else None,
+                "final_perclos": a.last_perclos,
+                "source_span_s": span_s,
+                "event_counts": counts,
+                "event_total_duration_s": durations,
+                "events_per_minute": rates,
+                "wall_elapsed_s": elapsed,
+                "processing_fps": (a.frames / elapsed) if elapsed > 0 else None,
+                "mean_stage_ms": {k: v / a.frames for k, v in a.stage_ms_sum.items()} if a.frames else {},
+                "latency_ms": percentiles(a.latency_ms),
+            }
+        )
+        out.update(self.extra)
+        return out
+
+    def close(self, *, complete: bool) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.checkpoint(complete=complete)
+        finally:
+            self._fh.close()
+            self._work.unlink(missing_ok=True)
+
+    def __enter__(self) -> RunWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is not None and self._stopped_by is None:
+            self._stopped_by = exc_type.__name__
+        self.close(complete=exc_type is None and self._stopped_by is None)

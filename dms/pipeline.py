@@ -1,0 +1,364 @@
+"""The driver-monitoring pipeline: frames -> face stage -> features -> temporal state -> fuzzy R.
+
+Stages and threads: the source decodes in its own thread behind a bounded hand-over (:mod:`dms.sources`);
+the consumer thread runs face stage (detector/tracking + landmarks), per-frame features, the temporal
+driver monitor and the fuzzy estimator, and times each with ``time.perf_counter``. ``latency_ms`` is from
+the frame's ``capture_wall_s`` (decode in recorded mode, release of the frame in live mode, capture for a
+camera) to the moment R is available.
+
+Python API::
+
+    from dms.pipeline import iter_records, iter_pipeline
+    for record in iter_records("clip.mp4"):          # FrameRecord per processed frame
+        ...
+    for item in iter_pipeline("clip.mp4", live=True):  # item.record, item.frame, item.face, item.state, ...
+        ...
+
+Recorded vs live runs of one file: a live run processes a subset of the frames (the newest at each moment),
+and each processed frame has the same ``frame_index`` and ``timestamp_s`` as in the recorded run. The
+per-frame columns (face stage, EFV, MFV, H_F, head pose) agree on every frame both runs processed only if
+the face stage's result for a frame does not depend on which earlier frames it saw; a tracking face stage
+does (the tracking ROI comes from the previous processed frame), so :class:`DmsPipeline` can run the face
+stage in ``per_frame`` mode (``[pipeline] face_mode``): tracking state is reset before every frame, which
+makes each result a pure function of the frame. The windowed temporal columns (PERCLOS, blink/closure state,
+R) integrate over the frames that were processed, so they agree exactly only where no frame was dropped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from dms.config import DmsConfig, load_config
+from dms.errors import DmsError
+from dms.records import FrameRecord
+from dms.sources import CaptureFactory, Frame, FrameSource, open_source
+from models.types import FrameResult
+
+
+class FaceStageLike(Protocol):
+    def process(self, frame_bgr: np.ndarray) -> FrameResult: ...
+
+
+class MonitorLike(Protocol):
+    def update(self, timestamp_s: float, features: Any, frame_index: int | None = None) -> Any: ...
+
+    def finish(self, timestamp_s: float | None = None) -> list[Any]: ...
+
+
+class EstimatorLike(Protocol):
+    def estimate(self, state: Any, features: Any) -> Any: ...
+
+
+@dataclass(frozen=True)
+class PipelineItem:
+    """Everything the pipeline produced for one frame (for visualisation and the bridge)."""
+
+    record: FrameRecord
+    frame: Frame
+    face: FrameResult
+    features: Any  # dms.features.FrameFeatures | None
+    state: Any  # dms.temporal.TemporalState
+    estimate: Any  # dms.estimator.ReactionEstimate
+    events: list[Any] = field(default_factory=list)  # DriverEvents completed on this frame
+
+
+def _opt(value: Any) -> float | None:
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
+
+
+def _build_face_stage(cfg: DmsConfig, device: str) -> FaceStageLike:
+    from dms.face import FaceStage
+    from models.device import configure_threads
+
+    configure_threads(cfg.pipeline.torch_threads)
+    stage: FaceStageLike = FaceStage(cfg.face, device)
+    return stage
+
+
+def _build_estimator(cfg: DmsConfig) -> EstimatorLike:
+    from dms.estimator import FuzzyReactionEstimator
+
+    est: EstimatorLike = FuzzyReactionEstimator.from_toml(cfg.rules_path)
+    return est
+
+
+def _build_monitor(cfg: DmsConfig) -> MonitorLike:
+    from dms.temporal import DriverMonitor
+
+    mon: MonitorLike = DriverMonitor(cfg.temporal)
+    return mon
+
+
+def _compute_features(face: FrameResult) -> Any:
+    from dms.features import compute_frame_features
+
+    return compute_frame_features(face)
+
+
+class DmsPipeline:
+    """One driver's pipeline state (face tracking, temporal monitor, estimator). Not thread-safe.
+
+    Stages can be injected (tests, other front-ends); by default they are built from ``config``.
+    """
+
+    def __init__(
+        self,
+        config: DmsConfig | None = None,
+        *,
+        device: str | None = None,
+        face_stage: FaceStageLike | None = None,
+        monitor: MonitorLike | None = None,
+        estimator: EstimatorLike | None = None,
+        features_fn: Callable[[FrameResult], Any] | None = None,
+    ) -> None:
+        self.config = config if config is not None else load_config(None)
+        self.device = device or self.config.pipeline.device
+        self.face_stage = (
+            face_stage if face_stage is not None else _build_face_stage(self.config, self.device)
+        )
+        self.monitor = monitor if monitor is not None else _build_monitor(self.config)
+        self.estimator = estimator if estimator is not None else _build_estimator(self.config)
+        self.features_fn = features_fn or _compute_features
+        self.per_frame_face = self.config.pipeline.face_mode == "per_frame"
+        self.events: list[Any] = []
+        self.last_timestamp_s: float | None = None
+        self.frames_processed = 0
+        self._finished = False
+
+    def _face(self, image: np.ndarray) -> FrameResult:
+        if self.per_frame_face:
+            reset = getattr(self.face_stage, "reset", None)
+            if callable(reset):
+                reset()
+        return self.face_stage.process(image)
+
+    def process(self, frame: Frame) -> PipelineItem:
+        """Run every stage on one frame."""
+        t0 = time.perf_counter()
+        face = self._face(frame.image)
+        t1 = time.perf_counter()
+        feats = self.features_fn(face) if face.face_present else None
+        t2 = time.perf_counter()
+        state = self.monitor.update(frame.timestamp_s, feats, frame.index)
+        est = self.estimator.estimate(state, feats)
+        t3 = time.perf_counter()
+        done_wall = time.monotonic()
+        new_events = list(getattr(state, "new_events", []) or [])
+        self.events.extend(new_events)
+        self.last_timestamp_s = frame.timestamp_s
+        self.frames_processed += 1
+        r = _opt(getattr(est, "reaction_time_s", None))
+        reason = getattr(est, "reason", None)
+        record = FrameRecord(
+            frame_index=frame.index,
+            timestamp_s=frame.timestamp_s,
+            wall_time_s=time.time(),
+            face_present=bool(face.face_present),
+            num_faces=int(face.num_faces),
+            detector_score=_opt(face.detector_score),
+            presence_score=_opt(face.presence_score),
+            efv_left=_opt(getattr(feats, "efv_left", None)),
+            efv_right=_opt(getattr(feats, "efv_right", None)),
+            efv=_opt(getattr(feats, "efv", None)),
+            mfv=_opt(getattr(feats, "mfv", None)),
+            h_f=_opt(getattr(feats, "h_f", None)),
+            yaw_deg=_opt(getattr(feats, "yaw_deg", None)),
+            pitch_deg=_opt(getattr(feats, "pitch_deg", None)),
+            roll_deg=_opt(getattr(feats, "roll_deg", None)),
+            perclos=_opt(getattr(state, "perclos", None)) if getattr(state, "calibrated", False) else None,
+            eye_closed=bool(getattr(state, "eye_closed", False)),
+            blink_active=bool(getattr(state, "blink_active", False)),
+            yawn_active=bool(getattr(state, "yawn_active", False)),
+            long_closure_active=bool(getattr(state, "long_closure_active", False)),
+            looking_away=bool(getattr(state, "looking_away", False)),
+            calibrated=bool(getattr(state, "calibrated", False)),
+            reaction_time_s=r,
+            reaction_confidence=float(_opt(getattr(est, "confidence", 0.0)) or 0.0),
+            unknown_reason=None if r is not None else (str(reason) if reason else "unknown"),
+            decode_ms=frame.decode_ms,
+            face_ms=(t1 - t0) * 1000.0,
+            features_ms=(t2 - t1) * 1000.0,
+            estimate_ms=(t3 - t2) * 1000.0,
+            latency_ms=(done_wall - frame.capture_wall_s) * 1000.0,
+        )
+        return PipelineItem(record, frame, face, feats, state, est, new_events)
+
+    def finish(self) -> list[Any]:
+        """Close open events at the end of the stream; returns the events completed now (idempotent)."""
+        if self._finished:
+            return []
+        self._finished = True
+        out = list(self.monitor.finish(self.last_timestamp_s) or [])
+        self.events.extend(out)
+        return out
+
+    def run(self, source: FrameSource) -> Iterator[PipelineItem]:
+        """Process every frame the source delivers (the source is not closed here)."""
+        for frame in source:
+            yield self.process(frame)
+
+
+def open_pipeline_source(
+    spec: str | Path | int | None,
+    config: DmsConfig,
+    *,
+    live: bool = False,
+    loop: bool = False,
+    camera: int | None = None,
+    capture_factory: CaptureFactory | None = None,
+) -> FrameSource:
+    """Open a source with the ``[source]`` options of ``config``."""
+    s = config.source
+    return open_source(
+        spec,
+        live=live,
+        loop=loop,
+        camera=camera,
+        image_fps=s.image_fps,
+        queue_size=s.queue_size,
+        live_queue_size=s.live_queue_size,
+        camera_max_failures=s.camera_max_failures,
+        capture_factory=capture_factory,
+    )
+
+
+def iter_pipeline(
+    spec: str | Path | int | None,
+    config: DmsConfig | None = None,
+    *,
+    live: bool = False,
+    loop: bool = False,
+    camera: int | None = None,
+    device: str | None = None,
+    capture_factory: CaptureFactory | None = None,
+    pipeline: DmsPipeline | None = None,
+) -> Iterator[PipelineItem]:
+    """Open ``spec`` and yield a :class:`PipelineItem` per processed frame; closes the source at the end.
+
+    Events closed by the end of the stream are in ``pipeline.events`` after the generator finishes (pass
+    your own ``pipeline`` to read them).
+    """
+    cfg = config if config is not None else load_config(None)
+    pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
+    with open_pipeline_source(
+        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
+    ) as src:
+        yield from pipe.run(src)
+    pipe.finish()
+
+
+def iter_records(
+    spec: str | Path | int | None,
+    config: DmsConfig | None = None,
+    **kwargs: Any,
+) -> Iterator[FrameRecord]:
+    """Like :func:`iter_pipeline` but yields only the :class:`FrameRecord` of each frame."""
+    for item in iter_pipeline(spec, config, **kwargs):
+        yield item.record
+
+
+__all__ = [
+    "DmsError",
+    "DmsPipeline",
+    "PipelineItem",
+    "iter_pipeline",
+    "iter_records",
+    "open_pipeline_source",
+]
+
+
+class StopFlag:
+    """Set by a signal handler (SIGINT/SIGTERM) to stop a run after the frame in progress."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def __bool__(self) -> bool:
+        return self.reason is not None
+
+
+def run_to_folder(
+    spec: str | Path | int | None,
+    out_dir: str | Path,
+    config: DmsConfig | None = None,
+    *,
+    live: bool = False,
+    loop: bool = False,
+    camera: int | None = None,
+    device: str | None = None,
+    capture_factory: CaptureFactory | None = None,
+    progress: bool | None = None,
+    stop: StopFlag | None = None,
+    pipeline: DmsPipeline | None = None,
+    max_frames: int | None = None,
+) -> dict[str, Any]:
+    """Run the pipeline over one source and write ``frames.csv``, ``events.json``, ``summary.json``.
+
+    ``progress`` None shows a bar only when stderr is a terminal (and never for live sources). ``stop``
+    ends the run after the current frame when set (the outputs are then marked incomplete). Returns the
+    summary written to ``summary.json``.
+    """
+    from dms.outputs import RunWriter
+    from dms.progress import Progress
+
+    cfg = config if config is not None else load_config(None)
+    src = open_pipeline_source(
+        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
+    )
+    with src:
+        pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
+        info = {
+            "source": str(spec) if camera is None else f"camera {camera}",
+            "source_kind": src.kind,
+            "live": src.live,
+            "loop": loop,
+            "source_fps": src.fps,
+            "frame_count_hint": src.frame_count_hint,
+            "device": pipe.device,
+            "face_mode": cfg.pipeline.face_mode,
+        }
+        show = (not src.live) if progress is None else progress
+        bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)
+        writer = RunWriter(Path(out_dir), info=info, checkpoint_s=cfg.pipeline.checkpoint_s)
+        complete = False
+        try:
+            for item in pipe.run(src):
+                writer.write(item.record)
+                if item.events:
+                    writer.add_events(item.events)
+                bar.update()
+                if stop:
+                    writer.mark_stopped(stop.reason or "stopped")
+                    break
+                if max_frames is not None and pipe.frames_processed >= max_frames:
+                    writer.mark_stopped("max_frames")
+                    break
+            else:
+                complete = True
+        except BaseException as exc:
+            writer.mark_stopped(type(exc).__name__)
+            raise
+        finally:
+            bar.close()
+            try:
+                writer.add_events(pipe.finish())
+            finally:
+                writer.extra = {
+                    "frames_decoded": src.frames_decoded,
+                    "dropped_frames": src.dropped_frames,
+                    "source_warnings": src.warnings,
+                }
+                writer.close(complete=complete)
+        return writer.summary(complete=complete)

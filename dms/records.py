@@ -1,0 +1,123 @@
+"""FrameRecord: one row of ``frames.csv`` (one processed frame), and its CSV encoding.
+
+Column names are snake_case with units: ``_s`` seconds, ``_ms`` milliseconds, ``_deg`` degrees; ratios
+(EFV, MFV, PERCLOS) and scores are dimensionless. A field that is unknown for this frame (no face, not yet
+calibrated) is None and an empty CSV cell, never a made-up number.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+from dms.types import DriverState
+
+# Columns copied into DriverState.features (the numeric per-frame features the controller side may log).
+FEATURE_COLUMNS: tuple[str, ...] = (
+    "efv_left",
+    "efv_right",
+    "efv",
+    "mfv",
+    "h_f",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+    "perclos",
+)
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One processed frame: source time, face stage, features, temporal state, estimate, stage timings."""
+
+    frame_index: int  # 0-based decoded-frame index in the source
+    timestamp_s: float  # source clock (container PTS / camera clock), s
+    wall_time_s: float  # time.time() when R became available, s since the epoch
+    face_present: bool
+    num_faces: int  # faces the detector saw (0 when it did not run and tracking held)
+    detector_score: float | None  # BlazeFace score [0, 1]; None when the face was tracked or absent
+    presence_score: float | None  # FaceMesh presence probability [0, 1]
+    efv_left: float | None  # eye feature value (eye aspect ratio) of the subject's left eye
+    efv_right: float | None
+    efv: float | None  # combined EFV
+    mfv: float | None  # mouth feature value (inner-mouth aspect ratio)
+    h_f: float | None  # head-motion feature H_F
+    yaw_deg: float | None
+    pitch_deg: float | None
+    roll_deg: float | None
+    perclos: float | None  # fraction of eye-closed time in the PERCLOS window, [0, 1]
+    eye_closed: bool
+    blink_active: bool
+    yawn_active: bool
+    long_closure_active: bool
+    looking_away: bool
+    calibrated: bool
+    reaction_time_s: float | None  # estimated driver reaction time R, s; None = unknown
+    reaction_confidence: float  # [0, 1]
+    unknown_reason: str | None  # why R is unknown (None when known)
+    decode_ms: float  # decode / capture of this frame, ms
+    face_ms: float  # detector + tracking + landmarks, ms
+    features_ms: float  # per-frame features, ms
+    estimate_ms: float  # temporal state + fuzzy estimate, ms
+    latency_ms: float  # capture (decode or live release) to R available, ms
+
+    def to_driver_state(self) -> DriverState:
+        """The controller-facing view of this frame (sequence = frame index)."""
+        feats = {name: float(v) for name in FEATURE_COLUMNS if (v := getattr(self, name)) is not None}
+        return DriverState(
+            sequence=self.frame_index,
+            source_timestamp_s=self.timestamp_s,
+            wall_time_s=self.wall_time_s,
+            face_present=self.face_present,
+            reaction_time_s=self.reaction_time_s,
+            confidence=self.reaction_confidence,
+            unknown_reason=self.unknown_reason,
+            features=feats,
+        )
+
+    def to_row(self) -> dict[str, str]:
+        """CSV cells: floats with 6 significant digits (timestamps 6 decimals), bools as 0/1, None empty."""
+        return {f.name: _format(f.name, getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_row(cls, row: Mapping[str, str]) -> FrameRecord:
+        """Parse a ``frames.csv`` row written by :meth:`to_row`."""
+        kwargs: dict[str, Any] = {}
+        for f in fields(cls):
+            cell = row[f.name]
+            kind = str(f.type)
+            if kind == "bool":
+                kwargs[f.name] = cell == "1"
+            elif kind == "int":
+                kwargs[f.name] = int(cell)
+            elif kind == "str | None":
+                kwargs[f.name] = cell or None
+            elif kind == "float | None":
+                kwargs[f.name] = float(cell) if cell != "" else None
+            else:
+                kwargs[f.name] = float(cell)
+        return cls(**kwargs)
+
+
+COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(FrameRecord))
+_TIME_COLUMNS = frozenset({"timestamp_s", "wall_time_s"})
+
+
+def _format(name: str, value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "1" if value else "0"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return ""
+        if name in _TIME_COLUMNS:
+            return f"{value:.6f}"
+        if name.endswith("_ms"):
+            return f"{value:.3f}"
+        return f"{value:.6g}"
+    return str(value).replace("\n", " ")
