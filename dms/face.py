@@ -1,0 +1,270 @@
+"""The face stage: BlazeFace detection, FaceMesh landmarks and MediaPipe-style tracking of one driver.
+
+Per frame: when a face is being tracked, FaceMesh runs on the ROI predicted from the last landmarks;
+BlazeFace runs on the first frame, when the face-presence score drops below ``presence_threshold`` (then on
+that same frame), or every ``detect_every_n_frames`` frames. With several faces the driver is chosen by size,
+centrality and continuity (IoU) with the previous driver, with a hysteresis margin so the choice stays stable.
+
+Input frames are OpenCV BGR HxWx3 uint8. Greyscale (HxW or HxWx1) and BGRA are converted; uint16 is scaled by
+1/257; float frames must be finite and are read as [0, 1] when their maximum is <= 1, else as [0, 255].
+Anything else yields ``FrameResult.no_face("invalid frame: ...")``; a non-array raises ModelError.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from dms.errors import DmsError
+from models.detection import Detection, iou_xyxy
+from models.errors import ModelError
+from models.pipeline import FacePipeline, InferenceBackend, MeshResult
+from models.roi import Roi, roi_from_keypoints, roi_from_landmarks
+from models.types import FrameResult
+
+MIN_FRAME_SIDE_PX = 16  # smaller frames cannot hold a detectable face
+MAX_FRAME_SIDE_PX = 16384  # larger frames are rejected rather than resampled
+MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
+
+
+@dataclass(frozen=True)
+class FaceStageConfig:
+    """Face-stage settings (TOML table ``[face]``; every key optional, defaults below)."""
+
+    detect_every_n_frames: int = (
+        30  # K: also run the detector every K frames while tracking (0 = only when lost)
+    )
+    presence_threshold: float = 0.5  # FaceMesh presence probability below which the face counts as lost
+    min_detector_score: float = 0.5  # BlazeFace sigmoid score threshold
+    nms_iou: float = 0.3  # weighted-NMS IoU threshold
+    max_faces: int = 4  # consider at most this many detections (best scores) when choosing the driver
+    weight_size: float = 1.0  # driver choice: weight of sqrt(area) relative to the largest face
+    weight_centre: float = 0.5  # driver choice: weight of closeness to the frame centre (1 centre, 0 corner)
+    weight_continuity: float = 2.0  # driver choice: weight of IoU with the previous driver's box
+    switch_margin: float = 0.3  # hysteresis: a new face must beat the continuing driver's score by this much
+    continuity_min_iou: float = 0.2  # IoU with the previous driver above which a detection is "the same face"
+    device: str = "auto"  # "auto" | "cpu" | "cuda"
+    torch_threads: int = 0  # torch intra-op CPU threads (0 = torch's default)
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.detect_every_n_frames >= 0, "detect_every_n_frames must be >= 0"),
+            (0.0 < self.presence_threshold < 1.0, "presence_threshold must be in (0, 1)"),
+            (0.0 < self.min_detector_score < 1.0, "min_detector_score must be in (0, 1)"),
+            (0.0 < self.nms_iou < 1.0, "nms_iou must be in (0, 1)"),
+            (self.max_faces >= 1, "max_faces must be >= 1"),
+            (
+                min(self.weight_size, self.weight_centre, self.weight_continuity, self.switch_margin) >= 0.0,
+                "driver-selection weights and switch_margin must be >= 0",
+            ),
+            (0.0 <= self.continuity_min_iou < 1.0, "continuity_min_iou must be in [0, 1)"),
+            (
+                self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"),
+                "device must be auto, cpu or cuda",
+            ),
+            (self.torch_threads >= 0, "torch_threads must be >= 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise DmsError(f"face config: {message}")
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any]) -> FaceStageConfig:
+        """Build from a TOML table, rejecting unknown keys and wrong types (DmsError, one line)."""
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(table) - set(known))
+        if unknown:
+            raise DmsError(f"face config: unknown key(s) {', '.join(unknown)}")
+        values: dict[str, Any] = {}
+        for key, value in table.items():
+            default = getattr(cls, key)
+            if isinstance(default, bool) or isinstance(value, bool):
+                raise DmsError(f"face config: {key} must be a {type(default).__name__}")
+            if isinstance(default, float) and isinstance(value, int | float):
+                values[key] = float(value)
+            elif isinstance(value, type(default)):
+                values[key] = value
+            else:
+                raise DmsError(f"face config: {key} must be a {type(default).__name__}, got {value!r}")
+        return cls(**values)
+
+
+def prepare_frame(frame: object) -> tuple[np.ndarray | None, str | None]:
+    """(BGR uint8 contiguous frame, None) or (None, reason) for a frame that cannot be used."""
+    import cv2
+
+    if not isinstance(frame, np.ndarray):
+        raise ModelError(f"frame must be a numpy array (OpenCV BGR HxWx3 uint8), got {type(frame).__name__}")
+    if frame.size == 0:
+        return None, f"invalid frame: empty (shape {frame.shape})"
+    if frame.ndim == 3 and frame.shape[2] in (1, 3, 4):
+        channels = frame.shape[2]
+    elif frame.ndim == 2:
+        channels = 1
+    else:
+        return None, f"invalid frame: shape {frame.shape}, expected HxWx3 BGR (or HxW greyscale)"
+    h, w = frame.shape[:2]
+    if min(h, w) < MIN_FRAME_SIDE_PX:
+        return None, f"invalid frame: {w}x{h} px is smaller than {MIN_FRAME_SIDE_PX}x{MIN_FRAME_SIDE_PX}"
+    if max(h, w) > MAX_FRAME_SIDE_PX:
+        return None, f"invalid frame: {w}x{h} px is larger than {MAX_FRAME_SIDE_PX} px"
+    if frame.dtype == np.uint8:
+        img = frame
+    elif frame.dtype == np.uint16:
+        img = (frame.astype(np.uint32) * 255 + 32767) // 65535
+        img = img.astype(np.uint8)
+    elif np.issubdtype(frame.dtype, np.floating):
+        if not np.isfinite(frame).all():
+            return None, "invalid frame: non-finite (NaN or inf) pixel values"
+        lo, hi = float(frame.min()), float(frame.max())
+        if lo < 0.0 or hi > 255.0:
+            return None, f"invalid frame: float values in [{lo:g}, {hi:g}], expected [0, 1] or [0, 255]"
+        scale = 255.0 if hi <= 1.0 else 1.0
+        img = np.rint(frame.astype(np.float32) * scale).astype(np.uint8)
+    else:
+        return None, f"invalid frame: dtype {frame.dtype}, expected uint8 (or uint16/float)"
+    if channels == 1:
+        img = cv2.cvtColor(img.reshape(h, w), cv2.COLOR_GRAY2BGR)
+    elif channels == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    return np.ascontiguousarray(img), None
+
+
+def landmark_box(landmarks: np.ndarray) -> np.ndarray:
+    """(4,) axis-aligned bounds x0, y0, x1, y1 of the landmarks' x, y (px)."""
+    xy = landmarks[:, :2]
+    return np.concatenate([xy.min(0), xy.max(0)]).astype(np.float64)
+
+
+def driver_scores(
+    boxes: np.ndarray, frame_wh: tuple[int, int], previous_box: np.ndarray | None, config: FaceStageConfig
+) -> np.ndarray:
+    """Score of each candidate (K, 4) box as the driver: size (sqrt area relative to the largest), centrality
+    (1 at the frame centre, 0 at a corner) and IoU with the previous driver's box, weighted by the config."""
+    w, h = frame_wh
+    sides = np.sqrt(np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None))
+    size = sides / max(float(sides.max()), 1e-9)
+    centres = (boxes[:, :2] + boxes[:, 2:]) / 2.0
+    dist = np.hypot(centres[:, 0] - w / 2.0, centres[:, 1] - h / 2.0) / (0.5 * math.hypot(w, h))
+    centre = 1.0 - np.clip(dist, 0.0, 1.0)
+    cont = iou_xyxy(previous_box, boxes) if previous_box is not None else np.zeros(len(boxes))
+    total: np.ndarray = (
+        config.weight_size * size + config.weight_centre * centre + config.weight_continuity * cont
+    )
+    return total
+
+
+def select_driver(
+    boxes: np.ndarray, frame_wh: tuple[int, int], previous_box: np.ndarray | None, config: FaceStageConfig
+) -> int:
+    """Index of the driver among (K >= 1, 4) boxes. The face continuing the previous driver (IoU >=
+    continuity_min_iou) is kept unless another beats its score by more than switch_margin."""
+    scores = driver_scores(boxes, frame_wh, previous_box, config)
+    best = int(np.argmax(scores))
+    if previous_box is None:
+        return best
+    ious = iou_xyxy(previous_box, boxes)
+    same = int(np.argmax(ious))
+    if ious[same] >= config.continuity_min_iou and scores[best] <= scores[same] + config.switch_margin:
+        return same
+    return best
+
+
+class FaceStage:
+    """Detect-or-track face stage for one video stream. Not thread-safe; one instance per stream."""
+
+    def __init__(
+        self,
+        config: FaceStageConfig | None = None,
+        device: str | None = None,
+        backend: InferenceBackend | None = None,
+    ) -> None:
+        """``device`` overrides ``config.device``; ``backend`` replaces the torch networks (tests)."""
+        self.config = config or FaceStageConfig()
+        if backend is None:
+            from models.device import configure_threads
+            from models.pipeline import TorchBackend
+
+            configure_threads(self.config.torch_threads)
+            backend = TorchBackend(device or self.config.device)
+        self.backend = backend
+        self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the tracked face and the driver (start of a new stream)."""
+        self._roi: Roi | None = None
+        self._driver_box: np.ndarray | None = None
+        self._since_detect = 0
+
+    @property
+    def tracking_roi(self) -> Roi | None:
+        """The ROI FaceMesh will use on the next frame (None when the detector must run)."""
+        return self._roi
+
+    def process(self, frame_bgr: np.ndarray) -> FrameResult:
+        frame, reason = prepare_frame(frame_bgr)
+        if frame is None:
+            return FrameResult.no_face(reason or "invalid frame")
+        h, w = frame.shape[:2]
+        cfg = self.config
+        tracked: MeshResult | None = None
+        if self._roi is not None:
+            mesh = self.pipeline.landmarks(frame, self._roi)
+            if mesh.presence >= cfg.presence_threshold:
+                tracked = mesh
+        self._since_detect += 1
+        periodic = cfg.detect_every_n_frames > 0 and self._since_detect >= cfg.detect_every_n_frames
+        if tracked is not None and not periodic:
+            return self._accept(tracked, (w, h), num_faces=0, detector_ran=False, score=None)
+
+        detections = self.pipeline.detect(frame)[: cfg.max_faces]
+        self._since_detect = 0
+        if not detections:
+            self._lose()
+            return FrameResult.no_face("no face detected", num_faces=0, detector_ran=True)
+        previous = landmark_box(tracked.landmarks) if tracked is not None else self._driver_box
+        boxes = np.stack([d.box_xyxy for d in detections])
+        chosen: Detection = detections[select_driver(boxes, (w, h), previous, cfg)]
+        if tracked is not None and iou_xyxy(landmark_box(tracked.landmarks), chosen.box_xyxy[None])[0] >= (
+            cfg.continuity_min_iou
+        ):
+            # periodic check confirmed the tracked face: keep the (more precise) landmark-based ROI
+            return self._accept(tracked, (w, h), len(detections), True, chosen.score)
+        mesh = self.pipeline.landmarks(frame, roi_from_keypoints(chosen.box_xyxy, chosen.keypoints))
+        if mesh.presence < cfg.presence_threshold:
+            self._lose()
+            return FrameResult.no_face("face not confirmed by the landmark model", len(detections), True)
+        return self._accept(mesh, (w, h), len(detections), True, chosen.score)
+
+    def _lose(self) -> None:
+        self._roi = None
+
+    def _accept(
+        self,
+        mesh: MeshResult,
+        frame_wh: tuple[int, int],
+        num_faces: int,
+        detector_ran: bool,
+        score: float | None,
+    ) -> FrameResult:
+        box = landmark_box(mesh.landmarks)
+        self._driver_box = box
+        roi = roi_from_landmarks(mesh.landmarks)
+        w, h = frame_wh
+        inside = -roi.size / 2 < roi.cx < w + roi.size / 2 and -roi.size / 2 < roi.cy < h + roi.size / 2
+        self._roi = roi if roi.size >= MIN_ROI_SIDE_PX and inside else None
+        return FrameResult(
+            face_present=True,
+            num_faces=num_faces,
+            box_xyxy=box,
+            detector_score=score,
+            presence_score=mesh.presence,
+            landmarks=mesh.landmarks,
+            detector_ran=detector_ran,
+            reason=None,
+        )

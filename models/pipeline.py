@@ -1,0 +1,88 @@
+"""Face detection and landmarks on one frame: OpenCV/numpy pre/post-processing around an inference backend.
+
+The backend runs the two networks on NHWC float32 arrays. ``TorchBackend`` is the run-time one (the torch
+ports with the converted weights); tests plug in a TFLite interpreter with the same interface (the reference).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from models import detection as det
+from models import roi as roi_mod
+from models.detection import Detection
+from models.device import select_device
+from models.loading import WEIGHTS_DIR, load_model
+from models.roi import Roi
+
+
+class InferenceBackend(Protocol):
+    def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(1, 128, 128, 3) float32 in [-1, 1] -> regressors (896, 16), logits (896,)."""
+        ...
+
+    def mesh(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        """(1, 192, 192, 3) float32 in [0, 1] -> landmarks (468, 3) in crop px, presence logit."""
+        ...
+
+
+class TorchBackend:
+    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device."""
+
+    def __init__(self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR) -> None:
+        self.device = device if isinstance(device, torch.device) else select_device(device)
+        self.blazeface = load_model("blazeface_short", self.device, weights_dir)
+        self.facemesh = load_model("facemesh", self.device, weights_dir)
+
+    def _tensor(self, x: np.ndarray) -> torch.Tensor:
+        # NHWC memory viewed as NCHW is exactly channels_last: no copy on CPU
+        return torch.from_numpy(x).to(self.device, non_blocking=True).permute(0, 3, 1, 2)
+
+    def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            reg, logit = self.blazeface(self._tensor(x))
+            return reg[0].cpu().numpy(), logit[0, :, 0].cpu().numpy()
+
+    def mesh(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        with torch.inference_mode():
+            lm, flag = self.facemesh(self._tensor(x))
+            return lm[0].cpu().numpy().reshape(-1, 3), float(flag.reshape(-1)[0].item())
+
+
+@dataclass(frozen=True)
+class MeshResult:
+    landmarks: np.ndarray  # (468, 3) float64 frame px (z scaled like x)
+    presence: float  # face-presence probability in [0, 1]
+    roi: Roi  # the crop the landmarks came from
+
+
+def sigmoid(x: float) -> float:
+    return float(1.0 / (1.0 + np.exp(-np.clip(x, -det.RAW_SCORE_LIMIT, det.RAW_SCORE_LIMIT))))
+
+
+class FacePipeline:
+    """Stateless per-frame steps: ``detect`` (BlazeFace, all faces), ``landmarks`` (FaceMesh in a ROI)."""
+
+    def __init__(self, backend: InferenceBackend, min_score: float = 0.5, nms_iou: float = 0.3) -> None:
+        self.backend = backend
+        self.min_score = float(min_score)
+        self.nms_iou = float(nms_iou)
+        self.anchors = det.ssd_anchors()
+
+    def detect(self, frame_bgr: np.ndarray) -> list[Detection]:
+        """All faces scoring above ``min_score`` after weighted NMS, best score first, in frame pixels."""
+        rgb, lb = det.letterbox(frame_bgr)
+        reg, logits = self.backend.detector(det.to_input_tensor(rgb, -1.0, 1.0))
+        boxes, kps, scores = det.decode(reg, logits, self.anchors, self.min_score)
+        boxes, kps, scores = det.weighted_nms(boxes, kps, scores, self.nms_iou)
+        return det.detections_in_frame(boxes, kps, scores, lb)
+
+    def landmarks(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
+        patch = roi_mod.crop(frame_bgr, roi)
+        raw, logit = self.backend.mesh(det.to_input_tensor(patch, 0.0, 1.0))
+        return MeshResult(roi_mod.project_landmarks(raw, roi), sigmoid(logit), roi)

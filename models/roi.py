@@ -1,0 +1,102 @@
+"""The FaceMesh region of interest: a rotated square around the face, its crop with cv2.warpAffine and the
+mapping of the network's landmarks back to frame pixels (MediaPipe's DetectionsToRects + RectTransformation
+and LandmarkProjection).
+
+All coordinates are continuous frame pixels ((0, 0) = top-left corner of the top-left pixel).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+CROP_SIZE = 192
+ROI_SCALE = 1.5  # the square ROI is 1.5x the longer side of the face box
+# FaceMesh points fixing the ROI rotation when tracking: outer corners of the image-left/right eye.
+ROTATION_LANDMARKS = (33, 263)
+
+
+@dataclass(frozen=True)
+class Roi:
+    cx: float  # centre, px
+    cy: float
+    size: float  # side of the square, px
+    angle: float  # rotation, rad in [-pi, pi): the ROI's x axis is (cos, sin) in the frame (y down)
+
+    def corners(self) -> np.ndarray:
+        """(4, 2) corners: top-left, top-right, bottom-right, bottom-left of the ROI in frame pixels."""
+        unit = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]) * self.size
+        out: np.ndarray = unit @ _rotation(self.angle).T + (self.cx, self.cy)
+        return out
+
+
+def _rotation(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def _normalize_radians(angle: float) -> float:
+    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+
+
+def _angle(p0: np.ndarray, p1: np.ndarray) -> float:
+    """Rotation that makes the p0 -> p1 line horizontal (MediaPipe ComputeRotation with target angle 0)."""
+    return _normalize_radians(-math.atan2(-(float(p1[1]) - float(p0[1])), float(p1[0]) - float(p0[0])))
+
+
+def roi_from_box(box_xyxy: np.ndarray, p0: np.ndarray, p1: np.ndarray, scale: float = ROI_SCALE) -> Roi:
+    """Square ROI centred on the box, side = scale * longer box side, rotated by the p0 -> p1 line."""
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    return Roi((x0 + x1) / 2.0, (y0 + y1) / 2.0, scale * max(x1 - x0, y1 - y0), _angle(p0, p1))
+
+
+def roi_from_keypoints(box_xyxy: np.ndarray, keypoints: np.ndarray, scale: float = ROI_SCALE) -> Roi:
+    """ROI of a BlazeFace detection: its box, rotated by the eye keypoints 0 -> 1."""
+    return roi_from_box(box_xyxy, keypoints[0], keypoints[1], scale)
+
+
+def roi_from_landmarks(landmarks: np.ndarray, scale: float = ROI_SCALE) -> Roi:
+    """Tracking ROI for the next frame: axis-aligned bounds of the landmarks, rotated by points 33 -> 263."""
+    xy = landmarks[:, :2]
+    box = np.concatenate([xy.min(0), xy.max(0)])
+    return roi_from_box(box, xy[ROTATION_LANDMARKS[0]], xy[ROTATION_LANDMARKS[1]], scale)
+
+
+def crop_matrix(roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
+    """2x3 matrix mapping crop pixel indices to frame pixel indices (for cv2.WARP_INVERSE_MAP).
+
+    Continuous crop point u maps to c + size * R (u / out - 1/2); OpenCV indexes pixel centres (+-0.5)."""
+    a = _rotation(roi.angle) * (roi.size / out_size)
+    b = (
+        np.array([roi.cx, roi.cy])
+        - 0.5
+        + a @ np.array([0.5, 0.5])
+        - a @ np.array([out_size / 2, out_size / 2])
+    )
+    return np.concatenate([a, b[:, None]], axis=1)
+
+
+def crop(frame_bgr: np.ndarray, roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
+    """The rotated ROI resampled (bilinear, black outside the frame) to out_size x out_size, RGB uint8."""
+    patch = cv2.warpAffine(
+        frame_bgr,
+        crop_matrix(roi, out_size),
+        (out_size, out_size),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0),
+    )
+    return cv2.cvtColor(patch, cv2.COLOR_BGR2RGB)
+
+
+def project_landmarks(raw: np.ndarray, roi: Roi, crop_size: int = CROP_SIZE) -> np.ndarray:
+    """(468, 3) landmarks in crop pixels -> frame pixels; z is scaled like x (size / crop_size)."""
+    pts = raw.reshape(-1, 3).astype(np.float64)
+    k = roi.size / crop_size
+    out = np.empty_like(pts)
+    out[:, :2] = (pts[:, :2] - crop_size / 2.0) @ (_rotation(roi.angle) * k).T + (roi.cx, roi.cy)
+    out[:, 2] = pts[:, 2] * k
+    return out

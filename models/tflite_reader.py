@@ -1,0 +1,111 @@
+"""Read the constant weights of a TFLite flatbuffer with the pure-Python ``tflite`` schema package
+(no interpreter, no TensorFlow). Used by the converter only; run time never imports this module.
+
+Weights are keyed by the name of the op output they produce ("conv2d_3",
+"depthwise_conv2d_3", "p_re_lu_3") and returned in torch layout, float32:
+CONV_2D kernels OHWI -> OIHW, DEPTHWISE_CONV_2D 1xHxWxC -> Cx1xHxW, PRELU alpha [1,1,C] -> (C,).
+FLOAT16 constants (behind DEQUANTIZE ops) are cast to float32.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models.errors import ModelError
+
+_DTYPES = {0: np.float32, 1: np.float16, 2: np.int32, 9: np.int8, 3: np.uint8, 4: np.int64}
+
+
+@dataclass(frozen=True)
+class LayerWeights:
+    op: str  # "CONV_2D", "DEPTHWISE_CONV_2D" or "PRELU"
+    weight: np.ndarray  # torch layout, float32
+    bias: np.ndarray | None  # (C,) float32, None for PRELU
+
+
+def _builtin_names() -> dict[int, str]:
+    import tflite
+
+    return {
+        v: k for k, v in vars(tflite.BuiltinOperator).items() if not k.startswith("_") and isinstance(v, int)
+    }
+
+
+def read_layers(buf: bytes) -> dict[str, LayerWeights]:
+    """All conv / depthwise / PReLU weights of subgraph 0, keyed by op output name."""
+    import tflite
+
+    try:
+        model = tflite.Model.GetRootAsModel(buf, 0)
+        graph = model.Subgraphs(0)
+    except Exception as exc:  # corrupt flatbuffer
+        raise ModelError(f"cannot parse TFLite model: {exc}") from exc
+    names = _builtin_names()
+
+    def op_name(op: tflite.Operator) -> str:
+        code = model.OperatorCodes(op.OpcodeIndex())
+        return names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode()), "?")
+
+    def tensor_name(i: int) -> str:
+        return str(graph.Tensors(i).Name().decode())
+
+    # DEQUANTIZE output tensor index -> its FLOAT16 input tensor index
+    dequantized: dict[int, int] = {}
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        if op_name(op) == "DEQUANTIZE":
+            dequantized[op.Outputs(0)] = op.Inputs(0)
+
+    def constant(i: int) -> np.ndarray:
+        i = dequantized.get(i, i)
+        t = graph.Tensors(i)
+        dtype = _DTYPES.get(t.Type())
+        raw = model.Buffers(t.Buffer()).DataAsNumpy()
+        if dtype is None or isinstance(raw, int):
+            raise ModelError(
+                f"TFLite tensor {tensor_name(i)!r} is not a supported constant (type {t.Type()})"
+            )
+        shape = tuple(int(d) for d in t.ShapeAsNumpy())
+        return np.frombuffer(raw.tobytes(), dtype=dtype).reshape(shape).astype(np.float32)
+
+    layers: dict[str, LayerWeights] = {}
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        kind = op_name(op)
+        if kind not in ("CONV_2D", "DEPTHWISE_CONV_2D", "PRELU"):
+            continue
+        out = tensor_name(op.Outputs(0))
+        w = constant(op.Inputs(1))
+        if kind == "CONV_2D":
+            layers[out] = LayerWeights(
+                kind, np.ascontiguousarray(w.transpose(0, 3, 1, 2)), constant(op.Inputs(2))
+            )
+        elif kind == "DEPTHWISE_CONV_2D":
+            layers[out] = LayerWeights(
+                kind, np.ascontiguousarray(w.transpose(3, 0, 1, 2)), constant(op.Inputs(2))
+            )
+        else:
+            layers[out] = LayerWeights(kind, np.ascontiguousarray(w.reshape(-1)), None)
+    return layers
+
+
+def channel_paddings(buf: bytes) -> list[list[list[int]]]:
+    """The paddings tensors of every PAD op (NHWC [[before, after]] per axis), to check the ported graph's
+    assumption that PAD only appends zero channels."""
+    import tflite
+
+    model = tflite.Model.GetRootAsModel(buf, 0)
+    graph = model.Subgraphs(0)
+    names = _builtin_names()
+    result = []
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        code = model.OperatorCodes(op.OpcodeIndex())
+        if names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode())) != "PAD":
+            continue
+        t = graph.Tensors(op.Inputs(1))
+        raw = model.Buffers(t.Buffer()).DataAsNumpy()
+        result.append(np.frombuffer(raw.tobytes(), dtype=_DTYPES[t.Type()]).reshape(4, 2).tolist())
+    return result
