@@ -149,9 +149,9 @@ def tflite_to_state_dict(spec: ModelSpec, buf: bytes) -> dict[str, np.ndarray]:
 
 
 def safetensors_bytes(tensors: dict[str, np.ndarray], metadata: dict[str, str]) -> bytes:
-    """Serialise float32 tensors to the safetensors format deterministically: keys sorted, header JSON with sorted
-    keys and no spaces, padded with spaces to 8 bytes (the safetensors library orders metadata by hash, so its
-    output is not reproducible)."""
+    """Serialise float32 tensors to the safetensors format deterministically: tensors in sorted key order,
+    compact header JSON padded with spaces to 8 bytes (the safetensors library writes metadata in
+    hash order, so its output is not reproducible)."""
     header: dict[str, object] = {"__metadata__": dict(sorted(metadata.items()))}
     chunks: list[bytes] = []
     offset = 0
