@@ -1,0 +1,130 @@
+"""The live, step-wise controller API (called by the bridge at 1/dt Hz): one
+:meth:`SharedControlLoop.step` per tick with the latest reaction-time estimate. Uses the same
+:class:`~control.engine.Engine` step as offline runs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control.config import load_config
+from control.controllers import check_name, make_controller
+from control.engine import Engine, StepOut, resolve_reaction
+from control.errors import ControlError
+from control.lead import LeadProfile, eq62_lead
+from control.metrics import RunMetrics, compute
+from control.params import ControlConfig
+from control.types import FAILSAFE, NORMAL, ControlState
+
+
+class SharedControlLoop:
+    """Closed loop of simulated lead, IDM-RTD driver and ``controller`` that advances one dt per :meth:`step`.
+
+    ``lead``: "eq62" or a :class:`LeadProfile`; after its end the lead keeps its last speed (a_lead = 0), so a
+    live session can run longer than the profile. After a collision the loop stops: :attr:`finished` is
+    True and :meth:`step` returns the collision state again without advancing.
+    """
+
+    def __init__(
+        self,
+        lead: LeadProfile | str = "eq62",
+        controller: str = "a-ftsmc",
+        config: ControlConfig | None = None,
+    ) -> None:
+        self.config = config if config is not None else load_config()
+        if isinstance(lead, str):
+            if lead != "eq62":
+                raise ControlError(f"unknown lead profile {lead!r} (use 'eq62' or a LeadProfile)")
+            lead = eq62_lead(self.config.sim.dt_s, self.config.sim.duration_s)
+        if lead.dt_s != self.config.sim.dt_s:
+            raise ControlError(f"lead profile dt {lead.dt_s} differs from sim.dt_s {self.config.sim.dt_s}")
+        self.lead = lead
+        self.controller_name = check_name(controller)
+        self._ctl = make_controller(controller, self.config)
+        self._engine = Engine(self.config, self._ctl, float(lead.v_mps[0]))
+        self._v_lead = lead.v_mps.tolist()
+        self._a_lead = lead.a_mps2.tolist()
+        self._log: list[StepOut] = []
+        self._last: ControlState | None = None
+
+    @property
+    def dt_s(self) -> float:
+        return self.config.sim.dt_s
+
+    @property
+    def t_s(self) -> float:
+        """Time of the next step, s."""
+        return self._engine.k * self.dt_s
+
+    @property
+    def finished(self) -> bool:
+        return self._engine.collided
+
+    def _lead_at(self, k: int) -> tuple[float, float]:
+        if k < len(self._a_lead):
+            return self._v_lead[k], self._a_lead[k]
+        return self._v_lead[-1], 0.0
+
+    def step(self, reaction_time_s: float | None, reason: str | None = None) -> ControlState:
+        """Advance one dt with the latest estimate. None, NaN, negative or infinite R means unknown: fail-safe
+        (eta = 1; the simulated driver uses ``failsafe.reaction_time_s``, never the last good value).
+        ``reason`` (e.g. from the :class:`~control.watchdog.Watchdog`) is reported as ``mode_reason``; a
+        valid R with a reason forces fail-safe too."""
+        if self._engine.collided and self._last is not None:
+            return self._last
+        r = reaction_time_s
+        valid = r is not None and math.isfinite(r) and r >= 0.0
+        if valid and reason is not None:
+            valid = False
+        r_drv, eta, fail = resolve_reaction(r if valid else None, self.config, self._engine.driver_only)
+        if fail and reason is None:
+            reason = "reaction time unknown" if r is None or math.isnan(r) else f"invalid reaction time {r!r}"
+        v_lead, a_lead = self._lead_at(self._engine.k)
+        gains = self._ctl.gains()
+        out = self._engine.step(r_drv, eta, v_lead, a_lead)
+        self._log.append(out)
+        state = ControlState(
+            t_s=out.t_s,
+            reaction_time_s=None if fail else r_drv,
+            eta=out.eta,
+            a_driver_mps2=out.a_driver_mps2,
+            a_machine_mps2=out.h_mps2,
+            u_mps2=out.u_mps2,
+            a_mps2=out.a_mps2,
+            v_mps=out.v_mps,
+            v_lead_mps=out.v_lead_mps,
+            gap_m=out.gap_m,
+            desired_gap_m=out.desired_gap_m,
+            e1_m=out.e1_m,
+            e2_mps=out.e2_mps,
+            adaptive_gains=gains,
+            mode=FAILSAFE if fail else NORMAL,
+            mode_reason=reason if fail else None,
+            collision=out.collision,
+        )
+        self._last = state
+        return state
+
+    def metrics(self) -> RunMetrics:
+        """Section-4 metrics of the steps so far (windows beyond the run are reported as not settled)."""
+        if not self._log:
+            raise ControlError("no steps yet")
+        arr = np.array(self._log, dtype=np.float64)
+        f = StepOut._fields
+        col = {name: arr[:, i] for i, name in enumerate(f)}
+        gains = self._ctl.gains()
+        return compute(
+            col["t_s"],
+            col["gap_m"],
+            col["e1_m"],
+            col["a_mps2"],
+            col["a_lead_mps2"],
+            self.lead,
+            scenario=self.lead.name,
+            controller=self.controller_name,
+            reaction_time_s=None,
+            collision=self._engine.collided,
+            final_gains=gains if gains else None,
+            label="live",
+        )
