@@ -1,6 +1,6 @@
 """Vectorised simulation of many runs at once (numpy across runs): the same equations as
 :class:`control.engine.Engine` and :mod:`control.controllers`, elementwise, with the same operation order so
-that the batch agrees with the scalar path (tests check it). Parameters may differ per run (one config each)."""
+that the batch agrees with the scalar path (tests check it). Parameters may differ per run."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ RECORDED = (
 
 @dataclass(frozen=True)
 class BatchResult:
-    """Per-run summary of a batch (``traces[name]``: shape (n_steps, N) when recorded; NaN after a collision)."""
+    """Per-run summary of a batch; ``traces[name]``: (n_steps, N) when recorded (NaN after a collision)."""
 
     controller: str
     collision: NDArray[np.bool_]
