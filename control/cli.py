@@ -1,0 +1,233 @@
+"""``hmvfas simulate`` and ``hmvfas sweep`` (registered into the hmvfas CLI), plus :func:`main_simulate`."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from control.errors import ControlError
+
+CONTROLLER_HELP = "driver|a-ftsmc|ftsmc|pid|hinf|a-ftsmc-no-ism|all (comma-separated list allowed)"
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scenario",
+        default="eq62",
+        help="eq62, sudden, or PATH.csv lead profile (t_s, v_lead_mps [, reaction_time_s])  (default eq62)",
+    )
+    p.add_argument("--controller", default="all", help=f"{CONTROLLER_HELP} (default all)")
+    p.add_argument(
+        "--config", default=None, metavar="PATH.toml", help="TOML overrides of control/defaults.toml"
+    )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one parameter (repeatable), e.g. --set allocation.k2=4",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+
+
+def add_simulate_args(p: argparse.ArgumentParser) -> None:
+    _add_common(p)
+    p.add_argument(
+        "--reaction-time",
+        nargs="+",
+        default=None,
+        metavar="R",
+        help="constant driver reaction time(s) in s, one run each (default 0.2 1.2 2.0)",
+    )
+    p.add_argument(
+        "--reaction-trace",
+        default=None,
+        metavar="PATH.csv",
+        help="R(t) trace: t_s or timestamp_s, reaction_time_s (empty/NaN = unknown -> fail-safe); "
+        "a dms frames.csv works",
+    )
+    p.add_argument("--out", default=None, metavar="DIR", help="write per-run trace CSVs, plots, table, JSON")
+    p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
+
+
+def add_sweep_args(p: argparse.ArgumentParser) -> None:
+    _add_common(p)
+    p.add_argument("--r-min", type=float, default=0.0, help="lower end of the R search range, s (default 0)")
+    p.add_argument("--r-max", type=float, default=3.0, help="upper end of the R search range, s (default 3)")
+    p.add_argument("--coarse", type=int, default=31, help="coarse grid points (default 31)")
+    p.add_argument("--points", type=int, default=7, help="interior points per refinement round (default 7)")
+    p.add_argument("--tol", type=float, default=1e-3, help="bracket width to stop at, s (default 0.001)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=V1,V2,...",
+        help="parameter grid (repeatable; the cartesian product is swept), e.g. pid.kp=0.3,0.6",
+    )
+
+
+def register(sub: Any) -> None:
+    sim = sub.add_parser(
+        "simulate",
+        help="simulate vehicle following and compare controllers",
+        description="Simulate the shared-control vehicle-following scenarios and print the "
+        "comparison table (control-spec.md section 4 metrics).",
+    )
+    add_simulate_args(sim)
+    sim.set_defaults(func=cmd_simulate)
+    sw = sub.add_parser(
+        "sweep",
+        help="collision boundary R* per controller",
+        description="Find the smallest reaction time R* at which each controller collides "
+        "(vectorised runs, grid + k-section).",
+    )
+    add_sweep_args(sw)
+    sw.set_defaults(func=cmd_sweep)
+
+
+def _controllers(text: str) -> list[str]:
+    from control.controllers import CONTROLLERS, check_name
+
+    if text == "all":
+        return list(CONTROLLERS)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ControlError("empty --controller")
+    return [check_name(n) for n in names]
+
+
+def _reaction_times(values: list[str] | None) -> list[float] | None:
+    if values is None:
+        return None
+    out = []
+    for v in values:
+        try:
+            r = float(v)
+        except ValueError:
+            raise ControlError(f"--reaction-time {v!r} is not a number") from None
+        if not math.isfinite(r) or r < 0.0:
+            raise ControlError(f"--reaction-time must be finite and >= 0 s, got {v}")
+        out.append(r)
+    return out
+
+
+def _config(args: argparse.Namespace) -> Any:
+    from control.config import load_config, parse_assignment
+
+    overrides: dict[str, dict[str, Any]] = {}
+    for text in args.sets:
+        section, key, value = parse_assignment(text)
+        overrides.setdefault(section, {})[key] = value
+    return load_config(args.config, overrides or None)
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]", "_", name)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from control import report
+    from control.csvio import write_csv_atomic, write_text_atomic
+    from control.scenarios import build_scenarios
+    from control.simulate import FIELDS, run_with_metrics
+
+    cfg = _config(args)
+    names = _controllers(args.controller)
+    scenarios = build_scenarios(args.scenario, cfg, _reaction_times(args.reaction_time), args.reaction_trace)
+    metrics = []
+    out = Path(args.out) if args.out else None
+    for sc in scenarios:
+        traces = []
+        for name in names:
+            tr, m = run_with_metrics(sc, name, cfg)
+            metrics.append(m)
+            traces.append(tr)
+            if out is not None:
+                header = [*FIELDS, "reported_r_s", "failsafe"] + [f"xi{i}" for i in range(tr.gains.shape[1])]
+                cols = [tr[f] for f in FIELDS]
+                rows = (
+                    [*(c[i] for c in cols), tr.reported_r_s[i], int(tr.failsafe[i]), *tr.gains[i]]
+                    for i in range(tr.n)
+                )
+                write_csv_atomic(out / _safe(f"{sc.name}_R{sc.label}_{name}.csv"), header, rows)
+        if out is not None and not args.no_plots:
+            from control.plots import plot_runs
+
+            plot_runs(traces, out / _safe(f"{sc.name}_R{sc.label}.png"), f"{sc.name}, R = {sc.label} s")
+    text = report.table(metrics)
+    if out is not None:
+        write_text_atomic(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
+        write_text_atomic(out / "summary.json", report.to_json(metrics) + "\n")
+    if args.json:
+        print(report.to_json(metrics))
+    else:
+        print(text)
+        print()
+        print(report.LEGEND)
+        if out is not None:
+            print(f"\nwrote traces, plots, table.txt and summary.json to {out}")
+    return 0
+
+
+def _grid_configs(cfg: Any, specs: list[str]) -> tuple[list[Any], list[str]]:
+    from control.config import apply_overrides, parse_assignment
+
+    axes: list[tuple[str, str, list[Any]]] = []
+    for spec in specs:
+        section, key, value = parse_assignment(spec.replace("=", "=[", 1) + "]")
+        if not isinstance(value, list) or not value:
+            raise ControlError(f"--grid {spec!r}: expected SECTION.KEY=V1,V2,...")
+        axes.append((section, key, value))
+    if not axes:
+        return [cfg], ["default"]
+    cfgs, labels = [], []
+    for combo in itertools.product(*(vals for _, _, vals in axes)):
+        over: dict[str, dict[str, Any]] = {}
+        for (section, key, _), val in zip(axes, combo, strict=True):
+            over.setdefault(section, {})[key] = val
+        cfgs.append(apply_overrides(cfg, over))
+        labels.append(",".join(f"{s}.{k}={v}" for (s, k, _), v in zip(axes, combo, strict=True)))
+    return cfgs, labels
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from control import report
+    from control.scenarios import load_lead
+    from control.sweep import boundary
+
+    cfg = _config(args)
+    names = _controllers(args.controller)
+    if args.scenario == "sudden":
+        raise ControlError("sweep searches a constant R: use --scenario eq62 or a lead-profile CSV")
+    for v in (args.r_min, args.r_max, args.tol):
+        if not math.isfinite(v) or v < 0.0:
+            raise ControlError(f"sweep range/tolerance must be finite and >= 0, got {v}")
+    lead, _ = load_lead(args.scenario, cfg)
+    cfgs, labels = _grid_configs(cfg, args.grid)
+    bounds = []
+    for name in names:
+        bounds += boundary(name, lead, cfgs, args.r_min, args.r_max, args.coarse, args.points, args.tol)
+    if args.json:
+        print(json.dumps(report.boundary_rows(bounds, labels), indent=2))
+    else:
+        print(report.boundary_table(bounds, labels))
+    return 0
+
+
+def main_simulate(argv: list[str]) -> int:
+    """``hmvfas simulate`` as a function (used by ``hmvfas demo``); one-line error and 2 on bad input."""
+    parser = argparse.ArgumentParser(prog="hmvfas simulate")
+    add_simulate_args(parser)
+    args = parser.parse_args(argv)
+    try:
+        return cmd_simulate(args)
+    except ControlError as exc:
+        print(f"hmvfas simulate: error: {exc}", file=sys.stderr)
+        return 2
