@@ -100,7 +100,12 @@ def _controllers(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise ControlError("empty --controller")
-    return [check_name(n) for n in names]
+    out: list[str] = []
+    for n in names:
+        for name in CONTROLLERS if n == "all" else [check_name(n)]:
+            if name not in out:
+                out.append(name)
+    return out
 
 
 def _reaction_times(values: list[str] | None) -> list[float] | None:

@@ -26,17 +26,15 @@ HEADER = (
     "xi_hat",
 )
 
-LEGEND = "\n".join(
-    textwrap.wrap(
-        "collision: time of gap <= 0 (the run stops) or 'no'. min gap, max|e1|, e1set (max |e1| from 5 s after "
-        "each lead manoeuvre to the next one) in m. max|a-aL| and ex3s (the same excluding 3 s after each lead "
-        "acceleration step) in m/s^2. osc: largest number of acceleration reversals (|a| > 0.2) in a "
-        "post-manoeuvre window. ts_e1, ts_acc: mean stabilisation time over the manoeuvres (|e1| <= 0.5 m, "
-        "|a-aL| <= 0.1 m/s^2; a never-settled window counts as its length), s. jerkRMS in m/s^3. xi_hat: final "
-        "A-FTSMC adaptive gains.",
-        width=110,
-    )
+_LEGEND_TEXT = (
+    "collision: time of gap <= 0 (the run stops) or 'no'. min gap, max|e1|, e1set (max |e1| from 5 s "
+    "after each lead manoeuvre to the next one) in m. max|a-aL| and ex3s (the same excluding 3 s after "
+    "each lead acceleration step) in m/s^2. osc: largest number of acceleration reversals (|a| > 0.2) "
+    "in a post-manoeuvre window. ts_e1, ts_acc: mean stabilisation time over the manoeuvres "
+    "(|e1| <= 0.5 m, |a-aL| <= 0.1 m/s^2; a never-settled window counts as its length), s. "
+    "jerkRMS in m/s^3. xi_hat: final A-FTSMC adaptive gains."
 )
+LEGEND = "\n".join(textwrap.wrap(_LEGEND_TEXT, width=110))
 
 
 def _f(x: float | None, nd: int = 2) -> str:
