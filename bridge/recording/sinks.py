@@ -299,8 +299,11 @@ class RecordingHost:
     def __enter__(self) -> RecordingHost:
         return self.start()
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
         try:
             self.finish()
+        except BridgeError:
+            if exc_type is None or issubclass(exc_type, KeyboardInterrupt):
+                raise  # otherwise the error that ended the run is the one to report
         finally:
             self.stop()

@@ -44,6 +44,7 @@ VISION_SCALARS: dict[str, str] = {
     "reaction_time_s": layout.REACTION_TIME,
     "reaction_confidence": layout.REACTION_CONFIDENCE,
 }
+LEVEL_RANK = {"TRACE": 0, "DEBUG": 1, "INFO": 2, "WARN": 3, "ERROR": 4, "CRITICAL": 5}
 VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS.values()}
 
 
@@ -116,7 +117,7 @@ class VisionRecorder(Recorder):
             self._style(VISION_SERIES)
 
     # --- hot path -----------------------------------------------------------------------------
-    def log(self, record: Any, frame_image_bgr: np.ndarray | None = None, face_result: Any = None,
+    def log(self, record: Any, frame_image_bgr: Any = None, face_result: Any = None,
             wall_time_s: float | None = None) -> bool:
         """Queue one frame. Returns False when it was dropped because the logging thread is behind."""
         if not self.enabled:
@@ -129,8 +130,15 @@ class VisionRecorder(Recorder):
         self._last_source_s = finite(getattr(record, "timestamp_s", None))
         image = None
         if self.config.frames and frame_image_bgr is not None:
-            image = np.array(frame_image_bgr, copy=True)  # the source may reuse its buffer
+            pixels = getattr(frame_image_bgr, "image", frame_image_bgr)  # an ndarray or a dms.sources.Frame
+            image = np.array(pixels, copy=True)  # the source may reuse its buffer
         return self._submit(_FrameItem(record, image, face_result, wall))
+
+    def log_item(self, item: Any) -> bool:
+        """Queue a ``dms.pipeline.PipelineItem``: its record, frame, face result and completed events."""
+        kept = self.log(item.record, getattr(item, "frame", None), getattr(item, "face", None))
+        self.log_events(getattr(item, "events", None) or ())
+        return kept
 
     def log_events(self, events: Iterable[Any], wall_time_s: float | None = None) -> None:
         """Queue driver events (blink, yawn, eye closure...) as text log entries; never dropped."""
@@ -157,12 +165,17 @@ class VisionRecorder(Recorder):
             s.set_time(layout.TL_SOURCE, duration=src)
 
     def _handle_events(self, item: _EventsItem) -> None:
-        import rerun as rr
 
         self._set_times(item.wall_time_s, item.frame_index, item.source_time_s)
-        for ev in item.events:
-            text, level = event_text(ev)
-            self.stream.log(layout.VISION_EVENTS, rr.TextLog(text, level=level))
+        self._emit([event_text(ev) for ev in item.events])
+
+    def _emit(self, lines: list[tuple[str, str]]) -> None:
+        """One TextLog row per time point (rows at one time would shadow each other in a dataframe query)."""
+        import rerun as rr
+
+        if lines:
+            level = max((lv for _, lv in lines), key=lambda lv: LEVEL_RANK.get(lv, 0))
+            self.stream.log(layout.VISION_EVENTS, rr.TextLog("; ".join(t for t, _ in lines), level=level))
 
     def _handle_frame(self, item: _FrameItem) -> None:
         import rerun as rr
@@ -193,7 +206,7 @@ class VisionRecorder(Recorder):
         for stage, ms in latency_fields(rec):
             s.log(f"{layout.VISION_LATENCY}/{stage}", rr.Scalars(ms))
 
-        self._log_transitions(rec, present)
+        self._emit(self._transitions(rec, face, present))
 
     def _log_face(self, face: Any) -> None:
         import rerun as rr
@@ -214,21 +227,21 @@ class VisionRecorder(Recorder):
                 s.log(layout.FACE_EYES, rr.Points2D(pts[EYE_IDX], radii=2.5, colors=[layout.EYE_COLOR]))
                 s.log(layout.FACE_MOUTH, rr.Points2D(pts[MOUTH_IDX], radii=2.5, colors=[layout.MOUTH_COLOR]))
 
-    def _log_transitions(self, rec: Any, present: bool) -> None:
-        import rerun as rr
-
-        s = self.stream
+    def _transitions(self, rec: Any, face: Any, present: bool) -> list[tuple[str, str]]:
+        """Face lost/found and R unknown/available, on the frame where they change."""
+        lines: list[tuple[str, str]] = []
         if self._last_face is not None and present != self._last_face:
-            reason = getattr(rec, "unknown_reason", None) or getattr(rec, "reason", None)
-            text = "face found" if present else f"face lost{f': {reason}' if reason else ''}"
-            s.log(layout.VISION_EVENTS, rr.TextLog(text, level="INFO" if present else "WARN"))
+            reason = getattr(face, "reason", None) or getattr(rec, "unknown_reason", None)
+            lines.append(("face found", "INFO") if present
+                         else (f"face lost{f': {reason}' if reason else ''}", "WARN"))
         self._last_face = present
         unknown = None
         if finite(getattr(rec, "reaction_time_s", None)) is None:
             unknown = text_of(getattr(rec, "unknown_reason", None) or "unknown")
         if unknown != self._last_unknown:
             if unknown is not None:
-                s.log(layout.VISION_EVENTS, rr.TextLog(f"R unknown: {unknown}", level="WARN"))
+                lines.append((f"R unknown: {unknown}", "WARN"))
             elif self._last_unknown is not None:
-                s.log(layout.VISION_EVENTS, rr.TextLog("R estimate available", level="INFO"))
+                lines.append(("R estimate available", "INFO"))
         self._last_unknown = unknown
+        return lines

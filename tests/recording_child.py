@@ -1,0 +1,54 @@
+"""A child process for the recording tests: ``python -m tests.recording_child ROLE [--rerun* flags]``.
+
+ROLE ``vision`` logs 20 synthetic frames, ``control`` 30 controller steps (both exit 0); ``loop`` logs frames
+until SIGINT, then closes the recorder and prints its stats as JSON (exit 130), like a Ctrl-C'd process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from bridge.recording import ControlRecorder, VisionRecorder, add_rerun_arguments, config_from_args
+from tests.recording_support import sample_frames, synthetic_control, synthetic_face, synthetic_record
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("role", choices=["vision", "control", "loop"])
+    add_rerun_arguments(ap)
+    args = ap.parse_args()
+    cfg = config_from_args(args)
+    t0 = time.time()
+    if args.role == "control":
+        with ControlRecorder(cfg) as crec:
+            for k in range(30):
+                crec.log(synthetic_control(k, t0, failsafe_from=20))
+        return 0
+    frames = sample_frames(20)
+    h, w = frames[0].shape[:2]
+    rec = VisionRecorder(cfg)
+    if args.role == "vision":
+        for i, img in enumerate(frames):
+            rec.log(synthetic_record(i, t0), img, synthetic_face(i, w, h))
+        rec.close()
+        return 0
+    print("ready", flush=True)
+    i = 0
+    try:
+        while True:
+            rec.log(synthetic_record(i, t0), frames[i % 20], synthetic_face(i % 20, w, h))
+            i += 1
+            time.sleep(0.005)
+    except KeyboardInterrupt:
+        rec.close()
+        s = rec.stats
+        print(json.dumps({"submitted": s.submitted, "handled": s.handled, "items_dropped": s.items_dropped,
+                          "images_dropped": s.images_dropped}), flush=True)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
