@@ -1,28 +1,22 @@
 """Per-frame driver features from one frame's landmarks (paper Appendix, Algorithm 1, plus head pose).
 
-Pure functions of the landmarks of ONE frame; everything that needs time or a per-driver baseline lives in
-:mod:`dms.temporal`.
+Pure functions of the landmarks of ONE frame; everything that needs time or a per-driver baseline lives
+in :mod:`dms.temporal`.
 
 - EFV (eye feature vector, the eye aspect ratio): ``(|p2-p6| + |p3-p5|) / (2 |p1-p4|)`` on the six eye
-points in
-  dlib order (corner, two upper, corner, two lower). Dimensionless; about 0.25-0.35 for an open eye with
-  FaceMesh.
-- MFV (mouth feature vector): ``(|p12-p16| + |p13-p17| + |p14-p18|) / (3 |p11-p15|)`` on the eight inner-lip
-points
-  ordered left corner, three upper L->R, right corner, three lower L->R (``models.types.INNER_MOUTH_IDX``),
-  so every
-  pair is a vertical opposite. Dimensionless; near 0 with the mouth closed, 0.5-1 in a yawn.
-- H_F(X) (motion entropy), exactly as Algorithm 1: distances ``l_i`` of the points to their centroid, mean
-``mu`` and
-  population standard deviation ``sigma`` of the distances, bins of width ``mu / sigma``, ``i_max =
-  int(max(l) /
-  (mu/sigma) + 1)``, ``q_i = n_i / N``, ``H = -sum q_i ln q_i`` (nats). Bins are half-open ``[(i-1)w, iw)``.
-  Like the paper it uses pixel coordinates, so its level depends on the face size in pixels: the temporal
-  stage
-  compares it to the driver's own calibrated baseline.
-- Head pose (yaw, pitch, roll, degrees) from the 3D landmarks: an orthonormal face frame from the outer eye
-corners
-  (x axis) and forehead->chin (y axis); see :func:`head_pose_deg` for the sign conventions.
+  points in dlib order (corner, two upper, corner, two lower). Dimensionless; about 0.25-0.35 for an
+  open eye with FaceMesh.
+- MFV (mouth feature vector): ``(|p12-p16| + |p13-p17| + |p14-p18|) / (3 |p11-p15|)`` on the eight
+  inner-lip points ordered left corner, three upper L->R, right corner, three lower L->R
+  (``models.types.INNER_MOUTH_IDX``), so every pair is a vertical opposite. Dimensionless; near 0 with
+  the mouth closed, 0.5-1 in a yawn.
+- H_F(X) (motion entropy), exactly as Algorithm 1: distances ``l_i`` of the points to their centroid,
+  their mean ``mu`` and population standard deviation ``sigma``, intervals of width ``mu / sigma``,
+  ``i_max = int(max(l) / (mu / sigma) + 1)``, ``q_i = n_i / N``, ``H = -sum q_i ln q_i`` (nats).
+  Intervals are half-open, ``[(i-1) w, i w)``. Like the paper it works on pixel coordinates, so its level
+  depends on the face size in pixels; the temporal stage compares it with the driver's own baseline.
+- Head pose (yaw, pitch, roll, degrees) from the 3D landmarks: an orthonormal face frame from the outer
+  eye corners (x axis) and forehead -> chin (y axis); see :func:`head_pose_deg` for the conventions.
 """
 
 from __future__ import annotations
@@ -46,8 +40,7 @@ ENTROPY_IDX: tuple[int, ...] = RIGHT_EYE_IDX + LEFT_EYE_IDX + INNER_MOUTH_IDX
 
 @dataclass(frozen=True)
 class FrameFeatures:
-    """Features of one frame. NaN marks a value that the landmarks do not define (for example a zero-width
-    eye)."""
+    """Features of one frame. NaN marks a value the landmarks do not define (for example a zero-width eye)."""
 
     efv_left: float  # subject's left eye EFV (dimensionless)
     efv_right: float  # subject's right eye EFV (dimensionless)
@@ -71,8 +64,7 @@ def _dist(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def eye_feature_vector(eye: np.ndarray) -> float:
-    """EFV of six (x, y) points p1..p6 in dlib order; NaN when the eye has zero width or a point is not
-    finite."""
+    """EFV of six (x, y) points p1..p6 in dlib order; NaN when the eye has zero width or is not finite."""
     p = np.asarray(eye, dtype=np.float64)
     if p.shape[0] != 6 or p.shape[1] < 2:
         raise ValueError(f"eye_feature_vector needs 6 points, got shape {p.shape}")
@@ -83,8 +75,10 @@ def eye_feature_vector(eye: np.ndarray) -> float:
 
 
 def mouth_feature_vector(mouth: np.ndarray) -> float:
-    """MFV of eight (x, y) points p11..p18 (left corner, upper L->R, right corner, lower L->R); NaN if zero
-    width."""
+    """MFV of eight (x, y) points p11..p18 (left corner, upper L->R, right corner, lower L->R).
+
+    NaN when the mouth has zero width or is not finite.
+    """
     p = np.asarray(mouth, dtype=np.float64)
     if p.shape[0] != 8 or p.shape[1] < 2:
         raise ValueError(f"mouth_feature_vector needs 8 points, got shape {p.shape}")
@@ -97,10 +91,9 @@ def mouth_feature_vector(mouth: np.ndarray) -> float:
 def motion_entropy(points: np.ndarray) -> float:
     """H_F(X) of Algorithm 1 in nats.
 
-    Degenerate input has a defined result: fewer than two points, all points at one place (mu = 0) or all at
-    the same
-    distance from the centroid (sigma = 0) put every distance in one interval, so H_F = 0. Non-finite input
-    gives NaN.
+    Degenerate input has a defined result: fewer than two points, all points at one place (mu = 0) or all
+    at the same distance from the centroid (sigma = 0) put every distance in one interval, so H_F = 0.
+    Non-finite input gives NaN.
     """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] < 2:
@@ -127,18 +120,13 @@ def motion_entropy(points: np.ndarray) -> float:
 
 
 def head_pose_deg(landmarks: np.ndarray) -> tuple[float, float, float]:
-    """(yaw, pitch, roll) in degrees from (468, 3) landmarks (x right, y down, z away from the camera, all
-    px).
+    """(yaw, pitch, roll) in degrees from (468, 3) landmarks (x right, y down, z away from the camera, px).
 
-    Face frame: ``ex`` = unit vector from the subject's right outer eye corner (33) to the left one (263);
-    ``ey`` =
-    forehead (10) -> chin (152) made orthogonal to ``ex``; ``n = ey x ex`` points out of the face towards
-    the camera
-    (z < 0 for a frontal face). yaw = atan2(n_x, -n_z) (+ = nose to image right), pitch = atan2(-n_y,
-    hypot(n_x, n_z))
-    (+ = nose up), roll = atan2(ex_y, ex_x) (+ = clockwise in the image). A frontal, upright face gives (0,
-    0, 0).
-    NaN when the points are degenerate.
+    Face frame: ``ex`` = unit vector from the subject's right outer eye corner (33) to the left one (263),
+    ``ey`` = forehead (10) -> chin (152) made orthogonal to ``ex``, ``ez = ex x ey``. The rotation
+    R = [ex ey ez] is decomposed as R = Rz(roll) Ry(-yaw) Rx(-pitch) (standard axis rotations), so
+    yaw + = nose towards image right, pitch + = nose up, roll + = eye line clockwise in the image.
+    A frontal, upright face gives (0, 0, 0). NaN when the points are degenerate.
     """
     lm = np.asarray(landmarks, dtype=np.float64)
     ex = lm[POSE_LEFT_EYE_OUTER, :3] - lm[POSE_RIGHT_EYE_OUTER, :3]
@@ -149,12 +137,12 @@ def head_pose_deg(landmarks: np.ndarray) -> tuple[float, float, float]:
     ex = ex / nx
     ey = ey - float(ey @ ex) * ex
     ny = float(np.linalg.norm(ey))
-    if not math.isfinite(ny) or ny <= 0.0:
+    if not math.isfinite(ny) or ny <= 1e-9 * nx:
         return math.nan, math.nan, math.nan
     ey = ey / ny
-    n = np.cross(ey, ex)
-    yaw = math.degrees(math.atan2(float(n[0]), float(-n[2])))
-    pitch = math.degrees(math.atan2(float(-n[1]), math.hypot(float(n[0]), float(n[2]))))
+    ez = np.cross(ex, ey)
+    yaw = math.degrees(math.atan2(float(ex[2]), math.hypot(float(ex[0]), float(ex[1]))))
+    pitch = math.degrees(-math.atan2(float(ey[2]), float(ez[2])))
     roll = math.degrees(math.atan2(float(ex[1]), float(ex[0])))
     return yaw, pitch, roll
 
