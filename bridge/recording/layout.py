@@ -94,7 +94,7 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     ETA: ("eta (driver authority)", (255, 220, 0)),
     A_DRIVER: ("a_driver", (0, 160, 255)),
     A_MACHINE: ("a_machine", (255, 120, 0)),
-    U_APPLIED: ("u applied", (255, 255, 255)),
+    U_APPLIED: ("u applied", (150, 60, 255)),
     A_ACTUAL: ("a plant", (150, 150, 150)),
     V_EGO: ("v ego", (0, 220, 120)),
     V_LEAD: ("v lead", (220, 220, 0)),
