@@ -96,6 +96,11 @@ def run_job(job: BatchJob) -> dict[str, Any]:
         return _row(video, out_dir, None, str(exc), time.monotonic() - t0)
     except Exception as exc:  # a bug in one video must not lose the others
         return _row(video, out_dir, None, f"{type(exc).__name__}: {exc}", time.monotonic() - t0)
+    if summary.get("source_truncated"):
+        reason = f"truncated: only {summary['frames_processed']} frames decodable (their results are written)"
+        row = _row(video, out_dir, summary, reason, time.monotonic() - t0)
+        row["status"] = "failed"
+        return row
     return _row(video, out_dir, summary, None, time.monotonic() - t0)
 
 

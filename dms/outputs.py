@@ -15,8 +15,8 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import time
+import uuid
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
@@ -33,17 +33,22 @@ EVENTS_JSON = "events.json"
 SUMMARY_JSON = "summary.json"
 
 
+def _temp_path(path: Path) -> Path:
+    """A fresh hidden name beside ``path`` (created with the user's umask, unlike ``mkstemp``'s 0600)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = _temp_path(path)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+        with tmp.open("x", encoding="utf-8", newline="") as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 
@@ -111,7 +116,8 @@ class SummaryAccumulator:
             self.known_r += 1
             self.r_sum_s += r.reaction_time_s
         elif r.unknown_reason:
-            self.reasons[r.unknown_reason] = self.reasons.get(r.unknown_reason, 0) + 1
+            key = r.unknown_reason.split(" (")[0]  # "calibrating (40 %)" counts as "calibrating"
+            self.reasons[key] = self.reasons.get(key, 0) + 1
         if r.perclos is not None:
             self.perclos_sum += r.perclos
             self.perclos_n += 1
@@ -179,13 +185,13 @@ class RunWriter:
     # -- checkpoints
     def checkpoint(self, *, complete: bool) -> None:
         self._fh.flush()
-        fd, tmp = tempfile.mkstemp(prefix=f".{FRAMES_CSV}.", suffix=".tmp", dir=self.out_dir)
-        os.close(fd)
+        target = self.out_dir / FRAMES_CSV
+        tmp = _temp_path(target)
         try:
             shutil.copyfile(self._work, tmp)
-            os.replace(tmp, self.out_dir / FRAMES_CSV)
+            os.replace(tmp, target)
         except BaseException:
-            Path(tmp).unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
             raise
         atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
         atomic_write_json(self.out_dir / SUMMARY_JSON, self.summary(complete=complete))

@@ -359,6 +359,7 @@ def run_to_folder(
                     "frames_decoded": src.frames_decoded,
                     "dropped_frames": src.dropped_frames,
                     "source_warnings": src.warnings,
+                    "source_truncated": src.truncated,
                 }
                 writer.close(complete=complete)
         return writer.summary(complete=complete)

@@ -37,7 +37,7 @@ def register(sub: Any) -> None:
         "--live", action="store_true", help="replay a file at its real frame times, dropping late frames"
     )
     p.add_argument(
-        "--loop", action="store_true", help="restart the file at its end (with --live: a endless feed)"
+        "--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)"
     )
     p.add_argument("--camera", type=int, metavar="N", help="read camera device N instead of SOURCE")
     p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
@@ -154,6 +154,11 @@ def handle(args: argparse.Namespace) -> int:
     if stop:
         print(f"hmvfas dms: interrupted by {stop.reason}; partial results in {out}", file=sys.stderr)
         return 143 if stop.reason == "SIGTERM" else 130
+    if summary.get("source_truncated"):
+        raise DmsError(
+            f"{args.source} is truncated: {summary['frames_processed']} decodable frames processed "
+            f"(results in {out}), the rest is missing"
+        )
     return 0
 
 

@@ -24,10 +24,16 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol
+
+# FFmpeg's own log lines ("moov atom not found", decode errors of a truncated file) would break the
+# one-line error contract; a source reports such problems itself. Only a default: the user's setting wins,
+# and it takes effect only if OpenCV's FFmpeg backend was not initialised before this import.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 import cv2
 import numpy as np
@@ -68,10 +74,26 @@ class Capture(Protocol):
 CaptureFactory = Callable[[Any], Capture]
 
 
+@contextmanager
+def _quiet_opencv() -> Iterator[None]:
+    """Silence OpenCV's WARN lines (e.g. "can't open camera by index") while a capture is opened."""
+    log = getattr(getattr(cv2, "utils", None), "logging", None)
+    if log is None:
+        yield
+        return
+    old = log.getLogLevel()
+    log.setLogLevel(log.LOG_LEVEL_ERROR)
+    try:
+        yield
+    finally:
+        log.setLogLevel(old)
+
+
 def _default_capture_factory(target: Any) -> Capture:
-    if isinstance(target, int):
-        return cv2.VideoCapture(target)
-    return cv2.VideoCapture(str(target), cv2.CAP_FFMPEG)
+    with _quiet_opencv():
+        if isinstance(target, int):
+            return cv2.VideoCapture(target)
+        return cv2.VideoCapture(str(target), cv2.CAP_FFMPEG)
 
 
 def as_bgr(image: Any) -> np.ndarray | None:
@@ -201,12 +223,15 @@ class _VideoReader(_Reader):
                 return
             offset_s += (last_s if last_s is not None else 0.0) + period_s
 
+    truncated: bool = False
+
     def _check_truncation(self, last_s: float | None, n: int) -> None:
         if self.fps is None or self.frame_count_hint is None or last_s is None:
             return
         expected_s = self.frame_count_hint / self.fps
         # Indeo null frames shorten the decoded count, not the time span, so compare times, not counts.
         if last_s + 2.0 / self.fps < 0.9 * expected_s:
+            self.truncated = True
             msg = (
                 f"{self.name}: decoding stopped at {last_s:.2f} s of {expected_s:.2f} s "
                 f"({n} frames decoded); the file looks truncated"
@@ -406,6 +431,11 @@ class FrameSource:
     @property
     def warnings(self) -> list[str]:
         return list(self._reader.warnings)
+
+    @property
+    def truncated(self) -> bool:
+        """True when a video file ended well before the duration its header announced."""
+        return bool(getattr(self._reader, "truncated", False))
 
     # -- decode thread
     def _run(self) -> None:
