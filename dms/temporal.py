@@ -65,7 +65,7 @@ class TemporalConfig:
     yawn_min_s: float = 1.0  # a wide opening held this long is a yawn, s
     yawn_dropout_s: float = 0.2  # dips below yawn_mfv shorter than this do not end the opening, s
     yawn_window_s: float = 300.0  # yawns counted over this window, s
-    talk_mfv_swing: float = 0.06  # an MFV reversal of at least this amplitude is a mouth movement
+    talk_mfv_swing: float = 0.1  # an MFV reversal of at least this amplitude is a mouth movement
     talk_window_s: float = 1.0  # window for the talking detector, s
     talk_min_swings: int = 2  # reversals within talk_window_s that mean talking (and not a yawn)
     look_away_yaw_deg: float = 30.0  # |yaw - baseline| above this: looking away, degrees
