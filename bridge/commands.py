@@ -46,8 +46,8 @@ def _add_control_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--controller",
-        default="aftsmc",
-        help="machine controller (default aftsmc; see `hmvfas simulate --help` for the list)",
+        default="a-ftsmc",
+        help="machine controller (default a-ftsmc; see `hmvfas simulate --help` for the list)",
     )
     p.add_argument(
         "--config",

@@ -107,9 +107,11 @@ def to_message(
         a_driver_mps2=fin(_num(state, "a_driver_mps2", "a_drv_mps2", "a_drv")),
         a_machine_mps2=fin(_num(state, "a_machine_mps2", "h_mps2", "h")),
         a_applied_mps2=fin(_num(state, "u_mps2", "a_applied_mps2", "u")),
+        a_mps2=fin(_num(state, "a_mps2", "a")),
         speed_mps=fin(_num(state, "v_mps", "speed_mps", "v")),
         lead_speed_mps=fin(_num(state, "v_lead_mps", "vl_mps", "lead_speed_mps", "vL")),
-        gap_m=fin(_num(state, "s_m", "gap_m", "s")),
+        gap_m=fin(_num(state, "gap_m", "s_m", "s")),
+        desired_gap_m=fin(_num(state, "desired_gap_m")),
         e1_m=fin(_num(state, "e1_m", "E1_m", "e1")),
         e2_mps=fin(_num(state, "e2_mps", "E2_mps", "e2")),
         gains=_gains(state),
@@ -240,7 +242,7 @@ class StepDriver:
                 self.logger.log_event(text, warn=mode == FAILSAFE)
             self._mode = mode
         self.result.rows.append(msg)
-        if msg.gap_m <= 0.0:
+        if bool(getattr(state, "collision", False)) or msg.gap_m <= 0.0:
             self.result.collided = True
         if self.publish is not None:
             self.publish(msg)

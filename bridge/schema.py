@@ -12,7 +12,8 @@ Two message kinds share one envelope ``{"schema": 1, "kind": ..., "vehicle": ...
 
 ``control_state`` (controller -> anyone, key ``hmvfas/<vehicle>/control/state``)
     seq (step index), sim_time_s, wall_time_s, reaction_time_s (R used, or null in fail-safe), eta (0..1),
-    a_driver_mps2, a_machine_mps2, a_applied_mps2, speed_mps, lead_speed_mps, gap_m, e1_m, e2_mps,
+    a_driver_mps2, a_machine_mps2, a_applied_mps2, a_mps2 (actual), speed_mps, lead_speed_mps, gap_m,
+    desired_gap_m, e1_m, e2_mps,
     gains ({name: finite number}), mode ("normal" | "failsafe"), reason (str or null),
     estimate_age_s (s or null).
 
@@ -109,9 +110,11 @@ class ControlStateMsg:
     a_driver_mps2: float
     a_machine_mps2: float
     a_applied_mps2: float
+    a_mps2: float  # actual acceleration (actuator state)
     speed_mps: float
     lead_speed_mps: float
     gap_m: float
+    desired_gap_m: float  # s0 + T v
     e1_m: float
     e2_mps: float
     gains: Mapping[str, float]
@@ -251,9 +254,11 @@ _CONTROL_FIELDS: dict[str, _Spec] = {
     "a_driver_mps2": ("number", False, None),
     "a_machine_mps2": ("number", False, None),
     "a_applied_mps2": ("number", False, None),
+    "a_mps2": ("number", False, None),
     "speed_mps": ("number", False, None),
     "lead_speed_mps": ("number", False, None),
     "gap_m": ("number", False, None),
+    "desired_gap_m": ("number", False, None),
     "e1_m": ("number", False, None),
     "e2_mps": ("number", False, None),
     "gains": ("numbers", False, None),

@@ -1,0 +1,155 @@
+"""Bridge benchmark: publish -> receive latency between two processes, and controller deadline misses.
+
+1. Latency: a synthetic vision process publishes driver-state messages at 100 Hz for ``--latency-seconds``;
+   this process receives them over Zenoh on loopback (the controller's receiver: validation included) and
+   reports one-way latency ``time.time()`` at receipt minus the publish time in the message (one host, one
+   clock). Goal: p99 < 2 ms.
+2. Deadlines: ``hmvfas control`` runs the eq62 scenario at its 10 ms step (100 Hz) in real time for
+   ``--duration`` s (default 60) while a synthetic vision process publishes at 30 Hz; reported from its
+   summary.json. A miss is a step that finishes after the next step should have started. Goal: < 0.1 %.
+
+Run: ``python -m bench bridge`` (defaults) or ``python -m bench.bench_bridge --duration 20``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from bridge.zsession import free_tcp_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _publisher(port: int, rate: float, count: int) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bridge.synthetic_vision",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--rate",
+            str(rate),
+            "--count",
+            str(count),
+            "--settle",
+            "0.5",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+
+
+def _kill(p: subprocess.Popen[bytes]) -> None:
+    if p.poll() is None:
+        p.kill()
+    p.wait(timeout=10)
+
+
+def bench_latency(seconds: float, rate: float = 100.0) -> dict[str, float]:
+    from bridge.receiver import DriverStateReceiver
+    from bridge.zsession import ZenohSettings, open_session
+
+    port = free_tcp_port()
+    session = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+    rx = DriverStateReceiver("ego", keep_latencies=True)
+    rx.attach(session)
+    count = int(seconds * rate)
+    pub = _publisher(port, rate, count)
+    try:
+        pub.wait(timeout=seconds + 30)
+        time.sleep(0.2)
+    finally:
+        _kill(pub)
+        rx.detach()
+        session.close()
+    lat_ms = np.array(rx.latencies_s()) * 1e3
+    st = rx.stats()
+    warm = lat_ms[min(20, lat_ms.size) :]  # the first messages include connection warm-up
+    return {
+        "sent": float(count),
+        "received": float(st["received_in_order"]),
+        "lost": float(st["lost"]),
+        "p50_ms": float(np.percentile(warm, 50)),
+        "p99_ms": float(np.percentile(warm, 99)),
+        "max_ms": float(warm.max()),
+    }
+
+
+def bench_deadlines(duration_s: float) -> dict[str, float]:
+    port = free_tcp_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "control"
+        ctrl = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "bridge.cli",
+                "control",
+                "--listen",
+                f"tcp/127.0.0.1:{port}",
+                "--scenario",
+                "eq62",
+                "--duration",
+                str(duration_s),
+                "--wait-for-vision",
+                "20",
+                "--out",
+                str(out),
+            ],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        time.sleep(0.5)
+        pub = _publisher(port, 30.0, 0)
+        try:
+            ctrl.wait(timeout=duration_s + 60)
+        finally:
+            _kill(pub)
+            _kill(ctrl)
+        summary = json.loads((out / "summary.json").read_text())
+    return {
+        "steps": float(summary["steps"]),
+        "misses": float(summary["deadline_misses"]),
+        "miss_pct": 100.0 * float(summary["deadline_miss_ratio"]),
+        "lateness_p99_ms": 1e3 * float(summary["start_lateness_p99_s"] or 0.0),
+        "lateness_max_ms": 1e3 * float(summary["start_lateness_max_s"] or 0.0),
+        "failsafe_steps": float(summary["failsafe_steps"]),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.bench_bridge", description=__doc__.split("\n")[0])
+    p.add_argument("--latency-seconds", type=float, default=10.0, help="latency test length, s (default 10)")
+    p.add_argument("--duration", type=float, default=60.0, help="deadline test length, s (default 60)")
+    args = p.parse_args([] if argv is None else argv)
+    lat = bench_latency(args.latency_seconds)
+    print(
+        f"latency (2 processes, loopback, 100 Hz, {lat['received']:.0f}/{lat['sent']:.0f} received, "
+        f"lost {lat['lost']:.0f}): p50 {lat['p50_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, "
+        f"max {lat['max_ms']:.3f} ms  (goal p99 < 2 ms: {'met' if lat['p99_ms'] < 2.0 else 'NOT met'}; "
+        f"p99/goal = {lat['p99_ms'] / 2.0:.2f})"
+    )
+    dl = bench_deadlines(args.duration)
+    print(
+        f"controller deadlines (100 Hz, {args.duration:.0f} s): {dl['misses']:.0f} misses / "
+        f"{dl['steps']:.0f} steps = {dl['miss_pct']:.3f} %, start lateness p99 {dl['lateness_p99_ms']:.3f} ms, "
+        f"max {dl['lateness_max_ms']:.2f} ms, fail-safe steps {dl['failsafe_steps']:.0f}  "
+        f"(goal < 0.1 %: {'met' if dl['miss_pct'] < 0.1 else 'NOT met'})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,271 @@
+"""Process entry point of ``hmvfas control``: the live controller over Zenoh, or the offline replay.
+
+Outputs (``--out``, written atomically): ``control_trace.csv`` (one row per step: the control_state message
+fields) and ``summary.json`` (control metrics, mode transitions, deadline misses, receive statistics).
+A metrics table is printed at the end, also after Ctrl-C (the run is then marked interrupted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from contextlib import ExitStack
+from dataclasses import asdict, fields
+from pathlib import Path
+from typing import Any
+
+from bridge import keys
+from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
+from bridge.errors import BridgeError
+from bridge.schema import ControlStateMsg, encode_control_state
+from bridge.settings import load_bridge_config
+
+log = logging.getLogger("hmvfas.controller")
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def trace_csv(rows: list[ControlStateMsg]) -> str:
+    names = [f.name for f in fields(ControlStateMsg) if f.name not in ("vehicle", "gains")]
+    gain_names = sorted({g for r in rows for g in r.gains})
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([*names, *(f"gain_{g}" for g in gain_names)])
+    for r in rows:
+        vals = [getattr(r, n) for n in names]
+        w.writerow(
+            [
+                *("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v) for v in vals),
+                *(f"{r.gains.get(g, math.nan):.6g}" for g in gain_names),
+            ]
+        )
+    return buf.getvalue()
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.3f}"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(v)
+
+
+def metrics_table(summary: dict[str, Any]) -> str:
+    m = summary.get("metrics") or {}
+    rows = [
+        ("scenario / controller", f"{summary['scenario']} / {summary['controller']}"),
+        ("mode", summary["run_mode"] + (" (interrupted)" if summary["interrupted"] else "")),
+        ("steps run / planned", f"{summary['steps']} / {summary['steps_planned']} (dt {summary['dt_s']} s)"),
+        ("collision", _fmt(summary["collision"])),
+        ("min gap, m", _fmt(m.get("min_gap_m"))),
+        ("max |e1|, m", _fmt(m.get("max_abs_e1_m"))),
+        ("settled |e1|, m", _fmt(m.get("settled_abs_e1_m"))),
+        ("max |a - aL|, m/s^2", _fmt(m.get("max_abs_accel_error_mps2"))),
+        ("|a - aL| excl. 3 s, m/s^2", _fmt(m.get("accel_error_excl_3s_mps2"))),
+        ("RMS jerk, m/s^3", _fmt(m.get("rms_jerk_mps3"))),
+        ("final adaptive gains", _fmt(m.get("final_adaptive_gains"))),
+        ("time in fail-safe, s", f"{summary['failsafe_time_s']:.2f} ({summary['failsafe_steps']} steps)"),
+        ("mode transitions", str(len(summary["transitions"]))),
+    ]
+    if summary["run_mode"] == "live":
+        rx = summary["receive"]
+        rows += [
+            (
+                "deadline misses",
+                f"{summary['deadline_misses']} ({100 * summary['deadline_miss_ratio']:.3f} %)",
+            ),
+            ("step start lateness p99, ms", _fmt((summary["start_lateness_p99_s"] or 0.0) * 1e3)),
+            ("estimates accepted / rejected", f"{rx.get('accepted', 0)} / {rx.get('rejected', 0)}"),
+            ("lost / out of order", f"{rx.get('lost', 0)} / {rx.get('out_of_order', 0)}"),
+        ]
+    width = max(len(k) for k, _ in rows)
+    line = "-" * (width + 40)
+    return "\n".join([line, *(f"{k:<{width}}  {v}" for k, v in rows), line])
+
+
+def _build_loop(args: argparse.Namespace) -> Any:
+    from control.config import load_config
+    from control.loop import SharedControlLoop
+    from control.scenarios import load_lead
+
+    overrides = {"sim": {"duration_s": float(args.duration)}} if args.duration is not None else None
+    cfg = load_config(args.config, overrides)
+    lead, _ = load_lead(args.scenario, cfg)
+    return SharedControlLoop(lead, args.controller, cfg)
+
+
+def _read_trace(path: Path) -> list[tuple[float, float | None]]:
+    from control.csvio import read_reaction_trace
+
+    tr = read_reaction_trace(path)
+    return [
+        (float(t), None if not math.isfinite(float(r)) else float(r))
+        for t, r in zip(tr.t_s, tr.r_s, strict=True)
+    ]
+
+
+class _Publisher:
+    """Publishes each step on hmvfas/<vehicle>/control/state (never blocks the loop: DROP)."""
+
+    def __init__(self, session: Any, vehicle: str) -> None:
+        import zenoh
+
+        self._pub = session.declare_publisher(
+            keys.control_state(vehicle),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.DROP,
+            express=True,
+        )
+
+    def __call__(self, msg: ControlStateMsg) -> None:
+        self._pub.put(encode_control_state(msg))
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+def main_control(args: argparse.Namespace) -> int:
+    from bridge.recording import ControlRecorder, config_from_args
+    from control.watchdog import Watchdog
+
+    logging.basicConfig(level=logging.INFO, format="hmvfas control: %(message)s", stream=sys.stderr)
+    cfg = load_bridge_config(args.bridge_config)
+    vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
+    stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
+    wait_s = args.wait_for_vision if args.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
+    loop = _build_loop(args)
+    dt = float(loop.dt_s)
+    n_steps = int(round(loop.config.sim.duration_s / dt))
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    replay = args.reaction_trace is not None
+    with ExitStack() as stack:
+        recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
+        logger = recorder if recorder.enabled else None
+        if replay:
+            trace = _read_trace(args.reaction_trace)
+            driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger)
+            result = run_replay(driver, trace, n_steps, dt, loop_trace=args.loop_trace)
+        else:
+            from bridge.receiver import DriverStateReceiver
+            from bridge.run_main import check_parent
+            from bridge.zsession import open_session, settings_from_args
+
+            session = open_session(settings_from_args(args, cfg.zenoh.lease_ms))
+            stack.callback(session.close)
+            receiver = DriverStateReceiver(vehicle)
+            receiver.attach(session)
+            stack.callback(receiver.detach)
+            publish = None
+            if cfg.bridge.publish_control:
+                pub = _Publisher(session, vehicle)
+                stack.callback(pub.close)
+                publish = pub
+            if args.exit_with_parent is not None:
+                watcher = threading.Thread(
+                    target=_watch_parent, args=(args.exit_with_parent, stop), daemon=True
+                )
+                watcher.start()
+                check_parent(args.exit_with_parent)
+            log.info(
+                "listening on %s; waiting up to %.0f s for the first valid estimate",
+                ", ".join(args.listen) or "(config)",
+                wait_s,
+            )
+            waited = wait_for_estimate(receiver, session, wait_s, stop)
+            if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
+                log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
+            driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish)
+            driver.result.waited_for_vision_s = waited
+            log.info(
+                "running %s with %s: %d steps of %.0f ms (time scale %g)",
+                args.scenario,
+                args.controller,
+                n_steps,
+                dt * 1e3,
+                args.time_scale,
+            )
+            result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
+    summary = _summary(args, loop, result, dt, replay, stale)
+    out: Path = args.out
+    _atomic_write(out / "control_trace.csv", trace_csv(result.rows))
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+    print(metrics_table(summary))
+    print(f"hmvfas control: results in {out} (summary.json, control_trace.csv)")
+    if result.collided:
+        return 1
+    return 130 if result.interrupted else 0
+
+
+def _watch_parent(pid: int, stop: threading.Event) -> None:
+    while not stop.wait(0.5):
+        if os.getppid() != pid:
+            log.warning("parent process %d is gone: stopping", pid)
+            stop.set()
+
+
+def _summary(
+    args: argparse.Namespace, loop: Any, result: RunResult, dt: float, replay: bool, stale: float
+) -> dict[str, Any]:
+    from control.errors import ControlError
+
+    s = result.summary(dt)
+    try:
+        metrics = loop.metrics().to_json()
+    except ControlError:
+        metrics = None
+    s.update(
+        {
+            "scenario": args.scenario,
+            "controller": args.controller,
+            "run_mode": "replay" if replay else "live",
+            "reaction_trace": str(args.reaction_trace) if replay else None,
+            "stale_limit_s": stale,
+            "time_scale": 1.0 if replay else args.time_scale,
+            "metrics": _finite_json(metrics),
+            "finished_at_wall_s": time.time(),
+        }
+    )
+    return s
+
+
+def _finite_json(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_json(v) for v in obj]
+    return obj
+
+
+__all__ = ["BridgeError", "asdict", "main_control", "metrics_table", "trace_csv"]
