@@ -144,7 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     dl = bench_deadlines(args.duration)
     print(
         f"controller deadlines (100 Hz, {args.duration:.0f} s): {dl['misses']:.0f} misses / "
-        f"{dl['steps']:.0f} steps = {dl['miss_pct']:.3f} %, start lateness p99 {dl['lateness_p99_ms']:.3f} ms, "
+        f"{dl['steps']:.0f} steps = {dl['miss_pct']:.3f} %, "
+        f"start lateness p99 {dl['lateness_p99_ms']:.3f} ms, "
         f"max {dl['lateness_max_ms']:.2f} ms, fail-safe steps {dl['failsafe_steps']:.0f}  "
         f"(goal < 0.1 %: {'met' if dl['miss_pct'] < 0.1 else 'NOT met'})"
     )
