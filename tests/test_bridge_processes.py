@@ -1,0 +1,253 @@
+"""Two real OS processes over Zenoh on loopback (random ports): ordering and loss at 30 Hz, fail-safe when
+the vision process dies or hangs and recovery when it comes back (controller never restarted), and bad
+payloads rejected and counted by the controller. Every child is killed in teardown; every wait has a timeout."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bridge import keys
+from bridge.schema import MAX_PAYLOAD_BYTES, decode_control_state, encode_driver_state
+from bridge.zsession import ZenohSettings, free_tcp_port, open_session, wait_for_tcp
+from dms.types import DriverState
+
+ROOT = Path(__file__).resolve().parents[1]
+STALE_S = 0.5
+pytestmark = pytest.mark.timeout(120)
+
+
+class Procs:
+    """Children of one test; all killed (and reaped) at teardown."""
+
+    def __init__(self) -> None:
+        self.items: list[subprocess.Popen[bytes]] = []
+
+    def start(self, *argv: str) -> subprocess.Popen[bytes]:
+        p = subprocess.Popen([sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        self.items.append(p)
+        return p
+
+    def kill_all(self) -> None:
+        for p in self.items:
+            if p.poll() is None:
+                p.kill()
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:  # pragma: no cover - a zombie that would not die
+                pass
+            if p.stdout is not None:
+                p.stdout.close()
+
+
+@pytest.fixture
+def procs() -> Iterator[Procs]:
+    ps = Procs()
+    try:
+        yield ps
+    finally:
+        ps.kill_all()
+
+
+def start_controller(procs: Procs, port: int, out: Path, duration_s: float) -> subprocess.Popen[bytes]:
+    p = procs.start("-m", "bridge.cli", "control", "--listen", f"tcp/127.0.0.1:{port}", "--duration",
+                    str(duration_s), "--wait-for-vision", "30", "--stale-limit", str(STALE_S), "--out", str(out))
+    assert wait_for_tcp("127.0.0.1", port, 30.0), "controller did not start listening"
+    return p
+
+
+def start_publisher(procs: Procs, port: int, *extra: str) -> subprocess.Popen[bytes]:
+    return procs.start("-m", "bridge.synthetic_vision", "--connect", f"tcp/127.0.0.1:{port}", *extra)
+
+
+def finish(p: subprocess.Popen[bytes], timeout_s: float) -> str:
+    out, _ = p.communicate(timeout=timeout_s)
+    text = out.decode(errors="replace")
+    assert p.returncode == 0, text[-3000:]
+    return text
+
+
+@dataclass
+class ModeWatch:
+    """Follows the controller's control_state publications from the test process (a third Zenoh peer)."""
+
+    port: int
+    modes: list[tuple[float, str]] = field(default_factory=list)  # (time.time() at receipt, mode) on changes
+    count: int = 0
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self.session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{self.port}",)))
+        self.sub = self.session.declare_subscriber(keys.control_state("ego"), self._on)
+
+    def _on(self, sample: Any) -> None:
+        msg = decode_control_state(bytes(sample.payload.to_bytes()), "ego")
+        with self._lock:
+            self.count += 1
+            if not self.modes or self.modes[-1][1] != msg.mode:
+                self.modes.append((time.time(), msg.mode))
+
+    def mode(self) -> str | None:
+        with self._lock:
+            return self.modes[-1][1] if self.modes else None
+
+    def wait_mode(self, mode: str, timeout_s: float) -> float:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.mode() == mode:
+                return time.time()
+            time.sleep(0.01)
+        raise AssertionError(f"controller did not reach mode {mode!r} within {timeout_s} s (modes {self.modes})")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def transitions(summary: dict[str, Any]) -> list[tuple[str, str, float]]:
+    return [(t["from_mode"], t["to_mode"], t["wall_time_s"]) for t in summary["transitions"]]
+
+
+def test_in_order_without_loss_at_30hz(procs: Procs, tmp_path: Path) -> None:
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, duration_s=5.0)
+    pub = start_publisher(procs, port, "--rate", "30", "--count", "90", "--reaction-time", "1.2")
+    assert "sent=90" in finish(pub, 30)
+    finish(ctrl, 40)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    rx = s["receive"]
+    assert (rx["accepted"], rx["received_in_order"], rx["lost"], rx["out_of_order"], rx["duplicates"]) == (
+        90, 90, 0, 0, 0)
+    assert rx["last_seq"] == 89 and rx["rejected"] == 0
+    assert s["collision"] is False and s["steps"] == 500
+    # the controller used the published R while it was fresh
+    trace = (tmp_path / "control_trace.csv").read_text().splitlines()
+    header = trace[0].split(",")
+    used = {row.split(",")[header.index("reaction_time_s")] for row in trace[1:50]}
+    assert used == {"1.2"}
+
+
+def test_vision_killed_hung_and_restarted(procs: Procs, tmp_path: Path) -> None:
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, duration_s=14.0)
+    watch = ModeWatch(port)
+    try:
+        a = start_publisher(procs, port, "--rate", "30")
+        watch.wait_mode("normal", 30)
+        time.sleep(1.0)
+        t_kill = time.time()
+        a.send_signal(signal.SIGKILL)  # the vision process dies
+        watch.wait_mode("failsafe", 5)
+        time.sleep(1.0)
+        b = start_publisher(procs, port, "--rate", "30")  # a new vision process; the controller keeps running
+        t_back = watch.wait_mode("normal", 15)
+        time.sleep(1.0)
+        t_stop = time.time()
+        b.send_signal(signal.SIGSTOP)  # the vision process hangs: its link lease (1 s) outlasts the stale limit
+        watch.wait_mode("failsafe", 5)
+        time.sleep(0.3)
+        b.send_signal(signal.SIGCONT)
+        t_cont = watch.wait_mode("normal", 10)
+        finish(ctrl, 60)
+    finally:
+        watch.close()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    tr = transitions(s)
+    assert [(f, t) for f, t, _ in tr] == [("start", "normal"), ("normal", "failsafe"), ("failsafe", "normal"),
+                                          ("normal", "failsafe"), ("failsafe", "normal")]
+    kill_latency = tr[1][2] - t_kill
+    hang_latency = tr[3][2] - t_stop
+    assert 0.0 <= kill_latency <= STALE_S, kill_latency  # the liveliness token vanishes at once
+    assert 0.0 <= hang_latency <= STALE_S + 0.05, hang_latency  # stale limit + at most one publish period
+    assert s["transitions"][1]["reason"] == "vision process not alive"
+    assert s["transitions"][3]["reason"].startswith("estimate stale")
+    assert tr[2][2] <= t_back and tr[4][2] <= t_cont
+    assert s["collision"] is False and s["metrics"]["collision"] is False and s["steps"] == 1400
+    assert s["receive"]["publisher_restarts"] == 1 and s["receive"]["out_of_order"] == 0
+    # in fail-safe the controller had full authority
+    trace = (tmp_path / "control_trace.csv").read_text().splitlines()
+    h = trace[0].split(",")
+    for row in trace[1:]:
+        cells = row.split(",")
+        if cells[h.index("mode")] == "failsafe":
+            assert float(cells[h.index("eta")]) == 1.0 and cells[h.index("reaction_time_s")] == ""
+    print(f"fail-safe after kill {kill_latency * 1e3:.1f} ms, after hang {hang_latency * 1e3:.1f} ms")
+
+
+def _state(seq: int, r: float | None) -> DriverState:
+    return DriverState(sequence=seq, source_timestamp_s=seq / 30, wall_time_s=time.time(), face_present=True,
+                       reaction_time_s=r, confidence=1.0, unknown_reason=None if r is not None else "x")
+
+
+def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None:
+    from bridge.vision_node import VisionPublisher
+
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, duration_s=4.0)
+    good = encode_driver_state(_state(0, 1.2), "ego", time.time())
+    obj = json.loads(good)
+    bad = {
+        "not_json": b'{"schema": 1, "kind": ',
+        "oversized": b" " * (MAX_PAYLOAD_BYTES + 100) + good,
+        "wrong_version": json.dumps({**obj, "schema": 2}).encode(),
+        "non_finite": good.replace(b'"reaction_time_s":1.2', b'"reaction_time_s":NaN'),
+        "out_of_range": json.dumps({**obj, "reaction_time_s": 50.0}).encode(),
+        "vehicle_mismatch": json.dumps({**obj, "vehicle": "intruder"}).encode(),
+    }
+    assert b"NaN" in bad["non_finite"]
+    session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        with VisionPublisher(session, "ego") as pub:
+            assert pub.wait_for_subscriber(20)
+            time.sleep(0.3)
+            t_end = time.monotonic() + 6.0
+            k = 0
+            while ctrl.poll() is None and time.monotonic() < t_end:
+                pub.publish(_state(k, 1.2))
+                if k % 10 == 5:  # a bad payload between good ones, each kind 3 times
+                    reason = list(bad)[(k // 10) % len(bad)]
+                    if (k // 10) < 3 * len(bad):
+                        pub.put_raw(bad[reason])
+                k += 1
+                time.sleep(1 / 30)
+        finish(ctrl, 30)
+    finally:
+        session.close()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    rx = s["receive"]
+    sent_bad = min(3 * len(bad), (k + 4) // 10)
+    assert rx["rejected"] == sent_bad >= len(bad)
+    assert set(rx["rejected_by_reason"]) == set(bad)
+    assert sum(rx["rejected_by_reason"].values()) == sent_bad
+    assert rx["lost"] == 0 and rx["accepted"] >= 60
+    # none of them reached the controller: it never left normal mode (a NaN R would have meant fail-safe)
+    assert [(t["from_mode"], t["to_mode"]) for t in s["transitions"]] == [("start", "normal")]
+    assert s["failsafe_steps"] == 0
+
+
+def test_router_relays_between_clients(procs: Procs, tmp_path: Path) -> None:
+    port = free_tcp_port()
+    router = procs.start("-m", "bridge.cli", "router", "--listen", f"tcp/127.0.0.1:{port}")
+    assert wait_for_tcp("127.0.0.1", port, 20)
+    out = tmp_path / "c"
+    ctrl = procs.start("-m", "bridge.cli", "control", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}",
+                       "--duration", "3", "--wait-for-vision", "20", "--out", str(out))
+    pub = start_publisher(procs, port, "--mode", "client", "--rate", "30", "--count", "60")
+    finish(pub, 30)
+    finish(ctrl, 30)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["receive"]["accepted"] >= 50 and s["receive"]["lost"] == 0
+    router.send_signal(signal.SIGINT)
+    assert "stopped" in finish(router, 10)
+    assert os.path.exists(out / "control_trace.csv")
