@@ -1,0 +1,82 @@
+"""The vectorised batch agrees with the scalar step; sweeps and the collision boundary R*."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control.config import apply_overrides, load_config
+from control.lead import eq62_lead
+from control.scenarios import constant_scenario, sudden_scenario
+from control.simulate import run
+from control.sweep import boundary, grid
+from control.vector import simulate_batch
+
+CFG = load_config()
+LEAD = eq62_lead()
+COMPARED = ("gap_m", "v_mps", "a_mps2", "u_mps2", "h_mps2", "e1_m", "eta", "a_driver_mps2")
+
+
+@pytest.mark.parametrize("controller", ["driver", "a-ftsmc", "ftsmc", "pid", "hinf", "a-ftsmc-no-ism"])
+def test_batch_agrees_with_scalar_path(controller: str) -> None:
+    rs = [0.3, 1.2, 2.0]
+    res = simulate_batch(controller, LEAD, np.array(rs)[:, None], [CFG], record=True)
+    assert res.traces is not None
+    for i, r in enumerate(rs):
+        tr = run(constant_scenario(LEAD, r), controller, CFG)
+        assert bool(res.collision[i]) == tr.collision
+        for name in COMPARED:
+            got = res.traces[name][: tr.n, i]
+            assert np.allclose(got, tr[name], rtol=0, atol=1e-9), (name, r)
+        assert np.all(np.isnan(res.traces["gap_m"][tr.n :, i]))
+        assert res.min_gap_m[i] == pytest.approx(tr["gap_m"].min(), abs=1e-9)
+        assert res.max_abs_e1_m[i] == pytest.approx(np.abs(tr["e1_m"]).max(), abs=1e-9)
+        jerk = np.diff(tr["a_mps2"]) / CFG.sim.dt_s
+        assert res.rms_jerk_mps3[i] == pytest.approx(np.sqrt(np.mean(jerk**2)), rel=1e-9)
+        if tr.final_gains is not None:
+            assert res.final_gains is not None
+            assert np.allclose(res.final_gains[i], tr.final_gains, atol=1e-9)
+
+
+def test_batch_shared_schedule_and_per_run_parameters() -> None:
+    sc = sudden_scenario(CFG)
+    cfg_b = apply_overrides(CFG, {"pid": {"kp": 0.3}})
+    res = simulate_batch("pid", LEAD, sc.reaction_s[None, :], [CFG, cfg_b], record=True)
+    assert res.traces is not None
+    for i, cfg in enumerate((CFG, cfg_b)):
+        tr = run(sc, "pid", cfg)
+        assert np.allclose(res.traces["gap_m"][: tr.n, i], tr["gap_m"], atol=1e-9)
+    assert not np.allclose(res.traces["gap_m"][:, 0], res.traces["gap_m"][:, 1])
+
+
+def test_batch_failsafe_for_unknown_reaction() -> None:
+    r = np.full((1, LEAD.n_steps), 0.2)
+    r[0, 3000:3500] = np.nan
+    sc = constant_scenario(LEAD, 0.2)
+    sc = sc.__class__(name=sc.name, lead=LEAD, reaction_s=r[0], label="gap")
+    res = simulate_batch("a-ftsmc", LEAD, r, [CFG], record=True)
+    tr = run(sc, "a-ftsmc", CFG)
+    assert res.traces is not None
+    assert np.all(tr["eta"][3000:3500] == 1.0) and np.all(tr["r_driver_s"][3000:3500] == 2.0)
+    assert np.allclose(res.traces["gap_m"][:, 0], tr["gap_m"], atol=1e-9)
+
+
+def test_driver_collision_boundary_between_spec_values() -> None:
+    # spec section 3: safe at R = 1.35 s, collides at 1.40 s
+    (b,) = boundary("driver", LEAD, [CFG], r_lo=1.30, r_hi=1.45, coarse=4, points=3, tol_s=0.005)
+    assert b.safe_s is not None and b.collide_s is not None
+    assert 1.35 <= b.safe_s < b.collide_s <= 1.40 and b.collide_s - b.safe_s <= 0.005
+    assert not run(constant_scenario(LEAD, b.safe_s), "driver", CFG).collision
+    assert run(constant_scenario(LEAD, b.collide_s), "driver", CFG).collision
+
+
+def test_grid_r_by_parameters() -> None:
+    cfgs = [CFG, apply_overrides(CFG, {"idm": {"time_gap_s": 1.8}})]
+    rows = grid(["driver"], [1.2, 1.5], cfgs, LEAD)
+    assert [(r.config_index, r.reaction_time_s) for r in rows] == [(0, 1.2), (0, 1.5), (1, 1.2), (1, 1.5)]
+    assert not rows[0].collision and rows[1].collision
+    for row in rows:
+        cfg = cfgs[row.config_index]
+        tr = run(constant_scenario(LEAD, row.reaction_time_s), "driver", cfg)
+        assert row.collision == tr.collision
+        assert row.min_gap_m == pytest.approx(tr["gap_m"].min(), abs=1e-9)
