@@ -162,6 +162,7 @@ class RunWriter:
         self._csv.writeheader()
         self._last_ckpt = time.monotonic()
         self._closed = False
+        self.last_summary: dict[str, Any] = {}
         self.checkpoint(complete=False)
 
     # -- feeding
@@ -194,7 +195,8 @@ class RunWriter:
             tmp.unlink(missing_ok=True)
             raise
         atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
-        atomic_write_json(self.out_dir / SUMMARY_JSON, self.summary(complete=complete))
+        self.last_summary = self.summary(complete=complete)
+        atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
         self._last_ckpt = time.monotonic()
 
     def summary(self, *, complete: bool) -> dict[str, Any]:

@@ -125,9 +125,12 @@ class DmsPipeline:
     ) -> None:
         self.config = config if config is not None else load_config(None)
         self.device = device or self.config.pipeline.device
-        self.face_stage = (
-            face_stage if face_stage is not None else _build_face_stage(self.config, self.device)
-        )
+        if face_stage is None:
+            from models.device import select_device
+
+            self.device = str(select_device(self.device))  # "auto" resolved: the device actually used
+            face_stage = _build_face_stage(self.config, self.device)
+        self.face_stage = face_stage
         self.monitor = monitor if monitor is not None else _build_monitor(self.config)
         self.estimator = estimator if estimator is not None else _build_estimator(self.config)
         self.features_fn = features_fn or _compute_features
@@ -362,4 +365,4 @@ def run_to_folder(
                     "source_truncated": src.truncated,
                 }
                 writer.close(complete=complete)
-        return writer.summary(complete=complete)
+        return dict(writer.last_summary)
