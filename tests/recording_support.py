@@ -127,6 +127,12 @@ def printed_entities(path: Path) -> set[str]:
     return ents
 
 
+def texts_of(column: Any) -> list[str]:
+    """The TextLog texts of a dataframe column, skipping rows without one (NaN/None)."""
+    return [str(np.asarray(c).reshape(-1)[0]) for c in column
+            if c is not None and not (isinstance(c, float) and math.isnan(c))]
+
+
 def scalar(cell: Any) -> float:
     """The value of a Scalars cell ([v] list/array) or NaN when the row has none."""
     if cell is None or (isinstance(cell, float) and math.isnan(cell)):

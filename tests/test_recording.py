@@ -47,6 +47,7 @@ from tests.recording_support import (
     synthetic_face,
     synthetic_record,
     table,
+    texts_of,
 )
 
 N_FRAMES = 60
@@ -178,8 +179,7 @@ def test_event_log(run: dict[str, object]) -> None:
     assert ("face lost: no face detected; R unknown: no face", "WARN") in vis
     assert "face found; R estimate available" in texts
     assert "blink at 0.76 s lasting 80 ms (frame 19)" in texts
-    ctl = [t[0] for t in ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"]
-           if t is not None and not isinstance(t, float)]
+    ctl = texts_of(ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"])
     assert ctl == ["t=2.00 s: normal -> failsafe (estimate stale)"]  # explicit event, not repeated
 
 

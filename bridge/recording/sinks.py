@@ -238,6 +238,7 @@ class RecordingHost:
         self.config = config.with_recording_id()
         self.viewer: LiveViewer | None = None
         self._roles: list[str] = []
+        self._finished = False
 
     @property
     def recording_id(self) -> str:
@@ -275,14 +276,16 @@ class RecordingHost:
         return argv
 
     def finish(self) -> Path | None:
-        """Merge the children's part files into the final .rrd (None when no file was asked for)."""
+        """Merge the children's part files into the final .rrd (None when no file was asked for).
+        Idempotent: later calls return the merged file."""
         final = self.config.rrd_path
-        if final is None:
-            return None
+        if final is None or self._finished:
+            return final
         parts = [p for p in (self.part_path(r) for r in self._roles) if p is not None]
         merge_rrd(parts, final)
         for p in parts:
             p.unlink(missing_ok=True)
+        self._finished = True
         return final
 
     def wait_while_serving(self) -> None:

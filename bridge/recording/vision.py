@@ -237,7 +237,8 @@ class VisionRecorder(Recorder):
         self._last_face = present
         unknown = None
         if finite(getattr(rec, "reaction_time_s", None)) is None:
-            unknown = text_of(getattr(rec, "unknown_reason", None) or "unknown")
+            # "calibrating (40 %)" -> "calibrating": a line per change of reason, not per progress step
+            unknown = text_of(getattr(rec, "unknown_reason", None) or "unknown").split(" (")[0]
         if unknown != self._last_unknown:
             if unknown is not None:
                 lines.append((f"R unknown: {unknown}", "WARN"))
