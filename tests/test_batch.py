@@ -1,0 +1,96 @@
+"""Batch mode (``hmvfas dms FOLDER --jobs N``): failures reported, others finish."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import pytest
+
+from dms.batch import format_table, run_batch
+from dms.config import load_config
+from dms.errors import DmsError
+from dms.outputs import read_frames_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
+
+
+def _excerpt(src: Path, dst: Path, n: int) -> None:
+    """The first ``n`` frames of ``src`` as an MJPG AVI at the source rate (short clips: fast tests)."""
+    cap = cv2.VideoCapture(str(src))
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    ok, frame = cap.read()
+    assert ok
+    h, w = frame.shape[:2]
+    writer = cv2.VideoWriter(str(dst), cv2.VideoWriter.fourcc(*"MJPG"), fps, (w, h))
+    for _ in range(n):
+        writer.write(frame)
+        ok, frame = cap.read()
+        if not ok:
+            break
+    writer.release()
+    cap.release()
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("videos")
+    _excerpt(VIDEOS / "bbaf2n.mpg", d / "a_grid.avi", 12)
+    _excerpt(VIDEOS / "carphone_pristine.mp4", d / "b_car.avi", 15)
+    _excerpt(VIDEOS / "000003M_FNN.avi", d / "c_zju.avi", 10)
+    (d / "d_broken.mp4").write_text("definitely not a video\n" * 10)
+    (d / "notes.txt").write_text("ignored: not a video extension")
+    return d
+
+
+def test_batch_two_jobs_reports_failure_and_finishes_others(folder: Path, tmp_path: Path) -> None:
+    seen: list[str] = []
+    cfg = load_config(None)
+    result = run_batch(folder, tmp_path, cfg, jobs=2, on_result=lambda r: seen.append(r["video"]))
+    rows = {r["video"]: r for r in result["rows"]}
+    assert list(rows) == ["a_grid.avi", "b_car.avi", "c_zju.avi", "d_broken.mp4"]  # table in folder order
+    assert sorted(seen) == sorted(rows)
+    assert result["videos"] == 4 and result["ok"] == 3 and result["failed"] == 1
+    broken = rows["d_broken.mp4"]
+    assert broken["status"] == "failed" and "cannot open video" in broken["reason"]
+    for name, n in (("a_grid", 12), ("b_car", 15), ("c_zju", 10)):
+        row = rows[f"{name}.avi"]
+        assert row["status"] == "ok" and row["frames_processed"] == n
+        out = tmp_path / name
+        assert len(read_frames_csv(out / "frames.csv")) == n
+        assert json.loads((out / "summary.json").read_text())["complete"] is True
+    assert result["frames_processed"] == 37
+    with (tmp_path / "batch_summary.csv").open(newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert [t["video"] for t in table] == list(rows) and table[3]["status"] == "failed"
+    assert json.loads((tmp_path / "batch_summary.json").read_text())["ok"] == 3
+    text = format_table(result["rows"])
+    assert text.splitlines()[0].startswith("video") and len(text.splitlines()) == 5
+
+
+def test_batch_cli_json_and_exit_status(folder: Path, tmp_path: Path) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)]
+        + ["--json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 1, r.stderr  # one video failed
+    result = json.loads(r.stdout)
+    assert result["jobs"] == 1 and result["ok"] == 3 and result["failed"] == 1
+    assert (tmp_path / "c_zju" / "frames.csv").exists()
+
+
+def test_batch_rejects_empty_folder_and_bad_jobs(tmp_path: Path) -> None:
+    with pytest.raises(DmsError, match="no videos"):
+        run_batch(tmp_path, tmp_path / "out", load_config(None))
+    (tmp_path / "x.avi").write_bytes(b"\0" * 10)
+    with pytest.raises(DmsError, match="--jobs"):
+        run_batch(tmp_path, tmp_path / "out", load_config(None), jobs=0)
