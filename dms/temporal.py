@@ -161,26 +161,39 @@ class _Episode:
     extra: dict[str, float] = field(default_factory=dict)
 
 
+class ReversalCounter:
+    """Counts direction reversals of at least ``swing`` (hysteresis) in a stream, O(1) per value."""
+
+    def __init__(self, swing: float) -> None:
+        self.swing = swing
+        self.count = 0
+        self._direction = 0
+        self._hi = self._lo = math.nan
+
+    def add(self, v: float) -> int:
+        if math.isnan(self._hi):
+            self._hi = self._lo = v
+            return self.count
+        if self._direction >= 0:
+            self._hi = max(self._hi, v)
+            if v <= self._hi - self.swing:
+                self.count += self._direction > 0
+                self._direction, self._lo = -1, v
+                return self.count
+        if self._direction <= 0:
+            self._lo = min(self._lo, v)
+            if v >= self._lo + self.swing:
+                self.count += self._direction < 0
+                self._direction, self._hi = 1, v
+        return self.count
+
+
 def count_reversals(values: list[float], swing: float) -> int:
     """Direction reversals of at least ``swing`` (hysteresis) in a sequence: up-down-up is 2."""
-    if len(values) < 2:
-        return 0
-    count = 0
-    direction = 0
-    hi = lo = values[0]
-    for v in values[1:]:
-        if direction >= 0:
-            hi = max(hi, v)
-            if v <= hi - swing:
-                count += direction > 0
-                direction, lo = -1, v
-                continue
-        if direction <= 0:
-            lo = min(lo, v)
-            if v >= lo + swing:
-                count += direction < 0
-                direction, hi = 1, v
-    return count
+    counter = ReversalCounter(swing)
+    for v in values:
+        counter.add(v)
+    return counter.count
 
 
 class _Calibration:
@@ -242,11 +255,13 @@ class DriverMonitor:
         self._prev_valid_t: float | None = None
         self._first_valid_t: float | None = None
         self._perclos: deque[tuple[float, float, bool]] = deque()  # (t0, t1, closed80)
+        self._perclos_covered = 0.0  # running sums over self._perclos, s
+        self._perclos_shut = 0.0
         self._blinks: deque[float] = deque()  # onset times of blinks
         self._long: deque[float] = deque()  # onset times of long closures
         self._yawns: deque[float] = deque()  # onset times of yawns
         self._mfv_hist: deque[tuple[float, float]] = deque()
-        self._mouth_vals: list[float] = []
+        self._mouth_rev = ReversalCounter(self.cfg.talk_mfv_swing)
         self._closure = math.nan
         self._yaw_dev = math.nan
         self._pitch_dev = math.nan
@@ -276,8 +291,9 @@ class DriverMonitor:
         if ep is None:
             return
         dur = offset_s - ep.onset_s
-        if dur >= self.cfg.yawn_min_s and ep.extra.get("swings", 0.0) < self.cfg.talk_min_swings:
-            if not ep.extra.get("counted"):
+        counted = bool(ep.extra.get("counted"))
+        if counted or (dur >= self.cfg.yawn_min_s and ep.extra.get("swings", 0.0) < self.cfg.talk_min_swings):
+            if not counted:
                 self._yawns.append(ep.onset_s)
             out.append(DriverEvent("yawn", ep.onset_s, offset_s, dur, ep.onset_frame, ep.last_frame, ep.peak))
 
@@ -343,10 +359,17 @@ class DriverMonitor:
 
         # --- PERCLOS (time-weighted: the current sample covers (prev, t])
         if dt is not None:
-            self._perclos.append((t - dt, t, closure >= cfg.perclos_closure))
+            shut = closure >= cfg.perclos_closure
+            self._perclos.append((t - dt, t, shut))
+            self._perclos_covered += dt
+            self._perclos_shut += dt if shut else 0.0
         horizon = t - cfg.perclos_window_s
         while self._perclos and self._perclos[0][1] <= horizon:
-            self._perclos.popleft()
+            t0, t1, was_shut = self._perclos.popleft()
+            self._perclos_covered -= t1 - t0
+            self._perclos_shut -= (t1 - t0) if was_shut else 0.0
+        if not self._perclos:
+            self._perclos_covered = self._perclos_shut = 0.0
         for q, w in ((self._blinks, cfg.blink_rate_window_s), (self._long, cfg.perclos_window_s)):
             while q and q[0] < t - w:
                 q.popleft()
@@ -361,9 +384,10 @@ class DriverMonitor:
         if self._mouth is None:
             if wide:
                 self._mouth = _Episode(t, frame, t, frame, f.mfv, {"swings": 0.0})
-                self._mouth_vals = [f.mfv]
+                self._mouth_rev = ReversalCounter(cfg.talk_mfv_swing)
+                self._mouth_rev.add(f.mfv)
         else:
-            self._mouth_vals.append(f.mfv)
+            swings = self._mouth_rev.add(f.mfv)
             if wide:
                 self._mouth_below_since = None
                 self._mouth.last_s, self._mouth.last_frame = t, frame
@@ -374,7 +398,7 @@ class DriverMonitor:
                 self._end_mouth(self._mouth_below_since, out)
             else:
                 ep = self._mouth
-                ep.extra["swings"] = float(self._swings(self._mouth_vals))
+                ep.extra["swings"] = float(swings)
                 if (
                     not ep.extra.get("counted")
                     and ep.last_s - ep.onset_s >= cfg.yawn_min_s
@@ -472,9 +496,9 @@ class DriverMonitor:
             eye = self._eye
             closed = eye is not None
             closed_s = (t - eye.onset_s) if eye is not None else 0.0
-            covered = sum(t1 - t0 for t0, t1, _ in self._perclos)
-            shut = sum(t1 - t0 for t0, t1, c in self._perclos if c)
-            perclos = shut / covered if covered > 0.0 else 0.0
+            covered = max(0.0, self._perclos_covered)
+            shut = min(covered, max(0.0, self._perclos_shut))
+            perclos = shut / covered if covered > 1e-9 else 0.0
             observed = 0.0 if self._first_valid_t is None else t - self._first_valid_t
             span_min = min(cfg.blink_rate_window_s, observed) / 60.0
             rate = len(self._blinks) / span_min if span_min >= 1.0 / 60.0 else 0.0
