@@ -213,3 +213,49 @@ def test_sweep_cli(capsys: pytest.CaptureFixture[str]) -> None:
     assert row["controller"] == "driver" and 1.35 <= row["r_star_s"] <= 1.40
     assert main(argv[:-1]) == 0
     assert "R* [s]" in capsys.readouterr().out
+
+
+def test_reaction_trace_from_frames_csv_written_by_dms_records(tmp_path: Path) -> None:
+    """Rows made by dms.records.FrameRecord.to_row (the frames.csv writer's cells) replay in control."""
+    import csv
+    import dataclasses
+
+    from dms.records import COLUMNS, FrameRecord
+
+    def record(i: int, r: float | None) -> FrameRecord:
+        values: dict[str, object] = {}
+        for f in dataclasses.fields(FrameRecord):
+            kind = str(f.type)
+            values[f.name] = (
+                None
+                if "None" in kind
+                else False
+                if kind == "bool"
+                else 0
+                if kind == "int"
+                else ""
+                if kind == "str"
+                else 0.0
+            )
+        values.update(
+            frame_index=i,
+            timestamp_s=3.0 + i / 30.0,
+            reaction_time_s=r,
+            unknown_reason=None if r is not None else "no face, reason with a comma",
+        )
+        return FrameRecord(**values)  # type: ignore[arg-type]
+
+    path = tmp_path / "frames.csv"
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(COLUMNS), lineterminator="\n")
+        writer.writeheader()
+        for i in range(300):
+            writer.writerow(record(i, None if 90 <= i < 150 else 0.8 + i / 1000).to_row())
+    trace = read_reaction_trace(path)
+    assert trace.t_s[0] == 0.0 and trace.t_s[-1] == pytest.approx(299 / 30.0, abs=1e-6)
+    assert np.all(np.isnan(trace.r_s[90:150])) and trace.r_s[10] == pytest.approx(0.81)
+    cfg = load_config()
+    (sc,) = build_scenarios("eq62", cfg, reaction_trace=path)
+    tr, _ = run_with_metrics(sc, "a-ftsmc", cfg)
+    assert np.all(tr.failsafe[300:500]) and not tr.failsafe[299] and not tr.failsafe[500]
+    assert tr["eta"][-1] == pytest.approx(0.5 * (1 + math.tanh(3 * (1.099 - 1.0))), abs=1e-9)
