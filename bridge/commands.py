@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-DEMO_CLIP = REPO_ROOT / "sample_videos" / "bbaf2n.mpg"
-DEMO_DURATION_S = 60.0
+DEMO_CLIP = REPO_ROOT / "sample_videos" / "grid_joined_covered.mp4"
+DEMO_DURATION_S = 100.0  # the whole eq62 scenario, in real time
 
 
 def _positive(text: str) -> float:
@@ -147,6 +147,14 @@ def register(sub: Any) -> None:
     )
     v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
     v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    v.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        metavar="N",
+        help="lower this process's CPU priority by N (hmvfas run uses 5 so the controller's "
+        "10 ms loop wins when the cores are busy; default 0)",
+    )
     _add_common(v)
     add_zenoh_arguments(v)
     _add_rerun(v)
@@ -218,8 +226,11 @@ def register(sub: Any) -> None:
         "demo",
         help="the whole system on the bundled sample video (used by `make demo`)",
         description=f"Run `hmvfas run {DEMO_CLIP.relative_to(REPO_ROOT)} --live --loop --scenario eq62` for "
-        f"{DEMO_DURATION_S:.0f} s of the eq62 scenario in real time, recording to OUT/demo.rrd, then print "
-        "where the recording and the results are.",
+        f"{DEMO_DURATION_S:.0f} s of the eq62 scenario in real time (about 2 minutes; shorten with "
+        "--duration or speed up with --time-scale), recording both processes to OUT/demo.rrd; then replay "
+        "the recorded frames.csv offline, compare the two runs, and print where the recording and the "
+        "results are. The clip (10.6 s, looped) has a 1.6 s covered-camera stretch, so the controller "
+        "shows fail-safe and recovery.",
     )
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
     demo.add_argument(
@@ -267,6 +278,7 @@ def _demo(args: argparse.Namespace) -> int:
     from bridge.cli import build_parser
 
     out: Path = args.out
+    rrd = out / "demo.rrd"
     argv = [
         "run",
         str(DEMO_CLIP),
@@ -281,8 +293,58 @@ def _demo(args: argparse.Namespace) -> int:
         "--out",
         str(out),
         "--rerun",
-        str(out / "demo.rrd"),
+        str(rrd),
     ]
     print("hmvfas demo: " + " ".join(["hmvfas", *argv]), file=sys.stderr, flush=True)
-    run_args = build_parser().parse_args(argv)
-    return int(run_args.func(run_args))
+    parser = build_parser()
+    run_args = parser.parse_args(argv)
+    rc = int(run_args.func(run_args))
+    if rc != 0:
+        return rc
+    frames = out / "vision" / "frames.csv"
+    replay_argv = [
+        "control",
+        "--reaction-trace",
+        str(frames),
+        "--scenario",
+        "eq62",
+        "--duration",
+        str(args.duration),
+        "--out",
+        str(out / "replay"),
+    ]
+    print(
+        "\nhmvfas demo: offline replay of the recorded estimate: hmvfas " + " ".join(replay_argv), flush=True
+    )
+    replay_args = parser.parse_args(replay_argv)
+    rc = int(replay_args.func(replay_args))
+    _print_demo_comparison(out)
+    print(f"\nhmvfas demo: Rerun recording  {rrd}   (view: .venv/bin/rerun {rrd})")
+    print(f"hmvfas demo: live controller   {out / 'control'}/summary.json, control_trace.csv")
+    print(f"hmvfas demo: vision estimates  {out / 'vision'}/frames.csv, summary.json")
+    print(f"hmvfas demo: offline replay    {out / 'replay'}/summary.json, control_trace.csv")
+    return rc
+
+
+def _print_demo_comparison(out: Path) -> None:
+    import json
+
+    try:
+        live = json.loads((out / "control" / "summary.json").read_text())
+        rep = json.loads((out / "replay" / "summary.json").read_text())
+    except (OSError, ValueError):
+        return
+    rows = [
+        ("steps", "steps"),
+        ("fail-safe time, s", "failsafe_time_s"),
+        ("mode transitions", None),
+        ("collision", "collision"),
+        ("min gap, m", "min_gap_m"),
+    ]
+    print("\nhmvfas demo: live run vs offline replay of its frames.csv (equal up to timing jitter)")
+    for label, key in rows:
+        a = len(live["transitions"]) if key is None else live[key]
+        b = len(rep["transitions"]) if key is None else rep[key]
+        fa = f"{a:.3f}" if isinstance(a, float) else str(a)
+        fb = f"{b:.3f}" if isinstance(b, float) else str(b)
+        print(f"  {label:<20} live {fa:>10}   replay {fb:>10}")

@@ -304,17 +304,22 @@ def run_replay(
     dt_s: float,
     *,
     loop_trace: bool = False,
+    from_first_valid: bool = True,
 ) -> RunResult:
     """Re-run the controller on a recorded estimate, on simulated time.
 
-    ``trace`` is (timestamp_s, R or None) rows in time order (frames.csv); times are taken relative to the
-    first row. At step k (t = k dt) the estimate is the newest row with time <= t; the watchdog sees that
-    row's time as the arrival time of the last valid estimate, so gaps in the trace longer than the stale
-    limit and unknown rows give fail-safe exactly as a live run would. ``loop_trace`` repeats the trace
-    (like --loop).
+    ``trace`` is (timestamp_s, R or None) rows in time order (frames.csv). With ``from_first_valid`` (the
+    default) rows before the first known R are skipped, as the live controller waits for the first valid
+    estimate before its scenario starts; times are taken relative to the first row kept. At step k (t = k dt)
+    the estimate is the newest row with time <= t; the watchdog sees that row's time as the arrival time of
+    the last valid estimate, so gaps in the trace longer than the stale limit and unknown rows give fail-safe
+    exactly as a live run would. ``loop_trace`` repeats the trace (like --loop).
     """
     res = driver.result
     res.steps_planned = n_steps
+    if from_first_valid:
+        first = next((j for j, (_, r) in enumerate(trace) if r is not None), len(trace))
+        trace = trace[first:]
     if not trace:
         rows: list[tuple[float, float | None]] = []
         span = 0.0

@@ -69,6 +69,8 @@ def main_run(args: argparse.Namespace) -> int:
             *_opt("--dms-config", args.dms_config),
             "--out",
             str(out / "vision"),
+            "--nice",
+            "5",
             *common,
             *(host.child_argv("vision") if host else []),
         ]

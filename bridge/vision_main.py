@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import time
@@ -47,6 +48,8 @@ def main_vision(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    if args.nice:
+        os.nice(max(0, int(args.nice)))
     t_load = time.monotonic()
     pipe = DmsPipeline(dms_cfg)  # model loading happens before the liveliness token appears
     log.info("pipeline ready in %.1f s (device %s)", time.monotonic() - t_load, pipe.device)

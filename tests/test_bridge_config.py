@@ -1,0 +1,86 @@
+"""Zenoh configuration building and the bridge TOML settings."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bridge.errors import BridgeError
+from bridge.settings import load_bridge_config
+from bridge.zsession import ZenohSettings, build_config
+
+
+def _get(cfg: object, key: str) -> object:
+    return json.loads(cfg.get_json(key))  # type: ignore[attr-defined]
+
+
+def test_default_peer_config_is_loopback_without_scouting() -> None:
+    cfg = build_config(ZenohSettings(connect=("tcp/127.0.0.1:7000",)))
+    assert _get(cfg, "mode") == "peer"
+    assert _get(cfg, "scouting/multicast/enabled") is False
+    assert _get(cfg, "scouting/gossip/enabled") is False
+    assert _get(cfg, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _get(cfg, "connect/endpoints") == ["tcp/127.0.0.1:7000"]
+    assert _get(cfg, "transport/link/tx/lease") == 1000
+
+
+def test_router_and_client_modes() -> None:
+    r = build_config(ZenohSettings(mode="router", listen=("tcp/0.0.0.0:7447",)))
+    assert _get(r, "mode") == "router" and _get(r, "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+    c = build_config(ZenohSettings(mode="client", connect=("tcp/10.0.0.2:7447",)))
+    assert _get(c, "mode") == "client"
+
+
+def test_config_file_pass_through_and_overrides(tmp_path: Path) -> None:
+    f = tmp_path / "z.json5"
+    f.write_text(
+        '{ mode: "peer", // a comment\n  listen: { endpoints: ["tcp/127.0.0.1:7999"] },\n'
+        "  transport: { link: { tx: { lease: 3000 } } } }\n"
+    )
+    cfg = build_config(ZenohSettings(config_path=f))
+    assert _get(cfg, "listen/endpoints") == ["tcp/127.0.0.1:7999"]
+    assert _get(cfg, "transport/link/tx/lease") == 3000  # the file wins over our defaults
+    cfg2 = build_config(ZenohSettings(config_path=f, connect=("tcp/127.0.0.1:8000",)))
+    assert _get(cfg2, "connect/endpoints") == ["tcp/127.0.0.1:8000"]
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        ZenohSettings(connect=("127.0.0.1:7000",)),
+        ZenohSettings(mode="sidecar"),
+        ZenohSettings(config_path=Path("/nonexistent/z.json5")),
+    ],
+)
+def test_bad_zenoh_settings_are_bridge_errors(settings: ZenohSettings) -> None:
+    with pytest.raises(BridgeError):
+        build_config(settings)
+
+
+def test_bad_json5_file_is_bridge_error(tmp_path: Path) -> None:
+    f = tmp_path / "bad.json5"
+    f.write_text("{ mode: ")
+    with pytest.raises(BridgeError):
+        build_config(ZenohSettings(config_path=f))
+
+
+def test_bridge_settings_defaults_and_overrides(tmp_path: Path) -> None:
+    d = load_bridge_config()
+    assert (d.bridge.vehicle, d.bridge.stale_limit_s, d.zenoh.lease_ms) == ("ego", 0.5, 1000)
+    f = tmp_path / "b.toml"
+    f.write_text("[bridge]\nstale_limit_s = 0.25\nvehicle = 'car-2'\n")
+    c = load_bridge_config(f)
+    assert (c.bridge.vehicle, c.bridge.stale_limit_s) == ("car-2", 0.25)
+    for text in (
+        "[bridge]\nstale = 1\n",
+        "[nope]\n",
+        "[bridge]\nstale_limit_s = 'x'\n",
+        "[bridge]\nstale_limit_s = -1.0\n",
+        "[bridge]\nvehicle = 'a/b'\n",
+        "[bridge\n",
+    ):
+        f.write_text(text)
+        with pytest.raises(BridgeError):
+            load_bridge_config(f)

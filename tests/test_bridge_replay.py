@@ -1,0 +1,138 @@
+"""Offline replay of a recorded estimate and the step driver: fail-safe exactly where the watchdog rules say,
+determinism, and equivalence with a hand-stepped control loop."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bridge.controller_node import StepDriver, run_replay
+from control.loop import SharedControlLoop
+from control.watchdog import Watchdog
+
+ROOT = Path(__file__).resolve().parents[1]
+DT = 0.01
+
+
+def _trace() -> list[tuple[float, float | None]]:
+    """R = 1.2 every 50 ms on [0, 1.0], nothing on (1.0, 2.0), R = 1.5 on [2.0, 3.0), unknown on [2.5, 2.6)."""
+    rows: list[tuple[float, float | None]] = [(round(0.05 * i, 6), 1.2) for i in range(21)]
+    for i in range(20):
+        t = round(2.0 + 0.05 * i, 6)
+        rows.append((t, None if 2.5 <= t < 2.6 - 1e-9 else 1.5))
+    return rows
+
+
+def _replay(trace: list[tuple[float, float | None]], n: int, loop_trace: bool = False) -> StepDriver:
+    driver = StepDriver(SharedControlLoop("eq62"), Watchdog(0.5), vehicle="ego")
+    run_replay(driver, trace, n, DT, loop_trace=loop_trace)
+    return driver
+
+
+def test_replay_failsafe_windows_match_watchdog_rules() -> None:
+    d = _replay(_trace(), 320)
+    modes = [r.mode for r in d.result.rows]
+    used = [r.reaction_time_s for r in d.result.rows]
+    # stale once t - 1.0 > 0.5, i.e. from step 151 (t = 1.51 s) until the next row at t = 2.0 s (step 200)
+    # and unknown on [2.5, 2.6); after the last row (t = 2.95 s) it would go stale only at t > 3.45 s
+    expected_fail = set(range(151, 200)) | set(range(250, 260))
+    assert {k for k, m in enumerate(modes) if m == "failsafe"} == expected_fail
+    assert all(u == 1.2 for u in used[:151]) and all(u == 1.5 for u in used[200:250])
+    assert all(d.result.rows[k].eta == 1.0 for k in expected_fail)
+    assert [(t.from_mode, t.to_mode, t.step) for t in d.result.transitions] == [
+        ("start", "normal", 0),
+        ("normal", "failsafe", 151),
+        ("failsafe", "normal", 200),
+        ("normal", "failsafe", 250),
+        ("failsafe", "normal", 260),
+    ]
+    assert d.result.transitions[1].reason == "estimate stale 0.51 s"
+    assert d.result.transitions[3].reason == "reaction time unknown"
+
+
+def test_replay_equals_hand_stepped_loop_and_is_deterministic() -> None:
+    trace = _trace()
+    a = _replay(trace, 300)
+    b = _replay(trace, 300)
+    assert a.result.rows == b.result.rows
+    # the same loop stepped by hand with the R the rules give
+    ref = SharedControlLoop("eq62")
+    for k, row in enumerate(a.result.rows):
+        st = ref.step(row.reaction_time_s, None if row.mode == "normal" else "x")
+        assert st.gap_m == row.gap_m and st.eta == row.eta and st.t_s == pytest.approx(k * DT)
+
+
+def test_loop_trace_repeats() -> None:
+    trace = [(0.0, 0.8), (0.5, 0.8)]  # rows every 0.5 s: span 1.0 s when looped, never stale
+    d = _replay(trace, 400, loop_trace=True)
+    assert all(r.mode == "normal" and r.reaction_time_s == 0.8 for r in d.result.rows)
+    d2 = _replay(trace, 400)
+    assert d2.result.rows[110].mode == "failsafe"  # without looping: stale after 0.5 + 0.5 s
+
+
+def test_cli_replay_of_frames_csv(tmp_path: Path) -> None:
+    csv_path = tmp_path / "frames.csv"
+    lines = ["frame_index,timestamp_s,reaction_time_s,unknown_reason"]
+    for i in range(100):  # 25 fps, 4 s, unknown for the first second (calibration)
+        t = 10.0 + i * 0.04
+        lines.append(f"{i},{t:.2f},{'' if i < 25 else '1.4'},{'calibrating' if i < 25 else ''}")
+    csv_path.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    runs = []
+    for _ in range(2):
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "bridge.cli",
+                "control",
+                "--reaction-trace",
+                str(csv_path),
+                "--duration",
+                "5",
+                "--out",
+                str(out),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert "time in fail-safe" in p.stdout
+        runs.append((out / "control_trace.csv").read_text())
+    assert runs[0] == runs[1]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["run_mode"] == "replay" and s["steps"] == 500
+    # the unknown first second is skipped (the live controller waits for the first valid estimate too);
+    # then R is fresh until the last row at t = 2.96 s and stale from t > 3.46 s (step 347)
+    assert s["failsafe_steps"] == 500 - 347
+    assert math.isclose(s["failsafe_time_s"], 1.53)
+
+
+def test_cli_bad_trace_is_one_line_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("foo,bar\n1,2\n")
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bridge.cli",
+            "control",
+            "--reaction-trace",
+            str(bad),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 2
+    assert p.stderr.strip().count("\n") == 0 and p.stderr.startswith("hmvfas control: error:"), p.stderr
