@@ -20,7 +20,7 @@ DT = 0.01
 
 
 def _trace() -> list[tuple[float, float | None]]:
-    """R = 1.2 every 50 ms on [0, 1.0], nothing on (1.0, 2.0), R = 1.5 on [2.0, 3.0), unknown on [2.5, 2.6)."""
+    """R = 1.2 every 50 ms on [0, 1], none on (1, 2), R = 1.5 on [2, 3) except unknown on [2.5, 2.6)."""
     rows: list[tuple[float, float | None]] = [(round(0.05 * i, 6), 1.2) for i in range(21)]
     for i in range(20):
         t = round(2.0 + 0.05 * i, 6)
