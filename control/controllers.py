@@ -60,6 +60,7 @@ class SlidingMode:
     """
 
     __slots__ = (
+        "literal",
         "_alpha_xi",
         "_c0",
         "_dt",
@@ -81,6 +82,7 @@ class SlidingMode:
         "delta",
         "eps",
         "ism",
+        "literal",
         "k3",
         "k4",
         "name",
@@ -94,6 +96,7 @@ class SlidingMode:
         f, m = cfg.ftsmc, cfg.aftsmc
         self.name = name
         self.smooth, self.ism = smooth, ism
+        self.literal = f.literal_surface
         self.beta, self.delta, self.eps = f.beta, f.delta, f.eps
         self.a1, self.a2, self.b1, self.b2, self.decay, self.phi = (
             f.alpha1,
@@ -123,7 +126,7 @@ class SlidingMode:
         s2 = 1.0 if e2 > 0.0 else (-1.0 if e2 < 0.0 else 0.0)
         d = ae2 - self.eps
         q = self.delta + (1.0 - self.delta) * (1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0))
-        psi = e1 + self.beta * ae2**q * s2
+        psi = (e2 if self.literal else e1) + self.beta * ae2**q * s2
         if self.smooth:
             phi = self.phi
             sw = 1.0 if psi > phi else (-1.0 if psi < -phi else psi / phi)
@@ -198,11 +201,12 @@ class Pid:
 class Hinf:
     """w = -(K [I, E1, E2]) / Km with K from the game Riccati design; conditional integration of I."""
 
-    __slots__ = ("_dt", "_i", "k0", "k1", "k2", "name")
+    __slots__ = ("_dt", "_i", "fixed", "k0", "k1", "k2", "name")
 
     def __init__(self, cfg: ControlConfig, gain: tuple[float, float, float] | None = None) -> None:
         self.name = "hinf"
         self.k0, self.k1, self.k2 = gain if gain is not None else hinf_gain(cfg)
+        self.fixed = cfg.hinf.fixed_gain
         self._dt = cfg.sim.dt_s
         self._i = 0.0
 
@@ -210,7 +214,7 @@ class Hinf:
         return ()
 
     def command(self, t_s: float, e1: float, e2: float, km: float, hold: bool) -> float:
-        w = -(self.k0 * self._i + self.k1 * e1 + self.k2 * e2) / km
+        w = -(self.k0 * self._i + self.k1 * e1 + self.k2 * e2) / (1.0 if self.fixed else km)
         if not hold:
             self._i += self._dt * e1
         return w

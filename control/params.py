@@ -91,6 +91,10 @@ class FtsmcParams:
     b2: float = _p(2.0, 0.0, 100.0, doc="A(t) declining part, 1")
     decay_per_s: float = _p(0.5, 0.0, 100.0, doc="decay rate of A(t) (the paper's 'a'), 1/s")
     phi: float = _p(0.3, 0.0, 100.0, lo_open=True, doc="boundary layer of sat(psi) and sat(sigma) in A-FTSMC")
+    literal_surface: bool = field(
+        default=False,
+        metadata={"doc": "paper's literal surface psi = E2 + beta |E2|^q sgn(E2) (D7; e1 uncontrolled)"},
+    )
 
 
 def _triple(default: tuple[float, float, float], doc: str) -> Any:
@@ -144,6 +148,10 @@ class HinfParams:
     g_lo: float = _p(0.01, 0.0, 1e6, lo_open=True, doc="bisection bracket, lower end")
     g_hi: float = _p(100.0, 0.0, 1e6, lo_open=True, doc="bisection bracket, upper end")
     iterations: int = _p(60, 1, 1000, doc="geometric bisection iterations")
+    fixed_gain: bool = field(
+        default=False,
+        metadata={"doc": "fixed-gain variant designed for eta = 1: w = -K x, no 1/Km normalisation"},
+    )
 
 
 @dataclass(frozen=True)

@@ -140,6 +140,7 @@ def simulate_batch(
         a1, a2, b1, b2 = c("ftsmc", "alpha1"), c("ftsmc", "alpha2"), c("ftsmc", "b1"), c("ftsmc", "b2")
         decay, phi = c("ftsmc", "decay_per_s"), c("ftsmc", "phi")
         smooth = kind != "ftsmc"
+        literal = c("ftsmc", "literal_surface") > 0.5
         ism = (c("aftsmc", "ism_layer") > 0.5) if kind == "a-ftsmc" else np.zeros(n_runs, dtype=bool)
         theta, k3, k4, p2 = (
             c("aftsmc", "theta_per_s"),
@@ -163,6 +164,7 @@ def simulate_batch(
             if gains.shape[0] == 1:
                 gains = np.repeat(gains, n_runs, axis=0)
             g0, g1, g2 = gains[:, 0], gains[:, 1], gains[:, 2]
+            fixed = c("hinf", "fixed_gain") > 0.5
 
     traces = {name: np.full((n_steps, n_runs), np.nan) for name in RECORDED} if record else None
     v_lead = lead.v_mps.tolist()
@@ -202,13 +204,13 @@ def simulate_batch(
                 if kind == "pid":
                     w = -(g1 * e1m + g0 * integ + g2 * e2m) / km
                 else:
-                    w = -(g0 * integ + g1 * e1m + g2 * e2m) / km
+                    w = -(g0 * integ + g1 * e1m + g2 * e2m) / np.where(fixed, 1.0, km)
                 integ = np.where(upd, integ + dt * e1m, integ)
             else:
                 ae2 = np.abs(e2m)
                 s2 = np.sign(e2m)
                 q = delta + (1.0 - delta) * np.sign(ae2 - eps)
-                psi = e1m + beta * ae2**q * s2
+                psi = np.where(literal, e2m, e1m) + beta * ae2**q * s2
                 sw = np.clip(psi / phi, -1.0, 1.0) if smooth else np.sign(psi)
                 gain_t = b1 + b2 * np.exp(-decay * t)
                 hn = -(a2 * psi + gain_t * a1 * sw + ae2 ** (2.0 - q) * s2 / (beta * q)) / km

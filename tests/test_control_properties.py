@@ -137,3 +137,26 @@ def test_unbounded_request_option_changes_only_the_limit() -> None:
     tr, m = run_with_metrics(_scenario("2.0"), "a-ftsmc", cfg)
     assert not m.collision
     assert np.all(tr["u_mps2"] <= CFG.vehicle.a_max_mps2) and np.all(tr["u_mps2"] >= CFG.vehicle.a_min_mps2)
+
+
+def test_literal_paper_surface_leaves_a_gap_offset() -> None:
+    # D7: with psi = E2 + beta |E2|^q sgn(E2), e1 is not controlled; FTSMC settles about 1.7 m off
+    cfg = load_config(overrides={"ftsmc": {"literal_surface": True}})
+    _, lit = run_with_metrics(_scenario("1.2"), "ftsmc", cfg)
+    _, ref = result("ftsmc", "1.2")
+    assert lit.settled_abs_e1_m is not None and ref.settled_abs_e1_m is not None
+    assert 1.5 < lit.settled_abs_e1_m < 2.0
+    assert lit.settled_abs_e1_m > 10 * ref.settled_abs_e1_m
+    assert not lit.collision
+
+
+def test_fixed_gain_hinf_variant_differs_only_below_full_authority() -> None:
+    cfg = load_config(overrides={"hinf": {"fixed_gain": True}})
+    fixed_12, _ = run_with_metrics(_scenario("1.2"), "hinf", cfg)
+    fair_12, _ = result("hinf", "1.2")
+    assert not np.allclose(fixed_12["gap_m"], fair_12["gap_m"], atol=1e-3)
+    # at R > Rmax, eta = 1 = Km: the two designs coincide exactly
+    sc = constant_scenario(_scenario("2.0").lead, 2.5)
+    a, _ = run_with_metrics(sc, "hinf", cfg)
+    b, _ = run_with_metrics(sc, "hinf", CFG)
+    assert np.array_equal(a["gap_m"], b["gap_m"])

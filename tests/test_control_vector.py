@@ -80,3 +80,20 @@ def test_grid_r_by_parameters() -> None:
         tr = run(constant_scenario(LEAD, row.reaction_time_s), "driver", cfg)
         assert row.collision == tr.collision
         assert row.min_gap_m == pytest.approx(tr["gap_m"].min(), abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("controller", "override"),
+    [
+        ("ftsmc", {"ftsmc": {"literal_surface": True}}),
+        ("a-ftsmc", {"ftsmc": {"literal_surface": True}}),
+        ("hinf", {"hinf": {"fixed_gain": True}}),
+    ],
+)
+def test_batch_agrees_for_variant_options(controller: str, override: dict[str, dict[str, bool]]) -> None:
+    cfg = apply_overrides(CFG, override)
+    res = simulate_batch(controller, LEAD, np.array([[1.2], [1.2]]), [CFG, cfg], record=True)
+    assert res.traces is not None
+    for i, c in enumerate((CFG, cfg)):
+        tr = run(constant_scenario(LEAD, 1.2), controller, c)
+        assert np.allclose(res.traces["gap_m"][: tr.n, i], tr["gap_m"], atol=1e-9)
