@@ -1,11 +1,13 @@
 """The vision side of the bridge: publish each driver-state estimate, stay visible, answer "latest state".
 
-:class:`VisionPublisher` owns, on one Zenoh session: the publisher on ``hmvfas/<vehicle>/driver/state``
-(JSON, real-time priority, express, congestion control DROP so a stuck subscriber never blocks the camera),
-the liveliness token ``hmvfas/<vehicle>/driver/alive`` (its disappearance tells the controller at once that
-the vision process is gone), and a queryable on the state key that answers with the latest payload (a late or
-reconnecting controller gets the current state without waiting for the next frame, and the first puts after
-a link comes up, which Zenoh may lose, are covered).
+:class:`VisionPublisher` owns, on one Zenoh session: the publisher on ``hmvfas/<vehicle>/driver/state`` (JSON,
+real-time priority, express, congestion control BLOCK: the transport does not drop an estimate when a starved
+TX thread lets its two-slot queue fill; a put can only wait while the link's send buffers are full, and Zenoh
+closes a link that blocks for 5 s or whose peer is silent for the 1 s lease; the live source keeps only its
+newest frame meanwhile), the liveliness token ``hmvfas/<vehicle>/driver/alive`` (its disappearance tells the
+controller at once that the vision process is gone), and a queryable on the state key that answers with the
+latest payload (a late or reconnecting controller gets the current state without waiting for the next frame,
+and the first puts after a link comes up, which Zenoh may lose, are covered).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ class VisionPublisher:
         self._pub = session.declare_publisher(
             self._key,
             encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME,
             express=True,
         )

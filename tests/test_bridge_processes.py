@@ -1,6 +1,6 @@
-"""Two real OS processes over Zenoh on loopback (random ports): ordering and loss at 30 Hz, fail-safe when
-the vision process dies or hangs and recovery when it comes back (controller never restarted), and bad
-payloads rejected and counted by the controller. Every child is killed in teardown; every wait has a timeout."""
+"""Two real OS processes over Zenoh on loopback (random ports): ordering and loss at 30 Hz, fail-safe when the
+vision process dies or hangs and recovery when it comes back (controller never restarted), and bad payloads
+rejected and counted by the controller. Every child is killed in teardown; every wait has a timeout."""
 
 from __future__ import annotations
 
@@ -35,7 +35,9 @@ class Procs:
         self.items: list[subprocess.Popen[bytes]] = []
 
     def start(self, *argv: str) -> subprocess.Popen[bytes]:
-        p = subprocess.Popen([sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        p = subprocess.Popen(
+            [sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
         self.items.append(p)
         return p
 
@@ -61,8 +63,21 @@ def procs() -> Iterator[Procs]:
 
 
 def start_controller(procs: Procs, port: int, out: Path, duration_s: float) -> subprocess.Popen[bytes]:
-    p = procs.start("-m", "bridge.cli", "control", "--listen", f"tcp/127.0.0.1:{port}", "--duration",
-                    str(duration_s), "--wait-for-vision", "30", "--stale-limit", str(STALE_S), "--out", str(out))
+    p = procs.start(
+        "-m",
+        "bridge.cli",
+        "control",
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--duration",
+        str(duration_s),
+        "--wait-for-vision",
+        "30",
+        "--stale-limit",
+        str(STALE_S),
+        "--out",
+        str(out),
+    )
     assert wait_for_tcp("127.0.0.1", port, 30.0), "controller did not start listening"
     return p
 
@@ -108,7 +123,9 @@ class ModeWatch:
             if self.mode() == mode:
                 return time.time()
             time.sleep(0.01)
-        raise AssertionError(f"controller did not reach mode {mode!r} within {timeout_s} s (modes {self.modes})")
+        raise AssertionError(
+            f"controller did not reach mode {mode!r} within {timeout_s} s (modes {self.modes})"
+        )
 
     def close(self) -> None:
         self.sub.undeclare()
@@ -128,7 +145,12 @@ def test_in_order_without_loss_at_30hz(procs: Procs, tmp_path: Path) -> None:
     s = json.loads((tmp_path / "summary.json").read_text())
     rx = s["receive"]
     assert (rx["accepted"], rx["received_in_order"], rx["lost"], rx["out_of_order"], rx["duplicates"]) == (
-        90, 90, 0, 0, 0)
+        90,
+        90,
+        0,
+        0,
+        0,
+    )
     assert rx["last_seq"] == 89 and rx["rejected"] == 0
     assert s["collision"] is False and s["steps"] == 500
     # the controller used the published R while it was fresh
@@ -154,7 +176,9 @@ def test_vision_killed_hung_and_restarted(procs: Procs, tmp_path: Path) -> None:
         t_back = watch.wait_mode("normal", 15)
         time.sleep(1.0)
         t_stop = time.time()
-        b.send_signal(signal.SIGSTOP)  # the vision process hangs: its link lease (1 s) outlasts the stale limit
+        b.send_signal(
+            signal.SIGSTOP
+        )  # the vision process hangs: its link lease (1 s) outlasts the stale limit
         watch.wait_mode("failsafe", 5)
         time.sleep(0.3)
         b.send_signal(signal.SIGCONT)
@@ -164,8 +188,13 @@ def test_vision_killed_hung_and_restarted(procs: Procs, tmp_path: Path) -> None:
         watch.close()
     s = json.loads((tmp_path / "summary.json").read_text())
     tr = transitions(s)
-    assert [(f, t) for f, t, _ in tr] == [("start", "normal"), ("normal", "failsafe"), ("failsafe", "normal"),
-                                          ("normal", "failsafe"), ("failsafe", "normal")]
+    assert [(f, t) for f, t, _ in tr] == [
+        ("start", "normal"),
+        ("normal", "failsafe"),
+        ("failsafe", "normal"),
+        ("normal", "failsafe"),
+        ("failsafe", "normal"),
+    ]
     kill_latency = tr[1][2] - t_kill
     hang_latency = tr[3][2] - t_stop
     assert 0.0 <= kill_latency <= STALE_S, kill_latency  # the liveliness token vanishes at once
@@ -186,8 +215,15 @@ def test_vision_killed_hung_and_restarted(procs: Procs, tmp_path: Path) -> None:
 
 
 def _state(seq: int, r: float | None) -> DriverState:
-    return DriverState(sequence=seq, source_timestamp_s=seq / 30, wall_time_s=time.time(), face_present=True,
-                       reaction_time_s=r, confidence=1.0, unknown_reason=None if r is not None else "x")
+    return DriverState(
+        sequence=seq,
+        source_timestamp_s=seq / 30,
+        wall_time_s=time.time(),
+        face_present=True,
+        reaction_time_s=r,
+        confidence=1.0,
+        unknown_reason=None if r is not None else "x",
+    )
 
 
 def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None:
@@ -241,8 +277,21 @@ def test_router_relays_between_clients(procs: Procs, tmp_path: Path) -> None:
     router = procs.start("-m", "bridge.cli", "router", "--listen", f"tcp/127.0.0.1:{port}")
     assert wait_for_tcp("127.0.0.1", port, 20)
     out = tmp_path / "c"
-    ctrl = procs.start("-m", "bridge.cli", "control", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}",
-                       "--duration", "3", "--wait-for-vision", "20", "--out", str(out))
+    ctrl = procs.start(
+        "-m",
+        "bridge.cli",
+        "control",
+        "--mode",
+        "client",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--duration",
+        "3",
+        "--wait-for-vision",
+        "20",
+        "--out",
+        str(out),
+    )
     pub = start_publisher(procs, port, "--mode", "client", "--rate", "30", "--count", "60")
     finish(pub, 30)
     finish(ctrl, 30)
@@ -251,3 +300,46 @@ def test_router_relays_between_clients(procs: Procs, tmp_path: Path) -> None:
     router.send_signal(signal.SIGINT)
     assert "stopped" in finish(router, 10)
     assert os.path.exists(out / "control_trace.csv")
+
+
+def test_late_controller_gets_latest_state_from_queryable(procs: Procs) -> None:
+    from bridge.receiver import DriverStateReceiver
+
+    port = free_tcp_port()
+    # the vision side listens this time; it publishes 5 states (nobody subscribed yet), then stays up
+    pub = procs.start(
+        "-m",
+        "bridge.synthetic_vision",
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--rate",
+        "30",
+        "--count",
+        "5",
+        "--wait-subscriber",
+        "0",
+        "--settle",
+        "0",
+        "--linger",
+        "20",
+        "--reaction-time",
+        "0.7",
+    )
+    assert wait_for_tcp("127.0.0.1", port, 20)
+    time.sleep(1.0)  # the 5 puts are long gone
+    session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        rx = DriverStateReceiver("ego")
+        rx.attach(session)
+        deadline = time.monotonic() + 10
+        while not rx.fetch_latest(session, timeout_s=0.5) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        while not rx.snapshot().vision_alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+        snap = rx.snapshot()
+        assert snap.latest is not None and snap.latest.seq == 4 and snap.latest.reaction_time_s == 0.7
+        assert snap.vision_alive  # the existing liveliness token is reported (history=True)
+        rx.detach()
+    finally:
+        session.close()
+        pub.kill()

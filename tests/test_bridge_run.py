@@ -40,9 +40,24 @@ def _children_of(pid: int) -> list[int]:
 def test_run_reaches_normal_and_ctrl_c_stops_both(tmp_path: Path) -> None:
     port = free_tcp_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "run", str(CLIP), "--live", "--loop", "--duration", "100",
-         "--port", str(port), "--out", str(tmp_path)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        [
+            sys.executable,
+            "-m",
+            "bridge.cli",
+            "run",
+            str(CLIP),
+            "--live",
+            "--loop",
+            "--duration",
+            "100",
+            "--port",
+            str(port),
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
     )
     watch: ModeWatch | None = None
     try:
