@@ -31,6 +31,7 @@ class SharedControlLoop:
         lead: LeadProfile | str = "eq62",
         controller: str = "a-ftsmc",
         config: ControlConfig | None = None,
+        record: bool = True,
     ) -> None:
         self.config = config if config is not None else load_config()
         if isinstance(lead, str):
@@ -45,6 +46,7 @@ class SharedControlLoop:
         self._engine = Engine(self.config, self._ctl, float(lead.v_mps[0]))
         self._v_lead = lead.v_mps.tolist()
         self._a_lead = lead.a_mps2.tolist()
+        self._record = record
         self._log: list[StepOut] = []
         self._last: ControlState | None = None
 
@@ -83,7 +85,8 @@ class SharedControlLoop:
         v_lead, a_lead = self._lead_at(self._engine.k)
         gains = self._ctl.gains()
         out = self._engine.step(r_drv, eta, v_lead, a_lead)
-        self._log.append(out)
+        if self._record:
+            self._log.append(out)
         state = ControlState(
             t_s=out.t_s,
             reaction_time_s=None if fail else r_drv,
@@ -108,6 +111,8 @@ class SharedControlLoop:
 
     def metrics(self) -> RunMetrics:
         """Section-4 metrics of the steps so far (windows beyond the run are reported as not settled)."""
+        if not self._record:
+            raise ControlError("metrics need a loop created with record=True")
         if not self._log:
             raise ControlError("no steps yet")
         arr = np.array(self._log, dtype=np.float64)

@@ -109,3 +109,13 @@ def test_watchdog_modes_and_transitions() -> None:
     assert [t.to_mode for t in wd.transitions] == ["normal", "failsafe"]
     with pytest.raises(ControlError):
         Watchdog(stale_limit_s=-1.0)
+
+
+def test_loop_without_record_keeps_no_log() -> None:
+    a = SharedControlLoop("eq62", "pid", CFG, record=False)
+    b = SharedControlLoop("eq62", "pid", CFG)
+    for _ in range(500):
+        sa, sb = a.step(1.0), b.step(1.0)
+    assert sa == sb
+    with pytest.raises(ControlError, match="record=True"):
+        a.metrics()
