@@ -133,7 +133,8 @@ def _face(yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray
     rx = np.array([[1, 0, 0], [0, math.cos(b), math.sin(b)], [0, -math.sin(b), math.cos(b)]])
     rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
     rot = rz @ ry @ rx  # pitch first, then yaw, then roll
-    return lm @ rot.T + np.array([200.0, 150.0, 0.0])
+    out: np.ndarray = lm @ rot.T + np.array([200.0, 150.0, 0.0])
+    return out
 
 
 def test_head_pose_frontal_is_zero() -> None:
