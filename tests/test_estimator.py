@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -222,3 +223,45 @@ def test_missing_rule_file() -> None:
         FuzzyReactionEstimator.from_toml("/nonexistent/rules.toml")
     with pytest.raises(DmsError):
         parse_rule_base({})
+
+
+# ---------------------------------------------------------------- temporal stage -> estimator
+
+
+def _drive(
+    signal: Callable[[float], FrameFeatures], duration_s: float, fps: float = 30.0
+) -> list[float | None]:
+    from dms.temporal import DriverMonitor
+
+    mon = DriverMonitor()
+    est = FuzzyReactionEstimator.from_toml()
+    out: list[float | None] = []
+    for i in range(int(duration_s * fps)):
+        f = signal(i / fps)
+        out.append(est.estimate(mon.update(i / fps, f), f).reaction_time_s)
+    return out
+
+
+def test_end_to_end_alert_long_closure_and_yawns() -> None:
+    fps = 30.0
+
+    def alert(t: float) -> FrameFeatures:  # a 0.15 s blink every 4 s
+        return replace(FEAT, efv=0.1 if (t % 4.0) < 0.15 else 0.3)
+
+    r = _drive(alert, 120.0)
+    assert all(v is None for v in r[:55]) and all(v is not None for v in r[61:])  # unknown while calibrating
+    tail = np.array(r[int(60 * fps) :], dtype=float)
+    assert 0.18 <= float(np.median(tail)) <= 0.3 and float(tail.max()) < 0.45
+
+    def microsleep(t: float) -> FrameFeatures:  # alert, then a 1.5 s closure at t = 60 s
+        return replace(FEAT, efv=0.1 if 60.0 <= t < 61.5 or (t % 4.0) < 0.15 else 0.3)
+
+    r = _drive(microsleep, 62.0)
+    assert (r[int(61.4 * fps)] or 0.0) >= 1.2
+
+    def yawner(t: float) -> FrameFeatures:  # a 2 s yawn every 40 s from t = 10 s
+        return replace(FEAT, mfv=0.8 if t >= 10 and ((t - 10) % 40.0) < 2.0 else 0.05)
+
+    r = _drive(yawner, 135.0)
+    assert (r[-1] or 0.0) >= 1.2  # four yawns within 5 min
+    assert (r[int(9 * fps)] or 0.0) < 0.3  # before the first yawn
