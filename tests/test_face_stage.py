@@ -13,6 +13,9 @@ from dms.face import FaceStage, FaceStageConfig, prepare_frame, select_driver
 from models.errors import ModelError
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+# One torch thread: the suite shares two cores with other jobs, and spinning OpenMP workers under
+# contention make two threads ~10x slower than one.
+THREADS = 1
 CLIPS = sorted(p for p in (DATA / "videos").iterdir() if p.suffix in (".avi", ".mpg", ".mp4"))
 
 
@@ -30,7 +33,7 @@ def _read(path: Path) -> list[np.ndarray]:
 
 @pytest.fixture(scope="module")
 def stage() -> FaceStage:
-    return FaceStage(FaceStageConfig(), device="cpu")
+    return FaceStage(FaceStageConfig(torch_threads=THREADS), device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +99,9 @@ def test_second_person_does_not_steal_the_driver():
     every frame the driver must stay the annotated face (the .tag file's face box)."""
     clip = DATA / "videos" / "000009M_FTN.avi"
     tag_box = _tag_face_box(clip.with_suffix(".tag"))
-    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4), device="cpu")
+    stage = FaceStage(
+        FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4, torch_threads=THREADS), device="cpu"
+    )
     seen_two = 0
     for f in _read(clip):
         r = stage.process(f)
@@ -117,7 +122,7 @@ def _two_faces(face: np.ndarray, left_scale: float, right_scale: float) -> np.nd
 
 def test_continuity_and_hysteresis_with_two_real_faces(astronaut: np.ndarray):
     face = astronaut[30:230, 125:325]  # the head
-    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1), device="cpu")
+    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1, torch_threads=THREADS), device="cpu")
     r = stage.process(_two_faces(face, 1.0, 0.8))
     assert r.num_faces == 2 and (r.box_xyxy[0] + r.box_xyxy[2]) / 2 < 320  # the larger (left) face
     # the right face grows slightly larger: the driver stays left (continuity + hysteresis)

@@ -12,6 +12,7 @@ import pytest
 from models import convert
 from models import detection as det
 from models import roi as roi_mod
+from models.device import configure_threads
 from models.pipeline import FacePipeline, TorchBackend
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -68,6 +69,7 @@ def _frames() -> list[tuple[str, np.ndarray]]:
 
 @pytest.fixture(scope="module")
 def backends() -> tuple[TorchBackend, LiteRtBackend]:
+    configure_threads(1)  # the suite shares two cores; one thread avoids OpenMP spinning under contention
     return TorchBackend("cpu"), LiteRtBackend(convert.extract_tflite())
 
 
