@@ -1,11 +1,10 @@
 """Fuzzy reaction-time estimator: a zero-order Sugeno system with Gaussian membership functions.
 
-``w_j = prod_k exp(-(x_k - c_jk)^2 / (2 sigma_jk^2))`` over rule j's antecedents, and the reaction time is the
-weighted average ``R = sum_j w_j y_j / sum_j w_j`` of the rules' constant outputs ``y_j`` (s), as in the
-paper.
-The rule base and membership parameters come from a TOML file (``dms/fuzzy_rules.toml`` by default),
-validated on
-load. R is never made up: with no face, an uncalibrated driver or invalid inputs it is None with a reason.
+``w_j = prod_k exp(-(x_k - c_jk)^2 / (2 sigma_jk^2))`` over rule j's antecedents, and the reaction time
+is the weighted average ``R = sum_j w_j y_j / sum_j w_j`` of the rules' constant outputs ``y_j`` (s), as
+in the paper. The rule base and membership parameters come from a TOML file (``dms/fuzzy_rules.toml`` by
+default), validated on load. R is never made up: with no face, an uncalibrated driver or invalid inputs
+it is None with a reason.
 """
 
 from __future__ import annotations
@@ -57,7 +56,7 @@ class ReactionEstimate:
 
 @dataclass(frozen=True)
 class RuleBase:
-    """Validated rule base: inputs in a fixed order, per-rule centres/sigmas (NaN sigma = don't care)."""
+    """Validated rule base: inputs in a fixed order, per-rule centres and 1/(2 sigma^2) (0 = don't care)."""
 
     input_names: tuple[str, ...]
     terms: Mapping[str, Mapping[str, tuple[float, float]]]  # input -> term -> (c, sigma)
@@ -143,8 +142,7 @@ def load_rule_base(path: str | Path | None = None) -> RuleBase:
 
 
 def firing_strengths(rb: RuleBase, x: np.ndarray) -> np.ndarray:
-    """w_j = prod_k exp(-(x_k - c_jk)^2 / (2 sigma_jk^2)) (product t-norm), for inputs x in rb.input_names
-    order."""
+    """w_j = prod_k exp(-(x_k - c_jk)^2 / (2 sigma_jk^2)) (product t-norm); x in rb.input_names order."""
     d = x[None, :] - rb.centres
     w: np.ndarray = np.exp(-(d * d * rb.inv_two_sigma2).sum(axis=1))
     return w

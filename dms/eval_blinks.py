@@ -8,7 +8,7 @@
 3. Labelled blinks are runs of tag frames with one blinkID >= 0. Tag frame N (1-based, T annotated
    frames) maps to video frame round((N - 1) * V / T) (Python's round).
 4. A detected interval matches a labelled one when they overlap with ``slack`` (3) frames of tolerance;
-   each labelled and each detected blink is used at most once (greedy, largest overlap first).
+   each labelled and each detected blink is used at most once (a maximum matching).
    Precision = matches / detected, recall = matches / labelled, F1 their harmonic mean; "overall" pools
    the counts of all clips (micro average).
 """
@@ -35,8 +35,7 @@ FrameProcessor = Callable[[int, np.ndarray], FrameResult]
 
 @dataclass(frozen=True)
 class TagAnnotation:
-    """A parsed .tag file: T annotated frames and the labelled blinks as 1-based tag frame ranges
-    (inclusive)."""
+    """A parsed .tag file: T annotated frames and the labelled blinks (1-based tag frames, inclusive)."""
 
     frames: int
     blinks: tuple[tuple[int, int], ...]
@@ -121,30 +120,31 @@ def tag_to_video_frame(n: int, video_frames: int, tag_frames: int) -> int:
 def match_count(
     detected: list[tuple[int, int]], labelled: list[tuple[int, int]], slack: int = SLACK_FRAMES
 ) -> int:
-    """Matches between intervals (inclusive frame ranges) overlapping within ``slack`` frames, one-to-one.
+    """Size of a maximum one-to-one matching between detected and labelled intervals (inclusive frame
+    ranges), where a pair may match when the intervals overlap within ``slack`` frames (Kuhn's augmenting
+    paths; blinks per clip are few, so the O(V E) cost is nothing)."""
+    adj = [
+        [j for j, (l0, l1) in enumerate(labelled) if d0 <= l1 + slack and l0 <= d1 + slack]
+        for d0, d1 in detected
+    ]
+    owner: list[int | None] = [None] * len(labelled)
 
-    Greedy by overlap (largest first, then smallest gap), which is optimal for the sparse, short intervals
-    of blinks.
-    """
-    pairs: list[tuple[int, int, int, int]] = []
-    for i, (d0, d1) in enumerate(detected):
-        for j, (l0, l1) in enumerate(labelled):
-            if d0 <= l1 + slack and l0 <= d1 + slack:
-                overlap = min(d1, l1) - max(d0, l0)
-                pairs.append((-overlap, abs((d0 + d1) - (l0 + l1)), i, j))
-    pairs.sort()
-    used_d: set[int] = set()
-    used_l: set[int] = set()
-    for _, _, i, j in pairs:
-        if i not in used_d and j not in used_l:
-            used_d.add(i)
-            used_l.add(j)
-    return len(used_d)
+    def augment(i: int, seen: set[int]) -> bool:
+        for j in adj[i]:
+            if j in seen:
+                continue
+            seen.add(j)
+            k = owner[j]
+            if k is None or augment(k, seen):
+                owner[j] = i
+                return True
+        return False
+
+    return sum(augment(i, set()) for i in range(len(detected)))
 
 
 def find_clips(root: Path) -> list[Path]:
-    """Videos under ``root`` (recursively; or ``root`` itself) that have a same-named .tag file beside
-    them."""
+    """Videos under ``root`` (recursively; or ``root`` itself) with a same-named .tag file beside them."""
     root = Path(root)
     if not root.exists():
         raise DmsError(f"no such file or directory: {root}")

@@ -1,29 +1,21 @@
-"""Temporal driver state from per-frame features: calibration, eye closure, blinks, PERCLOS, long closures,
-yawns,
-talking and looking away. Everything runs on timestamps (s), never on frame counts, so it works at any frame
-rate
-and with dropped frames.
+"""Temporal driver state from per-frame features: calibration, eye closure, blinks, PERCLOS, long
+closures, yawns, talking and looking away. Everything runs on timestamps (s), never on frame counts, so it
+works at any frame rate and with dropped frames.
 
 Calibration (per driver, robust, adaptive, reported while it runs): the open-eye EFV level is the
-``open_level_quantile`` (default 0.8) quantile of the EFV of the first ``calibration_s`` seconds of valid
-frames, so
-blinks and even long closures in that period (up to ~80 % of it) do not pull it down. Mouth, entropy and
-head-pose
-baselines are the medians of the same frames. While it runs, ``open_eye_level`` and ``eye_closure`` are
-reported from
-the provisional quantile and ``calibration_progress`` grows from 0 to 1; events found during calibration are
-emitted
-when it completes (the buffered frames are replayed with the final level), so a blink in the first second is
-not lost.
-After calibration the level follows slow drift (camera, lighting, glasses) with time constant
-``adapt_tau_s``, using only
-frames whose EFV is within ``adapt_band`` of the level, so closures never drag it down.
+``open_level_quantile`` (default 0.8) quantile of the EFV over the first ``calibration_s`` seconds of
+valid frames, so blinks and even long closures in that period (up to ~80 % of it) do not pull it down.
+The mouth, entropy and head-pose baselines are medians of the same frames. While it runs,
+``open_eye_level`` and ``eye_closure`` come from the provisional quantile and ``calibration_progress``
+grows from 0 to 1; the events of the calibration period are emitted when it completes (the buffered
+frames are replayed with the final level), so a blink in the first second is not lost. After calibration
+the level follows slow drift (camera, lighting, glasses) with time constant ``adapt_tau_s``, from frames
+whose EFV is within ``adapt_band`` of the level only, so closures never drag it down.
 
-Eye closure: ``closure = clip((1 - EFV/level) / (1 - closed_eye_ratio), 0, 1)`` (0 = calibrated open, 1 = as
-closed as
-the landmarks can show). The eye is "closed" once closure >= ``close_closure`` and "open" again below
-``reopen_closure`` (hysteresis). A closed episode shorter than ``min_blink_s`` is noise, one shorter than
-``long_closure_s`` a blink, longer a long closure.
+Eye closure: ``closure = clip((1 - EFV / level) / (1 - closed_eye_ratio), 0, 1)`` (0 = as open as
+calibrated, 1 = as closed as the landmarks can show). The eye is "closed" once closure >=
+``close_closure`` and "open" again below ``reopen_closure`` (hysteresis). A closed episode shorter than
+``min_blink_s`` is noise, one shorter than ``long_closure_s`` a blink, a longer one a long closure.
 """
 
 from __future__ import annotations
@@ -106,8 +98,7 @@ class TemporalConfig:
 
 @dataclass(frozen=True)
 class DriverEvent:
-    """One completed event. ``offset_s`` is the time of the first frame after it (so duration = offset -
-    onset)."""
+    """A completed event; ``offset_s`` is the time of the first frame after it (duration = offset - onset)."""
 
     kind: EventKind
     onset_s: float
@@ -472,12 +463,10 @@ class DriverMonitor:
         return self._state(t, features, out)
 
     def finish(self, timestamp_s: float | None = None) -> list[DriverEvent]:
-        """Close every open event (at the last valid frame plus one frame period) and return the completed
-        ones.
+        """Close every open event (at the last valid frame plus one frame period); return the completed ones.
 
         A monitor still calibrating calibrates now when it has at least ``calibration_min_s`` of valid
-        frames, so the
-        events of a short clip are still reported.
+        frames, so the events of a short clip are still reported (with less, they are dropped).
         """
         out: list[DriverEvent] = []
         if not self._calibrated:

@@ -74,8 +74,9 @@ def test_match_count_slack_and_one_to_one() -> None:
     assert match_count([(10, 11)], [(15, 18)]) == 0  # gap of 4 frames
     assert match_count([(10, 12), (13, 14)], [(10, 14)]) == 1  # two detections, one blink
     assert match_count([(10, 20)], [(10, 12), (15, 18)]) == 1  # one detection covering two blinks
-    # the greedy assignment prefers the larger overlap, leaving the other blink to the other detection
     assert match_count([(10, 14), (16, 18)], [(12, 16), (17, 19)]) == 2
+    # a maximum matching, not greedy by overlap: greedy would pair (10, 20) with (10, 20) and stop at 1
+    assert match_count([(10, 20), (5, 8)], [(10, 20), (21, 23)]) == 2
     assert match_count([], [(1, 2)]) == 0
 
 
