@@ -45,7 +45,7 @@ class TemporalConfig:
     adapt_band: float = 0.25  # only EFV within +-25 % of the level adapts it
     # EFV of a fully closed eye / open level (FaceMesh+iris contours: 0.35-0.5)
     closed_eye_ratio: float = 0.45
-    close_closure: float = 0.5  # closure >= this: eye closed (EFV <= 0.725 x level with the defaults)
+    close_closure: float = 0.55  # closure >= this: eye closed (EFV <= 0.70 x level with the defaults)
     reopen_closure: float = 0.3  # closure < this: eye open again (EFV > 0.835 x level)
     min_blink_s: float = 0.05  # shorter closures are noise, s
     long_closure_s: float = 0.5  # closures at least this long are long closures, s

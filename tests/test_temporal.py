@@ -121,10 +121,10 @@ def test_blink_and_long_closure_timing_independent_of_frame_rate(fps: float) -> 
 def test_eye_closure_fraction_and_hysteresis() -> None:
     cfg = TemporalConfig()
 
-    # closure = (1 - r) / (1 - 0.45): r = 0.725 -> 0.5 (closes), r = 0.835 -> 0.3 (reopens)
+    # closure = (1 - r) / (1 - 0.45): r <= 0.6975 -> >= 0.55 (closes), r > 0.835 -> < 0.3 (reopens)
     def f(t: float) -> FrameFeatures:
         if 3.0 <= t < 3.15:
-            return feat(OPEN * 0.70)  # closes
+            return feat(OPEN * 0.65)  # closes
         if 3.15 <= t < 3.4:
             return feat(OPEN * 0.80)  # between the thresholds: stays closed
         return feat(OPEN)
@@ -133,7 +133,7 @@ def test_eye_closure_fraction_and_hysteresis() -> None:
     (blink,) = kinds(events, "blink")
     assert blink.duration_s == pytest.approx(0.4, abs=1 / 30 + 1e-9)
     s = next(s for s in states if abs(s.timestamp_s - 3.1) < 0.01)
-    assert s.eye_closure == pytest.approx((1 - 0.70) / 0.55)
+    assert s.eye_closure == pytest.approx((1 - 0.65) / 0.55)
 
 
 def test_noise_and_single_frame_dips_are_not_blinks() -> None:
