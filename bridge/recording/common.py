@@ -63,7 +63,8 @@ class Recorder:
         self.config = config
         self._open: OpenStream | None = None
         if config.enabled:
-            self._open = open_stream(config, layout.default_blueprint())
+            live = config.spawn or config.serve or config.connect_url is not None
+            self._open = open_stream(config, layout.default_blueprint(live=live))
         self.stream: Any = self._open.stream if self._open is not None else None
         self._worker: LogWorker[Any] | None = None
         if self._open is not None:

@@ -112,8 +112,12 @@ EYE_COLOR = (0, 220, 255)
 MOUTH_COLOR = (255, 60, 200)
 
 
-def default_blueprint() -> Any:
-    """Video with overlays and the event log left; driver-state plots in the middle; control plots right."""
+def default_blueprint(live: bool = False) -> Any:
+    """Video with overlays and the event log left; driver-state plots in the middle; control plots right.
+
+    ``live`` (a viewer is watching as the data arrives): the time cursor follows the newest data. Otherwise
+    (a file) playback starts paused, so the frame under the cursor is decoded and shown at once.
+    """
     import rerun.blueprint as rrb
 
     camera = rrb.Spatial2DView(origin=f"/{CAMERA}", name="Camera")
@@ -144,5 +148,5 @@ def default_blueprint() -> Any:
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=TL_WALL),
+        rrb.TimePanel(state="collapsed", timeline=TL_WALL, play_state="following" if live else "paused"),
     )

@@ -2,16 +2,24 @@
 
 The wasm viewer compiles after the page's load event and JPEG frames decode later still, so a fixed wait
 (40 s on a software rasteriser) is what works; see shared docs/zenoh-rerun-notes.md section 7.
-``python -m bridge.recording.screenshot REC.rrd OUT.png`` serves a recording on 127.0.0.1 and saves one.
+``python -m bridge.recording.screenshot REC.rrd OUT.png`` serves a recording on 127.0.0.1 and saves one: the
+viewer loads the file over plain HTTP (``?url=http://.../REC.rrd``), which is much faster in a
+software-rendered browser than streaming the same file through the gRPC proxy.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 
@@ -61,9 +69,39 @@ def read_png_rgb(path: Path) -> np.ndarray:
     return np.ascontiguousarray(bgr[..., ::-1])
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+class _CorsHandler(SimpleHTTPRequestHandler):
+    """Static files with ``Access-Control-Allow-Origin: *`` (the viewer page is on another port)."""
+
+    def end_headers(self) -> None:
+        self.send_header("Access-Control-Allow-Origin", "*")
+        super().end_headers()
+
+    def log_message(self, format: str, *args: Any) -> None:
+        pass
+
+
+@contextmanager
+def serve_file_in_viewer(rrd: Path) -> Iterator[str]:
+    """The web viewer (``rerun --serve-web``, 127.0.0.1) opening ``rrd`` served over HTTP; yields the URL."""
     from bridge.recording.sinks import LiveViewer
 
+    handler = functools.partial(_CorsHandler, directory=str(rrd.resolve().parent))
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=httpd.serve_forever, name="rrd-http", daemon=True)
+    thread.start()
+    viewer = LiveViewer.serve_web("127.0.0.1", 0, 0)
+    try:
+        viewer.start()
+        assert viewer.web_url is not None
+        file_url = f"http://127.0.0.1:{httpd.server_address[1]}/{quote(rrd.name)}"
+        yield viewer.web_url.split("?")[0] + "?url=" + quote(file_url, safe="")
+    finally:
+        viewer.stop()
+        httpd.shutdown()
+        httpd.server_close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bridge.recording.screenshot",
                                  description="Serve a .rrd in the web viewer on 127.0.0.1 and screenshot it.")
     ap.add_argument("rrd", type=Path)
@@ -75,13 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.rrd.is_file():
             raise BridgeError(f"no such recording: {args.rrd}")
         w, h = (int(v) for v in args.size.lower().split("x"))
-        viewer = LiveViewer.serve_web("127.0.0.1", 0, 0, files=[args.rrd])
-        viewer.start()
-        try:
-            assert viewer.web_url is not None
-            capture(viewer.web_url, args.out, wait_s=args.wait, width=w, height=h)
-        finally:
-            viewer.stop()
+        with serve_file_in_viewer(args.rrd) as url:
+            capture(url, args.out, wait_s=args.wait, width=w, height=h)
     except (BridgeError, ValueError) as exc:
         print(f"screenshot: error: {exc}", file=sys.stderr)
         return 2
