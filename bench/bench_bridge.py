@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -86,10 +87,12 @@ def bench_latency(seconds: float, rate: float = 100.0) -> dict[str, float]:
     }
 
 
-def bench_deadlines(duration_s: float) -> dict[str, float]:
+def bench_deadlines(duration_s: float, rt_priority: int = 0) -> dict[str, float]:
     port = free_tcp_port()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "control"
+        log_path = Path(tmp) / "control.log"
+        log_fh = log_path.open("wb")
         ctrl = subprocess.Popen(
             [
                 sys.executable,
@@ -106,10 +109,12 @@ def bench_deadlines(duration_s: float) -> dict[str, float]:
                 "20",
                 "--out",
                 str(out),
+                "--rt-priority",
+                str(rt_priority),
             ],
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=log_fh,
         )
         time.sleep(0.5)
         pub = _publisher(port, 30.0, 0)
@@ -118,7 +123,9 @@ def bench_deadlines(duration_s: float) -> dict[str, float]:
         finally:
             _kill(pub)
             _kill(ctrl)
+            log_fh.close()
         summary = json.loads((out / "summary.json").read_text())
+        realtime = "runs with SCHED_FIFO" in log_path.read_text(errors="replace")
     return {
         "steps": float(summary["steps"]),
         "misses": float(summary["deadline_misses"]),
@@ -126,6 +133,7 @@ def bench_deadlines(duration_s: float) -> dict[str, float]:
         "lateness_p99_ms": 1e3 * float(summary["start_lateness_p99_s"] or 0.0),
         "lateness_max_ms": 1e3 * float(summary["start_lateness_max_s"] or 0.0),
         "failsafe_steps": float(summary["failsafe_steps"]),
+        "realtime": float(realtime),
     }
 
 
@@ -133,7 +141,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.bench_bridge", description=__doc__.split("\n")[0])
     p.add_argument("--latency-seconds", type=float, default=10.0, help="latency test length, s (default 10)")
     p.add_argument("--duration", type=float, default=60.0, help="deadline test length, s (default 60)")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="also measure deadlines with the control loop at SCHED_FIFO priority N (0 = skip)",
+    )
     args = p.parse_args([] if argv is None else argv)
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     lat = bench_latency(args.latency_seconds)
     print(
         f"latency (2 processes, loopback, 100 Hz, {lat['received']:.0f}/{lat['sent']:.0f} received, "
@@ -141,14 +156,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"max {lat['max_ms']:.3f} ms  (goal p99 < 2 ms: {'met' if lat['p99_ms'] < 2.0 else 'NOT met'}; "
         f"p99/goal = {lat['p99_ms'] / 2.0:.2f})"
     )
-    dl = bench_deadlines(args.duration)
-    print(
-        f"controller deadlines (100 Hz, {args.duration:.0f} s): {dl['misses']:.0f} misses / "
-        f"{dl['steps']:.0f} steps = {dl['miss_pct']:.3f} %, "
-        f"start lateness p99 {dl['lateness_p99_ms']:.3f} ms, "
-        f"max {dl['lateness_max_ms']:.2f} ms, fail-safe steps {dl['failsafe_steps']:.0f}  "
-        f"(goal < 0.1 %: {'met' if dl['miss_pct'] < 0.1 else 'NOT met'})"
-    )
+    for prio in [0] + ([args.rt_priority] if args.rt_priority else []):
+        dl = bench_deadlines(args.duration, prio)
+        sched = "normal scheduling" if not dl["realtime"] else f"SCHED_FIFO {prio}"
+        if prio and not dl["realtime"]:
+            sched += " (SCHED_FIFO refused)"
+        print(
+            f"controller deadlines (100 Hz, {args.duration:.0f} s, {sched}): {dl['misses']:.0f} misses / "
+            f"{dl['steps']:.0f} steps = {dl['miss_pct']:.3f} %, "
+            f"start lateness p99 {dl['lateness_p99_ms']:.3f} ms, "
+            f"max {dl['lateness_max_ms']:.2f} ms, fail-safe steps {dl['failsafe_steps']:.0f}  "
+            f"(goal < 0.1 %: {'met' if dl['miss_pct'] < 0.1 else 'NOT met'})"
+        )
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 
 

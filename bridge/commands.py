@@ -40,7 +40,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
 
 
-def _add_control_options(p: argparse.ArgumentParser) -> None:
+def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> None:
     p.add_argument(
         "--scenario", default="eq62", help="lead profile: eq62 (default), sudden, or a PATH.csv lead profile"
     )
@@ -77,6 +77,14 @@ def _add_control_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help="fail-safe when the newest valid R is older than this (wall-clock s, default 0.5)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=rt_priority,
+        metavar="N",
+        help="run the control-loop thread with SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE, else a "
+        f"warning and normal scheduling; 0 = normal scheduling; default {rt_priority})",
     )
 
 
@@ -176,7 +184,7 @@ def register(sub: Any) -> None:
     r.add_argument(
         "--dms-config", type=Path, default=None, metavar="FILE.toml", help="driver-monitoring config"
     )
-    _add_control_options(r)
+    _add_control_options(r, rt_priority=10)
     r.add_argument(
         "--out",
         type=Path,

@@ -183,7 +183,7 @@ def main_control(args: argparse.Namespace) -> int:
             from bridge.run_main import check_parent
             from bridge.zsession import open_session, settings_from_args
 
-            session = open_session(settings_from_args(args, cfg.zenoh.lease_ms))
+            session = open_session(settings_from_args(args, cfg.zenoh.lease_ms, role="controller"))
             stack.callback(session.close)
             receiver = DriverStateReceiver(vehicle)
             receiver.attach(session)
@@ -217,6 +217,8 @@ def main_control(args: argparse.Namespace) -> int:
                 dt * 1e3,
                 args.time_scale,
             )
+            if args.rt_priority:
+                _set_realtime(int(args.rt_priority))
             result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
     summary = _summary(args, loop, result, dt, replay, stale)
     out: Path = args.out
@@ -227,6 +229,18 @@ def main_control(args: argparse.Namespace) -> int:
     if result.collided:
         return 1
     return 130 if result.interrupted else 0
+
+
+def _set_realtime(priority: int) -> None:
+    """SCHED_FIFO for this thread only (Zenoh's threads, created earlier, keep normal scheduling)."""
+    if not 1 <= priority <= 99:
+        raise BridgeError(f"--rt-priority must be in 1..99, got {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        log.warning("could not set SCHED_FIFO priority %d (%s): normal scheduling", priority, exc)
+    else:
+        log.info("control loop runs with SCHED_FIFO priority %d", priority)
 
 
 def _watch_parent(pid: int, stop: threading.Event) -> None:

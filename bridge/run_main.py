@@ -51,6 +51,8 @@ def main_run(args: argparse.Namespace) -> int:
             "--time-scale",
             str(args.time_scale),
             *_opt("--stale-limit", args.stale_limit),
+            "--rt-priority",
+            str(args.rt_priority),
             "--wait-for-vision",
             str(startup),
             "--out",

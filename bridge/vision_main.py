@@ -39,7 +39,7 @@ def main_vision(args: argparse.Namespace) -> int:
     cfg = load_bridge_config(args.bridge_config)
     vehicle = args.vehicle or cfg.bridge.vehicle
     spec, camera = _source_spec(args.source)
-    zsettings = settings_from_args(args, cfg.zenoh.lease_ms)
+    zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="vision")
     dms_cfg = load_config(args.dms_config)
     stop: dict[str, str | None] = {"reason": None}
 

@@ -18,6 +18,7 @@ from typing import Any
 from bridge.errors import BridgeError
 
 MODES = ("peer", "client", "router")
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a lone `hmvfas control` listens and `hmvfas vision` dials
 
 
 @dataclass(frozen=True)
@@ -122,14 +123,16 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="endpoint to dial, e.g. tcp/192.168.1.10:7447 (repeatable)",
+        help="endpoint to dial, e.g. tcp/192.168.1.10:7447 (repeatable; with no endpoint at all, "
+        f"hmvfas vision dials {DEFAULT_ENDPOINT})",
     )
     g.add_argument(
         "--listen",
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="endpoint to bind, e.g. tcp/0.0.0.0:7447 (repeatable; default: loopback, random port)",
+        help="endpoint to bind, e.g. tcp/0.0.0.0:7447 (repeatable; with no endpoint at all, hmvfas control "
+        f"listens on {DEFAULT_ENDPOINT}; otherwise the default is loopback, random port)",
     )
     g.add_argument("--mode", choices=MODES, default=default_mode, help=f"Zenoh mode (default {default_mode})")
     g.add_argument(
@@ -147,15 +150,26 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
     )
 
 
-def settings_from_args(args: Any, default_lease_ms: int = 1000) -> ZenohSettings:
-    """ZenohSettings from the options of :func:`add_zenoh_arguments`."""
+def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") -> ZenohSettings:
+    """ZenohSettings from the options of :func:`add_zenoh_arguments`.
+
+    With no endpoint and no configuration file at all, a peer-mode ``role="controller"`` listens on
+    :data:`DEFAULT_ENDPOINT` and a ``role="vision"`` connects to it, so ``hmvfas control`` and
+    ``hmvfas vision SOURCE`` started in two terminals find each other (there is no scouting).
+    """
     lease = default_lease_ms if args.lease_ms is None else int(args.lease_ms)
     if lease <= 0:
         raise BridgeError("--lease-ms must be positive")
+    listen, connect = tuple(args.listen), tuple(args.connect)
+    if not listen and not connect and args.zenoh_config is None and args.mode == "peer":
+        if role == "controller":
+            listen = (DEFAULT_ENDPOINT,)
+        elif role == "vision":
+            connect = (DEFAULT_ENDPOINT,)
     return ZenohSettings(
         mode=args.mode,
-        listen=tuple(args.listen),
-        connect=tuple(args.connect),
+        listen=listen,
+        connect=connect,
         config_path=args.zenoh_config,
         lease_ms=lease,
     )

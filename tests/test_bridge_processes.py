@@ -247,14 +247,13 @@ def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None
         with VisionPublisher(session, "ego") as pub:
             assert pub.wait_for_subscriber(20)
             time.sleep(0.3)
-            t_end = time.monotonic() + 6.0
+            t_end = time.monotonic() + 8.0
             k = 0
+            kinds = list(bad) * 2  # each kind twice, one every 5 good messages, all within the first 2 s
             while ctrl.poll() is None and time.monotonic() < t_end:
                 pub.publish(_state(k, 1.2))
-                if k % 10 == 5:  # a bad payload between good ones, each kind 3 times
-                    reason = list(bad)[(k // 10) % len(bad)]
-                    if (k // 10) < 3 * len(bad):
-                        pub.put_raw(bad[reason])
+                if k % 5 == 2 and k // 5 < len(kinds):
+                    pub.put_raw(bad[kinds[k // 5]])
                 k += 1
                 time.sleep(1 / 30)
         finish(ctrl, 30)
@@ -262,10 +261,9 @@ def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None
         session.close()
     s = json.loads((tmp_path / "summary.json").read_text())
     rx = s["receive"]
-    sent_bad = min(3 * len(bad), (k + 4) // 10)
-    assert rx["rejected"] == sent_bad >= len(bad)
-    assert set(rx["rejected_by_reason"]) == set(bad)
-    assert sum(rx["rejected_by_reason"].values()) == sent_bad
+    assert k >= 5 * len(kinds)  # the controller ran (4 s) longer than the bad payloads took (2 s)
+    assert rx["rejected"] == len(kinds)
+    assert rx["rejected_by_reason"] == {reason: 2 for reason in bad}
     assert rx["lost"] == 0 and rx["accepted"] >= 60
     # none of them reached the controller: it never left normal mode (a NaN R would have meant fail-safe)
     assert [(t["from_mode"], t["to_mode"]) for t in s["transitions"]] == [("start", "normal")]
