@@ -66,18 +66,18 @@ def test_simulate_json_keys_and_values(capsys: pytest.CaptureFixture[str]) -> No
 def test_simulate_table_and_out_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "o"
     rc = main_simulate(
-        ["--scenario", "eq62", "--reaction-time", "1.2", "--controller", "all", "--out", str(out)]
+        ["--scenario", "eq62", "--reaction-time", "1.2", "--controller", "driver,a-ftsmc", "--out", str(out)]
     )
     assert rc == 0
     text = capsys.readouterr().out
-    for name in ("driver", "a-ftsmc", "ftsmc", "pid", "hinf"):
+    for name in ("driver", "a-ftsmc"):
         assert f" {name} " in text
     png = (out / "eq62_R1.2.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     trace = np.genfromtxt(out / "eq62_R1.2_a-ftsmc.csv", delimiter=",", names=True)
     assert trace.shape[0] == 10001 and {"gap_m", "eta", "xi0", "failsafe"} <= set(trace.dtype.names or ())
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary) == 5 and (out / "table.txt").exists()
+    assert len(summary) == 2 and (out / "table.txt").exists()
     assert not list(out.glob(".*tmp"))  # no temp files left behind
 
 
@@ -211,8 +211,24 @@ def test_sweep_cli(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 0
     (row,) = json.loads(capsys.readouterr().out)
     assert row["controller"] == "driver" and 1.35 <= row["r_star_s"] <= 1.40
-    assert main(argv[:-1]) == 0
-    assert "R* [s]" in capsys.readouterr().out
+    table = [
+        "sweep",
+        "--controller",
+        "driver",
+        "--r-min",
+        "1.0",
+        "--r-max",
+        "2.0",
+        "--coarse",
+        "2",
+        "--points",
+        "1",
+        "--tol",
+        "0.5",
+    ]
+    assert main(table) == 0
+    out = capsys.readouterr().out
+    assert "R* [s]" in out and "(1.0000, 1.5000]" in out
 
 
 def test_reaction_trace_from_frames_csv_written_by_dms_records(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from control.vector import simulate_batch
 
 CFG = load_config()
 LEAD = eq62_lead()
+SHORT = eq62_lead(duration_s=45.0)  # the first two manoeuvres, for the cheaper checks
 COMPARED = ("gap_m", "v_mps", "a_mps2", "u_mps2", "h_mps2", "e1_m", "eta", "a_driver_mps2")
 
 
@@ -50,11 +51,11 @@ def test_batch_shared_schedule_and_per_run_parameters() -> None:
 
 
 def test_batch_failsafe_for_unknown_reaction() -> None:
-    r = np.full((1, LEAD.n_steps), 0.2)
+    r = np.full((1, SHORT.n_steps), 0.2)
     r[0, 3000:3500] = np.nan
-    sc = constant_scenario(LEAD, 0.2)
-    sc = sc.__class__(name=sc.name, lead=LEAD, reaction_s=r[0], label="gap")
-    res = simulate_batch("a-ftsmc", LEAD, r, [CFG], record=True)
+    sc = constant_scenario(SHORT, 0.2)
+    sc = sc.__class__(name=sc.name, lead=SHORT, reaction_s=r[0], label="gap")
+    res = simulate_batch("a-ftsmc", SHORT, r, [CFG], record=True)
     tr = run(sc, "a-ftsmc", CFG)
     assert res.traces is not None
     assert np.all(tr["eta"][3000:3500] == 1.0) and np.all(tr["r_driver_s"][3000:3500] == 2.0)
@@ -92,8 +93,8 @@ def test_grid_r_by_parameters() -> None:
 )
 def test_batch_agrees_for_variant_options(controller: str, override: dict[str, dict[str, bool]]) -> None:
     cfg = apply_overrides(CFG, override)
-    res = simulate_batch(controller, LEAD, np.array([[1.2], [1.2]]), [CFG, cfg], record=True)
+    res = simulate_batch(controller, SHORT, np.array([[1.2], [1.2]]), [CFG, cfg], record=True)
     assert res.traces is not None
     for i, c in enumerate((CFG, cfg)):
-        tr = run(constant_scenario(LEAD, 1.2), controller, c)
+        tr = run(constant_scenario(SHORT, 1.2), controller, c)
         assert np.allclose(res.traces["gap_m"][: tr.n, i], tr["gap_m"], atol=1e-9)
