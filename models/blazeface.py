@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from models.layers import BlazeBlock, SameConv2d
+from models.layers import BlazeBlock, Pointwise, SameConv2d, nhwc_rows
 
 INPUT_SIZE = 128
 NUM_ANCHORS = 896
@@ -48,24 +48,26 @@ class BlazeFace(nn.Module):
         super().__init__()
         self.stem = SameConv2d(3, 24, 5, 2, INPUT_SIZE)
         self.blocks = nn.ModuleList(BlazeBlock(ci, co, s, n, "relu") for ci, co, s, n in _BLOCKS)
-        self.classifier_8 = nn.Conv2d(88, 2, 1)
-        self.regressor_8 = nn.Conv2d(88, 32, 1)
-        self.classifier_16 = nn.Conv2d(96, 6, 1)
-        self.regressor_16 = nn.Conv2d(96, 96, 1)
+        self.classifier_8 = Pointwise(88, 2)
+        self.regressor_8 = Pointwise(88, 32)
+        self.classifier_16 = Pointwise(96, 6)
+        self.regressor_16 = Pointwise(96, 96)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = torch.relu(self.stem(x))
+        x = x.contiguous(memory_format=torch.channels_last)
+        h = torch.relu_(self.stem(x))
         h8 = h
         for i, block in enumerate(self.blocks):
             h = block(h)
             if i == _HEAD_8_AFTER_BLOCK:
                 h8 = h
         n = x.shape[0]
-        # NHWC order before flattening: anchor index = (y * W + x) * anchors_per_cell + a
-        c8 = self.classifier_8(h8).permute(0, 2, 3, 1).reshape(n, -1, 1)
-        r8 = self.regressor_8(h8).permute(0, 2, 3, 1).reshape(n, -1, NUM_COORDS)
-        c16 = self.classifier_16(h).permute(0, 2, 3, 1).reshape(n, -1, 1)
-        r16 = self.regressor_16(h).permute(0, 2, 3, 1).reshape(n, -1, NUM_COORDS)
+        # heads on NHWC rows: anchor index = (y * W + x) * anchors_per_cell + a, as TFLite's NHWC reshape
+        rows8, rows16 = nhwc_rows(h8), nhwc_rows(h)
+        c8 = self.classifier_8.rows(rows8).reshape(n, -1, 1)
+        r8 = self.regressor_8.rows(rows8).reshape(n, -1, NUM_COORDS)
+        c16 = self.classifier_16.rows(rows16).reshape(n, -1, 1)
+        r16 = self.regressor_16.rows(rows16).reshape(n, -1, NUM_COORDS)
         return torch.cat((r8, r16), dim=1), torch.cat((c8, c16), dim=1)
 
     @staticmethod

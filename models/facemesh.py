@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from models.layers import BlazeBlock, SameConv2d
+from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, nhwc_rows, rows_to_nchw
 
 INPUT_SIZE = 192
 NUM_LANDMARKS = 468
@@ -47,16 +47,17 @@ class _Head(nn.Module):
             BlazeBlock(128, 128, 2 if i == 0 else 1, 6 if i == 0 else 3, "prelu")
             for i in range(num_wide_blocks)
         )
-        self.reduce = nn.Conv2d(128, 32, 1)
+        self.reduce = Pointwise(128, 32)
         self.reduce_act = nn.PReLU(32)
         self.narrow = BlazeBlock(32, 32, 1, 3, "prelu")
-        self.out = nn.Conv2d(32, out, 3)
+        self.out = FullFrameConv(32, out, 3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for block in self.wide:
             x = block(x)
-        x = self.narrow(self.reduce_act(self.reduce(x)))
-        out: torch.Tensor = self.out(x).flatten(1)
+        n, _, h, w = x.shape
+        x = rows_to_nchw(self.reduce_act(self.reduce.rows(nhwc_rows(x))), n, h, w)
+        out: torch.Tensor = self.out(self.narrow(x))
         return out
 
 
@@ -70,6 +71,7 @@ class FaceMesh(nn.Module):
         self.presence_head = _Head(1, 1)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = x.contiguous(memory_format=torch.channels_last)
         h = self.stem_act(self.stem(x))
         for block in self.backbone:
             h = block(h)

@@ -1,9 +1,13 @@
-"""Building blocks shared by the BlazeFace and FaceMesh ports: TFLite-'SAME' padded convolutions and the
-residual "BlazeBlock" (depthwise 3x3, pointwise 1x1, max-pool/channel-padded skip, activation).
+"""Building blocks shared by the BlazeFace and FaceMesh ports, written for fast CPU inference on channels_last
+tensors while keeping plain ``nn.Conv2d`` parameter names (so the converted state dicts load unchanged).
 
-TFLite pads 'SAME' asymmetrically: total = max((ceil(n/s)-1)*s + k - n, 0), before = total // 2.
-For stride 1 and odd k this is symmetric (``padding=k//2``); for stride 2 it is not, so it is applied with an
-explicit ``F.pad`` before an unpadded convolution.
+- TFLite pads 'SAME' asymmetrically: total = max((ceil(n/s)-1)*s + k - n, 0), before = total // 2. For
+  stride 1 and odd k this is symmetric; for the stride-2 layers here it is (before, before + 1). Instead of
+  an ``F.pad`` copy, the k x k kernel is embedded in a (k+1) x (k+1) kernel whose first row and column are
+  zero, and the input is padded symmetrically by ``before + 1``: the same sums, one oneDNN convolution.
+- 1x1 convolutions (and FaceMesh's 3x3-on-3x3 output layers) run as one ``addmm`` on the NHWC memory of a
+  channels_last tensor (a view, no copy); torch would otherwise pick its slow THNN path for 1x1
+  convolutions on one thread.
 """
 
 from __future__ import annotations
@@ -22,43 +26,96 @@ def tf_same_pad(size: int, kernel: int, stride: int) -> tuple[int, int]:
     return total // 2, total - total // 2
 
 
+def nhwc_rows(x: torch.Tensor) -> torch.Tensor:
+    """(N, C, H, W) -> (N*H*W, C); a view when ``x`` is channels_last-contiguous."""
+    return x.permute(0, 2, 3, 1).reshape(-1, x.shape[1])
+
+
+def rows_to_nchw(rows: torch.Tensor, n: int, h: int, w: int) -> torch.Tensor:
+    """(N*H*W, C) -> (N, C, H, W) channels_last view."""
+    return rows.view(n, h, w, rows.shape[1]).permute(0, 3, 1, 2)
+
+
 class SameConv2d(nn.Module):
-    """A Conv2d with TFLite 'SAME' padding for a fixed square input size (padding computed once)."""
+    """A Conv2d with TFLite 'SAME' padding for a fixed square input size."""
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int, size: int, groups: int = 1) -> None:
         super().__init__()
         before, after = tf_same_pad(size, kernel, stride)
-        self.symmetric = before == after
-        self.pad = (before, after, before, after)
-        self.conv = nn.Conv2d(
-            cin, cout, kernel, stride, padding=before if self.symmetric else 0, groups=groups
+        if after not in (before, before + 1):
+            raise ValueError(f"unsupported SAME padding {before}, {after}")
+        self.grow = after != before
+        self.padding = after
+        self.stride = stride
+        self.groups = groups
+        self.conv = nn.Conv2d(cin, cout, kernel, stride, padding=0, groups=groups)
+        self.kernel: torch.Tensor
+        self.register_buffer("kernel", self._grown_kernel(), persistent=False)
+        self.register_load_state_dict_post_hook(  # type: ignore[no-untyped-call]
+            lambda module, _keys: module.refresh()
         )
 
+    def _grown_kernel(self) -> torch.Tensor:
+        with torch.no_grad():
+            w = self.conv.weight.detach()
+            return F.pad(w, (1, 0, 1, 0)) if self.grow else w.clone()
+
+    def refresh(self) -> None:
+        """Rebuild the padded kernel from ``conv.weight`` (run automatically after load_state_dict)."""
+        grown = self._grown_kernel()
+        self.kernel = grown.to(self.kernel.device).contiguous(memory_format=torch.channels_last)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.symmetric:
-            x = F.pad(x, self.pad)
-        out: torch.Tensor = self.conv(x)
-        return out
+        return F.conv2d(x, self.kernel, self.conv.bias, self.stride, self.padding, 1, self.groups)
+
+
+class Pointwise(nn.Conv2d):
+    """1x1 convolution evaluated as ``bias + rows @ W^T`` on (N*H*W, C) rows."""
+
+    def __init__(self, cin: int, cout: int) -> None:
+        super().__init__(cin, cout, 1)
+
+    def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        assert self.bias is not None
+        return torch.addmm(self.bias, rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, _, h, w = x.shape
+        return rows_to_nchw(self.rows(nhwc_rows(x)), n, h, w)
+
+
+class FullFrameConv(nn.Conv2d):
+    """A k x k VALID convolution on a k x k map (1 x 1 output) as one matrix product: (N, k*k*C) -> (N, O)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        assert self.bias is not None
+        flat = x.permute(0, 2, 3, 1).reshape(x.shape[0], -1)  # H, W, C order
+        weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
+        return torch.addmm(self.bias, flat, weight.t())
 
 
 class BlazeBlock(nn.Module):
-    """dw3x3(stride) -> pw1x1 -> + skip -> activation. The skip is max-pool 2x2/2 on stride 2 and
-    is zero-padded in channels when cout > cin. ``act`` is "relu" (BlazeFace) or "prelu" (FaceMesh)."""
+    """dw3x3(stride) -> pw1x1 -> + skip -> activation. The skip is max-pool 2x2/2 on stride 2 and is
+    zero-padded in channels when cout > cin (added to the first cin channels). ``act``: "relu" or "prelu"."""
 
     def __init__(self, cin: int, cout: int, stride: int, size: int, act: str) -> None:
         super().__init__()
         if cout < cin or stride not in (1, 2):
             raise ValueError(f"unsupported block {cin}->{cout} stride {stride}")
         self.stride = stride
-        self.extra_channels = cout - cin
+        self.cin = cin
+        self.cout = cout
         self.dw = SameConv2d(cin, cin, 3, stride, size, groups=cin)
-        self.pw = nn.Conv2d(cin, cout, 1)
+        self.pw = Pointwise(cin, cout)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.pw(self.dw(x))
-        skip = F.max_pool2d(x, 2, 2) if self.stride == 2 else x
-        if self.extra_channels:
-            skip = F.pad(skip, (0, 0, 0, 0, 0, self.extra_channels))
-        out: torch.Tensor = self.act(h + skip)
-        return out
+        h = self.dw(x)
+        n, _, hh, ww = h.shape
+        out = self.pw.rows(nhwc_rows(h))
+        skip = nhwc_rows(F.max_pool2d(x, 2, 2) if self.stride == 2 else x)
+        if self.cout > self.cin:
+            out[:, : self.cin] += skip
+        else:
+            out += skip
+        return rows_to_nchw(self.act(out), n, hh, ww)

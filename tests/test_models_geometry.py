@@ -8,12 +8,13 @@ import cv2
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from models import detection as det
 from models import roi as roi_mod
 from models.device import select_device
 from models.errors import ModelError
-from models.layers import tf_same_pad
+from models.layers import FullFrameConv, Pointwise, SameConv2d, tf_same_pad
 
 
 @pytest.mark.parametrize(
@@ -170,3 +171,30 @@ def test_select_device():
     if not torch.cuda.is_available():
         with pytest.raises(ModelError, match="CUDA is not available"):
             select_device("cuda")
+
+
+@pytest.mark.parametrize(
+    ("size", "kernel", "stride", "groups"), [(64, 3, 2, 8), (128, 5, 2, 1), (32, 3, 1, 8), (6, 3, 2, 8)]
+)
+def test_same_conv_matches_explicit_tf_padding(size: int, kernel: int, stride: int, groups: int):
+    """The grown-kernel trick equals F.pad(TF 'SAME' amounts) followed by an unpadded convolution."""
+    torch.manual_seed(0)
+    conv = SameConv2d(8 if groups > 1 else 3, 8, kernel, stride, size, groups=groups)
+    conv.load_state_dict(conv.state_dict())  # the post-load hook rebuilds the grown kernel
+    x = torch.randn(1, conv.conv.in_channels, size, size)
+    before, after = tf_same_pad(size, kernel, stride)
+    expected = conv.conv(F.pad(x, (before, after, before, after)))
+    with torch.inference_mode():
+        got = conv(x.contiguous(memory_format=torch.channels_last))
+    assert got.shape == expected.shape
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_matmul_layers_match_convolutions():
+    torch.manual_seed(1)
+    pw = Pointwise(16, 24)
+    x = torch.randn(2, 16, 5, 7).contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(pw(x), F.conv2d(x, pw.weight, pw.bias), rtol=1e-5, atol=1e-5)
+    full = FullFrameConv(32, 10, 3)
+    y = torch.randn(2, 32, 3, 3).contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(full(y), F.conv2d(y, full.weight, full.bias).flatten(1), rtol=1e-5, atol=1e-5)

@@ -1,0 +1,298 @@
+"""Face-stage speed: our torch BlazeFace + FaceMesh against MediaPipe 0.10.21 face_mesh in video mode.
+
+``python -m bench face`` (or ``python -m bench.bench_face --help``). On the same 640x480 frames (the sample
+clips, resized), on 1 core and on 2 cores (CPU affinity of a worker process; torch threads = cores), it
+reports ms per frame for the detector, the landmark model and the whole detect-or-track step, MediaPipe's ms
+per frame for ``FaceMesh(static_image_mode=False).process`` (its tracking step), the fps ratio ours /
+MediaPipe's (goal >= 0.8) and where our time goes. MediaPipe runs in a benchmark-only virtual environment
+(``.cache/venv-bench-mediapipe``, created on first run with ``python -m venv`` + ``pip install
+mediapipe==0.10.21``; it pulls numpy 1.26) as a subprocess; timings come back as JSON. Results are also
+written to ``bench/results/face.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data"
+MP_VERSION = "0.10.21"
+MP_VENV = ROOT / ".cache" / "venv-bench-mediapipe"
+RESULTS = ROOT / "bench" / "results" / "face.json"
+FRAME_WH = (640, 480)
+WARMUP = 15
+
+MP_WORKER = r"""
+import json, os, sys, time
+import numpy as np
+import cv2
+cores = int(sys.argv[2])
+os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
+import mediapipe as mp
+frames = np.load(sys.argv[1])
+rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]  # not timed: MediaPipe wants RGB
+mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=False,
+                                       min_detection_confidence=0.5, min_tracking_confidence=0.5)
+for f in rgb[:15]:
+    mesh.process(f)
+mesh.close()
+mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=False,
+                                       min_detection_confidence=0.5, min_tracking_confidence=0.5)
+times, found = [], 0
+for f in rgb:
+    t = time.perf_counter()
+    r = mesh.process(f)
+    times.append(time.perf_counter() - t)
+    found += r.multi_face_landmarks is not None
+mesh.close()
+print(json.dumps({"step_s": times, "found": found, "frames": len(rgb), "version": mp.__version__}))
+"""
+
+
+def _frames(max_frames: int) -> Any:
+    """BGR 640x480 frames from every sample clip, in clip order (each clip a tracking sequence)."""
+    import cv2
+    import numpy as np
+
+    frames: list[Any] = []
+    for clip in sorted(p for p in (DATA / "videos").iterdir() if p.suffix in (".avi", ".mpg", ".mp4")):
+        cap = cv2.VideoCapture(str(clip))
+        while len(frames) < max_frames:
+            ok, f = cap.read()
+            if not ok:
+                break
+            frames.append(cv2.resize(f, FRAME_WH, interpolation=cv2.INTER_LINEAR))
+        cap.release()
+    if not frames:
+        raise SystemExit(f"bench face: no clips under {DATA / 'videos'}")
+    return np.stack(frames)
+
+
+def _ms(samples: Sequence[float]) -> dict[str, float]:
+    xs = sorted(samples)
+    return {
+        "median_ms": 1e3 * statistics.median(xs),
+        "mean_ms": 1e3 * statistics.fmean(xs),
+        "p90_ms": 1e3 * xs[int(0.9 * (len(xs) - 1))],
+    }
+
+
+def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def _ours_worker(frames_path: str, cores: int) -> dict[str, Any]:
+    os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
+    import cv2
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(cores)
+    cv2.setNumThreads(1)  # the crops are 192x192: OpenCV's thread pool costs more than it saves
+    from dms.face import FaceStage, FaceStageConfig
+    from models import detection as det
+    from models import roi as roi_mod
+    from models.pipeline import TorchBackend
+    from models.roi import roi_from_landmarks
+
+    frames = np.load(frames_path)
+    backend = TorchBackend("cpu")
+    stage = FaceStage(FaceStageConfig(device="cpu"), backend=backend)
+    pipe = stage.pipeline
+    for f in frames[:WARMUP]:
+        stage.process(f)
+    stage.reset()
+    step, found, detector_runs = [], 0, 0
+    for f in frames:
+        t = time.perf_counter()
+        r = stage.process(f)
+        step.append(time.perf_counter() - t)
+        found += r.face_present
+        detector_runs += r.detector_ran
+    # components, on a frame with a face, repeated
+    f = frames[0]
+    d = pipe.detect(f)[0]
+    roi = roi_mod.roi_from_keypoints(d.box_xyxy, d.keypoints)
+    roi = roi_from_landmarks(pipe.landmarks(f, roi).landmarks)
+    rgb, _ = det.letterbox(f)
+    x_det = det.to_input_tensor(rgb, -1.0, 1.0)
+    patch = roi_mod.crop(f, roi)
+    x_mesh = det.to_input_tensor(patch, 0.0, 1.0)
+    raw, _logit = backend.mesh(x_mesh)
+    n = 200
+    parts = {
+        "detector_total": _timed(lambda: pipe.detect(f), n),
+        "detector_net": _timed(lambda: backend.detector(x_det), n),
+        "detector_pre": _timed(lambda: det.to_input_tensor(det.letterbox(f)[0], -1.0, 1.0), n),
+        "landmarks_total": _timed(lambda: pipe.landmarks(f, roi), n),
+        "landmarks_net": _timed(lambda: backend.mesh(x_mesh), n),
+        "crop_warpaffine": _timed(lambda: roi_mod.crop(f, roi), n),
+        "to_tensor": _timed(lambda: det.to_input_tensor(patch, 0.0, 1.0), n),
+        "project_and_next_roi": _timed(lambda: roi_from_landmarks(roi_mod.project_landmarks(raw, roi)), n),
+    }
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(30):
+            backend.facemesh(torch.from_numpy(x_mesh).permute(0, 3, 1, 2))
+    total = sum(e.self_cpu_time_total for e in prof.key_averages())
+    top = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:6]
+    return {
+        "step": _ms(step),
+        "step_s": step,
+        "found": found,
+        "frames": len(frames),
+        "detector_runs": detector_runs,
+        "parts": {k: _ms(v) for k, v in parts.items()},
+        "facemesh_profile": [(e.key, round(100.0 * e.self_cpu_time_total / total, 1)) for e in top],
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def ensure_mediapipe_venv(install: bool) -> Path | None:
+    """The benchmark venv's python, creating it on first use (needs PyPI); None when unavailable."""
+    python = MP_VENV / "bin" / "python"
+    probe = [str(python), "-c", f"import mediapipe, sys; sys.exit(mediapipe.__version__ != '{MP_VERSION}')"]
+    if python.exists() and subprocess.run(probe, capture_output=True, check=False).returncode == 0:
+        return python
+    if not install:
+        return None
+    print(f"creating {MP_VENV} with mediapipe=={MP_VERSION} (first run only) ...", flush=True)
+    steps = [
+        [sys.executable, "-m", "venv", str(MP_VENV)],
+        [
+            str(python),
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            f"mediapipe=={MP_VERSION}",
+        ],
+    ]
+    for cmd in steps:
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            last = (proc.stderr.strip().splitlines() or ["?"])[-1]
+            print(f"bench face: could not set up MediaPipe ({' '.join(cmd[:3])} ...): {last}")
+            return None
+    return python
+
+
+def _run_json(cmd: list[str]) -> dict[str, Any]:
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=ROOT)
+    if proc.returncode != 0:
+        raise RuntimeError((proc.stderr.strip().splitlines() or ["worker failed"])[-1])
+    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.bench_face", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=400, help="frames to time (default 400)")
+    parser.add_argument("--cores", default="1,2", help="comma-separated core counts (default 1,2)")
+    parser.add_argument("--no-mediapipe", action="store_true", help="skip the MediaPipe side")
+    parser.add_argument("--no-install", action="store_true", help="do not create the MediaPipe venv")
+    parser.add_argument("--worker", choices=["ours"], help=argparse.SUPPRESS)
+    parser.add_argument("--frames-file", help=argparse.SUPPRESS)
+    args = parser.parse_args(list(argv) if argv is not None else [])
+    if args.worker:
+        print(json.dumps(_ours_worker(args.frames_file, int(args.cores))))
+        return 0
+    import numpy as np
+
+    cores = [int(c) for c in args.cores.split(",")]
+    available = len(os.sched_getaffinity(0))
+    mp_python = None if args.no_mediapipe else ensure_mediapipe_venv(not args.no_install)
+    report: dict[str, Any] = {"frame_wh": FRAME_WH, "cores_available": available, "runs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        frames_file = str(Path(tmp) / "frames.npy")
+        np.save(frames_file, _frames(args.frames))
+        for c in cores:
+            if c > available:
+                print(f"skipping {c} cores: only {available} available")
+                continue
+            ours = _run_json(
+                [
+                    sys.executable,
+                    "-m",
+                    "bench.bench_face",
+                    "--worker",
+                    "ours",
+                    "--frames-file",
+                    frames_file,
+                    "--cores",
+                    str(c),
+                ]
+            )
+            run: dict[str, Any] = {"ours": ours}
+            if mp_python is not None:
+                mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c)])
+                mp["step"] = _ms(mp["step_s"])
+                run["mediapipe"] = mp
+                run["fps_ratio"] = mp["step"]["mean_ms"] / ours["step"]["mean_ms"]
+            report["runs"][str(c)] = run
+    _print(report)
+    for run in report["runs"].values():
+        run["ours"].pop("step_s", None)
+        run.get("mediapipe", {}).pop("step_s", None)
+    _write_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
+    print(f"\nwritten {RESULTS.relative_to(ROOT)}")
+    return 0
+
+
+def _print(report: dict[str, Any]) -> None:
+    w, h = report["frame_wh"]
+    print(f"face stage on {w}x{h} frames (sample clips resized); median ms per frame [mean]")
+    for c, run in report["runs"].items():
+        o = run["ours"]
+        p = o["parts"]
+        print(f"\n--- {c} core(s), torch {o['torch']} threads={o['threads']} ---")
+        print(f"{'detector (letterbox+net+decode+NMS)':44s} {p['detector_total']['median_ms']:7.2f}")
+        print(f"{'  net only':44s} {p['detector_net']['median_ms']:7.2f}")
+        print(f"{'landmarks (crop+net+project)':44s} {p['landmarks_total']['median_ms']:7.2f}")
+        print(f"{'  net only':44s} {p['landmarks_net']['median_ms']:7.2f}")
+        print(f"{'  warpAffine crop + RGB':44s} {p['crop_warpaffine']['median_ms']:7.2f}")
+        print(f"{'  uint8 -> float tensor':44s} {p['to_tensor']['median_ms']:7.2f}")
+        print(f"{'  project + next ROI':44s} {p['project_and_next_roi']['median_ms']:7.2f}")
+        st = o["step"]
+        print(
+            f"{'whole detect-or-track step (ours)':44s} {st['median_ms']:7.2f} [{st['mean_ms']:.2f}]"
+            f"  face {o['found']}/{o['frames']}, detector on {o['detector_runs']} frames"
+        )
+        if "mediapipe" in run:
+            m = run["mediapipe"]
+            print(
+                f"{'MediaPipe ' + m['version'] + ' face_mesh video mode':44s} {m['step']['median_ms']:7.2f} "
+                f"[{m['step']['mean_ms']:.2f}]  face {m['found']}/{m['frames']}"
+            )
+            print(f"fps ratio ours / MediaPipe (mean-based): {run['fps_ratio']:.2f}x  (goal >= 0.8x)")
+        print("FaceMesh net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
