@@ -166,30 +166,55 @@ def run_batch(
     t0 = time.monotonic()
     rows: dict[str, dict[str, Any]] = {}
     ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(
-        max_workers=min(jobs, len(job_list)), mp_context=ctx, initializer=_worker_init
-    ) as ex:
-        futures = {ex.submit(run_job, j): j for j in job_list}
-        try:
-            for fut in cf.as_completed(futures):
-                job = futures[fut]
-                try:
-                    row = fut.result()
-                except Exception as exc:  # worker crashed (e.g. killed): report, keep going
-                    row = _row(Path(job.video), Path(job.out_dir), None, f"worker failed: {exc}", 0.0)
-                rows[job.video] = row
-                if on_result is not None:
-                    on_result(row)
-        except KeyboardInterrupt:
-            for f in futures:
-                f.cancel()
-            raise
-    ordered = [rows[j.video] for j in job_list]
-    wall = time.monotonic() - t0
+    interrupted: str | None = None
+    try:
+        with cf.ProcessPoolExecutor(
+            max_workers=min(jobs, len(job_list)), mp_context=ctx, initializer=_worker_init
+        ) as ex:
+            futures = {ex.submit(run_job, j): j for j in job_list}
+            try:
+                for fut in cf.as_completed(futures):
+                    job = futures[fut]
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # worker crashed (e.g. killed): report, keep going
+                        row = _row(Path(job.video), Path(job.out_dir), None, f"worker failed: {exc}", 0.0)
+                    rows[job.video] = row
+                    if on_result is not None:
+                        on_result(row)
+            except KeyboardInterrupt:
+                # videos in progress finish (workers ignore SIGINT); the queued ones are not started
+                interrupted = "interrupted"
+                for f in futures:
+                    f.cancel()
+                raise
+    finally:
+        result = _write_tables(folder, out, job_list, rows, jobs, time.monotonic() - t0, interrupted)
+    return result
+
+
+def _write_tables(
+    folder: Path,
+    out: Path,
+    job_list: list[BatchJob],
+    rows: dict[str, dict[str, Any]],
+    jobs: int,
+    wall: float,
+    interrupted: str | None,
+) -> dict[str, Any]:
+    ordered = [
+        rows.get(j.video)
+        or {
+            **_row(Path(j.video), Path(j.out_dir), None, "not run (batch interrupted)", 0.0),
+            "status": "not run",
+        }
+        for j in job_list
+    ]
     frames = sum(int(r["frames_processed"] or 0) for r in ordered)
     result = {
         "folder": str(folder),
         "jobs": jobs,
+        "complete": interrupted is None,
         "videos": len(ordered),
         "ok": sum(r["status"] == "ok" for r in ordered),
         "failed": sum(r["status"] == "failed" for r in ordered),

@@ -321,6 +321,8 @@ def run_to_folder(
         spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
     )
     with src:
+        if stop is not None:
+            src.interrupt = lambda: bool(stop)
         pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
         info = {
             "source": str(spec) if camera is None else f"camera {camera}",
@@ -342,12 +344,12 @@ def run_to_folder(
                 if item.events:
                     writer.add_events(item.events)
                 bar.update()
-                if stop:
-                    writer.mark_stopped(stop.reason or "stopped")
+                if stop or (max_frames is not None and pipe.frames_processed >= max_frames):
                     break
-                if max_frames is not None and pipe.frames_processed >= max_frames:
-                    writer.mark_stopped("max_frames")
-                    break
+            if stop:
+                writer.mark_stopped(stop.reason or "stopped")
+            elif max_frames is not None and pipe.frames_processed >= max_frames:
+                writer.mark_stopped("max_frames")
             else:
                 complete = True
         except BaseException as exc:

@@ -175,7 +175,14 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             tail = f" ({row['reason']})" if row["reason"] else ""
             print(f"  {row['video']}: {row['status']}{tail}", file=sys.stderr, flush=True)
 
-    result = run_batch(folder, out, cfg, jobs=args.jobs, device=args.device, on_result=report)
+    def on_term(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt  # SIGTERM: stop like Ctrl-C (running videos finish, the table is written)
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        result = run_batch(folder, out, cfg, jobs=args.jobs, device=args.device, on_result=report)
+    finally:
+        signal.signal(signal.SIGTERM, old)
     if args.json:
         print(json.dumps(result, indent=2))
     else:

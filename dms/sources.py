@@ -130,6 +130,7 @@ class _Reader:
 
     def __init__(self) -> None:
         self.warnings: list[str] = []
+        self.stop_event = threading.Event()  # set by FrameSource.close(); long internal loops check it
 
     def frames(self) -> Iterator[tuple[float, np.ndarray]]:
         raise NotImplementedError
@@ -303,6 +304,8 @@ class _CameraReader(_Reader):
         while True:
             ok, raw = cap.read()
             image = as_bgr(raw) if ok else None
+            if self.stop_event.is_set():
+                return
             if image is None:
                 failures += 1
                 if failures >= self._max_failures:
@@ -362,9 +365,12 @@ class _Handover:
             self._items.append(item)
             self._cond.notify_all()
 
-    def get(self) -> Any:
+    def get(self, interrupt: Callable[[], bool] | None = None) -> Any:
+        """The oldest item; ``_END`` early when ``interrupt()`` turns true while waiting."""
         with self._cond:
             while not self._items:
+                if interrupt is not None and interrupt():
+                    return _END
                 self._cond.wait(0.1)
             item = self._items.popleft()
             self._cond.notify_all()
@@ -419,10 +425,13 @@ class FrameSource:
         self._pace = pace
         self._handover = _Handover(queue_size, drop_oldest=live)
         self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._stop = reader.stop_event
         self._finished = False
         self.frames_decoded = 0
         self.frames_delivered = 0
+        # Polled (every 0.1 s) while waiting for a frame: when it returns True the iteration ends, so a
+        # stalled camera cannot keep a stop request (Ctrl-C) waiting.
+        self.interrupt: Callable[[], bool] | None = None
 
     @property
     def dropped_frames(self) -> int:
@@ -492,7 +501,7 @@ class FrameSource:
         if self._finished:
             raise StopIteration
         self._start()
-        item = self._handover.get()
+        item = self._handover.get(self.interrupt)
         if item is _END:
             self._finished = True
             raise StopIteration

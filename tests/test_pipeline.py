@@ -346,3 +346,38 @@ def test_tracking_mode_is_available(pipeline_cfg: DmsConfig) -> None:
     assert len(records) == 75 and sum(r.face_present for r in records) >= 70
     assert records[0].detector_score is not None  # the detector ran on the first frame
     assert sum(r.detector_score is None for r in records) > 50  # then tracking carried the face
+
+
+class _StallingCamera(_FakeCamera):
+    """Serves a few frames, then every read hangs for 0.5 s and fails (an unplugged camera)."""
+
+    def read(self) -> tuple[bool, Any]:
+        if self.k >= self.n:
+            time.sleep(0.5)
+            return False, None
+        return super().read()
+
+
+def test_stop_request_ends_a_run_on_a_stalled_camera(tmp_path: Path, pipeline_cfg: DmsConfig) -> None:
+    import threading
+
+    from dms.pipeline import StopFlag
+
+    stop = StopFlag()
+    timer = threading.Timer(1.0, lambda: setattr(stop, "reason", "SIGINT"))
+    timer.start()
+    try:
+        summary = run_to_folder(
+            None,
+            tmp_path,
+            pipeline_cfg,
+            camera=0,
+            capture_factory=lambda _i: _StallingCamera(CLIP, 3),
+            stop=stop,
+            progress=False,
+        )
+    finally:
+        timer.cancel()
+    # 30 failed reads x 0.5 s would end the camera "complete" after 15 s; the stop request ends it first
+    assert summary["complete"] is False and summary["stopped_by"] == "SIGINT"
+    assert summary["frames_processed"] + summary["dropped_frames"] == 3
