@@ -1,6 +1,6 @@
-"""The real system: `hmvfas run` on the bundled sample video with --rerun writes ONE recording holding both
-processes, and its contents agree with the run's own outputs (vision/frames.csv, control/control_trace.csv,
-control/summary.json)."""
+"""The real system: `hmvfas run` on the bundled sample video with --rerun, stopped with Ctrl-C (SIGINT)
+mid-run, leaves ONE recording holding both processes, with every frame and step the run wrote to its own
+outputs (vision/frames.csv, control/control_trace.csv, control/summary.json) and the same values."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -32,11 +34,26 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("hmvfas_run")
-    cmd = [sys.executable, "-m", "bridge.cli", "run", str(SAMPLE_VIDEO), "--duration", "3",
-           "--time-scale", "3", "--out", str(out), "--rerun", str(out / "run.rrd")]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=240,
-                          env=dict(os.environ, RERUN_ANALYTICS="0"))
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    cmd = [sys.executable, "-m", "bridge.cli", "run", str(SAMPLE_VIDEO), "--live", "--loop",
+           "--duration", "60", "--out", str(out), "--rerun", str(out / "run.rrd")]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, RERUN_ANALYTICS="0"))
+    frames_csv = out / "vision" / "frames.csv"
+    deadline = time.monotonic() + 180
+    try:  # wait until the vision process has checkpointed 3 s of frames, then press Ctrl-C
+        while time.monotonic() < deadline and proc.poll() is None:
+            if frames_csv.exists() and len(frames_csv.read_text().splitlines()) > 75:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        proc.send_signal(signal.SIGINT)
+        stdout, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode in (0, 130), err[-3000:]
+    assert f"Rerun recording {out / 'run.rrd'}" in stdout
     return out
 
 
@@ -59,6 +76,7 @@ def test_hmvfas_run_recording_matches_its_outputs(run_dir: Path) -> None:
         steps = list(csv.DictReader(fh))
     summary = json.loads((run_dir / "control" / "summary.json").read_text())
     assert records and steps
+    assert summary["interrupted"] and len(steps) < 6000  # stopped by Ctrl-C, not at the scenario's end
 
     with open_dataset(rrd) as ds:
         assert len(ds.segment_ids()) == 1  # both processes in one recording

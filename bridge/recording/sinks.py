@@ -10,6 +10,7 @@ recording) and removes the parts.
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import socket
@@ -22,6 +23,8 @@ from typing import Any
 
 from bridge.errors import BridgeError
 from bridge.recording.config import RecordingConfig
+
+_log = logging.getLogger(__name__)
 
 
 def rerun_binary() -> str:
@@ -174,7 +177,9 @@ class OpenStream:
         """Flush and close the sinks. A web viewer this process started is stopped unless ``stop_viewer``
         is False (then call ``viewer.wait_until_interrupted()``); a native viewer window is left open."""
         try:
-            self.stream.flush(timeout_sec=30.0)
+            self.stream.flush(timeout_sec=10.0)
+        except RuntimeError as exc:  # e.g. the live viewer went away: the file sink still gets everything
+            _log.warning("Rerun: %s", exc)
         finally:
             self.stream.disconnect()
             if self.rrd_tmp is not None and self.rrd_path is not None and self.rrd_tmp.exists():
