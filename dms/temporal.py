@@ -12,10 +12,17 @@ frames are replayed with the final level), so a blink in the first second is not
 the level follows slow drift (camera, lighting, glasses) with time constant ``adapt_tau_s``, from frames
 whose EFV is within ``adapt_band`` of the level only, so closures never drag it down.
 
-Eye closure: ``closure = clip((1 - EFV / level) / (1 - closed_eye_ratio), 0, 1)`` (0 = as open as
-calibrated, 1 = as closed as the landmarks can show). The eye is "closed" once closure >=
-``close_closure`` and "open" again below ``reopen_closure`` (hysteresis). A closed episode shorter than
-``min_blink_s`` is noise, one shorter than ``long_closure_s`` a blink, a longer one a long closure.
+Eye state: the eye is "closed" once EFV <= ``close_ratio`` x level (0.80) and "open" again when EFV >
+``reopen_ratio`` x level (0.88, hysteresis). These ratios were chosen on three landmark models (FaceMesh
+with iris-refined eye contours, MediaPipe 0.10.21's mesh with and without refinement): all give event F1
+0.96-1.0 on the ZJU clips for close ratios 0.78-0.85. A closed episode shorter than ``min_blink_s`` is
+noise, one shorter than ``long_closure_s`` a blink, a longer one a long closure.
+
+Eye closure fraction: ``closure = clip((1 - EFV / level) / (1 - closed), 0, 1)`` (0 = as open as
+calibrated, 1 = fully closed), where ``closed`` (EFV / level of a shut eye) starts at
+``closed_eye_ratio`` and then follows the median deepest point of the driver's last
+``closed_level_events`` closures: how far the landmarks close differs between landmark models (0.35-0.5
+with iris contours, ~0.75 with a plain mesh), and PERCLOS P80 needs a true "80 % closed".
 """
 
 from __future__ import annotations
@@ -43,10 +50,12 @@ class TemporalConfig:
     open_level_quantile: float = 0.8  # quantile of calibration EFV taken as the open-eye level
     adapt_tau_s: float = 60.0  # time constant of the open-level drift tracking after calibration, s
     adapt_band: float = 0.25  # only EFV within +-25 % of the level adapts it
-    # EFV of a fully closed eye / open level (FaceMesh+iris contours: 0.35-0.5)
+    close_ratio: float = 0.80  # EFV <= close_ratio x open level: eye closed
+    reopen_ratio: float = 0.88  # EFV > reopen_ratio x open level: eye open again (hysteresis)
+    # EFV of a fully closed eye / open level before any closure is seen (FaceMesh + iris contours: 0.35-0.5)
     closed_eye_ratio: float = 0.45
-    close_closure: float = 0.55  # closure >= this: eye closed (EFV <= 0.70 x level with the defaults)
-    reopen_closure: float = 0.3  # closure < this: eye open again (EFV > 0.835 x level)
+    # the closed level then follows the median deepest point of the last N closures (0 = keep it fixed)
+    closed_level_events: int = 5
     min_blink_s: float = 0.05  # shorter closures are noise, s
     long_closure_s: float = 0.5  # closures at least this long are long closures, s
     perclos_closure: float = 0.8  # P80: closure >= 0.8 counts as closed for PERCLOS
@@ -77,12 +86,10 @@ class TemporalConfig:
             raise DmsError(
                 f"temporal config: open_level_quantile must be in (0, 1], got {self.open_level_quantile}"
             )
-        if not 0.0 <= self.closed_eye_ratio < 1.0:
-            raise DmsError(
-                f"temporal config: closed_eye_ratio must be in [0, 1), got {self.closed_eye_ratio}"
-            )
-        if not 0.0 <= self.reopen_closure <= self.close_closure <= 1.0:
-            raise DmsError("temporal config: need 0 <= reopen_closure <= close_closure <= 1")
+        if not 0.0 <= self.closed_eye_ratio < self.close_ratio <= self.reopen_ratio < 1.0:
+            raise DmsError("temporal config: need 0 <= closed_eye_ratio < close_ratio <= reopen_ratio < 1")
+        if int(self.closed_level_events) != self.closed_level_events:
+            raise DmsError("temporal config: closed_level_events must be a whole number")
         if self.max_gap_s <= 0.0:
             raise DmsError("temporal config: max_gap_s must be > 0")
 
@@ -106,7 +113,8 @@ class DriverEvent:
     duration_s: float
     onset_frame: int | None = None  # frame index of the first frame in the event
     offset_frame: int | None = None  # frame index of the last frame in the event
-    peak: float | None = None  # max eye closure (eyes), max MFV (yawn), max angle deviation (look_away, deg)
+    # max eye closure 0..1 (eyes), max MFV (yawn), max angle deviation (look_away, degrees)
+    peak: float | None = None
 
 
 @dataclass(frozen=True)
@@ -121,8 +129,9 @@ class TemporalState:
     open_eye_level: float  # (provisional while calibrating) open-eye EFV; NaN before any valid frame
     eye_closure: float  # 0 open .. 1 closed; NaN when unknown
     eye_closed: bool
-    eye_closed_s: float  # duration of the closure in progress, s (0 when open)
-    blink_active: bool  # a closure in progress shorter than long_closure_s
+    # time the eye has been mostly closed (closure >= 0.5) in the closure in progress, s (0 when open)
+    eye_closed_s: float
+    blink_active: bool  # a closure in progress, mostly closed for less than long_closure_s so far
     blink_rate_per_min: float
     perclos: float  # 0..1, P80 over perclos_window_s
     perclos_covered_s: float  # valid time inside the PERCLOS window, s
@@ -150,6 +159,7 @@ class _Episode:
     last_frame: int | None
     peak: float
     extra: dict[str, float] = field(default_factory=dict)
+    samples: list[tuple[float, float]] = field(default_factory=list)  # (t, EFV / open level), eyes only
 
 
 class ReversalCounter:
@@ -254,14 +264,27 @@ class DriverMonitor:
         self._mfv_hist: deque[tuple[float, float]] = deque()
         self._mouth_rev = ReversalCounter(self.cfg.talk_mfv_swing)
         self._closure = math.nan
+        self.closed_ratio = self.cfg.closed_eye_ratio  # EFV / open level of a fully closed eye (adapted)
+        self._minima: deque[float] = deque()  # deepest EFV / open level of the last closures
         self._yaw_dev = math.nan
         self._pitch_dev = math.nan
 
-    def _closure_of(self, efv: float, level: float) -> float:
+    def _mostly_closed_ratio(self) -> float:
+        """EFV / open level at closure 0.5 (halfway between open and the driver's closed level)."""
+        return 1.0 - 0.5 * (1.0 - self.closed_ratio)
+
+    def _closure_of(self, ratio: float) -> float:
+        """Closure 0..1 from EFV / open level, against the (adapted) closed-eye level."""
+        if not math.isfinite(ratio):
+            return math.nan
+        c = (1.0 - ratio) / (1.0 - self.closed_ratio)
+        return min(1.0, max(0.0, c))
+
+    @staticmethod
+    def _ratio(efv: float, level: float) -> float:
         if not (math.isfinite(efv) and math.isfinite(level)) or level <= 0.0:
             return math.nan
-        c = (1.0 - efv / level) / (1.0 - self.cfg.closed_eye_ratio)
-        return min(1.0, max(0.0, c))
+        return efv / level
 
     def _end_eye(self, offset_s: float, out: list[DriverEvent]) -> None:
         ep = self._eye
@@ -269,9 +292,22 @@ class DriverMonitor:
         if ep is None:
             return
         dur = offset_s - ep.onset_s
-        if dur < self.cfg.min_blink_s:
+        if dur < self.cfg.min_blink_s - 1e-9:
             return
-        kind: EventKind = "long_closure" if dur >= self.cfg.long_closure_s else "blink"
+        n = int(self.cfg.closed_level_events)
+        if n > 0:
+            self._minima.append(ep.extra["min_ratio"])
+            while len(self._minima) > n:
+                self._minima.popleft()
+            med = float(np.median(np.asarray(self._minima)))
+            self.closed_ratio = min(self.cfg.close_ratio - 0.05, max(0.2, med))
+        # long closure = the eye MOSTLY closed (closure >= 0.5) for long_closure_s, judged with the closed
+        # level updated by this very closure, so a slow or double reopening does not make a blink "long"
+        mid = self._mostly_closed_ratio()
+        times = [t for t, _ in ep.samples] + [offset_s]
+        shut_s = sum(times[k + 1] - times[k] for k, (_, r) in enumerate(ep.samples) if r <= mid)
+        # (1e-9 s: sums of frame intervals must not miss the limit by round-off)
+        kind: EventKind = "long_closure" if shut_s >= self.cfg.long_closure_s - 1e-9 else "blink"
         (self._long if kind == "long_closure" else self._blinks).append(ep.onset_s)
         out.append(DriverEvent(kind, ep.onset_s, offset_s, dur, ep.onset_frame, ep.last_frame, ep.peak))
 
@@ -335,16 +371,24 @@ class DriverMonitor:
         self._prev_valid_t = t
 
         # --- eyes
-        closure = self._closure_of(f.efv, self.open_level)
+        ratio = self._ratio(f.efv, self.open_level)
+        closure = self._closure_of(ratio)
         self._closure = closure
         if self._eye is None:
-            if closure >= cfg.close_closure:
-                self._eye = _Episode(t, frame, t, frame, closure)
-        elif closure < cfg.reopen_closure:
+            if ratio <= cfg.close_ratio:
+                self._eye = _Episode(t, frame, t, frame, closure, {"min_ratio": ratio, "shut_s": 0.0})
+                self._eye.samples.append((t, ratio))
+        elif ratio > cfg.reopen_ratio:
             self._end_eye(t, out)
         else:
-            self._eye.last_s, self._eye.last_frame = t, frame
-            self._eye.peak = max(self._eye.peak, closure)
+            ep = self._eye
+            t_prev, r_prev = ep.samples[-1]
+            if r_prev <= self._mostly_closed_ratio():
+                ep.extra["shut_s"] += t - t_prev
+            ep.samples.append((t, ratio))
+            ep.last_s, ep.last_frame = t, frame
+            ep.peak = max(ep.peak, closure)
+            ep.extra["min_ratio"] = min(ep.extra["min_ratio"], ratio)
         if self._eye is None and dt is not None and abs(f.efv / self.open_level - 1.0) <= cfg.adapt_band:
             self.open_level += (f.efv - self.open_level) * min(1.0, dt / cfg.adapt_tau_s)
 
@@ -484,7 +528,7 @@ class DriverMonitor:
             closure = self._closure
             eye = self._eye
             closed = eye is not None
-            closed_s = (t - eye.onset_s) if eye is not None else 0.0
+            closed_s = eye.extra["shut_s"] if eye is not None else 0.0
             covered = max(0.0, self._perclos_covered)
             shut = min(covered, max(0.0, self._perclos_shut))
             perclos = shut / covered if covered > 1e-9 else 0.0
@@ -499,8 +543,9 @@ class DriverMonitor:
             away = self._away
         else:
             level = self._calib.open_level()
-            closure = self._closure_of(f.efv, level) if valid and f is not None else math.nan
-            closed = bool(math.isfinite(closure) and closure >= cfg.close_closure)
+            ratio = self._ratio(f.efv, level) if valid and f is not None else math.nan
+            closure = self._closure_of(ratio)
+            closed = bool(math.isfinite(ratio) and ratio <= cfg.close_ratio)
             closed_s = 0.0
             covered = shut = perclos = rate = 0.0
             mouth_open = bool(valid and f is not None and f.mfv >= cfg.yawn_mfv)
@@ -518,11 +563,11 @@ class DriverMonitor:
             eye_closure=closure if valid else math.nan,
             eye_closed=closed and valid,
             eye_closed_s=closed_s if valid else 0.0,
-            blink_active=closed and valid and closed_s < cfg.long_closure_s,
+            blink_active=closed and valid and closed_s < cfg.long_closure_s - 1e-9,
             blink_rate_per_min=rate,
             perclos=perclos,
             perclos_covered_s=covered,
-            long_closure_active=closed and valid and closed_s >= cfg.long_closure_s,
+            long_closure_active=closed and valid and closed_s >= cfg.long_closure_s - 1e-9,
             long_closures_in_window=len(self._long) if self._calibrated else 0,
             mouth_open=mouth_open,
             mouth_open_s=mouth_s,

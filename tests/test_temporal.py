@@ -121,7 +121,7 @@ def test_blink_and_long_closure_timing_independent_of_frame_rate(fps: float) -> 
 def test_eye_closure_fraction_and_hysteresis() -> None:
     cfg = TemporalConfig()
 
-    # closure = (1 - r) / (1 - 0.45): r <= 0.6975 -> >= 0.55 (closes), r > 0.835 -> < 0.3 (reopens)
+    # EFV / level <= 0.80 closes, > 0.88 reopens; closure = (1 - r) / (1 - 0.45) before any closure is seen
     def f(t: float) -> FrameFeatures:
         if 3.0 <= t < 3.15:
             return feat(OPEN * 0.65)  # closes
@@ -134,6 +134,40 @@ def test_eye_closure_fraction_and_hysteresis() -> None:
     assert blink.duration_s == pytest.approx(0.4, abs=1 / 30 + 1e-9)
     s = next(s for s in states if abs(s.timestamp_s - 3.1) < 0.01)
     assert s.eye_closure == pytest.approx((1 - 0.65) / 0.55)
+
+
+def test_closed_level_adapts_to_shallow_closures() -> None:
+    """Landmarks that close only to 0.72 x the open level (a plain mesh): after a few closures the closed
+    level follows, so the bottom of a blink reads as fully closed and PERCLOS P80 counts it."""
+    shallow = OPEN * 0.72
+
+    def f(t: float) -> FrameFeatures:
+        return feat(shallow if t > 2.5 and (t % 3.0) < 0.3 else OPEN)
+
+    m, states, events = run(f, 20.0)
+    assert len(kinds(events, "blink")) == 6
+    assert m.closed_ratio == pytest.approx(0.72)  # the median deepest point of the closures
+    s = next(s for s in states if abs(s.timestamp_s - 18.1) < 0.01)
+    assert s.eye_closed and s.eye_closure == 1.0
+    assert states[-1].perclos == pytest.approx(6 * 0.3 / 20.0, abs=0.02)
+    fixed, states, _ = run(f, 20.0, cfg=TemporalConfig(closed_level_events=0))
+    assert fixed.closed_ratio == 0.45 and states[-1].perclos == 0.0
+
+
+def test_slow_reopening_is_not_a_long_closure() -> None:
+    """A blink whose lids come back slowly (mostly open again after 0.2 s, fully after 0.8 s) is a blink:
+    a long closure needs the eye mostly closed (closure >= 0.5) for 0.5 s."""
+
+    def f(t: float) -> FrameFeatures:
+        if 3.0 <= t < 3.2:
+            return feat(SHUT)
+        if 3.2 <= t < 3.8:
+            return feat(OPEN * 0.8)  # below reopen_ratio 0.88, above the halfway point
+        return feat(OPEN)
+
+    _, _, events = run(f, 5.0)
+    (blink,) = events
+    assert blink.kind == "blink" and blink.duration_s == pytest.approx(0.8, abs=1 / 30 + 1e-9)
 
 
 def test_noise_and_single_frame_dips_are_not_blinks() -> None:
@@ -268,7 +302,9 @@ def test_bad_timestamps_and_invalid_features() -> None:
     [
         {"calibration_s": 0.0},
         {"closed_eye_ratio": 1.0},
-        {"close_closure": 0.2, "reopen_closure": 0.3},
+        {"close_ratio": 0.9, "reopen_ratio": 0.85},
+        {"closed_eye_ratio": 0.85},
+        {"closed_level_events": 2.5},
         {"perclos_window_s": -1.0},
         {"yawn_mfv": math.inf},
     ],
