@@ -13,8 +13,11 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import signal
 import socket
 import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -62,6 +65,16 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+def _die_with_parent() -> None:  # pragma: no cover - runs in the forked child
+    """Linux: the web server gets SIGTERM when the process that started it dies (no orphan servers)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _port_open(host: str, port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.settimeout(0.2)
@@ -79,6 +92,7 @@ class LiveViewer:
         self.web_url = web_url
         self._connect_host = connect_host
         self._proc: subprocess.Popen[bytes] | None = None
+        self._log: Any = None  # the viewer's stderr goes to a temporary file (a pipe nobody reads would fill)
 
     @classmethod
     def serve_web(cls, bind: str, web_port: int, grpc_port: int, memory_limit: str = "2GiB",
@@ -102,13 +116,18 @@ class LiveViewer:
         if _port_open(self._connect_host, self.grpc_port):
             raise BridgeError(f"port {self.grpc_port} is already in use; pick another with --rerun-grpc-port")
         env = dict(os.environ, RERUN_ANALYTICS="0")  # no telemetry banner or calls
+        # the web server lives and dies with this process; a native viewer window stays open for the user
+        self._log = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.PIPE, env=env, start_new_session=True)
+                                      stderr=self._log, env=env, start_new_session=True,
+                                      preexec_fn=_die_with_parent if self.is_web else None)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self._proc.poll() is not None:
-                err = (self._proc.stderr.read() if self._proc.stderr else b"").decode(errors="replace")
-                last = err.strip().splitlines()[-1] if err.strip() else f"exit code {self._proc.returncode}"
+                self._log.seek(0)
+                err = self._log.read().decode(errors="replace").strip()
+                last = err.splitlines()[-1] if err else f"exit code {self._proc.returncode}"
+                self.stop()
                 raise BridgeError(f"the Rerun viewer did not start: {last}")
             if _port_open(self._connect_host, self.grpc_port):
                 return
@@ -141,8 +160,9 @@ class LiveViewer:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=timeout_s)
-        if proc.stderr is not None:
-            proc.stderr.close()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
 
 
 def start_viewer(config: RecordingConfig) -> LiveViewer | None:
@@ -156,6 +176,8 @@ def start_viewer(config: RecordingConfig) -> LiveViewer | None:
         viewer = LiveViewer.native(config.grpc_port)
     if viewer is not None:
         viewer.start()
+        where = viewer.web_url or f"the native viewer (port {viewer.grpc_port})"
+        print(f"hmvfas: Rerun live view: {where}", file=sys.stderr, flush=True)
     return viewer
 
 
@@ -296,6 +318,8 @@ class RecordingHost:
     def wait_while_serving(self) -> None:
         """With a web viewer: keep it serving until Ctrl-C. Otherwise return at once."""
         if self.viewer is not None and self.viewer.is_web:
+            print(f"hmvfas: still serving the recording at {self.viewer.web_url} (Ctrl-C to stop)",
+                  file=sys.stderr, flush=True)
             self.viewer.wait_until_interrupted()
 
     def stop(self) -> None:
