@@ -219,6 +219,8 @@ def main_control(args: argparse.Namespace) -> int:
             )
             if args.rt_priority:
                 _set_realtime(int(args.rt_priority))
+            # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
+            sys.setswitchinterval(0.0005)
             result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
     summary = _summary(args, loop, result, dt, replay, stale)
     out: Path = args.out

@@ -18,6 +18,7 @@ offline replay of a recorded estimate (``hmvfas control --reaction-trace frames.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -33,6 +34,7 @@ log = logging.getLogger("hmvfas.controller")
 
 NORMAL = "normal"
 FAILSAFE = "failsafe"
+FREEZE_EVERY = 100  # steps between gc.freeze() calls in the live loop
 
 
 class StepLoop(Protocol):
@@ -271,14 +273,23 @@ def wait_for_estimate(
 def run_live(
     driver: StepDriver, receiver: DriverStateReceiver, n_steps: int, period_s: float, stop: threading.Event
 ) -> RunResult:
-    """Pace ``n_steps`` steps in real time (absolute deadlines, sleep-based) until done or ``stop`` is set."""
+    """Pace ``n_steps`` steps in real time (absolute deadlines, sleep-based) until done or ``stop`` is set.
+
+    Every ``FREEZE_EVERY`` steps the objects that survived so far are moved to the garbage collector's
+    permanent generation (``gc.freeze``), so a full collection never scans the growing step history: a
+    gen-2 pass over 10^4 steps took tens of ms, more than a period.
+    """
     res = driver.result
     res.steps_planned = n_steps
+    gc.collect()
+    gc.freeze()
     t0 = time.monotonic()
     for k in range(n_steps):
         if stop.is_set():
             res.interrupted = True
             break
+        if k % FREEZE_EVERY == FREEZE_EVERY - 1:
+            gc.freeze()
         deadline = t0 + k * period_s
         delay = deadline - time.monotonic()
         if delay > 0:
@@ -294,6 +305,7 @@ def run_live(
             log.error("collision at t=%.2f s: stopping", res.rows[-1].sim_time_s)
             break
     res.receive = receiver.stats()
+    gc.unfreeze()
     return res
 
 
