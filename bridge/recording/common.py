@@ -5,6 +5,7 @@ from __future__ import annotations
 import atexit
 import dataclasses
 import math
+import sys
 import time
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any, TypeVar
@@ -127,5 +128,14 @@ class Recorder:
     def __enter__(self: T) -> T:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
+        """Close. A web viewer this recorder started keeps serving the recording until Ctrl-C when the block
+        ended normally (a process run alone with --rerun-serve); on an error it is stopped at once."""
+        viewer = self.viewer
+        if exc_type is None and viewer is not None and viewer.is_web and viewer.running:
+            self.close(stop_viewer=False)
+            print(f"hmvfas: still serving the recording at {viewer.web_url} (Ctrl-C to stop)",
+                  file=sys.stderr, flush=True)
+            viewer.wait_until_interrupted()
+        else:
+            self.close()

@@ -18,6 +18,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -140,13 +141,24 @@ class LiveViewer:
         return self._proc is not None and self._proc.poll() is None
 
     def wait_until_interrupted(self) -> None:
-        """Keep serving until Ctrl-C (or until the viewer exits), then stop it."""
+        """Keep serving until Ctrl-C or SIGTERM (or until the viewer exits), then stop it. The process's own
+        SIGINT/SIGTERM handlers (which may only set a flag) are replaced for the wait and restored after."""
+        restore: list[tuple[int, Any]] = []
+
+        def _interrupt(signum: int, frame: object) -> None:
+            raise KeyboardInterrupt
+
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                restore.append((signum, signal.signal(signum, _interrupt)))
         try:
             while self.running:
                 time.sleep(0.2)
         except KeyboardInterrupt:
             pass
         finally:
+            for restored, handler in restore:
+                signal.signal(restored, handler)
             self.stop()
 
     def stop(self, timeout_s: float = 5.0) -> None:
