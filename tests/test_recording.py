@@ -106,7 +106,7 @@ def test_recording_verifies_and_lists_the_layout(run: dict[str, object]) -> None
         layout.A_MACHINE, layout.U_APPLIED, layout.A_ACTUAL, layout.DESIRED_GAP, layout.V_EGO,
         layout.V_LEAD, layout.GAP, layout.E1, layout.E2,
         layout.CONTROL_EVENTS, f"{layout.GAINS}/xi1", f"{layout.VISION_LATENCY}/face",
-        f"{layout.VISION_LATENCY}/latency",
+        f"{layout.VISION_LATENCY}/capture_to_r",
     )}
     assert expected <= ents, sorted(expected - ents)
     vision_stats, control_stats = run["stats"]  # type: ignore[misc]

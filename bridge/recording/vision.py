@@ -44,6 +44,7 @@ VISION_SCALARS: dict[str, str] = {
     "reaction_time_s": layout.REACTION_TIME,
     "reaction_confidence": layout.REACTION_CONFIDENCE,
 }
+STAGE_NAMES = {"latency": "capture_to_r"}  # FrameRecord.latency_ms: capture (or release) to R available
 LEVEL_RANK = {"TRACE": 0, "DEBUG": 1, "INFO": 2, "WARN": 3, "ERROR": 4, "CRITICAL": 5}
 VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS.values()}
 
@@ -204,7 +205,7 @@ class VisionRecorder(Recorder):
         for field, path in VISION_SCALARS.items():
             self.scalar(path, getattr(rec, field, None))
         for stage, ms in latency_fields(rec):
-            s.log(f"{layout.VISION_LATENCY}/{stage}", rr.Scalars(ms))
+            s.log(f"{layout.VISION_LATENCY}/{STAGE_NAMES.get(stage, stage)}", rr.Scalars(ms))
 
         self._emit(self._transitions(rec, face, present))
 
