@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import functools
 import io
 import multiprocessing
 import signal
@@ -83,15 +84,27 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@functools.lru_cache(maxsize=1)
+def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
+    """The face networks of this worker process, built once (about 1.5 s) and reused for every video."""
+    from dms.pipeline import build_face_stage
+
+    return build_face_stage(config, device)
+
+
 def run_job(job: BatchJob) -> dict[str, Any]:
     """Process one video (runs in a worker process); never raises for a bad video."""
-    from dms.pipeline import run_to_folder
+    from dms.pipeline import DmsPipeline, resolve_device, run_to_folder
     from models.errors import ModelError
 
     t0 = time.monotonic()
     video, out_dir = Path(job.video), Path(job.out_dir)
     try:
-        summary = run_to_folder(video, out_dir, job.config, device=job.device, progress=False)
+        face = _worker_face_stage(job.config, job.device)
+        face.reset()  # a new video is a new stream: forget the previous video's face
+        device = resolve_device(job.device or job.config.pipeline.device)
+        pipe = DmsPipeline(job.config, device=device, face_stage=face)
+        summary = run_to_folder(video, out_dir, job.config, pipeline=pipe, progress=False)
     except (DmsError, ModelError) as exc:
         return _row(video, out_dir, None, str(exc), time.monotonic() - t0)
     except Exception as exc:  # a bug in one video must not lose the others

@@ -78,13 +78,20 @@ def _opt(value: Any) -> float | None:
     return v if np.isfinite(v) else None
 
 
-def _build_face_stage(cfg: DmsConfig, device: str) -> FaceStageLike:
+def resolve_device(spec: str) -> str:
+    """ "auto" -> "cuda" or "cpu" (what the face networks will actually use); ModelError when unavailable."""
+    from models.device import select_device
+
+    return str(select_device(spec))
+
+
+def build_face_stage(cfg: DmsConfig, device: str | None = None) -> Any:
+    """The configured ``dms.face.FaceStage`` on ``device`` (default: ``[pipeline] device``)."""
     from dms.face import FaceStage
     from models.device import configure_threads
 
     configure_threads(cfg.pipeline.torch_threads)
-    stage: FaceStageLike = FaceStage(cfg.face, device)
-    return stage
+    return FaceStage(cfg.face, resolve_device(device or cfg.pipeline.device))
 
 
 def _build_estimator(cfg: DmsConfig) -> EstimatorLike:
@@ -124,13 +131,12 @@ class DmsPipeline:
         features_fn: Callable[[FrameResult], Any] | None = None,
     ) -> None:
         self.config = config if config is not None else load_config(None)
-        self.device = device or self.config.pipeline.device
-        if face_stage is None:
-            from models.device import select_device
-
-            self.device = str(select_device(self.device))  # "auto" resolved: the device actually used
-            face_stage = _build_face_stage(self.config, self.device)
-        self.face_stage = face_stage
+        spec = device or self.config.pipeline.device
+        # the device actually used ("auto" resolved); an injected stage is described by the spec
+        self.device = resolve_device(spec) if face_stage is None else spec
+        self.face_stage: FaceStageLike = (
+            face_stage if face_stage is not None else build_face_stage(self.config, self.device)
+        )
         self.monitor = monitor if monitor is not None else _build_monitor(self.config)
         self.estimator = estimator if estimator is not None else _build_estimator(self.config)
         self.features_fn = features_fn or _compute_features

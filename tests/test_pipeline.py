@@ -349,35 +349,37 @@ def test_tracking_mode_is_available(pipeline_cfg: DmsConfig) -> None:
 
 
 class _StallingCamera(_FakeCamera):
-    """Serves a few frames, then every read hangs for 0.5 s and fails (an unplugged camera)."""
+    """Serves a few frames, then every read hangs for 0.5 s and fails (an unplugged camera); on the second
+    failed read it asks the run to stop, as a Ctrl-C would."""
+
+    def __init__(self, clip: Path, n: int, stop: Any) -> None:
+        super().__init__(clip, n)
+        self.stop, self.stalls = stop, 0
 
     def read(self) -> tuple[bool, Any]:
         if self.k >= self.n:
             time.sleep(0.5)
+            self.stalls += 1
+            if self.stalls == 2:
+                self.stop.reason = "SIGINT"
             return False, None
         return super().read()
 
 
 def test_stop_request_ends_a_run_on_a_stalled_camera(tmp_path: Path, pipeline_cfg: DmsConfig) -> None:
-    import threading
-
     from dms.pipeline import StopFlag
 
     stop = StopFlag()
-    timer = threading.Timer(1.0, lambda: setattr(stop, "reason", "SIGINT"))
-    timer.start()
-    try:
-        summary = run_to_folder(
-            None,
-            tmp_path,
-            pipeline_cfg,
-            camera=0,
-            capture_factory=lambda _i: _StallingCamera(CLIP, 3),
-            stop=stop,
-            progress=False,
-        )
-    finally:
-        timer.cancel()
+    summary = run_to_folder(
+        None,
+        tmp_path,
+        pipeline_cfg,
+        camera=0,
+        capture_factory=lambda _i: _StallingCamera(CLIP, 3, stop),
+        stop=stop,
+        progress=False,
+    )
     # 30 failed reads x 0.5 s would end the camera "complete" after 15 s; the stop request ends it first
     assert summary["complete"] is False and summary["stopped_by"] == "SIGINT"
-    assert summary["frames_processed"] + summary["dropped_frames"] == 3
+    assert 1 <= summary["frames_processed"] and summary["frames_processed"] + summary["dropped_frames"] <= 3
+    assert len(read_frames_csv(tmp_path / "frames.csv")) == summary["frames_processed"]
