@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -231,13 +232,13 @@ def overall(scores: list[ClipScore]) -> dict[str, float]:
     return {"precision": p, "recall": r, "f1": _f1(p, r)}
 
 
-def face_stage_processor(device: str = "cpu") -> FrameProcessor:
-    """The project's face stage (dms.face) as a FrameProcessor."""
+def face_stage_processor(device: str = "cpu", config: Any = None) -> FrameProcessor:
+    """The project's face stage (dms.face) as a FrameProcessor (``config``: a FaceStageConfig or None)."""
     try:
         from dms.face import FaceStage, FaceStageConfig
     except ImportError as exc:
         raise DmsError(f"the face stage (dms.face) is not available: {exc}") from exc
-    stage = FaceStage(FaceStageConfig(), device=device)
+    stage = FaceStage(config if config is not None else FaceStageConfig(), device=device)
 
     def process(index: int, image: np.ndarray) -> FrameResult:
         return stage.process(image)

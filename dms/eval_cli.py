@@ -34,42 +34,25 @@ def register(sub: Any) -> None:
     b.add_argument(
         "--config",
         metavar="TOML",
-        help="TOML file whose [temporal] table overrides the temporal-stage thresholds",
+        help="dms configuration (the format of hmvfas dms --config): its [face] and [temporal] tables apply",
     )
     b.set_defaults(func=_blinks)
 
 
-def _temporal_config(path: str | None) -> Any:
-    from dms.errors import DmsError
-    from dms.temporal import TemporalConfig
-
-    if path is None:
-        return TemporalConfig()
-    import tomllib
-
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise DmsError(f"cannot read {path}: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise DmsError(f"{path}: invalid TOML: {exc}") from None
-    table = data.get("temporal", {})
-    if not isinstance(table, dict):
-        raise DmsError(f"{path}: [temporal] must be a table")
-    return TemporalConfig.from_mapping(table)
-
-
 def _blinks(args: argparse.Namespace) -> int:
     from dms import eval_blinks
+    from dms.config import load_config
     from dms.errors import DmsError
 
-    config = _temporal_config(args.config)
+    cfg = load_config(args.config)
     clips = eval_blinks.find_clips(Path(args.path))
     if not clips:
         raise DmsError(f"no videos with a .tag file beside them under {args.path}")
     # A fresh face stage per clip: its tracking state must not carry over between videos.
-    scores = [eval_blinks.score_clip(p, eval_blinks.face_stage_processor(args.device), config) for p in clips]
+    scores = [
+        eval_blinks.score_clip(p, eval_blinks.face_stage_processor(args.device, cfg.face), cfg.temporal)
+        for p in clips
+    ]
     if args.json:
         print(json.dumps(eval_blinks.report_json(scores), indent=2))
     else:

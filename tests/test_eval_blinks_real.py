@@ -128,7 +128,7 @@ def test_cli_json_on_one_clip(
 ) -> None:
     # the CLI's own face stage would repeat the fixture's work: replay the cached results instead
     monkeypatch.setattr(
-        eval_blinks, "face_stage_processor", lambda device: _replay(results["000003M_FNN.avi"])
+        eval_blinks, "face_stage_processor", lambda device, config=None: _replay(results["000003M_FNN.avi"])
     )
     parser = argparse.ArgumentParser(prog="hmvfas")
     eval_cli.register(parser.add_subparsers(dest="cmd"))
