@@ -60,7 +60,8 @@ class Recorder:
     """Base: one RecordingStream with its sinks, fed by one LogWorker; context manager; closes at exit."""
 
     def __init__(self, config: RecordingConfig, handle: Callable[[Any], None],
-                 strip_image: Callable[[Any], Any] | None = None, name: str = "rerun-log") -> None:
+                 strip_image: Callable[[Any], Any] | None = None, name: str = "rerun-log",
+                 on_idle: Callable[[], None] | None = None) -> None:
         self.config = config
         self._open: OpenStream | None = None
         if config.enabled:
@@ -70,7 +71,7 @@ class Recorder:
         self._worker: LogWorker[Any] | None = None
         if self._open is not None:
             self._worker = LogWorker(handle, maxsize=config.queue_size, policy=config.queue_policy,
-                                     strip_image=strip_image, name=name)
+                                     strip_image=strip_image, on_idle=on_idle, name=name)
             atexit.register(self.close)
         self._closed = False
 

@@ -89,6 +89,24 @@ def gain_items(gains: Any) -> list[tuple[str, float]]:
     return out
 
 
+BATCH_ROWS = 50  # steps per send_columns call (0.5 s at 100 Hz)
+BATCH_S = 0.25  # and at least this often, s (live viewers stay current)
+
+
+def step_row(state: Any) -> dict[str, float]:
+    """{entity path: value} of one step's finite scalars, gains and latencies."""
+    row: dict[str, float] = {}
+    for path, names in CONTROL_SCALARS.items():
+        v = finite(first_attr(state, names))
+        if v is not None:
+            row[path] = v
+    for name, value in gain_items(first_attr(state, ("adaptive_gains", "gains"))):
+        row[f"{layout.GAINS}/{name}"] = value
+    for stage, ms in latency_fields(state):
+        row[f"{layout.CONTROL_LATENCY}/{stage}"] = ms
+    return row
+
+
 def mode_level(mode: str) -> str:
     return "INFO" if mode.lower() in NOMINAL_MODES else "WARN"
 
@@ -97,7 +115,10 @@ class ControlRecorder(Recorder):
     """Logs the controller process. Disabled (every call a no-op) when the config has no sink."""
 
     def __init__(self, config: RecordingConfig) -> None:
-        super().__init__(config, self._handle, name="rerun-control")
+        # steps are buffered on the logging thread and sent as columns: ~10x cheaper than rr.log per step
+        self._rows: list[tuple[float, float, dict[str, float]]] = []  # (wall s, sim s, {path: value})
+        self._rows_since = 0.0
+        super().__init__(config, self._handle, name="rerun-control", on_idle=self._flush)
         self._mode: str | None = None
         self._collided = False
         self._auto_mode_events = True  # off once the caller reports mode changes itself
@@ -138,6 +159,8 @@ class ControlRecorder(Recorder):
 
     # --- worker -----------------------------------------------------------------------------
     def _handle(self, item: _StateItem | _ModeItem | _TextItem) -> None:
+        if not isinstance(item, _StateItem):
+            self._flush()
         if isinstance(item, _TextItem):
             import rerun as rr
 
@@ -156,6 +179,25 @@ class ControlRecorder(Recorder):
         if t is not None:
             self.stream.set_time(layout.TL_SIM, duration=t)
 
+    def _flush(self) -> None:
+        """Send the buffered steps, one ``send_columns`` per entity (logging thread, or after it ended)."""
+        import rerun as rr
+
+        rows, self._rows = self._rows, []
+        if not rows or self.stream is None:
+            return
+        paths: dict[str, None] = {}
+        for _, _, row in rows:
+            paths.update(dict.fromkeys(row))
+        for path in paths:
+            sel = [(w, t, r[path]) for w, t, r in rows if path in r]
+            self.stream.send_columns(
+                path,
+                indexes=[rr.TimeColumn(layout.TL_SIM, duration=[t for _, t, _ in sel]),
+                         rr.TimeColumn(layout.TL_WALL, timestamp=[w for w, _, _ in sel])],
+                columns=rr.Scalars.columns(scalars=[v for _, _, v in sel]),
+            )
+
     def _mode_event(self, old: str | None, new: str, reason: Any) -> None:
         import rerun as rr
 
@@ -169,13 +211,19 @@ class ControlRecorder(Recorder):
         import rerun as rr
 
         st = item.state
-        self._set_times(item.wall_time_s, first_attr(st, ("t_s", "sim_time_s")))
-        for path, names in CONTROL_SCALARS.items():
-            self.scalar(path, first_attr(st, names))
-        for name, value in gain_items(first_attr(st, ("adaptive_gains", "gains"))):
-            self.stream.log(f"{layout.GAINS}/{name}", rr.Scalars(value))
-        for stage, ms in latency_fields(st):
-            self.stream.log(f"{layout.CONTROL_LATENCY}/{stage}", rr.Scalars(ms))
+        t = finite(first_attr(st, ("t_s", "sim_time_s")))
+        row = step_row(st)
+        if t is None:  # no simulation time: log the row on the wall-clock axis alone
+            self._set_times(item.wall_time_s, None)
+            for path, value in row.items():
+                self.stream.log(path, rr.Scalars(value))
+        else:
+            if not self._rows:
+                self._rows_since = time.monotonic()
+            self._rows.append((item.wall_time_s, t, row))
+            if len(self._rows) >= BATCH_ROWS or time.monotonic() - self._rows_since >= BATCH_S:
+                self._flush()
+        self._set_times(item.wall_time_s, t)
         mode = getattr(st, "mode", None)
         if mode is not None and self._auto_mode_events:
             self._mode_event(self._mode, text_of(mode), first_attr(st, ("mode_reason", "reason")))

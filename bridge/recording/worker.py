@@ -53,9 +53,13 @@ class LogWorker(Generic[T]):
         maxsize: int,
         policy: QueuePolicy = "drop",
         strip_image: Callable[[T], T | None] | None = None,
+        on_idle: Callable[[], None] | None = None,
+        idle_s: float = 0.2,
         name: str = "rerun-log",
     ) -> None:
         self._handle = handle
+        self._on_idle = on_idle  # called when no item came for idle_s, and once before the thread ends
+        self._idle_s = idle_s
         self._maxsize = maxsize
         self._policy = policy
         self._strip_image = strip_image
@@ -92,10 +96,30 @@ class LogWorker(Generic[T]):
             self.stats.max_depth = max(self.stats.max_depth, depth + 1)
         return True
 
+    def _call(self, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except Exception as exc:  # a logging failure must never take the pipeline down
+            with self._lock:
+                self.stats.errors += 1
+                first = self.stats.last_error is None
+                self.stats.last_error = f"{type(exc).__name__}: {exc}"
+            if first:
+                _log.warning("rerun logging failed: %s", exc)
+
     def _run(self) -> None:
         while True:
-            item = self._queue.get()
+            if self._on_idle is None:
+                item = self._queue.get()
+            else:
+                try:
+                    item = self._queue.get(timeout=self._idle_s)
+                except queue.Empty:
+                    self._call(self._on_idle)
+                    continue
             if item is _STOP:
+                if self._on_idle is not None:
+                    self._call(self._on_idle)
                 return
             t0 = time.perf_counter()
             try:
