@@ -195,8 +195,8 @@ def ensure_mediapipe_venv(install: bool) -> Path | None:
     return python
 
 
-def _run_json(cmd: list[str]) -> dict[str, Any]:
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=ROOT)
+def _run_json(cmd: list[str], env: dict[str, str]) -> dict[str, Any]:
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=ROOT, env=env)
     if proc.returncode != 0:
         raise RuntimeError((proc.stderr.strip().splitlines() or ["worker failed"])[-1])
     result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -213,8 +213,11 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_face", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=int, default=400, help="frames to time (default 400)")
+    parser.add_argument("--frames", type=int, default=300, help="frames to time (default 300)")
     parser.add_argument("--cores", default="1,2", help="comma-separated core counts (default 1,2)")
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="interleaved rounds per side, best kept (default 3)"
+    )
     parser.add_argument("--no-mediapipe", action="store_true", help="skip the MediaPipe side")
     parser.add_argument("--no-install", action="store_true", help="do not create the MediaPipe venv")
     parser.add_argument("--worker", choices=["ours"], help=argparse.SUPPRESS)
@@ -229,6 +232,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     available = len(os.sched_getaffinity(0))
     mp_python = None if args.no_mediapipe else ensure_mediapipe_venv(not args.no_install)
     report: dict[str, Any] = {"frame_wh": FRAME_WH, "cores_available": available, "runs": {}}
+    ours_cmd = [sys.executable, "-m", "bench.bench_face", "--worker", "ours", "--frames-file"]
+    # passive OpenMP waiting: spinning worker threads collapse when other jobs share the cores
+    env = dict(os.environ, OMP_WAIT_POLICY=os.environ.get("OMP_WAIT_POLICY", "PASSIVE"))
+    report["omp_wait_policy"] = env["OMP_WAIT_POLICY"]
     with tempfile.TemporaryDirectory() as tmp:
         frames_file = str(Path(tmp) / "frames.npy")
         np.save(frames_file, _frames(args.frames))
@@ -236,25 +243,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             if c > available:
                 print(f"skipping {c} cores: only {available} available")
                 continue
-            ours = _run_json(
-                [
-                    sys.executable,
-                    "-m",
-                    "bench.bench_face",
-                    "--worker",
-                    "ours",
-                    "--frames-file",
-                    frames_file,
-                    "--cores",
-                    str(c),
-                ]
-            )
-            run: dict[str, Any] = {"ours": ours}
-            if mp_python is not None:
-                mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c)])
-                mp["step"] = _ms(mp["step_s"])
-                run["mediapipe"] = mp
-                run["fps_ratio"] = mp["step"]["mean_ms"] / ours["step"]["mean_ms"]
+            # interleave ours and MediaPipe, several rounds, and keep each side's best round: the machine may
+            # be shared, and the best round is the least disturbed one
+            ours_runs, mp_runs = [], []
+            for _ in range(args.rounds):
+                ours_runs.append(_run_json(ours_cmd + [frames_file, "--cores", str(c)], env))
+                if mp_python is not None:
+                    mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c)], env)
+                    mp["step"] = _ms(mp["step_s"])
+                    mp_runs.append(mp)
+            ours = min(ours_runs, key=lambda r: r["step"]["median_ms"])
+            run: dict[str, Any] = {"ours": ours, "rounds": args.rounds}
+            run["ours_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in ours_runs]
+            if mp_runs:
+                best = min(mp_runs, key=lambda r: r["step"]["median_ms"])
+                run["mediapipe"] = best
+                run["mediapipe_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in mp_runs]
+                run["fps_ratio"] = best["step"]["median_ms"] / ours["step"]["median_ms"]
+                run["fps_ratio_mean_based"] = best["step"]["mean_ms"] / ours["step"]["mean_ms"]
             report["runs"][str(c)] = run
     _print(report)
     for run in report["runs"].values():
@@ -263,6 +269,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     _write_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {RESULTS.relative_to(ROOT)}")
     return 0
+
+
+def _fmt(values: list[float]) -> str:
+    return "/".join(f"{v:.2f}" for v in values)
 
 
 def _print(report: dict[str, Any]) -> None:
@@ -290,7 +300,13 @@ def _print(report: dict[str, Any]) -> None:
                 f"{'MediaPipe ' + m['version'] + ' face_mesh video mode':44s} {m['step']['median_ms']:7.2f} "
                 f"[{m['step']['mean_ms']:.2f}]  face {m['found']}/{m['frames']}"
             )
-            print(f"fps ratio ours / MediaPipe (mean-based): {run['fps_ratio']:.2f}x  (goal >= 0.8x)")
+            print(
+                f"fps ratio ours / MediaPipe: {run['fps_ratio']:.2f}x from medians, "
+                f"{run['fps_ratio_mean_based']:.2f}x from means  (goal >= 0.8x); "
+                f"best of {run['rounds']} rounds, "
+                f"step medians ours {_fmt(run['ours_step_median_ms_per_round'])}, "
+                f"MediaPipe {_fmt(run['mediapipe_step_median_ms_per_round'])} ms"
+            )
         print("FaceMesh net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
 
 

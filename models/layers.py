@@ -36,6 +36,15 @@ def rows_to_nchw(rows: torch.Tensor, n: int, h: int, w: int) -> torch.Tensor:
     return rows.view(n, h, w, rows.shape[1]).permute(0, 3, 1, 2)
 
 
+def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
+    """2x2/2 max-pool (even H, W). On large maps the maximum of four strided views beats max_pool2d (which
+    also computes indices) by ~3x on CPU; on small maps max_pool2d is faster."""
+    if x.shape[-1] >= 48:
+        top = torch.maximum(x[:, :, 0::2, 0::2], x[:, :, 0::2, 1::2])
+        return torch.maximum(top, torch.maximum(x[:, :, 1::2, 0::2], x[:, :, 1::2, 1::2]))
+    return F.max_pool2d(x, 2, 2)
+
+
 class SameConv2d(nn.Module):
     """A Conv2d with TFLite 'SAME' padding for a fixed square input size."""
 
@@ -113,7 +122,7 @@ class BlazeBlock(nn.Module):
         h = self.dw(x)
         n, _, hh, ww = h.shape
         out = self.pw.rows(nhwc_rows(h))
-        skip = nhwc_rows(F.max_pool2d(x, 2, 2) if self.stride == 2 else x)
+        skip = nhwc_rows(max_pool_2x2(x) if self.stride == 2 else x)
         if self.cout > self.cin:
             out[:, : self.cin] += skip
         else:

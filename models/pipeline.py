@@ -6,12 +6,14 @@ ports with the converted weights); tests plug in a TFLite interpreter with the s
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 import torch
+from torch import nn
 
 from models import detection as det
 from models import roi as roi_mod
@@ -31,13 +33,39 @@ class InferenceBackend(Protocol):
         ...
 
 
-class TorchBackend:
-    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device."""
+def freeze(model: nn.Module, example: torch.Tensor) -> nn.Module:
+    """``torch.jit.trace`` + ``freeze`` of an inference model (weights folded as constants, no Python per op:
+    ~25 % faster on CPU). torch marks TorchScript deprecated, so its warnings are silenced and any failure
+    falls back to the eager module."""
+    try:
+        with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+            warnings.simplefilter("ignore")
+            frozen = torch.jit.freeze(torch.jit.trace(model, example))  # type: ignore[no-untyped-call]
+            frozen(example)
+    except Exception:  # TorchScript missing or unable to trace: eager is correct, only slower
+        return model
+    return frozen  # type: ignore[no-any-return]
 
-    def __init__(self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR) -> None:
+
+class TorchBackend:
+    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device.
+
+    ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``)."""
+
+    def __init__(
+        self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, jit: bool = True
+    ) -> None:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.blazeface = load_model("blazeface_short", self.device, weights_dir)
         self.facemesh = load_model("facemesh", self.device, weights_dir)
+        if jit:
+            cl = torch.channels_last
+            self.blazeface = freeze(
+                self.blazeface, torch.zeros(1, 3, 128, 128, device=self.device).to(memory_format=cl)
+            )
+            self.facemesh = freeze(
+                self.facemesh, torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=cl)
+            )
 
     def _tensor(self, x: np.ndarray) -> torch.Tensor:
         # NHWC memory viewed as NCHW is exactly channels_last: no copy on CPU
