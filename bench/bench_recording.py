@@ -18,8 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bridge.recording import RecordingConfig, VisionRecorder
-from tests.recording_support import sample_frames, synthetic_face, synthetic_record
+from bridge.recording import ControlRecorder, RecordingConfig, VisionRecorder
+from tests.recording_support import sample_frames, synthetic_control, synthetic_face, synthetic_record
 
 N = 150
 FPS = 25.0
@@ -60,6 +60,18 @@ def _run(cfg: RecordingConfig, frames: list[np.ndarray], paced: bool) -> dict[st
     }
 
 
+def _control_cost(path: Path, steps: int = 3000) -> tuple[float, float, float]:
+    """(hot-path us per step, logging-thread ms per step, bytes per step) of ControlRecorder."""
+    rec = ControlRecorder(RecordingConfig(rrd_path=path, queue_policy="block", queue_size=steps + 10))
+    msgs = [synthetic_control(k, 1.75e9) for k in range(steps)]
+    t0 = time.perf_counter()
+    for m in msgs:
+        rec.log_step(m)
+    hot_us = (time.perf_counter() - t0) / steps * 1e6
+    rec.close()  # waits until the logging thread has sent everything
+    return hot_us, 1000.0 * rec.stats.busy_s / steps, path.stat().st_size / steps
+
+
 def main() -> int:
     print(f"{N} frames per mode; size per minute at {FPS:g} fps; hot = VisionRecorder.log() on the pipeline "
           "thread, worker = encode + rr.log on the logging thread")
@@ -89,6 +101,9 @@ def main() -> int:
                 print(f"{label:<9} {name:<16} {f['worker_ms']:9.2f} {f['bytes_per_frame'] / 1024:10.1f} "
                       f"{f['mb_per_min']:7.1f} |           {f['hot_p50_ms']:7.3f} {f['hot_p99_ms']:6.2f} "
                       f"|         {pc['hot_p50_ms']:7.3f} {pc['hot_p99_ms']:6.2f} {int(pc['dropped']):5d}")
+        hot_us, worker_ms, b = _control_cost(Path(tmp) / "control.rrd")
+    print(f"\ncontroller, 3000 steps: {hot_us:.1f} us per step on the control thread, {worker_ms:.3f} ms "
+          f"per step on the logging thread, {b:.0f} B per step ({b * 6000 / 1e6:.1f} MB/min at 100 Hz)")
     j, n = results[("640x480", "jpeg q80")], results[("640x480", "no frames")]
     jp = results[("640x480", "jpeg q80", "paced")]
     r = results[("640x480", "raw")]

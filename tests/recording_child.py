@@ -1,13 +1,15 @@
 """A child process for the recording tests: ``python -m tests.recording_child ROLE [--rerun* flags]``.
 
 ROLE ``vision`` logs 20 synthetic frames, ``control`` 30 controller steps (both exit 0); ``loop`` logs frames
-until SIGINT, then closes the recorder and prints its stats as JSON (exit 130), like a Ctrl-C'd process.
+until SIGINT (a handler sets a flag, as in ``hmvfas vision``), then closes the recorder and prints its stats
+as JSON (exit 130), like a Ctrl-C'd process.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 
@@ -35,19 +37,19 @@ def main() -> int:
             rec.log(synthetic_record(i, t0), img, synthetic_face(i, w, h))
         rec.close()
         return 0
+    stop: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: stop.append(signum))  # as hmvfas vision does
     print("ready", flush=True)
     i = 0
-    try:
-        while True:
-            rec.log(synthetic_record(i, t0), frames[i % 20], synthetic_face(i % 20, w, h))
-            i += 1
-            time.sleep(0.005)
-    except KeyboardInterrupt:
-        rec.close()
-        s = rec.stats
-        print(json.dumps({"submitted": s.submitted, "handled": s.handled, "items_dropped": s.items_dropped,
-                          "images_dropped": s.images_dropped}), flush=True)
-        return 130
+    while not stop:
+        rec.log(synthetic_record(i, t0), frames[i % 20], synthetic_face(i % 20, w, h))
+        i += 1
+        time.sleep(0.005)
+    rec.close()
+    s = rec.stats
+    print(json.dumps({"submitted": s.submitted, "handled": s.handled, "items_dropped": s.items_dropped,
+                      "images_dropped": s.images_dropped, "frames": i}), flush=True)
+    return 130
 
 
 if __name__ == "__main__":

@@ -252,7 +252,8 @@ def test_ctrl_c_flushes_everything_accepted(tmp_path: Path) -> None:
     out, _ = child.communicate(timeout=60)
     assert child.returncode == 130
     stats = json.loads(out.strip().splitlines()[-1])
-    assert stats["handled"] > 5 and stats["handled"] == stats["submitted"] - stats["items_dropped"]
+    assert stats["submitted"] == stats["frames"] > 5
+    assert stats["handled"] == stats["submitted"] - stats["items_dropped"]
     with open_dataset(rrd) as ds:
         drv = table(ds, [f"/{layout.FACE_PRESENT}"], "frame")  # logged on every frame
         img = table(ds, [f"/{layout.IMAGE}"], "frame")

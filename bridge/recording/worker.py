@@ -74,25 +74,26 @@ class LogWorker(Generic[T]):
         """Hand ``item`` to the worker. Returns False when it was dropped (never blocks under "drop")."""
         if self._closed:
             return False
+        # counters change together with the hand-over, so an interrupt in between leaves them consistent
         depth = self._queue.qsize()
-        with self._lock:
-            self.stats.submitted += 1
+        stripped = False
         if droppable:
             if self._policy == "block":
                 while self._queue.qsize() >= self._maxsize and self._thread.is_alive():
                     time.sleep(0.001)
             elif depth >= self._maxsize:
                 with self._lock:
+                    self.stats.submitted += 1
                     self.stats.items_dropped += 1
                 return False
             elif depth >= self._maxsize // 2 and self._strip_image is not None:
-                stripped = self._strip_image(item)
-                if stripped is not None:
-                    item = stripped
-                    with self._lock:
-                        self.stats.images_dropped += 1
-        self._queue.put(item)
+                lighter = self._strip_image(item)
+                if lighter is not None:
+                    item, stripped = lighter, True
         with self._lock:
+            self._queue.put(item)
+            self.stats.submitted += 1
+            self.stats.images_dropped += stripped
             self.stats.max_depth = max(self.stats.max_depth, depth + 1)
         return True
 
