@@ -3,7 +3,8 @@
 Per frame: when a face is being tracked, FaceMesh runs on the ROI predicted from the last landmarks;
 BlazeFace runs on the first frame, when the face-presence score drops below ``presence_threshold`` (then on
 that same frame), or every ``detect_every_n_frames`` frames. With several faces the driver is chosen by size,
-centrality and continuity (IoU) with the previous driver, with a hysteresis margin so the choice stays stable.
+centrality and continuity (IoU) with the previous driver, with a hysteresis margin so the choice stays stable;
+on a periodic check a confidently tracked driver that the detector misses is kept.
 
 Input frames are OpenCV BGR HxWx3 uint8. Greyscale (HxW or HxWx1) and BGRA are converted; uint16 is scaled by
 1/257; float frames must be finite and are read as [0, 1] when their maximum is <= 1, else as [0, 255].
@@ -224,16 +225,20 @@ class FaceStage:
 
         detections = self.pipeline.detect(frame)[: cfg.max_faces]
         self._since_detect = 0
+        boxes = np.stack([d.box_xyxy for d in detections]) if detections else np.zeros((0, 4))
+        if tracked is not None:
+            tracked_box = landmark_box(tracked.landmarks)
+            overlap = iou_xyxy(tracked_box, boxes) if detections else np.zeros(0)
+            if not detections or float(overlap.max()) < cfg.continuity_min_iou:
+                # periodic check: the detector missed the confidently tracked driver; keep it (count it too)
+                return self._accept(tracked, (w, h), len(detections) + 1, True, None)
         if not detections:
             self._lose()
             return FrameResult.no_face("no face detected", num_faces=0, detector_ran=True)
-        previous = landmark_box(tracked.landmarks) if tracked is not None else self._driver_box
-        boxes = np.stack([d.box_xyxy for d in detections])
+        previous = tracked_box if tracked is not None else self._driver_box
         chosen: Detection = detections[select_driver(boxes, (w, h), previous, cfg)]
-        if tracked is not None and iou_xyxy(landmark_box(tracked.landmarks), chosen.box_xyxy[None])[0] >= (
-            cfg.continuity_min_iou
-        ):
-            # periodic check confirmed the tracked face: keep the (more precise) landmark-based ROI
+        if tracked is not None and iou_xyxy(tracked_box, chosen.box_xyxy[None])[0] >= cfg.continuity_min_iou:
+            # the periodic check confirmed the tracked driver: keep the (more precise) landmark-based ROI
             return self._accept(tracked, (w, h), len(detections), True, chosen.score)
         mesh = self.pipeline.landmarks(frame, roi_from_keypoints(chosen.box_xyxy, chosen.keypoints))
         if mesh.presence < cfg.presence_threshold:

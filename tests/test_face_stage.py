@@ -259,3 +259,22 @@ def test_config_validation():
         FaceStageConfig(presence_threshold=1.5)
     with pytest.raises(DmsError, match="device"):
         FaceStageConfig(device="tpu")
+
+
+def test_periodic_check_keeps_a_tracked_driver_the_detector_misses(astronaut: np.ndarray, monkeypatch):
+    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1, torch_threads=THREADS), device="cpu")
+    first = stage.process(astronaut)
+    assert first.face_present and first.detector_ran
+    monkeypatch.setattr(stage.pipeline, "detect", lambda frame: [])
+    r = stage.process(astronaut)  # second frame: periodic detection, which now finds nothing
+    assert r.face_present and r.detector_ran and r.num_faces == 1 and r.detector_score is None
+    assert np.abs(r.landmarks - first.landmarks).max() < 6.0
+
+
+def test_cuda_request_without_cuda_is_a_one_line_model_error():
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("CUDA present: nothing to reject")
+    with pytest.raises(ModelError, match="CUDA is not available"):
+        FaceStage(FaceStageConfig(), device="cuda")
