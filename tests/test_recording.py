@@ -281,6 +281,26 @@ def test_two_processes_one_recording_via_cli_flags(tmp_path: Path) -> None:
         assert wall[f"/{layout.ETA}:Scalars:scalars"].notna().sum() == 30
 
 
+def test_killed_process_part_is_salvaged(tmp_path: Path) -> None:
+    final = tmp_path / "killed.rrd"
+    with RecordingHost(RecordingConfig(rrd_path=final, frames=False)) as host:
+        child = subprocess.Popen([sys.executable, "-m", "tests.recording_child", "loop",
+                                  *host.child_argv("vision")], cwd=REPO, stdout=subprocess.PIPE, text=True)
+        ctl = subprocess.run([sys.executable, "-m", "tests.recording_child", "control",
+                              *host.child_argv("control")], cwd=REPO, timeout=60)
+        assert ctl.returncode == 0
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        time.sleep(1.0)
+        child.kill()  # SIGKILL: no chance to close the part file
+        child.communicate(timeout=30)
+    assert final.exists() and not list(tmp_path.glob(".*.rrd")) and not list(tmp_path.glob("*.part.rrd"))
+    assert rrd_cli("verify", str(final)).returncode == 0
+    with open_dataset(final) as ds:
+        assert ds.segment_ids() == [host.recording_id]
+        assert len(table(ds, [f"/{layout.FACE_PRESENT}"], "frame")) > 0  # what the killed process wrote
+        assert len(table(ds, [f"/{layout.ETA}"], "sim_time")) == 30
+
+
 def test_flags_and_config() -> None:
     ap = argparse.ArgumentParser()
     add_rerun_arguments(ap)

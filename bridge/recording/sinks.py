@@ -226,16 +226,21 @@ def open_stream(config: RecordingConfig, blueprint: Any | None = None) -> OpenSt
     """Create the config's RecordingStream (never the global one) with all its sinks."""
     import rerun as rr
 
+    if config.rrd_path is not None:
+        folder = config.rrd_path.parent
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BridgeError(f"cannot create the folder of {config.rrd_path}: {exc.strerror}") from exc
+        if not os.access(folder, os.W_OK):
+            raise BridgeError(f"cannot write the recording {config.rrd_path}: folder not writable")
     viewer = start_viewer(config)
     url = config.connect_url or (viewer.url if viewer is not None else None)
     stream = rr.RecordingStream(config.application_id, recording_id=config.recording_id)
     sinks: list[Any] = []
     tmp: Path | None = None
     if config.rrd_path is not None:
-        path = config.rrd_path
-        if not path.parent.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = temp_path_for(path)
+        tmp = temp_path_for(config.rrd_path)
         sinks.append(rr.FileSink(str(tmp)))
     if url is not None:
         sinks.append(rr.GrpcSink(url))
@@ -320,9 +325,21 @@ class RecordingHost:
         final = self.config.rrd_path
         if final is None or self._finished:
             return final
-        parts = [p for p in (self.part_path(r) for r in self._roles) if p is not None]
+        parts: list[Path] = []
+        leftovers: list[Path] = []
+        for role in self._roles:
+            part = self.part_path(role)
+            assert part is not None
+            unfinished = sorted(part.parent.glob(f".{part.stem}.*.tmp.rrd"), key=lambda p: p.stat().st_mtime)
+            leftovers += unfinished
+            if part.exists():
+                parts.append(part)
+            elif unfinished:  # the process was killed before it closed its part: keep what it wrote
+                print(f"hmvfas: the {role} process did not close its recording; merging what it wrote",
+                      file=sys.stderr, flush=True)
+                parts.append(unfinished[-1])
         merge_rrd(parts, final)
-        for p in parts:
+        for p in {*parts, *leftovers}:
             p.unlink(missing_ok=True)
         self._finished = True
         return final

@@ -166,7 +166,6 @@ class VisionRecorder(Recorder):
             s.set_time(layout.TL_SOURCE, duration=src)
 
     def _handle_events(self, item: _EventsItem) -> None:
-
         self._set_times(item.wall_time_s, item.frame_index, item.source_time_s)
         self._emit([event_text(ev) for ev in item.events])
 
