@@ -8,6 +8,10 @@
    ``--duration`` s (default 60) while a synthetic vision process publishes at 30 Hz; reported from its
    summary.json. A miss is a step that finishes after the next step should have started. Goal: < 0.1 %.
 
+Both are measured with normal scheduling and again with SCHED_FIFO priority ``--rt-priority`` (default 10,
+what ``hmvfas run`` asks for; 0 skips it; refused without CAP_SYS_NICE). The load average is printed: on a
+shared machine the normal-scheduling numbers depend mostly on it.
+
 Run: ``python -m bench bridge`` (defaults) or ``python -m bench.bench_bridge --duration 20``.
 """
 
@@ -87,6 +91,36 @@ def bench_latency(seconds: float, rate: float = 100.0) -> dict[str, float]:
     }
 
 
+def bench_latency_rt(seconds: float, priority: int) -> dict[str, float] | None:
+    """bench_latency in a fresh child process under SCHED_FIFO (its publisher inherits it); None if refused.
+
+    A fresh process is needed: Zenoh's runtime threads are created once per process and keep the scheduling
+    they were born with.
+    """
+    code = (
+        "import json, os, sys\n"
+        f"os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({int(priority)}))\n"
+        "from bench.bench_bridge import bench_latency\n"
+        f"print(json.dumps(bench_latency({float(seconds)})))\n"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=seconds + 60
+    )
+    if p.returncode != 0:
+        return None
+    result: dict[str, float] = json.loads(p.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _latency_line(label: str, lat: dict[str, float]) -> str:
+    return (
+        f"latency ({label}; {lat['received']:.0f}/{lat['sent']:.0f} received, lost {lat['lost']:.0f}): "
+        f"p50 {lat['p50_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms  "
+        f"(goal p99 < 2 ms: {'met' if lat['p99_ms'] < 2.0 else 'NOT met'}; "
+        f"p99/goal = {lat['p99_ms'] / 2.0:.2f})"
+    )
+
+
 def bench_deadlines(duration_s: float, rt_priority: int = 0) -> dict[str, float]:
     port = free_tcp_port()
     with tempfile.TemporaryDirectory() as tmp:
@@ -144,18 +178,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--rt-priority",
         type=int,
-        default=0,
-        help="also measure deadlines with the control loop at SCHED_FIFO priority N (0 = skip)",
+        default=10,
+        help="also measure with SCHED_FIFO priority N, as hmvfas run does (default 10; 0 = skip)",
     )
     args = p.parse_args([] if argv is None else argv)
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
-    lat = bench_latency(args.latency_seconds)
     print(
-        f"latency (2 processes, loopback, 100 Hz, {lat['received']:.0f}/{lat['sent']:.0f} received, "
-        f"lost {lat['lost']:.0f}): p50 {lat['p50_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, "
-        f"max {lat['max_ms']:.3f} ms  (goal p99 < 2 ms: {'met' if lat['p99_ms'] < 2.0 else 'NOT met'}; "
-        f"p99/goal = {lat['p99_ms'] / 2.0:.2f})"
+        _latency_line("2 processes, loopback, 100 Hz, normal scheduling", bench_latency(args.latency_seconds))
     )
+    if args.rt_priority:
+        rt = bench_latency_rt(args.latency_seconds, args.rt_priority)
+        if rt is None:
+            print(f"latency with SCHED_FIFO {args.rt_priority}: refused (needs CAP_SYS_NICE)")
+        else:
+            print(_latency_line(f"both processes SCHED_FIFO {args.rt_priority}", rt))
     for prio in [0] + ([args.rt_priority] if args.rt_priority else []):
         dl = bench_deadlines(args.duration, prio)
         sched = "normal scheduling" if not dl["realtime"] else f"SCHED_FIFO {prio}"

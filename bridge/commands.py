@@ -83,7 +83,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> No
         type=int,
         default=rt_priority,
         metavar="N",
-        help="run the control-loop thread with SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE, else a "
+        help="run the controller process with SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE, else a "
         f"warning and normal scheduling; 0 = normal scheduling; default {rt_priority})",
     )
 

@@ -171,6 +171,10 @@ def main_control(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     replay = args.reaction_trace is not None
+    if args.rt_priority and not replay:
+        _set_realtime(
+            int(args.rt_priority)
+        )  # before any thread exists: Zenoh's and Rerun's threads inherit it
     with ExitStack() as stack:
         recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
         logger = recorder if recorder.enabled else None
@@ -217,8 +221,6 @@ def main_control(args: argparse.Namespace) -> int:
                 dt * 1e3,
                 args.time_scale,
             )
-            if args.rt_priority:
-                _set_realtime(int(args.rt_priority))
             # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
             sys.setswitchinterval(0.0005)
             result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
@@ -234,7 +236,11 @@ def main_control(args: argparse.Namespace) -> int:
 
 
 def _set_realtime(priority: int) -> None:
-    """SCHED_FIFO for this thread only (Zenoh's threads, created earlier, keep normal scheduling)."""
+    """SCHED_FIFO for this process's threads: called before Zenoh and Rerun start theirs, which inherit it.
+
+    The loop sleeps between steps and the whole process uses a few % of one core, so it cannot starve the
+    machine (and Linux throttles real-time tasks at 95 % of each second anyway).
+    """
     if not 1 <= priority <= 99:
         raise BridgeError(f"--rt-priority must be in 1..99, got {priority}")
     try:
@@ -242,7 +248,7 @@ def _set_realtime(priority: int) -> None:
     except (PermissionError, OSError, AttributeError) as exc:
         log.warning("could not set SCHED_FIFO priority %d (%s): normal scheduling", priority, exc)
     else:
-        log.info("control loop runs with SCHED_FIFO priority %d", priority)
+        log.info("controller runs with SCHED_FIFO priority %d", priority)
 
 
 def _watch_parent(pid: int, stop: threading.Event) -> None:
