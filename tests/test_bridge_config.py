@@ -84,3 +84,23 @@ def test_bridge_settings_defaults_and_overrides(tmp_path: Path) -> None:
         f.write_text(text)
         with pytest.raises(BridgeError):
             load_bridge_config(f)
+
+
+def test_lone_processes_meet_on_the_default_endpoint() -> None:
+    import argparse
+
+    from bridge.zsession import DEFAULT_ENDPOINT, add_zenoh_arguments, settings_from_args
+
+    p = argparse.ArgumentParser()
+    add_zenoh_arguments(p)
+    none = p.parse_args([])
+    assert settings_from_args(none, role="controller").listen == (DEFAULT_ENDPOINT,)
+    assert settings_from_args(none, role="vision").connect == (DEFAULT_ENDPOINT,)
+    given = p.parse_args(["--connect", "tcp/10.1.1.1:7447"])
+    s = settings_from_args(given, role="controller")
+    assert s.listen == () and s.connect == ("tcp/10.1.1.1:7447",)
+    client = p.parse_args(["--mode", "client"])
+    assert settings_from_args(client, role="controller").listen == ()
+    assert settings_from_args(p.parse_args(["--lease-ms", "250"])).lease_ms == 250
+    with pytest.raises(BridgeError):
+        settings_from_args(p.parse_args(["--lease-ms", "0"]))

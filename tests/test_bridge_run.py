@@ -91,3 +91,28 @@ def test_run_reaches_normal_and_ctrl_c_stops_both(tmp_path: Path) -> None:
     vs = json.loads((tmp_path / "vision" / "summary.json").read_text())
     assert vs["complete"] is False
     assert "hmvfas run: stopping both processes" in text
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "no/such/clip.mp4"],
+        ["vision", "no/such/clip.mp4"],
+        ["control", "--connect", "not-an-endpoint", "--wait-for-vision", "0", "--duration", "0.1"],
+        ["control", "--bridge-config", "no/such.toml"],
+        ["control", "--vehicle", "a/b", "--duration", "0.1"],
+        ["control", "--scenario", "nope", "--duration", "0.1"],
+    ],
+)
+def test_bad_input_is_one_line_error(argv: list[str], tmp_path: Path) -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", *argv, *(["--out", str(tmp_path / "o")])],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 2, p.stderr[-2000:]
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"hmvfas {argv[0]}: error:"), p.stderr[-2000:]
+    assert "Traceback" not in p.stderr
