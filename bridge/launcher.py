@@ -4,7 +4,9 @@ The controller (the long-lived side) listens on ``tcp/127.0.0.1:<free port>``; t
 it. Multicast and gossip scouting are off, so nothing else is discovered and no router is needed. Each child
 runs in its own session (process group); Ctrl-C in the terminal reaches only this parent, which forwards
 SIGINT to both, waits ``shutdown_grace_s``, then sends SIGTERM and finally SIGKILL. The children also exit
-by themselves when this parent dies (``--exit-with-parent``).
+by themselves when this parent dies (``--exit-with-parent``). If the vision process fails (non-zero status),
+both are stopped and the run fails; if its source simply ends (no ``--loop``), the controller finishes its
+scenario in fail-safe.
 """
 
 from __future__ import annotations
@@ -99,10 +101,13 @@ def run_children(plan: RunPlan) -> int:
         vision_reported = False
         while ctrl.running():
             if not vision.running() and not vision_reported:
-                rc = vision.proc.returncode
+                vrc = vision.proc.returncode
+                if vrc != 0:
+                    stop_children(children, plan.grace_s)
+                    raise BridgeError(f"the vision process failed (status {vrc}); both processes stopped")
                 print(
-                    f"hmvfas run: the vision process ended (status {rc}); the controller continues "
-                    "(fail-safe until the scenario ends or Ctrl-C)",
+                    "hmvfas run: the vision process ended (its source is finished); the controller "
+                    "continues in fail-safe until the scenario ends or Ctrl-C",
                     file=sys.stderr,
                     flush=True,
                 )

@@ -116,3 +116,23 @@ def test_bad_input_is_one_line_error(argv: list[str], tmp_path: Path) -> None:
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith(f"hmvfas {argv[0]}: error:"), p.stderr[-2000:]
     assert "Traceback" not in p.stderr
+
+
+def test_run_stops_both_when_vision_fails(tmp_path: Path) -> None:
+    clip = tmp_path / "broken.mp4"
+    clip.write_bytes(b"not a video at all")
+    t0 = time.monotonic()
+    p = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", "run", str(clip), "--out", str(tmp_path / "o")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert p.stderr.strip().splitlines()[-1] == (
+        "hmvfas run: error: the vision process failed (status 2); both processes stopped"
+    )
+    assert time.monotonic() - t0 < 60  # not the 180 s start-up wait
+    s = json.loads((tmp_path / "o" / "control" / "summary.json").read_text())
+    assert s["interrupted"] is True and s["steps"] == 0
