@@ -68,6 +68,20 @@ def test_detection_rate_on_every_frame(stage: FaceStage, clip: Path):
             assert r.presence_score is not None and r.presence_score >= stage.config.presence_threshold
 
 
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.name)
+def test_detection_rate_detecting_every_frame(stage: FaceStage, clip: Path):
+    """Without tracking (reset before every frame, as the dms pipeline's per_frame mode does): detector and
+    landmark model alone find the face in >= 99 % of the frames."""
+    frames = _read(clip)
+    found = 0
+    for f in frames:
+        stage.reset()
+        r = stage.process(f)
+        assert r.detector_ran
+        found += r.face_present
+    assert found / len(frames) >= 0.99, f"{clip.name}: face in {found}/{len(frames)} frames"
+
+
 def test_astronaut(stage: FaceStage, astronaut: np.ndarray):
     stage.reset()
     r = stage.process(astronaut)
