@@ -14,10 +14,35 @@ Public API::
 Heavy imports (rerun) happen when a recorder is created, not on import of this package.
 """
 
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
 from bridge.recording.config import RecordingConfig, add_rerun_arguments, config_from_args
-from bridge.recording.control import ControlRecorder
-from bridge.recording.sinks import LiveViewer, RecordingHost, merge_rrd
-from bridge.recording.vision import VisionRecorder
+
+if TYPE_CHECKING:
+    from bridge.recording.control import ControlRecorder
+    from bridge.recording.sinks import LiveViewer, RecordingHost, merge_rrd
+    from bridge.recording.vision import VisionRecorder
+
+# loaded on first use, so the CLI's flags (config only) do not import numpy/cv2
+_LAZY = {
+    "ControlRecorder": "bridge.recording.control",
+    "VisionRecorder": "bridge.recording.vision",
+    "LiveViewer": "bridge.recording.sinks",
+    "RecordingHost": "bridge.recording.sinks",
+    "merge_rrd": "bridge.recording.sinks",
+    "layout": "bridge.recording.layout",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        module = import_module(_LAZY[name])
+        return module if name == "layout" else getattr(module, name)
+    raise AttributeError(f"module 'bridge.recording' has no attribute {name!r}")
+
 
 __all__ = [
     "ControlRecorder",
