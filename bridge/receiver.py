@@ -35,7 +35,11 @@ class Snapshot:
 
 @dataclass
 class SequenceStats:
-    """In-order / loss accounting of one publisher's sequence numbers (a restart at seq 0 is allowed)."""
+    """In-order / loss accounting of the publisher's sequence numbers.
+
+    A message from a different ``source_id`` (a restarted or replaced vision process) starts a new sequence:
+    counted as a restart, never as out of order, whatever its first seq (its first puts may be lost).
+    """
 
     received: int = 0
     lost: int = 0  # gaps in the sequence
@@ -43,18 +47,22 @@ class SequenceStats:
     duplicates: int = 0
     restarts: int = 0
     last_seq: int | None = None
+    source_id: str | None = None
 
-    def accept(self, seq: int) -> bool:
+    def accept(self, seq: int, source_id: str = "") -> bool:
         """Record ``seq``; False when the message is older than one already used (then drop it)."""
+        if source_id != self.source_id:
+            if self.source_id is not None:
+                self.restarts += 1
+            self.source_id = source_id
+            self.last_seq = None
         if self.last_seq is not None:
             if seq == self.last_seq:
                 self.duplicates += 1
                 return False
             if seq < self.last_seq:
-                if seq != 0:
-                    self.out_of_order += 1
-                    return False
-                self.restarts += 1  # a new publisher process starts at 0
+                self.out_of_order += 1
+                return False
             elif seq > self.last_seq + 1:
                 self.lost += seq - self.last_seq - 1
         self.received += 1
@@ -162,7 +170,7 @@ class DriverStateReceiver:
             return None
         with self._lock:
             self._s.rejects.accepted += 1
-            if not self._s.seq.accept(msg.seq):
+            if not self._s.seq.accept(msg.seq, msg.source_id):
                 return None
             self._s.latest = msg
             self._s.latest_recv_s = now

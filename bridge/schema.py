@@ -3,7 +3,8 @@
 Two message kinds share one envelope ``{"schema": 1, "kind": ..., "vehicle": ...}``:
 
 ``driver_state`` (vision -> controller, key ``hmvfas/<vehicle>/driver/state``)
-    seq (publish counter of the sending process, int >= 0, consecutive: gaps = lost messages),
+    source_id (a random id of the publishing process, 1-64 of A-Za-z0-9_.-: a new id = a restarted vision
+    process), seq (publish counter of that process, int >= 0, consecutive: gaps = lost messages),
     frame_index (source frame index, int >= 0), source_timestamp_s (frame time in the source clock, s),
     wall_time_s (time.time() when the estimate was made, s), publish_time_s (time.time() just before the
     put, s), face_present (bool),
@@ -73,6 +74,7 @@ class DriverStateMsg:
     """A validated ``driver_state`` message."""
 
     vehicle: str
+    source_id: str
     seq: int
     frame_index: int
     source_timestamp_s: float
@@ -176,7 +178,7 @@ def _finite_map(name: str, values: Mapping[str, float]) -> dict[str, float]:
 
 
 def encode_driver_state(
-    state: DriverState, vehicle: str, publish_time_s: float, seq: int | None = None
+    state: DriverState, vehicle: str, publish_time_s: float, seq: int | None = None, source_id: str = "local"
 ) -> bytes:
     """Serialise one DriverState (raises BridgeError on a non-finite R, timestamp or confidence).
 
@@ -198,6 +200,7 @@ def encode_driver_state(
             "schema": SCHEMA_VERSION,
             "kind": "driver_state",
             "vehicle": vehicle,
+            "source_id": source_id,
             "seq": int(state.sequence if seq is None else seq),
             "frame_index": int(state.sequence),
             "source_timestamp_s": _finite("source_timestamp_s", state.source_timestamp_s),
@@ -233,6 +236,7 @@ def encode_control_state(msg: ControlStateMsg) -> bytes:
 _Spec = tuple[str, bool, tuple[float, float] | None]
 _DRIVER_FIELDS: dict[str, _Spec] = {
     "vehicle": ("vehicle", False, None),
+    "source_id": ("vehicle", False, None),  # same character set as a vehicle id
     "seq": ("int", False, (0, 2**63 - 1)),
     "frame_index": ("int", False, (0, 2**63 - 1)),
     "source_timestamp_s": ("number", False, None),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+import uuid
 from typing import Any
 
 from bridge import keys
@@ -28,6 +29,7 @@ class VisionPublisher:
         import zenoh
 
         self.vehicle = keys.check_vehicle_id(vehicle)
+        self.source_id = uuid.uuid4().hex[:16]  # identifies this publisher instance (restarts get a new one)
         self._key = keys.driver_state(vehicle)
         self._lock = threading.Lock()
         self._latest: bytes | None = None
@@ -58,7 +60,9 @@ class VisionPublisher:
         The message ``seq`` counts this publisher's messages (0, 1, 2, ...) so the receiver can tell lost
         messages from frames the live source skipped; the frame index travels as ``frame_index``.
         """
-        payload = encode_driver_state(state, self.vehicle, publish_time_s=time.time(), seq=self.published)
+        payload = encode_driver_state(
+            state, self.vehicle, publish_time_s=time.time(), seq=self.published, source_id=self.source_id
+        )
         with self._lock:
             self._latest = payload
         self._pub.put(payload)

@@ -181,17 +181,12 @@ def test_receiver_counts_by_reason_and_keeps_last_valid() -> None:
 
 def test_sequence_stats() -> None:
     s = SequenceStats()
-    assert [s.accept(q) for q in (0, 1, 2, 5, 4, 5, 0, 1)] == [
-        True,
-        True,
-        True,
-        True,
-        False,
-        False,
-        True,
-        True,
-    ]
-    assert (s.received, s.lost, s.out_of_order, s.duplicates, s.restarts) == (6, 2, 1, 1, 1)
+    seqs = [(0, "a"), (1, "a"), (2, "a"), (5, "a"), (4, "a"), (5, "a"), (0, "a"), (7, "a")]
+    assert [s.accept(q, src) for q, src in seqs] == [True, True, True, True, False, False, False, True]
+    assert (s.received, s.lost, s.out_of_order, s.duplicates, s.restarts) == (5, 3, 2, 1, 0)
+    # a restarted publisher (new id) whose first two puts were lost: accepted at once, counted as a restart
+    assert [s.accept(q, "b") for q in (2, 3, 4)] == [True, True, True]
+    assert (s.received, s.lost, s.out_of_order, s.restarts, s.last_seq) == (8, 3, 2, 1, 4)
 
 
 def test_control_state_round_trip_and_mode_check() -> None:
