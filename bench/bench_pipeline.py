@@ -28,15 +28,17 @@ cores, threads, device, mode = json.loads(sys.argv[1]), int(sys.argv[2]), sys.ar
 if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, set(cores))
 from dms.config import load_config
-from dms.pipeline import DmsPipeline, iter_pipeline
+from dms.pipeline import DmsPipeline, build_face_stage, iter_pipeline
 cfg = load_config(None)
 pcfg = dataclasses.replace(cfg.pipeline, torch_threads=threads, face_mode=mode)
 cfg = dataclasses.replace(cfg, pipeline=pcfg)
-for _ in iter_pipeline(sys.argv[5], cfg, pipeline=DmsPipeline(cfg, device=device)):  # warm-up pass
-    break
+face = build_face_stage(cfg, device)  # network construction (~1.5 s) is not part of the frame rate
+for _ in iter_pipeline(sys.argv[5], cfg, pipeline=DmsPipeline(cfg, device=device, face_stage=face)):
+    break  # warm-up
 frames, t0, face_ms = 0, time.perf_counter(), 0.0
 for clip in sys.argv[5:]:
-    pipe = DmsPipeline(cfg, device=device)
+    face.reset()
+    pipe = DmsPipeline(cfg, device=device, face_stage=face)
     for item in iter_pipeline(clip, cfg, pipeline=pipe):
         frames += 1
         face_ms += item.record.face_ms
@@ -172,9 +174,12 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     print("\n-- batch throughput, hmvfas dms FOLDER --jobs N (frames/s over the whole run incl. start-up)")
+    copies = 1 if args.quick else 3  # enough work per worker that process start-up (~3 s) does not dominate
+    print(f"   {len(clips)} clips x {copies} copies; each worker starts once and builds the networks once")
     with tempfile.TemporaryDirectory() as d:
         for c in clips:
-            os.symlink(c, Path(d) / Path(c).name)
+            for k in range(copies):
+                os.symlink(c, Path(d) / f"{Path(c).stem}_{k}{Path(c).suffix}")
         one = _batch(Path(d), 1, args.device)
         print(f"  --jobs 1: {one['fps']:6.1f} frames/s ({one['frames']} frames, {one['wall_s']:.1f} s)")
         if ncpu >= 2:
