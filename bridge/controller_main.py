@@ -20,7 +20,7 @@ import tempfile
 import threading
 import time
 from contextlib import ExitStack
-from dataclasses import asdict, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -293,4 +293,4 @@ def _finite_json(obj: Any) -> Any:
     return obj
 
 
-__all__ = ["BridgeError", "asdict", "main_control", "metrics_table", "trace_csv"]
+__all__ = ["main_control", "metrics_table", "trace_csv"]

@@ -214,6 +214,10 @@ class StepDriver:
         mode = mode_name(raw_mode)
         r_used = reaction_time_s if mode == NORMAL else None
         state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"))
+        applied = mode_name(getattr(state, "mode", mode))
+        if applied != mode:  # the loop is the authority on what it applied (e.g. it rejected the R)
+            mode, reason = applied, getattr(state, "mode_reason", None) or reason
+            r_used = None if mode == FAILSAFE else r_used
         age = None if last_valid_s is None else max(clock_s - last_valid_s, 0.0)
         msg = to_message(
             state,
@@ -239,7 +243,7 @@ class StepDriver:
             text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (
                 f" ({reason})" if tr.reason else ""
             )
-            log.warning(text) if mode == FAILSAFE else log.info(text)
+            log.log(logging.WARNING if mode == FAILSAFE else logging.INFO, text)
             if self.logger is not None:
                 self.logger.log_event(text, warn=mode == FAILSAFE)
             self._mode = mode
