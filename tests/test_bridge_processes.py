@@ -341,3 +341,32 @@ def test_late_controller_gets_latest_state_from_queryable(procs: Procs) -> None:
     finally:
         session.close()
         pub.kill()
+
+
+def test_zenoh_config_file_is_passed_through(procs: Procs, tmp_path: Path) -> None:
+    port = free_tcp_port()
+    cfg = tmp_path / "controller.json5"
+    cfg.write_text(
+        f"{{ mode: 'peer', listen: {{ endpoints: ['tcp/127.0.0.1:{port}'] }},\n"
+        "  scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }\n"
+    )
+    out = tmp_path / "c"
+    ctrl = procs.start(
+        "-m",
+        "bridge.cli",
+        "control",
+        "--zenoh-config",
+        str(cfg),
+        "--duration",
+        "2",
+        "--wait-for-vision",
+        "20",
+        "--out",
+        str(out),
+    )
+    assert wait_for_tcp("127.0.0.1", port, 30), "the controller did not listen where its config file says"
+    pub = start_publisher(procs, port, "--rate", "30", "--count", "60")
+    finish(pub, 30)
+    finish(ctrl, 30)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["receive"]["accepted"] == 60 and s["receive"]["lost"] == 0
