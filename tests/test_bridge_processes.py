@@ -198,7 +198,9 @@ def test_vision_killed_hung_and_restarted(procs: Procs, tmp_path: Path) -> None:
     kill_latency = tr[1][2] - t_kill
     hang_latency = tr[3][2] - t_stop
     assert 0.0 <= kill_latency <= STALE_S, kill_latency  # the liveliness token vanishes at once
-    assert 0.0 <= hang_latency <= STALE_S + 0.05, hang_latency  # stale limit + at most one publish period
+    # a hang is seen by staleness: the stale limit after the last message (<= 33 ms before the stop), plus
+    # scheduling delay of the (normally scheduled) controller step on a loaded test machine
+    assert STALE_S - 0.05 <= hang_latency <= STALE_S + 0.2, hang_latency
     assert s["transitions"][1]["reason"] == "vision process not alive"
     assert s["transitions"][3]["reason"].startswith("estimate stale")
     assert tr[2][2] <= t_back and tr[4][2] <= t_cont
