@@ -362,7 +362,7 @@ def run_to_folder(
             writer.mark_stopped(type(exc).__name__)
             raise
         finally:
-            bar.close()
+            bar.close(finished=complete)
             try:
                 writer.add_events(pipe.finish())
             finally:

@@ -69,7 +69,11 @@ class Progress:
         self._last_draw = now
         self._drawn = True
 
-    def close(self) -> None:
+    def close(self, *, finished: bool = False) -> None:
+        """Final redraw and newline. ``finished``: the stream ended normally, so the frames seen are the total
+        (a container's frame count can overstate the decodable frames, e.g. Indeo null frames)."""
+        if finished and self.total is not None:
+            self.total = self.done
         if self.enabled and self._drawn:
             self._draw(self._clock())
             self.stream.write("\n")

@@ -41,3 +41,11 @@ def test_progress_draws_only_on_a_terminal() -> None:
     q.update(5)
     q.close()
     assert plain.getvalue() == ""
+
+
+def test_finished_stream_completes_the_bar_when_the_header_overstated_the_count() -> None:
+    tty = _Tty()
+    p = Progress("zju", 148, stream=tty, min_interval_s=0.0, clock=lambda: 1.0)
+    p.update(141)
+    p.close(finished=True)
+    assert "141/141 100%" in tty.getvalue().split("\r")[-1]
