@@ -164,3 +164,43 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli_main(["dms", "--print-config", "--config", str(p)]) == 2
     err = capsys.readouterr().err
     assert "unknown key" in err and len(err.strip().splitlines()) == 1
+
+
+PER_FRAME_COLUMNS = (
+    "frame_index",
+    "timestamp_s",
+    "face_present",
+    "num_faces",
+    "detector_score",
+    "presence_score",
+    "efv_left",
+    "efv_right",
+    "efv",
+    "mfv",
+    "h_f",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+)
+
+
+def test_cli_live_and_recorded_frames_csv_agree(tmp_path: Path) -> None:
+    import csv
+
+    rec, live = tmp_path / "rec", tmp_path / "live"
+    assert _run(CLIP, "--out", rec).returncode == 0
+    t0 = time.monotonic()
+    r = _run(CLIP, "--live", "--out", live, "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["live"] is True and summary["frames_processed"] + summary["dropped_frames"] == 75
+    assert time.monotonic() - t0 > 2.9  # 75 frames at 25 fps are released over 2.96 s of wall time
+
+    def rows(p: Path) -> dict[str, dict[str, str]]:
+        with (p / "frames.csv").open(newline="") as fh:
+            return {row["frame_index"]: row for row in csv.DictReader(fh)}
+
+    a, b = rows(rec), rows(live)
+    assert len(a) == 75 and set(b) <= set(a) and len(b) >= 1
+    for idx, row in b.items():
+        assert {c: row[c] for c in PER_FRAME_COLUMNS} == {c: a[idx][c] for c in PER_FRAME_COLUMNS}, idx
