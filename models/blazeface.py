@@ -8,6 +8,8 @@ Outputs, in the TFLite layout (anchors in NHWC order, 16x16x2 then 8x8x6 = 896):
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -55,19 +57,18 @@ class BlazeFace(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.contiguous(memory_format=torch.channels_last)
-        h = torch.relu_(self.stem(x))
+        h = torch.relu_(nhwc_rows(self.stem(x)))  # (N*64*64, 24) NHWC rows from here on
         h8 = h
         for i, block in enumerate(self.blocks):
-            h = block(h)
+            h = cast(BlazeBlock, block).rows(h)
             if i == _HEAD_8_AFTER_BLOCK:
                 h8 = h
-        n = x.shape[0]
         # heads on NHWC rows: anchor index = (y * W + x) * anchors_per_cell + a, as TFLite's NHWC reshape
-        rows8, rows16 = nhwc_rows(h8), nhwc_rows(h)
-        c8 = self.classifier_8.rows(rows8).reshape(n, -1, 1)
-        r8 = self.regressor_8.rows(rows8).reshape(n, -1, NUM_COORDS)
-        c16 = self.classifier_16.rows(rows16).reshape(n, -1, 1)
-        r16 = self.regressor_16.rows(rows16).reshape(n, -1, NUM_COORDS)
+        n = x.shape[0]
+        c8 = self.classifier_8.rows(h8).reshape(n, -1, 1)
+        r8 = self.regressor_8.rows(h8).reshape(n, -1, NUM_COORDS)
+        c16 = self.classifier_16.rows(h).reshape(n, -1, 1)
+        r16 = self.regressor_16.rows(h).reshape(n, -1, NUM_COORDS)
         return torch.cat((r8, r16), dim=1), torch.cat((c8, c16), dim=1)
 
     @staticmethod

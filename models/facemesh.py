@@ -7,10 +7,12 @@ Outputs: ``landmarks`` (N, 1404) = 468 x (x, y, z) in 192-px crop pixels (z rela
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
-from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, nhwc_rows, rows_to_nchw
+from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, nhwc_rows
 
 INPUT_SIZE = 192
 NUM_LANDMARKS = 468
@@ -44,21 +46,19 @@ class _Head(nn.Module):
     def __init__(self, num_wide_blocks: int, out: int) -> None:
         super().__init__()
         self.wide = nn.ModuleList(
-            BlazeBlock(128, 128, 2 if i == 0 else 1, 6 if i == 0 else 3, "prelu")
-            for i in range(num_wide_blocks)
+            BlazeBlock(128, 128, 2 if i == 0 else 1, 6 if i == 0 else 3, "prelu") for i in range(num_wide_blocks)
         )
         self.reduce = Pointwise(128, 32)
         self.reduce_act = nn.PReLU(32)
         self.narrow = BlazeBlock(32, 32, 1, 3, "prelu")
         self.out = FullFrameConv(32, out, 3)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, rows: torch.Tensor) -> torch.Tensor:
+        """(N*6*6, 128) NHWC rows -> (N, out)."""
         for block in self.wide:
-            x = block(x)
-        n, _, h, w = x.shape
-        x = rows_to_nchw(self.reduce_act(self.reduce.rows(nhwc_rows(x))), n, h, w)
-        out: torch.Tensor = self.out(self.narrow(x))
-        return out
+            rows = cast(BlazeBlock, block).rows(rows)
+        rows = self.narrow.rows(self.reduce_act(self.reduce.rows(rows)))
+        return self.out.rows(rows)
 
 
 class FaceMesh(nn.Module):
@@ -72,9 +72,9 @@ class FaceMesh(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.contiguous(memory_format=torch.channels_last)
-        h = self.stem_act(self.stem(x))
+        h = self.stem_act(nhwc_rows(self.stem(x)))  # (N*96*96, 16) NHWC rows from here on
         for block in self.backbone:
-            h = block(h)
+            h = cast(BlazeBlock, block).rows(h)
         return self.landmark_head(h), self.presence_head(h)
 
     @staticmethod

@@ -96,35 +96,48 @@ class Pointwise(nn.Conv2d):
 class FullFrameConv(nn.Conv2d):
     """A k x k VALID convolution on a k x k map (1 x 1 output) as one matrix product: (N, k*k*C) -> (N, O)."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """(N*k*k, C) NHWC rows -> (N, O)."""
         assert self.bias is not None
-        flat = x.permute(0, 2, 3, 1).reshape(x.shape[0], -1)  # H, W, C order
+        k = self.kernel_size[0] * self.kernel_size[1]
+        flat = rows.reshape(-1, k * self.in_channels)  # H, W, C order per sample
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
         return torch.addmm(self.bias, flat, weight.t())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.rows(nhwc_rows(x))
 
 
 class BlazeBlock(nn.Module):
     """dw3x3(stride) -> pw1x1 -> + skip -> activation. The skip is max-pool 2x2/2 on stride 2 and is
-    zero-padded in channels when cout > cin (added to the first cin channels). ``act``: "relu" or "prelu"."""
+    zero-padded in channels when cout > cin (added to the first cin channels). ``act``: "relu" or "prelu".
+
+    ``rows`` works on (N*H*W, C) NHWC rows with the sizes fixed at construction (no shape reads, so a traced
+    graph has no size ops); ``forward`` wraps it for (N, C, H, W) tensors."""
 
     def __init__(self, cin: int, cout: int, stride: int, size: int, act: str) -> None:
         super().__init__()
-        if cout < cin or stride not in (1, 2):
-            raise ValueError(f"unsupported block {cin}->{cout} stride {stride}")
+        if cout < cin or stride not in (1, 2) or size % stride:
+            raise ValueError(f"unsupported block {cin}->{cout} stride {stride} size {size}")
         self.stride = stride
         self.cin = cin
         self.cout = cout
+        self.size = size
+        self.out_size = size // stride
         self.dw = SameConv2d(cin, cin, 3, stride, size, groups=cin)
         self.pw = Pointwise(cin, cout)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.dw(x)
-        n, _, hh, ww = h.shape
-        out = self.pw.rows(nhwc_rows(h))
-        skip = nhwc_rows(max_pool_2x2(x) if self.stride == 2 else x)
+    def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
+        out = self.pw.rows(self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.cin))
+        skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
         if self.cout > self.cin:
             out[:, : self.cin] += skip
         else:
             out += skip
-        return rows_to_nchw(self.act(out), n, hh, ww)
+        act: torch.Tensor = self.act(out)
+        return act
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return rows_to_nchw(self.rows(nhwc_rows(x)), x.shape[0], self.out_size, self.out_size)
