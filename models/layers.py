@@ -36,6 +36,9 @@ def rows_to_nchw(rows: torch.Tensor, n: int, h: int, w: int) -> torch.Tensor:
     return rows.view(n, h, w, rows.shape[1]).permute(0, 3, 1, 2)
 
 
+DENSE_MAX_OUTPUTS = 9  # depthwise layers with at most this many output positions use the dense form
+
+
 def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
     """2x2/2 max-pool (even H, W). On large maps the maximum of four strided views beats max_pool2d (which
     also computes indices) by ~3x on CPU; on small maps max_pool2d is faster."""
@@ -46,7 +49,12 @@ def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
 
 
 class SameConv2d(nn.Module):
-    """A Conv2d with TFLite 'SAME' padding for a fixed square input size."""
+    """A Conv2d with TFLite 'SAME' padding for a fixed square input size.
+
+    A depthwise convolution whose output has at most ``DENSE_MAX_OUTPUTS`` positions (FaceMesh's 3x3 heads) is
+    also available as a dense per-channel operator (output position x input position x channel) applied to
+    NHWC rows with one multiply and one sum: on such tiny maps a oneDNN call costs ~35 us of fixed overhead,
+    the dense form ~5-10 us."""
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int, size: int, groups: int = 1) -> None:
         super().__init__()
@@ -58,8 +66,14 @@ class SameConv2d(nn.Module):
         self.stride = stride
         self.groups = groups
         self.conv = nn.Conv2d(cin, cout, kernel, stride, padding=0, groups=groups)
+        self.size = size
+        self.tf_pad = (before, after, before, after)
+        self.out_size = math.ceil(size / stride)
+        self.dense = groups == cin == cout and self.out_size**2 <= DENSE_MAX_OUTPUTS
         self.kernel: torch.Tensor
         self.register_buffer("kernel", self._grown_kernel(), persistent=False)
+        self.operator: torch.Tensor
+        self.register_buffer("operator", self._dense_operator(), persistent=False)
         self.register_load_state_dict_post_hook(  # type: ignore[no-untyped-call]
             lambda module, _keys: module.refresh()
         )
@@ -69,10 +83,30 @@ class SameConv2d(nn.Module):
             w = self.conv.weight.detach()
             return F.pad(w, (1, 0, 1, 0)) if self.grow else w.clone()
 
+    def _dense_operator(self) -> torch.Tensor:
+        """(out positions, in positions, C): the response of the bias-free convolution to each unit input."""
+        if not self.dense:
+            return torch.zeros(0)
+        q, c = self.size * self.size, self.conv.in_channels
+        with torch.no_grad():
+            w = self.conv.weight.detach()
+            basis = torch.eye(q, device=w.device).reshape(q, 1, self.size, self.size).expand(q, c, -1, -1)
+            resp = F.conv2d(F.pad(basis, self.tf_pad), w, None, self.stride, 0, 1, self.groups)
+            return resp.reshape(q, c, self.out_size**2).permute(2, 0, 1).contiguous()
+
     def refresh(self) -> None:
-        """Rebuild the padded kernel from ``conv.weight`` (run automatically after load_state_dict)."""
-        grown = self._grown_kernel()
-        self.kernel = grown.to(self.kernel.device).contiguous(memory_format=torch.channels_last)
+        """Rebuild the padded kernel and dense operator from ``conv.weight`` (run after load_state_dict)."""
+        device = self.kernel.device
+        self.kernel = self._grown_kernel().to(device).contiguous(memory_format=torch.channels_last)
+        self.operator = self._dense_operator().to(device)
+
+    def dense_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """Depthwise convolution of (N*H*W, C) NHWC rows with the dense operator -> (N*Ho*Wo, C) rows."""
+        c = self.conv.in_channels
+        out = (self.operator * rows.view(-1, 1, self.size * self.size, c)).sum(2)
+        if self.conv.bias is not None:
+            out += self.conv.bias
+        return out.reshape(-1, c)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.conv2d(x, self.kernel, self.conv.bias, self.stride, self.padding, 1, self.groups)
@@ -130,7 +164,10 @@ class BlazeBlock(nn.Module):
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
-        out = self.pw.rows(self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.cin))
+        if self.dw.dense:
+            out = self.pw.rows(self.dw.dense_rows(rows))
+        else:
+            out = self.pw.rows(self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.cin))
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
         if self.cout > self.cin:
             out[:, : self.cin] += skip

@@ -28,9 +28,7 @@ from models.layers import FullFrameConv, Pointwise, SameConv2d, tf_same_pad
         (3, 3, 3, (0, 0)),
     ],
 )
-def test_tf_same_padding_matches_tflite_formula(
-    size: int, kernel: int, stride: int, expected: tuple[int, int]
-):
+def test_tf_same_padding_matches_tflite_formula(size: int, kernel: int, stride: int, expected: tuple[int, int]):
     assert tf_same_pad(size, kernel, stride) == expected
 
 
@@ -95,9 +93,7 @@ def test_iou_hand_values():
     np.testing.assert_allclose(det.iou_xyxy(box, others), [1 / 7, 0.0, 1.0])
 
 
-@pytest.mark.parametrize(
-    ("h", "w"), [(480, 640), (240, 320), (144, 176), (512, 512), (2160, 3840), (300, 100)]
-)
+@pytest.mark.parametrize(("h", "w"), [(480, 640), (240, 320), (144, 176), (512, 512), (2160, 3840), (300, 100)])
 def test_letterbox_maps_points_back(h: int, w: int):
     frame = np.zeros((h, w, 3), np.uint8)
     # a bright dot at a known place; after letterboxing its brightest input pixel maps back near it
@@ -198,3 +194,17 @@ def test_matmul_layers_match_convolutions():
     full = FullFrameConv(32, 10, 3)
     y = torch.randn(2, 32, 3, 3).contiguous(memory_format=torch.channels_last)
     torch.testing.assert_close(full(y), F.conv2d(y, full.weight, full.bias).flatten(1), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(("size", "stride", "channels"), [(3, 1, 32), (6, 2, 128), (3, 1, 128)])
+def test_dense_depthwise_matches_convolution(size: int, stride: int, channels: int):
+    torch.manual_seed(2)
+    conv = SameConv2d(channels, channels, 3, stride, size, groups=channels)
+    conv.load_state_dict(conv.state_dict())
+    assert conv.dense
+    x = torch.randn(2, channels, size, size).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        expected = conv(x)
+        rows = conv.dense_rows(x.permute(0, 2, 3, 1).reshape(-1, channels))
+    got = rows.view(2, conv.out_size, conv.out_size, channels).permute(0, 3, 1, 2)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
