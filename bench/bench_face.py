@@ -1,13 +1,13 @@
 """Face-stage speed: our torch BlazeFace + FaceMesh against MediaPipe 0.10.21 face_mesh in video mode.
 
 ``python -m bench face`` (or ``python -m bench.bench_face --help``). On the same 640x480 frames (the sample
-clips, resized), on 1 core and on 2 cores (CPU affinity of a worker process; torch threads = cores), it
-reports ms per frame for the detector, the landmark model and the whole detect-or-track step, MediaPipe's ms
-per frame for ``FaceMesh(static_image_mode=False).process`` (its tracking step), the fps ratio ours /
-MediaPipe's (goal >= 0.8) and where our time goes. MediaPipe runs in a benchmark-only virtual environment
-(``.cache/venv-bench-mediapipe``, created on first run with ``python -m venv`` + ``pip install
-mediapipe==0.10.21``; it pulls numpy 1.26) as a subprocess; timings come back as JSON. Results are also
-written to ``bench/results/face.json``.
+clips, resized), on 1 core and on 2 cores (CPU affinity of a worker process; torch with as many threads as
+cores and, on 2 cores, also with 1 thread), it reports ms per frame for the detector, the landmark model and
+the whole detect-or-track step, MediaPipe's ms per frame for ``FaceMesh(static_image_mode=False).process``
+(its tracking step), the fps ratio ours / MediaPipe's (goal >= 0.8) and where our time goes. MediaPipe runs
+in a benchmark-only virtual environment (``.cache/venv-bench-mediapipe``, created on first run with
+``python -m venv`` + ``pip install mediapipe==0.10.21``; it pulls numpy 1.26) as a subprocess; timings come
+back as JSON. Results are also written to ``bench/results/face.json``.
 """
 
 from __future__ import annotations
@@ -96,13 +96,13 @@ def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
     return out
 
 
-def _ours_worker(frames_path: str, cores: int) -> dict[str, Any]:
+def _ours_worker(frames_path: str, cores: int, threads: int) -> dict[str, Any]:
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
     import cv2
     import numpy as np
     import torch
 
-    torch.set_num_threads(cores)
+    torch.set_num_threads(threads)
     cv2.setNumThreads(1)  # the crops are 192x192: OpenCV's thread pool costs more than it saves
     from dms.face import FaceStage, FaceStageConfig
     from models import detection as det
@@ -215,16 +215,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_face", description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=300, help="frames to time (default 300)")
     parser.add_argument("--cores", default="1,2", help="comma-separated core counts (default 1,2)")
-    parser.add_argument(
-        "--rounds", type=int, default=3, help="interleaved rounds per side, best kept (default 3)"
-    )
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds per side, best kept (default 3)")
     parser.add_argument("--no-mediapipe", action="store_true", help="skip the MediaPipe side")
     parser.add_argument("--no-install", action="store_true", help="do not create the MediaPipe venv")
     parser.add_argument("--worker", choices=["ours"], help=argparse.SUPPRESS)
+    parser.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--frames-file", help=argparse.SUPPRESS)
     args = parser.parse_args(list(argv) if argv is not None else [])
     if args.worker:
-        print(json.dumps(_ours_worker(args.frames_file, int(args.cores))))
+        print(json.dumps(_ours_worker(args.frames_file, int(args.cores), args.threads or int(args.cores))))
         return 0
     import numpy as np
 
@@ -233,9 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     mp_python = None if args.no_mediapipe else ensure_mediapipe_venv(not args.no_install)
     report: dict[str, Any] = {"frame_wh": FRAME_WH, "cores_available": available, "runs": {}}
     ours_cmd = [sys.executable, "-m", "bench.bench_face", "--worker", "ours", "--frames-file"]
-    # passive OpenMP waiting: spinning worker threads collapse when other jobs share the cores
-    env = dict(os.environ, OMP_WAIT_POLICY=os.environ.get("OMP_WAIT_POLICY", "PASSIVE"))
-    report["omp_wait_policy"] = env["OMP_WAIT_POLICY"]
+    env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
         frames_file = str(Path(tmp) / "frames.npy")
         np.save(frames_file, _frames(args.frames))
@@ -243,25 +240,31 @@ def main(argv: Sequence[str] | None = None) -> int:
             if c > available:
                 print(f"skipping {c} cores: only {available} available")
                 continue
+            # on c cores torch runs with c threads, and (c > 1) also with 1 thread: these nets are small
+            thread_counts = [c, 1] if c > 1 else [1]
             # interleave ours and MediaPipe, several rounds, and keep each side's best round: the machine may
             # be shared, and the best round is the least disturbed one
-            ours_runs, mp_runs = [], []
+            ours_runs: dict[int, list[dict[str, Any]]] = {t: [] for t in thread_counts}
+            mp_runs = []
             for _ in range(args.rounds):
-                ours_runs.append(_run_json(ours_cmd + [frames_file, "--cores", str(c)], env))
+                for t in thread_counts:
+                    cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t)]
+                    ours_runs[t].append(_run_json(cmd, env))
                 if mp_python is not None:
                     mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c)], env)
                     mp["step"] = _ms(mp["step_s"])
                     mp_runs.append(mp)
-            ours = min(ours_runs, key=lambda r: r["step"]["median_ms"])
-            run: dict[str, Any] = {"ours": ours, "rounds": args.rounds}
-            run["ours_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in ours_runs]
-            if mp_runs:
-                best = min(mp_runs, key=lambda r: r["step"]["median_ms"])
-                run["mediapipe"] = best
-                run["mediapipe_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in mp_runs]
-                run["fps_ratio"] = best["step"]["median_ms"] / ours["step"]["median_ms"]
-                run["fps_ratio_mean_based"] = best["step"]["mean_ms"] / ours["step"]["mean_ms"]
-            report["runs"][str(c)] = run
+            best_mp = min(mp_runs, key=lambda r: r["step"]["median_ms"]) if mp_runs else None
+            for t, runs in ours_runs.items():
+                ours = min(runs, key=lambda r: r["step"]["median_ms"])
+                run: dict[str, Any] = {"cores": c, "threads": t, "ours": ours, "rounds": args.rounds}
+                run["ours_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in runs]
+                if best_mp is not None:
+                    run["mediapipe"] = best_mp
+                    run["mediapipe_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in mp_runs]
+                    run["fps_ratio"] = best_mp["step"]["median_ms"] / ours["step"]["median_ms"]
+                    run["fps_ratio_mean_based"] = best_mp["step"]["mean_ms"] / ours["step"]["mean_ms"]
+                report["runs"][f"{c} cores, {t} threads"] = run
     _print(report)
     for run in report["runs"].values():
         run["ours"].pop("step_s", None)
@@ -281,7 +284,7 @@ def _print(report: dict[str, Any]) -> None:
     for c, run in report["runs"].items():
         o = run["ours"]
         p = o["parts"]
-        print(f"\n--- {c} core(s), torch {o['torch']} threads={o['threads']} ---")
+        print(f"\n--- {c}: torch {o['torch']} (MediaPipe on the same cores) ---")
         print(f"{'detector (letterbox+net+decode+NMS)':44s} {p['detector_total']['median_ms']:7.2f}")
         print(f"{'  net only':44s} {p['detector_net']['median_ms']:7.2f}")
         print(f"{'landmarks (crop+net+project)':44s} {p['landmarks_total']['median_ms']:7.2f}")

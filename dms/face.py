@@ -36,9 +36,8 @@ MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
 class FaceStageConfig:
     """Face-stage settings (TOML table ``[face]``; every key optional, defaults below)."""
 
-    detect_every_n_frames: int = (
-        30  # K: also run the detector every K frames while tracking (0 = only when lost)
-    )
+    # K: also run the detector every K frames while tracking (0 = only when the face is lost)
+    detect_every_n_frames: int = 30
     presence_threshold: float = 0.5  # FaceMesh presence probability below which the face counts as lost
     min_detector_score: float = 0.5  # BlazeFace sigmoid score threshold
     nms_iou: float = 0.3  # weighted-NMS IoU threshold
@@ -153,9 +152,7 @@ def driver_scores(
     dist = np.hypot(centres[:, 0] - w / 2.0, centres[:, 1] - h / 2.0) / (0.5 * math.hypot(w, h))
     centre = 1.0 - np.clip(dist, 0.0, 1.0)
     cont = iou_xyxy(previous_box, boxes) if previous_box is not None else np.zeros(len(boxes))
-    total: np.ndarray = (
-        config.weight_size * size + config.weight_centre * centre + config.weight_continuity * cont
-    )
+    total: np.ndarray = config.weight_size * size + config.weight_centre * centre + config.weight_continuity * cont
     return total
 
 
