@@ -5,7 +5,7 @@ tensors while keeping plain ``nn.Conv2d`` parameter names (so the converted stat
   stride 1 and odd k this is symmetric; for the stride-2 layers here it is (before, before + 1). Instead of
   an ``F.pad`` copy, the k x k kernel is embedded in a (k+1) x (k+1) kernel whose first row and column are
   zero, and the input is padded symmetrically by ``before + 1``: the same sums, one oneDNN convolution.
-- 1x1 convolutions (and FaceMesh's 3x3-on-3x3 output layers) run as one ``addmm`` on the NHWC memory of a
+- 1x1 convolutions (and FaceMesh's 3x3-on-3x3 output layers) run as one matrix product on the NHWC memory of a
   channels_last tensor (a view, no copy); torch would otherwise pick its slow THNN path for 1x1
   convolutions on one thread.
 """
@@ -113,14 +113,16 @@ class SameConv2d(nn.Module):
 
 
 class Pointwise(nn.Conv2d):
-    """1x1 convolution evaluated as ``bias + rows @ W^T`` on (N*H*W, C) rows."""
+    """1x1 convolution evaluated as ``rows @ W^T + bias`` on (N*H*W, C) rows."""
 
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__(cin, cout, 1)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         assert self.bias is not None
-        return torch.addmm(self.bias, rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+        # mm + in-place bias: a frozen graph would split addmm into mm + an out-of-place add
+        out = torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+        return out.add_(self.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, _, h, w = x.shape
@@ -136,7 +138,7 @@ class FullFrameConv(nn.Conv2d):
         k = self.kernel_size[0] * self.kernel_size[1]
         flat = rows.reshape(-1, k * self.in_channels)  # H, W, C order per sample
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
-        return torch.addmm(self.bias, flat, weight.t())
+        return torch.mm(flat, weight.t()).add_(self.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.rows(nhwc_rows(x))
