@@ -233,7 +233,9 @@ def register(sub: Any) -> None:
     demo = sub.add_parser(
         "demo",
         help="the whole system on the bundled sample video (used by `make demo`)",
-        description=f"Run `hmvfas run {DEMO_CLIP.relative_to(REPO_ROOT)} --live --loop --scenario eq62` for "
+        description="First the controller study: `hmvfas simulate --scenario eq62 --reaction-time 0.2 1.2 2.0 "
+        "--controller all --out OUT/simulate` (the comparison table and plots). Then "
+        f"`hmvfas run {DEMO_CLIP.relative_to(REPO_ROOT)} --live --loop --scenario eq62` for "
         f"{DEMO_DURATION_S:.0f} s of the eq62 scenario in real time (about 2 minutes; shorten with "
         "--duration or speed up with --time-scale), recording both processes to OUT/demo.rrd; then replay "
         "the recorded frames.csv offline, compare the two runs, and print where the recording and the "
@@ -287,6 +289,16 @@ def _demo(args: argparse.Namespace) -> int:
 
     out: Path = args.out
     rrd = out / "demo.rrd"
+    from control import cli as control_cli
+
+    # 1. The controller study (paper, Section IV): eq-62 comparison table for R = 0.2, 1.2, 2.0 s, with plots.
+    sim_argv = ["--scenario", "eq62", "--reaction-time", "0.2", "1.2", "2.0", "--controller", "all"]
+    sim_argv += ["--out", str(out / "simulate")]
+    print("hmvfas demo: controller comparison: hmvfas simulate " + " ".join(sim_argv), file=sys.stderr, flush=True)
+    rc = control_cli.main_simulate(sim_argv)
+    if rc != 0:
+        return rc
+    # 2. The whole system live on the sample video.
     argv = [
         "run",
         str(DEMO_CLIP),
@@ -327,7 +339,8 @@ def _demo(args: argparse.Namespace) -> int:
     replay_args = parser.parse_args(replay_argv)
     rc = int(replay_args.func(replay_args))
     _print_demo_comparison(out)
-    print(f"\nhmvfas demo: Rerun recording  {rrd}   (view: .venv/bin/rerun {rrd})")
+    print(f"\nhmvfas demo: controller study  {out / 'simulate'}/table.txt, eq62_R*.png, per-run trace CSVs")
+    print(f"hmvfas demo: Rerun recording  {rrd}   (view: .venv/bin/rerun {rrd})")
     print(f"hmvfas demo: live controller   {out / 'control'}/summary.json, control_trace.csv")
     print(f"hmvfas demo: vision estimates  {out / 'vision'}/frames.csv, summary.json")
     print(f"hmvfas demo: offline replay    {out / 'replay'}/summary.json, control_trace.csv")

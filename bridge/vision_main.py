@@ -70,6 +70,7 @@ def main_vision(args: argparse.Namespace) -> int:
         src = stack.enter_context(
             open_pipeline_source(spec, dms_cfg, live=args.live, loop=args.loop, camera=camera)
         )
+        src.interrupt = lambda: stop["reason"] is not None  # ends a wait on a stalled camera at Ctrl-C
         complete = False
         try:
             for item in pipe.run(src):
