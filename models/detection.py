@@ -43,9 +43,7 @@ class Detection:
 
     @property
     def area(self) -> float:
-        return float(
-            max(self.box_xyxy[2] - self.box_xyxy[0], 0.0) * max(self.box_xyxy[3] - self.box_xyxy[1], 0.0)
-        )
+        return float(max(self.box_xyxy[2] - self.box_xyxy[0], 0.0) * max(self.box_xyxy[3] - self.box_xyxy[1], 0.0))
 
 
 def ssd_anchors(input_size: int = INPUT_SIZE, strides: tuple[int, ...] = (8, 16, 16, 16)) -> np.ndarray:
@@ -99,9 +97,7 @@ def decode(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw outputs (896, 16) and (896,) -> boxes (K, 4) xyxy, keypoints (K, 6, 2) (both normalised
     to the input) and scores (K,), for the K anchors scoring above ``min_score`` with a positive size."""
-    scores = 1.0 / (
-        1.0 + np.exp(-np.clip(logits.reshape(-1).astype(np.float64), -RAW_SCORE_LIMIT, RAW_SCORE_LIMIT))
-    )
+    scores = 1.0 / (1.0 + np.exp(-np.clip(logits.reshape(-1).astype(np.float64), -RAW_SCORE_LIMIT, RAW_SCORE_LIMIT)))
     keep = np.flatnonzero(scores > min_score)
     raw = regressors.reshape(-1, 16)[keep].astype(np.float64) / input_size
     anc = anchors[keep].astype(np.float64)
@@ -118,11 +114,7 @@ def iou_xyxy(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     ix = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0.0, None)
     iy = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0.0, None)
     inter = ix * iy
-    union = (
-        (box[2] - box[0]) * (box[3] - box[1])
-        + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-        - inter
-    )
+    union = (box[2] - box[0]) * (box[3] - box[1]) + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]) - inter
     return np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
 
 

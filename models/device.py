@@ -21,14 +21,10 @@ def select_device(spec: str = "auto") -> torch.device:
         return torch.device("cpu")
     if text == "cuda" or text.startswith("cuda:"):
         if not torch.cuda.is_available():
-            raise ModelError(
-                f"device {spec!r} requested but CUDA is not available (torch {torch.__version__})"
-            )
+            raise ModelError(f"device {spec!r} requested but CUDA is not available (torch {torch.__version__})")
         device = torch.device(text)
         if device.index is not None and device.index >= torch.cuda.device_count():
-            raise ModelError(
-                f"device {spec!r} requested but only {torch.cuda.device_count()} CUDA device(s) exist"
-            )
+            raise ModelError(f"device {spec!r} requested but only {torch.cuda.device_count()} CUDA device(s) exist")
         return device
     raise ModelError(f"unknown device {spec!r}; use one of {', '.join(DEVICE_CHOICES)}")
 

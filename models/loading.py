@@ -62,9 +62,7 @@ def load_model(key: str, device: torch.device | str = "cpu", weights_dir: Path =
     try:
         model.load_state_dict(load(blob), strict=True)
     except (RuntimeError, ValueError) as exc:
-        raise ModelError(
-            f"weights {path.name} do not fit the {key} module: {str(exc).splitlines()[0]}"
-        ) from exc
+        raise ModelError(f"weights {path.name} do not fit the {key} module: {str(exc).splitlines()[0]}") from exc
     model.eval()
     model.requires_grad_(False)
     model.to(torch.device(device))

@@ -52,9 +52,7 @@ class TorchBackend:
 
     ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``)."""
 
-    def __init__(
-        self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, jit: bool = True
-    ) -> None:
+    def __init__(self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, jit: bool = True) -> None:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.blazeface = load_model("blazeface_short", self.device, weights_dir)
         self.facemesh = load_model("facemesh", self.device, weights_dir)
@@ -63,9 +61,7 @@ class TorchBackend:
             self.blazeface = freeze(
                 self.blazeface, torch.zeros(1, 3, 128, 128, device=self.device).to(memory_format=cl)
             )
-            self.facemesh = freeze(
-                self.facemesh, torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=cl)
-            )
+            self.facemesh = freeze(self.facemesh, torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=cl))
 
     def _tensor(self, x: np.ndarray) -> torch.Tensor:
         # NHWC memory viewed as NCHW is exactly channels_last: no copy on CPU

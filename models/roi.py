@@ -70,12 +70,7 @@ def crop_matrix(roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
 
     Continuous crop point u maps to c + size * R (u / out - 1/2); OpenCV indexes pixel centres (+-0.5)."""
     a = _rotation(roi.angle) * (roi.size / out_size)
-    b = (
-        np.array([roi.cx, roi.cy])
-        - 0.5
-        + a @ np.array([0.5, 0.5])
-        - a @ np.array([out_size / 2, out_size / 2])
-    )
+    b = np.array([roi.cx, roi.cy]) - 0.5 + a @ np.array([0.5, 0.5]) - a @ np.array([out_size / 2, out_size / 2])
     return np.concatenate([a, b[:, None]], axis=1)
 
 

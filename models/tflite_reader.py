@@ -28,9 +28,7 @@ class LayerWeights:
 def _builtin_names() -> dict[int, str]:
     import tflite
 
-    return {
-        v: k for k, v in vars(tflite.BuiltinOperator).items() if not k.startswith("_") and isinstance(v, int)
-    }
+    return {v: k for k, v in vars(tflite.BuiltinOperator).items() if not k.startswith("_") and isinstance(v, int)}
 
 
 def read_layers(buf: bytes) -> dict[str, LayerWeights]:
@@ -64,9 +62,7 @@ def read_layers(buf: bytes) -> dict[str, LayerWeights]:
         dtype = _DTYPES.get(t.Type())
         raw = model.Buffers(t.Buffer()).DataAsNumpy()
         if dtype is None or isinstance(raw, int):
-            raise ModelError(
-                f"TFLite tensor {tensor_name(i)!r} is not a supported constant (type {t.Type()})"
-            )
+            raise ModelError(f"TFLite tensor {tensor_name(i)!r} is not a supported constant (type {t.Type()})")
         shape = tuple(int(d) for d in t.ShapeAsNumpy())
         return np.frombuffer(raw.tobytes(), dtype=dtype).reshape(shape).astype(np.float32)
 
@@ -79,13 +75,9 @@ def read_layers(buf: bytes) -> dict[str, LayerWeights]:
         out = tensor_name(op.Outputs(0))
         w = constant(op.Inputs(1))
         if kind == "CONV_2D":
-            layers[out] = LayerWeights(
-                kind, np.ascontiguousarray(w.transpose(0, 3, 1, 2)), constant(op.Inputs(2))
-            )
+            layers[out] = LayerWeights(kind, np.ascontiguousarray(w.transpose(0, 3, 1, 2)), constant(op.Inputs(2)))
         elif kind == "DEPTHWISE_CONV_2D":
-            layers[out] = LayerWeights(
-                kind, np.ascontiguousarray(w.transpose(3, 0, 1, 2)), constant(op.Inputs(2))
-            )
+            layers[out] = LayerWeights(kind, np.ascontiguousarray(w.transpose(3, 0, 1, 2)), constant(op.Inputs(2)))
         else:
             layers[out] = LayerWeights(kind, np.ascontiguousarray(w.reshape(-1)), None)
     return layers

@@ -92,9 +92,7 @@ def test_astronaut(stage: FaceStage, astronaut: np.ndarray):
     assert r.right_eye[:, 0].mean() < r.left_eye[:, 0].mean()
     assert max(r.right_eye[:, 1].mean(), r.left_eye[:, 1].mean()) < r.inner_mouth[:, 1].mean()
     x0, y0, x1, y1 = r.box_xyxy
-    assert (
-        150 < x0 < 200 and 240 < x1 < 300 and 50 < y0 < 100 and 150 < y1 < 200
-    )  # face at ~(180..270, 70..175)
+    assert 150 < x0 < 200 and 240 < x1 < 300 and 50 < y0 < 100 and 150 < y1 < 200  # face at ~(180..270, 70..175)
     # the same image again is tracked (no detector) and lands on the same landmarks within a few px
     r2 = stage.process(astronaut)
     assert r2.face_present and not r2.detector_ran and r2.num_faces == 0

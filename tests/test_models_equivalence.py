@@ -86,9 +86,7 @@ def test_raw_outputs_match_reference(backends, frames):
     torch_b, ref = backends
     worst = {"regressors": 0.0, "logits": 0.0, "landmarks": 0.0, "presence": 0.0}
     rng = np.random.default_rng(0)
-    inputs = [(name, f) for name, f in frames] + [
-        ("noise", rng.integers(0, 256, (240, 320, 3), dtype=np.uint8))
-    ]
+    inputs = [(name, f) for name, f in frames] + [("noise", rng.integers(0, 256, (240, 320, 3), dtype=np.uint8))]
     for _name, frame in inputs:
         rgb, _ = det.letterbox(frame)
         x = det.to_input_tensor(rgb, -1.0, 1.0)
