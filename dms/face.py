@@ -6,6 +6,10 @@ that same frame), or every ``detect_every_n_frames`` frames. With several faces 
 centrality and continuity (IoU) with the previous driver, with a hysteresis margin so the choice stays stable;
 on a periodic check a confidently tracked driver that the detector misses is kept.
 
+With ``refine_eyes`` (default) the iris landmark model refines the eye contours (71 points per eye, written into
+the 468 landmarks; models/iris.py) and ``FrameResult.iris_px`` carries the two iris centres. The tracking ROI
+and the face box come from the unrefined mesh, so the refinement never changes which face is tracked.
+
 Input frames are OpenCV BGR HxWx3 uint8. Greyscale (HxW or HxWx1) and BGRA are converted; uint16 is scaled by
 1/257; float frames must be finite and are read as [0, 1] when their maximum is <= 1, else as [0, 255].
 Anything else yields ``FrameResult.no_face("invalid frame: ...")``; a non-array raises ModelError.
@@ -23,6 +27,7 @@ import numpy as np
 from dms.errors import DmsError
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
+from models.iris import IrisBackend, IrisRefiner
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult
 from models.roi import Roi, roi_from_keypoints, roi_from_landmarks
 from models.types import FrameResult
@@ -49,6 +54,7 @@ class FaceStageConfig:
     continuity_min_iou: float = 0.2  # IoU with the previous driver above which a detection is "the same face"
     device: str = "auto"  # "auto" | "cpu" | "cuda"
     torch_threads: int = 0  # torch intra-op CPU threads (0 = torch's default)
+    refine_eyes: bool = True  # refine the eye contours with MediaPipe's iris model (eyelids that follow blinks)
 
     def __post_init__(self) -> None:
         checks = [
@@ -82,6 +88,9 @@ class FaceStageConfig:
         values: dict[str, Any] = {}
         for key, value in table.items():
             default = getattr(cls, key)
+            if isinstance(default, bool) and isinstance(value, bool):
+                values[key] = value
+                continue
             if isinstance(default, bool) or isinstance(value, bool):
                 raise DmsError(f"face config: {key} must be a {type(default).__name__}")
             if isinstance(default, float) and isinstance(value, int | float):
@@ -180,8 +189,11 @@ class FaceStage:
         config: FaceStageConfig | None = None,
         device: str | None = None,
         backend: InferenceBackend | None = None,
+        iris_backend: IrisBackend | None = None,
     ) -> None:
-        """``device`` overrides ``config.device``; ``backend`` replaces the torch networks (tests)."""
+        """``device`` overrides ``config.device``; ``backend`` replaces the torch networks (tests).
+        ``iris_backend`` replaces the torch iris net when ``config.refine_eyes``; by default ``backend`` is used
+        when it has an ``iris`` method, else the torch iris net on the face networks' device."""
         self.config = config or FaceStageConfig()
         if backend is None:
             from models.device import configure_threads
@@ -190,6 +202,15 @@ class FaceStage:
             configure_threads(self.config.torch_threads)
             backend = TorchBackend(device or self.config.device)
         self.backend = backend
+        self.refiner: IrisRefiner | None = None
+        if self.config.refine_eyes:
+            if iris_backend is None and callable(getattr(backend, "iris", None)):
+                iris_backend = backend  # type: ignore[assignment]
+            if iris_backend is None:
+                from models.iris import TorchIrisBackend
+
+                iris_backend = TorchIrisBackend(getattr(backend, "device", None) or device or self.config.device)
+            self.refiner = IrisRefiner(iris_backend)
         self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
         self.reset()
 
@@ -218,7 +239,7 @@ class FaceStage:
         self._since_detect += 1
         periodic = cfg.detect_every_n_frames > 0 and self._since_detect >= cfg.detect_every_n_frames
         if tracked is not None and not periodic:
-            return self._accept(tracked, (w, h), num_faces=0, detector_ran=False, score=None)
+            return self._accept(frame, tracked, num_faces=0, detector_ran=False, score=None)
 
         detections = self.pipeline.detect(frame)[: cfg.max_faces]
         self._since_detect = 0
@@ -228,7 +249,7 @@ class FaceStage:
             overlap = iou_xyxy(tracked_box, boxes) if detections else np.zeros(0)
             if not detections or float(overlap.max()) < cfg.continuity_min_iou:
                 # periodic check: the detector missed the confidently tracked driver; keep it (count it too)
-                return self._accept(tracked, (w, h), len(detections) + 1, True, None)
+                return self._accept(frame, tracked, len(detections) + 1, True, None)
         if not detections:
             self._lose()
             return FrameResult.no_face("no face detected", num_faces=0, detector_ran=True)
@@ -236,20 +257,20 @@ class FaceStage:
         chosen: Detection = detections[select_driver(boxes, (w, h), previous, cfg)]
         if tracked is not None and iou_xyxy(tracked_box, chosen.box_xyxy[None])[0] >= cfg.continuity_min_iou:
             # the periodic check confirmed the tracked driver: keep the (more precise) landmark-based ROI
-            return self._accept(tracked, (w, h), len(detections), True, chosen.score)
+            return self._accept(frame, tracked, len(detections), True, chosen.score)
         mesh = self.pipeline.landmarks(frame, roi_from_keypoints(chosen.box_xyxy, chosen.keypoints))
         if mesh.presence < cfg.presence_threshold:
             self._lose()
             return FrameResult.no_face("face not confirmed by the landmark model", len(detections), True)
-        return self._accept(mesh, (w, h), len(detections), True, chosen.score)
+        return self._accept(frame, mesh, len(detections), True, chosen.score)
 
     def _lose(self) -> None:
         self._roi = None
 
     def _accept(
         self,
+        frame: np.ndarray,
         mesh: MeshResult,
-        frame_wh: tuple[int, int],
         num_faces: int,
         detector_ran: bool,
         score: float | None,
@@ -257,16 +278,22 @@ class FaceStage:
         box = landmark_box(mesh.landmarks)
         self._driver_box = box
         roi = roi_from_landmarks(mesh.landmarks)
-        w, h = frame_wh
+        h, w = frame.shape[:2]
         inside = -roi.size / 2 < roi.cx < w + roi.size / 2 and -roi.size / 2 < roi.cy < h + roi.size / 2
         self._roi = roi if roi.size >= MIN_ROI_SIDE_PX and inside else None
+        landmarks, iris_px = mesh.landmarks, None
+        if self.refiner is not None:
+            refined = self.refiner.refine(frame, mesh.landmarks)
+            if refined is not None:
+                landmarks, iris_px = refined.landmarks, refined.iris_px
         return FrameResult(
             face_present=True,
             num_faces=num_faces,
             box_xyxy=box,
             detector_score=score,
             presence_score=mesh.presence,
-            landmarks=mesh.landmarks,
+            landmarks=landmarks,
             detector_ran=detector_ran,
             reason=None,
+            iris_px=iris_px,
         )

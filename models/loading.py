@@ -12,17 +12,20 @@ from torch import nn
 from models.blazeface import BlazeFace
 from models.errors import ModelError
 from models.facemesh import FaceMesh
+from models.irisnet import IrisLandmarkNet
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-MODEL_KEYS: tuple[str, ...] = ("blazeface_short", "facemesh")
+MODEL_KEYS: tuple[str, ...] = ("blazeface_short", "facemesh", "iris_landmark")
 
 
 def build_model(key: str) -> nn.Module:
-    """An untrained module for ``key`` ("blazeface_short" or "facemesh")."""
+    """An untrained module for ``key`` ("blazeface_short", "facemesh" or "iris_landmark")."""
     if key == "blazeface_short":
         return BlazeFace()
     if key == "facemesh":
         return FaceMesh()
+    if key == "iris_landmark":
+        return IrisLandmarkNet()
     raise ModelError(f"unknown model {key!r}; known: {', '.join(MODEL_KEYS)}")
 
 

@@ -35,6 +35,9 @@ class FrameResult:
     landmarks: np.ndarray | None = None  # (468, 3) float64 px
     detector_ran: bool = False  # True when BlazeFace ran on this frame
     reason: str | None = None  # why there is no face (None when face_present)
+    # (2, 2) float64 px iris centres (row 0 the subject's right eye = image left, row 1 the left eye) when the
+    # face stage refined the eyes with the iris model; None otherwise
+    iris_px: np.ndarray | None = None
 
     @property
     def right_eye(self) -> np.ndarray | None:
