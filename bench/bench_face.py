@@ -4,7 +4,9 @@
 clips, resized), on 1 core and on 2 cores (CPU affinity of a worker process; torch with as many threads as
 cores and, on 2 cores, also with 1 thread), it reports ms per frame for the detector, the landmark model and
 the whole detect-or-track step, MediaPipe's ms per frame for ``FaceMesh(static_image_mode=False).process``
-(its tracking step), the fps ratio ours / MediaPipe's (goal >= 0.8) and where our time goes. MediaPipe runs
+(its tracking step), the fps ratio ours / MediaPipe's (goal >= 0.8) and where our time goes. Both sides
+refine the eyes (ours: ``[face] refine_eyes``, the iris model; MediaPipe: ``refine_landmarks=True``) unless
+``--no-refine-eyes`` is given; the iris step's own cost is reported as well. MediaPipe runs
 in a benchmark-only virtual environment (``.cache/venv-bench-mediapipe``, created on first run with
 ``python -m venv`` + ``pip install mediapipe==0.10.21``; it pulls numpy 1.26) as a subprocess; timings come
 back as JSON. Results are also written to ``bench/results/face.json``.
@@ -37,16 +39,17 @@ import json, os, sys, time
 import numpy as np
 import cv2
 cores = int(sys.argv[2])
+refine = len(sys.argv) > 3 and sys.argv[3] == "1"
 os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
 import mediapipe as mp
 frames = np.load(sys.argv[1])
 rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]  # not timed: MediaPipe wants RGB
-mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=False,
+mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=refine,
                                        min_detection_confidence=0.5, min_tracking_confidence=0.5)
 for f in rgb[:15]:
     mesh.process(f)
 mesh.close()
-mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=False,
+mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=refine,
                                        min_detection_confidence=0.5, min_tracking_confidence=0.5)
 times, found = [], 0
 for f in rgb:
@@ -55,7 +58,8 @@ for f in rgb:
     times.append(time.perf_counter() - t)
     found += r.multi_face_landmarks is not None
 mesh.close()
-print(json.dumps({"step_s": times, "found": found, "frames": len(rgb), "version": mp.__version__}))
+print(json.dumps({"step_s": times, "found": found, "frames": len(rgb), "version": mp.__version__,
+                  "refine_landmarks": refine}))
 """
 
 
@@ -96,7 +100,7 @@ def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
     return out
 
 
-def _ours_worker(frames_path: str, cores: int, threads: int) -> dict[str, Any]:
+def _ours_worker(frames_path: str, cores: int, threads: int, refine_eyes: bool = True) -> dict[str, Any]:
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
     import cv2
     import numpy as np
@@ -106,13 +110,14 @@ def _ours_worker(frames_path: str, cores: int, threads: int) -> dict[str, Any]:
     cv2.setNumThreads(1)  # the crops are 192x192: OpenCV's thread pool costs more than it saves
     from dms.face import FaceStage, FaceStageConfig
     from models import detection as det
+    from models import iris as iris_mod
     from models import roi as roi_mod
     from models.pipeline import TorchBackend
     from models.roi import roi_from_landmarks
 
     frames = np.load(frames_path)
     backend = TorchBackend("cpu")
-    stage = FaceStage(FaceStageConfig(device="cpu"), backend=backend)
+    stage = FaceStage(FaceStageConfig(device="cpu", refine_eyes=refine_eyes), backend=backend)
     pipe = stage.pipeline
     for f in frames[:WARMUP]:
         stage.process(f)
@@ -145,6 +150,12 @@ def _ours_worker(frames_path: str, cores: int, threads: int) -> dict[str, Any]:
         "to_tensor": _timed(lambda: det.to_input_tensor(patch, 0.0, 1.0), n),
         "project_and_next_roi": _timed(lambda: roi_from_landmarks(roi_mod.project_landmarks(raw, roi)), n),
     }
+    refiner = stage.refiner
+    if refiner is not None:
+        mesh_lm = pipe.landmarks(f, roi).landmarks
+        x_iris = iris_mod.eye_crops(f, iris_mod.eye_rois(mesh_lm))
+        parts["iris_refine_total"] = _timed(lambda: refiner.refine(f, mesh_lm), n)
+        parts["iris_net"] = _timed(lambda: refiner.backend.iris(x_iris), n)
     from torch.profiler import ProfilerActivity, profile
 
     with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -218,19 +229,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds per side, best kept (default 3)")
     parser.add_argument("--no-mediapipe", action="store_true", help="skip the MediaPipe side")
     parser.add_argument("--no-install", action="store_true", help="do not create the MediaPipe venv")
+    parser.add_argument(
+        "--no-refine-eyes",
+        action="store_true",
+        help="both sides without eye refinement (ours refine_eyes=false, MediaPipe refine_landmarks=False)",
+    )
     parser.add_argument("--worker", choices=["ours"], help=argparse.SUPPRESS)
     parser.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--frames-file", help=argparse.SUPPRESS)
+    parser.add_argument("--refine", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args(list(argv) if argv is not None else [])
     if args.worker:
-        print(json.dumps(_ours_worker(args.frames_file, int(args.cores), args.threads or int(args.cores))))
+        threads = args.threads or int(args.cores)
+        print(json.dumps(_ours_worker(args.frames_file, int(args.cores), threads, bool(args.refine))))
         return 0
     import numpy as np
 
     cores = [int(c) for c in args.cores.split(",")]
     available = len(os.sched_getaffinity(0))
     mp_python = None if args.no_mediapipe else ensure_mediapipe_venv(not args.no_install)
-    report: dict[str, Any] = {"frame_wh": FRAME_WH, "cores_available": available, "runs": {}}
+    refine = "0" if args.no_refine_eyes else "1"
+    report: dict[str, Any] = {
+        "frame_wh": FRAME_WH,
+        "cores_available": available,
+        "refine_eyes": refine == "1",
+        "runs": {},
+    }
     ours_cmd = [sys.executable, "-m", "bench.bench_face", "--worker", "ours", "--frames-file"]
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -248,10 +272,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             mp_runs = []
             for _ in range(args.rounds):
                 for t in thread_counts:
-                    cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t)]
+                    cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t), "--refine", refine]
                     ours_runs[t].append(_run_json(cmd, env))
                 if mp_python is not None:
-                    mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c)], env)
+                    mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c), refine], env)
                     mp["step"] = _ms(mp["step_s"])
                     mp_runs.append(mp)
             best_mp = min(mp_runs, key=lambda r: r["step"]["median_ms"]) if mp_runs else None
@@ -280,7 +304,8 @@ def _fmt(values: list[float]) -> str:
 
 def _print(report: dict[str, Any]) -> None:
     w, h = report["frame_wh"]
-    print(f"face stage on {w}x{h} frames (sample clips resized); median ms per frame [mean]")
+    eyes = "with" if report.get("refine_eyes", True) else "without"
+    print(f"face stage on {w}x{h} frames (sample clips resized), {eyes} eye refinement; median ms per frame [mean]")
     for c, run in report["runs"].items():
         o = run["ours"]
         p = o["parts"]
@@ -292,6 +317,9 @@ def _print(report: dict[str, Any]) -> None:
         print(f"{'  warpAffine crop + RGB':44s} {p['crop_warpaffine']['median_ms']:7.2f}")
         print(f"{'  uint8 -> float tensor':44s} {p['to_tensor']['median_ms']:7.2f}")
         print(f"{'  project + next ROI':44s} {p['project_and_next_roi']['median_ms']:7.2f}")
+        if "iris_refine_total" in p:
+            print(f"{'eye refinement (2 crops+iris net+merge)':44s} {p['iris_refine_total']['median_ms']:7.2f}")
+            print(f"{'  iris net only (both eyes, batch 2)':44s} {p['iris_net']['median_ms']:7.2f}")
         st = o["step"]
         print(
             f"{'whole detect-or-track step (ours)':44s} {st['median_ms']:7.2f} [{st['mean_ms']:.2f}]"
@@ -299,8 +327,9 @@ def _print(report: dict[str, Any]) -> None:
         )
         if "mediapipe" in run:
             m = run["mediapipe"]
+            refined = " refine_landmarks" if m.get("refine_landmarks") else " video mode"
             print(
-                f"{'MediaPipe ' + m['version'] + ' face_mesh video mode':44s} {m['step']['median_ms']:7.2f} "
+                f"{'MediaPipe ' + m['version'] + ' face_mesh' + refined:44s} {m['step']['median_ms']:7.2f} "
                 f"[{m['step']['mean_ms']:.2f}]  face {m['found']}/{m['frames']}"
             )
             print(
