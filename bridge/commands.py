@@ -139,20 +139,7 @@ def register(sub: Any) -> None:
         "hmvfas/<vehicle>/driver/state, with a liveliness token (hmvfas/<vehicle>/driver/alive) and a "
         "queryable answering the latest state.",
     )
-    v.add_argument("source", help="video file, image folder, or camera index (0, 1, ...)")
-    v.add_argument(
-        "--live", action="store_true", help="release file frames at their timestamps (as a camera)"
-    )
-    v.add_argument(
-        "--loop", action="store_true", help="restart a file source at its end (for long scenarios)"
-    )
-    v.add_argument(
-        "--dms-config",
-        type=Path,
-        default=None,
-        metavar="FILE.toml",
-        help="driver-monitoring configuration overriding dms/defaults.toml",
-    )
+    _add_source_arguments(v)
     v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
     v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     v.add_argument(
@@ -176,14 +163,7 @@ def register(sub: Any) -> None:
         "(no multicast, no router). Ctrl-C stops both cleanly. With --rerun both processes write one "
         "recording.",
     )
-    r.add_argument("source", help="video file, image folder, or camera index")
-    r.add_argument(
-        "--live", action="store_true", help="release file frames at their timestamps (as a camera)"
-    )
-    r.add_argument("--loop", action="store_true", help="restart a file source at its end")
-    r.add_argument(
-        "--dms-config", type=Path, default=None, metavar="FILE.toml", help="driver-monitoring config"
-    )
+    _add_source_arguments(r)
     _add_control_options(r, rt_priority=10)
     r.add_argument(
         "--out",
@@ -282,6 +262,20 @@ def _router(args: argparse.Namespace) -> int:
     from bridge.run_main import main_router
 
     return main_router(args)
+
+
+def _add_source_arguments(p: argparse.ArgumentParser) -> None:
+    """The video-source options shared by ``vision`` and ``run``."""
+    p.add_argument("source", help="video file, image folder, or camera index (0, 1, ...)")
+    p.add_argument("--live", action="store_true", help="release file frames at their timestamps (as a camera)")
+    p.add_argument("--loop", action="store_true", help="restart a file source at its end (for long scenarios)")
+    p.add_argument(
+        "--dms-config",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="driver-monitoring configuration overriding dms/defaults.toml",
+    )
 
 
 def _demo(args: argparse.Namespace) -> int:
