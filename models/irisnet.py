@@ -21,11 +21,17 @@ from typing import cast
 import torch
 from torch import nn
 
-from models.layers import FullFrameConv, Pointwise, SameConv2d, nhwc_rows
+from models.layers import (
+    FullFrameConv,
+    Pointwise,
+    SameConv2d,
+    nhwc_rows,
+)
 
 INPUT_SIZE = 64
 NUM_CONTOUR_POINTS = 71
 NUM_IRIS_POINTS = 5
+GATHER_MAX_OUTPUTS = 64  # depthwise layers on maps up to 8x8 run as gathered taps (models.layers.SameConv2d)
 
 
 class SpaceToDepthConv(nn.Conv2d):
@@ -62,7 +68,7 @@ class IrisBlock(nn.Module):
         self.out_size = size // 2 if down else size
         self.reduce: nn.Module = SpaceToDepthConv(cin, mid) if down else Pointwise(cin, mid)
         self.reduce_act = nn.PReLU(mid)
-        self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid)
+        self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid, gather_max_outputs=GATHER_MAX_OUTPUTS)
         self.expand = Pointwise(mid, cout)
         self.act = nn.PReLU(cout)
 
@@ -74,13 +80,7 @@ class IrisBlock(nn.Module):
         else:
             h = cast(Pointwise, self.reduce).rows(rows)
             skip = rows
-        h = self.reduce_act(h)
-        if self.dw.dense:
-            h = self.dw.dense_rows(h)
-        else:
-            x = h.view(-1, self.out_size, self.out_size, self.mid).permute(0, 3, 1, 2)  # channels_last view
-            h = self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.mid)
-        out = self.expand.rows(h)
+        out = self.expand.rows(self.dw.rows(self.reduce_act(h)))
         if self.cout > self.cin:
             out[:, : self.cin] += skip
         else:

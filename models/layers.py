@@ -48,15 +48,48 @@ def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
     return F.max_pool2d(x, 2, 2)
 
 
+def dense_depthwise_rows(rows: torch.Tensor, operator: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """Depthwise convolution of (N*Q, C) NHWC rows with a dense (P, Q, C) per-channel operator (output
+    position x input position x channel; see ``SameConv2d``) -> (N*P, C) rows."""
+    c = operator.shape[2]
+    out = (operator * rows.view(-1, 1, operator.shape[1], c)).sum(2)
+    if bias is not None:
+        out += bias
+    return out.reshape(-1, c)
+
+
+def gathered_depthwise_rows(
+    rows: torch.Tensor, taps: torch.Tensor, tap_weight: torch.Tensor, bias: torch.Tensor | None, positions: int
+) -> torch.Tensor:
+    """Depthwise convolution of (N*Q, C) NHWC rows (Q = ``positions`` per sample) as gathered taps: ``taps``
+    (P*T,) holds the input position of each of the T taps of every output position (Q = padding, a zero row
+    appended here), ``tap_weight`` (T, C) the weights -> (N*P, C) rows."""
+    c, count = tap_weight.shape[1], tap_weight.shape[0]
+    padded = F.pad(rows.view(-1, positions, c), (0, 0, 0, 1))
+    windows = padded.index_select(1, taps).view(-1, taps.shape[0] // count, count, c)
+    out = (windows * tap_weight).sum(2)
+    if bias is not None:
+        out += bias
+    return out.reshape(-1, c)
+
+
 class SameConv2d(nn.Module):
     """A Conv2d with TFLite 'SAME' padding for a fixed square input size.
 
     A depthwise convolution whose output has at most ``DENSE_MAX_OUTPUTS`` positions (FaceMesh's 3x3 heads) is
     also available as a dense per-channel operator (output position x input position x channel) applied to
     NHWC rows with one multiply and one sum: on such tiny maps a oneDNN call costs ~35 us of fixed overhead,
-    the dense form ~5-10 us."""
+    the dense form ~5-10 us.
 
-    def __init__(self, cin: int, cout: int, kernel: int, stride: int, size: int, groups: int = 1) -> None:
+    ``gather_max_outputs`` (default 0 = off) lets a depthwise layer with a few more output positions (the iris
+    net's 4x4 and 8x8 maps) run as gathered taps on NHWC rows: one ``index_select`` of the k*k input rows of
+    every output position (padding points at an appended zero row), a multiply by the (k*k, C) weights and a
+    sum over the taps. The dense operator grows as positions^2, the gathered taps only as 9 x positions;
+    on 4x4 / 8x8 maps with 64 channels this is ~17 / ~35 us against ~55 / ~60 us for oneDNN."""
+
+    def __init__(
+        self, cin: int, cout: int, kernel: int, stride: int, size: int, groups: int = 1, gather_max_outputs: int = 0
+    ) -> None:
         super().__init__()
         before, after = tf_same_pad(size, kernel, stride)
         if after not in (before, before + 1):
@@ -69,7 +102,13 @@ class SameConv2d(nn.Module):
         self.size = size
         self.tf_pad = (before, after, before, after)
         self.out_size = math.ceil(size / stride)
-        self.dense = groups == cin == cout and self.out_size**2 <= DENSE_MAX_OUTPUTS
+        depthwise = groups == cin == cout
+        self.dense = depthwise and self.out_size**2 <= DENSE_MAX_OUTPUTS
+        self.gather = depthwise and not self.dense and self.out_size**2 <= gather_max_outputs
+        self.taps: torch.Tensor
+        self.register_buffer("taps", self._tap_indices(), persistent=False)
+        self.tap_weight: torch.Tensor
+        self.register_buffer("tap_weight", self._tap_weight(), persistent=False)
         self.kernel: torch.Tensor
         self.register_buffer("kernel", self._grown_kernel(), persistent=False)
         self.operator: torch.Tensor
@@ -94,19 +133,54 @@ class SameConv2d(nn.Module):
             resp = F.conv2d(F.pad(basis, self.tf_pad), w, None, self.stride, 0, 1, self.groups)
             return resp.reshape(q, c, self.out_size**2).permute(2, 0, 1).contiguous()
 
+    def _tap_indices(self) -> torch.Tensor:
+        """(out positions * k*k,) input position of every tap (row-major over output, then kernel); taps in
+        the 'SAME' padding point at position size*size (the zero row appended by ``gather_rows``)."""
+        if not self.gather:
+            return torch.zeros(0, dtype=torch.long)
+        k, s, n = self.conv.kernel_size[0], self.stride, self.size
+        before = self.tf_pad[0]
+        idx = []
+        for oi in range(self.out_size):
+            for oj in range(self.out_size):
+                for ki in range(k):
+                    for kj in range(k):
+                        i, j = oi * s - before + ki, oj * s - before + kj
+                        idx.append(i * n + j if 0 <= i < n and 0 <= j < n else n * n)
+        return torch.tensor(idx, dtype=torch.long)
+
+    def _tap_weight(self) -> torch.Tensor:
+        """(k*k, C) depthwise weights, tap-major (the order of ``_tap_indices``)."""
+        if not self.gather:
+            return torch.zeros(0)
+        with torch.no_grad():
+            return self.conv.weight.detach().reshape(self.conv.in_channels, -1).t().contiguous()
+
     def refresh(self) -> None:
-        """Rebuild the padded kernel and dense operator from ``conv.weight`` (run after load_state_dict)."""
+        """Rebuild the padded kernel, dense operator and tap weights from ``conv.weight`` (run after
+        load_state_dict)."""
         device = self.kernel.device
         self.kernel = self._grown_kernel().to(device).contiguous(memory_format=torch.channels_last)
         self.operator = self._dense_operator().to(device)
+        self.taps = self._tap_indices().to(device)
+        self.tap_weight = self._tap_weight().to(device)
+
+    def gather_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """Depthwise convolution of (N*H*W, C) NHWC rows as gathered taps -> (N*Ho*Wo, C) rows."""
+        return gathered_depthwise_rows(rows, self.taps, self.tap_weight, self.conv.bias, self.size * self.size)
+
+    def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """The convolution on (N*H*W, C) NHWC rows -> (N*Ho*Wo, Cout) rows, by the fastest available form."""
+        if self.dense:
+            return self.dense_rows(rows)
+        if self.gather:
+            return self.gather_rows(rows)
+        x = rows.view(-1, self.size, self.size, self.conv.in_channels).permute(0, 3, 1, 2)  # channels_last view
+        return nhwc_rows(self(x))
 
     def dense_rows(self, rows: torch.Tensor) -> torch.Tensor:
         """Depthwise convolution of (N*H*W, C) NHWC rows with the dense operator -> (N*Ho*Wo, C) rows."""
-        c = self.conv.in_channels
-        out = (self.operator * rows.view(-1, 1, self.size * self.size, c)).sum(2)
-        if self.conv.bias is not None:
-            out += self.conv.bias
-        return out.reshape(-1, c)
+        return dense_depthwise_rows(rows, self.operator, self.conv.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.conv2d(x, self.kernel, self.conv.bias, self.stride, self.padding, 1, self.groups)

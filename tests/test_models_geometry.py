@@ -208,3 +208,19 @@ def test_dense_depthwise_matches_convolution(size: int, stride: int, channels: i
         rows = conv.dense_rows(x.permute(0, 2, 3, 1).reshape(-1, channels))
     got = rows.view(2, conv.out_size, conv.out_size, channels).permute(0, 3, 1, 2)
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(("size", "stride", "channels"), [(8, 1, 64), (4, 1, 64), (7, 2, 16), (6, 1, 8)])
+def test_gathered_depthwise_matches_explicit_tf_padding(size: int, stride: int, channels: int):
+    """The gathered-taps depthwise form equals F.pad(TF 'SAME' amounts) + an unpadded depthwise convolution."""
+    torch.manual_seed(3)
+    conv = SameConv2d(channels, channels, 3, stride, size, groups=channels, gather_max_outputs=64)
+    conv.load_state_dict(conv.state_dict())  # the post-load hook rebuilds the taps and their weights
+    assert conv.gather and not conv.dense
+    x = torch.randn(2, channels, size, size)
+    before, after = tf_same_pad(size, 3, stride)
+    expected = conv.conv(F.pad(x, (before, after, before, after)))
+    with torch.inference_mode():
+        rows = conv.rows(x.permute(0, 2, 3, 1).reshape(-1, channels))
+    got = rows.view(2, conv.out_size, conv.out_size, channels).permute(0, 3, 1, 2)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
