@@ -124,10 +124,9 @@ def eye_rois(landmarks: np.ndarray) -> tuple[Roi, Roi]:
 
 def eye_crops(frame_bgr: np.ndarray, rois: tuple[Roi, Roi]) -> np.ndarray:
     """(2, 64, 64, 3) float32 RGB in [0, 1]: the right eye as is, the left eye flipped horizontally."""
-    right = roi_mod.crop(frame_bgr, rois[0], INPUT_SIZE)
-    left = roi_mod.crop(frame_bgr, rois[1], INPUT_SIZE)[:, ::-1]
-    x = np.stack([right, left]).astype(np.float32)
-    x *= 1.0 / 255.0
+    x = np.empty((2, INPUT_SIZE, INPUT_SIZE, 3), dtype=np.float32)
+    np.multiply(roi_mod.crop(frame_bgr, rois[0], INPUT_SIZE), np.float32(1.0 / 255.0), out=x[0])
+    np.multiply(roi_mod.crop(frame_bgr, rois[1], INPUT_SIZE)[:, ::-1], np.float32(1.0 / 255.0), out=x[1])
     return x
 
 
@@ -165,8 +164,9 @@ class IrisRefiner:
         if min(r.size for r in rois) < MIN_EYE_ROI_PX:
             return None
         contours, iris = self.backend.iris(eye_crops(frame_bgr, rois))
-        flips = (False, True)
-        contours_px = np.stack([project_eye_points(contours[k], rois[k], flips[k]) for k in range(2)])
-        iris_px = np.stack([project_eye_points(iris[k], rois[k], flips[k]) for k in range(2)])
+        # both point sets of an eye in one projection (71 contour + 5 iris points)
+        points = np.concatenate([contours, iris], axis=1)
+        projected = np.stack([project_eye_points(points[k], rois[k], flipped=k == 1) for k in range(2)])
+        contours_px, iris_px = projected[:, :NUM_CONTOUR_POINTS], projected[:, NUM_CONTOUR_POINTS:]
         merged = merge_eye_contours(landmarks, contours_px[0], contours_px[1], self.keep_mesh_z)
         return EyeRefinement(merged, contours_px, iris_px, rois)
