@@ -102,6 +102,24 @@ class FrameRecord:
 
 
 COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(FrameRecord))
+# Columns that are a pure function of the frame in ``face_mode = "per_frame"``: a --live run and a recorded run
+# of the same file agree on them on every frame both processed (the other columns integrate over time).
+PER_FRAME_COLUMNS: tuple[str, ...] = (
+    "frame_index",
+    "timestamp_s",
+    "face_present",
+    "num_faces",
+    "detector_score",
+    "presence_score",
+    "efv_left",
+    "efv_right",
+    "efv",
+    "mfv",
+    "h_f",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+)
 _TIME_COLUMNS = frozenset({"timestamp_s", "wall_time_s"})
 
 

@@ -16,6 +16,7 @@ import pytest
 
 from bridge.cli import main as cli_main
 from dms.outputs import read_frames_csv
+from dms.records import PER_FRAME_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -164,24 +165,6 @@ def test_print_config_round_trips(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli_main(["dms", "--print-config", "--config", str(p)]) == 2
     err = capsys.readouterr().err
     assert "unknown key" in err and len(err.strip().splitlines()) == 1
-
-
-PER_FRAME_COLUMNS = (
-    "frame_index",
-    "timestamp_s",
-    "face_present",
-    "num_faces",
-    "detector_score",
-    "presence_score",
-    "efv_left",
-    "efv_right",
-    "efv",
-    "mfv",
-    "h_f",
-    "yaw_deg",
-    "pitch_deg",
-    "roll_deg",
-)
 
 
 def test_cli_live_and_recorded_frames_csv_agree(tmp_path: Path) -> None:

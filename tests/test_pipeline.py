@@ -19,29 +19,12 @@ from dms.config import DmsConfig, config_from_mapping, config_to_toml, load_conf
 from dms.errors import DmsError
 from dms.outputs import RunWriter, percentiles, read_frames_csv
 from dms.pipeline import DmsPipeline, iter_pipeline, iter_records, run_to_folder
-from dms.records import COLUMNS, FrameRecord
+from dms.records import COLUMNS, PER_FRAME_COLUMNS, FrameRecord
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VIDEOS = DATA / "videos"
 CLIP = VIDEOS / "bbaf2n.mpg"  # frontal GRID speaker, 75 frames at 25 fps
 
-# Per-frame columns: a pure function of the frame in per_frame face mode.
-PER_FRAME_COLUMNS = (
-    "frame_index",
-    "timestamp_s",
-    "face_present",
-    "num_faces",
-    "detector_score",
-    "presence_score",
-    "efv_left",
-    "efv_right",
-    "efv",
-    "mfv",
-    "h_f",
-    "yaw_deg",
-    "pitch_deg",
-    "roll_deg",
-)
 
 
 def _record(**over: Any) -> FrameRecord:
