@@ -277,7 +277,7 @@ class FaceStage:
     ) -> FrameResult:
         box = landmark_box(mesh.landmarks)
         self._driver_box = box
-        roi = roi_from_landmarks(mesh.landmarks)
+        roi = roi_from_landmarks(mesh.landmarks, box_xyxy=box)
         h, w = frame.shape[:2]
         inside = -roi.size / 2 < roi.cx < w + roi.size / 2 and -roi.size / 2 < roi.cy < h + roi.size / 2
         self._roi = roi if roi.size >= MIN_ROI_SIDE_PX and inside else None

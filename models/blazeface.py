@@ -49,7 +49,11 @@ class BlazeFace(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.stem = SameConv2d(3, 24, 5, 2, INPUT_SIZE)
-        self.blocks = nn.ModuleList(BlazeBlock(ci, co, s, n, "relu") for ci, co, s, n in _BLOCKS)
+        # every block may overwrite its input except the one after the 16x16 map that the stride-8 heads read
+        self.blocks = nn.ModuleList(
+            BlazeBlock(ci, co, s, n, "relu", consume_input=i != _HEAD_8_AFTER_BLOCK + 1)
+            for i, (ci, co, s, n) in enumerate(_BLOCKS)
+        )
         self.classifier_8 = Pointwise(88, 2)
         self.regressor_8 = Pointwise(88, 32)
         self.classifier_16 = Pointwise(96, 6)

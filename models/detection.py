@@ -82,9 +82,9 @@ def letterbox(frame_bgr: np.ndarray, size: int = INPUT_SIZE) -> tuple[np.ndarray
 
 def to_input_tensor(rgb: np.ndarray, low: float, high: float) -> np.ndarray:
     """uint8 HxWx3 -> float32 (1, H, W, 3) scaled to [low, high]."""
-    x = rgb.astype(np.float32)
-    x *= (high - low) / 255.0
-    x += low
+    x: np.ndarray = np.multiply(rgb, np.float32((high - low) / 255.0), dtype=np.float32)  # one float32 pass
+    if low:
+        x += np.float32(low)
     return x[None]
 
 

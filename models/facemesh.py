@@ -45,12 +45,14 @@ class _Head(nn.Module):
 
     def __init__(self, num_wide_blocks: int, out: int) -> None:
         super().__init__()
+        # the first wide block reads the backbone output that both heads share: it must not overwrite it
         self.wide = nn.ModuleList(
-            BlazeBlock(128, 128, 2 if i == 0 else 1, 6 if i == 0 else 3, "prelu") for i in range(num_wide_blocks)
+            BlazeBlock(128, 128, 2 if i == 0 else 1, 6 if i == 0 else 3, "prelu", consume_input=i > 0)
+            for i in range(num_wide_blocks)
         )
         self.reduce = Pointwise(128, 32)
         self.reduce_act = nn.PReLU(32)
-        self.narrow = BlazeBlock(32, 32, 1, 3, "prelu")
+        self.narrow = BlazeBlock(32, 32, 1, 3, "prelu", consume_input=True)
         self.out = FullFrameConv(32, out, 3)
 
     def forward(self, rows: torch.Tensor) -> torch.Tensor:
@@ -66,7 +68,9 @@ class FaceMesh(nn.Module):
         super().__init__()
         self.stem = SameConv2d(3, 16, 3, 2, INPUT_SIZE)
         self.stem_act = nn.PReLU(16)
-        self.backbone = nn.ModuleList(BlazeBlock(ci, co, s, n, "prelu") for ci, co, s, n in _BACKBONE)
+        self.backbone = nn.ModuleList(
+            BlazeBlock(ci, co, s, n, "prelu", consume_input=True) for ci, co, s, n in _BACKBONE
+        )
         self.landmark_head = _Head(3, 3 * NUM_LANDMARKS)
         self.presence_head = _Head(1, 1)
 

@@ -58,9 +58,13 @@ class IrisBlock(nn.Module):
     """Residual bottleneck on (N*size*size, cin) NHWC rows with the spatial size fixed at construction.
 
     ``down``: the reduce step is a 2x2/2 convolution and the skip a 2x2/2 max-pool, so the output has
-    (size/2)^2 positions per sample; ``cout > cin`` zero-pads the skip in channels (TFLite PAD)."""
+    (size/2)^2 positions per sample; ``cout > cin`` zero-pads the skip in channels (TFLite PAD).
 
-    def __init__(self, cin: int, mid: int, cout: int, size: int, down: bool) -> None:
+    ``consume_input``: the block may overwrite its input rows (see ``models.layers.BlazeBlock``); with
+    cin == cout the expand step then adds into the skip in place. A down-sampling block's skip is a fresh
+    max-pool, always added into in place."""
+
+    def __init__(self, cin: int, mid: int, cout: int, size: int, down: bool, consume_input: bool = False) -> None:
         super().__init__()
         if cout < cin or (down and size % 2):
             raise ValueError(f"unsupported iris block {cin}->{mid}->{cout} size {size} down {down}")
@@ -71,6 +75,7 @@ class IrisBlock(nn.Module):
         self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid, gather_max_outputs=GATHER_MAX_OUTPUTS)
         self.expand = Pointwise(mid, cout)
         self.act = nn.PReLU(cout)
+        self.accumulate = cin == cout and (down or consume_input)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         if self.down:
@@ -80,7 +85,11 @@ class IrisBlock(nn.Module):
         else:
             h = cast(Pointwise, self.reduce).rows(rows)
             skip = rows
-        out = self.expand.rows(self.dw.rows(self.reduce_act(h)))
+        mid = self.dw.rows(self.reduce_act(h))
+        if self.accumulate:
+            activated: torch.Tensor = self.act(self.expand.accumulate_rows(skip, mid))
+            return activated
+        out = self.expand.rows(mid)
         if self.cout > self.cin:
             out[:, : self.cin] += skip
         else:
@@ -111,7 +120,8 @@ _BRANCH: tuple[tuple[int, int, int, int, bool], ...] = (
 class _Branch(nn.Module):
     def __init__(self, out: int) -> None:
         super().__init__()
-        self.blocks = nn.ModuleList(IrisBlock(*spec) for spec in _BRANCH)
+        # the first block reads the trunk output that both branches share: it must not overwrite it
+        self.blocks = nn.ModuleList(IrisBlock(*spec, consume_input=i > 0) for i, spec in enumerate(_BRANCH))
         self.out = FullFrameConv(128, out, 2)
 
     def forward(self, rows: torch.Tensor) -> torch.Tensor:
@@ -126,7 +136,7 @@ class IrisLandmarkNet(nn.Module):
         super().__init__()
         self.stem = SameConv2d(3, 64, 3, 2, INPUT_SIZE)
         self.stem_act = nn.PReLU(64)
-        self.trunk = nn.ModuleList(IrisBlock(*spec) for spec in _TRUNK)
+        self.trunk = nn.ModuleList(IrisBlock(*spec, consume_input=True) for spec in _TRUNK)
         self.contour_branch = _Branch(3 * NUM_CONTOUR_POINTS)
         self.iris_branch = _Branch(3 * NUM_IRIS_POINTS)
 

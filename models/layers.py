@@ -198,6 +198,11 @@ class Pointwise(nn.Conv2d):
         out = torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
         return out.add_(self.bias)
 
+    def accumulate_rows(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``acc += rows @ W^T + bias`` in place (one GEMM with beta = 1, no separate add of ``acc``)."""
+        assert self.bias is not None
+        return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t()).add_(self.bias)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, _, h, w = x.shape
         return rows_to_nchw(self.rows(nhwc_rows(x)), n, h, w)
@@ -223,9 +228,14 @@ class BlazeBlock(nn.Module):
     zero-padded in channels when cout > cin (added to the first cin channels). ``act``: "relu" or "prelu".
 
     ``rows`` works on (N*H*W, C) NHWC rows with the sizes fixed at construction (no shape reads, so a traced
-    graph has no size ops); ``forward`` wraps it for (N, C, H, W) tensors."""
+    graph has no size ops); ``forward`` wraps it for (N, C, H, W) tensors.
 
-    def __init__(self, cin: int, cout: int, stride: int, size: int, act: str) -> None:
+    With cin == cout the 1x1 convolution is added into the skip in place (one GEMM with beta = 1 and the
+    bias, instead of a GEMM and two adds): always on stride 2, where the skip is a fresh max-pool; on stride 1
+    the skip is the input rows, so only with ``consume_input`` (the block may overwrite its input; for blocks
+    whose input nobody reads afterwards, set by the network; default off)."""
+
+    def __init__(self, cin: int, cout: int, stride: int, size: int, act: str, consume_input: bool = False) -> None:
         super().__init__()
         if cout < cin or stride not in (1, 2) or size % stride:
             raise ValueError(f"unsupported block {cin}->{cout} stride {stride} size {size}")
@@ -237,14 +247,16 @@ class BlazeBlock(nn.Module):
         self.dw = SameConv2d(cin, cin, 3, stride, size, groups=cin)
         self.pw = Pointwise(cin, cout)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
+        self.accumulate = cin == cout and (stride == 2 or consume_input)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
-        if self.dw.dense:
-            out = self.pw.rows(self.dw.dense_rows(rows))
-        else:
-            out = self.pw.rows(self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.cin))
+        h = self.dw.dense_rows(rows) if self.dw.dense else self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.cin)
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
+        if self.accumulate:
+            activated: torch.Tensor = self.act(self.pw.accumulate_rows(skip, h))
+            return activated
+        out = self.pw.rows(h)
         if self.cout > self.cin:
             out[:, : self.cin] += skip
         else:
@@ -253,4 +265,9 @@ class BlazeBlock(nn.Module):
         return act
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return rows_to_nchw(self.rows(nhwc_rows(x)), x.shape[0], self.out_size, self.out_size)
+        """(N, C, H, W) -> (N, Cout, H/stride, W/stride); never overwrites ``x`` (its rows are copied when the
+        block would add into them)."""
+        rows = nhwc_rows(x)
+        if self.accumulate and self.stride == 1:
+            rows = rows.clone()
+        return rows_to_nchw(self.rows(rows), x.shape[0], self.out_size, self.out_size)

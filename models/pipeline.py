@@ -6,6 +6,7 @@ ports with the converted weights); tests plug in a TFLite interpreter with the s
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,7 +66,10 @@ class TorchBackend:
 
     def _tensor(self, x: np.ndarray) -> torch.Tensor:
         # NHWC memory viewed as NCHW is exactly channels_last: no copy on CPU
-        return torch.from_numpy(x).to(self.device, non_blocking=True).permute(0, 3, 1, 2)
+        t = torch.from_numpy(x)
+        if self.device.type != "cpu":
+            t = t.to(self.device, non_blocking=True)
+        return t.permute(0, 3, 1, 2)
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
@@ -86,7 +90,8 @@ class MeshResult:
 
 
 def sigmoid(x: float) -> float:
-    return float(1.0 / (1.0 + np.exp(-np.clip(x, -det.RAW_SCORE_LIMIT, det.RAW_SCORE_LIMIT))))
+    """Logistic function of a logit clipped to +-RAW_SCORE_LIMIT (MediaPipe's score clipping)."""
+    return 1.0 / (1.0 + math.exp(-min(max(float(x), -det.RAW_SCORE_LIMIT), det.RAW_SCORE_LIMIT)))
 
 
 class FacePipeline:

@@ -58,10 +58,12 @@ def roi_from_keypoints(box_xyxy: np.ndarray, keypoints: np.ndarray, scale: float
     return roi_from_box(box_xyxy, keypoints[0], keypoints[1], scale)
 
 
-def roi_from_landmarks(landmarks: np.ndarray, scale: float = ROI_SCALE) -> Roi:
-    """Tracking ROI for the next frame: axis-aligned bounds of the landmarks, rotated by points 33 -> 263."""
+def roi_from_landmarks(landmarks: np.ndarray, scale: float = ROI_SCALE, box_xyxy: np.ndarray | None = None) -> Roi:
+    """Tracking ROI for the next frame: axis-aligned bounds of the landmarks, rotated by points 33 -> 263.
+
+    ``box_xyxy``: those bounds when the caller already has them (x0, y0, x1, y1 px of the landmarks' x, y)."""
     xy = landmarks[:, :2]
-    box = np.concatenate([xy.min(0), xy.max(0)])
+    box = np.concatenate([xy.min(0), xy.max(0)]) if box_xyxy is None else box_xyxy
     return roi_from_box(box, xy[ROTATION_LANDMARKS[0]], xy[ROTATION_LANDMARKS[1]], scale)
 
 
@@ -88,10 +90,16 @@ def crop(frame_bgr: np.ndarray, roi: Roi, out_size: int = CROP_SIZE) -> np.ndarr
 
 
 def project_landmarks(raw: np.ndarray, roi: Roi, crop_size: int = CROP_SIZE) -> np.ndarray:
-    """(468, 3) landmarks in crop pixels -> frame pixels; z is scaled like x (size / crop_size)."""
-    pts = raw.reshape(-1, 3).astype(np.float64)
+    """(K, 3) landmarks in crop pixels -> (K, 3) float64 frame pixels; z is scaled like x (size / crop_size).
+
+    x, y: c + R k (u - crop_size / 2) with k = size / crop_size, as one 3x3 affine map (one matrix product)."""
     k = roi.size / crop_size
-    out = np.empty_like(pts)
-    out[:, :2] = (pts[:, :2] - crop_size / 2.0) @ (_rotation(roi.angle) * k).T + (roi.cx, roi.cy)
-    out[:, 2] = pts[:, 2] * k
+    a = _rotation(roi.angle) * k
+    m = np.zeros((3, 3))
+    m[:2, :2] = a
+    m[2, 2] = k
+    offset = np.array([roi.cx, roi.cy, 0.0])
+    offset[:2] -= a.sum(axis=1) * (crop_size / 2.0)
+    out: np.ndarray = np.asarray(raw, dtype=np.float64).reshape(-1, 3) @ m.T
+    out += offset
     return out

@@ -14,7 +14,7 @@ from models import detection as det
 from models import roi as roi_mod
 from models.device import select_device
 from models.errors import ModelError
-from models.layers import FullFrameConv, Pointwise, SameConv2d, tf_same_pad
+from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, tf_same_pad
 
 
 @pytest.mark.parametrize(
@@ -224,3 +224,51 @@ def test_gathered_depthwise_matches_explicit_tf_padding(size: int, stride: int, 
         rows = conv.rows(x.permute(0, 2, 3, 1).reshape(-1, channels))
     got = rows.view(2, conv.out_size, conv.out_size, channels).permute(0, 3, 1, 2)
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+def _reference_block(block: BlazeBlock, x: torch.Tensor) -> torch.Tensor:
+    """dw 3x3 with TF 'SAME' padding -> 1x1 -> + skip (max-pool on stride 2, zero-padded channels) -> act,
+    written with plain F.conv2d / F.max_pool2d / F.pad."""
+    before, after = tf_same_pad(block.size, 3, block.stride)
+    dw = block.dw.conv
+    h = F.conv2d(F.pad(x, (before, after, before, after)), dw.weight, dw.bias, block.stride, groups=block.cin)
+    h = F.conv2d(h, block.pw.weight, block.pw.bias)
+    skip = F.max_pool2d(x, 2, 2) if block.stride == 2 else x
+    h = h + F.pad(skip, (0, 0, 0, 0, 0, block.cout - block.cin))
+    return torch.relu(h) if isinstance(block.act, torch.nn.ReLU) else F.prelu(h, block.act.weight)
+
+
+@pytest.mark.parametrize(
+    ("cin", "cout", "stride", "size", "act", "consume"),
+    [
+        (16, 16, 1, 12, "prelu", True),  # skip accumulated in place into the input rows
+        (16, 16, 1, 12, "prelu", False),
+        (16, 16, 2, 12, "relu", False),  # skip = fresh max-pool: accumulated in place
+        (16, 24, 1, 12, "relu", True),  # widening: padded skip, never in place
+        (32, 32, 1, 3, "prelu", True),  # dense depthwise form
+    ],
+)
+def test_blaze_block_matches_reference_and_keeps_shared_input(
+    cin: int, cout: int, stride: int, size: int, act: str, consume: bool
+):
+    torch.manual_seed(4)
+    block = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
+    with torch.no_grad():
+        for p in block.parameters():
+            p.uniform_(-0.5, 0.5)
+    block.dw.refresh()
+    x = torch.randn(2, cin, size, size).contiguous(memory_format=torch.channels_last)
+    kept = x.clone()
+    with torch.inference_mode():
+        expected = _reference_block(block, x)
+        got = block(x)  # forward never overwrites its input
+        torch.testing.assert_close(x, kept, rtol=0, atol=0)
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+        rows = x.permute(0, 2, 3, 1).reshape(-1, cin).clone()
+        out_rows = block.rows(rows)
+    assert block.accumulate == (cin == cout and (stride == 2 or consume))
+    torch.testing.assert_close(
+        out_rows.view(2, block.out_size, block.out_size, cout).permute(0, 3, 1, 2), expected, rtol=1e-5, atol=1e-5
+    )
+    if not (block.accumulate and stride == 1):
+        torch.testing.assert_close(rows, kept.permute(0, 2, 3, 1).reshape(-1, cin), rtol=0, atol=0)
