@@ -55,6 +55,9 @@ class FaceStageConfig:
     device: str = "auto"  # "auto" | "cpu" | "cuda"
     torch_threads: int = 0  # torch intra-op CPU threads (0 = torch's default)
     refine_eyes: bool = True  # refine the eye contours with MediaPipe's iris model (eyelids that follow blinks)
+    # CPU: run the depthwise layers with the native kernel (models/native.py, built once per machine with g++;
+    # ~25 % faster networks); false, or no compiler, = torch's own operators (same results to float rounding)
+    native_kernels: bool = True
 
     def __post_init__(self) -> None:
         checks = [
@@ -200,7 +203,7 @@ class FaceStage:
             from models.pipeline import TorchBackend
 
             configure_threads(self.config.torch_threads)
-            backend = TorchBackend(device or self.config.device)
+            backend = TorchBackend(device or self.config.device, native=self.config.native_kernels)
         self.backend = backend
         self.refiner: IrisRefiner | None = None
         if self.config.refine_eyes:
@@ -209,7 +212,10 @@ class FaceStage:
             if iris_backend is None:
                 from models.iris import TorchIrisBackend
 
-                iris_backend = TorchIrisBackend(getattr(backend, "device", None) or device or self.config.device)
+                iris_backend = TorchIrisBackend(
+                    getattr(backend, "device", None) or device or self.config.device,
+                    native=self.config.native_kernels,
+                )
             self.refiner = IrisRefiner(iris_backend)
         self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
         self.reset()

@@ -72,14 +72,22 @@ class IrisBackend(Protocol):
 
 class TorchIrisBackend:
     """The iris landmark net as a torch module (channels_last, inference mode) on one device; ``jit`` runs a
-    traced-and-frozen TorchScript copy (models.pipeline.freeze)."""
+    traced-and-frozen TorchScript copy (models.pipeline.freeze); ``native``: the CPU depthwise layers use the
+    native operator when it loads (models.pipeline.TorchBackend)."""
 
-    def __init__(self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, jit: bool = True) -> None:
+    def __init__(
+        self,
+        device: str | torch.device = "auto",
+        weights_dir: Path = WEIGHTS_DIR,
+        jit: bool = True,
+        native: bool = True,
+    ) -> None:
+        from models.pipeline import enable_native, freeze
+
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.net = load_model("iris_landmark", self.device, weights_dir)
+        self.native_status = enable_native(native, self.net)
         if jit:
-            from models.pipeline import freeze
-
             example = torch.zeros(2, 3, INPUT_SIZE, INPUT_SIZE, device=self.device)
             self.net = freeze(self.net, example.to(memory_format=torch.channels_last))
 

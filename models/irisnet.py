@@ -31,7 +31,6 @@ from models.layers import (
 INPUT_SIZE = 64
 NUM_CONTOUR_POINTS = 71
 NUM_IRIS_POINTS = 5
-GATHER_MAX_OUTPUTS = 64  # depthwise layers on maps up to 8x8 run as gathered taps (models.layers.SameConv2d)
 
 
 class SpaceToDepthConv(nn.Conv2d):
@@ -72,7 +71,7 @@ class IrisBlock(nn.Module):
         self.out_size = size // 2 if down else size
         self.reduce: nn.Module = SpaceToDepthConv(cin, mid) if down else Pointwise(cin, mid)
         self.reduce_act = nn.PReLU(mid)
-        self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid, gather_max_outputs=GATHER_MAX_OUTPUTS)
+        self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid)
         self.expand = Pointwise(mid, cout)
         self.act = nn.PReLU(cout)
         self.accumulate = cin == cout and (down or consume_input)

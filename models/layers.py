@@ -37,6 +37,7 @@ def rows_to_nchw(rows: torch.Tensor, n: int, h: int, w: int) -> torch.Tensor:
 
 
 DENSE_MAX_OUTPUTS = 9  # depthwise layers with at most this many output positions use the dense form
+GATHER_MAX_ELEMENTS = 100_000  # larger depthwise layers with at most this many gathered tap values use taps
 
 
 def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
@@ -81,14 +82,23 @@ class SameConv2d(nn.Module):
     NHWC rows with one multiply and one sum: on such tiny maps a oneDNN call costs ~35 us of fixed overhead,
     the dense form ~5-10 us.
 
-    ``gather_max_outputs`` (default 0 = off) lets a depthwise layer with a few more output positions (the iris
-    net's 4x4 and 8x8 maps) run as gathered taps on NHWC rows: one ``index_select`` of the k*k input rows of
-    every output position (padding points at an appended zero row), a multiply by the (k*k, C) weights and a
-    sum over the taps. The dense operator grows as positions^2, the gathered taps only as 9 x positions;
-    on 4x4 / 8x8 maps with 64 channels this is ~17 / ~35 us against ~55 / ~60 us for oneDNN."""
+    A depthwise layer with a few more output positions runs as gathered taps on NHWC rows: one
+    ``index_select`` of the k*k input rows of every output position (padding points at an appended zero row),
+    a multiply by the (k*k, C) weights and a sum over the taps. It is chosen when the gathered windows hold at
+    most ``gather_max_elements`` values (output positions x k*k x C; default ``GATHER_MAX_ELEMENTS``, 0 = off):
+    a oneDNN call costs ~40-60 us of fixed overhead on one core, the gathered taps ~35-50 us at that size and
+    ~17 us on a 4x4 map (measured per layer on the shared 2-core box: 6x6x128 34 vs 61 us, 8x8x96 40 vs 65,
+    12x12 out of 24x24x64 strided 42 vs 66; past ~100k values, e.g. 12x12x128 at stride 1, 167 vs 67)."""
 
     def __init__(
-        self, cin: int, cout: int, kernel: int, stride: int, size: int, groups: int = 1, gather_max_outputs: int = 0
+        self,
+        cin: int,
+        cout: int,
+        kernel: int,
+        stride: int,
+        size: int,
+        groups: int = 1,
+        gather_max_elements: int | None = None,
     ) -> None:
         super().__init__()
         before, after = tf_same_pad(size, kernel, stride)
@@ -103,8 +113,11 @@ class SameConv2d(nn.Module):
         self.tf_pad = (before, after, before, after)
         self.out_size = math.ceil(size / stride)
         depthwise = groups == cin == cout
+        self.depthwise = depthwise
+        self.native = False  # the native operator (models.native.enable switches capable layers on)
         self.dense = depthwise and self.out_size**2 <= DENSE_MAX_OUTPUTS
-        self.gather = depthwise and not self.dense and self.out_size**2 <= gather_max_outputs
+        limit = GATHER_MAX_ELEMENTS if gather_max_elements is None else gather_max_elements
+        self.gather = depthwise and not self.dense and self.out_size**2 * kernel * kernel * cin <= limit
         self.taps: torch.Tensor
         self.register_buffer("taps", self._tap_indices(), persistent=False)
         self.tap_weight: torch.Tensor
@@ -150,8 +163,8 @@ class SameConv2d(nn.Module):
         return torch.tensor(idx, dtype=torch.long)
 
     def _tap_weight(self) -> torch.Tensor:
-        """(k*k, C) depthwise weights, tap-major (the order of ``_tap_indices``)."""
-        if not self.gather:
+        """(k*k, C) depthwise weights, tap-major (the order of ``_tap_indices``; also the native operator's)."""
+        if not self.depthwise:
             return torch.zeros(0)
         with torch.no_grad():
             return self.conv.weight.detach().reshape(self.conv.in_channels, -1).t().contiguous()
@@ -169,8 +182,19 @@ class SameConv2d(nn.Module):
         """Depthwise convolution of (N*H*W, C) NHWC rows as gathered taps -> (N*Ho*Wo, C) rows."""
         return gathered_depthwise_rows(rows, self.taps, self.tap_weight, self.conv.bias, self.size * self.size)
 
+    def native_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """Depthwise 3x3 convolution of contiguous (N*H*W, C) float32 CPU rows with the native operator
+        ``torch.ops.hmvfas.depthwise3x3`` (models/native.py; must be loaded) -> (N*Ho*Wo, C) rows."""
+        assert self.conv.bias is not None
+        out: torch.Tensor = torch.ops.hmvfas.depthwise3x3(
+            rows.contiguous(), self.tap_weight, self.conv.bias, self.size, self.stride, self.tf_pad[0], self.out_size
+        )
+        return out
+
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         """The convolution on (N*H*W, C) NHWC rows -> (N*Ho*Wo, Cout) rows, by the fastest available form."""
+        if self.native and rows.device.type == "cpu":
+            return self.native_rows(rows)
         if self.dense:
             return self.dense_rows(rows)
         if self.gather:
@@ -251,7 +275,7 @@ class BlazeBlock(nn.Module):
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
-        h = self.dw.dense_rows(rows) if self.dw.dense else self.dw(x).permute(0, 2, 3, 1).reshape(-1, self.cin)
+        h = self.dw.rows(rows)
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
         if self.accumulate:
             activated: torch.Tensor = self.act(self.pw.accumulate_rows(skip, h))

@@ -17,10 +17,12 @@ import torch
 from torch import nn
 
 from models import detection as det
+from models import native
 from models import roi as roi_mod
 from models.detection import Detection
 from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
+from models.native import NativeStatus
 from models.roi import Roi
 
 
@@ -48,15 +50,37 @@ def freeze(model: nn.Module, example: torch.Tensor) -> nn.Module:
     return frozen  # type: ignore[no-any-return]
 
 
+def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
+    """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
+    library), or why nothing was switched."""
+    if not wanted:
+        return NativeStatus(False, "disabled by configuration")
+    status = NativeStatus(False, "no CPU model")
+    for model in models:
+        if next(model.parameters()).device.type == "cpu":
+            status = native.enable(model)
+    return status
+
+
 class TorchBackend:
     """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device.
 
-    ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``)."""
+    ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``).
+    ``native`` (default True): on the CPU, the depthwise layers use the native operator (models/native.py),
+    built on first use; without a compiler they stay on torch's operators (a RuntimeWarning says so).
+    ``native_status`` tells which."""
 
-    def __init__(self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, jit: bool = True) -> None:
+    def __init__(
+        self,
+        device: str | torch.device = "auto",
+        weights_dir: Path = WEIGHTS_DIR,
+        jit: bool = True,
+        native: bool = True,
+    ) -> None:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.blazeface = load_model("blazeface_short", self.device, weights_dir)
         self.facemesh = load_model("facemesh", self.device, weights_dir)
+        self.native_status = enable_native(native, self.blazeface, self.facemesh)
         if jit:
             cl = torch.channels_last
             self.blazeface = freeze(

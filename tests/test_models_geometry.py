@@ -214,7 +214,7 @@ def test_dense_depthwise_matches_convolution(size: int, stride: int, channels: i
 def test_gathered_depthwise_matches_explicit_tf_padding(size: int, stride: int, channels: int):
     """The gathered-taps depthwise form equals F.pad(TF 'SAME' amounts) + an unpadded depthwise convolution."""
     torch.manual_seed(3)
-    conv = SameConv2d(channels, channels, 3, stride, size, groups=channels, gather_max_outputs=64)
+    conv = SameConv2d(channels, channels, 3, stride, size, groups=channels)
     conv.load_state_dict(conv.state_dict())  # the post-load hook rebuilds the taps and their weights
     assert conv.gather and not conv.dense
     x = torch.randn(2, channels, size, size)

@@ -1,0 +1,227 @@
+"""Native CPU kernels for the face networks: a torch C++ extension (models/csrc/depthwise.cpp) built on this
+machine, loaded as the torch operator ``torch.ops.hmvfas.depthwise3x3``.
+
+The 3x3 depthwise convolutions of BlazeFace, FaceMesh and the iris net cost ~35-60 us each through oneDNN on
+one core, almost all of it fixed per-call overhead; the native loop does the same sums in ~4-30 us (see
+models/layers.py ``SameConv2d``). It changes no result beyond float rounding (tests/test_models_native.py).
+
+Build: ``python -m models.native`` (``make venv`` runs it), or automatically on first use when
+``ensure_loaded(build=True)``; ~10 s with g++ and ninja, once per machine, torch version and source. The
+library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
+``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, the compiler
+flags and this CPU's feature flags (it is built with ``-march=native``). Concurrent builds are serialised by
+torch's build lock. Without a compiler the networks run on torch's own operators (oneDNN) and say so once.
+
+Only CPU float32 models use it; CUDA models keep cuDNN's depthwise convolution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import os
+import platform
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+SOURCE = Path(__file__).resolve().parent / "csrc" / "depthwise.cpp"
+CFLAGS: tuple[str, ...] = ("-O3", "-march=native")
+OP_NAMESPACE = "hmvfas"
+OP_NAME = "depthwise3x3"
+
+log = logging.getLogger("hmvfas.models.native")
+_LOAD_LOCK = threading.Lock()  # one load per process: a second TORCH_LIBRARY registration of the namespace fails
+_FAILED: dict[Path, NativeStatus] = {}  # per process: a library that failed to build or load is not retried
+
+
+@dataclass(frozen=True)
+class NativeStatus:
+    """Whether the native operator is usable in this process, and why not when it is not."""
+
+    available: bool
+    reason: str  # "loaded <path>", "built <path> in N s", or why not (one line)
+
+
+def cache_dir() -> Path:
+    """Root of this project's machine-local caches (``$HMVFAS_CACHE_DIR`` > ``$XDG_CACHE_HOME/hmvfas`` >
+    ``~/.cache/hmvfas``)."""
+    explicit = os.environ.get("HMVFAS_CACHE_DIR")
+    if explicit:
+        return Path(explicit)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "hmvfas"
+
+
+def _cpu_signature() -> str:
+    """This CPU's model and feature flags (what ``-march=native`` compiles for)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.machine() + " " + platform.processor()
+    wanted = ("model name", "flags", "Features", "CPU part")
+    lines = {line.split(":", 1)[0].strip(): line for line in text.splitlines() if ":" in line}
+    return platform.machine() + "\n" + "\n".join(lines[k] for k in wanted if k in lines)
+
+
+def build_key() -> str:
+    """16 hex digits naming one build: source bytes, torch version, Python version, flags and CPU."""
+    h = hashlib.sha256()
+    for part in (
+        SOURCE.read_bytes(),
+        torch.__version__.encode(),
+        f"{sys.version_info[0]}.{sys.version_info[1]}".encode(),
+        " ".join(CFLAGS).encode(),
+        _cpu_signature().encode(),
+    ):
+        h.update(hashlib.sha256(part).digest())
+    return h.hexdigest()[:16]
+
+
+def library_path(root: Path | None = None) -> Path:
+    """Where the built library of this machine's key lives."""
+    key = build_key()
+    return (root or cache_dir()) / "native" / key / f"hmvfas_native_{key}.so"
+
+
+def is_loaded() -> bool:
+    """True when ``torch.ops.hmvfas.depthwise3x3`` is registered in this process."""
+    try:
+        getattr(getattr(torch.ops, OP_NAMESPACE), OP_NAME)
+    except (AttributeError, RuntimeError):
+        return False
+    return True
+
+
+def build(root: Path | None = None) -> Path:
+    """Compile the extension into ``library_path(root)`` and load it; raises RuntimeError (one line) on failure."""
+    from torch.utils import cpp_extension
+
+    target = library_path(root)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        cpp_extension.verify_ninja_availability()
+    except RuntimeError as exc:
+        raise RuntimeError("ninja is not installed (pip install ninja)") from exc
+    try:
+        cpp_extension.load(
+            name=target.stem,
+            sources=[str(SOURCE)],
+            extra_cflags=list(CFLAGS),
+            build_directory=str(target.parent),
+            is_python_module=False,
+            verbose=False,
+        )
+    except Exception as exc:  # compiler missing or failing: one line, the caller falls back to oneDNN
+        detail = next((ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()), str(exc).strip())
+        raise RuntimeError(f"building {SOURCE.name} failed: {detail[:300]}") from exc
+    if not target.exists():
+        raise RuntimeError(f"building {SOURCE.name} produced no {target}")
+    return target
+
+
+def ensure_loaded(build_if_missing: bool = True, root: Path | None = None) -> NativeStatus:
+    """Load the native operator into this process (building it first when allowed and not built yet)."""
+    with _LOAD_LOCK:
+        return _ensure_loaded(build_if_missing, root)
+
+
+def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
+    if is_loaded():
+        return NativeStatus(True, "already loaded")
+    path = library_path(root)
+    if path in _FAILED:
+        return _FAILED[path]
+    if path.exists():
+        try:
+            torch.ops.load_library(str(path))  # type: ignore[no-untyped-call]
+            return NativeStatus(True, f"loaded {path}")
+        except (OSError, RuntimeError) as exc:
+            if not build_if_missing:
+                return _fail(path, f"cannot load {path}: {str(exc).splitlines()[0]}")
+    elif not build_if_missing:
+        return NativeStatus(False, f"not built for this machine ({path} missing); run python -m models.native")
+    log.warning("hmvfas: building the native CPU kernels once for this machine (~10 s) into %s", path.parent)
+    start = time.monotonic()
+    try:
+        build(root)
+    except RuntimeError as exc:
+        return _fail(path, str(exc))
+    return NativeStatus(True, f"built {path} in {time.monotonic() - start:.1f} s")
+
+
+def _fail(path: Path, reason: str) -> NativeStatus:
+    """Record a failed build/load (not retried in this process) and say so once, in one line."""
+    status = NativeStatus(False, reason)
+    _FAILED[path] = status
+    log.warning("hmvfas: native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
+    return status
+
+
+def native_capable(module: nn.Module) -> bool:
+    """A 3x3 depthwise ``SameConv2d`` with float32 weights on the CPU (what the native operator computes)."""
+    from models.layers import SameConv2d
+
+    if not isinstance(module, SameConv2d):
+        return False
+    conv = module.conv
+    return (
+        module.depthwise
+        and conv.kernel_size == (3, 3)
+        and module.stride in (1, 2)
+        and module.tf_pad[0] in (0, 1)
+        and conv.bias is not None
+        and conv.weight.device.type == "cpu"
+        and conv.weight.dtype == torch.float32
+    )
+
+
+def enable(model: nn.Module, build_if_missing: bool = True) -> NativeStatus:
+    """Switch every native-capable depthwise layer of ``model`` to the native operator (when it loads).
+
+    Returns the load status; on failure the model is unchanged (torch's operators); a failed build or load
+    is logged once per process (one line on stderr) and not retried."""
+    layers = [m for m in model.modules() if native_capable(m)]
+    if not layers:
+        return NativeStatus(False, "no CPU 3x3 depthwise layers")
+    status = ensure_loaded(build_if_missing)
+    if not status.available:
+        return status
+    for m in layers:
+        m.native = True  # type: ignore[assignment]
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m models.native",
+        description="Build (or check) the native CPU kernels of the face networks for this machine: a torch C++ "
+        "extension compiled with g++ and ninja into the cache directory (~10 s, once per machine, torch version "
+        "and source).",
+    )
+    parser.add_argument("--check", action="store_true", help="only report whether a build for this machine exists")
+    parser.add_argument(
+        "--cache-dir", type=Path, default=None, help=f"cache root (default {cache_dir()}; env HMVFAS_CACHE_DIR)"
+    )
+    args = parser.parse_args(argv)
+    if args.check:
+        path = library_path(args.cache_dir)
+        print(f"{'built' if path.exists() else 'not built'}: {path}")
+        return 0 if path.exists() else 1
+    status = ensure_loaded(build_if_missing=True, root=args.cache_dir)
+    if not status.available:
+        print(f"python -m models.native: error: {status.reason}", file=sys.stderr)
+        return 1
+    print(f"native kernels: {status.reason}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

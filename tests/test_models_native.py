@@ -1,0 +1,147 @@
+"""The native depthwise operator (models/native.py, models/csrc/depthwise.cpp) against torch's own convolution
+with TFLite 'SAME' padding written out explicitly, its input checks, and the fallback when it cannot be built."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from models import native
+from models.layers import SameConv2d, tf_same_pad
+from models.loading import load_model
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def loaded() -> None:
+    status = native.ensure_loaded()
+    assert status.available, status.reason  # CI machines have g++ and ninja: the kernel must build there
+
+
+def _reference(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, stride: int) -> torch.Tensor:
+    """(N, C, S, S) -> (N, C, O, O) by F.pad with TFLite 'SAME' amounts + an unpadded depthwise F.conv2d."""
+    before, after = tf_same_pad(x.shape[-1], 3, stride)
+    return F.conv2d(F.pad(x, (before, after, before, after)), weight, bias, stride, groups=x.shape[1])
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize(
+    ("batch", "size", "channels"),
+    [
+        (1, 1, 16),  # one pixel: every tap but the centre is padding
+        (1, 2, 8),
+        (2, 3, 32),
+        (1, 5, 3),  # channels below one vector: scalar tail only
+        (3, 7, 28),  # 16 + 8 + 4: every code path of the channel loop
+        (1, 12, 128),  # interior fast path, 128 channels
+        (2, 13, 42),  # odd size: asymmetric padding on stride 2
+        (1, 96, 16),  # FaceMesh's largest map
+        (1, 16, 88),
+        (1, 32, 64),
+    ],
+)
+def test_native_depthwise_matches_torch_convolution(batch: int, size: int, channels: int, stride: int):
+    torch.manual_seed(size * 100 + channels + stride)
+    conv = SameConv2d(channels, channels, 3, stride, size, groups=channels)
+    with torch.no_grad():
+        conv.conv.weight.uniform_(-1.0, 1.0)
+        conv.conv.bias.uniform_(-1.0, 1.0)
+    conv.refresh()
+    assert native.native_capable(conv)
+    x = torch.randn(batch, channels, size, size)
+    rows = x.permute(0, 2, 3, 1).reshape(-1, channels).contiguous()
+    with torch.inference_mode():
+        got = conv.native_rows(rows)
+        expected = _reference(x, conv.conv.weight, conv.conv.bias, stride)
+    out = conv.out_size
+    assert got.shape == (batch * out * out, channels)
+    torch.testing.assert_close(got.view(batch, out, out, channels).permute(0, 3, 1, 2), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_native_operator_rejects_bad_inputs_with_one_line_errors():
+    rows, taps, bias = torch.zeros(16, 8), torch.zeros(9, 8), torch.zeros(8)
+    op = torch.ops.hmvfas.depthwise3x3
+    cases = [
+        ((rows.double(), taps, bias, 4, 1, 1, 4), "float32"),
+        ((rows, torch.zeros(8, 8), bias, 4, 1, 1, 4), "taps"),
+        ((rows, taps, torch.zeros(7), 4, 1, 1, 4), "bias"),
+        ((rows, taps, bias, 3, 1, 1, 3), "size"),
+        ((rows, taps, bias, 4, 3, 1, 2), "stride"),
+        ((rows, taps, bias, 4, 1, 1, 9), "out_size"),
+        ((rows.t(), taps, bias, 4, 1, 1, 4), "contiguous"),
+    ]
+    for args, word in cases:
+        with pytest.raises(RuntimeError, match=word):
+            op(*args)
+
+
+@pytest.mark.parametrize("key", ["blazeface_short", "facemesh", "iris_landmark"])
+def test_enabled_networks_equal_torch_operators(key: str):
+    """Every 3x3 depthwise layer of the real networks switches to the native operator; outputs are unchanged
+    to float rounding (max relative difference < 1e-5 of the output range)."""
+    size, batch = {"blazeface_short": (128, 1), "facemesh": (192, 1), "iris_landmark": (64, 2)}[key]
+    plain, fast = load_model(key), load_model(key)
+    status = native.enable(fast)
+    assert status.available
+    capable = [m for m in fast.modules() if isinstance(m, SameConv2d) and m.depthwise]
+    assert capable and all(m.native for m in capable)
+    assert not any(getattr(m, "native", False) for m in plain.modules())
+    x = torch.rand(batch, 3, size, size, generator=torch.Generator().manual_seed(5))
+    x = x.contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        for a, b in zip(plain(x), fast(x), strict=True):
+            scale = float(b.abs().max())
+            assert float((a - b).abs().max()) <= 1e-5 * max(scale, 1.0)
+
+
+def test_enable_leaves_model_unchanged_when_unavailable(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(native, "ensure_loaded", lambda build_if_missing=True: native.NativeStatus(False, "no g++"))
+    model = load_model("facemesh")
+    status = native.enable(model)
+    assert status == native.NativeStatus(False, "no g++")
+    assert not any(getattr(m, "native", False) for m in model.modules())
+
+
+def test_cache_dir_follows_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path):
+    monkeypatch.setenv("HMVFAS_CACHE_DIR", str(tmp_path / "c"))
+    assert native.cache_dir() == tmp_path / "c"
+    path = native.library_path()
+    assert path.parent.parent == tmp_path / "c" / "native"
+    assert path.name == f"hmvfas_native_{native.build_key()}.so"
+    monkeypatch.delenv("HMVFAS_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
+    assert native.cache_dir() == tmp_path / "x" / "hmvfas"
+
+
+def test_without_a_compiler_the_face_networks_fall_back_and_say_so(tmp_path: Path):
+    """A fresh process with an empty cache and a failing compiler: one warning, torch's operators, same
+    landmarks as this process's native networks."""
+    from models.pipeline import TorchBackend
+
+    x = np.random.default_rng(6).random((1, 192, 192, 3), dtype=np.float32)
+    np.save(tmp_path / "x.npy", x)
+    code = (
+        "import numpy as np, sys; from models.pipeline import TorchBackend; "
+        f"b = TorchBackend('cpu'); lm, p = b.mesh(np.load(r'{tmp_path / 'x.npy'}')); "
+        f"np.save(r'{tmp_path / 'lm.npy'}', lm); print(b.native_status.available)"
+    )
+    env = {**os.environ, "HMVFAS_CACHE_DIR": str(tmp_path / "cache"), "CXX": "/bin/false", "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300, check=False
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "False"
+    # two networks, one build attempt and one line saying why
+    assert proc.stderr.count("native CPU kernels unavailable") == 1, proc.stderr
+    assert proc.stderr.count("building the native CPU kernels") == 1, proc.stderr
+    fast = TorchBackend("cpu")
+    assert fast.native_status.available
+    np.testing.assert_allclose(np.load(tmp_path / "lm.npy"), fast.mesh(x)[0], rtol=0, atol=1e-3)
