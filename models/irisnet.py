@@ -25,6 +25,7 @@ from models.layers import (
     FullFrameConv,
     Pointwise,
     SameConv2d,
+    bias_act_native,
     nhwc_rows,
 )
 
@@ -42,8 +43,12 @@ class SpaceToDepthConv(nn.Conv2d):
     def rows(self, blocks: torch.Tensor) -> torch.Tensor:
         """(M, 2, 2, C) neighbourhoods (kh, kw, c order) -> (M, O) rows."""
         assert self.bias is not None
+        return self.product(blocks).add_(self.bias)
+
+    def product(self, blocks: torch.Tensor) -> torch.Tensor:
+        """``rows`` without the bias."""
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
-        return torch.mm(blocks.reshape(blocks.shape[0], -1), weight.t()).add_(self.bias)
+        return torch.mm(blocks.reshape(blocks.shape[0], -1), weight.t())
 
 
 def _neighbourhoods(rows: torch.Tensor, size: int, channels: int) -> torch.Tensor:
@@ -75,8 +80,11 @@ class IrisBlock(nn.Module):
         self.expand = Pointwise(mid, cout)
         self.act = nn.PReLU(cout)
         self.accumulate = cin == cout and (down or consume_input)
+        self.native = False  # fused native bias + PReLU (models.native.enable switches it on for CPU)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        if self.native and rows.device.type == "cpu":
+            return self.native_rows(rows)
         if self.down:
             windows = _neighbourhoods(rows, self.size, self.cin)
             h = cast(SpaceToDepthConv, self.reduce).rows(windows)
@@ -95,6 +103,24 @@ class IrisBlock(nn.Module):
             out += skip
         act: torch.Tensor = self.act(out)
         return act
+
+    def native_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """``rows`` with each bias + PReLU as one native in-place pass (same sums)."""
+        reduce = cast(SpaceToDepthConv | Pointwise, self.reduce)
+        if self.down:
+            windows = _neighbourhoods(rows, self.size, self.cin)
+            h = reduce.product(windows)
+            skip = windows.amax(dim=(1, 2))
+        else:
+            h = reduce.product(rows)
+            skip = rows
+        mid = self.dw.rows(bias_act_native(h, reduce.bias, self.reduce_act))
+        if self.accumulate:
+            out = self.expand.accumulate_product(skip, mid)
+        else:
+            out = self.expand.product(mid)
+            out[:, : self.cin] += skip
+        return bias_act_native(out, self.expand.bias, self.act)
 
 
 # (cin, mid, cout, input size, down) of the trunk blocks after the stem, and of each of the two branches.

@@ -225,7 +225,24 @@ class Pointwise(nn.Conv2d):
     def accumulate_rows(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``acc += rows @ W^T + bias`` in place (one GEMM with beta = 1, no separate add of ``acc``)."""
         assert self.bias is not None
-        return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t()).add_(self.bias)
+        return self.accumulate_product(acc, rows).add_(self.bias)
+
+    def product(self, rows: torch.Tensor) -> torch.Tensor:
+        """``rows @ W^T`` without the bias (for a fused bias + activation afterwards)."""
+        return torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+
+    def accumulate_product(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``acc += rows @ W^T`` in place, without the bias."""
+        return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+
+
+def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) -> torch.Tensor:
+    """act(x + bias) for (M, C) contiguous CPU rows with the native in-place operator
+    ``torch.ops.hmvfas.bias_prelu_`` (models/native.py; must be loaded); ``act`` is an nn.PReLU or nn.ReLU."""
+    assert bias is not None
+    slope = act.weight if isinstance(act, nn.PReLU) else torch.zeros_like(bias)
+    out: torch.Tensor = torch.ops.hmvfas.bias_prelu_(x, bias, slope)
+    return out
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, _, h, w = x.shape
@@ -272,11 +289,19 @@ class BlazeBlock(nn.Module):
         self.pw = Pointwise(cin, cout)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
         self.accumulate = cin == cout and (stride == 2 or consume_input)
+        self.native = False  # fused native bias + activation (models.native.enable switches it on for CPU)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
         h = self.dw.rows(rows)
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
+        if self.native and rows.device.type == "cpu":
+            if self.accumulate:
+                out = self.pw.accumulate_product(skip, h)
+            else:
+                out = self.pw.product(h)
+                out[:, : self.cin] += skip
+            return bias_act_native(out, self.pw.bias, self.act)
         if self.accumulate:
             activated: torch.Tensor = self.act(self.pw.accumulate_rows(skip, h))
             return activated

@@ -1,5 +1,6 @@
-"""Native CPU kernels for the face networks: a torch C++ extension (models/csrc/depthwise.cpp) built on this
-machine, loaded as the torch operator ``torch.ops.hmvfas.depthwise3x3``.
+"""Native CPU kernels for the face networks: a torch C++ extension (models/csrc/face_ops.cpp) built on this
+machine, loaded as the torch operators ``torch.ops.hmvfas.depthwise3x3`` (3x3 depthwise convolution on NHWC
+rows) and ``torch.ops.hmvfas.bias_prelu_`` (x = PReLU(x + bias) in place, one pass).
 
 The 3x3 depthwise convolutions of BlazeFace, FaceMesh and the iris net cost ~35-60 us each through oneDNN on
 one core, almost all of it fixed per-call overhead; the native loop does the same sums in ~4-30 us (see
@@ -32,10 +33,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
-SOURCE = Path(__file__).resolve().parent / "csrc" / "depthwise.cpp"
+SOURCE = Path(__file__).resolve().parent / "csrc" / "face_ops.cpp"
 CFLAGS: tuple[str, ...] = ("-O3", "-march=native")
 OP_NAMESPACE = "hmvfas"
-OP_NAME = "depthwise3x3"
+OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_")
 
 log = logging.getLogger("hmvfas.models.native")
 _LOAD_LOCK = threading.Lock()  # one load per process: a second TORCH_LIBRARY registration of the namespace fails
@@ -92,9 +93,11 @@ def library_path(root: Path | None = None) -> Path:
 
 
 def is_loaded() -> bool:
-    """True when ``torch.ops.hmvfas.depthwise3x3`` is registered in this process."""
+    """True when the ``torch.ops.hmvfas`` operators are registered in this process."""
     try:
-        getattr(getattr(torch.ops, OP_NAMESPACE), OP_NAME)
+        namespace = getattr(torch.ops, OP_NAMESPACE)
+        for name in OP_NAMES:
+            getattr(namespace, name)
     except (AttributeError, RuntimeError):
         return False
     return True
@@ -166,31 +169,36 @@ def _fail(path: Path, reason: str) -> NativeStatus:
 
 
 def native_capable(module: nn.Module) -> bool:
-    """A 3x3 depthwise ``SameConv2d`` with float32 weights on the CPU (what the native operator computes)."""
-    from models.layers import SameConv2d
+    """A module with a native form whose float32 parameters are on the CPU: a 3x3 depthwise ``SameConv2d``
+    (``depthwise3x3``), or a ``BlazeBlock`` / ``IrisBlock`` (bias + activation by ``bias_prelu_``)."""
+    from models.irisnet import IrisBlock
+    from models.layers import BlazeBlock, SameConv2d
 
+    params = list(module.parameters())
+    on_cpu = bool(params) and all(p.device.type == "cpu" and p.dtype == torch.float32 for p in params)
+    if isinstance(module, BlazeBlock | IrisBlock):
+        return on_cpu
     if not isinstance(module, SameConv2d):
         return False
     conv = module.conv
     return (
-        module.depthwise
+        on_cpu
+        and module.depthwise
         and conv.kernel_size == (3, 3)
         and module.stride in (1, 2)
         and module.tf_pad[0] in (0, 1)
         and conv.bias is not None
-        and conv.weight.device.type == "cpu"
-        and conv.weight.dtype == torch.float32
     )
 
 
 def enable(model: nn.Module, build_if_missing: bool = True) -> NativeStatus:
-    """Switch every native-capable depthwise layer of ``model`` to the native operator (when it loads).
+    """Switch every native-capable layer of ``model`` to the native operators (when they load).
 
     Returns the load status; on failure the model is unchanged (torch's operators); a failed build or load
     is logged once per process (one line on stderr) and not retried."""
     layers = [m for m in model.modules() if native_capable(m)]
     if not layers:
-        return NativeStatus(False, "no CPU 3x3 depthwise layers")
+        return NativeStatus(False, "no CPU layer with a native form")
     status = ensure_loaded(build_if_missing)
     if not status.available:
         return status

@@ -1,5 +1,6 @@
-"""The native depthwise operator (models/native.py, models/csrc/depthwise.cpp) against torch's own convolution
-with TFLite 'SAME' padding written out explicitly, its input checks, and the fallback when it cannot be built."""
+"""The native operators (models/native.py, models/csrc/face_ops.cpp) against torch's own convolution with
+TFLite 'SAME' padding written out explicitly and F.prelu, their input checks, the networks with them switched
+on, and the fallback when they cannot be built."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from models import native
-from models.layers import SameConv2d, tf_same_pad
+from models.layers import BlazeBlock, SameConv2d, tf_same_pad
 from models.loading import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,6 +84,50 @@ def test_native_operator_rejects_bad_inputs_with_one_line_errors():
             op(*args)
 
 
+@pytest.mark.parametrize(("rows", "channels"), [(1, 1), (5, 8), (7, 16), (33, 28), (300, 128), (2, 42)])
+@pytest.mark.parametrize("relu", [False, True])
+def test_native_bias_prelu_matches_torch_in_place(rows: int, channels: int, relu: bool):
+    gen = torch.Generator().manual_seed(rows * channels)
+    x = torch.randn(rows, channels, generator=gen)
+    bias = torch.randn(channels, generator=gen)
+    slope = torch.zeros(channels) if relu else torch.randn(channels, generator=gen)
+    expected = torch.relu(x + bias) if relu else F.prelu(x + bias, slope)
+    storage = x.data_ptr()
+    out = torch.ops.hmvfas.bias_prelu_(x, bias, slope)
+    assert out.data_ptr() == storage  # in place
+    torch.testing.assert_close(x, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_native_bias_prelu_rejects_bad_inputs():
+    op = torch.ops.hmvfas.bias_prelu_
+    for args, word in [
+        ((torch.zeros(4, 8).t(), torch.zeros(4), torch.zeros(4)), "contiguous"),
+        ((torch.zeros(4, 8), torch.zeros(7), torch.zeros(8)), "bias"),
+        ((torch.zeros(4, 8, dtype=torch.float64), torch.zeros(8), torch.zeros(8)), "float32"),
+    ]:
+        with pytest.raises(RuntimeError, match=word):
+            op(*args)
+
+
+@pytest.mark.parametrize(
+    ("cin", "cout", "stride", "size", "act", "consume"),
+    [(16, 16, 1, 12, "prelu", True), (16, 16, 2, 12, "relu", False), (24, 28, 1, 9, "relu", False)],
+)
+def test_native_blaze_block_equals_torch_block(cin: int, cout: int, stride: int, size: int, act: str, consume: bool):
+    torch.manual_seed(7)
+    plain = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
+    with torch.no_grad():
+        for p in plain.parameters():
+            p.uniform_(-0.5, 0.5)
+    plain.dw.refresh()
+    fast = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
+    fast.load_state_dict(plain.state_dict())
+    assert native.enable(fast).available and fast.native and fast.dw.native
+    x = torch.randn(2, cin, size, size).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        torch.testing.assert_close(fast(x), plain(x), rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("key", ["blazeface_short", "facemesh", "iris_landmark"])
 def test_enabled_networks_equal_torch_operators(key: str):
     """Every 3x3 depthwise layer of the real networks switches to the native operator; outputs are unchanged
@@ -91,7 +136,7 @@ def test_enabled_networks_equal_torch_operators(key: str):
     plain, fast = load_model(key), load_model(key)
     status = native.enable(fast)
     assert status.available
-    capable = [m for m in fast.modules() if isinstance(m, SameConv2d) and m.depthwise]
+    capable = [m for m in fast.modules() if hasattr(m, "native") and (not isinstance(m, SameConv2d) or m.depthwise)]
     assert capable and all(m.native for m in capable)
     assert not any(getattr(m, "native", False) for m in plain.modules())
     x = torch.rand(batch, 3, size, size, generator=torch.Generator().manual_seed(5))

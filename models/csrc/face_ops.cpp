@@ -1,10 +1,12 @@
-// Native CPU kernel of the face networks: the 3x3 depthwise convolution on NHWC rows, registered as the torch
-// operator hmvfas::depthwise3x3 (so traced TorchScript graphs call it like any aten op).
+// Native CPU kernels of the face networks, registered as torch operators (so traced TorchScript graphs call
+// them like any aten op):
 //
-// Why: on one core a oneDNN depthwise call costs ~35-60 us of fixed overhead whatever the map size, which is
-// most of the time of these small networks (FaceMesh runs 20 such layers per frame). This loop does the
-// arithmetic only: every output position sums its (up to) 9 taps in SIMD registers, 16 or 8 channels at a
-// time, and writes its row once.
+// hmvfas::depthwise3x3 - the 3x3 depthwise convolution on NHWC rows. On one core a oneDNN depthwise call
+//   costs ~35-60 us of fixed overhead whatever the map size, which is most of the time of these small networks
+//   (FaceMesh runs 20 such layers per frame). This loop does the arithmetic only: every output position sums
+//   its (up to) 9 taps in SIMD registers, 16 or 8 channels at a time, and writes its row once.
+// hmvfas::bias_prelu_ - x = PReLU(x + bias) in place on (M, C) rows, per-channel slopes (zeros = ReLU): one
+//   pass instead of torch's add_ + prelu (two passes, two dispatches, one allocation).
 //
 // Layout: rows (N*S*S, C) float32 row-major = NHWC; taps (9, C), tap t = (ki, kj) with t = 3*ki + kj;
 // bias (C). Output (N*O*O, C). Input row i, column j of a sample is read for output (oi, oj) and tap (ki, kj)
@@ -144,11 +146,53 @@ at::Tensor depthwise3x3(const at::Tensor& rows, const at::Tensor& taps, const at
   return out;
 }
 
+at::Tensor& bias_prelu_(at::Tensor& x, const at::Tensor& bias, const at::Tensor& slope) {
+  TORCH_CHECK(x.device().is_cpu() && bias.device().is_cpu() && slope.device().is_cpu(),
+              "hmvfas::bias_prelu_: CPU tensors only");
+  TORCH_CHECK(x.scalar_type() == at::kFloat && bias.scalar_type() == at::kFloat && slope.scalar_type() == at::kFloat,
+              "hmvfas::bias_prelu_: float32 tensors only");
+  TORCH_CHECK(x.dim() == 2 && x.is_contiguous(), "hmvfas::bias_prelu_: x must be contiguous (M, C)");
+  const int64_t c = x.size(1);
+  TORCH_CHECK(bias.dim() == 1 && bias.size(0) == c && bias.is_contiguous() && slope.dim() == 1 &&
+                  slope.size(0) == c && slope.is_contiguous(),
+              "hmvfas::bias_prelu_: bias and slope must be (C,)");
+  float* p = x.data_ptr<float>();
+  const float* b = bias.data_ptr<float>();
+  const float* a = slope.data_ptr<float>();
+  const int64_t m = x.size(0);
+  const v16 zero16 = {};
+  const v8 zero8 = {};
+  const int64_t grain = std::max<int64_t>(1, 32768 / std::max<int64_t>(1, c));
+  at::parallel_for(0, m, grain, [&](int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      float* row = p + r * c;
+      int64_t ch = 0;
+      for (; ch + 16 <= c; ch += 16) {
+        const v16 v = load_v<v16>(row + ch) + load_v<v16>(b + ch);
+        store_v(row + ch, v > zero16 ? v : v * load_v<v16>(a + ch));
+      }
+      for (; ch + 8 <= c; ch += 8) {
+        const v8 v = load_v<v8>(row + ch) + load_v<v8>(b + ch);
+        store_v(row + ch, v > zero8 ? v : v * load_v<v8>(a + ch));
+      }
+      for (; ch < c; ++ch) {
+        const float v = row[ch] + b[ch];
+        row[ch] = v > 0.0f ? v : v * a[ch];
+      }
+    }
+  });
+  return x;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(hmvfas, m) {
   m.def("depthwise3x3(Tensor rows, Tensor taps, Tensor bias, int size, int stride, int pad_before, int out_size)"
         " -> Tensor");
+  m.def("bias_prelu_(Tensor(a!) x, Tensor bias, Tensor slope) -> Tensor(a!)");
 }
 
-TORCH_LIBRARY_IMPL(hmvfas, CPU, m) { m.impl("depthwise3x3", &depthwise3x3); }
+TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {
+  m.impl("depthwise3x3", &depthwise3x3);
+  m.impl("bias_prelu_", &bias_prelu_);
+}
