@@ -13,7 +13,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from models.layers import BlazeBlock, Pointwise, SameConv2d, nhwc_rows
+from models.layers import BlazeBlock, Pointwise, SameConv2d, stem_rows
 
 INPUT_SIZE = 128
 NUM_ANCHORS = 896
@@ -49,6 +49,8 @@ class BlazeFace(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.stem = SameConv2d(3, 24, 5, 2, INPUT_SIZE)
+        self.stem_act = nn.ReLU(inplace=True)
+        self.native = False  # native stem bias + ReLU (models.native.enable)
         # every block may overwrite its input except the one after the 16x16 map that the stride-8 heads read
         self.blocks = nn.ModuleList(
             BlazeBlock(ci, co, s, n, "relu", consume_input=i != _HEAD_8_AFTER_BLOCK + 1)
@@ -61,7 +63,7 @@ class BlazeFace(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.contiguous(memory_format=torch.channels_last)
-        h = torch.relu_(nhwc_rows(self.stem(x)))  # (N*64*64, 24) NHWC rows from here on
+        h = stem_rows(self.stem, self.stem_act, x, self.native)  # (N*64*64, 24) NHWC rows from here on
         h8 = h
         for i, block in enumerate(self.blocks):
             h = cast(BlazeBlock, block).rows(h)

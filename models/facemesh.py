@@ -12,7 +12,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, nhwc_rows
+from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, bias_act_native, stem_rows
 
 INPUT_SIZE = 192
 NUM_LANDMARKS = 468
@@ -54,13 +54,17 @@ class _Head(nn.Module):
         self.reduce_act = nn.PReLU(32)
         self.narrow = BlazeBlock(32, 32, 1, 3, "prelu", consume_input=True)
         self.out = FullFrameConv(32, out, 3)
+        self.native = False  # native bias + PReLU after the reduce step (models.native.enable)
 
     def forward(self, rows: torch.Tensor) -> torch.Tensor:
         """(N*6*6, 128) NHWC rows -> (N, out)."""
         for block in self.wide:
             rows = cast(BlazeBlock, block).rows(rows)
-        rows = self.narrow.rows(self.reduce_act(self.reduce.rows(rows)))
-        return self.out.rows(rows)
+        if self.native and rows.device.type == "cpu":
+            reduced = bias_act_native(self.reduce.product(rows), self.reduce.bias, self.reduce_act)
+        else:
+            reduced = self.reduce_act(self.reduce.rows(rows))
+        return self.out.rows(self.narrow.rows(reduced))
 
 
 class FaceMesh(nn.Module):
@@ -73,10 +77,11 @@ class FaceMesh(nn.Module):
         )
         self.landmark_head = _Head(3, 3 * NUM_LANDMARKS)
         self.presence_head = _Head(1, 1)
+        self.native = False  # native stem bias + PReLU (models.native.enable)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.contiguous(memory_format=torch.channels_last)
-        h = self.stem_act(nhwc_rows(self.stem(x)))  # (N*96*96, 16) NHWC rows from here on
+        h = stem_rows(self.stem, self.stem_act, x, self.native)  # (N*96*96, 16) NHWC rows from here on
         for block in self.backbone:
             h = cast(BlazeBlock, block).rows(h)
         return self.landmark_head(h), self.presence_head(h)

@@ -26,7 +26,7 @@ from models.layers import (
     Pointwise,
     SameConv2d,
     bias_act_native,
-    nhwc_rows,
+    stem_rows,
 )
 
 INPUT_SIZE = 64
@@ -164,10 +164,11 @@ class IrisLandmarkNet(nn.Module):
         self.trunk = nn.ModuleList(IrisBlock(*spec, consume_input=True) for spec in _TRUNK)
         self.contour_branch = _Branch(3 * NUM_CONTOUR_POINTS)
         self.iris_branch = _Branch(3 * NUM_IRIS_POINTS)
+        self.native = False  # native stem bias + PReLU (models.native.enable)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.contiguous(memory_format=torch.channels_last)
-        h = self.stem_act(nhwc_rows(self.stem(x)))  # (N*32*32, 64) NHWC rows from here on
+        h = stem_rows(self.stem, self.stem_act, x, self.native)  # (N*32*32, 64) NHWC rows from here on
         for block in self.trunk:
             h = cast(IrisBlock, block).rows(h)
         return self.contour_branch(h), self.iris_branch(h)

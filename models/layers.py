@@ -209,6 +209,12 @@ class SameConv2d(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.conv2d(x, self.kernel, self.conv.bias, self.stride, self.padding, 1, self.groups)
 
+    def forward_unbiased(self, x: torch.Tensor) -> torch.Tensor:
+        """The convolution without its bias, as an explicit TFLite 'SAME' ``F.pad`` and the k x k VALID
+        convolution (on the CPU the pad copy of a 3-channel input costs less than the grown kernel's extra
+        taps); for a fused native bias + activation afterwards."""
+        return F.conv2d(F.pad(x, self.tf_pad), self.conv.weight, None, self.stride, 0, 1, self.groups)
+
 
 class Pointwise(nn.Conv2d):
     """1x1 convolution evaluated as ``rows @ W^T + bias`` on (N*H*W, C) rows."""
@@ -234,6 +240,15 @@ class Pointwise(nn.Conv2d):
     def accumulate_product(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``acc += rows @ W^T`` in place, without the bias."""
         return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+
+
+def stem_rows(stem: SameConv2d, act: nn.Module, x: torch.Tensor, native: bool) -> torch.Tensor:
+    """act(stem(x)) as (N*Ho*Wo, C) NHWC rows; ``native`` (CPU only): unbiased convolution, then the native
+    bias + activation in place."""
+    if native and x.device.type == "cpu":
+        return bias_act_native(nhwc_rows(stem.forward_unbiased(x)).contiguous(), stem.conv.bias, act)
+    out: torch.Tensor = act(nhwc_rows(stem(x)))
+    return out
 
 
 def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) -> torch.Tensor:

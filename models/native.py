@@ -170,16 +170,16 @@ def _fail(path: Path, reason: str) -> NativeStatus:
 
 def native_capable(module: nn.Module) -> bool:
     """A module with a native form whose float32 parameters are on the CPU: a 3x3 depthwise ``SameConv2d``
-    (``depthwise3x3``), or a ``BlazeBlock`` / ``IrisBlock`` (bias + activation by ``bias_prelu_``)."""
-    from models.irisnet import IrisBlock
-    from models.layers import BlazeBlock, SameConv2d
+    (``depthwise3x3``), or a block, head or network whose bias + activation steps can use ``bias_prelu_``
+    (every such module has a boolean ``native`` attribute, off by default)."""
+    from models.layers import SameConv2d
 
     params = list(module.parameters())
     on_cpu = bool(params) and all(p.device.type == "cpu" and p.dtype == torch.float32 for p in params)
-    if isinstance(module, BlazeBlock | IrisBlock):
-        return on_cpu
-    if not isinstance(module, SameConv2d):
+    if not isinstance(getattr(module, "native", None), bool):
         return False
+    if not isinstance(module, SameConv2d):
+        return on_cpu
     conv = module.conv
     return (
         on_cpu
