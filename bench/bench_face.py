@@ -4,7 +4,10 @@
 clips, resized), on 1 core and on 2 cores (CPU affinity of a worker process; torch with as many threads as
 cores and, on 2 cores, also with 1 thread), it reports ms per frame for the detector, the landmark model and
 the whole detect-or-track step, MediaPipe's ms per frame for ``FaceMesh(static_image_mode=False).process``
-(its tracking step), the fps ratio ours / MediaPipe's (goal >= 0.8) and where our time goes. Both sides
+(its tracking step), the fps ratio ours / MediaPipe's (goal >= 0.8) and where our time goes. Our step runs
+three ways (unless ``--no-alternatives``): torch with the native kernels (models/native.py, the default),
+torch's operators only, and the identical pipeline with the three nets on LiteRT (XNNPACK, MediaPipe's CPU
+runtime; models/litert.py) - separating what the runtime costs from what the models cost. Both sides
 refine the eyes (ours: ``[face] refine_eyes``, the iris model; MediaPipe: ``refine_landmarks=True``) unless
 ``--no-refine-eyes`` is given; the iris step's own cost is reported as well. MediaPipe runs
 in a benchmark-only virtual environment (``.cache/venv-bench-mediapipe``, created on first run with
@@ -100,7 +103,16 @@ def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
     return out
 
 
-def _ours_worker(frames_path: str, cores: int, threads: int, refine_eyes: bool = True) -> dict[str, Any]:
+RUNTIMES = {
+    "torch": "torch, native kernels (default)",
+    "torch-ops": "torch operators only (native_kernels = false)",
+    "litert": "same pipeline, nets on LiteRT/XNNPACK",
+}
+
+
+def _ours_worker(
+    frames_path: str, cores: int, threads: int, refine_eyes: bool = True, runtime: str = "torch"
+) -> dict[str, Any]:
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
     import cv2
     import numpy as np
@@ -116,8 +128,16 @@ def _ours_worker(frames_path: str, cores: int, threads: int, refine_eyes: bool =
     from models.roi import roi_from_landmarks
 
     frames = np.load(frames_path)
-    backend = TorchBackend("cpu")
-    stage = FaceStage(FaceStageConfig(device="cpu", refine_eyes=refine_eyes), backend=backend)
+    native = runtime == "torch"
+    backend: Any
+    if runtime == "litert":
+        from models.litert import LiteRtBackend
+
+        backend = LiteRtBackend(num_threads=threads)
+    else:
+        backend = TorchBackend("cpu", native=native)
+    config = FaceStageConfig(device="cpu", refine_eyes=refine_eyes, native_kernels=native)
+    stage = FaceStage(config, backend=backend)
     pipe = stage.pipeline
     for f in frames[:WARMUP]:
         stage.process(f)
@@ -156,21 +176,26 @@ def _ours_worker(frames_path: str, cores: int, threads: int, refine_eyes: bool =
         x_iris = iris_mod.eye_crops(f, iris_mod.eye_rois(mesh_lm))
         parts["iris_refine_total"] = _timed(lambda: refiner.refine(f, mesh_lm), n)
         parts["iris_net"] = _timed(lambda: refiner.backend.iris(x_iris), n)
-    from torch.profiler import ProfilerActivity, profile
+    profile_top: list[tuple[str, float]] = []
+    if runtime != "litert":
+        from torch.profiler import ProfilerActivity, profile
 
-    with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
-        for _ in range(30):
-            backend.facemesh(torch.from_numpy(x_mesh).permute(0, 3, 1, 2))
-    total = sum(e.self_cpu_time_total for e in prof.key_averages())
-    top = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:6]
+        with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(30):
+                backend.facemesh(torch.from_numpy(x_mesh).permute(0, 3, 1, 2))
+        total = sum(e.self_cpu_time_total for e in prof.key_averages())
+        top = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:6]
+        profile_top = [(e.key, round(100.0 * e.self_cpu_time_total / total, 1)) for e in top]
     return {
+        "runtime": runtime,
+        "native": getattr(getattr(backend, "native_status", None), "available", False),
         "step": _ms(step),
         "step_s": step,
         "found": found,
         "frames": len(frames),
         "detector_runs": detector_runs,
         "parts": {k: _ms(v) for k, v in parts.items()},
-        "facemesh_profile": [(e.key, round(100.0 * e.self_cpu_time_total / total, 1)) for e in top],
+        "facemesh_profile": profile_top,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
     }
@@ -238,10 +263,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--frames-file", help=argparse.SUPPRESS)
     parser.add_argument("--refine", type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument("--runtime", choices=sorted(RUNTIMES), default="torch", help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--no-alternatives",
+        action="store_true",
+        help="skip the torch-operators-only and LiteRT runs of our pipeline (only ours with native kernels)",
+    )
     args = parser.parse_args(list(argv) if argv is not None else [])
     if args.worker:
         threads = args.threads or int(args.cores)
-        print(json.dumps(_ours_worker(args.frames_file, int(args.cores), threads, bool(args.refine))))
+        result = _ours_worker(args.frames_file, int(args.cores), threads, bool(args.refine), args.runtime)
+        print(json.dumps(result))
         return 0
     import numpy as np
 
@@ -264,31 +296,41 @@ def main(argv: Sequence[str] | None = None) -> int:
             if c > available:
                 print(f"skipping {c} cores: only {available} available")
                 continue
-            # on c cores torch runs with c threads, and (c > 1) also with 1 thread: these nets are small
-            thread_counts = [c, 1] if c > 1 else [1]
+            # on c cores torch runs with c threads, and (c > 1) also with 1 thread: these nets are small; the
+            # alternatives (torch operators only, LiteRT) with c threads
+            variants = [("torch", c)] + ([("torch", 1)] if c > 1 else [])
+            if not args.no_alternatives:
+                variants += [("torch-ops", c), ("litert", c)]
             # interleave ours and MediaPipe, several rounds, and keep each side's best round: the machine may
             # be shared, and the best round is the least disturbed one
-            ours_runs: dict[int, list[dict[str, Any]]] = {t: [] for t in thread_counts}
+            ours_runs: dict[tuple[str, int], list[dict[str, Any]]] = {v: [] for v in variants}
             mp_runs = []
             for _ in range(args.rounds):
-                for t in thread_counts:
+                for runtime, t in variants:
                     cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t), "--refine", refine]
-                    ours_runs[t].append(_run_json(cmd, env))
+                    ours_runs[(runtime, t)].append(_run_json(cmd + ["--runtime", runtime], env))
                 if mp_python is not None:
                     mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c), refine], env)
                     mp["step"] = _ms(mp["step_s"])
                     mp_runs.append(mp)
             best_mp = min(mp_runs, key=lambda r: r["step"]["median_ms"]) if mp_runs else None
-            for t, runs in ours_runs.items():
+            for (runtime, t), runs in ours_runs.items():
                 ours = min(runs, key=lambda r: r["step"]["median_ms"])
-                run: dict[str, Any] = {"cores": c, "threads": t, "ours": ours, "rounds": args.rounds}
+                run: dict[str, Any] = {
+                    "cores": c,
+                    "threads": t,
+                    "runtime": runtime,
+                    "ours": ours,
+                    "rounds": args.rounds,
+                }
                 run["ours_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in runs]
                 if best_mp is not None:
                     run["mediapipe"] = best_mp
                     run["mediapipe_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in mp_runs]
                     run["fps_ratio"] = best_mp["step"]["median_ms"] / ours["step"]["median_ms"]
                     run["fps_ratio_mean_based"] = best_mp["step"]["mean_ms"] / ours["step"]["mean_ms"]
-                report["runs"][f"{c} cores, {t} threads"] = run
+                suffix = "" if runtime == "torch" else f", {runtime}"
+                report["runs"][f"{c} cores, {t} threads{suffix}"] = run
     _print(report)
     for run in report["runs"].values():
         run["ours"].pop("step_s", None)
@@ -309,7 +351,12 @@ def _print(report: dict[str, Any]) -> None:
     for c, run in report["runs"].items():
         o = run["ours"]
         p = o["parts"]
-        print(f"\n--- {c}: torch {o['torch']} (MediaPipe on the same cores) ---")
+        kind = run.get("runtime", "torch")
+        runtime = RUNTIMES[kind]
+        if kind != "litert":
+            missing = kind == "torch" and not o.get("native")
+            runtime += f" (torch {o['torch']}{', NATIVE KERNELS NOT BUILT' if missing else ''})"
+        print(f"\n--- {c}: {runtime}; MediaPipe on the same cores ---")
         print(f"{'detector (letterbox+net+decode+NMS)':44s} {p['detector_total']['median_ms']:7.2f}")
         print(f"{'  net only':44s} {p['detector_net']['median_ms']:7.2f}")
         print(f"{'landmarks (crop+net+project)':44s} {p['landmarks_total']['median_ms']:7.2f}")
@@ -339,7 +386,8 @@ def _print(report: dict[str, Any]) -> None:
                 f"step medians ours {_fmt(run['ours_step_median_ms_per_round'])}, "
                 f"MediaPipe {_fmt(run['mediapipe_step_median_ms_per_round'])} ms"
             )
-        print("FaceMesh net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
+        if o["facemesh_profile"]:
+            print("FaceMesh net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
 
 
 if __name__ == "__main__":

@@ -13,37 +13,12 @@ from models import convert
 from models import detection as det
 from models import roi as roi_mod
 from models.device import configure_threads
+from models.litert import LiteRtBackend
 from models.pipeline import FacePipeline, TorchBackend
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 RTOL = 1e-3
 LANDMARK_TOL_PX = 0.5
-
-
-class LiteRtBackend:
-    """The reference: the original .tflite files run by the TFLite interpreter."""
-
-    def __init__(self, paths: dict[str, Path]) -> None:
-        from ai_edge_litert.interpreter import Interpreter
-
-        self.det = Interpreter(model_path=str(paths["blazeface_short"]), num_threads=1)
-        self.mesh_it = Interpreter(model_path=str(paths["facemesh"]), num_threads=1)
-        for it in (self.det, self.mesh_it):
-            it.allocate_tensors()
-
-    @staticmethod
-    def _run(it, x: np.ndarray) -> dict[str, np.ndarray]:
-        it.set_tensor(it.get_input_details()[0]["index"], x)
-        it.invoke()
-        return {d["name"]: it.get_tensor(d["index"]) for d in it.get_output_details()}
-
-    def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out = self._run(self.det, x)
-        return out["regressors"][0], out["classificators"][0, :, 0]
-
-    def mesh(self, x: np.ndarray) -> tuple[np.ndarray, float]:
-        out = self._run(self.mesh_it, x)
-        return out["conv2d_20"].reshape(-1, 3), float(out["conv2d_30"].reshape(-1)[0])
 
 
 def _frames() -> list[tuple[str, np.ndarray]]:

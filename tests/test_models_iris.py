@@ -33,6 +33,7 @@ from models.iris import (
     merge_eye_contours,
     project_eye_points,
 )
+from models.litert import LiteRtBackend
 from models.loading import load_model, read_manifest
 from models.types import LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
@@ -42,30 +43,10 @@ RTOL = 1e-3
 THREADS = 1  # the suite shares two cores; one torch thread avoids OpenMP spinning
 
 
-class LiteRtIris:
-    """The reference: iris_landmark.tflite run by the TFLite interpreter, one eye per call."""
-
-    def __init__(self, path: Path) -> None:
-        from ai_edge_litert.interpreter import Interpreter
-
-        self.it = Interpreter(model_path=str(path), num_threads=1)
-        self.it.allocate_tensors()
-
-    def iris(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        contours, irises = [], []
-        for k in range(x.shape[0]):
-            self.it.set_tensor(self.it.get_input_details()[0]["index"], np.ascontiguousarray(x[k : k + 1]))
-            self.it.invoke()
-            out = {d["name"]: self.it.get_tensor(d["index"]) for d in self.it.get_output_details()}
-            contours.append(out["output_eyes_contours_and_brows"].reshape(71, 3))
-            irises.append(out["output_iris"].reshape(5, 3))
-        return np.stack(contours), np.stack(irises)
-
-
 @pytest.fixture(scope="module")
-def nets() -> tuple[TorchIrisBackend, LiteRtIris]:
+def nets() -> tuple[TorchIrisBackend, LiteRtBackend]:
     configure_threads(THREADS)
-    return TorchIrisBackend("cpu"), LiteRtIris(convert.extract_tflite()["iris_landmark"])
+    return TorchIrisBackend("cpu"), LiteRtBackend(convert.extract_tflite())
 
 
 def _faces() -> list[tuple[str, np.ndarray, np.ndarray]]:
