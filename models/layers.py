@@ -8,6 +8,9 @@ tensors while keeping plain ``nn.Conv2d`` parameter names (so the converted stat
 - 1x1 convolutions (and FaceMesh's 3x3-on-3x3 output layers) run as one matrix product on the NHWC memory of a
   channels_last tensor (a view, no copy); torch would otherwise pick its slow THNN path for 1x1
   convolutions on one thread.
+- With the native kernels (models/native.py) the blocks skip torch's per-operator cost where it dominated:
+  3x3 depthwise layers and each bias + activation run as native operators; residual 1x1 products are added
+  into the skip in place (one GEMM with beta = 1) wherever the block owns the skip.
 """
 
 from __future__ import annotations
@@ -88,7 +91,11 @@ class SameConv2d(nn.Module):
     most ``gather_max_elements`` values (output positions x k*k x C; default ``GATHER_MAX_ELEMENTS``, 0 = off):
     a oneDNN call costs ~40-60 us of fixed overhead on one core, the gathered taps ~35-50 us at that size and
     ~17 us on a 4x4 map (measured per layer on the shared 2-core box: 6x6x128 34 vs 61 us, 8x8x96 40 vs 65,
-    12x12 out of 24x24x64 strided 42 vs 66; past ~100k values, e.g. 12x12x128 at stride 1, 167 vs 67)."""
+    12x12 out of 24x24x64 strided 42 vs 66; past ~100k values, e.g. 12x12x128 at stride 1, 167 vs 67).
+
+    ``native`` (set by models.native.enable on CPU float32 models): every 3x3 depthwise layer instead runs the
+    native operator ``torch.ops.hmvfas.depthwise3x3`` (models/csrc/face_ops.cpp), ~4-30 us per layer; the forms
+    above remain the path without it (and on CUDA)."""
 
     def __init__(
         self,

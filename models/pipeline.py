@@ -67,7 +67,7 @@ class TorchBackend:
 
     ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``).
     ``native`` (default True): on the CPU, the depthwise layers use the native operator (models/native.py),
-    built on first use; without a compiler they stay on torch's operators (a RuntimeWarning says so).
+    built on first use; without a compiler they stay on torch's operators (one line on stderr says so).
     ``native_status`` tells which."""
 
     def __init__(

@@ -15,6 +15,7 @@ from models import roi as roi_mod
 from models.device import select_device
 from models.errors import ModelError
 from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, tf_same_pad
+from tests.model_support import random_blaze_block
 
 
 @pytest.mark.parametrize(
@@ -251,12 +252,7 @@ def _reference_block(block: BlazeBlock, x: torch.Tensor) -> torch.Tensor:
 def test_blaze_block_matches_reference_and_keeps_shared_input(
     cin: int, cout: int, stride: int, size: int, act: str, consume: bool
 ):
-    torch.manual_seed(4)
-    block = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
-    with torch.no_grad():
-        for p in block.parameters():
-            p.uniform_(-0.5, 0.5)
-    block.dw.refresh()
+    block = random_blaze_block(cin, cout, stride, size, act, consume, seed=4)
     x = torch.randn(2, cin, size, size).contiguous(memory_format=torch.channels_last)
     kept = x.clone()
     with torch.inference_mode():

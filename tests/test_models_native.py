@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from models import native
 from models.layers import BlazeBlock, SameConv2d, tf_same_pad
 from models.loading import load_model
+from tests.model_support import random_blaze_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -114,12 +115,7 @@ def test_native_bias_prelu_rejects_bad_inputs():
     [(16, 16, 1, 12, "prelu", True), (16, 16, 2, 12, "relu", False), (24, 28, 1, 9, "relu", False)],
 )
 def test_native_blaze_block_equals_torch_block(cin: int, cout: int, stride: int, size: int, act: str, consume: bool):
-    torch.manual_seed(7)
-    plain = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
-    with torch.no_grad():
-        for p in plain.parameters():
-            p.uniform_(-0.5, 0.5)
-    plain.dw.refresh()
+    plain = random_blaze_block(cin, cout, stride, size, act, consume, seed=7)
     fast = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
     fast.load_state_dict(plain.state_dict())
     assert native.enable(fast).available and fast.native and fast.dw.native
