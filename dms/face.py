@@ -55,8 +55,9 @@ class FaceStageConfig:
     device: str = "auto"  # "auto" | "cpu" | "cuda"
     torch_threads: int = 0  # torch intra-op CPU threads (0 = torch's default)
     refine_eyes: bool = True  # refine the eye contours with MediaPipe's iris model (eyelids that follow blinks)
-    # CPU: run the depthwise layers with the native kernel (models/native.py, built once per machine with g++;
-    # ~25 % faster networks); false, or no compiler, = torch's own operators (same results to float rounding)
+    # CPU: depthwise layers and bias + activation steps on the native kernels (models/native.py, built once per
+    # machine with g++; the networks run ~35-40 % faster); false, or no compiler, = torch's own operators
+    # (same results to float rounding)
     native_kernels: bool = True
 
     def __post_init__(self) -> None:

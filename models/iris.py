@@ -72,8 +72,8 @@ class IrisBackend(Protocol):
 
 class TorchIrisBackend:
     """The iris landmark net as a torch module (channels_last, inference mode) on one device; ``jit`` runs a
-    traced-and-frozen TorchScript copy (models.pipeline.freeze); ``native``: the CPU depthwise layers use the
-    native operator when it loads (models.pipeline.TorchBackend)."""
+    traced-and-frozen TorchScript copy (models.pipeline.freeze); ``native``: on the CPU the native operators
+    run the depthwise layers and the bias + PReLU steps when they load (models.pipeline.TorchBackend)."""
 
     def __init__(
         self,

@@ -248,6 +248,10 @@ class Pointwise(nn.Conv2d):
         """``acc += rows @ W^T`` in place, without the bias."""
         return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
 
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, _, h, w = x.shape
+        return rows_to_nchw(self.rows(nhwc_rows(x)), n, h, w)
+
 
 def stem_rows(stem: SameConv2d, act: nn.Module, x: torch.Tensor, native: bool) -> torch.Tensor:
     """act(stem(x)) as (N*Ho*Wo, C) NHWC rows; ``native`` (CPU only): unbiased convolution, then the native
@@ -265,10 +269,6 @@ def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) 
     slope = act.weight if isinstance(act, nn.PReLU) else torch.zeros_like(bias)
     out: torch.Tensor = torch.ops.hmvfas.bias_prelu_(x, bias, slope)
     return out
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        n, _, h, w = x.shape
-        return rows_to_nchw(self.rows(nhwc_rows(x)), n, h, w)
 
 
 class FullFrameConv(nn.Conv2d):

@@ -66,9 +66,9 @@ class TorchBackend:
     """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device.
 
     ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``).
-    ``native`` (default True): on the CPU, the depthwise layers use the native operator (models/native.py),
-    built on first use; without a compiler they stay on torch's operators (one line on stderr says so).
-    ``native_status`` tells which."""
+    ``native`` (default True): on the CPU, the depthwise layers and the bias + activation steps use the native
+    operators (models/native.py), built on first use; without a compiler they stay on torch's operators (one
+    line on stderr says so). ``native_status`` tells which."""
 
     def __init__(
         self,
