@@ -4,10 +4,12 @@ rows) and ``torch.ops.hmvfas.bias_prelu_`` (x = PReLU(x + bias) in place, one pa
 
 The 3x3 depthwise convolutions of BlazeFace, FaceMesh and the iris net cost ~35-60 us each through oneDNN on
 one core, almost all of it fixed per-call overhead; the native loop does the same sums in ~4-30 us (see
-models/layers.py ``SameConv2d``). It changes no result beyond float rounding (tests/test_models_native.py).
+models/layers.py ``SameConv2d``), and each bias + activation becomes one pass instead of two operators. Nothing
+changes beyond float rounding (tests/test_models_native.py).
 
-Build: ``python -m models.native`` (``make venv`` runs it), or automatically on first use when
-``ensure_loaded(build=True)``; ~10 s with g++ and ninja, once per machine, torch version and source. The
+Build: ``python -m models.native`` (``make venv`` runs it), or automatically on first use
+(``ensure_loaded(build_if_missing=True)``, what the face backends call); ~10 s with g++ and ninja, once per
+machine, torch version and source. The
 library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
 ``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, the compiler
 flags and this CPU's feature flags (it is built with ``-march=native``). Concurrent builds are serialised by
@@ -39,16 +41,18 @@ OP_NAMESPACE = "hmvfas"
 OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_")
 
 log = logging.getLogger("hmvfas.models.native")
-_LOAD_LOCK = threading.Lock()  # one load per process: a second TORCH_LIBRARY registration of the namespace fails
-_FAILED: dict[Path, NativeStatus] = {}  # per process: a library that failed to build or load is not retried
 
 
 @dataclass(frozen=True)
 class NativeStatus:
-    """Whether the native operator is usable in this process, and why not when it is not."""
+    """Whether the native operators are usable in this process, and why not when they are not."""
 
     available: bool
     reason: str  # "loaded <path>", "built <path> in N s", or why not (one line)
+
+
+_LOAD_LOCK = threading.Lock()  # one load per process: a second TORCH_LIBRARY registration of the namespace fails
+_FAILED: dict[Path, NativeStatus] = {}  # per process: a library that failed to build or load is not retried
 
 
 def cache_dir() -> Path:
@@ -131,7 +135,7 @@ def build(root: Path | None = None) -> Path:
 
 
 def ensure_loaded(build_if_missing: bool = True, root: Path | None = None) -> NativeStatus:
-    """Load the native operator into this process (building it first when allowed and not built yet)."""
+    """Load the native operators into this process (building them first when allowed and not built yet)."""
     with _LOAD_LOCK:
         return _ensure_loaded(build_if_missing, root)
 
