@@ -12,7 +12,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, bias_act_native, stem_rows
+from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, linear_act, stem_rows
 
 INPUT_SIZE = 192
 NUM_LANDMARKS = 468
@@ -60,10 +60,7 @@ class _Head(nn.Module):
         """(N*6*6, 128) NHWC rows -> (N, out)."""
         for block in self.wide:
             rows = cast(BlazeBlock, block).rows(rows)
-        if self.native and rows.device.type == "cpu":
-            reduced = bias_act_native(self.reduce.product(rows), self.reduce.bias, self.reduce_act)
-        else:
-            reduced = self.reduce_act(self.reduce.rows(rows))
+        reduced = linear_act(self.reduce, rows, self.reduce_act, self.native and rows.device.type == "cpu")
         return self.out.rows(self.narrow.rows(reduced))
 
 

@@ -24,8 +24,10 @@ from torch import nn
 from models.layers import (
     FullFrameConv,
     Pointwise,
+    RowLayer,
     SameConv2d,
-    bias_act_native,
+    linear_act,
+    residual_act,
     stem_rows,
 )
 
@@ -83,44 +85,16 @@ class IrisBlock(nn.Module):
         self.native = False  # fused native bias + PReLU (models.native.enable switches it on for CPU)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
-        if self.native and rows.device.type == "cpu":
-            return self.native_rows(rows)
+        native = self.native and rows.device.type == "cpu"
+        reduce = cast(RowLayer, self.reduce)
         if self.down:
             windows = _neighbourhoods(rows, self.size, self.cin)
-            h = cast(SpaceToDepthConv, self.reduce).rows(windows)
+            h = linear_act(reduce, windows, self.reduce_act, native)
             skip = windows.amax(dim=(1, 2))
         else:
-            h = cast(Pointwise, self.reduce).rows(rows)
+            h = linear_act(reduce, rows, self.reduce_act, native)
             skip = rows
-        mid = self.dw.rows(self.reduce_act(h))
-        if self.accumulate:
-            activated: torch.Tensor = self.act(self.expand.accumulate_rows(skip, mid))
-            return activated
-        out = self.expand.rows(mid)
-        if self.cout > self.cin:
-            out[:, : self.cin] += skip
-        else:
-            out += skip
-        act: torch.Tensor = self.act(out)
-        return act
-
-    def native_rows(self, rows: torch.Tensor) -> torch.Tensor:
-        """``rows`` with each bias + PReLU as one native in-place pass (same sums)."""
-        reduce = cast(SpaceToDepthConv | Pointwise, self.reduce)
-        if self.down:
-            windows = _neighbourhoods(rows, self.size, self.cin)
-            h = reduce.product(windows)
-            skip = windows.amax(dim=(1, 2))
-        else:
-            h = reduce.product(rows)
-            skip = rows
-        mid = self.dw.rows(bias_act_native(h, reduce.bias, self.reduce_act))
-        if self.accumulate:
-            out = self.expand.accumulate_product(skip, mid)
-        else:
-            out = self.expand.product(mid)
-            out[:, : self.cin] += skip
-        return bias_act_native(out, self.expand.bias, self.act)
+        return residual_act(self.expand, self.dw.rows(h), skip, self.cin, self.act, self.accumulate, native)
 
 
 # (cin, mid, cout, input size, down) of the trunk blocks after the stem, and of each of the two branches.

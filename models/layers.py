@@ -16,6 +16,7 @@ tensors while keeping plain ``nn.Conv2d`` parameter names (so the converted stat
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import torch
 import torch.nn.functional as F
@@ -262,6 +263,51 @@ def stem_rows(stem: SameConv2d, act: nn.Module, x: torch.Tensor, native: bool) -
     return out
 
 
+class RowLayer(Protocol):
+    """A layer on NHWC rows: ``rows`` = product + bias, ``product`` without it (``Pointwise``, the iris net's
+    2x2/2 convolution)."""
+
+    bias: torch.Tensor | None
+
+    def rows(self, x: torch.Tensor) -> torch.Tensor: ...
+
+    def product(self, x: torch.Tensor) -> torch.Tensor: ...
+
+
+def linear_act(layer: RowLayer, x: torch.Tensor, act: nn.Module, native: bool) -> torch.Tensor:
+    """act(layer(x)); ``native``: the product, then the native bias + activation in place."""
+    if native:
+        return bias_act_native(layer.product(x), layer.bias, act)
+    out: torch.Tensor = act(layer.rows(x))
+    return out
+
+
+def residual_act(
+    pw: Pointwise,
+    h: torch.Tensor,
+    skip: torch.Tensor,
+    skip_channels: int,
+    act: nn.Module,
+    accumulate: bool,
+    native: bool,
+) -> torch.Tensor:
+    """act(pw(h) + skip), the (rows, ``skip_channels``) skip zero-padded in channels when pw's output is wider.
+    ``accumulate`` (equal widths and the caller owns ``skip``): the product is added into ``skip`` in place;
+    ``native``: the bias + activation run as one native in-place pass."""
+    if accumulate:
+        out = pw.accumulate_product(skip, h) if native else pw.accumulate_rows(skip, h)
+    else:
+        out = pw.product(h) if native else pw.rows(h)
+        if pw.out_channels > skip_channels:
+            out[:, :skip_channels] += skip
+        else:
+            out += skip
+    if native:
+        return bias_act_native(out, pw.bias, act)
+    activated: torch.Tensor = act(out)
+    return activated
+
+
 def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) -> torch.Tensor:
     """act(x + bias) for (M, C) contiguous CPU rows with the native in-place operator
     ``torch.ops.hmvfas.bias_prelu_`` (models/native.py; must be loaded); ``act`` is an nn.PReLU or nn.ReLU."""
@@ -317,23 +363,8 @@ class BlazeBlock(nn.Module):
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
         h = self.dw.rows(rows)
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
-        if self.native and rows.device.type == "cpu":
-            if self.accumulate:
-                out = self.pw.accumulate_product(skip, h)
-            else:
-                out = self.pw.product(h)
-                out[:, : self.cin] += skip
-            return bias_act_native(out, self.pw.bias, self.act)
-        if self.accumulate:
-            activated: torch.Tensor = self.act(self.pw.accumulate_rows(skip, h))
-            return activated
-        out = self.pw.rows(h)
-        if self.cout > self.cin:
-            out[:, : self.cin] += skip
-        else:
-            out += skip
-        act: torch.Tensor = self.act(out)
-        return act
+        native = self.native and rows.device.type == "cpu"
+        return residual_act(self.pw, h, skip, self.cin, self.act, self.accumulate, native)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C, H, W) -> (N, Cout, H/stride, W/stride); never overwrites ``x`` (its rows are copied when the
