@@ -1,16 +1,18 @@
-"""Event-level blink evaluation against the ZJU Eyeblink ``.tag`` files (protocol: shared/data/SOURCES.md).
+"""Event-level evaluation of the driver-monitoring stage against labels (protocol: README "Evaluation").
 
 1. Rebuild the video's frames from container timestamps: index = round(CAP_PROP_POS_MSEC * fps / 1000),
    repeating the previous frame over the gaps that Indeo "null" frames leave (V frames in all).
 2. Run the face stage on each decoded frame (a repeated frame reuses its result), then the per-frame
-   features and the temporal stage (timestamps index / fps). Every "blink" and "long_closure" event is a
-   detected blink interval [onset frame, last frame].
-3. Labelled blinks are runs of tag frames with one blinkID >= 0. Tag frame N (1-based, T annotated
-   frames) maps to video frame round((N - 1) * V / T) (Python's round).
-4. A detected interval matches a labelled one when they overlap with ``slack`` (3) frames of tolerance;
-   each labelled and each detected blink is used at most once (a maximum matching).
-   Precision = matches / detected, recall = matches / labelled, F1 their harmonic mean; "overall" pools
-   the counts of all clips (micro average).
+   features and the temporal stage (timestamps index / fps). The events the temporal stage emits (blink,
+   long closure, yawn, look-away, ...) are detected intervals [onset frame, last frame].
+3. Labels: a ``.tag`` file (labelled blinks are runs of rows with one blinkID >= 0) or a CSV of intervals in
+   seconds (``dms.labels``). Tag frame N maps to video frame round((N - b) V / T), b the ID of the clip's
+   first frame (1, or 0 for files numbered from 0); T is the ID range last_id - b + 1 (``mapping="ids"``,
+   the default) or the number of rows (``mapping="rows"``). The annotated span runs from the first to the
+   last annotated frame; a CSV covers the whole video. A CSV time t maps to video frame round(t fps).
+4. Only detections whose onset lies inside the span are scored; they match labelled intervals one to one
+   with ``slack_frames`` (3) of tolerance (``dms.eval_match``). Precision = matches / scored detections,
+   recall = matches / labelled, F1 their harmonic mean; "overall" pools the counts of all clips.
 """
 
 from __future__ import annotations
@@ -18,139 +20,216 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
 from dms.errors import DmsError
+from dms.eval_match import Interval, MatchResult, Span, f1_score, match_events, ratio
 from dms.features import compute_frame_features
-from dms.temporal import DriverEvent, DriverMonitor, TemporalConfig
+from dms.labels import LabelInterval, TagAnnotation, read_interval_csv, read_tag
+from dms.temporal import DriverEvent, DriverMonitor, EventKind, TemporalConfig
 from models.types import FrameResult
 
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mpg", ".mpeg", ".mov", ".mkv", ".m4v", ".webm", ".wmv")
 SLACK_FRAMES = 3
+Mapping = Literal["rows", "ids"]
+MAPPINGS: tuple[str, ...] = get_args(Mapping)
+DEFAULT_MAPPING: Mapping = "ids"
+EVENT_KINDS: tuple[str, ...] = get_args(EventKind)  # every kind the temporal stage emits
+BLINK_KINDS: tuple[str, ...] = ("blink", "long_closure")  # a labelled blink may be a long closure
+# the tag annotates T frames of a V-frame video; far outside this ratio the pair is wrong
+_TAG_RATIO_LIMITS = (0.5, 2.0)
 
 # (video frame index, BGR image) -> face-stage result
 FrameProcessor = Callable[[int, np.ndarray], FrameResult]
 
 
 @dataclass(frozen=True)
-class TagAnnotation:
-    """A parsed .tag file: T annotated frames and the labelled blinks (1-based tag frames, inclusive)."""
+class ClipTrace:
+    """What the pipeline saw in one clip: per-frame eye signals on the rebuilt frame grid and the events."""
 
-    frames: int
-    blinks: tuple[tuple[int, int], ...]
+    name: str
+    fps: float
+    video_frames: int  # V
+    efv_left: tuple[float, ...]  # NaN where no face / undefined
+    efv_right: tuple[float, ...]
+    efv: tuple[float, ...]
+    closed_threshold: tuple[float, ...]  # close_ratio x the open-eye level in use at that frame (NaN: unknown)
+    events: tuple[DriverEvent, ...]
+
+    def seconds(self, frame: int) -> float:
+        return frame / self.fps
+
+
+@dataclass(frozen=True)
+class ClipLabels:
+    """Labelled intervals of one clip on the video frame grid, the span they cover and where they came from."""
+
+    intervals: tuple[Interval, ...]
+    span: Span
+    source: str  # the label file
+    detail: str  # e.g. "tag ids 1-142 (142 rows), T = 142 (ids)"
 
 
 @dataclass(frozen=True)
 class ClipScore:
+    """One clip scored: labelled and detected intervals (video frames), the span and the matching."""
+
     name: str
-    true_blinks: int
-    detected_blinks: int
-    matched: int
     video_frames: int
-    labelled: tuple[tuple[int, int], ...]  # video frame intervals
-    detected: tuple[tuple[int, int], ...]
+    fps: float
+    labels: ClipLabels
+    detected: tuple[Interval, ...]
+    match: MatchResult
+    slack_frames: int
+
+    @property
+    def labelled(self) -> tuple[Interval, ...]:
+        return self.labels.intervals
+
+    @property
+    def true_events(self) -> int:
+        return len(self.labels.intervals)
+
+    @property
+    def scored_detections(self) -> int:
+        return self.match.matched + len(self.match.unmatched_detected)
+
+    @property
+    def matched(self) -> int:
+        return self.match.matched
 
     @property
     def precision(self) -> float:
-        return _ratio(self.matched, self.detected_blinks)
+        return ratio(self.matched, self.scored_detections)
 
     @property
     def recall(self) -> float:
-        return _ratio(self.matched, self.true_blinks)
+        return ratio(self.matched, self.true_events)
 
     @property
     def f1(self) -> float:
-        return _f1(self.precision, self.recall)
+        return f1_score(self.precision, self.recall)
 
 
-def _ratio(a: int, b: int) -> float:
-    """a / b with the conventions 0/0 = 1 (nothing to find, nothing claimed)."""
-    return 1.0 if b == 0 else a / b
+def tag_to_video_frame(n: int, video_frames: int, tag_frames: int, id_base: int = 1) -> int:
+    """Tag frame N -> video frame round((N - b) V / T) (Python's round), b = the ID of the first frame."""
+    return int(round((n - id_base) * video_frames / tag_frames))
 
 
-def _f1(p: float, r: float) -> float:
-    return 0.0 if p + r <= 0.0 else 2.0 * p * r / (p + r)
+def tag_frames_for(tag: TagAnnotation, mapping: Mapping) -> int:
+    """T of the mapping: the ID range (``ids``) or the number of annotated rows (``rows``)."""
+    if mapping == "ids":
+        return tag.id_range
+    if mapping == "rows":
+        return tag.frames
+    raise DmsError(f"unknown mapping {mapping!r} (choose from {', '.join(MAPPINGS)})")
 
 
-def read_tag(path: Path) -> TagAnnotation:
-    """Parse a ZJU/blinkmatters .tag file (rows ``frameID:blinkID:...`` between ``#start`` and ``#end``)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise DmsError(f"cannot read tag file {path}: {exc.strerror or exc}") from exc
-    rows: list[tuple[int, int]] = []
-    inside = False
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if line == "#start":
-            inside = True
+def labels_from_tag(tag: TagAnnotation, video_frames: int, mapping: Mapping = DEFAULT_MAPPING) -> ClipLabels:
+    """The tag's blinks and annotated span on the video's frame grid."""
+    t = tag_frames_for(tag, mapping)
+    lo, hi = _TAG_RATIO_LIMITS
+    if not lo <= t / video_frames <= hi:
+        raise DmsError(
+            f"{tag.path}: the tag annotates {t} frames but the video has {video_frames}: not this video's labels?"
+        )
+
+    def to_video(n: int) -> int:
+        return min(video_frames - 1, max(0, tag_to_video_frame(n, video_frames, t, tag.id_base)))
+
+    intervals = tuple(Interval(to_video(a), to_video(b), "blink") for a, b in tag.blinks)
+    span = Span(to_video(tag.first_id), to_video(tag.last_id))
+    detail = f"tag ids {tag.first_id}-{tag.last_id} ({tag.frames} rows), T = {t} ({mapping})"
+    return ClipLabels(intervals, span, tag.path, detail)
+
+
+def labels_from_csv(
+    rows: tuple[LabelInterval, ...], source: str, fps: float, video_frames: int, kinds: tuple[str, ...]
+) -> ClipLabels:
+    """The CSV rows of the asked kinds (rows without a kind count as the first asked kind) on the frame grid;
+    the span is the whole video."""
+    duration_s = video_frames / fps
+    out: list[Interval] = []
+    for r in rows:
+        kind = r.kind if r.kind is not None else kinds[0]
+        if kind not in kinds:
             continue
-        if line == "#end":
-            break
-        if not inside or not line or line.startswith("#"):
-            continue
-        parts = line.split(":")
-        try:
-            if len(parts) < 2:
-                raise ValueError
-            rows.append((int(parts[0]), int(parts[1])))
-        except ValueError:
-            raise DmsError(f"{path}:{lineno}: not a tag row 'frameID:blinkID:...': {line[:40]!r}") from None
-    if not rows:
-        raise DmsError(f"{path}: no annotated frames between #start and #end")
-    blinks: list[tuple[int, int]] = []
-    cur_id, start, last = -1, 0, 0
-    for frame, blink in rows:
-        if blink != cur_id or frame != last + 1:
-            if cur_id >= 0:
-                blinks.append((start, last))
-            cur_id, start = blink, frame
-        last = frame
-    if cur_id >= 0:
-        blinks.append((start, last))
-    return TagAnnotation(frames=len(rows), blinks=tuple(blinks))
+        if r.start_s >= duration_s:
+            raise DmsError(
+                f"{source}: interval {r.start_s:g}-{r.end_s:g} s starts after the video ({duration_s:.2f} s)"
+            )
+        a = min(video_frames - 1, int(round(r.start_s * fps)))
+        b = min(video_frames - 1, max(a, int(round(r.end_s * fps))))
+        out.append(Interval(a, b, kind))
+    out.sort(key=lambda iv: (iv.onset_frame, iv.offset_frame))
+    detail = f"csv, {len(out)} of {len(rows)} intervals of kind {','.join(kinds)}"
+    return ClipLabels(tuple(out), Span(0, video_frames - 1), source, detail)
 
 
-def tag_to_video_frame(n: int, video_frames: int, tag_frames: int) -> int:
-    """Tag frame N (1-based) -> video frame round((N - 1) V / T)."""
-    return int(round((n - 1) * video_frames / tag_frames))
+@dataclass(frozen=True)
+class LabelSpec:
+    """Where a clip's labels are: a .tag or .csv file (format from the suffix)."""
+
+    path: str
+
+    @property
+    def format(self) -> Literal["tag", "csv"]:
+        return "csv" if Path(self.path).suffix.lower() == ".csv" else "tag"
 
 
-def match_count(
-    detected: list[tuple[int, int]], labelled: list[tuple[int, int]], slack: int = SLACK_FRAMES
-) -> int:
-    """Size of a maximum one-to-one matching between detected and labelled intervals (inclusive frame
-    ranges), where a pair may match when the intervals overlap within ``slack`` frames (Kuhn's augmenting
-    paths; blinks per clip are few, so the O(V E) cost is nothing)."""
-    adj = [
-        [j for j, (l0, l1) in enumerate(labelled) if d0 <= l1 + slack and l0 <= d1 + slack]
-        for d0, d1 in detected
+def load_labels(
+    spec: LabelSpec, trace: ClipTrace, kinds: tuple[str, ...], mapping: Mapping = DEFAULT_MAPPING
+) -> ClipLabels:
+    if spec.format == "csv":
+        return labels_from_csv(read_interval_csv(Path(spec.path)), spec.path, trace.fps, trace.video_frames, kinds)
+    if not set(kinds) & set(BLINK_KINDS):
+        raise DmsError(f"{spec.path}: a .tag file labels blinks; it cannot score {','.join(kinds)}")
+    return labels_from_tag(read_tag(Path(spec.path)), trace.video_frames, mapping)
+
+
+def check_labels(spec: LabelSpec) -> None:
+    """Read the label file once (raises DmsError on a missing or corrupt one)."""
+    if spec.format == "csv":
+        read_interval_csv(Path(spec.path))
+    else:
+        read_tag(Path(spec.path))
+
+
+def detected_intervals(trace: ClipTrace, kinds: tuple[str, ...]) -> tuple[Interval, ...]:
+    out = [
+        Interval(
+            int(e.onset_frame if e.onset_frame is not None else 0),
+            int(e.offset_frame if e.offset_frame is not None else (e.onset_frame or 0)),
+            e.kind,
+        )
+        for e in trace.events
+        if e.kind in kinds
     ]
-    owner: list[int | None] = [None] * len(labelled)
-
-    def augment(i: int, seen: set[int]) -> bool:
-        for j in adj[i]:
-            if j in seen:
-                continue
-            seen.add(j)
-            k = owner[j]
-            if k is None or augment(k, seen):
-                owner[j] = i
-                return True
-        return False
-
-    return sum(augment(i, set()) for i in range(len(detected)))
+    return tuple(sorted(out, key=lambda iv: (iv.onset_frame, iv.offset_frame)))
 
 
-def find_clips(root: Path) -> list[Path]:
-    """Videos under ``root`` (recursively; or ``root`` itself) with a same-named .tag file beside them."""
+def score_trace(
+    trace: ClipTrace,
+    spec: LabelSpec,
+    kinds: tuple[str, ...] = BLINK_KINDS,
+    mapping: Mapping = DEFAULT_MAPPING,
+    slack_frames: int = SLACK_FRAMES,
+) -> ClipScore:
+    labels = load_labels(spec, trace, kinds, mapping)
+    detected = detected_intervals(trace, kinds)
+    match = match_events(detected, labels.intervals, labels.span, slack_frames)
+    return ClipScore(trace.name, trace.video_frames, trace.fps, labels, detected, match, slack_frames)
+
+
+def find_clips(root: Path, label_suffix: str = ".tag") -> list[Path]:
+    """Videos under ``root`` (recursively; or ``root`` itself) with a same-named label file beside them."""
     root = Path(root)
     if not root.exists():
         raise DmsError(f"no such file or directory: {root}")
     candidates = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
-    return [p for p in candidates if p.suffix.lower() in VIDEO_SUFFIXES and p.with_suffix(".tag").is_file()]
+    return [p for p in candidates if p.suffix.lower() in VIDEO_SUFFIXES and p.with_suffix(label_suffix).is_file()]
 
 
 def rebuilt_frames(path: Path) -> Iterator[tuple[int, np.ndarray, bool]]:
@@ -160,9 +239,7 @@ def rebuilt_frames(path: Path) -> Iterator[tuple[int, np.ndarray, bool]]:
     with open_source(path) as src:
         fps = src.fps
         if fps is None:
-            raise DmsError(
-                f"{path}: the container gives no frame rate; cannot rebuild frames from timestamps"
-            )
+            raise DmsError(f"{path}: the container gives no frame rate; cannot rebuild frames from timestamps")
         last_index = -1
         last_image: np.ndarray | None = None
         for frame in src:
@@ -180,56 +257,82 @@ def _video_fps(path: Path) -> float:
     from dms.sources import open_source
 
     with open_source(path) as src:
-        if src.fps is None:
+        if src.fps is None or not src.fps > 0:
             raise DmsError(f"{path}: the container gives no frame rate")
         return float(src.fps)
 
 
-def detect_blinks(
-    path: Path, process: FrameProcessor, config: TemporalConfig | None = None
-) -> tuple[list[DriverEvent], int]:
-    """Blink and long-closure events of one clip (frame indices = rebuilt video frames) and V."""
+def trace_clip(
+    path: Path,
+    process: FrameProcessor,
+    config: TemporalConfig | None = None,
+    on_frames: Callable[[int], None] | None = None,
+) -> ClipTrace:
+    """Run the face stage (``process``), features and temporal stage over the rebuilt frames of one clip.
+    ``on_frames(n)`` is told every few frames how many more frames are done (progress)."""
+    cfg = config if config is not None else TemporalConfig()
     fps = _video_fps(path)
-    monitor = DriverMonitor(config)
+    monitor = DriverMonitor(cfg)
     events: list[DriverEvent] = []
     result: FrameResult | None = None
-    count = 0
+    left: list[float] = []
+    right: list[float] = []
+    both: list[float] = []
+    level: list[float] = []
+    first_calibrated: int | None = None
+    pending = 0
     for index, image, fresh in rebuilt_frames(path):
         if fresh or result is None:
             result = process(index, image)
-        state = monitor.update(index / fps, compute_frame_features(result), frame_index=index)
+        f = compute_frame_features(result)
+        state = monitor.update(index / fps, f, frame_index=index)
         events.extend(state.new_events)
-        count = index + 1
-    events.extend(monitor.finish((count) / fps))
-    return [e for e in events if e.kind in ("blink", "long_closure")], count
+        left.append(float(f.efv_left) if f is not None else float("nan"))
+        right.append(float(f.efv_right) if f is not None else float("nan"))
+        both.append(float(f.efv) if f is not None else float("nan"))
+        level.append(float(state.open_eye_level))
+        if first_calibrated is None and state.calibrated:
+            first_calibrated = index
+        pending += 1
+        if on_frames is not None and pending >= 10:
+            on_frames(pending)
+            pending = 0
+    if on_frames is not None and pending:
+        on_frames(pending)
+    count = len(both)
+    if count == 0:
+        raise DmsError(f"{path}: no decodable frames")
+    events.extend(monitor.finish(count / fps))
+    if first_calibrated is None and monitor.calibrated:  # calibrated by finish(): the final level
+        first_calibrated = count
+        level = [float(monitor.open_level)] * count
+    if first_calibrated is not None and first_calibrated < count:
+        # the calibration frames are replayed with the level reached at calibration, not the provisional one
+        level[:first_calibrated] = [level[first_calibrated]] * first_calibrated
+    thresh = tuple(cfg.close_ratio * v if np.isfinite(v) else float("nan") for v in level)
+    return ClipTrace(path.name, fps, count, tuple(left), tuple(right), tuple(both), thresh, tuple(events))
 
 
-def score_clip(path: Path, process: FrameProcessor, config: TemporalConfig | None = None) -> ClipScore:
-    tag = read_tag(path.with_suffix(".tag"))
-    events, v = detect_blinks(path, process, config)
-    labelled = [
-        (tag_to_video_frame(a, v, tag.frames), tag_to_video_frame(b, v, tag.frames)) for a, b in tag.blinks
-    ]
-    detected = [
-        (int(e.onset_frame if e.onset_frame is not None else 0), int(e.offset_frame or e.onset_frame or 0))
-        for e in events
-    ]
-    return ClipScore(
-        name=path.name,
-        true_blinks=len(labelled),
-        detected_blinks=len(detected),
-        matched=match_count(detected, labelled),
-        video_frames=v,
-        labelled=tuple(labelled),
-        detected=tuple(detected),
-    )
+def score_clip(
+    path: Path,
+    process: FrameProcessor,
+    config: TemporalConfig | None = None,
+    *,
+    labels: Path | None = None,
+    kinds: tuple[str, ...] = BLINK_KINDS,
+    mapping: Mapping = DEFAULT_MAPPING,
+    slack_frames: int = SLACK_FRAMES,
+) -> ClipScore:
+    """Trace and score one clip (labels: ``labels`` or the .tag beside the video)."""
+    spec = LabelSpec(str(labels if labels is not None else path.with_suffix(".tag")))
+    return score_trace(trace_clip(path, process, config), spec, kinds, mapping, slack_frames)
 
 
 def overall(scores: list[ClipScore]) -> dict[str, float]:
     matched = sum(s.matched for s in scores)
-    p = _ratio(matched, sum(s.detected_blinks for s in scores))
-    r = _ratio(matched, sum(s.true_blinks for s in scores))
-    return {"precision": p, "recall": r, "f1": _f1(p, r)}
+    p = ratio(matched, sum(s.scored_detections for s in scores))
+    r = ratio(matched, sum(s.true_events for s in scores))
+    return {"precision": p, "recall": r, "f1": f1_score(p, r)}
 
 
 def face_stage_processor(device: str = "cpu", config: Any = None) -> FrameProcessor:
@@ -246,51 +349,29 @@ def face_stage_processor(device: str = "cpu", config: Any = None) -> FrameProces
     return process
 
 
-def report_json(scores: list[ClipScore]) -> dict[str, object]:
-    return {
-        "clips": [
-            {
-                "name": s.name,
-                "precision": s.precision,
-                "recall": s.recall,
-                "f1": s.f1,
-                "true_blinks": s.true_blinks,
-                "detected_blinks": s.detected_blinks,
-            }
-            for s in scores
-        ],
-        "overall": overall(scores),
-    }
-
-
-def report_text(scores: list[ClipScore]) -> str:
-    width = max([len(s.name) for s in scores] + [7])
-    lines = [f"{'clip':<{width}}  precision  recall     f1  true  detected"]
-    for s in scores:
-        lines.append(
-            f"{s.name:<{width}}  {s.precision:9.3f}  {s.recall:6.3f}  {s.f1:5.3f}  {s.true_blinks:4d}  "
-            f"{s.detected_blinks:8d}"
-        )
-    o = overall(scores)
-    lines.append(
-        f"{'overall':<{width}}  {o['precision']:9.3f}  {o['recall']:6.3f}  {o['f1']:5.3f}  "
-        f"{sum(s.true_blinks for s in scores):4d}  {sum(s.detected_blinks for s in scores):8d}"
-    )
-    return "\n".join(lines)
-
-
 __all__ = [
+    "BLINK_KINDS",
+    "DEFAULT_MAPPING",
+    "EVENT_KINDS",
+    "MAPPINGS",
+    "ClipLabels",
     "ClipScore",
+    "ClipTrace",
+    "LabelSpec",
+    "check_labels",
     "TagAnnotation",
-    "detect_blinks",
+    "detected_intervals",
     "face_stage_processor",
     "find_clips",
-    "match_count",
+    "labels_from_csv",
+    "labels_from_tag",
+    "load_labels",
     "overall",
     "read_tag",
     "rebuilt_frames",
-    "report_json",
-    "report_text",
     "score_clip",
+    "score_trace",
+    "tag_frames_for",
     "tag_to_video_frame",
+    "trace_clip",
 ]

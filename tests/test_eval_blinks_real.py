@@ -13,11 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dms import eval_blinks, eval_cli
+from dms import eval_blinks, eval_cli, eval_jobs
 from dms.errors import DmsError
 from dms.estimator import FuzzyReactionEstimator
-from dms.eval_blinks import ClipScore, rebuilt_frames, score_clip
+from dms.eval_blinks import ClipScore, ClipTrace, LabelSpec, labels_from_tag, rebuilt_frames, score_trace, trace_clip
+from dms.eval_match import match_events
 from dms.features import compute_frame_features
+from dms.labels import read_tag
 from dms.temporal import DriverEvent, DriverMonitor
 from models.types import FrameResult
 
@@ -36,6 +38,8 @@ Results = dict[str, list[tuple[int, float, FrameResult]]]
 @pytest.fixture(scope="module")
 def results() -> Results:
     """(video index, timestamp s, FrameResult) for every rebuilt frame of each clip, face stage run once."""
+    if not VIDEOS.is_dir():
+        pytest.skip(f"labelled clips not found: {VIDEOS}")
     from dms.face import FaceStage, FaceStageConfig
 
     out: Results = {}
@@ -63,8 +67,13 @@ def _replay(rows: list[tuple[int, float, FrameResult]]) -> eval_blinks.FrameProc
 
 
 @pytest.fixture(scope="module")
-def scores(results: Results) -> list[ClipScore]:
-    return [score_clip(VIDEOS / name, _replay(results[name])) for name in ZJU]
+def traces(results: Results) -> dict[str, ClipTrace]:
+    return {name: trace_clip(VIDEOS / name, _replay(results[name])) for name in ZJU}
+
+
+@pytest.fixture(scope="module")
+def scores(traces: dict[str, ClipTrace]) -> list[ClipScore]:
+    return [score_trace(traces[name], LabelSpec(str((VIDEOS / name).with_suffix(".tag")))) for name in ZJU]
 
 
 def _run(rows: list[tuple[int, float, FrameResult]]) -> tuple[list[float | None], list[DriverEvent]]:
@@ -88,10 +97,79 @@ def test_face_found_in_every_clip(results: Results) -> None:
 
 
 def test_blink_f1_goal(scores: list[ClipScore]) -> None:
-    """Goal of issue 4: overall event F1 >= 0.95 (the EAR < 0.85 x median peer scores 0.86)."""
+    """Goal of issue 4: overall event F1 >= 0.95 (the EAR < 0.85 x median peer scores 0.86); issue 16: the
+    annotated-span protocol keeps today's 0.960 (12 labelled, 13 detected, 12 matched) on the shared clips."""
     overall = eval_blinks.overall(scores)
     detail = {s.name: (s.detected, s.labelled) for s in scores}
     assert overall["f1"] >= 0.95, detail
+    assert [(s.true_events, s.scored_detections, s.matched) for s in scores] == [(3, 3, 3), (5, 5, 5), (4, 5, 4)]
+    assert overall["f1"] == pytest.approx(2 * (12 / 13) / (12 / 13 + 1)), detail  # 0.960
+    # the one extra detection is the closure starting two frames before the end of 000009M_FTN
+    ftn = scores[2]
+    (extra,) = ftn.match.unmatched_detected
+    assert ftn.detected[extra].onset_frame >= ftn.video_frames - 3
+
+
+def _write_tag(path: Path, source: Path, drop_first: int = 0, drop_every: int = 0) -> Path:
+    """``source`` without its first ``drop_first`` rows and/or every ``drop_every``-th row (IDs kept)."""
+    lines = source.read_text().splitlines()
+    i, j = lines.index("#start"), lines.index("#end")
+    rows = lines[i + 1 + drop_first : j]
+    if drop_every:
+        rows = [r for q, r in enumerate(rows) if q % drop_every != drop_every - 1]
+    path.write_text("\n".join([*lines[: i + 1], *rows, *lines[j:]]) + "\n")
+    return path
+
+
+def test_trimmed_tag_blink_before_span_is_not_a_false_positive(traces: dict[str, ClipTrace], tmp_path: Path) -> None:
+    """000003M_FNN's tag without its first 31 rows: annotation from ID 32, so the real blink at tag frames 24-30
+    lies before the span. Its detection is not scored (it was a false positive without the span rule), and
+    the remaining IDs map to the same video frames as in the full tag."""
+    name = "000003M_FNN.avi"
+    full_tag = (VIDEOS / name).with_suffix(".tag")
+    trimmed = _write_tag(tmp_path / "000003M_FNN.tag", full_tag, drop_first=31)
+    tag = read_tag(trimmed)
+    assert (tag.first_id, tag.last_id, tag.frames, tag.blinks) == (32, 142, 111, ((79, 85), (133, 139)))
+    trace = traces[name]
+    full = labels_from_tag(read_tag(full_tag), trace.video_frames, "ids")
+    cut = labels_from_tag(tag, trace.video_frames, "ids")
+    assert cut.intervals == full.intervals[1:]  # same video frames: (82, 88) and (139, 145)
+    assert [(i.onset_frame, i.offset_frame) for i in cut.intervals] == [(82, 88), (139, 145)]
+    assert cut.span.first_frame == round(31 * 149 / 142) == 33
+    rows = labels_from_tag(tag, trace.video_frames, "rows")  # T = 111 rows: round((N - 1) 149 / 111), late
+    assert [(i.onset_frame, i.offset_frame) for i in rows.intervals] == [(105, 113), (148, 148)]
+
+    s = score_trace(trace, LabelSpec(str(trimmed)))
+    assert s.detected[0].onset_frame < cut.span.first_frame  # the detected blink at video frames 26-29
+    assert s.match.excluded_detected == (0,)
+    assert (s.true_events, s.scored_detections, s.matched, s.precision, s.recall) == (2, 2, 2, 1.0, 1.0)
+    # the old protocol (every detection scored) counted it as a false positive
+    old = match_events(s.detected, s.labelled, None, 3)
+    assert old.unmatched_detected == (0,)
+
+
+def test_mapping_ids_vs_rows(traces: dict[str, ClipTrace], tmp_path: Path) -> None:
+    """On the shared tags (IDs 1..T, no gaps) both mappings give the same labels and F1 0.960. With IDs that skip
+    (every 10th row dropped) or start late (first 8 rows dropped) only the ID range keeps the labels in place."""
+
+    def f1(mapping: eval_blinks.Mapping, drop_first: int = 0, drop_every: int = 0) -> float:
+        out = []
+        for name in ZJU:
+            src = (VIDEOS / name).with_suffix(".tag")
+            tag = (
+                src if not (drop_first or drop_every) else _write_tag(tmp_path / src.name, src, drop_first, drop_every)
+            )
+            out.append(score_trace(traces[name], LabelSpec(str(tag)), mapping=mapping))
+        return eval_blinks.overall(out)["f1"]
+
+    full = 2 * (12 / 13) / (12 / 13 + 1)
+    assert f1("ids") == pytest.approx(full) and f1("rows") == pytest.approx(full)
+    assert f1("ids", drop_every=10) == pytest.approx(full)
+    assert f1("rows", drop_every=10) < 0.7
+    # 8 rows dropped also cuts into 000009M_FTN's first blink (tag 3-23), whose detection then starts before the
+    # span: 11 of 12 found with ids; rows loses more
+    assert f1("ids", drop_first=8) == pytest.approx(11 / 12)
+    assert f1("rows", drop_first=8) < 0.7
 
 
 def test_grid_clips_give_no_yawn(results: Results) -> None:
@@ -119,7 +197,7 @@ def test_cli_json_on_one_clip(
 ) -> None:
     # the CLI's own face stage would repeat the fixture's work: replay the cached results instead
     monkeypatch.setattr(
-        eval_blinks, "face_stage_processor", lambda device, config=None: _replay(results["000003M_FNN.avi"])
+        eval_jobs, "FaceStageFactory", lambda config, device=None: lambda: _replay(results["000003M_FNN.avi"])
     )
     parser = argparse.ArgumentParser(prog="hmvfas")
     eval_cli.register(parser.add_subparsers(dest="cmd"))
@@ -127,7 +205,8 @@ def test_cli_json_on_one_clip(
     assert args.func(args) == 0
     doc = json.loads(capsys.readouterr().out)
     (clip,) = doc["clips"]
-    assert clip["name"] == "000003M_FNN.avi" and clip["true_blinks"] == 3
+    assert clip["name"] == "000003M_FNN.avi" and clip["true_events"] == 3 and clip["matched"] == 3
+    assert [m["label"] for m in clip["matches"]] == [0, 1, 2]
     assert set(doc["overall"]) == {"precision", "recall", "f1"}
     bad = parser.parse_args(["eval", "blinks", str(DATA / "images")])
     with pytest.raises(DmsError, match="no videos with a .tag"):
