@@ -132,7 +132,8 @@ def _kinds(text: str) -> tuple[str, ...]:
     kinds = tuple(k.strip() for k in text.split(",") if k.strip())
     unknown = [k for k in kinds if k not in EVENT_KINDS]
     if not kinds or unknown:
-        raise DmsError(f"--kind: unknown event kind {','.join(unknown) or text!r} (known: {', '.join(EVENT_KINDS)})")
+        bad = ",".join(unknown) if unknown else repr(text)
+        raise DmsError(f"--kind: unknown event kind {bad} (known: {', '.join(EVENT_KINDS)})")
     return tuple(dict.fromkeys(kinds))
 
 
