@@ -33,7 +33,7 @@ from models.types import FrameResult
 
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mpg", ".mpeg", ".mov", ".mkv", ".m4v", ".webm", ".wmv")
 SLACK_FRAMES = 3
-Mapping = Literal["rows", "ids"]
+Mapping = Literal["ids", "rows"]
 MAPPINGS: tuple[str, ...] = get_args(Mapping)
 DEFAULT_MAPPING: Mapping = "ids"
 EVENT_KINDS: tuple[str, ...] = get_args(EventKind)  # every kind the temporal stage emits

@@ -3,8 +3,9 @@ maximum one-to-one matching with a slack of a few frames.
 
 A detected interval may match a labelled one when they overlap once each is widened by ``slack_frames`` on
 both sides (d0 <= l1 + slack and l0 <= d1 + slack). Each labelled and each detected interval is used at most
-once, and the matching has the largest possible number of pairs (Kuhn's augmenting paths; candidates are tried
-in order of decreasing overlap, so among equally large matchings the pairs that overlap most are kept).
+once, and the matching has the largest possible number of pairs (Kuhn's augmenting paths). Each detection tries
+its candidates in order of decreasing overlap: a tie-break that keeps the natural pairs, not a maximisation of the
+total overlap.
 Detections whose onset lies outside the annotated span are not scored: the labels say nothing there.
 """
 
