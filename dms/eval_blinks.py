@@ -189,12 +189,15 @@ def load_labels(
     return labels_from_tag(read_tag(Path(spec.path)), trace.video_frames, mapping)
 
 
-def check_labels(spec: LabelSpec) -> None:
-    """Read the label file once (raises DmsError on a missing or corrupt one)."""
+def check_labels(spec: LabelSpec, kinds: tuple[str, ...] = BLINK_KINDS) -> None:
+    """Read the label file once before any video work (raises DmsError on a missing or corrupt one, or on a
+    .tag asked for kinds other than blinks)."""
     if spec.format == "csv":
         read_interval_csv(Path(spec.path))
-    else:
-        read_tag(Path(spec.path))
+        return
+    if not set(kinds) & set(BLINK_KINDS):
+        raise DmsError(f"{spec.path}: a .tag file labels blinks; it cannot score {','.join(kinds)}")
+    read_tag(Path(spec.path))
 
 
 def detected_intervals(trace: ClipTrace, kinds: tuple[str, ...]) -> tuple[Interval, ...]:

@@ -189,7 +189,7 @@ def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
     specs = [LabelSpec(str(lab)) for _, lab in pairs]
     # read every label file before the (long) video work, so a bad one fails at once
     for spec in specs:
-        check_labels(spec)
+        check_labels(spec, kinds)
     traces = run_traces(videos, FaceStageFactory(cfg, args.device), cfg.temporal, jobs=args.jobs)
     scores = [score_trace(t, s, kinds, args.mapping, args.slack_frames) for t, s in zip(traces, specs, strict=True)]
     written: list[Path] = []
