@@ -211,3 +211,16 @@ def test_cli_json_on_one_clip(
     bad = parser.parse_args(["eval", "blinks", str(DATA / "images")])
     with pytest.raises(DmsError, match="no videos with a .tag"):
         bad.func(bad)
+
+
+def test_csv_labels_score_like_the_tag(traces: dict[str, ClipTrace], tmp_path: Path) -> None:
+    """The tag's blinks written as a CSV of seconds (frame / fps) give the same matches on every clip."""
+    for name in ZJU:
+        trace = traces[name]
+        by_tag = score_trace(trace, LabelSpec(str((VIDEOS / name).with_suffix(".tag"))))
+        csv = tmp_path / f"{Path(name).stem}.csv"
+        rows = [f"{iv.onset_frame / trace.fps!r},{iv.offset_frame / trace.fps!r},blink" for iv in by_tag.labelled]
+        csv.write_text("start_s,end_s,kind\n" + "\n".join(rows) + "\n")
+        by_csv = score_trace(trace, LabelSpec(str(csv)))
+        assert by_csv.labelled == by_tag.labelled, name
+        assert by_csv.match == by_tag.match, name
