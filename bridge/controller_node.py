@@ -25,22 +25,21 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
+from control.types import FAILSAFE, NORMAL, ControlState, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
 
-NORMAL = "normal"
-FAILSAFE = "failsafe"
 FREEZE_EVERY = 100  # steps between gc.freeze() calls in the live loop
 
 
 class StepLoop(Protocol):
     """control.loop.SharedControlLoop: one step of plant and controllers for a given R (None = fail-safe)."""
 
-    def step(self, reaction_time_s: float | None, reason: str | None) -> Any: ...
+    def step(self, reaction_time_s: float | None, reason: str | None) -> ControlState: ...
 
 
 class WatchdogLike(Protocol):
@@ -52,7 +51,7 @@ class WatchdogLike(Protocol):
         last_valid_estimate_time_s: float | None,
         reaction_time_s: float | None,
         vision_alive: bool,
-    ) -> tuple[Any, str | None]: ...
+    ) -> tuple[Mode, str | None]: ...
 
 
 class StepLogger(Protocol):
@@ -63,38 +62,19 @@ class StepLogger(Protocol):
     def log_event(self, text: str, *, warn: bool = False) -> None: ...
 
 
-def mode_name(mode: Any) -> str:
-    """Normalise the watchdog's mode (a str or an Enum) to "normal" / "failsafe"."""
-    text = str(getattr(mode, "value", mode)).lower().replace("-", "").replace("_", "")
-    return FAILSAFE if "fail" in text else NORMAL
-
-
-def _num(state: Any, *names: str, default: float = 0.0) -> float:
-    for name in names:
-        value = getattr(state, name, None)
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-    return default
-
-
-def _gains(state: Any) -> dict[str, float]:
-    raw = getattr(state, "gains", None) or getattr(state, "adaptive_gains", None) or {}
-    pairs = list(raw.items()) if isinstance(raw, dict) else [(f"xi{i}", v) for i, v in enumerate(raw)]
-    return {str(k): float(v) for k, v in pairs if isinstance(v, int | float) and math.isfinite(float(v))}
-
-
 def to_message(
-    state: Any,
+    state: ControlState,
     *,
     vehicle: str,
     seq: int,
     wall_time_s: float,
     reaction_time_s: float | None,
-    mode: str,
+    mode: Mode,
     reason: str | None,
     estimate_age_s: float | None,
 ) -> ControlStateMsg:
-    """Map one control.types.ControlState to the wire message (non-finite values become 0 / None)."""
+    """Map one :class:`control.types.ControlState` to the wire message, field by field under the same name
+    (non-finite values become 0 / None; ``mode``, ``reason`` and the R used are the driver's decision)."""
 
     def fin(x: float) -> float:
         return x if math.isfinite(x) else 0.0
@@ -102,21 +82,23 @@ def to_message(
     return ControlStateMsg(
         vehicle=vehicle,
         seq=seq,
-        sim_time_s=fin(_num(state, "t_s", "time_s", "t")),
+        sim_time_s=fin(state.sim_time_s),
         wall_time_s=wall_time_s,
         reaction_time_s=reaction_time_s,
-        eta=min(max(fin(_num(state, "eta")), 0.0), 1.0),
-        a_driver_mps2=fin(_num(state, "a_driver_mps2", "a_drv_mps2", "a_drv")),
-        a_machine_mps2=fin(_num(state, "a_machine_mps2", "h_mps2", "h")),
-        a_applied_mps2=fin(_num(state, "u_mps2", "a_applied_mps2", "u")),
-        a_mps2=fin(_num(state, "a_mps2", "a")),
-        speed_mps=fin(_num(state, "v_mps", "speed_mps", "v")),
-        lead_speed_mps=fin(_num(state, "v_lead_mps", "vl_mps", "lead_speed_mps", "vL")),
-        gap_m=fin(_num(state, "gap_m", "s_m", "s")),
-        desired_gap_m=fin(_num(state, "desired_gap_m")),
-        e1_m=fin(_num(state, "e1_m", "E1_m", "e1")),
-        e2_mps=fin(_num(state, "e2_mps", "E2_mps", "e2")),
-        gains=_gains(state),
+        eta=min(max(fin(state.eta), 0.0), 1.0),
+        a_driver_mps2=fin(state.a_driver_mps2),
+        a_machine_mps2=fin(state.a_machine_mps2),
+        a_applied_mps2=fin(state.a_applied_mps2),
+        a_mps2=fin(state.a_mps2),
+        speed_mps=fin(state.speed_mps),
+        lead_speed_mps=fin(state.lead_speed_mps),
+        gap_m=fin(state.gap_m),
+        desired_gap_m=fin(state.desired_gap_m),
+        e1_m=fin(state.e1_m),
+        e2_mps=fin(state.e2_mps),
+        gains={
+            name: g for name, g in zip(gain_names(len(state.gains)), state.gains, strict=True) if math.isfinite(g)
+        },
         mode=mode,
         reason=reason,
         estimate_age_s=None
@@ -131,8 +113,8 @@ class Transition:
     sim_time_s: float
     wall_time_s: float
     clock_s: float  # the driver's clock (time.monotonic() live, simulated time in replay), s
-    from_mode: str
-    to_mode: str
+    from_mode: Mode | Literal["start"]
+    to_mode: Mode
     reason: str | None
 
 
@@ -199,7 +181,7 @@ class StepDriver:
         self.logger = logger
         self.publish = publish
         self.result = RunResult()
-        self._mode: str | None = None
+        self._mode: Mode | None = None
 
     def step(
         self,
@@ -210,13 +192,11 @@ class StepDriver:
         last_valid_s: float | None,
         vision_alive: bool,
     ) -> ControlStateMsg:
-        raw_mode, reason = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
-        mode = mode_name(raw_mode)
+        mode, reason = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
         r_used = reaction_time_s if mode == NORMAL else None
         state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"))
-        applied = mode_name(getattr(state, "mode", mode))
-        if applied != mode:  # the loop is the authority on what it applied (e.g. it rejected the R)
-            mode, reason = applied, getattr(state, "mode_reason", None) or reason
+        if state.mode != mode:  # the loop is the authority on what it applied (e.g. it rejected the R)
+            mode, reason = state.mode, state.reason or reason
             r_used = None if mode == FAILSAFE else r_used
         age = None if last_valid_s is None else max(clock_s - last_valid_s, 0.0)
         msg = to_message(
@@ -248,7 +228,7 @@ class StepDriver:
                 self.logger.log_event(text, warn=mode == FAILSAFE)
             self._mode = mode
         self.result.rows.append(msg)
-        if bool(getattr(state, "collision", False)) or msg.gap_m <= 0.0:
+        if state.collision or msg.gap_m <= 0.0:
             self.result.collided = True
         if self.publish is not None:
             self.publish(msg)

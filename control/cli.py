@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from control.errors import ControlError
+from control.types import gain_names
 
 CONTROLLER_HELP = "driver|a-ftsmc|ftsmc|pid|hinf|a-ftsmc-no-ism|all (comma-separated list allowed)"
 
@@ -20,7 +21,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenario",
         default="eq62",
-        help="eq62, sudden, or PATH.csv lead profile (t_s, v_lead_mps [, reaction_time_s])  (default eq62)",
+        help="eq62, sudden, or PATH.csv lead profile (t_s, lead_speed_mps [, reaction_time_s])  (default eq62)",
     )
     p.add_argument("--controller", default="all", help=f"{CONTROLLER_HELP} (default all)")
     p.add_argument(
@@ -155,7 +156,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             metrics.append(m)
             traces.append(tr)
             if out is not None:
-                header = [*FIELDS, "reported_r_s", "failsafe"] + [f"xi{i}" for i in range(tr.gains.shape[1])]
+                header = [*FIELDS, "reported_r_s", "failsafe"] + list(gain_names(tr.gains.shape[1]))
                 cols = [tr[f] for f in FIELDS]
                 rows = (
                     [*(c[i] for c in cols), tr.reported_r_s[i], int(tr.failsafe[i]), *tr.gains[i]]

@@ -16,9 +16,9 @@ from numpy.typing import NDArray
 
 from control.errors import ControlError
 
-TIME_COLUMNS = ("t_s", "timestamp_s", "time_s")
+TIME_COLUMNS = ("t_s", "sim_time_s", "timestamp_s", "time_s")
 REACTION_COLUMNS = ("reaction_time_s", "R_s", "r_s")
-LEAD_COLUMNS = ("v_lead_mps",)
+LEAD_COLUMNS = ("lead_speed_mps", "v_lead_mps")  # v_lead_mps: the name before the vocabulary was unified
 
 
 @dataclass(frozen=True)
@@ -127,12 +127,12 @@ def read_reaction_trace(path: str | Path) -> ReactionTrace:
 @dataclass(frozen=True)
 class LeadTrace:
     t_s: NDArray[np.float64]
-    v_lead_mps: NDArray[np.float64]
+    lead_speed_mps: NDArray[np.float64]
     reaction: ReactionTrace | None
 
 
 def read_lead_csv(path: str | Path) -> LeadTrace:
-    """Read a lead profile (``t_s``, ``v_lead_mps``) and, if present, a ``reaction_time_s`` column."""
+    """Read a lead profile (``t_s``, ``lead_speed_mps``) and, if present, a ``reaction_time_s`` column."""
     table = read_table(path)
     tc = _find(table, TIME_COLUMNS, "time")
     vc = _find(table, LEAD_COLUMNS, "lead-speed")
@@ -142,13 +142,13 @@ def read_lead_csv(path: str | Path) -> LeadTrace:
     for i, (line, cells) in enumerate(table.rows):
         value = _number(table, line, vc, cells, allow_empty=False)
         if value < 0.0:
-            raise ControlError(f"{table.path}:{line}: negative v_lead_mps = {value}")
+            raise ControlError(f"{table.path}:{line}: negative {table.header[vc]} = {value}")
         v[i] = value
     rc = _find(table, REACTION_COLUMNS, "reaction-time", required=False)
     reaction = (
         None if rc is None else ReactionTrace(t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path))
     )
-    return LeadTrace(t_s=t, v_lead_mps=v, reaction=reaction)
+    return LeadTrace(t_s=t, lead_speed_mps=v, reaction=reaction)
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

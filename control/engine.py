@@ -15,16 +15,16 @@ from control.params import ControlConfig
 class StepOut(NamedTuple):
     """Values of one step k, all computed from the state at t_k (before the Euler update)."""
 
-    t_s: float
+    sim_time_s: float
     r_driver_s: float  # delay the simulated driver used, s
     eta: float
     a_driver_mps2: float  # clipped IDM on the delayed state
     w_mps2: float  # normalised law output
-    h_mps2: float  # machine request (after the request limit)
-    u_mps2: float  # blended, clipped command
+    a_machine_mps2: float  # machine request (after the request limit)
+    a_applied_mps2: float  # blended, clipped command
     a_mps2: float  # actuator state
-    v_mps: float
-    v_lead_mps: float
+    speed_mps: float
+    lead_speed_mps: float
     a_lead_mps2: float
     gap_m: float
     desired_gap_m: float  # s0 + T v

@@ -71,7 +71,7 @@ class SharedControlLoop:
     def step(self, reaction_time_s: float | None, reason: str | None = None) -> ControlState:
         """Advance one dt with the latest estimate. None, NaN, negative or infinite R means unknown: fail-safe
         (eta = 1; the simulated driver uses ``failsafe.reaction_time_s``, never the last good value).
-        ``reason`` (e.g. from the :class:`~control.watchdog.Watchdog`) is reported as ``mode_reason``; a
+        ``reason`` (e.g. from the :class:`~control.watchdog.Watchdog`) is reported as ``reason``; a
         valid R with a reason forces fail-safe too."""
         if self._engine.collided and self._last is not None:
             return self._last
@@ -88,22 +88,22 @@ class SharedControlLoop:
         if self._record:
             self._log.append(out)
         state = ControlState(
-            t_s=out.t_s,
+            sim_time_s=out.sim_time_s,
             reaction_time_s=None if fail else r_drv,
             eta=out.eta,
             a_driver_mps2=out.a_driver_mps2,
-            a_machine_mps2=out.h_mps2,
-            u_mps2=out.u_mps2,
+            a_machine_mps2=out.a_machine_mps2,
+            a_applied_mps2=out.a_applied_mps2,
             a_mps2=out.a_mps2,
-            v_mps=out.v_mps,
-            v_lead_mps=out.v_lead_mps,
+            speed_mps=out.speed_mps,
+            lead_speed_mps=out.lead_speed_mps,
             gap_m=out.gap_m,
             desired_gap_m=out.desired_gap_m,
             e1_m=out.e1_m,
             e2_mps=out.e2_mps,
-            adaptive_gains=gains,
+            gains=gains,
             mode=FAILSAFE if fail else NORMAL,
-            mode_reason=reason if fail else None,
+            reason=reason if fail else None,
             collision=out.collision,
         )
         self._last = state
@@ -120,7 +120,7 @@ class SharedControlLoop:
         col = {name: arr[:, i] for i, name in enumerate(f)}
         gains = self._ctl.gains()
         return compute(
-            col["t_s"],
+            col["sim_time_s"],
             col["gap_m"],
             col["e1_m"],
             col["a_mps2"],

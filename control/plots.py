@@ -20,12 +20,12 @@ def plot_runs(traces: Sequence[Trace], path: str | Path, title: str) -> None:
     fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
     ax_v, ax_s, ax_a, ax_e, ax_eta, ax_g = axes.ravel()
     first = traces[0]
-    ax_v.plot(first["t_s"], first["v_lead_mps"], "k--", lw=1.2, label="lead")
-    ax_a.plot(first["t_s"], first["a_lead_mps2"], "k--", lw=1.0, label="lead")
+    ax_v.plot(first["sim_time_s"], first["lead_speed_mps"], "k--", lw=1.2, label="lead")
+    ax_a.plot(first["sim_time_s"], first["a_lead_mps2"], "k--", lw=1.0, label="lead")
     for tr in traces:
-        t = tr["t_s"]
+        t = tr["sim_time_s"]
         lab = tr.controller + (f" (collides {tr.collision_time_s:.1f} s)" if tr.collision else "")
-        ax_v.plot(t, tr["v_mps"], lw=1.0, label=lab)
+        ax_v.plot(t, tr["speed_mps"], lw=1.0, label=lab)
         ax_s.plot(t, tr["gap_m"], lw=1.0, label=tr.controller)
         ax_a.plot(t, tr["a_mps2"], lw=1.0, label=tr.controller)
         ax_e.plot(t, tr["e1_m"], lw=1.0, label=f"{tr.controller} e1")
@@ -33,7 +33,7 @@ def plot_runs(traces: Sequence[Trace], path: str | Path, title: str) -> None:
         for i in range(tr.gains.shape[1]):
             ax_g.plot(t, tr.gains[:, i], lw=1.0, label=f"{tr.controller} xi{i}")
     last = traces[-1]
-    ax_s.plot(last["t_s"], last["desired_gap_m"], "k:", lw=1.0, label=f"s0 + T v ({last.controller})")
+    ax_s.plot(last["sim_time_s"], last["desired_gap_m"], "k:", lw=1.0, label=f"s0 + T v ({last.controller})")
     ax_s.axhline(0.0, color="r", lw=0.8)
     for ax, name in (
         (ax_v, "speed [m/s]"),

@@ -79,7 +79,7 @@ def load_lead(scenario: str, cfg: ControlConfig) -> tuple[LeadProfile, ReactionT
     if not scenario.lower().endswith(".csv"):
         raise ControlError(f"unknown scenario {scenario!r} (choose eq62, sudden or a PATH.csv lead profile)")
     data = read_lead_csv(scenario)
-    return resample_lead(Path(scenario).stem, data.t_s, data.v_lead_mps, cfg.sim.dt_s), data.reaction
+    return resample_lead(Path(scenario).stem, data.t_s, data.lead_speed_mps, cfg.sim.dt_s), data.reaction
 
 
 def build_scenarios(

@@ -39,7 +39,7 @@ class Trace:
 
     @property
     def n(self) -> int:
-        return int(self.columns["t_s"].shape[0])
+        return int(self.columns["sim_time_s"].shape[0])
 
 
 def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
@@ -80,7 +80,7 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
         failsafe=np.array(fails, dtype=bool),
         gains=np.array(gains, dtype=np.float64) if has_gains else np.zeros((n, 0)),
         collision=collided,
-        collision_time_s=rows[-1].t_s if collided else None,
+        collision_time_s=rows[-1].sim_time_s if collided else None,
         final_gains=ctl.gains() if has_gains else None,
     )
 
@@ -88,7 +88,7 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
 def trace_metrics(trace: Trace, lead: LeadProfile) -> RunMetrics:
     """Section-4 metrics of an offline run."""
     return compute(
-        trace["t_s"],
+        trace["sim_time_s"],
         trace["gap_m"],
         trace["e1_m"],
         trace["a_mps2"],

@@ -18,15 +18,15 @@ from control.params import ControlConfig
 
 F64 = NDArray[np.float64]
 RECORDED = (
-    "t_s",
+    "sim_time_s",
     "eta",
     "a_driver_mps2",
     "w_mps2",
-    "h_mps2",
-    "u_mps2",
+    "a_machine_mps2",
+    "a_applied_mps2",
     "a_mps2",
-    "v_mps",
-    "v_lead_mps",
+    "speed_mps",
+    "lead_speed_mps",
     "a_lead_mps2",
     "gap_m",
     "e1_m",
@@ -244,15 +244,15 @@ def simulate_batch(
         if traces is not None:
             chi_e = -(al - a - (tg / tau) * (1.0 - eta) * (a_drv - a))
             vals = {
-                "t_s": np.full(n_runs, t),
+                "sim_time_s": np.full(n_runs, t),
                 "eta": eta,
                 "a_driver_mps2": a_drv,
                 "w_mps2": w,
-                "h_mps2": h,
-                "u_mps2": u,
+                "a_machine_mps2": h,
+                "a_applied_mps2": u,
                 "a_mps2": a,
-                "v_mps": v,
-                "v_lead_mps": np.full(n_runs, vl),
+                "speed_mps": v,
+                "lead_speed_mps": np.full(n_runs, vl),
                 "a_lead_mps2": np.full(n_runs, al),
                 "gap_m": s,
                 "e1_m": -e1m,

@@ -26,33 +26,50 @@ R) integrate over the frames that were processed, so they agree exactly only whe
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
+from dms.estimator import ReactionEstimate
+from dms.features import FrameFeatures
 from dms.records import FrameRecord
 from dms.sources import CaptureFactory, Frame, FrameSource, open_source
+from dms.temporal import DriverEvent, TemporalState
 from models.types import FrameResult
+
+if TYPE_CHECKING:
+    from dms.face import FaceStage
 
 
 class FaceStageLike(Protocol):
+    """``dms.face.FaceStage``: one frame in, one face result out; ``reset`` forgets the tracked face."""
+
     def process(self, frame_bgr: np.ndarray) -> FrameResult: ...
+
+    def reset(self) -> None: ...
 
 
 class MonitorLike(Protocol):
-    def update(self, timestamp_s: float, features: Any, frame_index: int | None = None) -> Any: ...
+    """``dms.temporal.DriverMonitor``."""
 
-    def finish(self, timestamp_s: float | None = None) -> list[Any]: ...
+    def update(
+        self, timestamp_s: float, features: FrameFeatures | None, frame_index: int | None = None
+    ) -> TemporalState: ...
+
+    def finish(self, timestamp_s: float | None = None) -> list[DriverEvent]: ...
 
 
 class EstimatorLike(Protocol):
-    def estimate(self, state: Any, features: Any) -> Any: ...
+    """``dms.estimator.FuzzyReactionEstimator``."""
+
+    def estimate(self, state: TemporalState, features: FrameFeatures | None) -> ReactionEstimate: ...
 
 
 @dataclass(frozen=True)
@@ -62,20 +79,18 @@ class PipelineItem:
     record: FrameRecord
     frame: Frame
     face: FrameResult
-    features: Any  # dms.features.FrameFeatures | None
-    state: Any  # dms.temporal.TemporalState
-    estimate: Any  # dms.estimator.ReactionEstimate
-    events: list[Any] = field(default_factory=list)  # DriverEvents completed on this frame
+    features: FrameFeatures | None
+    state: TemporalState
+    estimate: ReactionEstimate
+    events: list[DriverEvent] = field(default_factory=list)  # completed on this frame
 
 
-def _opt(value: Any) -> float | None:
+def _opt(value: float | None) -> float | None:
+    """``value`` when it is a finite number, else None (a CSV cell left empty)."""
     if value is None:
         return None
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if np.isfinite(v) else None
+    v = float(value)
+    return v if math.isfinite(v) else None
 
 
 def resolve_device(spec: str) -> str:
@@ -85,7 +100,7 @@ def resolve_device(spec: str) -> str:
     return str(select_device(spec))
 
 
-def build_face_stage(cfg: DmsConfig, device: str | None = None) -> Any:
+def build_face_stage(cfg: DmsConfig, device: str | None = None) -> FaceStage:
     """The configured ``dms.face.FaceStage`` on ``device`` (default: ``[pipeline] device``)."""
     from dms.face import FaceStage
     from models.device import configure_threads
@@ -108,7 +123,7 @@ def _build_monitor(cfg: DmsConfig) -> MonitorLike:
     return mon
 
 
-def _compute_features(face: FrameResult) -> Any:
+def _compute_features(face: FrameResult) -> FrameFeatures | None:
     from dms.features import compute_frame_features
 
     return compute_frame_features(face)
@@ -128,7 +143,7 @@ class DmsPipeline:
         face_stage: FaceStageLike | None = None,
         monitor: MonitorLike | None = None,
         estimator: EstimatorLike | None = None,
-        features_fn: Callable[[FrameResult], Any] | None = None,
+        features_fn: Callable[[FrameResult], FrameFeatures | None] | None = None,
     ) -> None:
         self.config = config if config is not None else load_config(None)
         spec = device or self.config.pipeline.device
@@ -141,16 +156,14 @@ class DmsPipeline:
         self.estimator = estimator if estimator is not None else _build_estimator(self.config)
         self.features_fn = features_fn or _compute_features
         self.per_frame_face = self.config.pipeline.face_mode == "per_frame"
-        self.events: list[Any] = []
+        self.events: list[DriverEvent] = []
         self.last_timestamp_s: float | None = None
         self.frames_processed = 0
         self._finished = False
 
     def _face(self, image: np.ndarray) -> FrameResult:
         if self.per_frame_face:
-            reset = getattr(self.face_stage, "reset", None)
-            if callable(reset):
-                reset()
+            self.face_stage.reset()
         return self.face_stage.process(image)
 
     def process(self, frame: Frame) -> PipelineItem:
@@ -164,12 +177,12 @@ class DmsPipeline:
         est = self.estimator.estimate(state, feats)
         t3 = time.perf_counter()
         done_wall = time.monotonic()
-        new_events = list(getattr(state, "new_events", []) or [])
+        new_events = list(state.new_events)
         self.events.extend(new_events)
         self.last_timestamp_s = frame.timestamp_s
         self.frames_processed += 1
-        r = _opt(getattr(est, "reaction_time_s", None))
-        reason = getattr(est, "reason", None)
+        r = _opt(est.reaction_time_s)
+        f = feats
         record = FrameRecord(
             frame_index=frame.index,
             timestamp_s=frame.timestamp_s,
@@ -178,24 +191,24 @@ class DmsPipeline:
             num_faces=int(face.num_faces),
             detector_score=_opt(face.detector_score),
             presence_score=_opt(face.presence_score),
-            efv_left=_opt(getattr(feats, "efv_left", None)),
-            efv_right=_opt(getattr(feats, "efv_right", None)),
-            efv=_opt(getattr(feats, "efv", None)),
-            mfv=_opt(getattr(feats, "mfv", None)),
-            h_f=_opt(getattr(feats, "h_f", None)),
-            yaw_deg=_opt(getattr(feats, "yaw_deg", None)),
-            pitch_deg=_opt(getattr(feats, "pitch_deg", None)),
-            roll_deg=_opt(getattr(feats, "roll_deg", None)),
-            perclos=_opt(getattr(state, "perclos", None)) if getattr(state, "calibrated", False) else None,
-            eye_closed=bool(getattr(state, "eye_closed", False)),
-            blink_active=bool(getattr(state, "blink_active", False)),
-            yawn_active=bool(getattr(state, "yawn_active", False)),
-            long_closure_active=bool(getattr(state, "long_closure_active", False)),
-            looking_away=bool(getattr(state, "looking_away", False)),
-            calibrated=bool(getattr(state, "calibrated", False)),
+            efv_left=None if f is None else _opt(f.efv_left),
+            efv_right=None if f is None else _opt(f.efv_right),
+            efv=None if f is None else _opt(f.efv),
+            mfv=None if f is None else _opt(f.mfv),
+            h_f=None if f is None else _opt(f.h_f),
+            yaw_deg=None if f is None else _opt(f.yaw_deg),
+            pitch_deg=None if f is None else _opt(f.pitch_deg),
+            roll_deg=None if f is None else _opt(f.roll_deg),
+            perclos=_opt(state.perclos) if state.calibrated else None,
+            eye_closed=state.eye_closed,
+            blink_active=state.blink_active,
+            yawn_active=state.yawn_active,
+            long_closure_active=state.long_closure_active,
+            looking_away=state.looking_away,
+            calibrated=state.calibrated,
             reaction_time_s=r,
-            reaction_confidence=float(_opt(getattr(est, "confidence", 0.0)) or 0.0),
-            unknown_reason=None if r is not None else (str(reason) if reason else "unknown"),
+            reaction_confidence=_opt(est.confidence) or 0.0,
+            unknown_reason=None if r is not None else (est.reason or "unknown"),
             decode_ms=frame.decode_ms,
             face_ms=(t1 - t0) * 1000.0,
             features_ms=(t2 - t1) * 1000.0,
@@ -204,12 +217,12 @@ class DmsPipeline:
         )
         return PipelineItem(record, frame, face, feats, state, est, new_events)
 
-    def finish(self) -> list[Any]:
+    def finish(self) -> list[DriverEvent]:
         """Close open events at the end of the stream; returns the events completed now (idempotent)."""
         if self._finished:
             return []
         self._finished = True
-        out = list(self.monitor.finish(self.last_timestamp_s) or [])
+        out = list(self.monitor.finish(self.last_timestamp_s))
         self.events.extend(out)
         return out
 

@@ -6,7 +6,6 @@ import math
 import subprocess
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -84,17 +83,6 @@ def synthetic_control(k: int, t0_wall: float, dt_s: float = 0.04, failsafe_from:
         gains={"xi1": 1.0 + 0.01 * k, "xi2": 0.5}, mode=mode,
         reason="estimate stale" if mode == "failsafe" else None, estimate_age_s=0.02 * (k % 5),
     )
-
-
-@dataclass(frozen=True)
-class Event:
-    """A DriverEvent-shaped object (kind, onset, duration, frame)."""
-
-    kind: str
-    onset_s: float
-    offset_s: float
-    duration_s: float
-    onset_frame: int | None = None
 
 
 @contextmanager

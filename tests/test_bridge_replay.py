@@ -64,7 +64,7 @@ def test_replay_equals_hand_stepped_loop_and_is_deterministic() -> None:
     ref = SharedControlLoop("eq62")
     for k, row in enumerate(a.result.rows):
         st = ref.step(row.reaction_time_s, None if row.mode == "normal" else "x")
-        assert st.gap_m == row.gap_m and st.eta == row.eta and st.t_s == pytest.approx(k * DT)
+        assert st.gap_m == row.gap_m and st.eta == row.eta and st.sim_time_s == pytest.approx(k * DT)
 
 
 def test_loop_trace_repeats() -> None:

@@ -166,7 +166,7 @@ def test_lead_profile_csv_roundtrip(tmp_path: Path, capsys: pytest.CaptureFixtur
     lead = eq62_lead()
     path = tmp_path / "lead.csv"
     rows = [f"{k * 0.01:.2f},{v!r}" for k, v in enumerate(lead.v_mps[: lead.n_steps].tolist())]
-    path.write_text("t_s,v_lead_mps\n" + "\n".join(rows) + "\n")
+    path.write_text("t_s,lead_speed_mps\n" + "\n".join(rows) + "\n")
     assert (
         main(
             [

@@ -26,10 +26,10 @@ def test_live_loop_equals_offline_run() -> None:
     states = [loop.step(1.2) for _ in range(lead.n_steps)]
     tr = run(constant_scenario(lead, 1.2), "a-ftsmc", CFG)
     assert np.array_equal([s.gap_m for s in states], tr["gap_m"])
-    assert np.array_equal([s.u_mps2 for s in states], tr["u_mps2"])
-    assert np.array_equal([s.a_machine_mps2 for s in states], tr["h_mps2"])
-    assert states[-1].adaptive_gains == pytest.approx(tuple(tr.gains[-1]))
-    assert all(s.mode == "normal" and s.mode_reason is None and s.reaction_time_s == 1.2 for s in states)
+    assert np.array_equal([s.a_applied_mps2 for s in states], tr["a_applied_mps2"])
+    assert np.array_equal([s.a_machine_mps2 for s in states], tr["a_machine_mps2"])
+    assert states[-1].gains == pytest.approx(tuple(tr.gains[-1]))
+    assert all(s.mode == "normal" and s.reason is None and s.reaction_time_s == 1.2 for s in states)
     m_live, m_off = loop.metrics(), trace_metrics(tr, lead)
     assert m_live.max_abs_e1_m == m_off.max_abs_e1_m and m_live.rms_jerk_mps3 == m_off.rms_jerk_mps3
     assert m_live.stabilisation_time_e1_s == m_off.stabilisation_time_e1_s
@@ -47,10 +47,10 @@ def test_unknown_reaction_time_is_failsafe(r: float | None, reason: str) -> None
     loop = SharedControlLoop("eq62", "a-ftsmc", CFG)
     state = loop.step(r)
     assert isinstance(state, ControlState)
-    assert state.mode == "failsafe" and state.mode_reason == reason
+    assert state.mode == "failsafe" and state.reason == reason
     assert state.eta == 1.0 and state.reaction_time_s is None
     given = loop.step(0.5, reason="estimate stale 0.62 s")
-    assert given.mode == "failsafe" and given.mode_reason == "estimate stale 0.62 s" and given.eta == 1.0
+    assert given.mode == "failsafe" and given.reason == "estimate stale 0.62 s" and given.eta == 1.0
 
 
 def test_failsafe_driver_uses_conservative_delay_not_last_good_value() -> None:
@@ -59,10 +59,10 @@ def test_failsafe_driver_uses_conservative_delay_not_last_good_value() -> None:
     states += [loop.step(None) for _ in range(300)]
     k = 2300
     past = states[k - 200]  # failsafe.reaction_time_s = 2.0 s = 200 steps
-    want = min(max(idm_accel(past.v_mps, past.v_lead_mps, past.gap_m, CFG.idm), -6.0), 3.0)
+    want = min(max(idm_accel(past.speed_mps, past.lead_speed_mps, past.gap_m, CFG.idm), -6.0), 3.0)
     assert states[k].a_driver_mps2 == pytest.approx(want, abs=1e-12)
     recent = states[k - 20]  # what the last good R = 0.2 s would have given
-    other = min(max(idm_accel(recent.v_mps, recent.v_lead_mps, recent.gap_m, CFG.idm), -6.0), 3.0)
+    other = min(max(idm_accel(recent.speed_mps, recent.lead_speed_mps, recent.gap_m, CFG.idm), -6.0), 3.0)
     assert abs(other - want) > 1e-3
     assert all(s.eta == 1.0 for s in states[2100:])
 
@@ -72,13 +72,13 @@ def test_loop_stops_at_collision_and_runs_past_profile_end() -> None:
     state = loop.step(2.0)
     while not state.collision:
         state = loop.step(2.0)
-    assert loop.finished and state.t_s == pytest.approx(27.43)
+    assert loop.finished and state.sim_time_s == pytest.approx(27.43)
     assert loop.step(2.0) is state
     assert loop.metrics().collision
     short = SharedControlLoop(constant_lead(15.0, CFG.sim.dt_s, 1.0), "a-ftsmc", CFG)
     for _ in range(300):
         s = short.step(1.0)
-    assert s.t_s == pytest.approx(2.99) and s.v_lead_mps == 15.0 and not s.collision
+    assert s.sim_time_s == pytest.approx(2.99) and s.lead_speed_mps == 15.0 and not s.collision
     with pytest.raises(ControlError):
         SharedControlLoop("moon", "a-ftsmc", CFG)
     with pytest.raises(ControlError):

@@ -64,7 +64,7 @@ def test_below_rmin_identical_to_driver(controller: str) -> None:
     drv, _ = run_with_metrics(sc, "driver", CFG)
     tr, _ = run_with_metrics(sc, controller, CFG)
     assert np.array_equal(tr["eta"], np.zeros(tr.n))
-    for name in ("gap_m", "v_mps", "a_mps2", "u_mps2"):
+    for name in ("gap_m", "speed_mps", "a_mps2", "a_applied_mps2"):
         assert np.array_equal(tr[name], drv[name]), name
 
 
@@ -76,12 +76,12 @@ def test_error_model_exact_where_nothing_saturates(controller: str, label: str) 
     de2 = np.diff(e2m) / CFG.sim.dt_s
     predicted = tr["chi_e"] + tr["eta"] * tr["w_mps2"]
     veh = CFG.vehicle
-    blend = (1 - tr["eta"]) * tr["a_driver_mps2"] + tr["eta"] * tr["h_mps2"]
+    blend = (1 - tr["eta"]) * tr["a_driver_mps2"] + tr["eta"] * tr["a_machine_mps2"]
     free = (
         (tr["saturated"] == 0)
         & (blend > veh.a_min_mps2)
         & (blend < veh.a_max_mps2)
-        & (tr["v_mps"] + CFG.sim.dt_s * tr["a_mps2"] > 0)
+        & (tr["speed_mps"] + CFG.sim.dt_s * tr["a_mps2"] > 0)
     )[:-1]
     assert free.sum() > 0.5 * free.size
     residual = np.abs(de2 - predicted[:-1])[free]
@@ -89,7 +89,7 @@ def test_error_model_exact_where_nothing_saturates(controller: str, label: str) 
 
 
 def _u_total_variation(tr: Trace) -> float:
-    return float(np.abs(np.diff(tr["u_mps2"])).sum())
+    return float(np.abs(np.diff(tr["a_applied_mps2"])).sum())
 
 
 @pytest.mark.parametrize("r", ["1.2", "1.5", "2.0"])
@@ -136,7 +136,8 @@ def test_unbounded_request_option_changes_only_the_limit() -> None:
     cfg = ControlConfig(vehicle=CFG.vehicle.__class__(limit_request=False))
     tr, m = run_with_metrics(_scenario("2.0"), "a-ftsmc", cfg)
     assert not m.collision
-    assert np.all(tr["u_mps2"] <= CFG.vehicle.a_max_mps2) and np.all(tr["u_mps2"] >= CFG.vehicle.a_min_mps2)
+    u = tr["a_applied_mps2"]
+    assert np.all(u <= CFG.vehicle.a_max_mps2) and np.all(u >= CFG.vehicle.a_min_mps2)
 
 
 def test_literal_paper_surface_leaves_a_gap_offset() -> None:

@@ -15,7 +15,7 @@ from control.vector import simulate_batch
 CFG = load_config()
 LEAD = eq62_lead()
 SHORT = eq62_lead(duration_s=45.0)  # the first two manoeuvres, for the cheaper checks
-COMPARED = ("gap_m", "v_mps", "a_mps2", "u_mps2", "h_mps2", "e1_m", "eta", "a_driver_mps2")
+COMPARED = ("gap_m", "speed_mps", "a_mps2", "a_applied_mps2", "a_machine_mps2", "e1_m", "eta", "a_driver_mps2")
 
 
 @pytest.mark.parametrize("controller", ["driver", "a-ftsmc", "ftsmc", "pid", "hinf", "a-ftsmc-no-ism"])

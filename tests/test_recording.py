@@ -28,7 +28,7 @@ from bridge.recording import (
     config_from_args,
     layout,
 )
-from bridge.recording.control import gain_items
+from bridge.recording.control import step_row
 from bridge.recording.images import blur_face
 from bridge.recording.vision import event_text
 from bridge.recording.worker import LogWorker
@@ -36,7 +36,6 @@ from dms.outputs import RunWriter, read_frames_csv
 from dms.temporal import DriverEvent
 from tests.recording_support import (
     NO_FACE_FRAMES,
-    Event,
     face_box,
     open_dataset,
     printed_entities,
@@ -80,7 +79,7 @@ def run(tmp_path_factory: pytest.TempPathFactory, frames: list[np.ndarray]) -> d
             writer.write(rec)
             vision.log(rec, img, synthetic_face(i, w, h))
             if i == 20:
-                vision.log_events([Event("blink", 0.76, 0.84, 0.08, onset_frame=19)])
+                vision.log_events([DriverEvent("blink", 0.76, 0.84, 0.08, onset_frame=19)])
         for k in range(N_STEPS):
             if k == 50:  # as bridge.controller_node.StepDriver does: the event, then the step
                 control.log_event("t=2.00 s: normal -> failsafe (estimate stale)", warn=True)
@@ -103,8 +102,8 @@ def test_recording_verifies_and_lists_the_layout(run: dict[str, object]) -> None
         layout.IMAGE, layout.FACE_BOX, layout.FACE_LANDMARKS, layout.FACE_EYES, layout.FACE_MOUTH,
         layout.EFV, layout.EFV_LEFT, layout.EFV_RIGHT, layout.MFV, layout.H_F, layout.PERCLOS,
         layout.REACTION_TIME, layout.REACTION_CONFIDENCE, layout.VISION_EVENTS, layout.ETA, layout.A_DRIVER,
-        layout.A_MACHINE, layout.U_APPLIED, layout.A_ACTUAL, layout.DESIRED_GAP, layout.V_EGO,
-        layout.V_LEAD, layout.GAP, layout.E1, layout.E2,
+        layout.A_MACHINE, layout.A_APPLIED, layout.A_ACTUAL, layout.DESIRED_GAP, layout.SPEED,
+        layout.LEAD_SPEED, layout.GAP, layout.E1, layout.E2,
         layout.CONTROL_EVENTS, f"{layout.GAINS}/xi1", f"{layout.VISION_LATENCY}/face",
         f"{layout.VISION_LATENCY}/capture_to_r",
     )}
@@ -322,12 +321,25 @@ def test_disabled_recorder_is_a_no_op() -> None:
     rec.close()
 
 
-def test_event_text_and_gains() -> None:
+def test_event_text() -> None:
     ev = DriverEvent(kind="yawn", onset_s=3.0, offset_s=5.5, duration_s=2.5, onset_frame=75, peak=0.61)
     assert event_text(ev) == ("yawn at 3.00 s lasting 2500 ms (frame 75) peak 0.61", "WARN")
-    assert event_text("blink") == ("blink", "INFO")
-    assert gain_items({"xi1": 2.0, "bad": float("nan")}) == [("xi1", 2.0)]
-    assert gain_items([1.0, 2.5]) == [("k0", 1.0), ("k1", 2.5)]
+    blink = DriverEvent(kind="blink", onset_s=0.76, offset_s=0.84, duration_s=0.08)
+    assert event_text(blink) == ("blink at 0.76 s lasting 80 ms", "INFO")
+
+
+def test_step_row_shows_each_field_under_its_own_name() -> None:
+    """Every controller entity's leaf is the message field it shows, with that field's value (one vocabulary)."""
+    msg = synthetic_control(7, 1e9, failsafe_from=100)
+    row = step_row(msg)
+    scalars = {p: v for p, v in row.items() if not p.startswith(layout.GAINS + "/")}
+    assert {p: getattr(msg, p.rsplit("/", 1)[1]) for p in scalars} == scalars
+    assert {f"{layout.GAINS}/xi1", f"{layout.GAINS}/xi2"} <= set(row) and row[f"{layout.GAINS}/xi2"] == 0.5
+    # 13 scalars: every numeric field of the message except seq and the two clocks
+    assert len(scalars) == 13
+    assert step_row(replace(msg, gains={"xi0": float("nan")}, reaction_time_s=None)).keys() == (
+        scalars.keys() - {layout.CONTROL_R}
+    )
 
 
 def test_rerun_cli_is_the_wheel_binary() -> None:

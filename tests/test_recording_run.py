@@ -67,7 +67,7 @@ def test_hmvfas_run_recording_matches_its_outputs(run_dir: Path) -> None:
     ents = printed_entities(rrd)
     for path in (layout.IMAGE, layout.FACE_BOX, layout.FACE_EYES, layout.FACE_MOUTH, layout.EFV,
                  layout.MFV, layout.H_F, layout.REACTION_TIME, layout.ETA, layout.GAP, layout.DESIRED_GAP,
-                 layout.U_APPLIED, layout.CONTROL_EVENTS, layout.VISION_EVENTS,
+                 layout.A_APPLIED, layout.CONTROL_EVENTS, layout.VISION_EVENTS,
                  f"{layout.VISION_LATENCY}/face"):
         assert "/" + path in ents, path
 

@@ -1,4 +1,4 @@
-"""Pieces both recorders share: reading duck-typed fields, scalar logging, the stream + worker lifecycle."""
+"""Pieces both recorders share: finite scalars, scalar logging, the stream + worker lifecycle."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from bridge.recording import layout
 from bridge.recording.config import RecordingConfig
 from bridge.recording.sinks import LiveViewer, OpenStream, open_stream
 from bridge.recording.worker import LogWorker, WorkerStats
+from dms.records import FrameRecord
 
 T = TypeVar("T")
 
@@ -31,29 +32,13 @@ def finite(value: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
-def fields_of(obj: Any) -> Iterator[tuple[str, Any]]:
-    """(name, value) of a dataclass, mapping or plain object's public attributes."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            yield f.name, getattr(obj, f.name)
-    elif isinstance(obj, Mapping):
-        yield from ((str(k), v) for k, v in obj.items())
-    else:
-        yield from ((k, v) for k, v in vars(obj).items() if not k.startswith("_"))
-
-
-def latency_fields(obj: Any) -> Iterator[tuple[str, float]]:
-    """Every finite ``*_ms`` field (stage latencies), name without the suffix."""
-    for name, value in fields_of(obj):
-        if name.endswith("_ms"):
-            v = finite(value)
+def latency_fields(record: FrameRecord) -> Iterator[tuple[str, float]]:
+    """Every finite ``*_ms`` field of a frame record (stage latencies), name without the suffix."""
+    for f in dataclasses.fields(record):
+        if f.name.endswith("_ms"):
+            v = finite(getattr(record, f.name))
             if v is not None:
-                yield name[: -len("_ms")], v
-
-
-def text_of(value: Any) -> str:
-    """An enum's value or any object's str (for modes and reasons)."""
-    return str(getattr(value, "value", value))
+                yield f.name[: -len("_ms")], v
 
 
 class Recorder:

@@ -1,56 +1,45 @@
 """ControlRecorder: the controller process's steps (authority, accelerations, speeds, gap, errors, gains,
 fail-safe modes) in Rerun, on the ``sim_time`` timeline and the shared ``wall_time`` axis.
 
-``state`` is a ``control.types.ControlState`` read by attribute name (t_s, reaction_time_s, eta,
-a_driver_mps2, a_machine_mps2, u_mps2, a_mps2, v_mps, v_lead_mps, gap_m, desired_gap_m, e1_m, e2_mps,
-adaptive_gains, mode, mode_reason, collision, and any ``*_ms`` latency).
+Each step is a :class:`bridge.schema.ControlStateMsg` (the message the controller publishes); every entity's
+leaf is the message field it shows (``control/accel/a_applied_mps2`` <- ``msg.a_applied_mps2``).
 """
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
 
 from bridge.recording import layout
-from bridge.recording.common import Recorder, finite, latency_fields, text_of
+from bridge.recording.common import Recorder
 from bridge.recording.config import RecordingConfig
+from bridge.schema import ControlStateMsg
 
-# entity path -> field names, first present wins (control.types.ControlState, then ControlStateMsg)
-CONTROL_SCALARS: dict[str, tuple[str, ...]] = {
-    layout.CONTROL_R: ("reaction_time_s",),
-    layout.ETA: ("eta",),
-    layout.A_DRIVER: ("a_driver_mps2",),
-    layout.A_MACHINE: ("a_machine_mps2",),
-    layout.U_APPLIED: ("u_mps2", "a_applied_mps2"),
-    layout.A_ACTUAL: ("a_mps2",),
-    layout.V_EGO: ("v_mps", "speed_mps"),
-    layout.V_LEAD: ("v_lead_mps", "lead_speed_mps"),
-    layout.GAP: ("gap_m",),
-    layout.DESIRED_GAP: ("desired_gap_m",),
-    layout.E1: ("e1_m",),
-    layout.E2: ("e2_mps",),
-    layout.ESTIMATE_AGE: ("estimate_age_s",),
+# entity path -> the message field it shows (typed: renaming a field is a type error here, not a silent gap)
+CONTROL_SCALARS: dict[str, Callable[[ControlStateMsg], float | None]] = {
+    layout.CONTROL_R: lambda m: m.reaction_time_s,
+    layout.ETA: lambda m: m.eta,
+    layout.A_DRIVER: lambda m: m.a_driver_mps2,
+    layout.A_MACHINE: lambda m: m.a_machine_mps2,
+    layout.A_APPLIED: lambda m: m.a_applied_mps2,
+    layout.A_ACTUAL: lambda m: m.a_mps2,
+    layout.SPEED: lambda m: m.speed_mps,
+    layout.LEAD_SPEED: lambda m: m.lead_speed_mps,
+    layout.GAP: lambda m: m.gap_m,
+    layout.DESIRED_GAP: lambda m: m.desired_gap_m,
+    layout.E1: lambda m: m.e1_m,
+    layout.E2: lambda m: m.e2_mps,
+    layout.ESTIMATE_AGE: lambda m: m.estimate_age_s,
 }
 CONTROL_SERIES = {p: layout.SERIES[p] for p in CONTROL_SCALARS}
-
-
-def first_attr(obj: Any, names: tuple[str, ...]) -> Any:
-    """The first of ``names`` that ``obj`` has and is not None (None when none is)."""
-    for name in names:
-        value = getattr(obj, name, None)
-        if value is not None:
-            return value
-    return None
-NOMINAL_MODES = ("nominal", "normal", "shared")
+NOMINAL_MODES = ("normal",)
 
 
 @dataclass(frozen=True)
 class _StateItem:
-    state: Any
+    state: ControlStateMsg
     wall_time_s: float
 
 
@@ -63,47 +52,27 @@ class _TextItem:
 
 @dataclass(frozen=True)
 class _ModeItem:
-    t_s: float | None
+    sim_time_s: float | None
     old_mode: str | None
     new_mode: str
     reason: str | None
     wall_time_s: float
 
 
-def gain_items(gains: Any) -> list[tuple[str, float]]:
-    """(name, value) of adaptive gains given as a mapping, a dataclass/object, or a sequence (k0, k1, ...)."""
-    if gains is None:
-        return []
-    if isinstance(gains, Mapping):
-        pairs = [(str(k), v) for k, v in gains.items()]
-    elif hasattr(gains, "__dataclass_fields__") or hasattr(gains, "__dict__"):
-        pairs = [(k, v) for k, v in vars(gains).items() if not k.startswith("_")]
-    else:
-        arr = np.asarray(gains, dtype=np.float64).reshape(-1)
-        pairs = [(f"k{i}", v) for i, v in enumerate(arr)]
-    out = []
-    for name, value in pairs:
-        v = finite(value)
-        if v is not None:
-            out.append((name, v))
-    return out
-
-
 BATCH_ROWS = 50  # steps per send_columns call (0.5 s at 100 Hz)
 BATCH_S = 0.25  # and at least this often, s (live viewers stay current)
 
 
-def step_row(state: Any) -> dict[str, float]:
-    """{entity path: value} of one step's finite scalars, gains and latencies."""
+def step_row(msg: ControlStateMsg) -> dict[str, float]:
+    """{entity path: value} of one step's finite scalars and adaptive gains."""
     row: dict[str, float] = {}
-    for path, names in CONTROL_SCALARS.items():
-        v = finite(first_attr(state, names))
-        if v is not None:
-            row[path] = v
-    for name, value in gain_items(first_attr(state, ("adaptive_gains", "gains"))):
-        row[f"{layout.GAINS}/{name}"] = value
-    for stage, ms in latency_fields(state):
-        row[f"{layout.CONTROL_LATENCY}/{stage}"] = ms
+    for path, field_of in CONTROL_SCALARS.items():
+        v = field_of(msg)
+        if v is not None and math.isfinite(v):
+            row[path] = float(v)
+    for name, value in msg.gains.items():
+        if math.isfinite(value):
+            row[f"{layout.GAINS}/{name}"] = value
     return row
 
 
@@ -126,16 +95,15 @@ class ControlRecorder(Recorder):
             self._style(CONTROL_SERIES)
 
     # --- hot path -----------------------------------------------------------------------------
-    def log(self, state: Any, wall_time_s: float | None = None) -> bool:
+    def log(self, msg: ControlStateMsg, wall_time_s: float | None = None) -> bool:
         """Queue one controller step. False when it was dropped (the logging thread is behind)."""
         if not self.enabled:
             return False
-        if wall_time_s is None:
-            wall_time_s = finite(getattr(state, "wall_time_s", None)) or time.time()
-        return self._submit(_StateItem(state, wall_time_s))
+        wall = msg.wall_time_s if wall_time_s is None else wall_time_s
+        return self._submit(_StateItem(msg, wall))
 
-    def log_step(self, msg: Any) -> None:
-        """``bridge.controller_node.StepLogger``: one step (a ControlStateMsg or a ControlState)."""
+    def log_step(self, msg: ControlStateMsg) -> None:
+        """``bridge.controller_node.StepLogger``: one step."""
         self.log(msg)
 
     def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None) -> None:
@@ -146,16 +114,15 @@ class ControlRecorder(Recorder):
         wall = time.time() if wall_time_s is None else wall_time_s
         self._submit(_TextItem(text, "WARN" if warn else "INFO", wall), droppable=False)
 
-    def log_mode_change(self, new_mode: Any, reason: str | None = None, *, old_mode: Any = None,
-                        t_s: float | None = None, wall_time_s: float | None = None) -> None:
+    def log_mode_change(self, new_mode: str, reason: str | None = None, *, old_mode: str | None = None,
+                        sim_time_s: float | None = None, wall_time_s: float | None = None) -> None:
         """Queue a fail-safe mode change as a text log entry (never dropped). Mode changes seen in
         successive ``log(state)`` calls are logged automatically until the first explicit call."""
         if not self.enabled:
             return
         self._auto_mode_events = False
         wall = time.time() if wall_time_s is None else wall_time_s
-        self._submit(_ModeItem(t_s, None if old_mode is None else text_of(old_mode), text_of(new_mode),
-                               reason, wall), droppable=False)
+        self._submit(_ModeItem(sim_time_s, old_mode, new_mode, reason, wall), droppable=False)
 
     # --- worker -----------------------------------------------------------------------------
     def _handle(self, item: _StateItem | _ModeItem | _TextItem) -> None:
@@ -167,17 +134,16 @@ class ControlRecorder(Recorder):
             self.stream.set_time(layout.TL_WALL, timestamp=item.wall_time_s)
             self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(item.text, level=item.level))
         elif isinstance(item, _ModeItem):
-            self._set_times(item.wall_time_s, item.t_s)
+            self._set_times(item.wall_time_s, item.sim_time_s)
             self._mode_event(item.old_mode if item.old_mode is not None else self._mode, item.new_mode,
                              item.reason)
         else:
             self._handle_state(item)
 
-    def _set_times(self, wall: float, t_s: Any) -> None:
+    def _set_times(self, wall: float, sim_time_s: float | None) -> None:
         self.stream.set_time(layout.TL_WALL, timestamp=wall)
-        t = finite(t_s)
-        if t is not None:
-            self.stream.set_time(layout.TL_SIM, duration=t)
+        if sim_time_s is not None and math.isfinite(sim_time_s):
+            self.stream.set_time(layout.TL_SIM, duration=sim_time_s)
 
     def _flush(self) -> None:
         """Send the buffered steps, one ``send_columns`` per entity (logging thread, or after it ended)."""
@@ -198,7 +164,7 @@ class ControlRecorder(Recorder):
                 columns=rr.Scalars.columns(scalars=[v for _, _, v in sel]),
             )
 
-    def _mode_event(self, old: str | None, new: str, reason: Any) -> None:
+    def _mode_event(self, old: str | None, new: str, reason: str | None) -> None:
         import rerun as rr
 
         if new == self._mode:
@@ -210,9 +176,9 @@ class ControlRecorder(Recorder):
     def _handle_state(self, item: _StateItem) -> None:
         import rerun as rr
 
-        st = item.state
-        t = finite(first_attr(st, ("t_s", "sim_time_s")))
-        row = step_row(st)
+        msg = item.state
+        t = msg.sim_time_s if math.isfinite(msg.sim_time_s) else None
+        row = step_row(msg)
         if t is None:  # no simulation time: log the row on the wall-clock axis alone
             self._set_times(item.wall_time_s, None)
             for path, value in row.items():
@@ -224,15 +190,8 @@ class ControlRecorder(Recorder):
             if len(self._rows) >= BATCH_ROWS or time.monotonic() - self._rows_since >= BATCH_S:
                 self._flush()
         self._set_times(item.wall_time_s, t)
-        mode = getattr(st, "mode", None)
-        if mode is not None and self._auto_mode_events:
-            self._mode_event(self._mode, text_of(mode), first_attr(st, ("mode_reason", "reason")))
-        collided = bool(getattr(st, "collision", False))
-        gap_now = finite(getattr(st, "gap_m", None))
-        if not hasattr(st, "collision") and gap_now is not None:
-            collided = gap_now <= 0.0
-        if collided and not self._collided:
-            gap = finite(getattr(st, "gap_m", None))
-            where = f" (gap {gap:.2f} m)" if gap is not None else ""
-            self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(f"collision{where}", level="ERROR"))
+        if self._auto_mode_events:
+            self._mode_event(self._mode, msg.mode, msg.reason)
+        if msg.gap_m <= 0.0 and not self._collided:
+            self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(f"collision (gap {msg.gap_m:.2f} m)", level="ERROR"))
             self._collided = True

@@ -50,15 +50,16 @@ VISION_LATENCY = "latency/vision"  # latency/vision/<stage>_ms, one Scalars enti
 # --- controller ------------------------------------------------------------------------------------------
 CONTROL = "control"
 CONTROL_R = "control/reaction_time_s"  # R the controller uses (after hold / fail-safe)
-ETA = "control/authority/eta"  # driver authority share eta in [0, 1]
-A_DRIVER = "control/accel/a_driver"  # m/s^2, driver model (IDM-RTD)
-A_MACHINE = "control/accel/a_machine"  # m/s^2, A-FTSMC
-U_APPLIED = "control/accel/u"  # m/s^2, the shared command applied to the plant
-A_ACTUAL = "control/accel/a"  # m/s^2, the plant's acceleration
-V_EGO = "control/speed/v"  # m/s
-V_LEAD = "control/speed/v_lead"  # m/s
-GAP = "control/gap/gap"  # m
-DESIRED_GAP = "control/gap/desired"  # m
+# The leaf of each controller entity is the ControlStateMsg / ControlState field it shows (one vocabulary).
+ETA = "control/authority/eta"  # machine authority eta in [0, 1] (1 = the machine alone)
+A_DRIVER = "control/accel/a_driver_mps2"  # m/s^2, driver model (IDM-RTD)
+A_MACHINE = "control/accel/a_machine_mps2"  # m/s^2, the machine controller's request h
+A_APPLIED = "control/accel/a_applied_mps2"  # m/s^2, the shared command u applied to the plant
+A_ACTUAL = "control/accel/a_mps2"  # m/s^2, the plant's acceleration
+SPEED = "control/speed/speed_mps"  # m/s, follower
+LEAD_SPEED = "control/speed/lead_speed_mps"  # m/s
+GAP = "control/gap/gap_m"  # m
+DESIRED_GAP = "control/gap/desired_gap_m"  # m, s0 + T v
 E1 = "control/error/e1_m"  # gap error, m
 E2 = "control/error/e2_mps"  # speed error, m/s
 GAINS = "control/gains"  # control/gains/<name>, one Scalars entity per adaptive gain
@@ -91,13 +92,13 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     REACTION_TIME: ("R (s)", (255, 60, 60)),
     REACTION_CONFIDENCE: ("R confidence", (255, 200, 200)),
     CONTROL_R: ("R used by controller (s)", (255, 60, 60)),
-    ETA: ("eta (driver authority)", (255, 220, 0)),
+    ETA: ("eta (machine authority)", (255, 220, 0)),
     A_DRIVER: ("a_driver", (0, 160, 255)),
     A_MACHINE: ("a_machine", (255, 120, 0)),
-    U_APPLIED: ("u applied", (150, 60, 255)),
+    A_APPLIED: ("a_applied (u)", (150, 60, 255)),
     A_ACTUAL: ("a plant", (150, 150, 150)),
-    V_EGO: ("v ego", (0, 220, 120)),
-    V_LEAD: ("v lead", (220, 220, 0)),
+    SPEED: ("speed", (0, 220, 120)),
+    LEAD_SPEED: ("lead speed", (220, 220, 0)),
     GAP: ("gap", (0, 200, 255)),
     DESIRED_GAP: ("desired gap", (255, 90, 90)),
     E1: ("e1 gap error (m)", (255, 120, 0)),

@@ -2,107 +2,92 @@
 
 ``log(record, frame_image_bgr, face_result)`` is called on the hot path: it only takes the wall time, copies
 the frame reference into a queue item and returns. The worker thread blurs (``--blur-faces``), JPEG-encodes
-and logs. ``record`` is a ``dms.records.FrameRecord`` (one row of frames.csv) and ``face_result`` a
-``models.types.FrameResult``; both are read by attribute name, so any object with those fields works.
+and logs. ``record`` is a ``dms.records.FrameRecord`` (one row of frames.csv), ``face_result`` a
+``models.types.FrameResult`` and the events ``dms.temporal.DriverEvent``s; each entity's leaf is the
+FrameRecord field it shows.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bridge.recording import layout
-from bridge.recording.common import Recorder, finite, latency_fields, text_of
+from bridge.recording.common import Recorder, finite, latency_fields
 from bridge.recording.config import RecordingConfig
 from bridge.recording.images import blur_face, encode_jpeg
-from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX
+from dms.records import FrameRecord
+from dms.temporal import DriverEvent
+from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
+
+if TYPE_CHECKING:
+    from dms.pipeline import PipelineItem
 
 EYE_IDX = np.array(RIGHT_EYE_IDX + LEFT_EYE_IDX)
 MOUTH_IDX = np.array(INNER_MOUTH_IDX)
 
-# FrameRecord field -> entity path (scalars; missing or non-finite values are not logged)
-VISION_SCALARS: dict[str, str] = {
-    "efv": layout.EFV,
-    "efv_left": layout.EFV_LEFT,
-    "efv_right": layout.EFV_RIGHT,
-    "perclos": layout.PERCLOS,
-    "mfv": layout.MFV,
-    "h_f": layout.H_F,
-    "face_present": layout.FACE_PRESENT,
-    "yaw_deg": layout.YAW,
-    "pitch_deg": layout.PITCH,
-    "roll_deg": layout.ROLL,
-    "eye_closed": layout.EYE_CLOSED,
-    "blink_active": layout.BLINK,
-    "yawn_active": layout.YAWN,
-    "long_closure_active": layout.LONG_CLOSURE,
-    "looking_away": layout.LOOKING_AWAY,
-    "reaction_time_s": layout.REACTION_TIME,
-    "reaction_confidence": layout.REACTION_CONFIDENCE,
+# entity path -> the FrameRecord field it shows (typed; None and non-finite values are not logged)
+VISION_SCALARS: dict[str, Callable[[FrameRecord], float | None]] = {
+    layout.EFV: lambda r: r.efv,
+    layout.EFV_LEFT: lambda r: r.efv_left,
+    layout.EFV_RIGHT: lambda r: r.efv_right,
+    layout.PERCLOS: lambda r: r.perclos,
+    layout.MFV: lambda r: r.mfv,
+    layout.H_F: lambda r: r.h_f,
+    layout.FACE_PRESENT: lambda r: float(r.face_present),
+    layout.YAW: lambda r: r.yaw_deg,
+    layout.PITCH: lambda r: r.pitch_deg,
+    layout.ROLL: lambda r: r.roll_deg,
+    layout.EYE_CLOSED: lambda r: float(r.eye_closed),
+    layout.BLINK: lambda r: float(r.blink_active),
+    layout.YAWN: lambda r: float(r.yawn_active),
+    layout.LONG_CLOSURE: lambda r: float(r.long_closure_active),
+    layout.LOOKING_AWAY: lambda r: float(r.looking_away),
+    layout.REACTION_TIME: lambda r: r.reaction_time_s,
+    layout.REACTION_CONFIDENCE: lambda r: r.reaction_confidence,
 }
 STAGE_NAMES = {"latency": "capture_to_r"}  # FrameRecord.latency_ms: capture (or release) to R available
 LEVEL_RANK = {"TRACE": 0, "DEBUG": 1, "INFO": 2, "WARN": 3, "ERROR": 4, "CRITICAL": 5}
-VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS.values()}
+VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS}
 
 
 @dataclass(frozen=True)
 class _FrameItem:
-    record: Any
+    record: FrameRecord
     image: np.ndarray | None
-    face: Any
+    face: FrameResult | None
     wall_time_s: float
 
 
 @dataclass(frozen=True)
 class _EventsItem:
-    events: tuple[Any, ...]
+    events: tuple[DriverEvent, ...]
     wall_time_s: float
     frame_index: int | None
     source_time_s: float | None
 
 
-def _strip(item: Any) -> Any:
+def _strip(item: _FrameItem | _EventsItem) -> _FrameItem | None:
     if isinstance(item, _FrameItem) and item.image is not None:
         return replace(item, image=None)
     return None
 
 
-def event_text(event: Any) -> tuple[str, str]:
-    """(text, level) of a driver event: a string, a mapping, or an object with kind/name and timing fields."""
-    if isinstance(event, str):
-        return event, "INFO"
+WARN_KINDS = ("yawn", "long_closure", "look_away")
 
-    def get(*names: str) -> Any:
-        for n in names:
-            v = event.get(n) if isinstance(event, Mapping) else getattr(event, n, None)
-            if v is not None:
-                return v
-        return None
 
-    kind = text_of(get("kind", "name", "type", "event") or type(event).__name__)
-    parts = [kind]
-    start = finite(get("onset_s", "start_s", "t_s", "timestamp_s", "time_s"))
-    if start is not None:
-        parts.append(f"at {start:.2f} s")
-    duration = finite(get("duration_s"))
-    if duration is not None:
-        parts.append(f"lasting {1000 * duration:.0f} ms")
-    frame = get("onset_frame", "frame_index", "start_frame")
-    if frame is not None:
-        parts.append(f"(frame {frame})")
-    peak = finite(get("peak"))
-    if peak is not None:
-        parts.append(f"peak {peak:.3g}")
-    detail = get("detail", "message", "reason")
-    if detail is not None:
-        parts.append(f": {detail}")
-    warn = any(w in kind.lower() for w in ("yawn", "closure", "closed", "away"))
-    level = text_of(get("level") or ("WARN" if warn else "INFO")).upper()
-    return " ".join(parts), level
+def event_text(event: DriverEvent) -> tuple[str, str]:
+    """(text, level) of a driver event: kind, onset, duration, first frame and peak."""
+    parts = [event.kind, f"at {event.onset_s:.2f} s", f"lasting {1000 * event.duration_s:.0f} ms"]
+    if event.onset_frame is not None:
+        parts.append(f"(frame {event.onset_frame})")
+    if event.peak is not None and np.isfinite(event.peak):
+        parts.append(f"peak {event.peak:.3g}")
+    return " ".join(parts), "WARN" if event.kind in WARN_KINDS else "INFO"
 
 
 class VisionRecorder(Recorder):
@@ -118,30 +103,26 @@ class VisionRecorder(Recorder):
             self._style(VISION_SERIES)
 
     # --- hot path -----------------------------------------------------------------------------
-    def log(self, record: Any, frame_image_bgr: Any = None, face_result: Any = None,
-            wall_time_s: float | None = None) -> bool:
+    def log(self, record: FrameRecord, frame_image_bgr: np.ndarray | None = None,
+            face_result: FrameResult | None = None, wall_time_s: float | None = None) -> bool:
         """Queue one frame. Returns False when it was dropped because the logging thread is behind."""
         if not self.enabled:
             return False
-        if wall_time_s is None:
-            wall_time_s = finite(getattr(record, "wall_time_s", None)) or time.time()
-        wall = wall_time_s
-        frame = getattr(record, "frame_index", None)
-        self._last_frame = None if frame is None else int(frame)
-        self._last_source_s = finite(getattr(record, "timestamp_s", None))
+        wall = record.wall_time_s if wall_time_s is None else wall_time_s
+        self._last_frame = record.frame_index
+        self._last_source_s = finite(record.timestamp_s)
         image = None
         if self.config.frames and frame_image_bgr is not None:
-            pixels = getattr(frame_image_bgr, "image", frame_image_bgr)  # an ndarray or a dms.sources.Frame
-            image = np.array(pixels, copy=True)  # the source may reuse its buffer
+            image = np.array(frame_image_bgr, copy=True)  # the source may reuse its buffer
         return self._submit(_FrameItem(record, image, face_result, wall))
 
-    def log_item(self, item: Any) -> bool:
+    def log_item(self, item: PipelineItem) -> bool:
         """Queue a ``dms.pipeline.PipelineItem``: its record, frame, face result and completed events."""
-        kept = self.log(item.record, getattr(item, "frame", None), getattr(item, "face", None))
-        self.log_events(getattr(item, "events", None) or ())
+        kept = self.log(item.record, item.frame.image, item.face)
+        self.log_events(item.events)
         return kept
 
-    def log_events(self, events: Iterable[Any], wall_time_s: float | None = None) -> None:
+    def log_events(self, events: Iterable[DriverEvent], wall_time_s: float | None = None) -> None:
         """Queue driver events (blink, yawn, eye closure...) as text log entries; never dropped."""
         evs = tuple(events)
         if not self.enabled or not evs:
@@ -156,11 +137,11 @@ class VisionRecorder(Recorder):
         else:
             self._handle_frame(item)
 
-    def _set_times(self, wall: float, frame: Any, source_s: Any) -> None:
+    def _set_times(self, wall: float, frame: int | None, source_s: float | None) -> None:
         s = self.stream
         s.set_time(layout.TL_WALL, timestamp=wall)
         if frame is not None:
-            s.set_time(layout.TL_FRAME, sequence=int(frame))
+            s.set_time(layout.TL_FRAME, sequence=frame)
         src = finite(source_s)
         if src is not None:
             s.set_time(layout.TL_SOURCE, duration=src)
@@ -181,12 +162,10 @@ class VisionRecorder(Recorder):
         import rerun as rr
 
         rec, face = item.record, item.face
-        frame = getattr(rec, "frame_index", None)
-        source_s = getattr(rec, "timestamp_s", None)
-        self._set_times(item.wall_time_s, frame, source_s)
+        self._set_times(item.wall_time_s, rec.frame_index, rec.timestamp_s)
         s = self.stream
-        box = getattr(face, "box_xyxy", None) if face is not None else None
-        present = bool(getattr(face, "face_present", getattr(rec, "face_present", False)))
+        box = face.box_xyxy if face is not None else None
+        present = face.face_present if face is not None else rec.face_present
 
         if item.image is not None:
             img = blur_face(item.image, box if present else None) if self.config.blur_faces else item.image
@@ -201,25 +180,25 @@ class VisionRecorder(Recorder):
         elif self._last_face is not False:
             s.log(layout.FACE, rr.Clear(recursive=True))  # no stale box on frames without a face
 
-        for field, path in VISION_SCALARS.items():
-            self.scalar(path, getattr(rec, field, None))
+        for path, field_of in VISION_SCALARS.items():
+            self.scalar(path, field_of(rec))
         for stage, ms in latency_fields(rec):
             s.log(f"{layout.VISION_LATENCY}/{STAGE_NAMES.get(stage, stage)}", rr.Scalars(ms))
 
         self._emit(self._transitions(rec, face, present))
 
-    def _log_face(self, face: Any) -> None:
+    def _log_face(self, face: FrameResult) -> None:
         import rerun as rr
 
         s = self.stream
-        box = getattr(face, "box_xyxy", None)
+        box = face.box_xyxy
         if box is not None:
             b = np.asarray(box, dtype=np.float64).reshape(4)
-            score = finite(getattr(face, "presence_score", None))
+            score = finite(face.presence_score)
             label = "face" if score is None else f"face {score:.2f}"
             s.log(layout.FACE_BOX, rr.Boxes2D(mins=[b[:2]], sizes=[b[2:] - b[:2]], labels=[label],
                                              colors=[layout.BOX_COLOR]))
-        lm = getattr(face, "landmarks", None)
+        lm = face.landmarks
         if lm is not None:
             pts = np.asarray(lm, dtype=np.float64)[:, :2]
             s.log(layout.FACE_LANDMARKS, rr.Points2D(pts, radii=1.0, colors=[layout.LANDMARK_COLOR]))
@@ -227,18 +206,18 @@ class VisionRecorder(Recorder):
                 s.log(layout.FACE_EYES, rr.Points2D(pts[EYE_IDX], radii=2.5, colors=[layout.EYE_COLOR]))
                 s.log(layout.FACE_MOUTH, rr.Points2D(pts[MOUTH_IDX], radii=2.5, colors=[layout.MOUTH_COLOR]))
 
-    def _transitions(self, rec: Any, face: Any, present: bool) -> list[tuple[str, str]]:
+    def _transitions(self, rec: FrameRecord, face: FrameResult | None, present: bool) -> list[tuple[str, str]]:
         """Face lost/found and R unknown/available, on the frame where they change."""
         lines: list[tuple[str, str]] = []
         if self._last_face is not None and present != self._last_face:
-            reason = getattr(face, "reason", None) or getattr(rec, "unknown_reason", None)
+            reason = (face.reason if face is not None else None) or rec.unknown_reason
             lines.append(("face found", "INFO") if present
                          else (f"face lost{f': {reason}' if reason else ''}", "WARN"))
         self._last_face = present
         unknown = None
-        if finite(getattr(rec, "reaction_time_s", None)) is None:
+        if finite(rec.reaction_time_s) is None:
             # "calibrating (40 %)" -> "calibrating": a line per change of reason, not per progress step
-            unknown = text_of(getattr(rec, "unknown_reason", None) or "unknown").split(" (")[0]
+            unknown = (rec.unknown_reason or "unknown").split(" (")[0]
         if unknown != self._last_unknown:
             if unknown is not None:
                 lines.append((f"R unknown: {unknown}", "WARN"))
