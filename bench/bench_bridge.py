@@ -39,7 +39,7 @@ def _publisher(port: int, rate: float, count: int) -> subprocess.Popen[bytes]:
         [
             sys.executable,
             "-m",
-            "bridge.synthetic_vision",
+            "tests.synthetic_vision",
             "--connect",
             f"tcp/127.0.0.1:{port}",
             "--rate",

@@ -20,15 +20,19 @@ import tempfile
 import threading
 import time
 from contextlib import ExitStack
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from bridge import keys
 from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
+from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
+
+if TYPE_CHECKING:
+    from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
 
@@ -110,15 +114,15 @@ def metrics_table(summary: dict[str, Any]) -> str:
     return "\n".join([line, *(f"{k:<{width}}  {v}" for k, v in rows), line])
 
 
-def _build_loop(args: argparse.Namespace) -> Any:
+def _build_loop(scenario: str, controller: str, config: Path | None, duration: float | None) -> SharedControlLoop:
     from control.config import load_config
     from control.loop import SharedControlLoop
     from control.scenarios import load_lead
 
-    overrides = {"sim": {"duration_s": float(args.duration)}} if args.duration is not None else None
-    cfg = load_config(args.config, overrides)
-    lead, _ = load_lead(args.scenario, cfg)
-    return SharedControlLoop(lead, args.controller, cfg)
+    overrides = {"sim": {"duration_s": float(duration)}} if duration is not None else None
+    cfg = load_config(config, overrides)
+    lead, _ = load_lead(scenario, cfg)
+    return SharedControlLoop(lead, controller, cfg)
 
 
 def _read_trace(path: Path) -> list[tuple[float, float | None]]:
@@ -151,16 +155,64 @@ class _Publisher:
         self._pub.undeclare()
 
 
+def replay_control(
+    reaction_trace: Path,
+    *,
+    out: Path,
+    scenario: str = "eq62",
+    controller: str = "a-ftsmc",
+    config: Path | None = None,
+    duration: float | None = None,
+    stale_limit: float | None = None,
+    loop_trace: bool = False,
+    vehicle: str | None = None,
+    bridge_config: Path | None = None,
+    recording: RecordingConfig | None = None,
+) -> int:
+    """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
+    Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
+    from bridge.recording import ControlRecorder
+    from control.watchdog import Watchdog
+
+    cfg = load_bridge_config(bridge_config)
+    vehicle_id = keys.check_vehicle_id(vehicle or cfg.bridge.vehicle)
+    stale = stale_limit if stale_limit is not None else cfg.bridge.stale_limit_s
+    loop = _build_loop(scenario, controller, config, duration)
+    dt = float(loop.dt_s)
+    n_steps = int(round(loop.config.sim.duration_s / dt))
+    with ControlRecorder(recording or RecordingConfig()) as recorder:
+        logger = recorder if recorder.enabled else None
+        trace = _read_trace(reaction_trace)
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger)
+        result = run_replay(driver, trace, n_steps, dt, loop_trace=loop_trace)
+    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0)
+    return _write_results(out, _summary(info, loop, result, dt), result.rows)
+
+
 def main_control(args: argparse.Namespace) -> int:
     from bridge.recording import ControlRecorder, config_from_args
     from control.watchdog import Watchdog
 
     logging.basicConfig(level=logging.INFO, format="hmvfas control: %(message)s", stream=sys.stderr)
+    if args.reaction_trace is not None:
+        return replay_control(
+            args.reaction_trace,
+            out=args.out,
+            scenario=args.scenario,
+            controller=args.controller,
+            config=args.config,
+            duration=args.duration,
+            stale_limit=args.stale_limit,
+            loop_trace=args.loop_trace,
+            vehicle=args.vehicle,
+            bridge_config=args.bridge_config,
+            recording=config_from_args(args),
+        )
     cfg = load_bridge_config(args.bridge_config)
     vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
     stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
     wait_s = args.wait_for_vision if args.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
-    loop = _build_loop(args)
+    loop = _build_loop(args.scenario, args.controller, args.config, args.duration)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     stop = threading.Event()
@@ -170,69 +222,61 @@ def main_control(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    replay = args.reaction_trace is not None
-    if args.rt_priority and not replay:
-        _set_realtime(
-            int(args.rt_priority)
-        )  # before any thread exists: Zenoh's and Rerun's threads inherit it
+    if args.rt_priority:
+        _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
     with ExitStack() as stack:
         recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
         logger = recorder if recorder.enabled else None
-        if replay:
-            trace = _read_trace(args.reaction_trace)
-            driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger)
-            result = run_replay(driver, trace, n_steps, dt, loop_trace=args.loop_trace)
-        else:
-            from bridge.receiver import DriverStateReceiver
-            from bridge.run_main import check_parent
-            from bridge.zsession import open_session, settings_from_args
+        from bridge.process import check_parent, watch_parent
+        from bridge.receiver import DriverStateReceiver
+        from bridge.zsession import open_session, settings_from_args
 
-            session = open_session(settings_from_args(args, cfg.zenoh.lease_ms, role="controller"))
-            stack.callback(session.close)
-            receiver = DriverStateReceiver(vehicle)
-            receiver.attach(session)
-            stack.callback(receiver.detach)
-            publish = None
-            if cfg.bridge.publish_control:
-                pub = _Publisher(session, vehicle)
-                stack.callback(pub.close)
-                publish = pub
-            if args.exit_with_parent is not None:
-                watcher = threading.Thread(
-                    target=_watch_parent, args=(args.exit_with_parent, stop), daemon=True
-                )
-                watcher.start()
-                check_parent(args.exit_with_parent)
-            log.info(
-                "listening on %s; waiting up to %.0f s for the first valid estimate",
-                ", ".join(args.listen) or "(config)",
-                wait_s,
-            )
-            waited = wait_for_estimate(receiver, session, wait_s, stop)
-            if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
-                log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
-            driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish)
-            driver.result.waited_for_vision_s = waited
-            log.info(
-                "running %s with %s: %d steps of %.0f ms (time scale %g)",
-                args.scenario,
-                args.controller,
-                n_steps,
-                dt * 1e3,
-                args.time_scale,
-            )
-            # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
-            sys.setswitchinterval(0.0005)
-            result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
-    summary = _summary(args, loop, result, dt, replay, stale)
-    out: Path = args.out
-    _atomic_write(out / "control_trace.csv", trace_csv(result.rows))
+        session = open_session(settings_from_args(args, cfg.zenoh.lease_ms, role="controller"))
+        stack.callback(session.close)
+        receiver = DriverStateReceiver(vehicle)
+        receiver.attach(session)
+        stack.callback(receiver.detach)
+        publish = None
+        if cfg.bridge.publish_control:
+            pub = _Publisher(session, vehicle)
+            stack.callback(pub.close)
+            publish = pub
+        check_parent(args.exit_with_parent)
+        watch_parent(args.exit_with_parent, stop.set)
+        log.info(
+            "listening on %s; waiting up to %.0f s for the first valid estimate",
+            ", ".join(args.listen) or "(config)",
+            wait_s,
+        )
+        waited = wait_for_estimate(receiver, session, wait_s, stop)
+        if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
+            log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish)
+        driver.result.waited_for_vision_s = waited
+        log.info(
+            "running %s with %s: %d steps of %.0f ms (time scale %g)",
+            args.scenario,
+            args.controller,
+            n_steps,
+            dt * 1e3,
+            args.time_scale,
+        )
+        # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
+        sys.setswitchinterval(0.0005)
+        result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
+    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
+    return _write_results(args.out, _summary(info, loop, result, dt), result.rows)
+
+
+def _write_results(out: Path, summary: dict[str, Any], rows: list[ControlStateMsg]) -> int:
+    """control_trace.csv and summary.json into ``out``, the metrics table on stdout; the exit status."""
+    _atomic_write(out / "control_trace.csv", trace_csv(rows))
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
     print(metrics_table(summary))
     print(f"hmvfas control: results in {out} (summary.json, control_trace.csv)")
-    if result.collided:
+    if summary["collision"]:
         return 1
-    return 130 if result.interrupted else 0
+    return 130 if summary["interrupted"] else 0
 
 
 def _set_realtime(priority: int) -> None:
@@ -251,16 +295,19 @@ def _set_realtime(priority: int) -> None:
         log.info("controller runs with SCHED_FIFO priority %d", priority)
 
 
-def _watch_parent(pid: int, stop: threading.Event) -> None:
-    while not stop.wait(0.5):
-        if os.getppid() != pid:
-            log.warning("parent process %d is gone: stopping", pid)
-            stop.set()
+@dataclass(frozen=True)
+class _RunInfo:
+    """How a controller run was started (the summary's header)."""
+
+    scenario: str
+    controller: str
+    run_mode: Literal["live", "replay"]
+    reaction_trace: Path | None
+    stale_limit_s: float
+    time_scale: float
 
 
-def _summary(
-    args: argparse.Namespace, loop: Any, result: RunResult, dt: float, replay: bool, stale: float
-) -> dict[str, Any]:
+def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: float) -> dict[str, Any]:
     from control.errors import ControlError
 
     s = result.summary(dt)
@@ -270,12 +317,12 @@ def _summary(
         metrics = None
     s.update(
         {
-            "scenario": args.scenario,
-            "controller": args.controller,
-            "run_mode": "replay" if replay else "live",
-            "reaction_trace": str(args.reaction_trace) if replay else None,
-            "stale_limit_s": stale,
-            "time_scale": 1.0 if replay else args.time_scale,
+            "scenario": info.scenario,
+            "controller": info.controller,
+            "run_mode": info.run_mode,
+            "reaction_trace": None if info.reaction_trace is None else str(info.reaction_trace),
+            "stale_limit_s": info.stale_limit_s,
+            "time_scale": info.time_scale,
             "metrics": _finite_json(metrics),
             "finished_at_wall_s": time.time(),
         }
@@ -293,4 +340,4 @@ def _finite_json(obj: Any) -> Any:
     return obj
 
 
-__all__ = ["main_control", "metrics_table", "trace_csv"]
+__all__ = ["main_control", "metrics_table", "replay_control", "trace_csv"]

@@ -18,7 +18,6 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 from bridge.errors import BridgeError
 from bridge.zsession import free_tcp_port, wait_for_tcp
@@ -126,8 +125,3 @@ def run_children(plan: RunPlan) -> int:
 
 def parent_watch_argv() -> list[str]:
     return ["--exit-with-parent", str(os.getpid())]
-
-
-def check_source(source: str) -> None:
-    if not source.isdigit() and not Path(source).exists():
-        raise BridgeError(f"video source not found: {source}")

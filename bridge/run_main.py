@@ -7,11 +7,12 @@ import signal
 import sys
 import threading
 from contextlib import ExitStack
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from bridge.errors import BridgeError
-from bridge.launcher import RunPlan, check_source, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
+from bridge.launcher import RunPlan, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
+from bridge.recording.config import RecordingConfig
 from bridge.settings import load_bridge_config
 
 
@@ -19,10 +20,51 @@ def _opt(flag: str, value: Any) -> list[str]:
     return [] if value is None else [flag, str(value)]
 
 
-def main_run(args: argparse.Namespace) -> int:
-    from bridge.recording import RecordingHost, config_from_args
+@dataclass(frozen=True)
+class RunOptions:
+    """What ``hmvfas run`` needs; the field names are the command's option names (``--control-config`` ->
+    ``control_config``). ``config`` and ``device`` are the vision side's, as for ``hmvfas dms``."""
 
-    check_source(args.source)
+    source: str | None
+    out: Path = Path("out/run")
+    live: bool = False
+    loop: bool = False
+    config: Path | None = None
+    device: str | None = None
+    camera: int | None = None  # deprecated --camera N
+    scenario: str = "eq62"
+    controller: str = "a-ftsmc"
+    control_config: Path | None = None
+    duration: float | None = None
+    time_scale: float = 1.0
+    stale_limit: float | None = None
+    rt_priority: int = 10
+    port: int | None = None
+    zenoh_config: Path | None = None
+    startup_timeout: float | None = None
+    vehicle: str | None = None
+    bridge_config: Path | None = None
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RunOptions:
+        """The options of a parsed ``hmvfas run`` command line."""
+        from bridge.recording import config_from_args
+
+        names = [f.name for f in fields(cls) if f.name != "recording"]
+        return cls(**{n: getattr(args, n) for n in names}, recording=config_from_args(args))
+
+
+def main_run(args: argparse.Namespace) -> int:
+    return run_system(RunOptions.from_args(args))
+
+
+def run_system(args: RunOptions) -> int:
+    """Both processes on loopback until the scenario ends or Ctrl-C; returns the exit status."""
+    from bridge.recording import RecordingHost
+    from dms.session import parse_source
+
+    source = parse_source(args.source, args.camera)
     cfg = load_bridge_config(args.bridge_config)
     vehicle = args.vehicle or cfg.bridge.vehicle
     port, endpoint = plan_endpoint(args.port)
@@ -34,7 +76,7 @@ def main_run(args: argparse.Namespace) -> int:
         *_opt("--zenoh-config", args.zenoh_config),
         *parent_watch_argv(),
     ]
-    rec = config_from_args(args)
+    rec = args.recording
     with ExitStack() as stack:
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
         ctrl = [
@@ -46,7 +88,7 @@ def main_run(args: argparse.Namespace) -> int:
             args.scenario,
             "--controller",
             args.controller,
-            *_opt("--config", args.config),
+            *_opt("--config", args.control_config),
             *_opt("--duration", args.duration),
             "--time-scale",
             str(args.time_scale),
@@ -63,12 +105,13 @@ def main_run(args: argparse.Namespace) -> int:
         vision = [
             *hmvfas_argv(),
             "vision",
-            args.source,
+            str(source.camera) if source.camera is not None else str(source.path),
             "--connect",
             endpoint,
             *(["--live"] if args.live else []),
             *(["--loop"] if args.loop else []),
-            *_opt("--dms-config", args.dms_config),
+            *_opt("--config", args.config),
+            *_opt("--device", args.device),
             "--out",
             str(out / "vision"),
             "--nice",
@@ -112,11 +155,3 @@ def main_router(args: argparse.Namespace) -> int:
         session.close()
     print("hmvfas router: stopped", flush=True)
     return 0
-
-
-def check_parent(pid: int | None) -> None:
-    """Raise BridgeError when the given parent process is gone (children of hmvfas run follow it)."""
-    import os
-
-    if pid is not None and os.getppid() != pid:
-        raise BridgeError("the parent `hmvfas run` process is gone")

@@ -69,10 +69,6 @@ class VisionPublisher:
         self.published += 1
         return payload
 
-    def put_raw(self, payload: bytes) -> None:
-        """Put an arbitrary payload on the state key (tests and fault injection only)."""
-        self._pub.put(payload)
-
     def wait_for_subscriber(self, timeout_s: float) -> bool:
         """True once a matching subscriber exists (then the link is up), False after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s

@@ -1,4 +1,5 @@
-"""``hmvfas simulate`` and ``hmvfas sweep`` (registered into the hmvfas CLI), plus :func:`main_simulate`."""
+"""``hmvfas simulate`` and ``hmvfas sweep`` (registered into the hmvfas CLI), plus :func:`simulate`, the study as
+a function (``hmvfas demo`` calls it)."""
 
 from __future__ import annotations
 
@@ -7,12 +8,16 @@ import itertools
 import json
 import math
 import re
-import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from control.errors import ControlError
 from control.types import gain_names
+
+if TYPE_CHECKING:
+    from control.params import ControlConfig
+    from control.scenarios import Scenario
 
 CONTROLLER_HELP = "driver|a-ftsmc|ftsmc|pid|hinf|a-ftsmc-no-ism|all (comma-separated list allowed)"
 
@@ -139,16 +144,31 @@ def _safe(name: str) -> str:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from control import report
-    from control.csvio import write_csv_atomic, write_text_atomic
     from control.scenarios import build_scenarios
-    from control.simulate import FIELDS, run_with_metrics
 
     cfg = _config(args)
     names = _controllers(args.controller)
     scenarios = build_scenarios(args.scenario, cfg, _reaction_times(args.reaction_time), args.reaction_trace)
-    metrics = []
     out = Path(args.out) if args.out else None
+    return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
+
+
+def simulate(
+    cfg: ControlConfig,
+    names: Sequence[str],
+    scenarios: Sequence[Scenario],
+    out: Path | None,
+    *,
+    plots: bool = True,
+    as_json: bool = False,
+) -> int:
+    """``hmvfas simulate`` as a function: every scenario with every controller; the table (or JSON) on stdout,
+    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status."""
+    from control import report
+    from control.csvio import write_csv_atomic, write_text_atomic
+    from control.simulate import FIELDS, run_with_metrics
+
+    metrics = []
     for sc in scenarios:
         traces = []
         for name in names:
@@ -163,7 +183,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                     for i in range(tr.n)
                 )
                 write_csv_atomic(out / _safe(f"{sc.name}_R{sc.label}_{name}.csv"), header, rows)
-        if out is not None and not args.no_plots:
+        if out is not None and plots:
             from control.plots import plot_runs
 
             plot_runs(traces, out / _safe(f"{sc.name}_R{sc.label}.png"), f"{sc.name}, R = {sc.label} s")
@@ -171,7 +191,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if out is not None:
         write_text_atomic(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
         write_text_atomic(out / "summary.json", report.to_json(metrics) + "\n")
-    if args.json:
+    if as_json:
         print(report.to_json(metrics))
     else:
         print(text)
@@ -225,15 +245,3 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     else:
         print(report.boundary_table(bounds, labels))
     return 0
-
-
-def main_simulate(argv: list[str]) -> int:
-    """``hmvfas simulate`` as a function (used by ``hmvfas demo``); one-line error and 2 on bad input."""
-    parser = argparse.ArgumentParser(prog="hmvfas simulate")
-    add_simulate_args(parser)
-    args = parser.parse_args(argv)
-    try:
-        return cmd_simulate(args)
-    except ControlError as exc:
-        print(f"hmvfas simulate: error: {exc}", file=sys.stderr)
-        return 2

@@ -6,51 +6,104 @@ import os
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from control.simulate import Trace
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def plot_runs(traces: Sequence[Trace], path: str | Path, title: str) -> None:
-    """Six panels (speed, gap, acceleration, errors, eta, adaptive gains) with one line per controller."""
+
+GAIN_STYLES = ("-", "--", ":", "-.")
+
+
+def eta_groups(traces: Sequence[Trace]) -> list[list[int]]:
+    """Indices of the traces grouped by identical eta over the steps they share (the blended controllers
+    all get the same eta(R), so their lines would lie exactly on top of each other)."""
+    groups: list[list[int]] = []
+    for i, tr in enumerate(traces):
+        for g in groups:
+            ref = traces[g[0]]["eta"]
+            n = min(ref.shape[0], tr["eta"].shape[0])
+            if np.array_equal(ref[:n], tr["eta"][:n]):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return groups
+
+
+def figure(traces: Sequence[Trace], title: str) -> Figure:
+    """Six panels (speed, gap, acceleration, errors, eta, adaptive gains), one colour per controller in every
+    panel, the controllers' legend once above the panels (so it covers no curve), the lead over the whole
+    run (from the longest trace: a run that collides stops early), gap = 0 in black, one eta line per group
+    of controllers with the same eta."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    fig, axes = plt.subplots(3, 2, figsize=(13, 10), sharex=True)
+    fig, axes = plt.subplots(3, 2, figsize=(13, 10.5), sharex=True)
     ax_v, ax_s, ax_a, ax_e, ax_eta, ax_g = axes.ravel()
-    first = traces[0]
-    ax_v.plot(first["sim_time_s"], first["lead_speed_mps"], "k--", lw=1.2, label="lead")
-    ax_a.plot(first["sim_time_s"], first["a_lead_mps2"], "k--", lw=1.0, label="lead")
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = {tr.controller: cycle[i % len(cycle)] for i, tr in enumerate(traces)}
+    longest = max(traces, key=lambda tr: tr.n)
+    t_all = longest["sim_time_s"]
+    ax_v.plot(t_all, longest["lead_speed_mps"], "k--", lw=1.2, label="lead")
+    ax_a.plot(t_all, longest["a_lead_mps2"], "k--", lw=1.0, label="lead")
     for tr in traces:
-        t = tr["sim_time_s"]
-        lab = tr.controller + (f" (collides {tr.collision_time_s:.1f} s)" if tr.collision else "")
-        ax_v.plot(t, tr["speed_mps"], lw=1.0, label=lab)
-        ax_s.plot(t, tr["gap_m"], lw=1.0, label=tr.controller)
-        ax_a.plot(t, tr["a_mps2"], lw=1.0, label=tr.controller)
-        ax_e.plot(t, tr["e1_m"], lw=1.0, label=f"{tr.controller} e1")
-        ax_eta.plot(t, tr["eta"], lw=1.0, label=tr.controller)
+        t, c = tr["sim_time_s"], colour[tr.controller]
+        ax_v.plot(t, tr["speed_mps"], lw=1.0, color=c)
+        ax_s.plot(t, tr["gap_m"], lw=1.0, color=c)
+        ax_a.plot(t, tr["a_mps2"], lw=1.0, color=c)
+        ax_e.plot(t, tr["e1_m"], lw=1.0, color=c)
+        if tr.collision and tr.collision_time_s is not None:
+            for ax in (ax_v, ax_s, ax_a, ax_e):
+                ax.axvline(tr.collision_time_s, color=c, lw=0.8, ls=":")
         for i in range(tr.gains.shape[1]):
-            ax_g.plot(t, tr.gains[:, i], lw=1.0, label=f"{tr.controller} xi{i}")
-    last = traces[-1]
-    ax_s.plot(last["sim_time_s"], last["desired_gap_m"], "k:", lw=1.0, label=f"s0 + T v ({last.controller})")
-    ax_s.axhline(0.0, color="r", lw=0.8)
+            ax_g.plot(t, tr.gains[:, i], lw=1.0, color=c, ls=GAIN_STYLES[i % len(GAIN_STYLES)],
+                      label=f"{tr.controller} xi{i}")
+    for group in eta_groups(traces):
+        first = traces[group[0]]
+        label = " = ".join(traces[i].controller for i in group)
+        ax_eta.plot(first["sim_time_s"], first["eta"], lw=1.2, color=colour[first.controller], label=label)
+    ax_s.plot(longest["sim_time_s"], longest["desired_gap_m"], "k:", lw=1.0, label=f"s0 + T v ({longest.controller})")
+    ax_s.axhline(0.0, color="k", lw=0.8, ls="--", label="gap = 0 (collision)")
     for ax, name in (
         (ax_v, "speed [m/s]"),
         (ax_s, "gap [m]"),
         (ax_a, "acceleration [m/s^2]"),
         (ax_e, "distance error e1 [m]"),
-        (ax_eta, "authority eta"),
+        (ax_eta, "machine authority eta"),
         (ax_g, "adaptive gains xi_hat"),
     ):
         ax.set_ylabel(name)
         ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc="best")
+            ax.legend(fontsize=7, loc="best", framealpha=0.6)
+    ax_eta.set_ylim(-0.05, 1.05)
     ax_eta.set_xlabel("t [s]")
     ax_g.set_xlabel("t [s]")
+    handles = [
+        Line2D([], [], color=colour[tr.controller], lw=1.5,
+               label=tr.controller + (f" (collides at {tr.collision_time_s:.1f} s)" if tr.collision else ""))
+        for tr in traces
+    ]
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=9, frameon=False,
+               bbox_to_anchor=(0.5, 0.965))
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.95))
+    return fig
+
+
+def plot_runs(traces: Sequence[Trace], path: str | Path, title: str) -> None:
+    """:func:`figure` of ``traces`` written (atomically) as a PNG to ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(traces, title)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=".png", dir=p.parent)

@@ -63,7 +63,7 @@ class Boundary:
     safe_s: float | None
     collide_s: float | None
     r_hi_s: float
-    runs: int
+    runs: int  # simulations run for this controller and config (coarse grid + its refinement rounds)
 
 
 def boundary(
@@ -85,7 +85,7 @@ def boundary(
     r_grid = np.linspace(r_lo, r_hi, coarse)
     res = simulate_batch(controller, lead, np.tile(r_grid, n_cfg)[:, None], [c for c in cfgs for _ in r_grid])
     coll = res.collision.reshape(n_cfg, coarse)
-    runs = n_cfg * coarse
+    runs = np.full(n_cfg, coarse, dtype=np.int64)  # per config: its coarse grid, then its refinement points
     lo = np.full(n_cfg, np.nan)
     hi = np.full(n_cfg, np.nan)
     for ci in range(n_cfg):
@@ -101,7 +101,7 @@ def boundary(
         res = simulate_batch(
             controller, lead, rs[:, None], [cfgs[ci] for ci in active for _ in range(points)]
         )
-        runs += rs.size
+        runs[active] += points
         c = res.collision.reshape(len(active), points)
         for j, ci in enumerate(active):
             pts = lo[ci] + frac * (hi[ci] - lo[ci])
@@ -116,13 +116,10 @@ def boundary(
     out = []
     for ci in range(n_cfg):
         if np.isnan(hi[ci]):
-            out.append(Boundary(controller, ci, None, None, None, r_hi, runs))
+            out.append(Boundary(controller, ci, None, None, None, r_hi, int(runs[ci])))
         elif np.isnan(lo[ci]):
-            out.append(Boundary(controller, ci, float(hi[ci]), None, float(hi[ci]), r_hi, runs))
+            out.append(Boundary(controller, ci, float(hi[ci]), None, float(hi[ci]), r_hi, int(runs[ci])))
         else:
-            out.append(
-                Boundary(
-                    controller, ci, float(0.5 * (lo[ci] + hi[ci])), float(lo[ci]), float(hi[ci]), r_hi, runs
-                )
-            )
+            mid = float(0.5 * (lo[ci] + hi[ci]))
+            out.append(Boundary(controller, ci, mid, float(lo[ci]), float(hi[ci]), r_hi, int(runs[ci])))
     return out

@@ -1,6 +1,6 @@
 """Batch mode: every video of a folder in N worker processes, one result folder per video plus a table.
 
-Each worker runs :func:`dms.pipeline.run_to_folder` on one video into ``OUT/<video stem>/``. A video that
+Each worker runs :func:`dms.session.run_to_folder` on one video into ``OUT/<video stem>/``. A video that
 fails (unreadable, truncated before the first frame, ...) is reported with its one-line reason and the
 others finish. The combined table goes to ``OUT/batch_summary.csv`` and ``OUT/batch_summary.json``
 (atomic writes). Workers use the ``spawn`` start method (no inherited threads or torch state) and one torch
@@ -94,7 +94,8 @@ def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
 
 def run_job(job: BatchJob) -> dict[str, Any]:
     """Process one video (runs in a worker process); never raises for a bad video."""
-    from dms.pipeline import DmsPipeline, resolve_device, run_to_folder
+    from dms.pipeline import DmsPipeline, resolve_device
+    from dms.session import run_to_folder
     from models.errors import ModelError
 
     t0 = time.monotonic()

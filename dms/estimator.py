@@ -21,6 +21,7 @@ import numpy as np
 from dms.errors import DmsError
 from dms.features import FrameFeatures
 from dms.temporal import TemporalState
+from dms.types import UnknownReason
 
 DEFAULT_RULES_PATH = Path(__file__).resolve().parent / "fuzzy_rules.toml"
 
@@ -45,13 +46,15 @@ CONFIDENCE_FULL_S = 10.0
 
 @dataclass(frozen=True)
 class ReactionEstimate:
-    """One estimate. ``reaction_time_s`` None = unknown (``reason`` says why; ``confidence`` is then 0)."""
+    """One estimate. ``reaction_time_s`` None = unknown: ``reason`` says why (a code of
+    :data:`dms.types.UNKNOWN_REASONS`), ``detail`` in words, and ``confidence`` is 0."""
 
     reaction_time_s: float | None
     confidence: float  # 0..1
-    reason: str | None
+    reason: UnknownReason | None
     rule_strengths: tuple[float, ...]  # firing strength of each rule (rule-base order), 0..1
     inputs: Mapping[str, float] = field(default_factory=dict)  # the crisp inputs used
+    detail: str | None = None  # the reason in words, e.g. "calibrating (40 %)"
 
 
 @dataclass(frozen=True)
@@ -170,24 +173,26 @@ class FuzzyReactionEstimator:
         """Load a rule base (the packaged default when ``path`` is None)."""
         return cls(load_rule_base(path))
 
-    def _unknown(self, reason: str, inputs: Mapping[str, float] | None = None) -> ReactionEstimate:
-        return ReactionEstimate(None, 0.0, reason, self._zeros, dict(inputs or {}))
+    def _unknown(
+        self, reason: UnknownReason, detail: str, inputs: Mapping[str, float] | None = None
+    ) -> ReactionEstimate:
+        return ReactionEstimate(None, 0.0, reason, self._zeros, dict(inputs or {}), detail)
 
     def estimate(self, state: TemporalState, features: FrameFeatures | None) -> ReactionEstimate:
         if features is None or not state.face_present:
-            return self._unknown("no face")
+            return self._unknown("no_face", "no face")
         if not state.calibrated:
-            return self._unknown(f"calibrating ({100.0 * state.calibration_progress:.0f} %)")
+            return self._unknown("calibrating", f"calibrating ({100.0 * state.calibration_progress:.0f} %)")
         if not features.valid or not state.features_valid:
-            return self._unknown("invalid features (non-finite EFV, MFV, H_F or head pose)")
+            return self._unknown("invalid_features", "invalid features (non-finite EFV, MFV, H_F or head pose)")
         values = [fn(state, features) for fn in self._fns]
         inputs = dict(zip(self.rules.input_names, values, strict=True))
         bad = [n for n, v in inputs.items() if not math.isfinite(v)]
         if bad:
-            return self._unknown(f"invalid features: {', '.join(bad)} not finite", inputs)
+            return self._unknown("invalid_features", f"invalid features: {', '.join(bad)} not finite", inputs)
         r, w = sugeno(self.rules, np.asarray(values, dtype=np.float64))
         if not math.isfinite(r):
-            return self._unknown("inputs outside the rule base (no rule fires)", inputs)
+            return self._unknown("no_rule_fires", "inputs outside the rule base (no rule fires)", inputs)
         data = 0.5 + 0.5 * min(1.0, state.perclos_covered_s / CONFIDENCE_FULL_S)
         presence = 1.0 if features.presence_score is None else min(1.0, max(0.0, features.presence_score))
         confidence = float(min(1.0, float(w.max())) * data * presence)

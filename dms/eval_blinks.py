@@ -211,7 +211,7 @@ def score_clip(path: Path, process: FrameProcessor, config: TemporalConfig | Non
         (tag_to_video_frame(a, v, tag.frames), tag_to_video_frame(b, v, tag.frames)) for a, b in tag.blinks
     ]
     detected = [
-        (int(e.onset_frame if e.onset_frame is not None else 0), int(e.offset_frame or e.onset_frame or 0))
+        (int(e.onset_frame if e.onset_frame is not None else 0), int(e.last_frame or e.onset_frame or 0))
         for e in events
     ]
     return ClipScore(

@@ -116,7 +116,7 @@ class SummaryAccumulator:
             self.known_r += 1
             self.r_sum_s += r.reaction_time_s
         elif r.unknown_reason:
-            key = r.unknown_reason.split(" (")[0]  # "calibrating (40 %)" counts as "calibrating"
+            key = r.unknown_reason  # a code: the detail ("calibrating (40 %)") is in frames.csv
             self.reasons[key] = self.reasons.get(key, 0) + 1
         if r.perclos is not None:
             self.perclos_sum += r.perclos

@@ -208,7 +208,8 @@ class DmsPipeline:
             calibrated=state.calibrated,
             reaction_time_s=r,
             reaction_confidence=_opt(est.confidence) or 0.0,
-            unknown_reason=None if r is not None else (est.reason or "unknown"),
+            unknown_reason=None if r is not None else (est.reason or "invalid_estimate"),
+            unknown_detail=None if r is not None else (est.detail or est.reason or "non-finite estimate"),
             decode_ms=frame.decode_ms,
             face_ms=(t1 - t0) * 1000.0,
             features_ms=(t2 - t1) * 1000.0,
@@ -299,91 +300,3 @@ __all__ = [
     "iter_records",
     "open_pipeline_source",
 ]
-
-
-class StopFlag:
-    """Set by a signal handler (SIGINT/SIGTERM) to stop a run after the frame in progress."""
-
-    def __init__(self) -> None:
-        self.reason: str | None = None
-
-    def __bool__(self) -> bool:
-        return self.reason is not None
-
-
-def run_to_folder(
-    spec: str | Path | int | None,
-    out_dir: str | Path,
-    config: DmsConfig | None = None,
-    *,
-    live: bool = False,
-    loop: bool = False,
-    camera: int | None = None,
-    device: str | None = None,
-    capture_factory: CaptureFactory | None = None,
-    progress: bool | None = None,
-    stop: StopFlag | None = None,
-    pipeline: DmsPipeline | None = None,
-    max_frames: int | None = None,
-) -> dict[str, Any]:
-    """Run the pipeline over one source and write ``frames.csv``, ``events.json``, ``summary.json``.
-
-    ``progress`` None shows a bar only when stderr is a terminal (and never for live sources). ``stop``
-    ends the run after the current frame when set (the outputs are then marked incomplete). Returns the
-    summary written to ``summary.json``.
-    """
-    from dms.outputs import RunWriter
-    from dms.progress import Progress
-
-    cfg = config if config is not None else load_config(None)
-    src = open_pipeline_source(
-        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
-    )
-    with src:
-        if stop is not None:
-            src.interrupt = lambda: bool(stop)
-        pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
-        info = {
-            "source": str(spec) if camera is None else f"camera {camera}",
-            "source_kind": src.kind,
-            "live": src.live,
-            "loop": loop,
-            "source_fps": src.fps,
-            "frame_count_hint": src.frame_count_hint,
-            "device": pipe.device,
-            "face_mode": cfg.pipeline.face_mode,
-        }
-        show = (not src.live) if progress is None else progress
-        bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)
-        writer = RunWriter(Path(out_dir), info=info, checkpoint_s=cfg.pipeline.checkpoint_s)
-        complete = False
-        try:
-            for item in pipe.run(src):
-                writer.write(item.record)
-                if item.events:
-                    writer.add_events(item.events)
-                bar.update()
-                if stop or (max_frames is not None and pipe.frames_processed >= max_frames):
-                    break
-            if stop:
-                writer.mark_stopped(stop.reason or "stopped")
-            elif max_frames is not None and pipe.frames_processed >= max_frames:
-                writer.mark_stopped("max_frames")
-            else:
-                complete = True
-        except BaseException as exc:
-            writer.mark_stopped(type(exc).__name__)
-            raise
-        finally:
-            bar.close(finished=complete)
-            try:
-                writer.add_events(pipe.finish())
-            finally:
-                writer.extra = {
-                    "frames_decoded": src.frames_decoded,
-                    "dropped_frames": src.dropped_frames,
-                    "source_warnings": src.warnings,
-                    "source_truncated": src.truncated,
-                }
-                writer.close(complete=complete)
-        return dict(writer.last_summary)

@@ -14,7 +14,8 @@ from typing import Any
 
 DESCRIPTION = """\
 Driver monitoring over SOURCE: a video file (anything OpenCV's FFmpeg reads), a folder of images, a camera
-(--camera N), or a folder of videos (batch: one result folder per video, --jobs N worker processes).
+index (a bare integer: 0, 1, ...), or a folder of videos (batch: one result folder per video, --jobs N
+worker processes).
 Writes OUT/frames.csv (one row per processed frame), OUT/events.json (blinks, long closures, yawns,
 look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, latency percentiles).
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up
@@ -30,19 +31,8 @@ def register(sub: Any) -> None:
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "source", nargs="?", metavar="SOURCE", help="video file, image folder, or folder of videos"
-    )
-    p.add_argument(
-        "--live", action="store_true", help="replay a file at its real frame times, dropping late frames"
-    )
-    p.add_argument(
-        "--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)"
-    )
-    p.add_argument("--camera", type=int, metavar="N", help="read camera device N instead of SOURCE")
+    add_source_arguments(p)
     p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
-    p.add_argument("--config", type=Path, metavar="PATH.toml", help="TOML overriding dms/defaults.toml")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes for a folder of videos")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
     p.add_argument(
@@ -69,13 +59,30 @@ def _stop_on_signals(stop: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def _default_out(args: argparse.Namespace) -> Path:
-    if args.camera is not None:
-        name = f"camera{args.camera}"
-    else:
-        p = Path(args.source)
-        name = (p.stem if p.is_file() else p.name) or "source"
-    return Path("out") / "dms" / name
+def add_source_arguments(p: argparse.ArgumentParser) -> None:
+    """SOURCE and the options that go with it, the same for ``dms``, ``vision`` and ``run`` (SOURCE is checked
+    by :func:`dms.session.parse_source`, which also takes the deprecated ``--camera N``)."""
+    p.add_argument(
+        "source",
+        nargs="?",
+        metavar="SOURCE",
+        help="video file, image folder, folder of videos (dms only), or camera index (a bare integer: 0, 1, ...)",
+    )
+    p.add_argument(
+        "--live", action="store_true", help="replay a file at its real frame times, dropping late frames"
+    )
+    p.add_argument(
+        "--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)"
+    )
+    p.add_argument(
+        "--config", type=Path, default=None, metavar="PATH.toml", help="TOML overriding dms/defaults.toml"
+    )
+    p.add_argument(
+        "--device", choices=("auto", "cpu", "cuda"), default=None, help="torch device (default: config, auto)"
+    )
+    # deprecated spellings, hidden: `--camera N` (now SOURCE N) and `--dms-config` (now --config)
+    p.add_argument("--camera", type=int, default=None, metavar="N", help=argparse.SUPPRESS)
+    p.add_argument("--dms-config", dest="config", type=Path, help=argparse.SUPPRESS)
 
 
 def _print_summary(summary: dict[str, Any], out: Path) -> None:
@@ -111,42 +118,37 @@ def handle(args: argparse.Namespace) -> int:
 
         print(config_to_toml(load_config(args.config)), end="")
         return 0
-    if args.source is None and args.camera is None:
-        raise DmsError("give a SOURCE (video file, image folder or folder of videos) or --camera N")
-    if args.source is not None and args.camera is not None:
-        raise DmsError("give either SOURCE or --camera N, not both")
+    from dms.session import StopFlag, parse_source, run_session
+
     if args.jobs < 1:
         raise DmsError(f"--jobs must be >= 1, got {args.jobs}")
     if args.max_frames is not None and args.max_frames < 1:
         raise DmsError(f"--max-frames must be >= 1, got {args.max_frames}")
+    source = parse_source(args.source, args.camera)
     cfg = load_config(args.config)
-    out = args.out if args.out is not None else _default_out(args)
-    if args.source is not None:
-        src = Path(args.source)
-        if not src.exists():
-            raise DmsError(f"no such file or directory: {src}")
+    out = args.out if args.out is not None else Path("out") / "dms" / source.stem
+    if source.path is not None:
         from dms.sources import list_images, list_videos
 
-        if src.is_dir() and not list_images(src) and list_videos(src):
-            return _handle_batch(args, cfg, src, out)
+        if source.path.is_dir() and not list_images(source.path) and list_videos(source.path):
+            return _handle_batch(args, cfg, source.path, out)
         if args.jobs > 1:
             raise DmsError("--jobs needs a folder of videos as SOURCE")
 
-    from dms.pipeline import StopFlag, run_to_folder
-
     stop = StopFlag()
     with _stop_on_signals(stop):
-        summary = run_to_folder(
-            args.source,
-            out,
+        result = run_session(
+            source,
             cfg,
+            out_dir=out,
             live=args.live,
             loop=args.loop,
-            camera=args.camera,
             device=args.device,
             stop=stop,
             max_frames=args.max_frames,
         )
+    summary = result.summary
+    assert summary is not None
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -156,7 +158,7 @@ def handle(args: argparse.Namespace) -> int:
         return 143 if stop.reason == "SIGTERM" else 130
     if summary.get("source_truncated"):
         raise DmsError(
-            f"{args.source} is truncated: {summary['frames_processed']} decodable frames processed "
+            f"{source.name} is truncated: {summary['frames_processed']} decodable frames processed "
             f"(results in {out}), the rest is missing"
         )
     return 0
@@ -165,10 +167,10 @@ def handle(args: argparse.Namespace) -> int:
 def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -> int:
     from dms.batch import format_table, run_batch
 
-    if args.live or args.loop or args.camera is not None:
+    if args.live or args.loop:
         from dms.errors import DmsError
 
-        raise DmsError("--live/--loop/--camera do not apply to a folder of videos")
+        raise DmsError("--live/--loop do not apply to a folder of videos")
 
     def report(row: dict[str, Any]) -> None:
         if not args.json:

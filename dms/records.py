@@ -56,7 +56,8 @@ class FrameRecord:
     calibrated: bool
     reaction_time_s: float | None  # estimated driver reaction time R, s; None = unknown
     reaction_confidence: float  # [0, 1]
-    unknown_reason: str | None  # why R is unknown (None when known)
+    unknown_reason: str | None  # why R is unknown, a code of dms.types.UNKNOWN_REASONS (None when known)
+    unknown_detail: str | None  # the same in words, e.g. "calibrating (40 %)" (None when known)
     decode_ms: float  # decode / capture of this frame, ms
     face_ms: float  # detector + tracking + landmarks, ms
     features_ms: float  # per-frame features, ms

@@ -105,14 +105,19 @@ class TemporalConfig:
 
 @dataclass(frozen=True)
 class DriverEvent:
-    """A completed event; ``offset_s`` is the time of the first frame after it (duration = offset - onset)."""
+    """A completed event over the frames ``onset_frame`` .. ``last_frame`` (both inside it).
+
+    ``onset_s`` is the time of the first frame in it; ``offset_s`` the time it ended: that of the first frame
+    after it (at the end of the stream, the last frame's time plus one frame period), so duration = offset -
+    onset. (The last frame was called ``offset_frame`` before, which paired it with the wrong time.)
+    """
 
     kind: EventKind
     onset_s: float
     offset_s: float
     duration_s: float
     onset_frame: int | None = None  # frame index of the first frame in the event
-    offset_frame: int | None = None  # frame index of the last frame in the event
+    last_frame: int | None = None  # frame index of the last frame in the event
     # max eye closure 0..1 (eyes), max MFV (yawn), max angle deviation (look_away, degrees)
     peak: float | None = None
 

@@ -4,14 +4,26 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Literal
+
+# Why R is unknown: a short code (counted in summary.json, sent on the wire), with a detail text beside it
+# (``ReactionEstimate.detail``, frames.csv ``unknown_detail``), e.g. calibrating + "calibrating (40 %)".
+UnknownReason = Literal["no_face", "calibrating", "invalid_features", "no_rule_fires", "invalid_estimate"]
+UNKNOWN_REASONS: tuple[UnknownReason, ...] = (
+    "no_face",  # the face stage found no face (or no features could be computed)
+    "calibrating",  # the per-driver calibration of the first seconds is still running
+    "invalid_features",  # a feature or an estimator input is not finite
+    "no_rule_fires",  # the inputs lie outside every rule of the rule base
+    "invalid_estimate",  # the estimator gave a non-finite R
+)
 
 
 @dataclass(frozen=True)
 class DriverState:
     """One driver-state estimate.
 
-    ``reaction_time_s`` is None when the estimate is unknown; ``unknown_reason`` then says why (for example
-    "no face", "calibrating", "invalid features"). Never a made-up number.
+    ``reaction_time_s`` is None when the estimate is unknown; ``unknown_reason`` then says why, as one of
+    :data:`UNKNOWN_REASONS`. Never a made-up number.
     """
 
     sequence: int  # frame sequence number of the producing pipeline, starts at 0

@@ -67,7 +67,8 @@ def synthetic_record(i: int, t0_wall: float, fps: float = 25.0) -> FrameRecord:
         eye_closed=i % 17 == 0, blink_active=i % 17 == 0, yawn_active=False, long_closure_active=False,
         looking_away=False, calibrated=i >= 10,
         reaction_time_s=(0.8 + 0.01 * i) if r_known else None, reaction_confidence=0.9 if r_known else 0.0,
-        unknown_reason=None if r_known else ("no face" if not present else "calibrating"),
+        unknown_reason=None if r_known else ("no_face" if not present else "calibrating"),
+        unknown_detail=None if r_known else ("no face" if not present else "calibrating (50 %)"),
         decode_ms=1.0, face_ms=20.0 + i % 3, features_ms=0.5, estimate_ms=0.2, latency_ms=25.0 + i % 3,
     )
 

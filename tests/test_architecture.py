@@ -43,3 +43,139 @@ def test_package_keeps_to_its_room(package: str) -> None:
     }
     assert {k: v for k, v in offences.items() if v} == {}
 
+
+
+# ------------------------------------------------------------------ modules: the layering inside the packages
+PACKAGES = ("models", "dms", "control", "bridge")
+
+
+def project_modules() -> dict[str, Path]:
+    """Dotted module name -> file, for every module of the four packages."""
+    mods: dict[str, Path] = {}
+    for pkg in PACKAGES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            parts = list(f.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            mods[".".join(parts)] = f
+    return mods
+
+
+def _type_checking_only(tree: ast.Module) -> set[int]:
+    """ids of the import nodes inside ``if TYPE_CHECKING:`` blocks (never executed)."""
+    skip: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            skip.update(id(n) for child in node.body for n in ast.walk(child))
+    return skip
+
+
+def module_imports(path: Path, mods: dict[str, Path]) -> set[str]:
+    """Project modules ``path`` imports at run time (lazy imports inside functions included);
+    ``from pkg import sub`` counts as importing the submodule ``pkg.sub``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    skip = _type_checking_only(tree)
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name in mods)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            subs = {f"{node.module}.{a.name}" for a in node.names} & set(mods)
+            out.update(subs)
+            if len(subs) < len(node.names) and node.module in mods:
+                out.add(node.module)
+    return out
+
+
+def import_graph() -> dict[str, set[str]]:
+    mods = project_modules()
+    return {name: module_imports(path, mods) - {name} for name, path in mods.items()}
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_cycle_finder_sees_a_circle() -> None:
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_circle_anywhere() -> None:
+    """No module reaches itself through imports (the old bridge.cli <-> bridge.commands circle, for one)."""
+    assert cycles(import_graph()) == []
+
+
+def test_cli_subpackage_sits_above_the_processes() -> None:
+    """bridge.cli parses command lines and calls the process entry points; nothing below it imports it,
+    and inside it the demo calls command functions, never the parser (bridge.cli itself)."""
+    graph = import_graph()
+    cli = {m for m in graph if m == "bridge.cli" or m.startswith("bridge.cli.")}
+    assert {"bridge.cli", "bridge.cli.commands", "bridge.cli.demo", "bridge.cli.__main__"} <= cli
+    below = {m: sorted(deps & cli) for m, deps in graph.items() if m not in cli}
+    assert {m: d for m, d in below.items() if d} == {}
+    assert "bridge.cli" not in graph["bridge.cli.demo"] | graph["bridge.cli.commands"]
+    assert "bridge.cli.demo" not in graph["bridge.cli.commands"]
+    # the demo runs the three parts through their functions
+    assert {"bridge.run_main", "bridge.controller_main", "control.cli"} <= graph["bridge.cli.demo"]
+
+
+def test_both_children_watch_their_parent_through_one_helper() -> None:
+    graph = import_graph()
+    assert "bridge.process" in graph["bridge.vision_main"] and "bridge.process" in graph["bridge.controller_main"]
+    assert "bridge.run_main" not in graph["bridge.vision_main"] | graph["bridge.controller_main"]
+
+
+def test_test_tools_are_not_in_the_production_packages() -> None:
+    from bridge.vision_node import VisionPublisher
+
+    assert not (ROOT / "bridge" / "synthetic_vision.py").exists()
+    assert (ROOT / "tests" / "synthetic_vision.py").exists()
+    assert not hasattr(VisionPublisher, "put_raw")
+    for pkg in PACKAGES:
+        users = [str(f.relative_to(ROOT)) for f in (ROOT / pkg).rglob("*.py") if "tests" in imported_top_levels(f)]
+        assert users == [], pkg
+
+
+def test_one_run_session_and_one_source_rule() -> None:
+    """``hmvfas dms`` and ``hmvfas vision`` both run dms.session; the SOURCE rule is dms.session.parse_source."""
+    graph = import_graph()
+    for front in ("dms.pipeline_cli", "bridge.vision_main", "bridge.run_main"):
+        assert "dms.session" in graph[front], front
+    text = {m: p.read_text(encoding="utf-8") for m, p in project_modules().items()}
+    assert "parse_source(" in text["bridge.run_main"] and "parse_source(" in text["bridge.vision_main"]
+    assert "run_session(" in text["bridge.vision_main"] and "run_session(" in text["dms.pipeline_cli"]
+    assert "for item in pipe.run(" not in text["bridge.vision_main"]

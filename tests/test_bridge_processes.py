@@ -83,7 +83,7 @@ def start_controller(procs: Procs, port: int, out: Path, duration_s: float) -> s
 
 
 def start_publisher(procs: Procs, port: int, *extra: str) -> subprocess.Popen[bytes]:
-    return procs.start("-m", "bridge.synthetic_vision", "--connect", f"tcp/127.0.0.1:{port}", *extra)
+    return procs.start("-m", "tests.synthetic_vision", "--connect", f"tcp/127.0.0.1:{port}", *extra)
 
 
 def finish(p: subprocess.Popen[bytes], timeout_s: float) -> str:
@@ -246,6 +246,8 @@ def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None
     assert b"NaN" in bad["non_finite"]
     session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
     try:
+        # the faults go out on the state key through a plain publisher of this test beside the real one
+        raw = session.declare_publisher(keys.driver_state("ego"))
         with VisionPublisher(session, "ego") as pub:
             assert pub.wait_for_subscriber(20)
             time.sleep(0.3)
@@ -255,7 +257,7 @@ def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None
             while ctrl.poll() is None and time.monotonic() < t_end:
                 pub.publish(_state(k, 1.2))
                 if k % 5 == 2 and k // 5 < len(kinds):
-                    pub.put_raw(bad[kinds[k // 5]])
+                    raw.put(bad[kinds[k // 5]])
                 k += 1
                 time.sleep(1 / 30)
         finish(ctrl, 30)
@@ -309,7 +311,7 @@ def test_late_controller_gets_latest_state_from_queryable(procs: Procs) -> None:
     # the vision side listens this time; it publishes 5 states (nobody subscribed yet), then stays up
     pub = procs.start(
         "-m",
-        "bridge.synthetic_vision",
+        "tests.synthetic_vision",
         "--listen",
         f"tcp/127.0.0.1:{port}",
         "--rate",

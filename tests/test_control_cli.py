@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from bridge.cli import main
-from control.cli import main_simulate
 from control.config import load_config
 from control.csvio import read_reaction_trace
 from control.errors import ControlError
@@ -65,8 +64,9 @@ def test_simulate_json_keys_and_values(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_simulate_table_and_out_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "o"
-    rc = main_simulate(
-        ["--scenario", "eq62", "--reaction-time", "1.2", "--controller", "driver,a-ftsmc", "--out", str(out)]
+    rc = main(
+        ["simulate", "--scenario", "eq62", "--reaction-time", "1.2", "--controller", "driver,a-ftsmc"]
+        + ["--out", str(out)]
     )
     assert rc == 0
     text = capsys.readouterr().out
@@ -75,7 +75,9 @@ def test_simulate_table_and_out_dir(tmp_path: Path, capsys: pytest.CaptureFixtur
     png = (out / "eq62_R1.2.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     trace = np.genfromtxt(out / "eq62_R1.2_a-ftsmc.csv", delimiter=",", names=True)
-    assert trace.shape[0] == 10001 and {"gap_m", "eta", "xi0", "failsafe"} <= set(trace.dtype.names or ())
+    names = set(trace.dtype.names or ())
+    assert trace.shape[0] == 10001 and {"gap_m", "eta", "xi0", "failsafe"} <= names
+    assert {"sim_time_s", "a_machine_mps2", "a_applied_mps2", "speed_mps", "lead_speed_mps"} <= names
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary) == 2 and (out / "table.txt").exists()
     assert not list(out.glob(".*tmp"))  # no temp files left behind

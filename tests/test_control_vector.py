@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -98,3 +100,29 @@ def test_batch_agrees_for_variant_options(controller: str, override: dict[str, d
     for i, c in enumerate((CFG, cfg)):
         tr = run(constant_scenario(SHORT, 1.2), controller, c)
         assert np.allclose(res.traces["gap_m"][: tr.n, i], tr["gap_m"], atol=1e-9)
+
+
+def test_boundary_counts_the_runs_of_each_config_apart(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each row's ``runs`` is what that config cost: its coarse grid plus its own refinement points (a config
+    without a collision never refines), and the rows add up to every simulation the sweep ran."""
+    from control import sweep
+    from control.vector import BatchResult
+
+    cfgs = [CFG, apply_overrides(CFG, {"idm": {"time_gap_s": 1.8}})]
+    threshold = {id(cfgs[0]): 1.0, id(cfgs[1]): math.inf}  # config 1 never collides
+    simulated: list[int] = []
+
+    def fake_batch(controller: str, lead: object, reaction_s: np.ndarray, run_cfgs: list[object]) -> BatchResult:
+        r = reaction_s[:, 0]
+        hit = np.array([ri >= threshold[id(c)] for ri, c in zip(r, run_cfgs, strict=True)])
+        simulated.append(r.size)
+        nan = np.full(r.size, np.nan)
+        return BatchResult(controller, hit, np.where(hit, 1.0, np.nan), nan, nan, nan, None, None)
+
+    monkeypatch.setattr(sweep, "simulate_batch", fake_batch)
+    coarse, points, tol = 5, 3, 0.01
+    collides, safe = sweep.boundary("pid", LEAD, cfgs, 0.0, 2.0, coarse, points, tol)
+    # config 0: bracket (0.5, 1.0] on the grid, shrunk 4x per round until <= 0.01: 0.125, 0.03125, 0.0078 -> 3
+    assert collides.runs == coarse + 3 * points and collides.r_star_s == pytest.approx(1.0, abs=tol)
+    assert safe.r_star_s is None and safe.runs == coarse
+    assert collides.runs + safe.runs == sum(simulated)

@@ -33,8 +33,9 @@ def _run(*args: str | Path, timeout: float = 120) -> subprocess.CompletedProcess
 def test_help_lists_options() -> None:
     r = _run("--help")
     assert r.returncode == 0
-    for opt in ("--live", "--loop", "--camera", "--out", "--config", "--device", "--jobs", "--json"):
+    for opt in ("--live", "--loop", "--out", "--config", "--device", "--jobs", "--json"):
         assert opt in r.stdout
+    assert "--camera" not in r.stdout and "camera index" in r.stdout  # a bare integer SOURCE is a camera
 
 
 def test_recorded_file_writes_outputs_and_json(tmp_path: Path) -> None:
@@ -93,10 +94,11 @@ def test_backend_noise_does_not_break_the_one_line_error(tmp_path: Path) -> None
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         f"hmvfas dms: error: cannot open video {text} (not a video OpenCV/FFmpeg can read, or corrupt)"
     ]
-    r = _run("--camera", "57")
-    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        "hmvfas dms: error: cannot open camera 57 (no such device, or it is busy)"
-    ]
+    for argv in (("57",), ("--camera", "57")):  # SOURCE 57 is camera 57; --camera is the old spelling
+        r = _run(*argv)
+        assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+            "hmvfas dms: error: cannot open camera 57 (no such device, or it is busy)"
+        ], argv
 
 
 def _wait_for_frames(summary: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 60.0) -> None:

@@ -150,19 +150,37 @@ def test_monotone_in_each_input_between_term_centres(est: FuzzyReactionEstimator
 
 
 def test_unknown_cases_never_make_up_a_number(est: FuzzyReactionEstimator) -> None:
+    """Each unknown case: R None, confidence 0, a reason code and the detail in words."""
     no_face = est.estimate(state(face_present=False), None)
-    assert (no_face.reaction_time_s, no_face.reason, no_face.confidence) == (None, "no face", 0.0)
-    calib = est.estimate(state(calibrated=False, calibration_progress=0.4), FEAT)
-    assert calib.reaction_time_s is None and calib.reason == "calibrating (40 %)" and calib.confidence == 0.0
-    bad = est.estimate(state(), replace(FEAT, efv=math.nan))
-    assert (
-        bad.reaction_time_s is None and bad.reason is not None and bad.reason.startswith("invalid features")
+    assert (no_face.reaction_time_s, no_face.reason, no_face.detail, no_face.confidence) == (
+        None, "no_face", "no face", 0.0
     )
+    calib = est.estimate(state(calibrated=False, calibration_progress=0.4), FEAT)
+    assert (calib.reaction_time_s, calib.reason, calib.detail) == (None, "calibrating", "calibrating (40 %)")
+    bad = est.estimate(state(), replace(FEAT, efv=math.nan))
+    assert bad.reaction_time_s is None and bad.reason == "invalid_features"
+    assert (bad.detail or "").startswith("invalid features")
     nan_in = est.estimate(state(perclos=math.nan), FEAT)
-    assert nan_in.reaction_time_s is None and "perclos" in (nan_in.reason or "")
+    assert nan_in.reaction_time_s is None and nan_in.reason == "invalid_features" and "perclos" in (nan_in.detail or "")
     assert all(w == 0.0 for w in nan_in.rule_strengths) and len(nan_in.rule_strengths) == 16
     far = est.estimate(state(eye_closed_s=1e6), FEAT)  # every rule underflows to 0
-    assert far.reaction_time_s is None and "no rule fires" in (far.reason or "")
+    assert far.reaction_time_s is None and far.reason == "no_rule_fires" and "no rule fires" in (far.detail or "")
+
+
+def test_unknown_reasons_are_few_codes_whatever_the_progress(est: FuzzyReactionEstimator) -> None:
+    """Calibration progress changes the detail on every frame, never the code (one count per cause)."""
+    from dms.types import UNKNOWN_REASONS
+
+    calibrating = [est.estimate(state(calibrated=False, calibration_progress=p / 100), FEAT) for p in range(100)]
+    assert {e.reason for e in calibrating} == {"calibrating"}
+    assert len({e.detail for e in calibrating}) == 100
+    cases = [
+        est.estimate(state(face_present=False), None),
+        calibrating[0],
+        est.estimate(state(perclos=math.nan), FEAT),
+        est.estimate(state(eye_closed_s=1e6), FEAT),
+    ]
+    assert {e.reason for e in cases} <= set(UNKNOWN_REASONS) and len({e.reason for e in cases}) == 4
 
 
 def test_confidence_grows_with_data_and_presence(est: FuzzyReactionEstimator) -> None:

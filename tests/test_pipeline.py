@@ -18,8 +18,9 @@ import pytest
 from dms.config import DmsConfig, config_from_mapping, config_to_toml, load_config
 from dms.errors import DmsError
 from dms.outputs import RunWriter, percentiles, read_frames_csv
-from dms.pipeline import DmsPipeline, iter_pipeline, iter_records, run_to_folder
+from dms.pipeline import DmsPipeline, iter_pipeline, iter_records
 from dms.records import COLUMNS, PER_FRAME_COLUMNS, FrameRecord
+from dms.session import run_to_folder
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VIDEOS = DATA / "videos"
@@ -75,10 +76,14 @@ def test_record_to_driver_state() -> None:
     assert s.sequence == 3 and s.source_timestamp_s == 0.12 and s.reaction_time_s == 1.25
     assert s.features == {"efv": 0.3, "perclos": 0.05}  # None features are left out
     unknown = _record(
-        reaction_time_s=None, reaction_confidence=0.0, unknown_reason="no face", face_present=False
+        reaction_time_s=None,
+        reaction_confidence=0.0,
+        unknown_reason="no_face",
+        unknown_detail="no face",
+        face_present=False,
     )
     st = unknown.to_driver_state()
-    assert st.reaction_time_s is None and st.unknown_reason == "no face" and not st.face_present
+    assert st.reaction_time_s is None and st.unknown_reason == "no_face" and not st.face_present
 
 
 def test_nonfinite_float_written_as_empty_cell() -> None:
@@ -182,9 +187,12 @@ def test_recorded_run_outputs(recorded: tuple[Path, dict[str, Any]]) -> None:
     assert np.all((efv > 0.05) & (efv < 0.6))
     # R is either a number with its confidence or unknown with a reason, never both
     for r in rows:
-        assert (r.reaction_time_s is None) == (r.unknown_reason is not None)
+        assert (r.reaction_time_s is None) == (r.unknown_reason is not None) == (r.unknown_detail is not None)
         assert r.latency_ms >= r.face_ms >= 0
     assert summary["no_face_anywhere"] is False
+    # the first 2 s calibrate: one reason code for all 50 frames, the progress only in the detail
+    assert summary["unknown_reasons"] == {"calibrating": 50}
+    assert len({r.unknown_detail for r in rows if r.unknown_reason == "calibrating"}) > 10
     events = json.loads((out / "events.json").read_text())
     for ev in events:
         assert ev["offset_s"] >= ev["onset_s"] and ev["duration_s"] == pytest.approx(
@@ -216,7 +224,7 @@ def test_no_face_video_gives_no_face_records(tmp_path: Path, pipeline_cfg: DmsCo
     records = list(iter_records(clip, pipeline_cfg))
     assert len(records) == 10
     assert not any(r.face_present for r in records)
-    assert all(r.reaction_time_s is None and r.unknown_reason for r in records)
+    assert all(r.reaction_time_s is None and r.unknown_reason == "no_face" for r in records)
     assert all(r.efv is None and r.yaw_deg is None for r in records)
     summary = run_to_folder(clip, tmp_path / "out", pipeline_cfg, progress=False)
     assert summary["no_face_anywhere"] is True and summary["face_present_fraction"] == 0.0
@@ -350,7 +358,7 @@ class _StallingCamera(_FakeCamera):
 
 
 def test_stop_request_ends_a_run_on_a_stalled_camera(tmp_path: Path, pipeline_cfg: DmsConfig) -> None:
-    from dms.pipeline import StopFlag
+    from dms.session import StopFlag
 
     stop = StopFlag()
     summary = run_to_folder(

@@ -318,3 +318,19 @@ def test_config_from_mapping() -> None:
     assert TemporalConfig.from_mapping({"perclos_window_s": 30}).perclos_window_s == 30
     with pytest.raises(DmsError, match="unknown key"):
         TemporalConfig.from_mapping({"perclos_window": 30})
+
+
+def test_event_frames_and_times_name_the_same_instants() -> None:
+    """A blink shut over frames 90..95 at 30 fps: onset_frame/onset_s are frame 90, last_frame is frame 95 (the
+    last one inside), offset_s is frame 96's time (when it ended), and events.json says exactly that."""
+    import json
+
+    from dms.outputs import _jsonable
+
+    _, _, events = run(closed_between((3.0, 3.19)), 5.0)
+    (blink,) = kinds(events, "blink")
+    assert (blink.onset_frame, blink.last_frame) == (90, 95)
+    assert blink.onset_s == pytest.approx(90 / 30) and blink.offset_s == pytest.approx(96 / 30)
+    assert blink.duration_s == pytest.approx(blink.offset_s - blink.onset_s)
+    row = json.loads(json.dumps(_jsonable(blink)))
+    assert set(row) == {"kind", "onset_s", "offset_s", "duration_s", "onset_frame", "last_frame", "peak"}

@@ -216,8 +216,8 @@ class VisionRecorder(Recorder):
         self._last_face = present
         unknown = None
         if finite(rec.reaction_time_s) is None:
-            # "calibrating (40 %)" -> "calibrating": a line per change of reason, not per progress step
-            unknown = (rec.unknown_reason or "unknown").split(" (")[0]
+            # a line per change of the reason code, not per progress step of its detail
+            unknown = rec.unknown_reason or "unknown"
         if unknown != self._last_unknown:
             if unknown is not None:
                 lines.append((f"R unknown: {unknown}", "WARN"))

@@ -1,21 +1,21 @@
-"""Sub-commands owned by the bridge: ``control``, ``vision``, ``run``, ``router`` and ``demo``.
+"""Sub-commands owned by the bridge: ``control``, ``vision``, ``run`` and ``router`` (``demo``: :mod:`.demo`).
 
+``vision`` and ``run`` take SOURCE and its options exactly as ``hmvfas dms`` does
+(:func:`dms.pipeline_cli.add_source_arguments`: a bare integer is a camera, ``--config`` the dms
+configuration, ``--device``); ``run`` names the controller's configuration ``--control-config``.
 Heavy imports (zenoh, torch, rerun) happen inside the handlers so ``hmvfas --help`` stays fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-DEMO_CLIP = REPO_ROOT / "sample_videos" / "grid_joined_covered.mp4"
-DEMO_DURATION_S = 100.0  # the whole eq62 scenario, in real time
+from dms.pipeline_cli import add_source_arguments
 
 
-def _positive(text: str) -> float:
+def positive(text: str) -> float:
     value = float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
@@ -40,7 +40,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
 
 
-def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> None:
+def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, config_flag: str = "--config") -> None:
+    """The controller's options; ``run`` names its configuration ``--control-config`` (``--config`` is the
+    dms configuration there, as for ``dms`` and ``vision``)."""
     p.add_argument(
         "--scenario", default="eq62", help="lead profile: eq62 (default), sudden, or a PATH.csv lead profile"
     )
@@ -50,7 +52,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> No
         help="machine controller (default a-ftsmc; see `hmvfas simulate --help` for the list)",
     )
     p.add_argument(
-        "--config",
+        config_flag,
         type=Path,
         default=None,
         metavar="FILE.toml",
@@ -58,14 +60,14 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> No
     )
     p.add_argument(
         "--duration",
-        type=_positive,
+        type=positive,
         default=None,
         metavar="S",
         help="scenario length in simulation seconds (default: the config's sim.duration_s, 100 s)",
     )
     p.add_argument(
         "--time-scale",
-        type=_positive,
+        type=positive,
         default=1.0,
         metavar="X",
         help="simulation seconds per wall-clock second (default 1 = real time; 2 runs twice as fast: "
@@ -73,7 +75,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> No
     )
     p.add_argument(
         "--stale-limit",
-        type=_positive,
+        type=positive,
         default=None,
         metavar="S",
         help="fail-safe when the newest valid R is older than this (wall-clock s, default 0.5)",
@@ -139,7 +141,7 @@ def register(sub: Any) -> None:
         "hmvfas/<vehicle>/driver/state, with a liveliness token (hmvfas/<vehicle>/driver/alive) and a "
         "queryable answering the latest state.",
     )
-    _add_source_arguments(v)
+    add_source_arguments(v)
     v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
     v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     v.add_argument(
@@ -163,8 +165,8 @@ def register(sub: Any) -> None:
         "(no multicast, no router). Ctrl-C stops both cleanly. With --rerun both processes write one "
         "recording.",
     )
-    _add_source_arguments(r)
-    _add_control_options(r, rt_priority=10)
+    add_source_arguments(r)
+    _add_control_options(r, rt_priority=10, config_flag="--control-config")
     r.add_argument(
         "--out",
         type=Path,
@@ -209,36 +211,6 @@ def register(sub: Any) -> None:
     )
     ro.set_defaults(func=_router)
 
-    # ---------------------------------------------------------------- demo
-    demo = sub.add_parser(
-        "demo",
-        help="the whole system on the bundled sample video (used by `make demo`)",
-        description="First the controller study: `hmvfas simulate --scenario eq62 --reaction-time 0.2 1.2 2.0 "
-        "--controller all --out OUT/simulate` (the comparison table and plots). Then "
-        f"`hmvfas run {DEMO_CLIP.relative_to(REPO_ROOT)} --live --loop --scenario eq62` for "
-        f"{DEMO_DURATION_S:.0f} s of the eq62 scenario in real time (about 2 minutes; shorten with "
-        "--duration or speed up with --time-scale), recording both processes to OUT/demo.rrd; then replay "
-        "the recorded frames.csv offline, compare the two runs, and print where the recording and the "
-        "results are. The clip (10.6 s, looped) has a 1.6 s covered-camera stretch, so the controller "
-        "shows fail-safe and recovery.",
-    )
-    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
-    demo.add_argument(
-        "--duration",
-        type=_positive,
-        default=DEMO_DURATION_S,
-        metavar="S",
-        help=f"simulated seconds of the eq62 scenario (default {DEMO_DURATION_S:.0f})",
-    )
-    demo.add_argument(
-        "--time-scale",
-        type=_positive,
-        default=1.0,
-        metavar="X",
-        help="simulation seconds per wall-clock second (default 1)",
-    )
-    demo.set_defaults(func=_demo)
-
 
 def _control(args: argparse.Namespace) -> int:
     from bridge.controller_main import main_control
@@ -262,104 +234,3 @@ def _router(args: argparse.Namespace) -> int:
     from bridge.run_main import main_router
 
     return main_router(args)
-
-
-def _add_source_arguments(p: argparse.ArgumentParser) -> None:
-    """The video-source options shared by ``vision`` and ``run``."""
-    p.add_argument("source", help="video file, image folder, or camera index (0, 1, ...)")
-    p.add_argument("--live", action="store_true", help="release file frames at their timestamps (as a camera)")
-    p.add_argument("--loop", action="store_true", help="restart a file source at its end (for long scenarios)")
-    p.add_argument(
-        "--dms-config",
-        type=Path,
-        default=None,
-        metavar="FILE.toml",
-        help="driver-monitoring configuration overriding dms/defaults.toml",
-    )
-
-
-def _demo(args: argparse.Namespace) -> int:
-    from bridge.cli import build_parser
-
-    out: Path = args.out
-    rrd = out / "demo.rrd"
-    from control import cli as control_cli
-
-    # 1. The controller study (paper, Section IV): eq-62 comparison table for R = 0.2, 1.2, 2.0 s, with plots.
-    sim_argv = ["--scenario", "eq62", "--reaction-time", "0.2", "1.2", "2.0", "--controller", "all"]
-    sim_argv += ["--out", str(out / "simulate")]
-    print("hmvfas demo: controller comparison: hmvfas simulate " + " ".join(sim_argv), file=sys.stderr, flush=True)
-    rc = control_cli.main_simulate(sim_argv)
-    if rc != 0:
-        return rc
-    # 2. The whole system live on the sample video.
-    argv = [
-        "run",
-        str(DEMO_CLIP),
-        "--live",
-        "--loop",
-        "--scenario",
-        "eq62",
-        "--duration",
-        str(args.duration),
-        "--time-scale",
-        str(args.time_scale),
-        "--out",
-        str(out),
-        "--rerun",
-        str(rrd),
-    ]
-    print("hmvfas demo: " + " ".join(["hmvfas", *argv]), file=sys.stderr, flush=True)
-    parser = build_parser()
-    run_args = parser.parse_args(argv)
-    rc = int(run_args.func(run_args))
-    if rc != 0:
-        return rc
-    frames = out / "vision" / "frames.csv"
-    replay_argv = [
-        "control",
-        "--reaction-trace",
-        str(frames),
-        "--scenario",
-        "eq62",
-        "--duration",
-        str(args.duration),
-        "--out",
-        str(out / "replay"),
-    ]
-    print(
-        "\nhmvfas demo: offline replay of the recorded estimate: hmvfas " + " ".join(replay_argv), flush=True
-    )
-    replay_args = parser.parse_args(replay_argv)
-    rc = int(replay_args.func(replay_args))
-    _print_demo_comparison(out)
-    print(f"\nhmvfas demo: controller study  {out / 'simulate'}/table.txt, eq62_R*.png, per-run trace CSVs")
-    print(f"hmvfas demo: Rerun recording  {rrd}   (view: .venv/bin/rerun {rrd})")
-    print(f"hmvfas demo: live controller   {out / 'control'}/summary.json, control_trace.csv")
-    print(f"hmvfas demo: vision estimates  {out / 'vision'}/frames.csv, summary.json")
-    print(f"hmvfas demo: offline replay    {out / 'replay'}/summary.json, control_trace.csv")
-    return rc
-
-
-def _print_demo_comparison(out: Path) -> None:
-    import json
-
-    try:
-        live = json.loads((out / "control" / "summary.json").read_text())
-        rep = json.loads((out / "replay" / "summary.json").read_text())
-    except (OSError, ValueError):
-        return
-    rows = [
-        ("steps", "steps"),
-        ("fail-safe time, s", "failsafe_time_s"),
-        ("mode transitions", None),
-        ("collision", "collision"),
-        ("min gap, m", "min_gap_m"),
-    ]
-    print("\nhmvfas demo: live run vs offline replay of its frames.csv (equal up to timing jitter)")
-    for label, key in rows:
-        a = len(live["transitions"]) if key is None else live[key]
-        b = len(rep["transitions"]) if key is None else rep[key]
-        fa = f"{a:.3f}" if isinstance(a, float) else str(a)
-        fb = f"{b:.3f}" if isinstance(b, float) else str(b)
-        print(f"  {label:<20} live {fa:>10}   replay {fb:>10}")

@@ -1,8 +1,14 @@
 """The ``hmvfas`` command line: one entry point, sub-commands registered by each package.
 
-Each package exposes ``register(subparsers)`` in its ``cli`` module; a registered sub-command sets
-``func(args) -> int``. Heavy imports (torch, zenoh, rerun) happen inside the handlers, so ``hmvfas --help``
-and ``hmvfas simulate`` stay fast and never load torch.
+Layout of this subpackage (below the process entry points it calls, never imported by them):
+
+- ``bridge.cli`` (here): :func:`main` (the console script) and :func:`build_parser`;
+- :mod:`bridge.cli.commands`: the bridge's sub-commands ``control``, ``vision``, ``run``, ``router``;
+- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser).
+
+Each package exposes ``register(subparsers)`` in its ``cli`` module (``control.cli``, ``dms.cli``); a
+registered sub-command sets ``func(args) -> int``. Heavy imports (torch, zenoh, rerun) happen inside the
+handlers, so ``hmvfas --help`` and ``hmvfas simulate`` stay fast and never load torch.
 """
 
 from __future__ import annotations
@@ -26,18 +32,14 @@ def build_parser() -> argparse.ArgumentParser:
         "estimates the driver's reaction time R; the controller shares acceleration authority with the driver.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    from bridge.cli import commands, demo
     from control import cli as control_cli
+    from dms import cli as dms_cli
 
     control_cli.register(sub)
-    try:
-        from dms import cli as dms_cli
-    except ImportError:  # dms CLI not built yet
-        pass
-    else:
-        dms_cli.register(sub)
-    from bridge import commands
-
+    dms_cli.register(sub)
     commands.register(sub)
+    demo.register(sub)
     return parser
 
 
@@ -52,7 +54,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"hmvfas {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,7 +2,7 @@
 
 For transport tests, the benchmark and controller studies without a camera::
 
-    python -m bridge.synthetic_vision --connect tcp/127.0.0.1:7447 --rate 30 --reaction-time 1.2 --count 300
+    python -m tests.synthetic_vision --connect tcp/127.0.0.1:7447 --rate 30 --reaction-time 1.2 --count 300
 
 Each message has seq 0, 1, 2, ..., face present, confidence 1 and the given R (``--reaction-time none`` sends
 "unknown"). Pacing uses absolute deadlines with ``time.sleep`` (never a busy wait). Exits 0 after ``--count``
@@ -25,7 +25,7 @@ def _reaction_time(text: str) -> float | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m bridge.synthetic_vision", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m tests.synthetic_vision", description=__doc__.split("\n")[0])
     p.add_argument("--vehicle", default="ego", help="vehicle id (default ego)")
     p.add_argument("--rate", type=float, default=30.0, help="messages per second (default 30)")
     p.add_argument("--count", type=int, default=0, help="messages to send, 0 = until stopped (default 0)")

@@ -1,0 +1,238 @@
+"""One run of the pipeline over one source: the loop shared by ``hmvfas dms`` and ``hmvfas vision``.
+
+:func:`run_session` opens the source, runs :class:`~dms.pipeline.DmsPipeline` on every frame, hands each
+:class:`~dms.pipeline.PipelineItem` to the optional output folder (``frames.csv``, ``events.json``,
+``summary.json`` through :class:`~dms.outputs.RunWriter`) and to the hooks (the vision process publishes and
+records through one), stops after the frame in progress when ``stop`` is set or ``max_frames`` is reached,
+and at the end of the stream always calls ``pipeline.finish()``: events still open then (a closure or a yawn
+running into the end of the clip) are written and given to the hooks' ``on_finish``. The result carries the
+source's decoded and dropped frame counts, whatever way the run ended.
+
+:func:`parse_source` is the one rule for the positional SOURCE of every command: a bare integer is a camera
+index, anything else must be an existing file or folder (one-line :class:`~dms.errors.DmsError` otherwise).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from dms.config import DmsConfig, load_config
+from dms.errors import DmsError
+from dms.pipeline import DmsPipeline, PipelineItem, open_pipeline_source
+from dms.sources import CaptureFactory
+from dms.temporal import DriverEvent
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """A parsed SOURCE: a camera index or a path (exactly one is set)."""
+
+    path: Path | None = None
+    camera: int | None = None
+
+    @property
+    def name(self) -> str:
+        """What the outputs call the source: the path as given, or ``camera N``."""
+        return f"camera {self.camera}" if self.camera is not None else str(self.path)
+
+    @property
+    def stem(self) -> str:
+        """A folder name for the outputs: ``camera0``, the video's stem, or the image folder's name."""
+        if self.camera is not None:
+            return f"camera{self.camera}"
+        assert self.path is not None
+        return (self.path.stem if self.path.is_file() else self.path.name) or "source"
+
+
+def parse_source(text: str | None, camera: int | None = None) -> SourceSpec:
+    """The SOURCE rule of ``dms``, ``vision`` and ``run``: a bare integer (``0``) is a camera index, anything
+    else an existing video file or folder. ``camera`` is the deprecated ``--camera N`` spelling."""
+    if text is not None and camera is not None:
+        raise DmsError("give either SOURCE or --camera N, not both")
+    if camera is not None:
+        text = str(camera)
+    if text is None or text == "":
+        raise DmsError("give a SOURCE: a video file, an image folder, a folder of videos or a camera index (0)")
+    if text.isdecimal() and text.isascii():
+        return SourceSpec(camera=int(text))
+    path = Path(text).expanduser()
+    if not path.exists():
+        raise DmsError(f"no such file or directory: {path}")
+    return SourceSpec(path=path)
+
+
+class SessionHook(Protocol):
+    """What a run session hands its items to besides the output folder (publishing, recording)."""
+
+    def on_item(self, item: PipelineItem) -> None: ...
+
+    def on_finish(self, events: list[DriverEvent]) -> None: ...
+
+
+class StopFlag:
+    """Set by a signal handler (SIGINT/SIGTERM) to stop a run after the frame in progress."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+    def __bool__(self) -> bool:
+        return self.reason is not None
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """How a session ended: counts, whether the source was exhausted, why it stopped otherwise."""
+
+    frames_processed: int
+    frames_decoded: int
+    dropped_frames: int
+    complete: bool  # the source ended by itself
+    stopped_by: str | None  # SIGINT, SIGTERM, max_frames, an exception's name; None when complete
+    events: list[DriverEvent] = field(default_factory=list)  # every event, incl. those closed by finish()
+    summary: dict[str, Any] | None = None  # what summary.json says (None without an output folder)
+
+
+def run_session(
+    source: SourceSpec,
+    config: DmsConfig | None = None,
+    *,
+    out_dir: Path | None = None,
+    live: bool = False,
+    loop: bool = False,
+    device: str | None = None,
+    capture_factory: CaptureFactory | None = None,
+    progress: bool | None = None,
+    stop: StopFlag | None = None,
+    pipeline: DmsPipeline | None = None,
+    max_frames: int | None = None,
+    hooks: Sequence[SessionHook] = (),
+    info: dict[str, Any] | None = None,
+    pipeline_factory: Callable[[DmsConfig], DmsPipeline] | None = None,
+) -> SessionResult:
+    """Run the pipeline over ``source`` until it ends, ``stop`` is set or ``max_frames`` frames are done.
+
+    ``out_dir`` None writes no files. ``progress`` None shows a bar only when stderr is a terminal (never
+    for live sources). ``info`` adds keys to the summary's source description. A hook that raises ends the
+    session (outputs closed and marked stopped by the exception's name) and the exception propagates.
+    """
+    from dms.outputs import RunWriter
+    from dms.progress import Progress
+
+    cfg = config if config is not None else load_config(None)
+    spec: str | Path | None = source.path
+    src = open_pipeline_source(spec, cfg, live=live, loop=loop, camera=source.camera, capture_factory=capture_factory)
+    with src:
+        if stop is not None:
+            src.interrupt = lambda: bool(stop)  # ends a wait on a stalled camera at Ctrl-C
+        if pipeline is not None:
+            pipe = pipeline
+        elif pipeline_factory is not None:
+            pipe = pipeline_factory(cfg)
+        else:
+            pipe = DmsPipeline(cfg, device=device)
+        writer: RunWriter | None = None
+        if out_dir is not None:
+            described = {
+                "source": source.name,
+                "source_kind": src.kind,
+                "live": src.live,
+                "loop": loop,
+                "source_fps": src.fps,
+                "frame_count_hint": src.frame_count_hint,
+                "device": pipe.device,
+                "face_mode": cfg.pipeline.face_mode,
+                **(info or {}),
+            }
+            writer = RunWriter(Path(out_dir), info=described, checkpoint_s=cfg.pipeline.checkpoint_s)
+        show = (not src.live) if progress is None else progress
+        bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)
+        complete = False
+        stopped_by: str | None = None
+        try:
+            for item in pipe.run(src):
+                if writer is not None:
+                    writer.write(item.record)
+                    if item.events:
+                        writer.add_events(item.events)
+                for hook in hooks:
+                    hook.on_item(item)
+                bar.update()
+                if stop or (max_frames is not None and pipe.frames_processed >= max_frames):
+                    break
+            if stop:
+                stopped_by = stop.reason or "stopped"
+            elif max_frames is not None and pipe.frames_processed >= max_frames:
+                stopped_by = "max_frames"
+            else:
+                complete = True
+        except BaseException as exc:
+            stopped_by = type(exc).__name__
+            raise
+        finally:
+            bar.close(finished=complete)
+            try:
+                closed = pipe.finish()
+                if writer is not None:
+                    writer.add_events(closed)
+                for hook in hooks:
+                    hook.on_finish(closed)
+            finally:
+                if writer is not None:
+                    if stopped_by is not None:
+                        writer.mark_stopped(stopped_by)
+                    writer.extra = {
+                        "frames_decoded": src.frames_decoded,
+                        "dropped_frames": src.dropped_frames,
+                        "source_warnings": src.warnings,
+                        "source_truncated": src.truncated,
+                    }
+                    writer.close(complete=complete)
+        return SessionResult(
+            frames_processed=pipe.frames_processed,
+            frames_decoded=src.frames_decoded,
+            dropped_frames=src.dropped_frames,
+            complete=complete,
+            stopped_by=stopped_by,
+            events=list(pipe.events),
+            summary=dict(writer.last_summary) if writer is not None else None,
+        )
+
+
+def run_to_folder(
+    spec: str | Path | int | None,
+    out_dir: str | Path,
+    config: DmsConfig | None = None,
+    *,
+    live: bool = False,
+    loop: bool = False,
+    camera: int | None = None,
+    device: str | None = None,
+    capture_factory: CaptureFactory | None = None,
+    progress: bool | None = None,
+    stop: StopFlag | None = None,
+    pipeline: DmsPipeline | None = None,
+    max_frames: int | None = None,
+) -> dict[str, Any]:
+    """:func:`run_session` into ``out_dir`` (``frames.csv``, ``events.json``, ``summary.json``); returns the
+    summary written to ``summary.json``. ``spec`` is a path or a camera index (``camera`` overrides it)."""
+    if camera is None and isinstance(spec, int):
+        camera, spec = spec, None
+    source = SourceSpec(camera=camera) if camera is not None else SourceSpec(path=Path(str(spec)))
+    result = run_session(
+        source,
+        config,
+        out_dir=Path(out_dir),
+        live=live,
+        loop=loop,
+        device=device,
+        capture_factory=capture_factory,
+        progress=progress,
+        stop=stop,
+        pipeline=pipeline,
+        max_frames=max_frames,
+    )
+    assert result.summary is not None
+    return result.summary
