@@ -1,6 +1,6 @@
 """Batch mode: every video of a folder in N worker processes, one result folder per video plus a table.
 
-Each worker runs :func:`dms.session.run_to_folder` on one video into ``OUT/<video stem>/``. A video that
+Each worker runs :func:`dms.session.run_session` on one video into ``OUT/<video stem>/``. A video that
 fails (unreadable, truncated before the first frame, ...) is reported with its one-line reason and the
 others finish. The combined table goes to ``OUT/batch_summary.csv`` and ``OUT/batch_summary.json``
 (atomic writes). Workers use the ``spawn`` start method (no inherited threads or torch state) and one torch
@@ -95,7 +95,7 @@ def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
 def run_job(job: BatchJob) -> dict[str, Any]:
     """Process one video (runs in a worker process); never raises for a bad video."""
     from dms.pipeline import DmsPipeline, resolve_device
-    from dms.session import run_to_folder
+    from dms.session import SourceSpec, run_session
     from models.errors import ModelError
 
     t0 = time.monotonic()
@@ -105,7 +105,9 @@ def run_job(job: BatchJob) -> dict[str, Any]:
         face.reset()  # a new video is a new stream: forget the previous video's face
         device = resolve_device(job.device or job.config.pipeline.device)
         pipe = DmsPipeline(job.config, device=device, face_stage=face)
-        summary = run_to_folder(video, out_dir, job.config, pipeline=pipe, progress=False)
+        result = run_session(SourceSpec(path=video), job.config, out_dir=out_dir, pipeline=pipe, progress=False)
+        summary = result.summary
+        assert summary is not None  # an output folder was given
     except (DmsError, ModelError) as exc:
         return _row(video, out_dir, None, str(exc), time.monotonic() - t0)
     except Exception as exc:  # a bug in one video must not lose the others

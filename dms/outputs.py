@@ -27,6 +27,7 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
+from dms.temporal import DriverEvent
 
 FRAMES_CSV = "frames.csv"
 EVENTS_JSON = "events.json"
@@ -172,12 +173,9 @@ class RunWriter:
         if time.monotonic() - self._last_ckpt >= self.checkpoint_s:
             self.checkpoint(complete=False)
 
-    def add_events(self, events: Iterable[Any]) -> None:
-        for ev in events:
-            d = _jsonable(ev)
-            if not isinstance(d, dict):
-                d = {"kind": str(ev)}
-            self.events.append(d)
+    def add_events(self, events: Iterable[DriverEvent]) -> None:
+        """Completed driver events, written to events.json with the next checkpoint (their field names)."""
+        self.events.extend(asdict(ev) for ev in events)
 
     def mark_stopped(self, reason: str) -> None:
         """Name why the run is stopping early (e.g. "SIGTERM", "KeyboardInterrupt")."""

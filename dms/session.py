@@ -14,7 +14,7 @@ index, anything else must be an existing file or folder (one-line :class:`~dms.e
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -110,7 +110,6 @@ def run_session(
     max_frames: int | None = None,
     hooks: Sequence[SessionHook] = (),
     info: dict[str, Any] | None = None,
-    pipeline_factory: Callable[[DmsConfig], DmsPipeline] | None = None,
 ) -> SessionResult:
     """Run the pipeline over ``source`` until it ends, ``stop`` is set or ``max_frames`` frames are done.
 
@@ -127,12 +126,7 @@ def run_session(
     with src:
         if stop is not None:
             src.interrupt = lambda: bool(stop)  # ends a wait on a stalled camera at Ctrl-C
-        if pipeline is not None:
-            pipe = pipeline
-        elif pipeline_factory is not None:
-            pipe = pipeline_factory(cfg)
-        else:
-            pipe = DmsPipeline(cfg, device=device)
+        pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
         writer: RunWriter | None = None
         if out_dir is not None:
             described = {
@@ -199,40 +193,3 @@ def run_session(
             events=list(pipe.events),
             summary=dict(writer.last_summary) if writer is not None else None,
         )
-
-
-def run_to_folder(
-    spec: str | Path | int | None,
-    out_dir: str | Path,
-    config: DmsConfig | None = None,
-    *,
-    live: bool = False,
-    loop: bool = False,
-    camera: int | None = None,
-    device: str | None = None,
-    capture_factory: CaptureFactory | None = None,
-    progress: bool | None = None,
-    stop: StopFlag | None = None,
-    pipeline: DmsPipeline | None = None,
-    max_frames: int | None = None,
-) -> dict[str, Any]:
-    """:func:`run_session` into ``out_dir`` (``frames.csv``, ``events.json``, ``summary.json``); returns the
-    summary written to ``summary.json``. ``spec`` is a path or a camera index (``camera`` overrides it)."""
-    if camera is None and isinstance(spec, int):
-        camera, spec = spec, None
-    source = SourceSpec(camera=camera) if camera is not None else SourceSpec(path=Path(str(spec)))
-    result = run_session(
-        source,
-        config,
-        out_dir=Path(out_dir),
-        live=live,
-        loop=loop,
-        device=device,
-        capture_factory=capture_factory,
-        progress=progress,
-        stop=stop,
-        pipeline=pipeline,
-        max_frames=max_frames,
-    )
-    assert result.summary is not None
-    return result.summary

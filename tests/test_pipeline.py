@@ -20,12 +20,20 @@ from dms.errors import DmsError
 from dms.outputs import RunWriter, percentiles, read_frames_csv
 from dms.pipeline import DmsPipeline, iter_pipeline, iter_records
 from dms.records import COLUMNS, PER_FRAME_COLUMNS, FrameRecord
-from dms.session import run_to_folder
+from dms.session import SourceSpec, StopFlag, run_session
+from dms.temporal import DriverEvent
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VIDEOS = DATA / "videos"
 CLIP = VIDEOS / "bbaf2n.mpg"  # frontal GRID speaker, 75 frames at 25 fps
 
+
+
+def _run(source: SourceSpec, out: Path, cfg: DmsConfig, **kwargs: Any) -> dict[str, Any]:
+    """The summary.json of one run session into ``out``."""
+    summary = run_session(source, cfg, out_dir=out, **kwargs).summary
+    assert summary is not None
+    return summary
 
 
 def _record(**over: Any) -> FrameRecord:
@@ -137,7 +145,7 @@ def test_writer_checkpoints_are_complete_files_and_exception_marks_incomplete(tm
             w.write(_record(frame_index=i, timestamp_s=i / 25, latency_ms=float(i)))
         # not yet checkpointed: the visible file still holds the previous complete version
         assert len(read_frames_csv(out / "frames.csv")) == 5
-        w.add_events([{"kind": "blink", "onset_s": 0.1, "offset_s": 0.2, "duration_s": 0.1}])
+        w.add_events([DriverEvent("blink", onset_s=0.1, offset_s=0.2, duration_s=0.1)])
         raise RuntimeError("boom")
     rows = read_frames_csv(out / "frames.csv")
     assert [r.frame_index for r in rows] == list(range(8))
@@ -170,7 +178,7 @@ def recorded(
     pipeline_cfg: DmsConfig, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("recorded")
-    summary = run_to_folder(CLIP, out, pipeline_cfg, progress=False)
+    summary = _run(SourceSpec(path=CLIP), out, pipeline_cfg, progress=False)
     return out, summary
 
 
@@ -226,7 +234,7 @@ def test_no_face_video_gives_no_face_records(tmp_path: Path, pipeline_cfg: DmsCo
     assert not any(r.face_present for r in records)
     assert all(r.reaction_time_s is None and r.unknown_reason == "no_face" for r in records)
     assert all(r.efv is None and r.yaw_deg is None for r in records)
-    summary = run_to_folder(clip, tmp_path / "out", pipeline_cfg, progress=False)
+    summary = _run(SourceSpec(path=clip), tmp_path / "out", pipeline_cfg, progress=False)
     assert summary["no_face_anywhere"] is True and summary["face_present_fraction"] == 0.0
 
 
@@ -261,11 +269,10 @@ class _FakeCamera:
 
 
 def test_camera_source_through_pipeline(tmp_path: Path, pipeline_cfg: DmsConfig) -> None:
-    summary = run_to_folder(
-        None,
+    summary = _run(
+        SourceSpec(camera=0),
         tmp_path,
         pipeline_cfg,
-        camera=0,
         capture_factory=lambda _i: _FakeCamera(CLIP, 12),
         progress=False,
     )
@@ -313,7 +320,7 @@ def test_live_run_agrees_with_recorded_run_on_common_frames(
     base = DmsPipeline(pipeline_cfg)
     slow = DmsPipeline(pipeline_cfg, face_stage=_SlowFace(base.face_stage, 0.06))
     t0 = time.monotonic()
-    summary = run_to_folder(CLIP, tmp_path, pipeline_cfg, live=True, pipeline=slow, progress=False)
+    summary = _run(SourceSpec(path=CLIP), tmp_path, pipeline_cfg, live=True, pipeline=slow, progress=False)
     elapsed = time.monotonic() - t0
     assert summary["live"] is True and summary["complete"] is True
     assert summary["dropped_frames"] >= 10  # 60+ ms per frame against a 40 ms frame period
@@ -358,14 +365,11 @@ class _StallingCamera(_FakeCamera):
 
 
 def test_stop_request_ends_a_run_on_a_stalled_camera(tmp_path: Path, pipeline_cfg: DmsConfig) -> None:
-    from dms.session import StopFlag
-
     stop = StopFlag()
-    summary = run_to_folder(
-        None,
+    summary = _run(
+        SourceSpec(camera=0),
         tmp_path,
         pipeline_cfg,
-        camera=0,
         capture_factory=lambda _i: _StallingCamera(CLIP, 3, stop),
         stop=stop,
         progress=False,

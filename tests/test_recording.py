@@ -175,7 +175,7 @@ def test_event_log(run: dict[str, object]) -> None:
     texts = [t for t, _ in vis]
     assert texts[0] == "R unknown: calibrating"
     assert "R estimate available" in texts
-    assert ("face lost: no face detected; R unknown: no face", "WARN") in vis
+    assert ("face lost: no face detected; R unknown: no_face", "WARN") in vis  # the reason code
     assert "face found; R estimate available" in texts
     assert "blink at 0.76 s lasting 80 ms (frame 19)" in texts
     ctl = texts_of(ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"])
