@@ -38,7 +38,7 @@ def eta_groups(traces: Sequence[Trace]) -> list[list[int]]:
 def figure(traces: Sequence[Trace], title: str) -> Figure:
     """Six panels (speed, gap, acceleration, errors, eta, adaptive gains), one colour per controller in every
     panel, the controllers' legend once above the panels (so it covers no curve), the lead over the whole
-    run (from the longest trace: a run that collides stops early), gap = 0 in black, one eta line per group
+    run (from the last full-length trace: a run that collides stops early), gap = 0 in black, one eta line per group
     of controllers with the same eta."""
     import matplotlib
 
@@ -50,7 +50,7 @@ def figure(traces: Sequence[Trace], title: str) -> Figure:
     ax_v, ax_s, ax_a, ax_e, ax_eta, ax_g = axes.ravel()
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     colour = {tr.controller: cycle[i % len(cycle)] for i, tr in enumerate(traces)}
-    longest = max(traces, key=lambda tr: tr.n)
+    longest = max(reversed(traces), key=lambda tr: tr.n)  # the last of the full-length runs (a blended one)
     t_all = longest["sim_time_s"]
     ax_v.plot(t_all, longest["lead_speed_mps"], "k--", lw=1.2, label="lead")
     ax_a.plot(t_all, longest["a_lead_mps2"], "k--", lw=1.0, label="lead")

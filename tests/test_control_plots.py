@@ -40,6 +40,8 @@ def test_figure_layout(traces_r2: list[Trace]) -> None:
         zero = next(line for line in ax_s.get_lines() if line.get_label() == "gap = 0 (collision)")
         assert mcolors.to_hex(zero.get_color()) not in controller_colours
         assert len(ax_eta.get_lines()) == 2  # driver, and one line for the four blended controllers
+        desired = next(line for line in ax_s.get_lines() if str(line.get_label()).startswith("s0 + T v"))
+        assert desired.get_label() == "s0 + T v (hinf)"  # a full-length blended run, not the crashed driver
         # the controllers' legend sits above the panels, so no panel legend lists the controllers
         (fig_legend,) = fig.legends
         assert [t.get_text() for t in fig_legend.get_texts()][0] == "driver (collides at 27.4 s)"
