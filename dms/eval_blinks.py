@@ -204,7 +204,7 @@ def detected_intervals(trace: ClipTrace, kinds: tuple[str, ...]) -> tuple[Interv
     out = [
         Interval(
             int(e.onset_frame if e.onset_frame is not None else 0),
-            int(e.offset_frame if e.offset_frame is not None else (e.onset_frame or 0)),
+            int(e.last_frame if e.last_frame is not None else (e.onset_frame or 0)),
             e.kind,
         )
         for e in trace.events

@@ -27,6 +27,7 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
+from dms.temporal import DriverEvent
 
 FRAMES_CSV = "frames.csv"
 EVENTS_JSON = "events.json"
@@ -116,7 +117,7 @@ class SummaryAccumulator:
             self.known_r += 1
             self.r_sum_s += r.reaction_time_s
         elif r.unknown_reason:
-            key = r.unknown_reason.split(" (")[0]  # "calibrating (40 %)" counts as "calibrating"
+            key = r.unknown_reason  # a code: the detail ("calibrating (40 %)") is in frames.csv
             self.reasons[key] = self.reasons.get(key, 0) + 1
         if r.perclos is not None:
             self.perclos_sum += r.perclos
@@ -172,12 +173,9 @@ class RunWriter:
         if time.monotonic() - self._last_ckpt >= self.checkpoint_s:
             self.checkpoint(complete=False)
 
-    def add_events(self, events: Iterable[Any]) -> None:
-        for ev in events:
-            d = _jsonable(ev)
-            if not isinstance(d, dict):
-                d = {"kind": str(ev)}
-            self.events.append(d)
+    def add_events(self, events: Iterable[DriverEvent]) -> None:
+        """Completed driver events, written to events.json with the next checkpoint (their field names)."""
+        self.events.extend(asdict(ev) for ev in events)
 
     def mark_stopped(self, reason: str) -> None:
         """Name why the run is stopping early (e.g. "SIGTERM", "KeyboardInterrupt")."""

@@ -175,7 +175,7 @@ def test_trace_of_a_synthetic_video(tmp_path: Path) -> None:
     video = write_video(tmp_path / "s.avi", 300, closed, set(range(200, 250)))
     trace = trace_clip(video, FakeFace()(), None)
     assert trace.video_frames == 300 and trace.fps == pytest.approx(30.0)
-    got = [(e.kind, e.onset_frame, e.offset_frame) for e in trace.events]
+    got = [(e.kind, e.onset_frame, e.last_frame) for e in trace.events]
     assert ("blink", 80, 85) in got and ("long_closure", 150, 179) in got and ("yawn", 200, 249) in got
     assert len(trace.efv) == len(trace.closed_threshold) == 300
     # open eyes EFV = 2 * 18 / (2 * 30) = 0.6, closed 0.8 x 0.6 = 0.48 threshold

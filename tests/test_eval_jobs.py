@@ -34,7 +34,7 @@ def test_jobs_identical_on_synthetic_videos(tmp_path: Path) -> None:
     assert one == two  # no NaN here (every frame has a face), so tuples compare exactly
     # the scripted closures are what was found: 5 blinks in each clip, lengths 4, 5 and 6 frames
     for k, t in enumerate(one):
-        lengths = [e.offset_frame - e.onset_frame + 1 for e in t.events if e.kind == "blink"]  # type: ignore[operator]
+        lengths = [e.last_frame - e.onset_frame + 1 for e in t.events if e.kind == "blink"]  # type: ignore[operator]
         assert lengths == [4 + k] * 5
 
 
