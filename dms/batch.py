@@ -1,10 +1,15 @@
-"""Batch mode: every video of a folder in N worker processes, one result folder per video plus a table.
+"""Batch mode: every video under a folder, one result folder per video plus a table.
 
-Each worker runs :func:`dms.pipeline.run_to_folder` on one video into ``OUT/<video stem>/``. A video that
-fails (unreadable, truncated before the first frame, ...) is reported with its one-line reason and the
-others finish. The combined table goes to ``OUT/batch_summary.csv`` and ``OUT/batch_summary.json``
-(atomic writes). Workers use the ``spawn`` start method (no inherited threads or torch state) and one torch
-thread each (``[pipeline] torch_threads``), so throughput scales with cores.
+The folder is searched recursively (hidden folders skipped); ``sub/dir/clip.avi`` writes into
+``OUT/sub/dir/clip/``, so equal names in different subfolders never collide (equal stems with different
+extensions in one folder get the extension appended: ``clip_mp4``). Each video runs
+:func:`dms.pipeline.run_to_folder`. A video that fails (unreadable, truncated, ...) is reported with its
+one-line reason and the others finish. The combined table goes to ``OUT/batch_summary.csv`` and
+``OUT/batch_summary.json`` (atomic writes). ``resume`` skips every video whose ``summary.json`` already says
+complete for the same source file.
+
+Executors: ``jobs`` worker processes on this machine (``spawn`` start method, no inherited threads or torch
+state, one torch thread each from ``[pipeline] torch_threads``), or a Dask cluster (:mod:`dms.cluster`).
 """
 
 from __future__ import annotations
@@ -13,7 +18,10 @@ import concurrent.futures as cf
 import csv
 import functools
 import io
+import json
 import multiprocessing
+import os
+import re
 import signal
 import time
 from collections.abc import Callable
@@ -23,8 +31,9 @@ from typing import Any
 
 from dms.config import DmsConfig
 from dms.errors import DmsError
-from dms.outputs import atomic_write_json, atomic_write_text
-from dms.sources import list_videos
+from dms.outputs import SUMMARY_JSON, atomic_write_json, atomic_write_text
+from dms.progress import Progress
+from dms.sources import VIDEO_EXTENSIONS
 
 TABLE_COLUMNS: tuple[str, ...] = (
     "video",
@@ -47,19 +56,74 @@ TABLE_COLUMNS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class BatchJob:
+    """One video of a batch: ``name`` is its path relative to the batch folder (POSIX separators)."""
+
     video: str
     out_dir: str
     config: DmsConfig
     device: str | None
+    name: str = ""
+
+
+def printable_path(text: str) -> str:
+    """A path as text that any UTF-8 writer accepts: undecodable bytes of the file name shown as ``\\xNN``."""
+    return os.fsencode(text).decode("utf-8", "backslashreplace")
+
+
+def natural_key(text: str) -> tuple[tuple[int, int | str], ...]:
+    """Sort key that orders digit runs by value: ``f2`` before ``f10`` (case-insensitive otherwise)."""
+    return tuple((0, int(part)) if part.isdigit() else (1, part.lower()) for part in re.split(r"(\d+)", text) if part)
+
+
+def find_videos(folder: Path, *, exclude: Path | None = None) -> list[Path]:
+    """Video files under ``folder`` (recursively, by extension; hidden folders and ``exclude`` skipped), in
+    natural order of their relative paths."""
+    found: list[Path] = []
+    skip = exclude.resolve() if exclude is not None else None
+    for root, dirs, files in os.walk(folder):
+        here = Path(root)
+        dirs[:] = [d for d in dirs if not d.startswith(".") and (skip is None or (here / d).resolve() != skip)]
+        found += [here / f for f in files if Path(f).suffix.lower() in VIDEO_EXTENSIONS and not f.startswith(".")]
+    return sorted(found, key=lambda p: natural_key(p.relative_to(folder).as_posix()))
+
+
+def plan_jobs(folder: Path, out: Path, config: DmsConfig, device: str | None) -> list[BatchJob]:
+    """One job per video under ``folder``, each with its own output folder under ``out`` (no collisions)."""
+    jobs: list[BatchJob] = []
+    taken: set[str] = set()
+    for video in find_videos(folder, exclude=out):
+        rel = video.relative_to(folder)
+        key = rel.with_suffix("").as_posix()
+        if key in taken:
+            key = f"{key}_{video.suffix.lstrip('.').lower()}"
+        taken.add(key)
+        jobs.append(BatchJob(str(video), str(out / key), config, device, rel.as_posix()))
+    return jobs
+
+
+def _completed_summary(job: BatchJob) -> dict[str, Any] | None:
+    """The summary of an earlier complete run of this job's video, or None (missing, partial, other source)."""
+    try:
+        summary = json.loads((Path(job.out_dir) / SUMMARY_JSON).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(summary, dict) or summary.get("complete") is not True or summary.get("source_truncated"):
+        return None
+    return summary if summary.get("source") == job.video else None
 
 
 def _row(
-    video: Path, out_dir: Path, summary: dict[str, Any] | None, reason: str | None, wall_s: float
+    video: Path,
+    out_dir: Path,
+    summary: dict[str, Any] | None,
+    reason: str | None,
+    wall_s: float,
+    name: str | None = None,
 ) -> dict[str, Any]:
     counts = (summary or {}).get("event_counts", {}) or {}
     s = summary or {}
     return {
-        "video": video.name,
+        "video": printable_path(name or video.name),
         "status": "ok"
         if summary is not None and s.get("complete")
         else ("failed" if summary is None else "incomplete"),
@@ -84,7 +148,7 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-@functools.lru_cache(maxsize=1)
+@functools.lru_cache(maxsize=4)
 def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
     """The face networks of this worker process, built once (about 1.5 s) and reused for every video."""
     from dms.pipeline import build_face_stage
@@ -98,7 +162,7 @@ def run_job(job: BatchJob) -> dict[str, Any]:
     from models.errors import ModelError
 
     t0 = time.monotonic()
-    video, out_dir = Path(job.video), Path(job.out_dir)
+    video, out_dir, name = Path(job.video), Path(job.out_dir), job.name or None
     try:
         face = _worker_face_stage(job.config, job.device)
         face.reset()  # a new video is a new stream: forget the previous video's face
@@ -106,15 +170,33 @@ def run_job(job: BatchJob) -> dict[str, Any]:
         pipe = DmsPipeline(job.config, device=device, face_stage=face)
         summary = run_to_folder(video, out_dir, job.config, pipeline=pipe, progress=False)
     except (DmsError, ModelError) as exc:
-        return _row(video, out_dir, None, str(exc), time.monotonic() - t0)
+        return _row(video, out_dir, None, str(exc), time.monotonic() - t0, name)
     except Exception as exc:  # a bug in one video must not lose the others
-        return _row(video, out_dir, None, f"{type(exc).__name__}: {exc}", time.monotonic() - t0)
+        return _row(video, out_dir, None, f"{type(exc).__name__}: {exc}", time.monotonic() - t0, name)
     if summary.get("source_truncated"):
         reason = f"truncated: only {summary['frames_processed']} frames decodable (their results are written)"
-        row = _row(video, out_dir, summary, reason, time.monotonic() - t0)
+        row = _row(video, out_dir, summary, reason, time.monotonic() - t0, name)
         row["status"] = "failed"
         return row
-    return _row(video, out_dir, summary, None, time.monotonic() - t0)
+    return _row(video, out_dir, summary, None, time.monotonic() - t0, name)
+
+
+def _failed_row(job: BatchJob, reason: str) -> dict[str, Any]:
+    return _row(Path(job.video), Path(job.out_dir), None, reason, 0.0, job.name or None)
+
+
+def _spread_devices(jobs: list[BatchJob], device: str | None, workers: int) -> list[BatchJob]:
+    """``cuda`` with several visible GPUs: job i goes to ``cuda:(i % GPUs)`` so workers share them out."""
+    if device not in ("cuda", "auto") or workers < 2:
+        return jobs
+    try:
+        import torch
+    except ImportError:
+        return jobs
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if count < 2:
+        return jobs
+    return [BatchJob(j.video, j.out_dir, j.config, f"cuda:{i % count}", j.name) for i, j in enumerate(jobs)]
 
 
 def _fmt(v: Any) -> str:
@@ -154,56 +236,84 @@ def run_batch(
     jobs: int = 1,
     device: str | None = None,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    cluster: str | None = None,
+    resume: bool = False,
+    progress: bool | None = None,
 ) -> dict[str, Any]:
-    """Process every video directly inside ``folder``; returns {"rows": [...], "jobs", "wall_s", ...}."""
+    """Process every video under ``folder``; returns {"rows": [...], "jobs", "wall_s", ...}.
+
+    ``jobs``: worker processes on this machine; ``cluster``: a Dask cluster spec (see :mod:`dms.cluster`)
+    instead. ``resume``: skip videos already complete in ``out_dir``. ``progress``: a bar over the whole
+    batch (videos done) on a terminal; None shows it when stderr is a TTY.
+    """
+    from dms.cluster import parse_cluster_spec, run_on_cluster
+
     folder = Path(folder)
     if not folder.is_dir():
         raise DmsError(f"not a directory: {folder}")
-    videos = list_videos(folder)
-    if not videos:
-        raise DmsError(f"no videos in directory {folder}")
     if jobs < 1:
         raise DmsError(f"--jobs must be >= 1, got {jobs}")
+    spec = parse_cluster_spec(cluster) if cluster is not None else None
     out = Path(out_dir)
+    job_list = plan_jobs(folder, out, config, device)
+    if not job_list:
+        raise DmsError(f"no videos in directory {folder}")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise DmsError(f"cannot create output folder {out}: {exc.strerror}") from exc
-    stems: dict[str, int] = {}
-    job_list = []
-    for v in videos:
-        n = stems.get(v.stem, 0)
-        stems[v.stem] = n + 1
-        name = v.stem if n == 0 else f"{v.stem}_{v.suffix.lstrip('.')}"
-        job_list.append(BatchJob(str(v), str(out / name), config, device))
     t0 = time.monotonic()
     rows: dict[str, dict[str, Any]] = {}
-    ctx = multiprocessing.get_context("spawn")
+    bar = Progress("batch", len(job_list), enabled=progress)
+
+    def done(job: BatchJob, row: dict[str, Any]) -> None:
+        rows[job.video] = row
+        bar.update()
+        if on_result is not None:
+            on_result(row)
+
+    todo: list[BatchJob] = []
+    for job in job_list:
+        previous = _completed_summary(job) if resume else None
+        if previous is not None:
+            row = _row(Path(job.video), Path(job.out_dir), previous, "resumed: already complete", 0.0, job.name)
+            done(job, row)
+        else:
+            todo.append(job)
     interrupted: str | None = None
     try:
-        with cf.ProcessPoolExecutor(
-            max_workers=min(jobs, len(job_list)), mp_context=ctx, initializer=_worker_init
-        ) as ex:
-            futures = {ex.submit(run_job, j): j for j in job_list}
-            try:
-                for fut in cf.as_completed(futures):
-                    job = futures[fut]
-                    try:
-                        row = fut.result()
-                    except Exception as exc:  # worker crashed (e.g. killed): report, keep going
-                        row = _row(Path(job.video), Path(job.out_dir), None, f"worker failed: {exc}", 0.0)
-                    rows[job.video] = row
-                    if on_result is not None:
-                        on_result(row)
-            except KeyboardInterrupt:
-                # videos in progress finish (workers ignore SIGINT); the queued ones are not started
-                interrupted = "interrupted"
-                for f in futures:
-                    f.cancel()
-                raise
+        if todo and spec is not None:
+            run_on_cluster(todo, spec, run_job, _failed_row, done)
+        elif todo:
+            _run_local(_spread_devices(todo, device, jobs), jobs, done)
+    except KeyboardInterrupt:
+        interrupted = "interrupted"
+        raise
     finally:
-        result = _write_tables(folder, out, job_list, rows, jobs, time.monotonic() - t0, interrupted)
+        bar.close(finished=interrupted is None)
+        workers = spec.describe() if spec is not None else jobs
+        result = _write_tables(folder, out, job_list, rows, workers, time.monotonic() - t0, interrupted)
     return result
+
+
+def _run_local(job_list: list[BatchJob], jobs: int, done: Callable[[BatchJob, dict[str, Any]], None]) -> None:
+    """``jobs`` spawned worker processes on this machine; a crashed worker's video is reported failed."""
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(job_list)), mp_context=ctx, initializer=_worker_init) as ex:
+        futures = {ex.submit(run_job, j): j for j in job_list}
+        try:
+            for fut in cf.as_completed(futures):
+                job = futures[fut]
+                try:
+                    row = fut.result()
+                except Exception as exc:  # worker crashed (e.g. killed): report, keep going
+                    row = _failed_row(job, f"worker failed: {exc}")
+                done(job, row)
+        except KeyboardInterrupt:
+            # videos in progress finish (workers ignore SIGINT); the queued ones are not started
+            for f in futures:
+                f.cancel()
+            raise
 
 
 def _write_tables(
@@ -211,17 +321,12 @@ def _write_tables(
     out: Path,
     job_list: list[BatchJob],
     rows: dict[str, dict[str, Any]],
-    jobs: int,
+    jobs: int | str,
     wall: float,
     interrupted: str | None,
 ) -> dict[str, Any]:
     ordered = [
-        rows.get(j.video)
-        or {
-            **_row(Path(j.video), Path(j.out_dir), None, "not run (batch interrupted)", 0.0),
-            "status": "not run",
-        }
-        for j in job_list
+        rows.get(j.video) or {**_failed_row(j, "not run (batch interrupted)"), "status": "not run"} for j in job_list
     ]
     frames = sum(int(r["frames_processed"] or 0) for r in ordered)
     result = {
@@ -231,6 +336,7 @@ def _write_tables(
         "videos": len(ordered),
         "ok": sum(r["status"] == "ok" for r in ordered),
         "failed": sum(r["status"] == "failed" for r in ordered),
+        "resumed": sum(r["reason"] == "resumed: already complete" for r in ordered),
         "wall_s": wall,
         "frames_processed": frames,
         "throughput_fps": frames / wall if wall > 0 else None,

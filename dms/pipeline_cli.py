@@ -14,7 +14,8 @@ from typing import Any
 
 DESCRIPTION = """\
 Driver monitoring over SOURCE: a video file (anything OpenCV's FFmpeg reads), a folder of images, a camera
-(--camera N), or a folder of videos (batch: one result folder per video, --jobs N worker processes).
+(--camera N), or a folder of videos (batch, searched recursively: one result folder per video under OUT with
+the same relative path, --jobs N worker processes or --cluster SPEC on Dask, --resume to skip finished ones).
 Writes OUT/frames.csv (one row per processed frame), OUT/events.json (blinks, long closures, yawns,
 look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, latency percentiles).
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up
@@ -30,24 +31,25 @@ def register(sub: Any) -> None:
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "source", nargs="?", metavar="SOURCE", help="video file, image folder, or folder of videos"
-    )
-    p.add_argument(
-        "--live", action="store_true", help="replay a file at its real frame times, dropping late frames"
-    )
-    p.add_argument(
-        "--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)"
-    )
+    p.add_argument("source", nargs="?", metavar="SOURCE", help="video file, image folder, or folder of videos")
+    p.add_argument("--live", action="store_true", help="replay a file at its real frame times, dropping late frames")
+    p.add_argument("--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)")
     p.add_argument("--camera", type=int, metavar="N", help="read camera device N instead of SOURCE")
     p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
     p.add_argument("--config", type=Path, metavar="PATH.toml", help="TOML overriding dms/defaults.toml")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes for a folder of videos")
-    p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
     p.add_argument(
-        "--print-config", action="store_true", help="print the effective configuration (TOML) and exit"
+        "--cluster",
+        metavar="SPEC",
+        help="run a folder of videos on Dask: local:N, tcp://HOST:PORT or a scheduler .json file "
+        "(needs hmvfas[cluster])",
     )
+    p.add_argument(
+        "--resume", action="store_true", help="folder of videos: skip videos whose summary.json says complete"
+    )
+    p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
+    p.add_argument("--print-config", action="store_true", help="print the effective configuration (TOML) and exit")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=handle)
 
@@ -125,12 +127,20 @@ def handle(args: argparse.Namespace) -> int:
         src = Path(args.source)
         if not src.exists():
             raise DmsError(f"no such file or directory: {src}")
+        from dms.batch import find_videos
         from dms.sources import list_images, list_videos
 
-        if src.is_dir() and not list_images(src) and list_videos(src):
-            return _handle_batch(args, cfg, src, out)
-        if args.jobs > 1:
-            raise DmsError("--jobs needs a folder of videos as SOURCE")
+        if src.is_dir():
+            images, videos = list_images(src), list_videos(src)
+            if images and videos:
+                raise DmsError(
+                    f"{src} holds both images ({len(images)}) and videos ({len(videos)}): give an image folder "
+                    "(one stream) or a folder of videos (a batch), not both"
+                )
+            if not images and find_videos(src, exclude=out):
+                return _handle_batch(args, cfg, src, out)
+        if args.jobs > 1 or args.cluster is not None or args.resume:
+            raise DmsError("--jobs, --cluster and --resume need a folder of videos as SOURCE")
 
     from dms.pipeline import StopFlag, run_to_folder
 
@@ -180,7 +190,16 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
 
     old = signal.signal(signal.SIGTERM, on_term)
     try:
-        result = run_batch(folder, out, cfg, jobs=args.jobs, device=args.device, on_result=report)
+        result = run_batch(
+            folder,
+            out,
+            cfg,
+            jobs=args.jobs,
+            device=args.device,
+            on_result=report,
+            cluster=args.cluster,
+            resume=args.resume,
+        )
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:
@@ -190,7 +209,8 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
         tp = result["throughput_fps"] or 0.0
         print(
             f"{result['ok']}/{result['videos']} videos ok, {result['frames_processed']} frames in "
-            f"{result['wall_s']:.1f} s ({tp:.1f} frames/s, --jobs {args.jobs}); "
+            f"{result['wall_s']:.1f} s ({tp:.1f} frames/s, "
+            f"{'--cluster ' + args.cluster if args.cluster else '--jobs ' + str(args.jobs)}); "
             f"table in {out / 'batch_summary.csv'}"
         )
     return 0 if result["failed"] == 0 else 1
