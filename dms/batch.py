@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import dataclasses
 import functools
 import io
 import json
@@ -63,6 +64,8 @@ class BatchJob:
     config: DmsConfig
     device: str | None
     name: str = ""
+    frames_format: str = "csv"  # "csv" | "parquet" (see dms.columnar)
+    landmarks: bool = False  # also write landmarks.parquet
 
 
 def printable_path(text: str) -> str:
@@ -87,7 +90,15 @@ def find_videos(folder: Path, *, exclude: Path | None = None) -> list[Path]:
     return sorted(found, key=lambda p: natural_key(p.relative_to(folder).as_posix()))
 
 
-def plan_jobs(folder: Path, out: Path, config: DmsConfig, device: str | None) -> list[BatchJob]:
+def plan_jobs(
+    folder: Path,
+    out: Path,
+    config: DmsConfig,
+    device: str | None,
+    *,
+    frames_format: str = "csv",
+    landmarks: bool = False,
+) -> list[BatchJob]:
     """One job per video under ``folder``, each with its own output folder under ``out`` (no collisions)."""
     jobs: list[BatchJob] = []
     taken: set[str] = set()
@@ -97,7 +108,7 @@ def plan_jobs(folder: Path, out: Path, config: DmsConfig, device: str | None) ->
         if key in taken:
             key = f"{key}_{video.suffix.lstrip('.').lower()}"
         taken.add(key)
-        jobs.append(BatchJob(str(video), str(out / key), config, device, rel.as_posix()))
+        jobs.append(BatchJob(str(video), str(out / key), config, device, rel.as_posix(), frames_format, landmarks))
     return jobs
 
 
@@ -168,7 +179,15 @@ def run_job(job: BatchJob) -> dict[str, Any]:
         face.reset()  # a new video is a new stream: forget the previous video's face
         device = resolve_device(job.device or job.config.pipeline.device)
         pipe = DmsPipeline(job.config, device=device, face_stage=face)
-        summary = run_to_folder(video, out_dir, job.config, pipeline=pipe, progress=False)
+        summary = run_to_folder(
+            video,
+            out_dir,
+            job.config,
+            pipeline=pipe,
+            progress=False,
+            frames_format=job.frames_format,
+            landmarks=job.landmarks,
+        )
     except (DmsError, ModelError) as exc:
         return _row(video, out_dir, None, str(exc), time.monotonic() - t0, name)
     except Exception as exc:  # a bug in one video must not lose the others
@@ -196,7 +215,7 @@ def _spread_devices(jobs: list[BatchJob], device: str | None, workers: int) -> l
     count = torch.cuda.device_count() if torch.cuda.is_available() else 0
     if count < 2:
         return jobs
-    return [BatchJob(j.video, j.out_dir, j.config, f"cuda:{i % count}", j.name) for i, j in enumerate(jobs)]
+    return [dataclasses.replace(j, device=f"cuda:{i % count}") for i, j in enumerate(jobs)]
 
 
 def _fmt(v: Any) -> str:
@@ -239,6 +258,8 @@ def run_batch(
     cluster: str | None = None,
     resume: bool = False,
     progress: bool | None = None,
+    frames_format: str = "csv",
+    landmarks: bool = False,
 ) -> dict[str, Any]:
     """Process every video under ``folder``; returns {"rows": [...], "jobs", "wall_s", ...}.
 
@@ -255,7 +276,7 @@ def run_batch(
         raise DmsError(f"--jobs must be >= 1, got {jobs}")
     spec = parse_cluster_spec(cluster) if cluster is not None else None
     out = Path(out_dir)
-    job_list = plan_jobs(folder, out, config, device)
+    job_list = plan_jobs(folder, out, config, device, frames_format=frames_format, landmarks=landmarks)
     if not job_list:
         raise DmsError(f"no videos in directory {folder}")
     try:

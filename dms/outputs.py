@@ -27,6 +27,7 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
+from models.types import FrameResult
 
 FRAMES_CSV = "frames.csv"
 EVENTS_JSON = "events.json"
@@ -78,9 +79,7 @@ def read_frames_csv(path: Path) -> list[FrameRecord]:
         return [FrameRecord.from_row(row) for row in csv.DictReader(fh)]
 
 
-def percentiles(
-    values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)
-) -> dict[str, float | None]:
+def percentiles(values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)) -> dict[str, float | None]:
     arr = np.asarray(list(values), dtype=float)
     out: dict[str, float | None] = {}
     for q in qs:
@@ -139,7 +138,13 @@ class RunWriter:
     """
 
     def __init__(
-        self, out_dir: Path, *, info: Mapping[str, Any] | None = None, checkpoint_s: float = 2.0
+        self,
+        out_dir: Path,
+        *,
+        info: Mapping[str, Any] | None = None,
+        checkpoint_s: float = 2.0,
+        frames_format: str = "csv",
+        landmarks: bool = False,
     ) -> None:
         self.out_dir = Path(out_dir)
         try:
@@ -156,18 +161,37 @@ class RunWriter:
         self._stopped_by: str | None = None
         self._t0_wall = time.time()
         self._t0 = time.monotonic()
+        from dms.columnar import FRAME_FORMATS, FramesParquetWriter, LandmarksWriter
+
+        if frames_format not in FRAME_FORMATS:
+            raise DmsError(f"unknown frames format {frames_format!r}; use one of {', '.join(FRAME_FORMATS)}")
+        self.frames_format = frames_format
+        self.info["frames_file"] = FRAMES_CSV if frames_format == "csv" else "frames.parquet"
+        self._parquet = FramesParquetWriter(self.out_dir) if frames_format == "parquet" else None
+        self._landmarks = LandmarksWriter(self.out_dir) if landmarks else None
+        if landmarks:
+            self.info["landmarks_file"] = "landmarks.parquet"
         self._work = self.out_dir / f".{FRAMES_CSV}.work"
-        self._fh = self._work.open("w", newline="", encoding="utf-8")
-        self._csv = csv.DictWriter(self._fh, fieldnames=list(COLUMNS), lineterminator="\n")
-        self._csv.writeheader()
+        self._fh = self._work.open("w", newline="", encoding="utf-8") if self._parquet is None else None
+        self._csv = (
+            csv.DictWriter(self._fh, fieldnames=list(COLUMNS), lineterminator="\n") if self._fh is not None else None
+        )
+        if self._csv is not None:
+            self._csv.writeheader()
         self._last_ckpt = time.monotonic()
         self._closed = False
         self.last_summary: dict[str, Any] = {}
         self.checkpoint(complete=False)
 
     # -- feeding
-    def write(self, record: FrameRecord) -> None:
-        self._csv.writerow(record.to_row())
+    def write(self, record: FrameRecord, face: FrameResult | None = None) -> None:
+        """Append one frame; ``face`` (the face stage's result) feeds ``landmarks.parquet`` when enabled."""
+        if self._csv is not None:
+            self._csv.writerow(record.to_row())
+        if self._parquet is not None:
+            self._parquet.write(record)
+        if self._landmarks is not None:
+            self._landmarks.write(record, face if face is not None else FrameResult.no_face("not recorded"))
         self.acc.add(record)
         if time.monotonic() - self._last_ckpt >= self.checkpoint_s:
             self.checkpoint(complete=False)
@@ -185,15 +209,16 @@ class RunWriter:
 
     # -- checkpoints
     def checkpoint(self, *, complete: bool) -> None:
-        self._fh.flush()
-        target = self.out_dir / FRAMES_CSV
-        tmp = _temp_path(target)
-        try:
-            shutil.copyfile(self._work, tmp)
-            os.replace(tmp, target)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        if self._fh is not None:
+            self._fh.flush()
+            target = self.out_dir / FRAMES_CSV
+            tmp = _temp_path(target)
+            try:
+                shutil.copyfile(self._work, tmp)
+                os.replace(tmp, target)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
         atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
         self.last_summary = self.summary(complete=complete)
         atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
@@ -245,10 +270,14 @@ class RunWriter:
             return
         self._closed = True
         try:
+            for columnar in (self._parquet, self._landmarks):
+                if columnar is not None:
+                    columnar.close()  # the Parquet files appear now, before the summary that names them
             self.checkpoint(complete=complete)
         finally:
-            self._fh.close()
-            self._work.unlink(missing_ok=True)
+            if self._fh is not None:
+                self._fh.close()
+                self._work.unlink(missing_ok=True)
 
     def __enter__(self) -> RunWriter:
         return self

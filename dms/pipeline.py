@@ -261,9 +261,7 @@ def iter_pipeline(
     """
     cfg = config if config is not None else load_config(None)
     pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
-    with open_pipeline_source(
-        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
-    ) as src:
+    with open_pipeline_source(spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory) as src:
         yield from pipe.run(src)
     pipe.finish()
 
@@ -312,20 +310,21 @@ def run_to_folder(
     stop: StopFlag | None = None,
     pipeline: DmsPipeline | None = None,
     max_frames: int | None = None,
+    frames_format: str = "csv",
+    landmarks: bool = False,
 ) -> dict[str, Any]:
     """Run the pipeline over one source and write ``frames.csv``, ``events.json``, ``summary.json``.
 
     ``progress`` None shows a bar only when stderr is a terminal (and never for live sources). ``stop``
     ends the run after the current frame when set (the outputs are then marked incomplete). Returns the
-    summary written to ``summary.json``.
+    summary written to ``summary.json``. ``frames_format`` "csv" | "parquet" picks ``frames.csv`` or
+    ``frames.parquet``; ``landmarks`` also writes ``landmarks.parquet`` (see :mod:`dms.columnar`).
     """
     from dms.outputs import RunWriter
     from dms.progress import Progress
 
     cfg = config if config is not None else load_config(None)
-    src = open_pipeline_source(
-        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
-    )
+    src = open_pipeline_source(spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory)
     with src:
         if stop is not None:
             src.interrupt = lambda: bool(stop)
@@ -342,11 +341,17 @@ def run_to_folder(
         }
         show = (not src.live) if progress is None else progress
         bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)
-        writer = RunWriter(Path(out_dir), info=info, checkpoint_s=cfg.pipeline.checkpoint_s)
+        writer = RunWriter(
+            Path(out_dir),
+            info=info,
+            checkpoint_s=cfg.pipeline.checkpoint_s,
+            frames_format=frames_format,
+            landmarks=landmarks,
+        )
         complete = False
         try:
             for item in pipe.run(src):
-                writer.write(item.record)
+                writer.write(item.record, item.face)
                 if item.events:
                     writer.add_events(item.events)
                 bar.update()

@@ -49,6 +49,18 @@ def register(sub: Any) -> None:
         "--resume", action="store_true", help="folder of videos: skip videos whose summary.json says complete"
     )
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
+    p.add_argument(
+        "--format",
+        dest="frames_format",
+        choices=("csv", "parquet"),
+        default="csv",
+        help="per-frame table as frames.csv (default) or frames.parquet (typed, full-precision columns, zstd)",
+    )
+    p.add_argument(
+        "--landmarks",
+        action="store_true",
+        help="also write landmarks.parquet: face box, every landmark (px) and the iris centres per frame",
+    )
     p.add_argument("--print-config", action="store_true", help="print the effective configuration (TOML) and exit")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=handle)
@@ -156,6 +168,8 @@ def handle(args: argparse.Namespace) -> int:
             device=args.device,
             stop=stop,
             max_frames=args.max_frames,
+            frames_format=args.frames_format,
+            landmarks=args.landmarks,
         )
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -199,6 +213,8 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             on_result=report,
             cluster=args.cluster,
             resume=args.resume,
+            frames_format=args.frames_format,
+            landmarks=args.landmarks,
         )
     finally:
         signal.signal(signal.SIGTERM, old)

@@ -1,0 +1,82 @@
+"""Batch benchmark: a folder of videos through ``hmvfas dms FOLDER`` with ``--jobs 1``, ``--jobs 2`` and
+``--cluster local:2`` (Dask), side by side in interleaved rounds; reports frames/s and the ratios.
+
+The goal for the Dask engine: throughput within 10 % of ``--jobs 2`` on this machine (the engine costs little).
+Each run is a fresh ``hmvfas dms`` process; throughput is the batch's own figure (frames / wall seconds from the
+start of the batch, worker start-up included on both sides). The folder holds ``--videos N`` copies of the
+shipped demo clip (265 frames each) in two subfolders. Run with ``python -m bench batch`` or
+``python bench/bench_batch.py --videos 12 --rounds 2``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIP = ROOT / "sample_videos" / "grid_joined_covered.mp4"
+MODES: dict[str, list[str]] = {
+    "jobs1": ["--jobs", "1"],
+    "jobs2": ["--jobs", "2"],
+    "dask_local2": ["--cluster", "local:2"],
+}
+
+
+def _run(folder: Path, out: Path, args: list[str]) -> dict[str, float]:
+    cmd = [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--out", str(out), "--json", *args]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    if r.returncode != 0:
+        raise SystemExit(f"bench batch: {' '.join(args)} failed ({r.returncode}): {r.stderr.strip()[-400:]}")
+    result = json.loads(r.stdout)
+    return {"frames": float(result["frames_processed"]), "wall_s": result["wall_s"], "fps": result["throughput_fps"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench batch", description=__doc__.splitlines()[0])
+    parser.add_argument("--videos", type=int, default=12, help="videos in the folder (default 12)")
+    parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds per mode (default 2)")
+    args = parser.parse_args(argv if argv is not None else [])
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        print("bench batch: skipped (dask/distributed not installed: pip install 'hmvfas[cluster]')")
+        return 0
+    with tempfile.TemporaryDirectory(prefix="hmvfas-bench-batch-") as tmp:
+        folder = Path(tmp) / "videos"
+        for i in range(args.videos):
+            dst = folder / f"driver{i % 2}" / f"clip{i}.mp4"
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(CLIP, dst)
+        runs: dict[str, list[dict[str, float]]] = {m: [] for m in MODES}
+        for rnd in range(args.rounds):
+            for mode, extra in MODES.items():
+                out = Path(tmp) / f"out_{mode}_{rnd}"
+                runs[mode].append(_run(folder, out, extra))
+                print(f"  round {rnd + 1} {mode}: {runs[mode][-1]['fps']:.1f} frames/s", flush=True)
+    best = {m: max(r["fps"] for r in rs) for m, rs in runs.items()}
+    med = {m: statistics.median(r["fps"] for r in rs) for m, rs in runs.items()}
+    frames = int(runs["jobs1"][0]["frames"])
+    print(
+        f"batch of {args.videos} videos, {frames} frames; best of {args.rounds} interleaved rounds (median in brackets)"
+    )
+    for m in MODES:
+        print(f"  {m:12s} {best[m]:7.1f} frames/s ({med[m]:.1f})")
+    print(f"  --jobs 2 / --jobs 1:            {best['jobs2'] / best['jobs1']:.2f}x")
+    ratio = best["dask_local2"] / best["jobs2"]
+    print(f"  --cluster local:2 / --jobs 2:   {ratio:.2f}x (goal >= 0.90)")
+    bench_out = ROOT / "bench" / "results"
+    bench_out.mkdir(parents=True, exist_ok=True)
+    (bench_out / "batch.json").write_text(
+        json.dumps({"runs": runs, "best_fps": best, "dask_vs_jobs2": ratio}, indent=2)
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
