@@ -15,21 +15,23 @@ from dms.batch import format_table, run_batch
 from dms.config import load_config
 from dms.errors import DmsError
 from dms.outputs import read_frames_csv
+from tests.data_paths import SAMPLES
 
 ROOT = Path(__file__).resolve().parents[1]
-VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
 
 
-def _excerpt(src: Path, dst: Path, n: int) -> None:
-    """The first ``n`` frames of ``src`` as an MJPG AVI at the source rate (short clips: fast tests)."""
+def _excerpt(src: Path, dst: Path, n: int, size: tuple[int, int] | None = None) -> None:
+    """The first ``n`` frames of ``src`` as an MJPG AVI at the source rate (short clips: fast tests), resized to
+    ``size`` (w, h) when given."""
     cap = cv2.VideoCapture(str(src))
     fps = cap.get(cv2.CAP_PROP_FPS)
     ok, frame = cap.read()
     assert ok
     h, w = frame.shape[:2]
+    w, h = size or (w, h)
     writer = cv2.VideoWriter(str(dst), cv2.VideoWriter.fourcc(*"MJPG"), fps, (w, h))
     for _ in range(n):
-        writer.write(frame)
+        writer.write(cv2.resize(frame, (w, h)) if size else frame)
         ok, frame = cap.read()
         if not ok:
             break
@@ -40,9 +42,10 @@ def _excerpt(src: Path, dst: Path, n: int) -> None:
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("videos")
-    _excerpt(VIDEOS / "bbaf2n.mpg", d / "a_grid.avi", 12)
-    _excerpt(VIDEOS / "carphone_pristine.mp4", d / "b_car.avi", 15)
-    _excerpt(VIDEOS / "000003M_FNN.avi", d / "c_zju.avi", 10)
+    # three sizes: the GRID clips at 360x288, at QCIF 176x144 (as the Carphone sequence) and at 320x240 (as ZJU)
+    _excerpt(SAMPLES / "bbaf2n.mpg", d / "a_grid.avi", 12)
+    _excerpt(SAMPLES / "id2_vcd_swwp2s.mpg", d / "b_car.avi", 15, size=(176, 144))
+    _excerpt(SAMPLES / "bbaf2n.mpg", d / "c_zju.avi", 10, size=(320, 240))
     (d / "d_broken.mp4").write_text("definitely not a video\n" * 10)
     (d / "notes.txt").write_text("ignored: not a video extension")
     return d
@@ -75,8 +78,7 @@ def test_batch_two_jobs_reports_failure_and_finishes_others(folder: Path, tmp_pa
 
 def test_batch_cli_json_and_exit_status(folder: Path, tmp_path: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)]
-        + ["--json"],
+        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)] + ["--json"],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -11,12 +11,20 @@ import pytest
 from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig, prepare_frame, select_driver
 from models.errors import ModelError
+from tests.data_paths import SAMPLES, SHARED_DATA, TEST_DATA, shared, shared_available
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 # One torch thread: the suite shares two cores with other jobs, and spinning OpenMP workers under
 # contention make two threads ~10x slower than one.
 THREADS = 1
-CLIPS = sorted(p for p in (DATA / "videos").iterdir() if p.suffix in (".avi", ".mpg", ".mp4"))
+# the shipped GRID clips (always) plus the research-only clips when the workspace has them (the demo clip with
+# its covered-camera stretch is not a detection-rate clip)
+_SHIPPED = sorted(SAMPLES.glob("*.mpg"))
+_RESEARCH = (
+    sorted(p for p in (SHARED_DATA / "videos").iterdir() if p.suffix in (".avi", ".mpg", ".mp4"))
+    if shared_available("videos")
+    else []
+)
+CLIPS = _SHIPPED + [p for p in _RESEARCH if p.name not in {s.name for s in _SHIPPED}]
 
 
 def _read(path: Path) -> list[np.ndarray]:
@@ -38,13 +46,15 @@ def stage() -> FaceStage:
 
 @pytest.fixture(scope="module")
 def astronaut() -> np.ndarray:
-    img = cv2.imread(str(DATA / "images" / "astronaut.png"))
+    img = cv2.imread(str(TEST_DATA / "astronaut.png"))
     assert img is not None
     return img
 
 
 def test_clips_are_present():
-    assert len(CLIPS) >= 6
+    assert len(_SHIPPED) >= 2
+    if shared_available("videos"):
+        assert len(CLIPS) >= 6
 
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.name)
@@ -109,7 +119,7 @@ def _tag_face_box(tag: Path) -> np.ndarray:
 def test_second_person_does_not_steal_the_driver():
     """000009M_FTN: a second person moves in the background in the first ~50 frames. With the detector on
     every frame the driver must stay the annotated face (the .tag file's face box)."""
-    clip = DATA / "videos" / "000009M_FTN.avi"
+    clip = shared("videos", "000009M_FTN.avi")
     tag_box = _tag_face_box(clip.with_suffix(".tag"))
     stage = FaceStage(
         FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4, torch_threads=THREADS), device="cpu"
@@ -181,12 +191,12 @@ def test_no_face_on_faceless_frames(stage: FaceStage, frame: np.ndarray):
 
 
 def test_no_face_on_background_crop(stage: FaceStage):
-    frames = _read(DATA / "videos" / "000009M_FTN.avi")
+    frames = _read(shared("videos", "000009M_FTN.avi"))
     stage.reset()
     for f in frames[90:100]:  # second person gone; the wall and window right of the driver
         r = stage.process(np.ascontiguousarray(f[:, 232:]))
         assert not r.face_present
-    for f in _read(DATA / "videos" / "id2_vcd_swwp2s.mpg")[:5]:  # blue studio background left of the speaker
+    for f in _read(SAMPLES / "id2_vcd_swwp2s.mpg")[:5]:  # blue studio background left of the speaker
         r = stage.process(np.ascontiguousarray(f[:, :110]))
         assert not r.face_present
 

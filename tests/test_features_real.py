@@ -3,15 +3,14 @@ independently in shared/docs/vision-notes.md section 4 and against image-geometr
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 
 from dms.features import FrameFeatures, compute_frame_features
+from tests.data_paths import TEST_DATA
 
-IMAGE = Path(__file__).resolve().parents[2] / "shared" / "data" / "images" / "astronaut.png"
+IMAGE = TEST_DATA / "astronaut.png"
 
 
 def _features(image: np.ndarray, refine_eyes: bool = True) -> FrameFeatures:

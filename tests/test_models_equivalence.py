@@ -3,8 +3,6 @@ raw outputs within 1e-3 relative (to the output's largest magnitude), end-to-end
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
@@ -15,19 +13,15 @@ from models import roi as roi_mod
 from models.device import configure_threads
 from models.litert import LiteRtBackend
 from models.pipeline import FacePipeline, TorchBackend
+from tests.data_paths import face_clips, face_images, shared_available
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 RTOL = 1e-3
 LANDMARK_TOL_PX = 0.5
 
 
 def _frames() -> list[tuple[str, np.ndarray]]:
-    frames = [("astronaut", cv2.imread(str(DATA / "images" / "astronaut.png")))]
-    for p in sorted((DATA / "images" / "dlib_faces_train").glob("*.jpg")):
-        frames.append((p.name, cv2.imread(str(p))))
-    for p in sorted((DATA / "videos").iterdir()):
-        if p.suffix not in (".avi", ".mpg", ".mp4"):
-            continue
+    frames = [(p.stem if p.stem == "astronaut" else p.name, cv2.imread(str(p))) for p in face_images()]
+    for p in face_clips():
         cap = cv2.VideoCapture(str(p))
         k = 0
         while True:
@@ -94,4 +88,5 @@ def test_end_to_end_landmarks_match_reference(backends, frames):
             err = float(np.abs(m1.landmarks - m2.landmarks).max())
             assert err < LANDMARK_TOL_PX, (name, err)
             compared += 1
-    assert compared >= 20  # every clip frame plus the astronaut and several dlib faces
+    # every clip frame plus the astronaut (7 on a bare clone) and, with the research data, several dlib faces
+    assert compared >= (20 if shared_available("images") else 7)

@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -36,9 +35,8 @@ from models.iris import (
 from models.litert import LiteRtBackend
 from models.loading import load_model, read_manifest
 from models.types import LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
+from tests.data_paths import face_clips, face_images, shared, shared_available
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-VIDEOS = DATA / "videos"
 RTOL = 1e-3
 THREADS = 1  # the suite shares two cores; one torch thread avoids OpenMP spinning
 
@@ -51,11 +49,8 @@ def nets() -> tuple[TorchIrisBackend, LiteRtBackend]:
 
 def _faces() -> list[tuple[str, np.ndarray, np.ndarray]]:
     """(name, frame, unrefined FaceMesh landmarks) for the astronaut, the dlib photos and 3 frames per clip."""
-    frames = [("astronaut", cv2.imread(str(DATA / "images" / "astronaut.png")))]
-    frames += [(p.name, cv2.imread(str(p))) for p in sorted((DATA / "images" / "dlib_faces_train").glob("*.jpg"))]
-    for p in sorted(VIDEOS.iterdir()):
-        if p.suffix not in (".avi", ".mpg", ".mp4"):
-            continue
+    frames = [(p.stem if p.stem == "astronaut" else p.name, cv2.imread(str(p))) for p in face_images()]
+    for p in face_clips():
         cap = cv2.VideoCapture(str(p))
         for k in range(75):
             ok, f = cap.read()
@@ -86,7 +81,7 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
 
 def test_raw_outputs_match_reference_on_real_eye_crops(nets, faces):
     torch_b, ref = nets
-    assert len(faces) >= 20
+    assert len(faces) >= (20 if shared_available("images") else 7)  # 7: the astronaut + 3 frames per GRID clip
     worst = {"contours": 0.0, "iris": 0.0}
     rng = np.random.default_rng(1)
     inputs = [eye_crops(frame, eye_rois(lm)) for _, frame, lm in faces]
@@ -225,13 +220,13 @@ def _closure_ratios(clip: str, refine: bool) -> tuple[list[float], list[FrameRes
     ears: list[float] = []
     results: list[FrameResult] = []
     res: FrameResult | None = None
-    for _index, image, fresh in rebuilt_frames(VIDEOS / f"{clip}.avi"):
+    for _index, image, fresh in rebuilt_frames(shared("videos", f"{clip}.avi")):
         if fresh or res is None:
             res = stage.process(image)
             assert res.face_present and res.landmarks is not None
             results.append(res)
         ears.append(_ear(res.landmarks))
-    tag = read_tag(VIDEOS / f"{clip}.tag")
+    tag = read_tag(shared("videos", f"{clip}.tag"))
     n = len(ears)
     spans = [(tag_to_video_frame(a, n, tag.frames), tag_to_video_frame(b, n, tag.frames)) for a, b in tag.blinks]
     is_open = np.ones(n, bool)

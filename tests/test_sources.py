@@ -12,9 +12,9 @@ import pytest
 
 from dms.errors import DmsError
 from dms.sources import Frame, as_bgr, open_source
+from tests.data_paths import SAMPLES, shared
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-VIDEOS = DATA / "videos"
+VIDEOS = SAMPLES
 
 
 def _write_video(path: Path, n: int, fps: float = 25.0, size: tuple[int, int] = (64, 48)) -> None:
@@ -45,7 +45,7 @@ def test_mpeg1_clip_timestamps_follow_container_rate() -> None:
 
 def test_mp4_clip() -> None:
     # carphone: H.264 176x144, 29.97 fps, 120 frames, 4.0 s.
-    with open_source(VIDEOS / "carphone_pristine.mp4") as src:
+    with open_source(shared("videos", "carphone_pristine.mp4")) as src:
         frames = list(src)
     assert len(frames) == 120
     np.testing.assert_allclose(frames[-1].timestamp_s, 119 * 1001 / 30000, atol=1e-3)
@@ -54,7 +54,7 @@ def test_mp4_clip() -> None:
 
 def test_indeo_null_frames_appear_as_timestamp_gaps() -> None:
     # SOURCES.md: the header says ~149 frames at 30 fps, FFmpeg returns 94-141, the clip spans about 4.9 s.
-    with open_source(VIDEOS / "000003M_FNN.avi") as src:
+    with open_source(shared("videos", "000003M_FNN.avi")) as src:
         frames = list(src)
         hint = src.frame_count_hint
         fps = src.fps
@@ -253,10 +253,21 @@ def test_truncated_video_decodes_what_it_can_then_warns(tmp_path: Path) -> None:
 
 
 def test_close_mid_stream_stops_decode_thread() -> None:
-    src = open_source(VIDEOS / "carphone_pristine.mp4", queue_size=2)
+    src = open_source(shared("videos", "carphone_pristine.mp4"), queue_size=2)
     first = next(src)
     assert first.index == 0
     src.close()
     assert src._thread is not None and not src._thread.is_alive()
     with pytest.raises(StopIteration):
         next(src)
+
+
+def test_mp4_sample_clip() -> None:
+    # sample_videos/grid_joined_covered.mp4: MPEG-4 part 2, 360x288, 25 fps, 265 frames (10.6 s), shipped.
+    with open_source(SAMPLES / "grid_joined_covered.mp4") as src:
+        frames = list(src)
+        assert src.warnings == [] and not src.truncated
+    assert len(frames) == 265
+    np.testing.assert_allclose([f.timestamp_s for f in frames[:3]], [0.0, 0.04, 0.08], atol=1e-6)
+    np.testing.assert_allclose(frames[-1].timestamp_s, 264 / 25, atol=1e-3)
+    assert frames[0].image.shape == (288, 360, 3)
