@@ -5,6 +5,10 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed-stamp
 DEMO_OUT ?= out/demo
+# torch: the CPU build by default. For NVIDIA GPUs: make venv TORCH_INDEX_URL=<PyTorch's CUDA wheel index for your
+# CUDA version, as pytorch.org's install selector gives it> (same torch version, CUDA build).
+TORCH ?= torch==2.13.0
+TORCH_INDEX_URL ?=
 
 .PHONY: venv demo test lint bench system-deps clean help
 
@@ -17,7 +21,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 	# torch first, pinned: the CPU build lying on local disk (an unpinned torch pulls a multi-GB CUDA build)
-	$(PIP) install --quiet torch==2.13.0
+	$(PIP) install --quiet $(TORCH) $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL))
 	$(PIP) install --quiet -e '.[dev,cluster]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	# native CPU kernels of the face networks (~10 s, g++): without them the networks use torch's operators
