@@ -108,7 +108,9 @@ def _override(base: Any, table: Mapping[str, Any], where: str) -> Any:
     names = {f.name for f in dataclasses.fields(base)}
     unknown = sorted(set(table) - names)
     if unknown:
-        raise DmsError(f"unknown key(s) in [{where}]: {', '.join(unknown)} (known: {', '.join(sorted(names))})")
+        raise DmsError(
+            f"unknown key(s) in [{where}]: {', '.join(unknown)} (known: {', '.join(sorted(names))})"
+        )
     changes = {k: _coerce(v, getattr(base, k), f"{where}.{k}") for k, v in table.items()}
     try:
         return dataclasses.replace(base, **changes)
@@ -128,13 +130,17 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise DmsError(f"cannot read config {path}: {exc.strerror}") from exc
 
 
-def config_from_mapping(data: Mapping[str, Any], base: DmsConfig | None = None, where: str = "config") -> DmsConfig:
+def config_from_mapping(
+    data: Mapping[str, Any], base: DmsConfig | None = None, where: str = "config"
+) -> DmsConfig:
     """Apply a parsed TOML mapping over ``base`` (the dataclass defaults when None)."""
     cfg = base if base is not None else DmsConfig()
     tables = {f.name for f in dataclasses.fields(DmsConfig)}
     unknown = sorted(set(data) - tables)
     if unknown:
-        raise DmsError(f"unknown table(s) in {where}: {', '.join(unknown)} (known: {', '.join(sorted(tables))})")
+        raise DmsError(
+            f"unknown table(s) in {where}: {', '.join(unknown)} (known: {', '.join(sorted(tables))})"
+        )
     changes: dict[str, Any] = {}
     for name, table in data.items():
         if not isinstance(table, Mapping):

@@ -118,11 +118,16 @@ def tag_to_video_frame(n: int, video_frames: int, tag_frames: int) -> int:
     return int(round((n - 1) * video_frames / tag_frames))
 
 
-def match_count(detected: list[tuple[int, int]], labelled: list[tuple[int, int]], slack: int = SLACK_FRAMES) -> int:
+def match_count(
+    detected: list[tuple[int, int]], labelled: list[tuple[int, int]], slack: int = SLACK_FRAMES
+) -> int:
     """Size of a maximum one-to-one matching between detected and labelled intervals (inclusive frame
     ranges), where a pair may match when the intervals overlap within ``slack`` frames (Kuhn's augmenting
     paths; blinks per clip are few, so the O(V E) cost is nothing)."""
-    adj = [[j for j, (l0, l1) in enumerate(labelled) if d0 <= l1 + slack and l0 <= d1 + slack] for d0, d1 in detected]
+    adj = [
+        [j for j, (l0, l1) in enumerate(labelled) if d0 <= l1 + slack and l0 <= d1 + slack]
+        for d0, d1 in detected
+    ]
     owner: list[int | None] = [None] * len(labelled)
 
     def augment(i: int, seen: set[int]) -> bool:
@@ -155,7 +160,9 @@ def rebuilt_frames(path: Path) -> Iterator[tuple[int, np.ndarray, bool]]:
     with open_source(path) as src:
         fps = src.fps
         if fps is None:
-            raise DmsError(f"{path}: the container gives no frame rate; cannot rebuild frames from timestamps")
+            raise DmsError(
+                f"{path}: the container gives no frame rate; cannot rebuild frames from timestamps"
+            )
         last_index = -1
         last_image: np.ndarray | None = None
         for frame in src:
@@ -200,7 +207,9 @@ def detect_blinks(
 def score_clip(path: Path, process: FrameProcessor, config: TemporalConfig | None = None) -> ClipScore:
     tag = read_tag(path.with_suffix(".tag"))
     events, v = detect_blinks(path, process, config)
-    labelled = [(tag_to_video_frame(a, v, tag.frames), tag_to_video_frame(b, v, tag.frames)) for a, b in tag.blinks]
+    labelled = [
+        (tag_to_video_frame(a, v, tag.frames), tag_to_video_frame(b, v, tag.frames)) for a, b in tag.blinks
+    ]
     detected = [
         (int(e.onset_frame if e.onset_frame is not None else 0), int(e.offset_frame or e.onset_frame or 0))
         for e in events

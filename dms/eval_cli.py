@@ -50,7 +50,8 @@ def _blinks(args: argparse.Namespace) -> int:
         raise DmsError(f"no videos with a .tag file beside them under {args.path}")
     # A fresh face stage per clip: its tracking state must not carry over between videos.
     scores = [
-        eval_blinks.score_clip(p, eval_blinks.face_stage_processor(args.device, cfg.face), cfg.temporal) for p in clips
+        eval_blinks.score_clip(p, eval_blinks.face_stage_processor(args.device, cfg.face), cfg.temporal)
+        for p in clips
     ]
     if args.json:
         print(json.dumps(eval_blinks.report_json(scores), indent=2))

@@ -79,7 +79,9 @@ def read_frames_csv(path: Path) -> list[FrameRecord]:
         return [FrameRecord.from_row(row) for row in csv.DictReader(fh)]
 
 
-def percentiles(values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)) -> dict[str, float | None]:
+def percentiles(
+    values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)
+) -> dict[str, float | None]:
     arr = np.asarray(list(values), dtype=float)
     out: dict[str, float | None] = {}
     for q in qs:

@@ -261,7 +261,9 @@ def iter_pipeline(
     """
     cfg = config if config is not None else load_config(None)
     pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
-    with open_pipeline_source(spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory) as src:
+    with open_pipeline_source(
+        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
+    ) as src:
         yield from pipe.run(src)
     pipe.finish()
 
@@ -324,7 +326,9 @@ def run_to_folder(
     from dms.progress import Progress
 
     cfg = config if config is not None else load_config(None)
-    src = open_pipeline_source(spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory)
+    src = open_pipeline_source(
+        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
+    )
     with src:
         if stop is not None:
             src.interrupt = lambda: bool(stop)

@@ -83,7 +83,9 @@ class TemporalConfig:
         if self.calibration_s <= 0.0 or self.perclos_window_s <= 0.0 or self.blink_rate_window_s <= 0.0:
             raise DmsError("temporal config: calibration_s and the windows must be > 0")
         if not 0.0 < self.open_level_quantile <= 1.0:
-            raise DmsError(f"temporal config: open_level_quantile must be in (0, 1], got {self.open_level_quantile}")
+            raise DmsError(
+                f"temporal config: open_level_quantile must be in (0, 1], got {self.open_level_quantile}"
+            )
         if not 0.0 <= self.closed_eye_ratio < self.close_ratio <= self.reopen_ratio < 1.0:
             raise DmsError("temporal config: need 0 <= closed_eye_ratio < close_ratio <= reopen_ratio < 1")
         if int(self.closed_level_events) != self.closed_level_events:
@@ -329,7 +331,9 @@ class DriverMonitor:
             return
         dur = offset_s - ep.onset_s
         if dur >= self.cfg.look_away_min_s:
-            out.append(DriverEvent("look_away", ep.onset_s, offset_s, dur, ep.onset_frame, ep.last_frame, ep.peak))
+            out.append(
+                DriverEvent("look_away", ep.onset_s, offset_s, dur, ep.onset_frame, ep.last_frame, ep.peak)
+            )
 
     def _end_all(self, out: list[DriverEvent]) -> None:
         """End every open episode at the last valid sample (plus one frame period)."""

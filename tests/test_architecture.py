@@ -38,5 +38,8 @@ def test_checker_sees_imports(tmp_path: Path) -> None:
 def test_package_keeps_to_its_room(package: str) -> None:
     files = sorted((ROOT / package).rglob("*.py"))
     assert files, f"no sources found for {package}"
-    offences = {str(f.relative_to(ROOT)): sorted(imported_top_levels(f) & FORBIDDEN[package]) for f in files}
+    offences = {
+        str(f.relative_to(ROOT)): sorted(imported_top_levels(f) & FORBIDDEN[package]) for f in files
+    }
     assert {k: v for k, v in offences.items() if v} == {}
+

@@ -155,7 +155,9 @@ def test_unknown_cases_never_make_up_a_number(est: FuzzyReactionEstimator) -> No
     calib = est.estimate(state(calibrated=False, calibration_progress=0.4), FEAT)
     assert calib.reaction_time_s is None and calib.reason == "calibrating (40 %)" and calib.confidence == 0.0
     bad = est.estimate(state(), replace(FEAT, efv=math.nan))
-    assert bad.reaction_time_s is None and bad.reason is not None and bad.reason.startswith("invalid features")
+    assert (
+        bad.reaction_time_s is None and bad.reason is not None and bad.reason.startswith("invalid features")
+    )
     nan_in = est.estimate(state(perclos=math.nan), FEAT)
     assert nan_in.reaction_time_s is None and "perclos" in (nan_in.reason or "")
     assert all(w == 0.0 for w in nan_in.rule_strengths) and len(nan_in.rule_strengths) == 16
@@ -226,7 +228,9 @@ def test_missing_rule_file() -> None:
 # ---------------------------------------------------------------- temporal stage -> estimator
 
 
-def _drive(signal: Callable[[float], FrameFeatures], duration_s: float, fps: float = 30.0) -> list[float | None]:
+def _drive(
+    signal: Callable[[float], FrameFeatures], duration_s: float, fps: float = 30.0
+) -> list[float | None]:
     from dms.temporal import DriverMonitor
 
     mon = DriverMonitor()

@@ -23,7 +23,9 @@ from dms.eval_blinks import (
     tag_to_video_frame,
 )
 from models.types import LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
-from tests.data_paths import shared
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+VIDEOS = DATA / "videos"
 
 
 # Labelled blinks as listed in shared/data/SOURCES.md (tag frame numbers).
@@ -36,7 +38,7 @@ from tests.data_paths import shared
     ],
 )
 def test_read_real_tag_files(clip: str, frames: int, blinks: list[tuple[int, int]]) -> None:
-    tag = read_tag(shared("videos", f"{clip}.tag"))
+    tag = read_tag(VIDEOS / f"{clip}.tag")
     assert tag.frames == frames
     assert list(tag.blinks) == blinks
 
@@ -99,14 +101,13 @@ def test_find_clips_recursive(tmp_path: Path) -> None:
     for rel in ("a.avi", "a.tag", "s/b.mp4", "s/b.tag", "s/t/c.mpg", "s/no_tag.avi", "s/t/c.tag", "d.tag"):
         (tmp_path / rel).write_bytes(b"")
     assert [p.name for p in find_clips(tmp_path)] == ["a.avi", "b.mp4", "c.mpg"]
+    assert [p.name for p in find_clips(VIDEOS)] == ["000003M_FNN.avi", "000003M_UNN.avi", "000009M_FTN.avi"]
     with pytest.raises(DmsError):
         find_clips(tmp_path / "nope")
-    videos = shared("videos")
-    assert [p.name for p in find_clips(videos)] == ["000003M_FNN.avi", "000003M_UNN.avi", "000009M_FTN.avi"]
 
 
 def test_rebuilt_frames_fill_indeo_null_frames() -> None:
-    path = shared("videos", "000003M_FNN.avi")
+    path = VIDEOS / "000003M_FNN.avi"
     cap = cv2.VideoCapture(str(path))
     fps = cap.get(cv2.CAP_PROP_FPS)
     stamps = []
@@ -128,7 +129,7 @@ def test_rebuilt_frames_fill_indeo_null_frames() -> None:
 
 def test_score_clip_with_scripted_landmarks() -> None:
     """The whole chain with a fake face stage that closes the eyes exactly over the labelled blinks."""
-    path = shared("videos", "000003M_FNN.avi")
+    path = VIDEOS / "000003M_FNN.avi"
     tag = read_tag(path.with_suffix(".tag"))
     v = 149
     shut = {

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,15 +20,9 @@ from dms.eval_blinks import ClipScore, rebuilt_frames, score_clip
 from dms.features import compute_frame_features
 from dms.temporal import DriverEvent, DriverMonitor
 from models.types import FrameResult
-from tests.data_paths import SHARED_DATA, shared_available
 
-DATA = SHARED_DATA
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 VIDEOS = DATA / "videos"
-# every test here scores the research-only ZJU clips
-pytestmark = pytest.mark.skipif(
-    not shared_available("videos", "000003M_FNN.tag"),
-    reason=f"needs the research-only ZJU Eyeblink clips (not in the repository): {SHARED_DATA}",
-)
 ZJU = ("000003M_FNN.avi", "000003M_UNN.avi", "000009M_FTN.avi")
 GRID = ("bbaf2n.mpg", "id2_vcd_swwp2s.mpg")
 

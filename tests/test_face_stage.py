@@ -11,20 +11,14 @@ import pytest
 from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig, prepare_frame, select_driver
 from models.errors import ModelError
-from tests.data_paths import SAMPLES, SHARED_DATA, TEST_DATA, shared, shared_available
+from tests.data_paths import SAMPLES, TEST_DATA, face_clips, shared, shared_available
 
 # One torch thread: the suite shares two cores with other jobs, and spinning OpenMP workers under
 # contention make two threads ~10x slower than one.
 THREADS = 1
 # the shipped GRID clips (always) plus the research-only clips when the workspace has them (the demo clip with
 # its covered-camera stretch is not a detection-rate clip)
-_SHIPPED = sorted(SAMPLES.glob("*.mpg"))
-_RESEARCH = (
-    sorted(p for p in (SHARED_DATA / "videos").iterdir() if p.suffix in (".avi", ".mpg", ".mp4"))
-    if shared_available("videos")
-    else []
-)
-CLIPS = _SHIPPED + [p for p in _RESEARCH if p.name not in {s.name for s in _SHIPPED}]
+CLIPS = face_clips()
 
 
 def _read(path: Path) -> list[np.ndarray]:
@@ -52,9 +46,7 @@ def astronaut() -> np.ndarray:
 
 
 def test_clips_are_present():
-    assert len(_SHIPPED) >= 2
-    if shared_available("videos"):
-        assert len(CLIPS) >= 6
+    assert len(CLIPS) >= (6 if shared_available("videos") else 2)
 
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.name)
