@@ -14,8 +14,9 @@ from typing import Any
 
 DESCRIPTION = """\
 Driver monitoring over SOURCE: a video file (anything OpenCV's FFmpeg reads), a folder of images, a camera
-index (a bare integer: 0, 1, ...), or a folder of videos (batch: one result folder per video, --jobs N
-worker processes).
+index (a bare integer: 0, 1, ...), or a folder of videos (batch, searched recursively: one result folder per
+video under OUT with the same relative path, --jobs N worker processes or --cluster SPEC on Dask, --resume to
+skip finished ones).
 Writes OUT/frames.csv (one row per processed frame), OUT/events.json (blinks, long closures, yawns,
 look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, latency percentiles).
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up
@@ -34,10 +35,29 @@ def register(sub: Any) -> None:
     add_source_arguments(p)
     p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes for a folder of videos")
+    p.add_argument(
+        "--cluster",
+        metavar="SPEC",
+        help="run a folder of videos on Dask: local:N, tcp://HOST:PORT or a scheduler .json file "
+        "(needs hmvfas[cluster])",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="folder of videos: skip videos whose summary.json says complete"
+    )
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
     p.add_argument(
-        "--print-config", action="store_true", help="print the effective configuration (TOML) and exit"
+        "--format",
+        dest="frames_format",
+        choices=("csv", "parquet"),
+        default="csv",
+        help="per-frame table as frames.csv (default) or frames.parquet (typed, full-precision columns, zstd)",
     )
+    p.add_argument(
+        "--landmarks",
+        action="store_true",
+        help="also write landmarks.parquet: face box, every landmark (px) and the iris centres per frame",
+    )
+    p.add_argument("--print-config", action="store_true", help="print the effective configuration (TOML) and exit")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.set_defaults(func=handle)
 
@@ -68,15 +88,9 @@ def add_source_arguments(p: argparse.ArgumentParser) -> None:
         metavar="SOURCE",
         help="video file, image folder, folder of videos (dms only), or camera index (a bare integer: 0, 1, ...)",
     )
-    p.add_argument(
-        "--live", action="store_true", help="replay a file at its real frame times, dropping late frames"
-    )
-    p.add_argument(
-        "--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)"
-    )
-    p.add_argument(
-        "--config", type=Path, default=None, metavar="PATH.toml", help="TOML overriding dms/defaults.toml"
-    )
+    p.add_argument("--live", action="store_true", help="replay a file at its real frame times, dropping late frames")
+    p.add_argument("--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)")
+    p.add_argument("--config", type=Path, default=None, metavar="PATH.toml", help="TOML overriding dms/defaults.toml")
     p.add_argument(
         "--device", choices=("auto", "cpu", "cuda"), default=None, help="torch device (default: config, auto)"
     )
@@ -128,12 +142,20 @@ def handle(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     out = args.out if args.out is not None else Path("out") / "dms" / source.stem
     if source.path is not None:
+        from dms.batch import find_videos
         from dms.sources import list_images, list_videos
 
-        if source.path.is_dir() and not list_images(source.path) and list_videos(source.path):
-            return _handle_batch(args, cfg, source.path, out)
-        if args.jobs > 1:
-            raise DmsError("--jobs needs a folder of videos as SOURCE")
+        if source.path.is_dir():
+            images, videos = list_images(source.path), list_videos(source.path)
+            if images and videos:
+                raise DmsError(
+                    f"{source.path} holds both images ({len(images)}) and videos ({len(videos)}): give an image "
+                    "folder (one stream) or a folder of videos (a batch), not both"
+                )
+            if not images and find_videos(source.path, exclude=out):
+                return _handle_batch(args, cfg, source.path, out)
+    if args.jobs > 1 or args.cluster is not None or args.resume:
+        raise DmsError("--jobs, --cluster and --resume need a folder of videos as SOURCE")
 
     stop = StopFlag()
     with _stop_on_signals(stop):
@@ -146,6 +168,8 @@ def handle(args: argparse.Namespace) -> int:
             device=args.device,
             stop=stop,
             max_frames=args.max_frames,
+            frames_format=args.frames_format,
+            landmarks=args.landmarks,
         )
     summary = result.summary
     assert summary is not None
@@ -182,7 +206,18 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
 
     old = signal.signal(signal.SIGTERM, on_term)
     try:
-        result = run_batch(folder, out, cfg, jobs=args.jobs, device=args.device, on_result=report)
+        result = run_batch(
+            folder,
+            out,
+            cfg,
+            jobs=args.jobs,
+            device=args.device,
+            on_result=report,
+            cluster=args.cluster,
+            resume=args.resume,
+            frames_format=args.frames_format,
+            landmarks=args.landmarks,
+        )
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:
@@ -192,7 +227,8 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
         tp = result["throughput_fps"] or 0.0
         print(
             f"{result['ok']}/{result['videos']} videos ok, {result['frames_processed']} frames in "
-            f"{result['wall_s']:.1f} s ({tp:.1f} frames/s, --jobs {args.jobs}); "
+            f"{result['wall_s']:.1f} s ({tp:.1f} frames/s, "
+            f"{'--cluster ' + args.cluster if args.cluster else '--jobs ' + str(args.jobs)}); "
             f"table in {out / 'batch_summary.csv'}"
         )
     return 0 if result["failed"] == 0 else 1

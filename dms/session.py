@@ -110,12 +110,16 @@ def run_session(
     max_frames: int | None = None,
     hooks: Sequence[SessionHook] = (),
     info: dict[str, Any] | None = None,
+    frames_format: str = "csv",
+    landmarks: bool = False,
 ) -> SessionResult:
     """Run the pipeline over ``source`` until it ends, ``stop`` is set or ``max_frames`` frames are done.
 
     ``out_dir`` None writes no files. ``progress`` None shows a bar only when stderr is a terminal (never
     for live sources). ``info`` adds keys to the summary's source description. A hook that raises ends the
     session (outputs closed and marked stopped by the exception's name) and the exception propagates.
+    ``frames_format`` "csv" | "parquet" picks ``frames.csv`` or ``frames.parquet``; ``landmarks`` also writes
+    ``landmarks.parquet`` (see :mod:`dms.columnar`).
     """
     from dms.outputs import RunWriter
     from dms.progress import Progress
@@ -140,7 +144,13 @@ def run_session(
                 "face_mode": cfg.pipeline.face_mode,
                 **(info or {}),
             }
-            writer = RunWriter(Path(out_dir), info=described, checkpoint_s=cfg.pipeline.checkpoint_s)
+            writer = RunWriter(
+                Path(out_dir),
+                info=described,
+                checkpoint_s=cfg.pipeline.checkpoint_s,
+                frames_format=frames_format,
+                landmarks=landmarks,
+            )
         show = (not src.live) if progress is None else progress
         bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)
         complete = False
@@ -148,7 +158,7 @@ def run_session(
         try:
             for item in pipe.run(src):
                 if writer is not None:
-                    writer.write(item.record)
+                    writer.write(item.record, item.face)
                     if item.events:
                         writer.add_events(item.events)
                 for hook in hooks:

@@ -16,9 +16,9 @@ from bridge.recording.sinks import rerun_binary
 from bridge.schema import ControlStateMsg
 from dms.records import FrameRecord
 from models.types import FrameResult
+from tests.data_paths import SAMPLES
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-SAMPLE_VIDEO = DATA / "videos" / "bbaf2n.mpg"
+SAMPLE_VIDEO = SAMPLES / "bbaf2n.mpg"
 NO_FACE_FRAMES = frozenset(range(30, 35))
 UNKNOWN_R_FRAMES = frozenset(range(10))
 

@@ -17,10 +17,10 @@ import pytest
 from bridge.cli import main as cli_main
 from dms.outputs import read_frames_csv
 from dms.records import PER_FRAME_COLUMNS
+from tests.data_paths import SAMPLES
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-CLIP = DATA / "videos" / "id2_vcd_swwp2s.mpg"  # 75 frames, 25 fps
+CLIP = SAMPLES / "id2_vcd_swwp2s.mpg"  # 75 frames, 25 fps
 HMVFAS = [sys.executable, "-m", "bridge.cli"]
 
 

@@ -22,9 +22,9 @@ from dms.pipeline import DmsPipeline, iter_pipeline, iter_records
 from dms.records import COLUMNS, PER_FRAME_COLUMNS, FrameRecord
 from dms.session import SourceSpec, StopFlag, run_session
 from dms.temporal import DriverEvent
+from tests.data_paths import SAMPLES, TEST_DATA
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-VIDEOS = DATA / "videos"
+VIDEOS = SAMPLES
 CLIP = VIDEOS / "bbaf2n.mpg"  # frontal GRID speaker, 75 frames at 25 fps
 
 
@@ -283,7 +283,7 @@ def test_camera_source_through_pipeline(tmp_path: Path, pipeline_cfg: DmsConfig)
 
 
 def test_image_folder_through_pipeline(tmp_path: Path, pipeline_cfg: DmsConfig) -> None:
-    img = cv2.imread(str(DATA / "images" / "astronaut.png"))
+    img = cv2.imread(str(TEST_DATA / "astronaut.png"))
     assert img is not None
     for k in range(3):
         cv2.imwrite(str(tmp_path / f"f{k:03d}.png"), img)
