@@ -29,9 +29,10 @@ from dms.eval_match import Interval, Span, match_events
 from dms.eval_report import report_json, report_text, worst_clips
 from dms.labels import LabelInterval, TagAnnotation
 from models.types import FrameResult
+from tests.data_paths import SHARED_DATA
 from tests.test_eval_fakes import FakeFace, scripted_landmarks, write_video
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 VIDEOS = DATA / "videos"
 
 

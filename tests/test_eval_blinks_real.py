@@ -22,8 +22,9 @@ from dms.features import compute_frame_features
 from dms.labels import read_tag
 from dms.temporal import DriverEvent, DriverMonitor
 from models.types import FrameResult
+from tests.data_paths import SHARED_DATA
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED_DATA
 VIDEOS = DATA / "videos"
 ZJU = ("000003M_FNN.avi", "000003M_UNN.avi", "000009M_FTN.avi")
 GRID = ("bbaf2n.mpg", "id2_vcd_swwp2s.mpg")

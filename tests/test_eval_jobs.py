@@ -13,9 +13,10 @@ from dms.eval_blinks import BLINK_KINDS, LabelSpec, score_trace
 from dms.eval_jobs import run_traces
 from dms.eval_report import report_json
 from dms.temporal import TemporalConfig
+from tests.data_paths import SHARED_DATA
 from tests.test_eval_fakes import FakeFace, write_video
 
-VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos"
+VIDEOS = SHARED_DATA / "videos"
 
 
 def _synthetic(tmp_path: Path) -> list[Path]:
