@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from bridge import keys
 from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
+from bridge.logs import configure_logging
 from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
@@ -193,7 +194,7 @@ def main_control(args: argparse.Namespace) -> int:
     from bridge.recording import ControlRecorder, config_from_args
     from control.watchdog import Watchdog
 
-    logging.basicConfig(level=logging.INFO, format="hmvfas control: %(message)s", stream=sys.stderr)
+    configure_logging(role="control")  # the level set by hmvfas -v/-q (or the parent's, for a child)
     if args.reaction_trace is not None:
         return replay_control(
             args.reaction_trace,

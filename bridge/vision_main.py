@@ -11,10 +11,10 @@ import argparse
 import logging
 import os
 import signal
-import sys
 import time
 from contextlib import ExitStack
 
+from bridge.logs import configure_logging
 from bridge.process import check_parent
 from bridge.recording.vision import VisionRecorder
 from bridge.settings import load_bridge_config
@@ -52,7 +52,7 @@ def main_vision(args: argparse.Namespace) -> int:
     from dms.pipeline import DmsPipeline
     from dms.session import run_session
 
-    logging.basicConfig(level=logging.INFO, format="hmvfas vision: %(message)s", stream=sys.stderr)
+    configure_logging(role="vision")  # the level set by hmvfas -v/-q (or the parent's, for a child)
     cfg = load_bridge_config(args.bridge_config)
     vehicle = args.vehicle or cfg.bridge.vehicle
     source = parse_source(args.source, args.camera)

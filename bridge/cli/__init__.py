@@ -31,6 +31,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="HM-VFAS: human-machine shared vehicle-following assistance. Driver monitoring from video "
         "estimates the driver's reaction time R; the controller shares acceleration authority with the driver.",
     )
+    parser.add_argument("--version", action="version", version=f"hmvfas {_version()}")
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more diagnostics on stderr (debug messages)"
+    )
+    parser.add_argument(
+        "-q", "--quiet", action="count", default=0, help="fewer diagnostics: -q warnings and errors, -qq errors only"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     from bridge.cli import commands, demo
     from control import cli as control_cli
@@ -43,9 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("hmvfas")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from bridge.logs import configure_logging, level_from_flags
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_logging(level_from_flags(args.verbose, args.quiet))
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.cli.commands import positive
+from bridge.errors import BridgeError
 
 DEMO_SOURCE = Path("sample_videos") / "grid_joined_covered.mp4"  # relative to the working directory
 DEMO_DURATION_S = 100.0  # the whole eq62 scenario, in real time
@@ -71,6 +72,12 @@ def run_demo(source: str, out: Path, *, duration_s: float = DEMO_DURATION_S, tim
     from control.scenarios import build_scenarios
     from dms.session import parse_source
 
+    if source == str(DEMO_SOURCE) and not DEMO_SOURCE.exists():
+        # installed without the repository (the clip is not package data): say what to do, in one line
+        raise BridgeError(
+            f"the demo clip {DEMO_SOURCE} is not here (the demo runs from the repository folder); "
+            "cd there or give a video: hmvfas demo SOURCE"
+        )
     parse_source(source)  # a missing clip is one line before the study runs, not after it
     rrd = out / "demo.rrd"
     # 1. The controller study (paper, Section IV): eq-62 comparison table for R = 0.2, 1.2, 2.0 s, with plots.
