@@ -29,6 +29,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from infra.atomic import atomic_write
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 MP_VERSION = "0.10.21"
@@ -239,14 +241,6 @@ def _run_json(cmd: list[str], env: dict[str, str]) -> dict[str, Any]:
     return result
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_face", description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=300, help="frames to time (default 300)")
@@ -335,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for run in report["runs"].values():
         run["ours"].pop("step_s", None)
         run.get("mediapipe", {}).pop("step_s", None)
-    _write_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
+    atomic_write(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {RESULTS.relative_to(ROOT)}")
     return 0
 

@@ -16,7 +16,6 @@ import math
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from contextlib import ExitStack
@@ -29,23 +28,9 @@ from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, 
 from bridge.errors import BridgeError
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
+from infra.atomic import atomic_write
 
 log = logging.getLogger("hmvfas.controller")
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def trace_csv(rows: list[ControlStateMsg]) -> str:
@@ -226,8 +211,8 @@ def main_control(args: argparse.Namespace) -> int:
             result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
     summary = _summary(args, loop, result, dt, replay, stale)
     out: Path = args.out
-    _atomic_write(out / "control_trace.csv", trace_csv(result.rows))
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+    atomic_write(out / "control_trace.csv", trace_csv(result.rows))
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
     print(metrics_table(summary))
     print(f"hmvfas control: results in {out} (summary.json, control_trace.csv)")
     if result.collided:

@@ -139,9 +139,10 @@ def _safe(name: str) -> str:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from control import report
-    from control.csvio import write_csv_atomic, write_text_atomic
+    from control.csvio import write_csv_atomic
     from control.scenarios import build_scenarios
     from control.simulate import FIELDS, run_with_metrics
+    from infra.atomic import atomic_write
 
     cfg = _config(args)
     names = _controllers(args.controller)
@@ -168,8 +169,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             plot_runs(traces, out / _safe(f"{sc.name}_R{sc.label}.png"), f"{sc.name}, R = {sc.label} s")
     text = report.table(metrics)
     if out is not None:
-        write_text_atomic(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
-        write_text_atomic(out / "summary.json", report.to_json(metrics) + "\n")
+        atomic_write(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
+        atomic_write(out / "summary.json", report.to_json(metrics) + "\n")
     if args.json:
         print(report.to_json(metrics))
     else:

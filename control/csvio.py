@@ -5,8 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.errors import ControlError
+from infra.atomic import atomic_write
 
 TIME_COLUMNS = ("t_s", "timestamp_s", "time_s")
 REACTION_COLUMNS = ("reaction_time_s", "R_s", "r_s")
@@ -151,24 +150,10 @@ def read_lead_csv(path: str | Path) -> LeadTrace:
     return LeadTrace(t_s=t, v_lead_mps=v, reaction=reaction)
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to a temp file in the same folder, then os.replace it onto ``path``."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_csv_atomic(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[object]]) -> None:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
     for row in rows:
         writer.writerow(["" if (isinstance(x, float) and math.isnan(x)) else x for x in row])
-    write_text_atomic(path, buf.getvalue())
+    atomic_write(path, buf.getvalue())

@@ -23,8 +23,9 @@ from typing import Any
 
 from dms.config import DmsConfig
 from dms.errors import DmsError
-from dms.outputs import atomic_write_json, atomic_write_text
+from dms.outputs import atomic_write_json
 from dms.sources import list_videos
+from infra.atomic import atomic_write
 
 TABLE_COLUMNS: tuple[str, ...] = (
     "video",
@@ -241,6 +242,6 @@ def _write_tables(
     w.writeheader()
     for r in ordered:
         w.writerow({k: _fmt(r.get(k)) for k in TABLE_COLUMNS})
-    atomic_write_text(out / "batch_summary.csv", buf.getvalue())
+    atomic_write(out / "batch_summary.csv", buf.getvalue())
     atomic_write_json(out / "batch_summary.json", result)
     return result

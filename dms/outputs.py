@@ -2,10 +2,10 @@
 
 Rows are appended to a hidden work file in the output folder as frames finish; at every checkpoint (every
 ``checkpoint_s`` seconds, and when the run ends for any reason) the work file is copied to a temporary file
-in the same folder and moved over ``frames.csv`` with ``os.replace``, and ``events.json`` / ``summary.json``
-are rewritten the same way. A reader therefore sees either the previous or the next complete file, never a
-half-written one. An interrupted run (Ctrl-C, SIGTERM) closes with ``summary.json`` marked
-``"complete": false`` and every frame finished so far in ``frames.csv``.
+in the same folder and moved over ``frames.csv``, and ``events.json`` / ``summary.json`` are rewritten the same
+way (:mod:`infra.atomic`: fsync, ``os.replace``). A reader therefore sees either the previous or the next
+complete file, never a half-written one. An interrupted run (Ctrl-C, SIGTERM) closes with ``summary.json``
+marked ``"complete": false`` and every frame finished so far in ``frames.csv``.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import math
 import os
 import shutil
 import time
-import uuid
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
@@ -27,33 +26,15 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
+from infra.atomic import atomic_target, atomic_write
 
 FRAMES_CSV = "frames.csv"
 EVENTS_JSON = "events.json"
 SUMMARY_JSON = "summary.json"
 
 
-def _temp_path(path: Path) -> Path:
-    """A fresh hidden name beside ``path`` (created with the user's umask, unlike ``mkstemp``'s 0600)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    tmp = _temp_path(path)
-    try:
-        with tmp.open("x", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+    atomic_write(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -187,13 +168,8 @@ class RunWriter:
     def checkpoint(self, *, complete: bool) -> None:
         self._fh.flush()
         target = self.out_dir / FRAMES_CSV
-        tmp = _temp_path(target)
-        try:
+        with atomic_target(target) as tmp:
             shutil.copyfile(self._work, tmp)
-            os.replace(tmp, target)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
         atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
         self.last_summary = self.summary(complete=complete)
         atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)

@@ -1,8 +1,12 @@
-"""The package rooms of docs/architecture: which package may import which (checked on the source, by AST)."""
+"""The package rooms of docs/architecture: which package may import which (checked on the source, by AST).
+
+``infra/`` is the one leaf below all four rooms (atomic writes, the typed TOML mechanism): every package may
+import it, and it imports nothing but the standard library."""
 
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -43,3 +47,11 @@ def test_package_keeps_to_its_room(package: str) -> None:
     }
     assert {k: v for k, v in offences.items() if v} == {}
 
+
+
+def test_infra_is_a_standard_library_leaf() -> None:
+    files = sorted((ROOT / "infra").rglob("*.py"))
+    assert files, "no sources found for infra"
+    allowed = set(sys.stdlib_module_names) | {"__future__", "infra"}
+    offences = {str(f.relative_to(ROOT)): sorted(imported_top_levels(f) - allowed) for f in files}
+    assert {k: v for k, v in offences.items() if v} == {}

@@ -27,8 +27,10 @@ from typing import Any
 
 from bridge.errors import BridgeError
 from bridge.recording.config import RecordingConfig
+from infra.atomic import atomic_target, commit, temp_path_for
 
 _log = logging.getLogger(__name__)
+RRD_TMP_SUFFIX = ".tmp.rrd"  # rerun's file sink and ``rrd merge`` get a name that still ends in .rrd
 
 
 def rerun_binary() -> str:
@@ -193,11 +195,6 @@ def start_viewer(config: RecordingConfig) -> LiveViewer | None:
     return viewer
 
 
-def temp_path_for(path: Path) -> Path:
-    """Temporary file beside ``path`` (same directory, so ``os.replace`` is atomic)."""
-    return path.with_name(f".{path.stem}.{os.getpid()}.{time.monotonic_ns()}.tmp.rrd")
-
-
 @dataclass
 class OpenStream:
     """A RecordingStream with its sinks; ``close`` flushes everything and moves the .rrd into place."""
@@ -217,7 +214,7 @@ class OpenStream:
         finally:
             self.stream.disconnect()
             if self.rrd_tmp is not None and self.rrd_path is not None and self.rrd_tmp.exists():
-                os.replace(self.rrd_tmp, self.rrd_path)
+                commit(self.rrd_tmp, self.rrd_path)
             if stop_viewer and self.viewer is not None and self.viewer.is_web:
                 self.viewer.stop()
 
@@ -240,7 +237,7 @@ def open_stream(config: RecordingConfig, blueprint: Any | None = None) -> OpenSt
     sinks: list[Any] = []
     tmp: Path | None = None
     if config.rrd_path is not None:
-        tmp = temp_path_for(config.rrd_path)
+        tmp = temp_path_for(config.rrd_path, suffix=RRD_TMP_SUFFIX)
         sinks.append(rr.FileSink(str(tmp)))
     if url is not None:
         sinks.append(rr.GrpcSink(url))
@@ -254,14 +251,12 @@ def merge_rrd(parts: Sequence[Path], out: Path) -> Path:
     existing = [p for p in parts if p.exists() and p.stat().st_size > 0]
     if not existing:
         raise BridgeError(f"no recording parts to merge into {out}")
-    tmp = temp_path_for(out)
-    proc = subprocess.run([rerun_binary(), "rrd", "merge", *map(str, existing), "-o", str(tmp)],
-                          capture_output=True, text=True, env=dict(os.environ, RERUN_ANALYTICS="0"))
-    if proc.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        tail = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
-        raise BridgeError(f"merging the recording parts failed: {tail}")
-    os.replace(tmp, out)
+    with atomic_target(out, suffix=RRD_TMP_SUFFIX) as tmp:
+        proc = subprocess.run([rerun_binary(), "rrd", "merge", *map(str, existing), "-o", str(tmp)],
+                              capture_output=True, text=True, env=dict(os.environ, RERUN_ANALYTICS="0"))
+        if proc.returncode != 0:
+            tail = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
+            raise BridgeError(f"merging the recording parts failed: {tail}")
     return out
 
 
