@@ -24,7 +24,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--controller", default="all", help=f"{CONTROLLER_HELP} (default all)")
     p.add_argument(
-        "--config", default=None, metavar="PATH.toml", help="TOML overrides of control/defaults.toml"
+        "--config", default=None, metavar="PATH.toml", help="TOML overriding the defaults (see --print-config)"
+    )
+    p.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print every effective setting (defaults, --config, --set) as commented TOML with units and exit",
     )
     p.add_argument(
         "--set",
@@ -124,13 +129,16 @@ def _reaction_times(values: list[str] | None) -> list[float] | None:
 
 
 def _config(args: argparse.Namespace) -> Any:
-    from control.config import load_config, parse_assignment
+    from control.config import load_config
 
-    overrides: dict[str, dict[str, Any]] = {}
-    for text in args.sets:
-        section, key, value = parse_assignment(text)
-        overrides.setdefault(section, {})[key] = value
-    return load_config(args.config, overrides or None)
+    return load_config(args.config, args.sets)
+
+
+def _print_config(args: argparse.Namespace) -> int:
+    from control.config import config_to_toml
+
+    print(config_to_toml(_config(args)), end="")
+    return 0
 
 
 def _safe(name: str) -> str:
@@ -138,6 +146,8 @@ def _safe(name: str) -> str:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    if args.print_config:
+        return _print_config(args)
     from control import report
     from control.csvio import write_csv_atomic
     from control.scenarios import build_scenarios
@@ -183,27 +193,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _grid_configs(cfg: Any, specs: list[str]) -> tuple[list[Any], list[str]]:
-    from control.config import apply_overrides, parse_assignment
+    from control.config import apply_overrides
+    from infra.tomlconfig import assignments_to_mapping, parse_assignment
 
-    axes: list[tuple[str, str, list[Any]]] = []
+    axes: list[tuple[str, list[Any]]] = []
     for spec in specs:
-        section, key, value = parse_assignment(spec.replace("=", "=[", 1) + "]")
+        key, value = parse_assignment(spec.replace("=", "=[", 1) + "]", ControlError)
         if not isinstance(value, list) or not value:
             raise ControlError(f"--grid {spec!r}: expected SECTION.KEY=V1,V2,...")
-        axes.append((section, key, value))
+        axes.append((key, value))
     if not axes:
         return [cfg], ["default"]
     cfgs, labels = [], []
-    for combo in itertools.product(*(vals for _, _, vals in axes)):
-        over: dict[str, dict[str, Any]] = {}
-        for (section, key, _), val in zip(axes, combo, strict=True):
-            over.setdefault(section, {})[key] = val
-        cfgs.append(apply_overrides(cfg, over))
-        labels.append(",".join(f"{s}.{k}={v}" for (s, k, _), v in zip(axes, combo, strict=True)))
+    for combo in itertools.product(*(vals for _, vals in axes)):
+        chosen = [(key, val) for (key, _), val in zip(axes, combo, strict=True)]
+        cfgs.append(apply_overrides(cfg, assignments_to_mapping(chosen)))
+        labels.append(",".join(f"{key}={val}" for key, val in chosen))
     return cfgs, labels
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    if args.print_config:
+        return _print_config(args)
     from control import report
     from control.scenarios import load_lead
     from control.sweep import boundary

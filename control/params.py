@@ -1,213 +1,145 @@
 """Typed parameters of the vehicle-following core (one frozen dataclass per group, SI units).
 
-Every field carries its valid range in ``metadata`` (``lo``/``hi`` with ``lo_open``/``hi_open``), used by
-:func:`validate` and by the TOML loader in :mod:`control.config`. Defaults: control-spec.md section 3.
+Every field is an :func:`infra.tomlconfig.setting`: default, description, unit and valid range, in one place
+(the TOML loader in :mod:`control.config` and ``--print-config`` read them). :func:`validate` adds the
+cross-field constraints. Defaults: control-spec.md section 3.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-from typing import Any
+from dataclasses import dataclass
 
 from control.errors import ControlError
-
-
-def _p(
-    default: Any,
-    lo: float | None = None,
-    hi: float | None = None,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    doc: str = "",
-) -> Any:
-    return field(
-        default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "doc": doc}
-    )
+from infra.tomlconfig import check, section, setting
 
 
 @dataclass(frozen=True)
 class SimParams:
     """Simulation clock."""
 
-    dt_s: float = _p(0.01, 0.0, 1.0, lo_open=True, doc="integration step, s")
-    duration_s: float = _p(
-        100.0, 0.0, 1e6, lo_open=True, doc="scenario length of eq62/sudden/constant runs, s"
-    )
-    max_delay_s: float = _p(10.0, 0.0, 600.0, lo_open=True, doc="ring-buffer length; longer R are clamped, s")
+    dt_s: float = setting(0.01, "integration step (explicit Euler)", "s", lo=0.0, hi=1.0, lo_open=True)
+    duration_s: float = setting(100.0, "length of the eq62/sudden/constant-R runs", "s", lo=0.0, hi=1e6, lo_open=True)
+    max_delay_s: float = setting(10.0, "ring-buffer length; longer R are clamped", "s", lo=0.0, hi=600.0, lo_open=True)
 
 
 @dataclass(frozen=True)
 class IdmParams:
     """Driver model (IDM on the delayed state) and the constant-time-gap reference s* = s0 + T v."""
 
-    s0_m: float = _p(3.0, 0.0, 100.0, doc="standstill gap, m")
-    time_gap_s: float = _p(1.5, 0.0, 10.0, lo_open=True, doc="desired time gap T, s")
-    a_max_mps2: float = _p(3.0, 0.0, 20.0, lo_open=True, doc="IDM maximum acceleration, m/s^2")
-    b_comfort_mps2: float = _p(1.5, 0.0, 20.0, lo_open=True, doc="IDM comfortable deceleration, m/s^2")
-    v_max_mps: float = _p(35.0, 0.0, 200.0, lo_open=True, doc="IDM desired speed, m/s")
-    s_min_m: float = _p(0.1, 0.0, 10.0, lo_open=True, doc="floor of the delayed gap inside the IDM, m")
+    s0_m: float = setting(3.0, "standstill gap", "m", lo=0.0, hi=100.0)
+    time_gap_s: float = setting(1.5, "desired time gap T", "s", lo=0.0, hi=10.0, lo_open=True)
+    a_max_mps2: float = setting(3.0, "IDM maximum acceleration", "m/s^2", lo=0.0, hi=20.0, lo_open=True)
+    b_comfort_mps2: float = setting(1.5, "IDM comfortable deceleration", "m/s^2", lo=0.0, hi=20.0, lo_open=True)
+    v_max_mps: float = setting(35.0, "IDM desired speed", "m/s", lo=0.0, hi=200.0, lo_open=True)
+    s_min_m: float = setting(0.1, "floor of the delayed gap inside the IDM", "m", lo=0.0, hi=10.0, lo_open=True)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
     """Follower plant: first-order actuator lag and limits."""
 
-    tau_s: float = _p(0.3, 0.0, 10.0, lo_open=True, doc="actuator time constant, s")
-    a_min_mps2: float = _p(-6.0, -50.0, 0.0, hi_open=True, doc="lower acceleration limit, m/s^2")
-    a_max_mps2: float = _p(3.0, 0.0, 50.0, lo_open=True, doc="upper acceleration limit, m/s^2")
-    limit_request: bool = field(
-        default=True, metadata={"doc": "clip the machine request h to the limits (D13)"}
-    )
+    tau_s: float = setting(0.3, "actuator time constant", "s", lo=0.0, hi=10.0, lo_open=True)
+    a_min_mps2: float = setting(-6.0, "lower acceleration limit", "m/s^2", lo=-50.0, hi=0.0, hi_open=True)
+    a_max_mps2: float = setting(3.0, "upper acceleration limit", "m/s^2", lo=0.0, hi=50.0, lo_open=True)
+    limit_request: bool = setting(True, "clip the machine request h to the limits (D13); false = unbounded")
 
 
 @dataclass(frozen=True)
 class AllocationParams:
-    """Authority allocation eta_c(R) (paper eq 11) and the Km normalisation (D6)."""
+    """Authority allocation eta_c(R) = 0 | k1 (1 + tanh(k2 (R - r_mid))) | 1 (paper eq 11), Km normalisation."""
 
-    k1: float = _p(0.5, 0.0, 1.0, lo_open=True, doc="tanh amplitude, 1")
-    k2: float = _p(3.0, 0.0, 100.0, lo_open=True, doc="tanh slope, 1/s")
-    r_min_s: float = _p(0.1, 0.0, 10.0, doc="below this R the driver has full authority, s")
-    r_mid_s: float = _p(1.0, 0.0, 10.0, doc="midpoint of the transition, s")
-    r_max_s: float = _p(2.0, 0.0, 10.0, lo_open=True, doc="above this R the machine has full authority, s")
-    eta_floor: float = _p(0.05, 0.0, 1.0, lo_open=True, doc="Km floor and anti-windup threshold, 1")
-    kappa: float = _p(1.0, 0.0, 10.0, lo_open=True, doc="Km = kappa max(eta, eta_floor), 1")
-    continuity_tol: float = _p(
-        0.01, 0.0, 0.5, lo_open=True, doc="largest allowed jump of eta at Rmin/Rmax, 1"
+    k1: float = setting(0.5, "tanh amplitude", "1", lo=0.0, hi=1.0, lo_open=True)
+    k2: float = setting(3.0, "tanh slope", "1/s", lo=0.0, hi=100.0, lo_open=True)
+    r_min_s: float = setting(0.1, "below this R the driver has full authority", "s", lo=0.0, hi=10.0)
+    r_mid_s: float = setting(1.0, "midpoint of the transition", "s", lo=0.0, hi=10.0)
+    r_max_s: float = setting(2.0, "above this R the machine has full authority", "s", lo=0.0, hi=10.0, lo_open=True)
+    eta_floor: float = setting(
+        0.05, "Km floor; below it adaptation is held (anti-windup)", "1", lo=0.0, hi=1.0, lo_open=True
+    )
+    kappa: float = setting(1.0, "Km = kappa max(eta, eta_floor)", "1", lo=0.0, hi=10.0, lo_open=True)
+    continuity_tol: float = setting(
+        0.01, "largest jump of eta accepted at r_min_s/r_max_s", "1", lo=0.0, hi=0.5, lo_open=True
     )
 
 
 @dataclass(frozen=True)
 class FtsmcParams:
-    """Fast non-singular terminal sliding mode (eq 21, D7, D8); shared by FTSMC and A-FTSMC."""
+    """NTSM surface psi = E1 + beta |E2|^q sgn(E2) (eq 21, D7, D8); shared by FTSMC and A-FTSMC."""
 
-    beta: float = _p(1.5, 0.0, 100.0, lo_open=True, doc="surface weight, s^q / m^(q-1)")
-    delta: float = _p(1.25, 1.0, 1.5, hi_open=True, doc="q = delta + (1-delta) sgn(|E2| - eps), 1")
-    eps: float = _p(1.0, 0.0, 100.0, lo_open=True, doc="q switching threshold on |E2|, m/s")
-    alpha1: float = _p(1.0, 0.0, 100.0, doc="switching gain, m/s^2")
-    alpha2: float = _p(1.0, 0.0, 100.0, doc="proportional surface gain, 1/s^2")
-    b1: float = _p(1.0, 0.0, 100.0, doc="A(t) = b1 + b2 exp(-decay t): constant part, 1")
-    b2: float = _p(2.0, 0.0, 100.0, doc="A(t) declining part, 1")
-    decay_per_s: float = _p(0.5, 0.0, 100.0, doc="decay rate of A(t) (the paper's 'a'), 1/s")
-    phi: float = _p(0.3, 0.0, 100.0, lo_open=True, doc="boundary layer of sat(psi) and sat(sigma) in A-FTSMC")
-    literal_surface: bool = field(
-        default=False,
-        metadata={"doc": "paper's literal surface psi = E2 + beta |E2|^q sgn(E2) (D7; e1 uncontrolled)"},
+    beta: float = setting(1.5, "surface weight", "s^q/m^(q-1)", lo=0.0, hi=100.0, lo_open=True)
+    delta: float = setting(1.25, "q = delta + (1-delta) sgn(|E2| - eps)", "1", lo=1.0, hi=1.5, hi_open=True)
+    eps: float = setting(1.0, "q switching threshold on |E2|", "m/s", lo=0.0, hi=100.0, lo_open=True)
+    alpha1: float = setting(1.0, "switching gain", "m/s^2", lo=0.0, hi=100.0)
+    alpha2: float = setting(1.0, "proportional surface gain", "1/s^2", lo=0.0, hi=100.0)
+    b1: float = setting(1.0, "A(t) = b1 + b2 exp(-decay_per_s t): constant part", "1", lo=0.0, hi=100.0)
+    b2: float = setting(2.0, "A(t): declining part", "1", lo=0.0, hi=100.0)
+    decay_per_s: float = setting(0.5, "decay rate of A(t) (the paper's 'a')", "1/s", lo=0.0, hi=100.0)
+    phi: float = setting(
+        0.3, "boundary layer of sat(psi) and sat(sigma) in A-FTSMC", "1", lo=0.0, hi=100.0, lo_open=True
     )
-
-
-def _triple(default: tuple[float, float, float], doc: str) -> Any:
-    return field(
-        default=default,
-        metadata={"lo": 0.0, "hi": 1e3, "lo_open": False, "hi_open": False, "doc": doc, "length": 3},
-    )
+    literal_surface: bool = setting(False, "the paper's literal psi = E2 + beta |E2|^q sgn(E2) (D7; e1 uncontrolled)")
 
 
 @dataclass(frozen=True)
 class AftsmcParams:
     """Adaptive integral sliding mode layer of A-FTSMC (eq 44-61, D9-D12)."""
 
-    theta_per_s: float = _p(2.0, 0.0, 100.0, lo_open=True, doc="ISM decay rate, 1/s")
-    k3: float = _p(1.0, 0.0, 100.0, doc="linear reaching gain, 1/s")
-    k4: float = _p(0.5, 0.0, 100.0, doc="power reaching gain")
-    p2: float = _p(0.5, 0.0, 1.0, lo_open=True, hi_open=True, doc="power of the reaching term, 1")
-    rate: tuple[float, float, float] = _triple((0.5, 0.05, 0.2), "adaptation rates k0, k1, k2")
-    kbar: tuple[float, float, float] = _triple((0.05, 0.005, 0.02), "push-up rates below alpha_xi")
-    alpha_xi: tuple[float, float, float] = _triple((0.05, 0.005, 0.02), "projection floors of xi_hat")
-    xi_init: tuple[float, float, float] = _triple((0.1, 0.01, 0.05), "initial xi_hat")
-    ism_layer: bool = field(default=True, metadata={"doc": "false: ablation without the adaptive ISM layer"})
+    theta_per_s: float = setting(2.0, "ISM decay rate", "1/s", lo=0.0, hi=100.0, lo_open=True)
+    k3: float = setting(1.0, "linear reaching gain", "1/s", lo=0.0, hi=100.0)
+    k4: float = setting(0.5, "power reaching gain", "1", lo=0.0, hi=100.0)
+    p2: float = setting(0.5, "power of the reaching term", "1", lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    rate: tuple[float, float, float] = setting((0.5, 0.05, 0.2), "adaptation rates k0, k1, k2", lo=0.0, hi=1e3)
+    kbar: tuple[float, float, float] = setting((0.05, 0.005, 0.02), "push-up rates below alpha_xi", lo=0.0, hi=1e3)
+    alpha_xi: tuple[float, float, float] = setting((0.05, 0.005, 0.02), "projection floors of xi_hat", lo=0.0, hi=1e3)
+    xi_init: tuple[float, float, float] = setting((0.1, 0.01, 0.05), "initial xi_hat", lo=0.0, hi=1e3)
+    ism_layer: bool = setting(True, "false: ablation without the adaptive ISM layer")
 
 
 @dataclass(frozen=True)
 class PidParams:
-    """PID on the mirrored distance error (gains divided by Km)."""
+    """PID on the mirrored distance error: w = -(kp E1 + ki int E1 + kd E2) / Km."""
 
-    kp: float = _p(0.6, 0.0, 100.0, doc="proportional gain, 1/s^2")
-    ki: float = _p(0.05, 0.0, 100.0, doc="integral gain, 1/s^3")
-    kd: float = _p(1.6, 0.0, 100.0, doc="gain on E2, 1/s")
+    kp: float = setting(0.6, "proportional gain", "1/s^2", lo=0.0, hi=100.0)
+    ki: float = setting(0.05, "integral gain", "1/s^3", lo=0.0, hi=100.0)
+    kd: float = setting(1.6, "gain on E2", "1/s", lo=0.0, hi=100.0)
 
 
 @dataclass(frozen=True)
 class HinfParams:
     """H-infinity state feedback on [int E1, E1, E2] from the game Riccati equation."""
 
-    q: tuple[float, float, float] = field(
-        default=(0.05, 0.6, 0.5),
-        metadata={
-            "lo": 0.0,
-            "hi": 1e6,
-            "lo_open": True,
-            "hi_open": False,
-            "doc": "state weights diag(Q)",
-            "length": 3,
-        },
-    )
-    r: float = _p(1.0, 0.0, 1e6, lo_open=True, doc="control weight")
-    g_factor: float = _p(1.5, 1.0, 100.0, hi_open=False, doc="g = g_factor * bisected minimum g, 1")
-    g_lo: float = _p(0.01, 0.0, 1e6, lo_open=True, doc="bisection bracket, lower end")
-    g_hi: float = _p(100.0, 0.0, 1e6, lo_open=True, doc="bisection bracket, upper end")
-    iterations: int = _p(60, 1, 1000, doc="geometric bisection iterations")
-    fixed_gain: bool = field(
-        default=False,
-        metadata={"doc": "fixed-gain variant designed for eta = 1: w = -K x, no 1/Km normalisation"},
-    )
+    q: tuple[float, float, float] = setting((0.05, 0.6, 0.5), "state weights diag(Q)", lo=0.0, hi=1e6, lo_open=True)
+    r: float = setting(1.0, "control weight", "1", lo=0.0, hi=1e6, lo_open=True)
+    g_factor: float = setting(1.5, "g = g_factor * bisected minimum g", "1", lo=1.0, hi=100.0)
+    g_lo: float = setting(0.01, "bisection bracket, lower end", "1", lo=0.0, hi=1e6, lo_open=True)
+    g_hi: float = setting(100.0, "bisection bracket, upper end", "1", lo=0.0, hi=1e6, lo_open=True)
+    iterations: int = setting(60, "geometric bisection iterations", lo=1, hi=1000)
+    fixed_gain: bool = setting(False, "fixed-gain variant designed for eta = 1: w = -K x, no 1/Km normalisation")
 
 
 @dataclass(frozen=True)
 class FailsafeParams:
-    """What the live loop does when R is unknown."""
+    """What the simulated driver does while R is unknown (the staleness limit is the bridge's, [bridge])."""
 
-    reaction_time_s: float = _p(
-        2.0, 0.0, 10.0, doc="conservative driver delay used in fail-safe (default Rmax), s"
+    reaction_time_s: float = setting(
+        2.0, "driver delay assumed while R is unknown (eta = 1 then); default Rmax", "s", lo=0.0, hi=10.0
     )
-    stale_limit_s: float = _p(0.5, 0.0, 60.0, lo_open=True, doc="estimate age beyond which it is stale, s")
 
 
 @dataclass(frozen=True)
 class ControlConfig:
     """All parameter groups; TOML section names are the attribute names."""
 
-    sim: SimParams = field(default_factory=SimParams)
-    idm: IdmParams = field(default_factory=IdmParams)
-    vehicle: VehicleParams = field(default_factory=VehicleParams)
-    allocation: AllocationParams = field(default_factory=AllocationParams)
-    ftsmc: FtsmcParams = field(default_factory=FtsmcParams)
-    aftsmc: AftsmcParams = field(default_factory=AftsmcParams)
-    pid: PidParams = field(default_factory=PidParams)
-    hinf: HinfParams = field(default_factory=HinfParams)
-    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
-
-
-SECTIONS: tuple[str, ...] = tuple(f.name for f in fields(ControlConfig))
-
-
-def _check_number(key: str, value: float, meta: Any) -> None:
-    if not math.isfinite(value):
-        raise ControlError(f"{key} = {value!r} is not a finite number")
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
-        op = ">" if meta.get("lo_open") else ">="
-        raise ControlError(f"{key} = {value!r} out of range: must be {op} {lo}")
-    if hi is not None and (value > hi or (meta.get("hi_open") and value == hi)):
-        op = "<" if meta.get("hi_open") else "<="
-        raise ControlError(f"{key} = {value!r} out of range: must be {op} {hi}")
-
-
-def validate_group(section: str, group: Any) -> None:
-    """Check each field of one parameter group against its range; raise ControlError naming the key."""
-    for f in fields(group):
-        key = f"{section}.{f.name}"
-        value = getattr(group, f.name)
-        if isinstance(value, bool):
-            continue
-        if isinstance(value, tuple):
-            if len(value) != f.metadata.get("length", len(value)):
-                raise ControlError(f"{key} must have {f.metadata['length']} values, got {len(value)}")
-            for i, item in enumerate(value):
-                _check_number(f"{key}[{i}]", float(item), f.metadata)
-        else:
-            _check_number(key, float(value), f.metadata)
+    sim: SimParams = section(SimParams)
+    idm: IdmParams = section(IdmParams)
+    vehicle: VehicleParams = section(VehicleParams)
+    allocation: AllocationParams = section(AllocationParams)
+    ftsmc: FtsmcParams = section(FtsmcParams)
+    aftsmc: AftsmcParams = section(AftsmcParams)
+    pid: PidParams = section(PidParams)
+    hinf: HinfParams = section(HinfParams)
+    failsafe: FailsafeParams = section(FailsafeParams)
 
 
 def eta_jumps(p: AllocationParams) -> tuple[float, float]:
@@ -219,8 +151,7 @@ def eta_jumps(p: AllocationParams) -> tuple[float, float]:
 
 def validate(cfg: ControlConfig) -> ControlConfig:
     """Range checks of every field plus the cross-field constraints; returns cfg unchanged when valid."""
-    for name in SECTIONS:
-        validate_group(name, getattr(cfg, name))
+    check(cfg, ControlError)
     a = cfg.allocation
     if not a.r_min_s < a.r_mid_s < a.r_max_s:
         raise ControlError(

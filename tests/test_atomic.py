@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 
-from infra import atomic
 from infra.atomic import atomic_target, atomic_write, commit, temp_path_for
 
 
@@ -62,7 +61,7 @@ def test_fsyncs_file_then_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
         synced.append("dir" if stat.S_ISDIR(os.fstat(fd).st_mode) else os.readlink(f"/proc/self/fd/{fd}"))
         real_fsync(fd)
 
-    monkeypatch.setattr(atomic.os, "fsync", spy)
+    monkeypatch.setattr(os, "fsync", spy)
     target = tmp_path / "f.txt"
     atomic_write(target, "data")
     assert len(synced) == 2 and synced[1] == "dir"

@@ -88,7 +88,7 @@ def test_simulate_table_and_out_dir(tmp_path: Path, capsys: pytest.CaptureFixtur
         (["simulate", "--controller", "mpc"], "unknown controller 'mpc'"),
         (["simulate", "--reaction-time", "-0.5"], "--reaction-time"),
         (["simulate", "--reaction-time", "nan"], "--reaction-time"),
-        (["simulate", "--set", "pid.kq=1"], "unknown config key pid.kq"),
+        (["simulate", "--set", "pid.kq=1"], "unknown key pid.kq"),
         (["simulate", "--set", "allocation.k1=0.6"], "allocation.k1"),
         (["simulate", "--set", "sim.dt_s=-0.01"], "sim.dt_s"),
         (["simulate", "--set", "pid.kp=nan"], "pid.kp"),
@@ -109,7 +109,7 @@ def test_config_file_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "vehicle.tau_s" in _err(capsys, ["simulate", "--config", str(nan)])
     broken = tmp_path / "c.toml"
     broken.write_text("[pid\nkp = 1\n")
-    assert "malformed TOML" in _err(capsys, ["simulate", "--config", str(broken)])
+    assert "invalid TOML" in _err(capsys, ["simulate", "--config", str(broken)])
     wrong = tmp_path / "d.toml"
     wrong.write_text('[aftsmc]\nrate = [0.5, 0.05]\nism_layer = "yes"\n')
     assert "aftsmc.rate" in _err(capsys, ["simulate", "--config", str(wrong)])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import fields
 
 import numpy as np
 import pytest
@@ -12,14 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control.allocation import authority, authority_array, km_of
-from control.config import DEFAULTS_PATH, load_config
+from control.config import config_to_toml, load_config
 from control.controllers import NullController, Pid, SlidingMode, sat, sgn
 from control.delay import DelayBuffer, delay_steps
 from control.engine import Engine, resolve_reaction
 from control.hinf import A_MAT, B1_VEC, B2_VEC, design, solve_game_riccati
 from control.idm import idm_accel, idm_desired_gap, idm_equilibrium_gap
 from control.lead import eq62_lead
-from control.params import AllocationParams, ControlConfig, HinfParams, IdmParams, eta_jumps
+from control.params import AllocationParams, ControlConfig, HinfParams, IdmParams, PidParams, eta_jumps
 from control.scenarios import sudden_reaction
 
 ALLOC = AllocationParams()
@@ -208,13 +207,12 @@ def test_eq62_lead_and_sudden_profile() -> None:
 
 
 # --- configuration
-def test_defaults_toml_matches_dataclasses() -> None:
-    data = tomllib.loads(DEFAULTS_PATH.read_text())
-    cfg = ControlConfig()
-    for section in fields(cfg):
-        group = getattr(cfg, section.name)
-        assert set(data[section.name]) == {f.name for f in fields(group)}, section.name
-        for f in fields(group):
-            value = data[section.name][f.name]
-            assert (tuple(value) if isinstance(value, list) else value) == getattr(group, f.name)
-    assert load_config(DEFAULTS_PATH) == cfg
+def test_print_config_is_the_loaded_defaults_with_units() -> None:
+    """The defaults live once (the dataclasses); --print-config renders them as TOML that loads back."""
+    text = config_to_toml(ControlConfig())
+    data = tomllib.loads(text)
+    assert data["sim"]["dt_s"] == 0.01 and data["aftsmc"]["rate"] == [0.5, 0.05, 0.2]
+    assert set(data["failsafe"]) == {"reaction_time_s"}  # the staleness limit is the bridge's ([bridge])
+    assert "[s] (0, 1]" in text.split("dt_s = 0.01", 1)[1].splitlines()[0]
+    assert load_config(overrides=data) == ControlConfig()
+    assert load_config(overrides={"pid": {"kp": 0.9}}).pid == PidParams(kp=0.9)
