@@ -138,7 +138,7 @@ def _ours_worker(
         backend = LiteRtBackend(num_threads=threads)
     else:
         backend = TorchBackend("cpu", native=native)
-    config = FaceStageConfig(device="cpu", refine_eyes=refine_eyes, native_kernels=native)
+    config = FaceStageConfig(refine_eyes=refine_eyes, native_kernels=native)
     stage = FaceStage(config, backend=backend)
     pipe = stage.pipeline
     for f in frames[:WARMUP]:

@@ -1,60 +1,79 @@
 """DmsConfig: the one typed configuration of the driver-monitoring pipeline, loaded from TOML.
 
-``dms/defaults.toml`` documents every default. A user file (``--config PATH.toml``) overrides any subset;
-tables and keys are checked against the dataclasses, so a misspelt key is an error, not silently ignored.
-
-Tables: ``[source]`` (:class:`SourceConfig`), ``[pipeline]`` (:class:`PipelineConfig`), ``[face]``
-(``dms.face.FaceStageConfig``), ``[temporal]`` (``dms.temporal.TemporalConfig``), ``[estimator]``
-(:class:`EstimatorConfig`).
+The defaults live once, in the dataclasses (each setting with its unit and range): :class:`SourceConfig`
+``[source]``, :class:`PipelineConfig` ``[pipeline]``, ``dms.face.FaceStageConfig`` ``[face]``,
+``dms.temporal.TemporalConfig`` ``[temporal]`` and :class:`EstimatorConfig` ``[estimator]``. A user file
+(``--config PATH.toml``) and ``--set table.key=value`` override any subset through :mod:`infra.tomlconfig`:
+a misspelt key, a wrong type or a value out of range is a one-line :class:`DmsError`.
+``hmvfas dms --print-config`` prints :func:`config_to_toml`: every effective value with its unit, as TOML.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import tomllib
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dms.errors import DmsError
+from infra.tomlconfig import load, section, setting, to_toml
 
 if TYPE_CHECKING:
     from dms.face import FaceStageConfig
     from dms.temporal import TemporalConfig
 
-DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
+HEADER = (
+    "HM-VFAS driver-monitoring configuration (hmvfas dms / vision / eval --config FILE.toml).\n"
+    "Units in each comment as [unit]; ranges as [lo, hi]. Unknown tables or keys are rejected."
+)
 
 
 @dataclass(frozen=True)
 class SourceConfig:
-    image_fps: float = 30.0  # nominal rate of an image folder (it carries no clock), frames/s
-    queue_size: int = 4  # frames decoded ahead in recorded mode (back-pressure beyond that)
-    live_queue_size: int = 1  # newest frames kept in live mode (older ones are dropped and counted)
-    camera_max_failures: int = 30  # consecutive failed camera reads before the source stops
+    """Video sources."""
+
+    image_fps: float = setting(
+        30.0, "nominal rate of an image folder (it carries no clock)", "frames/s", lo=0.0, lo_open=True
+    )
+    queue_size: int = setting(4, "recorded mode: frames decoded ahead (the decoder waits beyond that)", "frames", lo=1)
+    live_queue_size: int = setting(
+        1, "live mode: newest frames kept; older ones are dropped and counted", "frames", lo=1
+    )
+    camera_max_failures: int = setting(30, "consecutive failed camera reads before the camera source stops", lo=1)
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    device: str = "auto"  # torch device for the face stage: auto | cpu | cuda
-    checkpoint_s: float = 2.0  # seconds between atomic rewrites of frames.csv / events.json / summary.json
-    torch_threads: int = 1  # intra-op threads per pipeline process (0 = torch's default)
-    face_mode: str = "per_frame"  # per_frame: face result depends on the frame only | tracking: ROI tracking
+    """The pipeline process."""
+
+    device: str = setting(
+        "auto", "torch device of the face stage (--device overrides)", choices=("auto", "cpu", "cuda")
+    )
+    checkpoint_s: float = setting(
+        2.0, "time between atomic rewrites of frames.csv, events.json, summary.json", "s", lo=0.0, lo_open=True
+    )
+    torch_threads: int = setting(1, "torch intra-op threads per pipeline process (0 = torch's default)", lo=0)
+    face_mode: str = setting(
+        "per_frame",
+        "per_frame: a frame's face result depends on that frame only (live = recorded); tracking: follow the ROI",
+        choices=("per_frame", "tracking"),
+    )
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    rules: str = ""  # fuzzy rule file (TOML); empty = the package's default rules
+    """The fuzzy reaction-time estimator."""
+
+    rules: str = setting("", "fuzzy rule file (TOML); empty = the package's default rules (dms/fuzzy_rules.toml)")
 
 
-def _default_face() -> Any:
+def _default_face() -> FaceStageConfig:
     from dms.face import FaceStageConfig
 
     return FaceStageConfig()
 
 
-def _default_temporal() -> Any:
+def _default_temporal() -> TemporalConfig:
     from dms.temporal import TemporalConfig
 
     return TemporalConfig()
@@ -62,141 +81,25 @@ def _default_temporal() -> Any:
 
 @dataclass(frozen=True)
 class DmsConfig:
-    source: SourceConfig = field(default_factory=SourceConfig)
-    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
-    face: FaceStageConfig = field(default_factory=_default_face)
-    temporal: TemporalConfig = field(default_factory=_default_temporal)
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    source: SourceConfig = section(SourceConfig)
+    pipeline: PipelineConfig = section(PipelineConfig)
+    face: FaceStageConfig = section(_default_face, "face stage: detection, landmarks, tracking, driver choice")
+    temporal: TemporalConfig = section(_default_temporal, "temporal driver state: times in s, angles in degrees")
+    estimator: EstimatorConfig = section(EstimatorConfig)
 
     @property
     def rules_path(self) -> Path | None:
         return Path(self.estimator.rules).expanduser() if self.estimator.rules else None
 
 
-def _coerce(value: Any, default: Any, where: str) -> Any:
-    """Check ``value`` against the type of the dataclass default and convert lists to tuples."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise DmsError(f"{where} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, int) and not isinstance(default, bool):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise DmsError(f"{where} must be an integer, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise DmsError(f"{where} must be a finite number, got {value!r}")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise DmsError(f"{where} must be a string, got {value!r}")
-        return value
-    if isinstance(default, tuple):
-        if not isinstance(value, list | tuple):
-            raise DmsError(f"{where} must be an array, got {value!r}")
-        if default:
-            return tuple(_coerce(v, default[0], f"{where}[{i}]") for i, v in enumerate(value))
-        return tuple(value)
-    if dataclasses.is_dataclass(default) and not isinstance(default, type):
-        if not isinstance(value, Mapping):
-            raise DmsError(f"{where} must be a table, got {value!r}")
-        return _override(default, value, where)
-    return value  # None defaults and other types are taken as given
-
-
-def _override(base: Any, table: Mapping[str, Any], where: str) -> Any:
-    names = {f.name for f in dataclasses.fields(base)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise DmsError(
-            f"unknown key(s) in [{where}]: {', '.join(unknown)} (known: {', '.join(sorted(names))})"
-        )
-    changes = {k: _coerce(v, getattr(base, k), f"{where}.{k}") for k, v in table.items()}
-    try:
-        return dataclasses.replace(base, **changes)
-    except (TypeError, ValueError) as exc:
-        raise DmsError(f"invalid [{where}]: {exc}") from exc
-
-
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise DmsError(f"config file not found: {path}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise DmsError(f"invalid TOML in {path}: {exc}") from exc
-    except OSError as exc:
-        raise DmsError(f"cannot read config {path}: {exc.strerror}") from exc
-
-
-def config_from_mapping(
-    data: Mapping[str, Any], base: DmsConfig | None = None, where: str = "config"
+def load_config(
+    path: str | Path | None = None, overrides: Sequence[str] | Mapping[str, Any] | None = None
 ) -> DmsConfig:
-    """Apply a parsed TOML mapping over ``base`` (the dataclass defaults when None)."""
-    cfg = base if base is not None else DmsConfig()
-    tables = {f.name for f in dataclasses.fields(DmsConfig)}
-    unknown = sorted(set(data) - tables)
-    if unknown:
-        raise DmsError(
-            f"unknown table(s) in {where}: {', '.join(unknown)} (known: {', '.join(sorted(tables))})"
-        )
-    changes: dict[str, Any] = {}
-    for name, table in data.items():
-        if not isinstance(table, Mapping):
-            raise DmsError(f"[{name}] in {where} must be a table")
-        changes[name] = _override(getattr(cfg, name), table, name)
-    cfg = dataclasses.replace(cfg, **changes)
-    validate(cfg)
-    return cfg
-
-
-def validate(cfg: DmsConfig) -> None:
-    s, p = cfg.source, cfg.pipeline
-    if not s.image_fps > 0:
-        raise DmsError(f"source.image_fps must be > 0, got {s.image_fps}")
-    if s.queue_size < 1 or s.live_queue_size < 1:
-        raise DmsError("source.queue_size and source.live_queue_size must be >= 1")
-    if s.camera_max_failures < 1:
-        raise DmsError("source.camera_max_failures must be >= 1")
-    if p.device not in ("auto", "cpu", "cuda"):
-        raise DmsError(f"pipeline.device must be auto, cpu or cuda, got {p.device!r}")
-    if p.face_mode not in ("per_frame", "tracking"):
-        raise DmsError(f"pipeline.face_mode must be per_frame or tracking, got {p.face_mode!r}")
-    if not p.checkpoint_s > 0:
-        raise DmsError(f"pipeline.checkpoint_s must be > 0, got {p.checkpoint_s}")
-    if p.torch_threads < 0:
-        raise DmsError(f"pipeline.torch_threads must be >= 0, got {p.torch_threads}")
-
-
-def load_config(path: str | Path | None = None) -> DmsConfig:
-    """The packaged defaults, overridden by ``path`` (a TOML file) when given."""
-    cfg = config_from_mapping(_read_toml(DEFAULTS_PATH), where=str(DEFAULTS_PATH))
-    if path is not None:
-        p = Path(path).expanduser()
-        cfg = config_from_mapping(_read_toml(p), base=cfg, where=str(p))
-    return cfg
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, tuple | list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if v is None:
-        return '""'
-    return repr(v)
+    """The dataclass defaults, then the TOML file at ``path`` (if given), then ``overrides``
+    (``"table.key=value"`` strings as from ``--set``, or a ``{table: {key: value}}`` mapping)."""
+    return load(DmsConfig(), DmsError, path, overrides)
 
 
 def config_to_toml(cfg: DmsConfig) -> str:
-    """Every effective value of ``cfg`` as TOML (``hmvfas dms --print-config``); loads back to ``cfg``."""
-    lines: list[str] = []
-    for f in dataclasses.fields(cfg):
-        lines.append(f"[{f.name}]")
-        table = getattr(cfg, f.name)
-        for g in dataclasses.fields(table):
-            lines.append(f"{g.name} = {_toml_value(getattr(table, g.name))}")
-        lines.append("")
-    return "\n".join(lines)
+    """Every effective value of ``cfg`` as commented TOML (``hmvfas dms --print-config``); loads back to ``cfg``."""
+    return to_toml(cfg, HEADER)

@@ -18,13 +18,12 @@ Anything else yields ``FrameResult.no_face("invalid frame: ...")``; a non-array 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
 from dms.errors import DmsError
+from infra.tomlconfig import check, setting
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
 from models.iris import IrisBackend, IrisRefiner
@@ -39,71 +38,38 @@ MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
 
 @dataclass(frozen=True)
 class FaceStageConfig:
-    """Face-stage settings (TOML table ``[face]``; every key optional, defaults below)."""
+    """Face-stage settings (TOML table ``[face]``; every key optional). The device and the torch threads are
+    the pipeline's (``[pipeline] device``, ``torch_threads``, ``--device``)."""
 
-    # K: also run the detector every K frames while tracking (0 = only when the face is lost)
-    detect_every_n_frames: int = 30
-    presence_threshold: float = 0.5  # FaceMesh presence probability below which the face counts as lost
-    min_detector_score: float = 0.5  # BlazeFace sigmoid score threshold
-    nms_iou: float = 0.3  # weighted-NMS IoU threshold
-    max_faces: int = 4  # consider at most this many detections (best scores) when choosing the driver
-    weight_size: float = 1.0  # driver choice: weight of sqrt(area) relative to the largest face
-    weight_centre: float = 0.5  # driver choice: weight of closeness to the frame centre (1 centre, 0 corner)
-    weight_continuity: float = 2.0  # driver choice: weight of IoU with the previous driver's box
-    switch_margin: float = 0.3  # hysteresis: a new face must beat the continuing driver's score by this much
-    continuity_min_iou: float = 0.2  # IoU with the previous driver above which a detection is "the same face"
-    device: str = "auto"  # "auto" | "cpu" | "cuda"
-    torch_threads: int = 0  # torch intra-op CPU threads (0 = torch's default)
-    refine_eyes: bool = True  # refine the eye contours with MediaPipe's iris model (eyelids that follow blinks)
-    # CPU: depthwise layers and bias + activation steps on the native kernels (models/native.py, built once per
-    # machine with g++; the networks run ~35-40 % faster); false, or no compiler, = torch's own operators
-    # (same results to float rounding)
-    native_kernels: bool = True
+    detect_every_n_frames: int = setting(
+        30, "also run the detector every N frames while tracking (0 = only when the face is lost)", "frames", lo=0
+    )
+    presence_threshold: float = setting(
+        0.5, "FaceMesh presence probability below which the face is lost", "1", lo=0, hi=1, lo_open=True, hi_open=True
+    )
+    min_detector_score: float = setting(
+        0.5, "BlazeFace sigmoid score threshold", "1", lo=0.0, hi=1.0, lo_open=True, hi_open=True
+    )
+    nms_iou: float = setting(0.3, "weighted-NMS IoU threshold", "1", lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    max_faces: int = setting(4, "consider at most this many detections (best scores) when choosing the driver", lo=1)
+    weight_size: float = setting(1.0, "driver choice: weight of sqrt(area) relative to the largest face", "1", lo=0.0)
+    weight_centre: float = setting(
+        0.5, "driver choice: weight of closeness to the frame centre (1 centre, 0 corner)", "1", lo=0.0
+    )
+    weight_continuity: float = setting(2.0, "driver choice: weight of IoU with the previous driver's box", "1", lo=0.0)
+    switch_margin: float = setting(
+        0.3, "hysteresis: a new face must beat the continuing driver's score by this much", "1", lo=0.0
+    )
+    continuity_min_iou: float = setting(
+        0.2, "IoU with the previous driver above which a detection is the same face", "1", lo=0.0, hi=1.0, hi_open=True
+    )
+    refine_eyes: bool = setting(True, "refine the eye contours with MediaPipe's iris model (eyelids follow blinks)")
+    native_kernels: bool = setting(
+        True, "CPU: depthwise and bias + activation layers on the native kernels (models/native.py); false = torch's"
+    )
 
     def __post_init__(self) -> None:
-        checks = [
-            (self.detect_every_n_frames >= 0, "detect_every_n_frames must be >= 0"),
-            (0.0 < self.presence_threshold < 1.0, "presence_threshold must be in (0, 1)"),
-            (0.0 < self.min_detector_score < 1.0, "min_detector_score must be in (0, 1)"),
-            (0.0 < self.nms_iou < 1.0, "nms_iou must be in (0, 1)"),
-            (self.max_faces >= 1, "max_faces must be >= 1"),
-            (
-                min(self.weight_size, self.weight_centre, self.weight_continuity, self.switch_margin) >= 0.0,
-                "driver-selection weights and switch_margin must be >= 0",
-            ),
-            (0.0 <= self.continuity_min_iou < 1.0, "continuity_min_iou must be in [0, 1)"),
-            (
-                self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:"),
-                "device must be auto, cpu or cuda",
-            ),
-            (self.torch_threads >= 0, "torch_threads must be >= 0"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise DmsError(f"face config: {message}")
-
-    @classmethod
-    def from_mapping(cls, table: Mapping[str, Any]) -> FaceStageConfig:
-        """Build from a TOML table, rejecting unknown keys and wrong types (DmsError, one line)."""
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(table) - set(known))
-        if unknown:
-            raise DmsError(f"face config: unknown key(s) {', '.join(unknown)}")
-        values: dict[str, Any] = {}
-        for key, value in table.items():
-            default = getattr(cls, key)
-            if isinstance(default, bool) and isinstance(value, bool):
-                values[key] = value
-                continue
-            if isinstance(default, bool) or isinstance(value, bool):
-                raise DmsError(f"face config: {key} must be a {type(default).__name__}")
-            if isinstance(default, float) and isinstance(value, int | float):
-                values[key] = float(value)
-            elif isinstance(value, type(default)):
-                values[key] = value
-            else:
-                raise DmsError(f"face config: {key} must be a {type(default).__name__}, got {value!r}")
-        return cls(**values)
+        check(self, DmsError, "face.")
 
 
 def prepare_frame(frame: object) -> tuple[np.ndarray | None, str | None]:
@@ -195,16 +161,14 @@ class FaceStage:
         backend: InferenceBackend | None = None,
         iris_backend: IrisBackend | None = None,
     ) -> None:
-        """``device`` overrides ``config.device``; ``backend`` replaces the torch networks (tests).
+        """``device``: torch device of the networks (default auto); ``backend`` replaces the torch networks (tests).
         ``iris_backend`` replaces the torch iris net when ``config.refine_eyes``; by default ``backend`` is used
         when it has an ``iris`` method, else the torch iris net on the face networks' device."""
         self.config = config or FaceStageConfig()
         if backend is None:
-            from models.device import configure_threads
             from models.pipeline import TorchBackend
 
-            configure_threads(self.config.torch_threads)
-            backend = TorchBackend(device or self.config.device, native=self.config.native_kernels)
+            backend = TorchBackend(device or "auto", native=self.config.native_kernels)
         self.backend = backend
         self.refiner: IrisRefiner | None = None
         if self.config.refine_eyes:
@@ -214,7 +178,7 @@ class FaceStage:
                 from models.iris import TorchIrisBackend
 
                 iris_backend = TorchIrisBackend(
-                    getattr(backend, "device", None) or device or self.config.device,
+                    getattr(backend, "device", None) or device or "auto",
                     native=self.config.native_kernels,
                 )
             self.refiner = IrisRefiner(iris_backend)

@@ -41,7 +41,10 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--camera", type=int, metavar="N", help="read camera device N instead of SOURCE")
     p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
-    p.add_argument("--config", type=Path, metavar="PATH.toml", help="TOML overriding dms/defaults.toml")
+    p.add_argument("--config", type=Path, metavar="PATH.toml", help="TOML overriding the defaults (--print-config)")
+    p.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="TABLE.KEY=VALUE", help="override one setting"
+    )
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes for a folder of videos")
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
@@ -109,7 +112,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.print_config:
         from dms.config import config_to_toml
 
-        print(config_to_toml(load_config(args.config)), end="")
+        print(config_to_toml(load_config(args.config, args.sets)), end="")
         return 0
     if args.source is None and args.camera is None:
         raise DmsError("give a SOURCE (video file, image folder or folder of videos) or --camera N")
@@ -119,7 +122,7 @@ def handle(args: argparse.Namespace) -> int:
         raise DmsError(f"--jobs must be >= 1, got {args.jobs}")
     if args.max_frames is not None and args.max_frames < 1:
         raise DmsError(f"--max-frames must be >= 1, got {args.max_frames}")
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.sets)
     out = args.out if args.out is not None else _default_out(args)
     if args.source is not None:
         src = Path(args.source)

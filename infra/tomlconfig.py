@@ -308,7 +308,7 @@ def _comment(spec: Spec | None) -> str:
         parts.append(f"[{spec.unit}]")
     rng = spec.range_text()
     if rng:
-        parts.append(rng)
+        parts.append(f"one of {rng}" if spec.choices else rng)
     return "  # " + " ".join(parts) if parts else ""
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig, prepare_frame, select_driver
+from models.device import configure_threads
 from models.errors import ModelError
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -18,6 +19,11 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 THREADS = 1
 CLIPS = sorted(p for p in (DATA / "videos").iterdir() if p.suffix in (".avi", ".mpg", ".mp4"))
 
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _torch_threads() -> None:
+    configure_threads(THREADS)  # process-wide, as the pipeline does from [pipeline] torch_threads
 
 def _read(path: Path) -> list[np.ndarray]:
     cap = cv2.VideoCapture(str(path))
@@ -33,7 +39,7 @@ def _read(path: Path) -> list[np.ndarray]:
 
 @pytest.fixture(scope="module")
 def stage() -> FaceStage:
-    return FaceStage(FaceStageConfig(torch_threads=THREADS), device="cpu")
+    return FaceStage(FaceStageConfig(), device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +118,7 @@ def test_second_person_does_not_steal_the_driver():
     clip = DATA / "videos" / "000009M_FTN.avi"
     tag_box = _tag_face_box(clip.with_suffix(".tag"))
     stage = FaceStage(
-        FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4, torch_threads=THREADS), device="cpu"
+        FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4), device="cpu"
     )
     seen_two = 0
     for f in _read(clip):
@@ -134,7 +140,7 @@ def _two_faces(face: np.ndarray, left_scale: float, right_scale: float) -> np.nd
 
 def test_continuity_and_hysteresis_with_two_real_faces(astronaut: np.ndarray):
     face = astronaut[30:230, 125:325]  # the head
-    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1, torch_threads=THREADS), device="cpu")
+    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1), device="cpu")
     r = stage.process(_two_faces(face, 1.0, 0.8))
     assert r.num_faces == 2 and (r.box_xyxy[0] + r.box_xyxy[2]) / 2 < 320  # the larger (left) face
     # the right face grows slightly larger: the driver stays left (continuity + hysteresis)
@@ -261,20 +267,22 @@ def test_4k_frame(stage: FaceStage, astronaut: np.ndarray):
 
 
 def test_config_validation():
-    cfg = FaceStageConfig.from_mapping({"detect_every_n_frames": 5, "weight_size": 2})
+    from dms.config import load_config
+
+    cfg = load_config(overrides={"face": {"detect_every_n_frames": 5, "weight_size": 2}}).face
     assert cfg.weight_size == 2.0 and isinstance(cfg.weight_size, float) and cfg.detect_every_n_frames == 5
-    with pytest.raises(DmsError, match="unknown key"):
-        FaceStageConfig.from_mapping({"detect_every": 5})
-    with pytest.raises(DmsError, match="must be a int"):
-        FaceStageConfig.from_mapping({"detect_every_n_frames": "5"})
-    with pytest.raises(DmsError, match="presence_threshold"):
+    with pytest.raises(DmsError, match="unknown key face.detect_every "):
+        load_config(overrides={"face": {"detect_every": 5}})
+    with pytest.raises(DmsError, match="face.detect_every_n_frames must be an integer"):
+        load_config(overrides={"face": {"detect_every_n_frames": "5"}})
+    with pytest.raises(DmsError, match="face.presence_threshold = 1.5 out of range"):
         FaceStageConfig(presence_threshold=1.5)
-    with pytest.raises(DmsError, match="device"):
-        FaceStageConfig(device="tpu")
+    with pytest.raises(DmsError, match="unknown key face.device"):  # the device is [pipeline]'s
+        load_config(overrides={"face": {"device": "cpu"}})
 
 
 def test_periodic_check_keeps_a_tracked_driver_the_detector_misses(astronaut: np.ndarray, monkeypatch):
-    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1, torch_threads=THREADS), device="cpu")
+    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1), device="cpu")
     first = stage.process(astronaut)
     assert first.face_present and first.detector_ran
     monkeypatch.setattr(stage.pipeline, "detect", lambda frame: [])

@@ -43,6 +43,11 @@ RTOL = 1e-3
 THREADS = 1  # the suite shares two cores; one torch thread avoids OpenMP spinning
 
 
+
+@pytest.fixture(scope="module", autouse=True)
+def _torch_threads() -> None:
+    configure_threads(THREADS)  # process-wide, as the pipeline does from [pipeline] torch_threads
+
 @pytest.fixture(scope="module")
 def nets() -> tuple[TorchIrisBackend, LiteRtBackend]:
     configure_threads(THREADS)
@@ -64,7 +69,7 @@ def _faces() -> list[tuple[str, np.ndarray, np.ndarray]]:
             if k in (0, 37, 74):
                 frames.append((f"{p.name}#{k}", f))
         cap.release()
-    stage = FaceStage(FaceStageConfig(refine_eyes=False, detect_every_n_frames=1, torch_threads=THREADS), device="cpu")
+    stage = FaceStage(FaceStageConfig(refine_eyes=False, detect_every_n_frames=1), device="cpu")
     out = []
     for name, frame in frames:
         assert frame is not None, name
@@ -208,11 +213,13 @@ def test_degenerate_landmarks_are_not_refined(nets):
 
 def test_config_key_refine_eyes():
     assert FaceStageConfig().refine_eyes is True
-    assert FaceStageConfig.from_mapping({"refine_eyes": False}).refine_eyes is False
-    with pytest.raises(DmsError, match="refine_eyes"):
-        FaceStageConfig.from_mapping({"refine_eyes": 1})
-    with pytest.raises(DmsError):
-        FaceStageConfig.from_mapping({"detect_every_n_frames": True})
+    from dms.config import load_config
+
+    assert load_config(overrides=["face.refine_eyes=false"]).face.refine_eyes is False
+    with pytest.raises(DmsError, match="face.refine_eyes must be true or false, got 1"):
+        load_config(overrides={"face": {"refine_eyes": 1}})
+    with pytest.raises(DmsError, match="face.detect_every_n_frames must be an integer, got True"):
+        load_config(overrides={"face": {"detect_every_n_frames": True}})
 
 
 def _ear(lm: np.ndarray) -> float:
@@ -221,7 +228,7 @@ def _ear(lm: np.ndarray) -> float:
 
 def _closure_ratios(clip: str, refine: bool) -> tuple[list[float], list[FrameResult]]:
     """min EAR inside each labelled blink / median EAR outside all blinks (3 frames margin), and the results."""
-    stage = FaceStage(FaceStageConfig(refine_eyes=refine, torch_threads=THREADS), device="cpu")
+    stage = FaceStage(FaceStageConfig(refine_eyes=refine), device="cpu")
     ears: list[float] = []
     results: list[FrameResult] = []
     res: FrameResult | None = None

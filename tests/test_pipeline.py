@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from dms.config import DmsConfig, config_from_mapping, config_to_toml, load_config
+from dms.config import DmsConfig, config_to_toml, load_config
 from dms.errors import DmsError
 from dms.outputs import RunWriter, percentiles, read_frames_csv
 from dms.pipeline import DmsPipeline, iter_pipeline, iter_records, run_to_folder
@@ -90,8 +90,11 @@ def test_nonfinite_float_written_as_empty_cell() -> None:
 
 def test_default_config_loads_and_round_trips_through_toml() -> None:
     cfg = load_config(None)
-    assert cfg == DmsConfig()  # defaults.toml restates the dataclass defaults
-    assert config_from_mapping(tomllib.loads(config_to_toml(cfg))) == cfg
+    assert cfg == DmsConfig()  # the defaults live in the dataclasses only
+    text = config_to_toml(cfg)
+    assert load_config(overrides=tomllib.loads(text)) == cfg
+    assert "checkpoint_s = 2.0" in text and "[s]" in text.split("checkpoint_s = 2.0", 1)[1].splitlines()[0]
+    assert "device" not in tomllib.loads(text)["face"]  # the device and threads are [pipeline]'s
 
 
 def test_user_config_overrides_and_rejects_unknown_keys(tmp_path: Path) -> None:

@@ -107,7 +107,9 @@ def test_to_toml_is_commented_valid_and_loads_back() -> None:
     assert "[run]  # how to run" in lines and "[clock]  # The clock." in lines
     dt_line = next(line for line in lines if line.startswith("dt_s = "))
     assert dt_line.split("#", 1)[1].strip() == "integration step [s] (0, 1]"
-    assert next(line for line in lines if line.startswith("device = ")).endswith("# where to run auto | cpu | cuda")
+    assert next(line for line in lines if line.startswith("device = ")).endswith(
+        "# where to run one of auto | cpu | cuda"
+    )
     assert next(line for line in lines if line.startswith("steps = ")).endswith("[1, inf)")
     data = tomllib.loads(text)
     assert data["run"]["name"] == 'a "quoted" \\ name' and data["clock"]["weights"] == [0.25, 1.0]
