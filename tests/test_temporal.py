@@ -314,7 +314,12 @@ def test_config_validation(kwargs: dict[str, float]) -> None:
         TemporalConfig(**kwargs)  # type: ignore[arg-type]
 
 
-def test_config_from_mapping() -> None:
-    assert TemporalConfig.from_mapping({"perclos_window_s": 30}).perclos_window_s == 30
-    with pytest.raises(DmsError, match="unknown key"):
-        TemporalConfig.from_mapping({"perclos_window": 30})
+def test_config_from_a_toml_table() -> None:
+    from dms.config import load_config
+
+    cfg = load_config(overrides={"temporal": {"perclos_window_s": 30}})
+    assert cfg.temporal.perclos_window_s == 30.0 and isinstance(cfg.temporal.perclos_window_s, float)
+    with pytest.raises(DmsError, match="unknown key temporal.perclos_window "):
+        load_config(overrides={"temporal": {"perclos_window": 30}})
+    with pytest.raises(DmsError, match="temporal.closed_level_events must be an integer"):
+        load_config(overrides=["temporal.closed_level_events=2.5"])

@@ -1,0 +1,9 @@
+"""The parts of the temporal driver state, each with one job, behind :class:`dms.temporal.DriverMonitor`.
+
+- :mod:`dms.state.config`: :class:`TemporalConfig`, the thresholds and windows (``[temporal]``);
+- :mod:`dms.state.events`: :class:`DriverEvent` (a completed event) and the open :class:`Episode`;
+- :mod:`dms.state.calibration`: the per-driver baselines from the first seconds of valid frames;
+- :mod:`dms.state.eyes`: eye closure, blinks, long closures, PERCLOS, blink rate, open-level drift;
+- :mod:`dms.state.mouth`: yawns and talking (mouth-movement reversals);
+- :mod:`dms.state.head`: looking away (head pose against the calibrated baseline).
+"""
