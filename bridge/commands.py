@@ -35,7 +35,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE.toml",
-        help="bridge settings overriding bridge/defaults.toml (stale limit, lease, ...)",
+        help="bridge settings (stale limit, lease, ...; python -m bridge.settings prints them)",
     )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
 
@@ -54,7 +54,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> No
         type=Path,
         default=None,
         metavar="FILE.toml",
-        help="control configuration overriding control/defaults.toml",
+        help="control configuration (hmvfas simulate --print-config prints it)",
     )
     p.add_argument(
         "--duration",
@@ -274,7 +274,7 @@ def _add_source_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE.toml",
-        help="driver-monitoring configuration overriding dms/defaults.toml",
+        help="driver-monitoring configuration (hmvfas dms --print-config prints it)",
     )
 
 

@@ -1,98 +1,92 @@
-"""The bridge's typed configuration, loaded from TOML (defaults in bridge/defaults.toml)."""
+"""The bridge's typed configuration (``--bridge-config FILE.toml``), through :mod:`infra.tomlconfig`.
+
+The defaults live here, once, with their units and ranges; ``python -m bridge.settings [FILE.toml]`` prints the
+effective settings as commented TOML.
+"""
 
 from __future__ import annotations
 
-import tomllib
-from dataclasses import dataclass, fields, replace
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from bridge.errors import BridgeError
 from bridge.keys import check_vehicle_id
+from infra.tomlconfig import load, section, setting, to_toml
 
-DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
+HEADER = (
+    "HM-VFAS bridge settings (hmvfas control / vision / run / router --bridge-config FILE.toml).\n"
+    "Units in each comment as [unit]; ranges as [lo, hi]. Unknown keys are rejected."
+)
 
 
 @dataclass(frozen=True)
 class BridgeSection:
-    vehicle: str = "ego"
-    stale_limit_s: float = 0.5  # s
-    wait_for_vision_s: float = 10.0  # s
-    publish_control: bool = True
+    """The two processes."""
+
+    vehicle: str = setting("ego", "vehicle id, the <vehicle> segment of every key expression hmvfas/<vehicle>/...")
+    stale_limit_s: float = setting(
+        0.5,
+        "fail-safe (eta = 1) when the newest valid R is older than this",
+        "s",
+        lo=0,
+        hi=60,
+        lo_open=True,
+        hi_open=True,
+    )
+    wait_for_vision_s: float = setting(
+        10.0, "hmvfas control: wait for a first valid estimate before starting", "s", lo=0
+    )
+    publish_control: bool = setting(True, "publish every controller step on hmvfas/<vehicle>/control/state")
 
 
 @dataclass(frozen=True)
 class ZenohSection:
-    lease_ms: int = 1000  # ms
+    """Zenoh sessions."""
+
+    lease_ms: int = setting(1000, "link lease: a hung peer is declared gone after this long (Zenoh: 10000)", "ms", lo=1)
 
 
 @dataclass(frozen=True)
 class RunSection:
-    startup_timeout_s: float = 180.0  # s
-    shutdown_grace_s: float = 5.0  # s
+    """hmvfas run."""
+
+    startup_timeout_s: float = setting(
+        180.0, "longest wait for the vision process's first estimate (model load)", "s", lo=0.0, lo_open=True
+    )
+    shutdown_grace_s: float = setting(
+        5.0, "after SIGINT a child gets this long before SIGTERM, then as long before SIGKILL", "s", lo=0, lo_open=True
+    )
 
 
 @dataclass(frozen=True)
 class BridgeConfig:
-    bridge: BridgeSection = BridgeSection()
-    zenoh: ZenohSection = ZenohSection()
-    run: RunSection = RunSection()
-
-
-def _apply(cfg: BridgeConfig, data: dict[str, Any], where: str) -> BridgeConfig:
-    groups: dict[str, Any] = {}
-    for section, values in data.items():
-        if section not in {f.name for f in fields(BridgeConfig)}:
-            raise BridgeError(f"{where}: unknown section [{section}]")
-        if not isinstance(values, dict):
-            raise BridgeError(f"{where}: {section} must be a table")
-        group = getattr(cfg, section)
-        changes: dict[str, Any] = {}
-        for key, value in values.items():
-            names = {f.name: f for f in fields(group)}
-            if key not in names:
-                raise BridgeError(f"{where}: unknown key {section}.{key} (known: {', '.join(sorted(names))})")
-            current = getattr(group, key)
-            ok = (
-                isinstance(value, bool)
-                if isinstance(current, bool)
-                else isinstance(value, int | float) and not isinstance(value, bool)
-                if isinstance(current, float)
-                else isinstance(value, int) and not isinstance(value, bool)
-                if isinstance(current, int)
-                else isinstance(value, type(current))
-            )
-            if not ok:
-                raise BridgeError(f"{where}: {section}.{key} has the wrong type ({value!r})")
-            changes[key] = float(value) if isinstance(current, float) else value
-        groups[section] = replace(group, **changes)
-    return validate(replace(cfg, **groups))
+    bridge: BridgeSection = section(BridgeSection)
+    zenoh: ZenohSection = section(ZenohSection)
+    run: RunSection = section(RunSection)
 
 
 def validate(cfg: BridgeConfig) -> BridgeConfig:
+    """The checks beyond the ranges: a vehicle id usable in key expressions."""
     check_vehicle_id(cfg.bridge.vehicle)
-    if not 0.0 < cfg.bridge.stale_limit_s < 60.0:
-        raise BridgeError(f"bridge.stale_limit_s must be in (0, 60) s, got {cfg.bridge.stale_limit_s}")
-    if cfg.bridge.wait_for_vision_s < 0:
-        raise BridgeError("bridge.wait_for_vision_s must be >= 0")
-    if cfg.zenoh.lease_ms <= 0:
-        raise BridgeError("zenoh.lease_ms must be positive")
-    if cfg.run.startup_timeout_s <= 0 or cfg.run.shutdown_grace_s <= 0:
-        raise BridgeError("run.startup_timeout_s and run.shutdown_grace_s must be positive")
     return cfg
 
 
-def load_bridge_config(path: str | Path | None = None) -> BridgeConfig:
-    """Defaults from bridge/defaults.toml, then the file at ``path`` (if given)."""
-    cfg = BridgeConfig()
-    for p, where in ((DEFAULTS_PATH, "bridge/defaults.toml"), (path, str(path))):
-        if p is None:
-            continue
-        try:
-            data = tomllib.loads(Path(p).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise BridgeError(f"bridge config not found: {p}") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise BridgeError(f"cannot read bridge config {p}: {exc}") from None
-        cfg = _apply(cfg, data, where)
-    return cfg
+def load_bridge_config(
+    path: str | Path | None = None, overrides: Sequence[str] | Mapping[str, Any] | None = None
+) -> BridgeConfig:
+    """The defaults, then the TOML file at ``path`` (if given), then ``overrides``; a one-line BridgeError."""
+    return validate(load(BridgeConfig(), BridgeError, path, overrides))
+
+
+def config_to_toml(cfg: BridgeConfig) -> str:
+    return to_toml(cfg, HEADER)
+
+
+if __name__ == "__main__":
+    try:
+        print(config_to_toml(load_bridge_config(sys.argv[1] if len(sys.argv) > 1 else None)), end="")
+    except BridgeError as exc:
+        sys.exit(f"python -m bridge.settings: error: {exc}")

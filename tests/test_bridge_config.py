@@ -104,3 +104,14 @@ def test_lone_processes_meet_on_the_default_endpoint() -> None:
     assert settings_from_args(p.parse_args(["--lease-ms", "250"])).lease_ms == 250
     with pytest.raises(BridgeError):
         settings_from_args(p.parse_args(["--lease-ms", "0"]))
+
+
+def test_bridge_settings_print_as_commented_toml_that_loads_back(tmp_path: Path) -> None:
+    from bridge.settings import BridgeConfig, config_to_toml
+
+    text = config_to_toml(load_bridge_config(overrides=["bridge.stale_limit_s=0.3"]))
+    assert "[ms] [1, inf)" in text.split("lease_ms = 1000", 1)[1].splitlines()[0]
+    f = tmp_path / "printed.toml"
+    f.write_text(text)
+    assert load_bridge_config(f).bridge.stale_limit_s == 0.3
+    assert load_bridge_config(f).zenoh == BridgeConfig().zenoh
