@@ -1,0 +1,45 @@
+"""A folder of images, sorted by name; timestamp = index / image_fps (a folder carries no clock)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dms.errors import DmsError
+from dms.readers.base import Reader
+from dms.readers.capture import as_bgr
+
+
+class ImageFolderReader(Reader):
+    """Sorted images of a folder; timestamp = index / image_fps (a folder carries no clock)."""
+
+    def __init__(self, path: Path, files: list[Path], image_fps: float, loop: bool) -> None:
+        super().__init__()
+        if not (math.isfinite(image_fps) and image_fps > 0):
+            raise DmsError(f"image_fps must be a positive number, got {image_fps}")
+        self.name = path.name or str(path)
+        self.files = files
+        self.fps = float(image_fps)
+        self.frame_count_hint = len(files)
+        self._loop = loop
+
+    def frames(self) -> Iterator[tuple[float, np.ndarray]]:
+        fps = float(self.fps or 30.0)
+        k = 0
+        while True:
+            yielded = 0
+            for f in self.files:
+                image = as_bgr(cv2.imread(str(f), cv2.IMREAD_UNCHANGED))
+                if image is None:
+                    self.warnings.append(f"unreadable image skipped: {f.name}")
+                    k += 1
+                    continue
+                yielded += 1
+                yield k / fps, image
+                k += 1
+            if not self._loop or yielded == 0:
+                return
