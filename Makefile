@@ -40,7 +40,7 @@ demo: venv
 
 lint: venv
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy control dms models bridge
+	$(VENV)/bin/mypy control dms models bridge infra
 
 test: venv system-deps lint
 	$(VENV)/bin/python -m pytest
