@@ -216,9 +216,7 @@ class FrameSource:
                         break
                 self.frames_decoded = index + 1
                 wall = time.monotonic()
-                frame = Frame(
-                    index=index, timestamp_s=float(ts), image=image, capture_wall_s=wall, decode_ms=decode_ms
-                )
+                frame = Frame(index=index, timestamp_s=float(ts), image=image, capture_wall_s=wall, decode_ms=decode_ms)
                 if not self._handover.put(frame):
                     break
         except DmsError as exc:

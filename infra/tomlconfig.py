@@ -252,7 +252,7 @@ def check(cfg: T, error: ErrorFactory, prefix: str = "") -> T:
                 if isinstance(item, float) and not math.isfinite(item):
                     raise error(f"{item_key} = {item!r} is not a finite number")
                 if spec is not None:
-                    _check_number(item_key, float(item), spec, error)
+                    _check_number(item_key, item, spec, error)
             elif isinstance(item, str) and spec is not None and spec.choices and item not in spec.choices:
                 raise error(f"{item_key} must be one of {', '.join(spec.choices)}, got {item!r}")
     return cfg

@@ -122,3 +122,7 @@ def test_parse_assignment_values() -> None:
     assert parse_assignment("a.b.c=cuda:1", ConfError) == ("a.b.c", "cuda:1")
     with pytest.raises(ConfError):
         parse_assignment("a.=1", ConfError)
+
+
+def test_integer_out_of_range_is_shown_as_written() -> None:
+    assert "clock.steps = 0 out of range: must be >= 1" in _err(overrides=["clock.steps=0"])
