@@ -275,3 +275,16 @@ def test_reaction_trace_from_frames_csv_written_by_dms_records(tmp_path: Path) -
     tr, _ = run_with_metrics(sc, "a-ftsmc", cfg)
     assert np.all(tr.failsafe[300:500]) and not tr.failsafe[299] and not tr.failsafe[500]
     assert tr["eta"][-1] == pytest.approx(0.5 * (1 + math.tanh(3 * (1.099 - 1.0))), abs=1e-9)
+
+
+def test_print_config_applies_config_and_set(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import tomllib
+
+    f = tmp_path / "c.toml"
+    f.write_text("[pid]\nkp = 0.9\n")
+    assert main(["sweep", "--config", str(f), "--set", "allocation.k2=4", "--print-config"]) == 0
+    text = capsys.readouterr().out
+    data = tomllib.loads(text)
+    assert data["pid"]["kp"] == 0.9 and data["allocation"]["k2"] == 4.0 and data["idm"]["s0_m"] == 3.0
+    f.write_text(text)
+    assert load_config(f) == load_config(overrides={"pid": {"kp": 0.9}, "allocation": {"k2": 4.0}})

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import cv2
@@ -187,3 +188,12 @@ def test_cli_live_and_recorded_frames_csv_agree(tmp_path: Path) -> None:
     assert len(a) == 75 and set(b) <= set(a) and len(b) >= 1
     for idx, row in b.items():
         assert {c: row[c] for c in PER_FRAME_COLUMNS} == {c: a[idx][c] for c in PER_FRAME_COLUMNS}, idx
+
+
+def test_set_overrides_go_through_the_config_loader(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["dms", "--print-config", "--set", "face.max_faces=2", "--set", "pipeline.device=cpu"]) == 0
+    data = tomllib.loads(capsys.readouterr().out)
+    assert data["face"]["max_faces"] == 2 and data["pipeline"]["device"] == "cpu"
+    assert cli_main(["dms", "--print-config", "--set", "pipeline.device=tpu"]) == 2
+    err = capsys.readouterr().err
+    assert "pipeline.device must be one of auto, cpu, cuda" in err and len(err.strip().splitlines()) == 1

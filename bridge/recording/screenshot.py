@@ -24,6 +24,7 @@ from urllib.parse import quote
 import numpy as np
 
 from bridge.errors import BridgeError
+from infra.atomic import atomic_target
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -47,9 +48,8 @@ def capture(url: str, out_png: Path, *, wait_s: float = 40.0, width: int = 1600,
             if first_png is not None:
                 page.screenshot(path=str(first_png))
             page.wait_for_timeout(wait_s * 1000.0)
-            tmp = out_png.with_name(f".{out_png.stem}.{os.getpid()}.tmp.png")
-            page.screenshot(path=str(tmp))
-            os.replace(tmp, out_png)
+            with atomic_target(out_png, suffix=".tmp.png") as tmp:  # playwright picks the format by the name
+                page.screenshot(path=str(tmp))
         finally:
             browser.close()
 
