@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from control.infra.atomic import atomic_target
 from control.simulate import Trace
 
 if TYPE_CHECKING:
@@ -104,15 +103,9 @@ def plot_runs(traces: Sequence[Trace], path: str | Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig = figure(traces, title)
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=".png", dir=p.parent)
-    os.close(fd)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_target(path) as tmp:
+            fig.savefig(tmp, dpi=90, format="png")
     finally:
         plt.close(fig)

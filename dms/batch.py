@@ -30,9 +30,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from control.infra.atomic import atomic_write
 from dms.config import DmsConfig
 from dms.errors import DmsError
-from dms.outputs import SUMMARY_JSON, atomic_write_json, atomic_write_text
+from dms.outputs import SUMMARY_JSON, atomic_write_json
 from dms.progress import Progress
 from dms.sources import VIDEO_EXTENSIONS
 
@@ -371,6 +372,6 @@ def _write_tables(
     w.writeheader()
     for r in ordered:
         w.writerow({k: _fmt(r.get(k)) for k in TABLE_COLUMNS})
-    atomic_write_text(out / "batch_summary.csv", buf.getvalue())
+    atomic_write(out / "batch_summary.csv", buf.getvalue())
     atomic_write_json(out / "batch_summary.json", result)
     return result

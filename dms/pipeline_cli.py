@@ -34,6 +34,9 @@ def register(sub: Any) -> None:
     )
     add_source_arguments(p)
     p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
+    p.add_argument(
+        "--set", dest="sets", action="append", default=[], metavar="TABLE.KEY=VALUE", help="override one setting"
+    )
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes for a folder of videos")
     p.add_argument(
         "--cluster",
@@ -130,7 +133,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.print_config:
         from dms.config import config_to_toml
 
-        print(config_to_toml(load_config(args.config)), end="")
+        print(config_to_toml(load_config(args.config, args.sets)), end="")
         return 0
     from dms.session import StopFlag, parse_source, run_session
 
@@ -139,7 +142,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise DmsError(f"--max-frames must be >= 1, got {args.max_frames}")
     source = parse_source(args.source, args.camera)
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.sets)
     out = args.out if args.out is not None else Path("out") / "dms" / source.stem
     if source.path is not None:
         from dms.batch import find_videos

@@ -1,8 +1,14 @@
-"""The package rooms of docs/architecture: which package may import which (checked on the source, by AST)."""
+"""The package rooms of docs/architecture: which package may import which (checked on the source, by AST).
+
+``control/infra/`` is the one leaf below all four rooms (atomic writes, the typed TOML mechanism): every package
+may import it (the one exception to the rules below: the top-level layout stays the user's, so it lives inside
+``control/``), it imports nothing but the standard library, and ``control/__init__.py`` imports nothing, so using
+it loads no control code."""
 
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -15,6 +21,25 @@ FORBIDDEN: dict[str, set[str]] = {
     "dms": {"control", "bridge", "zenoh", "rerun"},
     "control": {"dms", "models", "bridge", "torch", "zenoh", "rerun"},
 }
+
+
+LEAF = "control.infra"  # importable from every package
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Dotted names of the modules ``path`` imports (``from a.b import c`` counts as ``a.b``)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+def _is_leaf(name: str) -> bool:
+    return name == LEAF or name.startswith(LEAF + ".")
 
 
 def imported_top_levels(path: Path) -> set[str]:
@@ -39,9 +64,18 @@ def test_package_keeps_to_its_room(package: str) -> None:
     files = sorted((ROOT / package).rglob("*.py"))
     assert files, f"no sources found for {package}"
     offences = {
-        str(f.relative_to(ROOT)): sorted(imported_top_levels(f) & FORBIDDEN[package]) for f in files
+        str(f.relative_to(ROOT)): sorted(
+            m for m in imported_modules(f) if m.split(".")[0] in FORBIDDEN[package] and not _is_leaf(m)
+        )
+        for f in files
     }
     assert {k: v for k, v in offences.items() if v} == {}
+
+
+def test_leaf_exception_is_only_the_leaf(tmp_path: Path) -> None:
+    src = tmp_path / "m.py"
+    src.write_text("from control.infra.atomic import atomic_write\nimport control.infra\nfrom control import loop\n")
+    assert {m for m in imported_modules(src) if not _is_leaf(m)} == {"control"}
 
 
 
@@ -179,3 +213,18 @@ def test_one_run_session_and_one_source_rule() -> None:
     assert "parse_source(" in text["bridge.run_main"] and "parse_source(" in text["bridge.vision_main"]
     assert "run_session(" in text["bridge.vision_main"] and "run_session(" in text["dms.pipeline_cli"]
     assert "for item in pipe.run(" not in text["bridge.vision_main"]
+
+
+def test_infra_is_a_standard_library_leaf() -> None:
+    files = sorted((ROOT / "control" / "infra").rglob("*.py"))
+    assert files, "no sources found for control/infra"
+    allowed = set(sys.stdlib_module_names) | {"__future__"}
+    offences = {
+        str(f.relative_to(ROOT)): sorted(
+            m for m in imported_modules(f) if m.split(".")[0] not in allowed and not _is_leaf(m)
+        )
+        for f in files
+    }
+    assert {k: v for k, v in offences.items() if v} == {}
+    # importing the leaf runs control/__init__.py: it must import nothing
+    assert imported_modules(ROOT / "control" / "__init__.py") == set()

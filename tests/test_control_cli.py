@@ -90,7 +90,7 @@ def test_simulate_table_and_out_dir(tmp_path: Path, capsys: pytest.CaptureFixtur
         (["simulate", "--controller", "mpc"], "unknown controller 'mpc'"),
         (["simulate", "--reaction-time", "-0.5"], "--reaction-time"),
         (["simulate", "--reaction-time", "nan"], "--reaction-time"),
-        (["simulate", "--set", "pid.kq=1"], "unknown config key pid.kq"),
+        (["simulate", "--set", "pid.kq=1"], "unknown key pid.kq"),
         (["simulate", "--set", "allocation.k1=0.6"], "allocation.k1"),
         (["simulate", "--set", "sim.dt_s=-0.01"], "sim.dt_s"),
         (["simulate", "--set", "pid.kp=nan"], "pid.kp"),
@@ -111,7 +111,7 @@ def test_config_file_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "vehicle.tau_s" in _err(capsys, ["simulate", "--config", str(nan)])
     broken = tmp_path / "c.toml"
     broken.write_text("[pid\nkp = 1\n")
-    assert "malformed TOML" in _err(capsys, ["simulate", "--config", str(broken)])
+    assert "invalid TOML" in _err(capsys, ["simulate", "--config", str(broken)])
     wrong = tmp_path / "d.toml"
     wrong.write_text('[aftsmc]\nrate = [0.5, 0.05]\nism_layer = "yes"\n')
     assert "aftsmc.rate" in _err(capsys, ["simulate", "--config", str(wrong)])
@@ -277,3 +277,16 @@ def test_reaction_trace_from_frames_csv_written_by_dms_records(tmp_path: Path) -
     tr, _ = run_with_metrics(sc, "a-ftsmc", cfg)
     assert np.all(tr.failsafe[300:500]) and not tr.failsafe[299] and not tr.failsafe[500]
     assert tr["eta"][-1] == pytest.approx(0.5 * (1 + math.tanh(3 * (1.099 - 1.0))), abs=1e-9)
+
+
+def test_print_config_applies_config_and_set(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import tomllib
+
+    f = tmp_path / "c.toml"
+    f.write_text("[pid]\nkp = 0.9\n")
+    assert main(["sweep", "--config", str(f), "--set", "allocation.k2=4", "--print-config"]) == 0
+    text = capsys.readouterr().out
+    data = tomllib.loads(text)
+    assert data["pid"]["kp"] == 0.9 and data["allocation"]["k2"] == 4.0 and data["idm"]["s0_m"] == 3.0
+    f.write_text(text)
+    assert load_config(f) == load_config(overrides={"pid": {"kp": 0.9}, "allocation": {"k2": 4.0}})

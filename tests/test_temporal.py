@@ -314,12 +314,6 @@ def test_config_validation(kwargs: dict[str, float]) -> None:
         TemporalConfig(**kwargs)  # type: ignore[arg-type]
 
 
-def test_config_from_mapping() -> None:
-    assert TemporalConfig.from_mapping({"perclos_window_s": 30}).perclos_window_s == 30
-    with pytest.raises(DmsError, match="unknown key"):
-        TemporalConfig.from_mapping({"perclos_window": 30})
-
-
 def test_event_frames_and_times_name_the_same_instants() -> None:
     """A blink shut over frames 90..95 at 30 fps: onset_frame/onset_s are frame 90, last_frame is frame 95 (the
     last one inside), offset_s is frame 96's time (when it ended), and events.json says exactly that."""
@@ -334,3 +328,14 @@ def test_event_frames_and_times_name_the_same_instants() -> None:
     assert blink.duration_s == pytest.approx(blink.offset_s - blink.onset_s)
     row = json.loads(json.dumps(_jsonable(blink)))
     assert set(row) == {"kind", "onset_s", "offset_s", "duration_s", "onset_frame", "last_frame", "peak"}
+
+
+def test_config_from_a_toml_table() -> None:
+    from dms.config import load_config
+
+    cfg = load_config(overrides={"temporal": {"perclos_window_s": 30}})
+    assert cfg.temporal.perclos_window_s == 30.0 and isinstance(cfg.temporal.perclos_window_s, float)
+    with pytest.raises(DmsError, match="unknown key temporal.perclos_window "):
+        load_config(overrides={"temporal": {"perclos_window": 30}})
+    with pytest.raises(DmsError, match="temporal.closed_level_events must be an integer"):
+        load_config(overrides=["temporal.closed_level_events=2.5"])
