@@ -56,10 +56,10 @@ class BlazeFace(nn.Module):
             BlazeBlock(ci, co, s, n, "relu", consume_input=i != _HEAD_8_AFTER_BLOCK + 1)
             for i, (ci, co, s, n) in enumerate(_BLOCKS)
         )
-        self.classifier_8 = Pointwise(88, 2)
-        self.regressor_8 = Pointwise(88, 32)
-        self.classifier_16 = Pointwise(96, 6)
-        self.regressor_16 = Pointwise(96, 96)
+        self.classifier_8 = Pointwise(88, 2, 16 * 16)
+        self.regressor_8 = Pointwise(88, 32, 16 * 16)
+        self.classifier_16 = Pointwise(96, 6, 8 * 8)
+        self.regressor_16 = Pointwise(96, 96, 8 * 8)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = x.contiguous(memory_format=torch.channels_last)

@@ -50,7 +50,7 @@ class _Head(nn.Module):
             BlazeBlock(128, 128, 2 if i == 0 else 1, 6 if i == 0 else 3, "prelu", consume_input=i > 0)
             for i in range(num_wide_blocks)
         )
-        self.reduce = Pointwise(128, 32)
+        self.reduce = Pointwise(128, 32, 9)  # on the 3x3 map
         self.reduce_act = nn.PReLU(32)
         self.narrow = BlazeBlock(32, 32, 1, 3, "prelu", consume_input=True)
         self.out = FullFrameConv(32, out, 3)

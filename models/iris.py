@@ -18,6 +18,7 @@ Coordinates are continuous frame pixels ((0, 0) = top-left corner of the top-lef
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -26,6 +27,7 @@ import numpy as np
 import torch
 
 from models import roi as roi_mod
+from models.batch import run_net
 from models.device import select_device
 from models.irisnet import INPUT_SIZE, NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
 from models.loading import WEIGHTS_DIR, load_model
@@ -92,14 +94,9 @@ class TorchIrisBackend:
             self.net = freeze(self.net, example.to(memory_format=torch.channels_last))
 
     def iris(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        with torch.inference_mode():
-            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(self.device).permute(0, 3, 1, 2)
-            contours, iris = self.net(t)
-            n = x.shape[0]
-            return (
-                contours.cpu().numpy().reshape(n, NUM_CONTOUR_POINTS, 3),
-                iris.cpu().numpy().reshape(n, NUM_IRIS_POINTS, 3),
-            )
+        contours, iris = run_net(self.net, x, self.device)
+        n = x.shape[0]
+        return contours.reshape(n, NUM_CONTOUR_POINTS, 3), iris.reshape(n, NUM_IRIS_POINTS, 3)
 
 
 @dataclass(frozen=True)
@@ -166,12 +163,44 @@ class IrisRefiner:
 
     def refine(self, frame_bgr: np.ndarray, landmarks: np.ndarray) -> EyeRefinement | None:
         """The refined landmarks, or None when the eye corners give a degenerate ROI (nothing refined)."""
+        rois = self._rois(landmarks)
+        if rois is None:
+            return None
+        contours, iris = self.backend.iris(eye_crops(frame_bgr, rois))
+        return self._merge(landmarks, rois, contours, iris)
+
+    def refine_batch(
+        self, frames_bgr: Sequence[np.ndarray], landmarks: Sequence[np.ndarray]
+    ) -> list[EyeRefinement | None]:
+        """``refine`` of every (frame, landmarks) pair, the iris net run once on all the eye crops (2 per
+        refinable frame); the same results as pair-by-pair calls."""
+        rois = [self._rois(lm) for lm in landmarks]
+        crops = [eye_crops(f, r) for f, r in zip(frames_bgr, rois, strict=True) if r is not None]
+        if not crops:
+            return [None] * len(rois)
+        contours, iris = self.backend.iris(np.concatenate(crops))
+        out: list[EyeRefinement | None] = []
+        k = 0
+        for lm, r in zip(landmarks, rois, strict=True):
+            if r is None:
+                out.append(None)
+                continue
+            out.append(self._merge(lm, r, contours[k : k + 2], iris[k : k + 2]))
+            k += 2
+        return out
+
+    @staticmethod
+    def _rois(landmarks: np.ndarray) -> tuple[Roi, Roi] | None:
+        """The two eye ROIs, or None when the landmarks cannot be refined (wrong shape, non-finite, tiny eyes)."""
         if landmarks.shape != (468, 3) or not np.isfinite(landmarks).all():
             return None
         rois = eye_rois(landmarks)
-        if min(r.size for r in rois) < MIN_EYE_ROI_PX:
-            return None
-        contours, iris = self.backend.iris(eye_crops(frame_bgr, rois))
+        return None if min(r.size for r in rois) < MIN_EYE_ROI_PX else rois
+
+    def _merge(
+        self, landmarks: np.ndarray, rois: tuple[Roi, Roi], contours: np.ndarray, iris: np.ndarray
+    ) -> EyeRefinement:
+        """The iris net's (2, 71, 3) contours and (2, 5, 3) iris points (crop px) mapped back and merged."""
         # both point sets of an eye in one projection (71 contour + 5 iris points)
         points = np.concatenate([contours, iris], axis=1)
         projected = np.stack([project_eye_points(points[k], rois[k], flipped=k == 1) for k in range(2)])

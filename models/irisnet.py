@@ -27,7 +27,9 @@ from models.layers import (
     RowLayer,
     SameConv2d,
     linear_act,
+    per_sample_gemm,
     residual_act,
+    sample_product,
     stem_rows,
 )
 
@@ -37,10 +39,13 @@ NUM_IRIS_POINTS = 5
 
 
 class SpaceToDepthConv(nn.Conv2d):
-    """A 2x2/2 VALID convolution evaluated on NHWC rows as one matrix product over the 2x2 neighbourhoods."""
+    """A 2x2/2 VALID convolution evaluated on NHWC rows as one matrix product over the 2x2 neighbourhoods
+    (per sample when the ``positions`` output positions per sample are few: ``models.layers.per_sample_gemm``)."""
 
-    def __init__(self, cin: int, cout: int) -> None:
+    def __init__(self, cin: int, cout: int, positions: int | None = None) -> None:
         super().__init__(cin, cout, 2, 2)
+        self.positions = positions
+        self.per_sample = per_sample_gemm(positions, cout)
 
     def rows(self, blocks: torch.Tensor) -> torch.Tensor:
         """(M, 2, 2, C) neighbourhoods (kh, kw, c order) -> (M, O) rows."""
@@ -50,7 +55,10 @@ class SpaceToDepthConv(nn.Conv2d):
     def product(self, blocks: torch.Tensor) -> torch.Tensor:
         """``rows`` without the bias."""
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
-        return torch.mm(blocks.reshape(blocks.shape[0], -1), weight.t())
+        flat = blocks.reshape(blocks.shape[0], -1)
+        if self.per_sample and self.positions is not None:
+            return sample_product(flat, weight.t(), self.positions)
+        return torch.mm(flat, weight.t())
 
 
 def _neighbourhoods(rows: torch.Tensor, size: int, channels: int) -> torch.Tensor:
@@ -76,10 +84,12 @@ class IrisBlock(nn.Module):
             raise ValueError(f"unsupported iris block {cin}->{mid}->{cout} size {size} down {down}")
         self.cin, self.mid, self.cout, self.size, self.down = cin, mid, cout, size, down
         self.out_size = size // 2 if down else size
-        self.reduce: nn.Module = SpaceToDepthConv(cin, mid) if down else Pointwise(cin, mid)
+        self.reduce: nn.Module = (
+            SpaceToDepthConv(cin, mid, self.out_size**2) if down else Pointwise(cin, mid, size * size)
+        )
         self.reduce_act = nn.PReLU(mid)
         self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid)
-        self.expand = Pointwise(mid, cout)
+        self.expand = Pointwise(mid, cout, self.out_size**2)
         self.act = nn.PReLU(cout)
         self.accumulate = cin == cout and (down or consume_input)
         self.native = False  # fused native bias + PReLU (models.native.enable switches it on for CPU)

@@ -224,17 +224,52 @@ class SameConv2d(nn.Module):
         return F.conv2d(F.pad(x, self.tf_pad), self.conv.weight, None, self.stride, 0, 1, self.groups)
 
 
-class Pointwise(nn.Conv2d):
-    """1x1 convolution evaluated as ``rows @ W^T + bias`` on (N*H*W, C) rows."""
+# GEMMs whose per-sample row count is below this, or whose output is narrower than PER_SAMPLE_MAX_OUT, run as
+# one batched matrix product per sample (bmm over the batch): BLAS picks its kernel by the total row count, and
+# for few rows (or 1-2 output columns) a row's sums then depend on how many samples share the call (measured
+# with torch 2.13's CPU BLAS: 1-15 rows, or M mod 4 for one output column). A bmm computes every sample with the
+# same kernel whatever the batch size, so a sample's result is the same in a batch of 1 or of 32.
+PER_SAMPLE_MIN_ROWS = 16
+PER_SAMPLE_MAX_OUT = 8
 
-    def __init__(self, cin: int, cout: int) -> None:
+
+def per_sample_gemm(positions: int | None, cout: int) -> bool:
+    """Whether a GEMM with ``positions`` rows per sample and ``cout`` outputs runs per sample (see above)."""
+    return positions is not None and (positions < PER_SAMPLE_MIN_ROWS or cout < PER_SAMPLE_MAX_OUT)
+
+
+def sample_product(rows: torch.Tensor, weight_t: torch.Tensor, positions: int) -> torch.Tensor:
+    """``rows @ weight_t`` for (N*positions, K) rows as one matrix product per sample -> (N*positions, O)."""
+    x = rows.reshape(-1, positions, weight_t.shape[0])
+    return torch.bmm(x, weight_t.expand(x.shape[0], -1, -1)).view(-1, weight_t.shape[1])
+
+
+def sample_accumulate(acc: torch.Tensor, rows: torch.Tensor, weight_t: torch.Tensor, positions: int) -> torch.Tensor:
+    """``acc += rows @ weight_t`` in place, one matrix product per sample (``acc`` contiguous (N*positions, O))."""
+    x = rows.reshape(-1, positions, weight_t.shape[0])
+    acc.view(-1, positions, weight_t.shape[1]).baddbmm_(x, weight_t.expand(x.shape[0], -1, -1))
+    return acc
+
+
+class Pointwise(nn.Conv2d):
+    """1x1 convolution evaluated as ``rows @ W^T + bias`` on (N*H*W, C) rows.
+
+    ``positions`` (H*W per sample, when the caller knows it): a layer with few rows per sample or few outputs
+    then multiplies per sample (``per_sample_gemm``), so that batching never changes a sample's result."""
+
+    def __init__(self, cin: int, cout: int, positions: int | None = None) -> None:
         super().__init__(cin, cout, 1)
+        self.positions = positions
+        self.per_sample = per_sample_gemm(positions, cout)
+
+    def weight_t(self) -> torch.Tensor:
+        """(Cin, Cout) view of the weight."""
+        return self.weight.reshape(self.out_channels, self.in_channels).t()
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         assert self.bias is not None
-        # mm + in-place bias: a frozen graph would split addmm into mm + an out-of-place add
-        out = torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
-        return out.add_(self.bias)
+        # product + in-place bias: a fused addmm would be split into mm + an out-of-place add by some runtimes
+        return self.product(rows).add_(self.bias)
 
     def accumulate_rows(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``acc += rows @ W^T + bias`` in place (one GEMM with beta = 1, no separate add of ``acc``)."""
@@ -243,11 +278,15 @@ class Pointwise(nn.Conv2d):
 
     def product(self, rows: torch.Tensor) -> torch.Tensor:
         """``rows @ W^T`` without the bias (for a fused bias + activation afterwards)."""
-        return torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+        if self.per_sample and self.positions is not None:
+            return sample_product(rows, self.weight_t(), self.positions)
+        return torch.mm(rows, self.weight_t())
 
     def accumulate_product(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``acc += rows @ W^T`` in place, without the bias."""
-        return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+        if self.per_sample and self.positions is not None:
+            return sample_accumulate(acc, rows, self.weight_t(), self.positions)
+        return acc.addmm_(rows, self.weight_t())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, _, h, w = x.shape
@@ -318,7 +357,8 @@ def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) 
 
 
 class FullFrameConv(nn.Conv2d):
-    """A k x k VALID convolution on a k x k map (1 x 1 output) as one matrix product: (N, k*k*C) -> (N, O)."""
+    """A k x k VALID convolution on a k x k map (1 x 1 output) as one matrix product per sample (one row each:
+    see ``per_sample_gemm``): (N*k*k, C) NHWC rows -> (N, O)."""
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         """(N*k*k, C) NHWC rows -> (N, O)."""
@@ -326,7 +366,7 @@ class FullFrameConv(nn.Conv2d):
         k = self.kernel_size[0] * self.kernel_size[1]
         flat = rows.reshape(-1, k * self.in_channels)  # H, W, C order per sample
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
-        return torch.mm(flat, weight.t()).add_(self.bias)
+        return sample_product(flat, weight.t(), 1).add_(self.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.rows(nhwc_rows(x))
@@ -354,7 +394,7 @@ class BlazeBlock(nn.Module):
         self.size = size
         self.out_size = size // stride
         self.dw = SameConv2d(cin, cin, 3, stride, size, groups=cin)
-        self.pw = Pointwise(cin, cout)
+        self.pw = Pointwise(cin, cout, self.out_size**2)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
         self.accumulate = cin == cout and (stride == 2 or consume_input)
         self.native = False  # fused native bias + activation (models.native.enable switches it on for CPU)

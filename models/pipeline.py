@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -19,6 +20,7 @@ from torch import nn
 from models import detection as det
 from models import native
 from models import roi as roi_mod
+from models.batch import run_net
 from models.detection import Detection
 from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
@@ -33,6 +35,20 @@ class InferenceBackend(Protocol):
 
     def mesh(self, x: np.ndarray) -> tuple[np.ndarray, float]:
         """(1, 192, 192, 3) float32 in [0, 1] -> landmarks (468, 3) in crop px, presence logit."""
+        ...
+
+
+@runtime_checkable
+class BatchInferenceBackend(InferenceBackend, Protocol):
+    """A backend that also runs each network on N inputs in one call (models/batch.py). Each sample's outputs
+    must equal what the single-input method gives for it (the batched face stage relies on it)."""
+
+    def detector_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 128, 128, 3) float32 in [-1, 1] -> regressors (N, 896, 16), logits (N, 896)."""
+        ...
+
+    def mesh_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 192, 192, 3) float32 in [0, 1] -> landmarks (N, 468, 3) in crop px, presence logits (N,)."""
         ...
 
 
@@ -88,22 +104,21 @@ class TorchBackend:
             )
             self.facemesh = freeze(self.facemesh, torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=cl))
 
-    def _tensor(self, x: np.ndarray) -> torch.Tensor:
-        # NHWC memory viewed as NCHW is exactly channels_last: no copy on CPU
-        t = torch.from_numpy(x)
-        if self.device.type != "cpu":
-            t = t.to(self.device, non_blocking=True)
-        return t.permute(0, 3, 1, 2)
-
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        with torch.inference_mode():
-            reg, logit = self.blazeface(self._tensor(x))
-            return reg[0].cpu().numpy(), logit[0, :, 0].cpu().numpy()
+        reg, logits = self.detector_batch(x)
+        return reg[0], logits[0]
 
     def mesh(self, x: np.ndarray) -> tuple[np.ndarray, float]:
-        with torch.inference_mode():
-            lm, flag = self.facemesh(self._tensor(x))
-            return lm[0].cpu().numpy().reshape(-1, 3), float(flag.reshape(-1)[0].item())
+        lm, logits = self.mesh_batch(x)
+        return lm[0], float(logits[0])
+
+    def detector_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        reg, logit = run_net(self.blazeface, x, self.device)
+        return reg, logit[:, :, 0]
+
+    def mesh_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lm, flag = run_net(self.facemesh, x, self.device)
+        return lm.reshape(lm.shape[0], -1, 3), flag.reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -139,3 +154,31 @@ class FacePipeline:
         patch = roi_mod.crop(frame_bgr, roi)
         raw, logit = self.backend.mesh(det.to_input_tensor(patch, 0.0, 1.0))
         return MeshResult(roi_mod.project_landmarks(raw, roi), sigmoid(logit), roi)
+
+    def detect_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[list[Detection]]:
+        """``detect`` of every frame, the detector run once on all of them (per frame when the backend has no
+        batched form); the same detections as frame-by-frame calls."""
+        if not isinstance(self.backend, BatchInferenceBackend) or not frames_bgr:
+            return [self.detect(f) for f in frames_bgr]
+        boxes = [det.letterbox(f) for f in frames_bgr]
+        x = np.concatenate([det.to_input_tensor(rgb, -1.0, 1.0) for rgb, _ in boxes])
+        regs, logits = self.backend.detector_batch(x)
+        out = []
+        for (_, lb), reg, logit in zip(boxes, regs, logits, strict=True):
+            b, k, s = det.decode(reg, logit, self.anchors, self.min_score)
+            b, k, s = det.weighted_nms(b, k, s, self.nms_iou)
+            out.append(det.detections_in_frame(b, k, s, lb))
+        return out
+
+    def landmarks_batch(self, frames_bgr: Sequence[np.ndarray], rois: Sequence[Roi]) -> list[MeshResult]:
+        """``landmarks`` of frame i in ROI i for every i, the landmark net run once on all the crops."""
+        if not isinstance(self.backend, BatchInferenceBackend) or not frames_bgr:
+            return [self.landmarks(f, r) for f, r in zip(frames_bgr, rois, strict=True)]
+        x = np.concatenate(
+            [det.to_input_tensor(roi_mod.crop(f, r), 0.0, 1.0) for f, r in zip(frames_bgr, rois, strict=True)]
+        )
+        raws, logits = self.backend.mesh_batch(x)
+        return [
+            MeshResult(roi_mod.project_landmarks(raw, r), sigmoid(float(logit)), r)
+            for raw, logit, r in zip(raws, logits, rois, strict=True)
+        ]
