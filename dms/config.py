@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from dms.temporal import TemporalConfig
 
 DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
+MAX_BATCH_FRAMES = 256  # [pipeline] batch_frames bound (memory: ~1 MB per 640x480 frame plus activations)
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,7 @@ class PipelineConfig:
     checkpoint_s: float = 2.0  # seconds between atomic rewrites of frames.csv / events.json / summary.json
     torch_threads: int = 1  # intra-op threads per pipeline process (0 = torch's default)
     face_mode: str = "per_frame"  # per_frame: face result depends on the frame only | tracking: ROI tracking
+    batch_frames: int = 8  # recorded files in per_frame mode: frames per batch through the face networks (1 = off)
 
 
 @dataclass(frozen=True)
@@ -167,6 +169,8 @@ def validate(cfg: DmsConfig) -> None:
         raise DmsError(f"pipeline.checkpoint_s must be > 0, got {p.checkpoint_s}")
     if p.torch_threads < 0:
         raise DmsError(f"pipeline.torch_threads must be >= 0, got {p.torch_threads}")
+    if not 1 <= p.batch_frames <= MAX_BATCH_FRAMES:
+        raise DmsError(f"pipeline.batch_frames must be in [1, {MAX_BATCH_FRAMES}], got {p.batch_frames}")
 
 
 def load_config(path: str | Path | None = None) -> DmsConfig:

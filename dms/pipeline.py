@@ -26,8 +26,9 @@ R) integrate over the frames that were processed, so they agree exactly only whe
 
 from __future__ import annotations
 
+import itertools
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -43,6 +44,10 @@ from models.types import FrameResult
 
 class FaceStageLike(Protocol):
     def process(self, frame_bgr: np.ndarray) -> FrameResult: ...
+
+
+class BatchFaceStageLike(Protocol):
+    def process_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[FrameResult]: ...
 
 
 class MonitorLike(Protocol):
@@ -141,6 +146,16 @@ class DmsPipeline:
         self.estimator = estimator if estimator is not None else _build_estimator(self.config)
         self.features_fn = features_fn or _compute_features
         self.per_frame_face = self.config.pipeline.face_mode == "per_frame"
+        self.batch_frames = self.config.pipeline.batch_frames
+        # recorded sources in per_frame mode go through the networks in batches (dms/face_batch.py); an
+        # injected stage that is not a FaceStage runs frame by frame
+        self.batched_face: BatchFaceStageLike | None = None
+        if self.per_frame_face and self.batch_frames > 1:
+            from dms.face import FaceStage
+            from dms.face_batch import BatchedFaceStage
+
+            if isinstance(self.face_stage, FaceStage):
+                self.batched_face = BatchedFaceStage(self.face_stage)
         self.events: list[Any] = []
         self.last_timestamp_s: float | None = None
         self.frames_processed = 0
@@ -157,6 +172,29 @@ class DmsPipeline:
         """Run every stage on one frame."""
         t0 = time.perf_counter()
         face = self._face(frame.image)
+        return self._after_face(frame, face, (time.perf_counter() - t0) * 1000.0)
+
+    def process_batch(self, frames: Sequence[Frame]) -> Iterator[PipelineItem]:
+        """Every stage on consecutive frames of one recorded source: the face stage on all of them at once
+        (per_frame mode with a batching face stage; else frame by frame), then features, temporal state and
+        estimate one frame at a time as the items are taken (so stopping after an item leaves the later frames
+        unprocessed). Each frame's ``face_ms`` is its share of the batch's face-stage time."""
+        if self.batched_face is None or len(frames) < 2:
+            for f in frames:
+                yield self.process(f)
+            return
+        t0 = time.perf_counter()
+        faces = self.batched_face.process_batch([f.image for f in frames])
+        face_ms = (time.perf_counter() - t0) * 1000.0 / len(frames)
+        for f, face in zip(frames, faces, strict=True):
+            yield self._after_face(f, face, face_ms)
+
+    def batches(self, source: FrameSource) -> bool:
+        """Whether ``run`` batches this source: a recorded one (not live, not a camera) with a batching stage."""
+        return self.batched_face is not None and not source.live and source.kind != "camera"
+
+    def _after_face(self, frame: Frame, face: FrameResult, face_ms: float) -> PipelineItem:
+        """Features, temporal state, estimate and the record of a frame whose face result is known."""
         t1 = time.perf_counter()
         feats = self.features_fn(face) if face.face_present else None
         t2 = time.perf_counter()
@@ -197,7 +235,7 @@ class DmsPipeline:
             reaction_confidence=float(_opt(getattr(est, "confidence", 0.0)) or 0.0),
             unknown_reason=None if r is not None else (str(reason) if reason else "unknown"),
             decode_ms=frame.decode_ms,
-            face_ms=(t1 - t0) * 1000.0,
+            face_ms=face_ms,
             features_ms=(t2 - t1) * 1000.0,
             estimate_ms=(t3 - t2) * 1000.0,
             latency_ms=(done_wall - frame.capture_wall_s) * 1000.0,
@@ -214,9 +252,15 @@ class DmsPipeline:
         return out
 
     def run(self, source: FrameSource) -> Iterator[PipelineItem]:
-        """Process every frame the source delivers (the source is not closed here)."""
-        for frame in source:
-            yield self.process(frame)
+        """Process every frame the source delivers (the source is not closed here); a recorded source in batches
+        of ``[pipeline] batch_frames`` (see ``batches``), items still yielded one frame at a time."""
+        if not self.batches(source):
+            for frame in source:
+                yield self.process(frame)
+            return
+        frames = iter(source)
+        while batch := list(itertools.islice(frames, self.batch_frames)):
+            yield from self.process_batch(batch)
 
 
 def open_pipeline_source(
@@ -339,6 +383,7 @@ def run_to_folder(
             "frame_count_hint": src.frame_count_hint,
             "device": pipe.device,
             "face_mode": cfg.pipeline.face_mode,
+            "face_batch_frames": pipe.batch_frames if pipe.batches(src) else 1,
         }
         show = (not src.live) if progress is None else progress
         bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)

@@ -1,0 +1,108 @@
+"""Batched face stage for recorded files: the ``per_frame`` face step of many frames at once.
+
+In ``per_frame`` mode (``[pipeline] face_mode``) a frame's face result depends on that frame only: the detector
+runs on it, the driver is chosen among its detections (no previous driver), the landmark ROI comes from the
+chosen detection and, with ``[face] refine_eyes``, the eye crops from its landmarks. So the frames of a
+recorded file can go through each network together: the detector on all frames of a batch, then the landmark
+net on every frame with a face, then the iris net on both eyes of every accepted frame. One network call per
+batch instead of per frame amortises the per-operator overhead that dominates these small networks on one
+core (models/batch.py).
+
+``BatchedFaceStage.process_batch(frames)`` returns, for each frame, the ``FrameResult`` that
+``FaceStage.process`` gives for it right after ``FaceStage.reset()`` (what the per_frame pipeline calls): the
+same decisions in the same order, on network outputs that do not depend on the batch (each network computes
+every sample as in a batch of one; tests/test_face_batch.py checks both, bit for bit, on the CPU).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dms.face import FaceStage, landmark_box, prepare_frame, select_driver
+from models.detection import Detection
+from models.pipeline import MeshResult
+from models.roi import Roi, roi_from_keypoints
+from models.types import FrameResult
+
+DEFAULT_BATCH_FRAMES = 8  # frames per batch of a recorded file ([pipeline] batch_frames; README, bench face)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """A frame whose detector found a driver: the landmark net runs on ``roi``."""
+
+    slot: int  # position in the batch
+    frame: np.ndarray  # prepared BGR uint8
+    roi: Roi
+    num_faces: int
+    score: float
+
+
+class BatchedFaceStage:
+    """The per_frame face step of a ``FaceStage`` (its networks, configuration and eye refiner), batched.
+
+    Stateless between calls; the wrapped stage's tracking state is neither read nor changed."""
+
+    def __init__(self, stage: FaceStage) -> None:
+        self.stage = stage
+
+    def process_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[FrameResult]:
+        """One ``FrameResult`` per input frame, in order (an invalid frame gives its ``no_face`` result)."""
+        cfg = self.stage.config
+        results: list[FrameResult | None] = [None] * len(frames_bgr)
+        slots: list[int] = []
+        prepared: list[np.ndarray] = []
+        for i, raw in enumerate(frames_bgr):
+            frame, reason = prepare_frame(raw)
+            if frame is None:
+                results[i] = FrameResult.no_face(reason or "invalid frame")
+            else:
+                slots.append(i)
+                prepared.append(frame)
+
+        candidates: list[_Candidate] = []
+        for slot, frame, found in zip(slots, prepared, self.stage.pipeline.detect_batch(prepared), strict=True):
+            detections: list[Detection] = found[: cfg.max_faces]
+            if not detections:
+                results[slot] = FrameResult.no_face("no face detected", num_faces=0, detector_ran=True)
+                continue
+            h, w = frame.shape[:2]
+            boxes = np.stack([d.box_xyxy for d in detections])
+            chosen = detections[select_driver(boxes, (w, h), None, cfg)]
+            roi = roi_from_keypoints(chosen.box_xyxy, chosen.keypoints)
+            candidates.append(_Candidate(slot, frame, roi, len(detections), chosen.score))
+
+        meshes = self.stage.pipeline.landmarks_batch([c.frame for c in candidates], [c.roi for c in candidates])
+        accepted: list[tuple[_Candidate, MeshResult]] = []
+        for cand, mesh in zip(candidates, meshes, strict=True):
+            if mesh.presence < cfg.presence_threshold:
+                reason = "face not confirmed by the landmark model"
+                results[cand.slot] = FrameResult.no_face(reason, cand.num_faces, True)
+            else:
+                accepted.append((cand, mesh))
+
+        refiner = self.stage.refiner
+        refined = (
+            refiner.refine_batch([c.frame for c, _ in accepted], [m.landmarks for _, m in accepted])
+            if refiner is not None
+            else [None] * len(accepted)
+        )
+        for (cand, mesh), eyes in zip(accepted, refined, strict=True):
+            results[cand.slot] = FrameResult(
+                face_present=True,
+                num_faces=cand.num_faces,
+                box_xyxy=landmark_box(mesh.landmarks),
+                detector_score=cand.score,
+                presence_score=mesh.presence,
+                landmarks=mesh.landmarks if eyes is None else eyes.landmarks,
+                detector_ran=True,
+                reason=None,
+                iris_px=None if eyes is None else eyes.iris_px,
+            )
+        done = [r for r in results if r is not None]
+        if len(done) != len(results):  # every path above fills its slot; a gap is a bug, not bad input
+            raise AssertionError("batched face stage left a frame without a result")
+        return done
