@@ -73,25 +73,21 @@ class IrisBackend(Protocol):
 
 
 class TorchIrisBackend:
-    """The iris landmark net as a torch module (channels_last, inference mode) on one device; ``jit`` runs a
-    traced-and-frozen TorchScript copy (models.pipeline.freeze); ``native``: on the CPU the native operators
-    run the depthwise layers and the bias + PReLU steps when they load (models.pipeline.TorchBackend)."""
+    """The iris landmark net as a torch module (channels_last, inference mode) on one device, run eagerly;
+    ``native``: on the CPU every block runs as one fused native operator when they load
+    (models.pipeline.TorchBackend)."""
 
     def __init__(
         self,
         device: str | torch.device = "auto",
         weights_dir: Path = WEIGHTS_DIR,
-        jit: bool = True,
         native: bool = True,
     ) -> None:
-        from models.pipeline import enable_native, freeze
+        from models.pipeline import enable_native
 
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.net = load_model("iris_landmark", self.device, weights_dir)
         self.native_status = enable_native(native, self.net)
-        if jit:
-            example = torch.zeros(2, 3, INPUT_SIZE, INPUT_SIZE, device=self.device)
-            self.net = freeze(self.net, example.to(memory_format=torch.channels_last))
 
     def iris(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         contours, iris = run_net(self.net, x, self.device)

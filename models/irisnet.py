@@ -16,6 +16,7 @@ channels when the block widens). Trunk: 4 blocks at 32 px (64 ch), down to 16 px
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import cast
 
 import torch
@@ -26,7 +27,9 @@ from models.layers import (
     Pointwise,
     RowLayer,
     SameConv2d,
+    drop_native_args_on_load,
     linear_act,
+    native_positions,
     per_sample_gemm,
     residual_act,
     sample_product,
@@ -92,10 +95,37 @@ class IrisBlock(nn.Module):
         self.expand = Pointwise(mid, cout, self.out_size**2)
         self.act = nn.PReLU(cout)
         self.accumulate = cin == cout and (down or consume_input)
-        self.native = False  # fused native bias + PReLU (models.native.enable switches it on for CPU)
+        self.native = False  # the fused native block (models.native.enable switches it on for CPU)
+        self._native_args: tuple[object, ...] | None = None
+        drop_native_args_on_load(self)
+
+    def _apply(self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True) -> IrisBlock:
+        self._native_args = None  # moved or cast: the cached tensors are stale
+        return super()._apply(fn, recurse)  # type: ignore[no-untyped-call,no-any-return]
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         native = self.native and rows.device.type == "cpu"
+        if native and self.dw.native:
+            args = self._native_args
+            if args is None:
+                reduce_layer = cast(SpaceToDepthConv | Pointwise, self.reduce)
+                args = self._native_args = (
+                    reduce_layer.weight,
+                    reduce_layer.bias,
+                    self.reduce_act.weight,
+                    self.dw.tap_weight,
+                    self.dw.conv.bias,
+                    self.expand.weight,
+                    self.expand.bias,
+                    self.act.weight,
+                    self.size,
+                    self.down,
+                    native_positions(reduce_layer.positions, reduce_layer.per_sample),
+                    native_positions(self.expand.positions, self.expand.per_sample),
+                    self.accumulate,
+                )
+            out: torch.Tensor = torch.ops.hmvfas.iris_block(rows, *args)
+            return out
         reduce = cast(RowLayer, self.reduce)
         if self.down:
             windows = _neighbourhoods(rows, self.size, self.cin)

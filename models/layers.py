@@ -9,14 +9,18 @@ tensors while keeping plain ``nn.Conv2d`` parameter names (so the converted stat
   channels_last tensor (a view, no copy); torch would otherwise pick its slow THNN path for 1x1
   convolutions on one thread.
 - With the native kernels (models/native.py) the blocks skip torch's per-operator cost where it dominated:
-  3x3 depthwise layers and each bias + activation run as native operators; residual 1x1 products are added
-  into the skip in place (one GEMM with beta = 1) wherever the block owns the skip.
+  each BlazeBlock is one fused native operator (3x3 depthwise, GEMM, skip, bias + activation in one dispatch);
+  residual 1x1 products are added into the skip in place (one GEMM with beta = 1) wherever the block owns the
+  skip, on both paths.
+- Batch invariance: a sample's outputs never depend on the other samples of its batch (see
+  ``per_sample_gemm``), so batched and frame-by-frame inference agree bit for bit on the CPU.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from collections.abc import Callable
+from typing import Protocol, cast
 
 import torch
 import torch.nn.functional as F
@@ -347,6 +351,34 @@ def residual_act(
     return activated
 
 
+_EMPTY = torch.zeros(0)
+
+
+def native_slope(act: nn.Module) -> torch.Tensor:
+    """The slopes a fused native block takes for ``act``: an nn.PReLU's weight, an empty tensor for ReLU."""
+    return act.weight if isinstance(act, nn.PReLU) else _EMPTY
+
+
+def native_positions(positions: int | None, per_sample: bool) -> int:
+    """A fused native block's ``positions`` argument: rows per sample of a per-sample GEMM, 0 for one GEMM."""
+    return positions if per_sample and positions is not None else 0
+
+
+class NativeArgsCache(Protocol):
+    _native_args: tuple[object, ...] | None
+
+
+def drop_native_args_on_load(module: nn.Module) -> None:
+    """A block caches the tensors its fused native operator takes (gathering them through nn.Module attribute
+    lookups costs ~10 us per block call); loading a state dict replaces derived buffers, so it drops the cache
+    (it is rebuilt on the next call). Blocks also drop it in ``_apply`` (device or dtype moves)."""
+
+    def drop(mod: nn.Module, _keys: object) -> None:
+        cast(NativeArgsCache, mod)._native_args = None
+
+    module.register_load_state_dict_post_hook(drop)  # type: ignore[no-untyped-call]
+
+
 def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) -> torch.Tensor:
     """act(x + bias) for (M, C) contiguous CPU rows with the native in-place operator
     ``torch.ops.hmvfas.bias_prelu_`` (models/native.py; must be loaded); ``act`` is an nn.PReLU or nn.ReLU."""
@@ -376,8 +408,9 @@ class BlazeBlock(nn.Module):
     """dw3x3(stride) -> pw1x1 -> + skip -> activation. The skip is max-pool 2x2/2 on stride 2 and is
     zero-padded in channels when cout > cin (added to the first cin channels). ``act``: "relu" or "prelu".
 
-    ``rows`` works on (N*H*W, C) NHWC rows with the sizes fixed at construction (no shape reads, so a traced
-    graph has no size ops); ``forward`` wraps it for (N, C, H, W) tensors.
+    ``rows`` works on (N*H*W, C) NHWC rows with the sizes fixed at construction; ``forward`` wraps it for
+    (N, C, H, W) tensors. With ``native`` (and a native depthwise layer) ``rows`` is one call of the fused
+    operator ``torch.ops.hmvfas.blaze_block``, which does the same steps in the same order.
 
     With cin == cout the 1x1 convolution is added into the skip in place (one GEMM with beta = 1 and the
     bias, instead of a GEMM and two adds): always on stride 2, where the skip is a fresh max-pool; on stride 1
@@ -397,14 +430,37 @@ class BlazeBlock(nn.Module):
         self.pw = Pointwise(cin, cout, self.out_size**2)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
         self.accumulate = cin == cout and (stride == 2 or consume_input)
-        self.native = False  # fused native bias + activation (models.native.enable switches it on for CPU)
+        self.native = False  # the fused native block (models.native.enable switches it on for CPU)
+        self._native_args: tuple[object, ...] | None = None
+        drop_native_args_on_load(self)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        if self.native and self.dw.native and rows.device.type == "cpu":
+            args = self._native_args
+            if args is None:
+                args = self._native_args = (
+                    self.dw.tap_weight,
+                    self.dw.conv.bias,
+                    self.pw.weight,
+                    self.pw.bias,
+                    native_slope(self.act),
+                    self.size,
+                    self.stride,
+                    self.dw.tf_pad[0],
+                    native_positions(self.pw.positions, self.pw.per_sample),
+                    self.accumulate,
+                )
+            out: torch.Tensor = torch.ops.hmvfas.blaze_block(rows, *args)
+            return out
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
         h = self.dw.rows(rows)
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
         native = self.native and rows.device.type == "cpu"
         return residual_act(self.pw, h, skip, self.cin, self.act, self.accumulate, native)
+
+    def _apply(self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True) -> BlazeBlock:
+        self._native_args = None  # moved or cast: the cached tensors are stale
+        return super()._apply(fn, recurse)  # type: ignore[no-untyped-call,no-any-return]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C, H, W) -> (N, Cout, H/stride, W/stride); never overwrites ``x`` (its rows are copied when the

@@ -1,6 +1,8 @@
 """Native CPU kernels for the face networks: a torch C++ extension (models/csrc/face_ops.cpp) built on this
 machine, loaded as the torch operators ``torch.ops.hmvfas.depthwise3x3`` (3x3 depthwise convolution on NHWC
-rows) and ``torch.ops.hmvfas.bias_prelu_`` (x = PReLU(x + bias) in place, one pass).
+rows), ``torch.ops.hmvfas.bias_prelu_`` (x = PReLU(x + bias) in place, one pass) and the fused residual blocks
+``torch.ops.hmvfas.blaze_block`` / ``iris_block`` (a whole block in one dispatch: the networks run eagerly, with
+no TorchScript, and these replace the per-operator Python cost that TorchScript used to hide).
 
 The 3x3 depthwise convolutions of BlazeFace, FaceMesh and the iris net cost ~35-60 us each through oneDNN on
 one core, almost all of it fixed per-call overhead; the native loop does the same sums in ~4-30 us (see
@@ -11,9 +13,12 @@ Build: ``python -m models.native`` (``make venv`` runs it), or automatically on 
 (``ensure_loaded(build_if_missing=True)``, what the face backends call); ~10 s with g++ and ninja, once per
 machine, torch version and source. The
 library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
-``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, the compiler
-flags and this CPU's feature flags (it is built with ``-march=native``). Concurrent builds are serialised by
-torch's build lock. Without a compiler the networks run on torch's own operators (oneDNN) and say so once.
+``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, Python's version
+and the compiler flags. The flags never say ``-march=native``: they name the highest instruction-set level this
+CPU has (``isa_level``: x86-64-v4 = AVX-512, v3 = AVX2 + FMA, v2, or baseline x86-64; armv8-a), so a library
+runs on every CPU of its level, and a CPU of another level (a cache directory shared or copied between machines)
+computes another key and builds its own. Concurrent builds are serialised by torch's build lock. Without a
+compiler the networks run on torch's own operators (oneDNN) and say so once.
 
 Only CPU float32 models use it; CUDA models keep cuDNN's depthwise convolution.
 """
@@ -36,9 +41,16 @@ import torch
 from torch import nn
 
 SOURCE = Path(__file__).resolve().parent / "csrc" / "face_ops.cpp"
-CFLAGS: tuple[str, ...] = ("-O3", "-march=native")
 OP_NAMESPACE = "hmvfas"
-OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_")
+OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_", "blaze_block", "iris_block")
+# x86-64 micro-architecture levels (the psABI's; GCC >= 11 -march names) by the /proc/cpuinfo flags each needs
+# (each level also needs the ones before it). The library is built for the highest level this CPU has, never
+# for "native": it then runs on any CPU of that level, and a CPU of another level has another key.
+X86_LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
+    ("x86-64-v2", frozenset({"cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"})),
+    ("x86-64-v3", frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})),
+    ("x86-64-v4", frozenset({"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"})),
+)
 
 log = logging.getLogger("hmvfas.models.native")
 
@@ -65,26 +77,50 @@ def cache_dir() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "hmvfas"
 
 
-def _cpu_signature() -> str:
-    """This CPU's model and feature flags (what ``-march=native`` compiles for)."""
+def _cpu_flags() -> frozenset[str]:
+    """This CPU's feature flags from /proc/cpuinfo (empty when unreadable)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return platform.machine() + " " + platform.processor()
-    wanted = ("model name", "flags", "Features", "CPU part")
-    lines = {line.split(":", 1)[0].strip(): line for line in text.splitlines() if ":" in line}
-    return platform.machine() + "\n" + "\n".join(lines[k] for k in wanted if k in lines)
+        return frozenset()
+    line = next((ln for ln in text.splitlines() if ln.split(":", 1)[0].strip() == "flags"), "")
+    return frozenset(line.split(":", 1)[1].split()) if ":" in line else frozenset()
+
+
+def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -> str:
+    """The instruction-set level the library is compiled for on this CPU: the highest ``X86_LEVELS`` entry
+    whose flags (and every earlier level's) the CPU has, "x86-64" below v2 (or with unreadable flags);
+    "armv8-a" on 64-bit ARM; "" elsewhere (the compiler's default target)."""
+    machine = (machine or platform.machine()).lower()
+    if machine in ("x86_64", "amd64"):
+        have = _cpu_flags() if flags is None else flags
+        level = "x86-64"
+        for name, needed in X86_LEVELS:
+            if not needed <= have:
+                break
+            level = name
+        return level
+    if machine in ("aarch64", "arm64"):
+        return "armv8-a"
+    return ""
+
+
+def compile_flags(level: str | None = None) -> tuple[str, ...]:
+    """g++ flags of the build: -O3 and ``-march=<isa_level()>`` (never -march=native)."""
+    target = isa_level() if level is None else level
+    return ("-O3", f"-march={target}") if target else ("-O3",)
 
 
 def build_key() -> str:
-    """16 hex digits naming one build: source bytes, torch version, Python version, flags and CPU."""
+    """16 hex digits naming one build: source bytes, torch version, Python version and compiler flags (which
+    name the instruction-set level: a build is shared by every CPU of that level and by no other)."""
     h = hashlib.sha256()
     for part in (
         SOURCE.read_bytes(),
         torch.__version__.encode(),
         f"{sys.version_info[0]}.{sys.version_info[1]}".encode(),
-        " ".join(CFLAGS).encode(),
-        _cpu_signature().encode(),
+        " ".join(compile_flags()).encode(),
+        platform.machine().encode(),
     ):
         h.update(hashlib.sha256(part).digest())
     return h.hexdigest()[:16]
@@ -121,7 +157,7 @@ def build(root: Path | None = None) -> Path:
         cpp_extension.load(
             name=target.stem,
             sources=[str(SOURCE)],
-            extra_cflags=list(CFLAGS),
+            extra_cflags=list(compile_flags()),
             build_directory=str(target.parent),
             is_python_module=False,
             verbose=False,

@@ -7,7 +7,6 @@ ports with the converted weights); tests plug in a TFLite interpreter with the s
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,20 +51,6 @@ class BatchInferenceBackend(InferenceBackend, Protocol):
         ...
 
 
-def freeze(model: nn.Module, example: torch.Tensor) -> nn.Module:
-    """``torch.jit.trace`` + ``freeze`` of an inference model (weights folded as constants, no Python per op:
-    ~25 % faster on CPU). torch marks TorchScript deprecated, so its warnings are silenced and any failure
-    falls back to the eager module."""
-    try:
-        with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
-            warnings.simplefilter("ignore")
-            frozen = torch.jit.freeze(torch.jit.trace(model, example))  # type: ignore[no-untyped-call]
-            frozen(example)
-    except Exception:  # TorchScript missing or unable to trace: eager is correct, only slower
-        return model
-    return frozen  # type: ignore[no-any-return]
-
-
 def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
     """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
     library), or why nothing was switched."""
@@ -79,30 +64,23 @@ def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
 
 
 class TorchBackend:
-    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device.
+    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device, run
+    eagerly (no TorchScript, no compiler at run time).
 
-    ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``).
-    ``native`` (default True): on the CPU, the depthwise layers and the bias + activation steps use the native
-    operators (models/native.py), built on first use; without a compiler they stay on torch's operators (one
-    line on stderr says so). ``native_status`` tells which."""
+    ``native`` (default True): on the CPU every BlazeBlock runs as one fused native operator and the stems'
+    bias + activation as another (models/native.py), built on first use; without a compiler the modules stay
+    on torch's operators (one line on stderr says so). ``native_status`` tells which."""
 
     def __init__(
         self,
         device: str | torch.device = "auto",
         weights_dir: Path = WEIGHTS_DIR,
-        jit: bool = True,
         native: bool = True,
     ) -> None:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.blazeface = load_model("blazeface_short", self.device, weights_dir)
         self.facemesh = load_model("facemesh", self.device, weights_dir)
         self.native_status = enable_native(native, self.blazeface, self.facemesh)
-        if jit:
-            cl = torch.channels_last
-            self.blazeface = freeze(
-                self.blazeface, torch.zeros(1, 3, 128, 128, device=self.device).to(memory_format=cl)
-            )
-            self.facemesh = freeze(self.facemesh, torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=cl))
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         reg, logits = self.detector_batch(x)

@@ -89,17 +89,3 @@ def test_convert_cli_help():
         check=False,
     )
     assert proc.returncode == 0 and "--cache" in proc.stdout and "pip download" in proc.stdout
-
-
-def test_frozen_and_eager_backends_agree():
-    from models.pipeline import TorchBackend
-
-    frozen, eager = TorchBackend("cpu", jit=True), TorchBackend("cpu", jit=False)
-    rng = np.random.default_rng(3)
-    x_det = rng.uniform(-1, 1, (1, 128, 128, 3)).astype(np.float32)
-    x_mesh = rng.uniform(0, 1, (1, 192, 192, 3)).astype(np.float32)
-    for a, b in zip(frozen.detector(x_det), eager.detector(x_det), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-4)
-    (l1, p1), (l2, p2) = frozen.mesh(x_mesh), eager.mesh(x_mesh)
-    np.testing.assert_allclose(l1, l2, rtol=1e-5, atol=1e-4)
-    assert p1 == pytest.approx(p2, abs=1e-5)

@@ -186,3 +186,94 @@ def test_without_a_compiler_the_face_networks_fall_back_and_say_so(tmp_path: Pat
     fast = TorchBackend("cpu")
     assert fast.native_status.available
     np.testing.assert_allclose(np.load(tmp_path / "lm.npy"), fast.mesh(x)[0], rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("cin", "mid", "cout", "size", "down", "consume"),
+    [
+        (64, 32, 64, 8, False, True),
+        (64, 64, 128, 8, True, False),
+        (128, 64, 128, 4, True, False),
+        (16, 8, 16, 2, False, False),
+    ],
+)
+def test_fused_iris_block_equals_torch_block(cin: int, mid: int, cout: int, size: int, down: bool, consume: bool):
+    """The fused ``hmvfas::iris_block`` (down-sampling, widening, per-sample GEMMs on 2x2 and 4x4 maps) against
+    the same block on torch's operators."""
+    from models.irisnet import IrisBlock
+
+    torch.manual_seed(11)
+    plain = IrisBlock(cin, mid, cout, size, down, consume_input=consume)
+    with torch.no_grad():
+        for p in plain.parameters():
+            p.uniform_(-0.5, 0.5)
+    plain.dw.refresh()
+    fast = IrisBlock(cin, mid, cout, size, down, consume_input=consume)
+    fast.load_state_dict(plain.state_dict())
+    assert native.enable(fast).available and fast.native and fast.dw.native
+    rows = torch.randn(3 * size * size, cin)
+    with torch.inference_mode():
+        expected = plain.rows(rows.clone())
+        got = fast.rows(rows.clone())
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+        assert fast._native_args is not None  # the gathered arguments are cached ...
+        fast.load_state_dict(plain.state_dict())
+        assert fast._native_args is None  # ... and dropped when weights are loaded
+
+
+def test_fused_block_checks_its_input():
+    block = random_blaze_block(16, 16, 1, 4, "relu", False, seed=1)
+    assert native.enable(block).available
+    with torch.inference_mode(), pytest.raises(RuntimeError, match="rows are not N maps of size"):
+        block.rows(torch.zeros(15, 16))
+
+
+V2 = {"cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"}
+V3 = V2 | {"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"}
+V4 = V3 | {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"}
+
+
+@pytest.mark.parametrize(
+    ("machine", "flags", "level"),
+    [
+        ("x86_64", V4 | {"avx512_fp16"}, "x86-64-v4"),
+        ("x86_64", V4 - {"avx512vl"}, "x86-64-v3"),  # one AVX-512 extension short of v4
+        ("x86_64", V3, "x86-64-v3"),
+        ("x86_64", V4 - {"movbe"}, "x86-64-v2"),  # a level needs every earlier level's flags
+        ("x86_64", V2, "x86-64-v2"),
+        ("x86_64", set(), "x86-64"),  # unreadable flags: the baseline
+        ("aarch64", set(), "armv8-a"),
+        ("riscv64", set(), ""),
+    ],
+)
+def test_isa_level_from_cpu_flags(machine: str, flags: set[str], level: str):
+    assert native.isa_level(machine, frozenset(flags)) == level
+
+
+def test_build_is_portable_not_native():
+    flags = native.compile_flags()
+    assert not any("native" in f for f in flags)
+    assert native.compile_flags("x86-64-v3") == ("-O3", "-march=x86-64-v3")
+    assert native.compile_flags("") == ("-O3",)
+    assert f"-march={native.isa_level()}" in flags or native.isa_level() == ""
+
+
+def test_default_backends_use_no_deprecated_api():
+    """Building and running the default networks warns about nothing (TorchScript is gone: its deprecation
+    warnings used to be silenced), and no source on the default path calls TorchScript or silences warnings."""
+    import warnings
+
+    from models.iris import TorchIrisBackend
+    from models.pipeline import TorchBackend
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        backend, iris = TorchBackend("cpu"), TorchIrisBackend("cpu")
+        backend.detector(np.zeros((1, 128, 128, 3), np.float32))
+        backend.mesh(np.zeros((1, 192, 192, 3), np.float32))
+        iris.iris(np.zeros((2, 64, 64, 3), np.float32))
+    assert backend.native_status.available and iris.native_status.available
+    for package in ("models", "dms"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            text = path.read_text()
+            assert "torch.jit" not in text and 'simplefilter("ignore")' not in text, path
