@@ -201,6 +201,149 @@ def _ours_worker(
     }
 
 
+def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[int], device: str) -> dict[str, Any]:
+    """Recorded-file throughput of the default face stage in per_frame mode (what ``hmvfas dms FILE`` runs):
+    batch 1 = frame by frame (``FaceStage.process`` after ``reset``), else ``BatchedFaceStage`` on consecutive
+    chunks of that many frames. The batch sizes are interleaved, 3 passes each; the best pass is kept."""
+    os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
+    import cv2
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(1)
+    from dms.face import FaceStage, FaceStageConfig
+    from dms.face_batch import BatchedFaceStage
+    from models.pipeline import TorchBackend
+
+    frames = list(np.load(frames_path))
+    backend = TorchBackend(device)
+    stage = FaceStage(FaceStageConfig(device=device), backend=backend)
+    batched = BatchedFaceStage(stage)
+
+    def one_pass(size: int) -> tuple[float, int]:
+        found = 0
+        t = time.perf_counter()
+        if size == 1:
+            for f in frames:
+                stage.reset()
+                found += stage.process(f).face_present
+        else:
+            for i in range(0, len(frames), size):
+                found += sum(r.face_present for r in batched.process_batch(frames[i : i + size]))
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        return time.perf_counter() - t, found
+
+    for size in batches:  # warm-up (allocator, oneDNN primitive caches, CUDA kernels)
+        batched.process_batch(frames[: max(size, 2)])
+    passes: dict[int, list[float]] = {b: [] for b in batches}
+    found: dict[int, int] = {}
+    for _ in range(3):
+        for size in batches:
+            wall, found[size] = one_pass(size)
+            passes[size].append(wall)
+    return {
+        "device": device,
+        "frames": len(frames),
+        "fps": {str(b): len(frames) / min(w) for b, w in passes.items()},
+        "fps_per_pass": {str(b): [len(frames) / x for x in w] for b, w in passes.items()},
+        "found": {str(b): n for b, n in found.items()},
+        "native": backend.native_status.available,
+    }
+
+
+def _register_fakes() -> None:
+    """Shape-only ("fake") forms of the native operators, which torch.export needs to trace through them."""
+    import torch
+
+    def depthwise(rows: Any, taps: Any, bias: Any, size: int, stride: int, pad_before: int, out_size: int) -> Any:
+        return rows.new_empty((rows.shape[0] // (size * size) * out_size * out_size, rows.shape[1]))
+
+    def bias_prelu(x: Any, bias: Any, slope: Any) -> Any:
+        return x
+
+    def blaze(rows: Any, taps: Any, dw_bias: Any, pw_weight: Any, *args: Any) -> Any:
+        size, stride = args[2], args[3]
+        n = rows.shape[0] // (size * size) * (size // stride) ** 2
+        return rows.new_empty((n, pw_weight.shape[0]))
+
+    def iris(
+        rows: Any, reduce_weight: Any, rb: Any, rs: Any, taps: Any, db: Any, expand_weight: Any, *args: Any
+    ) -> Any:
+        size, down = args[2], args[3]
+        out = size // 2 if down else size
+        return rows.new_empty((rows.shape[0] // (size * size) * out * out, expand_weight.shape[0]))
+
+    for name, fn in (
+        ("depthwise3x3", depthwise),
+        ("bias_prelu_", bias_prelu),
+        ("blaze_block", blaze),
+        ("iris_block", iris),
+    ):
+        torch.library.register_fake(f"hmvfas::{name}", fn)
+
+
+def _nets_worker(cores: int, threads: int, compile_too: bool) -> dict[str, Any]:
+    """Per network, ms per sample at batch 1 and 8 (thread CPU time, best of 5 interleaved rounds) for each way
+    of running it: eager + native kernels (the default), eager on torch's operators (the fallback), the
+    torch.export program of the native module (ExportedProgram.module()), TorchScript trace + freeze of the
+    native module (deprecated in torch 2.13: the old default, for comparison only; its warnings are shown), and
+    with ``compile_too`` torch.compile (inductor; torch's operators, as inductor cannot see into the native
+    ones; needs a C++ compiler at run time)."""
+    os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
+    import torch
+
+    torch.set_num_threads(threads)
+    from models import native
+    from models.loading import load_model
+
+    native.ensure_loaded()
+    _register_fakes()
+    sizes = {"blazeface_short": 128, "facemesh": 192, "iris_landmark": 64}
+    out: dict[str, Any] = {}
+    for key, s in sizes.items():
+        fast, plain = load_model(key, "cpu"), load_model(key, "cpu")
+        native.enable(fast)
+        x = torch.rand(8, 3, s, s).contiguous(memory_format=torch.channels_last)
+        variants: dict[str, Callable[[Any], Any]] = {"eager + native (default)": fast, "eager, torch operators": plain}
+        setup: dict[str, float] = {}
+        with torch.inference_mode():
+            t = time.perf_counter()
+            batch = torch.export.Dim("batch", min=1, max=64)
+            variants["torch.export (native)"] = torch.export.export(
+                fast, (x[:2],), dynamic_shapes=({0: batch},), strict=False
+            ).module()
+            setup["torch.export (native)"] = time.perf_counter() - t
+            t = time.perf_counter()
+            variants["TorchScript trace+freeze (native; deprecated)"] = torch.jit.freeze(
+                torch.jit.trace(fast, x[:1])  # type: ignore[no-untyped-call]
+            )
+            setup["TorchScript trace+freeze (native; deprecated)"] = time.perf_counter() - t
+            if compile_too:
+                compiled = torch.compile(plain, dynamic=False)
+                t = time.perf_counter()
+                compiled(x[:1])
+                compiled(x)
+                variants["torch.compile (torch operators)"] = compiled
+                setup["torch.compile (torch operators)"] = time.perf_counter() - t
+            best: dict[str, dict[str, float]] = {name: {} for name in variants}
+            for _ in range(5):
+                for n in (1, 8):
+                    xx = x[:n]
+                    reps = 24 // n
+                    for name, net in variants.items():
+                        net(xx)
+                        t = time.thread_time()
+                        for _ in range(reps):
+                            net(xx)
+                        ms = (time.thread_time() - t) * 1e3 / reps / n
+                        prev = best[name].get(str(n), float("inf"))
+                        best[name][str(n)] = min(prev, ms)
+        out[key] = {"ms_per_sample": best, "setup_s": setup}
+    return {"nets": out, "threads": torch.get_num_threads()}
+
+
 def ensure_mediapipe_venv(install: bool) -> Path | None:
     """The benchmark venv's python, creating it on first use (needs PyPI); None when unavailable."""
     python = MP_VENV / "bin" / "python"
@@ -259,7 +402,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="both sides without eye refinement (ours refine_eyes=false, MediaPipe refine_landmarks=False)",
     )
-    parser.add_argument("--worker", choices=["ours"], help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--batch",
+        default="1,8,16,32",
+        help="batch sizes of the recorded-file throughput run on 1 core (default 1,8,16,32; 1 = frame by frame)",
+    )
+    parser.add_argument("--no-batch", action="store_true", help="skip the recorded-file (batched) throughput run")
+    parser.add_argument("--no-nets", action="store_true", help="skip the per-network runtime comparison")
+    parser.add_argument("--compile", action="store_true", help="also time torch.compile in the network comparison")
+    parser.add_argument("--worker", choices=["ours", "batch", "nets"], help=argparse.SUPPRESS)
+    parser.add_argument("--device", default="cpu", help=argparse.SUPPRESS)
     parser.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--frames-file", help=argparse.SUPPRESS)
     parser.add_argument("--refine", type=int, default=1, help=argparse.SUPPRESS)
@@ -270,6 +422,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="skip the torch-operators-only and LiteRT runs of our pipeline (only ours with native kernels)",
     )
     args = parser.parse_args(list(argv) if argv is not None else [])
+    if args.worker == "batch":
+        batches = [int(b) for b in args.batch.split(",")]
+        print(json.dumps(_batch_worker(args.frames_file, int(args.cores), args.threads or 1, batches, args.device)))
+        return 0
+    if args.worker == "nets":
+        print(json.dumps(_nets_worker(int(args.cores), args.threads or 1, args.compile)))
+        return 0
     if args.worker:
         threads = args.threads or int(args.cores)
         result = _ours_worker(args.frames_file, int(args.cores), threads, bool(args.refine), args.runtime)
@@ -305,7 +464,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             # be shared, and the best round is the least disturbed one
             ours_runs: dict[tuple[str, int], list[dict[str, Any]]] = {v: [] for v in variants}
             mp_runs = []
+            batch_devices = ["cpu"] + (["cuda"] if c == 1 and _cuda_available() else [])
+            batch_runs: dict[str, list[dict[str, Any]]] = {d: [] for d in batch_devices}
+            nets_runs: list[dict[str, Any]] = []
             for _ in range(args.rounds):
+                if c == 1 and not args.no_batch and refine == "1":
+                    for device in batch_devices:
+                        cmd = [sys.executable, "-m", "bench.bench_face", "--worker", "batch", "--frames-file"]
+                        cmd += [frames_file, "--cores", "1", "--threads", "1", "--batch", args.batch]
+                        batch_runs[device].append(_run_json(cmd + ["--device", device], env))
+                if c == 1 and not args.no_nets:
+                    cmd = [sys.executable, "-m", "bench.bench_face", "--worker", "nets", "--cores", "1"]
+                    nets_runs.append(_run_json(cmd + ["--threads", "1"] + (["--compile"] if args.compile else []), env))
                 for runtime, t in variants:
                     cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t), "--refine", refine]
                     ours_runs[(runtime, t)].append(_run_json(cmd + ["--runtime", runtime], env))
@@ -314,6 +484,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     mp["step"] = _ms(mp["step_s"])
                     mp_runs.append(mp)
             best_mp = min(mp_runs, key=lambda r: r["step"]["median_ms"]) if mp_runs else None
+            if any(batch_runs.values()):
+                report["recorded_throughput"] = _throughput(batch_runs, mp_runs)
+            if nets_runs:
+                report["nets"] = _best_nets(nets_runs)
             for (runtime, t), runs in ours_runs.items():
                 ours = min(runs, key=lambda r: r["step"]["median_ms"])
                 run: dict[str, Any] = {
@@ -340,11 +514,85 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def _throughput(batch_runs: dict[str, list[dict[str, Any]]], mp_runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Best frames/s per device and batch size over the rounds, against MediaPipe's refined frames/s (its best
+    round's frames / total step time: throughput, so means, not medians)."""
+    out: dict[str, Any] = {"devices": {}}
+    mp_fps = max((len(r["step_s"]) / sum(r["step_s"]) for r in mp_runs), default=None)
+    out["mediapipe_fps"] = mp_fps
+    for device, runs in batch_runs.items():
+        if not runs:
+            continue
+        sizes = list(runs[0]["fps"])
+        best = {b: max(r["fps"][b] for r in runs) for b in sizes}
+        entry: dict[str, Any] = {
+            "fps": best,
+            "fps_per_round": {b: [r["fps"][b] for r in runs] for b in sizes},
+            "vs_frame_by_frame": {b: best[b] / best["1"] for b in sizes} if "1" in best else {},
+            "found": runs[-1]["found"],
+            "frames": runs[-1]["frames"],
+            "native": runs[-1]["native"],
+        }
+        if mp_fps is not None and device == "cpu":
+            entry["vs_mediapipe"] = {b: v / mp_fps for b, v in best.items()}
+        out["devices"][device] = entry
+    return out
+
+
+def _best_nets(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per network and variant, the best ms per sample over the rounds."""
+    out: dict[str, Any] = {}
+    for key in runs[0]["nets"]:
+        variants = runs[0]["nets"][key]["ms_per_sample"]
+        out[key] = {
+            name: {n: min(r["nets"][key]["ms_per_sample"][name][n] for r in runs) for n in variants[name]}
+            for name in variants
+        }
+        out[key]["setup_s"] = runs[-1]["nets"][key]["setup_s"]
+    return out
+
+
 def _fmt(values: list[float]) -> str:
     return "/".join(f"{v:.2f}" for v in values)
 
 
+def _print_throughput(report: dict[str, Any]) -> None:
+    tp = report.get("recorded_throughput")
+    if tp:
+        mp = tp.get("mediapipe_fps")
+        print("\n--- recorded-file throughput, default face stage in per_frame mode (hmvfas dms FILE), 1 core ---")
+        print("batch 1 = frame by frame; frames/s, best of the rounds [per round]")
+        for device, e in tp["devices"].items():
+            kernels = "" if device != "cpu" else (" (native kernels)" if e["native"] else " (NATIVE KERNELS NOT BUILT)")
+            print(f"{device}{kernels}: face on {e['found']} of {e['frames']} frames")
+            for b, fps in e["fps"].items():
+                rounds = "/".join(f"{v:.0f}" for v in e["fps_per_round"][b])
+                rel = e["vs_frame_by_frame"].get(b, 0.0)
+                vs_mp = f", {e['vs_mediapipe'][b]:.2f}x MediaPipe" if "vs_mediapipe" in e else ""
+                print(f"  batch {b:>3s}: {fps:7.1f} frames/s [{rounds}]  {rel:.2f}x frame by frame{vs_mp}")
+        if mp:
+            print(f"MediaPipe face_mesh refine_landmarks (video mode, tracking): {mp:.1f} frames/s (goal: >= 3x)")
+    nets = report.get("nets")
+    if nets:
+        print("\n--- per network, ms per sample (1 thread, thread CPU time, best of the rounds): batch 1 / batch 8 ---")
+        for key, variants in nets.items():
+            print(key)
+            for name, ms in variants.items():
+                if name == "setup_s":
+                    continue
+                setup = variants["setup_s"].get(name)
+                extra = f"  (setup {setup:.1f} s)" if setup is not None else ""
+                print(f"  {name:48s} {ms['1']:6.3f} / {ms['8']:6.3f}{extra}")
+
+
 def _print(report: dict[str, Any]) -> None:
+    _print_throughput(report)
     w, h = report["frame_wh"]
     eyes = "with" if report.get("refine_eyes", True) else "without"
     print(f"face stage on {w}x{h} frames (sample clips resized), {eyes} eye refinement; median ms per frame [mean]")

@@ -21,16 +21,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 VIDEOS = ROOT.parent / "shared" / "data" / "videos"
 CLIP_EXTS = {".mp4", ".mpg", ".avi"}
+BATCH_DEFAULT = 16  # dms/defaults.toml [pipeline] batch_frames
 
 _RECORDED = r"""
 import json, os, sys, time, dataclasses
-cores, threads, device, mode = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
+cores, threads, device = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+mode, batch = sys.argv[4].split(":")
 if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, set(cores))
 from dms.config import load_config
 from dms.pipeline import DmsPipeline, build_face_stage, iter_pipeline
 cfg = load_config(None)
-pcfg = dataclasses.replace(cfg.pipeline, torch_threads=threads, face_mode=mode)
+pcfg = dataclasses.replace(cfg.pipeline, torch_threads=threads, face_mode=mode, batch_frames=int(batch))
 cfg = dataclasses.replace(cfg, pipeline=pcfg)
 face = build_face_stage(cfg, device)  # network construction (~1.5 s) is not part of the frame rate
 for _ in iter_pipeline(sys.argv[5], cfg, pipeline=DmsPipeline(cfg, device=device, face_stage=face)):
@@ -142,22 +144,25 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\n-- recorded files, end-to-end frames/s (decode thread + face + features + temporal + R)")
     print("   cores = CPU affinity of the process; torch = intra-op threads of the face networks")
+    print("   per_frame batch B: recorded files go through the face networks B frames at a time ([pipeline]")
+    print(f"   batch_frames, default {BATCH_DEFAULT}); batch 1 = frame by frame")
     base: dict[str, float] = {}
-    for mode in ("per_frame", "tracking"):
+    for mode in ("per_frame:1", f"per_frame:{BATCH_DEFAULT}", "tracking:1"):
+        label = mode.replace(":1", "").replace("per_frame:", "per_frame batch ")
         for n, threads, subset in ((1, 1, clips), (2, 1, clips), (2, 2, clips[:1])):
             if n > ncpu:
-                print(f"  {mode:9s} {n} cores: skipped (only {ncpu} usable)")
+                print(f"  {label:17s} {n} cores: skipped (only {ncpu} usable)")
                 continue
             try:
                 r = _py(
                     _RECORDED, json.dumps(_cores(n)), str(threads), args.device, mode, *subset, timeout=120
                 )
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
-                print(f"  {mode:9s} {n} cores, torch {threads}: failed ({str(exc)[:80]})")
+                print(f"  {label:17s} {n} cores, torch {threads}: failed ({str(exc)[:80]})")
                 continue
             base.setdefault(mode, r["fps"])
             print(
-                f"  {mode:9s} {n} core{'s' if n > 1 else ' '}, torch {threads}: {r['fps']:6.1f} frames/s  "
+                f"  {label:17s} {n} core{'s' if n > 1 else ' '}, torch {threads}: {r['fps']:6.1f} frames/s  "
                 f"({int(r['frames'])} frames in {r['wall_s']:.2f} s, face stage {r['face_ms']:.1f} ms/frame, "
                 f"x{r['fps'] / base[mode]:.2f} vs 1 core)"
             )

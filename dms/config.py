@@ -42,7 +42,7 @@ class PipelineConfig:
     checkpoint_s: float = 2.0  # seconds between atomic rewrites of frames.csv / events.json / summary.json
     torch_threads: int = 1  # intra-op threads per pipeline process (0 = torch's default)
     face_mode: str = "per_frame"  # per_frame: face result depends on the frame only | tracking: ROI tracking
-    batch_frames: int = 8  # recorded files in per_frame mode: frames per batch through the face networks (1 = off)
+    batch_frames: int = 16  # recorded files in per_frame mode: frames per batch through the face networks (1 = off)
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,6 @@ from models.pipeline import MeshResult
 from models.roi import Roi, roi_from_keypoints
 from models.types import FrameResult
 
-DEFAULT_BATCH_FRAMES = 8  # frames per batch of a recorded file ([pipeline] batch_frames; README, bench face)
-
 
 @dataclass(frozen=True)
 class _Candidate:

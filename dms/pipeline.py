@@ -22,6 +22,10 @@ does (the tracking ROI comes from the previous processed frame), so :class:`DmsP
 stage in ``per_frame`` mode (``[pipeline] face_mode``): tracking state is reset before every frame, which
 makes each result a pure function of the frame. The windowed temporal columns (PERCLOS, blink/closure state,
 R) integrate over the frames that were processed, so they agree exactly only where no frame was dropped.
+
+Batching: a recorded source (not live, not a camera) in per_frame mode runs the face stage on ``[pipeline]
+batch_frames`` frames at a time (:mod:`dms.face_batch`), with the same results as frame by frame; features,
+temporal state, estimate and the yielded items stay per frame.
 """
 
 from __future__ import annotations
@@ -189,7 +193,7 @@ class DmsPipeline:
         for f, face in zip(frames, faces, strict=True):
             yield self._after_face(f, face, face_ms)
 
-    def batches(self, source: FrameSource) -> bool:
+    def will_batch(self, source: FrameSource) -> bool:
         """Whether ``run`` batches this source: a recorded one (not live, not a camera) with a batching stage."""
         return self.batched_face is not None and not source.live and source.kind != "camera"
 
@@ -253,8 +257,8 @@ class DmsPipeline:
 
     def run(self, source: FrameSource) -> Iterator[PipelineItem]:
         """Process every frame the source delivers (the source is not closed here); a recorded source in batches
-        of ``[pipeline] batch_frames`` (see ``batches``), items still yielded one frame at a time."""
-        if not self.batches(source):
+        of ``[pipeline] batch_frames`` (see ``will_batch``), items still yielded one frame at a time."""
+        if not self.will_batch(source):
             for frame in source:
                 yield self.process(frame)
             return
@@ -383,7 +387,7 @@ def run_to_folder(
             "frame_count_hint": src.frame_count_hint,
             "device": pipe.device,
             "face_mode": cfg.pipeline.face_mode,
-            "face_batch_frames": pipe.batch_frames if pipe.batches(src) else 1,
+            "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
         }
         show = (not src.live) if progress is None else progress
         bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)

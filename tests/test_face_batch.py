@@ -297,7 +297,7 @@ def test_live_and_tracking_runs_are_not_batched(shared_stage: FaceStage, tmp_pat
 
 
 def test_batch_frames_config() -> None:
-    assert load_config(None).pipeline.batch_frames == 8
+    assert load_config(None).pipeline.batch_frames == 16
     assert config_from_mapping({"pipeline": {"batch_frames": 32}}).pipeline.batch_frames == 32
     for bad in (0, 257):
         with pytest.raises(DmsError, match=r"batch_frames must be in \[1, 256\]"):
