@@ -51,13 +51,13 @@ class SpaceToDepthConv(nn.Conv2d):
         self.per_sample = per_sample_gemm(positions, cout)
 
     def rows(self, blocks: torch.Tensor) -> torch.Tensor:
-        """(M, C, 2, 2) neighbourhoods (c, kh, kw order: the weight's, so it is used as a view) -> (M, O) rows."""
+        """(M, 2, 2, C) neighbourhoods (kh, kw, c order) -> (M, O) rows."""
         assert self.bias is not None
         return self.product(blocks).add_(self.bias)
 
     def product(self, blocks: torch.Tensor) -> torch.Tensor:
         """``rows`` without the bias."""
-        weight = self.weight.reshape(self.out_channels, -1)  # a view
+        weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
         flat = blocks.reshape(blocks.shape[0], -1)
         if self.per_sample and self.positions is not None:
             return sample_product(flat, weight.t(), self.positions)
@@ -65,11 +65,10 @@ class SpaceToDepthConv(nn.Conv2d):
 
 
 def _neighbourhoods(rows: torch.Tensor, size: int, channels: int) -> torch.Tensor:
-    """(N*size*size, C) NHWC rows -> (N*(size/2)^2, C, 2, 2): the 2x2/2 windows in output raster order, each in
-    the (C, kh, kw) order of a convolution weight (one copy of the input instead of one of the weight)."""
+    """(N*size*size, C) NHWC rows -> (N*(size/2)^2, 2, 2, C): the 2x2/2 windows in output raster order."""
     half = size // 2
-    x = rows.view(-1, half, 2, half, 2, channels).permute(0, 1, 3, 5, 2, 4)
-    return x.reshape(-1, channels, 2, 2)
+    x = rows.view(-1, half, 2, half, 2, channels).permute(0, 1, 3, 2, 4, 5)
+    return x.reshape(-1, 2, 2, channels)
 
 
 class IrisBlock(nn.Module):
@@ -131,7 +130,7 @@ class IrisBlock(nn.Module):
         if self.down:
             windows = _neighbourhoods(rows, self.size, self.cin)
             h = linear_act(reduce, windows, self.reduce_act, native)
-            skip = windows.amax(dim=(2, 3))
+            skip = windows.amax(dim=(1, 2))
         else:
             h = linear_act(reduce, rows, self.reduce_act, native)
             skip = rows

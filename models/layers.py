@@ -396,9 +396,8 @@ class FullFrameConv(nn.Conv2d):
         """(N*k*k, C) NHWC rows -> (N, O)."""
         assert self.bias is not None
         k = self.kernel_size[0] * self.kernel_size[1]
-        # the input (N*k*k*C values) to the weight's C, H, W order, not the (O*k*k*C) weight to H, W, C
-        flat = rows.view(-1, k, self.in_channels).transpose(1, 2).reshape(-1, k * self.in_channels)
-        weight = self.weight.reshape(self.out_channels, -1)  # a view
+        flat = rows.reshape(-1, k * self.in_channels)  # H, W, C order per sample
+        weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
         return sample_product(flat, weight.t(), 1).add_(self.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

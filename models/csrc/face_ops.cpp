@@ -302,10 +302,10 @@ at::Tensor iris_block(at::Tensor& rows, const at::Tensor& reduce_weight, const a
   at::Tensor skip;
   if (down) {
     const int64_t half = size / 2;
-    // windows in the weight's (C, kh, kw) order: one copy of the input, the weight used as a view
-    const at::Tensor windows = x.view({-1, half, 2, half, 2, cin}).permute({0, 1, 3, 5, 2, 4}).reshape({-1, cin, 2, 2});
-    h = product(windows.reshape({windows.size(0), -1}), reduce_weight.reshape({mid, -1}), reduce_positions);
-    skip = windows.amax({2, 3});
+    const at::Tensor windows = x.view({-1, half, 2, half, 2, cin}).permute({0, 1, 3, 2, 4, 5}).reshape({-1, 2, 2, cin});
+    const at::Tensor weight = reduce_weight.permute({0, 2, 3, 1}).reshape({mid, -1});
+    h = product(windows.reshape({windows.size(0), -1}), weight, reduce_positions);
+    skip = windows.amax({1, 2});
   } else {
     h = product(x, reduce_weight.reshape({mid, cin}), reduce_positions);
     skip = x;
