@@ -58,6 +58,14 @@ class PipelineConfig:
         "per_frame: a frame's face result depends on that frame only (live = recorded); tracking: follow the ROI",
         choices=("per_frame", "tracking"),
     )
+    batch_frames: int = setting(
+        16,
+        "recorded files in per_frame mode: frames that go through the face networks together (1 = frame by frame;"
+        " same results either way; memory ~2.5 MB per frame plus the frames)",
+        "frames",
+        lo=1,
+        hi=256,
+    )
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import sys
 from collections.abc import Iterator
@@ -23,6 +24,14 @@ look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, l
 with (latest-frame semantics). Ctrl-C or SIGTERM stops after the frame in progress; the outputs then hold
 every finished frame and summary.json says "complete": false. Exit status: 0 done, 2 bad input,
 130 (SIGINT) / 143 (SIGTERM) interrupted."""
+
+
+def device_arg(text: str) -> str:
+    """``--device`` value: auto, cpu, cuda or cuda:N (checked against the machine when the networks load)."""
+    value = text.strip().lower()
+    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", value):
+        raise argparse.ArgumentTypeError(f"expected auto, cpu, cuda or cuda:N, got {text!r}")
+    return value
 
 
 def register(sub: Any) -> None:
@@ -93,9 +102,15 @@ def add_source_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--live", action="store_true", help="replay a file at its real frame times, dropping late frames")
     p.add_argument("--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)")
-    p.add_argument("--config", type=Path, default=None, metavar="PATH.toml", help="TOML overriding dms/defaults.toml")
     p.add_argument(
-        "--device", choices=("auto", "cpu", "cuda"), default=None, help="torch device (default: config, auto)"
+        "--config", type=Path, default=None, metavar="PATH.toml", help="TOML over the defaults (--print-config)"
+    )
+    p.add_argument(
+        "--device",
+        type=device_arg,
+        default=None,
+        metavar="auto|cpu|cuda|cuda:N",
+        help="torch device (default: [pipeline] device, auto = the first GPU when torch sees one, else the CPU)",
     )
     # deprecated spellings, hidden: `--camera N` (now SOURCE N) and `--dms-config` (now --config)
     p.add_argument("--camera", type=int, default=None, metavar="N", help=argparse.SUPPRESS)

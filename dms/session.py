@@ -142,6 +142,7 @@ def run_session(
                 "frame_count_hint": src.frame_count_hint,
                 "device": pipe.device,
                 "face_mode": cfg.pipeline.face_mode,
+                "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
                 **(info or {}),
             }
             writer = RunWriter(

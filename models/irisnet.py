@@ -16,6 +16,7 @@ channels when the block widens). Trunk: 4 blocks at 32 px (64 ch), down to 16 px
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import cast
 
 import torch
@@ -26,8 +27,12 @@ from models.layers import (
     Pointwise,
     RowLayer,
     SameConv2d,
+    drop_native_args_on_load,
     linear_act,
+    native_positions,
+    per_sample_gemm,
     residual_act,
+    sample_product,
     stem_rows,
 )
 
@@ -37,10 +42,13 @@ NUM_IRIS_POINTS = 5
 
 
 class SpaceToDepthConv(nn.Conv2d):
-    """A 2x2/2 VALID convolution evaluated on NHWC rows as one matrix product over the 2x2 neighbourhoods."""
+    """A 2x2/2 VALID convolution evaluated on NHWC rows as one matrix product over the 2x2 neighbourhoods
+    (per sample when the ``positions`` output positions per sample are few: ``models.layers.per_sample_gemm``)."""
 
-    def __init__(self, cin: int, cout: int) -> None:
+    def __init__(self, cin: int, cout: int, positions: int | None = None) -> None:
         super().__init__(cin, cout, 2, 2)
+        self.positions = positions
+        self.per_sample = per_sample_gemm(positions, cout)
 
     def rows(self, blocks: torch.Tensor) -> torch.Tensor:
         """(M, 2, 2, C) neighbourhoods (kh, kw, c order) -> (M, O) rows."""
@@ -50,7 +58,10 @@ class SpaceToDepthConv(nn.Conv2d):
     def product(self, blocks: torch.Tensor) -> torch.Tensor:
         """``rows`` without the bias."""
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
-        return torch.mm(blocks.reshape(blocks.shape[0], -1), weight.t())
+        flat = blocks.reshape(blocks.shape[0], -1)
+        if self.per_sample and self.positions is not None:
+            return sample_product(flat, weight.t(), self.positions)
+        return torch.mm(flat, weight.t())
 
 
 def _neighbourhoods(rows: torch.Tensor, size: int, channels: int) -> torch.Tensor:
@@ -76,16 +87,45 @@ class IrisBlock(nn.Module):
             raise ValueError(f"unsupported iris block {cin}->{mid}->{cout} size {size} down {down}")
         self.cin, self.mid, self.cout, self.size, self.down = cin, mid, cout, size, down
         self.out_size = size // 2 if down else size
-        self.reduce: nn.Module = SpaceToDepthConv(cin, mid) if down else Pointwise(cin, mid)
+        self.reduce: nn.Module = (
+            SpaceToDepthConv(cin, mid, self.out_size**2) if down else Pointwise(cin, mid, size * size)
+        )
         self.reduce_act = nn.PReLU(mid)
         self.dw = SameConv2d(mid, mid, 3, 1, self.out_size, groups=mid)
-        self.expand = Pointwise(mid, cout)
+        self.expand = Pointwise(mid, cout, self.out_size**2)
         self.act = nn.PReLU(cout)
         self.accumulate = cin == cout and (down or consume_input)
-        self.native = False  # fused native bias + PReLU (models.native.enable switches it on for CPU)
+        self.native = False  # the fused native block (models.native.enable switches it on for CPU)
+        self._native_args: tuple[object, ...] | None = None
+        drop_native_args_on_load(self)
+
+    def _apply(self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True) -> IrisBlock:
+        self._native_args = None  # moved or cast: the cached tensors are stale
+        return super()._apply(fn, recurse)  # type: ignore[no-untyped-call,no-any-return]
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         native = self.native and rows.device.type == "cpu"
+        if native and self.dw.native:
+            args = self._native_args
+            if args is None:
+                reduce_layer = cast(SpaceToDepthConv | Pointwise, self.reduce)
+                args = self._native_args = (
+                    reduce_layer.weight,
+                    reduce_layer.bias,
+                    self.reduce_act.weight,
+                    self.dw.tap_weight,
+                    self.dw.conv.bias,
+                    self.expand.weight,
+                    self.expand.bias,
+                    self.act.weight,
+                    self.size,
+                    self.down,
+                    native_positions(reduce_layer.positions, reduce_layer.per_sample),
+                    native_positions(self.expand.positions, self.expand.per_sample),
+                    self.accumulate,
+                )
+            out: torch.Tensor = torch.ops.hmvfas.iris_block(rows, *args)
+            return out
         reduce = cast(RowLayer, self.reduce)
         if self.down:
             windows = _neighbourhoods(rows, self.size, self.cin)

@@ -9,14 +9,18 @@ tensors while keeping plain ``nn.Conv2d`` parameter names (so the converted stat
   channels_last tensor (a view, no copy); torch would otherwise pick its slow THNN path for 1x1
   convolutions on one thread.
 - With the native kernels (models/native.py) the blocks skip torch's per-operator cost where it dominated:
-  3x3 depthwise layers and each bias + activation run as native operators; residual 1x1 products are added
-  into the skip in place (one GEMM with beta = 1) wherever the block owns the skip.
+  each BlazeBlock is one fused native operator (3x3 depthwise, GEMM, skip, bias + activation in one dispatch);
+  residual 1x1 products are added into the skip in place (one GEMM with beta = 1) wherever the block owns the
+  skip, on both paths.
+- Batch invariance: a sample's outputs never depend on the other samples of its batch (see
+  ``per_sample_gemm``), so batched and frame-by-frame inference agree bit for bit on the CPU.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from collections.abc import Callable
+from typing import Protocol, cast
 
 import torch
 import torch.nn.functional as F
@@ -224,17 +228,52 @@ class SameConv2d(nn.Module):
         return F.conv2d(F.pad(x, self.tf_pad), self.conv.weight, None, self.stride, 0, 1, self.groups)
 
 
-class Pointwise(nn.Conv2d):
-    """1x1 convolution evaluated as ``rows @ W^T + bias`` on (N*H*W, C) rows."""
+# GEMMs whose per-sample row count is below this, or whose output is narrower than PER_SAMPLE_MAX_OUT, run as
+# one batched matrix product per sample (bmm over the batch): BLAS picks its kernel by the total row count, and
+# for few rows (or 1-2 output columns) a row's sums then depend on how many samples share the call (measured
+# with torch 2.13's CPU BLAS: 1-15 rows, or M mod 4 for one output column). A bmm computes every sample with the
+# same kernel whatever the batch size, so a sample's result is the same in a batch of 1 or of 32.
+PER_SAMPLE_MIN_ROWS = 16
+PER_SAMPLE_MAX_OUT = 8
 
-    def __init__(self, cin: int, cout: int) -> None:
+
+def per_sample_gemm(positions: int | None, cout: int) -> bool:
+    """Whether a GEMM with ``positions`` rows per sample and ``cout`` outputs runs per sample (see above)."""
+    return positions is not None and (positions < PER_SAMPLE_MIN_ROWS or cout < PER_SAMPLE_MAX_OUT)
+
+
+def sample_product(rows: torch.Tensor, weight_t: torch.Tensor, positions: int) -> torch.Tensor:
+    """``rows @ weight_t`` for (N*positions, K) rows as one matrix product per sample -> (N*positions, O)."""
+    x = rows.reshape(-1, positions, weight_t.shape[0])
+    return torch.bmm(x, weight_t.expand(x.shape[0], -1, -1)).view(-1, weight_t.shape[1])
+
+
+def sample_accumulate(acc: torch.Tensor, rows: torch.Tensor, weight_t: torch.Tensor, positions: int) -> torch.Tensor:
+    """``acc += rows @ weight_t`` in place, one matrix product per sample (``acc`` contiguous (N*positions, O))."""
+    x = rows.reshape(-1, positions, weight_t.shape[0])
+    acc.view(-1, positions, weight_t.shape[1]).baddbmm_(x, weight_t.expand(x.shape[0], -1, -1))
+    return acc
+
+
+class Pointwise(nn.Conv2d):
+    """1x1 convolution evaluated as ``rows @ W^T + bias`` on (N*H*W, C) rows.
+
+    ``positions`` (H*W per sample, when the caller knows it): a layer with few rows per sample or few outputs
+    then multiplies per sample (``per_sample_gemm``), so that batching never changes a sample's result."""
+
+    def __init__(self, cin: int, cout: int, positions: int | None = None) -> None:
         super().__init__(cin, cout, 1)
+        self.positions = positions
+        self.per_sample = per_sample_gemm(positions, cout)
+
+    def weight_t(self) -> torch.Tensor:
+        """(Cin, Cout) view of the weight."""
+        return self.weight.reshape(self.out_channels, self.in_channels).t()
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         assert self.bias is not None
-        # mm + in-place bias: a frozen graph would split addmm into mm + an out-of-place add
-        out = torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
-        return out.add_(self.bias)
+        # product + in-place bias: a fused addmm would be split into mm + an out-of-place add by some runtimes
+        return self.product(rows).add_(self.bias)
 
     def accumulate_rows(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``acc += rows @ W^T + bias`` in place (one GEMM with beta = 1, no separate add of ``acc``)."""
@@ -243,11 +282,15 @@ class Pointwise(nn.Conv2d):
 
     def product(self, rows: torch.Tensor) -> torch.Tensor:
         """``rows @ W^T`` without the bias (for a fused bias + activation afterwards)."""
-        return torch.mm(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+        if self.per_sample and self.positions is not None:
+            return sample_product(rows, self.weight_t(), self.positions)
+        return torch.mm(rows, self.weight_t())
 
     def accumulate_product(self, acc: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """``acc += rows @ W^T`` in place, without the bias."""
-        return acc.addmm_(rows, self.weight.reshape(self.out_channels, self.in_channels).t())
+        if self.per_sample and self.positions is not None:
+            return sample_accumulate(acc, rows, self.weight_t(), self.positions)
+        return acc.addmm_(rows, self.weight_t())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n, _, h, w = x.shape
@@ -308,6 +351,34 @@ def residual_act(
     return activated
 
 
+_EMPTY = torch.zeros(0)
+
+
+def native_slope(act: nn.Module) -> torch.Tensor:
+    """The slopes a fused native block takes for ``act``: an nn.PReLU's weight, an empty tensor for ReLU."""
+    return act.weight if isinstance(act, nn.PReLU) else _EMPTY
+
+
+def native_positions(positions: int | None, per_sample: bool) -> int:
+    """A fused native block's ``positions`` argument: rows per sample of a per-sample GEMM, 0 for one GEMM."""
+    return positions if per_sample and positions is not None else 0
+
+
+class NativeArgsCache(Protocol):
+    _native_args: tuple[object, ...] | None
+
+
+def drop_native_args_on_load(module: nn.Module) -> None:
+    """A block caches the tensors its fused native operator takes (gathering them through nn.Module attribute
+    lookups costs ~10 us per block call); loading a state dict replaces derived buffers, so it drops the cache
+    (it is rebuilt on the next call). Blocks also drop it in ``_apply`` (device or dtype moves)."""
+
+    def drop(mod: nn.Module, _keys: object) -> None:
+        cast(NativeArgsCache, mod)._native_args = None
+
+    module.register_load_state_dict_post_hook(drop)  # type: ignore[no-untyped-call]
+
+
 def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) -> torch.Tensor:
     """act(x + bias) for (M, C) contiguous CPU rows with the native in-place operator
     ``torch.ops.hmvfas.bias_prelu_`` (models/native.py; must be loaded); ``act`` is an nn.PReLU or nn.ReLU."""
@@ -318,7 +389,8 @@ def bias_act_native(x: torch.Tensor, bias: torch.Tensor | None, act: nn.Module) 
 
 
 class FullFrameConv(nn.Conv2d):
-    """A k x k VALID convolution on a k x k map (1 x 1 output) as one matrix product: (N, k*k*C) -> (N, O)."""
+    """A k x k VALID convolution on a k x k map (1 x 1 output) as one matrix product per sample (one row each:
+    see ``per_sample_gemm``): (N*k*k, C) NHWC rows -> (N, O)."""
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
         """(N*k*k, C) NHWC rows -> (N, O)."""
@@ -326,7 +398,7 @@ class FullFrameConv(nn.Conv2d):
         k = self.kernel_size[0] * self.kernel_size[1]
         flat = rows.reshape(-1, k * self.in_channels)  # H, W, C order per sample
         weight = self.weight.permute(0, 2, 3, 1).reshape(self.out_channels, -1)
-        return torch.mm(flat, weight.t()).add_(self.bias)
+        return sample_product(flat, weight.t(), 1).add_(self.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.rows(nhwc_rows(x))
@@ -336,8 +408,9 @@ class BlazeBlock(nn.Module):
     """dw3x3(stride) -> pw1x1 -> + skip -> activation. The skip is max-pool 2x2/2 on stride 2 and is
     zero-padded in channels when cout > cin (added to the first cin channels). ``act``: "relu" or "prelu".
 
-    ``rows`` works on (N*H*W, C) NHWC rows with the sizes fixed at construction (no shape reads, so a traced
-    graph has no size ops); ``forward`` wraps it for (N, C, H, W) tensors.
+    ``rows`` works on (N*H*W, C) NHWC rows with the sizes fixed at construction; ``forward`` wraps it for
+    (N, C, H, W) tensors. With ``native`` (and a native depthwise layer) ``rows`` is one call of the fused
+    operator ``torch.ops.hmvfas.blaze_block``, which does the same steps in the same order.
 
     With cin == cout the 1x1 convolution is added into the skip in place (one GEMM with beta = 1 and the
     bias, instead of a GEMM and two adds): always on stride 2, where the skip is a fresh max-pool; on stride 1
@@ -354,17 +427,40 @@ class BlazeBlock(nn.Module):
         self.size = size
         self.out_size = size // stride
         self.dw = SameConv2d(cin, cin, 3, stride, size, groups=cin)
-        self.pw = Pointwise(cin, cout)
+        self.pw = Pointwise(cin, cout, self.out_size**2)
         self.act: nn.Module = nn.PReLU(cout) if act == "prelu" else nn.ReLU(inplace=True)
         self.accumulate = cin == cout and (stride == 2 or consume_input)
-        self.native = False  # fused native bias + activation (models.native.enable switches it on for CPU)
+        self.native = False  # the fused native block (models.native.enable switches it on for CPU)
+        self._native_args: tuple[object, ...] | None = None
+        drop_native_args_on_load(self)
 
     def rows(self, rows: torch.Tensor) -> torch.Tensor:
+        if self.native and self.dw.native and rows.device.type == "cpu":
+            args = self._native_args
+            if args is None:
+                args = self._native_args = (
+                    self.dw.tap_weight,
+                    self.dw.conv.bias,
+                    self.pw.weight,
+                    self.pw.bias,
+                    native_slope(self.act),
+                    self.size,
+                    self.stride,
+                    self.dw.tf_pad[0],
+                    native_positions(self.pw.positions, self.pw.per_sample),
+                    self.accumulate,
+                )
+            out: torch.Tensor = torch.ops.hmvfas.blaze_block(rows, *args)
+            return out
         x = rows.view(-1, self.size, self.size, self.cin).permute(0, 3, 1, 2)  # channels_last view
         h = self.dw.rows(rows)
         skip = max_pool_2x2(x).permute(0, 2, 3, 1).reshape(-1, self.cin) if self.stride == 2 else rows
         native = self.native and rows.device.type == "cpu"
         return residual_act(self.pw, h, skip, self.cin, self.act, self.accumulate, native)
+
+    def _apply(self, fn: Callable[[torch.Tensor], torch.Tensor], recurse: bool = True) -> BlazeBlock:
+        self._native_args = None  # moved or cast: the cached tensors are stale
+        return super()._apply(fn, recurse)  # type: ignore[no-untyped-call,no-any-return]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, C, H, W) -> (N, Cout, H/stride, W/stride); never overwrites ``x`` (its rows are copied when the

@@ -7,10 +7,10 @@ ports with the converted weights); tests plug in a TFLite interpreter with the s
 from __future__ import annotations
 
 import math
-import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -19,6 +19,7 @@ from torch import nn
 from models import detection as det
 from models import native
 from models import roi as roi_mod
+from models.batch import run_net
 from models.detection import Detection
 from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
@@ -36,18 +37,18 @@ class InferenceBackend(Protocol):
         ...
 
 
-def freeze(model: nn.Module, example: torch.Tensor) -> nn.Module:
-    """``torch.jit.trace`` + ``freeze`` of an inference model (weights folded as constants, no Python per op:
-    ~25 % faster on CPU). torch marks TorchScript deprecated, so its warnings are silenced and any failure
-    falls back to the eager module."""
-    try:
-        with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
-            warnings.simplefilter("ignore")
-            frozen = torch.jit.freeze(torch.jit.trace(model, example))  # type: ignore[no-untyped-call]
-            frozen(example)
-    except Exception:  # TorchScript missing or unable to trace: eager is correct, only slower
-        return model
-    return frozen  # type: ignore[no-any-return]
+@runtime_checkable
+class BatchInferenceBackend(InferenceBackend, Protocol):
+    """A backend that also runs each network on N inputs in one call (models/batch.py). Each sample's outputs
+    must equal what the single-input method gives for it (the batched face stage relies on it)."""
+
+    def detector_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 128, 128, 3) float32 in [-1, 1] -> regressors (N, 896, 16), logits (N, 896)."""
+        ...
+
+    def mesh_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 192, 192, 3) float32 in [0, 1] -> landmarks (N, 468, 3) in crop px, presence logits (N,)."""
+        ...
 
 
 def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
@@ -63,47 +64,39 @@ def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
 
 
 class TorchBackend:
-    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device.
+    """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device, run
+    eagerly (no TorchScript, no compiler at run time).
 
-    ``jit`` (default True) runs traced-and-frozen TorchScript versions of the modules (see ``freeze``).
-    ``native`` (default True): on the CPU, the depthwise layers and the bias + activation steps use the native
-    operators (models/native.py), built on first use; without a compiler they stay on torch's operators (one
-    line on stderr says so). ``native_status`` tells which."""
+    ``native`` (default True): on the CPU every BlazeBlock runs as one fused native operator and the stems'
+    bias + activation as another (models/native.py), built on first use; without a compiler the modules stay
+    on torch's operators (one line on stderr says so). ``native_status`` tells which."""
 
     def __init__(
         self,
         device: str | torch.device = "auto",
         weights_dir: Path = WEIGHTS_DIR,
-        jit: bool = True,
         native: bool = True,
     ) -> None:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.blazeface = load_model("blazeface_short", self.device, weights_dir)
         self.facemesh = load_model("facemesh", self.device, weights_dir)
         self.native_status = enable_native(native, self.blazeface, self.facemesh)
-        if jit:
-            cl = torch.channels_last
-            self.blazeface = freeze(
-                self.blazeface, torch.zeros(1, 3, 128, 128, device=self.device).to(memory_format=cl)
-            )
-            self.facemesh = freeze(self.facemesh, torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=cl))
-
-    def _tensor(self, x: np.ndarray) -> torch.Tensor:
-        # NHWC memory viewed as NCHW is exactly channels_last: no copy on CPU
-        t = torch.from_numpy(x)
-        if self.device.type != "cpu":
-            t = t.to(self.device, non_blocking=True)
-        return t.permute(0, 3, 1, 2)
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        with torch.inference_mode():
-            reg, logit = self.blazeface(self._tensor(x))
-            return reg[0].cpu().numpy(), logit[0, :, 0].cpu().numpy()
+        reg, logits = self.detector_batch(x)
+        return reg[0], logits[0]
 
     def mesh(self, x: np.ndarray) -> tuple[np.ndarray, float]:
-        with torch.inference_mode():
-            lm, flag = self.facemesh(self._tensor(x))
-            return lm[0].cpu().numpy().reshape(-1, 3), float(flag.reshape(-1)[0].item())
+        lm, logits = self.mesh_batch(x)
+        return lm[0], float(logits[0])
+
+    def detector_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        reg, logit = run_net(self.blazeface, x, self.device)
+        return reg, logit[:, :, 0]
+
+    def mesh_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lm, flag = run_net(self.facemesh, x, self.device)
+        return lm.reshape(lm.shape[0], -1, 3), flag.reshape(-1)
 
 
 @dataclass(frozen=True)
@@ -139,3 +132,31 @@ class FacePipeline:
         patch = roi_mod.crop(frame_bgr, roi)
         raw, logit = self.backend.mesh(det.to_input_tensor(patch, 0.0, 1.0))
         return MeshResult(roi_mod.project_landmarks(raw, roi), sigmoid(logit), roi)
+
+    def detect_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[list[Detection]]:
+        """``detect`` of every frame, the detector run once on all of them (per frame when the backend has no
+        batched form); the same detections as frame-by-frame calls."""
+        if not isinstance(self.backend, BatchInferenceBackend) or not frames_bgr:
+            return [self.detect(f) for f in frames_bgr]
+        boxes = [det.letterbox(f) for f in frames_bgr]
+        x = np.concatenate([det.to_input_tensor(rgb, -1.0, 1.0) for rgb, _ in boxes])
+        regs, logits = self.backend.detector_batch(x)
+        out = []
+        for (_, lb), reg, logit in zip(boxes, regs, logits, strict=True):
+            b, k, s = det.decode(reg, logit, self.anchors, self.min_score)
+            b, k, s = det.weighted_nms(b, k, s, self.nms_iou)
+            out.append(det.detections_in_frame(b, k, s, lb))
+        return out
+
+    def landmarks_batch(self, frames_bgr: Sequence[np.ndarray], rois: Sequence[Roi]) -> list[MeshResult]:
+        """``landmarks`` of frame i in ROI i for every i, the landmark net run once on all the crops."""
+        if not isinstance(self.backend, BatchInferenceBackend) or not frames_bgr:
+            return [self.landmarks(f, r) for f, r in zip(frames_bgr, rois, strict=True)]
+        x = np.concatenate(
+            [det.to_input_tensor(roi_mod.crop(f, r), 0.0, 1.0) for f, r in zip(frames_bgr, rois, strict=True)]
+        )
+        raws, logits = self.backend.mesh_batch(x)
+        return [
+            MeshResult(roi_mod.project_landmarks(raw, r), sigmoid(float(logit)), r)
+            for raw, logit, r in zip(raws, logits, rois, strict=True)
+        ]
