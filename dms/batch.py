@@ -22,7 +22,6 @@ import io
 import json
 import multiprocessing
 import os
-import re
 import signal
 import time
 from collections.abc import Callable
@@ -35,7 +34,7 @@ from dms.config import DmsConfig
 from dms.errors import DmsError
 from dms.outputs import SUMMARY_JSON, atomic_write_json
 from dms.progress import Progress
-from dms.sources import VIDEO_EXTENSIONS
+from dms.sources import VIDEO_EXTENSIONS, natural_key
 
 TABLE_COLUMNS: tuple[str, ...] = (
     "video",
@@ -72,11 +71,6 @@ class BatchJob:
 def printable_path(text: str) -> str:
     """A path as text that any UTF-8 writer accepts: undecodable bytes of the file name shown as ``\\xNN``."""
     return os.fsencode(text).decode("utf-8", "backslashreplace")
-
-
-def natural_key(text: str) -> tuple[tuple[int, int | str], ...]:
-    """Sort key that orders digit runs by value: ``f2`` before ``f10`` (case-insensitive otherwise)."""
-    return tuple((0, int(part)) if part.isdigit() else (1, part.lower()) for part in re.split(r"(\d+)", text) if part)
 
 
 def find_videos(folder: Path, *, exclude: Path | None = None) -> list[Path]:

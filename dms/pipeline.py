@@ -257,6 +257,7 @@ class DmsPipeline:
             features_ms=(t2 - t1) * 1000.0,
             estimate_ms=(t3 - t2) * 1000.0,
             latency_ms=(done_wall - frame.capture_wall_s) * 1000.0,
+            image_name=frame.name,
         )
         return PipelineItem(record, frame, face, feats, state, est, new_events)
 

@@ -63,6 +63,7 @@ class FrameRecord:
     features_ms: float  # per-frame features, ms
     estimate_ms: float  # temporal state + fuzzy estimate, ms
     latency_ms: float  # capture (decode or live release) to R available, ms
+    image_name: str | None = None  # the image's file name for an image-folder source (empty for videos, cameras)
 
     def to_driver_state(self) -> DriverState:
         """The controller-facing view of this frame (sequence = frame index)."""

@@ -18,6 +18,7 @@ dropped frames included), so the same frame has the same index in a recorded and
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from collections import deque
@@ -66,6 +67,7 @@ class Frame:
     image: np.ndarray  # H x W x 3 uint8 BGR
     capture_wall_s: float  # time.monotonic() when the frame was decoded / captured / released (live), s
     decode_ms: float = 0.0  # wall time the decode thread spent reading and converting this frame, ms
+    name: str | None = None  # the image's file name (image folders), None for videos and cameras
 
 
 # --------------------------------------------------------------------------------------------- hand-over
@@ -216,7 +218,14 @@ class FrameSource:
                         break
                 self.frames_decoded = index + 1
                 wall = time.monotonic()
-                frame = Frame(index=index, timestamp_s=float(ts), image=image, capture_wall_s=wall, decode_ms=decode_ms)
+                frame = Frame(
+                    index=index,
+                    timestamp_s=float(ts),
+                    image=image,
+                    capture_wall_s=wall,
+                    decode_ms=decode_ms,
+                    name=self._reader.current_name,
+                )
                 if not self._handover.put(frame):
                     break
         except DmsError as exc:
@@ -276,9 +285,15 @@ def list_videos(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS)
 
 
+def natural_key(text: str) -> tuple[tuple[int, int | str], ...]:
+    """Sort key that orders digit runs by value: ``f2`` before ``f10`` (case-insensitive otherwise)."""
+    return tuple((0, int(part)) if part.isdigit() else (1, part.lower()) for part in re.split(r"(\d+)", text) if part)
+
+
 def list_images(folder: Path) -> list[Path]:
-    """Image files directly inside ``folder`` (by extension), sorted by name."""
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+    """Image files directly inside ``folder`` (by extension), in natural order of their names."""
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS]
+    return sorted(files, key=lambda p: natural_key(p.name))
 
 
 def open_source(

@@ -24,3 +24,22 @@ def test_image_folder_reader_nominal_clock_and_skips(tmp_path: Path) -> None:
     assert reader.warnings == ["unreadable image skipped: 1b.png"]
     with pytest.raises(DmsError, match="image_fps"):
         ImageFolderReader(tmp_path, files, image_fps=0.0, loop=False)
+
+
+def test_folder_in_natural_order_with_names(tmp_path: Path) -> None:
+    """f1, f2, f10 (not f1, f10, f2), each frame named after its file, through the source and the pipeline."""
+    from dms.config import load_config
+    from dms.pipeline import iter_records
+    from dms.sources import list_images, natural_key, open_source
+
+    for n in (10, 2, 1):
+        cv2.imwrite(str(tmp_path / f"f{n}.png"), np.full((24, 32, 3), n, np.uint8))
+    assert [p.name for p in list_images(tmp_path)] == ["f1.png", "f2.png", "f10.png"]
+    assert sorted(["b10", "B9", "a"], key=natural_key) == ["a", "B9", "b10"]
+    with open_source(tmp_path) as src:
+        frames = list(src)
+    assert [f.name for f in frames] == ["f1.png", "f2.png", "f10.png"]
+    assert [int(f.image[0, 0, 0]) for f in frames] == [1, 2, 10]  # the name is that frame's file
+    records = list(iter_records(tmp_path, load_config(None)))
+    assert [r.image_name for r in records] == ["f1.png", "f2.png", "f10.png"]
+    assert all(not r.face_present for r in records)  # flat grey: no face, and the run still names its frames

@@ -23,6 +23,8 @@ class Reader:
 
     def __init__(self) -> None:
         self.warnings: list[str] = []
+        # the file name of the frame just yielded (image folders), read by the decode thread after each yield
+        self.current_name: str | None = None
         self.stop_event = threading.Event()  # set by FrameSource.close(); long internal loops check it
 
     def frames(self) -> Iterator[tuple[float, np.ndarray]]:

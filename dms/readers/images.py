@@ -1,4 +1,5 @@
-"""A folder of images, sorted by name; timestamp = index / image_fps (a folder carries no clock)."""
+"""A folder of images in natural order (``f2`` before ``f10``); timestamp = index / image_fps (a folder carries no
+clock); each frame carries its file name."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from dms.readers.capture import as_bgr
 
 
 class ImageFolderReader(Reader):
-    """Sorted images of a folder; timestamp = index / image_fps (a folder carries no clock)."""
+    """The images of a folder in the given order; timestamp = index / image_fps (a folder carries no clock)."""
 
     def __init__(self, path: Path, files: list[Path], image_fps: float, loop: bool) -> None:
         super().__init__()
@@ -39,6 +40,7 @@ class ImageFolderReader(Reader):
                     k += 1
                     continue
                 yielded += 1
+                self.current_name = f.name
                 yield k / fps, image
                 k += 1
             if not self._loop or yielded == 0:
