@@ -89,6 +89,8 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0) -> No
 
 
 def register(sub: Any) -> None:
+    from bridge.auth import add_auth_arguments
+    from bridge.auth import register as register_auth
     from bridge.zsession import add_zenoh_arguments
 
     # ---------------------------------------------------------------- control
@@ -188,6 +190,7 @@ def register(sub: Any) -> None:
     )
     _add_common(r)
     _add_rerun(r)
+    add_auth_arguments(r)  # --auth PATH (default: fresh credentials for each run), --insecure
     r.set_defaults(func=_run)
 
     # ---------------------------------------------------------------- router
@@ -238,6 +241,7 @@ def register(sub: Any) -> None:
         help="simulation seconds per wall-clock second (default 1)",
     )
     demo.set_defaults(func=_demo)
+    register_auth(sub)  # hmvfas auth init
 
 
 def _control(args: argparse.Namespace) -> int:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bridge import keys
+from bridge.follow import SourceFollower
 from bridge.schema import DriverStateMsg, MessageRejected, RejectCounter, decode_driver_state
 
 log = logging.getLogger("hmvfas.controller")
@@ -34,49 +35,12 @@ class Snapshot:
 
 
 @dataclass
-class SequenceStats:
-    """In-order / loss accounting of the publisher's sequence numbers.
-
-    A message from a different ``source_id`` (a restarted or replaced vision process) starts a new sequence:
-    counted as a restart, never as out of order, whatever its first seq (its first puts may be lost).
-    """
-
-    received: int = 0
-    lost: int = 0  # gaps in the sequence
-    out_of_order: int = 0  # older than the newest seen (dropped)
-    duplicates: int = 0
-    restarts: int = 0
-    last_seq: int | None = None
-    source_id: str | None = None
-
-    def accept(self, seq: int, source_id: str = "") -> bool:
-        """Record ``seq``; False when the message is older than one already used (then drop it)."""
-        if source_id != self.source_id:
-            if self.source_id is not None:
-                self.restarts += 1
-            self.source_id = source_id
-            self.last_seq = None
-        if self.last_seq is not None:
-            if seq == self.last_seq:
-                self.duplicates += 1
-                return False
-            if seq < self.last_seq:
-                self.out_of_order += 1
-                return False
-            elif seq > self.last_seq + 1:
-                self.lost += seq - self.last_seq - 1
-        self.received += 1
-        self.last_seq = seq
-        return True
-
-
-@dataclass
 class _State:
     latest: DriverStateMsg | None = None
     latest_recv_s: float | None = None
     last_valid_recv_s: float | None = None
     alive_tokens: set[str] = field(default_factory=set)
-    seq: SequenceStats = field(default_factory=SequenceStats)
+    follow: SourceFollower = field(default_factory=SourceFollower)  # one source at a time (bridge.follow)
     rejects: RejectCounter = field(default_factory=RejectCounter)
     latencies_s: list[float] = field(default_factory=list)  # publish -> receive, wall clock (same host)
 
@@ -104,6 +68,7 @@ class DriverStateReceiver:
         self._on_accept = on_accept
         self._clock = clock
         self._last_reject_log_s = -1e9
+        self._last_follow_log_s = -1e9
         self._subs: list[Any] = []
 
     # ------------------------------------------------------------------ Zenoh wiring
@@ -144,8 +109,10 @@ class DriverStateReceiver:
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._s.alive_tokens.add(key)
-            else:
+            elif key in self._s.alive_tokens:
                 self._s.alive_tokens.discard(key)
+                if not self._s.alive_tokens:
+                    self._s.follow.token_lost()  # the followed source may now be taken over at once
             alive = bool(self._s.alive_tokens)
         log.info("vision token %s at %.3f: %s", "PUT" if alive else "DELETE", now, key)
 
@@ -170,7 +137,11 @@ class DriverStateReceiver:
             return None
         with self._lock:
             self._s.rejects.accepted += 1
-            if not self._s.seq.accept(msg.seq, msg.source_id):
+            verdict = self._s.follow.accept(msg.source_id, msg.seq, now)
+            if not verdict.accept:
+                if now - self._last_follow_log_s > 1.0:  # rate-limited: at most one line a second
+                    self._last_follow_log_s = now
+                    log.warning("dropped driver-state seq %d from %s: %s", msg.seq, msg.source_id, verdict.reason)
                 return None
             self._s.latest = msg
             self._s.latest_recv_s = now
@@ -197,12 +168,7 @@ class DriverStateReceiver:
                 "accepted": s.rejects.accepted,
                 "rejected": s.rejects.rejected,
                 "rejected_by_reason": {k: v for k, v in s.rejects.counts.items() if v},
-                "received_in_order": s.seq.received,
-                "lost": s.seq.lost,
-                "out_of_order": s.seq.out_of_order,
-                "duplicates": s.seq.duplicates,
-                "publisher_restarts": s.seq.restarts,
-                "last_seq": s.seq.last_seq,
+                **s.follow.stats(),
             }
 
     def latencies_s(self) -> list[float]:

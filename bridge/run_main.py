@@ -19,7 +19,28 @@ def _opt(flag: str, value: Any) -> list[str]:
     return [] if value is None else [flag, str(value)]
 
 
+class _Terminated(Exception):
+    """SIGTERM reached ``hmvfas run``: unwind (children stopped, credentials removed), exit 143."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the unwinding itself must not be interrupted
+    raise _Terminated()
+
+
 def main_run(args: argparse.Namespace) -> int:
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        return _main_run(args)
+    except _Terminated:
+        print("hmvfas run: terminated (SIGTERM): both processes stopped", file=sys.stderr, flush=True)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main_run(args: argparse.Namespace) -> int:
+    from bridge.auth import load_credentials, run_credentials
     from bridge.recording import RecordingHost, config_from_args
 
     check_source(args.source)
@@ -35,7 +56,11 @@ def main_run(args: argparse.Namespace) -> int:
         *parent_watch_argv(),
     ]
     rec = config_from_args(args)
+    given = load_credentials(args.auth) if args.auth is not None else None
     with ExitStack() as stack:
+        # fresh credentials for this run unless --auth: removed when this block ends (also on errors, SIGTERM)
+        creds = given if given is not None else stack.enter_context(run_credentials())
+        common += ["--auth", str(creds.dictionary_path), *(["--insecure"] if args.insecure else [])]
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
         ctrl = [
             *hmvfas_argv(),
@@ -77,7 +102,8 @@ def main_run(args: argparse.Namespace) -> int:
             *(host.child_argv("vision") if host else []),
         ]
         print(
-            f"hmvfas run: controller listens on {endpoint}; vision connects (peer to peer, no multicast)",
+            f"hmvfas run: controller listens on {endpoint}; vision connects (peer to peer, no multicast, "
+            f"authenticated as {creds.user!r})",
             file=sys.stderr,
             flush=True,
         )

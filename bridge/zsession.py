@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bridge.auth import Credentials, add_auth_arguments, check_open_session, load_credentials
 from bridge.errors import BridgeError
 
 MODES = ("peer", "client", "router")
@@ -34,6 +35,9 @@ class ZenohSettings:
     connect_retry_ms: int = 100  # first retry period of an unreachable connect endpoint, ms
     multicast: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # further "path/to/key": value insertions
+    auth: Credentials | None = None  # usrpwd authentication (bridge.auth)
+    open_policy: str | None = None  # program name: refuse/announce an unauthenticated session (bridge.auth)
+    insecure: bool = False  # with open_policy: allow an unauthenticated non-loopback session
 
 
 def _check_endpoint(ep: str) -> str:
@@ -78,6 +82,8 @@ def build_config(settings: ZenohSettings) -> Any:
             cfg.insert_json5("connect/endpoints", json.dumps([_check_endpoint(e) for e in settings.connect]))
         for key, value in settings.extra.items():
             cfg.insert_json5(key, json.dumps(value))
+        if settings.auth is not None:
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps(settings.auth.usrpwd()))
     except zenoh.ZError as exc:
         raise BridgeError(f"invalid Zenoh configuration: {exc}") from None
     return cfg
@@ -88,6 +94,8 @@ def open_session(settings: ZenohSettings) -> Any:
     import zenoh
 
     cfg = build_config(settings)
+    if settings.open_policy is not None:
+        check_open_session(cfg, insecure=settings.insecure, prog=settings.open_policy)
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as exc:
@@ -148,6 +156,7 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
         default=None,
         help="link lease: a hung peer is declared gone after this long (ms, default 1000)",
     )
+    add_auth_arguments(parser)
 
 
 def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") -> ZenohSettings:
@@ -166,10 +175,14 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
             listen = (DEFAULT_ENDPOINT,)
         elif role == "vision":
             connect = (DEFAULT_ENDPOINT,)
+    auth_path = getattr(args, "auth", None)
     return ZenohSettings(
         mode=args.mode,
         listen=listen,
         connect=connect,
         config_path=args.zenoh_config,
         lease_ms=lease,
+        auth=None if auth_path is None else load_credentials(auth_path),
+        open_policy={"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas"),
+        insecure=bool(getattr(args, "insecure", False)),
     )

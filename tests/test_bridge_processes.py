@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 from bridge import keys
+from bridge.auth import load_credentials
 from bridge.schema import MAX_PAYLOAD_BYTES, decode_control_state, encode_driver_state
 from bridge.zsession import ZenohSettings, free_tcp_port, open_session, wait_for_tcp
 from dms.types import DriverState
@@ -98,12 +99,14 @@ class ModeWatch:
     """Follows the controller's control_state publications from the test process (a third Zenoh peer)."""
 
     port: int
+    auth_path: Path | None = None  # credentials file (bridge.auth) when the watched system authenticates
     modes: list[tuple[float, str]] = field(default_factory=list)  # (time.time() at receipt, mode) on changes
     count: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
-        self.session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{self.port}",)))
+        auth = None if self.auth_path is None else load_credentials(self.auth_path)
+        self.session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{self.port}",), auth=auth))
         self.sub = self.session.declare_subscriber(keys.control_state("ego"), self._on)
 
     def _on(self, sample: Any) -> None:

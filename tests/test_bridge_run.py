@@ -39,6 +39,8 @@ def _children_of(pid: int) -> list[int]:
 @pytest.mark.timeout(180)
 def test_run_reaches_normal_and_ctrl_c_stops_both(tmp_path: Path) -> None:
     port = free_tcp_port()
+    creds = tmp_path / "creds"  # the run authenticates; the test's watcher needs the same credentials
+    subprocess.run([sys.executable, "-m", "bridge.cli", "auth", "init", "--out", str(creds)], cwd=ROOT, check=True)
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -54,6 +56,8 @@ def test_run_reaches_normal_and_ctrl_c_stops_both(tmp_path: Path) -> None:
             str(port),
             "--out",
             str(tmp_path),
+            "--auth",
+            str(creds),
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
@@ -62,7 +66,7 @@ def test_run_reaches_normal_and_ctrl_c_stops_both(tmp_path: Path) -> None:
     watch: ModeWatch | None = None
     try:
         assert wait_for_tcp("127.0.0.1", port, 60), "controller never listened"
-        watch = ModeWatch(port)
+        watch = ModeWatch(port, creds)
         watch.wait_mode("normal", 120)  # model load + calibration of the driver monitor
         assert len(_children_of(proc.pid)) == 2
         time.sleep(1.0)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from bridge import keys
 from bridge.errors import BridgeError
-from bridge.receiver import DriverStateReceiver, SequenceStats
+from bridge.receiver import DriverStateReceiver
 from bridge.schema import (
     MAX_PAYLOAD_BYTES,
     SCHEMA_VERSION,
@@ -177,16 +177,6 @@ def test_receiver_counts_by_reason_and_keeps_last_valid() -> None:
     assert st_["rejected_by_reason"] == {"not_json": 1, "oversized": 1, "wrong_version": 1, "non_finite": 1}
     snap = rx.snapshot()
     assert snap.latest is not None and snap.latest.seq == 0 and snap.latest.reaction_time_s == 1.2
-
-
-def test_sequence_stats() -> None:
-    s = SequenceStats()
-    seqs = [(0, "a"), (1, "a"), (2, "a"), (5, "a"), (4, "a"), (5, "a"), (0, "a"), (7, "a")]
-    assert [s.accept(q, src) for q, src in seqs] == [True, True, True, True, False, False, False, True]
-    assert (s.received, s.lost, s.out_of_order, s.duplicates, s.restarts) == (5, 3, 2, 1, 0)
-    # a restarted publisher (new id) whose first two puts were lost: accepted at once, counted as a restart
-    assert [s.accept(q, "b") for q in (2, 3, 4)] == [True, True, True]
-    assert (s.received, s.lost, s.out_of_order, s.restarts, s.last_seq) == (8, 3, 2, 1, 4)
 
 
 def test_control_state_round_trip_and_mode_check() -> None:
