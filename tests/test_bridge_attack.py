@@ -36,15 +36,24 @@ FORGED_R_S = 0.137
 
 
 class Attacker:
-    """A plain Zenoh peer dialling ``port`` with the given usrpwd settings (None = no credentials)."""
+    """A plain Zenoh session: declares the vision token, subscribes to and queries driver state, publishes R.
 
-    def __init__(self, name: str, port: int, usrpwd: dict[str, str] | None) -> None:
+    ``Attacker(name, port, usrpwd)`` dials ``tcp/127.0.0.1:port`` as a peer with the given usrpwd settings
+    (None = no credentials); ``settings`` replaces that with any session settings (e.g. a TLS client).
+    """
+
+    def __init__(
+        self, name: str, port: int = 0, usrpwd: dict[str, str] | None = None, settings: ZenohSettings | None = None
+    ) -> None:
         extra: dict[str, Any] = {} if usrpwd is None else {"transport/auth/usrpwd": usrpwd}
         self.name = name
         self.source_id = f"attacker-{name}"
-        self.session = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), extra=extra))
+        if settings is None:
+            settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), extra=extra)
+        self.session = open_session(settings)
         self.received_foreign = 0  # driver_state messages from anyone but this attacker
         self.max_peers = 0
+        self.max_routers = 0
         self.query_replies = 0
         self.sent = 0
         self._lock = threading.Lock()
@@ -83,6 +92,7 @@ class Attacker:
         self.pub.put(encode_driver_state(state, "ego", time.time(), seq=self.sent, source_id=self.source_id))
         self.sent += 1
         self.max_peers = max(self.max_peers, len(list(self.session.info.peers_zid())))
+        self.max_routers = max(self.max_routers, len(list(self.session.info.routers_zid())))
         if self.sent % 50 == 0:
             replies = self.session.get(keys.driver_state("ego"), timeout=0.1)
             self.query_replies += sum(1 for r in replies if r.ok is not None)
