@@ -58,8 +58,8 @@ def trace_csv(rows: list[ControlStateMsg]) -> str:
         vals = [getattr(r, n) for n in names]
         w.writerow(
             [
-                *("" if v is None else (f"{v:.6g}" if isinstance(v, float) else v) for v in vals),
-                *(f"{r.gains.get(g, math.nan):.6g}" for g in gain_names),
+                *("" if v is None else (repr(v) if isinstance(v, float) else v) for v in vals),  # round-trip exact
+                *(repr(float(r.gains.get(g, math.nan))) for g in gain_names),
             ]
         )
     return buf.getvalue()

@@ -165,10 +165,19 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         raise
 
 
+def _cell(x: object) -> object:
+    """A CSV cell: floats (also numpy's) as the shortest text that reads back bit-identical, NaN as empty."""
+    if isinstance(x, float | np.floating):
+        value = float(x)
+        return "" if math.isnan(value) else repr(value)
+    return x
+
+
 def write_csv_atomic(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[object]]) -> None:
+    """Write a CSV atomically; every float cell reads back exactly with ``float(cell)`` (empty = NaN)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
     for row in rows:
-        writer.writerow(["" if (isinstance(x, float) and math.isnan(x)) else x for x in row])
+        writer.writerow([_cell(x) for x in row])
     write_text_atomic(path, buf.getvalue())

@@ -125,6 +125,11 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _csv_cell(v: Any) -> str:
+    """A batch_summary.csv cell: floats as round-trip text (reads back bit-identical), None empty."""
+    return repr(v) if isinstance(v, float) else _fmt(v)
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
     """A fixed-width text table of the main columns (for the terminal)."""
     cols = (
@@ -240,7 +245,7 @@ def _write_tables(
     w = csv.DictWriter(buf, fieldnames=list(TABLE_COLUMNS), lineterminator="\n")
     w.writeheader()
     for r in ordered:
-        w.writerow({k: _fmt(r.get(k)) for k in TABLE_COLUMNS})
+        w.writerow({k: _csv_cell(r.get(k)) for k in TABLE_COLUMNS})
     atomic_write_text(out / "batch_summary.csv", buf.getvalue())
     atomic_write_json(out / "batch_summary.json", result)
     return result

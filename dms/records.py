@@ -78,7 +78,7 @@ class FrameRecord:
         )
 
     def to_row(self) -> dict[str, str]:
-        """CSV cells: floats with 6 significant digits (timestamps 6 decimals), bools as 0/1, None empty."""
+        """CSV cells: floats as round-trip text (``float(cell)`` gives the same value), bools as 0/1, None empty."""
         return {f.name: _format(f.name, getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
@@ -120,7 +120,6 @@ PER_FRAME_COLUMNS: tuple[str, ...] = (
     "pitch_deg",
     "roll_deg",
 )
-_TIME_COLUMNS = frozenset({"timestamp_s", "wall_time_s"})
 
 
 def _format(name: str, value: Any) -> str:
@@ -133,9 +132,5 @@ def _format(name: str, value: Any) -> str:
     if isinstance(value, float):
         if not math.isfinite(value):
             return ""
-        if name in _TIME_COLUMNS:
-            return f"{value:.6f}"
-        if name.endswith("_ms"):
-            return f"{value:.3f}"
-        return f"{value:.6g}"
+        return repr(float(value))  # the shortest text that reads back bit-identical
     return str(value).replace("\n", " ")
