@@ -36,8 +36,6 @@ class ZenohSettings:
     multicast: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # further "path/to/key": value insertions
     auth: Credentials | None = None  # usrpwd authentication (bridge.auth)
-    open_policy: str | None = None  # program name: refuse/announce an unauthenticated session (bridge.auth)
-    insecure: bool = False  # with open_policy: allow an unauthenticated non-loopback session
 
 
 def _check_endpoint(ep: str) -> str:
@@ -94,8 +92,6 @@ def open_session(settings: ZenohSettings) -> Any:
     import zenoh
 
     cfg = build_config(settings)
-    if settings.open_policy is not None:
-        check_open_session(cfg, insecure=settings.insecure, prog=settings.open_policy)
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as exc:
@@ -176,13 +172,15 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
         elif role == "vision":
             connect = (DEFAULT_ENDPOINT,)
     auth_path = getattr(args, "auth", None)
-    return ZenohSettings(
+    settings = ZenohSettings(
         mode=args.mode,
         listen=listen,
         connect=connect,
         config_path=args.zenoh_config,
         lease_ms=lease,
         auth=None if auth_path is None else load_credentials(auth_path),
-        open_policy={"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas"),
-        insecure=bool(getattr(args, "insecure", False)),
     )
+    # before any model loading or session: refuse an unauthenticated non-loopback session, announce an open one
+    prog = {"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas")
+    check_open_session(build_config(settings), insecure=bool(getattr(args, "insecure", False)), prog=prog)
+    return settings
