@@ -26,7 +26,7 @@ import shutil
 import stat
 import sys
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -265,7 +265,3 @@ def _auth_init(args: argparse.Namespace) -> int:
     write_credentials(out, user, password, overwrite=bool(args.force))
     print(f"hmvfas auth: wrote credentials for user {user!r} to {out} (mode 0600)")
     return 0
-
-
-def argv_for_child(creds: Credentials | None) -> Sequence[str]:
-    return [] if creds is None else ["--auth", str(creds.dictionary_path)]

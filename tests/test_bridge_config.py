@@ -96,7 +96,9 @@ def test_lone_processes_meet_on_the_default_endpoint() -> None:
     none = p.parse_args([])
     assert settings_from_args(none, role="controller").listen == (DEFAULT_ENDPOINT,)
     assert settings_from_args(none, role="vision").connect == (DEFAULT_ENDPOINT,)
-    given = p.parse_args(["--connect", "tcp/10.1.1.1:7447"])
+    with pytest.raises(BridgeError, match="refusing an unauthenticated"):  # no credentials: loopback only
+        settings_from_args(p.parse_args(["--connect", "tcp/10.1.1.1:7447"]), role="controller")
+    given = p.parse_args(["--connect", "tcp/10.1.1.1:7447", "--insecure"])
     s = settings_from_args(given, role="controller")
     assert s.listen == () and s.connect == ("tcp/10.1.1.1:7447",)
     client = p.parse_args(["--mode", "client"])
