@@ -216,3 +216,37 @@ def test_the_same_attacker_gets_through_an_unauthenticated_session(tmp_path: Pat
     assert attacker.max_peers == 1 and attacker.control_msgs > 0
     s = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert s["receive"]["sources_seen"] == 1 and s["receive"]["second_source"] > 0  # seen, counted, not followed
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("with_auth", [True, False], ids=["credentials", "control-without-credentials"])
+def test_a_port_squatter_gets_nothing_from_an_authenticated_vision(tmp_path: Path, with_auth: bool) -> None:
+    """An attacker listens on the port the vision process dials (e.g. bound before the controller): with
+    credentials the vision process makes no link to it (usrpwd is checked in both directions) and publishes
+    into the void; without credentials (control experiment) the squatter receives the estimates."""
+    port = free_tcp_port()
+    squatter = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+    got: list[int] = []
+    sub = squatter.declare_subscriber(keys.driver_state("ego"), lambda sample: got.append(1))
+    auth: list[str] = []
+    if with_auth:
+        creds = tmp_path / "bus.auth"
+        subprocess.run([sys.executable, "-m", "bridge.cli", "auth", "init", "--out", str(creds)], cwd=ROOT, check=True)
+        auth = ["--auth", str(creds)]
+    try:
+        p = subprocess.run(
+            [sys.executable, "-m", "bridge.synthetic_vision", "--connect", f"tcp/127.0.0.1:{port}", *auth]
+            + ["--count", "30", "--rate", "30", "--wait-subscriber", "3"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        sub.undeclare()
+        squatter.close()
+    assert p.returncode == 0 and "sent=30" in p.stdout, p.stdout + p.stderr[-2000:]
+    if with_auth:
+        assert "matched=False" in p.stdout and got == []
+    else:
+        assert "matched=True" in p.stdout and len(got) > 0
