@@ -20,6 +20,15 @@ def _opt(flag: str, value: Any) -> list[str]:
     return [] if value is None else [flag, str(value)]
 
 
+class _Terminated(Exception):
+    """SIGTERM reached ``hmvfas run``: unwind (children stopped, credentials removed), exit 143."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the unwinding itself must not be interrupted
+    raise _Terminated()
+
+
 @dataclass(frozen=True)
 class RunOptions:
     """What ``hmvfas run`` needs; the field names are the command's option names (``--control-config`` ->
@@ -44,6 +53,8 @@ class RunOptions:
     startup_timeout: float | None = None
     vehicle: str | None = None
     bridge_config: Path | None = None
+    auth: Path | None = None  # credentials file (hmvfas auth init); None = fresh credentials for this run
+    insecure: bool = False  # allow non-loopback endpoints without credentials
     recording: RecordingConfig = field(default_factory=RecordingConfig)
 
     @classmethod
@@ -56,11 +67,20 @@ class RunOptions:
 
 
 def main_run(args: argparse.Namespace) -> int:
-    return run_system(RunOptions.from_args(args))
+    """``hmvfas run``; SIGTERM unwinds like Ctrl-C (children stopped, credentials removed) and exits 143."""
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        return run_system(RunOptions.from_args(args))
+    except _Terminated:
+        print("hmvfas run: terminated (SIGTERM): both processes stopped", file=sys.stderr, flush=True)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_system(args: RunOptions) -> int:
     """Both processes on loopback until the scenario ends or Ctrl-C; returns the exit status."""
+    from bridge.auth import load_credentials, run_credentials
     from bridge.recording import RecordingHost
     from dms.session import parse_source
 
@@ -77,7 +97,11 @@ def run_system(args: RunOptions) -> int:
         *parent_watch_argv(),
     ]
     rec = args.recording
+    given = load_credentials(args.auth) if args.auth is not None else None
     with ExitStack() as stack:
+        # fresh credentials for this run unless --auth: removed when this block ends (also on errors, SIGTERM)
+        creds = given if given is not None else stack.enter_context(run_credentials())
+        common += ["--auth", str(creds.dictionary_path), *(["--insecure"] if args.insecure else [])]
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
         ctrl = [
             *hmvfas_argv(),
@@ -120,7 +144,8 @@ def run_system(args: RunOptions) -> int:
             *(host.child_argv("vision") if host else []),
         ]
         print(
-            f"hmvfas run: controller listens on {endpoint}; vision connects (peer to peer, no multicast)",
+            f"hmvfas run: controller listens on {endpoint}; vision connects (peer to peer, no multicast, "
+            f"authenticated as {creds.user!r})",
             file=sys.stderr,
             flush=True,
         )

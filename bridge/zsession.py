@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bridge.auth import Credentials, add_auth_arguments, check_open_session, load_credentials
 from bridge.errors import BridgeError
 
 MODES = ("peer", "client", "router")
@@ -34,6 +35,7 @@ class ZenohSettings:
     connect_retry_ms: int = 100  # first retry period of an unreachable connect endpoint, ms
     multicast: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # further "path/to/key": value insertions
+    auth: Credentials | None = None  # usrpwd authentication (bridge.auth)
 
 
 def _check_endpoint(ep: str) -> str:
@@ -78,6 +80,8 @@ def build_config(settings: ZenohSettings) -> Any:
             cfg.insert_json5("connect/endpoints", json.dumps([_check_endpoint(e) for e in settings.connect]))
         for key, value in settings.extra.items():
             cfg.insert_json5(key, json.dumps(value))
+        if settings.auth is not None:
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps(settings.auth.usrpwd()))
     except zenoh.ZError as exc:
         raise BridgeError(f"invalid Zenoh configuration: {exc}") from None
     return cfg
@@ -148,6 +152,7 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
         default=None,
         help="link lease: a hung peer is declared gone after this long (ms, default 1000)",
     )
+    add_auth_arguments(parser)
 
 
 def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") -> ZenohSettings:
@@ -166,10 +171,16 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
             listen = (DEFAULT_ENDPOINT,)
         elif role == "vision":
             connect = (DEFAULT_ENDPOINT,)
-    return ZenohSettings(
+    auth_path = getattr(args, "auth", None)
+    settings = ZenohSettings(
         mode=args.mode,
         listen=listen,
         connect=connect,
         config_path=args.zenoh_config,
         lease_ms=lease,
+        auth=None if auth_path is None else load_credentials(auth_path),
     )
+    # before any model loading or session: refuse an unauthenticated non-loopback session, announce an open one
+    prog = {"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas")
+    check_open_session(build_config(settings), insecure=bool(getattr(args, "insecure", False)), prog=prog)
+    return settings

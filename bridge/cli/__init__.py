@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="HM-VFAS: human-machine shared vehicle-following assistance. Driver monitoring from video "
         "estimates the driver's reaction time R; the controller shares acceleration authority with the driver.",
     )
-    parser.add_argument("--version", action="version", version=f"hmvfas {_version()}")
+    parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
     parser.add_argument(
         "-v", "--verbose", action="count", default=0, help="more diagnostics on stderr (debug messages)"
     )
@@ -59,11 +59,26 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (keeps start-up lean)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        print(f"hmvfas {_version()}")
+        parser.exit()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from bridge.logs import configure_logging, level_from_flags
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:  # Ctrl-C (or hmvfas run stopping its children) while starting up: no traceback
+        print("hmvfas: interrupted while starting", file=sys.stderr)
+        return 130
     configure_logging(level_from_flags(args.verbose, args.quiet))
     try:
         return int(args.func(args) or 0)

@@ -91,6 +91,8 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
 
 
 def register(sub: Any) -> None:
+    from bridge.auth import add_auth_arguments
+    from bridge.auth import register as register_auth
     from bridge.zsession import add_zenoh_arguments
 
     # ---------------------------------------------------------------- control
@@ -190,6 +192,7 @@ def register(sub: Any) -> None:
     )
     _add_common(r)
     _add_rerun(r)
+    add_auth_arguments(r)  # --auth PATH (default: fresh credentials for each run), --insecure
     r.set_defaults(func=_run)
 
     # ---------------------------------------------------------------- router
@@ -211,6 +214,7 @@ def register(sub: Any) -> None:
     )
     ro.set_defaults(func=_router)
 
+    register_auth(sub)  # hmvfas auth init
 
 def _control(args: argparse.Namespace) -> int:
     from bridge.controller_main import main_control
