@@ -155,3 +155,23 @@ def detections_in_frame(
         corners = lb.to_frame(b.reshape(2, 2) * input_size).reshape(4)
         result.append(Detection(corners, lb.to_frame(k * input_size), float(s)))
     return result
+
+
+def letterbox_mediapipe(frame_bgr: np.ndarray, size: int = INPUT_SIZE) -> tuple[np.ndarray, Letterbox]:
+    """MediaPipe's detector input (ImageToTensorCalculator, keep_aspect_ratio, zero border): the frame's centred
+    square of side max(w, h) resampled bilinearly to size x size, output pixel j sampling the frame at
+    (c - side / 2 + j side / size) in pixel-index coordinates; RGB uint8."""
+    h, w = frame_bgr.shape[:2]
+    side = float(max(h, w))
+    k = side / size
+    m = np.array([[k, 0.0, w / 2 - side / 2], [0.0, k, h / 2 - side / 2]])
+    out = cv2.warpAffine(
+        frame_bgr,
+        m,
+        (size, size),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0),
+    )
+    scale = size / side
+    return cv2.cvtColor(out, cv2.COLOR_BGR2RGB), Letterbox(scale, scale, (side - w) / 2 * scale, (side - h) / 2 * scale)

@@ -9,23 +9,26 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from models.attention_mesh import AttentionMesh
 from models.blazeface import BlazeFace
 from models.errors import ModelError
 from models.facemesh import FaceMesh
 from models.irisnet import IrisLandmarkNet
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-MODEL_KEYS: tuple[str, ...] = ("blazeface_short", "facemesh", "iris_landmark")
+MODEL_KEYS: tuple[str, ...] = ("blazeface_short", "facemesh", "iris_landmark", "attention_mesh")
 
 
 def build_model(key: str) -> nn.Module:
-    """An untrained module for ``key`` ("blazeface_short", "facemesh" or "iris_landmark")."""
+    """An untrained module for ``key`` ("blazeface_short", "facemesh", "iris_landmark" or "attention_mesh")."""
     if key == "blazeface_short":
         return BlazeFace()
     if key == "facemesh":
         return FaceMesh()
     if key == "iris_landmark":
         return IrisLandmarkNet()
+    if key == "attention_mesh":
+        return AttentionMesh()
     raise ModelError(f"unknown model {key!r}; known: {', '.join(MODEL_KEYS)}")
 
 

@@ -103,3 +103,26 @@ def project_landmarks(raw: np.ndarray, roi: Roi, crop_size: int = CROP_SIZE) -> 
     out: np.ndarray = np.asarray(raw, dtype=np.float64).reshape(-1, 3) @ m.T
     out += offset
     return out
+
+
+def crop_matrix_mediapipe(roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
+    """2x3 matrix of MediaPipe's ImageToTensorCalculator (OpenCV converter) for cv2.WARP_INVERSE_MAP: the ROI's
+    corners c +- size/2 (rotated) go to the output corners 0 and out_size, output pixel j samples the frame at
+    c + R (j size / out_size - size / 2) in pixel-index coordinates (no half-pixel terms)."""
+    a = _rotation(roi.angle) * (roi.size / out_size)
+    b = np.array([roi.cx, roi.cy]) - a @ np.array([out_size / 2, out_size / 2])
+    return np.concatenate([a, b[:, None]], axis=1)
+
+
+def crop_mediapipe(frame_bgr: np.ndarray, roi: Roi, out_size: int = CROP_SIZE, replicate: bool = True) -> np.ndarray:
+    """The ROI resampled as MediaPipe's face-landmark graph does (``crop_matrix_mediapipe``, bilinear, border
+    replicated by default), RGB uint8."""
+    patch = cv2.warpAffine(
+        frame_bgr,
+        crop_matrix_mediapipe(roi, out_size),
+        (out_size, out_size),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE if replicate else cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0),
+    )
+    return cv2.cvtColor(patch, cv2.COLOR_BGR2RGB)

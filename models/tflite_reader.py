@@ -101,3 +101,53 @@ def channel_paddings(buf: bytes) -> list[list[list[int]]]:
         raw = model.Buffers(t.Buffer()).DataAsNumpy()
         result.append(np.frombuffer(raw.tobytes(), dtype=_DTYPES[t.Type()]).reshape(4, 2).tolist())
     return result
+
+
+def custom_ops(buf: bytes) -> list[tuple[str, int, dict[str, object]]]:
+    """(custom code, operator version, flexbuffer options) of every CUSTOM op of subgraph 0, in graph order."""
+    import tflite
+    from flatbuffers import flexbuffers
+
+    model = tflite.Model.GetRootAsModel(buf, 0)
+    graph = model.Subgraphs(0)
+    names = _builtin_names()
+    result = []
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        code = model.OperatorCodes(op.OpcodeIndex())
+        if names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode())) != "CUSTOM":
+            continue
+        raw = bytes(op.CustomOptionsAsNumpy()) if op.CustomOptionsLength() else b""
+        options = flexbuffers.Loads(raw) if raw else {}
+        result.append((code.CustomCode().decode(), int(code.Version()), dict(options)))
+    return result
+
+
+def mul_constants(buf: bytes) -> list[np.ndarray]:
+    """The constant (second) operand of every MUL op, float32 (FLOAT16 behind DEQUANTIZE cast)."""
+    import tflite
+
+    model = tflite.Model.GetRootAsModel(buf, 0)
+    graph = model.Subgraphs(0)
+    names = _builtin_names()
+
+    def kind(op: tflite.Operator) -> str:
+        code = model.OperatorCodes(op.OpcodeIndex())
+        return names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode()), "?")
+
+    dequantized = {}
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        if kind(op) == "DEQUANTIZE":
+            dequantized[op.Outputs(0)] = op.Inputs(0)
+    result = []
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        if kind(op) != "MUL":
+            continue
+        t = graph.Tensors(dequantized.get(op.Inputs(1), op.Inputs(1)))
+        raw = model.Buffers(t.Buffer()).DataAsNumpy()
+        if isinstance(raw, int):
+            raise ModelError(f"MUL operand {t.Name().decode()!r} is not a constant")
+        result.append(np.frombuffer(raw.tobytes(), dtype=_DTYPES[t.Type()]).astype(np.float32))
+    return result

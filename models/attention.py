@@ -1,0 +1,123 @@
+"""The attention face mesh in the face pipeline: one network for the 468-point mesh and the refined lips, eyes
+and irises (what MediaPipe's ``face_mesh`` runs with ``refine_landmarks=True``), merged into MediaPipe's 478
+landmarks and mapped back to frame pixels.
+
+Merging follows MediaPipe's LandmarksRefinementCalculator (tensors_to_face_landmarks_with_attention.pbtxt):
+start from the mesh (x, y, z); overwrite x, y of the 80 lip points and of the 2 x 71 eye points at their mesh
+indices (z stays the mesh's); append the 5 + 5 iris points as indices 468-472 (the subject's right eye, image
+left; MediaPipe's "left iris") and 473-477, each with z = the mean mesh z of its eye's 16 eyelid points.
+
+The crop, ROI and projection are the FaceMesh ones (models/roi.py); ``AttentionPipeline`` is a
+``FacePipeline`` whose ``landmarks`` runs this network.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from models import detection as det
+from models import roi as roi_mod
+from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionOutputs
+from models.device import select_device
+from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
+from models.loading import WEIGHTS_DIR, load_model
+from models.pipeline import FacePipeline, InferenceBackend, MeshResult, sigmoid
+from models.roi import Roi
+
+NUM_REFINED = NUM_MESH + 2 * NUM_IRIS  # 478
+RIGHT_IRIS_SLICE = slice(NUM_MESH, NUM_MESH + NUM_IRIS)  # 468-472: iris of the subject's right eye (image left)
+LEFT_IRIS_SLICE = slice(NUM_MESH + NUM_IRIS, NUM_REFINED)  # 473-477
+EYELID_POINTS = 16  # the first 16 eye-contour points: lower eyelid (9) and upper eyelid without corners (7)
+
+
+class AttentionBackend(Protocol):
+    def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 192, 192, 3) float32 RGB in [0, 1] -> refined landmarks (N, 478, 3) in crop px and
+        face-presence logits (N,)."""
+        ...
+
+
+def merge_refinement(out: AttentionOutputs) -> torch.Tensor:
+    """The network's outputs -> (N, 478, 3) landmarks in crop px (MediaPipe's refinement, module docstring)."""
+    mesh = out.mesh
+    n = mesh.shape[0]
+    merged = torch.empty(n, NUM_REFINED, 3, dtype=mesh.dtype, device=mesh.device)
+    merged[:, :NUM_MESH] = mesh
+    idx = _refinement_index(mesh.device)
+    merged[:, idx["lips"], :2] = out.lips
+    merged[:, idx["right_eye"], :2] = out.right_eye
+    merged[:, idx["left_eye"], :2] = out.left_eye
+    merged[:, RIGHT_IRIS_SLICE, :2] = out.right_iris
+    merged[:, LEFT_IRIS_SLICE, :2] = out.left_iris
+    merged[:, RIGHT_IRIS_SLICE, 2] = mesh[:, idx["right_lids"], 2].mean(1, keepdim=True)
+    merged[:, LEFT_IRIS_SLICE, 2] = mesh[:, idx["left_lids"], 2].mean(1, keepdim=True)
+    return merged
+
+
+_INDEX_CACHE: dict[str, dict[str, torch.Tensor]] = {}
+
+
+def _refinement_index(device: torch.device) -> dict[str, torch.Tensor]:
+    key = str(device)
+    if key not in _INDEX_CACHE:
+        _INDEX_CACHE[key] = {
+            "lips": torch.tensor(LIPS_TO_MESH, device=device),
+            "right_eye": torch.tensor(RIGHT_EYE_CONTOUR_TO_MESH, device=device),
+            "left_eye": torch.tensor(LEFT_EYE_CONTOUR_TO_MESH, device=device),
+            "right_lids": torch.tensor(RIGHT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS], device=device),
+            "left_lids": torch.tensor(LEFT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS], device=device),
+        }
+    return _INDEX_CACHE[key]
+
+
+class TorchAttentionBackend:
+    """The attention mesh as a torch module (channels_last, inference mode, eager) on one device; ``native``: on
+    the CPU the depthwise layers and the bias + PReLU steps run on the native operators when they load
+    (models/native.py; ``native_status`` says which)."""
+
+    def __init__(
+        self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, native: bool = True
+    ) -> None:
+        from models.pipeline import enable_native
+
+        self.device = device if isinstance(device, torch.device) else select_device(device)
+        self.net = load_model("attention_mesh", self.device, weights_dir)
+        self.native_status = enable_native(native, self.net)
+
+    def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+            if self.device.type != "cpu":
+                t = t.to(self.device, non_blocking=True)
+            out = self.net(t.permute(0, 3, 1, 2))
+            return merge_refinement(out).cpu().numpy(), out.presence_logit.cpu().numpy()
+
+
+class AttentionPipeline(FacePipeline):
+    """``FacePipeline`` with the attention mesh: ``landmarks`` gives (478, 3) refined landmarks in frame px."""
+
+    def __init__(
+        self,
+        backend: InferenceBackend,
+        attention: AttentionBackend,
+        min_score: float = 0.5,
+        nms_iou: float = 0.3,
+    ) -> None:
+        super().__init__(backend, min_score, nms_iou)
+        self.attention = attention
+
+    def detect(self, frame_bgr: np.ndarray) -> list[det.Detection]:
+        rgb, lb = det.letterbox_mediapipe(frame_bgr)
+        reg, logits = self.backend.detector(det.to_input_tensor(rgb, -1.0, 1.0))
+        boxes, kps, scores = det.decode(reg, logits, self.anchors, self.min_score)
+        boxes, kps, scores = det.weighted_nms(boxes, kps, scores, self.nms_iou)
+        return det.detections_in_frame(boxes, kps, scores, lb)
+
+    def landmarks(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
+        patch = roi_mod.crop_mediapipe(frame_bgr, roi)
+        raw, logits = self.attention.attention_mesh(det.to_input_tensor(patch, 0.0, 1.0))
+        return MeshResult(roi_mod.project_landmarks(raw[0], roi), sigmoid(float(logits[0])), roi)

@@ -1,0 +1,121 @@
+"""MediaPipe's three custom TFLite operators of the attention face mesh, written in torch from their definitions
+(google-ai-edge/mediapipe, mediapipe/util/tflite/operations/, version 2 of each; Apache-2.0). Batched: every
+function takes a leading batch dimension N.
+
+- ``landmarks_to_transform_matrix`` (Landmarks2TransformMatrix v2): a rotated crop around a subset of the
+  landmarks. rotation r = target - atan2(y_right - y_left, x_right - x_left) from two landmarks; the subset is
+  rotated by r, its axis-aligned bounds give the crop size (w, h) and centre (rotated back by -r). The 4x4
+  matrix maps crop pixel (u, v) of an out_w x out_h crop to the landmarks' frame:
+  ``p = c + R(-r) diag(scale_x w / out_w, scale_y h / out_h) ((u, v) - (out_w / 2, out_h / 2))``; rows 3-4 and
+  column 3 (z) are the identity.
+- ``transform_tensor_bilinear`` (TransformTensorBilinear v2): samples an NHWC feature map through that matrix
+  with pixel-centre alignment, t = M (u + 1/2, v + 1/2) - 1/2, bilinear between the four integer neighbours
+  (floor) with zeros for neighbours outside the map, and zero wherever t lies outside [0, W-1] x [0, H-1].
+- ``transform_landmarks`` (TransformLandmarks v2): 2-D points mapped by the first two rows of the matrix
+  (x' = m00 x + m01 y + m03, z = 0), no pixel-centre correction.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def landmarks_to_transform_matrix(
+    landmarks: torch.Tensor,
+    subset: torch.Tensor,
+    left_idx: int,
+    right_idx: int,
+    out_hw: tuple[int, int],
+    scale_xy: tuple[float, float],
+    target_rotation_rad: float = 0.0,
+) -> torch.Tensor:
+    """(N, K, >=2) landmarks, (S,) int64 subset indices -> (N, 4, 4) crop-to-landmark matrices (float32)."""
+    xy = landmarks[..., :2]
+    d = xy[:, right_idx] - xy[:, left_idx]
+    r = target_rotation_rad - torch.atan2(d[:, 1], d[:, 0])
+    cos, sin = torch.cos(r), torch.sin(r)
+    pts = xy.index_select(1, subset)
+    # rotate by r: (x cos - y sin, x sin + y cos)
+    rx = pts[..., 0] * cos[:, None] - pts[..., 1] * sin[:, None]
+    ry = pts[..., 0] * sin[:, None] + pts[..., 1] * cos[:, None]
+    xmin, xmax = rx.amin(1), rx.amax(1)
+    ymin, ymax = ry.amin(1), ry.amax(1)
+    mx, my = (xmin + xmax) / 2, (ymin + ymax) / 2
+    # centre rotated back by -r: (x cos + y sin, -x sin + y cos)
+    cx = mx * cos + my * sin
+    cy = -mx * sin + my * cos
+    out_h, out_w = out_hw
+    sx = scale_xy[0] * (xmax - xmin) / out_w
+    sy = scale_xy[1] * (ymax - ymin) / out_h
+    # A = R(-r) diag(sx, sy); R(-r) = [[cos, sin], [-sin, cos]]
+    a00, a01 = cos * sx, sin * sy
+    a10, a11 = -sin * sx, cos * sy
+    tx = cx - a00 * (out_w / 2) - a01 * (out_h / 2)
+    ty = cy - a10 * (out_w / 2) - a11 * (out_h / 2)
+    m = torch.zeros(landmarks.shape[0], 4, 4, dtype=landmarks.dtype, device=landmarks.device)
+    m[:, 0, 0], m[:, 0, 1], m[:, 0, 3] = a00, a01, tx
+    m[:, 1, 0], m[:, 1, 1], m[:, 1, 3] = a10, a11, ty
+    m[:, 2, 2] = 1.0
+    m[:, 3, 3] = 1.0
+    return m
+
+
+def bilinear_taps(
+    matrix: torch.Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sampling of ``transform_tensor_bilinear`` as taps: (N, P, 4) int64 indices into the H*W positions of
+    one sample (H*W = the zero position for taps outside the map) and (N, P, 4) float weights, P = out_h*out_w
+    in row-major order."""
+    n = matrix.shape[0]
+    in_h, in_w = in_hw
+    out_h, out_w = out_hw
+    dev, dt = matrix.device, matrix.dtype
+    v, u = torch.meshgrid(
+        torch.arange(out_h, device=dev, dtype=dt) + 0.5, torch.arange(out_w, device=dev, dtype=dt) + 0.5, indexing="ij"
+    )
+    u, v = u.reshape(1, -1), v.reshape(1, -1)
+    tx = matrix[:, 0, 0, None] * u + matrix[:, 0, 1, None] * v + matrix[:, 0, 3, None] - 0.5
+    ty = matrix[:, 1, 0, None] * u + matrix[:, 1, 1, None] * v + matrix[:, 1, 3, None] - 0.5
+    inside = (tx >= 0) & (tx <= in_w - 1) & (ty >= 0) & (ty <= in_h - 1)
+    x0, y0 = torch.floor(tx), torch.floor(ty)
+    fx, fy = tx - x0, ty - y0
+    x0i, y0i = x0.long(), y0.long()
+    idx = []
+    wts = []
+    for dy, dx, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+        xi, yi = x0i + dx, y0i + dy
+        valid = inside & (xi >= 0) & (xi < in_w) & (yi >= 0) & (yi < in_h)
+        idx.append(torch.where(valid, yi * in_w + xi, torch.full_like(xi, in_h * in_w)))
+        wts.append(torch.where(valid, w, torch.zeros_like(w)))
+    return torch.stack(idx, -1).view(n, -1, 4), torch.stack(wts, -1).view(n, -1, 4)
+
+
+def transform_tensor_bilinear_rows(
+    rows: torch.Tensor, matrices: torch.Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]
+) -> torch.Tensor:
+    """``transform_tensor_bilinear`` on NHWC rows: (N*H*W, C) rows and (N, R, 4, 4) matrices (R crops of each
+    sample) -> (N, R, out_h*out_w, C)."""
+    n, regions = matrices.shape[:2]
+    hw = in_hw[0] * in_hw[1]
+    c = rows.shape[1]
+    idx, w = bilinear_taps(matrices.reshape(n * regions, 4, 4), in_hw, out_hw)
+    padded = torch.cat([rows.view(n, hw, c), rows.new_zeros(n, 1, c)], dim=1).view(-1, c)  # zero row per sample
+    base = (torch.arange(n, device=rows.device) * (hw + 1)).repeat_interleave(regions).view(-1, 1, 1)
+    taps = padded.index_select(0, (idx + base).reshape(-1)).view(n * regions, -1, 4, c)
+    out = (taps * w.unsqueeze(-1)).sum(2)
+    return out.view(n, regions, -1, c)
+
+
+def transform_tensor_bilinear(features: torch.Tensor, matrix: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor:
+    """(N, H, W, C) NHWC features, (N, 4, 4) matrices -> (N, out_h, out_w, C) (TransformTensorBilinear v2)."""
+    n, h, w, c = features.shape
+    rows = features.reshape(-1, c)
+    out = transform_tensor_bilinear_rows(rows, matrix.view(n, 1, 4, 4), (h, w), out_hw)
+    return out.view(n, out_hw[0], out_hw[1], c)
+
+
+def transform_landmarks(points: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+    """(N, K, 2) points, (N, 4, 4) matrices -> (N, K, 2) (TransformLandmarks v2, two dimensions)."""
+    a = matrix[:, :2, :2]
+    t = matrix[:, :2, 3]
+    return torch.baddbmm(t.unsqueeze(1), points, a.transpose(1, 2))
