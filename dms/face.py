@@ -6,9 +6,16 @@ that same frame), or every ``detect_every_n_frames`` frames. With several faces 
 centrality and continuity (IoU) with the previous driver, with a hysteresis margin so the choice stays stable;
 on a periodic check a confidently tracked driver that the detector misses is kept.
 
-With ``refine_eyes`` (default) the iris landmark model refines the eye contours (71 points per eye, written into
-the 468 landmarks; models/iris.py) and ``FrameResult.iris_px`` carries the two iris centres. The tracking ROI
-and the face box come from the unrefined mesh, so the refinement never changes which face is tracked.
+Landmark model (``landmark_model``): ``"attention"`` (default) is MediaPipe's attention mesh
+(models/attention.py), one network for the 468-point mesh plus refined lips, eyes and irises: 478 landmarks in
+MediaPipe's convention, with the detector input and crops resampled exactly as MediaPipe does (its face_mesh with
+``refine_landmarks=True``, within 0.5 px). ``"facemesh"`` is FaceMesh, and with ``refine_eyes`` the iris landmark
+model refines its eye contours (71 points per eye, written into the 468 landmarks; models/iris.py) and appends
+the iris points (478 landmarks, as MediaPipe's older iris graph); the tracking ROI and the face box come from the
+unrefined mesh, so that refinement never changes which face is tracked.
+
+``detect_for_video(frame, timestamp_ms)`` is the MediaPipe-style entry point (``FaceLandmarker.detect_for_video``):
+it tracks across calls and requires increasing timestamps.
 
 Input frames are OpenCV BGR HxWx3 uint8. Greyscale (HxW or HxWx1) and BGRA are converted; uint16 is scaled by
 1/257; float frames must be finite and are read as [0, 1] when their maximum is <= 1, else as [0, 255].
@@ -27,6 +34,7 @@ import numpy as np
 from dms.errors import DmsError
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
+from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionBackend, AttentionPipeline
 from models.iris import IrisBackend, IrisRefiner
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult
 from models.roi import Roi, roi_from_keypoints, roi_from_landmarks
@@ -35,6 +43,7 @@ from models.types import FrameResult
 MIN_FRAME_SIDE_PX = 16  # smaller frames cannot hold a detectable face
 MAX_FRAME_SIDE_PX = 16384  # larger frames are rejected rather than resampled
 MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
+LANDMARK_MODELS = ("attention", "facemesh")
 
 
 @dataclass(frozen=True)
@@ -54,7 +63,10 @@ class FaceStageConfig:
     continuity_min_iou: float = 0.2  # IoU with the previous driver above which a detection is "the same face"
     device: str = "auto"  # "auto" | "cpu" | "cuda"
     torch_threads: int = 0  # torch intra-op CPU threads (0 = torch's default)
-    refine_eyes: bool = True  # refine the eye contours with MediaPipe's iris model (eyelids that follow blinks)
+    # "attention": MediaPipe's attention mesh, 478 refined landmarks from one network (MediaPipe's
+    # refine_landmarks=True) | "facemesh": FaceMesh (468) plus, with refine_eyes, the iris model on both eyes
+    landmark_model: str = "attention"
+    refine_eyes: bool = True  # facemesh only: refine the eye contours with MediaPipe's iris model
     # CPU: depthwise layers and bias + activation steps on the native kernels (models/native.py, built once per
     # machine with g++; the networks run ~35-40 % faster); false, or no compiler, = torch's own operators
     # (same results to float rounding)
@@ -77,6 +89,7 @@ class FaceStageConfig:
                 "device must be auto, cpu or cuda",
             ),
             (self.torch_threads >= 0, "torch_threads must be >= 0"),
+            (self.landmark_model in LANDMARK_MODELS, f"landmark_model must be one of {', '.join(LANDMARK_MODELS)}"),
         ]
         for ok, message in checks:
             if not ok:
@@ -194,10 +207,12 @@ class FaceStage:
         device: str | None = None,
         backend: InferenceBackend | None = None,
         iris_backend: IrisBackend | None = None,
+        attention_backend: AttentionBackend | None = None,
     ) -> None:
         """``device`` overrides ``config.device``; ``backend`` replaces the torch networks (tests).
         ``iris_backend`` replaces the torch iris net when ``config.refine_eyes``; by default ``backend`` is used
-        when it has an ``iris`` method, else the torch iris net on the face networks' device."""
+        when it has an ``iris`` method, else the torch iris net on the face networks' device.
+        ``attention_backend`` likewise replaces the torch attention mesh (``landmark_model = "attention"``)."""
         self.config = config or FaceStageConfig()
         if backend is None:
             from models.device import configure_threads
@@ -207,7 +222,19 @@ class FaceStage:
             backend = TorchBackend(device or self.config.device, native=self.config.native_kernels)
         self.backend = backend
         self.refiner: IrisRefiner | None = None
-        if self.config.refine_eyes:
+        self.pipeline: FacePipeline
+        if self.config.landmark_model == "attention":
+            if attention_backend is None:
+                from models.attention import TorchAttentionBackend
+
+                attention_backend = TorchAttentionBackend(
+                    getattr(backend, "device", None) or device or self.config.device,
+                    native=self.config.native_kernels,
+                )
+            self.pipeline = AttentionPipeline(
+                backend, attention_backend, self.config.min_detector_score, self.config.nms_iou
+            )
+        elif self.config.refine_eyes:
             if iris_backend is None and callable(getattr(backend, "iris", None)):
                 iris_backend = backend  # type: ignore[assignment]
             if iris_backend is None:
@@ -218,7 +245,8 @@ class FaceStage:
                     native=self.config.native_kernels,
                 )
             self.refiner = IrisRefiner(iris_backend)
-        self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
+        if self.config.landmark_model != "attention":
+            self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
         self.reset()
 
     def reset(self) -> None:
@@ -226,6 +254,21 @@ class FaceStage:
         self._roi: Roi | None = None
         self._driver_box: np.ndarray | None = None
         self._since_detect = 0
+        self._last_timestamp_ms: int | None = None
+
+    def detect_for_video(self, frame_bgr: np.ndarray, timestamp_ms: int) -> FrameResult:
+        """MediaPipe-style video entry point (``FaceLandmarker.detect_for_video``): ``process`` with tracking
+        across calls; ``timestamp_ms`` must increase from call to call (ModelError otherwise; ``reset`` starts a
+        new stream). Returns the driver's box, scores, landmarks (478 with eye refinement, px and normalised via
+        ``FrameResult.landmarks_norm``), eye and lip contours and irises (see ``FrameResult``)."""
+        if isinstance(timestamp_ms, bool) or not isinstance(timestamp_ms, int | np.integer):
+            raise ModelError(f"timestamp_ms must be an integer, got {timestamp_ms!r}")
+        if self._last_timestamp_ms is not None and timestamp_ms <= self._last_timestamp_ms:
+            raise ModelError(
+                f"timestamp_ms must increase: {timestamp_ms} after {self._last_timestamp_ms} (reset() for a new video)"
+            )
+        self._last_timestamp_ms = int(timestamp_ms)
+        return self.process(frame_bgr)
 
     @property
     def tracking_roi(self) -> Roi | None:
@@ -289,10 +332,12 @@ class FaceStage:
         inside = -roi.size / 2 < roi.cx < w + roi.size / 2 and -roi.size / 2 < roi.cy < h + roi.size / 2
         self._roi = roi if roi.size >= MIN_ROI_SIDE_PX and inside else None
         landmarks, iris_px = mesh.landmarks, None
+        if len(landmarks) == NUM_REFINED:  # the attention mesh: irises at 468 (right eye) and 473 (left eye)
+            iris_px = landmarks[[RIGHT_IRIS_SLICE.start, LEFT_IRIS_SLICE.start], :2].copy()
         if self.refiner is not None:
             refined = self.refiner.refine(frame, mesh.landmarks)
             if refined is not None:
-                landmarks, iris_px = refined.landmarks, refined.iris_px
+                landmarks, iris_px = refined.landmarks_478, refined.iris_px
         return FrameResult(
             face_present=True,
             num_faces=num_faces,
@@ -303,4 +348,5 @@ class FaceStage:
             detector_ran=detector_ran,
             reason=None,
             iris_px=iris_px,
+            frame_wh=(w, h),
         )

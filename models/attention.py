@@ -23,7 +23,7 @@ from models import detection as det
 from models import roi as roi_mod
 from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionOutputs
 from models.device import select_device
-from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
+from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.loading import WEIGHTS_DIR, load_model
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult, sigmoid
 from models.roi import Roi
@@ -31,7 +31,6 @@ from models.roi import Roi
 NUM_REFINED = NUM_MESH + 2 * NUM_IRIS  # 478
 RIGHT_IRIS_SLICE = slice(NUM_MESH, NUM_MESH + NUM_IRIS)  # 468-472: iris of the subject's right eye (image left)
 LEFT_IRIS_SLICE = slice(NUM_MESH + NUM_IRIS, NUM_REFINED)  # 473-477
-EYELID_POINTS = 16  # the first 16 eye-contour points: lower eyelid (9) and upper eyelid without corners (7)
 
 
 class AttentionBackend(Protocol):
@@ -75,25 +74,34 @@ def _refinement_index(device: torch.device) -> dict[str, torch.Tensor]:
 
 
 class TorchAttentionBackend:
-    """The attention mesh as a torch module (channels_last, inference mode, eager) on one device; ``native``: on
-    the CPU the depthwise layers and the bias + PReLU steps run on the native operators when they load
-    (models/native.py; ``native_status`` says which)."""
+    """The attention mesh as a torch module (channels_last, inference mode) on one device; ``jit`` runs it
+    through models.pipeline.freeze like the other face networks' backends (the eager module when that fails);
+    ``native``: on the CPU the depthwise layers and the bias + PReLU steps run on the native operators when they
+    load (models/native.py; ``native_status`` says which). The module takes any batch size."""
 
     def __init__(
-        self, device: str | torch.device = "auto", weights_dir: Path = WEIGHTS_DIR, native: bool = True
+        self,
+        device: str | torch.device = "auto",
+        weights_dir: Path = WEIGHTS_DIR,
+        native: bool = True,
+        jit: bool = True,
     ) -> None:
-        from models.pipeline import enable_native
+        from models.pipeline import enable_native, freeze
 
         self.device = device if isinstance(device, torch.device) else select_device(device)
-        self.net = load_model("attention_mesh", self.device, weights_dir)
-        self.native_status = enable_native(native, self.net)
+        self.module = load_model("attention_mesh", self.device, weights_dir)
+        self.native_status = enable_native(native, self.module)
+        self.net: torch.nn.Module = self.module
+        if jit:
+            example = torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=torch.channels_last)
+            self.net = freeze(self.module, example)
 
     def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
             t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
             if self.device.type != "cpu":
                 t = t.to(self.device, non_blocking=True)
-            out = self.net(t.permute(0, 3, 1, 2))
+            out = AttentionOutputs(*self.net(t.permute(0, 3, 1, 2)))
             return merge_refinement(out).cpu().numpy(), out.presence_logit.cpu().numpy()
 
 

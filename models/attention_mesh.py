@@ -28,7 +28,8 @@ from torch import nn
 
 from models.facemesh import _BACKBONE
 from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, linear_act, stem_rows
-from models.mediapipe_ops import landmarks_to_transform_matrix, transform_landmarks, transform_tensor_bilinear_rows
+from models.mediapipe_ops import landmarks_to_transform_matrices, transform_landmarks, transform_tensor_bilinear_rows
+from models.streams import StreamBlocks, StreamHeads
 
 INPUT_SIZE = 192
 NUM_MESH = 468
@@ -156,14 +157,53 @@ class AttentionMesh(nn.Module):
         self.right_eye = _EyeHead()
         self.left_eye = _EyeHead()
         self.native = False  # native stem bias + PReLU (models.native.enable)
-        self.lips_subset: torch.Tensor
-        self.register_buffer("lips_subset", torch.tensor(LIPS_TO_MESH), persistent=False)
+        self.fused = True  # the sub-networks as fused streams (False: one by one; same results)
         from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 
-        self.right_eye_subset: torch.Tensor
-        self.register_buffer("right_eye_subset", torch.tensor(RIGHT_EYE_CONTOUR_TO_MESH), persistent=False)
-        self.left_eye_subset: torch.Tensor
-        self.register_buffer("left_eye_subset", torch.tensor(LEFT_EYE_CONTOUR_TO_MESH), persistent=False)
+        # the three crops' subsets, padded to one length by repeating their first index (bounds unchanged)
+        subsets = [LIPS_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH, LEFT_EYE_CONTOUR_TO_MESH]
+        width = max(len(x) for x in subsets)
+        self.subsets: torch.Tensor
+        self.register_buffer(
+            "subsets", torch.tensor([list(x) + [x[0]] * (width - len(x)) for x in subsets]), persistent=False
+        )
+        rotations = (LIPS_ROTATION, RIGHT_EYE_ROTATION, LEFT_EYE_ROTATION)
+        self.rotation_left: torch.Tensor
+        self.register_buffer("rotation_left", torch.tensor([r[0] for r in rotations]), persistent=False)
+        self.rotation_right: torch.Tensor
+        self.register_buffer("rotation_right", torch.tensor([r[1] for r in rotations]), persistent=False)
+        # the sub-networks as fused streams (models/streams.py): crops (lips, right eye, left eye) through the
+        # three trunks, then five branches (lips, right contour, right iris, left contour, left iris)
+        trunks = [list(self.lips.blocks)[: len(_TRUNK)], list(self.right_eye.trunk), list(self.left_eye.trunk)]
+        branches = [list(self.lips.blocks)[len(_TRUNK) :]] + [
+            list(h.blocks)
+            for eye in (self.right_eye, self.left_eye)
+            for h in (cast(_PointHead, eye.contour), cast(_PointHead, eye.iris))
+        ]
+        heads = [self.lips] + [h for eye in (self.right_eye, self.left_eye) for h in (eye.contour, eye.iris)]
+        self.stream_trunks = StreamBlocks(cast(list[list[BlazeBlock]], trunks))
+        self.stream_branches = StreamBlocks(cast(list[list[BlazeBlock]], branches))
+        self.stream_heads = StreamHeads(
+            [(cast(Pointwise, h.reduce), cast(nn.PReLU, h.reduce_act)) for h in heads],
+            [cast(BlazeBlock, h.narrow) for h in heads],
+            [cast(FullFrameConv, h.out) for h in heads],
+        )
+        trunk_width = _TRUNK[-1][1]
+        branch_of_trunk = [0, 1, 1, 2, 2]  # the trunk feeding each branch
+        self.branch_channels: torch.Tensor
+        self.register_buffer(
+            "branch_channels",
+            torch.cat([torch.arange(t * trunk_width, (t + 1) * trunk_width) for t in branch_of_trunk]),
+            persistent=False,
+        )
+        self.register_load_state_dict_post_hook(  # type: ignore[no-untyped-call]
+            lambda module, _keys: module.refresh_streams()
+        )
+
+    def refresh_streams(self) -> None:
+        """Rebuild the fused stream weights from the sub-networks' parameters (after load_state_dict)."""
+        for m in (self.stream_trunks, self.stream_branches, self.stream_heads):
+            m.refresh()
         point_scale = torch.ones(4, 4)
         point_scale[:2, 2:] = SUBNET_POINT_SCALE
         point_scale[2:, :2] = 1.0 / SUBNET_POINT_SCALE
@@ -172,16 +212,13 @@ class AttentionMesh(nn.Module):
 
     def crop_matrices(self, mesh: torch.Tensor) -> torch.Tensor:
         """(N, 468, 3) mesh in crop px -> (N, 3, 4, 4) crop matrices (lips, right eye, left eye) in feature px."""
-        lm = mesh * LANDMARK_TO_FEATURE
-        crop = (CROP_SIZE, CROP_SIZE)
-        scale = (CROP_SCALE, CROP_SCALE)
-        return torch.stack(
-            [
-                landmarks_to_transform_matrix(lm, self.lips_subset, *LIPS_ROTATION, crop, scale),
-                landmarks_to_transform_matrix(lm, self.right_eye_subset, *RIGHT_EYE_ROTATION, crop, scale),
-                landmarks_to_transform_matrix(lm, self.left_eye_subset, *LEFT_EYE_ROTATION, crop, scale),
-            ],
-            dim=1,
+        return landmarks_to_transform_matrices(
+            mesh * LANDMARK_TO_FEATURE,
+            self.subsets,
+            self.rotation_left,
+            self.rotation_right,
+            (CROP_SIZE, CROP_SIZE),
+            (CROP_SCALE, CROP_SCALE),
         )
 
     def forward(self, x: torch.Tensor) -> AttentionOutputs:
@@ -198,22 +235,51 @@ class AttentionMesh(nn.Module):
         flag = self.face_flag.rows(narrow).view(n)
         matrices = self.crop_matrices(mesh)
         crops = transform_tensor_bilinear_rows(features, matrices, (FEATURE_SIZE, FEATURE_SIZE), (CROP_SIZE, CROP_SIZE))
+        if self.fused:
+            return self._fused_regions(n, mesh, flag, matrices, crops)
+        return self._regions(n, mesh, flag, matrices, crops)
+
+    def _regions(
+        self, n: int, mesh: torch.Tensor, flag: torch.Tensor, matrices: torch.Tensor, crops: torch.Tensor
+    ) -> AttentionOutputs:
+        """The sub-networks one by one (the reference form of ``_fused_regions``)."""
         c = crops.shape[-1]
         back = matrices * self.point_scale
 
         def region(k: int) -> torch.Tensor:
-            return crops[:, k].reshape(-1, c)
+            return crops[:, :, k].reshape(-1, c).contiguous()
 
-        lips = transform_landmarks(self.lips(region(0)).view(n, NUM_LIPS, 2), back[:, 0])
+        lips = self.lips(region(0))
         r_contour, r_iris = self.right_eye(region(1))
         l_contour, l_iris = self.left_eye(region(2))
+        return self._outputs(n, mesh, flag, back, [lips, r_contour, r_iris, l_contour, l_iris])
+
+    def _fused_regions(
+        self, n: int, mesh: torch.Tensor, flag: torch.Tensor, matrices: torch.Tensor, crops: torch.Tensor
+    ) -> AttentionOutputs:
+        native = self.native and mesh.device.type == "cpu"
+        for m in (self.stream_trunks, self.stream_branches, self.stream_heads):
+            m.native = native
+        rows = crops.reshape(-1, crops.shape[2] * crops.shape[3])  # (N*256, 3*32): streams side by side
+        trunks = self.stream_trunks(rows)
+        branches = self.stream_branches(trunks.index_select(1, self.branch_channels))
+        points = self.stream_heads(branches)
+        return self._outputs(n, mesh, flag, matrices * self.point_scale, points)
+
+    @staticmethod
+    def _outputs(
+        n: int, mesh: torch.Tensor, flag: torch.Tensor, back: torch.Tensor, points: list[torch.Tensor]
+    ) -> AttentionOutputs:
+        """Sub-network points (lips, right contour, right iris, left contour, left iris; crop units) mapped back
+        into the 192-px input through their crops' matrices."""
+        lips, r_contour, r_iris, l_contour, l_iris = points
         return AttentionOutputs(
             mesh,
-            lips,
-            transform_landmarks(r_contour.view(n, NUM_EYE, 2), back[:, 1]),
-            transform_landmarks(l_contour.view(n, NUM_EYE, 2), back[:, 2]),
-            transform_landmarks(r_iris.view(n, NUM_IRIS, 2), back[:, 1]),
-            transform_landmarks(l_iris.view(n, NUM_IRIS, 2), back[:, 2]),
+            transform_landmarks(lips.reshape(n, NUM_LIPS, 2), back[:, 0]),
+            transform_landmarks(r_contour.reshape(n, NUM_EYE, 2), back[:, 1]),
+            transform_landmarks(l_contour.reshape(n, NUM_EYE, 2), back[:, 2]),
+            transform_landmarks(r_iris.reshape(n, NUM_IRIS, 2), back[:, 1]),
+            transform_landmarks(l_iris.reshape(n, NUM_IRIS, 2), back[:, 2]),
             flag,
         )
 

@@ -31,6 +31,7 @@ from models.irisnet import INPUT_SIZE, NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
 from models.loading import WEIGHTS_DIR, load_model
 from models.roi import Roi
 
+EYELID_POINTS = 16  # the first 16 contour points of each table: lower eyelid (9), upper eyelid without corners (7)
 EYE_ROI_SCALE = 2.3  # ROI side = 2.3 x the longer side of the eye-corner box (MediaPipe's 25 % margin + brow)
 MIN_EYE_ROI_PX = 4.0  # a smaller eye ROI (degenerate corners) is not refined
 RIGHT_EYE_CORNERS = (33, 133)  # subject's right eye (image left): outer -> inner corner, not flipped
@@ -110,6 +111,16 @@ class EyeRefinement:
     contours_px: np.ndarray  # (2, 71, 3) float64 px: the iris net's eye contours (z scaled like x)
     iris_points_px: np.ndarray  # (2, 5, 3) float64 px: iris centre, then four rim points
     rois: tuple[Roi, Roi]
+
+    @property
+    def landmarks_478(self) -> np.ndarray:
+        """(478, 3) px in MediaPipe's refined convention: the refined mesh, then the right eye's 5 iris points
+        (468-472) and the left eye's (473-477), each with z = the mean mesh z of its eye's 16 eyelid points
+        (as MediaPipe's attention-mesh refinement assigns it)."""
+        iris = self.iris_points_px.copy()
+        for k, table in enumerate((RIGHT_EYE_CONTOUR_TO_MESH, LEFT_EYE_CONTOUR_TO_MESH)):
+            iris[k, :, 2] = self.landmarks[list(table[:EYELID_POINTS]), 2].mean()
+        return np.concatenate([self.landmarks, iris.reshape(-1, 3)])
 
     @property
     def iris_px(self) -> np.ndarray:

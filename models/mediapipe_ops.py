@@ -29,18 +29,38 @@ def landmarks_to_transform_matrix(
     scale_xy: tuple[float, float],
     target_rotation_rad: float = 0.0,
 ) -> torch.Tensor:
-    """(N, K, >=2) landmarks, (S,) int64 subset indices -> (N, 4, 4) crop-to-landmark matrices (float32)."""
+    """(N, K, >=2) landmarks, (S,) int64 subset indices -> (N, 4, 4) crop-to-landmark matrices."""
+    left = torch.tensor([left_idx], device=landmarks.device)
+    right = torch.tensor([right_idx], device=landmarks.device)
+    return landmarks_to_transform_matrices(
+        landmarks, subset[None], left, right, out_hw, scale_xy, target_rotation_rad
+    )[:, 0]
+
+
+def landmarks_to_transform_matrices(
+    landmarks: torch.Tensor,
+    subsets: torch.Tensor,
+    left_idx: torch.Tensor,
+    right_idx: torch.Tensor,
+    out_hw: tuple[int, int],
+    scale_xy: tuple[float, float],
+    target_rotation_rad: float = 0.0,
+) -> torch.Tensor:
+    """R crops at once: (N, K, >=2) landmarks, (R, S) subsets (shorter subsets padded by repeating one of their
+    indices: bounds do not change), (R,) rotation landmark indices -> (N, R, 4, 4)."""
     xy = landmarks[..., :2]
-    d = xy[:, right_idx] - xy[:, left_idx]
-    r = target_rotation_rad - torch.atan2(d[:, 1], d[:, 0])
-    cos, sin = torch.cos(r), torch.sin(r)
-    pts = xy.index_select(1, subset)
+    n, regions = xy.shape[0], subsets.shape[0]
+    d = xy[:, right_idx] - xy[:, left_idx]  # (N, R, 2)
+    r = target_rotation_rad - torch.atan2(d[..., 1], d[..., 0])
+    cos, sin = torch.cos(r)[..., None], torch.sin(r)[..., None]
+    pts = xy[:, subsets.reshape(-1)].view(n, regions, -1, 2)
     # rotate by r: (x cos - y sin, x sin + y cos)
-    rx = pts[..., 0] * cos[:, None] - pts[..., 1] * sin[:, None]
-    ry = pts[..., 0] * sin[:, None] + pts[..., 1] * cos[:, None]
-    xmin, xmax = rx.amin(1), rx.amax(1)
-    ymin, ymax = ry.amin(1), ry.amax(1)
+    rx = pts[..., 0] * cos - pts[..., 1] * sin
+    ry = pts[..., 0] * sin + pts[..., 1] * cos
+    xmin, xmax = rx.amin(-1), rx.amax(-1)
+    ymin, ymax = ry.amin(-1), ry.amax(-1)
     mx, my = (xmin + xmax) / 2, (ymin + ymax) / 2
+    cos, sin = cos[..., 0], sin[..., 0]
     # centre rotated back by -r: (x cos + y sin, -x sin + y cos)
     cx = mx * cos + my * sin
     cy = -mx * sin + my * cos
@@ -52,12 +72,9 @@ def landmarks_to_transform_matrix(
     a10, a11 = -sin * sx, cos * sy
     tx = cx - a00 * (out_w / 2) - a01 * (out_h / 2)
     ty = cy - a10 * (out_w / 2) - a11 * (out_h / 2)
-    m = torch.zeros(landmarks.shape[0], 4, 4, dtype=landmarks.dtype, device=landmarks.device)
-    m[:, 0, 0], m[:, 0, 1], m[:, 0, 3] = a00, a01, tx
-    m[:, 1, 0], m[:, 1, 1], m[:, 1, 3] = a10, a11, ty
-    m[:, 2, 2] = 1.0
-    m[:, 3, 3] = 1.0
-    return m
+    zero, one = torch.zeros_like(tx), torch.ones_like(tx)
+    rows = [a00, a01, zero, tx, a10, a11, zero, ty, zero, zero, one, zero, zero, zero, zero, one]
+    return torch.stack(rows, -1).view(n, regions, 4, 4)
 
 
 def bilinear_taps(
@@ -94,16 +111,17 @@ def transform_tensor_bilinear_rows(
     rows: torch.Tensor, matrices: torch.Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]
 ) -> torch.Tensor:
     """``transform_tensor_bilinear`` on NHWC rows: (N*H*W, C) rows and (N, R, 4, 4) matrices (R crops of each
-    sample) -> (N, R, out_h*out_w, C)."""
+    sample) -> (N, out_h*out_w, R, C): the R crops side by side per output position."""
     n, regions = matrices.shape[:2]
     hw = in_hw[0] * in_hw[1]
     c = rows.shape[1]
     idx, w = bilinear_taps(matrices.reshape(n * regions, 4, 4), in_hw, out_hw)
+    idx = idx.view(n, regions, -1, 4).transpose(1, 2)  # (N, P, R, 4)
+    w = w.view(n, regions, -1, 4).transpose(1, 2)
     padded = torch.cat([rows.view(n, hw, c), rows.new_zeros(n, 1, c)], dim=1).view(-1, c)  # zero row per sample
-    base = (torch.arange(n, device=rows.device) * (hw + 1)).repeat_interleave(regions).view(-1, 1, 1)
-    taps = padded.index_select(0, (idx + base).reshape(-1)).view(n * regions, -1, 4, c)
-    out = (taps * w.unsqueeze(-1)).sum(2)
-    return out.view(n, regions, -1, c)
+    base = (torch.arange(n, device=rows.device) * (hw + 1)).view(-1, 1, 1, 1)
+    taps = padded.index_select(0, (idx + base).reshape(-1)).view(n, -1, regions, 4, c)
+    return (taps * w.unsqueeze(-1)).sum(3)
 
 
 def transform_tensor_bilinear(features: torch.Tensor, matrix: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor:
@@ -111,7 +129,7 @@ def transform_tensor_bilinear(features: torch.Tensor, matrix: torch.Tensor, out_
     n, h, w, c = features.shape
     rows = features.reshape(-1, c)
     out = transform_tensor_bilinear_rows(rows, matrix.view(n, 1, 4, 4), (h, w), out_hw)
-    return out.view(n, out_hw[0], out_hw[1], c)
+    return out.reshape(n, out_hw[0], out_hw[1], c)
 
 
 def transform_landmarks(points: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:

@@ -17,6 +17,8 @@ LEFT_EYE_IDX: tuple[int, ...] = (362, 385, 387, 263, 373, 380)
 # Inner lips ordered: left corner, three upper points left to right, right corner, three lower points left to
 # right, so the paper's pairs (p12,p16), (p13,p17), (p14,p18) are vertical opposites.
 INNER_MOUTH_IDX: tuple[int, ...] = (78, 82, 13, 312, 308, 87, 14, 317)
+NUM_MESH_LANDMARKS = 468
+NUM_REFINED_LANDMARKS = 478  # MediaPipe's refined convention: 468 mesh + 5 right-eye + 5 left-eye iris points
 
 
 @dataclass(frozen=True)
@@ -32,12 +34,62 @@ class FrameResult:
     box_xyxy: np.ndarray | None = None  # (4,) float64 px: x0, y0, x1, y1 of the driver's face
     detector_score: float | None = None  # BlazeFace score in [0, 1]; None when the face was tracked
     presence_score: float | None = None  # FaceMesh face-presence probability in [0, 1]
-    landmarks: np.ndarray | None = None  # (468, 3) float64 px
+    # (478, 3) float64 px with eye refinement (MediaPipe's refined convention: 468 mesh points, 468-472 the iris of
+    # the subject's right eye = image left, 473-477 the left iris; centre then four rim points), else (468, 3)
+    landmarks: np.ndarray | None = None
     detector_ran: bool = False  # True when BlazeFace ran on this frame
     reason: str | None = None  # why there is no face (None when face_present)
     # (2, 2) float64 px iris centres (row 0 the subject's right eye = image left, row 1 the left eye) when the
     # face stage refined the eyes with the iris model; None otherwise
     iris_px: np.ndarray | None = None
+    frame_wh: tuple[int, int] | None = None  # (width, height) px of the frame the landmarks refer to
+
+    @property
+    def landmarks_norm(self) -> np.ndarray | None:
+        """Landmarks normalised like MediaPipe's NormalizedLandmark: x / width, y / height, z / width."""
+        if self.landmarks is None or self.frame_wh is None:
+            return None
+        w, h = self.frame_wh
+        out: np.ndarray = self.landmarks / np.array([w, h, w], dtype=np.float64)
+        return out
+
+    def _refined(self, index: tuple[int, ...] | slice) -> np.ndarray | None:
+        if self.landmarks is None or len(self.landmarks) != NUM_REFINED_LANDMARKS:
+            return None
+        pts: np.ndarray = self.landmarks[list(index) if isinstance(index, tuple) else index, :2].copy()
+        return pts
+
+    @property
+    def lips_px(self) -> np.ndarray | None:
+        """(80, 2) px: the refined lip contours in MediaPipe's order (models.attention_mesh.LIPS_TO_MESH);
+        None without refinement."""
+        from models.attention_mesh import LIPS_TO_MESH
+
+        return self._refined(LIPS_TO_MESH)
+
+    @property
+    def right_eye_contour_px(self) -> np.ndarray | None:
+        """(71, 2) px: eyelids, halos and brow of the subject's right eye (models.iris.RIGHT_EYE_CONTOUR_TO_MESH)."""
+        from models.iris import RIGHT_EYE_CONTOUR_TO_MESH
+
+        return self._refined(RIGHT_EYE_CONTOUR_TO_MESH)
+
+    @property
+    def left_eye_contour_px(self) -> np.ndarray | None:
+        """(71, 2) px, the subject's left eye (models.iris.LEFT_EYE_CONTOUR_TO_MESH)."""
+        from models.iris import LEFT_EYE_CONTOUR_TO_MESH
+
+        return self._refined(LEFT_EYE_CONTOUR_TO_MESH)
+
+    @property
+    def right_iris_px(self) -> np.ndarray | None:
+        """(5, 2) px: centre then four rim points of the subject's right iris (landmarks 468-472)."""
+        return self._refined(slice(468, 473))
+
+    @property
+    def left_iris_px(self) -> np.ndarray | None:
+        """(5, 2) px, the left iris (landmarks 473-477)."""
+        return self._refined(slice(473, 478))
 
     @property
     def right_eye(self) -> np.ndarray | None:

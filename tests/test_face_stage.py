@@ -60,7 +60,7 @@ def test_detection_rate_on_every_frame(stage: FaceStage, clip: Path):
     assert ran[0] == 0 and len(ran) <= len(frames) // stage.config.detect_every_n_frames + 3
     for r in results:
         if r.face_present:
-            assert r.landmarks is not None and r.landmarks.shape == (468, 3)
+            assert r.landmarks is not None and r.landmarks.shape == (478, 3)  # 468 mesh + 10 iris points
             h, w = frames[0].shape[:2]
             assert r.box_xyxy is not None
             cx, cy = (r.box_xyxy[0] + r.box_xyxy[2]) / 2, (r.box_xyxy[1] + r.box_xyxy[3]) / 2

@@ -202,7 +202,7 @@ def test_generator_api_yields_frame_face_and_record(pipeline_cfg: DmsConfig) -> 
     assert [i.record.frame_index for i in items] == [0, 1, 2, 3, 4]
     first = items[0]
     assert first.frame.image.shape == (288, 360, 3) and first.face.face_present
-    assert first.face.landmarks is not None and first.face.landmarks.shape == (468, 3)
+    assert first.face.landmarks is not None and first.face.landmarks.shape == (478, 3)
     assert first.record.efv == pytest.approx(first.features.efv, rel=1e-9)
 
 
