@@ -1,15 +1,18 @@
-"""Face-stage speed: our torch BlazeFace + FaceMesh against MediaPipe 0.10.21 face_mesh in video mode.
+"""Face-stage speed: our face stage against MediaPipe 0.10.21 face_mesh (refine_landmarks=True), same frames.
 
 ``python -m bench face`` (or ``python -m bench.bench_face --help``). On the same 640x480 frames (the sample
 clips, resized), on 1 core and on 2 cores (CPU affinity of a worker process; torch with as many threads as
 cores and, on 2 cores, also with 1 thread), it reports ms per frame for the detector, the landmark model and
 the whole detect-or-track step, MediaPipe's ms per frame for ``FaceMesh(static_image_mode=False).process``
-(its tracking step), the fps ratio ours / MediaPipe's (goal >= 0.8) and where our time goes. Our step runs
-three ways (unless ``--no-alternatives``): torch with the native kernels (models/native.py, the default),
-torch's operators only, and the identical pipeline with the three nets on LiteRT (XNNPACK, MediaPipe's CPU
-runtime; models/litert.py) - separating what the runtime costs from what the models cost. Both sides
-refine the eyes (ours: ``[face] refine_eyes``, the iris model; MediaPipe: ``refine_landmarks=True``) unless
-``--no-refine-eyes`` is given; the iris step's own cost is reported as well. MediaPipe runs
+(its tracking step) and ``static_image_mode=True`` (detector on every frame), the fps ratio ours / MediaPipe's
+(tracking variants against MediaPipe's tracking step, the goal >= 1.0x; per_frame variants also against its
+static step) and where our time goes. Our variants (``VARIANTS``; only the default with
+``--no-alternatives``): the default face stage (attention mesh, tracking, torch with the native kernels),
+the attention mesh in per_frame mode (the detector on every frame, as ``[pipeline] face_mode = "per_frame"``),
+FaceMesh + the iris model in both modes, the attention mesh on torch's operators only, and FaceMesh + iris
+with the nets on LiteRT (XNNPACK, MediaPipe's CPU runtime; models/litert.py) - separating what the runtime
+costs from what the models cost. Both sides refine the eyes unless ``--no-refine-eyes`` is given (then
+FaceMesh alone against face_mesh without refinement). MediaPipe runs
 in a benchmark-only virtual environment (``.cache/venv-bench-mediapipe``, created on first run with
 ``python -m venv`` + ``pip install mediapipe==0.10.21``; it pulls numpy 1.26) as a subprocess; timings come
 back as JSON. Results are also written to ``bench/results/face.json``.
@@ -43,16 +46,17 @@ import numpy as np
 import cv2
 cores = int(sys.argv[2])
 refine = len(sys.argv) > 3 and sys.argv[3] == "1"
+static = len(sys.argv) > 4 and sys.argv[4] == "static"
 os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
 import mediapipe as mp
 frames = np.load(sys.argv[1])
 rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]  # not timed: MediaPipe wants RGB
-mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=refine,
+mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=static, max_num_faces=1, refine_landmarks=refine,
                                        min_detection_confidence=0.5, min_tracking_confidence=0.5)
 for f in rgb[:15]:
     mesh.process(f)
 mesh.close()
-mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=refine,
+mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=static, max_num_faces=1, refine_landmarks=refine,
                                        min_detection_confidence=0.5, min_tracking_confidence=0.5)
 times, found = [], 0
 for f in rgb:
@@ -62,7 +66,7 @@ for f in rgb:
     found += r.multi_face_landmarks is not None
 mesh.close()
 print(json.dumps({"step_s": times, "found": found, "frames": len(rgb), "version": mp.__version__,
-                  "refine_landmarks": refine}))
+                  "refine_landmarks": refine, "static_image_mode": static}))
 """
 
 
@@ -108,10 +112,25 @@ RUNTIMES = {
     "torch-ops": "torch operators only (native_kernels = false)",
     "litert": "same pipeline, nets on LiteRT/XNNPACK",
 }
+# (runtime, landmark model, face mode) of our variants; the first is the default face stage
+VARIANTS: tuple[tuple[str, str, str], ...] = (
+    ("torch", "attention", "tracking"),
+    ("torch", "attention", "per_frame"),
+    ("torch", "facemesh", "tracking"),
+    ("torch", "facemesh", "per_frame"),
+    ("torch-ops", "attention", "tracking"),
+    ("litert", "facemesh", "tracking"),
+)
 
 
 def _ours_worker(
-    frames_path: str, cores: int, threads: int, refine_eyes: bool = True, runtime: str = "torch"
+    frames_path: str,
+    cores: int,
+    threads: int,
+    refine_eyes: bool = True,
+    runtime: str = "torch",
+    landmark_model: str = "attention",
+    mode: str = "tracking",
 ) -> dict[str, Any]:
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
     import cv2
@@ -136,15 +155,22 @@ def _ours_worker(
         backend = LiteRtBackend(num_threads=threads)
     else:
         backend = TorchBackend("cpu", native=native)
-    config = FaceStageConfig(device="cpu", refine_eyes=refine_eyes, native_kernels=native)
+    if not refine_eyes and landmark_model == "attention":
+        landmark_model = "facemesh"  # the attention mesh always refines
+    config = FaceStageConfig(
+        device="cpu", refine_eyes=refine_eyes, native_kernels=native, landmark_model=landmark_model
+    )
     stage = FaceStage(config, backend=backend)
     pipe = stage.pipeline
+    per_frame = mode == "per_frame"
     for f in frames[:WARMUP]:
         stage.process(f)
     stage.reset()
     step, found, detector_runs = [], 0, 0
     for f in frames:
         t = time.perf_counter()
+        if per_frame:
+            stage.reset()  # as the dms pipeline's per_frame face mode: every frame starts afresh
         r = stage.process(f)
         step.append(time.perf_counter() - t)
         found += r.face_present
@@ -156,17 +182,24 @@ def _ours_worker(
     roi = roi_from_landmarks(pipe.landmarks(f, roi).landmarks)
     rgb, _ = det.letterbox(f)
     x_det = det.to_input_tensor(rgb, -1.0, 1.0)
-    patch = roi_mod.crop(f, roi)
+    attention = landmark_model == "attention"
+    crop = roi_mod.crop_mediapipe if attention else roi_mod.crop
+    patch = crop(f, roi)
     x_mesh = det.to_input_tensor(patch, 0.0, 1.0)
-    raw, _logit = backend.mesh(x_mesh)
+    att = getattr(pipe, "attention", None)
+
+    def mesh_net() -> Any:
+        return att.attention_mesh(x_mesh)[0][0] if att is not None else backend.mesh(x_mesh)[0]
+
+    raw = mesh_net()
     n = 200
     parts = {
         "detector_total": _timed(lambda: pipe.detect(f), n),
         "detector_net": _timed(lambda: backend.detector(x_det), n),
         "detector_pre": _timed(lambda: det.to_input_tensor(det.letterbox(f)[0], -1.0, 1.0), n),
         "landmarks_total": _timed(lambda: pipe.landmarks(f, roi), n),
-        "landmarks_net": _timed(lambda: backend.mesh(x_mesh), n),
-        "crop_warpaffine": _timed(lambda: roi_mod.crop(f, roi), n),
+        "landmarks_net": _timed(mesh_net, n),
+        "crop_warpaffine": _timed(lambda: crop(f, roi), n),
         "to_tensor": _timed(lambda: det.to_input_tensor(patch, 0.0, 1.0), n),
         "project_and_next_roi": _timed(lambda: roi_from_landmarks(roi_mod.project_landmarks(raw, roi)), n),
     }
@@ -180,14 +213,17 @@ def _ours_worker(
     if runtime != "litert":
         from torch.profiler import ProfilerActivity, profile
 
+        net = att.net if att is not None else backend.facemesh
         with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
             for _ in range(30):
-                backend.facemesh(torch.from_numpy(x_mesh).permute(0, 3, 1, 2))
+                net(torch.from_numpy(x_mesh).permute(0, 3, 1, 2))
         total = sum(e.self_cpu_time_total for e in prof.key_averages())
         top = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)[:6]
         profile_top = [(e.key, round(100.0 * e.self_cpu_time_total / total, 1)) for e in top]
     return {
         "runtime": runtime,
+        "landmark_model": landmark_model,
+        "mode": mode,
         "native": getattr(getattr(backend, "native_status", None), "available", False),
         "step": _ms(step),
         "step_s": step,
@@ -264,6 +300,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--frames-file", help=argparse.SUPPRESS)
     parser.add_argument("--refine", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--runtime", choices=sorted(RUNTIMES), default="torch", help=argparse.SUPPRESS)
+    parser.add_argument("--landmark-model", default="attention", help=argparse.SUPPRESS)
+    parser.add_argument("--mode", default="tracking", help=argparse.SUPPRESS)
     parser.add_argument(
         "--no-alternatives",
         action="store_true",
@@ -272,7 +310,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(list(argv) if argv is not None else [])
     if args.worker:
         threads = args.threads or int(args.cores)
-        result = _ours_worker(args.frames_file, int(args.cores), threads, bool(args.refine), args.runtime)
+        result = _ours_worker(
+            args.frames_file, int(args.cores), threads, bool(args.refine), args.runtime, args.landmark_model, args.mode
+        )
         print(json.dumps(result))
         return 0
     import numpy as np
@@ -298,28 +338,36 @@ def main(argv: Sequence[str] | None = None) -> int:
                 continue
             # on c cores torch runs with c threads, and (c > 1) also with 1 thread: these nets are small; the
             # alternatives (torch operators only, LiteRT) with c threads
-            variants = [("torch", c)] + ([("torch", 1)] if c > 1 else [])
+            variants = [(*VARIANTS[0], c)] + ([(*VARIANTS[0], 1)] if c > 1 else [])
             if not args.no_alternatives:
-                variants += [("torch-ops", c), ("litert", c)]
+                variants += [(*v, c) for v in VARIANTS[1:]]
+            if refine == "0":  # without refinement only FaceMesh applies
+                variants = list(dict.fromkeys((r, "facemesh", m, t) for r, _lm, m, t in variants))
             # interleave ours and MediaPipe, several rounds, and keep each side's best round: the machine may
             # be shared, and the best round is the least disturbed one
-            ours_runs: dict[tuple[str, int], list[dict[str, Any]]] = {v: [] for v in variants}
-            mp_runs = []
+            ours_runs: dict[tuple[str, str, str, int], list[dict[str, Any]]] = {v: [] for v in variants}
+            mp_runs: list[dict[str, Any]] = []
+            mp_static_runs: list[dict[str, Any]] = []
             for _ in range(args.rounds):
-                for runtime, t in variants:
+                for runtime, model, mode, t in variants:
                     cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t), "--refine", refine]
-                    ours_runs[(runtime, t)].append(_run_json(cmd + ["--runtime", runtime], env))
+                    cmd += ["--runtime", runtime, "--landmark-model", model, "--mode", mode]
+                    ours_runs[(runtime, model, mode, t)].append(_run_json(cmd, env))
                 if mp_python is not None:
-                    mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c), refine], env)
-                    mp["step"] = _ms(mp["step_s"])
-                    mp_runs.append(mp)
+                    for mode_arg, runs_list in (("video", mp_runs), ("static", mp_static_runs)):
+                        mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c), refine, mode_arg], env)
+                        mp["step"] = _ms(mp["step_s"])
+                        runs_list.append(mp)
             best_mp = min(mp_runs, key=lambda r: r["step"]["median_ms"]) if mp_runs else None
-            for (runtime, t), runs in ours_runs.items():
+            best_static = min(mp_static_runs, key=lambda r: r["step"]["median_ms"]) if mp_static_runs else None
+            for (runtime, model, mode, t), runs in ours_runs.items():
                 ours = min(runs, key=lambda r: r["step"]["median_ms"])
                 run: dict[str, Any] = {
                     "cores": c,
                     "threads": t,
                     "runtime": runtime,
+                    "landmark_model": model,
+                    "mode": mode,
                     "ours": ours,
                     "rounds": args.rounds,
                 }
@@ -329,12 +377,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                     run["mediapipe_step_median_ms_per_round"] = [r["step"]["median_ms"] for r in mp_runs]
                     run["fps_ratio"] = best_mp["step"]["median_ms"] / ours["step"]["median_ms"]
                     run["fps_ratio_mean_based"] = best_mp["step"]["mean_ms"] / ours["step"]["mean_ms"]
+                if best_static is not None:
+                    run["mediapipe_static"] = best_static
+                    run["fps_ratio_vs_static"] = best_static["step"]["median_ms"] / ours["step"]["median_ms"]
                 suffix = "" if runtime == "torch" else f", {runtime}"
-                report["runs"][f"{c} cores, {t} threads{suffix}"] = run
+                default = " (DEFAULT)" if (runtime, model, mode) == VARIANTS[0] else ""
+                report["runs"][f"{c} cores, {t} threads, {model}, {mode}{suffix}{default}"] = run
     _print(report)
     for run in report["runs"].values():
         run["ours"].pop("step_s", None)
         run.get("mediapipe", {}).pop("step_s", None)
+        run.get("mediapipe_static", {}).pop("step_s", None)
     _write_atomic(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"\nwritten {RESULTS.relative_to(ROOT)}")
     return 0
@@ -359,11 +412,12 @@ def _print(report: dict[str, Any]) -> None:
         print(f"\n--- {c}: {runtime}; MediaPipe on the same cores ---")
         print(f"{'detector (letterbox+net+decode+NMS)':44s} {p['detector_total']['median_ms']:7.2f}")
         print(f"{'  net only':44s} {p['detector_net']['median_ms']:7.2f}")
-        print(f"{'landmarks (crop+net+project)':44s} {p['landmarks_total']['median_ms']:7.2f}")
+        print(f"{'landmarks (crop+net+refine+project)':44s} {p['landmarks_total']['median_ms']:7.2f}")
         print(f"{'  net only':44s} {p['landmarks_net']['median_ms']:7.2f}")
         print(f"{'  warpAffine crop + RGB':44s} {p['crop_warpaffine']['median_ms']:7.2f}")
         print(f"{'  uint8 -> float tensor':44s} {p['to_tensor']['median_ms']:7.2f}")
         print(f"{'  project + next ROI':44s} {p['project_and_next_roi']['median_ms']:7.2f}")
+        print(f"{'landmark model, face mode':44s} {run.get('landmark_model')}, {run.get('mode')}")
         if "iris_refine_total" in p:
             print(f"{'eye refinement (2 crops+iris net+merge)':44s} {p['iris_refine_total']['median_ms']:7.2f}")
             print(f"{'  iris net only (both eyes, batch 2)':44s} {p['iris_net']['median_ms']:7.2f}")
@@ -381,13 +435,20 @@ def _print(report: dict[str, Any]) -> None:
             )
             print(
                 f"fps ratio ours / MediaPipe: {run['fps_ratio']:.2f}x from medians, "
-                f"{run['fps_ratio_mean_based']:.2f}x from means  (goal >= 0.8x); "
+                f"{run['fps_ratio_mean_based']:.2f}x from means  (goal >= 1.0x); "
                 f"best of {run['rounds']} rounds, "
                 f"step medians ours {_fmt(run['ours_step_median_ms_per_round'])}, "
                 f"MediaPipe {_fmt(run['mediapipe_step_median_ms_per_round'])} ms"
             )
+        if "mediapipe_static" in run:
+            m = run["mediapipe_static"]
+            print(
+                f"{'MediaPipe static_image_mode (det every frame)':44s} {m['step']['median_ms']:7.2f} "
+                f"[{m['step']['mean_ms']:.2f}]  face {m['found']}/{m['frames']}; ours / static "
+                f"{run['fps_ratio_vs_static']:.2f}x"
+            )
         if o["facemesh_profile"]:
-            print("FaceMesh net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
+            print("landmark net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
 
 
 if __name__ == "__main__":

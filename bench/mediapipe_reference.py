@@ -9,7 +9,9 @@ writes ``tests/data/attention_mesh_reference.npz``:
   operators) runs ``face_landmark_with_attention.tflite`` on exactly that crop, and all seven raw output tensors
   are stored, with a checksum of the crop (the test rebuilds the crop and checks it is the same input);
 - **end to end**: ``mp.solutions.face_mesh.FaceMesh(static_image_mode=True, refine_landmarks=True,
-  max_num_faces=20)`` on every test frame; the 478 landmarks of every face, x and y in frame pixels.
+  max_num_faces=20)`` on every test frame; the 478 landmarks of every face, x and y in frame pixels;
+- **video mode** (tracking): ``FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=True)`` on
+  every frame of ``VIDEO_CLIP`` (bundled, GRID, CC BY 4.0); the landmarks of every ``VIDEO_STRIDE``-th frame.
 
 The frames are the shared images and clips (research-only clips are read, never copied; only landmark numbers
 are stored) plus the bundled GRID sample clips.
@@ -32,6 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 OUT = ROOT / "tests" / "data" / "attention_mesh_reference.npz"
 CLIP_FRAMES = (0, 60)  # frame indices read from each clip
+VIDEO_CLIP = ROOT / "sample_videos" / "bbaf2n.mpg"
+VIDEO_STRIDE = 5
 OUTPUT_NAMES = ("mesh", "lips", "right_eye", "left_eye", "right_iris", "left_iris", "presence_logit")
 
 MP_WORKER = r"""
@@ -58,11 +62,13 @@ node { calculator: "SplitTensorVectorCalculator" input_stream: "out" %s
 ''' % (model, " ".join(f'output_stream: "t_{o}"' for o in outs),
        " ".join(f"ranges: {{ begin: {i} end: {i + 1} }}" for i in range(len(outs))))
 for o in outs:
-    g += f'node {{ calculator: "TensorsToFloatsCalculator" input_stream: "TENSORS:t_{o}" output_stream: "FLOATS:f_{o}" }}\n'
+    g += ('node { calculator: "TensorsToFloatsCalculator" '
+          f'input_stream: "TENSORS:t_{o}" output_stream: "FLOATS:f_{o}" }}\n')
 graph = mp.CalculatorGraph(graph_config=text_format.Parse(g, calculator_pb2.CalculatorGraphConfig()))
 got = {o: [] for o in outs}
 for o in outs:
-    graph.observe_output_stream(f"f_{o}", lambda _n, p, o=o: got[o].append(np.array(mp.packet_getter.get_float_list(p))))
+    graph.observe_output_stream(
+        f"f_{o}", lambda _n, p, o=o: got[o].append(np.array(mp.packet_getter.get_float_list(p))))
 graph.start_run()
 for k, crop in enumerate(data["crops"]):
     frame = mp.packet_creator.create_image_frame(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(crop))
@@ -80,6 +86,19 @@ for key in sorted(k for k in data.files if k.startswith("frame_")):
     for face in faces:
         points.append([(p.x * w, p.y * h) for p in face.landmark])
 mesh.close()
+import cv2
+video = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=True)
+cap = cv2.VideoCapture(sys.argv[3])
+tracked = []
+while True:
+    ok, frame = cap.read()
+    if not ok:
+        break
+    h, w = frame.shape[:2]
+    faces = video.process(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)).multi_face_landmarks
+    tracked.append([(p.x * w, p.y * h) for p in faces[0].landmark] if faces else [(np.nan, np.nan)] * 478)
+video.close()
+result["video_landmarks_px"] = np.array(tracked, dtype=np.float32)
 result["e2e_landmarks_px"] = np.array(points, dtype=np.float32).reshape(-1, 478, 2)
 result["e2e_faces"] = np.array(counts, dtype=np.int32)
 result["mediapipe_version"] = np.array(mp.__version__)
@@ -165,7 +184,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rgb = {f"frame_{k:04d}": cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for k, (_n, f) in enumerate(frames)}
         np.savez(inputs, crops=np.stack([c for _, c in crops]), **rgb)
         proc = subprocess.run(
-            [str(mp_python), "-c", MP_WORKER, str(inputs), str(outputs)],
+            [str(mp_python), "-c", MP_WORKER, str(inputs), str(outputs), str(VIDEO_CLIP)],
             capture_output=True,
             text=True,
             check=False,
@@ -184,6 +203,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     record["e2e_landmarks_px"] = got["e2e_landmarks_px"]
     record["e2e_faces"] = got["e2e_faces"]
     record["frame_names"] = np.array([n for n, _ in frames])
+    video = got["video_landmarks_px"]
+    record["video_frame_index"] = np.arange(0, len(video), VIDEO_STRIDE, dtype=np.int32)
+    record["video_landmarks_px"] = video[::VIDEO_STRIDE]
     record["mediapipe_version"] = got["mediapipe_version"]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **record)

@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 
 from dms.errors import DmsError
+from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionBackend, AttentionPipeline
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
-from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionBackend, AttentionPipeline
 from models.iris import IrisBackend, IrisRefiner
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult
 from models.roi import Roi, roi_from_keypoints, roi_from_landmarks

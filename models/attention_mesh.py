@@ -147,7 +147,8 @@ class AttentionMesh(nn.Module):
         self.stem_act = nn.PReLU(16)
         # the output of block 2 is also the attention crops' feature map: block 3 must not overwrite it
         self.backbone = nn.ModuleList(
-            BlazeBlock(ci, co, s, n, "prelu", consume_input=i != FEATURE_BLOCKS) for i, (ci, co, s, n) in enumerate(_BACKBONE)
+            BlazeBlock(ci, co, s, n, "prelu", consume_input=i != FEATURE_BLOCKS)
+            for i, (ci, co, s, n) in enumerate(_BACKBONE)
         )
         self.mesh_head = _PointHead(
             ((128, 128, 2, 6), (128, 128, 1, 3), (128, 128, 1, 3)), 3 * NUM_MESH, consume_first=True

@@ -32,9 +32,9 @@ def landmarks_to_transform_matrix(
     """(N, K, >=2) landmarks, (S,) int64 subset indices -> (N, 4, 4) crop-to-landmark matrices."""
     left = torch.tensor([left_idx], device=landmarks.device)
     right = torch.tensor([right_idx], device=landmarks.device)
-    return landmarks_to_transform_matrices(
-        landmarks, subset[None], left, right, out_hw, scale_xy, target_rotation_rad
-    )[:, 0]
+    return landmarks_to_transform_matrices(landmarks, subset[None], left, right, out_hw, scale_xy, target_rotation_rad)[
+        :, 0
+    ]
 
 
 def landmarks_to_transform_matrices(
@@ -77,34 +77,36 @@ def landmarks_to_transform_matrices(
     return torch.stack(rows, -1).view(n, regions, 4, 4)
 
 
+_CORNER_DX = (0, 1, 0, 1)  # the four neighbours: (y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)
+_CORNER_DY = (0, 0, 1, 1)
+
+
 def bilinear_taps(
     matrix: torch.Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The sampling of ``transform_tensor_bilinear`` as taps: (N, P, 4) int64 indices into the H*W positions of
     one sample (H*W = the zero position for taps outside the map) and (N, P, 4) float weights, P = out_h*out_w
     in row-major order."""
-    n = matrix.shape[0]
     in_h, in_w = in_hw
     out_h, out_w = out_hw
     dev, dt = matrix.device, matrix.dtype
     v, u = torch.meshgrid(
         torch.arange(out_h, device=dev, dtype=dt) + 0.5, torch.arange(out_w, device=dev, dtype=dt) + 0.5, indexing="ij"
     )
-    u, v = u.reshape(1, -1), v.reshape(1, -1)
-    tx = matrix[:, 0, 0, None] * u + matrix[:, 0, 1, None] * v + matrix[:, 0, 3, None] - 0.5
-    ty = matrix[:, 1, 0, None] * u + matrix[:, 1, 1, None] * v + matrix[:, 1, 3, None] - 0.5
+    uv1 = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(u).reshape(-1)], 0)  # (3, P)
+    # t = M (u + 1/2, v + 1/2) - 1/2, x and y together: (N, 2, 3) @ (3, P)
+    t = torch.matmul(matrix[:, :2][:, :, [0, 1, 3]], uv1) - 0.5
+    tx, ty = t[:, 0], t[:, 1]
     inside = (tx >= 0) & (tx <= in_w - 1) & (ty >= 0) & (ty <= in_h - 1)
     x0, y0 = torch.floor(tx), torch.floor(ty)
-    fx, fy = tx - x0, ty - y0
-    x0i, y0i = x0.long(), y0.long()
-    idx = []
-    wts = []
-    for dy, dx, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
-        xi, yi = x0i + dx, y0i + dy
-        valid = inside & (xi >= 0) & (xi < in_w) & (yi >= 0) & (yi < in_h)
-        idx.append(torch.where(valid, yi * in_w + xi, torch.full_like(xi, in_h * in_w)))
-        wts.append(torch.where(valid, w, torch.zeros_like(w)))
-    return torch.stack(idx, -1).view(n, -1, 4), torch.stack(wts, -1).view(n, -1, 4)
+    fx, fy = (tx - x0)[..., None], (ty - y0)[..., None]
+    dx = torch.tensor(_CORNER_DX, device=dev, dtype=dt)
+    dy = torch.tensor(_CORNER_DY, device=dev, dtype=dt)
+    xi, yi = x0[..., None] + dx, y0[..., None] + dy  # (N, P, 4)
+    w = (dx * fx + (1 - dx) * (1 - fx)) * (dy * fy + (1 - dy) * (1 - fy))
+    valid = inside[..., None] & (xi >= 0) & (xi < in_w) & (yi >= 0) & (yi < in_h)
+    idx = torch.where(valid, yi * in_w + xi, torch.full_like(xi, in_h * in_w)).long()
+    return idx, w * valid
 
 
 def transform_tensor_bilinear_rows(

@@ -129,7 +129,9 @@ def test_merge_refinement_follows_mediapipe_tables():
     def rnd(*shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=gen) * 192
 
-    out = AttentionOutputs(rnd(1, 468, 3), rnd(1, 80, 2), rnd(1, 71, 2), rnd(1, 71, 2), rnd(1, 5, 2), rnd(1, 5, 2), rnd(1))
+    out = AttentionOutputs(
+        rnd(1, 468, 3), rnd(1, 80, 2), rnd(1, 71, 2), rnd(1, 71, 2), rnd(1, 5, 2), rnd(1, 5, 2), rnd(1)
+    )
     merged = merge_refinement(out)[0].numpy()
     mesh = out.mesh[0].numpy()
     expected = np.concatenate([mesh, np.zeros((10, 3), np.float32)])
@@ -211,3 +213,30 @@ def test_end_to_end_matches_mediapipe_face_mesh(reference, frames):
     assert len(errors) >= 20
     assert worst < E2E_TOL_PX, worst
     assert float(np.mean(np.concatenate(errors))) < 0.1
+
+
+def test_tracking_matches_mediapipe_video_mode(reference):
+    """The default face stage (attention mesh, tracking) through ``detect_for_video`` vs face_mesh in video mode
+    (static_image_mode=False) on every frame of a bundled clip, compared every VIDEO_STRIDE-th frame."""
+    import cv2
+
+    from bench.mediapipe_reference import VIDEO_CLIP
+    from dms.face import FaceStage, FaceStageConfig
+
+    stage = FaceStage(FaceStageConfig(torch_threads=1), device="cpu")
+    cap = cv2.VideoCapture(str(VIDEO_CLIP))
+    ours = []
+    k = 0
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        result = stage.detect_for_video(frame, 40 * k)
+        assert result.face_present and result.landmarks is not None
+        ours.append(result.landmarks[:, :2])
+        k += 1
+    cap.release()
+    idx = reference["video_frame_index"]
+    assert len(ours) == 75 and idx[-1] < len(ours)
+    err = np.linalg.norm(np.stack(ours)[idx] - reference["video_landmarks_px"], axis=2)
+    assert float(err.max()) < E2E_TOL_PX, float(err.max())

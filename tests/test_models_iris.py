@@ -64,7 +64,10 @@ def _faces() -> list[tuple[str, np.ndarray, np.ndarray]]:
             if k in (0, 37, 74):
                 frames.append((f"{p.name}#{k}", f))
         cap.release()
-    stage = FaceStage(FaceStageConfig(landmark_model="facemesh", refine_eyes=False, detect_every_n_frames=1, torch_threads=THREADS), device="cpu")
+    stage = FaceStage(
+        FaceStageConfig(landmark_model="facemesh", refine_eyes=False, detect_every_n_frames=1, torch_threads=THREADS),
+        device="cpu",
+    )
     out = []
     for name, frame in frames:
         assert frame is not None, name
@@ -221,7 +224,9 @@ def _ear(lm: np.ndarray) -> float:
 
 def _closure_ratios(clip: str, refine: bool) -> tuple[list[float], list[FrameResult]]:
     """min EAR inside each labelled blink / median EAR outside all blinks (3 frames margin), and the results."""
-    stage = FaceStage(FaceStageConfig(landmark_model="facemesh", refine_eyes=refine, torch_threads=THREADS), device="cpu")
+    stage = FaceStage(
+        FaceStageConfig(landmark_model="facemesh", refine_eyes=refine, torch_threads=THREADS), device="cpu"
+    )
     ears: list[float] = []
     results: list[FrameResult] = []
     res: FrameResult | None = None
