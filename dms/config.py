@@ -40,7 +40,10 @@ class PipelineConfig:
     device: str = "auto"  # torch device for the face stage: auto | cpu | cuda
     checkpoint_s: float = 2.0  # seconds between atomic rewrites of frames.csv / events.json / summary.json
     torch_threads: int = 1  # intra-op threads per pipeline process (0 = torch's default)
-    face_mode: str = "per_frame"  # per_frame: face result depends on the frame only | tracking: ROI tracking
+    # tracking: MediaPipe-style ROI tracking from the previous processed frame (the detector runs only to find a
+    # face) | per_frame: every frame starts afresh (detector on every frame), so a live run matches a recorded
+    # run frame by frame
+    face_mode: str = "tracking"
 
 
 @dataclass(frozen=True)

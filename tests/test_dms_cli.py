@@ -171,9 +171,11 @@ def test_cli_live_and_recorded_frames_csv_agree(tmp_path: Path) -> None:
     import csv
 
     rec, live = tmp_path / "rec", tmp_path / "live"
-    assert _run(CLIP, "--out", rec).returncode == 0
+    per_frame = tmp_path / "per_frame.toml"  # the face mode in which a live run agrees with a recorded one
+    per_frame.write_text('[pipeline]\nface_mode = "per_frame"\n')
+    assert _run(CLIP, "--out", rec, "--config", per_frame).returncode == 0
     t0 = time.monotonic()
-    r = _run(CLIP, "--live", "--out", live, "--json")
+    r = _run(CLIP, "--live", "--out", live, "--json", "--config", per_frame)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["live"] is True and summary["frames_processed"] + summary["dropped_frames"] == 75

@@ -157,7 +157,9 @@ def test_percentiles_match_numpy() -> None:
 
 @pytest.fixture(scope="module")
 def pipeline_cfg() -> DmsConfig:
-    return load_config(None)
+    """The defaults in per_frame face mode (the mode in which live and recorded runs agree frame by frame)."""
+    cfg = load_config(None)
+    return dataclasses.replace(cfg, pipeline=dataclasses.replace(cfg.pipeline, face_mode="per_frame"))
 
 
 @pytest.fixture(scope="module")
@@ -319,6 +321,10 @@ def test_live_run_agrees_with_recorded_run_on_common_frames(
             assert row[col] == rec_rows[idx][col], (idx, col)
     # live latency is from the frame's release, so it includes the deliberate 60 ms of face work
     assert summary["latency_ms"]["p50"] >= 60.0
+
+
+def test_tracking_is_the_default_face_mode() -> None:
+    assert load_config(None).pipeline.face_mode == "tracking"
 
 
 def test_tracking_mode_is_available(pipeline_cfg: DmsConfig) -> None:
