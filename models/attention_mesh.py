@@ -120,10 +120,10 @@ class _PointHead(nn.Module):
     def narrow_rows(self, rows: torch.Tensor) -> torch.Tensor:
         rows = _run(self.blocks, rows)
         reduced = linear_act(self.reduce, rows, self.reduce_act, self.native and rows.device.type == "cpu")
-        return cast(torch.Tensor, self.narrow.rows(reduced))
+        return self.narrow.rows(reduced)
 
     def forward(self, rows: torch.Tensor) -> torch.Tensor:
-        return cast(torch.Tensor, self.out.rows(self.narrow_rows(rows)))
+        return self.out.rows(self.narrow_rows(rows))
 
 
 class _EyeHead(nn.Module):
@@ -177,17 +177,15 @@ class AttentionMesh(nn.Module):
         # three trunks, then five branches (lips, right contour, right iris, left contour, left iris)
         trunks = [list(self.lips.blocks)[: len(_TRUNK)], list(self.right_eye.trunk), list(self.left_eye.trunk)]
         branches = [list(self.lips.blocks)[len(_TRUNK) :]] + [
-            list(h.blocks)
-            for eye in (self.right_eye, self.left_eye)
-            for h in (cast(_PointHead, eye.contour), cast(_PointHead, eye.iris))
+            list(h.blocks) for eye in (self.right_eye, self.left_eye) for h in (eye.contour, eye.iris)
         ]
         heads = [self.lips] + [h for eye in (self.right_eye, self.left_eye) for h in (eye.contour, eye.iris)]
         self.stream_trunks = StreamBlocks(cast(list[list[BlazeBlock]], trunks))
         self.stream_branches = StreamBlocks(cast(list[list[BlazeBlock]], branches))
         self.stream_heads = StreamHeads(
-            [(cast(Pointwise, h.reduce), cast(nn.PReLU, h.reduce_act)) for h in heads],
-            [cast(BlazeBlock, h.narrow) for h in heads],
-            [cast(FullFrameConv, h.out) for h in heads],
+            [(h.reduce, h.reduce_act) for h in heads],
+            [h.narrow for h in heads],
+            [h.out for h in heads],
         )
         trunk_width = _TRUNK[-1][1]
         branch_of_trunk = [0, 1, 1, 2, 2]  # the trunk feeding each branch

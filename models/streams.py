@@ -14,6 +14,7 @@ dicts keep the per-chain layout.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -64,7 +65,7 @@ class StreamBlocks(nn.Module):
                 dw_b = torch.cat([b.dw.conv.bias for b in blocks])  # type: ignore[misc]
                 pw = torch.stack([b.pw.weight.reshape(b.cout, b.cin).t() for b in blocks]).contiguous()
                 pw_b = torch.cat([b.pw.bias for b in blocks])  # type: ignore[misc]
-                slope = torch.cat([b.act.weight for b in blocks])  # type: ignore[union-attr]
+                slope = torch.cat([cast(nn.PReLU, b.act).weight for b in blocks])
                 for name, value in zip(names, (dw, taps, dw_b, pw, pw_b, slope), strict=True):
                     setattr(self, name, value.detach().clone())
 
@@ -152,7 +153,8 @@ class StreamHeads(nn.Module):
             for s, f in enumerate(self.finals):
                 w = f.weight.permute(0, 2, 3, 1).reshape(f.out_channels, -1)  # H, W, C order per sample
                 fin_w[s, :, : f.out_channels] = w.t()
-                fin_b[s, 0, : f.out_channels] = f.bias  # type: ignore[index]
+                assert f.bias is not None
+                fin_b[s, 0, : f.out_channels] = f.bias
             self.fin_w = fin_w.to(self.red_w.device)
             self.fin_b = fin_b.to(self.red_w.device)
             self.red_w = self.red_w.detach().contiguous()

@@ -10,6 +10,7 @@ FLOAT16 constants (behind DEQUANTIZE ops) are cast to float32.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -103,7 +104,7 @@ def channel_paddings(buf: bytes) -> list[list[list[int]]]:
     return result
 
 
-def custom_ops(buf: bytes) -> list[tuple[str, int, dict[str, object]]]:
+def custom_ops(buf: bytes) -> list[tuple[str, int, dict[str, Any]]]:
     """(custom code, operator version, flexbuffer options) of every CUSTOM op of subgraph 0, in graph order."""
     import tflite
     from flatbuffers import flexbuffers
