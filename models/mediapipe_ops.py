@@ -18,6 +18,7 @@ function takes a leading batch dimension N.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 
 def landmarks_to_transform_matrix(
@@ -109,11 +110,12 @@ def bilinear_taps(
     return idx, w * valid
 
 
-def transform_tensor_bilinear_rows(
+def transform_tensor_bilinear_taps(
     rows: torch.Tensor, matrices: torch.Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]
 ) -> torch.Tensor:
-    """``transform_tensor_bilinear`` on NHWC rows: (N*H*W, C) rows and (N, R, 4, 4) matrices (R crops of each
-    sample) -> (N, out_h*out_w, R, C): the R crops side by side per output position."""
+    """``transform_tensor_bilinear`` on NHWC rows in the explicit form of the definition (four gathered
+    neighbours per output pixel, ``bilinear_taps``): (N*H*W, C) rows and (N, R, 4, 4) matrices (R crops of each
+    sample) -> (N, out_h*out_w, R, C). The reference of the faster ``transform_tensor_bilinear_rows``."""
     n, regions = matrices.shape[:2]
     hw = in_hw[0] * in_hw[1]
     c = rows.shape[1]
@@ -124,6 +126,34 @@ def transform_tensor_bilinear_rows(
     base = (torch.arange(n, device=rows.device) * (hw + 1)).view(-1, 1, 1, 1)
     taps = padded.index_select(0, (idx + base).reshape(-1)).view(n, -1, regions, 4, c)
     return (taps * w.unsqueeze(-1)).sum(3)
+
+
+def transform_tensor_bilinear_rows(
+    rows: torch.Tensor, matrices: torch.Tensor, in_hw: tuple[int, int], out_hw: tuple[int, int]
+) -> torch.Tensor:
+    """``transform_tensor_bilinear`` on NHWC rows: (N*H*W, C) rows and (N, R, 4, 4) matrices (R crops of each
+    sample) -> (N, out_h*out_w, R, C), the R crops side by side per output position.
+
+    One ``grid_sample`` (bilinear, zero padding, ``align_corners=True`` so -1 and 1 are the centres of pixels 0 and
+    W-1, i.e. pixel-index coordinates as in the definition) and the definition's zero outside [0, W-1] x [0, H-1]
+    as a mask; equal to ``transform_tensor_bilinear_taps`` up to float rounding (tested)."""
+    n, regions = matrices.shape[:2]
+    in_h, in_w = in_hw
+    out_h, out_w = out_hw
+    c = rows.shape[1]
+    dev, dt = rows.device, rows.dtype
+    v, u = torch.meshgrid(
+        torch.arange(out_h, device=dev, dtype=dt) + 0.5, torch.arange(out_w, device=dev, dtype=dt) + 0.5, indexing="ij"
+    )
+    uv1 = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(u).reshape(-1)], 0)  # (3, P)
+    t = torch.matmul(matrices[:, :, :2][..., [0, 1, 3]].to(dt), uv1) - 0.5  # (N, R, 2, P) pixel-index coordinates
+    size = torch.tensor([in_w - 1, in_h - 1], device=dev, dtype=dt).view(1, 1, 2, 1)
+    inside = ((t >= 0) & (t <= size)).all(2)  # (N, R, P)
+    grid = (t * (2.0 / size) - 1).transpose(2, 3).reshape(n, regions * out_h, out_w, 2)
+    image = rows.view(n, in_h, in_w, c).permute(0, 3, 1, 2)
+    out = F.grid_sample(image, grid, mode="bilinear", padding_mode="zeros", align_corners=True)  # (N, C, R*oh, ow)
+    out = out.view(n, c, regions, out_h * out_w) * inside.view(n, 1, regions, -1)
+    return out.permute(0, 3, 2, 1).contiguous()
 
 
 def transform_tensor_bilinear(features: torch.Tensor, matrix: torch.Tensor, out_hw: tuple[int, int]) -> torch.Tensor:

@@ -18,7 +18,13 @@ import torch.nn.functional as F
 from models.attention import EYELID_POINTS, merge_refinement
 from models.attention_mesh import LIPS_TO_MESH, AttentionOutputs
 from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
-from models.mediapipe_ops import landmarks_to_transform_matrix, transform_landmarks, transform_tensor_bilinear
+from models.mediapipe_ops import (
+    landmarks_to_transform_matrix,
+    transform_landmarks,
+    transform_tensor_bilinear,
+    transform_tensor_bilinear_rows,
+    transform_tensor_bilinear_taps,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -95,15 +101,15 @@ def test_transform_tensor_bilinear_out_of_bounds_is_zero():
     assert torch.all(out[:, 1:] == 0)
 
 
-def test_transform_tensor_bilinear_matches_grid_sample_inside():
-    """Against torch's grid_sample (align_corners=True maps -1/1 to pixel centres 0 and W-1) on a random
-    feature map and a random rotated matrix, wherever the sample lies inside the map."""
+def test_transform_tensor_bilinear_taps_match_grid_sample_inside():
+    """The explicit four-neighbour form against torch's grid_sample (align_corners=True maps -1/1 to pixel
+    centres 0 and W-1) on a random feature map and a rotated matrix, wherever the sample lies inside the map."""
     gen = torch.Generator().manual_seed(5)
     feat = torch.rand(2, 12, 10, 3, generator=gen, dtype=torch.float64)
     theta = 0.4
     m = _matrix(1.5 * math.cos(theta), -1.3 * math.sin(theta), 1.5 * math.sin(theta), 1.3 * math.cos(theta), 1, -1)
     m = m.double().repeat(2, 1, 1)
-    out = transform_tensor_bilinear(feat, m, (8, 8))
+    out = transform_tensor_bilinear_taps(feat.reshape(-1, 3), m[:, None], (12, 10), (8, 8)).reshape(2, 8, 8, 3)
     v, u = torch.meshgrid(torch.arange(8.0, dtype=torch.float64), torch.arange(8.0, dtype=torch.float64), indexing="ij")
     tx = m[0, 0, 0] * (u + 0.5) + m[0, 0, 1] * (v + 0.5) + m[0, 0, 3] - 0.5
     ty = m[0, 1, 0] * (u + 0.5) + m[0, 1, 1] * (v + 0.5) + m[0, 1, 3] - 0.5
@@ -113,6 +119,20 @@ def test_transform_tensor_bilinear_matches_grid_sample_inside():
     assert 20 < int(inside.sum()) < 64  # the case has samples on both sides of the border
     torch.testing.assert_close(out[:, inside], ref[:, inside])
     assert torch.all(out[:, ~inside] == 0)
+
+
+def test_transform_tensor_bilinear_fast_form_equals_taps():
+    """The grid_sample form used at run time equals the explicit form, samples outside the map included, for
+    several crops per sample."""
+    gen = torch.Generator().manual_seed(9)
+    rows = torch.rand(2 * 20 * 20, 5, generator=gen)
+    m = torch.eye(4).repeat(2, 3, 1, 1)
+    m[:, :, :2, :2] = torch.rand(2, 3, 2, 2, generator=gen) * 3 - 1.5
+    m[:, :, :2, 3] = torch.rand(2, 3, 2, generator=gen) * 30 - 5
+    fast = transform_tensor_bilinear_rows(rows, m, (20, 20), (7, 7))
+    slow = transform_tensor_bilinear_taps(rows, m, (20, 20), (7, 7))
+    assert bool((slow == 0).any()) and bool((slow != 0).any())
+    torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
 
 
 def test_transform_landmarks_uses_first_two_rows():
