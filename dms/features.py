@@ -10,6 +10,10 @@ in :mod:`dms.temporal`.
   inner-lip points ordered left corner, three upper L->R, right corner, three lower L->R
   (``models.types.INNER_MOUTH_IDX``), so every pair is a vertical opposite. Dimensionless; near 0 with
   the mouth closed, 0.5-1 in a yawn.
+- Landmarks: 468 FaceMesh points or MediaPipe's 478 refined landmarks (the default face stage). With refinement
+  the six points of each eye are points of the refined eye contours and the eight inner-lip points are refined
+  lip points (every index is in ``models.iris.*_EYE_CONTOUR_TO_MESH`` / ``models.attention_mesh.LIPS_TO_MESH``),
+  so EFV follows the eyelids and MFV the lips as the attention mesh sees them.
 - H_F(X) (motion entropy), exactly as Algorithm 1: distances ``l_i`` of the points to their centroid,
   their mean ``mu`` and population standard deviation ``sigma``, intervals of width ``mu / sigma``,
   ``i_max = int(max(l) / (mu / sigma) + 1)``, ``q_i = n_i / N``, ``H = -sum q_i ln q_i`` (nats).
@@ -156,10 +160,10 @@ def _mean_finite(a: float, b: float) -> float:
 
 
 def features_from_landmarks(landmarks: np.ndarray, presence_score: float | None = None) -> FrameFeatures:
-    """All per-frame features from (468, 2 or 3) landmarks in px (pose needs z; with 2 columns it is NaN)."""
+    """All per-frame features from (468 or 478, 2 or 3) landmarks in px (pose needs z; with 2 columns it is NaN)."""
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.ndim != 2 or lm.shape[0] < 468 or lm.shape[1] < 2:
-        raise ValueError(f"landmarks must be (468, 3), got shape {lm.shape}")
+        raise ValueError(f"landmarks must be (468 or 478, 3), got shape {lm.shape}")
     efv_r = eye_feature_vector(lm[list(RIGHT_EYE_IDX), :2])
     efv_l = eye_feature_vector(lm[list(LEFT_EYE_IDX), :2])
     mfv = mouth_feature_vector(lm[list(INNER_MOUTH_IDX), :2])

@@ -14,14 +14,15 @@ The crop, ROI and projection are the FaceMesh ones (models/roi.py); ``AttentionP
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 import torch
+from torch import nn
 
 from models import detection as det
 from models import roi as roi_mod
-from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionOutputs
+from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionMesh, AttentionOutputs
 from models.device import select_device
 from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.loading import WEIGHTS_DIR, load_model
@@ -40,37 +41,48 @@ class AttentionBackend(Protocol):
         ...
 
 
-def merge_refinement(out: AttentionOutputs) -> torch.Tensor:
-    """The network's outputs -> (N, 478, 3) landmarks in crop px (MediaPipe's refinement, module docstring)."""
+def refinement_sources() -> tuple[torch.Tensor, torch.Tensor]:
+    """Index tables of the merge: for each of the 478 landmarks, the row of its x, y in
+    ``cat([mesh xy (468), lips (80), right eye (71), left eye (71), right iris (5), left iris (5)])`` (the refined
+    point where there is one), and the (2, 16) mesh indices of each eye's eyelid points (the irises' z)."""
+    source = list(range(NUM_MESH))
+    offset = NUM_MESH
+    for table in (LIPS_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH, LEFT_EYE_CONTOUR_TO_MESH):
+        for k, idx in enumerate(table):
+            source[idx] = offset + k
+        offset += len(table)
+    source += list(range(offset, offset + 2 * NUM_IRIS))
+    lids = [RIGHT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS], LEFT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS]]
+    return torch.tensor(source), torch.tensor(lids)
+
+
+def merge_refinement(out: AttentionOutputs, sources: torch.Tensor, lids: torch.Tensor) -> torch.Tensor:
+    """The network's outputs -> (N, 478, 3) landmarks in crop px (MediaPipe's refinement, module docstring);
+    ``sources``, ``lids``: ``refinement_sources()``."""
     mesh = out.mesh
     n = mesh.shape[0]
-    merged = torch.empty(n, NUM_REFINED, 3, dtype=mesh.dtype, device=mesh.device)
-    merged[:, :NUM_MESH] = mesh
-    idx = _refinement_index(mesh.device)
-    merged[:, idx["lips"], :2] = out.lips
-    merged[:, idx["right_eye"], :2] = out.right_eye
-    merged[:, idx["left_eye"], :2] = out.left_eye
-    merged[:, RIGHT_IRIS_SLICE, :2] = out.right_iris
-    merged[:, LEFT_IRIS_SLICE, :2] = out.left_iris
-    merged[:, RIGHT_IRIS_SLICE, 2] = mesh[:, idx["right_lids"], 2].mean(1, keepdim=True)
-    merged[:, LEFT_IRIS_SLICE, 2] = mesh[:, idx["left_lids"], 2].mean(1, keepdim=True)
-    return merged
+    xy = torch.cat([mesh[..., :2], out.lips, out.right_eye, out.left_eye, out.right_iris, out.left_iris], dim=1)
+    iris_z = mesh[:, :, 2].index_select(1, lids.reshape(-1)).view(n, 2, -1).mean(2)  # (N, 2)
+    z = torch.cat([mesh[:, :, 2], iris_z.repeat_interleave(NUM_IRIS, dim=1)], dim=1)
+    return torch.cat([xy.index_select(1, sources), z.unsqueeze(2)], dim=2)
 
 
-_INDEX_CACHE: dict[str, dict[str, torch.Tensor]] = {}
+class RefinedAttentionMesh(nn.Module):
+    """The attention mesh with the refinement merge: (N, 3, 192, 192) RGB in [0, 1] -> (N, 478, 3) landmarks in
+    crop px and the presence logits (N,)."""
 
+    def __init__(self, mesh: AttentionMesh) -> None:
+        super().__init__()
+        self.mesh = mesh
+        sources, lids = refinement_sources()
+        self.sources: torch.Tensor
+        self.register_buffer("sources", sources.to(next(mesh.parameters()).device), persistent=False)
+        self.lids: torch.Tensor
+        self.register_buffer("lids", lids.to(self.sources.device), persistent=False)
 
-def _refinement_index(device: torch.device) -> dict[str, torch.Tensor]:
-    key = str(device)
-    if key not in _INDEX_CACHE:
-        _INDEX_CACHE[key] = {
-            "lips": torch.tensor(LIPS_TO_MESH, device=device),
-            "right_eye": torch.tensor(RIGHT_EYE_CONTOUR_TO_MESH, device=device),
-            "left_eye": torch.tensor(LEFT_EYE_CONTOUR_TO_MESH, device=device),
-            "right_lids": torch.tensor(RIGHT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS], device=device),
-            "left_lids": torch.tensor(LEFT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS], device=device),
-        }
-    return _INDEX_CACHE[key]
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.mesh(x)
+        return merge_refinement(out, self.sources, self.lids), out.presence_logit
 
 
 class TorchAttentionBackend:
@@ -89,20 +101,20 @@ class TorchAttentionBackend:
         from models.pipeline import enable_native, freeze
 
         self.device = device if isinstance(device, torch.device) else select_device(device)
-        self.module = load_model("attention_mesh", self.device, weights_dir)
+        self.module = cast(AttentionMesh, load_model("attention_mesh", self.device, weights_dir))
         self.native_status = enable_native(native, self.module)
-        self.net: torch.nn.Module = self.module
+        self.net: nn.Module = RefinedAttentionMesh(self.module).eval()
         if jit:
             example = torch.zeros(1, 3, 192, 192, device=self.device).to(memory_format=torch.channels_last)
-            self.net = freeze(self.module, example)
+            self.net = freeze(self.net, example)
 
     def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
             t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
             if self.device.type != "cpu":
                 t = t.to(self.device, non_blocking=True)
-            out = AttentionOutputs(*self.net(t.permute(0, 3, 1, 2)))
-            return merge_refinement(out).cpu().numpy(), out.presence_logit.cpu().numpy()
+            landmarks, logits = self.net(t.permute(0, 3, 1, 2))
+            return landmarks.cpu().numpy(), logits.cpu().numpy()
 
 
 class AttentionPipeline(FacePipeline):

@@ -15,7 +15,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from models.attention import EYELID_POINTS, merge_refinement
+from models.attention import EYELID_POINTS, merge_refinement, refinement_sources
 from models.attention_mesh import LIPS_TO_MESH, AttentionOutputs
 from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.mediapipe_ops import (
@@ -152,7 +152,7 @@ def test_merge_refinement_follows_mediapipe_tables():
     out = AttentionOutputs(
         rnd(1, 468, 3), rnd(1, 80, 2), rnd(1, 71, 2), rnd(1, 71, 2), rnd(1, 5, 2), rnd(1, 5, 2), rnd(1)
     )
-    merged = merge_refinement(out)[0].numpy()
+    merged = merge_refinement(out, *refinement_sources())[0].numpy()
     mesh = out.mesh[0].numpy()
     expected = np.concatenate([mesh, np.zeros((10, 3), np.float32)])
     for table, points in (

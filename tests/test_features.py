@@ -201,3 +201,15 @@ def test_no_face_and_invalid_landmarks() -> None:
     assert not f.valid
     with pytest.raises(ValueError):
         features_from_landmarks(np.zeros((10, 3)))
+
+
+def test_eye_and_mouth_points_are_refined_points() -> None:
+    """EFV and MFV read points that MediaPipe's refinement overwrites (eye contours, lips), so with the refined
+    478 landmarks they follow the refined eyelids and lips."""
+    from models.attention_mesh import LIPS_TO_MESH
+    from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
+    from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX
+
+    assert set(RIGHT_EYE_IDX) <= set(RIGHT_EYE_CONTOUR_TO_MESH[:16])  # the eyelid part of the contour
+    assert set(LEFT_EYE_IDX) <= set(LEFT_EYE_CONTOUR_TO_MESH[:16])
+    assert set(INNER_MOUTH_IDX) <= set(LIPS_TO_MESH[20:40])  # lower inner (11) and upper inner (9) lips
