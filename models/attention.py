@@ -129,6 +129,7 @@ class AttentionPipeline(FacePipeline):
     ) -> None:
         super().__init__(backend, min_score, nms_iou)
         self.attention = attention
+        self._input = np.empty((1, 192, 192, 3), dtype=np.float32)  # reused: one allocation, not one per frame
 
     def detect(self, frame_bgr: np.ndarray) -> list[det.Detection]:
         rgb, lb = det.letterbox_mediapipe(frame_bgr)
@@ -139,5 +140,6 @@ class AttentionPipeline(FacePipeline):
 
     def landmarks(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
         patch = roi_mod.crop_mediapipe(frame_bgr, roi)
-        raw, logits = self.attention.attention_mesh(det.to_input_tensor(patch, 0.0, 1.0))
+        np.multiply(patch, np.float32(1.0 / 255.0), out=self._input[0])  # det.to_input_tensor(patch, 0, 1)
+        raw, logits = self.attention.attention_mesh(self._input)
         return MeshResult(roi_mod.project_landmarks(raw[0], roi), sigmoid(float(logits[0])), roi)

@@ -108,7 +108,7 @@ class TorchBackend:
 
 @dataclass(frozen=True)
 class MeshResult:
-    landmarks: np.ndarray  # (468, 3) float64 frame px (z scaled like x)
+    landmarks: np.ndarray  # (468, 3) float64 frame px (z scaled like x); (478, 3) from the attention mesh
     presence: float  # face-presence probability in [0, 1]
     roi: Roi  # the crop the landmarks came from
 
