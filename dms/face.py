@@ -214,6 +214,7 @@ class FaceStage:
         when it has an ``iris`` method, else the torch iris net on the face networks' device.
         ``attention_backend`` likewise replaces the torch attention mesh (``landmark_model = "attention"``)."""
         self.config = config or FaceStageConfig()
+        own_networks = backend is None
         if backend is None:
             from models.device import configure_threads
             from models.pipeline import TorchBackend
@@ -247,7 +248,20 @@ class FaceStage:
             self.refiner = IrisRefiner(iris_backend)
         if self.config.landmark_model != "attention":
             self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
+        if own_networks:
+            self._warm_up()
         self.reset()
+
+    def _warm_up(self, runs: int = 3) -> None:
+        """Run every network a few times on a blank frame, so that one-off costs (first-call allocations, the
+        traced graphs' profiling runs; ~100 ms) are paid here and not on the first real frame."""
+        blank = np.zeros((240, 320, 3), np.uint8)
+        roi = Roi(160.0, 120.0, 200.0, 0.0)
+        for _ in range(runs):
+            self.pipeline.detect(blank)
+            mesh = self.pipeline.landmarks(blank, roi)
+            if self.refiner is not None:
+                self.refiner.refine(blank, mesh.landmarks[:468])
 
     def reset(self) -> None:
         """Forget the tracked face and the driver (start of a new stream)."""
