@@ -54,8 +54,10 @@ class PipelineConfig:
     )
     torch_threads: int = setting(1, "torch intra-op threads per pipeline process (0 = torch's default)", lo=0)
     face_mode: str = setting(
-        "per_frame",
-        "per_frame: a frame's face result depends on that frame only (live = recorded); tracking: follow the ROI",
+        "tracking",
+        "tracking: follow the face ROI from the previous processed frame as MediaPipe does (the detector runs only"
+        " to find a face; the fast default) | per_frame: every frame starts afresh (detector on every frame), so a"
+        " live run matches a recorded run frame by frame",
         choices=("per_frame", "tracking"),
     )
     batch_frames: int = setting(

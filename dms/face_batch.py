@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dms.errors import DmsError
 from dms.face import FaceStage, landmark_box, prepare_frame, select_driver
 from models.detection import Detection
 from models.pipeline import MeshResult
@@ -45,7 +46,16 @@ class BatchedFaceStage:
     Stateless between calls; the wrapped stage's tracking state is neither read nor changed."""
 
     def __init__(self, stage: FaceStage) -> None:
+        if not self.supports(stage):
+            raise DmsError(
+                f"batched face step: landmark_model {stage.config.landmark_model!r} is not batched (only facemesh)"
+            )
         self.stage = stage
+
+    @staticmethod
+    def supports(stage: FaceStage) -> bool:
+        """Whether the batched step reproduces ``stage.process``: FaceMesh (+ iris) only, not the attention mesh."""
+        return stage.config.landmark_model == "facemesh"
 
     def process_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[FrameResult]:
         """One ``FrameResult`` per input frame, in order (an invalid frame gives its ``no_face`` result)."""
@@ -89,16 +99,18 @@ class BatchedFaceStage:
             else [None] * len(accepted)
         )
         for (cand, mesh), eyes in zip(accepted, refined, strict=True):
+            h, w = cand.frame.shape[:2]
             results[cand.slot] = FrameResult(
                 face_present=True,
                 num_faces=cand.num_faces,
                 box_xyxy=landmark_box(mesh.landmarks),
                 detector_score=cand.score,
                 presence_score=mesh.presence,
-                landmarks=mesh.landmarks if eyes is None else eyes.landmarks,
+                landmarks=mesh.landmarks if eyes is None else eyes.landmarks_478,
                 detector_ran=True,
                 reason=None,
                 iris_px=None if eyes is None else eyes.iris_px,
+                frame_wh=(w, h),
             )
         done = [r for r in results if r is not None]
         if len(done) != len(results):  # every path above fills its slot; a gap is a bug, not bad input

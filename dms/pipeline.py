@@ -166,14 +166,15 @@ class DmsPipeline:
         self.features_fn = features_fn or _compute_features
         self.per_frame_face = self.config.pipeline.face_mode == "per_frame"
         self.batch_frames = self.config.pipeline.batch_frames
-        # recorded sources in per_frame mode go through the networks in batches (dms/face_batch.py); an
-        # injected stage that is not a FaceStage runs frame by frame
+        # recorded sources in per_frame mode go through the networks in batches (dms/face_batch.py) with the
+        # FaceMesh + iris landmark model; the attention mesh and an injected stage that is not a FaceStage run
+        # frame by frame (the batched step reproduces FaceStage.process of FaceMesh + iris only)
         self.batched_face: BatchFaceStageLike | None = None
         if self.per_frame_face and self.batch_frames > 1:
             from dms.face import FaceStage
             from dms.face_batch import BatchedFaceStage
 
-            if isinstance(self.face_stage, FaceStage):
+            if isinstance(self.face_stage, FaceStage) and BatchedFaceStage.supports(self.face_stage):
                 self.batched_face = BatchedFaceStage(self.face_stage)
         self.events: list[DriverEvent] = []
         self.last_timestamp_s: float | None = None

@@ -138,7 +138,7 @@ def test_run_net_rejects_a_non_batch() -> None:
 
 @pytest.fixture(scope="module")
 def stage() -> FaceStage:
-    return FaceStage(FaceStageConfig(), device="cpu")
+    return FaceStage(FaceStageConfig(landmark_model="facemesh"), device="cpu")
 
 
 def _same(a: FrameResult, b: FrameResult) -> bool:
@@ -162,7 +162,7 @@ def _frames_with_edge_cases() -> list[np.ndarray]:
 @pytest.mark.parametrize("refine_eyes", [True, False], ids=["refined", "mesh-only"])
 def test_batched_step_equals_per_frame_face_stage(refine_eyes: bool) -> None:
     frames = _frames_with_edge_cases()
-    stage = FaceStage(FaceStageConfig(refine_eyes=refine_eyes), device="cpu")
+    stage = FaceStage(FaceStageConfig(landmark_model="facemesh", refine_eyes=refine_eyes), device="cpu")
     expected = []
     for f in frames:
         stage.reset()
@@ -241,8 +241,14 @@ def test_pipeline_batches_only_with_a_batching_backend() -> None:
 
 
 def _config(batch_frames: int) -> DmsConfig:
-    cfg = load_config(None)
-    return dataclasses.replace(cfg, pipeline=dataclasses.replace(cfg.pipeline, batch_frames=batch_frames))
+    """per_frame mode with FaceMesh + iris: the configuration that batches."""
+    return load_config(
+        overrides=[
+            f"pipeline.batch_frames={batch_frames}",
+            'pipeline.face_mode="per_frame"',
+            'face.landmark_model="facemesh"',
+        ]
+    )
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -252,7 +258,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 @pytest.fixture(scope="module")
 def shared_stage() -> FaceStage:
-    return FaceStage(load_config(None).face, device="cpu")
+    return FaceStage(_config(1).face, device="cpu")
 
 
 def _run(clip: Path, out: Path, batch_frames: int, stage: FaceStage, **kw: Any) -> dict[str, Any]:
@@ -306,3 +312,23 @@ def test_batch_frames_config() -> None:
             load_config(overrides={"pipeline": {"batch_frames": bad}})
     with pytest.raises(DmsError, match="integer"):
         load_config(overrides={"pipeline": {"batch_frames": 2.5}})
+
+
+def test_attention_mesh_runs_frame_by_frame(tmp_path: Path) -> None:
+    """The batched step reproduces FaceMesh + iris only: with the attention mesh the pipeline does not batch, and
+    asking for a batched attention step is a one-line error (not a silently different result)."""
+    cfg = load_config(overrides=['pipeline.face_mode="per_frame"', "pipeline.batch_frames=8"])
+    assert cfg.face.landmark_model == "attention"
+    stage = FaceStage(cfg.face, device="cpu")
+    assert DmsPipeline(cfg, device="cpu", face_stage=stage).batched_face is None
+    with pytest.raises(DmsError, match="not batched"):
+        BatchedFaceStage(stage)
+    summary = _run_cfg(cfg, CLIP, tmp_path, stage, max_frames=4)
+    assert summary["face_batch_frames"] == 1 and summary["frames_processed"] == 4
+
+
+def _run_cfg(cfg: DmsConfig, clip: Path, out: Path, stage: FaceStage, **kw: Any) -> dict[str, Any]:
+    pipe = DmsPipeline(cfg, device="cpu", face_stage=stage)
+    summary = run_session(SourceSpec(path=clip), cfg, out_dir=out, progress=False, pipeline=pipe, **kw).summary
+    assert summary is not None
+    return summary

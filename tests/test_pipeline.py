@@ -72,7 +72,7 @@ def test_record_row_round_trip_and_units_in_names() -> None:
     row = r.to_row()
     assert list(row) == list(COLUMNS)
     assert row["mfv"] == "" and row["blink_active"] == "1" and row["eye_closed"] == "0"
-    assert row["timestamp_s"] == "0.120000"
+    assert row["timestamp_s"] == "0.12"  # repr: the shortest text that reads back as the same float
     back = FrameRecord.from_row(row)
     assert back == r
     for name in COLUMNS:
@@ -173,7 +173,9 @@ def test_percentiles_match_numpy() -> None:
 
 @pytest.fixture(scope="module")
 def pipeline_cfg() -> DmsConfig:
-    return load_config(None)
+    """The defaults in per_frame face mode (the mode in which live and recorded runs agree frame by frame)."""
+    cfg = load_config(None)
+    return dataclasses.replace(cfg, pipeline=dataclasses.replace(cfg.pipeline, face_mode="per_frame"))
 
 
 @pytest.fixture(scope="module")
@@ -221,7 +223,7 @@ def test_generator_api_yields_frame_face_and_record(pipeline_cfg: DmsConfig) -> 
     assert [i.record.frame_index for i in items] == [0, 1, 2, 3, 4]
     first = items[0]
     assert first.frame.image.shape == (288, 360, 3) and first.face.face_present
-    assert first.face.landmarks is not None and first.face.landmarks.shape == (468, 3)
+    assert first.face.landmarks is not None and first.face.landmarks.shape == (478, 3)
     assert first.record.efv == pytest.approx(first.features.efv, rel=1e-9)
 
 
@@ -337,6 +339,10 @@ def test_live_run_agrees_with_recorded_run_on_common_frames(
             assert row[col] == rec_rows[idx][col], (idx, col)
     # live latency is from the frame's release, so it includes the deliberate 60 ms of face work
     assert summary["latency_ms"]["p50"] >= 60.0
+
+
+def test_tracking_is_the_default_face_mode() -> None:
+    assert load_config(None).pipeline.face_mode == "tracking"
 
 
 def test_tracking_mode_is_available(pipeline_cfg: DmsConfig) -> None:

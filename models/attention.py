@@ -1,0 +1,141 @@
+"""The attention face mesh in the face pipeline: one network for the 468-point mesh and the refined lips, eyes
+and irises (what MediaPipe's ``face_mesh`` runs with ``refine_landmarks=True``), merged into MediaPipe's 478
+landmarks and mapped back to frame pixels.
+
+Merging follows MediaPipe's LandmarksRefinementCalculator (tensors_to_face_landmarks_with_attention.pbtxt):
+start from the mesh (x, y, z); overwrite x, y of the 80 lip points and of the 2 x 71 eye points at their mesh
+indices (z stays the mesh's); append the 5 + 5 iris points as indices 468-472 (the subject's right eye, image
+left; MediaPipe's "left iris") and 473-477, each with z = the mean mesh z of its eye's 16 eyelid points.
+
+The crop, ROI and projection are the FaceMesh ones (models/roi.py); ``AttentionPipeline`` is a
+``FacePipeline`` whose ``landmarks`` runs this network.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, cast
+
+import numpy as np
+import torch
+from torch import nn
+
+from models import detection as det
+from models import roi as roi_mod
+from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionMesh, AttentionOutputs
+from models.device import select_device
+from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
+from models.loading import WEIGHTS_DIR, load_model
+from models.pipeline import FacePipeline, InferenceBackend, MeshResult, sigmoid
+from models.roi import Roi
+
+NUM_REFINED = NUM_MESH + 2 * NUM_IRIS  # 478
+RIGHT_IRIS_SLICE = slice(NUM_MESH, NUM_MESH + NUM_IRIS)  # 468-472: iris of the subject's right eye (image left)
+LEFT_IRIS_SLICE = slice(NUM_MESH + NUM_IRIS, NUM_REFINED)  # 473-477
+
+
+class AttentionBackend(Protocol):
+    def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 192, 192, 3) float32 RGB in [0, 1] -> refined landmarks (N, 478, 3) in crop px and
+        face-presence logits (N,)."""
+        ...
+
+
+def refinement_sources() -> tuple[torch.Tensor, torch.Tensor]:
+    """Index tables of the merge: for each of the 478 landmarks, the row of its x, y in
+    ``cat([mesh xy (468), lips (80), right eye (71), left eye (71), right iris (5), left iris (5)])`` (the refined
+    point where there is one), and the (2, 16) mesh indices of each eye's eyelid points (the irises' z)."""
+    source = list(range(NUM_MESH))
+    offset = NUM_MESH
+    for table in (LIPS_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH, LEFT_EYE_CONTOUR_TO_MESH):
+        for k, idx in enumerate(table):
+            source[idx] = offset + k
+        offset += len(table)
+    source += list(range(offset, offset + 2 * NUM_IRIS))
+    lids = [RIGHT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS], LEFT_EYE_CONTOUR_TO_MESH[:EYELID_POINTS]]
+    return torch.tensor(source), torch.tensor(lids)
+
+
+def merge_refinement(out: AttentionOutputs, sources: torch.Tensor, lids: torch.Tensor) -> torch.Tensor:
+    """The network's outputs -> (N, 478, 3) landmarks in crop px (MediaPipe's refinement, module docstring);
+    ``sources``, ``lids``: ``refinement_sources()``."""
+    mesh = out.mesh
+    n = mesh.shape[0]
+    xy = torch.cat([mesh[..., :2], out.lips, out.right_eye, out.left_eye, out.right_iris, out.left_iris], dim=1)
+    iris_z = mesh[:, :, 2].index_select(1, lids.reshape(-1)).view(n, 2, -1).mean(2)  # (N, 2)
+    z = torch.cat([mesh[:, :, 2], iris_z.repeat_interleave(NUM_IRIS, dim=1)], dim=1)
+    return torch.cat([xy.index_select(1, sources), z.unsqueeze(2)], dim=2)
+
+
+class RefinedAttentionMesh(nn.Module):
+    """The attention mesh with the refinement merge: (N, 3, 192, 192) RGB in [0, 1] -> (N, 478, 3) landmarks in
+    crop px and the presence logits (N,)."""
+
+    def __init__(self, mesh: AttentionMesh) -> None:
+        super().__init__()
+        self.mesh = mesh
+        sources, lids = refinement_sources()
+        self.sources: torch.Tensor
+        self.register_buffer("sources", sources.to(next(mesh.parameters()).device), persistent=False)
+        self.lids: torch.Tensor
+        self.register_buffer("lids", lids.to(self.sources.device), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.mesh(x)
+        return merge_refinement(out, self.sources, self.lids), out.presence_logit
+
+
+class TorchAttentionBackend:
+    """The attention mesh as a torch module (channels_last, inference mode) on one device, run eagerly like the
+    other face networks (no TorchScript, no compiler at run time). ``native``: on the CPU the depthwise layers and
+    the bias + PReLU steps run on the native operators when they load (models/native.py; ``native_status`` says
+    which). The module takes any batch size."""
+
+    def __init__(
+        self,
+        device: str | torch.device = "auto",
+        weights_dir: Path = WEIGHTS_DIR,
+        native: bool = True,
+    ) -> None:
+        from models.pipeline import enable_native
+
+        self.device = device if isinstance(device, torch.device) else select_device(device)
+        self.module = cast(AttentionMesh, load_model("attention_mesh", self.device, weights_dir))
+        self.native_status = enable_native(native, self.module)
+        self.net: nn.Module = RefinedAttentionMesh(self.module).eval()
+
+    def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+            if self.device.type != "cpu":
+                t = t.to(self.device, non_blocking=True)
+            landmarks, logits = self.net(t.permute(0, 3, 1, 2))
+            return landmarks.cpu().numpy(), logits.cpu().numpy()
+
+
+class AttentionPipeline(FacePipeline):
+    """``FacePipeline`` with the attention mesh: ``landmarks`` gives (478, 3) refined landmarks in frame px."""
+
+    def __init__(
+        self,
+        backend: InferenceBackend,
+        attention: AttentionBackend,
+        min_score: float = 0.5,
+        nms_iou: float = 0.3,
+    ) -> None:
+        super().__init__(backend, min_score, nms_iou)
+        self.attention = attention
+        self._input = np.empty((1, 192, 192, 3), dtype=np.float32)  # reused: one allocation, not one per frame
+
+    def detect(self, frame_bgr: np.ndarray) -> list[det.Detection]:
+        rgb, lb = det.letterbox_mediapipe(frame_bgr)
+        reg, logits = self.backend.detector(det.to_input_tensor(rgb, -1.0, 1.0))
+        boxes, kps, scores = det.decode(reg, logits, self.anchors, self.min_score)
+        boxes, kps, scores = det.weighted_nms(boxes, kps, scores, self.nms_iou)
+        return det.detections_in_frame(boxes, kps, scores, lb)
+
+    def landmarks(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
+        patch = roi_mod.crop_mediapipe(frame_bgr, roi)
+        np.multiply(patch, np.float32(1.0 / 255.0), out=self._input[0])  # det.to_input_tensor(patch, 0, 1)
+        raw, logits = self.attention.attention_mesh(self._input)
+        return MeshResult(roi_mod.project_landmarks(raw[0], roi), sigmoid(float(logits[0])), roi)
