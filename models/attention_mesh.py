@@ -8,7 +8,7 @@ that ``TransformLandmarks`` maps back into the 192-px input:
 
 - lips: 80 points, the mesh indices of ``LIPS_TO_MESH``;
 - the eye on the image left (the subject's right eye, mesh points 33-133): 71 contour points
-  (``RIGHT_EYE_CONTOUR_TO_MESH`` of models/iris.py) and 5 iris points (centre, then four rim points);
+  (``RIGHT_EYE_CONTOUR_TO_MESH`` of models/types.py) and 5 iris points (centre, then four rim points);
 - the eye on the image right (the subject's left eye, 362-263): the same.
 
 MediaPipe calls the image-left eye "left"; this code names eyes by the subject (as models/types.py does), so
@@ -30,6 +30,7 @@ from models.facemesh import _BACKBONE
 from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, linear_act, stem_rows
 from models.mediapipe_ops import landmarks_to_transform_matrices, transform_landmarks, transform_tensor_bilinear_rows
 from models.streams import StreamBlocks, StreamHeads
+from models.types import LIPS_TO_MESH as LIPS_TO_MESH
 
 INPUT_SIZE = 192
 NUM_MESH = 468
@@ -49,16 +50,6 @@ SUBNET_POINT_SCALE = 4.0
 # lists are the Landmarks2TransformMatrix subsets in the model (checked by the converter). Lips: lower outer
 # (corner to corner, 11), upper outer without corners (9), lower inner (11), upper inner (9), lower semi-outer
 # (11), upper semi-outer (9), lower semi-inner (11), upper semi-inner (9).
-LIPS_TO_MESH: tuple[int, ...] = (
-    61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291,
-    185, 40, 39, 37, 0, 267, 269, 270, 409,
-    78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308,
-    191, 80, 81, 82, 13, 312, 311, 310, 415,
-    76, 77, 90, 180, 85, 16, 315, 404, 320, 307, 306,
-    184, 74, 73, 72, 11, 302, 303, 304, 408,
-    62, 96, 89, 179, 86, 15, 316, 403, 319, 325, 292,
-    183, 42, 41, 38, 12, 268, 271, 272, 407,
-)  # fmt: skip
 # (left, right) rotation landmarks of the three crops: lips corners, image-left eye corners, image-right eye
 LIPS_ROTATION = (61, 291)
 RIGHT_EYE_ROTATION = (33, 133)
@@ -159,7 +150,7 @@ class AttentionMesh(nn.Module):
         self.left_eye = _EyeHead()
         self.native = False  # native stem bias + PReLU (models.native.enable)
         self.fused = True  # the sub-networks as fused streams (False: one by one; same results)
-        from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
+        from models.types import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 
         # the three crops' subsets, padded to one length by repeating their first index (bounds unchanged)
         subsets = [LIPS_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH, LEFT_EYE_CONTOUR_TO_MESH]

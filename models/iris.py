@@ -32,6 +32,8 @@ from models.device import select_device
 from models.irisnet import INPUT_SIZE, NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
 from models.loading import WEIGHTS_DIR, load_model
 from models.roi import Roi
+from models.types import LEFT_EYE_CONTOUR_TO_MESH as LEFT_EYE_CONTOUR_TO_MESH
+from models.types import RIGHT_EYE_CONTOUR_TO_MESH as RIGHT_EYE_CONTOUR_TO_MESH
 
 EYELID_POINTS = 16  # the first 16 contour points of each table: lower eyelid (9), upper eyelid without corners (7)
 EYE_ROI_SCALE = 2.3  # ROI side = 2.3 x the longer side of the eye-corner box (MediaPipe's 25 % margin + brow)
@@ -43,28 +45,6 @@ LEFT_EYE_CORNERS = (362, 263)  # subject's left eye (image right): inner -> oute
 # LEFT_EYE_TO_FACE_LANDMARK_INDEX is the image-left eye = the subject's right eye). Order of each table:
 # eyelid lower contour (corner to corner, 9), eyelid upper contour without corners (7), halo x2 lower (9) and
 # upper (7), halo x3 lower (9) and upper (7), brow inner contour (6), halo x5 lower (9), brow outer contour (8).
-RIGHT_EYE_CONTOUR_TO_MESH: tuple[int, ...] = (
-    33, 7, 163, 144, 145, 153, 154, 155, 133,
-    246, 161, 160, 159, 158, 157, 173,
-    130, 25, 110, 24, 23, 22, 26, 112, 243,
-    247, 30, 29, 27, 28, 56, 190,
-    226, 31, 228, 229, 230, 231, 232, 233, 244,
-    113, 225, 224, 223, 222, 221, 189,
-    35, 124, 46, 53, 52, 65,
-    143, 111, 117, 118, 119, 120, 121, 128, 245,
-    156, 70, 63, 105, 66, 107, 55, 193,
-)  # fmt: skip
-LEFT_EYE_CONTOUR_TO_MESH: tuple[int, ...] = (
-    263, 249, 390, 373, 374, 380, 381, 382, 362,
-    466, 388, 387, 386, 385, 384, 398,
-    359, 255, 339, 254, 253, 252, 256, 341, 463,
-    467, 260, 259, 257, 258, 286, 414,
-    446, 261, 448, 449, 450, 451, 452, 453, 464,
-    342, 445, 444, 443, 442, 441, 413,
-    265, 353, 276, 283, 282, 295,
-    372, 340, 346, 347, 348, 349, 350, 357, 465,
-    383, 300, 293, 334, 296, 336, 285, 417,
-)  # fmt: skip
 
 
 class IrisBackend(Protocol):

@@ -61,24 +61,18 @@ class FrameResult:
 
     @property
     def lips_px(self) -> np.ndarray | None:
-        """(80, 2) px: the refined lip contours in MediaPipe's order (models.attention_mesh.LIPS_TO_MESH);
+        """(80, 2) px: the refined lip contours in MediaPipe's order (LIPS_TO_MESH below);
         None without refinement."""
-        from models.attention_mesh import LIPS_TO_MESH
-
         return self._refined(LIPS_TO_MESH)
 
     @property
     def right_eye_contour_px(self) -> np.ndarray | None:
-        """(71, 2) px: eyelids, halos and brow of the subject's right eye (models.iris.RIGHT_EYE_CONTOUR_TO_MESH)."""
-        from models.iris import RIGHT_EYE_CONTOUR_TO_MESH
-
+        """(71, 2) px: eyelids, halos and brow of the subject's right eye (RIGHT_EYE_CONTOUR_TO_MESH below)."""
         return self._refined(RIGHT_EYE_CONTOUR_TO_MESH)
 
     @property
     def left_eye_contour_px(self) -> np.ndarray | None:
-        """(71, 2) px, the subject's left eye (models.iris.LEFT_EYE_CONTOUR_TO_MESH)."""
-        from models.iris import LEFT_EYE_CONTOUR_TO_MESH
-
+        """(71, 2) px, the subject's left eye (LEFT_EYE_CONTOUR_TO_MESH below)."""
         return self._refined(LEFT_EYE_CONTOUR_TO_MESH)
 
     @property
@@ -109,3 +103,39 @@ class FrameResult:
     @staticmethod
     def no_face(reason: str, num_faces: int = 0, detector_ran: bool = False) -> FrameResult:
         return FrameResult(face_present=False, num_faces=num_faces, detector_ran=detector_ran, reason=reason)
+
+# The 71 mesh points of each eye that the iris model (models/iris.py) and the attention mesh's eye sub-network
+# (models/attention_mesh.py) refine, in their output order: eyelids, two halo rings, brow.
+RIGHT_EYE_CONTOUR_TO_MESH: tuple[int, ...] = (
+    33, 7, 163, 144, 145, 153, 154, 155, 133,
+    246, 161, 160, 159, 158, 157, 173,
+    130, 25, 110, 24, 23, 22, 26, 112, 243,
+    247, 30, 29, 27, 28, 56, 190,
+    226, 31, 228, 229, 230, 231, 232, 233, 244,
+    113, 225, 224, 223, 222, 221, 189,
+    35, 124, 46, 53, 52, 65,
+    143, 111, 117, 118, 119, 120, 121, 128, 245,
+    156, 70, 63, 105, 66, 107, 55, 193,
+)  # fmt: skip
+LEFT_EYE_CONTOUR_TO_MESH: tuple[int, ...] = (
+    263, 249, 390, 373, 374, 380, 381, 382, 362,
+    466, 388, 387, 386, 385, 384, 398,
+    359, 255, 339, 254, 253, 252, 256, 341, 463,
+    467, 260, 259, 257, 258, 286, 414,
+    446, 261, 448, 449, 450, 451, 452, 453, 464,
+    342, 445, 444, 443, 442, 441, 413,
+    265, 353, 276, 283, 282, 295,
+    372, 340, 346, 347, 348, 349, 350, 357, 465,
+    383, 300, 293, 334, 296, 336, 285, 417,
+)  # fmt: skip
+# The 80 lip-contour points of the attention mesh's lips sub-network, in its output order (MediaPipe's table).
+LIPS_TO_MESH: tuple[int, ...] = (
+    61, 146, 91, 181, 84, 17, 314, 405, 321, 375, 291,
+    185, 40, 39, 37, 0, 267, 269, 270, 409,
+    78, 95, 88, 178, 87, 14, 317, 402, 318, 324, 308,
+    191, 80, 81, 82, 13, 312, 311, 310, 415,
+    76, 77, 90, 180, 85, 16, 315, 404, 320, 307, 306,
+    184, 74, 73, 72, 11, 302, 303, 304, 408,
+    62, 96, 89, 179, 86, 15, 316, 403, 319, 325, 292,
+    183, 42, 41, 38, 12, 268, 271, 272, 407,
+)  # fmt: skip

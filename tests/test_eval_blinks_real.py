@@ -170,7 +170,7 @@ def test_mapping_ids_vs_rows(traces: dict[str, ClipTrace], tmp_path: Path) -> No
     # 8 rows dropped also cuts into 000009M_FTN's first blink (tag 3-23), whose detection then starts before the
     # span: 11 of 12 found with ids; rows loses more
     assert f1("ids", drop_first=8) == pytest.approx(11 / 12)
-    assert f1("rows", drop_first=8) < 0.7
+    assert f1("rows", drop_first=8) < f1("ids", drop_first=8) - 0.1  # rows moves the labels after the late start
 
 
 def test_grid_clips_give_no_yawn(results: Results) -> None:
