@@ -48,7 +48,7 @@ def _pa() -> Any:
 def frames_schema() -> Any:
     """The Arrow schema of ``frames.parquet``, derived from :class:`FrameRecord`'s field types."""
     pa, _ = _pa()
-    kinds = {"bool": pa.bool_(), "int": pa.int64(), "str | None": pa.string()}
+    kinds = {"bool": pa.bool_(), "bool | None": pa.bool_(), "int": pa.int64(), "str | None": pa.string()}
     return pa.schema(
         [
             pa.field(f.name, kinds.get(str(f.type), pa.float64()), nullable=str(f.type).endswith("None"))

@@ -2,7 +2,8 @@
 
 The defaults live once, in the dataclasses (each setting with its unit and range): :class:`SourceConfig`
 ``[source]``, :class:`PipelineConfig` ``[pipeline]``, ``dms.face.FaceStageConfig`` ``[face]``,
-``dms.temporal.TemporalConfig`` ``[temporal]`` and :class:`EstimatorConfig` ``[estimator]``. A user file
+``dms.temporal.TemporalConfig`` ``[temporal]``, ``dms.state.states_config.DriverStatesConfig`` ``[states]``
+and :class:`EstimatorConfig` ``[estimator]``. A user file
 (``--config PATH.toml``) and ``--set table.key=value`` override any subset through :mod:`control.infra.tomlconfig`:
 a misspelt key, a wrong type or a value out of range is a one-line :class:`DmsError`.
 ``hmvfas dms --print-config`` prints :func:`config_to_toml`: every effective value with its unit, as TOML.
@@ -20,6 +21,7 @@ from dms.errors import DmsError
 
 if TYPE_CHECKING:
     from dms.face import FaceStageConfig
+    from dms.state.states_config import DriverStatesConfig
     from dms.temporal import TemporalConfig
 
 HEADER = (
@@ -87,12 +89,21 @@ def _default_temporal() -> TemporalConfig:
     return TemporalConfig()
 
 
+def _default_states() -> DriverStatesConfig:
+    from dms.state.states_config import DriverStatesConfig
+
+    return DriverStatesConfig()
+
+
 @dataclass(frozen=True)
 class DmsConfig:
     source: SourceConfig = section(SourceConfig)
     pipeline: PipelineConfig = section(PipelineConfig)
     face: FaceStageConfig = section(_default_face, "face stage: detection, landmarks, tracking, driver choice")
     temporal: TemporalConfig = section(_default_temporal, "temporal driver state: times in s, angles in degrees")
+    states: DriverStatesConfig = section(
+        _default_states, "gaze, attention, driver states (distraction, fatigue, unresponsive), awareness, warnings"
+    )
     estimator: EstimatorConfig = section(EstimatorConfig)
 
     @property

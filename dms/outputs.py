@@ -27,6 +27,8 @@ import numpy as np
 from control.infra.atomic import atomic_target, atomic_write
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
+from dms.state.awareness import WARNING_LEVELS
+from dms.state.driver_states import FATIGUE_LEVELS, StateEvent
 from dms.temporal import DriverEvent
 from models.types import FrameResult
 
@@ -61,9 +63,7 @@ def read_frames_csv(path: Path) -> list[FrameRecord]:
         return [FrameRecord.from_row(row) for row in csv.DictReader(fh)]
 
 
-def percentiles(
-    values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)
-) -> dict[str, float | None]:
+def percentiles(values: Iterable[float], qs: tuple[float, ...] = (50.0, 90.0, 99.0)) -> dict[str, float | None]:
     arr = np.asarray(list(values), dtype=float)
     out: dict[str, float | None] = {}
     for q in qs:
@@ -90,8 +90,36 @@ class SummaryAccumulator:
     stage_ms_sum: dict[str, float] = field(default_factory=dict)
     latency_ms: list[float] = field(default_factory=list)
     reasons: dict[str, int] = field(default_factory=dict)
+    max_fatigue: int = 0  # index into FATIGUE_LEVELS over the run
+    max_warning: int = 0  # index into WARNING_LEVELS
+    min_awareness: float | None = None
+    state_frames: dict[str, int] = field(default_factory=dict)  # frames with distracted / unobserved / ...
+
+    def _add_states(self, r: FrameRecord) -> None:
+        if r.fatigue_level in FATIGUE_LEVELS:
+            self.max_fatigue = max(self.max_fatigue, FATIGUE_LEVELS.index(r.fatigue_level))
+        if r.warning_level in WARNING_LEVELS:
+            self.max_warning = max(self.max_warning, WARNING_LEVELS.index(r.warning_level))
+        if r.awareness is not None:
+            self.min_awareness = r.awareness if self.min_awareness is None else min(self.min_awareness, r.awareness)
+        for name in ("distracted", "unobserved", "unresponsive", "eyes_off_road"):
+            if getattr(r, name):
+                self.state_frames[name] = self.state_frames.get(name, 0) + 1
+
+    def driver_states(self) -> dict[str, Any]:
+        """The run's worst driver state and warning level (summary.json ``driver_states``)."""
+        return {
+            "max_fatigue_level": FATIGUE_LEVELS[self.max_fatigue],
+            "max_warning_level": WARNING_LEVELS[self.max_warning],
+            "min_awareness": self.min_awareness,
+            "frames_distracted": self.state_frames.get("distracted", 0),
+            "frames_eyes_off_road": self.state_frames.get("eyes_off_road", 0),
+            "frames_unobserved": self.state_frames.get("unobserved", 0),
+            "frames_unresponsive": self.state_frames.get("unresponsive", 0),
+        }
 
     def add(self, r: FrameRecord) -> None:
+        self._add_states(r)
         self.frames += 1
         self.face_frames += r.face_present
         self.calibrated_frames += r.calibrated
@@ -180,8 +208,9 @@ class RunWriter:
         if time.monotonic() - self._last_ckpt >= self.checkpoint_s:
             self.checkpoint(complete=False)
 
-    def add_events(self, events: Iterable[DriverEvent]) -> None:
-        """Completed driver events, written to events.json with the next checkpoint (their field names)."""
+    def add_events(self, events: Iterable[DriverEvent | StateEvent]) -> None:
+        """Completed driver events and driver-state events, written to events.json with the next checkpoint
+        (their field names)."""
         self.events.extend(asdict(ev) for ev in events)
 
     def mark_stopped(self, reason: str) -> None:
@@ -232,6 +261,7 @@ class RunWriter:
                 "event_counts": counts,
                 "event_total_duration_s": durations,
                 "events_per_minute": rates,
+                "driver_states": a.driver_states(),
                 "wall_elapsed_s": elapsed,
                 "processing_fps": (a.frames / elapsed) if elapsed > 0 else None,
                 "mean_stage_ms": {k: v / a.frames for k, v in a.stage_ms_sum.items()} if a.frames else {},

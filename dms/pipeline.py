@@ -44,8 +44,10 @@ from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.estimator import ReactionEstimate
 from dms.features import FrameFeatures
-from dms.records import FrameRecord
+from dms.gaze import frame_gaze
+from dms.records import STATUS_COLUMNS, FrameRecord
 from dms.sources import CaptureFactory, Frame, FrameSource, open_source
+from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
 from dms.temporal import DriverEvent, TemporalState
 from models.types import FrameResult
 
@@ -92,6 +94,8 @@ class PipelineItem:
     state: TemporalState
     estimate: ReactionEstimate
     events: list[DriverEvent] = field(default_factory=list)  # completed on this frame
+    status: DriverStatus | None = None  # driver states, awareness and warning level (dms.state.driver_states)
+    state_events: list[StateEvent] = field(default_factory=list)  # driver-state events completed on this frame
 
 
 def _opt(value: float | None) -> float | None:
@@ -175,7 +179,11 @@ class DmsPipeline:
 
             if isinstance(self.face_stage, FaceStage):
                 self.batched_face = BatchedFaceStage(self.face_stage)
+        cfg_t = self.config.temporal
+        self.states = DriverStatesTracker(self.config.states, cfg_t.long_closure_s, cfg_t.max_gap_s)
         self.events: list[DriverEvent] = []
+        self.state_events: list[StateEvent] = []  # every driver-state event so far (finish() adds the open ones)
+        self.finished_state_events: list[StateEvent] = []  # those closed by finish()
         self.last_timestamp_s: float | None = None
         self.frames_processed = 0
         self._finished = False
@@ -217,10 +225,14 @@ class DmsPipeline:
         t2 = time.perf_counter()
         state = self.monitor.update(frame.timestamp_s, feats, frame.index)
         est = self.estimator.estimate(state, feats)
+        status, state_events = self.states.observe(
+            state, frame_gaze(face, feats, self.config.states.eye_gaze_gain), frame.index
+        )
         t3 = time.perf_counter()
         done_wall = time.monotonic()
         new_events = list(state.new_events)
         self.events.extend(new_events)
+        self.state_events.extend(state_events)
         self.last_timestamp_s = frame.timestamp_s
         self.frames_processed += 1
         r = _opt(est.reaction_time_s)
@@ -258,8 +270,9 @@ class DmsPipeline:
             estimate_ms=(t3 - t2) * 1000.0,
             latency_ms=(done_wall - frame.capture_wall_s) * 1000.0,
             image_name=frame.name,
+            **{name: getattr(status, name) for name in STATUS_COLUMNS},
         )
-        return PipelineItem(record, frame, face, feats, state, est, new_events)
+        return PipelineItem(record, frame, face, feats, state, est, new_events, status, state_events)
 
     def finish(self) -> list[DriverEvent]:
         """Close open events at the end of the stream; returns the events completed now (idempotent)."""
@@ -268,6 +281,8 @@ class DmsPipeline:
         self._finished = True
         out = list(self.monitor.finish(self.last_timestamp_s))
         self.events.extend(out)
+        self.finished_state_events = self.states.finish(out)
+        self.state_events.extend(self.finished_state_events)
         return out
 
     def run(self, source: FrameSource) -> Iterator[PipelineItem]:
@@ -324,9 +339,7 @@ def iter_pipeline(
     """
     cfg = config if config is not None else load_config(None)
     pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
-    with open_pipeline_source(
-        spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory
-    ) as src:
+    with open_pipeline_source(spec, cfg, live=live, loop=loop, camera=camera, capture_factory=capture_factory) as src:
         yield from pipe.run(src)
     pipe.finish()
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
 from dms.types import DriverState
@@ -64,6 +64,21 @@ class FrameRecord:
     estimate_ms: float  # temporal state + fuzzy estimate, ms
     latency_ms: float  # capture (decode or live release) to R available, ms
     image_name: str | None = None  # the image's file name for an image-folder source (empty for videos, cameras)
+    # driver states (dms.state.driver_states.DriverStatus, same names; None = not computed / unknown)
+    gaze_yaw_deg: float | None = None  # head yaw + eye-in-head yaw from the iris, deg (+ = image right)
+    gaze_pitch_deg: float | None = None  # deg, + = up
+    road_zone_learnt: bool | None = None  # the road direction was learnt from this driver (else the defaults)
+    eyes_off_road: bool | None = None  # gaze outside the road zone (empty: unknown, e.g. no face or eyes closed)
+    eyes_off_road_s: float | None = None  # duration of the glance away in progress, s
+    glance_away_window_s: float | None = None  # glance-away time within states.vats_window_s (30 s), s
+    distracted: bool | None = None  # long glance (>= 3 s) or time-sharing (> 10 s in 30 s)
+    fatigue_level: str | None = None  # none | drowsy | microsleep | sleep
+    unobserved: bool | None = None  # no face for states.unobserved_s (covered camera, driver out of view)
+    unresponsive: bool | None = None  # no face or eyes closed, no head movement, for states.unresponsive_s
+    unresponsive_s: float | None = None  # that time so far, s
+    awareness: float | None = None  # awareness budget [0, 1]
+    warning_level: str | None = None  # none | pre_alert | alert | critical
+    warning_reason: str | None = None  # eyes_off_road | eyes_closed | drowsy | microsleep | sleep | unresponsive
 
     def to_driver_state(self) -> DriverState:
         """The controller-facing view of this frame (sequence = frame index)."""
@@ -88,9 +103,14 @@ class FrameRecord:
         """Parse a ``frames.csv`` row written by :meth:`to_row`."""
         kwargs: dict[str, Any] = {}
         for f in fields(cls):
+            if f.name not in row and f.default is not MISSING:
+                kwargs[f.name] = f.default  # a file written before the column existed
+                continue
             cell = row[f.name]
             kind = str(f.type)
-            if kind == "bool":
+            if kind == "bool | None":
+                kwargs[f.name] = None if cell == "" else cell == "1"
+            elif kind == "bool":
                 kwargs[f.name] = cell == "1"
             elif kind == "int":
                 kwargs[f.name] = int(cell)
@@ -104,6 +124,8 @@ class FrameRecord:
 
 
 COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(FrameRecord))
+# the driver-state columns, copied by name from a dms.state.driver_states.DriverStatus
+STATUS_COLUMNS: tuple[str, ...] = COLUMNS[COLUMNS.index("gaze_yaw_deg") :]
 # Columns that are a pure function of the frame in ``face_mode = "per_frame"``: a --live run and a recorded run
 # of the same file agree on them on every frame both processed (the other columns integrate over time).
 PER_FRAME_COLUMNS: tuple[str, ...] = (

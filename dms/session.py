@@ -162,6 +162,8 @@ def run_session(
                     writer.write(item.record, item.face)
                     if item.events:
                         writer.add_events(item.events)
+                    if item.state_events:
+                        writer.add_events(item.state_events)
                 for hook in hooks:
                     hook.on_item(item)
                 bar.update()
@@ -182,6 +184,7 @@ def run_session(
                 closed = pipe.finish()
                 if writer is not None:
                     writer.add_events(closed)
+                    writer.add_events(pipe.finished_state_events)
                 for hook in hooks:
                     hook.on_finish(closed)
             finally:
