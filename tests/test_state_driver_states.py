@@ -110,9 +110,8 @@ def test_a_2_9_s_glance_is_no_distraction() -> None:
 def test_an_11_s_glance_escalates_to_alert_at_5_s_and_critical_at_11_s() -> None:
     statuses, events = run(lambda t: Sample(40.0 if 5.0 <= t < 16.5 else 0.0), 18.0)
     levels = [(e.onset_s, e.level, e.reason) for e in of_kind(events, "warning")]
-    assert levels[:3] == [(8.0, "pre_alert", "eyes_off_road"), (10.0, "alert", "eyes_off_road")] + [
-        (pytest.approx(16.0, abs=DT), "critical", "eyes_off_road")  # type: ignore[list-item]
-    ]
+    assert levels[:2] == [(8.0, "pre_alert", "eyes_off_road"), (10.0, "alert", "eyes_off_road")]
+    assert levels[2][1:] == ("critical", "eyes_off_road") and levels[2][0] == pytest.approx(16.0, abs=DT)
     assert at(statuses, 16.4).awareness == 0.0
 
 
