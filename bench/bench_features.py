@@ -1,5 +1,7 @@
 """Per-frame cost of the driver-state stage: features (EFV, MFV, H_F, head pose), the temporal monitor and the
-fuzzy estimator, in microseconds per frame (goal: features + estimator under 200 us)."""
+fuzzy estimator, in microseconds per frame (goal: features + estimator under 200 us), and the driver states of
+issue 14 (gaze from the iris, road zone, glances, distraction, fatigue, unresponsive, awareness, warnings; goal:
+under 100 us)."""
 
 from __future__ import annotations
 
@@ -9,10 +11,13 @@ import numpy as np
 
 from dms.estimator import FuzzyReactionEstimator
 from dms.features import compute_frame_features
+from dms.gaze import frame_gaze
+from dms.state.driver_states import DriverStatesTracker
 from dms.temporal import DriverMonitor
 from models.types import LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
 GOAL_US = 200.0
+STATES_GOAL_US = 100.0
 
 
 def _frames(n: int, fps: float = 30.0) -> list[FrameResult]:
@@ -34,7 +39,11 @@ def _frames(n: int, fps: float = 30.0) -> list[FrameResult]:
                 (cx - 5, 220 + h),
             ]
             lm[list(idx), :2] = pts
-        out.append(FrameResult(face_present=True, num_faces=1, landmarks=lm, presence_score=0.99))
+        # iris centres: looking ahead, with a glance to the side (6 px: 30 deg) for 1 s every 7 s
+        shift = 6.0 if (i / fps) % 7.0 > 6.0 else 0.0
+        iris = np.array([[290.0 + shift, 220.0], [350.0 + shift, 220.0]])
+        lm[[33, 133, 362, 263], :2] = [(275, 220), (305, 220), (335, 220), (365, 220)]
+        out.append(FrameResult(face_present=True, num_faces=1, landmarks=lm, presence_score=0.99, iris_px=iris))
     return out
 
 
@@ -50,6 +59,8 @@ def main() -> int:
     t_feat: list[float] = []
     t_mon: list[float] = []
     t_est: list[float] = []
+    t_states: list[float] = []
+    states = DriverStatesTracker()
     for i, res in enumerate(frames):
         t0 = time.perf_counter()
         f = compute_frame_features(res)
@@ -58,11 +69,15 @@ def main() -> int:
         t2 = time.perf_counter()
         est.estimate(s, f)
         t3 = time.perf_counter()
+        states.observe(s, frame_gaze(res, f, states.cfg.eye_gaze_gain), i)
+        t4 = time.perf_counter()
         if s.calibrated:  # measure steady state, not the calibration replay
             t_feat.append(t1 - t0)
             t_mon.append(t2 - t1)
             t_est.append(t3 - t2)
+            t_states.append(t4 - t3)
     feat, monitor, estim = _median_us(t_feat), _median_us(t_mon), _median_us(t_est)
+    st, st99 = _median_us(t_states), float(np.percentile(t_states, 99)) * 1e6
     total = feat + estim
     print(f"frames measured: {len(t_feat)} (median per frame)")
     print(f"features (EFV, MFV, H_F, head pose): {feat:8.1f} us")
@@ -73,6 +88,10 @@ def main() -> int:
         f"{'met' if total < GOAL_US else 'NOT met'}, ratio {total / GOAL_US:.2f})"
     )
     print(f"features + monitor + estimator:      {feat + monitor + estim:8.1f} us")
+    print(
+        f"driver states (gaze .. warnings):     {st:8.1f} us  (p99 {st99:.1f} us; goal < {STATES_GOAL_US:.0f} us: "
+        f"{'met' if st < STATES_GOAL_US else 'NOT met'})"
+    )
     return 0
 
 
