@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 
@@ -224,3 +225,54 @@ def test_drowsy_from_long_blinks() -> None:
 def test_sleep_must_exceed_the_long_closure_limit() -> None:
     with pytest.raises(ValueError):
         DriverStatesTracker(DriverStatesConfig(sleep_s=0.5), long_closure_s=0.5)
+
+
+def test_thresholds_come_from_the_toml_states_table() -> None:
+    from dms.config import config_to_toml, load_config
+
+    cfg = load_config(None, ["states.long_glance_s=2.0"])
+    _, events = run(lambda t: Sample(40.0 if 5.0 <= t < 8.5 else 0.0), 10.0, cfg.states)
+    assert [e.onset_s for e in of_kind(events, "distraction")] == [7.0]
+    text = config_to_toml(cfg)
+    assert "[states]" in text and "Euro NCAP: >= 3 s" in text
+    with pytest.raises(Exception, match="states.vats_window_s"):
+        load_config(None, ["states.vats_window_s=0"])
+
+
+def test_the_status_columns_go_to_frames_csv_and_old_files_still_read() -> None:
+    from dms.records import COLUMNS, STATUS_COLUMNS, FrameRecord
+
+    statuses, _ = run(lambda t: Sample(40.0 if 5.0 <= t < 8.5 else 0.0), 9.0)
+    status = at(statuses, 8.25)
+    assert set(STATUS_COLUMNS) <= {f for f in DriverStatus.__dataclass_fields__}
+    base: dict[str, Any] = {name: None for name in COLUMNS} | {
+        "frame_index": 1,
+        "timestamp_s": 8.25,
+        "wall_time_s": 0.0,
+        "face_present": True,
+        "num_faces": 1,
+        "eye_closed": False,
+        "blink_active": False,
+        "yawn_active": False,
+        "long_closure_active": False,
+        "looking_away": False,
+        "calibrated": True,
+        "reaction_confidence": 0.0,
+        "decode_ms": 0.0,
+        "face_ms": 0.0,
+        "features_ms": 0.0,
+        "estimate_ms": 0.0,
+        "latency_ms": 0.0,
+    }
+    rec = FrameRecord(**(base | {name: getattr(status, name) for name in STATUS_COLUMNS}))
+    row = rec.to_row()
+    assert (row["distracted"], row["eyes_off_road"], row["fatigue_level"]) == ("1", "1", "none")
+    assert (row["warning_level"], row["warning_reason"], row["eyes_off_road_s"]) == (
+        "pre_alert",
+        "eyes_off_road",
+        "3.25",
+    )
+    back = FrameRecord.from_row(row)
+    assert back.to_row() == row and back.awareness == pytest.approx(1.0 - 3.25 / 11.0, abs=1e-6)  # 6 digits
+    old = {k: v for k, v in row.items() if k not in STATUS_COLUMNS}
+    assert FrameRecord.from_row(old) == FrameRecord(**base)

@@ -117,6 +117,7 @@ class DriverStatesTracker:
         if not long_closure_s < self.cfg.sleep_s:
             raise ValueError("states.sleep_s must exceed temporal.long_closure_s")
         self.max_gap_s = max_gap_s
+        self.long_closure_s = long_closure_s
         self._zone = RoadZoneLearner(self.cfg, max_gap_s)
         self._glances = GlanceTracker(self.cfg)
         self._open: dict[StateKind, _Open] = {}
@@ -158,7 +159,7 @@ class DriverStatesTracker:
             if ev.kind == "long_closure":
                 if self._slept:
                     self._slept = False
-                elif ev.duration_s < self.cfg.sleep_s:
+                elif self.long_closure_s - 1e-9 <= ev.duration_s < self.cfg.sleep_s:
                     out.append(
                         StateEvent("microsleep", ev.onset_s, ev.offset_s, ev.duration_s, ev.onset_frame, ev.last_frame)
                     )
