@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 
+from dms.errors import DmsError
 from dms.gaze import NO_GAZE, Gaze
 from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
 from dms.state.events import DriverEvent
@@ -223,7 +224,7 @@ def test_drowsy_from_long_blinks() -> None:
 
 
 def test_sleep_must_exceed_the_long_closure_limit() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(DmsError, match="sleep_s"):
         DriverStatesTracker(DriverStatesConfig(sleep_s=0.5), long_closure_s=0.5)
 
 
@@ -276,3 +277,33 @@ def test_the_status_columns_go_to_frames_csv_and_old_files_still_read() -> None:
     assert back.to_row() == row and back.awareness == pytest.approx(1.0 - 3.25 / 11.0, abs=1e-6)  # 6 digits
     old = {k: v for k, v in row.items() if k not in STATUS_COLUMNS}
     assert FrameRecord.from_row(old) == FrameRecord(**base)
+
+
+def test_a_glance_off_the_default_zone_only_is_dropped_when_the_zone_is_learnt() -> None:
+    # a camera below the face: gaze pitch 45 deg from the start, beyond the default zone (15 + 10 deg)
+    tracker = DriverStatesTracker()
+    events: list[StateEvent] = []
+    statuses = []
+    for k in range(int(4 * FPS)):
+        status, evs = tracker.update(
+            k * DT,
+            k,
+            valid=True,
+            eye_closed=False,
+            eye_closed_s=0.0,
+            long_closure_active=False,
+            perclos=0.0,
+            perclos_covered_s=0.0,
+            yawns_in_window=0,
+            gaze=Gaze(0.0, 45.0, 0.0, 0.0, "iris"),
+            head_yaw_deg=0.0,
+            head_pitch_deg=45.0,
+            new_events=[],
+        )
+        statuses.append(status)
+        events.extend(evs)
+    events.extend(tracker.finish())
+    assert statuses[0].eyes_off_road is True and statuses[0].road_zone_learnt is False
+    assert at(statuses, 2.0).road_zone_learnt and at(statuses, 2.0).eyes_off_road is False
+    assert at(statuses, 2.0 - DT).eyes_off_road_s == 2.0 - DT and at(statuses, 2.0).eyes_off_road_s == 0.0
+    assert not of_kind(events, "glance_away") and at(statuses, 3.0).glance_away_window_s == 0.0

@@ -9,6 +9,8 @@
   face ends it there. Stretches shorter than ``glance_min_s`` are saccades: no ``glance_away`` event and not
   counted in the time-sharing sum.
 - Time-sharing: the glance-away time inside the last ``vats_window_s`` (:func:`time_in_window_s`).
+- A glance in progress when the zone is learnt that is on the road by the learnt zone was the defaults' error
+  (e.g. a camera below the face, 000003M_UNN): it is dropped (no event, not counted).
 """
 
 from __future__ import annotations
@@ -114,6 +116,10 @@ class GlanceTracker:
         while self._done and self._done[0][1] < t - self.cfg.vats_window_s:
             self._done.popleft()
         return done
+
+    def discard(self) -> None:
+        """Forget the glance in progress (no event, not counted)."""
+        self.onset_s = None
 
     def away_s(self, t: float) -> float:
         """Duration of the glance in progress at ``t``, s (0 when none)."""

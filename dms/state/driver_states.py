@@ -30,6 +30,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
+from dms.errors import DmsError
 from dms.gaze import Gaze
 from dms.state.attention import GlanceTracker, RoadZoneLearner, off_road
 from dms.state.awareness import WARNING_LEVELS, Drive, awareness_step, warning_level
@@ -115,7 +116,7 @@ class DriverStatesTracker:
     def __init__(self, cfg: DriverStatesConfig | None = None, long_closure_s: float = 0.5, max_gap_s: float = 0.5):
         self.cfg = cfg or DriverStatesConfig()
         if not long_closure_s < self.cfg.sleep_s:
-            raise ValueError("states.sleep_s must exceed temporal.long_closure_s")
+            raise DmsError("states config: need sleep_s > temporal.long_closure_s")
         self.max_gap_s = max_gap_s
         self.long_closure_s = long_closure_s
         self._zone = RoadZoneLearner(self.cfg, max_gap_s)
@@ -211,8 +212,11 @@ class DriverStatesTracker:
 
         # attention
         eyes_open = valid and not eye_closed
+        was_learnt = self._zone.zone.learnt
         zone = self._zone.add(t, gaze, eyes_open)
         away = off_road(gaze, zone, cfg) if eyes_open else None
+        if zone.learnt and not was_learnt and away is False:
+            self._glances.discard()  # off the default zone only: not a glance
         glance = self._glances.step(t, frame, away, valid)
         if glance is not None:
             out.append(
