@@ -49,3 +49,23 @@ def test_thresholds_must_be_ordered() -> None:
         DriverStatesConfig(alert_awareness=0.8)
     with pytest.raises(DmsError):
         DriverStatesConfig(unresponsive_s=2.0)
+
+
+def test_what_drains_holds_or_recovers_the_awareness() -> None:
+    from dms.state.awareness import awareness_drive
+
+    assert awareness_drive(True, False, None) == "fatigued"
+    assert awareness_drive(False, True, True) == "distracted"
+    assert awareness_drive(False, True, False) == "attentive"
+    assert awareness_drive(False, False, None) == "hold"  # a blink, no face
+    assert awareness_drive(False, True, None) == "hold"  # eyes open, gaze unknown
+
+
+def test_state_floors() -> None:
+    from dms.state.awareness import warning_floor
+
+    assert warning_floor(True, "none") == (3, "unresponsive")
+    assert warning_floor(False, "sleep") == (2, "sleep")
+    assert warning_floor(False, "microsleep") == (1, "microsleep")
+    assert warning_floor(False, "drowsy") == (1, "drowsy")
+    assert warning_floor(False, "none") == (0, None)

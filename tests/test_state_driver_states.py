@@ -307,3 +307,16 @@ def test_a_glance_off_the_default_zone_only_is_dropped_when_the_zone_is_learnt()
     assert at(statuses, 2.0).road_zone_learnt and at(statuses, 2.0).eyes_off_road is False
     assert at(statuses, 2.0 - DT).eyes_off_road_s == 2.0 - DT and at(statuses, 2.0).eyes_off_road_s == 0.0
     assert not of_kind(events, "glance_away") and at(statuses, 3.0).glance_away_window_s == 0.0
+
+
+def test_drowsy_reason_needs_coverage_and_names_the_first_indicator() -> None:
+    from dms.state.driver_states import drowsy_reason, fatigue_level
+
+    cfg = DriverStatesConfig()
+    assert drowsy_reason(0.5, 29.0, [], 9, cfg) is None  # 29 s < 30 s observed
+    assert drowsy_reason(0.15, 30.0, [], 0, cfg) == "perclos"
+    assert drowsy_reason(0.1, 30.0, [0.4] * 5, 0, cfg) == "blink_duration"
+    assert drowsy_reason(0.1, 30.0, [0.4] * 4, 0, cfg) is None  # fewer than 5 blinks
+    assert drowsy_reason(0.1, 30.0, [0.3, 0.5, 0.3, 0.5, 0.39], 0, cfg) is None  # mean 0.398 s
+    assert drowsy_reason(0.1, 30.0, [], 3, cfg) == "yawns"
+    assert fatigue_level(True, True, "perclos") == "sleep" and fatigue_level(False, False, "yawns") == "drowsy"

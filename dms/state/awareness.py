@@ -39,6 +39,30 @@ def awareness_step(a: float, drive: Drive, dt_s: float, cfg: DriverStatesConfig)
     return min(1.0, max(0.0, a))
 
 
+def awareness_drive(eyes_closed_long: bool, eyes_open: bool, off_road: bool | None) -> Drive:
+    """What a frame does to the awareness: a microsleep or sleep drains it (``fatigued``), open eyes off the road
+    drain it (``distracted``), open eyes on the road recover it (``attentive``), anything else holds it."""
+    if eyes_closed_long:
+        return "fatigued"
+    if eyes_open and off_road is True:
+        return "distracted"
+    if eyes_open and off_road is False:
+        return "attentive"
+    return "hold"
+
+
+def warning_floor(unresponsive: bool, fatigue_level: str) -> tuple[int, str | None]:
+    """(lowest warning level, reason) a state demands: unresponsive critical, sleep alert, microsleep and drowsy
+    pre_alert."""
+    if unresponsive:
+        return 3, "unresponsive"
+    if fatigue_level == "sleep":
+        return 2, "sleep"
+    if fatigue_level in ("microsleep", "drowsy"):
+        return 1, fatigue_level
+    return 0, None
+
+
 def _thresholds(cfg: DriverStatesConfig) -> tuple[float, float, float]:
     return cfg.pre_alert_awareness, cfg.alert_awareness, cfg.critical_awareness
 

@@ -33,7 +33,14 @@ from typing import Literal
 from dms.errors import DmsError
 from dms.gaze import Gaze
 from dms.state.attention import GlanceTracker, RoadZoneLearner, off_road
-from dms.state.awareness import WARNING_LEVELS, Drive, awareness_step, warning_level
+from dms.state.awareness import (
+    WARNING_LEVELS,
+    Drive,
+    awareness_drive,
+    awareness_step,
+    warning_floor,
+    warning_level,
+)
 from dms.state.events import DriverEvent
 from dms.state.states_config import DriverStatesConfig
 from dms.temporal import TemporalState
@@ -45,6 +52,28 @@ FatigueLevel = Literal["none", "drowsy", "microsleep", "sleep"]
 FATIGUE_LEVELS: tuple[FatigueLevel, ...] = ("none", "drowsy", "microsleep", "sleep")
 # warning reason codes: the state that set the level (a floor) or what drained the awareness
 WARNING_REASONS: tuple[str, ...] = ("eyes_off_road", "eyes_closed", "drowsy", "microsleep", "sleep", "unresponsive")
+
+
+def drowsy_reason(
+    perclos: float, covered_s: float, blink_durations_s: list[float], yawns: int, cfg: DriverStatesConfig
+) -> str | None:
+    """Why the driver is drowsy (``perclos``, ``blink_duration``, ``yawns``), or None: only once at least
+    ``drowsy_min_covered_s`` of valid time is observed."""
+    if covered_s < cfg.drowsy_min_covered_s - 1e-9:
+        return None
+    if perclos >= cfg.drowsy_perclos:
+        return "perclos"
+    n = len(blink_durations_s)
+    if n >= cfg.drowsy_blink_min_count and sum(blink_durations_s) / n >= cfg.drowsy_blink_s:
+        return "blink_duration"
+    if yawns >= cfg.drowsy_yawns:
+        return "yawns"
+    return None
+
+
+def fatigue_level(sleep: bool, microsleep: bool, drowsy: str | None) -> FatigueLevel:
+    """The most severe fatigue state that holds."""
+    return "sleep" if sleep else "microsleep" if microsleep else "drowsy" if drowsy is not None else "none"
 
 
 @dataclass(frozen=True)
@@ -166,19 +195,9 @@ class DriverStatesTracker:
                     )
 
     def _drowsy(self, t: float, perclos: float, covered_s: float, yawns: int) -> str | None:
-        cfg = self.cfg
-        while self._blinks and self._blinks[0][0] < t - cfg.blink_window_s:
+        while self._blinks and self._blinks[0][0] < t - self.cfg.blink_window_s:
             self._blinks.popleft()
-        if covered_s < cfg.drowsy_min_covered_s - 1e-9:
-            return None
-        if perclos >= cfg.drowsy_perclos:
-            return "perclos"
-        n = len(self._blinks)
-        if n >= cfg.drowsy_blink_min_count and sum(d for _, d in self._blinks) / n >= cfg.drowsy_blink_s:
-            return "blink_duration"
-        if yawns >= cfg.drowsy_yawns:
-            return "yawns"
-        return None
+        return drowsy_reason(perclos, covered_s, [d for _, d in self._blinks], yawns, self.cfg)
 
     # ---------------------------------------------------------------- public API
     def update(
@@ -242,12 +261,10 @@ class DriverStatesTracker:
         if sleep:
             self._slept = True
         microsleep = valid and long_closure_active and not sleep
-        drowsy_reason = self._drowsy(t, perclos, perclos_covered_s, yawns_in_window)
+        drowsy = self._drowsy(t, perclos, perclos_covered_s, yawns_in_window)
         self._set("sleep", sleep, t, frame, out)
-        self._set("drowsy", drowsy_reason is not None, t, frame, out, drowsy_reason)
-        fatigue: FatigueLevel = (
-            "sleep" if sleep else "microsleep" if microsleep else "drowsy" if drowsy_reason else "none"
-        )
+        self._set("drowsy", drowsy is not None, t, frame, out, drowsy)
+        fatigue = fatigue_level(sleep, microsleep, drowsy)
 
         # unobserved, unresponsive
         if valid:
@@ -276,27 +293,13 @@ class DriverStatesTracker:
         # awareness and warning
         # (the state of the previous frame held over the interval since it, as a glance lasts t - onset)
         self.awareness = awareness_step(self.awareness, self._drive, step_s, cfg)
-        drive: Drive = "hold"
-        if sleep or microsleep:
-            drive = "fatigued"
-        elif eyes_open and away is True:
-            drive = "distracted"
-        elif eyes_open and away is False:
-            drive = "attentive"
+        drive = awareness_drive(sleep or microsleep, eyes_open, away)
         if self._drive == "fatigued":
             self._drain_reason = "eyes_closed"
         elif self._drive == "distracted":
             self._drain_reason = "eyes_off_road"
         self._drive = drive
-        floor, floor_reason = 0, None
-        if unresponsive:
-            floor, floor_reason = 3, "unresponsive"
-        elif sleep:
-            floor, floor_reason = 2, "sleep"
-        elif microsleep:
-            floor, floor_reason = 1, "microsleep"
-        elif drowsy_reason is not None:
-            floor, floor_reason = 1, "drowsy"
+        floor, floor_reason = warning_floor(unresponsive, fatigue)
         held_s = t - self._level_since
         level, self._aw_level = warning_level(self.awareness, floor, self._level, self._aw_level, held_s, cfg)
         if level != self._level:
@@ -324,7 +327,7 @@ class DriverStatesTracker:
             distracted=distracted,
             distraction_reason=reason if distracted else None,
             fatigue_level=fatigue,
-            drowsy_reason=drowsy_reason,
+            drowsy_reason=drowsy,
             no_face_s=no_face_s,
             unobserved=unobserved,
             unresponsive_s=unresp_s,
