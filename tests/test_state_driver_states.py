@@ -279,7 +279,7 @@ def test_the_status_columns_go_to_frames_csv_and_old_files_still_read() -> None:
     assert FrameRecord.from_row(old) == FrameRecord(**base)
 
 
-def test_a_glance_off_the_default_zone_only_is_dropped_when_the_zone_is_learnt() -> None:
+def test_a_glance_off_the_default_zone_only_is_dropped_and_its_drain_undone_when_the_zone_is_learnt() -> None:
     # a camera below the face: gaze pitch 45 deg from the start, beyond the default zone (15 + 10 deg)
     tracker = DriverStatesTracker()
     events: list[StateEvent] = []
@@ -307,6 +307,9 @@ def test_a_glance_off_the_default_zone_only_is_dropped_when_the_zone_is_learnt()
     assert at(statuses, 2.0).road_zone_learnt and at(statuses, 2.0).eyes_off_road is False
     assert at(statuses, 2.0 - DT).eyes_off_road_s == 2.0 - DT and at(statuses, 2.0).eyes_off_road_s == 0.0
     assert not of_kind(events, "glance_away") and at(statuses, 3.0).glance_away_window_s == 0.0
+    # its drain (1/11 per s for 2 s) is undone: awareness back to what it was at the glance's onset
+    assert at(statuses, 2.0 - DT).awareness == pytest.approx(1.0 - (2.0 - DT) / 11.0)
+    assert at(statuses, 2.0).awareness == 1.0 and not of_kind(events, "warning")
 
 
 def test_drowsy_reason_needs_coverage_and_names_the_first_indicator() -> None:

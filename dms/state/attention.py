@@ -10,7 +10,7 @@
   counted in the time-sharing sum.
 - Time-sharing: the glance-away time inside the last ``vats_window_s`` (:func:`time_in_window_s`).
 - A glance in progress when the zone is learnt that is on the road by the learnt zone was the defaults' error
-  (e.g. a camera below the face, 000003M_UNN): it is dropped (no event, not counted).
+  (e.g. a camera below the face, 000003M_UNN): it is dropped (no event, not counted, its awareness drain undone).
 """
 
 from __future__ import annotations

@@ -165,6 +165,7 @@ class DriverStatesTracker:
         self._level_since = 0.0
         self._drain_reason = "eyes_off_road"
         self._drive: Drive = "hold"  # what the last frame showed: applies until the next one
+        self._aw_at_glance_onset = 1.0  # awareness when the glance in progress began
         self.last: DriverStatus | None = None
 
     # ---------------------------------------------------------------- helpers
@@ -234,8 +235,9 @@ class DriverStatesTracker:
         was_learnt = self._zone.zone.learnt
         zone = self._zone.add(t, gaze, eyes_open)
         away = off_road(gaze, zone, cfg) if eyes_open else None
-        if zone.learnt and not was_learnt and away is False:
-            self._glances.discard()  # off the default zone only: not a glance
+        discarded = zone.learnt and not was_learnt and away is False and self._glances.onset_s is not None
+        if discarded:
+            self._glances.discard()  # off the default zone only: not a glance, and its drain is undone below
         glance = self._glances.step(t, frame, away, valid)
         if glance is not None:
             out.append(
@@ -292,7 +294,11 @@ class DriverStatesTracker:
 
         # awareness and warning
         # (the state of the previous frame held over the interval since it, as a glance lasts t - onset)
+        if discarded:
+            self.awareness, self._drive = max(self.awareness, self._aw_at_glance_onset), "hold"
         self.awareness = awareness_step(self.awareness, self._drive, step_s, cfg)
+        if self._glances.onset_s == t:
+            self._aw_at_glance_onset = self.awareness
         drive = awareness_drive(sleep or microsleep, eyes_open, away)
         if self._drive == "fatigued":
             self._drain_reason = "eyes_closed"
