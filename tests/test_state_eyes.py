@@ -37,7 +37,7 @@ def test_ratio_and_closure() -> None:
 
 
 def test_blink_then_long_closure_and_perclos() -> None:
-    eyes = EyeDetector(TemporalConfig(closed_level_events=0), open_level=0.3)
+    eyes = EyeDetector(TemporalConfig(closed_eye_ratio=0.45, closed_level_events=0), open_level=0.3)
     # shut 0.2 s at 1 s (a blink), shut 1.0 s at 3 s (a long closure), open again until 10 s
     events = run(eyes, [(0.0, 0.3), (1.0, 0.1), (1.2, 0.3), (3.0, 0.1), (4.0, 0.3)], 10.0)
     assert [e.kind for e in events] == ["blink", "long_closure"]
@@ -53,14 +53,14 @@ def test_blink_then_long_closure_and_perclos() -> None:
 
 
 def test_closed_level_follows_the_deepest_points_and_noise_is_ignored() -> None:
-    eyes = EyeDetector(TemporalConfig(closed_level_events=2), open_level=0.3)
+    eyes = EyeDetector(TemporalConfig(closed_eye_ratio=0.45, closed_level_events=2), open_level=0.3)
     events = run(eyes, [(0.0, 0.3), (1.0, 0.18), (1.2, 0.3), (2.0, 0.12), (2.2, 0.3), (3.0, 0.1), (3.02, 0.3)], 4)
     assert len(events) == 2  # the single-frame dip at 3 s is shorter than min_blink_s
     assert eyes.closed_ratio == pytest.approx((0.6 + 0.4) / 2)  # median of the two deepest EFV / level
 
 
 def test_open_level_tracks_slow_drift_only_while_open() -> None:
-    eyes = EyeDetector(TemporalConfig(adapt_tau_s=1.0, adapt_band=0.25), open_level=0.3)
+    eyes = EyeDetector(TemporalConfig(closed_eye_ratio=0.45, adapt_tau_s=1.0, adapt_band=0.25), open_level=0.3)
     out: list[DriverEvent] = []
     eyes.step(0.0, feat(0.33), 0, None, out)  # no dt: no adaptation
     assert eyes.open_level == 0.3

@@ -22,10 +22,15 @@ def feat(efv: float = OPEN, mfv: float = 0.05, yaw: float = 0.0, pitch: float = 
 Signal = Callable[[float], FrameFeatures | None]
 
 
+# The hand-computed closure fractions of these tests take a shut eye at 0.45 x the open level before any closure
+# is seen (the default before the attention mesh; the mechanism under test does not depend on the value).
+BASE = TemporalConfig(closed_eye_ratio=0.45)
+
+
 def run(
     signal: Signal, duration_s: float, fps: float = 30.0, cfg: TemporalConfig | None = None
 ) -> tuple[DriverMonitor, list[TemporalState], list[DriverEvent]]:
-    m = DriverMonitor(cfg)
+    m = DriverMonitor(cfg or BASE)
     states: list[TemporalState] = []
     events: list[DriverEvent] = []
     n = int(round(duration_s * fps))
@@ -119,7 +124,7 @@ def test_blink_and_long_closure_timing_independent_of_frame_rate(fps: float) -> 
 
 
 def test_eye_closure_fraction_and_hysteresis() -> None:
-    cfg = TemporalConfig()
+    cfg = BASE
 
     # EFV / level <= 0.80 closes, > 0.88 reopens; closure = (1 - r) / (1 - 0.45) before any closure is seen
     def f(t: float) -> FrameFeatures:
@@ -150,7 +155,7 @@ def test_closed_level_adapts_to_shallow_closures() -> None:
     s = next(s for s in states if abs(s.timestamp_s - 18.1) < 0.01)
     assert s.eye_closed and s.eye_closure == 1.0
     assert states[-1].perclos == pytest.approx(6 * 0.3 / 20.0, abs=0.02)
-    fixed, states, _ = run(f, 20.0, cfg=TemporalConfig(closed_level_events=0))
+    fixed, states, _ = run(f, 20.0, cfg=TemporalConfig(closed_eye_ratio=0.45, closed_level_events=0))
     assert fixed.closed_ratio == 0.45 and states[-1].perclos == 0.0
 
 
@@ -275,7 +280,7 @@ def test_looking_away_episode() -> None:
 
 
 def test_finish_closes_open_events() -> None:
-    m = DriverMonitor()
+    m = DriverMonitor(BASE)
     for i in range(150):
         t = i / 30
         m.update(t, feat(SHUT if t >= 4.0 else OPEN, mfv=0.7 if t >= 3.5 else 0.05))
@@ -285,7 +290,7 @@ def test_finish_closes_open_events() -> None:
 
 
 def test_bad_timestamps_and_invalid_features() -> None:
-    m = DriverMonitor()
+    m = DriverMonitor(BASE)
     with pytest.raises(DmsError):
         m.update(math.nan, feat())
     m.update(1.0, feat())

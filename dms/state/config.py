@@ -22,7 +22,11 @@ class TemporalConfig:
     close_ratio: float = setting(0.80, "EFV <= close_ratio x open level: eye closed", "1", lo=0.0)
     reopen_ratio: float = setting(0.88, "EFV > reopen_ratio x open level: eye open again (hysteresis)", "1", lo=0.0)
     closed_eye_ratio: float = setting(
-        0.45, "EFV / open level of a shut eye before any closure is seen (iris contours: 0.35-0.5)", "1", lo=0.0
+        0.25,
+        "EFV / open level of a shut eye before any closure is seen (the attention mesh's eyelids: about 0.15 on the"
+        " sample clips; FaceMesh + iris contours: 0.35-0.5); the closures then set it",
+        "1",
+        lo=0.0,
     )
     closed_level_events: int = setting(
         5, "the closed level follows the median deepest point of the last N closures (0 = fixed)", lo=0

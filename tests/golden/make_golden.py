@@ -68,9 +68,11 @@ def features_from_json(d: Any) -> FrameFeatures | None:
 
 def run_monitor(stream: Iterable[tuple[float, FrameFeatures | None, int]]) -> dict[str, Any]:
     """Feed ``stream`` to a default DriverMonitor; hash every state, list every event (finish() included)."""
-    from dms.temporal import DriverMonitor
+    from dms.temporal import DriverMonitor, TemporalConfig
 
-    monitor = DriverMonitor()
+    # the golden files were computed with the defaults of that time; closed_eye_ratio's default moved from 0.45
+    # to 0.25 with the attention mesh (its shut eyelids measure lower), so the comparison pins the old value
+    monitor = DriverMonitor(TemporalConfig(closed_eye_ratio=0.45))
     h = hashlib.sha256()
     events: list[Any] = []
     n = 0
