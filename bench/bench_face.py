@@ -254,7 +254,7 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
 
     frames = list(np.load(frames_path))
     backend = TorchBackend(device)
-    stage = FaceStage(FaceStageConfig(device=device), backend=backend)
+    stage = FaceStage(FaceStageConfig(landmark_model="facemesh"), device=device, backend=backend)  # the batched model
     batched = BatchedFaceStage(stage)
 
     def one_pass(size: int) -> tuple[float, int]:
