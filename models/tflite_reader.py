@@ -32,6 +32,21 @@ def _builtin_names() -> dict[int, str]:
     return {v: k for k, v in vars(tflite.BuiltinOperator).items() if not k.startswith("_") and isinstance(v, int)}
 
 
+def _ops(buf: bytes) -> tuple[Any, Any, list[tuple[str, Any]]]:
+    """(model, subgraph 0, [(builtin op name, op)] in graph order) of a TFLite flatbuffer."""
+    import tflite
+
+    model = tflite.Model.GetRootAsModel(buf, 0)
+    graph = model.Subgraphs(0)
+    names = _builtin_names()
+    ops = []
+    for k in range(graph.OperatorsLength()):
+        op = graph.Operators(k)
+        code = model.OperatorCodes(op.OpcodeIndex())
+        ops.append((names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode()), "?"), op))
+    return model, graph, ops
+
+
 def read_layers(buf: bytes) -> dict[str, LayerWeights]:
     """All conv / depthwise / PReLU weights of subgraph 0, keyed by op output name."""
     import tflite
@@ -87,16 +102,10 @@ def read_layers(buf: bytes) -> dict[str, LayerWeights]:
 def channel_paddings(buf: bytes) -> list[list[list[int]]]:
     """The paddings tensors of every PAD op (NHWC [[before, after]] per axis), to check the ported graph's
     assumption that PAD only appends zero channels."""
-    import tflite
-
-    model = tflite.Model.GetRootAsModel(buf, 0)
-    graph = model.Subgraphs(0)
-    names = _builtin_names()
+    model, graph, ops = _ops(buf)
     result = []
-    for k in range(graph.OperatorsLength()):
-        op = graph.Operators(k)
-        code = model.OperatorCodes(op.OpcodeIndex())
-        if names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode())) != "PAD":
+    for name, op in ops:
+        if name != "PAD":
             continue
         t = graph.Tensors(op.Inputs(1))
         raw = model.Buffers(t.Buffer()).DataAsNumpy()
@@ -106,18 +115,14 @@ def channel_paddings(buf: bytes) -> list[list[list[int]]]:
 
 def custom_ops(buf: bytes) -> list[tuple[str, int, dict[str, Any]]]:
     """(custom code, operator version, flexbuffer options) of every CUSTOM op of subgraph 0, in graph order."""
-    import tflite
     from flatbuffers import flexbuffers
 
-    model = tflite.Model.GetRootAsModel(buf, 0)
-    graph = model.Subgraphs(0)
-    names = _builtin_names()
+    model, _, ops = _ops(buf)
     result = []
-    for k in range(graph.OperatorsLength()):
-        op = graph.Operators(k)
-        code = model.OperatorCodes(op.OpcodeIndex())
-        if names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode())) != "CUSTOM":
+    for name, op in ops:
+        if name != "CUSTOM":
             continue
+        code = model.OperatorCodes(op.OpcodeIndex())
         raw = bytes(op.CustomOptionsAsNumpy()) if op.CustomOptionsLength() else b""
         options = flexbuffers.Loads(raw) if raw else {}
         result.append((code.CustomCode().decode(), int(code.Version()), dict(options)))
@@ -126,25 +131,11 @@ def custom_ops(buf: bytes) -> list[tuple[str, int, dict[str, Any]]]:
 
 def mul_constants(buf: bytes) -> list[np.ndarray]:
     """The constant (second) operand of every MUL op, float32 (FLOAT16 behind DEQUANTIZE cast)."""
-    import tflite
-
-    model = tflite.Model.GetRootAsModel(buf, 0)
-    graph = model.Subgraphs(0)
-    names = _builtin_names()
-
-    def kind(op: tflite.Operator) -> str:
-        code = model.OperatorCodes(op.OpcodeIndex())
-        return names.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode()), "?")
-
-    dequantized = {}
-    for k in range(graph.OperatorsLength()):
-        op = graph.Operators(k)
-        if kind(op) == "DEQUANTIZE":
-            dequantized[op.Outputs(0)] = op.Inputs(0)
+    model, graph, ops = _ops(buf)
+    dequantized = {op.Outputs(0): op.Inputs(0) for name, op in ops if name == "DEQUANTIZE"}
     result = []
-    for k in range(graph.OperatorsLength()):
-        op = graph.Operators(k)
-        if kind(op) != "MUL":
+    for name, op in ops:
+        if name != "MUL":
             continue
         t = graph.Tensors(dequantized.get(op.Inputs(1), op.Inputs(1)))
         raw = model.Buffers(t.Buffer()).DataAsNumpy()

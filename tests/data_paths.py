@@ -13,6 +13,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,3 +48,16 @@ def face_clips() -> list[Path]:
     videos = SHARED_DATA / "videos"
     research = sorted(p for p in videos.iterdir() if p.suffix in (".avi", ".mpg", ".mp4")) if videos.is_dir() else []
     return shipped + [p for p in research if p.name not in {s.name for s in shipped}]
+
+
+def read_frames(path: Path, limit: int | None = None) -> list[np.ndarray]:
+    """The decoded BGR frames of a video (the first ``limit`` when given), as OpenCV returns them."""
+    cap = cv2.VideoCapture(str(path))
+    frames: list[np.ndarray] = []
+    while limit is None or len(frames) < limit:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(f)
+    cap.release()
+    return frames

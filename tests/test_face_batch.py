@@ -10,7 +10,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 import torch
@@ -27,7 +26,7 @@ from models.layers import Pointwise, per_sample_gemm, sample_accumulate, sample_
 from models.loading import load_model
 from models.pipeline import FacePipeline
 from models.types import FrameResult
-from tests.data_paths import SAMPLES, SHARED_DATA
+from tests.data_paths import SAMPLES, SHARED_DATA, read_frames
 
 CLIP = SAMPLES / "bbaf2n.mpg"  # 75 frames, one frontal face (shipped)
 ZJU_CLIP = SHARED_DATA / "videos" / "000003M_FNN.avi"  # blinks (events); research-only, may be absent
@@ -39,18 +38,6 @@ TIMING_COLUMNS = {"wall_time_s", "decode_ms", "face_ms", "features_ms", "estimat
 def _need_data(clip: Path = CLIP) -> None:
     if not clip.exists():
         pytest.skip(f"needs {clip.name} from the research-only data set (not in the repository): {clip.parent}")
-
-
-def _read(path: Path, limit: int) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    frames = []
-    while len(frames) < limit:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(f)
-    cap.release()
-    return frames
 
 
 @pytest.fixture(autouse=True)
@@ -154,7 +141,7 @@ def _same(a: FrameResult, b: FrameResult) -> bool:
 
 def _frames_with_edge_cases() -> list[np.ndarray]:
     _need_data()
-    frames = _read(CLIP, 13)
+    frames = read_frames(CLIP, 13)
     black = np.zeros_like(frames[0])  # no face: "no face detected"
     return [*frames[:5], black, np.zeros((4, 4, 3), np.uint8), frames[5].astype(np.float32) / 255.0, *frames[6:]]
 

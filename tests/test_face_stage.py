@@ -12,7 +12,7 @@ from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig, prepare_frame, select_driver
 from models.device import configure_threads
 from models.errors import ModelError
-from tests.data_paths import SAMPLES, TEST_DATA, face_clips, shared, shared_available
+from tests.data_paths import SAMPLES, TEST_DATA, face_clips, read_frames, shared, shared_available
 
 # One torch thread: the suite shares two cores with other jobs, and spinning OpenMP workers under
 # contention make two threads ~10x slower than one.
@@ -22,21 +22,9 @@ THREADS = 1
 CLIPS = face_clips()
 
 
-
 @pytest.fixture(scope="module", autouse=True)
 def _torch_threads() -> None:
     configure_threads(THREADS)  # process-wide, as the pipeline does from [pipeline] torch_threads
-
-def _read(path: Path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    frames = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        frames.append(f)
-    cap.release()
-    return frames
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +45,7 @@ def test_clips_are_present():
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.name)
 def test_detection_rate_on_every_frame(stage: FaceStage, clip: Path):
-    frames = _read(clip)
+    frames = read_frames(clip)
     assert len(frames) >= 60
     stage.reset()
     results = [stage.process(f) for f in frames]
@@ -80,7 +68,7 @@ def test_detection_rate_on_every_frame(stage: FaceStage, clip: Path):
 def test_detection_rate_detecting_every_frame(stage: FaceStage, clip: Path):
     """Without tracking (reset before every frame, as the dms pipeline's per_frame mode does): detector and
     landmark model alone find the face in >= 99 % of the frames."""
-    frames = _read(clip)
+    frames = read_frames(clip)
     found = 0
     for f in frames:
         stage.reset()
@@ -119,11 +107,9 @@ def test_second_person_does_not_steal_the_driver():
     every frame the driver must stay the annotated face (the .tag file's face box)."""
     clip = shared("videos", "000009M_FTN.avi")
     tag_box = _tag_face_box(clip.with_suffix(".tag"))
-    stage = FaceStage(
-        FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4), device="cpu"
-    )
+    stage = FaceStage(FaceStageConfig(detect_every_n_frames=1, min_detector_score=0.4), device="cpu")
     seen_two = 0
-    for f in _read(clip):
+    for f in read_frames(clip):
         r = stage.process(f)
         assert r.face_present and r.detector_ran
         seen_two += r.num_faces >= 2
@@ -189,12 +175,12 @@ def test_no_face_on_faceless_frames(stage: FaceStage, frame: np.ndarray):
 
 
 def test_no_face_on_background_crop(stage: FaceStage):
-    frames = _read(shared("videos", "000009M_FTN.avi"))
+    frames = read_frames(shared("videos", "000009M_FTN.avi"))
     stage.reset()
     for f in frames[90:100]:  # second person gone; the wall and window right of the driver
         r = stage.process(np.ascontiguousarray(f[:, 232:]))
         assert not r.face_present
-    for f in _read(SAMPLES / "id2_vcd_swwp2s.mpg")[:5]:  # blue studio background left of the speaker
+    for f in read_frames(SAMPLES / "id2_vcd_swwp2s.mpg")[:5]:  # blue studio background left of the speaker
         r = stage.process(np.ascontiguousarray(f[:, :110]))
         assert not r.face_present
 

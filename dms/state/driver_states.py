@@ -32,7 +32,7 @@ from typing import Literal
 
 from dms.errors import DmsError
 from dms.gaze import Gaze
-from dms.state.attention import GlanceTracker, RoadZoneLearner, off_road
+from dms.state.attention import Glance, GlanceTracker, RoadZoneLearner, off_road
 from dms.state.awareness import (
     WARNING_LEVELS,
     Drive,
@@ -181,6 +181,17 @@ class DriverStatesTracker:
             out.append(ev.event(kind, t))
             del self._open[kind]
 
+    @staticmethod
+    def _glance_ended(glance: Glance | None, out: list[StateEvent]) -> None:
+        """A finished glance (the tracker's step returns it once) as a ``glance_away`` event."""
+        if glance is not None:
+            duration_s = glance.offset_s - glance.onset_s
+            out.append(
+                StateEvent(
+                    "glance_away", glance.onset_s, glance.offset_s, duration_s, glance.onset_frame, glance.last_frame
+                )
+            )
+
     def _closures(self, events: list[DriverEvent], out: list[StateEvent]) -> None:
         """Blink durations for drowsiness; long closures that did not become sleep are microsleeps."""
         for ev in events:
@@ -238,18 +249,7 @@ class DriverStatesTracker:
         discarded = zone.learnt and not was_learnt and away is False and self._glances.onset_s is not None
         if discarded:
             self._glances.discard()  # off the default zone only: not a glance, and its drain is undone below
-        glance = self._glances.step(t, frame, away, valid)
-        if glance is not None:
-            out.append(
-                StateEvent(
-                    "glance_away",
-                    glance.onset_s,
-                    glance.offset_s,
-                    glance.offset_s - glance.onset_s,
-                    glance.onset_frame,
-                    glance.last_frame,
-                )
-            )
+        self._glance_ended(self._glances.step(t, frame, away, valid), out)
         away_s = self._glances.away_s(t)
         window_s = self._glances.window_s(t)
         long_glance = away_s >= cfg.long_glance_s - 1e-9
@@ -373,18 +373,7 @@ class DriverStatesTracker:
         if self._last_t is None:
             return out
         t_end = self._last_t + self._last_dt
-        glance = self._glances.step(t_end, None, False, True)
-        if glance is not None:
-            out.append(
-                StateEvent(
-                    "glance_away",
-                    glance.onset_s,
-                    glance.offset_s,
-                    glance.offset_s - glance.onset_s,
-                    glance.onset_frame,
-                    glance.last_frame,
-                )
-            )
+        self._glance_ended(self._glances.step(t_end, None, False, True), out)
         for kind, ev in list(self._open.items()):
             out.append(ev.event(kind, t_end))
         self._open.clear()
