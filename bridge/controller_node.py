@@ -104,6 +104,7 @@ def to_message(
         estimate_age_s=None
         if estimate_age_s is None or not math.isfinite(estimate_age_s)
         else estimate_age_s,
+        hazard=state.hazard,
     )
 
 

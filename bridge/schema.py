@@ -15,8 +15,8 @@ Two message kinds share one envelope ``{"schema": 1, "kind": ..., "vehicle": ...
     seq (step index), sim_time_s, wall_time_s, reaction_time_s (R used, or null in fail-safe), eta (0..1),
     a_driver_mps2, a_machine_mps2, a_applied_mps2, a_mps2 (actual), speed_mps, lead_speed_mps, gap_m,
     desired_gap_m, e1_m, e2_mps,
-    gains ({name: finite number}), mode ("normal" | "failsafe"), reason (str or null),
-    estimate_age_s (s or null).
+    gains ({name: finite number}), mode ("normal" | "failsafe" | "mrm" | "held_stop"), reason (str or null),
+    estimate_age_s (s or null), hazard (bool: the hazard flag of the minimum-risk manoeuvre).
 
 Validation (``decode_driver_state`` / ``decode_control_state``) checks, in order: payload size (<= 16 KiB),
 UTF-8 JSON object, NaN/Infinity literals, schema version, kind, unknown or missing fields, types (bool is
@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bridge.errors import BridgeError
+from control.types import MODES
 from dms.types import DriverState
 
 SCHEMA_VERSION = 1
@@ -41,7 +42,6 @@ MAX_PAYLOAD_BYTES = 16 * 1024
 MAX_FEATURES = 64
 MAX_TEXT_CHARS = 200
 MAX_REACTION_TIME_S = 10.0
-MODES = ("normal", "failsafe")
 _NAME_RE = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 
 # rejection reason codes (the keys of RejectCounter.counts)
@@ -123,6 +123,7 @@ class ControlStateMsg:
     mode: str
     reason: str | None
     estimate_age_s: float | None
+    hazard: bool = False  # hazard flag (minimum-risk manoeuvre and the held stop after it)
 
 
 @dataclass
@@ -269,6 +270,7 @@ _CONTROL_FIELDS: dict[str, _Spec] = {
     "mode": ("mode", False, None),
     "reason": ("text", True, None),
     "estimate_age_s": ("number", True, (0.0, math.inf)),
+    "hazard": ("bool", False, None),
 }
 
 

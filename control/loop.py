@@ -15,7 +15,7 @@ from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
-from control.types import FAILSAFE, NORMAL, ControlState
+from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition
 
 
 class SharedControlLoop:
@@ -68,11 +68,17 @@ class SharedControlLoop:
             return self._v_lead[k], self._a_lead[k]
         return self._v_lead[-1], 0.0
 
-    def step(self, reaction_time_s: float | None, reason: str | None = None) -> ControlState:
+    def step(
+        self,
+        reaction_time_s: float | None,
+        reason: str | None = None,
+        condition: DriverCondition | None = None,
+    ) -> ControlState:
         """Advance one dt with the latest estimate. None, NaN, negative or infinite R means unknown: fail-safe
         (eta = 1; the simulated driver uses ``failsafe.reaction_time_s``, never the last good value).
         ``reason`` (e.g. from the :class:`~control.watchdog.Watchdog`) is reported as ``reason``; a
-        valid R with a reason forces fail-safe too."""
+        valid R with a reason forces fail-safe too. ``condition``: the driver states of the same estimate
+        (None = a schema-1 source: R alone decides)."""
         if self._engine.collided and self._last is not None:
             return self._last
         r = reaction_time_s

@@ -5,9 +5,36 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-Mode = Literal["normal", "failsafe"]
+Mode = Literal["normal", "failsafe", "mrm", "held_stop"]
 NORMAL: Mode = "normal"
-FAILSAFE: Mode = "failsafe"
+FAILSAFE: Mode = "failsafe"  # R unknown, stale or invalid: eta = 1, conservative driver delay
+MRM: Mode = "mrm"  # minimum-risk manoeuvre: unresponsive driver, bounded deceleration to a stop
+HELD_STOP: Mode = "held_stop"  # the minimum-risk manoeuvre has stopped the car; held with the hazard flag
+MODES: tuple[Mode, ...] = (NORMAL, FAILSAFE, MRM, HELD_STOP)
+
+FatigueLevel = Literal["none", "drowsy", "microsleep", "sleep"]
+WarningLevel = Literal["none", "pre_alert", "alert", "critical"]
+FATIGUE_LEVELS: tuple[FatigueLevel, ...] = ("none", "drowsy", "microsleep", "sleep")
+WARNING_LEVELS: tuple[WarningLevel, ...] = ("none", "pre_alert", "alert", "critical")
+
+
+@dataclass(frozen=True)
+class DriverCondition:
+    """What the controller knows of the driver beyond R: the driver states of one estimate (``driver_state``
+    schema 2; a schema-1 source gives none, and the controller then acts on R alone, as the paper does).
+
+    The names are those of ``dms.state.driver_states.DriverStatus`` (the vision side), copied field by field by
+    the bridge. eyes_on_road: None = unknown (no face, eyes closed). awareness: [0, 1], 1 = fully attentive.
+    """
+
+    distracted: bool
+    fatigue_level: FatigueLevel
+    unresponsive: bool
+    unobserved: bool
+    eyes_on_road: bool | None
+    awareness: float
+    warning_level: WarningLevel
+    warning_reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -43,6 +70,7 @@ class ControlState:
     mode: Mode
     reason: str | None
     collision: bool
+    hazard: bool = False  # hazard flag: set in the minimum-risk manoeuvre and the held stop after it
 
 
 def gain_names(n: int) -> tuple[str, ...]:
