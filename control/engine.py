@@ -102,8 +102,14 @@ class Engine:
     def controller(self) -> Controller:
         return self._ctl
 
-    def step(self, r_driver_s: float, eta: float, v_lead: float, a_lead: float) -> StepOut:
-        """One step at t_k = k dt: buffer, delayed IDM, errors, law, request, blend, log, collision, Euler."""
+    def step(
+        self, r_driver_s: float, eta: float, v_lead: float, a_lead: float, u_cap_mps2: float | None = None
+    ) -> StepOut:
+        """One step at t_k = k dt: buffer, delayed IDM, errors, law, request, blend, log, collision, Euler.
+
+        ``u_cap_mps2``: an upper bound on the blended command (the minimum-risk manoeuvre's stop target,
+        :mod:`control.response`): u = min(u, cap), so never less braking than the following law asks for; a
+        step it bounds holds the adaptation at the next step, as saturation does (anti-windup)."""
         k, dt = self.k, self.dt
         t = k * dt
         s, v, a = self.s, self.v, self.a
@@ -123,6 +129,7 @@ class Engine:
         e1m = ref - s
         e2m = v + self._tg * a - v_lead
         tau = self.tau
+        capped = False
         if self.driver_only:
             w = h = 0.0
             u = a_drv
@@ -137,6 +144,9 @@ class Engine:
                 h = amin if h < amin else (amax if h > amax else h)
             u = (1.0 - eta) * a_drv + eta * h
             u = amin if u < amin else (amax if u > amax else u)
+            if u_cap_mps2 is not None and u > u_cap_mps2:
+                u = u_cap_mps2
+                capped = True
         chi_e = -(a_lead - a - (self._tg / tau) * (1.0 - eta) * (a_drv - a))
         collision = s <= 0.0
         out = StepOut(
@@ -163,7 +173,7 @@ class Engine:
         if collision:
             self.collided = True
             return out
-        self._prev_sat = sat_now
+        self._prev_sat = sat_now or capped
         self.s = s + dt * (v_lead - v)
         v_new = v + dt * a
         a_new = a + dt * (u - a) / tau

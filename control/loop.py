@@ -15,7 +15,8 @@ from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
-from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition
+from control.response import ModeChange, ResponseTracker, authority_floor, raised_authority
+from control.types import HELD_STOP, MRM, NORMAL, ControlState, DriverCondition
 
 
 class SharedControlLoop:
@@ -49,6 +50,7 @@ class SharedControlLoop:
         self._record = record
         self._log: list[StepOut] = []
         self._last: ControlState | None = None
+        self._response = ResponseTracker(self.config.response, self.config.sim.dt_s)
 
     @property
     def dt_s(self) -> float:
@@ -62,6 +64,16 @@ class SharedControlLoop:
     @property
     def finished(self) -> bool:
         return self._engine.collided
+
+    @property
+    def transitions(self) -> list[ModeChange]:
+        """Every mode change so far (sim time, from, to, reason), for the summary and the trace."""
+        return self._response.transitions
+
+    @property
+    def last_transition(self) -> ModeChange | None:
+        """The mode change of the last :meth:`step`, or None."""
+        return self._response.last_transition
 
     def _lead_at(self, k: int) -> tuple[float, float]:
         if k < len(self._a_lead):
@@ -78,7 +90,10 @@ class SharedControlLoop:
         (eta = 1; the simulated driver uses ``failsafe.reaction_time_s``, never the last good value).
         ``reason`` (e.g. from the :class:`~control.watchdog.Watchdog`) is reported as ``reason``; a
         valid R with a reason forces fail-safe too. ``condition``: the driver states of the same estimate
-        (None = a schema-1 source: R alone decides)."""
+        (None = a schema-1 source: R alone decides). With a condition (and ``[response] enabled``, a machine
+        controller) the driver states raise eta and an unresponsive driver starts the minimum-risk manoeuvre
+        (modes ``mrm`` then ``held_stop``, hazard on; :mod:`control.response`); each mode change is in
+        :attr:`transitions`."""
         if self._engine.collided and self._last is not None:
             return self._last
         r = reaction_time_s
@@ -86,11 +101,31 @@ class SharedControlLoop:
         if valid and reason is not None:
             valid = False
         r_drv, eta, fail = resolve_reaction(r if valid else None, self.config, self._engine.driver_only)
+        fault = reason
         if fail and reason is None:
             reason = "reaction time unknown" if r is None or math.isnan(r) else f"invalid reaction time {r!r}"
+        # the vehicle's response (control/response.py): needs a machine and [response] enabled
+        responds = self.config.response.enabled and not self._engine.driver_only
+        cond = condition if responds else None
+        eng = self._engine
+        decision = self._response.update(
+            eng.k * self.dt_s,
+            valid,
+            fault,
+            cond,
+            eng.v,
+            self._last.a_applied_mps2 if self._last else 0.0,
+            failsafe_reason=reason,
+        )
+        mode = decision.mode
+        floor, floor_reason = authority_floor(cond, self.config.response)
+        if mode in (MRM, HELD_STOP):
+            eta = 1.0
+        elif mode == NORMAL:
+            eta = raised_authority(eta, floor)
         v_lead, a_lead = self._lead_at(self._engine.k)
         gains = self._ctl.gains()
-        out = self._engine.step(r_drv, eta, v_lead, a_lead)
+        out = self._engine.step(r_drv, eta, v_lead, a_lead, self._response.stop_target_mps2)
         if self._record:
             self._log.append(out)
         state = ControlState(
@@ -108,9 +143,12 @@ class SharedControlLoop:
             e1_m=out.e1_m,
             e2_mps=out.e2_mps,
             gains=gains,
-            mode=FAILSAFE if fail else NORMAL,
-            reason=reason if fail else None,
+            mode=mode,
+            reason=decision.reason,
             collision=out.collision,
+            hazard=mode in (MRM, HELD_STOP),
+            eta_floor=floor,
+            eta_floor_reason=floor_reason,
         )
         self._last = state
         return state

@@ -128,6 +128,61 @@ class FailsafeParams:
 
 
 @dataclass(frozen=True)
+class ResponseParams:
+    """The vehicle's response to the driver states (issue 14; :mod:`control.response`).
+
+    Authority: eta = max(eta_c(R), floor), the floor being the largest of the values below that the driver's
+    condition calls for (warning level, distraction, fatigue level, unobserved). An unresponsive driver starts the
+    minimum-risk manoeuvre (MRM). The floors are chosen here: each raises eta to at least the eta_c(R) of a
+    slower driver (eta_c = 0.3 at R ~ 0.86 s, 0.5 at Rmid = 1 s, 0.7 at R ~ 1.14 s); a driver who cannot respond
+    (sleep, critical, unobserved) gets eta = 1, as in fail-safe.
+    """
+
+    enabled: bool = setting(True, "false: R alone sets eta and an unresponsive driver starts no MRM (the paper)")
+    eta_pre_alert: float = setting(0.3, "eta floor at warning level pre_alert (chosen)", "1", lo=0.0, hi=1.0)
+    eta_alert: float = setting(0.6, "eta floor at warning level alert (chosen)", "1", lo=0.0, hi=1.0)
+    eta_critical: float = setting(1.0, "eta floor at warning level critical (chosen: as fail-safe)", "1", lo=0, hi=1)
+    eta_distracted: float = setting(
+        0.5, "eta floor while distracted (long glance or time-sharing; chosen: eta_c at Rmid)", "1", lo=0.0, hi=1.0
+    )
+    eta_drowsy: float = setting(0.3, "eta floor at fatigue level drowsy (chosen)", "1", lo=0.0, hi=1.0)
+    eta_microsleep: float = setting(0.7, "eta floor at fatigue level microsleep (chosen)", "1", lo=0.0, hi=1.0)
+    eta_sleep: float = setting(1.0, "eta floor at fatigue level sleep (chosen: eyes closed)", "1", lo=0.0, hi=1.0)
+    eta_unobserved: float = setting(
+        1.0, "eta floor while the driver is unobserved (no face; chosen: as fail-safe)", "1", lo=0.0, hi=1.0
+    )
+    mrm_decel_mps2: float = setting(
+        2.0,
+        "MRM deceleration: the stop target's limit (chosen: a comfortable stop, below ISO 15622's ACC mean"
+        " deceleration limit of 3.5 m/s^2; the following law may brake harder when the lead demands it)",
+        "m/s^2",
+        lo=0.0,
+        hi=10.0,
+        lo_open=True,
+    )
+    mrm_jerk_mps3: float = setting(
+        1.0,
+        "MRM jerk: the stop target ramps to -mrm_decel_mps2 at this rate (chosen: below ISO 15622's ACC"
+        " jerk limit of 2.5 m/s^3)",
+        "m/s^3",
+        lo=0.0,
+        hi=100.0,
+        lo_open=True,
+    )
+    stop_speed_mps: float = setting(
+        0.1, "MRM: at or below this speed the car is stopped: held stop (chosen)", "m/s", lo=0.0, hi=5.0, lo_open=True
+    )
+    release_s: float = setting(
+        3.0,
+        "MRM / held stop end only after the driver was responsive (states present, not unresponsive, valid R)"
+        " this long without a break (chosen)",
+        "s",
+        lo=0.0,
+        hi=600.0,
+    )
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """All parameter groups; TOML section names are the attribute names."""
 
@@ -140,6 +195,7 @@ class ControlConfig:
     pid: PidParams = section(PidParams)
     hinf: HinfParams = section(HinfParams)
     failsafe: FailsafeParams = section(FailsafeParams)
+    response: ResponseParams = section(ResponseParams)
 
 
 def eta_jumps(p: AllocationParams) -> tuple[float, float]:
@@ -171,4 +227,14 @@ def validate(cfg: ControlConfig) -> ControlConfig:
         raise ControlError(f"hinf.g_lo = {cfg.hinf.g_lo} must be below hinf.g_hi = {cfg.hinf.g_hi}")
     if cfg.failsafe.reaction_time_s > cfg.sim.max_delay_s:
         raise ControlError("failsafe.reaction_time_s exceeds sim.max_delay_s")
+    rp = cfg.response
+    if not rp.eta_pre_alert <= rp.eta_alert <= rp.eta_critical:
+        raise ControlError("response: need eta_pre_alert <= eta_alert <= eta_critical")
+    if not rp.eta_drowsy <= rp.eta_microsleep <= rp.eta_sleep:
+        raise ControlError("response: need eta_drowsy <= eta_microsleep <= eta_sleep")
+    if rp.mrm_decel_mps2 > -cfg.vehicle.a_min_mps2:
+        raise ControlError(
+            f"response.mrm_decel_mps2 = {rp.mrm_decel_mps2} exceeds the vehicle's braking limit "
+            f"-vehicle.a_min_mps2 = {-cfg.vehicle.a_min_mps2}"
+        )
     return cfg
