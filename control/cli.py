@@ -1,4 +1,5 @@
-"""``hmvfas simulate`` and ``hmvfas sweep`` (registered into the hmvfas CLI), plus :func:`simulate`, the study as
+"""``hmvfas simulate`` and ``hmvfas sweep`` (and ``hmvfas scenarios``, :mod:`control.suite.cli`; registered into the
+hmvfas CLI), plus :func:`simulate`, the study as
 a function (``hmvfas demo`` calls it)."""
 
 from __future__ import annotations
@@ -101,6 +102,9 @@ def register(sub: Any) -> None:
     )
     add_sweep_args(sw)
     sw.set_defaults(func=cmd_sweep)
+    from control.suite import cli as suite_cli
+
+    suite_cli.register(sub)
 
 
 def _controllers(text: str) -> list[str]:

@@ -1,0 +1,126 @@
+"""``hmvfas scenarios list|run``: the driver-state scenario suite (registered by :mod:`control.cli`).
+
+``run`` prints one row per scenario (pass/fail, first warning and mode times, minimum gap, largest MRM
+deceleration, end state) and the failed checks; ``--json`` prints the summary as JSON instead; ``--out DIR``
+writes ``summary.json``, ``table.txt`` and one ``<name>.png`` timeline per scenario (atomically). Exit status 0
+when every scenario passes, 1 otherwise. numpy and the control package only (no torch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from control.errors import ControlError
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "scenarios",
+        help="driver-state scenario suite: warnings, authority and the minimum-risk manoeuvre",
+        description="Named driver-state scenarios (a long glance, time-sharing, microsleep, sleep, an "
+        "unresponsive driver, recovery, a stale estimate, R rising, a schema-1 source) with a lead profile, "
+        "run offline through the live controller's step with synthetic driver states; each checks the "
+        "warnings and modes it expects by their latest allowed times and that nothing collides.",
+    )
+    ss = p.add_subparsers(dest="scenarios_command", required=True, metavar="ACTION")
+    ls = ss.add_parser("list", help="list the scenarios", description="List the scenarios with a description.")
+    ls.add_argument("--json", action="store_true", help="print JSON instead of the list")
+    ls.set_defaults(func=cmd_list)
+    run = ss.add_parser(
+        "run",
+        help="run scenarios and check their expectations",
+        description="Run the named scenarios (default: all) and check them; exit status 1 if any fails.",
+    )
+    run.add_argument("names", nargs="*", metavar="NAME", help="scenarios to run (default: all; see `list`)")
+    run.add_argument("--json", action="store_true", help="print the summary as JSON instead of the table")
+    run.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write summary.json, table.txt and one NAME.png timeline per scenario",
+    )
+    run.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG timelines")
+    run.add_argument("--controller", default="a-ftsmc", help="machine controller (default a-ftsmc)")
+    run.add_argument(
+        "--config",
+        default=None,
+        metavar="PATH.toml",
+        help="control configuration (hmvfas simulate --print-config prints it)",
+    )
+    run.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one parameter (repeatable), e.g. --set response.mrm_decel_mps2=1.5",
+    )
+    run.set_defaults(func=cmd_run)
+
+
+def _scenarios(names: list[str] | None) -> list[Any]:
+    from control.suite.catalogue import by_name
+
+    try:
+        return by_name(names)
+    except ValueError as exc:
+        raise ControlError(str(exc)) from None
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    scs = _scenarios(None)
+    if args.json:
+        print(
+            json.dumps(
+                [
+                    {"name": s.name, "description": s.description, "duration_s": s.duration_s, "lead": s.lead}
+                    for s in scs
+                ],
+                indent=2,
+            )
+        )
+    else:
+        width = max(len(s.name) for s in scs)
+        for s in scs:
+            print(f"{s.name:<{width}}  {s.description}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from control.config import load_config
+    from control.controllers import check_name
+    from control.infra.atomic import atomic_write
+    from control.suite.report import table, to_json
+    from control.suite.runner import evaluate
+
+    cfg = load_config(args.config, args.sets)
+    controller = check_name(args.controller)
+    if controller == "driver":
+        raise ControlError("the scenario suite needs a machine controller (the driver-only run has no response)")
+    scs = _scenarios(args.names)
+    results = []
+    for i, sc in enumerate(scs, start=1):
+        if not args.json:
+            print(f"[{i}/{len(scs)}] {sc.name}", file=sys.stderr)
+        res = evaluate(sc, cfg, controller)
+        results.append(res)
+        if args.out is not None and not args.no_plots:
+            from control.suite.plot import plot_result
+
+            plot_result(res, args.out / f"{sc.name}.png")
+    text = table(results)
+    if args.out is not None:
+        atomic_write(args.out / "summary.json", to_json(results, controller) + "\n")
+        atomic_write(args.out / "table.txt", text + "\n")
+    if args.json:
+        print(to_json(results, controller))
+    else:
+        print(text)
+        if args.out is not None:
+            print(f"\nwrote summary.json, table.txt{'' if args.no_plots else ' and the timelines'} to {args.out}")
+    return 0 if all(r.passed for r in results) else 1
