@@ -132,6 +132,13 @@ def test_unresponsive_driver_ends_stopped_with_hazard_within_the_limit() -> None
     assert [(round(t.t_s, 2), t.to_mode) for t in res.transitions] == [(16.0, "mrm"), (27.25, "held_stop")]
 
 
+def test_a_lead_that_stops_makes_the_mrm_brake_harder_than_its_own_limit() -> None:
+    res = evaluate(by_name(["unresponsive_lead_stops"])[0], CFG)
+    assert res.passed
+    assert mrm_max_decel_mps2(res.timeline) > CFG.response.mrm_decel_mps2 + 1.0  # the following law's braking
+    assert float(res.timeline.gap_m.min()) >= CFG.idm.s0_m
+
+
 def test_a_wrong_expectation_fails() -> None:
     sc = by_name(["unresponsive"])[0]
     early = dataclasses.replace(sc, expects=(Expect("mode", "mrm", 15.0),), nevers=(Never("warning", "alert"),))

@@ -5,7 +5,8 @@ Times of the expectations are hand-computed from the dms defaults (:class:`contr
 i.e. ``dms/state/states_config.py``) and the response's (``[response]``); the comment at each scenario shows
 the arithmetic. A deadline allows :data:`TOL_S` after the computed time (the step grid and float rounding);
 a ``Never`` before it guards against a response that comes too early. Every scenario also checks that there is
-no collision, and the unresponsive ones that the MRM's deceleration keeps its limit.
+no collision and the gap never falls below the standstill gap s0, and the unresponsive ones behind a constant lead
+that the MRM's deceleration keeps its limit.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from control.suite.driver import Look
 
 TOL_S = 0.05  # allowance after a hand-computed time, s (5 control steps)
 Kind = Literal["warning", "mode", "state"]
-LeadKind = Literal["constant", "eq62"]
+LeadKind = Literal["constant", "eq62", "brake"]
 REACTION_UNKNOWN = None  # R not reported (e.g. no face)
 STALE = "stale"  # the estimate is stale: the bridge's watchdog passes a reason and no condition
 
@@ -64,6 +65,8 @@ class DriveScenario:
     reaction: tuple[tuple[float, float | str | None], ...]
     lead: LeadKind = "constant"
     lead_speed_mps: float = 20.0
+    lead_brake_at_s: float = 0.0  # lead "brake": constant speed, then this deceleration to a stop
+    lead_brake_mps2: float = 0.0
     schema1: bool = False
     expects: tuple[Expect, ...] = ()
     nevers: tuple[Never, ...] = ()
@@ -202,6 +205,24 @@ SCENARIOS: tuple[DriveScenario, ...] = (
         lead="eq62",
         # the lead's braking from 20 s slows the approach; the stop comes no later than behind a constant lead
         expects=_UNRESPONSIVE_EXPECTS,
+        nevers=_UNRESPONSIVE_NEVERS,
+        end_mode="held_stop",
+        end_stopped=True,
+    ),
+    DriveScenario(
+        "unresponsive_lead_stops",
+        "as unresponsive; at 18 s, in the MRM, the lead brakes at -5 m/s^2 to a stop: the following law brakes"
+        " harder than the MRM's -2 m/s^2 and keeps the gap",
+        40.0,
+        looks=((0.0, "road"), (10.0, "closed")),
+        reaction=((0.0, ALERT_R), (10.0, 1.6), (13.0, 2.0)),
+        lead="brake",
+        lead_brake_at_s=18.0,
+        lead_brake_mps2=5.0,
+        # the lead stops at 22 s after 20^2 / (2 x 5) = 40 m; the follower (18.5 m/s at 18 s, 33.9 m behind)
+        # must stop within 33.9 + 40 - s0 = 70.9 m: at -2 m/s^2 it needs 18.5^2 / 4 = 85.6 m, so the following
+        # law has to brake harder. Standing no later than behind a constant lead (27.5 s)
+        expects=(*_UNRESPONSIVE_EXPECTS[:-1], Expect("mode", "held_stop", 27.5)),
         nevers=_UNRESPONSIVE_NEVERS,
         end_mode="held_stop",
         end_stopped=True,

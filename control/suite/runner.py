@@ -10,7 +10,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from control.lead import LeadProfile, constant_lead, eq62_lead
+from control.lead import LeadProfile, constant_lead, eq62_lead, from_speeds
 from control.loop import SharedControlLoop
 from control.params import ControlConfig
 from control.response import ModeChange
@@ -80,6 +80,11 @@ def piecewise(schedule: tuple[tuple[float, V], ...], t_s: float) -> V:
 def lead_for(sc: DriveScenario, cfg: ControlConfig) -> LeadProfile:
     if sc.lead == "eq62":
         return eq62_lead(cfg.sim.dt_s, sc.duration_s)
+    if sc.lead == "brake":
+        n = int(round(sc.duration_s / cfg.sim.dt_s)) + 1
+        t = np.arange(n + 1, dtype=np.float64) * cfg.sim.dt_s
+        v = sc.lead_speed_mps - sc.lead_brake_mps2 * np.clip(t - sc.lead_brake_at_s, 0.0, None)
+        return from_speeds("brake", cfg.sim.dt_s, np.clip(v, 0.0, None))
     return constant_lead(sc.lead_speed_mps, cfg.sim.dt_s, sc.duration_s)
 
 
@@ -227,6 +232,8 @@ def evaluate(sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc")
         got = float(tl.eta[k]) if k < tl.eta.shape[0] else math.nan
         checks.append(Check(f"eta >= {e.eta:g} at {e.t_s:g} s", got >= e.eta - 1e-9, f"eta {got:.3f}"))
     checks.append(Check("no collision", not tl.collision, f"min gap {float(tl.gap_m.min()):.2f} m"))
+    s0 = cfg.idm.s0_m
+    checks.append(Check(f"gap >= s0 = {s0:g} m", float(tl.gap_m.min()) >= s0, f"min gap {float(tl.gap_m.min()):.2f} m"))
     end_mode: Mode = MODES[int(tl.mode[-1])]
     if sc.end_mode is not None:
         checks.append(Check(f"ends in {sc.end_mode}", end_mode == sc.end_mode, f"ends in {end_mode}"))
