@@ -129,7 +129,7 @@ class FailsafeParams:
 
 @dataclass(frozen=True)
 class ResponseParams:
-    """The vehicle's response to the driver states (issue 14; :mod:`control.response`).
+    """The vehicle's response to the driver states: eta floors and the minimum-risk manoeuvre (control/response.py).
 
     Authority: eta = max(eta_c(R), floor), the floor being the largest of the values below that the driver's
     condition calls for (warning level, distraction, fatigue level, unobserved). An unresponsive driver starts the

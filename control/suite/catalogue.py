@@ -197,8 +197,8 @@ SCENARIOS: tuple[DriveScenario, ...] = (
     ),
     DriveScenario(
         "unresponsive_eq62",
-        "as unresponsive, behind the paper's eq 62 lead (brakes at -3 m/s^2 from 20 s): the following law"
-        " still keeps the gap",
+        "as unresponsive, behind the paper's eq 62 lead (it brakes at -3 m/s^2 from 20 s, while the MRM is"
+        " slowing the car already)",
         40.0,
         looks=((0.0, "road"), (10.0, "closed")),
         reaction=((0.0, ALERT_R), (10.0, 1.6), (13.0, 2.0)),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +98,8 @@ def plot_result(res: ScenarioResult, path: str | Path) -> None:
     for ax in axes:
         ax.grid(True, alpha=0.3)
     verdict = "PASS" if res.passed else "FAIL"
-    fig.suptitle(f"{sc.name}: {verdict}  ({sc.description}; dotted: deadlines)", fontsize=9)
+    title = textwrap.fill(f"{sc.name}: {verdict}. {sc.description} (dotted: the expected deadlines)", 130)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))
     try:
         with atomic_target(path, suffix=".png") as tmp:
