@@ -230,3 +230,13 @@ def test_stale_estimate_keeps_the_mrm_and_release_needs_release_s() -> None:
 def test_driver_only_baseline_has_no_response() -> None:
     loop, st = run_mrm(np.full(801, 20.0), (2.0, 1e9), controller="driver")
     assert {s.mode for s in st} == {"normal", "failsafe"} and not any(s.hazard for s in st)
+
+
+def test_an_attentive_condition_changes_nothing() -> None:
+    lead = constant_lead(20.0, DT, 10.0)
+    a = SharedControlLoop(lead, "a-ftsmc", CFG)
+    b = SharedControlLoop(lead, "a-ftsmc", CFG)
+    for _ in range(lead.n_steps):
+        sa, sb = a.step(1.2), b.step(1.2, None, OK)
+        assert sa == sb  # floor 0: eta = eta_c(R) exactly, same mode, no hazard
+    assert a.transitions == b.transitions == []

@@ -2,19 +2,22 @@
 
 ``run`` prints one row per scenario (pass/fail, first warning and mode times, minimum gap, largest MRM
 deceleration, end state) and the failed checks; ``--json`` prints the summary as JSON instead; ``--out DIR``
-writes ``summary.json``, ``table.txt`` and one ``<name>.png`` timeline per scenario (atomically). Exit status 0
-when every scenario passes, 1 otherwise. numpy and the control package only (no torch).
+writes ``summary.json``, ``table.txt`` and one ``<name>.png`` timeline per scenario (atomically); progress goes
+to the ``hmvfas.scenarios`` logger (stderr; ``-q`` hides it). Exit status 0 when every scenario passes, 1
+otherwise. numpy and the control package only (no torch).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 from pathlib import Path
 from typing import Any
 
 from control.errors import ControlError
+
+log = logging.getLogger("hmvfas.scenarios")
 
 
 def register(sub: Any) -> None:
@@ -60,6 +63,11 @@ def register(sub: Any) -> None:
         metavar="SECTION.KEY=VALUE",
         help="override one parameter (repeatable), e.g. --set response.mrm_decel_mps2=1.5",
     )
+    run.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print every effective setting (defaults, --config, --set) as commented TOML and exit",
+    )
     run.set_defaults(func=cmd_run)
 
 
@@ -99,14 +107,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     from control.suite.runner import evaluate
 
     cfg = load_config(args.config, args.sets)
+    if args.print_config:
+        from control.config import config_to_toml
+
+        print(config_to_toml(cfg), end="")
+        return 0
     controller = check_name(args.controller)
     if controller == "driver":
         raise ControlError("the scenario suite needs a machine controller (the driver-only run has no response)")
     scs = _scenarios(args.names)
     results = []
     for i, sc in enumerate(scs, start=1):
-        if not args.json:
-            print(f"[{i}/{len(scs)}] {sc.name}", file=sys.stderr)
+        log.info("[%d/%d] %s", i, len(scs), sc.name)
         res = evaluate(sc, cfg, controller)
         results.append(res)
         if args.out is not None and not args.no_plots:
