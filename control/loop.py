@@ -118,7 +118,7 @@ class SharedControlLoop:
             failsafe_reason=reason,
         )
         mode = decision.mode
-        floor, floor_reason = authority_floor(cond, self.config.response)
+        floor, _ = authority_floor(cond, self.config.response)
         if mode in (MRM, HELD_STOP):
             eta = 1.0
         elif mode == NORMAL:
@@ -147,8 +147,6 @@ class SharedControlLoop:
             reason=decision.reason,
             collision=out.collision,
             hazard=mode in (MRM, HELD_STOP),
-            eta_floor=floor,
-            eta_floor_reason=floor_reason,
         )
         self._last = state
         return state

@@ -50,8 +50,8 @@ class ControlState:
     request limit); a_applied_mps2: the blended, clipped command u; a_mps2: the actuator state (follower
     acceleration). speed_mps / lead_speed_mps: follower and lead speed. e1_m = gap - desired gap; e2_mps its
     rate (vL - v - T a). gains: A-FTSMC's adaptive gains xi_hat (named by :func:`gain_names`), () otherwise.
-    reason: why the step ran in fail-safe, mrm or held_stop (None in normal mode). eta = max(eta_c(R), eta_floor)
-    in normal mode (:mod:`control.response`).
+    reason: why the step ran in fail-safe, mrm or held_stop (None in normal mode). In normal mode
+    eta = max(eta_c(R), floor of the driver states) (:func:`control.response.authority_floor`).
     """
 
     sim_time_s: float
@@ -72,8 +72,6 @@ class ControlState:
     reason: str | None
     collision: bool
     hazard: bool = False  # hazard flag: set in the minimum-risk manoeuvre and the held stop after it
-    eta_floor: float = 0.0  # the floor the driver states set for eta (control.response.authority_floor)
-    eta_floor_reason: str | None = None  # the state that set eta_floor (None when 0)
 
 
 def gain_names(n: int) -> tuple[str, ...]:

@@ -73,16 +73,9 @@ def test_raised_authority_is_the_larger_of_eta_c_and_the_floor() -> None:
 def test_loop_applies_the_floor_in_normal_mode() -> None:
     loop = SharedControlLoop(constant_lead(20.0, DT, 5.0), "a-ftsmc", CFG)
     s = loop.step(0.2, None, cond(warning_level="alert", awareness=0.5))
-    assert (s.mode, s.eta, s.eta_floor, s.eta_floor_reason, s.reason, s.hazard) == (
-        "normal",
-        0.6,
-        0.6,
-        "warning alert",
-        None,
-        False,
-    )
+    assert (s.mode, s.eta, s.reason, s.hazard) == ("normal", 0.6, None, False)
     s = loop.step(0.2, None, OK)
-    assert s.eta == pytest.approx(authority(0.2, CFG.allocation)) and s.eta_floor == 0.0
+    assert s.eta == pytest.approx(authority(0.2, CFG.allocation))
     off = SharedControlLoop(constant_lead(20.0, DT, 5.0), "a-ftsmc", load_config(overrides=["response.enabled=false"]))
     assert off.step(0.2, None, cond(warning_level="alert")).eta == pytest.approx(authority(0.2, CFG.allocation))
     assert off.step(0.2, None, GONE).mode == "normal"  # disabled: the paper's system, R alone

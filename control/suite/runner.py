@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from control.lead import LeadProfile, constant_lead, eq62_lead, from_speeds
 from control.loop import SharedControlLoop
 from control.params import ControlConfig
-from control.response import ModeChange
+from control.response import ModeChange, authority_floor
 from control.suite.catalogue import DriveScenario, Expect, Never
 from control.suite.driver import LOOKS, SyntheticDriver
 from control.types import MODES, WARNING_LEVELS, DriverCondition, Mode
@@ -114,13 +114,14 @@ def simulate(sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc")
         if sc.schema1:
             cond = None
         s = loop.step(r_s, reason, cond)
+        floor = authority_floor(cond, cfg.response)[0] if cfg.response.enabled else 0.0
         cols["t"].append(s.sim_time_s)
         cols["look"].append(LOOKS.index(look))
         cols["r"].append(math.nan if r_s is None else r_s)
         cols["w"].append(0 if cond is None else WARNING_LEVELS.index(cond.warning_level))
         cols["aw"].append(math.nan if cond is None else cond.awareness)
         cols["eta"].append(s.eta)
-        cols["fl"].append(s.eta_floor)
+        cols["fl"].append(floor)
         cols["m"].append(MODES.index(s.mode))
         cols["hz"].append(float(s.hazard))
         cols["v"].append(s.speed_mps)
