@@ -17,7 +17,8 @@ Rules (pure functions; :class:`ResponseTracker` adds only the memory between ste
      then ``normal``. A stale or missing estimate during the MRM keeps the MRM (it is the safer state) and
      restarts the release timer. ``mrm`` becomes ``held_stop`` once the speed is at or below ``stop_speed_mps``.
   2. Otherwise an unresponsive driver (``condition.unresponsive``) starts the MRM, whatever R says (an
-     unresponsive driver often has no valid R: no face, eyes closed).
+     unresponsive driver often has no valid R: no face, eyes closed), and also when the estimate that carries
+     the flag is reported stale: the last thing known of the driver is that they do not respond.
   3. Otherwise a fault or an invalid R is ``failsafe`` (eta = 1), as before; else ``normal``.
 
 - **MRM command** (:func:`mrm_request`, applied through :meth:`control.engine.Engine.step`'s ``u_cap_mps2``):

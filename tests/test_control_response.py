@@ -112,6 +112,7 @@ def test_assess_response_modes() -> None:
     assert (d.mode, d.reason) == ("failsafe", "estimate stale 0.62 s")
     assert go("normal", None, 1.0, False, None, GONE, 20.0, P).mode == "mrm"  # no valid R: still the MRM
     assert go("failsafe", None, 1.0, True, None, GONE, 20.0, P).reason == UNRESPONSIVE
+    assert go("normal", None, 1.0, True, "estimate stale 0.62 s", GONE, 20.0, P).mode == "mrm"  # last known
     assert go("normal", None, 1.0, True, None, None, 20.0, P).mode == "normal"  # schema 1: R alone
     # in the MRM: a stale estimate keeps it (the safer state) and says so
     d = go("mrm", 5.0, 6.0, True, "estimate stale 0.62 s", OK, 10.0, P)
