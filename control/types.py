@@ -50,7 +50,8 @@ class ControlState:
     request limit); a_applied_mps2: the blended, clipped command u; a_mps2: the actuator state (follower
     acceleration). speed_mps / lead_speed_mps: follower and lead speed. e1_m = gap - desired gap; e2_mps its
     rate (vL - v - T a). gains: A-FTSMC's adaptive gains xi_hat (named by :func:`gain_names`), () otherwise.
-    reason: why the step ran in fail-safe (None in normal mode).
+    reason: why the step ran in fail-safe, mrm or held_stop (None in normal mode). In normal mode
+    eta = max(eta_c(R), floor of the driver states) (:func:`control.response.authority_floor`).
     """
 
     sim_time_s: float
