@@ -111,16 +111,6 @@ def _build_loop(scenario: str, controller: str, config: Path | None, duration: f
     return SharedControlLoop(lead, controller, cfg)
 
 
-def _read_trace(path: Path) -> list[tuple[float, float | None]]:
-    from control.csvio import read_reaction_trace
-
-    tr = read_reaction_trace(path)
-    return [
-        (float(t), None if not math.isfinite(float(r)) else float(r))
-        for t, r in zip(tr.t_s, tr.r_s, strict=True)
-    ]
-
-
 class _Publisher:
     """Publishes each step on hmvfas/<vehicle>/control/state (never blocks the loop: DROP)."""
 
@@ -157,7 +147,11 @@ def replay_control(
 ) -> int:
     """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
     Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
+    import numpy as np
+
     from bridge.recording import ControlRecorder
+    from control.csvio import read_reaction_trace
+    from control.replay import replay_schedule, shortfall_warning
     from control.watchdog import Watchdog
 
     cfg = load_bridge_config(bridge_config)
@@ -168,7 +162,14 @@ def replay_control(
     n_steps = int(round(loop.config.sim.duration_s / dt))
     with ControlRecorder(recording or RecordingConfig()) as recorder:
         logger = recorder if recorder.enabled else None
-        trace = _read_trace(reaction_trace)
+        trace = read_reaction_trace(reaction_trace)
+        if not loop_trace:
+            warning = shortfall_warning(
+                replay_schedule(trace, np.arange(n_steps, dtype=np.float64) * dt, stale_limit_s=stale),
+                str(reaction_trace),
+            )
+            if warning:
+                log.warning("%s", warning)
         driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger)
         result = run_replay(driver, trace, n_steps, dt, loop_trace=loop_trace)
     info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0)

@@ -23,16 +23,21 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, Protocol
 
+import numpy as np
+
 from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
+from control.csvio import ReactionTrace
+from control.replay import replay_schedule
 from control.types import FAILSAFE, NORMAL, ControlState, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
 
+TRACE_ENDED = "past the end of the reaction trace"
 FREEZE_EVERY = 100  # steps between gc.freeze() calls in the live loop
 
 
@@ -44,6 +49,8 @@ class StepLoop(Protocol):
 
 class WatchdogLike(Protocol):
     """control.watchdog.Watchdog."""
+
+    stale_limit_s: float
 
     def evaluate(
         self,
@@ -192,8 +199,14 @@ class StepDriver:
         reaction_time_s: float | None,
         last_valid_s: float | None,
         vision_alive: bool,
+        *,
+        reason: str | None = None,
     ) -> ControlStateMsg:
-        mode, reason = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
+        """One step; ``reason`` forces fail-safe with that reason (e.g. past the end of a replayed trace)."""
+        mode, why = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
+        if reason is not None:
+            mode, why = FAILSAFE, reason
+        reason = why
         r_used = reaction_time_s if mode == NORMAL else None
         state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"))
         if state.mode != mode:  # the loop is the authority on what it applied (e.g. it rejected the R)
@@ -296,54 +309,30 @@ def run_live(
 
 def run_replay(
     driver: StepDriver,
-    trace: Sequence[tuple[float, float | None]],
+    trace: ReactionTrace,
     n_steps: int,
     dt_s: float,
     *,
     loop_trace: bool = False,
-    from_first_valid: bool = True,
 ) -> RunResult:
-    """Re-run the controller on a recorded estimate, on simulated time.
-
-    ``trace`` is (timestamp_s, R or None) rows in time order (frames.csv). With ``from_first_valid`` (the
-    default) rows before the first known R are skipped, as the live controller waits for the first valid
-    estimate before its scenario starts; times are taken relative to the first row kept. At step k (t = k dt)
-    the estimate is the newest row with time <= t; the watchdog sees that row's time as the arrival time of
-    the last valid estimate, so gaps in the trace longer than the stale limit and unknown rows give fail-safe
-    exactly as a live run would. ``loop_trace`` repeats the trace (like --loop).
-    """
+    """Re-run the controller on a recorded estimate, on simulated time, by the replay rules of
+    :mod:`control.replay` (the same as ``hmvfas simulate --reaction-trace``): the first row is t = 0, at step k
+    (t = k dt) the estimate is the newest row with time <= t, the watchdog sees the time of the newest known R
+    as the arrival time of the last valid estimate (gaps longer than the stale limit and unknown rows give
+    fail-safe exactly as a live run would), and past the end of the trace the step is fail-safe ("past the end
+    of the reaction trace"). ``loop_trace`` repeats the trace (like --loop)."""
     res = driver.result
     res.steps_planned = n_steps
-    if from_first_valid:
-        first = next((j for j, (_, r) in enumerate(trace) if r is not None), len(trace))
-        trace = trace[first:]
-    if not trace:
-        rows: list[tuple[float, float | None]] = []
-        span = 0.0
-    else:
-        t_first = trace[0][0]
-        rows = [(t - t_first, r) for t, r in trace]
-        frame_dt = (rows[-1][0] / (len(rows) - 1)) if len(rows) > 1 else dt_s
-        span = rows[-1][0] + frame_dt
-    i = -1
-    offset = 0.0
-    last_valid: float | None = None
+    times = np.arange(n_steps, dtype=np.float64) * dt_s
+    sched = replay_schedule(trace, times, stale_limit_s=driver.watchdog.stale_limit_s, loop=loop_trace)
+    row_r = sched.row_r_s.tolist()
+    valid_t = sched.valid_time_s.tolist()
+    ended = sched.ended.tolist()
     for k in range(n_steps):
-        now = k * dt_s
-        while rows:
-            nxt, off = i + 1, offset
-            if nxt >= len(rows):
-                if not loop_trace:
-                    break
-                nxt, off = 0, offset + span
-            t_row = rows[nxt][0] + off
-            if t_row > now + 1e-9:
-                break
-            i, offset = nxt, off
-            if rows[i][1] is not None:
-                last_valid = t_row
-        r = rows[i][1] if i >= 0 else None
-        driver.step(k, now, now, r, last_valid, True)
+        now = float(times[k])
+        r = None if math.isnan(row_r[k]) else row_r[k]
+        last_valid = None if math.isnan(valid_t[k]) else valid_t[k]
+        driver.step(k, now, now, r, last_valid, True, reason=TRACE_ENDED if ended[k] else None)
         if res.collided:
             break
     return res

@@ -8,6 +8,7 @@ import itertools
 import json
 import math
 import re
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -62,7 +63,16 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="PATH.csv",
         help="R(t) trace: t_s or timestamp_s, reaction_time_s (empty/NaN = unknown -> fail-safe); "
-        "a dms frames.csv works",
+        "a dms frames.csv works. Its first row is t = 0; past its end R is unknown (fail-safe), "
+        "as in hmvfas control --reaction-trace",
+    )
+    p.add_argument(
+        "--stale-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --reaction-trace: R unknown (fail-safe) where the newest known R is older than S s "
+        "(a gap in the trace; default 0.5, the controller's [bridge] stale_limit_s)",
     )
     p.add_argument("--out", default=None, metavar="DIR", help="write per-run trace CSVs, plots, table, JSON")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
@@ -154,11 +164,20 @@ def _safe(name: str) -> str:
 def cmd_simulate(args: argparse.Namespace) -> int:
     if args.print_config:
         return _print_config(args)
+    from control.replay import DEFAULT_STALE_LIMIT_S
     from control.scenarios import build_scenarios
 
     cfg = _config(args)
     names = _controllers(args.controller)
-    scenarios = build_scenarios(args.scenario, cfg, _reaction_times(args.reaction_time), args.reaction_trace)
+    stale = DEFAULT_STALE_LIMIT_S if args.stale_limit is None else args.stale_limit
+    if not (math.isfinite(stale) and stale > 0.0):
+        raise ControlError(f"--stale-limit must be a positive number of seconds, got {stale}")
+    scenarios = build_scenarios(
+        args.scenario, cfg, _reaction_times(args.reaction_time), args.reaction_trace, stale_limit_s=stale
+    )
+    for sc in scenarios:
+        if sc.warning:
+            print(f"hmvfas simulate: warning: {sc.warning}", file=sys.stderr)
     out = Path(args.out) if args.out else None
     return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
 

@@ -13,6 +13,7 @@ from control.csvio import ReactionTrace, read_lead_csv, read_reaction_trace
 from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead, resample_lead
 from control.params import ControlConfig
+from control.replay import DEFAULT_STALE_LIMIT_S, replay_schedule, shortfall_warning
 
 SCENARIO_NAMES = ("eq62", "sudden")
 
@@ -32,13 +33,6 @@ def check_reaction_time(r_s: float) -> float:
     return float(r_s)
 
 
-def sample_trace(trace: ReactionTrace, times_s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Zero-order hold of the trace on ``times_s`` (first value before it starts, last after it ends)."""
-    idx = np.searchsorted(trace.t_s, times_s + 1e-9, side="right") - 1
-    out: NDArray[np.float64] = trace.r_s[np.clip(idx, 0, trace.r_s.shape[0] - 1)]
-    return out
-
-
 @dataclass(frozen=True)
 class Scenario:
     """``reaction_s[k]`` is R at step k (NaN = unknown -> fail-safe); ``label`` names the R schedule."""
@@ -48,6 +42,7 @@ class Scenario:
     reaction_s: NDArray[np.float64]
     label: str
     constant_r_s: float | None = None
+    warning: str | None = None  # e.g. the reaction trace ends before the scenario
 
 
 def constant_scenario(lead: LeadProfile, r_s: float, name: str | None = None) -> Scenario:
@@ -63,12 +58,21 @@ def sudden_scenario(cfg: ControlConfig) -> Scenario:
     return Scenario(name="sudden", lead=lead, reaction_s=r, label="sudden")
 
 
-def trace_scenario(lead: LeadProfile, trace: ReactionTrace, name: str | None = None) -> Scenario:
+def trace_scenario(
+    lead: LeadProfile,
+    trace: ReactionTrace,
+    name: str | None = None,
+    stale_limit_s: float = DEFAULT_STALE_LIMIT_S,
+) -> Scenario:
+    """R on the step grid by the replay rules of :mod:`control.replay` (the same as ``control
+    --reaction-trace``): t = 0 at the first row, unknown past the end or when stale."""
+    sched = replay_schedule(trace, lead.times(), stale_limit_s=stale_limit_s)
     return Scenario(
         name=name or lead.name,
         lead=lead,
-        reaction_s=sample_trace(trace, lead.times()),
+        reaction_s=sched.reaction_s,
         label=f"trace:{Path(trace.source).name}",
+        warning=shortfall_warning(sched, trace.source),
     )
 
 
@@ -87,6 +91,7 @@ def build_scenarios(
     cfg: ControlConfig,
     reaction_times: list[float] | None = None,
     reaction_trace: str | Path | None = None,
+    stale_limit_s: float = DEFAULT_STALE_LIMIT_S,
 ) -> list[Scenario]:
     """The runs one CLI invocation asks for (one per reaction time, or one with the trace/sudden schedule)."""
     if reaction_times and reaction_trace is not None:
@@ -101,9 +106,9 @@ def build_scenarios(
         return [sudden_scenario(cfg)]
     lead, own = load_lead(scenario, cfg)
     if reaction_trace is not None:
-        return [trace_scenario(lead, read_reaction_trace(reaction_trace))]
+        return [trace_scenario(lead, read_reaction_trace(reaction_trace), stale_limit_s=stale_limit_s)]
     if reaction_times:
         return [constant_scenario(lead, r) for r in reaction_times]
     if own is not None:
-        return [trace_scenario(lead, own)]
+        return [trace_scenario(lead, own, stale_limit_s=stale_limit_s)]
     return [constant_scenario(lead, r) for r in (0.2, 1.2, 2.0)]

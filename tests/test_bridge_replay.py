@@ -9,9 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bridge.controller_node import StepDriver, run_replay
+from control.csvio import ReactionTrace
 from control.loop import SharedControlLoop
 from control.watchdog import Watchdog
 
@@ -28,9 +30,17 @@ def _trace() -> list[tuple[float, float | None]]:
     return rows
 
 
+def _as_trace(rows: list[tuple[float, float | None]]) -> ReactionTrace:
+    return ReactionTrace(
+        t_s=np.array([t for t, _ in rows]),
+        r_s=np.array([math.nan if r is None else r for _, r in rows]),
+        source="test",
+    )
+
+
 def _replay(trace: list[tuple[float, float | None]], n: int, loop_trace: bool = False) -> StepDriver:
     driver = StepDriver(SharedControlLoop("eq62"), Watchdog(0.5), vehicle="ego")
-    run_replay(driver, trace, n, DT, loop_trace=loop_trace)
+    run_replay(driver, _as_trace(trace), n, DT, loop_trace=loop_trace)
     return driver
 
 
@@ -39,8 +49,8 @@ def test_replay_failsafe_windows_match_watchdog_rules() -> None:
     modes = [r.mode for r in d.result.rows]
     used = [r.reaction_time_s for r in d.result.rows]
     # stale once t - 1.0 > 0.5, i.e. from step 151 (t = 1.51 s) until the next row at t = 2.0 s (step 200)
-    # and unknown on [2.5, 2.6); after the last row (t = 2.95 s) it would go stale only at t > 3.45 s
-    expected_fail = set(range(151, 200)) | set(range(250, 260))
+    # and unknown on [2.5, 2.6); the trace covers [0, 2.95 + 0.05) s: past its end (step 300) fail-safe
+    expected_fail = set(range(151, 200)) | set(range(250, 260)) | set(range(300, 320))
     assert {k for k, m in enumerate(modes) if m == "failsafe"} == expected_fail
     assert all(u == 1.2 for u in used[:151]) and all(u == 1.5 for u in used[200:250])
     assert all(d.result.rows[k].eta == 1.0 for k in expected_fail)
@@ -50,9 +60,11 @@ def test_replay_failsafe_windows_match_watchdog_rules() -> None:
         ("failsafe", "normal", 200),
         ("normal", "failsafe", 250),
         ("failsafe", "normal", 260),
+        ("normal", "failsafe", 300),
     ]
     assert d.result.transitions[1].reason == "estimate stale 0.51 s"
     assert d.result.transitions[3].reason == "reaction time unknown"
+    assert d.result.transitions[5].reason == "past the end of the reaction trace"
 
 
 def test_replay_equals_hand_stepped_loop_and_is_deterministic() -> None:
@@ -72,7 +84,8 @@ def test_loop_trace_repeats() -> None:
     d = _replay(trace, 400, loop_trace=True)
     assert all(r.mode == "normal" and r.reaction_time_s == 0.8 for r in d.result.rows)
     d2 = _replay(trace, 400)
-    assert d2.result.rows[110].mode == "failsafe"  # without looping: stale after 0.5 + 0.5 s
+    # without looping: past the end of the trace (0.5 s + one 0.5 s period) from step 100
+    assert [r.mode for r in d2.result.rows].index("failsafe") == 100
 
 
 def test_cli_replay_of_frames_csv(tmp_path: Path) -> None:
@@ -109,10 +122,11 @@ def test_cli_replay_of_frames_csv(tmp_path: Path) -> None:
     assert runs[0] == runs[1]
     s = json.loads((out / "summary.json").read_text())
     assert s["run_mode"] == "replay" and s["steps"] == 500
-    # the unknown first second is skipped (the live controller waits for the first valid estimate too);
-    # then R is fresh until the last row at t = 2.96 s and stale from t > 3.46 s (step 347)
-    assert s["failsafe_steps"] == 500 - 347
-    assert math.isclose(s["failsafe_time_s"], 1.53)
+    # t = 0 at the first row: R unknown for the first second (calibrating, steps 0-99), then known until the
+    # trace ends at 3.96 + 0.04 s (step 400); past its end fail-safe, and a one-line warning says so
+    assert s["failsafe_steps"] == 100 + 100
+    assert math.isclose(s["failsafe_time_s"], 2.0)
+    assert "covers 4.00 s, the scenario runs to t = 4.99 s" in p.stderr
 
 
 def test_cli_bad_trace_is_one_line_error(tmp_path: Path) -> None:

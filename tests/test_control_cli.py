@@ -138,6 +138,7 @@ def test_reaction_trace_from_dms_frames_csv(tmp_path: Path, capsys: pytest.Captu
     assert trace.t_s[0] == 0.0 and math.isnan(trace.r_s[750]) and trace.r_s[0] == 1.2
     cfg = load_config()
     (sc,) = build_scenarios("eq62", cfg, reaction_trace=frames)
+    assert sc.warning is None  # 2501 rows at 25 fps cover [0, 100.04) s
     tr, m = run_with_metrics(sc, "a-ftsmc", cfg)
     assert np.all(tr.failsafe[3000:3501]) and not tr.failsafe[2999] and not tr.failsafe[3504]
     assert np.all(tr["eta"][3000:3501] == 1.0) and np.all(tr["r_driver_s"][3000:3501] == 2.0)
@@ -276,7 +277,10 @@ def test_reaction_trace_from_frames_csv_written_by_dms_records(tmp_path: Path) -
     (sc,) = build_scenarios("eq62", cfg, reaction_trace=path)
     tr, _ = run_with_metrics(sc, "a-ftsmc", cfg)
     assert np.all(tr.failsafe[300:500]) and not tr.failsafe[299] and not tr.failsafe[500]
-    assert tr["eta"][-1] == pytest.approx(0.5 * (1 + math.tanh(3 * (1.099 - 1.0))), abs=1e-9)
+    # the last row (t = 299/30 s, R = 1.099) holds for one frame period; past t = 10 s R is unknown
+    assert tr["eta"][999] == pytest.approx(0.5 * (1 + math.tanh(3 * (1.099 - 1.0))), abs=1e-9)
+    assert np.all(tr.failsafe[1000:]) and np.all(tr["eta"][1000:] == 1.0)
+    assert sc.warning is not None and "covers 10.00 s, the scenario runs to t = 100.00 s" in sc.warning
 
 
 def test_print_config_applies_config_and_set(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
