@@ -8,8 +8,6 @@ A metrics table is printed at the end, also after Ctrl-C (the run is then marked
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import logging
 import math
@@ -18,12 +16,14 @@ import signal
 import sys
 import threading
 import time
-from contextlib import ExitStack
-from dataclasses import dataclass, fields
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from bridge import keys
+from bridge.control_trace import TraceWriter, trace_csv
 from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
@@ -31,28 +31,12 @@ from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
 from control.infra.atomic import atomic_write
+from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
 
 if TYPE_CHECKING:
     from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
-
-
-def trace_csv(rows: list[ControlStateMsg]) -> str:
-    names = [f.name for f in fields(ControlStateMsg) if f.name not in ("vehicle", "gains")]
-    gain_names = sorted({g for r in rows for g in r.gains})
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow([*names, *(f"gain_{g}" for g in gain_names)])
-    for r in rows:
-        vals = [getattr(r, n) for n in names]
-        w.writerow(
-            [
-                *("" if v is None else (repr(v) if isinstance(v, float) else v) for v in vals),  # round-trip exact
-                *(repr(float(r.gains.get(g, math.nan))) for g in gain_names),
-            ]
-        )
-    return buf.getvalue()
 
 
 def _fmt(v: Any) -> str:
@@ -154,15 +138,17 @@ def replay_control(
     from control.replay import replay_schedule, shortfall_warning
     from control.watchdog import Watchdog
 
+    check_out_dir(out)
     cfg = load_bridge_config(bridge_config)
     vehicle_id = keys.check_vehicle_id(vehicle or cfg.bridge.vehicle)
     stale = stale_limit if stale_limit is not None else cfg.bridge.stale_limit_s
     loop = _build_loop(scenario, controller, config, duration)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
-    with ControlRecorder(recording or RecordingConfig()) as recorder:
+    trace = read_reaction_trace(reaction_trace)
+    writer = TraceWriter(out / TRACE_CSV, loop.gain_names)
+    with _discard_on_error(writer), ControlRecorder(recording or RecordingConfig()) as recorder:
         logger = recorder if recorder.enabled else None
-        trace = read_reaction_trace(reaction_trace)
         if not loop_trace:
             warning = shortfall_warning(
                 replay_schedule(trace, np.arange(n_steps, dtype=np.float64) * dt, stale_limit_s=stale),
@@ -170,10 +156,10 @@ def replay_control(
             )
             if warning:
                 log.warning("%s", warning)
-        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger)
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger, sink=writer)
         result = run_replay(driver, trace, n_steps, dt, loop_trace=loop_trace)
     info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0)
-    return _write_results(out, _summary(info, loop, result, dt), result.rows)
+    return _write_results(out, _summary(info, loop, result, dt), writer)
 
 
 def main_control(args: argparse.Namespace) -> int:
@@ -195,6 +181,7 @@ def main_control(args: argparse.Namespace) -> int:
             bridge_config=args.bridge_config,
             recording=config_from_args(args),
         )
+    check_out_dir(args.out)
     cfg = load_bridge_config(args.bridge_config)
     vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
     stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
@@ -211,7 +198,9 @@ def main_control(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     if args.rt_priority:
         _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
+    writer = TraceWriter(args.out / TRACE_CSV, loop.gain_names)
     with ExitStack() as stack:
+        stack.enter_context(_discard_on_error(writer))
         recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
         logger = recorder if recorder.enabled else None
         from bridge.process import check_parent, watch_parent
@@ -238,7 +227,7 @@ def main_control(args: argparse.Namespace) -> int:
         waited = wait_for_estimate(receiver, session, wait_s, stop)
         if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
             log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
-        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish)
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish, sink=writer)
         driver.result.waited_for_vision_s = waited
         log.info(
             "running %s with %s: %d steps of %.0f ms (time scale %g)",
@@ -252,15 +241,49 @@ def main_control(args: argparse.Namespace) -> int:
         sys.setswitchinterval(0.0005)
         result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
     info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
-    return _write_results(args.out, _summary(info, loop, result, dt), result.rows)
+    return _write_results(args.out, _summary(info, loop, result, dt), writer)
 
 
-def _write_results(out: Path, summary: dict[str, Any], rows: list[ControlStateMsg]) -> int:
-    """control_trace.csv and summary.json into ``out``, the metrics table on stdout; the exit status."""
-    atomic_write(out / "control_trace.csv", trace_csv(rows))
-    atomic_write(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+TRACE_CSV = "control_trace.csv"
+SUMMARY_JSON = "summary.json"
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an output folder that cannot be written before any work starts (one line, exit 2)."""
+    problem = output_dir_problem(out)
+    if problem is not None:
+        raise BridgeError(problem)
+
+
+@contextmanager
+def _discard_on_error(writer: TraceWriter) -> Iterator[None]:
+    """Remove the trace's work file when the run fails before it could be committed."""
+    try:
+        yield
+    except BaseException:
+        writer.discard()
+        raise
+
+
+def _write_results(out: Path, summary: dict[str, Any], writer: TraceWriter) -> int:
+    """Commit control_trace.csv (streamed during the run), write summary.json, print the metrics table;
+    the exit status. A failed write raises :class:`OutputWriteError` (exit 1) after the summary is tried."""
+    trace_error: OutputWriteError | None = None
+    try:
+        writer.close()
+    except OutputWriteError as exc:
+        trace_error = exc
+        summary["trace_error"] = str(exc)
+    try:
+        atomic_write(out / SUMMARY_JSON, json.dumps(summary, indent=2, allow_nan=False, default=str) + "\n")
+    except OSError as exc:
+        raise OutputWriteError(
+            f"cannot write {out / SUMMARY_JSON}: {describe_os_error(exc)}" + (f"; {trace_error}" if trace_error else "")
+        ) from None
     print(metrics_table(summary))
-    print(f"hmvfas control: results in {out} (summary.json, control_trace.csv)")
+    if trace_error is not None:
+        raise trace_error
+    print(f"hmvfas control: results in {out} ({SUMMARY_JSON}, {TRACE_CSV})")
     if summary["collision"]:
         return 1
     return 130 if summary["interrupted"] else 0

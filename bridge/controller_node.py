@@ -32,6 +32,7 @@ import numpy as np
 from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
 from control.csvio import ReactionTrace
+from control.infra.histogram import LogHistogram
 from control.replay import replay_schedule
 from control.types import FAILSAFE, NORMAL, ControlState, Mode, gain_names
 
@@ -128,43 +129,47 @@ class Transition:
 
 @dataclass
 class RunResult:
-    """Everything one controller run produced."""
+    """Everything one controller run produced, in bounded memory: counters and a lateness histogram; the rows
+    themselves go to the driver's ``sink`` as they are made (e.g. :class:`bridge.control_trace.TraceWriter`)."""
 
-    rows: list[ControlStateMsg] = field(default_factory=list)
     transitions: list[Transition] = field(default_factory=list)
+    steps: int = 0
     steps_planned: int = 0
+    failsafe_steps: int = 0
+    min_gap_m: float | None = None
+    last_sim_time_s: float | None = None
     deadline_misses: int = 0
-    start_lateness_s: list[float] = field(default_factory=list)  # step start - its deadline, s (live only)
+    # step start - its deadline, s (live only): 1 % / 1 us bins, see control.infra.histogram
+    start_lateness: LogHistogram = field(default_factory=LogHistogram)
     interrupted: bool = False
     collided: bool = False
     receive: dict[str, Any] = field(default_factory=dict)
     waited_for_vision_s: float = 0.0
 
-    @property
-    def failsafe_steps(self) -> int:
-        return sum(1 for r in self.rows if r.mode == FAILSAFE)
+    def count(self, msg: ControlStateMsg) -> None:
+        """Add one step's row to the counters."""
+        self.steps += 1
+        self.failsafe_steps += msg.mode == FAILSAFE
+        self.min_gap_m = msg.gap_m if self.min_gap_m is None else min(self.min_gap_m, msg.gap_m)
+        self.last_sim_time_s = msg.sim_time_s
 
     def summary(self, dt_s: float) -> dict[str, Any]:
-        gaps = [r.gap_m for r in self.rows]
-        late = sorted(self.start_lateness_s)
-
-        def pct(p: float) -> float | None:
-            return late[min(len(late) - 1, int(p * len(late)))] if late else None
-
+        late = self.start_lateness
         return {
-            "steps": len(self.rows),
+            "steps": self.steps,
             "steps_planned": self.steps_planned,
             "dt_s": dt_s,
             "interrupted": self.interrupted,
             "collision": self.collided,
-            "min_gap_m": min(gaps) if gaps else None,
+            "min_gap_m": self.min_gap_m,
             "failsafe_steps": self.failsafe_steps,
             "failsafe_time_s": self.failsafe_steps * dt_s,
             "deadline_misses": self.deadline_misses,
-            "deadline_miss_ratio": self.deadline_misses / len(self.rows) if self.rows else 0.0,
-            "start_lateness_p50_s": pct(0.5),
-            "start_lateness_p99_s": pct(0.99),
-            "start_lateness_max_s": late[-1] if late else None,
+            "deadline_miss_ratio": self.deadline_misses / self.steps if self.steps else 0.0,
+            "start_lateness_p50_s": late.quantile(0.5),
+            "start_lateness_p99_s": late.quantile(0.99),
+            "start_lateness_max_s": late.max,
+            "start_lateness_resolution": f"{late.rel:.0%} of the value or {late.floor_s * 1e6:g} us",
             "waited_for_vision_s": self.waited_for_vision_s,
             "transitions": [asdict(t) for t in self.transitions],
             "receive": self.receive,
@@ -182,8 +187,11 @@ class StepDriver:
         vehicle: str,
         logger: StepLogger | None = None,
         publish: Callable[[ControlStateMsg], None] | None = None,
+        sink: Callable[[ControlStateMsg], None] | None = None,
     ) -> None:
+        """``sink`` receives every row (the trace writer; a list's ``append`` in tests)."""
         self.loop = loop
+        self.sink = sink
         self.watchdog = watchdog
         self.vehicle = vehicle
         self.logger = logger
@@ -241,7 +249,9 @@ class StepDriver:
             if self.logger is not None:
                 self.logger.log_event(text, warn=mode == FAILSAFE)
             self._mode = mode
-        self.result.rows.append(msg)
+        self.result.count(msg)
+        if self.sink is not None:
+            self.sink(msg)
         if state.collision or msg.gap_m <= 0.0:
             self.result.collided = True
         if self.publish is not None:
@@ -293,14 +303,14 @@ def run_live(
         if delay > 0:
             time.sleep(delay)
         start = time.monotonic()
-        res.start_lateness_s.append(max(start - deadline, 0.0))
+        res.start_lateness.add(max(start - deadline, 0.0))
         snap: Snapshot = receiver.snapshot()
         r = snap.latest.reaction_time_s if snap.latest is not None else None
-        driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive)
+        msg = driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive)
         if time.monotonic() > deadline + period_s:
             res.deadline_misses += 1
         if res.collided:
-            log.error("collision at t=%.2f s: stopping", res.rows[-1].sim_time_s)
+            log.error("collision at t=%.2f s: stopping", msg.sim_time_s)
             break
     res.receive = receiver.stats()
     gc.unfreeze()

@@ -6,16 +6,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from control.config import load_config
 from control.controllers import check_name, make_controller
-from control.engine import Engine, StepOut, resolve_reaction
+from control.engine import Engine, resolve_reaction
 from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead
-from control.metrics import RunMetrics, compute
+from control.metrics import MetricsAccumulator, RunMetrics
 from control.params import ControlConfig
-from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition
+from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, gain_names
 
 
 class SharedControlLoop:
@@ -46,8 +44,7 @@ class SharedControlLoop:
         self._engine = Engine(self.config, self._ctl, float(lead.v_mps[0]))
         self._v_lead = lead.v_mps.tolist()
         self._a_lead = lead.a_mps2.tolist()
-        self._record = record
-        self._log: list[StepOut] = []
+        self._metrics = MetricsAccumulator(lead) if record else None  # O(1) memory: no step history
         self._last: ControlState | None = None
 
     @property
@@ -58,6 +55,11 @@ class SharedControlLoop:
     def t_s(self) -> float:
         """Time of the next step, s."""
         return self._engine.k * self.dt_s
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """Names of the controller's adaptive gains (the gains of each :class:`ControlState`, in order)."""
+        return tuple(gain_names(len(self._ctl.gains())))
 
     @property
     def finished(self) -> bool:
@@ -91,8 +93,8 @@ class SharedControlLoop:
         v_lead, a_lead = self._lead_at(self._engine.k)
         gains = self._ctl.gains()
         out = self._engine.step(r_drv, eta, v_lead, a_lead)
-        if self._record:
-            self._log.append(out)
+        if self._metrics is not None:
+            self._metrics.add(out.sim_time_s, out.gap_m, out.e1_m, out.a_mps2, out.a_lead_mps2)
         state = ControlState(
             sim_time_s=out.sim_time_s,
             reaction_time_s=None if fail else r_drv,
@@ -116,22 +118,14 @@ class SharedControlLoop:
         return state
 
     def metrics(self) -> RunMetrics:
-        """Section-4 metrics of the steps so far (windows beyond the run are reported as not settled)."""
-        if not self._record:
+        """Section-4 metrics of the steps so far (windows beyond the run are reported as not settled), kept
+        incrementally (:class:`~control.metrics.MetricsAccumulator`: the loop keeps no step history)."""
+        if self._metrics is None:
             raise ControlError("metrics need a loop created with record=True")
-        if not self._log:
+        if self._metrics.n == 0:
             raise ControlError("no steps yet")
-        arr = np.array(self._log, dtype=np.float64)
-        f = StepOut._fields
-        col = {name: arr[:, i] for i, name in enumerate(f)}
         gains = self._ctl.gains()
-        return compute(
-            col["sim_time_s"],
-            col["gap_m"],
-            col["e1_m"],
-            col["a_mps2"],
-            col["a_lead_mps2"],
-            self.lead,
+        return self._metrics.result(
             scenario=self.lead.name,
             controller=self.controller_name,
             reaction_time_s=None,

@@ -175,3 +175,146 @@ def compute(
         mean_ts_accel_s=sum_acc / nw,
         label=label,
     )
+
+
+class _WindowState:
+    """Running state of one post-manoeuvre window [lo, hi) for :class:`MetricsAccumulator`."""
+
+    def __init__(self, lo: float, hi: float) -> None:
+        self.lo, self.hi = lo, hi
+        self.n = 0
+        self.settle = [_SettleState(), _SettleState()]  # e1, accel error
+        self.latched = 0
+        self.reversals = 0
+        self.settled_max: float | None = None  # max |e1| on [lo + SETTLE_DELAY_S, hi)
+
+
+class _SettleState:
+    def __init__(self) -> None:
+        self.any_bad = False
+        self.last_bad = False  # the newest sample was outside the band
+        self.t_after_bad: float | None = None  # first sample after the newest bad one
+
+    def add(self, t: float, bad: bool) -> None:
+        if bad:
+            self.any_bad, self.last_bad, self.t_after_bad = True, True, None
+        elif self.last_bad:
+            self.last_bad, self.t_after_bad = False, t
+
+    def result(self, lo: float, n: int, stopped: bool) -> float | None:
+        if stopped or n == 0:
+            return None
+        if not self.any_bad:
+            return 0.0
+        if self.last_bad or self.t_after_bad is None:
+            return None
+        return self.t_after_bad - lo
+
+
+class MetricsAccumulator:
+    """The metrics of :func:`compute`, fed one step at a time in O(1) memory (for the live loop, whose runs
+    have no end known in advance). Equal to :func:`compute` on the same steps: the extremes, windows and
+    settling times exactly, the RMS jerk up to the rounding of a running sum (tests compare both)."""
+
+    def __init__(self, lead: LeadProfile) -> None:
+        self.lead = lead
+        self._windows = [_WindowState(lo, hi) for lo, hi in post_windows(lead)]
+        self._excl = [(ts, ts + EXCLUDE_AFTER_STEP_S) for ts in lead.accel_steps()]
+        self.n = 0
+        self.t_end = math.nan
+        self.min_gap = math.inf
+        self.max_e1 = 0.0
+        self.max_acc = 0.0
+        self.max_kept: float | None = None
+        self._prev_a: float | None = None
+        self._jerk_sq = 0.0
+        self._jerk_c = 0.0  # Neumaier compensation of the running sum
+        self._jerk_n = 0
+
+    @staticmethod
+    def _inside(t: float, lo: float, hi: float) -> bool:
+        return t >= lo - _TOL and t < hi - _TOL
+
+    def add(self, t: float, gap: float, e1: float, a: float, a_lead: float) -> None:
+        acc_err = a - a_lead
+        self.n += 1
+        self.t_end = t
+        self.min_gap = min(self.min_gap, gap)
+        self.max_e1 = max(self.max_e1, abs(e1))
+        self.max_acc = max(self.max_acc, abs(acc_err))
+        if not any(self._inside(t, lo, hi) for lo, hi in self._excl):
+            self.max_kept = abs(acc_err) if self.max_kept is None else max(self.max_kept, abs(acc_err))
+        if self._prev_a is not None:
+            j = (a - self._prev_a) / self.lead.dt_s
+            x = j * j
+            s = self._jerk_sq + x
+            if abs(self._jerk_sq) >= abs(x):
+                self._jerk_c += (self._jerk_sq - s) + x
+            else:
+                self._jerk_c += (x - s) + self._jerk_sq
+            self._jerk_sq = s
+            self._jerk_n += 1
+        self._prev_a = a
+        for w in self._windows:
+            if not self._inside(t, w.lo, w.hi):
+                continue
+            w.n += 1
+            w.settle[0].add(t, abs(e1) > E1_BAND_M)
+            w.settle[1].add(t, abs(acc_err) > ACC_BAND_MPS2)
+            sign = 1 if a > OSC_THRESHOLD_MPS2 else (-1 if a < -OSC_THRESHOLD_MPS2 else 0)
+            if sign:
+                if w.latched != 0 and sign != w.latched:
+                    w.reversals += 1
+                w.latched = sign
+            if self._inside(t, w.lo + SETTLE_DELAY_S, w.hi):
+                w.settled_max = abs(e1) if w.settled_max is None else max(w.settled_max, abs(e1))
+
+    def result(
+        self,
+        *,
+        scenario: str,
+        controller: str,
+        reaction_time_s: float | None,
+        collision: bool,
+        final_gains: tuple[float, ...] | None,
+        label: str = "",
+    ) -> RunMetrics:
+        if self.n == 0:
+            raise ValueError("no steps")
+        settled: float | None = None
+        if not collision:
+            vals = [w.settled_max for w in self._windows if w.settled_max is not None]
+            settled = max(vals) if vals else None
+        ts_e1: list[float | None] = []
+        ts_acc: list[float | None] = []
+        sum_e1 = sum_acc = 0.0
+        for w in self._windows:
+            stopped = collision and self.t_end < w.hi - _TOL
+            te = w.settle[0].result(w.lo, w.n, stopped)
+            ta = w.settle[1].result(w.lo, w.n, stopped)
+            ts_e1.append(te)
+            ts_acc.append(ta)
+            sum_e1 += (w.hi - w.lo) if te is None else te
+            sum_acc += (w.hi - w.lo) if ta is None else ta
+        nw = max(len(self._windows), 1)
+        jerk_sq = self._jerk_sq + self._jerk_c
+        return RunMetrics(
+            scenario=scenario,
+            controller=controller,
+            reaction_time_s=reaction_time_s,
+            collision=collision,
+            collision_time_s=self.t_end if collision else None,
+            min_gap_m=self.min_gap,
+            max_abs_e1_m=self.max_e1,
+            settled_abs_e1_m=settled,
+            max_abs_accel_error_mps2=self.max_acc,
+            accel_error_excl_3s_mps2=0.0 if self.max_kept is None else self.max_kept,
+            rms_jerk_mps3=math.sqrt(jerk_sq / self._jerk_n) if self._jerk_n else 0.0,
+            stabilisation_time_e1_s=ts_e1,
+            stabilisation_time_accel_s=ts_acc,
+            final_adaptive_gains=None if final_gains is None else [float(x) for x in final_gains],
+            oscillations=max((w.reversals for w in self._windows), default=0),
+            mean_ts_e1_s=sum_e1 / nw,
+            mean_ts_accel_s=sum_acc / nw,
+            label=label,
+        )

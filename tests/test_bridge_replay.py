@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from bridge.controller_node import StepDriver, run_replay
+from bridge.schema import ControlStateMsg
 from control.csvio import ReactionTrace
 from control.loop import SharedControlLoop
 from control.watchdog import Watchdog
@@ -38,22 +39,27 @@ def _as_trace(rows: list[tuple[float, float | None]]) -> ReactionTrace:
     )
 
 
-def _replay(trace: list[tuple[float, float | None]], n: int, loop_trace: bool = False) -> StepDriver:
-    driver = StepDriver(SharedControlLoop("eq62"), Watchdog(0.5), vehicle="ego")
+def _replay(
+    trace: list[tuple[float, float | None]], n: int, loop_trace: bool = False
+) -> tuple[StepDriver, list[ControlStateMsg]]:
+    rows: list[ControlStateMsg] = []
+    driver = StepDriver(SharedControlLoop("eq62"), Watchdog(0.5), vehicle="ego", sink=rows.append)
     run_replay(driver, _as_trace(trace), n, DT, loop_trace=loop_trace)
-    return driver
+    return driver, rows
 
 
 def test_replay_failsafe_windows_match_watchdog_rules() -> None:
-    d = _replay(_trace(), 320)
-    modes = [r.mode for r in d.result.rows]
-    used = [r.reaction_time_s for r in d.result.rows]
+    d, rows = _replay(_trace(), 320)
+    modes = [r.mode for r in rows]
+    used = [r.reaction_time_s for r in rows]
     # stale once t - 1.0 > 0.5, i.e. from step 151 (t = 1.51 s) until the next row at t = 2.0 s (step 200)
     # and unknown on [2.5, 2.6); the trace covers [0, 2.95 + 0.05) s: past its end (step 300) fail-safe
     expected_fail = set(range(151, 200)) | set(range(250, 260)) | set(range(300, 320))
     assert {k for k, m in enumerate(modes) if m == "failsafe"} == expected_fail
     assert all(u == 1.2 for u in used[:151]) and all(u == 1.5 for u in used[200:250])
-    assert all(d.result.rows[k].eta == 1.0 for k in expected_fail)
+    assert all(rows[k].eta == 1.0 for k in expected_fail)
+    assert d.result.steps == 320 and d.result.failsafe_steps == len(expected_fail)
+    assert d.result.min_gap_m == min(r.gap_m for r in rows)
     assert [(t.from_mode, t.to_mode, t.step) for t in d.result.transitions] == [
         ("start", "normal", 0),
         ("normal", "failsafe", 151),
@@ -69,23 +75,23 @@ def test_replay_failsafe_windows_match_watchdog_rules() -> None:
 
 def test_replay_equals_hand_stepped_loop_and_is_deterministic() -> None:
     trace = _trace()
-    a = _replay(trace, 300)
-    b = _replay(trace, 300)
-    assert a.result.rows == b.result.rows
+    _, a = _replay(trace, 300)
+    _, b = _replay(trace, 300)
+    assert a == b
     # the same loop stepped by hand with the R the rules give
     ref = SharedControlLoop("eq62")
-    for k, row in enumerate(a.result.rows):
+    for k, row in enumerate(a):
         st = ref.step(row.reaction_time_s, None if row.mode == "normal" else "x")
         assert st.gap_m == row.gap_m and st.eta == row.eta and st.sim_time_s == pytest.approx(k * DT)
 
 
 def test_loop_trace_repeats() -> None:
     trace = [(0.0, 0.8), (0.5, 0.8)]  # rows every 0.5 s: span 1.0 s when looped, never stale
-    d = _replay(trace, 400, loop_trace=True)
-    assert all(r.mode == "normal" and r.reaction_time_s == 0.8 for r in d.result.rows)
-    d2 = _replay(trace, 400)
+    _, rows = _replay(trace, 400, loop_trace=True)
+    assert all(r.mode == "normal" and r.reaction_time_s == 0.8 for r in rows)
+    _, rows2 = _replay(trace, 400)
     # without looping: past the end of the trace (0.5 s + one 0.5 s period) from step 100
-    assert [r.mode for r in d2.result.rows].index("failsafe") == 100
+    assert [r.mode for r in rows2].index("failsafe") == 100
 
 
 def test_cli_replay_of_frames_csv(tmp_path: Path) -> None:

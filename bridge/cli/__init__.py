@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 from bridge.errors import BridgeError
 from control.errors import ControlError
+from control.infra.outputs import OutputWriteError
 from dms.errors import DmsError
 from models.errors import ModelError
 
@@ -85,6 +86,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"hmvfas {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OutputWriteError as exc:  # a write failed mid-run (disk full, permission, vanished folder)
+        print(f"hmvfas {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"hmvfas {args.command}: interrupted", file=sys.stderr)
         return 130
