@@ -167,6 +167,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from control.replay import DEFAULT_STALE_LIMIT_S
     from control.scenarios import build_scenarios
 
+    if args.out:
+        from control.infra.outputs import output_dir_problem
+
+        problem = output_dir_problem(args.out)
+        if problem is not None:  # refused before any run
+            raise ControlError(problem)
     cfg = _config(args)
     names = _controllers(args.controller)
     stale = DEFAULT_STALE_LIMIT_S if args.stale_limit is None else args.stale_limit

@@ -142,6 +142,7 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    from control.infra.outputs import output_dir_problem
     from dms.config import load_config
     from dms.errors import DmsError
 
@@ -159,6 +160,9 @@ def handle(args: argparse.Namespace) -> int:
     source = parse_source(args.source, args.camera)
     cfg = load_config(args.config, args.sets)
     out = args.out if args.out is not None else Path("out") / "dms" / source.stem
+    problem = output_dir_problem(out)
+    if problem is not None:  # refused before any frame is read
+        raise DmsError(problem)
     if source.path is not None:
         from dms.batch import find_videos
         from dms.sources import list_images, list_videos

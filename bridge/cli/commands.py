@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from bridge.errors import BridgeError
 from dms.pipeline_cli import add_source_arguments
 
 
@@ -222,15 +223,26 @@ def _control(args: argparse.Namespace) -> int:
     return main_control(args)
 
 
+def check_out(out: Path | None) -> None:
+    """An output folder that cannot be written is refused before any work (one line, exit 2)."""
+    from control.infra.outputs import output_dir_problem
+
+    problem = None if out is None else output_dir_problem(out)
+    if problem is not None:
+        raise BridgeError(problem)
+
+
 def _vision(args: argparse.Namespace) -> int:
     from bridge.vision_main import main_vision
 
+    check_out(args.out)
     return main_vision(args)
 
 
 def _run(args: argparse.Namespace) -> int:
     from bridge.run_main import main_run
 
+    check_out(args.out)
     return main_run(args)
 
 
