@@ -4,8 +4,15 @@ Rows are appended to a hidden work file in the output folder as frames finish; a
 ``checkpoint_s`` seconds, and when the run ends for any reason) the work file is copied to a temporary file
 in the same folder and moved over ``frames.csv``, and ``events.json`` / ``summary.json`` are rewritten the same
 way (:mod:`control.infra.atomic`: fsync, ``os.replace``). A reader therefore sees either the previous or the next
-complete file, never a half-written one. An interrupted run (Ctrl-C, SIGTERM) closes with ``summary.json``
-marked ``"complete": false`` and every frame finished so far in ``frames.csv``.
+complete file, never a half-written one. The final checkpoint renames the work file onto ``frames.csv`` (no
+copy, so it needs no free space). An interrupted run (Ctrl-C, SIGTERM) closes with ``summary.json`` marked
+``"complete": false`` and every frame finished so far in ``frames.csv``.
+
+A failed write or checkpoint (disk full, permission, a vanished folder) raises
+:class:`~control.infra.outputs.OutputWriteError` (one line; ``hmvfas`` exits 1). The work file is never deleted
+after a failure: it is cut back to its last complete row and renamed onto ``frames.csv`` (``summary.json``
+marked ``stopped_by: "write error"`` when it still fits), or, when even the rename fails, kept under its own
+name; the message says how many rows were kept and where.
 """
 
 from __future__ import annotations
@@ -24,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from control.infra.atomic import atomic_target, atomic_write
+from control.infra.atomic import atomic_target, atomic_write, commit
+from control.infra.outputs import OutputWriteError, describe_os_error
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
@@ -141,6 +149,34 @@ class SummaryAccumulator:
         self.latency_ms.append(r.latency_ms)
 
 
+def _count_rows(path: Path) -> int:
+    """Complete data rows (newline-terminated lines after the header) of a CSV file, read in chunks."""
+    lines = 0
+    with path.open("rb") as fh:
+        while chunk := fh.read(1 << 20):
+            lines += chunk.count(b"\n")
+    return max(lines - 1, 0)
+
+
+def _cut_to_last_row(path: Path) -> int:
+    """Truncate ``path`` after its last newline (a write cut short leaves half a row); returns the rows kept.
+    Truncating frees space, so it works on a full disk."""
+    size = path.stat().st_size
+    with path.open("r+b") as fh:
+        end = size
+        while end > 0:
+            start = max(end - (1 << 16), 0)
+            fh.seek(start)
+            chunk = fh.read(end - start)
+            nl = chunk.rfind(b"\n")
+            if nl >= 0:
+                end = start + nl + 1
+                break
+            end = start
+        fh.truncate(end)
+    return _count_rows(path)
+
+
 class RunWriter:
     """Writes one run's output folder; use as a context manager around the record loop.
 
@@ -192,18 +228,27 @@ class RunWriter:
             self._csv.writeheader()
         self._last_ckpt = time.monotonic()
         self._closed = False
+        self._failed: OutputWriteError | None = None
         self.last_summary: dict[str, Any] = {}
         self.checkpoint(complete=False)
 
     # -- feeding
     def write(self, record: FrameRecord, face: FrameResult | None = None) -> None:
-        """Append one frame; ``face`` (the face stage's result) feeds ``landmarks.parquet`` when enabled."""
-        if self._csv is not None:
-            self._csv.writerow(record.to_row())
-        if self._parquet is not None:
-            self._parquet.write(record)
-        if self._landmarks is not None:
-            self._landmarks.write(record, face if face is not None else FrameResult.no_face("not recorded"))
+        """Append one frame; ``face`` (the face stage's result) feeds ``landmarks.parquet`` when enabled.
+
+        A failed write (disk full, permission, a vanished folder) raises :class:`OutputWriteError` (one line);
+        :meth:`close` then keeps every row written so far (see :meth:`close`)."""
+        if self._failed is not None:
+            raise self._failed
+        try:
+            if self._csv is not None:
+                self._csv.writerow(record.to_row())
+            if self._parquet is not None:
+                self._parquet.write(record)
+            if self._landmarks is not None:
+                self._landmarks.write(record, face if face is not None else FrameResult.no_face("not recorded"))
+        except OSError as exc:
+            raise self._fail(exc) from None
         self.acc.add(record)
         if time.monotonic() - self._last_ckpt >= self.checkpoint_s:
             self.checkpoint(complete=False)
@@ -218,15 +263,32 @@ class RunWriter:
         self._stopped_by = reason
 
     # -- checkpoints
-    def checkpoint(self, *, complete: bool) -> None:
-        if self._fh is not None:
-            self._fh.flush()
-            target = self.out_dir / FRAMES_CSV
-            with atomic_target(target) as tmp:
-                shutil.copyfile(self._work, tmp)
-        atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
-        self.last_summary = self.summary(complete=complete)
-        atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
+    def _fail(self, exc: OSError) -> OutputWriteError:
+        self._failed = OutputWriteError(f"cannot write to {self.out_dir}: {describe_os_error(exc)}")
+        self._stopped_by = "write error"
+        return self._failed
+
+    def checkpoint(self, *, complete: bool, final: bool = False) -> None:
+        """Publish the rows so far (a copy of the work file; ``final``: the work file itself, renamed, which
+        needs no free space) and rewrite events.json / summary.json. Raises :class:`OutputWriteError`."""
+        if self._failed is not None:
+            raise self._failed
+        try:
+            if self._fh is not None:
+                self._fh.flush()
+                target = self.out_dir / FRAMES_CSV
+                if final:
+                    self._fh.close()
+                    self._fh = None
+                    commit(self._work, target)
+                else:
+                    with atomic_target(target) as tmp:
+                        shutil.copyfile(self._work, tmp)
+            atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
+            self.last_summary = self.summary(complete=complete)
+            atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
+        except OSError as exc:
+            raise self._fail(exc) from None
         self._last_ckpt = time.monotonic()
 
     def summary(self, *, complete: bool) -> dict[str, Any]:
@@ -272,18 +334,59 @@ class RunWriter:
         return out
 
     def close(self, *, complete: bool) -> None:
+        """The final checkpoint. After a failed write or checkpoint the work file is never deleted: it is cut
+        back to its last complete row and renamed onto ``frames.csv`` (a rename needs no free space), or kept
+        under its own name when even that fails; then :class:`OutputWriteError` says what was kept."""
         if self._closed:
             return
         self._closed = True
-        try:
-            for columnar in (self._parquet, self._landmarks):
-                if columnar is not None:
-                    columnar.close()  # the Parquet files appear now, before the summary that names them
-            self.checkpoint(complete=complete)
-        finally:
-            if self._fh is not None:
+        if self._failed is None:
+            try:
+                for columnar in (self._parquet, self._landmarks):
+                    if columnar is not None:
+                        columnar.close()  # the Parquet files appear now, before the summary that names them
+                self.checkpoint(complete=complete, final=True)
+            except OSError as exc:
+                self._fail(exc)
+            except OutputWriteError:
+                pass
+            except BaseException:
+                self._close_work()
+                raise
+        if self._failed is None:
+            self._close_work()
+            self._work.unlink(missing_ok=True)  # only left when the final checkpoint was not a rename
+            return
+        raise self._salvage(self._failed)
+
+    def _close_work(self) -> None:
+        if self._fh is not None:
+            try:
                 self._fh.close()
-                self._work.unlink(missing_ok=True)
+            except OSError:
+                pass  # the rows that did reach the file are kept
+            self._fh = None
+
+    def _salvage(self, failed: OutputWriteError) -> OutputWriteError:
+        """Keep every complete row after a failed write; the error, saying what was kept."""
+        self._close_work()
+        if self._parquet is not None:
+            return failed
+        target = self.out_dir / FRAMES_CSV
+        if not self._work.exists():
+            kept = f"{target} holds the last checkpoint" if target.exists() else "no rows kept"
+            return OutputWriteError(f"{failed} ({kept})")
+        try:
+            rows = _cut_to_last_row(self._work)
+            commit(self._work, target)
+        except OSError:
+            return OutputWriteError(f"{failed} ({_count_rows(self._work)} rows kept in {self._work})")
+        try:  # best effort: the summary of the rows kept (it may not fit either)
+            self.last_summary = self.summary(complete=False)
+            atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
+        except OSError:
+            pass
+        return OutputWriteError(f"{failed} ({rows} rows kept in {target})")
 
     def __enter__(self) -> RunWriter:
         return self
