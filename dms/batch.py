@@ -371,6 +371,7 @@ def _write_tables(
     w.writeheader()
     for r in ordered:
         w.writerow({k: _csv_cell(r.get(k)) for k in TABLE_COLUMNS})
-    atomic_write(out / "batch_summary.csv", buf.getvalue())
+    # a file name that is not valid UTF-8 (held as surrogate escapes) is written as its original bytes
+    atomic_write(out / "batch_summary.csv", buf.getvalue().encode("utf-8", "surrogateescape"))
     atomic_write_json(out / "batch_summary.json", result)
     return result

@@ -77,7 +77,10 @@ def _trace_job(video: str, factory: ProcessorFactory, temporal: TemporalConfig) 
 def _frame_count(path: Path) -> int:
     import cv2
 
-    cap = cv2.VideoCapture(str(path))
+    from dms.readers.capture import opencv_path
+
+    with opencv_path(path) as name:
+        cap = cv2.VideoCapture(name)
     try:
         n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
     finally:

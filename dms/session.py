@@ -173,6 +173,8 @@ def run_session(
                 stopped_by = stop.reason or "stopped"
             elif max_frames is not None and pipe.frames_processed >= max_frames:
                 stopped_by = "max_frames"
+            elif src.truncated:  # the file ended well before its announced duration: not complete
+                stopped_by = "source truncated"
             else:
                 complete = True
         except BaseException as exc:
@@ -196,6 +198,7 @@ def run_session(
                         "dropped_frames": src.dropped_frames,
                         "source_warnings": src.warnings,
                         "source_truncated": src.truncated,
+                        "frames_missing": src.frames_missing,
                     }
                     writer.close(complete=complete)
         return SessionResult(

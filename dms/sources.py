@@ -190,6 +190,11 @@ class FrameSource:
         """True when a video file ended well before the duration its header announced."""
         return self._reader.truncated
 
+    @property
+    def frames_missing(self) -> int:
+        """Frames lost in the gaps of a damaged video stream (decoding resumed after each gap)."""
+        return self._reader.frames_missing
+
     # -- decode thread
     def _run(self) -> None:
         try:

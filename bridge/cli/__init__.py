@@ -71,9 +71,18 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+def _tolerate_any_file_name() -> None:
+    """A file name that is not valid UTF-8 (surrogate escapes) printed on a strict UTF-8 terminal would raise
+    UnicodeEncodeError: stdout writes its original bytes, stderr a backslash escape."""
+    for stream, errors in ((sys.stdout, "surrogateescape"), (sys.stderr, "backslashreplace")):
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors=errors)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from bridge.logs import configure_logging, level_from_flags
 
+    _tolerate_any_file_name()
     try:
         parser = build_parser()
         args = parser.parse_args(argv)

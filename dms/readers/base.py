@@ -14,12 +14,14 @@ from dms.errors import DmsError
 
 class Reader:
     """Base of the readers: ``name``, nominal ``fps`` and ``frame_count_hint`` (None when unknown), one-line
-    ``warnings``, ``truncated`` (a video that ended well before its announced duration) and ``stop_event``."""
+    ``warnings``, ``truncated`` (a video that ended well before its announced duration), ``frames_missing``
+    (frames lost in gaps of a damaged stream that decoding resumed after) and ``stop_event``."""
 
     name: str
     fps: float | None
     frame_count_hint: int | None
     truncated: bool = False
+    frames_missing: int = 0
 
     def __init__(self) -> None:
         self.warnings: list[str] = []

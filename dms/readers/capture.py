@@ -3,6 +3,8 @@ capture factory (FFmpeg for files, quiet while opening) and the conversion of de
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, Protocol
@@ -41,11 +43,53 @@ def quiet_opencv() -> Iterator[None]:
         log.setLogLevel(old)
 
 
+def needs_safe_name(path: str | os.PathLike[str]) -> bool:
+    """True for a path OpenCV cannot be given as text: not valid UTF-8 (a surrogate-escaped name such as
+    ``b'b\\xff.mpg'``), on which ``cv2.VideoCapture`` crashes the process (SIGSEGV)."""
+    try:
+        os.fspath(path).encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
+@contextmanager
+def opencv_path(path: str | os.PathLike[str]) -> Iterator[str]:
+    """A name OpenCV can open for ``path``: the path itself, or for a non-UTF-8 name a symlink with an ASCII
+    name (same suffix when it is ASCII) in a private temporary folder, removed on exit (an open capture keeps
+    its file open, so the link may go as soon as the file is opened)."""
+    if not needs_safe_name(path):
+        yield os.fspath(path)
+        return
+    real = os.path.abspath(os.fsencode(path))
+    suffix = os.path.splitext(real)[1]
+    ext = suffix.decode("ascii") if suffix.isascii() and suffix.replace(b".", b"").isalnum() else ""
+    with tempfile.TemporaryDirectory(prefix="hmvfas-open-") as tmp:
+        link = os.path.join(tmp, "source" + ext)
+        os.symlink(real, os.fsencode(link))
+        yield link
+
+
+def read_image(path: str | os.PathLike[str]) -> np.ndarray | None:
+    """``cv2.imread(path, IMREAD_UNCHANGED)`` for any file name (read as bytes and decoded, so a non-UTF-8
+    name cannot crash OpenCV); None when unreadable."""
+    try:
+        with open(os.fsencode(path), "rb") as fh:
+            data = np.frombuffer(fh.read(), dtype=np.uint8)
+    except OSError:
+        return None
+    if data.size == 0:
+        return None
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    return None if image is None else np.asarray(image)
+
+
 def default_capture_factory(target: Any) -> Capture:
     with quiet_opencv():
         if isinstance(target, int):
             return cv2.VideoCapture(target)
-        return cv2.VideoCapture(str(target), cv2.CAP_FFMPEG)
+        with opencv_path(target) as name:
+            return cv2.VideoCapture(name, cv2.CAP_FFMPEG)
 
 
 def as_bgr(image: Any) -> np.ndarray | None:

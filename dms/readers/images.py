@@ -7,12 +7,11 @@ import math
 from collections.abc import Iterator
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dms.errors import DmsError
 from dms.readers.base import Reader
-from dms.readers.capture import as_bgr
+from dms.readers.capture import as_bgr, read_image
 
 
 class ImageFolderReader(Reader):
@@ -34,7 +33,7 @@ class ImageFolderReader(Reader):
         while True:
             yielded = 0
             for f in self.files:
-                image = as_bgr(cv2.imread(str(f), cv2.IMREAD_UNCHANGED))
+                image = as_bgr(read_image(f))
                 if image is None:
                     self.warnings.append(f"unreadable image skipped: {f.name}")
                     k += 1

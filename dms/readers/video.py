@@ -13,6 +13,13 @@ from dms.errors import DmsError
 from dms.readers.base import Reader, check_file
 from dms.readers.capture import Capture, CaptureFactory, as_bgr
 
+# A jump of the container clock longer than this many frame periods (and DAMAGE_GAP_MIN_S) between two decoded
+# frames is damage that the decoder skipped (FFmpeg resynchronises after a corrupt stretch). Indeo "null frames"
+# (a repeated frame stored as an empty chunk) also leave gaps, of 1-2 missing frames; the sample clips show
+# at most 3 periods, damage 12 or more.
+DAMAGE_GAP_PERIODS = 5.0
+DAMAGE_GAP_MIN_S = 0.2
+
 
 class VideoReader(Reader):
     """A video file through OpenCV's FFmpeg backend; timestamps from the container (CAP_PROP_POS_MSEC)."""
@@ -80,6 +87,8 @@ class VideoReader(Reader):
                 if decoded is None:
                     self.warnings.append(f"undecodable frame at {ts:.3f} s skipped")
                     continue
+                if last_s is not None:
+                    self._check_gap(last_s, ts)
                 last_s = ts
                 n += 1
                 yield offset_s + ts, decoded
@@ -89,6 +98,19 @@ class VideoReader(Reader):
             if not self._loop or n == 0:
                 return
             offset_s += (last_s if last_s is not None else 0.0) + period_s
+
+    def _check_gap(self, prev_s: float, ts: float) -> None:
+        """Count the frames lost in a gap of the container clock that is damage, not a null frame."""
+        period = 1.0 / (self.fps or 30.0)
+        gap = ts - prev_s
+        if gap <= max(DAMAGE_GAP_PERIODS * period, DAMAGE_GAP_MIN_S):
+            return
+        lost = max(int(round(gap / period)) - 1, 1)
+        self.frames_missing += lost
+        self.warnings.append(
+            f"{self.name}: {lost} frames missing between {prev_s:.2f} s and {ts:.2f} s "
+            "(the stream is damaged there; decoding resumed after it)"
+        )
 
     def _check_truncation(self, last_s: float | None, n: int) -> None:
         if self.fps is None or self.frame_count_hint is None or last_s is None:
