@@ -64,14 +64,14 @@ class Run:
     pub: subprocess.Popen[bytes] | None = None
     samples: list[tuple[float, float]] = field(default_factory=list)  # (control time s, RSS MB)
 
-    def start(self, minutes: float, time_scale: float) -> None:
+    def start(self, minutes: float, time_scale: float, rt_priority: int) -> None:
         port = _free_port()
         env = {**os.environ, "PYTHONPATH": str(self.root)}
         self.ctrl = subprocess.Popen(
             [
                 sys.executable, "-m", "bridge.cli", "-q", "control", "--listen", f"tcp/127.0.0.1:{port}",
                 "--scenario", "eq62", "--duration", str(minutes * 60.0), "--wait-for-vision", "30",
-                "--time-scale", str(time_scale), "--out", str(self.out),
+                "--time-scale", str(time_scale), "--out", str(self.out), "--rt-priority", str(rt_priority),
             ],
             cwd=self.root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         )  # fmt: skip
@@ -108,6 +108,19 @@ def _growth(samples: list[tuple[float, float]], warmup_s: float) -> tuple[float,
     return start, end, end - start
 
 
+def _per_minute(samples: list[tuple[float, float]]) -> list[float]:
+    """The first RSS sample at or after each whole minute of control time (and the last one)."""
+    out: list[float] = []
+    minute = 0
+    for t, m in samples:
+        if t >= 60.0 * minute:
+            out.append(m)
+            minute += 1
+    if samples and (not out or out[-1] != samples[-1][1]):
+        out.append(samples[-1][1])
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.bench_memory", description=__doc__.split("\n")[0])
     p.add_argument("--minutes", type=float, default=10.0, help="control time to run, min (default 10)")
@@ -115,6 +128,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--warmup", type=float, default=60.0, help="control time before growth counts, s (default 60)")
     p.add_argument("--every", type=float, default=5.0, help="RSS sample interval, control time s (default 5)")
     p.add_argument("--baseline-root", type=Path, default=None, help="also run this source tree side by side")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=10,
+        help="the controller's SCHED_FIFO priority, as hmvfas run asks for (default 10; 0 = normal scheduling)",
+    )
     args = p.parse_args([] if argv is None else argv)
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     with tempfile.TemporaryDirectory() as tmp:
@@ -122,7 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.baseline_root is not None:
             runs.append(Run(f"baseline {args.baseline_root}", args.baseline_root.resolve(), Path(tmp) / "base"))
         for r in runs:
-            r.start(args.minutes, args.time_scale)
+            r.start(args.minutes, args.time_scale, args.rt_priority)
         t0 = time.monotonic()
         total_wall = args.minutes * 60.0 / args.time_scale
         while any(r.ctrl is not None and r.ctrl.poll() is None for r in runs):
@@ -149,9 +168,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"at start, {start:.1f} MB after the {args.warmup:.0f} s warm-up, {end:.1f} MB at the end: "
                 f"growth {grown:+.2f} MB ({grown / hours:+.1f} MB/h; goal < {GOAL_MB:g} MB: "
                 f"{'met' if grown < GOAL_MB else 'NOT met'}); deadline misses {misses} / {steps} = "
-                f"{100.0 * misses / max(steps, 1):.3f} % at a {period_ms:g} ms period, start lateness p99 "
+                f"{100.0 * misses / max(steps, 1):.3f} % at a {period_ms:g} ms period"
+                f"{f' (SCHED_FIFO {args.rt_priority} asked)' if args.rt_priority else ''}, start lateness p99 "
                 f"{1e3 * float(s['start_lateness_p99_s'] or 0.0):.3f} ms"  # type: ignore[arg-type]
             )
+            per_min = _per_minute(r.samples)
+            print(f"  RSS per minute of control time, MB: {' '.join(f'{m:.1f}' for m in per_min)}")
         if len(results) == 2 and results[1] > 0:
             print(f"growth ratio this tree / baseline: {results[0] / results[1]:.3f}")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

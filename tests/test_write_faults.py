@@ -152,3 +152,18 @@ def test_dms_on_a_full_tmpfs_is_one_line_exit_1_and_keeps_rows(tmp_path: Path) -
         assert f"{len(rows)} rows kept in" in last
     finally:
         subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_vanished_output_folder_is_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    w = _writer(out)
+    _fill(w, 0, 5)
+    w.checkpoint(complete=False)
+    shutil.rmtree(out)  # the folder (and the work file's name) vanish mid-run
+    _fill(w, 5, 9)
+    with pytest.raises(OutputWriteError) as err:
+        w.checkpoint(complete=False)
+    assert "No such file or directory" in str(err.value)
+    with pytest.raises(OutputWriteError) as err:
+        w.close(complete=True)
+    assert "\n" not in str(err.value) and "no rows kept" in str(err.value)
