@@ -284,8 +284,9 @@ def run_live(
     """Pace ``n_steps`` steps in real time (absolute deadlines, sleep-based) until done or ``stop`` is set.
 
     Every ``FREEZE_EVERY`` steps the objects that survived so far are moved to the garbage collector's
-    permanent generation (``gc.freeze``), so a full collection never scans the growing step history: a
-    gen-2 pass over 10^4 steps took tens of ms, more than a period.
+    permanent generation (``gc.freeze``), so a full collection never rescans the long-lived objects (modules,
+    Zenoh and Rerun state): a gen-2 pass once took tens of ms, more than a period. The run keeps no step
+    history (rows go to the driver's sink, statistics are counters and a histogram), so memory stays flat.
     """
     res = driver.result
     res.steps_planned = n_steps

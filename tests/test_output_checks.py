@@ -58,3 +58,20 @@ def test_existing_file_as_out_is_one_line_exit_2(tmp_path: Path, argv: list[str]
     assert str(blocker) in err
     assert blocker.read_text() == "keep me\n" and sorted(x.name for x in tmp_path.iterdir()) == ["r.csv", "taken"]
     assert p.stdout == ""  # nothing ran (no table, no progress)
+
+
+@pytest.mark.parametrize("command", ["dms", "simulate", "control"])
+def test_binary_config_is_one_line_exit_2(tmp_path: Path, command: str) -> None:
+    binary = tmp_path / "c.toml"
+    binary.write_bytes(bytes(range(256)) * 8)  # not UTF-8 text
+    argv = [command, str(CLIP)] if command == "dms" else [command]
+    p = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", *argv, "--config", str(binary), "--out", str(tmp_path / "o")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    err = p.stderr.strip()
+    assert p.returncode == 2 and err.count("\n") == 0 and "not a text file" in err, err
+    assert "UnicodeDecodeError" not in err and not (tmp_path / "o").exists()

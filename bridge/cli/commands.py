@@ -113,7 +113,8 @@ def register(sub: Any) -> None:
         type=Path,
         default=None,
         metavar="frames.csv",
-        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown)",
+        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown); the first row is "
+        "t = 0 and past its end R is unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
     c.add_argument(
         "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
