@@ -1,7 +1,8 @@
 """Process entry point of ``hmvfas control``: the live controller over Zenoh, or the offline replay.
 
-Outputs (``--out``, written atomically): ``control_trace.csv`` (one row per step: the control_state message
-fields) and ``summary.json`` (control metrics, mode transitions, deadline misses, receive statistics).
+Outputs (``--out``, checked before the run; written atomically): ``control_trace.csv`` (one row per step: the
+control_state message fields, streamed as the steps run: :mod:`bridge.control_trace`) and ``summary.json``
+(control metrics, mode transitions, deadline misses, receive statistics). A failed write ends in one line, exit 1.
 A metrics table is printed at the end, also after Ctrl-C (the run is then marked interrupted).
 """
 
