@@ -185,7 +185,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if sc.warning:
             print(f"hmvfas simulate: warning: {sc.warning}", file=sys.stderr)
     out = Path(args.out) if args.out else None
-    return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
+    try:
+        return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
+    except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
+        from control.infra.outputs import OutputWriteError, describe_os_error
+
+        raise OutputWriteError(f"cannot write to {out}: {describe_os_error(exc)}") from None
 
 
 def simulate(

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from control.infra.atomic import atomic_write
+from control.infra.outputs import OutputWriteError, describe_os_error
 from dms.config import DmsConfig
 from dms.errors import DmsError
 from dms.outputs import SUMMARY_JSON, atomic_write_json
@@ -371,7 +372,9 @@ def _write_tables(
     w.writeheader()
     for r in ordered:
         w.writerow({k: _csv_cell(r.get(k)) for k in TABLE_COLUMNS})
-    # a file name that is not valid UTF-8 (held as surrogate escapes) is written as its original bytes
-    atomic_write(out / "batch_summary.csv", buf.getvalue().encode("utf-8", "surrogateescape"))
-    atomic_write_json(out / "batch_summary.json", result)
+    try:  # a file name that is not valid UTF-8 (held as surrogate escapes) is written as its original bytes
+        atomic_write(out / "batch_summary.csv", buf.getvalue().encode("utf-8", "surrogateescape"))
+        atomic_write_json(out / "batch_summary.json", result)
+    except OSError as exc:  # each video's own outputs are already written
+        raise OutputWriteError(f"cannot write the batch table to {out}: {describe_os_error(exc)}") from None
     return result

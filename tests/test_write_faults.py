@@ -167,3 +167,23 @@ def test_vanished_output_folder_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(OutputWriteError) as err:
         w.close(complete=True)
     assert "\n" not in str(err.value) and "no rows kept" in str(err.value)
+
+
+def test_simulate_on_a_full_tmpfs_is_one_line_exit_1(tmp_path: Path) -> None:
+    if sys.platform != "linux":
+        pytest.skip("tmpfs is Linux")
+    mnt = tmp_path / "small"
+    _tmpfs(mnt, "16k")
+    try:
+        p = subprocess.run(
+            [sys.executable, "-m", "bridge.cli", "simulate", "--controller", "pid", "--out", str(mnt / "o")],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        err = p.stderr.strip()
+        assert p.returncode == 1 and err.count("\n") == 0, err[-2000:]
+        assert err.startswith("hmvfas simulate: error: cannot write to") and "No space left on device" in err
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
