@@ -23,16 +23,22 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, Protocol
 
+import numpy as np
+
 from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
+from control.csvio import ReactionTrace
+from control.infra.histogram import LogHistogram
+from control.replay import replay_schedule
 from control.types import FAILSAFE, NORMAL, ControlState, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
 
+TRACE_ENDED = "past the end of the reaction trace"
 FREEZE_EVERY = 100  # steps between gc.freeze() calls in the live loop
 
 
@@ -44,6 +50,8 @@ class StepLoop(Protocol):
 
 class WatchdogLike(Protocol):
     """control.watchdog.Watchdog."""
+
+    stale_limit_s: float
 
     def evaluate(
         self,
@@ -121,43 +129,47 @@ class Transition:
 
 @dataclass
 class RunResult:
-    """Everything one controller run produced."""
+    """Everything one controller run produced, in bounded memory: counters and a lateness histogram; the rows
+    themselves go to the driver's ``sink`` as they are made (e.g. :class:`bridge.control_trace.TraceWriter`)."""
 
-    rows: list[ControlStateMsg] = field(default_factory=list)
     transitions: list[Transition] = field(default_factory=list)
+    steps: int = 0
     steps_planned: int = 0
+    failsafe_steps: int = 0
+    min_gap_m: float | None = None
+    last_sim_time_s: float | None = None
     deadline_misses: int = 0
-    start_lateness_s: list[float] = field(default_factory=list)  # step start - its deadline, s (live only)
+    # step start - its deadline, s (live only): 1 % / 1 us bins, see control.infra.histogram
+    start_lateness: LogHistogram = field(default_factory=LogHistogram)
     interrupted: bool = False
     collided: bool = False
     receive: dict[str, Any] = field(default_factory=dict)
     waited_for_vision_s: float = 0.0
 
-    @property
-    def failsafe_steps(self) -> int:
-        return sum(1 for r in self.rows if r.mode == FAILSAFE)
+    def count(self, msg: ControlStateMsg) -> None:
+        """Add one step's row to the counters."""
+        self.steps += 1
+        self.failsafe_steps += msg.mode == FAILSAFE
+        self.min_gap_m = msg.gap_m if self.min_gap_m is None else min(self.min_gap_m, msg.gap_m)
+        self.last_sim_time_s = msg.sim_time_s
 
     def summary(self, dt_s: float) -> dict[str, Any]:
-        gaps = [r.gap_m for r in self.rows]
-        late = sorted(self.start_lateness_s)
-
-        def pct(p: float) -> float | None:
-            return late[min(len(late) - 1, int(p * len(late)))] if late else None
-
+        late = self.start_lateness
         return {
-            "steps": len(self.rows),
+            "steps": self.steps,
             "steps_planned": self.steps_planned,
             "dt_s": dt_s,
             "interrupted": self.interrupted,
             "collision": self.collided,
-            "min_gap_m": min(gaps) if gaps else None,
+            "min_gap_m": self.min_gap_m,
             "failsafe_steps": self.failsafe_steps,
             "failsafe_time_s": self.failsafe_steps * dt_s,
             "deadline_misses": self.deadline_misses,
-            "deadline_miss_ratio": self.deadline_misses / len(self.rows) if self.rows else 0.0,
-            "start_lateness_p50_s": pct(0.5),
-            "start_lateness_p99_s": pct(0.99),
-            "start_lateness_max_s": late[-1] if late else None,
+            "deadline_miss_ratio": self.deadline_misses / self.steps if self.steps else 0.0,
+            "start_lateness_p50_s": late.quantile(0.5),
+            "start_lateness_p99_s": late.quantile(0.99),
+            "start_lateness_max_s": late.max,
+            "start_lateness_resolution": f"{late.rel:.0%} of the value or {late.floor_s * 1e6:g} us",
             "waited_for_vision_s": self.waited_for_vision_s,
             "transitions": [asdict(t) for t in self.transitions],
             "receive": self.receive,
@@ -175,8 +187,11 @@ class StepDriver:
         vehicle: str,
         logger: StepLogger | None = None,
         publish: Callable[[ControlStateMsg], None] | None = None,
+        sink: Callable[[ControlStateMsg], None] | None = None,
     ) -> None:
+        """``sink`` receives every row (the trace writer; a list's ``append`` in tests)."""
         self.loop = loop
+        self.sink = sink
         self.watchdog = watchdog
         self.vehicle = vehicle
         self.logger = logger
@@ -192,8 +207,14 @@ class StepDriver:
         reaction_time_s: float | None,
         last_valid_s: float | None,
         vision_alive: bool,
+        *,
+        reason: str | None = None,
     ) -> ControlStateMsg:
-        mode, reason = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
+        """One step; ``reason`` forces fail-safe with that reason (e.g. past the end of a replayed trace)."""
+        mode, why = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
+        if reason is not None:
+            mode, why = FAILSAFE, reason
+        reason = why
         r_used = reaction_time_s if mode == NORMAL else None
         state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"))
         if state.mode != mode:  # the loop is the authority on what it applied (e.g. it rejected the R)
@@ -228,7 +249,9 @@ class StepDriver:
             if self.logger is not None:
                 self.logger.log_event(text, warn=mode == FAILSAFE)
             self._mode = mode
-        self.result.rows.append(msg)
+        self.result.count(msg)
+        if self.sink is not None:
+            self.sink(msg)
         if state.collision or msg.gap_m <= 0.0:
             self.result.collided = True
         if self.publish is not None:
@@ -261,8 +284,9 @@ def run_live(
     """Pace ``n_steps`` steps in real time (absolute deadlines, sleep-based) until done or ``stop`` is set.
 
     Every ``FREEZE_EVERY`` steps the objects that survived so far are moved to the garbage collector's
-    permanent generation (``gc.freeze``), so a full collection never scans the growing step history: a
-    gen-2 pass over 10^4 steps took tens of ms, more than a period.
+    permanent generation (``gc.freeze``), so a full collection never rescans the long-lived objects (modules,
+    Zenoh and Rerun state): a gen-2 pass once took tens of ms, more than a period. The run keeps no step
+    history (rows go to the driver's sink, statistics are counters and a histogram), so memory stays flat.
     """
     res = driver.result
     res.steps_planned = n_steps
@@ -280,14 +304,14 @@ def run_live(
         if delay > 0:
             time.sleep(delay)
         start = time.monotonic()
-        res.start_lateness_s.append(max(start - deadline, 0.0))
+        res.start_lateness.add(max(start - deadline, 0.0))
         snap: Snapshot = receiver.snapshot()
         r = snap.latest.reaction_time_s if snap.latest is not None else None
-        driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive)
+        msg = driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive)
         if time.monotonic() > deadline + period_s:
             res.deadline_misses += 1
         if res.collided:
-            log.error("collision at t=%.2f s: stopping", res.rows[-1].sim_time_s)
+            log.error("collision at t=%.2f s: stopping", msg.sim_time_s)
             break
     res.receive = receiver.stats()
     gc.unfreeze()
@@ -296,54 +320,30 @@ def run_live(
 
 def run_replay(
     driver: StepDriver,
-    trace: Sequence[tuple[float, float | None]],
+    trace: ReactionTrace,
     n_steps: int,
     dt_s: float,
     *,
     loop_trace: bool = False,
-    from_first_valid: bool = True,
 ) -> RunResult:
-    """Re-run the controller on a recorded estimate, on simulated time.
-
-    ``trace`` is (timestamp_s, R or None) rows in time order (frames.csv). With ``from_first_valid`` (the
-    default) rows before the first known R are skipped, as the live controller waits for the first valid
-    estimate before its scenario starts; times are taken relative to the first row kept. At step k (t = k dt)
-    the estimate is the newest row with time <= t; the watchdog sees that row's time as the arrival time of
-    the last valid estimate, so gaps in the trace longer than the stale limit and unknown rows give fail-safe
-    exactly as a live run would. ``loop_trace`` repeats the trace (like --loop).
-    """
+    """Re-run the controller on a recorded estimate, on simulated time, by the replay rules of
+    :mod:`control.replay` (the same as ``hmvfas simulate --reaction-trace``): the first row is t = 0, at step k
+    (t = k dt) the estimate is the newest row with time <= t, the watchdog sees the time of the newest known R
+    as the arrival time of the last valid estimate (gaps longer than the stale limit and unknown rows give
+    fail-safe exactly as a live run would), and past the end of the trace the step is fail-safe ("past the end
+    of the reaction trace"). ``loop_trace`` repeats the trace (like --loop)."""
     res = driver.result
     res.steps_planned = n_steps
-    if from_first_valid:
-        first = next((j for j, (_, r) in enumerate(trace) if r is not None), len(trace))
-        trace = trace[first:]
-    if not trace:
-        rows: list[tuple[float, float | None]] = []
-        span = 0.0
-    else:
-        t_first = trace[0][0]
-        rows = [(t - t_first, r) for t, r in trace]
-        frame_dt = (rows[-1][0] / (len(rows) - 1)) if len(rows) > 1 else dt_s
-        span = rows[-1][0] + frame_dt
-    i = -1
-    offset = 0.0
-    last_valid: float | None = None
+    times = np.arange(n_steps, dtype=np.float64) * dt_s
+    sched = replay_schedule(trace, times, stale_limit_s=driver.watchdog.stale_limit_s, loop=loop_trace)
+    row_r = sched.row_r_s.tolist()
+    valid_t = sched.valid_time_s.tolist()
+    ended = sched.ended.tolist()
     for k in range(n_steps):
-        now = k * dt_s
-        while rows:
-            nxt, off = i + 1, offset
-            if nxt >= len(rows):
-                if not loop_trace:
-                    break
-                nxt, off = 0, offset + span
-            t_row = rows[nxt][0] + off
-            if t_row > now + 1e-9:
-                break
-            i, offset = nxt, off
-            if rows[i][1] is not None:
-                last_valid = t_row
-        r = rows[i][1] if i >= 0 else None
-        driver.step(k, now, now, r, last_valid, True)
+        now = float(times[k])
+        r = None if math.isnan(row_r[k]) else row_r[k]
+        last_valid = None if math.isnan(valid_t[k]) else valid_t[k]
+        driver.step(k, now, now, r, last_valid, True, reason=TRACE_ENDED if ended[k] else None)
         if res.collided:
             break
     return res

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 from bridge.errors import BridgeError
 from control.errors import ControlError
+from control.infra.outputs import OutputWriteError
 from dms.errors import DmsError
 from models.errors import ModelError
 
@@ -70,9 +71,18 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+def _tolerate_any_file_name() -> None:
+    """A file name that is not valid UTF-8 (surrogate escapes) printed on a strict UTF-8 terminal would raise
+    UnicodeEncodeError: stdout writes its original bytes, stderr a backslash escape."""
+    for stream, errors in ((sys.stdout, "surrogateescape"), (sys.stderr, "backslashreplace")):
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors=errors)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from bridge.logs import configure_logging, level_from_flags
 
+    _tolerate_any_file_name()
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -85,6 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"hmvfas {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OutputWriteError as exc:  # a write failed mid-run (disk full, permission, vanished folder)
+        print(f"hmvfas {args.command}: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"hmvfas {args.command}: interrupted", file=sys.stderr)
         return 130

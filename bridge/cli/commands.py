@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from bridge.errors import BridgeError
 from dms.pipeline_cli import add_source_arguments
 
 
@@ -112,7 +113,8 @@ def register(sub: Any) -> None:
         type=Path,
         default=None,
         metavar="frames.csv",
-        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown)",
+        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown); the first row is "
+        "t = 0 and past its end R is unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
     c.add_argument(
         "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
@@ -222,15 +224,26 @@ def _control(args: argparse.Namespace) -> int:
     return main_control(args)
 
 
+def check_out(out: Path | None) -> None:
+    """An output folder that cannot be written is refused before any work (one line, exit 2)."""
+    from control.infra.outputs import output_dir_problem
+
+    problem = None if out is None else output_dir_problem(out)
+    if problem is not None:
+        raise BridgeError(problem)
+
+
 def _vision(args: argparse.Namespace) -> int:
     from bridge.vision_main import main_vision
 
+    check_out(args.out)
     return main_vision(args)
 
 
 def _run(args: argparse.Namespace) -> int:
     from bridge.run_main import main_run
 
+    check_out(args.out)
     return main_run(args)
 
 
