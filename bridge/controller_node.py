@@ -7,7 +7,10 @@ Each step (default 10 ms of simulation time, ``period = dt / time_scale`` of wal
 2. the watchdog turns it into a mode: ``normal`` with the estimate's R, or ``failsafe`` (the loop is
    stepped with R = None, which the control loop declares as full machine authority, eta = 1) when the
    estimate is older than the stale limit (default 0.5 s), unknown, or the vision token is gone;
-3. step the control loop, publish the controller state, hand it to the optional logger;
+3. step the control loop with that R and the driver condition of the current estimate (a schema-2 message's
+   driver states; None for schema 1 or when the newest message is older than the stale limit or the vision
+   token is gone: :func:`bridge.condition.step_condition`), publish the controller state, hand it to the
+   optional logger;
 4. sleep until the next absolute deadline (never a busy wait, so Zenoh's callback threads keep the GIL).
 
 A step that finishes after the start of the next period is a deadline miss (counted; the loop then runs the
@@ -27,9 +30,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal, Protocol
 
+from bridge.condition import step_condition
 from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
-from control.types import FAILSAFE, NORMAL, ControlState, Mode, gain_names
+from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
 
@@ -39,11 +43,15 @@ FREEZE_EVERY = 100  # steps between gc.freeze() calls in the live loop
 class StepLoop(Protocol):
     """control.loop.SharedControlLoop: one step of plant and controllers for a given R (None = fail-safe)."""
 
-    def step(self, reaction_time_s: float | None, reason: str | None) -> ControlState: ...
+    def step(
+        self, reaction_time_s: float | None, reason: str | None, condition: DriverCondition | None = None
+    ) -> ControlState: ...
 
 
 class WatchdogLike(Protocol):
     """control.watchdog.Watchdog."""
+
+    stale_limit_s: float
 
     def evaluate(
         self,
@@ -72,6 +80,7 @@ def to_message(
     mode: Mode,
     reason: str | None,
     estimate_age_s: float | None,
+    condition: DriverCondition | None = None,
 ) -> ControlStateMsg:
     """Map one :class:`control.types.ControlState` to the wire message, field by field under the same name
     (non-finite values become 0 / None; ``mode``, ``reason`` and the R used are the driver's decision)."""
@@ -105,6 +114,7 @@ def to_message(
         if estimate_age_s is None or not math.isfinite(estimate_age_s)
         else estimate_age_s,
         hazard=state.hazard,
+        warning_level=None if condition is None else condition.warning_level,
     )
 
 
@@ -130,6 +140,9 @@ class RunResult:
     start_lateness_s: list[float] = field(default_factory=list)  # step start - its deadline, s (live only)
     interrupted: bool = False
     collided: bool = False
+    mode_steps: dict[str, int] = field(default_factory=dict)  # steps in each mode
+    hazard_steps: int = 0  # steps with the hazard flag set
+    warning_level_steps: dict[str, int] = field(default_factory=dict)  # steps per driver warning level given
     receive: dict[str, Any] = field(default_factory=dict)
     waited_for_vision_s: float = 0.0
 
@@ -160,6 +173,9 @@ class RunResult:
             "start_lateness_max_s": late[-1] if late else None,
             "waited_for_vision_s": self.waited_for_vision_s,
             "transitions": [asdict(t) for t in self.transitions],
+            "mode_steps": dict(self.mode_steps),
+            "hazard_steps": self.hazard_steps,
+            "warning_level_steps": dict(self.warning_level_steps),
             "receive": self.receive,
         }
 
@@ -192,10 +208,13 @@ class StepDriver:
         reaction_time_s: float | None,
         last_valid_s: float | None,
         vision_alive: bool,
+        condition: DriverCondition | None = None,
     ) -> ControlStateMsg:
+        """One step; ``condition``: the driver states of the current estimate (None: unknown or schema 1; the
+        caller applies :func:`bridge.condition.step_condition`), handed to the loop unchanged."""
         mode, reason = self.watchdog.evaluate(clock_s, last_valid_s, reaction_time_s, vision_alive)
         r_used = reaction_time_s if mode == NORMAL else None
-        state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"))
+        state = self.loop.step(r_used, None if mode == NORMAL else (reason or "fail-safe"), condition=condition)
         if state.mode != mode:  # the loop is the authority on what it applied (e.g. it rejected the R)
             mode, reason = state.mode, state.reason or reason
             r_used = None if mode == FAILSAFE else r_used
@@ -207,8 +226,9 @@ class StepDriver:
             wall_time_s=wall_time_s,
             reaction_time_s=r_used,
             mode=mode,
-            reason=reason if mode == FAILSAFE else None,
+            reason=reason if mode != NORMAL else None,
             estimate_age_s=age,
+            condition=condition,
         )
         if mode != self._mode:
             tr = Transition(
@@ -218,17 +238,22 @@ class StepDriver:
                 clock_s,
                 self._mode or "start",
                 mode,
-                reason if mode == FAILSAFE else None,
+                reason if mode != NORMAL else None,
             )
             self.result.transitions.append(tr)
             text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (
                 f" ({reason})" if tr.reason else ""
             )
-            log.log(logging.WARNING if mode == FAILSAFE else logging.INFO, text)
+            log.log(logging.WARNING if mode != NORMAL else logging.INFO, text)
             if self.logger is not None:
-                self.logger.log_event(text, warn=mode == FAILSAFE)
+                self.logger.log_event(text, warn=mode != NORMAL)
             self._mode = mode
         self.result.rows.append(msg)
+        res = self.result
+        res.mode_steps[mode] = res.mode_steps.get(mode, 0) + 1
+        res.hazard_steps += msg.hazard
+        if msg.warning_level is not None:
+            res.warning_level_steps[msg.warning_level] = res.warning_level_steps.get(msg.warning_level, 0) + 1
         if state.collision or msg.gap_m <= 0.0:
             self.result.collided = True
         if self.publish is not None:
@@ -238,9 +263,7 @@ class StepDriver:
         return msg
 
 
-def wait_for_estimate(
-    receiver: DriverStateReceiver, session: Any, timeout_s: float, stop: threading.Event
-) -> float:
+def wait_for_estimate(receiver: DriverStateReceiver, session: Any, timeout_s: float, stop: threading.Event) -> float:
     """Wait until a valid estimate arrives (asking the queryable now and then); returns the time waited, s."""
     t0 = time.monotonic()
     next_query = t0
@@ -283,7 +306,8 @@ def run_live(
         res.start_lateness_s.append(max(start - deadline, 0.0))
         snap: Snapshot = receiver.snapshot()
         r = snap.latest.reaction_time_s if snap.latest is not None else None
-        driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive)
+        cond = step_condition(snap.latest, snap.latest_recv_s, start, snap.vision_alive, driver.watchdog.stale_limit_s)
+        driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive, cond)
         if time.monotonic() > deadline + period_s:
             res.deadline_misses += 1
         if res.collided:

@@ -4,7 +4,7 @@ Zenoh delivers each sample to a short callback on its own thread; the callback v
 (:mod:`bridge.schema`), counts it, and keeps only the newest valid estimate in a lock-protected slot.
 Nothing is queued, so a slow control loop can never stall the session (the head-of-line blocking of an
 undrained FIFO). Invalid payloads are counted by reason, logged (rate-limited) and dropped: they never
-reach the controller.
+reach the controller. Accepted ones are counted by schema (``driver_state`` 1 and 2 are both accepted).
 """
 
 from __future__ import annotations
@@ -136,7 +136,7 @@ class DriverStateReceiver:
             log.warning("dropped undecodable driver-state message: %s", exc)
             return None
         with self._lock:
-            self._s.rejects.accepted += 1
+            self._s.rejects.accept(msg.schema)
             verdict = self._s.follow.accept(msg.source_id, msg.seq, now)
             if not verdict.accept:
                 if now - self._last_follow_log_s > 1.0:  # rate-limited: at most one line a second
@@ -168,6 +168,7 @@ class DriverStateReceiver:
                 "accepted": s.rejects.accepted,
                 "rejected": s.rejects.rejected,
                 "rejected_by_reason": {k: v for k, v in s.rejects.counts.items() if v},
+                "accepted_by_schema": {str(k): v for k, v in s.rejects.by_schema.items()},
                 **s.follow.stats(),
             }
 

@@ -1,8 +1,8 @@
 """Versioned JSON messages between the two processes, and their strict validation on receipt.
 
-Two message kinds share one envelope ``{"schema": 1, "kind": ..., "vehicle": ...}``:
+Two message kinds share one envelope ``{"schema": N, "kind": ..., "vehicle": ...}``:
 
-``driver_state`` (vision -> controller, key ``hmvfas/<vehicle>/driver/state``)
+``driver_state`` (vision -> controller, key ``hmvfas/<vehicle>/driver/state``), schema 1 or 2
     source_id (a random id of the publishing process, 1-64 of A-Za-z0-9_.-: a new id = a restarted vision
     process), seq (publish counter of that process, int >= 0, consecutive: gaps = lost messages),
     frame_index (source frame index, int >= 0), source_timestamp_s (frame time in the source clock, s),
@@ -10,17 +10,31 @@ Two message kinds share one envelope ``{"schema": 1, "kind": ..., "vehicle": ...
     put, s), face_present (bool),
     reaction_time_s (R in s, 0..10, or null = unknown), unknown_reason (str when R is null, else null),
     confidence (0..1), features ({name: finite number}, at most 64).
+    Schema 2 adds ``flags`` (object of the temporal state's booleans: eye_closed, blink_active, yawn_active,
+    long_closure_active, looking_away, calibrated; or null) and ``states`` (the driver states of
+    ``dms.state.driver_states.DriverStatus`` field by field except its timestamp, which is the message's
+    source_timestamp_s; or null = not computed): gaze_yaw_deg / gaze_pitch_deg (deg, -180..180, or null),
+    gaze_source (iris | head | none), road_yaw_deg / road_pitch_deg (deg, -180..180), road_zone_learnt (bool),
+    eyes_off_road (bool or null = unknown), eyes_off_road_s, glance_away_window_s (s >= 0), distracted (bool),
+    distraction_reason (long_glance | time_sharing when distracted, else null), fatigue_level (none | drowsy |
+    microsleep | sleep), drowsy_reason (perclos | blink_duration | yawns or null), no_face_s (s >= 0),
+    unobserved (bool), unresponsive_s (s >= 0), unresponsive (bool), awareness (0..1), warning_level (none |
+    pre_alert | alert | critical), warning_reason (a code of dms.state.driver_states.WARNING_REASONS when the
+    level is above none, else null). A schema-1 message is accepted as before (flags and states None).
 
 ``control_state`` (controller -> anyone, key ``hmvfas/<vehicle>/control/state``)
     seq (step index), sim_time_s, wall_time_s, reaction_time_s (R used, or null in fail-safe), eta (0..1),
     a_driver_mps2, a_machine_mps2, a_applied_mps2, a_mps2 (actual), speed_mps, lead_speed_mps, gap_m,
     desired_gap_m, e1_m, e2_mps,
     gains ({name: finite number}), mode ("normal" | "failsafe" | "mrm" | "held_stop"), reason (str or null),
-    estimate_age_s (s or null), hazard (bool: the hazard flag of the minimum-risk manoeuvre).
+    estimate_age_s (s or null), hazard (bool: the hazard flag of the minimum-risk manoeuvre),
+    warning_level (the driver's warning level the step was given, or null = no driver condition).
 
 Validation (``decode_driver_state`` / ``decode_control_state``) checks, in order: payload size (<= 16 KiB),
 UTF-8 JSON object, NaN/Infinity literals, schema version, kind, unknown or missing fields, types (bool is
-never accepted as a number), finite numbers and ranges. Anything wrong raises :class:`MessageRejected`
+never accepted as a number), finite numbers, ranges and enumerations (``out_of_range``), then the nested
+objects of schema 2 the same way (their field names prefixed, e.g. ``states.awareness``) and the consistency of
+reasons with their states (``bad_type``). Anything wrong raises :class:`MessageRejected`
 with a short ``reason`` code used for counting; the receiver counts, logs and drops it.
 """
 
@@ -34,10 +48,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bridge.errors import BridgeError
-from control.types import MODES
-from dms.types import DriverState
+from control.types import MODES, WarningLevel
+from dms.gaze import GazeSource
+from dms.state.awareness import WARNING_LEVELS as DMS_WARNING_LEVELS
+from dms.state.driver_states import FATIGUE_LEVELS, WARNING_REASONS, DriverStatus
+from dms.types import DriverState, FrameFlags
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 1  # control_state, and the oldest driver_state still accepted
+DRIVER_STATE_SCHEMAS = (1, 2)  # the driver_state schemas a controller accepts
+DRIVER_STATE_SCHEMA = 2  # the one the vision side publishes by default (bridge.settings: driver_state_schema)
 MAX_PAYLOAD_BYTES = 16 * 1024
 MAX_FEATURES = 64
 MAX_TEXT_CHARS = 200
@@ -85,6 +104,9 @@ class DriverStateMsg:
     unknown_reason: str | None
     confidence: float
     features: Mapping[str, float] = field(default_factory=dict)
+    schema: int = SCHEMA_VERSION  # the driver_state schema it arrived in (1 or 2)
+    flags: FrameFlags | None = None  # schema 2 (None in schema 1)
+    states: DriverStatus | None = None  # schema 2, None in schema 1 or when the producer computed none
 
     def to_driver_state(self) -> DriverState:
         return DriverState(
@@ -96,6 +118,8 @@ class DriverStateMsg:
             confidence=self.confidence,
             unknown_reason=self.unknown_reason,
             features=dict(self.features),
+            flags=self.flags,
+            status=self.states,
         )
 
 
@@ -124,14 +148,21 @@ class ControlStateMsg:
     reason: str | None
     estimate_age_s: float | None
     hazard: bool = False  # hazard flag (minimum-risk manoeuvre and the held stop after it)
+    warning_level: WarningLevel | None = None  # the driver's warning level given to this step (None: no condition)
 
 
 @dataclass
 class RejectCounter:
-    """Counts of accepted and rejected payloads, by rejection reason (owned by one receiver)."""
+    """Counts of accepted and rejected payloads, by rejection reason (owned by one receiver), and of the
+    accepted ones by schema."""
 
     accepted: int = 0
     counts: dict[str, int] = field(default_factory=lambda: {r: 0 for r in REASONS})
+    by_schema: dict[int, int] = field(default_factory=lambda: dict.fromkeys(DRIVER_STATE_SCHEMAS, 0))
+
+    def accept(self, schema: int) -> None:
+        self.accepted += 1
+        self.by_schema[schema] = self.by_schema.get(schema, 0) + 1
 
     @property
     def rejected(self) -> int:
@@ -179,13 +210,22 @@ def _finite_map(name: str, values: Mapping[str, float]) -> dict[str, float]:
 
 
 def encode_driver_state(
-    state: DriverState, vehicle: str, publish_time_s: float, seq: int | None = None, source_id: str = "local"
+    state: DriverState,
+    vehicle: str,
+    publish_time_s: float,
+    seq: int | None = None,
+    source_id: str = "local",
+    schema: int = DRIVER_STATE_SCHEMA,
 ) -> bytes:
-    """Serialise one DriverState (raises BridgeError on a non-finite R, timestamp or confidence).
+    """Serialise one DriverState (raises BridgeError on a non-finite R, timestamp or confidence, or driver
+    states the receiver would reject).
 
     ``seq`` is the publisher's message counter (default: the state's own sequence); the state's sequence is
-    sent as ``frame_index``.
+    sent as ``frame_index``. ``schema`` 2 (the default) adds the state's ``flags`` and ``status`` (null where
+    None); 1 leaves them out, for a controller that only knows schema 1.
     """
+    if schema not in DRIVER_STATE_SCHEMAS:
+        raise BridgeError(f"cannot encode driver_state schema {schema}: one of {DRIVER_STATE_SCHEMAS}")
     r = state.reaction_time_s
     reason = state.unknown_reason
     if r is not None:
@@ -196,24 +236,38 @@ def encode_driver_state(
     elif not reason:
         reason = "unknown"
     conf = min(max(_finite("confidence", state.confidence), 0.0), 1.0)
-    return _dumps(
-        {
-            "schema": SCHEMA_VERSION,
-            "kind": "driver_state",
-            "vehicle": vehicle,
-            "source_id": source_id,
-            "seq": int(state.sequence if seq is None else seq),
-            "frame_index": int(state.sequence),
-            "source_timestamp_s": _finite("source_timestamp_s", state.source_timestamp_s),
-            "wall_time_s": _finite("wall_time_s", state.wall_time_s),
-            "publish_time_s": _finite("publish_time_s", publish_time_s),
-            "face_present": bool(state.face_present),
-            "reaction_time_s": r,
-            "unknown_reason": _clip_text(reason),
-            "confidence": conf,
-            "features": _finite_map("features", state.features),
-        }
-    )
+    obj: dict[str, Any] = {
+        "schema": schema,
+        "kind": "driver_state",
+        "vehicle": vehicle,
+        "source_id": source_id,
+        "seq": int(state.sequence if seq is None else seq),
+        "frame_index": int(state.sequence),
+        "source_timestamp_s": _finite("source_timestamp_s", state.source_timestamp_s),
+        "wall_time_s": _finite("wall_time_s", state.wall_time_s),
+        "publish_time_s": _finite("publish_time_s", publish_time_s),
+        "face_present": bool(state.face_present),
+        "reaction_time_s": r,
+        "unknown_reason": _clip_text(reason),
+        "confidence": conf,
+        "features": _finite_map("features", state.features),
+    }
+    if schema >= 2:
+        obj["flags"] = None if state.flags is None else _encode_object("flags", state.flags, _FLAG_FIELDS)
+        obj["states"] = None if state.status is None else _encode_object("states", state.status, _STATE_FIELDS)
+    return _dumps(obj)
+
+
+def _encode_object(name: str, record: FrameFlags | DriverStatus, specs: Mapping[str, _Spec]) -> dict[str, Any]:
+    """The ``specs`` fields of a frozen record as a JSON object, checked as the receiver will check them."""
+    obj = {f: getattr(record, f) for f in specs}
+    try:
+        checked = _check_fields(obj, specs, f"{name}.")
+        if specs is _STATE_FIELDS:
+            _driver_status(checked, 0.0)
+    except MessageRejected as exc:
+        raise BridgeError(f"cannot encode {exc}") from None
+    return obj
 
 
 def encode_control_state(msg: ControlStateMsg) -> bytes:
@@ -249,6 +303,56 @@ _DRIVER_FIELDS: dict[str, _Spec] = {
     "confidence": ("number", False, (0.0, 1.0)),
     "features": ("numbers", False, None),
 }
+_FLAG_FIELDS: dict[str, _Spec] = {
+    "eye_closed": ("bool", False, None),
+    "blink_active": ("bool", False, None),
+    "yawn_active": ("bool", False, None),
+    "long_closure_active": ("bool", False, None),
+    "looking_away": ("bool", False, None),
+    "calibrated": ("bool", False, None),
+}
+_ANGLE_DEG = (-180.0, 180.0)
+_DURATION_S = (0.0, math.inf)
+# every field of dms.state.driver_states.DriverStatus but timestamp_s (= the message's source_timestamp_s)
+_STATE_FIELDS: dict[str, _Spec] = {
+    "gaze_yaw_deg": ("number", True, _ANGLE_DEG),
+    "gaze_pitch_deg": ("number", True, _ANGLE_DEG),
+    "gaze_source": ("enum", False, None),
+    "road_yaw_deg": ("number", False, _ANGLE_DEG),
+    "road_pitch_deg": ("number", False, _ANGLE_DEG),
+    "road_zone_learnt": ("bool", False, None),
+    "eyes_off_road": ("bool", True, None),
+    "eyes_off_road_s": ("number", False, _DURATION_S),
+    "glance_away_window_s": ("number", False, _DURATION_S),
+    "distracted": ("bool", False, None),
+    "distraction_reason": ("enum", True, None),
+    "fatigue_level": ("enum", False, None),
+    "drowsy_reason": ("enum", True, None),
+    "no_face_s": ("number", False, _DURATION_S),
+    "unobserved": ("bool", False, None),
+    "unresponsive_s": ("number", False, _DURATION_S),
+    "unresponsive": ("bool", False, None),
+    "awareness": ("number", False, (0.0, 1.0)),
+    "warning_level": ("enum", False, None),
+    "warning_reason": ("enum", True, None),
+}
+GAZE_SOURCES: tuple[GazeSource, ...] = ("iris", "head", "none")
+DISTRACTION_REASONS = ("long_glance", "time_sharing")
+DROWSY_REASONS = ("perclos", "blink_duration", "yawns")
+# the values an "enum" field may take (by field name)
+_ENUMS: dict[str, tuple[str, ...]] = {
+    "gaze_source": GAZE_SOURCES,
+    "distraction_reason": DISTRACTION_REASONS,
+    "fatigue_level": FATIGUE_LEVELS,
+    "drowsy_reason": DROWSY_REASONS,
+    "warning_level": DMS_WARNING_LEVELS,
+    "warning_reason": WARNING_REASONS,
+}
+_DRIVER_FIELDS_2: dict[str, _Spec] = {
+    **_DRIVER_FIELDS,
+    "flags": ("flags", True, None),
+    "states": ("states", True, None),
+}
 _CONTROL_FIELDS: dict[str, _Spec] = {
     "vehicle": ("vehicle", False, None),
     "seq": ("int", False, (0, 2**63 - 1)),
@@ -271,6 +375,7 @@ _CONTROL_FIELDS: dict[str, _Spec] = {
     "reason": ("text", True, None),
     "estimate_age_s": ("number", True, (0.0, math.inf)),
     "hazard": ("bool", False, None),
+    "warning_level": ("enum", True, None),
 }
 
 
@@ -282,8 +387,9 @@ def _is_number(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
-def _check_field(name: str, value: Any, spec: _Spec) -> Any:
+def _check_field(name: str, value: Any, spec: _Spec, prefix: str = "") -> Any:
     kind, nullable, bounds = spec
+    key, name = name, prefix + name
     if value is None:
         if nullable:
             return None
@@ -313,6 +419,16 @@ def _check_field(name: str, value: Any, spec: _Spec) -> Any:
         if kind == "mode" and value not in MODES:
             raise MessageRejected("out_of_range", f"{name}={value!r} not one of {MODES}")
         return value
+    if kind == "enum":
+        if not isinstance(value, str):
+            raise MessageRejected("bad_type", f"{name} must be a string")
+        if value not in _ENUMS[key]:
+            raise MessageRejected("out_of_range", f"{name}={value[:40]!r} not one of {_ENUMS[key]}")
+        return value
+    if kind in ("flags", "states"):
+        if not isinstance(value, dict):
+            raise MessageRejected("bad_type", f"{name} must be an object or null")
+        return _check_fields(value, _FLAG_FIELDS if kind == "flags" else _STATE_FIELDS, f"{name}.")
     # "numbers": {name: finite number}
     if not isinstance(value, dict):
         raise MessageRejected("bad_type", f"{name} must be an object")
@@ -330,7 +446,19 @@ def _check_field(name: str, value: Any, spec: _Spec) -> Any:
     return out
 
 
-def _decode(payload: bytes, kind: str, fields: Mapping[str, _Spec], vehicle: str | None) -> dict[str, Any]:
+def _check_fields(obj: Mapping[str, Any], fields: Mapping[str, _Spec], prefix: str = "") -> dict[str, Any]:
+    """No unknown or missing field, then each field by its spec (names in errors carry ``prefix``)."""
+    extra = set(obj) - set(fields) - ({"schema", "kind"} if not prefix else set())
+    if extra:
+        raise MessageRejected("unknown_field", ", ".join(prefix + str(k) for k in sorted(extra))[:80])
+    missing = [prefix + f for f in fields if f not in obj]
+    if missing:
+        raise MessageRejected("missing_field", ", ".join(missing))
+    return {name: _check_field(name, obj[name], spec, prefix) for name, spec in fields.items()}
+
+
+def _parse(payload: bytes, kind: str, versions: tuple[int, ...]) -> tuple[int, dict[str, Any]]:
+    """(schema version, JSON object) of a payload of the given kind in one of ``versions``."""
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise MessageRejected("oversized", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
     try:
@@ -342,32 +470,50 @@ def _decode(payload: bytes, kind: str, fields: Mapping[str, _Spec], vehicle: str
     if not isinstance(obj, dict):
         raise MessageRejected("not_object", f"top level is {type(obj).__name__}")
     version = obj.get("schema")
-    if not isinstance(version, int) or isinstance(version, bool) or version != SCHEMA_VERSION:
-        raise MessageRejected("wrong_version", f"schema {version!r}, expected {SCHEMA_VERSION}")
+    if not isinstance(version, int) or isinstance(version, bool) or version not in versions:
+        expected = " or ".join(map(str, versions))
+        raise MessageRejected("wrong_version", f"schema {version!r}, expected {expected}")
     if obj.get("kind") != kind:
         raise MessageRejected("wrong_kind", f"kind {obj.get('kind')!r}, expected {kind!r}")
-    extra = set(obj) - set(fields) - {"schema", "kind"}
-    if extra:
-        raise MessageRejected("unknown_field", ", ".join(sorted(extra))[:80])
-    missing = [f for f in fields if f not in obj]
-    if missing:
-        raise MessageRejected("missing_field", ", ".join(missing))
-    out = {name: _check_field(name, obj[name], spec) for name, spec in fields.items()}
+    return version, obj
+
+
+def _decode(obj: Mapping[str, Any], fields: Mapping[str, _Spec], vehicle: str | None) -> dict[str, Any]:
+    out = _check_fields(obj, fields)
     if vehicle is not None and out["vehicle"] != vehicle:
         raise MessageRejected("vehicle_mismatch", f"vehicle {out['vehicle']!r}, expected {vehicle!r}")
     return out
 
 
+def _driver_status(d: Mapping[str, Any], timestamp_s: float) -> DriverStatus:
+    """The validated ``states`` object as the vision side's DriverStatus; its reasons must match its states."""
+    if d["distracted"] != (d["distraction_reason"] is not None):
+        raise MessageRejected("bad_type", "states.distraction_reason must be given exactly when distracted")
+    if (d["warning_level"] == "none") != (d["warning_reason"] is None):
+        raise MessageRejected("bad_type", "states.warning_reason must be given exactly above level none")
+    return DriverStatus(timestamp_s=timestamp_s, **d)
+
+
 def decode_driver_state(payload: bytes, vehicle: str | None = None) -> DriverStateMsg:
-    """Validate and decode a ``driver_state`` payload; raise MessageRejected when anything is wrong."""
-    d = _decode(payload, "driver_state", _DRIVER_FIELDS, vehicle)
+    """Validate and decode a ``driver_state`` payload (schema 1 or 2); raise MessageRejected when anything is
+    wrong."""
+    version, obj = _parse(payload, "driver_state", DRIVER_STATE_SCHEMAS)
+    d = _decode(obj, _DRIVER_FIELDS if version == 1 else _DRIVER_FIELDS_2, vehicle)
     if d["reaction_time_s"] is None and not d["unknown_reason"]:
         raise MessageRejected("missing_field", "unknown_reason is required when reaction_time_s is null")
     if d["reaction_time_s"] is not None and d["unknown_reason"] is not None:
         raise MessageRejected("bad_type", "unknown_reason must be null when reaction_time_s is given")
-    return DriverStateMsg(**d)
+    flags = d.pop("flags", None)
+    states = d.pop("states", None)
+    return DriverStateMsg(
+        **d,
+        schema=version,
+        flags=None if flags is None else FrameFlags(**flags),
+        states=None if states is None else _driver_status(states, d["source_timestamp_s"]),
+    )
 
 
 def decode_control_state(payload: bytes, vehicle: str | None = None) -> ControlStateMsg:
     """Validate and decode a ``control_state`` payload; raise MessageRejected when anything is wrong."""
-    return ControlStateMsg(**_decode(payload, "control_state", _CONTROL_FIELDS, vehicle))
+    _, obj = _parse(payload, "control_state", (SCHEMA_VERSION,))
+    return ControlStateMsg(**_decode(obj, _CONTROL_FIELDS, vehicle))

@@ -40,6 +40,13 @@ class BridgeSection:
         10.0, "hmvfas control: wait for a first valid estimate before starting", "s", lo=0
     )
     publish_control: bool = setting(True, "publish every controller step on hmvfas/<vehicle>/control/state")
+    driver_state_schema: int = setting(
+        2,
+        "hmvfas vision: driver_state schema to publish (2: R + flags + driver states; 1: R only, for a controller "
+        "that knows schema 1; a controller accepts both)",
+        lo=1,
+        hi=2,
+    )
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ class PublishHook:
         self.parent_pid = parent_pid
 
     def on_item(self, item: PipelineItem) -> None:
-        self.publisher.publish(item.record.to_driver_state())
+        self.publisher.publish(item.record.to_driver_state(item.status))  # R, flags and the driver states
         self.recorder.log(item.record, item.frame.image, item.face)
         if item.events:
             self.recorder.log_events(item.events)
@@ -73,7 +73,7 @@ def main_vision(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         session = open_session(zsettings)
         stack.callback(session.close)
-        pub = stack.enter_context(VisionPublisher(session, vehicle))
+        pub = stack.enter_context(VisionPublisher(session, vehicle, schema=cfg.bridge.driver_state_schema))
         recorder = stack.enter_context(VisionRecorder(config_from_args(args)))
         result = run_session(
             source,

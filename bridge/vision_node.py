@@ -18,17 +18,24 @@ import uuid
 from typing import Any
 
 from bridge import keys
-from bridge.schema import encode_driver_state
+from bridge.errors import BridgeError
+from bridge.schema import DRIVER_STATE_SCHEMA, DRIVER_STATE_SCHEMAS, encode_driver_state
 from dms.types import DriverState
 
 
 class VisionPublisher:
-    """Publishes DriverState estimates for one vehicle (use as a context manager, or call ``close``)."""
+    """Publishes DriverState estimates for one vehicle (use as a context manager, or call ``close``).
 
-    def __init__(self, session: Any, vehicle: str) -> None:
+    ``schema``: the ``driver_state`` schema of every message (2: R, the frame's flags and the driver states of
+    the DriverState; 1: R alone, for a controller that knows only schema 1)."""
+
+    def __init__(self, session: Any, vehicle: str, schema: int = DRIVER_STATE_SCHEMA) -> None:
         import zenoh
 
+        if schema not in DRIVER_STATE_SCHEMAS:
+            raise BridgeError(f"driver_state schema {schema} is not one of {DRIVER_STATE_SCHEMAS}")
         self.vehicle = keys.check_vehicle_id(vehicle)
+        self.schema = schema
         self.source_id = uuid.uuid4().hex[:16]  # identifies this publisher instance (restarts get a new one)
         self._key = keys.driver_state(vehicle)
         self._lock = threading.Lock()
@@ -61,7 +68,12 @@ class VisionPublisher:
         messages from frames the live source skipped; the frame index travels as ``frame_index``.
         """
         payload = encode_driver_state(
-            state, self.vehicle, publish_time_s=time.time(), seq=self.published, source_id=self.source_id
+            state,
+            self.vehicle,
+            publish_time_s=time.time(),
+            seq=self.published,
+            source_id=self.source_id,
+            schema=self.schema,
         )
         with self._lock:
             self._latest = payload

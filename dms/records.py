@@ -10,9 +10,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dms.types import DriverState
+from dms.types import DriverState, FrameFlags
+
+if TYPE_CHECKING:
+    from dms.state.driver_states import DriverStatus
 
 # Columns copied into DriverState.features (the numeric per-frame features the controller side may log).
 FEATURE_COLUMNS: tuple[str, ...] = (
@@ -80,8 +83,9 @@ class FrameRecord:
     warning_level: str | None = None  # none | pre_alert | alert | critical
     warning_reason: str | None = None  # eyes_off_road | eyes_closed | drowsy | microsleep | sleep | unresponsive
 
-    def to_driver_state(self) -> DriverState:
-        """The controller-facing view of this frame (sequence = frame index)."""
+    def to_driver_state(self, status: DriverStatus | None = None) -> DriverState:
+        """The controller-facing view of this frame (sequence = frame index): its flags, and ``status`` (the
+        frame's driver states, ``dms.pipeline.PipelineItem.status``) when given."""
         feats = {name: float(v) for name in FEATURE_COLUMNS if (v := getattr(self, name)) is not None}
         return DriverState(
             sequence=self.frame_index,
@@ -92,6 +96,15 @@ class FrameRecord:
             confidence=self.reaction_confidence,
             unknown_reason=self.unknown_reason,
             features=feats,
+            flags=FrameFlags(
+                eye_closed=self.eye_closed,
+                blink_active=self.blink_active,
+                yawn_active=self.yawn_active,
+                long_closure_active=self.long_closure_active,
+                looking_away=self.looking_away,
+                calibrated=self.calibrated,
+            ),
+            status=status,
         )
 
     def to_row(self) -> dict[str, str]:

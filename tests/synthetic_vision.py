@@ -5,7 +5,9 @@ For transport tests, the benchmark and controller studies without a camera::
     python -m tests.synthetic_vision --connect tcp/127.0.0.1:7447 --rate 30 --reaction-time 1.2 --count 300
 
 Each message has seq 0, 1, 2, ..., face present, confidence 1 and the given R (``--reaction-time none`` sends
-"unknown"). Pacing uses absolute deadlines with ``time.sleep`` (never a busy wait). Exits 0 after ``--count``
+"unknown"), in ``driver_state`` schema ``--schema`` (2 by default: with ``--driver unresponsive`` it carries
+:func:`unresponsive_status`, the states of a driver asleep and unresponsive; ``--driver none``: states null).
+Pacing uses absolute deadlines with ``time.sleep`` (never a busy wait). Exits 0 after ``--count``
 messages (0 = run until SIGINT/SIGTERM).
 """
 
@@ -18,6 +20,44 @@ import time
 from collections.abc import Sequence
 
 from bridge.zsession import add_zenoh_arguments, open_session, settings_from_args
+from dms.state.driver_states import DriverStatus
+from dms.types import FrameFlags
+
+UNRESPONSIVE_FLAGS = FrameFlags(
+    eye_closed=True,
+    blink_active=False,
+    yawn_active=False,
+    long_closure_active=True,
+    looking_away=False,
+    calibrated=True,
+)
+
+
+def unresponsive_status(t_s: float) -> DriverStatus:
+    """A driver asleep at the wheel for 10 s + ``t_s``: eyes closed, no head movement, awareness spent."""
+    return DriverStatus(
+        timestamp_s=t_s,
+        gaze_yaw_deg=None,
+        gaze_pitch_deg=None,
+        gaze_source="none",
+        road_yaw_deg=0.0,
+        road_pitch_deg=-5.0,
+        road_zone_learnt=True,
+        eyes_off_road=None,
+        eyes_off_road_s=0.0,
+        glance_away_window_s=0.0,
+        distracted=False,
+        distraction_reason=None,
+        fatigue_level="sleep",
+        drowsy_reason="perclos",
+        no_face_s=0.0,
+        unobserved=False,
+        unresponsive_s=10.0 + t_s,
+        unresponsive=True,
+        awareness=0.0,
+        warning_level="critical",
+        warning_reason="unresponsive",
+    )
 
 
 def _reaction_time(text: str) -> float | None:
@@ -35,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.2,
         metavar="R|none",
         help="reaction time to publish, s, or 'none' for unknown (default 1.2)",
+    )
+    p.add_argument("--schema", type=int, choices=(1, 2), default=2, help="driver_state schema (default 2)")
+    p.add_argument(
+        "--driver",
+        choices=("none", "unresponsive"),
+        default="none",
+        help="driver states to send in schema 2: none (states null, default) or unresponsive",
     )
     p.add_argument(
         "--wait-subscriber",
@@ -67,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     session = open_session(settings_from_args(args))
     try:
-        with VisionPublisher(session, args.vehicle) as pub:
+        with VisionPublisher(session, args.vehicle, schema=args.schema) as pub:
             matched = pub.wait_for_subscriber(args.wait_subscriber)
             time.sleep(args.settle)
             print(f"synthetic_vision ready matched={matched}", flush=True)
@@ -79,6 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if delay > 0:
                     time.sleep(delay)
                 r = args.reaction_time
+                unresponsive = args.driver == "unresponsive"
                 pub.publish(
                     DriverState(
                         sequence=k,
@@ -89,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         confidence=1.0 if r is not None else 0.0,
                         unknown_reason=None if r is not None else "synthetic unknown",
                         features={"perclos": 0.1},
+                        flags=UNRESPONSIVE_FLAGS if unresponsive else None,
+                        status=unresponsive_status(k * period) if unresponsive else None,
                     )
                 )
                 k += 1

@@ -142,11 +142,14 @@ def transitions(summary: dict[str, Any]) -> list[tuple[str, str, float]]:
 def test_in_order_without_loss_at_30hz(procs: Procs, tmp_path: Path) -> None:
     port = free_tcp_port()
     ctrl = start_controller(procs, port, tmp_path, duration_s=5.0)
-    pub = start_publisher(procs, port, "--rate", "30", "--count", "90", "--reaction-time", "1.2")
+    # schema 1 (an old vision process): still accepted, counted as such, and R alone decides (no condition)
+    pub = start_publisher(procs, port, "--rate", "30", "--count", "90", "--reaction-time", "1.2", "--schema", "1")
     assert "sent=90" in finish(pub, 30)
     finish(ctrl, 40)
     s = json.loads((tmp_path / "summary.json").read_text())
     rx = s["receive"]
+    assert rx["accepted_by_schema"] == {"1": 90, "2": 0}
+    assert s["warning_level_steps"] == {}
     assert (rx["accepted"], rx["received_in_order"], rx["lost"], rx["out_of_order"], rx["duplicates"]) == (
         90,
         90,
@@ -377,3 +380,71 @@ def test_zenoh_config_file_is_passed_through(procs: Procs, tmp_path: Path) -> No
     finish(ctrl, 30)
     s = json.loads((out / "summary.json").read_text())
     assert s["receive"]["accepted"] == 60 and s["receive"]["lost"] == 0
+
+
+def _trace_column(path: Path, name: str) -> list[str]:
+    rows = path.read_text().splitlines()
+    i = rows[0].split(",").index(name)
+    return [r.split(",")[i] for r in rows[1:]]
+
+
+def test_schema2_unresponsive_driver_reaches_the_controller_process(procs: Procs, tmp_path: Path) -> None:
+    """hmvfas control and the synthetic vision process: schema 2 counted, its warning level in trace and summary."""
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, duration_s=4.0)
+    pub = start_publisher(procs, port, "--rate", "30", "--count", "60", "--driver", "unresponsive")
+    assert "sent=60" in finish(pub, 30)
+    finish(ctrl, 40)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["receive"]["accepted_by_schema"] == {"1": 0, "2": 60} and s["receive"]["rejected"] == 0
+    levels = _trace_column(tmp_path / "control_trace.csv", "warning_level")
+    # critical while the 2 s of messages were current; empty (no condition) once the vision process was gone
+    assert levels[0] == "critical" and levels[-1] == ""
+    assert set(levels) == {"critical", ""}
+    assert s["warning_level_steps"] == {"critical": levels.count("critical")}
+    assert 150 <= levels.count("critical") <= 260  # about 2 s (+ the stale limit) of 10 ms steps
+
+
+def test_schema2_unresponsive_driver_reaches_the_loop_step(procs: Procs) -> None:
+    """The real vision stand-in publishes a schema-2 unresponsive driver over Zenoh; the controller's receiver,
+    condition rule and StepDriver hand the loop's ``step`` exactly that DriverCondition, and None once the
+    vision process is gone (never the last good condition)."""
+    from bridge.controller_node import StepDriver, run_live
+    from bridge.receiver import DriverStateReceiver
+    from control.types import DriverCondition
+    from control.watchdog import Watchdog
+    from tests.test_bridge_condition import SpyLoop
+
+    port = free_tcp_port()
+    session = open_session(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        rx = DriverStateReceiver("ego")
+        rx.attach(session)
+        pub = start_publisher(procs, port, "--rate", "30", "--count", "45", "--driver", "unresponsive")
+        deadline = time.monotonic() + 30
+        while rx.snapshot().last_valid_recv_s is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        spy = SpyLoop()
+        driver = StepDriver(spy, Watchdog(STALE_S), vehicle="ego")
+        res = run_live(driver, rx, 300, 0.01, threading.Event())  # 3 s: the 1.5 s of messages, then silence
+        finish(pub, 30)
+        rx.detach()
+    finally:
+        session.close()
+    asleep = DriverCondition(
+        distracted=False,
+        fatigue_level="sleep",
+        unresponsive=True,
+        unobserved=False,
+        eyes_on_road=None,
+        awareness=0.0,
+        warning_level="critical",
+        warning_reason="unresponsive",
+    )
+    given = [c for _, _, c in spy.calls]
+    assert len(given) == len(res.rows) == 300
+    assert given[0] == asleep
+    assert set(given) == {asleep, None}
+    last = max(i for i, c in enumerate(given) if c is not None)
+    assert all(c is None for c in given[last + 1 :]) and given[-1] is None  # dropped, never held
+    assert res.receive["accepted_by_schema"]["2"] == 45

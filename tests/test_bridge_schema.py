@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import fields, replace
 
 import pytest
 from hypothesis import given, settings
@@ -13,8 +14,9 @@ from bridge import keys
 from bridge.errors import BridgeError
 from bridge.receiver import DriverStateReceiver
 from bridge.schema import (
+    DRIVER_STATE_SCHEMA,
+    DRIVER_STATE_SCHEMAS,
     MAX_PAYLOAD_BYTES,
-    SCHEMA_VERSION,
     ControlStateMsg,
     MessageRejected,
     decode_control_state,
@@ -22,7 +24,8 @@ from bridge.schema import (
     encode_control_state,
     encode_driver_state,
 )
-from dms.types import DriverState
+from dms.state.driver_states import DriverStatus
+from dms.types import DriverState, FrameFlags
 
 
 def _state(**kw: object) -> DriverState:
@@ -96,7 +99,8 @@ def test_raw_payloads_rejected(payload: bytes, reason: str) -> None:
 @pytest.mark.parametrize(
     ("change", "reason"),
     [
-        ({"schema": SCHEMA_VERSION + 1}, "wrong_version"),
+        ({"schema": max(DRIVER_STATE_SCHEMAS) + 1}, "wrong_version"),
+        ({"schema": 0}, "wrong_version"),
         ({"schema": "1"}, "wrong_version"),
         ({"schema": True}, "wrong_version"),
         ({"kind": "control_state"}, "wrong_kind"),
@@ -208,3 +212,175 @@ def test_control_state_round_trip_and_mode_check() -> None:
     with pytest.raises(MessageRejected) as info:
         decode_control_state(_bytes(obj))
     assert info.value.reason == "out_of_range"
+
+
+# ----------------------------------------------------------------------------------------------- schema 2
+
+FLAGS = FrameFlags(
+    eye_closed=False,
+    blink_active=True,
+    yawn_active=False,
+    long_closure_active=False,
+    looking_away=True,
+    calibrated=True,
+)
+STATUS = DriverStatus(
+    timestamp_s=1.25,  # = the state's source_timestamp_s (the message sends it once)
+    gaze_yaw_deg=31.5,
+    gaze_pitch_deg=-4.25,
+    gaze_source="iris",
+    road_yaw_deg=2.0,
+    road_pitch_deg=-6.5,
+    road_zone_learnt=True,
+    eyes_off_road=True,
+    eyes_off_road_s=3.2,
+    glance_away_window_s=7.5,
+    distracted=True,
+    distraction_reason="long_glance",
+    fatigue_level="drowsy",
+    drowsy_reason="yawns",
+    no_face_s=0.0,
+    unobserved=False,
+    unresponsive_s=0.0,
+    unresponsive=False,
+    awareness=0.375,
+    warning_level="alert",
+    warning_reason="eyes_off_road",
+)
+
+
+def _good2() -> dict[str, object]:
+    return json.loads(encode_driver_state(_state(flags=FLAGS, status=STATUS), "ego", publish_time_s=1.7e9))
+
+
+def test_schema2_round_trip_carries_flags_and_driver_states() -> None:
+    s = _state(flags=FLAGS, status=STATUS)
+    payload = encode_driver_state(s, "ego", publish_time_s=123.5)
+    obj = json.loads(payload)
+    assert obj["schema"] == 2 == DRIVER_STATE_SCHEMA
+    assert obj["states"]["warning_level"] == "alert" and obj["flags"]["looking_away"] is True
+    assert "timestamp_s" not in obj["states"]  # sent once, as source_timestamp_s
+    msg = decode_driver_state(payload, "ego")
+    assert msg.schema == 2 and msg.flags == FLAGS and msg.states == STATUS
+    assert msg.to_driver_state() == s
+
+
+def test_schema2_nulls_and_schema1_encoding() -> None:
+    none = decode_driver_state(encode_driver_state(_state(), "ego", 1.0))
+    assert none.schema == 2 and none.flags is None and none.states is None
+    old = encode_driver_state(_state(flags=FLAGS, status=STATUS), "ego", 1.0, schema=1)
+    obj = json.loads(old)
+    assert obj["schema"] == 1 and "states" not in obj and "flags" not in obj
+    msg = decode_driver_state(old)
+    assert msg.schema == 1 and msg.states is None and msg.to_driver_state() == _state()
+    # schema 1 has no flags/states fields: sending them is an unknown field, leaving them out in 2 a missing one
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes({**_good2(), "schema": 1}))
+    assert info.value.reason == "unknown_field"
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes({**obj, "schema": 2}))
+    assert info.value.reason == "missing_field" and "flags" in info.value.detail
+    with pytest.raises(BridgeError):
+        encode_driver_state(_state(), "ego", 1.0, schema=3)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "reason"),
+    [
+        ("states", [1], "bad_type"),
+        ("flags", "yes", "bad_type"),
+        ("states.awareness", 1.5, "out_of_range"),
+        ("states.awareness", -0.01, "out_of_range"),
+        ("states.awareness", "high", "bad_type"),
+        ("states.awareness", None, "bad_type"),
+        ("states.awareness", 1e999, "non_finite"),
+        ("states.warning_level", "panic", "out_of_range"),
+        ("states.warning_level", 2, "bad_type"),
+        ("states.fatigue_level", "tired", "out_of_range"),
+        ("states.warning_reason", "bored", "out_of_range"),
+        ("states.distraction_reason", "phone", "out_of_range"),
+        ("states.drowsy_reason", "coffee", "out_of_range"),
+        ("states.gaze_source", "eyes", "out_of_range"),
+        ("states.distracted", 1, "bad_type"),
+        ("states.unresponsive", None, "bad_type"),
+        ("states.eyes_off_road", "no", "bad_type"),
+        ("states.eyes_off_road_s", -1.0, "out_of_range"),
+        ("states.unresponsive_s", True, "bad_type"),
+        ("states.gaze_yaw_deg", 181.0, "out_of_range"),
+        ("states.road_pitch_deg", None, "bad_type"),
+        ("states.timestamp_s", 1.25, "unknown_field"),
+        ("states.mood", "ok", "unknown_field"),
+        ("flags.eye_closed", 0, "bad_type"),
+        ("flags.sneezing", True, "unknown_field"),
+        # contradictions: a reason without its state, a state without its reason
+        ("states.distraction_reason", None, "bad_type"),
+        ("states.warning_reason", None, "bad_type"),
+    ],
+)
+def test_schema2_field_errors_rejected(path: str, value: object, reason: str) -> None:
+    obj = _good2()
+    parts = path.split(".")
+    target = obj if len(parts) == 1 else obj[parts[0]]
+    assert isinstance(target, dict)
+    target[parts[-1]] = value
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes(obj), "ego")
+    assert info.value.reason == reason
+    if len(parts) == 2 and reason != "non_finite":  # (json.dumps writes inf as the literal Infinity)
+        assert path in str(info.value)  # the error names the nested field
+
+
+@pytest.mark.parametrize("field", ["awareness", "warning_level", "flags"])
+def test_schema2_missing_nested_field_rejected(field: str) -> None:
+    obj = _good2()
+    if field == "flags":
+        del obj["flags"]
+    else:
+        states = obj["states"]
+        assert isinstance(states, dict)
+        del states[field]
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes(obj), "ego")
+    assert info.value.reason == "missing_field"
+
+
+def test_encoder_refuses_driver_states_the_receiver_would_reject() -> None:
+    for bad in (
+        replace(STATUS, awareness=1.2),
+        replace(STATUS, awareness=math.nan),
+        replace(STATUS, warning_level="panic"),
+        replace(STATUS, distraction_reason=None),
+    ):
+        with pytest.raises(BridgeError, match="cannot encode"):
+            encode_driver_state(_state(status=bad), "ego", 1.0)
+
+
+def test_receiver_accepts_and_counts_both_schemas() -> None:
+    rx = DriverStateReceiver("ego")
+    for k in range(3):
+        assert rx.handle_payload(encode_driver_state(_state(sequence=k), "ego", 1.0, seq=k, schema=1)) is not None
+    for k in range(3, 5):
+        s2 = _state(sequence=k, flags=FLAGS, status=STATUS)
+        assert rx.handle_payload(encode_driver_state(s2, "ego", 1.0, seq=k)) is not None
+    bad = _good2()
+    states = bad["states"]
+    assert isinstance(states, dict)
+    states["warning_level"] = "panic"
+    assert rx.handle_payload(_bytes(bad)) is None
+    stats = rx.stats()
+    assert stats["accepted"] == 5 and stats["accepted_by_schema"] == {"1": 3, "2": 2}
+    assert stats["rejected_by_reason"] == {"out_of_range": 1}
+    latest = rx.snapshot().latest
+    assert latest is not None and latest.seq == 4 and latest.states == STATUS
+
+
+def test_wire_vocabulary_matches_both_packages() -> None:
+    """The levels the wire accepts are those of dms (the producer) and of control (the consumer)."""
+    from control import types as ct
+    from dms.state import awareness, driver_states
+
+    assert ct.WARNING_LEVELS == awareness.WARNING_LEVELS
+    assert ct.FATIGUE_LEVELS == driver_states.FATIGUE_LEVELS
+    states = _good2()["states"]
+    assert isinstance(states, dict)
+    assert {f.name for f in fields(DriverStatus)} - {"timestamp_s"} == set(states)
