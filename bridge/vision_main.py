@@ -20,7 +20,7 @@ from bridge.recording.vision import VisionRecorder
 from bridge.settings import load_bridge_config
 from bridge.vision_node import VisionPublisher
 from bridge.zsession import open_session, settings_from_args
-from dms.pipeline import PipelineItem
+from dms.pipeline import DmsPipeline, PipelineItem
 from dms.session import StopFlag, parse_source
 from dms.temporal import DriverEvent
 
@@ -30,26 +30,33 @@ log = logging.getLogger("hmvfas.vision")
 class PublishHook:
     """The vision process's :class:`dms.session.SessionHook`: publish, record, watch the parent."""
 
-    def __init__(self, publisher: VisionPublisher, recorder: VisionRecorder, parent_pid: int | None) -> None:
+    def __init__(
+        self,
+        publisher: VisionPublisher,
+        recorder: VisionRecorder,
+        parent_pid: int | None,
+        pipeline: DmsPipeline | None = None,
+    ) -> None:
         self.publisher = publisher
         self.recorder = recorder
         self.parent_pid = parent_pid
+        self.pipeline = pipeline  # for the driver-state events closed at the end of the stream
 
     def on_item(self, item: PipelineItem) -> None:
         self.publisher.publish(item.record.to_driver_state(item.status))  # R, flags and the driver states
         self.recorder.log(item.record, item.frame.image, item.face)
-        if item.events:
-            self.recorder.log_events(item.events)
+        if item.events or item.state_events:
+            self.recorder.log_events([*item.events, *item.state_events])
         check_parent(self.parent_pid)
 
     def on_finish(self, events: list[DriverEvent]) -> None:
-        self.recorder.log_events(events)
+        closed = self.pipeline.finished_state_events if self.pipeline is not None else []
+        self.recorder.log_events([*events, *closed])
 
 
 def main_vision(args: argparse.Namespace) -> int:
     from bridge.recording import config_from_args
     from dms.config import load_config
-    from dms.pipeline import DmsPipeline
     from dms.session import run_session
 
     configure_logging(role="vision")  # the level set by hmvfas -v/-q (or the parent's, for a child)
@@ -85,7 +92,7 @@ def main_vision(args: argparse.Namespace) -> int:
             stop=stop,
             pipeline=pipe,
             max_frames=args.max_frames,
-            hooks=[PublishHook(pub, recorder, args.exit_with_parent)],
+            hooks=[PublishHook(pub, recorder, args.exit_with_parent, pipe)],
             info={"vehicle": vehicle},
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""

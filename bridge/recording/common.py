@@ -81,6 +81,15 @@ class Recorder:
         for path, (name, color) in (paths or {}).items():
             self.stream.log(path, rr.SeriesLines(names=name, colors=[color], widths=1.5), static=True)
 
+    def _style_states(self, lanes: Mapping[str, tuple[tuple[str, str, tuple[int, int, int]], ...]]) -> None:
+        """The labels and colours of each state lane's values (layout.STATES), static."""
+        import rerun as rr
+
+        for path, values in lanes.items():
+            self.stream.log(path, rr.StateConfiguration(values=[v for v, _, _ in values],
+                                                        labels=[lb for _, lb, _ in values],
+                                                        colors=[c for _, _, c in values]), static=True)
+
     def scalar(self, path: str, value: Any) -> None:
         import rerun as rr
 

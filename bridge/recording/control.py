@@ -1,5 +1,6 @@
-"""ControlRecorder: the controller process's steps (authority, accelerations, speeds, gap, errors, gains,
-fail-safe modes) in Rerun, on the ``sim_time`` timeline and the shared ``wall_time`` axis.
+"""ControlRecorder: the controller process's steps (authority, accelerations, speeds, gap, errors, gains; the
+mode, hazard flag and driver warning level as state lanes; mode changes with their reasons) in Rerun, on the
+``sim_time`` timeline and the shared ``wall_time`` axis.
 
 Each step is a :class:`bridge.schema.ControlStateMsg` (the message the controller publishes); every entity's
 leaf is the message field it shows (``control/accel/a_applied_mps2`` <- ``msg.a_applied_mps2``).
@@ -34,6 +35,12 @@ CONTROL_SCALARS: dict[str, Callable[[ControlStateMsg], float | None]] = {
     layout.ESTIMATE_AGE: lambda m: m.estimate_age_s,
 }
 CONTROL_SERIES = {p: layout.SERIES[p] for p in CONTROL_SCALARS}
+# state lane -> its raw value (layout.STATES) from the message field of the same name; "" = none given
+CONTROL_STATES: dict[str, Callable[[ControlStateMsg], str]] = {
+    layout.MODE: lambda m: m.mode,
+    layout.HAZARD: lambda m: "true" if m.hazard else "false",
+    layout.CONTROL_WARNING: lambda m: m.warning_level or "",
+}
 NOMINAL_MODES = ("normal",)
 
 
@@ -91,8 +98,10 @@ class ControlRecorder(Recorder):
         self._mode: str | None = None
         self._collided = False
         self._auto_mode_events = True  # off once the caller reports mode changes itself
+        self._last_states: dict[str, str] = {}  # (worker thread) state lane -> value logged last
         if self.enabled:
             self._style(CONTROL_SERIES)
+            self._style_states({p: layout.STATES[p] for p in CONTROL_STATES})
 
     # --- hot path -----------------------------------------------------------------------------
     def log(self, msg: ControlStateMsg, wall_time_s: float | None = None) -> bool:
@@ -190,6 +199,11 @@ class ControlRecorder(Recorder):
             if len(self._rows) >= BATCH_ROWS or time.monotonic() - self._rows_since >= BATCH_S:
                 self._flush()
         self._set_times(item.wall_time_s, t)
+        for path, value_of in CONTROL_STATES.items():  # mode, hazard, warning level: a StateChange on change
+            lane = value_of(msg)
+            if self._last_states.get(path) != lane:
+                self.stream.log(path, rr.StateChange(state=lane))
+                self._last_states[path] = lane
         if self._auto_mode_events:
             self._mode_event(self._mode, msg.mode, msg.reason)
         if msg.gap_m <= 0.0 and not self._collided:

@@ -44,6 +44,18 @@ LONG_CLOSURE = "driver/flags/long_closure"
 LOOKING_AWAY = "driver/flags/looking_away"
 REACTION_TIME = "driver/reaction/r_s"  # R, s (absent where unknown)
 REACTION_CONFIDENCE = "driver/reaction/confidence"  # [0, 1]
+# driver states (dms.state.driver_states.DriverStatus = the FrameRecord columns of the same names)
+DRIVER_STATE = "driver/state"  # StateChange lanes, logged when the state changes (a state timeline)
+WARNING_LEVEL = "driver/state/warning_level"  # none | pre_alert | alert | critical
+FATIGUE_LEVEL = "driver/state/fatigue_level"  # none | drowsy | microsleep | sleep
+DISTRACTED = "driver/state/distracted"  # false | true
+EYES_OFF_ROAD = "driver/state/eyes_off_road"  # false | true | unknown
+UNOBSERVED = "driver/state/unobserved"  # false | true
+UNRESPONSIVE = "driver/state/unresponsive"  # false | true
+ATTENTION = "driver/attention"
+AWARENESS = "driver/attention/awareness"  # Scalars, awareness budget [0, 1]
+EYES_OFF_ROAD_S = "driver/attention/eyes_off_road_s"  # Scalars, s: the glance away in progress
+GLANCE_WINDOW = "driver/attention/glance_away_window_s"  # Scalars, s: glance-away time in the 30 s window
 
 VISION_LATENCY = "latency/vision"  # latency/vision/<stage>_ms, one Scalars entity per FrameRecord *_ms field
 
@@ -64,6 +76,10 @@ E1 = "control/error/e1_m"  # gap error, m
 E2 = "control/error/e2_mps"  # speed error, m/s
 GAINS = "control/gains"  # control/gains/<name>, one Scalars entity per adaptive gain
 ESTIMATE_AGE = "control/estimate_age_s"  # age of the driver-state estimate the controller used, s
+CONTROL_STATE = "control/mode"  # StateChange lanes of the controller, logged on change
+MODE = "control/mode/mode"  # normal | failsafe | mrm | held_stop
+HAZARD = "control/mode/hazard"  # false | true: the hazard flag
+CONTROL_WARNING = "control/mode/warning_level"  # the driver's warning level the step was given (gap: none given)
 CONTROL_LATENCY = "latency/control"
 
 # --- events ----------------------------------------------------------------------------------------------
@@ -91,7 +107,7 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     LOOKING_AWAY: ("looking away", (255, 200, 0)),
     REACTION_TIME: ("R (s)", (255, 60, 60)),
     REACTION_CONFIDENCE: ("R confidence", (255, 200, 200)),
-    CONTROL_R: ("R used by controller (s)", (255, 60, 60)),
+    CONTROL_R: ("R used by controller (s)", (60, 140, 255)),  # not R's red: the two differ in fail-safe
     ETA: ("eta (machine authority)", (255, 220, 0)),
     A_DRIVER: ("a_driver", (0, 160, 255)),
     A_MACHINE: ("a_machine", (255, 120, 0)),
@@ -104,6 +120,31 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     E1: ("e1 gap error (m)", (255, 120, 0)),
     E2: ("e2 speed error (m/s)", (0, 160, 255)),
     ESTIMATE_AGE: ("estimate age (s)", (200, 120, 255)),
+    AWARENESS: ("awareness", (0, 220, 120)),
+    EYES_OFF_ROAD_S: ("eyes off road (s)", (255, 170, 0)),
+    GLANCE_WINDOW: ("glances away in 30 s (s)", (255, 80, 200)),
+}
+
+# state lanes: entity -> ((raw value, label, colour), ...) logged once as a static StateConfiguration. Raw values
+# are the DriverStatus / ControlStateMsg values ("true"/"false" for flags); "" ends a lane (unknown / none given).
+_GREY, _GREEN, _YELLOW, _ORANGE, _RED, _PURPLE = (
+    (150, 150, 150), (0, 200, 100), (255, 210, 0), (255, 130, 0), (235, 40, 40), (170, 90, 255),
+)
+_LEVELS = (("none", "none", _GREY), ("pre_alert", "pre-alert", _YELLOW), ("alert", "alert", _ORANGE),
+           ("critical", "critical", _RED))
+STATES: dict[str, tuple[tuple[str, str, tuple[int, int, int]], ...]] = {
+    WARNING_LEVEL: _LEVELS,
+    FATIGUE_LEVEL: (("none", "awake", _GREY), ("drowsy", "drowsy", _YELLOW), ("microsleep", "microsleep", _ORANGE),
+                    ("sleep", "sleep", _RED)),
+    DISTRACTED: (("false", "attentive", _GREY), ("true", "distracted", _ORANGE)),
+    EYES_OFF_ROAD: (("false", "eyes on road", _GREY), ("true", "eyes off road", _YELLOW),
+                    ("unknown", "gaze unknown", _PURPLE)),
+    UNOBSERVED: (("false", "observed", _GREY), ("true", "unobserved", _PURPLE)),
+    UNRESPONSIVE: (("false", "responsive", _GREY), ("true", "unresponsive", _RED)),
+    MODE: (("normal", "normal", _GREEN), ("failsafe", "fail-safe (eta = 1)", _YELLOW),
+           ("mrm", "minimum-risk manoeuvre", _ORANGE), ("held_stop", "held stop", _RED)),
+    HAZARD: (("false", "hazard off", _GREY), ("true", "hazard on", _ORANGE)),
+    CONTROL_WARNING: _LEVELS,
 }
 
 # Highlight colours of the overlay (RGB).
@@ -114,7 +155,8 @@ MOUTH_COLOR = (255, 60, 200)
 
 
 def default_blueprint(live: bool = False) -> Any:
-    """Video with overlays and the event log left; driver-state plots in the middle; control plots right.
+    """Video with overlays and the event table left; the driver states (a state timeline), driver plots and R
+    in the middle; the controller's mode lanes and control plots right.
 
     ``live`` (a viewer is watching as the data arrives): the time cursor follows the newest data. Otherwise
     (a file) playback starts paused, so the frame under the cursor is decoded and shown at once.
@@ -122,7 +164,12 @@ def default_blueprint(live: bool = False) -> Any:
     import rerun.blueprint as rrb
 
     camera = rrb.Spatial2DView(origin=f"/{CAMERA}", name="Camera")
-    events = rrb.TextLogView(origin=f"/{EVENTS}", name="Events")
+    # the event table: the time, the level and the text in full (each text names its source: the entity-path
+    # column only took width from the text)
+    events = rrb.TextLogView(
+        origin=f"/{EVENTS}", name="Events (driver: events/vision, controller: events/control)",
+        columns=rrb.TextLogColumns(timeline_columns=[TL_WALL], text_log_columns=["loglevel", "body"]),
+    )
     eye = rrb.TimeSeriesView(origin="/driver/eye", name="Eyes: EFV, PERCLOS")
     mouth = rrb.TimeSeriesView(
         origin="/driver", contents=["/driver/mouth/**", "/driver/motion/**", f"/{FACE_PRESENT}"],
@@ -130,10 +177,13 @@ def default_blueprint(live: bool = False) -> Any:
     )
     flags = rrb.TimeSeriesView(origin="/driver/flags", name="Driver flags")
     head = rrb.TimeSeriesView(origin="/driver/head", name="Head pose (deg)")
+    states = rrb.StateTimelineView(origin=f"/{DRIVER_STATE}", name="Driver states, warning level")
+    attention = rrb.TimeSeriesView(origin=f"/{ATTENTION}", name="Awareness [0, 1], glances (s)")
     reaction = rrb.TimeSeriesView(
         origin="/", contents=["/driver/reaction/**", f"/{CONTROL_R}", f"/{ETA}", f"/{ESTIMATE_AGE}"],
-        name="R, confidence, eta",
+        name="R, R used, confidence, eta (machine authority)",
     )
+    modes = rrb.StateTimelineView(origin=f"/{CONTROL_STATE}", name="Controller mode, hazard, driver warning")
     accel = rrb.TimeSeriesView(origin="/control/accel", name="Accelerations (m/s²)")
     gap = rrb.TimeSeriesView(origin="/control/gap", name="Gap (m)")
     speed = rrb.TimeSeriesView(origin="/control/speed", name="Speeds (m/s)")
@@ -143,8 +193,9 @@ def default_blueprint(live: bool = False) -> Any:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(camera, events, row_shares=[3, 2]),
-            rrb.Vertical(eye, rrb.Tabs(mouth, flags, head), reaction),
-            rrb.Vertical(accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency)),
+            rrb.Vertical(states, rrb.Tabs(attention, eye, mouth, flags, head), reaction, row_shares=[2, 2, 2]),
+            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency),
+                         row_shares=[1, 2, 2, 2]),
             column_shares=[4, 3, 3],
         ),
         rrb.BlueprintPanel(state="collapsed"),

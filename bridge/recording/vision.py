@@ -21,6 +21,7 @@ from bridge.recording.common import Recorder, finite, latency_fields
 from bridge.recording.config import RecordingConfig
 from bridge.recording.images import blur_face, encode_jpeg
 from dms.records import FrameRecord
+from dms.state.driver_states import StateEvent
 from dms.temporal import DriverEvent
 from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
@@ -49,6 +50,24 @@ VISION_SCALARS: dict[str, Callable[[FrameRecord], float | None]] = {
     layout.LOOKING_AWAY: lambda r: float(r.looking_away),
     layout.REACTION_TIME: lambda r: r.reaction_time_s,
     layout.REACTION_CONFIDENCE: lambda r: r.reaction_confidence,
+    layout.AWARENESS: lambda r: r.awareness,
+    layout.EYES_OFF_ROAD_S: lambda r: r.eyes_off_road_s,
+    layout.GLANCE_WINDOW: lambda r: r.glance_away_window_s,
+}
+
+
+def _flag(value: bool | None, unknown: str = "") -> str:
+    return unknown if value is None else "true" if value else "false"
+
+
+# state lane -> its raw value (layout.STATES) from the FrameRecord field of the same name; "" = unknown
+VISION_STATES: dict[str, Callable[[FrameRecord], str]] = {
+    layout.WARNING_LEVEL: lambda r: r.warning_level or "",
+    layout.FATIGUE_LEVEL: lambda r: r.fatigue_level or "",
+    layout.DISTRACTED: lambda r: _flag(r.distracted),
+    layout.EYES_OFF_ROAD: lambda r: _flag(r.eyes_off_road, "unknown"),
+    layout.UNOBSERVED: lambda r: _flag(r.unobserved),
+    layout.UNRESPONSIVE: lambda r: _flag(r.unresponsive),
 }
 STAGE_NAMES = {"latency": "capture_to_r"}  # FrameRecord.latency_ms: capture (or release) to R available
 LEVEL_RANK = {"TRACE": 0, "DEBUG": 1, "INFO": 2, "WARN": 3, "ERROR": 4, "CRITICAL": 5}
@@ -65,7 +84,7 @@ class _FrameItem:
 
 @dataclass(frozen=True)
 class _EventsItem:
-    events: tuple[DriverEvent, ...]
+    events: tuple[DriverEvent | StateEvent, ...]
     wall_time_s: float
     frame_index: int | None
     source_time_s: float | None
@@ -77,17 +96,42 @@ def _strip(item: _FrameItem | _EventsItem) -> _FrameItem | None:
     return None
 
 
-WARN_KINDS = ("yawn", "long_closure", "look_away")
+WARN_KINDS = ("yawn", "long_closure", "look_away", "distraction", "drowsy", "microsleep", "sleep", "unobserved",
+              "unresponsive", "warning")
 
 
-def event_text(event: DriverEvent) -> tuple[str, str]:
-    """(text, level) of a driver event: kind, onset, duration, first frame and peak."""
-    parts = [event.kind, f"at {event.onset_s:.2f} s", f"lasting {1000 * event.duration_s:.0f} ms"]
+def event_text(event: DriverEvent | StateEvent) -> tuple[str, str]:
+    """(text, level) of a completed driver event or driver-state event: kind (with its level and reason),
+    onset, duration, first frame and peak."""
+    kind: str = event.kind
+    if isinstance(event, StateEvent):
+        detail = ", ".join(x for x in (event.level, event.reason) if x)
+        kind = f"{kind} ({detail})" if detail else kind
+    parts = [kind, f"at {event.onset_s:.2f} s", f"lasting {1000 * event.duration_s:.0f} ms"]
     if event.onset_frame is not None:
         parts.append(f"(frame {event.onset_frame})")
-    if event.peak is not None and np.isfinite(event.peak):
+    if isinstance(event, DriverEvent) and event.peak is not None and np.isfinite(event.peak):
         parts.append(f"peak {event.peak:.3g}")
     return " ".join(parts), "WARN" if event.kind in WARN_KINDS else "INFO"
+
+
+def state_lines(old: FrameRecord | None, new: FrameRecord) -> list[tuple[str, str]]:
+    """Onsets of the driver states on the frame where they change: warning level (with its reason),
+    distraction, fatigue level, unobserved, unresponsive (their completed events follow with durations)."""
+    lines: list[tuple[str, str]] = []
+    if new.warning_level is not None and new.warning_level != (old.warning_level if old else "none"):
+        reason = f": {new.warning_reason}" if new.warning_reason else ""
+        lines.append((f"warning {new.warning_level}{reason}", "INFO" if new.warning_level == "none" else "WARN"))
+    if new.fatigue_level is not None and new.fatigue_level != (old.fatigue_level if old else "none"):
+        lines.append((f"fatigue {new.fatigue_level}", "INFO" if new.fatigue_level == "none" else "WARN"))
+    for name, value, was in (
+        ("distracted", new.distracted, old.distracted if old else False),
+        ("unobserved", new.unobserved, old.unobserved if old else False),
+        ("unresponsive", new.unresponsive, old.unresponsive if old else False),
+    ):
+        if value is not None and value != bool(was):
+            lines.append((name if value else f"no longer {name}", "WARN" if value else "INFO"))
+    return lines
 
 
 class VisionRecorder(Recorder):
@@ -99,8 +143,11 @@ class VisionRecorder(Recorder):
         self._last_unknown: str | None = None
         self._last_frame: int | None = None
         self._last_source_s: float | None = None
+        self._last_record: FrameRecord | None = None  # (worker thread) the previous frame, for state changes
+        self._last_states: dict[str, str] = {}  # (worker thread) state lane -> value logged last
         if self.enabled:
             self._style(VISION_SERIES)
+            self._style_states({p: layout.STATES[p] for p in VISION_STATES})
 
     # --- hot path -----------------------------------------------------------------------------
     def log(self, record: FrameRecord, frame_image_bgr: np.ndarray | None = None,
@@ -117,13 +164,15 @@ class VisionRecorder(Recorder):
         return self._submit(_FrameItem(record, image, face_result, wall))
 
     def log_item(self, item: PipelineItem) -> bool:
-        """Queue a ``dms.pipeline.PipelineItem``: its record, frame, face result and completed events."""
+        """Queue a ``dms.pipeline.PipelineItem``: its record, frame, face result and completed events (driver
+        events and driver-state events)."""
         kept = self.log(item.record, item.frame.image, item.face)
-        self.log_events(item.events)
+        self.log_events([*item.events, *item.state_events])
         return kept
 
-    def log_events(self, events: Iterable[DriverEvent], wall_time_s: float | None = None) -> None:
-        """Queue driver events (blink, yawn, eye closure...) as text log entries; never dropped."""
+    def log_events(self, events: Iterable[DriverEvent | StateEvent], wall_time_s: float | None = None) -> None:
+        """Queue completed driver events (blink, yawn, eye closure...) and driver-state events (distraction,
+        fatigue, warning...) as text log entries; never dropped."""
         evs = tuple(events)
         if not self.enabled or not evs:
             return
@@ -184,8 +233,20 @@ class VisionRecorder(Recorder):
             self.scalar(path, field_of(rec))
         for stage, ms in latency_fields(rec):
             s.log(f"{layout.VISION_LATENCY}/{STAGE_NAMES.get(stage, stage)}", rr.Scalars(ms))
+        if rec.distracted is not None:  # the driver states were computed for this frame
+            for path, value_of in VISION_STATES.items():
+                self._state(path, value_of(rec))
 
-        self._emit(self._transitions(rec, face, present))
+        self._emit(self._transitions(rec, face, present) + state_lines(self._last_record, rec))
+        self._last_record = rec
+
+    def _state(self, path: str, value: str) -> None:
+        """A StateChange on ``path`` when its value changed since the last one logged."""
+        import rerun as rr
+
+        if self._last_states.get(path) != value:
+            self.stream.log(path, rr.StateChange(state=value))
+            self._last_states[path] = value
 
     def _log_face(self, face: FrameResult) -> None:
         import rerun as rr
