@@ -67,7 +67,7 @@ class StepLogger(Protocol):
 
     def log_step(self, msg: ControlStateMsg) -> None: ...
 
-    def log_event(self, text: str, *, warn: bool = False) -> None: ...
+    def log_event(self, text: str, *, warn: bool = False, sim_time_s: float | None = None) -> None: ...
 
 
 def to_message(
@@ -246,7 +246,7 @@ class StepDriver:
             )
             log.log(logging.WARNING if mode != NORMAL else logging.INFO, text)
             if self.logger is not None:
-                self.logger.log_event(text, warn=mode != NORMAL)
+                self.logger.log_event(text, warn=mode != NORMAL, sim_time_s=msg.sim_time_s)
             self._mode = mode
         self.result.rows.append(msg)
         res = self.result

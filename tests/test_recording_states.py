@@ -151,3 +151,19 @@ def test_state_lines_and_event_text_by_hand() -> None:
     assert state_lines(None, synthetic_record(0, T0)) == []  # no states computed: nothing to say
     ev = StateEvent("warning", 2.0, 3.5, 1.5, 50, 86, level="alert", reason="eyes_off_road")
     assert event_text(ev) == ("warning (alert, eyes_off_road) at 2.00 s lasting 1500 ms (frame 50)", "WARN")
+
+
+def test_controller_event_lines_carry_their_simulation_time(tmp_path: Path) -> None:
+    """As StepDriver logs a mode change: the event line, then the step; the table's time column is sim_time."""
+    control = ControlRecorder(RecordingConfig(rrd_path=tmp_path / "c.rrd", queue_policy="block"))
+    for k in range(N_STEPS):
+        if k == 20:
+            control.log_event("t=0.80 s: failsafe -> mrm (driver unresponsive)", warn=True, sim_time_s=0.8)
+        control.log_step(control_step(k))
+    control.close()
+    with open_dataset(tmp_path / "c.rrd") as ds:
+        ev = table(ds, [f"/{layout.CONTROL_EVENTS}"], "sim_time")
+    rows = [(t.total_seconds(), txt) for t, txt in zip(ev["sim_time"], ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"],
+                                                       strict=True) if txt is not None and not isinstance(txt, float)]
+    assert [(t, str(np.asarray(x).reshape(-1)[0])) for t, x in rows] == [
+        (0.8, "t=0.80 s: failsafe -> mrm (driver unresponsive)")]

@@ -55,6 +55,7 @@ class _TextItem:
     text: str
     level: str
     wall_time_s: float
+    sim_time_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -115,13 +116,15 @@ class ControlRecorder(Recorder):
         """``bridge.controller_node.StepLogger``: one step."""
         self.log(msg)
 
-    def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None) -> None:
-        """``StepLogger``: a controller event line (mode changes, ...); switches off automatic mode events."""
+    def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None,
+                  sim_time_s: float | None = None) -> None:
+        """``StepLogger``: a controller event line (mode changes, ...) at ``sim_time_s`` when given (the event
+        table's time column); switches off automatic mode events."""
         if not self.enabled:
             return
         self._auto_mode_events = False
         wall = time.time() if wall_time_s is None else wall_time_s
-        self._submit(_TextItem(text, "WARN" if warn else "INFO", wall), droppable=False)
+        self._submit(_TextItem(text, "WARN" if warn else "INFO", wall, sim_time_s), droppable=False)
 
     def log_mode_change(self, new_mode: str, reason: str | None = None, *, old_mode: str | None = None,
                         sim_time_s: float | None = None, wall_time_s: float | None = None) -> None:
@@ -140,7 +143,7 @@ class ControlRecorder(Recorder):
         if isinstance(item, _TextItem):
             import rerun as rr
 
-            self.stream.set_time(layout.TL_WALL, timestamp=item.wall_time_s)
+            self._set_times(item.wall_time_s, item.sim_time_s)
             self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(item.text, level=item.level))
         elif isinstance(item, _ModeItem):
             self._set_times(item.wall_time_s, item.sim_time_s)

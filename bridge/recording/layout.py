@@ -164,11 +164,11 @@ def default_blueprint(live: bool = False) -> Any:
     import rerun.blueprint as rrb
 
     camera = rrb.Spatial2DView(origin=f"/{CAMERA}", name="Camera")
-    # the event table: the time, the level and the text in full (each text names its source: the entity-path
-    # column only took width from the text)
+    # the event table: the frame (driver events) or the simulation time (controller events), the level and the
+    # text in full. The wall-clock and entity-path columns were clipped to "03:26:..." and "/eve..."
     events = rrb.TextLogView(
-        origin=f"/{EVENTS}", name="Events (driver: events/vision, controller: events/control)",
-        columns=rrb.TextLogColumns(timeline_columns=[TL_WALL], text_log_columns=["loglevel", "body"]),
+        origin=f"/{EVENTS}", name="Events: driver (frame), controller (sim_time)",
+        columns=rrb.TextLogColumns(timeline_columns=[TL_FRAME, TL_SIM], text_log_columns=["loglevel", "body"]),
     )
     eye = rrb.TimeSeriesView(origin="/driver/eye", name="Eyes: EFV, PERCLOS")
     mouth = rrb.TimeSeriesView(
@@ -195,7 +195,7 @@ def default_blueprint(live: bool = False) -> Any:
             rrb.Vertical(camera, events, row_shares=[3, 2]),
             rrb.Vertical(states, rrb.Tabs(attention, eye, mouth, flags, head), reaction, row_shares=[2, 2, 2]),
             rrb.Vertical(modes, accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency),
-                         row_shares=[1, 2, 2, 2]),
+                         row_shares=[2, 3, 3, 3]),
             column_shares=[4, 3, 3],
         ),
         rrb.BlueprintPanel(state="collapsed"),
