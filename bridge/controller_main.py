@@ -1,7 +1,9 @@
 """Process entry point of ``hmvfas control``: the live controller over Zenoh, or the offline replay.
 
 Outputs (``--out``, written atomically): ``control_trace.csv`` (one row per step: the control_state message
-fields) and ``summary.json`` (control metrics, mode transitions, deadline misses, receive statistics).
+fields: mode, reason, hazard, the driver's warning level given, ...) and ``summary.json`` (control metrics, mode
+transitions with reasons, steps per mode / with the hazard flag / per warning level, deadline misses, receive
+statistics incl. accepted messages by schema).
 A metrics table is printed at the end, also after Ctrl-C (the run is then marked interrupted).
 """
 
@@ -83,6 +85,8 @@ def metrics_table(summary: dict[str, Any]) -> str:
         ("final adaptive gains", _fmt(m.get("final_adaptive_gains"))),
         ("time in fail-safe, s", f"{summary['failsafe_time_s']:.2f} ({summary['failsafe_steps']} steps)"),
         ("mode transitions", str(len(summary["transitions"]))),
+        ("steps per mode", ", ".join(f"{k} {v}" for k, v in summary["mode_steps"].items()) or "-"),
+        ("hazard steps", str(summary["hazard_steps"])),
     ]
     if summary["run_mode"] == "live":
         rx = summary["receive"]
@@ -93,6 +97,7 @@ def metrics_table(summary: dict[str, Any]) -> str:
             ),
             ("step start lateness p99, ms", _fmt((summary["start_lateness_p99_s"] or 0.0) * 1e3)),
             ("estimates accepted / rejected", f"{rx.get('accepted', 0)} / {rx.get('rejected', 0)}"),
+            ("accepted by schema 1 / 2", " / ".join(str(v) for v in rx.get("accepted_by_schema", {}).values())),
             ("lost / out of order", f"{rx.get('lost', 0)} / {rx.get('out_of_order', 0)}"),
         ]
     width = max(len(k) for k, _ in rows)

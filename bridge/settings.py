@@ -42,8 +42,7 @@ class BridgeSection:
     publish_control: bool = setting(True, "publish every controller step on hmvfas/<vehicle>/control/state")
     driver_state_schema: int = setting(
         2,
-        "hmvfas vision: driver_state schema to publish (2: R + flags + driver states; 1: R only, for a controller "
-        "that knows schema 1; a controller accepts both)",
+        "hmvfas vision: driver_state schema to publish (2: R, flags, driver states; 1: R only, for an old controller)",
         lo=1,
         hi=2,
     )

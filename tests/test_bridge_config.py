@@ -73,7 +73,11 @@ def test_bridge_settings_defaults_and_overrides(tmp_path: Path) -> None:
     f.write_text("[bridge]\nstale_limit_s = 0.25\nvehicle = 'car-2'\n")
     c = load_bridge_config(f)
     assert (c.bridge.vehicle, c.bridge.stale_limit_s) == ("car-2", 0.25)
+    assert d.bridge.driver_state_schema == 2  # the vision side publishes schema 2 unless told otherwise
+    f.write_text("[bridge]\ndriver_state_schema = 1\n")
+    assert load_bridge_config(f).bridge.driver_state_schema == 1
     for text in (
+        "[bridge]\ndriver_state_schema = 3\n",
         "[bridge]\nstale = 1\n",
         "[nope]\n",
         "[bridge]\nstale_limit_s = 'x'\n",
