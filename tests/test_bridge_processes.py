@@ -244,7 +244,7 @@ def test_bad_payloads_rejected_and_counted(procs: Procs, tmp_path: Path) -> None
     bad = {
         "not_json": b'{"schema": 1, "kind": ',
         "oversized": b" " * (MAX_PAYLOAD_BYTES + 100) + good,
-        "wrong_version": json.dumps({**obj, "schema": 2}).encode(),
+        "wrong_version": json.dumps({**obj, "schema": 3}).encode(),  # 1 and 2 are both accepted
         "non_finite": good.replace(b'"reaction_time_s":1.2', b'"reaction_time_s":NaN'),
         "out_of_range": json.dumps({**obj, "reaction_time_s": 50.0}).encode(),
         "vehicle_mismatch": json.dumps({**obj, "vehicle": "intruder"}).encode(),
