@@ -260,7 +260,8 @@ def encode_driver_state(
 
 def _encode_object(name: str, record: FrameFlags | DriverStatus, specs: Mapping[str, _Spec]) -> dict[str, Any]:
     """The ``specs`` fields of a frozen record as a JSON object, checked as the receiver will check them."""
-    obj = {f: getattr(record, f) for f in specs}
+    values = vars(record)  # a frozen dataclass's fields (dataclasses.asdict deep-copies: 5x slower)
+    obj = {f: values[f] for f in specs}
     try:
         checked = _check_fields(obj, specs, f"{name}.")
         if specs is _STATE_FIELDS:

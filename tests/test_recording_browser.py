@@ -21,7 +21,8 @@ COLOURS = {
     "face box": layout.BOX_COLOR,
     "eta": layout.SERIES[layout.ETA][1],
     "a_machine": layout.SERIES[layout.A_MACHINE][1],
-    "MFV": layout.SERIES[layout.MFV][1],
+    "R used": layout.SERIES[layout.CONTROL_R][1],
+    "mode lane normal": layout.STATES[layout.MODE][0][2],  # the controller-mode state lane (StateChange)
 }
 
 
