@@ -1,5 +1,6 @@
-"""ControlRecorder: the controller process's steps (authority, accelerations, speeds, gap, errors, gains,
-fail-safe modes) in Rerun, on the ``sim_time`` timeline and the shared ``wall_time`` axis.
+"""ControlRecorder: the controller process's steps (authority, accelerations, speeds, gap, errors, gains; the
+mode, hazard flag and driver warning level as state lanes; mode changes with their reasons) in Rerun, on the
+``sim_time`` timeline and the shared ``wall_time`` axis.
 
 Each step is a :class:`bridge.schema.ControlStateMsg` (the message the controller publishes); every entity's
 leaf is the message field it shows (``control/accel/a_applied_mps2`` <- ``msg.a_applied_mps2``).
@@ -34,6 +35,12 @@ CONTROL_SCALARS: dict[str, Callable[[ControlStateMsg], float | None]] = {
     layout.ESTIMATE_AGE: lambda m: m.estimate_age_s,
 }
 CONTROL_SERIES = {p: layout.SERIES[p] for p in CONTROL_SCALARS}
+# state lane -> its raw value (layout.STATES) from the message field of the same name; "" = none given
+CONTROL_STATES: dict[str, Callable[[ControlStateMsg], str]] = {
+    layout.MODE: lambda m: m.mode,
+    layout.HAZARD: lambda m: "true" if m.hazard else "false",
+    layout.CONTROL_WARNING: lambda m: m.warning_level or "",
+}
 NOMINAL_MODES = ("normal",)
 
 
@@ -48,6 +55,7 @@ class _TextItem:
     text: str
     level: str
     wall_time_s: float
+    sim_time_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -91,8 +99,10 @@ class ControlRecorder(Recorder):
         self._mode: str | None = None
         self._collided = False
         self._auto_mode_events = True  # off once the caller reports mode changes itself
+        self._last_states: dict[str, str] = {}  # (worker thread) state lane -> value logged last
         if self.enabled:
             self._style(CONTROL_SERIES)
+            self._style_states({p: layout.STATES[p] for p in CONTROL_STATES})
 
     # --- hot path -----------------------------------------------------------------------------
     def log(self, msg: ControlStateMsg, wall_time_s: float | None = None) -> bool:
@@ -106,13 +116,15 @@ class ControlRecorder(Recorder):
         """``bridge.controller_node.StepLogger``: one step."""
         self.log(msg)
 
-    def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None) -> None:
-        """``StepLogger``: a controller event line (mode changes, ...); switches off automatic mode events."""
+    def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None,
+                  sim_time_s: float | None = None) -> None:
+        """``StepLogger``: a controller event line (mode changes, ...) at ``sim_time_s`` when given (the event
+        table's time column); switches off automatic mode events."""
         if not self.enabled:
             return
         self._auto_mode_events = False
         wall = time.time() if wall_time_s is None else wall_time_s
-        self._submit(_TextItem(text, "WARN" if warn else "INFO", wall), droppable=False)
+        self._submit(_TextItem(text, "WARN" if warn else "INFO", wall, sim_time_s), droppable=False)
 
     def log_mode_change(self, new_mode: str, reason: str | None = None, *, old_mode: str | None = None,
                         sim_time_s: float | None = None, wall_time_s: float | None = None) -> None:
@@ -131,7 +143,7 @@ class ControlRecorder(Recorder):
         if isinstance(item, _TextItem):
             import rerun as rr
 
-            self.stream.set_time(layout.TL_WALL, timestamp=item.wall_time_s)
+            self._set_times(item.wall_time_s, item.sim_time_s)
             self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(item.text, level=item.level))
         elif isinstance(item, _ModeItem):
             self._set_times(item.wall_time_s, item.sim_time_s)
@@ -190,6 +202,11 @@ class ControlRecorder(Recorder):
             if len(self._rows) >= BATCH_ROWS or time.monotonic() - self._rows_since >= BATCH_S:
                 self._flush()
         self._set_times(item.wall_time_s, t)
+        for path, value_of in CONTROL_STATES.items():  # mode, hazard, warning level: a StateChange on change
+            lane = value_of(msg)
+            if self._last_states.get(path) != lane:
+                self.stream.log(path, rr.StateChange(state=lane))
+                self._last_states[path] = lane
         if self._auto_mode_events:
             self._mode_event(self._mode, msg.mode, msg.reason)
         if msg.gap_m <= 0.0 and not self._collided:
