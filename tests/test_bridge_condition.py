@@ -111,4 +111,7 @@ def test_step_driver_hands_the_condition_to_the_loop_and_traces_its_warning_leve
     assert (a.warning_level, b.warning_level) == ("critical", None)
     s = driver.result.summary(0.01)
     assert s["warning_level_steps"] == {"critical": 1}
-    assert sum(s["mode_steps"].values()) == 2 and s["hazard_steps"] == sum(r.hazard for r in driver.result.rows)
+    # an unresponsive driver starts the minimum-risk manoeuvre (control/response.py); with no condition after it
+    # nothing says the driver is responsive again, so the second step stays in it: two mrm steps, hazard on both
+    assert (a.mode, b.mode, a.hazard, b.hazard) == ("mrm", "mrm", True, True)
+    assert s["mode_steps"] == {"mrm": 2} and s["hazard_steps"] == 2

@@ -442,7 +442,7 @@ def test_schema2_unresponsive_driver_reaches_the_loop_step(procs: Procs) -> None
         warning_reason="unresponsive",
     )
     given = [c for _, _, c in spy.calls]
-    assert len(given) == len(res.rows) == 300
+    assert len(given) == res.steps == 300
     assert given[0] == asleep
     assert set(given) == {asleep, None}
     last = max(i for i, c in enumerate(given) if c is not None)
