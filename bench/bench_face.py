@@ -238,9 +238,17 @@ def _ours_worker(
 
 
 def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[int], device: str) -> dict[str, Any]:
-    """Recorded-file throughput of the default face stage in per_frame mode (what ``hmvfas dms FILE`` runs):
-    batch 1 = frame by frame (``FaceStage.process`` after ``reset``), else ``BatchedFaceStage`` on consecutive
-    chunks of that many frames. The batch sizes are interleaved, 3 passes each; the best pass is kept."""
+    """Recorded-file throughput of the default face stage (the attention mesh), frames/s of whole passes over the
+    frames (wall time; 3 interleaved passes per variant, best kept):
+
+    - ``tracking``: the default face mode frame by frame (``FaceStage.process``, reset once per pass): what
+      ``hmvfas dms FILE`` runs; the reference of the ratios;
+    - ``per_frame`` batch B: the per_frame face mode (detector on every frame), B = 1 frame by frame
+      (``process`` after ``reset``), else ``BatchedFaceStage`` on consecutive chunks of B frames;
+    - ``lockstep`` B (an estimate of tracking batched across B videos): the frames split into B "videos", each
+      tracked on its own; the mesh steps of the B videos' frame t run as one batch (their ROIs are those of the
+      frame-by-frame tracking run, so the outputs are the same), the detector runs of the tracking run frame by
+      frame; the driver choice and ROI update are not timed (~0.05 ms)."""
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
     import cv2
     import numpy as np
@@ -248,16 +256,41 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
 
     torch.set_num_threads(threads)
     cv2.setNumThreads(1)
-    from dms.face import FaceStage, FaceStageConfig
+    from dms.face import FaceStage, FaceStageConfig, landmark_box
     from dms.face_batch import BatchedFaceStage
+    from models import attention_batch
+    from models.attention import AttentionPipeline
     from models.pipeline import TorchBackend
+    from models.roi import Roi, roi_from_landmarks
 
     frames = list(np.load(frames_path))
     backend = TorchBackend(device)
-    stage = FaceStage(FaceStageConfig(landmark_model="facemesh"), device=device, backend=backend)  # the batched model
+    stage = FaceStage(FaceStageConfig(), device=device, backend=backend)
     batched = BatchedFaceStage(stage)
+    pipeline = stage.pipeline
+    assert isinstance(pipeline, AttentionPipeline)
 
-    def one_pass(size: int) -> tuple[float, int]:
+    # the tracking run's ROIs and detector frames (for the lockstep estimate)
+    stage.reset()
+    rois: list[Roi | None] = []
+    detector_frames: list[int] = []
+    for i, f in enumerate(frames):
+        rois.append(stage.tracking_roi)
+        if stage.process(f).detector_ran:
+            detector_frames.append(i)
+
+    def sync() -> None:
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+
+    def tracking_pass() -> tuple[float, int]:
+        stage.reset()
+        t = time.perf_counter()
+        found = sum(stage.process(f).face_present for f in frames)
+        sync()
+        return time.perf_counter() - t, found
+
+    def per_frame_pass(size: int) -> tuple[float, int]:
         found = 0
         t = time.perf_counter()
         if size == 1:
@@ -267,24 +300,52 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
         else:
             for i in range(0, len(frames), size):
                 found += sum(r.face_present for r in batched.process_batch(frames[i : i + size]))
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
+        sync()
         return time.perf_counter() - t, found
 
+    def lockstep_pass(size: int) -> tuple[float, int]:
+        length = len(frames) // size
+        found = 0
+        t = time.perf_counter()
+        for i in detector_frames:
+            pipeline.detect(frames[i])
+        for step in range(length):
+            idx = [v * length + step for v in range(size)]
+            tracked = [i for i in idx if rois[i] is not None]
+            meshes = attention_batch.landmarks_batch(
+                pipeline, [frames[i] for i in tracked], [r for i in tracked if (r := rois[i]) is not None]
+            )
+            for m in meshes:
+                roi_from_landmarks(m.landmarks, box_xyxy=landmark_box(m.landmarks))
+                found += m.presence >= 0.5
+        sync()
+        return time.perf_counter() - t, found
+
+    variants: dict[str, Any] = {"tracking": tracking_pass}
+    for size in batches:
+        variants[f"per_frame/{size}"] = lambda n=size: per_frame_pass(n)
+    for size in batches:
+        if size > 1:
+            variants[f"lockstep/{size}"] = lambda n=size: lockstep_pass(n)
     for size in batches:  # warm-up (allocator, oneDNN primitive caches, CUDA kernels)
         batched.process_batch(frames[: max(size, 2)])
-    passes: dict[int, list[float]] = {b: [] for b in batches}
-    found: dict[int, int] = {}
+    passes: dict[str, list[float]] = {v: [] for v in variants}
+    found: dict[str, int] = {}
+    counted: dict[str, int] = {}
     for _ in range(3):
-        for size in batches:
-            wall, found[size] = one_pass(size)
-            passes[size].append(wall)
+        for name, fn in variants.items():
+            wall, found[name] = fn()
+            passes[name].append(wall)
+            size = int(name.split("/")[1]) if name.startswith("lockstep") else 1
+            counted[name] = len(frames) // size * size
     return {
         "device": device,
         "frames": len(frames),
-        "fps": {str(b): len(frames) / min(w) for b, w in passes.items()},
-        "fps_per_pass": {str(b): [len(frames) / x for x in w] for b, w in passes.items()},
-        "found": {str(b): n for b, n in found.items()},
+        "fps": {v: counted[v] / min(w) for v, w in passes.items()},
+        "fps_per_pass": {v: [counted[v] / x for x in w] for v, w in passes.items()},
+        "found": found,
+        "counted": counted,
+        "detector_runs_tracking": len(detector_frames),
         "native": backend.native_status.available,
     }
 
@@ -566,26 +627,28 @@ def _cuda_available() -> bool:
 
 
 def _throughput(batch_runs: dict[str, list[dict[str, Any]]], mp_runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Best frames/s per device and batch size over the rounds, against MediaPipe's refined frames/s (its best
-    round's frames / total step time: throughput, so means, not medians)."""
+    """Best frames/s per device and variant over the rounds, against our frame-by-frame tracking (the default)
+    and MediaPipe's refined frames/s (its best round's frames / total step time: throughput, so means)."""
     out: dict[str, Any] = {"devices": {}}
     mp_fps = max((len(r["step_s"]) / sum(r["step_s"]) for r in mp_runs), default=None)
     out["mediapipe_fps"] = mp_fps
     for device, runs in batch_runs.items():
         if not runs:
             continue
-        sizes = list(runs[0]["fps"])
-        best = {b: max(r["fps"][b] for r in runs) for b in sizes}
+        names = list(runs[0]["fps"])
+        best = {v: max(r["fps"][v] for r in runs) for v in names}
         entry: dict[str, Any] = {
             "fps": best,
-            "fps_per_round": {b: [r["fps"][b] for r in runs] for b in sizes},
-            "vs_frame_by_frame": {b: best[b] / best["1"] for b in sizes} if "1" in best else {},
+            "fps_per_round": {v: [r["fps"][v] for r in runs] for v in names},
+            "vs_tracking": {v: best[v] / best["tracking"] for v in names},
             "found": runs[-1]["found"],
+            "counted": runs[-1]["counted"],
             "frames": runs[-1]["frames"],
+            "detector_runs_tracking": runs[-1]["detector_runs_tracking"],
             "native": runs[-1]["native"],
         }
         if mp_fps is not None and device == "cpu":
-            entry["vs_mediapipe"] = {b: v / mp_fps for b, v in best.items()}
+            entry["vs_mediapipe"] = {v: x / mp_fps for v, x in best.items()}
         out["devices"][device] = entry
     return out
 
@@ -611,16 +674,19 @@ def _print_throughput(report: dict[str, Any]) -> None:
     tp = report.get("recorded_throughput")
     if tp:
         mp = tp.get("mediapipe_fps")
-        print("\n--- recorded-file throughput, default face stage in per_frame mode (hmvfas dms FILE), 1 core ---")
-        print("batch 1 = frame by frame; frames/s, best of the rounds [per round]")
+        print("\n--- recorded-file throughput, default face stage (attention mesh), 1 core, frames/s ---")
+        print("best of the rounds [per round]; tracking = the default, frame by frame (hmvfas dms FILE);")
+        print("per_frame/B = detector on every frame, B frames per network call (1 = frame by frame);")
+        print("lockstep/B = estimate: B videos each tracked, the mesh batched across them")
         for device, e in tp["devices"].items():
             kernels = "" if device != "cpu" else (" (native kernels)" if e["native"] else " (NATIVE KERNELS NOT BUILT)")
-            print(f"{device}{kernels}: face on {e['found']} of {e['frames']} frames")
-            for b, fps in e["fps"].items():
-                rounds = "/".join(f"{v:.0f}" for v in e["fps_per_round"][b])
-                rel = e["vs_frame_by_frame"].get(b, 0.0)
-                vs_mp = f", {e['vs_mediapipe'][b]:.2f}x MediaPipe" if "vs_mediapipe" in e else ""
-                print(f"  batch {b:>3s}: {fps:7.1f} frames/s [{rounds}]  {rel:.2f}x frame by frame{vs_mp}")
+            detector = e["detector_runs_tracking"]
+            print(f"{device}{kernels}: {e['frames']} frames, tracking ran the detector on {detector}")
+            for v, fps in e["fps"].items():
+                rounds = "/".join(f"{x:.0f}" for x in e["fps_per_round"][v])
+                vs_mp = f", {e['vs_mediapipe'][v]:.2f}x MediaPipe" if "vs_mediapipe" in e else ""
+                face = f"face {e['found'][v]}/{e['counted'][v]}"
+                print(f"  {v:13s} {fps:7.1f} [{rounds}]  {e['vs_tracking'][v]:.2f}x tracking{vs_mp}; {face}")
         if mp:
             print(f"MediaPipe face_mesh refine_landmarks (video mode, tracking): {mp:.1f} frames/s (goal: >= 3x)")
     nets = report.get("nets")

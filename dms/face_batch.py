@@ -1,12 +1,13 @@
-"""Batched face stage for recorded files: the ``per_frame`` face step of many frames at once.
+"""Batched face stage for recorded files: the ``per_frame`` face step of many frames at once, with either
+landmark model (the attention mesh, the default, or FaceMesh + iris).
 
 In ``per_frame`` mode (``[pipeline] face_mode``) a frame's face result depends on that frame only: the detector
 runs on it, the driver is chosen among its detections (no previous driver), the landmark ROI comes from the
-chosen detection and, with ``[face] refine_eyes``, the eye crops from its landmarks. So the frames of a
-recorded file can go through each network together: the detector on all frames of a batch, then the landmark
-net on every frame with a face, then the iris net on both eyes of every accepted frame. One network call per
-batch instead of per frame amortises the per-operator overhead that dominates these small networks on one
-core (models/batch.py).
+chosen detection and, with FaceMesh and ``[face] refine_eyes``, the eye crops from its landmarks. So the frames
+of a recorded file can go through each network together: the detector on all frames of a batch, then the
+landmark net on every frame with a face, then (FaceMesh + iris) the iris net on both eyes of every accepted
+frame. One network call per batch instead of per frame amortises the per-operator overhead of these small
+networks on one core (models/batch.py, models/attention_batch.py).
 
 ``BatchedFaceStage.process_batch(frames)`` returns, for each frame, the ``FrameResult`` that
 ``FaceStage.process`` gives for it right after ``FaceStage.reset()`` (what the per_frame pipeline calls): the
@@ -23,6 +24,8 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.face import FaceStage, landmark_box, prepare_frame, select_driver
+from models import attention_batch
+from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionPipeline
 from models.detection import Detection
 from models.pipeline import MeshResult
 from models.roi import Roi, roi_from_keypoints
@@ -47,15 +50,25 @@ class BatchedFaceStage:
 
     def __init__(self, stage: FaceStage) -> None:
         if not self.supports(stage):
-            raise DmsError(
-                f"batched face step: landmark_model {stage.config.landmark_model!r} is not batched (only facemesh)"
-            )
+            raise DmsError(f"batched face step: landmark_model {stage.config.landmark_model!r} is not batched")
         self.stage = stage
 
     @staticmethod
     def supports(stage: FaceStage) -> bool:
-        """Whether the batched step reproduces ``stage.process``: FaceMesh (+ iris) only, not the attention mesh."""
-        return stage.config.landmark_model == "facemesh"
+        """Whether the batched step reproduces ``stage.process``: the attention mesh or FaceMesh (+ iris)."""
+        return stage.config.landmark_model in ("attention", "facemesh")
+
+    def _detect(self, frames: Sequence[np.ndarray]) -> list[list[Detection]]:
+        pipeline = self.stage.pipeline
+        if isinstance(pipeline, AttentionPipeline):
+            return attention_batch.detect_batch(pipeline, frames)
+        return pipeline.detect_batch(frames)
+
+    def _landmarks(self, frames: Sequence[np.ndarray], rois: Sequence[Roi]) -> list[MeshResult]:
+        pipeline = self.stage.pipeline
+        if isinstance(pipeline, AttentionPipeline):
+            return attention_batch.landmarks_batch(pipeline, frames, rois)
+        return pipeline.landmarks_batch(frames, rois)
 
     def process_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[FrameResult]:
         """One ``FrameResult`` per input frame, in order (an invalid frame gives its ``no_face`` result)."""
@@ -72,7 +85,7 @@ class BatchedFaceStage:
                 prepared.append(frame)
 
         candidates: list[_Candidate] = []
-        for slot, frame, found in zip(slots, prepared, self.stage.pipeline.detect_batch(prepared), strict=True):
+        for slot, frame, found in zip(slots, prepared, self._detect(prepared), strict=True):
             detections: list[Detection] = found[: cfg.max_faces]
             if not detections:
                 results[slot] = FrameResult.no_face("no face detected", num_faces=0, detector_ran=True)
@@ -83,7 +96,7 @@ class BatchedFaceStage:
             roi = roi_from_keypoints(chosen.box_xyxy, chosen.keypoints)
             candidates.append(_Candidate(slot, frame, roi, len(detections), chosen.score))
 
-        meshes = self.stage.pipeline.landmarks_batch([c.frame for c in candidates], [c.roi for c in candidates])
+        meshes = self._landmarks([c.frame for c in candidates], [c.roi for c in candidates])
         accepted: list[tuple[_Candidate, MeshResult]] = []
         for cand, mesh in zip(candidates, meshes, strict=True):
             if mesh.presence < cfg.presence_threshold:
@@ -100,6 +113,9 @@ class BatchedFaceStage:
         )
         for (cand, mesh), eyes in zip(accepted, refined, strict=True):
             h, w = cand.frame.shape[:2]
+            iris_px = None if eyes is None else eyes.iris_px
+            if eyes is None and len(mesh.landmarks) == NUM_REFINED:  # the attention mesh's irises (FaceStage._accept)
+                iris_px = mesh.landmarks[[RIGHT_IRIS_SLICE.start, LEFT_IRIS_SLICE.start], :2].copy()
             results[cand.slot] = FrameResult(
                 face_present=True,
                 num_faces=cand.num_faces,
@@ -109,7 +125,7 @@ class BatchedFaceStage:
                 landmarks=mesh.landmarks if eyes is None else eyes.landmarks_478,
                 detector_ran=True,
                 reason=None,
-                iris_px=None if eyes is None else eyes.iris_px,
+                iris_px=iris_px,
                 frame_wh=(w, h),
             )
         done = [r for r in results if r is not None]

@@ -170,9 +170,8 @@ class DmsPipeline:
         self.features_fn = features_fn or _compute_features
         self.per_frame_face = self.config.pipeline.face_mode == "per_frame"
         self.batch_frames = self.config.pipeline.batch_frames
-        # recorded sources in per_frame mode go through the networks in batches (dms/face_batch.py) with the
-        # FaceMesh + iris landmark model; the attention mesh and an injected stage that is not a FaceStage run
-        # frame by frame (the batched step reproduces FaceStage.process of FaceMesh + iris only)
+        # recorded sources in per_frame mode go through the networks in batches (dms/face_batch.py); an
+        # injected stage that is not a FaceStage runs frame by frame
         self.batched_face: BatchFaceStageLike | None = None
         if self.per_frame_face and self.batch_frames > 1:
             from dms.face import FaceStage

@@ -102,7 +102,7 @@ class _PointHead(nn.Module):
         super().__init__()
         self.blocks = _blocks(spec, consume_first)
         width, size = spec[-1][1], spec[-1][3] // spec[-1][2]
-        self.reduce = Pointwise(width, 32)
+        self.reduce = Pointwise(width, 32, size * size)  # per sample (few rows): batch-invariant
         self.reduce_act = nn.PReLU(32)
         self.narrow = BlazeBlock(32, 32, 1, size, "prelu", consume_input=True)
         self.out = FullFrameConv(32, out, size)

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from models.layers import BlazeBlock, FullFrameConv, Pointwise, max_pool_2x2
+from models.layers import BlazeBlock, FullFrameConv, Pointwise, max_pool_2x2, per_sample_gemm
 
 
 def _stack_rows(rows: torch.Tensor, streams: int, width: int) -> torch.Tensor:
@@ -31,6 +31,21 @@ def _stack_rows(rows: torch.Tensor, streams: int, width: int) -> torch.Tensor:
 def _unstack(out: torch.Tensor) -> torch.Tensor:
     """(S, M, C) -> (M, S*C) contiguous."""
     return out.transpose(0, 1).reshape(out.shape[1], -1)
+
+
+def stream_product(rows: torch.Tensor, weights: torch.Tensor, positions: int) -> torch.Tensor:
+    """The streams' 1x1 products: (N*P, S*C) rows (P = ``positions`` per sample), (S, C, O) weights ->
+    (N*P, S*O). One bmm over the streams; for several samples of a layer with few rows per sample
+    (``models.layers.per_sample_gemm``) one product per stream and sample instead, the matrix shapes of a batch
+    of one, so that a sample's result does not depend on the batch (BLAS picks its kernel by the row count)."""
+    s, c, o = weights.shape
+    m = rows.shape[0]
+    if m == positions or not per_sample_gemm(positions, o):
+        return _unstack(torch.bmm(_stack_rows(rows, s, c), weights))
+    x = rows.view(-1, positions, s, c)
+    n = x.shape[0]
+    outs = [torch.bmm(x[:, :, k], weights[k].expand(n, c, o)) for k in range(s)]  # (N, P, O) each
+    return torch.stack(outs, 2).view(m, s * o)
 
 
 class StreamBlocks(nn.Module):
@@ -92,7 +107,7 @@ class StreamBlocks(nn.Module):
         s = self.streams
         native = self.native and rows.device.type == "cpu"
         h = self._depthwise(rows, k, native)
-        out = _unstack(torch.bmm(_stack_rows(h, s, cin), getattr(self, names[3])))  # (M', S*cout)
+        out = stream_product(h, getattr(self, names[3]), (size // stride) ** 2)  # (M', S*cout)
         if stride == 2:
             skip = max_pool_2x2(rows.view(-1, size, size, s * cin).permute(0, 3, 1, 2))
             skip = skip.permute(0, 2, 3, 1).reshape(-1, s * cin)
@@ -163,12 +178,24 @@ class StreamHeads(nn.Module):
         s = self.streams
         native = self.native and rows.device.type == "cpu"
         self.narrow.native = native
-        reduced = _unstack(torch.bmm(_stack_rows(rows, s, self.width), self.red_w))
+        reduced = stream_product(rows, self.red_w, self.positions)
         if native:
             reduced = torch.ops.hmvfas.bias_prelu_(reduced, self.red_b, self.red_slope)
         else:
             reduced = F.prelu(reduced + self.red_b, self.red_slope)
         narrow = self.narrow(reduced)  # (N*P, S*32)
         flat = narrow.view(-1, self.positions, s, 32).permute(2, 0, 1, 3).reshape(s, -1, self.positions * 32)
-        out = torch.baddbmm(self.fin_b, flat, self.fin_w)  # (S, N, widest)
-        return [out[k, :, : self.outs[k]] for k in range(s)]
+        if flat.shape[1] == 1:
+            out = torch.baddbmm(self.fin_b, flat, self.fin_w)  # (S, 1, widest)
+            return [out[k, :, : self.outs[k]] for k in range(s)]
+        # several samples: one product per stream and sample (one row each; see ``stream_product``)
+        n, widest = flat.shape[1], self.fin_w.shape[2]
+        outs = []
+        for k in range(s):
+            one = torch.baddbmm(
+                self.fin_b[k].expand(n, 1, widest),
+                flat[k].unsqueeze(1),
+                self.fin_w[k].expand(n, -1, -1),
+            )
+            outs.append(one[:, 0, : self.outs[k]])
+        return outs

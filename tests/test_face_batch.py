@@ -1,6 +1,7 @@
-"""Batched face stage for recorded files: every network computes each sample as in a batch of one (bit for bit,
-native kernels on and off), the batched per_frame step gives FaceStage's results, and a batched pipeline run
-writes the same frames.csv rows and events as a frame-by-frame run."""
+"""Batched face stage for recorded files: every network (the attention mesh included) computes each sample as in
+a batch of one (bit for bit, native kernels on and off), the batched per_frame step gives FaceStage's results
+with either landmark model, and a batched pipeline run writes the same frames.csv rows and events as a
+frame-by-frame run."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ from tests.data_paths import SAMPLES, SHARED_DATA, read_frames
 
 CLIP = SAMPLES / "bbaf2n.mpg"  # 75 frames, one frontal face (shipped)
 ZJU_CLIP = SHARED_DATA / "videos" / "000003M_FNN.avi"  # blinks (events); research-only, may be absent
-NETS = {"blazeface_short": 128, "facemesh": 192, "iris_landmark": 64}
+NETS = {"blazeface_short": 128, "facemesh": 192, "iris_landmark": 64, "attention_mesh": 192}
 # columns that time the run rather than describe the frame
 TIMING_COLUMNS = {"wall_time_s", "decode_ms", "face_ms", "features_ms", "estimate_ms", "latency_ms"}
 
@@ -146,10 +147,14 @@ def _frames_with_edge_cases() -> list[np.ndarray]:
     return [*frames[:5], black, np.zeros((4, 4, 3), np.uint8), frames[5].astype(np.float32) / 255.0, *frames[6:]]
 
 
-@pytest.mark.parametrize("refine_eyes", [True, False], ids=["refined", "mesh-only"])
-def test_batched_step_equals_per_frame_face_stage(refine_eyes: bool) -> None:
+@pytest.mark.parametrize(
+    ("model", "refine_eyes"),
+    [("facemesh", True), ("facemesh", False), ("attention", True)],
+    ids=["facemesh-refined", "facemesh-mesh-only", "attention"],
+)
+def test_batched_step_equals_per_frame_face_stage(model: str, refine_eyes: bool) -> None:
     frames = _frames_with_edge_cases()
-    stage = FaceStage(FaceStageConfig(landmark_model="facemesh", refine_eyes=refine_eyes), device="cpu")
+    stage = FaceStage(FaceStageConfig(landmark_model=model, refine_eyes=refine_eyes), device="cpu")
     expected = []
     for f in frames:
         stage.reset()
@@ -157,6 +162,7 @@ def test_batched_step_equals_per_frame_face_stage(refine_eyes: bool) -> None:
     assert [r.face_present for r in expected].count(False) == 2  # the black frame and the 4x4 one
     assert expected[5].reason == "no face detected" and str(expected[6].reason).startswith("invalid frame")
     assert (expected[0].iris_px is not None) == refine_eyes
+    assert len(expected[0].landmarks) == (478 if refine_eyes else 468)
     batched = BatchedFaceStage(stage)
     for size in (1, 4, len(frames)):
         got = [r for i in range(0, len(frames), size) for r in batched.process_batch(frames[i : i + size])]
@@ -301,17 +307,27 @@ def test_batch_frames_config() -> None:
         load_config(overrides={"pipeline": {"batch_frames": 2.5}})
 
 
-def test_attention_mesh_runs_frame_by_frame(tmp_path: Path) -> None:
-    """The batched step reproduces FaceMesh + iris only: with the attention mesh the pipeline does not batch, and
-    asking for a batched attention step is a one-line error (not a silently different result)."""
+def test_attention_mesh_batches_in_per_frame_mode(tmp_path: Path) -> None:
+    """The default landmark model (the attention mesh) batches in per_frame mode, with the frame-by-frame rows and
+    events; tracking (the default face mode) never batches a file."""
+    _need_data()
     cfg = load_config(overrides=['pipeline.face_mode="per_frame"', "pipeline.batch_frames=8"])
     assert cfg.face.landmark_model == "attention"
     stage = FaceStage(cfg.face, device="cpu")
-    assert DmsPipeline(cfg, device="cpu", face_stage=stage).batched_face is None
-    with pytest.raises(DmsError, match="not batched"):
-        BatchedFaceStage(stage)
-    summary = _run_cfg(cfg, CLIP, tmp_path, stage, max_frames=4)
-    assert summary["face_batch_frames"] == 1 and summary["frames_processed"] == 4
+    assert DmsPipeline(cfg, device="cpu", face_stage=stage).batched_face is not None
+    one_cfg = load_config(overrides=['pipeline.face_mode="per_frame"', "pipeline.batch_frames=1"])
+    one = _run_cfg(one_cfg, CLIP, tmp_path / "one", stage)
+    eight = _run_cfg(cfg, CLIP, tmp_path / "eight", stage)
+    assert (one["face_batch_frames"], eight["face_batch_frames"]) == (1, 8)
+    rows_one, rows_eight = _rows(tmp_path / "one" / "frames.csv"), _rows(tmp_path / "eight" / "frames.csv")
+    assert len(rows_one) == one["frames_processed"] == 75 and rows_eight == rows_one
+    assert sum(r["face_present"] == "1" for r in rows_one) > 70
+    assert json.loads((tmp_path / "eight" / "events.json").read_text()) == json.loads(
+        (tmp_path / "one" / "events.json").read_text()
+    )
+    tracking = load_config(overrides=["pipeline.batch_frames=8"])
+    assert tracking.pipeline.face_mode == "tracking"
+    assert DmsPipeline(tracking, device="cpu", face_stage=stage).batched_face is None
 
 
 def _run_cfg(cfg: DmsConfig, clip: Path, out: Path, stage: FaceStage, **kw: Any) -> dict[str, Any]:
