@@ -164,6 +164,54 @@ def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
 
 def run_job(job: BatchJob) -> dict[str, Any]:
     """Process one video (runs in a worker process); never raises for a bad video."""
+    return _run_video(job, None)
+
+
+def lockstep_capable(config: DmsConfig) -> bool:
+    """Whether a batch with this configuration runs ``[pipeline] batch_videos`` videos side by side per worker
+    (dms/lockstep.py): the attention mesh in tracking mode (per_frame mode batches within each video)."""
+    p = config.pipeline
+    return p.batch_videos > 1 and p.face_mode == "tracking" and config.face.landmark_model == "attention"
+
+
+def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
+    """Process several videos side by side in this worker, each tracked on its own, their network calls batched
+    across the videos (dms/lockstep.py; each video's results are those of running it alone). The jobs share
+    one configuration and device. Never raises for a bad video."""
+    import threading
+
+    from dms.face import FaceStage
+    from dms.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
+    from models.attention import AttentionPipeline
+    from models.pipeline import BatchInferenceBackend
+
+    shared = _worker_face_stage(jobs[0].config, jobs[0].device)
+    backend, pipeline = shared.backend, shared.pipeline
+    if len(jobs) == 1 or not (isinstance(backend, BatchInferenceBackend) and isinstance(pipeline, AttentionPipeline)):
+        return [run_job(j) for j in jobs]
+    lock = Lockstep(len(jobs), lockstep_networks(backend, pipeline.attention))
+    stages = [
+        FaceStage(j.config.face, backend=LockstepBackend(lock, backend), attention_backend=LockstepAttention(lock))
+        for j in jobs
+    ]
+    rows: list[dict[str, Any] | None] = [None] * len(jobs)
+
+    def work(i: int) -> None:
+        try:
+            rows[i] = _run_video(jobs[i], stages[i])
+        finally:
+            lock.leave()
+
+    threads = [threading.Thread(target=work, args=(i,), name=f"lockstep-{i}", daemon=True) for i in range(len(jobs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return [r if r is not None else _failed_row(j, "lockstep thread failed") for j, r in zip(jobs, rows, strict=True)]
+
+
+def _run_video(job: BatchJob, stage: Any) -> dict[str, Any]:
+    """One video through ``stage`` (None: this worker's shared face stage)."""
     from dms.pipeline import DmsPipeline, resolve_device
     from dms.session import SourceSpec, run_session
     from models.errors import ModelError
@@ -171,7 +219,7 @@ def run_job(job: BatchJob) -> dict[str, Any]:
     t0 = time.monotonic()
     video, out_dir, name = Path(job.video), Path(job.out_dir), job.name or None
     try:
-        face = _worker_face_stage(job.config, job.device)
+        face = stage if stage is not None else _worker_face_stage(job.config, job.device)
         face.reset()  # a new video is a new stream: forget the previous video's face
         device = resolve_device(job.device or job.config.pipeline.device)
         pipe = DmsPipeline(job.config, device=device, face_stage=face)
@@ -196,6 +244,11 @@ def run_job(job: BatchJob) -> dict[str, Any]:
         row["status"] = "failed"
         return row
     return _row(video, out_dir, summary, None, time.monotonic() - t0, name)
+
+
+def run_job_list(jobs: list[BatchJob]) -> list[dict[str, Any]]:
+    """``run_job`` of each video in turn (one worker task)."""
+    return [run_job(j) for j in jobs]
 
 
 def _failed_row(job: BatchJob, reason: str) -> dict[str, Any]:
@@ -309,7 +362,7 @@ def run_batch(
         if todo and spec is not None:
             run_on_cluster(todo, spec, run_job, _failed_row, done)
         elif todo:
-            _run_local(_spread_devices(todo, device, jobs), jobs, done)
+            _run_local(_spread_devices(todo, device, jobs), jobs, done, config)
     except KeyboardInterrupt:
         interrupted = "interrupted"
         raise
@@ -320,19 +373,38 @@ def run_batch(
     return result
 
 
-def _run_local(job_list: list[BatchJob], jobs: int, done: Callable[[BatchJob, dict[str, Any]], None]) -> None:
-    """``jobs`` spawned worker processes on this machine; a crashed worker's video is reported failed."""
+def lockstep_groups(job_list: list[BatchJob], jobs: int, batch_videos: int) -> list[list[BatchJob]]:
+    """Consecutive groups of at most ``batch_videos`` videos, small enough that ``jobs`` workers all get one;
+    videos on different devices never share a group."""
+    size = max(1, min(batch_videos, -(-len(job_list) // jobs)))
+    groups: list[list[BatchJob]] = []
+    for job in job_list:
+        if groups and len(groups[-1]) < size and groups[-1][0].device == job.device:
+            groups[-1].append(job)
+        else:
+            groups.append([job])
+    return groups
+
+
+def _run_local(
+    job_list: list[BatchJob], jobs: int, done: Callable[[BatchJob, dict[str, Any]], None], config: DmsConfig
+) -> None:
+    """``jobs`` spawned worker processes on this machine; a crashed worker's videos are reported failed. With
+    ``lockstep_capable(config)`` each task is a group of videos run side by side (``run_lockstep_jobs``)."""
+    size = config.pipeline.batch_videos if lockstep_capable(config) else 1
+    groups = lockstep_groups(job_list, jobs, size)
     ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(job_list)), mp_context=ctx, initializer=_worker_init) as ex:
-        futures = {ex.submit(run_job, j): j for j in job_list}
+    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(groups)), mp_context=ctx, initializer=_worker_init) as ex:
+        futures = {ex.submit(run_lockstep_jobs if size > 1 else run_job_list, g): g for g in groups}
         try:
             for fut in cf.as_completed(futures):
-                job = futures[fut]
+                group = futures[fut]
                 try:
-                    row = fut.result()
+                    rows = fut.result()
                 except Exception as exc:  # worker crashed (e.g. killed): report, keep going
-                    row = _failed_row(job, f"worker failed: {exc}")
-                done(job, row)
+                    rows = [_failed_row(job, f"worker failed: {exc}") for job in group]
+                for job, row in zip(group, rows, strict=True):
+                    done(job, row)
         except KeyboardInterrupt:
             # videos in progress finish (workers ignore SIGINT); the queued ones are not started
             for f in futures:

@@ -70,6 +70,14 @@ class PipelineConfig:
         lo=1,
         hi=256,
     )
+    batch_videos: int = setting(
+        8,
+        "a folder of videos in tracking mode with the attention mesh: videos each worker runs side by side, their"
+        " network calls batched across the videos (1 = one after another; same results either way)",
+        "videos",
+        lo=1,
+        hi=64,
+    )
 
 
 @dataclass(frozen=True)
