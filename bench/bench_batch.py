@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -39,11 +40,15 @@ def _run(folder: Path, out: Path, args: list[str], one_core: bool = False) -> di
     cmd = [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--out", str(out), "--json", *args]
     first_core = sorted(os.sched_getaffinity(0))[:1]
     pin = (lambda: os.sched_setaffinity(0, first_core)) if one_core else None  # inherited by the workers
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800, preexec_fn=pin)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if r.returncode != 0:
         raise SystemExit(f"bench batch: {' '.join(args)} failed ({r.returncode}): {r.stderr.strip()[-400:]}")
     result = json.loads(r.stdout)
-    return {"frames": float(result["frames_processed"]), "wall_s": result["wall_s"], "fps": result["throughput_fps"]}
+    frames = float(result["frames_processed"])
+    return {"frames": frames, "wall_s": result["wall_s"], "fps": result["throughput_fps"], "cpu_fps": frames / cpu_s}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,19 +75,27 @@ def main(argv: list[str] | None = None) -> int:
             for mode, extra in modes.items():
                 out = Path(tmp) / f"out_{mode}_{rnd}"
                 runs[mode].append(_run(folder, out, extra, mode in ONE_CORE))
-                print(f"  round {rnd + 1} {mode}: {runs[mode][-1]['fps']:.1f} frames/s", flush=True)
+                last = runs[mode][-1]
+                print(
+                    f"  round {rnd + 1} {mode}: {last['fps']:.1f} frames/s, {last['cpu_fps']:.1f} per CPU s", flush=True
+                )
     best = {m: max(r["fps"] for r in rs) for m, rs in runs.items()}
     med = {m: statistics.median(r["fps"] for r in rs) for m, rs in runs.items()}
+    cpu = {m: max(r["cpu_fps"] for r in rs) for m, rs in runs.items()}
     frames = int(next(iter(runs.values()))[0]["frames"])
     print(
         f"batch of {args.videos} videos, {frames} frames; best of {args.rounds} interleaved rounds (median in brackets)"
     )
     for m in runs:
-        print(f"  {m:16s} {best[m]:7.1f} frames/s ({med[m]:.1f})")
+        print(f"  {m:16s} {best[m]:7.1f} frames/s ({med[m]:.1f}); {cpu[m]:7.1f} frames per CPU second")
     ratios: dict[str, float] = {}
     if ONE_CORE <= set(best):
         ratios["lockstep_vs_sequential_1core"] = best["1core_lockstep"] / best["1core_sequential"]
-        print(f"  one core, lockstep / one video after another: {ratios['lockstep_vs_sequential_1core']:.2f}x")
+        ratios["lockstep_vs_sequential_cpu"] = cpu["1core_lockstep"] / cpu["1core_sequential"]
+        print(
+            f"  one core, lockstep / one video after another: {ratios['lockstep_vs_sequential_1core']:.2f}x wall,"
+            f" {ratios['lockstep_vs_sequential_cpu']:.2f}x per CPU second"
+        )
     if {"jobs1", "jobs2"} <= set(best):
         ratios["jobs2_vs_jobs1"] = best["jobs2"] / best["jobs1"]
         print(f"  --jobs 2 / --jobs 1:            {ratios['jobs2_vs_jobs1']:.2f}x")
@@ -91,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  --cluster local:2 / --jobs 2:   {ratios['dask_vs_jobs2']:.2f}x (goal >= 0.90)")
     bench_out = ROOT / "bench" / "results"
     bench_out.mkdir(parents=True, exist_ok=True)
-    (bench_out / "batch.json").write_text(json.dumps({"runs": runs, "best_fps": best, **ratios}, indent=2))
+    (bench_out / "batch.json").write_text(
+        json.dumps({"runs": runs, "best_fps": best, "best_cpu_fps": cpu, **ratios}, indent=2)
+    )
     return 0
 
 

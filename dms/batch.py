@@ -198,7 +198,7 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
 
     def work(i: int) -> None:
         try:
-            rows[i] = _run_video(jobs[i], stages[i])
+            rows[i] = _run_video(jobs[i], stages[i], len(jobs))
         finally:
             lock.leave()
 
@@ -210,8 +210,9 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
     return [r if r is not None else _failed_row(j, "lockstep thread failed") for j, r in zip(jobs, rows, strict=True)]
 
 
-def _run_video(job: BatchJob, stage: Any) -> dict[str, Any]:
-    """One video through ``stage`` (None: this worker's shared face stage)."""
+def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, Any]:
+    """One video through ``stage`` (None: this worker's shared face stage); ``batch_videos``: how many videos run
+    side by side with it (summary.json's ``face_batch_videos``)."""
     from dms.pipeline import DmsPipeline, resolve_device
     from dms.session import SourceSpec, run_session
     from models.errors import ModelError
@@ -231,6 +232,7 @@ def _run_video(job: BatchJob, stage: Any) -> dict[str, Any]:
             progress=False,
             frames_format=job.frames_format,
             landmarks=job.landmarks,
+            info={"face_batch_videos": batch_videos},
         )
         summary = result.summary
         assert summary is not None  # an output folder was given

@@ -164,6 +164,8 @@ def test_folder_videos_in_lockstep_write_what_each_writes_alone(tmp_path: Path) 
         out_a, out_b = Path(a["out_dir"]), Path(b["out_dir"])
         assert _rows(out_b / "frames.csv") == _rows(out_a / "frames.csv")
         assert json.loads((out_b / "events.json").read_text()) == json.loads((out_a / "events.json").read_text())
+        summary_a, summary_b = (json.loads((o / "summary.json").read_text()) for o in (out_a, out_b))
+        assert (summary_a["face_batch_videos"], summary_b["face_batch_videos"]) == (1, 3)
 
 
 def test_groups_fill_every_worker_and_keep_devices_apart(tmp_path: Path) -> None:
