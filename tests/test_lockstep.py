@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from dms.batch import lockstep_capable, lockstep_groups, plan_jobs, run_job, run_lockstep_jobs
+from dms.batch import lockstep_capable, lockstep_groups, plan_jobs, run_batch, run_job, run_lockstep_jobs
 from dms.config import load_config
 from dms.face import FaceStage, FaceStageConfig
 from dms.lockstep import DETECTOR, MESH, Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
@@ -166,6 +166,34 @@ def test_folder_videos_in_lockstep_write_what_each_writes_alone(tmp_path: Path) 
         assert json.loads((out_b / "events.json").read_text()) == json.loads((out_a / "events.json").read_text())
         summary_a, summary_b = (json.loads((o / "summary.json").read_text()) for o in (out_a, out_b))
         assert (summary_a["face_batch_videos"], summary_b["face_batch_videos"]) == (1, 3)
+
+
+def test_default_folder_run_equals_one_video_after_another(tmp_path: Path) -> None:
+    """``hmvfas dms FOLDER`` with the defaults (lockstep in a spawned worker) against ``batch_videos = 1``."""
+    folder = tmp_path / "videos"
+    folder.mkdir()
+    for c in CLIPS:
+        (folder / c).symlink_to(SAMPLES / c)
+    default = load_config(None)
+    assert default.pipeline.batch_videos == 8 and lockstep_capable(default)
+    side = run_batch(folder, tmp_path / "default", default, jobs=1, device="cpu", progress=False)
+    alone = run_batch(
+        folder,
+        tmp_path / "alone",
+        load_config(overrides=["pipeline.batch_videos=1"]),
+        jobs=1,
+        device="cpu",
+        progress=False,
+    )
+    by_video = {r["video"]: r for r in alone["rows"]}
+    assert len(side["rows"]) == len(by_video) == 3
+    for row in side["rows"]:
+        other = by_video[row["video"]]
+        assert row["status"] == other["status"] == "ok"
+        out_a, out_b = Path(other["out_dir"]), Path(row["out_dir"])
+        assert _rows(out_b / "frames.csv") == _rows(out_a / "frames.csv")
+        assert json.loads((out_b / "events.json").read_text()) == json.loads((out_a / "events.json").read_text())
+        assert json.loads((out_b / "summary.json").read_text())["face_batch_videos"] == 3
 
 
 def test_groups_fill_every_worker_and_keep_devices_apart(tmp_path: Path) -> None:
