@@ -27,6 +27,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -239,16 +240,15 @@ def _ours_worker(
 
 def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[int], device: str) -> dict[str, Any]:
     """Recorded-file throughput of the default face stage (the attention mesh), frames/s of whole passes over the
-    frames (wall time; 3 interleaved passes per variant, best kept):
+    frames (wall time, and frames per CPU second of the process; 3 interleaved passes per variant, best kept):
 
     - ``tracking``: the default face mode frame by frame (``FaceStage.process``, reset once per pass): what
       ``hmvfas dms FILE`` runs; the reference of the ratios;
     - ``per_frame`` batch B: the per_frame face mode (detector on every frame), B = 1 frame by frame
       (``process`` after ``reset``), else ``BatchedFaceStage`` on consecutive chunks of B frames;
-    - ``lockstep`` B (an estimate of tracking batched across B videos): the frames split into B "videos", each
-      tracked on its own; the mesh steps of the B videos' frame t run as one batch (their ROIs are those of the
-      frame-by-frame tracking run, so the outputs are the same), the detector runs of the tracking run frame by
-      frame; the driver choice and ROI update are not timed (~0.05 ms)."""
+    - ``lockstep`` B (a folder run's default, dms/lockstep.py): the frames split into B "videos", each tracked on
+      its own ``FaceStage`` in a thread, their network calls batched across the videos (``[pipeline]
+      batch_videos``)."""
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
     import cv2
     import numpy as np
@@ -256,12 +256,11 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
 
     torch.set_num_threads(threads)
     cv2.setNumThreads(1)
-    from dms.face import FaceStage, FaceStageConfig, landmark_box
+    from dms.face import FaceStage, FaceStageConfig
     from dms.face_batch import BatchedFaceStage
-    from models import attention_batch
+    from dms.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from models.attention import AttentionPipeline
     from models.pipeline import TorchBackend
-    from models.roi import Roi, roi_from_landmarks
 
     frames = list(np.load(frames_path))
     backend = TorchBackend(device)
@@ -270,14 +269,8 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
     pipeline = stage.pipeline
     assert isinstance(pipeline, AttentionPipeline)
 
-    # the tracking run's ROIs and detector frames (for the lockstep estimate)
     stage.reset()
-    rois: list[Roi | None] = []
-    detector_frames: list[int] = []
-    for i, f in enumerate(frames):
-        rois.append(stage.tracking_roi)
-        if stage.process(f).detector_ran:
-            detector_frames.append(i)
+    detector_runs = sum(stage.process(f).detector_ran for f in frames)
 
     def sync() -> None:
         if device.startswith("cuda"):
@@ -305,21 +298,28 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
 
     def lockstep_pass(size: int) -> tuple[float, int]:
         length = len(frames) // size
-        found = 0
+        videos = [frames[v * length : (v + 1) * length] for v in range(size)]
+        lock = Lockstep(size, lockstep_networks(backend, pipeline.attention))
+        stages = [
+            FaceStage(stage.config, backend=LockstepBackend(lock, backend), attention_backend=LockstepAttention(lock))
+            for _ in range(size)
+        ]
+        found = [0] * size
+
+        def work(v: int) -> None:
+            try:
+                found[v] = sum(stages[v].process(f).face_present for f in videos[v])
+            finally:
+                lock.leave()
+
+        threads = [threading.Thread(target=work, args=(v,)) for v in range(size)]
         t = time.perf_counter()
-        for i in detector_frames:
-            pipeline.detect(frames[i])
-        for step in range(length):
-            idx = [v * length + step for v in range(size)]
-            tracked = [i for i in idx if rois[i] is not None]
-            meshes = attention_batch.landmarks_batch(
-                pipeline, [frames[i] for i in tracked], [r for i in tracked if (r := rois[i]) is not None]
-            )
-            for m in meshes:
-                roi_from_landmarks(m.landmarks, box_xyxy=landmark_box(m.landmarks))
-                found += m.presence >= 0.5
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
         sync()
-        return time.perf_counter() - t, found
+        return time.perf_counter() - t, sum(found)
 
     variants: dict[str, Any] = {"tracking": tracking_pass}
     for size in batches:
@@ -330,11 +330,14 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
     for size in batches:  # warm-up (allocator, oneDNN primitive caches, CUDA kernels)
         batched.process_batch(frames[: max(size, 2)])
     passes: dict[str, list[float]] = {v: [] for v in variants}
+    cpu: dict[str, list[float]] = {v: [] for v in variants}
     found: dict[str, int] = {}
     counted: dict[str, int] = {}
     for _ in range(3):
         for name, fn in variants.items():
+            c0 = time.process_time()
             wall, found[name] = fn()
+            cpu[name].append(time.process_time() - c0)  # all threads of this process
             passes[name].append(wall)
             size = int(name.split("/")[1]) if name.startswith("lockstep") else 1
             counted[name] = len(frames) // size * size
@@ -343,9 +346,10 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
         "frames": len(frames),
         "fps": {v: counted[v] / min(w) for v, w in passes.items()},
         "fps_per_pass": {v: [counted[v] / x for x in w] for v, w in passes.items()},
+        "cpu_fps": {v: counted[v] / min(c) for v, c in cpu.items()},
         "found": found,
         "counted": counted,
-        "detector_runs_tracking": len(detector_frames),
+        "detector_runs_tracking": detector_runs,
         "native": backend.native_status.available,
     }
 
@@ -641,6 +645,7 @@ def _throughput(batch_runs: dict[str, list[dict[str, Any]]], mp_runs: list[dict[
             "fps": best,
             "fps_per_round": {v: [r["fps"][v] for r in runs] for v in names},
             "vs_tracking": {v: best[v] / best["tracking"] for v in names},
+            "cpu_fps": {v: max(r["cpu_fps"][v] for r in runs) for v in names},
             "found": runs[-1]["found"],
             "counted": runs[-1]["counted"],
             "frames": runs[-1]["frames"],
@@ -677,7 +682,7 @@ def _print_throughput(report: dict[str, Any]) -> None:
         print("\n--- recorded-file throughput, default face stage (attention mesh), 1 core, frames/s ---")
         print("best of the rounds [per round]; tracking = the default, frame by frame (hmvfas dms FILE);")
         print("per_frame/B = detector on every frame, B frames per network call (1 = frame by frame);")
-        print("lockstep/B = estimate: B videos each tracked, the mesh batched across them")
+        print("lockstep/B = B videos each tracked in a thread, the networks batched across them (hmvfas dms FOLDER)")
         for device, e in tp["devices"].items():
             kernels = "" if device != "cpu" else (" (native kernels)" if e["native"] else " (NATIVE KERNELS NOT BUILT)")
             detector = e["detector_runs_tracking"]
@@ -686,7 +691,9 @@ def _print_throughput(report: dict[str, Any]) -> None:
                 rounds = "/".join(f"{x:.0f}" for x in e["fps_per_round"][v])
                 vs_mp = f", {e['vs_mediapipe'][v]:.2f}x MediaPipe" if "vs_mediapipe" in e else ""
                 face = f"face {e['found'][v]}/{e['counted'][v]}"
+                cpu = e["cpu_fps"][v] / e["cpu_fps"]["tracking"]
                 print(f"  {v:13s} {fps:7.1f} [{rounds}]  {e['vs_tracking'][v]:.2f}x tracking{vs_mp}; {face}")
+                print(f"  {'':13s} {e['cpu_fps'][v]:7.1f} frames per CPU second, {cpu:.2f}x tracking's")
         if mp:
             print(f"MediaPipe face_mesh refine_landmarks (video mode, tracking): {mp:.1f} frames/s (goal: >= 3x)")
     nets = report.get("nets")
