@@ -17,7 +17,8 @@ DESCRIPTION = """\
 Driver monitoring over SOURCE: a video file (anything OpenCV's FFmpeg reads), a folder of images, a camera
 index (a bare integer: 0, 1, ...), or a folder of videos (batch, searched recursively: one result folder per
 video under OUT with the same relative path, --jobs N worker processes or --cluster SPEC on Dask, --resume to
-skip finished ones).
+skip finished ones; each local worker tracks [pipeline] batch_videos videos side by side, their networks
+batched across the videos, with the results of one after another).
 Writes OUT/frames.csv (one row per processed frame), OUT/events.json (blinks, long closures, yawns,
 look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, latency percentiles).
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up

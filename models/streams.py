@@ -5,7 +5,9 @@ torch's fixed cost per operator call dominates. Here S chains with identical lay
 in the channel dimension, NHWC rows (N*H*W, S*C) with stream s in channels [s*C, (s+1)*C): the per-channel steps
 (3x3 depthwise, bias, PReLU, max-pool skip) run once for all streams with concatenated weights, and each 1x1
 convolution is one batched matrix product over the streams (``torch.bmm`` on a (S, N*H*W, C) view). The results
-equal the per-chain evaluation up to float summation order.
+equal the per-chain evaluation up to float summation order. With several samples, the layers with few rows per
+sample (the 2x2 maps, the output layers) multiply per stream and sample (``stream_product``), so that a sample's
+result does not depend on its batch (bit for bit on the CPU; models/batch.py).
 
 The fused weights are non-persistent buffers rebuilt from the chains' own parameters (``refresh``), so state
 dicts keep the per-chain layout.
