@@ -18,6 +18,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -33,6 +34,7 @@ from bridge.settings import load_bridge_config
 from control.infra.atomic import atomic_write
 
 if TYPE_CHECKING:
+    from bridge.receiver import DriverStateReceiver
     from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
@@ -202,8 +204,11 @@ def main_control(args: argparse.Namespace) -> int:
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     stop = threading.Event()
+    stopped_by: list[str] = []  # the signal that stopped the run (its summary's stopped_by)
 
     def _stop(signum: int, frame: object) -> None:
+        if not stopped_by:
+            stopped_by.append(signal.Signals(signum).name)
         stop.set()
 
     signal.signal(signal.SIGINT, _stop)
@@ -215,9 +220,10 @@ def main_control(args: argparse.Namespace) -> int:
         logger = recorder if recorder.enabled else None
         from bridge.process import check_parent, watch_parent
         from bridge.receiver import DriverStateReceiver
-        from bridge.zsession import open_session, settings_from_args
+        from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_args
 
-        session = open_session(settings_from_args(args, cfg.zenoh.lease_ms, role="controller"))
+        zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="controller")
+        session = open_session(zsettings)
         stack.callback(session.close)
         receiver = DriverStateReceiver(vehicle)
         receiver.attach(session)
@@ -228,17 +234,27 @@ def main_control(args: argparse.Namespace) -> int:
             stack.callback(pub.close)
             publish = pub
         check_parent(args.exit_with_parent)
-        watch_parent(args.exit_with_parent, stop.set)
+
+        def _parent_gone() -> None:
+            if not stopped_by:
+                stopped_by.append("parent_gone")
+            stop.set()
+
+        watch_parent(args.exit_with_parent, _parent_gone)
         log.info(
-            "listening on %s; waiting up to %.0f s for the first valid estimate",
-            ", ".join(args.listen) or "(config)",
+            "session %s; waiting up to %.0f s for the first valid estimate",
+            describe_endpoints(build_config(zsettings)),
             wait_s,
         )
         waited = wait_for_estimate(receiver, session, wait_s, stop)
         if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
             log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
-        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish)
+        # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
+        status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish)
         driver.result.waited_for_vision_s = waited
+        status.start(driver.result)
+        stack.callback(status.close)
         log.info(
             "running %s with %s: %d steps of %.0f ms (time scale %g)",
             args.scenario,
@@ -251,7 +267,77 @@ def main_control(args: argparse.Namespace) -> int:
         sys.setswitchinterval(0.0005)
         result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
     info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
-    return _write_results(args.out, _summary(info, loop, result, dt), result.rows)
+    summary = _summary(info, loop, result, dt)
+    # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
+    summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
+    rc = _write_results(args.out, summary, result.rows)
+    return 143 if rc == 130 and stopped_by == ["SIGTERM"] else rc
+
+
+class ControllerStatus:
+    """The controller's live status line (sim time, mode, R, eta, vision liveliness, peers, deadline misses),
+    redrawn twice a second from its own thread (the 100 Hz loop only stores its newest step) when stderr is a
+    terminal; otherwise nothing is added to the loop at all (``publish`` is the forward itself)."""
+
+    def __init__(
+        self,
+        receiver: DriverStateReceiver,
+        session: Any,
+        duration_s: float,
+        allowed: bool,
+        forward: Callable[[ControlStateMsg], None] | None,
+    ) -> None:
+        from control.infra.statusline import StatusLine
+
+        self.line = StatusLine("hmvfas control: ", enabled=None if allowed else False)
+        self.receiver = receiver
+        self.session = session
+        self.duration_s = duration_s
+        self.forward = forward
+        self.last: ControlStateMsg | None = None
+        self.publish: Callable[[ControlStateMsg], None] | None = self._keep if self.line.enabled else forward
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _keep(self, msg: ControlStateMsg) -> None:
+        self.last = msg
+        if self.forward is not None:
+            self.forward(msg)
+
+    def start(self, result: RunResult) -> None:
+        if not self.line.enabled:
+            return
+        self.line.attach_logging()
+
+        def run() -> None:
+            while not self._done.wait(self.line.min_interval_s):
+                self.line.show(self.text(result))
+
+        self._thread = threading.Thread(target=run, name="status-line", daemon=True)
+        self._thread.start()
+
+    def text(self, result: RunResult) -> str:
+        from control.infra.statusline import fmt_seconds
+
+        msg = self.last
+        alive = "alive" if self.receiver.snapshot().vision_alive else "GONE"
+        try:
+            peers = len(list(self.session.info.peers_zid())) + len(list(self.session.info.routers_zid()))
+        except Exception:  # the session is closing
+            peers = 0
+        if msg is None:
+            return f"waiting | vision {alive} | peers {peers}"
+        mode = msg.mode if msg.reason is None else f"{msg.mode} ({msg.reason})"
+        return (
+            f"t {msg.sim_time_s:.1f}/{self.duration_s:.0f} s | {mode} | R {fmt_seconds(msg.reaction_time_s)} | "
+            f"eta {msg.eta:.2f} | vision {alive} | peers {peers} | misses {result.deadline_misses}"
+        )
+
+    def close(self) -> None:
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.line.close()
 
 
 def _write_results(out: Path, summary: dict[str, Any], rows: list[ControlStateMsg]) -> int:

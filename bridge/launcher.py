@@ -1,12 +1,18 @@
-"""``hmvfas run``: start the controller and the vision process, joined peer to peer on loopback.
+"""``hmvfas run``: start the controller and the vision process, joined peer to peer on loopback, and supervise them.
 
 The controller (the long-lived side) listens on ``tcp/127.0.0.1:<free port>``; the vision process connects to
 it. Multicast and gossip scouting are off, so nothing else is discovered and no router is needed. Each child
-runs in its own session (process group); Ctrl-C in the terminal reaches only this parent, which forwards
-SIGINT to both, waits ``shutdown_grace_s``, then sends SIGTERM and finally SIGKILL. The children also exit
-by themselves when this parent dies (``--exit-with-parent``). If the vision process fails (non-zero status),
-both are stopped and the run fails; if its source simply ends (no ``--loop``), the controller finishes its
-scenario in fail-safe.
+runs in its own session (process group), so Ctrl-C in the terminal reaches only this parent. Children start
+with SIGINT and SIGTERM blocked (they unblock them once their handlers are in place: a signal during
+interpreter start-up is delivered then, never as a traceback), and exit by themselves when this parent dies
+(``--exit-with-parent``).
+
+Supervision (the rules are :mod:`bridge.supervise`): the vision child reports each published estimate on a
+heartbeat pipe; when it dies or hangs it is restarted with backoff (each restart one line on stderr and a
+:class:`Restart` in the outcome) while the controller keeps running in fail-safe; with the restarts exhausted
+the run stops (exit 1). The run ends when the controller ends (its scenario's duration), on SIGINT or SIGTERM
+(forwarded to both children as the same signal, then SIGTERM and SIGKILL after ``grace_s`` each), or when
+the controller dies (the vision child is then stopped, exit 1).
 """
 
 from __future__ import annotations
@@ -16,11 +22,16 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 from bridge.errors import BridgeError
+from bridge.supervise import RestartPolicy, classify_exit, describe_status, is_hung, restart_delay, silence_s
 from bridge.zsession import free_tcp_port, wait_for_tcp
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+CONTROLLER_END_STATUSES = (0, 1, 130, 143)  # done, collision, interrupted by SIGINT / SIGTERM
 
 
 @dataclass
@@ -37,22 +48,45 @@ def hmvfas_argv() -> list[str]:
     return [sys.executable, "-m", "bridge.cli"]
 
 
-def start_child(name: str, argv: Sequence[str], env: dict[str, str] | None = None) -> Child:
-    proc = subprocess.Popen(list(argv), start_new_session=True, env=env)  # own process group: no stray Ctrl-C
+def start_child(
+    name: str,
+    argv: Sequence[str],
+    env: dict[str, str] | None = None,
+    pass_fds: Sequence[int] = (),
+    stdout: int | None = None,
+    stderr: int | None = None,
+) -> Child:
+    """Start a child in its own process group with SIGINT/SIGTERM blocked (inherited through exec; the
+    child's ``bridge.cli.main`` unblocks them once its handlers exist). Output goes to this process's."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        proc = subprocess.Popen(
+            list(argv), start_new_session=True, env=env, pass_fds=tuple(pass_fds), stdout=stdout, stderr=stderr
+        )
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
     return Child(name, proc)
 
 
-def stop_children(children: Sequence[Child], grace_s: float) -> None:
-    """SIGINT, then SIGTERM after ``grace_s``, then SIGKILL after as long again; waits for every child."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+def _signal(child: Child, sig: int) -> None:
+    try:
+        child.proc.send_signal(sig)
+        if sig != signal.SIGKILL:
+            child.proc.send_signal(signal.SIGCONT)  # a stopped (SIGSTOP) child must run to handle it
+    except ProcessLookupError:
+        pass
+
+
+def stop_children(children: Sequence[Child], grace_s: float, first: int = signal.SIGINT) -> None:
+    """``first`` (SIGINT or SIGTERM), then SIGTERM after ``grace_s``, then SIGKILL after as long again; waits
+    for every child."""
+    ladder = [first, *(s for s in (signal.SIGTERM, signal.SIGKILL) if s != first)]
+    for sig in ladder:
         alive = [c for c in children if c.running()]
         if not alive:
             return
         for c in alive:
-            try:
-                c.proc.send_signal(sig)
-            except ProcessLookupError:
-                pass
+            _signal(c, sig)
         deadline = time.monotonic() + grace_s
         for c in alive:
             try:
@@ -67,10 +101,34 @@ def stop_children(children: Sequence[Child], grace_s: float) -> None:
 @dataclass(frozen=True)
 class RunPlan:
     controller_argv: list[str]
-    vision_argv: list[str]
+    vision_argv: Callable[[int], list[str]]  # the vision command of instance 0 (first), 1 (first restart), ...
     port: int
     grace_s: float
+    policy: RestartPolicy = RestartPolicy()
     connect_timeout_s: float = 15.0
+    poll_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class Restart:
+    """One restart of the vision process."""
+
+    number: int  # 1, 2, ...
+    at_wall_s: float  # time.time() when the failure was seen
+    reason: str  # "killed by SIGKILL", "hung (no estimate for 2.0 s)", ...
+    delay_s: float
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a supervised run ended."""
+
+    exit_status: int
+    stopped_by: str  # SIGINT | SIGTERM | controller_finished | controller_failed | vision_restarts_exhausted
+    controller_status: int | None
+    reason: str | None = None  # one line when the run failed
+    restarts: tuple[Restart, ...] = ()
+    vision_instances: int = 0  # vision processes started
 
 
 def plan_endpoint(port: int | None) -> tuple[int, str]:
@@ -78,49 +136,203 @@ def plan_endpoint(port: int | None) -> tuple[int, str]:
     return p, f"tcp/127.0.0.1:{p}"
 
 
-def run_children(plan: RunPlan) -> int:
-    """Start the controller, wait for its port, start vision; return the controller's exit status."""
-    children: list[Child] = []
-    ctrl = start_child("controller", plan.controller_argv)
-    children.append(ctrl)
-    try:
-        deadline = time.monotonic() + plan.connect_timeout_s
-        while not wait_for_tcp("127.0.0.1", plan.port, 0.2):
-            if not ctrl.running():
-                raise BridgeError(
-                    f"the controller exited with status {ctrl.proc.returncode} before listening"
-                )
-            if time.monotonic() > deadline:
-                raise BridgeError(
-                    f"the controller did not listen on 127.0.0.1:{plan.port} within "
-                    f"{plan.connect_timeout_s:.0f} s"
-                )
-        vision = start_child("vision", plan.vision_argv)
-        children.append(vision)
-        vision_reported = False
-        while ctrl.running():
-            if not vision.running() and not vision_reported:
-                vrc = vision.proc.returncode
-                if vrc != 0:
-                    stop_children(children, plan.grace_s)
-                    raise BridgeError(f"the vision process failed (status {vrc}); both processes stopped")
-                print(
-                    "hmvfas run: the vision process ended (its source is finished); the controller "
-                    "continues in fail-safe until the scenario ends or Ctrl-C",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                vision_reported = True
-            time.sleep(0.1)
-        rc = int(ctrl.proc.returncode)
-        stop_children(children, plan.grace_s)
-        return rc
-    except KeyboardInterrupt:
-        print("hmvfas run: stopping both processes", file=sys.stderr, flush=True)
-        stop_children(children, plan.grace_s)
-        return 130
-    finally:
-        stop_children(children, plan.grace_s)
+class _StopSignals:
+    """SIGINT/SIGTERM to this parent recorded as a flag (checked by the supervision loop, never raised)."""
+
+    def __init__(self) -> None:
+        self.name: str | None = None
+
+    def _on(self, signum: int, frame: object) -> None:
+        if self.name is None:
+            self.name = signal.Signals(signum).name
+
+    @contextmanager
+    def installed(self) -> Iterator[_StopSignals]:
+        old = {s: signal.signal(s, self._on) for s in STOP_SIGNALS}
+        try:
+            yield self
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+
+@dataclass
+class _Vision:
+    """One vision child and its heartbeat pipe (one byte per published estimate)."""
+
+    child: Child
+    instance: int
+    fd: int
+    started_s: float
+    last_beat_s: float | None = None
+
+    def drain(self, now_s: float) -> None:
+        while True:
+            try:
+                data = os.read(self.fd, 4096)
+            except BlockingIOError:
+                return
+            except OSError:
+                return
+            if not data:  # the child closed it (exited)
+                return
+            self.last_beat_s = now_s
+
+    def close(self) -> None:
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+
+
+@dataclass
+class _Supervisor:
+    plan: RunPlan
+    signals: _StopSignals
+    say: Callable[[str], None]
+    children: list[Child] = field(default_factory=list)
+    restarts: list[Restart] = field(default_factory=list)
+    restart_times_s: list[float] = field(default_factory=list)
+    instances: int = 0
+
+    def outcome(self, status: int, stopped_by: str, ctrl: int | None, reason: str | None = None) -> RunOutcome:
+        return RunOutcome(status, stopped_by, ctrl, reason, tuple(self.restarts), self.instances)
+
+    def start_vision(self, instance: int) -> _Vision:
+        r, w = os.pipe()
+        os.set_blocking(r, False)
+        try:
+            argv = [*self.plan.vision_argv(instance), "--heartbeat-fd", str(w)]
+            child = start_child("vision", argv, pass_fds=(w,))
+        except BaseException:
+            os.close(r)
+            raise
+        finally:
+            os.close(w)
+        self.children.append(child)
+        self.instances += 1
+        return _Vision(child, instance, r, time.monotonic())
+
+    def on_signal(self, name: str, ctrl: Child) -> RunOutcome:
+        self.say(f"hmvfas run: stopping both processes ({name})")
+        stop_children(self.children, self.plan.grace_s, first=signal.Signals[name])
+        return self.outcome(143 if name == "SIGTERM" else 130, name, ctrl.proc.returncode)
+
+    def run(self) -> RunOutcome:
+        plan = self.plan
+        ctrl = start_child("controller", plan.controller_argv)
+        self.children.append(ctrl)
+        vision: _Vision | None = None
+        try:
+            deadline = time.monotonic() + plan.connect_timeout_s
+            while not wait_for_tcp("127.0.0.1", plan.port, 0.2):
+                if self.signals.name:
+                    return self.on_signal(self.signals.name, ctrl)
+                if not ctrl.running():
+                    raise BridgeError(f"the controller {_was(describe_status(ctrl.proc.returncode))} before listening")
+                if time.monotonic() > deadline:
+                    raise BridgeError(
+                        f"the controller did not listen on 127.0.0.1:{plan.port} within {plan.connect_timeout_s:.0f} s"
+                    )
+            vision = self.start_vision(0)
+            restart_at: float | None = None
+            while True:
+                if self.signals.name:
+                    return self.on_signal(self.signals.name, ctrl)
+                if not ctrl.running():
+                    return self.controller_ended(ctrl)
+                now = time.monotonic()
+                if vision is not None:
+                    vision.drain(now)
+                    reason = self.vision_failure(vision, now)
+                    if reason is not None or not vision.child.running():
+                        vision.close()
+                        vision = None
+                        if reason is not None:
+                            delay = self.schedule_restart(reason)
+                            if delay is None:
+                                return self.exhausted(reason, ctrl)
+                            restart_at = now + delay
+                if restart_at is not None and now >= restart_at:
+                    restart_at = None
+                    vision = self.start_vision(self.instances)
+                time.sleep(plan.poll_s)
+        finally:
+            if vision is not None:
+                vision.close()
+            stop_children(self.children, plan.grace_s)
+
+    def vision_failure(self, vision: _Vision, now: float) -> str | None:
+        """Why ``vision`` must be restarted (it died or hung), None while it is well or finished by itself."""
+        if vision.child.running():
+            if not is_hung(now, vision.started_s, vision.last_beat_s, self.plan.policy):
+                return None
+            quiet = silence_s(now, vision.started_s, vision.last_beat_s)
+            vision.child.proc.kill()  # also works on a stopped (SIGSTOP) process
+            vision.child.proc.wait(timeout=self.plan.grace_s)
+            first = " since it started" if vision.last_beat_s is None else ""
+            return f"hung (no estimate for {quiet:.1f} s{first}; killed)"
+        status = int(vision.child.proc.returncode)
+        kind = classify_exit(status, published=vision.last_beat_s is not None, first_instance=vision.instance == 0)
+        if kind == "finished":
+            self.say(
+                "hmvfas run: the vision process ended (its source is finished); the controller continues in "
+                "fail-safe until the scenario ends or Ctrl-C"
+            )
+            return None
+        if kind == "bad_input":
+            stop_children(self.children, self.plan.grace_s)
+            raise BridgeError(f"the vision process failed (status {status}); both processes stopped")
+        return describe_status(status)
+
+    def schedule_restart(self, reason: str) -> float | None:
+        now = time.monotonic()
+        delay = restart_delay(self.restart_times_s, now, self.plan.policy)
+        if delay is None:
+            return None
+        self.restart_times_s.append(now)
+        n = len(self.restarts) + 1
+        self.restarts.append(Restart(n, time.time(), reason, delay))
+        self.say(
+            f"hmvfas run: the vision process {_was(reason)}: restart {n} in {delay:g} s "
+            "(the controller is in fail-safe until the new one publishes)"
+        )
+        return delay
+
+    def exhausted(self, reason: str, ctrl: Child) -> RunOutcome:
+        cap = self.plan.policy.max_per_minute
+        why = (
+            f"the vision process {_was(reason)} after {cap} restarts within 60 s (vision_restarts_per_minute = {cap}): "
+            "restarts exhausted, both processes stopped"
+            if cap
+            else f"the vision process {_was(reason)} and restarts are off (vision_restarts_per_minute = 0): both "
+            "processes stopped"
+        )
+        stop_children(self.children, self.plan.grace_s)
+        return self.outcome(1, "vision_restarts_exhausted", ctrl.proc.returncode, why)
+
+    def controller_ended(self, ctrl: Child) -> RunOutcome:
+        status = int(ctrl.proc.returncode)
+        stop_children(self.children, self.plan.grace_s)
+        if status in CONTROLLER_END_STATUSES:
+            return self.outcome(status, "controller_finished", status)
+        why = f"the controller process {_was(describe_status(status))}; the vision process was stopped"
+        return self.outcome(status if status > 0 else 1, "controller_failed", status, why)
+
+
+def _was(reason: str) -> str:
+    """``killed by SIGKILL`` -> ``was killed by SIGKILL`` (for a sentence about the process)."""
+    return f"was {reason}" if reason.startswith("killed") else reason
+
+
+def run_children(plan: RunPlan, say: Callable[[str], None] | None = None) -> RunOutcome:
+    """Start the controller, wait for its port, start vision and supervise both until the run ends."""
+
+    def _say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    with _StopSignals().installed() as signals:
+        return _Supervisor(plan, signals, say or _say).run()
 
 
 def parent_watch_argv() -> list[str]:

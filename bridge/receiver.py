@@ -105,7 +105,6 @@ class DriverStateReceiver:
         import zenoh
 
         key = str(sample.key_expr)
-        now = self._clock()
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._s.alive_tokens.add(key)
@@ -114,7 +113,7 @@ class DriverStateReceiver:
                 if not self._s.alive_tokens:
                     self._s.follow.token_lost()  # the followed source may now be taken over at once
             alive = bool(self._s.alive_tokens)
-        log.info("vision token %s at %.3f: %s", "PUT" if alive else "DELETE", now, key)
+        log.info("vision token %s: %s", "PUT" if alive else "DELETE", key)
 
     # ------------------------------------------------------------------ validation (also used by tests)
     def handle_payload(self, payload: bytes) -> DriverStateMsg | None:

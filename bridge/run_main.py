@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
+import time
 from contextlib import ExitStack
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from bridge.launcher import RunPlan, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
+from bridge.errors import BridgeError
+from bridge.launcher import RunOutcome, RunPlan, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
 from bridge.recording.config import RecordingConfig
-from bridge.settings import load_bridge_config
+from bridge.settings import RunSection, load_bridge_config
+from bridge.supervise import RestartPolicy
 
 
 def _opt(flag: str, value: Any) -> list[str]:
@@ -89,6 +93,9 @@ def run_system(args: RunOptions) -> int:
     vehicle = args.vehicle or cfg.bridge.vehicle
     port, endpoint = plan_endpoint(args.port)
     out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise BridgeError(f"--out {out} is a file: give a folder")
+    t_start = time.time()
     startup = args.startup_timeout if args.startup_timeout is not None else cfg.run.startup_timeout_s
     common = [
         *_opt("--vehicle", vehicle),
@@ -126,57 +133,129 @@ def run_system(args: RunOptions) -> int:
             *common,
             *(host.child_argv("control") if host else []),
         ]
-        vision = [
-            *hmvfas_argv(),
-            "vision",
-            str(source.camera) if source.camera is not None else str(source.path),
-            "--connect",
-            endpoint,
-            *(["--live"] if args.live else []),
-            *(["--loop"] if args.loop else []),
-            *_opt("--config", args.config),
-            *_opt("--device", args.device),
-            "--out",
-            str(out / "vision"),
-            "--nice",
-            "5",
-            *common,
-            *(host.child_argv("vision") if host else []),
-        ]
+
+        def vision_argv(instance: int) -> list[str]:
+            """Instance 0 writes OUT/vision, restart n writes OUT/vision-restart-n (never over another's)."""
+            return [
+                *hmvfas_argv(),
+                "vision",
+                str(source.camera) if source.camera is not None else str(source.path),
+                "--connect",
+                endpoint,
+                *(["--live"] if args.live else []),
+                *(["--loop"] if args.loop else []),
+                *_opt("--config", args.config),
+                *_opt("--device", args.device),
+                "--out",
+                str(out / vision_folder(instance)),
+                "--nice",
+                "5",
+                *common,
+                *(host.child_argv("vision") if host else []),
+            ]
+
         print(
             f"hmvfas run: controller listens on {endpoint}; vision connects (peer to peer, no multicast, "
             f"authenticated as {creds.user!r})",
             file=sys.stderr,
             flush=True,
         )
-        rc = run_children(RunPlan(ctrl, vision, port, cfg.run.shutdown_grace_s))
+        plan = RunPlan(ctrl, vision_argv, port, cfg.run.shutdown_grace_s, restart_policy(cfg.run, startup))
+        outcome = run_children(plan)
         rrd = host.finish() if host is not None else None
         if host is not None:
             host.wait_while_serving()
-    print(f"hmvfas run: controller results in {out / 'control'} (summary.json, control_trace.csv)")
-    print(f"hmvfas run: vision results in {out / 'vision'} (frames.csv, summary.json)")
+    return report_run(out, outcome, t_start, rrd)
+
+
+def vision_folder(instance: int) -> str:
+    return "vision" if instance == 0 else f"vision-restart-{instance}"
+
+
+def restart_policy(run: RunSection, startup_timeout_s: float) -> RestartPolicy:
+    return RestartPolicy(
+        hang_limit_s=run.vision_hang_limit_s,
+        startup_timeout_s=startup_timeout_s,
+        backoff_s=run.vision_restart_backoff_s,
+        backoff_max_s=run.vision_restart_backoff_max_s,
+        max_per_minute=run.vision_restarts_per_minute,
+    )
+
+
+def _written_since(path: Path, t_wall_s: float) -> bool:
+    """True when ``path`` exists and was written by this run (a stale file of an earlier run does not count)."""
+    try:
+        return path.stat().st_mtime >= t_wall_s - 1.0
+    except OSError:
+        return False
+
+
+def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path | None) -> int:
+    """OUT/summary.json (how the run ended, the vision restarts), the result lines of the outputs that exist,
+    the one-line reason of a failed run last; returns the exit status."""
+    from control.infra.atomic import atomic_write
+
+    control_ok = _written_since(out / "control" / "summary.json", t_start_wall_s)
+    visions = [vision_folder(i) for i in range(outcome.vision_instances)]
+    vision_ok = [v for v in visions if _written_since(out / v / "summary.json", t_start_wall_s)]
+    summary = {
+        "stopped_by": outcome.stopped_by,
+        "exit_status": outcome.exit_status,
+        "reason": outcome.reason,
+        "controller_status": outcome.controller_status,
+        "controller_results": "control" if control_ok else None,
+        "vision_processes": outcome.vision_instances,
+        "vision_results": vision_ok,
+        "vision_restarts": len(outcome.restarts),
+        "restarts": [asdict(r) for r in outcome.restarts],
+        "started_at_wall_s": t_start_wall_s,
+        "finished_at_wall_s": time.time(),
+    }
+    atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if control_ok:
+        print(f"hmvfas run: controller results in {out / 'control'} (summary.json, control_trace.csv)")
+    else:
+        print("hmvfas run: no controller results (the controller wrote none)", file=sys.stderr)
+    for v in vision_ok:
+        print(f"hmvfas run: vision results in {out / v} (frames.csv, summary.json)")
+    if outcome.restarts:
+        print(f"hmvfas run: {len(outcome.restarts)} vision restart(s); see {out / 'summary.json'}")
     if rrd is not None:
         print(f"hmvfas run: Rerun recording {rrd} (open with: rerun {rrd})")
-    return rc
+    if outcome.stopped_by == "SIGTERM":
+        print("hmvfas run: terminated (SIGTERM): both processes stopped", file=sys.stderr, flush=True)
+    if outcome.reason is not None:
+        print(f"hmvfas run: error: {outcome.reason}", file=sys.stderr, flush=True)
+    return outcome.exit_status
 
 
 def main_router(args: argparse.Namespace) -> int:
-    from bridge.zsession import ZenohSettings, open_session
+    """``hmvfas router`` until SIGINT (exit 130) or SIGTERM (exit 143); ``--auth``/``--insecure`` as for the
+    other commands (an unauthenticated router is allowed on loopback only)."""
+    from bridge.auth import check_open_session, load_credentials
+    from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
 
     listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
+    stopped_by: list[str] = []
     stop = threading.Event()
 
     def _stop(signum: int, frame: object) -> None:
+        if not stopped_by:
+            stopped_by.append(signal.Signals(signum).name)
         stop.set()
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    session = open_session(ZenohSettings(mode="router", listen=listen, config_path=args.zenoh_config))
+    auth = None if args.auth is None else load_credentials(args.auth)
+    settings = ZenohSettings(mode="router", listen=listen, config_path=args.zenoh_config, auth=auth)
+    cfg = build_config(settings)
+    check_open_session(cfg, insecure=bool(args.insecure), prog="hmvfas router")
+    session = open_session(settings)
     try:
-        print(f"hmvfas router: listening on {', '.join(listen)} (Ctrl-C to stop)", flush=True)
+        print(f"hmvfas router: {describe_endpoints(cfg)} (Ctrl-C to stop)", flush=True)
         while not stop.wait(0.5):
             pass
     finally:
         session.close()
-    print("hmvfas router: stopped", flush=True)
-    return 0
+    print(f"hmvfas router: stopped ({stopped_by[0] if stopped_by else 'stopped'})", flush=True)
+    return 143 if stopped_by == ["SIGTERM"] else 130

@@ -59,6 +59,21 @@ class RunSection:
     shutdown_grace_s: float = setting(
         5.0, "after SIGINT a child gets this long before SIGTERM, then as long before SIGKILL", "s", lo=0, lo_open=True
     )
+    vision_hang_limit_s: float = setting(
+        2.0,
+        "the vision process counts as hung (killed, restarted) after publishing no estimate for this long",
+        "s",
+        lo=0,
+        hi=3600,
+        lo_open=True,
+    )
+    vision_restart_backoff_s: float = setting(
+        1.0, "wait before restarting a dead or hung vision process; doubled per restart in the last 60 s", "s", lo=0
+    )
+    vision_restart_backoff_max_s: float = setting(30.0, "longest wait before a vision restart", "s", lo=0)
+    vision_restarts_per_minute: int = setting(
+        5, "restarts allowed within any 60 s; one more failure ends the run (exit 1); 0 = never restart", lo=0
+    )
 
 
 @dataclass(frozen=True)

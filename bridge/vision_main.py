@@ -2,7 +2,14 @@
 
 The loop is :func:`dms.session.run_session` (the same as ``hmvfas dms``: end-of-stream events, decoded and
 dropped counts, the optional output folder); this process adds a hook that publishes each estimate over
-Zenoh, hands the frame to the Rerun recorder and stops when the parent ``hmvfas run`` is gone.
+Zenoh, hands the frame to the Rerun recorder, reports each estimate on the heartbeat pipe of a supervising
+``hmvfas run`` (``--heartbeat-fd``) and stops when that parent is gone.
+
+It says where its session listens and what it dials, warns when no controller matches its publisher (Zenoh's
+matching status: 1.5 s after the start if none ever did, and whenever the last one disappears), shows a
+one-line status on a terminal (frame rate, R, the driver's state, controller match, peers) and exits 1 when
+none of its estimates had a subscriber. Exit status: 0 done, 1 nothing received the estimates, 2 bad input,
+130 SIGINT, 143 SIGTERM.
 """
 
 from __future__ import annotations
@@ -11,9 +18,12 @@ import argparse
 import logging
 import os
 import signal
+import threading
 import time
 from contextlib import ExitStack
+from typing import Any
 
+from bridge import keys
 from bridge.logs import configure_logging
 from bridge.process import check_parent
 from bridge.recording.vision import VisionRecorder
@@ -28,27 +38,102 @@ log = logging.getLogger("hmvfas.vision")
 
 
 class PublishHook:
-    """The vision process's :class:`dms.session.SessionHook`: publish, record, watch the parent."""
+    """The vision process's :class:`dms.session.SessionHook`: publish, record, report, watch the parent."""
 
-    def __init__(self, publisher: VisionPublisher, recorder: VisionRecorder, parent_pid: int | None) -> None:
+    def __init__(
+        self,
+        publisher: VisionPublisher,
+        recorder: VisionRecorder,
+        parent_pid: int | None,
+        heartbeat_fd: int | None = None,
+    ) -> None:
         self.publisher = publisher
         self.recorder = recorder
         self.parent_pid = parent_pid
+        self.heartbeat_fd = heartbeat_fd
 
     def on_item(self, item: PipelineItem) -> None:
         self.publisher.publish(item.record.to_driver_state())
+        self._beat()
         self.recorder.log(item.record, item.frame.image, item.face)
         if item.events:
             self.recorder.log_events(item.events)
         check_parent(self.parent_pid)
 
+    def _beat(self) -> None:
+        """One byte per published estimate to the supervising ``hmvfas run`` (never blocks: a full pipe
+        already says "alive")."""
+        if self.heartbeat_fd is None:
+            return
+        try:
+            os.write(self.heartbeat_fd, b".")
+        except BlockingIOError:
+            pass
+        except OSError:  # the parent closed its end: it is gone (check_parent ends this process)
+            self.heartbeat_fd = None
+
     def on_finish(self, events: list[DriverEvent]) -> None:
         self.recorder.log_events(events)
 
 
+class MatchReport:
+    """Warns (one line) when no controller matches the publisher: ``grace_s`` after the start if none ever did,
+    and each time the last one disappears; says so (info) when one appears."""
+
+    def __init__(self, key: str, where: str, grace_s: float = 1.5) -> None:
+        self.key = key
+        self.where = where
+        self.ever = False
+        self.matched = False
+        self._lock = threading.Lock()
+        self._timer = threading.Timer(grace_s, self._check_start)
+        self._timer.daemon = True
+
+    def start(self, matched_now: bool) -> None:
+        if matched_now:
+            self.on_matching(True)
+        self._timer.start()
+
+    def on_matching(self, matched: bool) -> None:
+        with self._lock:  # the listener and start() may both report the first match: one line per change
+            if matched == self.matched:
+                return
+            self.matched = matched
+            first = matched and not self.ever
+            self.ever = self.ever or matched
+        if matched:
+            log.info("a controller subscribes to %s%s", self.key, "" if first else " again")
+        else:
+            log.warning(
+                "no controller subscribes to %s any more: estimates go nowhere (controller stopped or link lost)",
+                self.key,
+            )
+
+    def _check_start(self) -> None:
+        with self._lock:
+            ever = self.ever
+        if not ever:
+            log.warning(
+                "no controller subscribes to %s (%s): estimates go nowhere until one does", self.key, self.where
+            )
+
+    def close(self) -> None:
+        self._timer.cancel()
+
+
+def _peers(session: Any) -> int:
+    try:
+        return len(list(session.info.peers_zid())) + len(list(session.info.routers_zid()))
+    except Exception:  # the session is closing
+        return 0
+
+
 def main_vision(args: argparse.Namespace) -> int:
     from bridge.recording import config_from_args
+    from bridge.zsession import build_config, describe_endpoints
+    from control.infra.statusline import StatusLine
     from dms.config import load_config
+    from dms.live_status import LiveStatus
     from dms.pipeline import DmsPipeline
     from dms.session import run_session
 
@@ -65,16 +150,32 @@ def main_vision(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    heartbeat = getattr(args, "heartbeat_fd", None)
+    if heartbeat is not None:
+        os.set_blocking(heartbeat, False)
     if args.nice:
         os.nice(max(0, int(args.nice)))
     t_load = time.monotonic()
     pipe = DmsPipeline(dms_cfg, device=args.device)  # model loading happens before the liveliness token appears
     log.info("pipeline ready in %.1f s (device %s)", time.monotonic() - t_load, pipe.device)
+    where = describe_endpoints(build_config(zsettings))
     with ExitStack() as stack:
         session = open_session(zsettings)
         stack.callback(session.close)
-        pub = stack.enter_context(VisionPublisher(session, vehicle))
+        report = MatchReport(keys.driver_state(vehicle), where)
+        stack.callback(report.close)
+        pub = stack.enter_context(VisionPublisher(session, vehicle, on_matching=report.on_matching))
+        log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
+        report.start(pub.matched)
         recorder = stack.enter_context(VisionRecorder(config_from_args(args)))
+        # the status line only for a process of its own on a terminal (hmvfas run's two children share one)
+        line = StatusLine("hmvfas vision: ", enabled=False if args.exit_with_parent is not None else None)
+        line.attach_logging()
+        stack.callback(line.close)
+
+        def extra() -> str:
+            return f"controller {'yes' if pub.matched else 'NO'} | peers {_peers(session)}"
+
         result = run_session(
             source,
             dms_cfg,
@@ -85,7 +186,7 @@ def main_vision(args: argparse.Namespace) -> int:
             stop=stop,
             pipeline=pipe,
             max_frames=args.max_frames,
-            hooks=[PublishHook(pub, recorder, args.exit_with_parent)],
+            hooks=[PublishHook(pub, recorder, args.exit_with_parent, heartbeat), LiveStatus(line, extra)],
             info={"vehicle": vehicle},
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""
@@ -96,4 +197,14 @@ def main_vision(args: argparse.Namespace) -> int:
         result.dropped_frames,
         stopped,
     )
+    if stop.reason is not None:
+        return 143 if stop.reason == "SIGTERM" else 130
+    if pub.published and not pub.published_matched:
+        log.error(
+            "none of the %d estimates had a subscriber (no controller matched %s; %s)",
+            pub.published,
+            keys.driver_state(vehicle),
+            where,
+        )
+        return 1
     return 0

@@ -7,7 +7,9 @@ closes a link that blocks for 5 s or whose peer is silent for the 1 s lease; the
 newest frame meanwhile), the liveliness token ``hmvfas/<vehicle>/driver/alive`` (its disappearance tells the
 controller at once that the vision process is gone), and a queryable on the state key that answers with the
 latest payload (a late or reconnecting controller gets the current state without waiting for the next frame,
-and the first puts after a link comes up, which Zenoh may lose, are covered).
+and the first puts after a link comes up, which Zenoh may lose, are covered), and a matching listener
+(Zenoh's matching status: whether a subscriber, i.e. a controller, matches the state key; ``on_matching`` is
+called on each change).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from typing import Any
 
 from bridge import keys
@@ -25,7 +28,7 @@ from dms.types import DriverState
 class VisionPublisher:
     """Publishes DriverState estimates for one vehicle (use as a context manager, or call ``close``)."""
 
-    def __init__(self, session: Any, vehicle: str) -> None:
+    def __init__(self, session: Any, vehicle: str, on_matching: Callable[[bool], None] | None = None) -> None:
         import zenoh
 
         self.vehicle = keys.check_vehicle_id(vehicle)
@@ -43,6 +46,16 @@ class VisionPublisher:
         )
         self._queryable = session.declare_queryable(self._key, self._on_query)
         self._token = session.liveliness().declare_token(keys.driver_alive(vehicle))
+        # Zenoh's matching status: whether any subscriber (a controller) matches the state key right now
+        self._on_matching_cb = on_matching
+        self.published_matched = 0  # estimates put while a subscriber matched
+        self._matching = self._pub.declare_matching_listener(self._on_matching)
+        self.matched = bool(self._pub.matching_status.matching)
+
+    def _on_matching(self, status: Any) -> None:
+        self.matched = bool(status.matching)
+        if self._on_matching_cb is not None:
+            self._on_matching_cb(self.matched)
 
     def _on_query(self, query: Any) -> None:
         import zenoh
@@ -67,6 +80,8 @@ class VisionPublisher:
             self._latest = payload
         self._pub.put(payload)
         self.published += 1
+        if self.matched:
+            self.published_matched += 1
         return payload
 
     def wait_for_subscriber(self, timeout_s: float) -> bool:
@@ -79,7 +94,7 @@ class VisionPublisher:
         return False
 
     def close(self) -> None:
-        for entity in (self._token, self._queryable, self._pub):
+        for entity in (self._matching, self._token, self._queryable, self._pub):
             try:
                 entity.undeclare()
             except Exception:  # the session may already be closed

@@ -98,6 +98,32 @@ def open_session(settings: ZenohSettings) -> Any:
         raise BridgeError(f"cannot open Zenoh session: {str(exc).splitlines()[0]}") from None
 
 
+def _endpoints(cfg: Any, key: str) -> list[str]:
+    try:
+        value = json.loads(cfg.get_json(key))
+        mode = json.loads(cfg.get_json("mode")) or "peer"
+    except Exception:  # key absent
+        return []
+    if isinstance(value, dict):  # per-mode values: only this session's mode applies
+        value = value.get(mode) or []
+    return [str(e) for e in (value if isinstance(value, list) else [value])]
+
+
+def describe_endpoints(cfg: Any) -> str:
+    """Where a session listens and what it dials, from its effective configuration (file and options):
+    ``listens on tcp/127.0.0.1:7447; dials tcp/10.0.0.2:7447``; port 0 reads "a free port"."""
+
+    def show(ep: str) -> str:
+        return f"{ep} (a free port)" if ep.split("#", 1)[0].endswith(":0") else ep
+
+    listen = [show(e) for e in _endpoints(cfg, "listen/endpoints")]
+    connect = _endpoints(cfg, "connect/endpoints")
+    parts = ([f"listens on {', '.join(listen)}"] if listen else []) + (
+        [f"dials {', '.join(connect)}"] if connect else []
+    )
+    return "; ".join(parts) or "no endpoints"
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port that is free on ``host`` right now (the OS picks it; a small race remains)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -176,6 +176,14 @@ def handle(args: argparse.Namespace) -> int:
         raise DmsError("--jobs, --cluster and --resume need a folder of videos as SOURCE")
 
     stop = StopFlag()
+    hooks = []
+    if args.live:  # a one-line status (fps, R, state) on a terminal; the progress bar is for files
+        from control.infra.statusline import StatusLine
+        from dms.live_status import LiveStatus
+
+        line = StatusLine("hmvfas dms: ")
+        line.attach_logging()
+        hooks.append(LiveStatus(line))
     with _stop_on_signals(stop):
         result = run_session(
             source,
@@ -188,6 +196,7 @@ def handle(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             frames_format=args.frames_format,
             landmarks=args.landmarks,
+            hooks=hooks,
         )
     summary = result.summary
     assert summary is not None

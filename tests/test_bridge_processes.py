@@ -303,7 +303,8 @@ def test_router_relays_between_clients(procs: Procs, tmp_path: Path) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert s["receive"]["accepted"] >= 50 and s["receive"]["lost"] == 0
     router.send_signal(signal.SIGINT)
-    assert "stopped" in finish(router, 10)
+    said, _ = router.communicate(timeout=10)
+    assert router.returncode == 130 and "hmvfas router: stopped (SIGINT)" in said.decode(errors="replace")
     assert os.path.exists(out / "control_trace.csv")
 
 

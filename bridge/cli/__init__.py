@@ -14,6 +14,7 @@ handlers, so ``hmvfas --help`` and ``hmvfas simulate`` stay fast and never load 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -70,15 +71,49 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+class Terminated(Exception):
+    """SIGTERM reached a command that installs no handler of its own: unwind like Ctrl-C, exit 143."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the unwinding itself must not be interrupted
+    raise Terminated()
+
+
+def _install_stop_signals() -> None:
+    """Ctrl-C -> KeyboardInterrupt (exit 130), SIGTERM -> :class:`Terminated` (exit 143) for every command
+    (a long-running command replaces them with its own stop flag), then unblock both: ``hmvfas run`` starts its
+    children with them blocked, so one sent during interpreter start-up arrives here, not as a traceback."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _raise_terminated)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``hmvfas`` console script. Exit status: 0 done, 1 failed (e.g. a collision), 2 bad input (one line),
+    130 Ctrl-C (SIGINT), 143 SIGTERM."""
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _main(argv)
+    finally:  # called in-process (tests, embedding): leave the caller's handlers as they were
+        for s, h in previous.items():
+            if h is not None:
+                signal.signal(s, h)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     from bridge.logs import configure_logging, level_from_flags
 
     try:
+        _install_stop_signals()
         parser = build_parser()
         args = parser.parse_args(argv)
     except KeyboardInterrupt:  # Ctrl-C (or hmvfas run stopping its children) while starting up: no traceback
         print("hmvfas: interrupted while starting", file=sys.stderr)
         return 130
+    except Terminated:
+        print("hmvfas: terminated while starting", file=sys.stderr)
+        return 143
     configure_logging(level_from_flags(args.verbose, args.quiet))
     try:
         return int(args.func(args) or 0)
@@ -88,3 +123,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"hmvfas {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"hmvfas {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 143

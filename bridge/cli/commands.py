@@ -154,6 +154,7 @@ def register(sub: Any) -> None:
         help="lower this process's CPU priority by N (hmvfas run uses 5 so the controller's "
         "10 ms loop wins when the cores are busy; default 0)",
     )
+    v.add_argument("--heartbeat-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
     _add_common(v)
     add_zenoh_arguments(v)
     _add_rerun(v)
@@ -212,6 +213,7 @@ def register(sub: Any) -> None:
     ro.add_argument(
         "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
     )
+    add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
 
     register_auth(sub)  # hmvfas auth init

@@ -1,0 +1,86 @@
+"""How ``hmvfas run`` supervises its vision child: pure decisions (no clock, no processes), used by the launcher.
+
+* **Dead**: the child exited. Status 0 means its source ended (no ``--loop``): it is not restarted and the
+  controller finishes its scenario in fail-safe. Status 2 (bad input) from the *first* vision process before
+  its first estimate fails the run at once (a missing or unreadable source will not get better). Any other
+  end (a signal such as SIGKILL, a crash, status 2 after it had published or from a restarted process) is a
+  failure: the child is restarted.
+* **Hung**: alive, but no estimate for longer than ``hang_limit_s`` after its first one, or none at all within
+  ``startup_timeout_s`` of its start (model loading). The child reports each published estimate as one byte
+  on a heartbeat pipe, so a stopped (SIGSTOP), deadlocked or stalled process is seen without Zenoh; Zenoh's
+  lease removes its liveliness token at the controller meanwhile. A hung child is killed (SIGKILL) and
+  restarted.
+* **Backoff**: restart n (counting the restarts of the last 60 s, 0 first) waits
+  ``min(backoff_s * 2**n, backoff_max_s)``: 1, 2, 4, 8 s ... with the defaults. When ``max_per_minute``
+  restarts already happened within the last 60 s the restarts are exhausted: the run stops with a one-line
+  reason and exit status 1. The controller stays in fail-safe (eta = 1) while no vision process publishes.
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+WINDOW_S = 60.0  # the restart cap counts restarts within this window, s
+BAD_INPUT_STATUS = 2  # the project's exit status for bad input (a one-line error)
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """The ``[run]`` settings that govern restarts (see :mod:`bridge.settings`)."""
+
+    hang_limit_s: float = 2.0
+    startup_timeout_s: float = 180.0
+    backoff_s: float = 1.0
+    backoff_max_s: float = 30.0
+    max_per_minute: int = 5
+
+
+ExitKind = Literal["finished", "bad_input", "failed"]
+
+
+def classify_exit(status: int, *, published: bool, first_instance: bool) -> ExitKind:
+    """What the vision child's exit ``status`` (``Popen.returncode``: negative = killed by that signal) means."""
+    if status == 0:
+        return "finished"
+    if status == BAD_INPUT_STATUS and not published and first_instance:
+        return "bad_input"
+    return "failed"
+
+
+def describe_status(status: int) -> str:
+    """``killed by SIGKILL`` for a negative return code, else ``exited with status N``."""
+    if status < 0:
+        try:
+            return f"killed by {signal.Signals(-status).name}"
+        except ValueError:
+            return f"killed by signal {-status}"
+    return f"exited with status {status}"
+
+
+def is_hung(now_s: float, started_s: float, last_beat_s: float | None, policy: RestartPolicy) -> bool:
+    """True when a live child has been silent too long: no estimate within ``startup_timeout_s`` of its start,
+    or none for more than ``hang_limit_s`` since its last one."""
+    if last_beat_s is None:
+        return now_s - started_s > policy.startup_timeout_s
+    return now_s - last_beat_s > policy.hang_limit_s
+
+
+def silence_s(now_s: float, started_s: float, last_beat_s: float | None) -> float:
+    """Seconds since the last estimate (or since the start, before the first one)."""
+    return now_s - (started_s if last_beat_s is None else last_beat_s)
+
+
+def recent_restarts(restart_times_s: Sequence[float], now_s: float) -> int:
+    """How many restarts happened within the last :data:`WINDOW_S` seconds."""
+    return sum(1 for t in restart_times_s if now_s - t < WINDOW_S)
+
+
+def restart_delay(restart_times_s: Sequence[float], now_s: float, policy: RestartPolicy) -> float | None:
+    """The wait before the next restart, s; None when the cap of restarts per minute is reached."""
+    n = recent_restarts(restart_times_s, now_s)
+    if n >= policy.max_per_minute:
+        return None
+    return float(min(policy.backoff_s * 2.0**n, policy.backoff_max_s))
