@@ -57,7 +57,11 @@ class RunSection:
         180.0, "longest wait for the vision process's first estimate (model load)", "s", lo=0.0, lo_open=True
     )
     shutdown_grace_s: float = setting(
-        5.0, "after SIGINT a child gets this long before SIGTERM, then as long before SIGKILL", "s", lo=0, lo_open=True
+        5.0,
+        "a stopping child gets this long after SIGINT (or SIGTERM) before SIGTERM, then before SIGKILL",
+        "s",
+        lo=0,
+        lo_open=True,
     )
     vision_hang_limit_s: float = setting(
         2.0,

@@ -21,9 +21,10 @@ skip finished ones).
 Writes OUT/frames.csv (one row per processed frame), OUT/events.json (blinks, long closures, yawns,
 look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, latency percentiles).
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up
-with (latest-frame semantics). Ctrl-C or SIGTERM stops after the frame in progress; the outputs then hold
-every finished frame and summary.json says "complete": false. Exit status: 0 done, 2 bad input,
-130 (SIGINT) / 143 (SIGTERM) interrupted."""
+with (latest-frame semantics); on a terminal it shows a one-line status (frame, fps, R, driver state).
+Ctrl-C or SIGTERM stops after the frame in progress; the outputs then hold every finished frame and
+summary.json says "complete": false. Exit status: 0 done, 2 bad input, 130 (SIGINT) / 143 (SIGTERM)
+interrupted."""
 
 
 def device_arg(text: str) -> str:

@@ -104,7 +104,9 @@ def register(sub: Any) -> None:
         "When the estimate is stale, unknown, or the vision liveliness token is gone, the controller enters "
         "fail-safe (eta = 1) within the stale limit and leaves it when fresh estimates return. "
         "With --reaction-trace it replays a "
-        "recorded frames.csv offline (no Zenoh, simulated clock). Prints a metrics table at the end.",
+        "recorded frames.csv offline (no Zenoh, simulated clock). Prints a metrics table at the end; on a "
+        "terminal a status line shows time, mode, R, eta, vision liveliness, peers and deadline misses. Exit "
+        "status: 0 done, 1 collision, 2 bad input, 130 Ctrl-C, 143 SIGTERM.",
     )
     _add_control_options(c)
     c.add_argument(
@@ -141,7 +143,10 @@ def register(sub: Any) -> None:
         help="the vision process: driver monitoring on a video/camera, estimates published over Zenoh",
         description="Run the driver-monitoring pipeline on SOURCE and publish each frame's estimate on "
         "hmvfas/<vehicle>/driver/state, with a liveliness token (hmvfas/<vehicle>/driver/alive) and a "
-        "queryable answering the latest state.",
+        "queryable answering the latest state. Warns when no controller subscribes (at the start and whenever "
+        "the last one goes); on a terminal a status line shows fps, R, the driver's state, the controller match "
+        "and the peers. Exit status: 0 done, 1 no controller received any estimate, 2 bad input, 130 Ctrl-C, "
+        "143 SIGTERM.",
     )
     add_source_arguments(v)
     v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
@@ -165,8 +170,12 @@ def register(sub: Any) -> None:
         "run",
         help="the whole system: vision + controller processes joined over Zenoh on loopback",
         description="Start the controller and the vision process, connected peer to peer on 127.0.0.1 "
-        "(no multicast, no router). Ctrl-C stops both cleanly. With --rerun both processes write one "
-        "recording.",
+        "(no multicast, no router), authenticated with fresh credentials, and supervise them: a vision process "
+        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted with backoff (1, 2, "
+        "4 ... s; at most [run] vision_restarts_per_minute, 5, then the run stops with exit 1) while the "
+        "controller stays in fail-safe; a dead controller stops vision (exit 1). Ctrl-C or SIGTERM stops both "
+        "cleanly (exit 130 / 143). OUT/summary.json says how the run ended and lists the restarts. With --rerun "
+        "both processes write one recording.",
     )
     add_source_arguments(r)
     _add_control_options(r, rt_priority=10, config_flag="--control-config")
@@ -200,8 +209,9 @@ def register(sub: Any) -> None:
     ro = sub.add_parser(
         "router",
         help="a Zenoh router in a Python process (for several machines)",
-        description="Run a Zenoh router until Ctrl-C. Other processes join it with "
-        "`--mode client --connect tcp/HOST:PORT` (or as peers with --connect).",
+        description="Run a Zenoh router until Ctrl-C (exit 130) or SIGTERM (exit 143). Other processes join it "
+        "with `--mode client --connect tcp/HOST:PORT` (or as peers with --connect); with --auth FILE they must "
+        "present the same credentials. Without credentials it listens on loopback only (unless --insecure).",
     )
     ro.add_argument(
         "--listen",
