@@ -277,3 +277,36 @@ def test_run_controller_killed_stops_vision_and_claims_no_outputs(tmp_path: Path
     run = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert run["stopped_by"] == "controller_failed" and run["controller_results"] is None
     assert run["controller_status"] == -signal.SIGKILL
+
+
+@pytest.mark.timeout(180)
+def test_run_ends_when_vision_restarts_are_exhausted(tmp_path: Path) -> None:
+    """With one restart allowed per minute, the second SIGKILL of the vision process ends the run: one line,
+    exit status 1, both processes stopped."""
+    port = free_tcp_port()
+    bcfg = tmp_path / "bridge.toml"
+    bcfg.write_text("[run]\nvision_restarts_per_minute = 1\nvision_restart_backoff_s = 0.2\n")
+    proc = _run(tmp_path, port, tmp_path / "creds", "--duration", "200", "--bridge-config", str(bcfg))
+    try:
+        assert wait_for_tcp("127.0.0.1", port, 60), "controller never listened"
+        first = _child(proc.pid, b"vision", timeout_s=60)
+        time.sleep(1.0)
+        os.kill(first, signal.SIGKILL)
+        second = _child(proc.pid, b"vision", not_in=(first,))
+        time.sleep(1.0)
+        os.kill(second, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        _cleanup(proc)
+    text = out.decode(errors="replace")
+    assert proc.returncode == 1, text[-3000:]
+    assert text.strip().splitlines()[-1] == (
+        "hmvfas run: error: the vision process was killed by SIGKILL after 1 restarts within 60 s "
+        "(vision_restarts_per_minute = 1): restarts exhausted, both processes stopped"
+    )
+    assert _children_of(proc.pid) == []
+    run = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert run["stopped_by"] == "vision_restarts_exhausted" and run["vision_restarts"] == 1
+    assert run["exit_status"] == 1 and run["vision_processes"] == 2
+    s = json.loads((tmp_path / "o" / "control" / "summary.json").read_text())
+    assert s["stopped_by"] == "SIGINT"  # the controller was stopped by the supervisor and wrote its results
