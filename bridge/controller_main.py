@@ -18,7 +18,6 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -34,7 +33,6 @@ from bridge.settings import load_bridge_config
 from control.infra.atomic import atomic_write
 
 if TYPE_CHECKING:
-    from bridge.receiver import DriverStateReceiver
     from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
@@ -250,6 +248,8 @@ def main_control(args: argparse.Namespace) -> int:
         if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
             log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
         # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
+        from bridge.status import ControllerStatus
+
         status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
         driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish)
         driver.result.waited_for_vision_s = waited
@@ -272,72 +272,6 @@ def main_control(args: argparse.Namespace) -> int:
     summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
     rc = _write_results(args.out, summary, result.rows)
     return 143 if rc == 130 and stopped_by == ["SIGTERM"] else rc
-
-
-class ControllerStatus:
-    """The controller's live status line (sim time, mode, R, eta, vision liveliness, peers, deadline misses),
-    redrawn twice a second from its own thread (the 100 Hz loop only stores its newest step) when stderr is a
-    terminal; otherwise nothing is added to the loop at all (``publish`` is the forward itself)."""
-
-    def __init__(
-        self,
-        receiver: DriverStateReceiver,
-        session: Any,
-        duration_s: float,
-        allowed: bool,
-        forward: Callable[[ControlStateMsg], None] | None,
-    ) -> None:
-        from control.infra.statusline import StatusLine
-
-        self.line = StatusLine("hmvfas control: ", enabled=None if allowed else False)
-        self.receiver = receiver
-        self.session = session
-        self.duration_s = duration_s
-        self.forward = forward
-        self.last: ControlStateMsg | None = None
-        self.publish: Callable[[ControlStateMsg], None] | None = self._keep if self.line.enabled else forward
-        self._done = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def _keep(self, msg: ControlStateMsg) -> None:
-        self.last = msg
-        if self.forward is not None:
-            self.forward(msg)
-
-    def start(self, result: RunResult) -> None:
-        if not self.line.enabled:
-            return
-        self.line.attach_logging()
-
-        def run() -> None:
-            while not self._done.wait(self.line.min_interval_s):
-                self.line.show(self.text(result))
-
-        self._thread = threading.Thread(target=run, name="status-line", daemon=True)
-        self._thread.start()
-
-    def text(self, result: RunResult) -> str:
-        from control.infra.statusline import fmt_seconds
-
-        msg = self.last
-        alive = "alive" if self.receiver.snapshot().vision_alive else "GONE"
-        try:
-            peers = len(list(self.session.info.peers_zid())) + len(list(self.session.info.routers_zid()))
-        except Exception:  # the session is closing
-            peers = 0
-        if msg is None:
-            return f"waiting | vision {alive} | peers {peers}"
-        mode = msg.mode if msg.reason is None else f"{msg.mode} ({msg.reason})"
-        return (
-            f"t {msg.sim_time_s:.1f}/{self.duration_s:.0f} s | {mode} | R {fmt_seconds(msg.reaction_time_s)} | "
-            f"eta {msg.eta:.2f} | vision {alive} | peers {peers} | misses {result.deadline_misses}"
-        )
-
-    def close(self) -> None:
-        self._done.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self.line.close()
 
 
 def _write_results(out: Path, summary: dict[str, Any], rows: list[ControlStateMsg]) -> int:

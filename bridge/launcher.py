@@ -27,7 +27,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from bridge.errors import BridgeError
-from bridge.supervise import RestartPolicy, classify_exit, describe_status, is_hung, restart_delay, silence_s
+from bridge.supervise import WINDOW_S, RestartPolicy, classify_exit, describe_status, is_hung, restart_delay
 from bridge.zsession import free_tcp_port, wait_for_tcp
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -247,6 +247,7 @@ class _Supervisor:
                     reason = self.vision_failure(vision, now)
                     if reason is not None or not vision.child.running():
                         vision.close()
+                        self.children.remove(vision.child)  # ended and reaped: nothing left to stop
                         vision = None
                         if reason is not None:
                             delay = self.schedule_restart(reason)
@@ -267,11 +268,11 @@ class _Supervisor:
         if vision.child.running():
             if not is_hung(now, vision.started_s, vision.last_beat_s, self.plan.policy):
                 return None
-            quiet = silence_s(now, vision.started_s, vision.last_beat_s)
             vision.child.proc.kill()  # also works on a stopped (SIGSTOP) process
             vision.child.proc.wait(timeout=self.plan.grace_s)
-            first = " since it started" if vision.last_beat_s is None else ""
-            return f"hung (no estimate for {quiet:.1f} s{first}; killed)"
+            if vision.last_beat_s is None:
+                return f"hung (no estimate within {self.plan.policy.startup_timeout_s:g} s of its start; killed)"
+            return f"hung (no estimate for more than {self.plan.policy.hang_limit_s:g} s; killed)"
         status = int(vision.child.proc.returncode)
         kind = classify_exit(status, published=vision.last_beat_s is not None, first_instance=vision.instance == 0)
         if kind == "finished":
@@ -290,6 +291,7 @@ class _Supervisor:
         delay = restart_delay(self.restart_times_s, now, self.plan.policy)
         if delay is None:
             return None
+        self.restart_times_s[:] = [t for t in self.restart_times_s if now - t < WINDOW_S]  # only these count
         self.restart_times_s.append(now)
         n = len(self.restarts) + 1
         self.restarts.append(Restart(n, time.time(), reason, delay))

@@ -68,11 +68,6 @@ def is_hung(now_s: float, started_s: float, last_beat_s: float | None, policy: R
     return now_s - last_beat_s > policy.hang_limit_s
 
 
-def silence_s(now_s: float, started_s: float, last_beat_s: float | None) -> float:
-    """Seconds since the last estimate (or since the start, before the first one)."""
-    return now_s - (started_s if last_beat_s is None else last_beat_s)
-
-
 def recent_restarts(restart_times_s: Sequence[float], now_s: float) -> int:
     """How many restarts happened within the last :data:`WINDOW_S` seconds."""
     return sum(1 for t in restart_times_s if now_s - t < WINDOW_S)

@@ -21,7 +21,6 @@ import signal
 import threading
 import time
 from contextlib import ExitStack
-from typing import Any
 
 from bridge import keys
 from bridge.logs import configure_logging
@@ -121,15 +120,9 @@ class MatchReport:
         self._timer.cancel()
 
 
-def _peers(session: Any) -> int:
-    try:
-        return len(list(session.info.peers_zid())) + len(list(session.info.routers_zid()))
-    except Exception:  # the session is closing
-        return 0
-
-
 def main_vision(args: argparse.Namespace) -> int:
     from bridge.recording import config_from_args
+    from bridge.status import zenoh_peers
     from bridge.zsession import build_config, describe_endpoints
     from control.infra.statusline import StatusLine
     from dms.config import load_config
@@ -174,7 +167,7 @@ def main_vision(args: argparse.Namespace) -> int:
         stack.callback(line.close)
 
         def extra() -> str:
-            return f"controller {'yes' if pub.matched else 'NO'} | peers {_peers(session)}"
+            return f"controller {'yes' if pub.matched else 'NO'} | peers {zenoh_peers(session)}"
 
         result = run_session(
             source,

@@ -231,11 +231,14 @@ def test_run_restarts_a_killed_and_a_hung_vision_process(tmp_path: Path) -> None
     text = out.decode(errors="replace")
     assert proc.returncode == 130, text[-3000:]
     run = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert [r["reason"] for r in run["restarts"]] == ["killed by SIGKILL", "hung (no estimate for 1.5 s; killed)"]
+    assert [r["reason"] for r in run["restarts"]] == [
+        "killed by SIGKILL",
+        "hung (no estimate for more than 1.5 s; killed)",
+    ]
     assert run["vision_restarts"] == 2 and run["vision_processes"] == 3 and run["stopped_by"] == "SIGINT"
     assert [r["delay_s"] for r in run["restarts"]] == [0.5, 1.0]  # backoff doubles within the minute
     assert "hmvfas run: the vision process was killed by SIGKILL: restart 1 in 0.5 s" in text
-    assert "hmvfas run: the vision process hung (no estimate for 1.5 s; killed): restart 2 in 1 s" in text
+    assert "hmvfas run: the vision process hung (no estimate for more than 1.5 s; killed): restart 2 in 1 s" in text
     # after each failure: fail-safe first, and no normal step before the new process was started
     for t_fail, restart in ((t_kill, run["restarts"][0]), (t_stop, run["restarts"][1])):
         after = [(t, m) for t, m in modes if t >= t_fail]
