@@ -229,7 +229,10 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             tail = f" ({row['reason']})" if row["reason"] else ""
             print(f"  {row['video']}: {row['status']}{tail}", file=sys.stderr, flush=True)
 
+    terminated: list[bool] = []
+
     def on_term(_signum: int, _frame: Any) -> None:
+        terminated.append(True)
         raise KeyboardInterrupt  # SIGTERM: stop like Ctrl-C (running videos finish, the table is written)
 
     old = signal.signal(signal.SIGTERM, on_term)
@@ -246,6 +249,11 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             frames_format=args.frames_format,
             landmarks=args.landmarks,
         )
+    except KeyboardInterrupt:
+        if not terminated:
+            raise  # Ctrl-C: hmvfas prints "interrupted", exit 130
+        print("hmvfas dms: terminated (SIGTERM); batch_summary.csv lists what was done", file=sys.stderr)
+        return 143
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:

@@ -242,3 +242,30 @@ def test_vision_warns_when_its_controller_disappears(tmp_path: Path) -> None:
     text = "".join(lines)
     assert "a controller subscribes to hmvfas/ego/driver/state" in text
     assert text.index("a controller subscribes") < text.index("any more")
+
+
+@pytest.mark.parametrize("sig", SIGNALS)
+def test_dms_batch_signal(sig: signal.Signals, tmp_path: Path) -> None:
+    """A folder of videos: the stop signal ends the batch (videos in progress finish, the table is written)."""
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    for k in range(3):
+        (videos / f"v{k}.mp4").symlink_to(CLIP)
+    out = tmp_path / "out"
+    p = subprocess.Popen(
+        [*HMVFAS, "dms", str(videos), "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while not any(out.glob("v*/.frames.csv.work")) and time.monotonic() < deadline:  # the first video runs
+            time.sleep(0.05)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    text = err.decode(errors="replace")
+    assert p.returncode == _expected(sig), text[-2000:]
+    assert "Traceback" not in text
+    assert (out / "batch_summary.csv").is_file()

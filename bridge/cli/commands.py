@@ -183,7 +183,8 @@ def register(sub: Any) -> None:
         "--out",
         type=Path,
         default=Path("out/run"),
-        help="output folder: control/ (trace, summary) and vision/ (frames.csv) (default out/run)",
+        help="output folder: control/ (trace, summary), vision/ (frames.csv; vision-restart-N/ after restarts) "
+        "and summary.json (how the run ended, the restarts) (default out/run)",
     )
     r.add_argument("--port", type=int, default=None, help="loopback TCP port for Zenoh (default: a free one)")
     r.add_argument(
