@@ -196,8 +196,11 @@ def main_control(args: argparse.Namespace) -> int:
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     stop = threading.Event()
+    stopped_by: list[str] = []  # the signal that stopped the run (its summary's stopped_by)
 
     def _stop(signum: int, frame: object) -> None:
+        if not stopped_by:
+            stopped_by.append(signal.Signals(signum).name)
         stop.set()
 
     signal.signal(signal.SIGINT, _stop)
@@ -211,9 +214,10 @@ def main_control(args: argparse.Namespace) -> int:
         logger = recorder if recorder.enabled else None
         from bridge.process import check_parent, watch_parent
         from bridge.receiver import DriverStateReceiver
-        from bridge.zsession import open_session, settings_from_args
+        from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_args
 
-        session = open_session(settings_from_args(args, cfg.zenoh.lease_ms, role="controller"))
+        zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="controller")
+        session = open_session(zsettings)
         stack.callback(session.close)
         receiver = DriverStateReceiver(vehicle)
         receiver.attach(session)
@@ -224,17 +228,31 @@ def main_control(args: argparse.Namespace) -> int:
             stack.callback(pub.close)
             publish = pub
         check_parent(args.exit_with_parent)
-        watch_parent(args.exit_with_parent, stop.set)
+
+        def _parent_gone() -> None:
+            if not stopped_by:
+                stopped_by.append("parent_gone")
+            stop.set()
+
+        watch_parent(args.exit_with_parent, _parent_gone)
         log.info(
-            "listening on %s; waiting up to %.0f s for the first valid estimate",
-            ", ".join(args.listen) or "(config)",
+            "session %s; waiting up to %.0f s for the first valid estimate",
+            describe_endpoints(build_config(zsettings)),
             wait_s,
         )
         waited = wait_for_estimate(receiver, session, wait_s, stop)
         if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
             log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
-        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=publish, sink=writer)
+        # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
+        from bridge.status import ControllerStatus
+
+        status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
+        driver = StepDriver(
+            loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer
+        )
         driver.result.waited_for_vision_s = waited
+        status.start(driver.result)
+        stack.callback(status.close)
         log.info(
             "running %s with %s: %d steps of %.0f ms (time scale %g)",
             args.scenario,
@@ -247,7 +265,11 @@ def main_control(args: argparse.Namespace) -> int:
         sys.setswitchinterval(0.0005)
         result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
     info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
-    return _write_results(args.out, _summary(info, loop, result, dt), writer)
+    summary = _summary(info, loop, result, dt)
+    # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
+    summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
+    rc = _write_results(args.out, summary, writer)
+    return 143 if rc == 130 and stopped_by == ["SIGTERM"] else rc
 
 
 TRACE_CSV = "control_trace.csv"

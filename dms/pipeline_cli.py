@@ -22,9 +22,10 @@ batched across the videos, with the results of one after another).
 Writes OUT/frames.csv (one row per processed frame), OUT/events.json (blinks, long closures, yawns,
 look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, latency percentiles).
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up
-with (latest-frame semantics). Ctrl-C or SIGTERM stops after the frame in progress; the outputs then hold
-every finished frame and summary.json says "complete": false. Exit status: 0 done, 2 bad input,
-130 (SIGINT) / 143 (SIGTERM) interrupted."""
+with (latest-frame semantics); on a terminal it shows a one-line status (frame, fps, R, driver state).
+Ctrl-C or SIGTERM stops after the frame in progress; the outputs then hold every finished frame and
+summary.json says "complete": false. Exit status: 0 done, 2 bad input, 130 (SIGINT) / 143 (SIGTERM)
+interrupted."""
 
 
 def device_arg(text: str) -> str:
@@ -181,6 +182,14 @@ def handle(args: argparse.Namespace) -> int:
         raise DmsError("--jobs, --cluster and --resume need a folder of videos as SOURCE")
 
     stop = StopFlag()
+    hooks = []
+    if args.live:  # a one-line status (fps, R, state) on a terminal; the progress bar is for files
+        from control.infra.statusline import StatusLine
+        from dms.live_status import LiveStatus
+
+        line = StatusLine("hmvfas dms: ")
+        line.attach_logging()
+        hooks.append(LiveStatus(line))
     with _stop_on_signals(stop):
         result = run_session(
             source,
@@ -193,6 +202,7 @@ def handle(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             frames_format=args.frames_format,
             landmarks=args.landmarks,
+            hooks=hooks,
         )
     summary = result.summary
     assert summary is not None
@@ -224,7 +234,10 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             tail = f" ({row['reason']})" if row["reason"] else ""
             print(f"  {row['video']}: {row['status']}{tail}", file=sys.stderr, flush=True)
 
+    terminated: list[bool] = []
+
     def on_term(_signum: int, _frame: Any) -> None:
+        terminated.append(True)
         raise KeyboardInterrupt  # SIGTERM: stop like Ctrl-C (running videos finish, the table is written)
 
     old = signal.signal(signal.SIGTERM, on_term)
@@ -241,6 +254,11 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             frames_format=args.frames_format,
             landmarks=args.landmarks,
         )
+    except KeyboardInterrupt:
+        if not terminated:
+            raise  # Ctrl-C: hmvfas prints "interrupted", exit 130
+        print("hmvfas dms: terminated (SIGTERM); batch_summary.csv lists what was done", file=sys.stderr)
+        return 143
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:
