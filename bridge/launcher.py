@@ -44,8 +44,12 @@ class Child:
 
 
 def hmvfas_argv() -> list[str]:
-    """How to start ``hmvfas`` as a child: this interpreter with the CLI module (works without PATH)."""
-    return [sys.executable, "-m", "bridge.cli"]
+    """How to start ``hmvfas`` as a child: this interpreter calling the CLI's ``main`` as the console script
+    does (works without PATH). Not ``-m bridge.cli``: under runpy a stop signal that arrives while the child
+    starts (they start with SIGINT/SIGTERM blocked, see :func:`start_child`) sometimes ended the child as killed
+    by SIGINT (status -2) after it had reported "interrupted" (seen about 1 in 12 starts; never with this form
+    in 96, tests/test_bridge_supervise.py)."""
+    return [sys.executable, "-c", "import sys; from bridge.cli import main; sys.exit(main())"]
 
 
 def start_child(

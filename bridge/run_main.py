@@ -24,7 +24,7 @@ def _opt(flag: str, value: Any) -> list[str]:
     return [] if value is None else [flag, str(value)]
 
 
-class _Terminated(Exception):
+class _Terminated(BaseException):
     """SIGTERM reached ``hmvfas run``: unwind (children stopped, credentials removed), exit 143."""
 
 

@@ -7,13 +7,12 @@ import io
 import logging
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
-from bridge.launcher import start_child
+from bridge.launcher import hmvfas_argv, start_child
 from bridge.supervise import RestartPolicy, classify_exit, describe_status, is_hung, restart_delay
 from control.infra.statusline import RateMeter, StatusLine
 
@@ -101,7 +100,7 @@ def test_rate_meter_counts_over_its_window() -> None:
 def test_child_signalled_during_start_up_prints_no_traceback(sig: signal.Signals, tmp_path: Path) -> None:
     """As hmvfas run starts its children (signals blocked until the CLI has its handlers): a stop signal at
     any moment of start-up ends the child with 130 (SIGINT) / 143 (SIGTERM) and at most one line."""
-    argv = [sys.executable, "-m", "bridge.cli", "vision", str(CLIP), "--connect", "tcp/127.0.0.1:1"]
+    argv = [*hmvfas_argv(), "vision", str(CLIP), "--connect", "tcp/127.0.0.1:1"]
     for delay_s in (0.0, 0.05, 0.15, 0.4, 1.0):
         child = start_child("vision", argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         time.sleep(delay_s)

@@ -80,22 +80,45 @@ def _tolerate_any_file_name() -> None:
             stream.reconfigure(errors=errors)
 
 
-class Terminated(Exception):
-    """SIGTERM reached a command that installs no handler of its own: unwind like Ctrl-C, exit 143."""
+class Terminated(BaseException):
+    """SIGTERM reached a command that installs no handler of its own: unwind like Ctrl-C, exit 143 (a
+    BaseException, like KeyboardInterrupt, so that no `except Exception` on the way swallows it)."""
 
 
-def _raise_terminated(signum: int, frame: object) -> None:
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the unwinding itself must not be interrupted
-    raise Terminated()
+class _StopSignals:
+    """Ctrl-C -> KeyboardInterrupt (exit 130), SIGTERM -> :class:`Terminated` (exit 143) for every command (a
+    long-running command replaces them with its own stop flag), remembering which one came: a stop signal that
+    lands inside an import can surface as another exception (numpy turns it into an ImportError), and the
+    command must still end as interrupted, in one line, not with that exception's traceback."""
 
+    def __init__(self) -> None:
+        self.received: int | None = None
 
-def _install_stop_signals() -> None:
-    """Ctrl-C -> KeyboardInterrupt (exit 130), SIGTERM -> :class:`Terminated` (exit 143) for every command
-    (a long-running command replaces them with its own stop flag), then unblock both: ``hmvfas run`` starts its
-    children with them blocked, so one sent during interpreter start-up arrives here, not as a traceback."""
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _raise_terminated)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+    def install(self) -> None:
+        """Set the handlers, then unblock both signals: ``hmvfas run`` starts its children with them blocked,
+        so one sent during interpreter start-up arrives here, not as a traceback."""
+        signal.signal(signal.SIGINT, self._interrupt)
+        signal.signal(signal.SIGTERM, self._terminate)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+
+    def _interrupt(self, signum: int, frame: object) -> None:
+        self.received = self.received or signum
+        raise KeyboardInterrupt
+
+    def _terminate(self, signum: int, frame: object) -> None:
+        self.received = self.received or signum
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the unwinding itself must not be interrupted
+        raise Terminated()
+
+    def status(self, command: str | None, terminated: bool) -> int:
+        """Print the one line and return 130 (SIGINT) or 143 (SIGTERM)."""
+        term = terminated or self.received == signal.SIGTERM
+        who = f"hmvfas {command}" if command else "hmvfas"
+        what = ("terminated (SIGTERM)" if term else "interrupted") if command else (
+            "terminated while starting" if term else "interrupted while starting"
+        )
+        print(f"{who}: {what}", file=sys.stderr)
+        return 143 if term else 130
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -114,28 +137,30 @@ def _main(argv: Sequence[str] | None) -> int:
     from bridge.logs import configure_logging, level_from_flags
 
     _tolerate_any_file_name()
+    stop = _StopSignals()
+    command: str | None = None
     try:
-        _install_stop_signals()
+        stop.install()
         parser = build_parser()
         args = parser.parse_args(argv)
-    except KeyboardInterrupt:  # Ctrl-C (or hmvfas run stopping its children) while starting up: no traceback
-        print("hmvfas: interrupted while starting", file=sys.stderr)
-        return 130
-    except Terminated:
-        print("hmvfas: terminated while starting", file=sys.stderr)
-        return 143
-    configure_logging(level_from_flags(args.verbose, args.quiet))
-    try:
+        command = args.command
+        configure_logging(level_from_flags(args.verbose, args.quiet))
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return stop.status(command, terminated=False)
+    except Terminated:
+        return stop.status(command, terminated=True)
     except USER_ERRORS as exc:
-        print(f"hmvfas {args.command}: error: {exc}", file=sys.stderr)
+        if stop.received is not None:  # a stop signal inside an import, re-raised as another error
+            return stop.status(command, terminated=False)
+        print(f"hmvfas{f' {command}' if command else ''}: error: {exc}", file=sys.stderr)
         return 2
     except OutputWriteError as exc:  # a write failed mid-run (disk full, permission, vanished folder)
-        print(f"hmvfas {args.command}: error: {exc}", file=sys.stderr)
+        if stop.received is not None:
+            return stop.status(command, terminated=False)
+        print(f"hmvfas{f' {command}' if command else ''}: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"hmvfas {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Terminated:
-        print(f"hmvfas {args.command}: terminated (SIGTERM)", file=sys.stderr)
-        return 143
+    except Exception:
+        if stop.received is not None:
+            return stop.status(command, terminated=False)
+        raise
