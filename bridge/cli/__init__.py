@@ -16,7 +16,8 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 from bridge.errors import BridgeError
 from control.errors import ControlError
@@ -85,6 +86,10 @@ class Terminated(BaseException):
     BaseException, like KeyboardInterrupt, so that no `except Exception` on the way swallows it)."""
 
 
+# the commands that load torch and OpenCV in this process (hmvfas run's children are vision and control)
+NATIVE_COMMANDS = frozenset({"dms", "vision"})
+
+
 class _StopSignals:
     """Ctrl-C -> KeyboardInterrupt (exit 130), SIGTERM -> :class:`Terminated` (exit 143) for every command (a
     long-running command replaces them with its own stop flag), remembering which one came: a stop signal that
@@ -93,6 +98,21 @@ class _StopSignals:
 
     def __init__(self) -> None:
         self.received: int | None = None
+        self._deferring = False
+
+    @contextmanager
+    def deferred(self) -> Iterator[None]:
+        """Hold a stop signal back while the block runs (recorded, raised at its end): an exception thrown
+        into torch's C++ start-up (its import) aborts the process (SIGABRT) instead of unwinding."""
+        self._deferring = True
+        try:
+            yield
+        finally:
+            self._deferring = False
+        if self.received == signal.SIGTERM:
+            raise Terminated()
+        if self.received is not None:
+            raise KeyboardInterrupt
 
     def install(self) -> None:
         """Set the handlers, then unblock both signals: ``hmvfas run`` starts its children with them blocked,
@@ -103,12 +123,14 @@ class _StopSignals:
 
     def _interrupt(self, signum: int, frame: object) -> None:
         self.received = self.received or signum
-        raise KeyboardInterrupt
+        if not self._deferring:
+            raise KeyboardInterrupt
 
     def _terminate(self, signum: int, frame: object) -> None:
         self.received = self.received or signum
         signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the unwinding itself must not be interrupted
-        raise Terminated()
+        if not self._deferring:
+            raise Terminated()
 
     def status(self, command: str | None, terminated: bool) -> int:
         """Print the one line and return 130 (SIGINT) or 143 (SIGTERM)."""
@@ -145,6 +167,10 @@ def _main(argv: Sequence[str] | None) -> int:
         args = parser.parse_args(argv)
         command = args.command
         configure_logging(level_from_flags(args.verbose, args.quiet))
+        if command in NATIVE_COMMANDS:
+            with stop.deferred():
+                import cv2  # noqa: F401  (loaded here, with stop signals held back: see _StopSignals.deferred)
+                import torch  # noqa: F401
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return stop.status(command, terminated=False)
