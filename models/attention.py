@@ -86,10 +86,11 @@ class RefinedAttentionMesh(nn.Module):
 
 
 class TorchAttentionBackend:
-    """The attention mesh as a torch module (channels_last, inference mode) on one device, run eagerly like the
-    other face networks (no TorchScript, no compiler at run time). ``native``: on the CPU the depthwise layers and
-    the bias + PReLU steps run on the native operators when they load (models/native.py; ``native_status`` says
-    which). The module takes any batch size."""
+    """The attention mesh on one device (inference mode; no TorchScript, no compiler at run time). ``native``
+    (default True): on the CPU, when the native operators load (models/native.py; ``native_status`` says
+    whether), the whole refined network is one native call (``NativeAttentionMesh``,
+    models/attention_native.py); otherwise, and on CUDA, the eager torch module (``RefinedAttentionMesh``,
+    channels_last; also the reference). ``net`` is the one in use; both take any batch size."""
 
     def __init__(
         self,
@@ -102,7 +103,12 @@ class TorchAttentionBackend:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.module = cast(AttentionMesh, load_model("attention_mesh", self.device, weights_dir))
         self.native_status = enable_native(native, self.module)
-        self.net: nn.Module = RefinedAttentionMesh(self.module).eval()
+        self.eager: nn.Module = RefinedAttentionMesh(self.module).eval()
+        self.net: nn.Module = self.eager
+        if self.native_status.available and self.device.type == "cpu":
+            from models.attention_native import NativeAttentionMesh
+
+            self.net = NativeAttentionMesh(self.module).eval()
 
     def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():

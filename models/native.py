@@ -2,7 +2,10 @@
 machine, loaded as the torch operators ``torch.ops.hmvfas.depthwise3x3`` (3x3 depthwise convolution on NHWC
 rows), ``torch.ops.hmvfas.bias_prelu_`` (x = PReLU(x + bias) in place, one pass) and the fused residual blocks
 ``torch.ops.hmvfas.blaze_block`` / ``iris_block`` (a whole block in one dispatch: the networks run eagerly, with
-no TorchScript, and these replace the per-operator Python cost that TorchScript used to hide).
+no TorchScript, and these replace the per-operator Python cost that TorchScript used to hide);
+``torch.ops.hmvfas.fused_blaze_block`` (a narrow BlazeBlock computed per output position in registers) and
+``torch.ops.hmvfas.attention_mesh``, the whole attention mesh in one call from a program packed once from the
+eager module (models/attention_native.py).
 
 The 3x3 depthwise convolutions of BlazeFace, FaceMesh and the iris net cost ~35-60 us each through oneDNN on
 one core, almost all of it fixed per-call overhead; the native loop does the same sums in ~4-30 us (see
@@ -42,7 +45,7 @@ from torch import nn
 
 SOURCE = Path(__file__).resolve().parent / "csrc" / "face_ops.cpp"
 OP_NAMESPACE = "hmvfas"
-OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_", "blaze_block", "iris_block")
+OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_", "blaze_block", "iris_block", "attention_mesh")
 # x86-64 micro-architecture levels (the psABI's; GCC >= 11 -march names) by the /proc/cpuinfo flags each needs
 # (each level also needs the ones before it). The library is built for the highest level this CPU has, never
 # for "native": it then runs on any CPU of that level, and a CPU of another level has another key.

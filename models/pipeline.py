@@ -69,7 +69,9 @@ class TorchBackend:
 
     ``native`` (default True): on the CPU every BlazeBlock runs as one fused native operator and the stems'
     bias + activation as another (models/native.py), built on first use; without a compiler the modules stay
-    on torch's operators (one line on stderr says so). ``native_status`` tells which."""
+    on torch's operators (one line on stderr says so). ``native_status`` tells which.
+
+    FaceMesh is loaded on first use (``facemesh``): the face stage with the attention mesh never runs it."""
 
     def __init__(
         self,
@@ -78,9 +80,19 @@ class TorchBackend:
         native: bool = True,
     ) -> None:
         self.device = device if isinstance(device, torch.device) else select_device(device)
+        self.weights_dir = weights_dir
+        self.native = native
         self.blazeface = load_model("blazeface_short", self.device, weights_dir)
-        self.facemesh = load_model("facemesh", self.device, weights_dir)
-        self.native_status = enable_native(native, self.blazeface, self.facemesh)
+        self.native_status = enable_native(native, self.blazeface)
+        self._facemesh: nn.Module | None = None
+
+    @property
+    def facemesh(self) -> nn.Module:
+        """FaceMesh on this backend's device (loaded, and switched to the native kernels, on first use)."""
+        if self._facemesh is None:
+            self._facemesh = load_model("facemesh", self.device, self.weights_dir)
+            enable_native(self.native, self._facemesh)
+        return self._facemesh
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         reg, logits = self.detector_batch(x)

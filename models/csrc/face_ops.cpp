@@ -16,6 +16,8 @@
 // hmvfas::blaze_block, hmvfas::iris_block - a whole residual block of BlazeFace/FaceMesh or of the iris net in one
 //   dispatch (depthwise, GEMM through ATen, skip, bias + activation): the eager networks' per-operator Python cost
 //   was most of their time on one core. Bit-identical to the same steps done one operator at a time.
+// hmvfas::fused_blaze_block - a narrow BlazeBlock (16-32 -> 16-64 channels) per output position in registers.
+// hmvfas::attention_mesh - the whole attention face mesh in one dispatch from a packed program (see there).
 //
 // Built on the user's machine by models/native.py (torch.utils.cpp_extension, -O3 -march=<ISA level>, e.g.
 // x86-64-v4: never -march=native, so the library runs on any CPU of its level).
@@ -26,6 +28,8 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <cmath>
+#include <tuple>
 #include <cstdint>
 #include <cstring>
 #include <vector>
@@ -315,6 +319,544 @@ at::Tensor iris_block(at::Tensor& rows, const at::Tensor& reduce_weight, const a
   return residual(d, skip, expand_weight.reshape({cout, mid}), expand_bias, slope, expand_positions, accumulate);
 }
 
+
+
+// ---- a BlazeBlock fused per output position for small channel counts (the attention mesh's large maps, where
+// the separate depthwise pass, GEMM and activation pass were bound by memory traffic): the cin depthwise sums,
+// the 1x1 product as cin broadcast multiply-adds into cout accumulators, the skip (max-pool on stride 2), bias
+// and PReLU all in registers, one write per output position. Same arithmetic as ``blaze_block`` up to float
+// summation order; every position is computed alone, so the result never depends on the batch.
+
+template <int CIN, int COUT>
+void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t stride, int64_t pad_before,
+                      const float* taps, const float* dw_bias, const float* wt, const float* pw_bias,
+                      const float* slope) {
+  static_assert(CIN % 16 == 0 && COUT % 16 == 0 && COUT >= CIN, "channel counts must be multiples of 16");
+  constexpr int QI = CIN / 16;
+  constexpr int QO = COUT / 16;
+  const int64_t out_size = size / stride;
+  const v16 zero = {};
+  const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * COUT));
+  at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
+    alignas(64) float d[CIN];
+    for (int64_t task = begin; task < end; ++task) {
+      const int64_t bi = task / out_size;
+      const int64_t oi = task % out_size;
+      const float* xb = x + bi * size * size * CIN;
+      float* yrow = y + (bi * out_size + oi) * out_size * COUT;
+      const int64_t i0 = oi * stride - pad_before;
+      for (int64_t oj = 0; oj < out_size; ++oj) {
+        const int64_t j0 = oj * stride - pad_before;
+        v16 dv[QI];
+        for (int q = 0; q < QI; ++q) dv[q] = load_v<v16>(dw_bias + 16 * q);
+        if (i0 >= 0 && i0 + 2 < size && j0 >= 0 && j0 + 2 < size) {
+          // three independent chains (one per kernel row), summed at the end
+          const float* base = xb + (i0 * size + j0) * CIN;
+          v16 r1[QI], r2[QI];
+          for (int q = 0; q < QI; ++q) r1[q] = r2[q] = zero;
+#pragma GCC unroll 3
+          for (int kj = 0; kj < 3; ++kj) {
+            const float* s0 = base + kj * CIN;
+            const float* s1 = s0 + size * CIN;
+            const float* s2 = s1 + size * CIN;
+            for (int q = 0; q < QI; ++q) {
+              dv[q] += load_v<v16>(s0 + 16 * q) * load_v<v16>(taps + kj * CIN + 16 * q);
+              r1[q] += load_v<v16>(s1 + 16 * q) * load_v<v16>(taps + (3 + kj) * CIN + 16 * q);
+              r2[q] += load_v<v16>(s2 + 16 * q) * load_v<v16>(taps + (6 + kj) * CIN + 16 * q);
+            }
+          }
+          for (int q = 0; q < QI; ++q) dv[q] += r1[q] + r2[q];
+        } else {
+          for (int ki = 0; ki < 3; ++ki) {
+            const int64_t i = i0 + ki;
+            if (i < 0 || i >= size) continue;
+            for (int kj = 0; kj < 3; ++kj) {
+              const int64_t j = j0 + kj;
+              if (j < 0 || j >= size) continue;
+              const float* src = xb + (i * size + j) * CIN;
+              const float* w = taps + (3 * ki + kj) * CIN;
+              for (int q = 0; q < QI; ++q) dv[q] += load_v<v16>(src + 16 * q) * load_v<v16>(w + 16 * q);
+            }
+          }
+        }
+        for (int q = 0; q < QI; ++q) store_v(d + 16 * q, dv[q]);
+        v16 acc[QO];
+        for (int q = 0; q < QO; ++q) acc[q] = load_v<v16>(pw_bias + 16 * q);
+        if (stride == 1) {
+          const float* sk = xb + (oi * size + oj) * CIN;
+          for (int q = 0; q < QI; ++q) acc[q] += load_v<v16>(sk + 16 * q);
+        } else {
+          const float* a = xb + (2 * oi * size + 2 * oj) * CIN;
+          const float* c = a + size * CIN;
+          for (int q = 0; q < QI; ++q) {
+            const v16 va = load_v<v16>(a + 16 * q), vb = load_v<v16>(a + CIN + 16 * q);
+            const v16 vc = load_v<v16>(c + 16 * q), ve = load_v<v16>(c + CIN + 16 * q);
+            const v16 m1 = va > vb ? va : vb;
+            const v16 m2 = vc > ve ? vc : ve;
+            acc[q] += m1 > m2 ? m1 : m2;
+          }
+        }
+        // four independent chains over k (k mod 4), summed at the end
+        v16 p1[QO], p2[QO], p3[QO];
+        for (int q = 0; q < QO; ++q) p1[q] = p2[q] = p3[q] = zero;
+        for (int k = 0; k < CIN; k += 4) {
+          const float* w = wt + k * COUT;
+          for (int q = 0; q < QO; ++q) {
+            acc[q] += d[k] * load_v<v16>(w + 16 * q);
+            p1[q] += d[k + 1] * load_v<v16>(w + COUT + 16 * q);
+            p2[q] += d[k + 2] * load_v<v16>(w + 2 * COUT + 16 * q);
+            p3[q] += d[k + 3] * load_v<v16>(w + 3 * COUT + 16 * q);
+          }
+        }
+        float* yo = yrow + oj * COUT;
+        for (int q = 0; q < QO; ++q) {
+          const v16 v = acc[q] + ((p1[q] + p2[q]) + p3[q]);
+          store_v(yo + 16 * q, v > zero ? v : v * load_v<v16>(slope + 16 * q));
+        }
+      }
+    }
+  });
+}
+
+// The fused form of ``blaze_block`` when its channel counts have one (PReLU; (cin, cout) = (16, 16), (16, 32),
+// (32, 32) or (32, 64); returns an undefined tensor otherwise). The 1x1 weight is transposed to (cin, cout) on the stack.
+at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
+                             const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope,
+                             int64_t size, int64_t stride, int64_t pad_before) {
+  const int64_t cin = rows.size(1);
+  const int64_t cout = pw_weight.size(0);
+  const int64_t key = cin * 1000 + cout;
+  if (slope.numel() != cout || !rows.is_contiguous() || size % stride != 0) return at::Tensor();
+  // wider blocks (from 64 channels on 24x24 maps) are as fast or faster through ATen's GEMM
+  if (key != 16016 && key != 16032 && key != 32032 && key != 32064) return at::Tensor();
+  const int64_t n = rows.size(0) / (size * size);
+  const int64_t out_size = size / stride;
+  alignas(64) float wt[32 * 64];
+  const at::Tensor w = pw_weight.reshape({cout, cin}).contiguous();
+  const float* wp = w.data_ptr<float>();
+  for (int64_t o = 0; o < cout; ++o) {
+    for (int64_t k = 0; k < cin; ++k) wt[k * cout + o] = wp[o * cin + k];
+  }
+  at::Tensor out = at::empty({n * out_size * out_size, cout}, rows.options());
+  const float* x = rows.data_ptr<float>();
+  float* y = out.data_ptr<float>();
+  const float* tp = taps.data_ptr<float>();
+  const float* db = dw_bias.data_ptr<float>();
+  const float* pb = pw_bias.data_ptr<float>();
+  const float* sp = slope.data_ptr<float>();
+  switch (key) {
+    case 16016: fused_block_rows<16, 16>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
+    case 16032: fused_block_rows<16, 32>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
+    case 32032: fused_block_rows<32, 32>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
+    default: fused_block_rows<32, 64>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
+  }
+  return out;
+}
+
+at::Tensor fused_blaze_block_op(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
+                                const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope,
+                                int64_t size, int64_t stride, int64_t pad_before) {
+  check_rows(rows, size, "hmvfas::fused_blaze_block");
+  at::Tensor out = fused_blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before);
+  TORCH_CHECK(out.defined(), "hmvfas::fused_blaze_block: no fused form for these channels");
+  return out;
+}
+
+// ---- the attention face mesh in one dispatch (hmvfas::attention_mesh): the whole network of
+// models/attention_mesh.py (stem, backbone, mesh head, the three attention crops, the five sub-network streams
+// and the refinement merge of models/attention.py) walked here from a packed program, so that one call replaces
+// ~400 eager operators and their Python glue (on one core that glue was a third of the network's time). The
+// program (models/attention_native.py packs it once from the eager module) is a list of tensors and a list of
+// ints read in order by a cursor; each step does the same arithmetic as its eager form (equal up to float
+// summation order, tests/test_attention_native.py).
+
+struct Program {
+  const std::vector<at::Tensor>& tensors;
+  c10::ArrayRef<int64_t> ints;
+  bool fused = true;  // blocks with a per-position fused form use it (``fused_blaze_block``)
+  size_t ti = 0;
+  size_t ii = 0;
+  const at::Tensor& t() {
+    TORCH_CHECK(ti < tensors.size(), "hmvfas::attention_mesh: program has too few tensors");
+    return tensors[ti++];
+  }
+  int64_t i() {
+    TORCH_CHECK(ii < ints.size(), "hmvfas::attention_mesh: program has too few ints");
+    return ints[ii++];
+  }
+};
+
+// One BlazeBlock record: 5 tensors (taps, dw bias, pw weight, pw bias, slope) and 5 ints (size, stride,
+// pad_before, positions, accumulate).
+at::Tensor run_block(Program& p, at::Tensor rows) {
+  const at::Tensor& taps = p.t();
+  const at::Tensor& dw_bias = p.t();
+  const at::Tensor& pw_weight = p.t();
+  const at::Tensor& pw_bias = p.t();
+  const at::Tensor& slope = p.t();
+  const int64_t size = p.i();
+  const int64_t stride = p.i();
+  const int64_t pad_before = p.i();
+  const int64_t positions = p.i();
+  const bool accumulate = p.i() != 0;
+  if (p.fused) {
+    at::Tensor out = fused_blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before);
+    if (out.defined()) return out;
+  }
+  return blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before, positions,
+                     accumulate);
+}
+
+// ``count`` blocks.
+at::Tensor run_blocks(Program& p, at::Tensor rows) {
+  const int64_t count = p.i();
+  for (int64_t k = 0; k < count; ++k) rows = run_block(p, rows);
+  return rows;
+}
+
+// act(rows @ W^T + bias) for a (O, K[, 1, 1]) weight: tensors weight, bias, slope; int positions (per-sample
+// rows of a per-sample product, 0 = one product).
+at::Tensor run_linear_act(Program& p, const at::Tensor& rows) {
+  const at::Tensor& weight = p.t();
+  const at::Tensor& bias = p.t();
+  const at::Tensor& slope = p.t();
+  const int64_t positions = p.i();
+  at::Tensor out = product(rows, weight.reshape({weight.size(0), -1}), positions);
+  bias_act_inplace(out, bias, slope);
+  return out;
+}
+
+// Few rows per sample (models.layers.per_sample_gemm): BLAS picks its kernel by the row count, so such products
+// run one sample at a time and a sample's result does not depend on its batch.
+constexpr int64_t kPerSampleMinRows = 16;
+constexpr int64_t kPerSampleMaxOut = 8;
+
+bool per_sample(int64_t positions, int64_t cout) {
+  return positions < kPerSampleMinRows || cout < kPerSampleMaxOut;
+}
+
+// out[:, s*cout : (s+1)*cout] += x[:, s*cin : (s+1)*cin] @ w for every stream s, on strided column blocks (no
+// stacking copies); one product per sample when ``positions`` rows per sample are few.
+void stream_accumulate(at::Tensor& out, const at::Tensor& x, const at::Tensor& weights, int64_t positions) {
+  const int64_t streams = weights.size(0);
+  const int64_t cin = weights.size(1);
+  const int64_t cout = weights.size(2);
+  const int64_t m = x.size(0);
+  const bool split = m > positions && per_sample(positions, cout);
+  for (int64_t s = 0; s < streams; ++s) {
+    const at::Tensor w = weights.select(0, s);
+    at::Tensor o = out.narrow(1, s * cout, cout);
+    const at::Tensor xs = x.narrow(1, s * cin, cin);
+    if (!split) {
+      o.addmm_(xs, w);
+      continue;
+    }
+    for (int64_t r = 0; r < m; r += positions) {
+      at::Tensor ob = o.narrow(0, r, positions);
+      ob.addmm_(xs.narrow(0, r, positions), w);
+    }
+  }
+}
+
+// A k x k VALID convolution over a whole k x k map, one product per sample: (N*P, C) rows -> (N, O); tensors:
+// the (O, P*C) weight in H, W, C order and the bias. Each sample is its own (1, P*C) x (P*C, O) call, the call
+// of a batch of one (a batched product over expanded weights is not: its sums depend on N).
+at::Tensor run_full_frame(Program& p, const at::Tensor& rows, int64_t n) {
+  const at::Tensor& weight = p.t();
+  const at::Tensor& bias = p.t();
+  const at::Tensor flat = rows.reshape({n, -1});
+  const at::Tensor wt = weight.t();
+  if (n == 1) return at::mm(flat, wt).add_(bias);
+  at::Tensor out = at::empty({n, weight.size(0)}, rows.options());
+  for (int64_t b = 0; b < n; ++b) out.narrow(0, b, 1).copy_(at::mm(flat.narrow(0, b, 1), wt));
+  return out.add_(bias);
+}
+
+// S fused streams of one BlazeBlock each on (M, S*cin) rows: tensors (9, S*cin) taps, (S*cin) dw bias,
+// (S, cin, cout) pw weights, (S*cout) pw bias and slopes; ints size, stride. The products run per stream on
+// strided column blocks (no stacking copies); the skip (max-pool on stride 2) is added into the first cin
+// channels of each stream. ``rows`` is consumed (a stride-1 block with cin == cout adds into it).
+at::Tensor run_stream_block(Program& p, const at::Tensor& rows, int64_t streams) {
+  const at::Tensor& taps = p.t();
+  const at::Tensor& dw_bias = p.t();
+  const at::Tensor& pw = p.t();
+  const at::Tensor& pw_bias = p.t();
+  const at::Tensor& slope = p.t();
+  const int64_t size = p.i();
+  const int64_t stride = p.i();
+  const int64_t cin = pw.size(1);
+  const int64_t cout = pw.size(2);
+  const int64_t out_size = size / stride;
+  const at::Tensor h = depthwise3x3(rows, taps, dw_bias, size, stride, stride == 2 ? 0 : 1, out_size);
+  at::Tensor skip = stride == 2 ? max_pool_rows(rows, size) : rows;
+  at::Tensor out;
+  if (cin == cout) {
+    out = skip;
+  } else {
+    const int64_t m = h.size(0);
+    out = at::empty({m, streams * cout}, rows.options());
+    at::Tensor out3 = out.view({m, streams, cout});
+    out3.narrow(2, 0, cin).copy_(skip.view({m, streams, cin}));
+    out3.narrow(2, cin, cout - cin).zero_();
+  }
+  stream_accumulate(out, h, pw, out_size * out_size);
+  bias_act_inplace(out, pw_bias, slope);
+  return out;
+}
+
+// ``count`` stream blocks.
+at::Tensor run_stream_blocks(Program& p, at::Tensor rows, int64_t streams) {
+  const int64_t count = p.i();
+  for (int64_t k = 0; k < count; ++k) rows = run_stream_block(p, rows, streams);
+  return rows;
+}
+
+// Landmarks2TransformMatrix v2 for every sample and region (models/mediapipe_ops.py): mesh (N, 468, 3) in
+// 192-px crop units (scaled by ``to_feature``), subsets (R, K) int64, rotation landmark indices (R,) x 2 ->
+// (N, R, 6) float: a00, a01, tx, a10, a11, ty (the first two rows of the 4x4 matrix without the z column).
+at::Tensor crop_matrices(const at::Tensor& mesh, const at::Tensor& subsets, const at::Tensor& left,
+                         const at::Tensor& right, float to_feature, float out_size, float scale) {
+  const int64_t n = mesh.size(0);
+  const int64_t points = mesh.size(1);
+  const int64_t regions = subsets.size(0);
+  const int64_t k = subsets.size(1);
+  at::Tensor out = at::empty({n, regions, 6}, mesh.options());
+  const float* lm = mesh.data_ptr<float>();
+  const int64_t* sub = subsets.data_ptr<int64_t>();
+  const int64_t* li = left.data_ptr<int64_t>();
+  const int64_t* ri = right.data_ptr<int64_t>();
+  float* m = out.data_ptr<float>();
+  for (int64_t b = 0; b < n; ++b) {
+    const float* xyz = lm + b * points * 3;
+    for (int64_t r = 0; r < regions; ++r) {
+      const float dx = xyz[ri[r] * 3] * to_feature - xyz[li[r] * 3] * to_feature;
+      const float dy = xyz[ri[r] * 3 + 1] * to_feature - xyz[li[r] * 3 + 1] * to_feature;
+      const float rot = 0.0f - std::atan2(dy, dx);
+      const float c = std::cos(rot);
+      const float s = std::sin(rot);
+      float xmin = 0, xmax = 0, ymin = 0, ymax = 0;
+      for (int64_t j = 0; j < k; ++j) {
+        const int64_t idx = sub[r * k + j];
+        const float x = xyz[idx * 3] * to_feature;
+        const float y = xyz[idx * 3 + 1] * to_feature;
+        const float rx = x * c - y * s;
+        const float ry = x * s + y * c;
+        if (j == 0 || rx < xmin) xmin = rx;
+        if (j == 0 || rx > xmax) xmax = rx;
+        if (j == 0 || ry < ymin) ymin = ry;
+        if (j == 0 || ry > ymax) ymax = ry;
+      }
+      const float mx = (xmin + xmax) / 2;
+      const float my = (ymin + ymax) / 2;
+      const float cx = mx * c + my * s;
+      const float cy = -mx * s + my * c;
+      const float sx = scale * (xmax - xmin) / out_size;
+      const float sy = scale * (ymax - ymin) / out_size;
+      const float a00 = c * sx, a01 = s * sy, a10 = -s * sx, a11 = c * sy;
+      float* o = m + (b * regions + r) * 6;
+      o[0] = a00;
+      o[1] = a01;
+      o[2] = cx - a00 * (out_size / 2) - a01 * (out_size / 2);
+      o[3] = a10;
+      o[4] = a11;
+      o[5] = cy - a10 * (out_size / 2) - a11 * (out_size / 2);
+    }
+  }
+  return out;
+}
+
+// TransformTensorBilinear v2 (models/mediapipe_ops.py) of (N*H*W, C) rows through (N, R, 6) matrices ->
+// (N*out*out, R*C) rows, the R crops side by side per output position: t = M (u + 1/2, v + 1/2) - 1/2, zero
+// where t leaves [0, W-1] x [0, H-1], else bilinear between the four neighbours (zero outside the map).
+at::Tensor bilinear_crops(const at::Tensor& rows, const at::Tensor& matrices, int64_t in_size, int64_t out_size) {
+  const int64_t c = rows.size(1);
+  const int64_t n = matrices.size(0);
+  const int64_t regions = matrices.size(1);
+  at::Tensor out = at::empty({n * out_size * out_size, regions * c}, rows.options());
+  const float* x = rows.data_ptr<float>();
+  const float* mat = matrices.data_ptr<float>();
+  float* y = out.data_ptr<float>();
+  const float hi = static_cast<float>(in_size - 1);
+  for (int64_t b = 0; b < n; ++b) {
+    const float* xb = x + b * in_size * in_size * c;
+    for (int64_t r = 0; r < regions; ++r) {
+      const float* m = mat + (b * regions + r) * 6;
+      for (int64_t v = 0; v < out_size; ++v) {
+        for (int64_t u = 0; u < out_size; ++u) {
+          const float fu = static_cast<float>(u) + 0.5f;
+          const float fv = static_cast<float>(v) + 0.5f;
+          const float tx = m[0] * fu + m[1] * fv + m[2] - 0.5f;
+          const float ty = m[3] * fu + m[4] * fv + m[5] - 0.5f;
+          float* yo = y + ((b * out_size + v) * out_size + u) * regions * c + r * c;
+          if (!(tx >= 0 && tx <= hi && ty >= 0 && ty <= hi)) {
+            std::fill(yo, yo + c, 0.0f);
+            continue;
+          }
+          const int64_t x0 = static_cast<int64_t>(std::floor(tx));
+          const int64_t y0 = static_cast<int64_t>(std::floor(ty));
+          const float fx = tx - static_cast<float>(x0);
+          const float fy = ty - static_cast<float>(y0);
+          const float w[4] = {(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy};
+          const int64_t xs[4] = {x0, x0 + 1, x0, x0 + 1};
+          const int64_t ys[4] = {y0, y0, y0 + 1, y0 + 1};
+          std::fill(yo, yo + c, 0.0f);
+          for (int q = 0; q < 4; ++q) {
+            if (xs[q] >= in_size || ys[q] >= in_size || w[q] == 0.0f) continue;
+            const float* src = xb + (ys[q] * in_size + xs[q]) * c;
+            for (int64_t ch = 0; ch < c; ++ch) yo[ch] += w[q] * src[ch];
+          }
+        }
+      }
+    }
+  }
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::TensorList params,
+                                                  at::IntArrayRef ints, c10::ArrayRef<double> scalars) {
+  TORCH_CHECK(input.device().is_cpu() && input.scalar_type() == at::kFloat && input.dim() == 4 &&
+                  input.size(1) == 3,
+              "hmvfas::attention_mesh: input must be float32 CPU (N, 3, H, W)");
+  TORCH_CHECK(scalars.size() == 3, "hmvfas::attention_mesh: expected 3 scalars");
+  const std::vector<at::Tensor> tensors = params.vec();
+  Program p{tensors, ints};
+  TORCH_CHECK(p.i() == 1, "hmvfas::attention_mesh: unknown program version");
+  p.fused = p.i() != 0;
+  const int64_t n = input.size(0);
+  const float to_feature = static_cast<float>(scalars[0]);
+  const float crop_scale = static_cast<float>(scalars[1]);
+  const float point_scale = static_cast<float>(scalars[2]);
+  at::NoGradGuard no_grad;
+  // stem: TFLite 'SAME' pad, unbiased convolution, bias + PReLU on NHWC rows
+  const at::Tensor& stem_w = p.t();
+  const at::Tensor& stem_b = p.t();
+  const at::Tensor& stem_slope = p.t();
+  const int64_t pad_before = p.i();
+  const int64_t pad_after = p.i();
+  const int64_t stem_stride = p.i();
+  const at::Tensor x = input.contiguous(at::MemoryFormat::ChannelsLast);
+  const at::Tensor conv = at::conv2d(at::constant_pad_nd(x, {pad_before, pad_after, pad_before, pad_after}, 0.0),
+                                     stem_w, {}, stem_stride);
+  at::Tensor h = conv.permute({0, 2, 3, 1}).reshape({-1, conv.size(1)}).contiguous();
+  bias_act_inplace(h, stem_b, stem_slope);
+  // backbone, the feature map tapped after block ``feature_after``
+  const int64_t blocks = p.i();
+  const int64_t feature_after = p.i();
+  const int64_t feature_size = p.i();
+  at::Tensor features;
+  for (int64_t k = 0; k < blocks; ++k) {
+    h = run_block(p, h);
+    if (k == feature_after) features = h;
+  }
+  TORCH_CHECK(features.defined() && features.size(0) == n * feature_size * feature_size,
+              "hmvfas::attention_mesh: bad feature tap");
+  // mesh head: blocks, reduce + PReLU, a narrow block; the mesh and the face flag off the narrow map
+  h = run_blocks(p, h);
+  h = run_linear_act(p, h);
+  const at::Tensor narrow = run_block(p, h);
+  const at::Tensor mesh = run_full_frame(p, narrow, n).view({n, -1, 3});
+  const at::Tensor flag = run_full_frame(p, narrow, n).view({n});
+  // the attention crops
+  const at::Tensor& subsets = p.t();
+  const at::Tensor& rot_left = p.t();
+  const at::Tensor& rot_right = p.t();
+  const int64_t crop_size = p.i();
+  const at::Tensor matrices = crop_matrices(mesh, subsets, rot_left, rot_right, to_feature,
+                                            static_cast<float>(crop_size), crop_scale);
+  const int64_t regions = subsets.size(0);
+  at::Tensor rows = bilinear_crops(features, matrices, feature_size, crop_size);  // (N*P, R*C)
+  // the sub-networks: R trunks side by side, their channels regrouped into S branches, then the S heads
+  rows = run_stream_blocks(p, rows, regions);
+  const at::Tensor& branch_channels = p.t();
+  const int64_t streams = p.i();
+  rows = run_stream_blocks(p, rows.index_select(1, branch_channels), streams);
+  const at::Tensor& red_w = p.t();  // (S, width, 32)
+  const at::Tensor& red_b = p.t();
+  const at::Tensor& red_slope = p.t();
+  const int64_t reduced_width = red_w.size(2);
+  const int64_t head_positions = rows.size(0) / n;
+  at::Tensor reduced = at::zeros({rows.size(0), streams * reduced_width}, rows.options());
+  stream_accumulate(reduced, rows, red_w, head_positions);
+  bias_act_inplace(reduced, red_b, red_slope);
+  const at::Tensor narrowed = run_stream_blocks(p, reduced, streams);  // (N*P, S*32)
+  const at::Tensor& fin_w = p.t();  // (S, P*32, widest)
+  const at::Tensor& fin_b = p.t();  // (S, 1, widest)
+  const int64_t positions = fin_w.size(1) / reduced_width;
+  const at::Tensor flat = narrowed.view({n, positions, streams, reduced_width})
+                              .permute({2, 0, 1, 3})
+                              .reshape({streams, n, positions * reduced_width});
+  // (S, N, widest): one row per sample and stream, each sample through the call of a batch of one
+  at::Tensor heads;
+  if (n == 1) {
+    heads = at::baddbmm(fin_b, flat, fin_w);
+  } else {
+    heads = at::empty({streams, n, fin_w.size(2)}, flat.options());
+    for (int64_t b = 0; b < n; ++b) {
+      heads.narrow(1, b, 1).copy_(at::baddbmm(fin_b, flat.narrow(1, b, 1).contiguous(), fin_w));
+    }
+  }
+  // each stream's points through its crop's matrix (TransformLandmarks, the translation scaled by
+  // ``point_scale``) into the refined x, y table, then the merge: landmark j takes row sources[j]
+  const at::Tensor& sources = p.t();  // (L,)
+  const at::Tensor& lids = p.t();  // (2, K) mesh indices: z of the iris points
+  const int64_t mesh_points = mesh.size(1);
+  std::vector<int64_t> region_of(streams), points_of(streams), order(streams);
+  for (int64_t s = 0; s < streams; ++s) region_of[s] = p.i();
+  for (int64_t s = 0; s < streams; ++s) points_of[s] = p.i();
+  for (int64_t s = 0; s < streams; ++s) order[s] = p.i();  // the streams' places in the x, y table
+  TORCH_CHECK(p.ti == tensors.size() && p.ii == ints.size(), "hmvfas::attention_mesh: program not consumed");
+  int64_t table_rows = mesh_points;
+  std::vector<int64_t> offset(streams);
+  for (int64_t q = 0; q < streams; ++q) {
+    offset[order[q]] = table_rows;
+    table_rows += points_of[order[q]];
+  }
+  const int64_t count = sources.size(0);
+  const int64_t lid_count = lids.size(1);
+  const int64_t widest = heads.size(2);
+  at::Tensor landmarks = at::empty({n, count, 3}, input.options());
+  std::vector<float> table(table_rows * 2);
+  const float* mp = mesh.contiguous().data_ptr<float>();
+  const float* hp = heads.data_ptr<float>();
+  const float* mat = matrices.data_ptr<float>();
+  const int64_t* src = sources.data_ptr<int64_t>();
+  const int64_t* lid = lids.data_ptr<int64_t>();
+  float* out = landmarks.data_ptr<float>();
+  for (int64_t b = 0; b < n; ++b) {
+    const float* mb = mp + b * mesh_points * 3;
+    for (int64_t j = 0; j < mesh_points; ++j) {
+      table[2 * j] = mb[3 * j];
+      table[2 * j + 1] = mb[3 * j + 1];
+    }
+    for (int64_t s = 0; s < streams; ++s) {
+      const float* m = mat + (b * regions + region_of[s]) * 6;
+      const float* pts = hp + (s * n + b) * widest;
+      float* t = table.data() + 2 * offset[s];
+      for (int64_t j = 0; j < points_of[s]; ++j) {
+        const float px = pts[2 * j];
+        const float py = pts[2 * j + 1];
+        t[2 * j] = m[0] * px + m[1] * py + m[2] * point_scale;
+        t[2 * j + 1] = m[3] * px + m[4] * py + m[5] * point_scale;
+      }
+    }
+    float iris_z[2];
+    for (int e = 0; e < 2; ++e) {
+      float sum = 0;
+      for (int64_t j = 0; j < lid_count; ++j) sum += mb[3 * lid[e * lid_count + j] + 2];
+      iris_z[e] = sum / static_cast<float>(lid_count);
+    }
+    const int64_t iris_points = (count - mesh_points) / 2;
+    float* ob = out + b * count * 3;
+    for (int64_t j = 0; j < count; ++j) {
+      const int64_t row = src[j];
+      ob[3 * j] = table[2 * row];
+      ob[3 * j + 1] = table[2 * row + 1];
+      ob[3 * j + 2] = j < mesh_points ? mb[3 * j + 2] : iris_z[(j - mesh_points) / iris_points];
+    }
+  }
+  return {landmarks, flag};
+}
+
 }  // namespace
 
 TORCH_LIBRARY(hmvfas, m) {
@@ -327,6 +869,13 @@ TORCH_LIBRARY(hmvfas, m) {
   m.def("iris_block(Tensor(a!) rows, Tensor reduce_weight, Tensor reduce_bias, Tensor reduce_slope, Tensor taps,"
         " Tensor dw_bias, Tensor expand_weight, Tensor expand_bias, Tensor slope, int size, bool down,"
         " int reduce_positions, int expand_positions, bool accumulate) -> Tensor");
+  // the whole attention mesh from a packed program (models/attention_native.py): (N, 3, 192, 192) RGB in [0, 1]
+  // -> refined landmarks (N, 478, 3) in crop px and the face-presence logits (N,)
+  // a BlazeBlock with PReLU fused per output position, (cin, cout) in (16, 16), (16, 32), (32, 32), (32, 64);
+  // never writes ``rows``
+  m.def("fused_blaze_block(Tensor rows, Tensor taps, Tensor dw_bias, Tensor pw_weight, Tensor pw_bias,"
+        " Tensor slope, int size, int stride, int pad_before) -> Tensor");
+  m.def("attention_mesh(Tensor input, Tensor[] params, int[] ints, float[] scalars) -> (Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {
@@ -334,4 +883,6 @@ TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {
   m.impl("bias_prelu_", &bias_prelu_);
   m.impl("blaze_block", &blaze_block);
   m.impl("iris_block", &iris_block);
+  m.impl("attention_mesh", &attention_mesh);
+  m.impl("fused_blaze_block", &fused_blaze_block_op);
 }

@@ -1,0 +1,149 @@
+"""The attention mesh as one native operator (models/attention_native.py, ``hmvfas::attention_mesh``) against the
+eager torch module it is packed from (the reference, itself checked against MediaPipe in
+tests/test_attention_mesh.py), and the fused per-position BlazeBlock against the unfused native block."""
+
+from __future__ import annotations
+
+from typing import cast
+
+import numpy as np
+import pytest
+import torch
+
+from models import native
+from models.attention import RefinedAttentionMesh, TorchAttentionBackend
+from models.attention_mesh import AttentionMesh
+from models.attention_native import NativeAttentionMesh, pack
+from models.layers import native_positions, native_slope
+from models.loading import load_model
+from tests.model_support import random_blaze_block
+
+LANDMARK_TOL_PX = 1e-3  # crop px (0-192): float summation order only
+LOGIT_TOL = 1e-4
+
+
+@pytest.fixture(scope="module", autouse=True)
+def loaded() -> None:
+    status = native.ensure_loaded()
+    assert status.available, status.reason  # CI machines have g++ and ninja: the kernels must build there
+
+
+@pytest.fixture(scope="module")
+def mesh() -> AttentionMesh:
+    return cast(AttentionMesh, load_model("attention_mesh", "cpu"))
+
+
+def _inputs(n: int, seed: int) -> torch.Tensor:
+    """(N, 3, 192, 192) NHWC-strided inputs: smooth random images (a random mesh lands its crops anywhere,
+    partly outside the feature map too) plus a blank one."""
+    g = torch.Generator().manual_seed(seed)
+    low = torch.rand(n, 3, 12, 12, generator=g)
+    x = torch.nn.functional.interpolate(low, size=(192, 192), mode="bilinear", align_corners=False)
+    x = x + 0.05 * torch.rand(n, 3, 192, 192, generator=g)
+    x[0] = 0.0
+    return x.clamp(0, 1).contiguous(memory_format=torch.channels_last)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_native_mesh_equals_eager_module(mesh: AttentionMesh, fused: bool):
+    x = _inputs(4, seed=3)
+    with torch.inference_mode():
+        ref_landmarks, ref_logits = RefinedAttentionMesh(mesh).eval()(x)
+        landmarks, logits = NativeAttentionMesh(mesh, fused=fused)(x)
+    assert landmarks.shape == (4, 478, 3) and logits.shape == (4,)
+    torch.testing.assert_close(landmarks, ref_landmarks, rtol=0, atol=LANDMARK_TOL_PX)
+    torch.testing.assert_close(logits, ref_logits, rtol=0, atol=LOGIT_TOL)
+    # the crops really moved with the mesh: sub-network points differ between the samples
+    assert float((landmarks[1, 468:] - landmarks[2, 468:]).abs().max()) > 1.0
+
+
+def test_native_mesh_on_a_real_face_equals_eager(mesh: AttentionMesh):
+    """A real face crop (the bundled clip's first frame through the default stage's ROI): a face with the eye
+    and lip crops where the eager module puts them."""
+    import cv2
+
+    from bench.mediapipe_reference import VIDEO_CLIP
+    from dms.face import FaceStage, FaceStageConfig
+    from models import detection as det
+    from models import roi as roi_mod
+
+    if not VIDEO_CLIP.exists():
+        pytest.skip(f"no clip {VIDEO_CLIP}")
+    cap = cv2.VideoCapture(str(VIDEO_CLIP))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok
+    stage = FaceStage(FaceStageConfig(), device="cpu")
+    d = stage.pipeline.detect(frame)[0]
+    patch = roi_mod.crop_mediapipe(frame, roi_mod.roi_from_keypoints(d.box_xyxy, d.keypoints))
+    x = torch.from_numpy(det.to_input_tensor(patch, 0.0, 1.0)).permute(0, 3, 1, 2)
+    with torch.inference_mode():
+        ref_landmarks, ref_logits = RefinedAttentionMesh(mesh).eval()(x)
+        landmarks, logits = NativeAttentionMesh(mesh)(x)
+    assert float(ref_logits[0]) > 2.0  # a face
+    torch.testing.assert_close(landmarks, ref_landmarks, rtol=0, atol=LANDMARK_TOL_PX)
+    torch.testing.assert_close(logits, ref_logits, rtol=0, atol=LOGIT_TOL)
+
+
+def test_native_mesh_is_batch_invariant(mesh: AttentionMesh):
+    """A sample's outputs are the same bits alone and in a batch (the batched face stage relies on it)."""
+    x = _inputs(5, seed=11)
+    net = NativeAttentionMesh(mesh)
+    with torch.inference_mode():
+        landmarks, logits = net(x)
+        for k in (1, 4):
+            alone, logit = net(x[k : k + 1])
+            assert torch.equal(alone[0], landmarks[k]) and torch.equal(logit[0], logits[k])
+
+
+def test_native_mesh_rejects_bad_programs_and_inputs(mesh: AttentionMesh):
+    params, ints, scalars = pack(mesh)
+    op = torch.ops.hmvfas.attention_mesh
+    x = _inputs(1, seed=0)
+    with pytest.raises(RuntimeError, match="program version"):
+        op(x, params, [99] + ints[1:], scalars)
+    with pytest.raises(RuntimeError, match="too few tensors"):
+        op(x, params[:-3], ints, scalars)
+    with pytest.raises(RuntimeError, match="not consumed"):
+        op(x, params, ints + [0], scalars)
+    with pytest.raises(RuntimeError, match="float32"):
+        op(x.double(), params, ints, scalars)
+
+
+def test_backend_uses_the_native_mesh_on_cpu_and_eager_without_it():
+    fast = TorchAttentionBackend("cpu")
+    assert fast.native_status.available and isinstance(fast.net, NativeAttentionMesh)
+    plain = TorchAttentionBackend("cpu", native=False)
+    assert isinstance(plain.net, RefinedAttentionMesh)
+    x = _inputs(2, seed=5).permute(0, 2, 3, 1).contiguous().numpy()
+    a, la = fast.attention_mesh(x)
+    b, lb = plain.attention_mesh(x)
+    np.testing.assert_allclose(a, b, rtol=0, atol=LANDMARK_TOL_PX)
+    np.testing.assert_allclose(la, lb, rtol=0, atol=LOGIT_TOL)
+
+
+@pytest.mark.parametrize(
+    ("cin", "cout", "stride", "size"),
+    [(16, 16, 1, 12), (16, 32, 2, 12), (32, 32, 1, 5), (32, 32, 1, 1), (32, 64, 2, 8), (16, 16, 1, 96)],
+)
+def test_fused_block_equals_native_block(cin: int, cout: int, stride: int, size: int):
+    block = random_blaze_block(cin, cout, stride, size, "prelu", False, seed=cin + cout + size)
+    assert block.dw.conv.bias is not None and block.pw.bias is not None
+    args = (block.dw.tap_weight, block.dw.conv.bias, block.pw.weight, block.pw.bias, native_slope(block.act))
+    geometry = (size, stride, block.dw.tf_pad[0])
+    x = torch.randn(2 * size * size, cin, generator=torch.Generator().manual_seed(size))
+    kept = x.clone()
+    positions = native_positions(block.pw.positions, block.pw.per_sample)
+    with torch.inference_mode():
+        expected = torch.ops.hmvfas.blaze_block(x.clone(), *args, *geometry, positions, False)
+        fused = torch.ops.hmvfas.fused_blaze_block(x, *args, *geometry)
+    assert torch.equal(x, kept)  # the input is never written
+    torch.testing.assert_close(fused, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_fused_block_rejects_channels_without_a_fused_form():
+    block = random_blaze_block(24, 28, 1, 6, "prelu", False, seed=1)
+    assert block.dw.conv.bias is not None and block.pw.bias is not None
+    args = (block.dw.tap_weight, block.dw.conv.bias, block.pw.weight, block.pw.bias, native_slope(block.act))
+    with pytest.raises(RuntimeError, match="no fused form"):
+        torch.ops.hmvfas.fused_blaze_block(torch.randn(36, 24), *args, 6, 1, 1)
