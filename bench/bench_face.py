@@ -7,8 +7,10 @@ the whole detect-or-track step, MediaPipe's ms per frame for ``FaceMesh(static_i
 (its tracking step) and ``static_image_mode=True`` (detector on every frame), the fps ratio ours / MediaPipe's
 (tracking variants against MediaPipe's tracking step, the goal >= 1.0x; per_frame variants also against its
 static step) and where our time goes. Our variants (``VARIANTS``; only the default with
-``--no-alternatives``): the default face stage (attention mesh, tracking, torch with the native kernels),
-the attention mesh in per_frame mode (the detector on every frame, as ``[pipeline] face_mode = "per_frame"``),
+``--no-alternatives``): the default face stage (attention mesh, tracking, torch with the native kernels: the
+whole mesh as one native operator), the same with the eager attention module (one dispatch per layer, the
+fallback's structure), the attention mesh in per_frame mode (the detector on every frame, as
+``[pipeline] face_mode = "per_frame"``),
 FaceMesh + the iris model in both modes, the attention mesh on torch's operators only, and FaceMesh + iris
 with the nets on LiteRT (XNNPACK, MediaPipe's CPU runtime; models/litert.py) - separating what the runtime
 costs from what the models cost. Both sides refine the eyes unless ``--no-refine-eyes`` is given (then
@@ -30,7 +32,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from control.infra.atomic import atomic_write
 
@@ -110,13 +112,15 @@ def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
 
 
 RUNTIMES = {
-    "torch": "torch, native kernels (default)",
+    "torch": "torch, native kernels (default; the attention mesh as one native operator)",
+    "torch-eager": "torch, native kernels, the attention mesh as the eager module (one dispatch per layer)",
     "torch-ops": "torch operators only (native_kernels = false)",
     "litert": "same pipeline, nets on LiteRT/XNNPACK",
 }
 # (runtime, landmark model, face mode) of our variants; the first is the default face stage
 VARIANTS: tuple[tuple[str, str, str], ...] = (
     ("torch", "attention", "tracking"),
+    ("torch-eager", "attention", "tracking"),
     ("torch", "attention", "per_frame"),
     ("torch", "facemesh", "tracking"),
     ("torch", "facemesh", "per_frame"),
@@ -145,11 +149,12 @@ def _ours_worker(
     from models import detection as det
     from models import iris as iris_mod
     from models import roi as roi_mod
+    from models.attention import AttentionPipeline, TorchAttentionBackend
     from models.pipeline import TorchBackend
     from models.roi import roi_from_landmarks
 
     frames = np.load(frames_path)
-    native = runtime == "torch"
+    native = runtime in ("torch", "torch-eager")
     backend: Any
     if runtime == "litert":
         from models.litert import LiteRtBackend
@@ -162,6 +167,9 @@ def _ours_worker(
     config = FaceStageConfig(refine_eyes=refine_eyes, native_kernels=native, landmark_model=landmark_model)
     stage = FaceStage(config, backend=backend)
     pipe = stage.pipeline
+    if runtime == "torch-eager" and isinstance(pipe, AttentionPipeline):
+        attention = cast(TorchAttentionBackend, pipe.attention)
+        attention.net = attention.eager
     per_frame = mode == "per_frame"
     for f in frames[:WARMUP]:
         stage.process(f)

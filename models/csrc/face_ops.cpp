@@ -462,6 +462,84 @@ at::Tensor fused_blaze_block_op(const at::Tensor& rows, const at::Tensor& taps, 
   return out;
 }
 
+
+// ---- the stem of the face networks: a 3x3 convolution of (N, S, S, 3) NHWC pixels to 16 channels with TFLite
+// 'SAME' padding, then bias + PReLU. oneDNN spends ~0.2 ms on the attention mesh's 192x192 stem on one core; here
+// each output position is 27 broadcast multiply-adds into one 16-lane accumulator, four positions at a time
+// (four independent chains).
+at::Tensor stem_rows(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias, const at::Tensor& slope,
+                     int64_t stride, int64_t pad_before) {
+  const int64_t n = x.size(0);
+  const int64_t size = x.size(1);
+  const int64_t out_size = (size + stride - 1) / stride;
+  alignas(64) float wt[27 * 16];  // (tap, input channel) -> 16 outputs
+  const at::Tensor w = weight.contiguous();
+  const float* wp = w.data_ptr<float>();  // (16, 3, 3, 3)
+  for (int64_t o = 0; o < 16; ++o) {
+    for (int64_t c = 0; c < 3; ++c) {
+      for (int64_t t = 0; t < 9; ++t) wt[(t * 3 + c) * 16 + o] = wp[(o * 3 + c) * 9 + t];
+    }
+  }
+  at::Tensor out = at::empty({n * out_size * out_size, 16}, x.options());
+  const float* xp = x.data_ptr<float>();
+  float* yp = out.data_ptr<float>();
+  const v16 b = load_v<v16>(bias.data_ptr<float>());
+  const v16 a = load_v<v16>(slope.data_ptr<float>());
+  const v16 zero = {};
+  // output columns whose three input columns are all inside the map
+  const int64_t j_first = pad_before == 0 ? 0 : 1;
+  int64_t j_last = out_size - 1;
+  while (j_last >= 0 && j_last * stride - pad_before + 2 >= size) --j_last;
+  at::parallel_for(0, n * out_size, 8, [&](int64_t begin, int64_t end) {
+    for (int64_t task = begin; task < end; ++task) {
+      const int64_t bi = task / out_size;
+      const int64_t oi = task % out_size;
+      const float* xb = xp + bi * size * size * 3;
+      float* yrow = yp + task * out_size * 16;
+      const int64_t i0 = oi * stride - pad_before;
+      int ki_lo = 0, ki_hi = 3;
+      while (i0 + ki_lo < 0) ++ki_lo;
+      while (i0 + ki_hi - 1 >= size) --ki_hi;
+      auto one = [&](int64_t oj) {
+        const int64_t j0 = oj * stride - pad_before;
+        v16 acc = b;
+        for (int ki = ki_lo; ki < ki_hi; ++ki) {
+          for (int kj = 0; kj < 3; ++kj) {
+            const int64_t j = j0 + kj;
+            if (j < 0 || j >= size) continue;
+            const float* src = xb + ((i0 + ki) * size + j) * 3;
+            const float* wk = wt + (ki * 3 + kj) * 3 * 16;
+            for (int c = 0; c < 3; ++c) acc += src[c] * load_v<v16>(wk + c * 16);
+          }
+        }
+        store_v(yrow + oj * 16, acc > zero ? acc : acc * a);
+      };
+      int64_t oj = 0;
+      for (; oj < j_first && oj < out_size; ++oj) one(oj);
+      for (; oj + 3 <= j_last; oj += 4) {
+        v16 acc[4] = {b, b, b, b};
+        const float* base = xb + (oj * stride - pad_before) * 3;
+        for (int ki = ki_lo; ki < ki_hi; ++ki) {
+          const float* row = base + (i0 + ki) * size * 3;
+          for (int kj = 0; kj < 3; ++kj) {
+            const float* wk = wt + (ki * 3 + kj) * 3 * 16;
+            const v16 w0 = load_v<v16>(wk), w1 = load_v<v16>(wk + 16), w2 = load_v<v16>(wk + 32);
+            for (int g = 0; g < 4; ++g) {
+              const float* src = row + (g * stride + kj) * 3;
+              acc[g] += src[0] * w0;
+              acc[g] += src[1] * w1;
+              acc[g] += src[2] * w2;
+            }
+          }
+        }
+        for (int g = 0; g < 4; ++g) store_v(yrow + (oj + g) * 16, acc[g] > zero ? acc[g] : acc[g] * a);
+      }
+      for (; oj < out_size; ++oj) one(oj);
+    }
+  });
+  return out;
+}
+
 // ---- the attention face mesh in one dispatch (hmvfas::attention_mesh): the whole network of
 // models/attention_mesh.py (stem, backbone, mesh head, the three attention crops, the five sub-network streams
 // and the refinement merge of models/attention.py) walked here from a packed program, so that one call replaces
@@ -735,10 +813,16 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const int64_t pad_after = p.i();
   const int64_t stem_stride = p.i();
   const at::Tensor x = input.contiguous(at::MemoryFormat::ChannelsLast);
-  const at::Tensor conv = at::conv2d(at::constant_pad_nd(x, {pad_before, pad_after, pad_before, pad_after}, 0.0),
-                                     stem_w, {}, stem_stride);
-  at::Tensor h = conv.permute({0, 2, 3, 1}).reshape({-1, conv.size(1)}).contiguous();
-  bias_act_inplace(h, stem_b, stem_slope);
+  at::Tensor h;
+  if (p.fused && stem_w.size(0) == 16 && stem_w.size(1) == 3 && stem_w.size(2) == 3 && stem_w.size(3) == 3 &&
+      input.size(2) == input.size(3) && pad_before <= 1) {
+    h = stem_rows(x.permute({0, 2, 3, 1}), stem_w, stem_b, stem_slope, stem_stride, pad_before);
+  } else {
+    const at::Tensor conv = at::conv2d(
+        at::constant_pad_nd(x, {pad_before, pad_after, pad_before, pad_after}, 0.0), stem_w, {}, stem_stride);
+    h = conv.permute({0, 2, 3, 1}).reshape({-1, conv.size(1)}).contiguous();
+    bias_act_inplace(h, stem_b, stem_slope);
+  }
   // backbone, the feature map tapped after block ``feature_after``
   const int64_t blocks = p.i();
   const int64_t feature_after = p.i();
