@@ -82,7 +82,7 @@ class _Packer:
 
 def pack(mesh: am.AttentionMesh, fused: bool = True) -> tuple[list[torch.Tensor], list[int], list[float]]:
     """The program of ``mesh`` (CPU float32 weights) for ``torch.ops.hmvfas.attention_mesh``; ``fused``: the stem
-    and the narrow blocks run on per-position kernels (a direct 3x3 convolution, ``hmvfas::fused_blaze_block``),
+    and the narrow blocks run on fused kernels (a direct 3x3 convolution, ``hmvfas::fused_blaze_block``),
     else on oneDNN's convolution and ``blaze_block`` (depthwise pass, ATen GEMM, activation pass)."""
     p = _Packer()
     p.i(PROGRAM_VERSION, fused)

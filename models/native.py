@@ -3,7 +3,7 @@ machine, loaded as the torch operators ``torch.ops.hmvfas.depthwise3x3`` (3x3 de
 rows), ``torch.ops.hmvfas.bias_prelu_`` (x = PReLU(x + bias) in place, one pass) and the fused residual blocks
 ``torch.ops.hmvfas.blaze_block`` / ``iris_block`` (a whole block in one dispatch: the networks run eagerly, with
 no TorchScript, and these replace the per-operator Python cost that TorchScript used to hide);
-``torch.ops.hmvfas.fused_blaze_block`` (a narrow BlazeBlock computed per output position in registers) and
+``torch.ops.hmvfas.fused_blaze_block`` (a narrow BlazeBlock fused per output row in registers and L1) and
 ``torch.ops.hmvfas.attention_mesh``, the whole attention mesh in one call from a program packed once from the
 eager module (models/attention_native.py).
 

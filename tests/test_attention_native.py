@@ -1,6 +1,6 @@
 """The attention mesh as one native operator (models/attention_native.py, ``hmvfas::attention_mesh``) against the
 eager torch module it is packed from (the reference, itself checked against MediaPipe in
-tests/test_attention_mesh.py), and the fused per-position BlazeBlock against the unfused native block."""
+tests/test_attention_mesh.py), and the fused per-row BlazeBlock against the unfused native block."""
 
 from __future__ import annotations
 
@@ -124,7 +124,7 @@ def test_backend_uses_the_native_mesh_on_cpu_and_eager_without_it():
 
 @pytest.mark.parametrize(
     ("cin", "cout", "stride", "size"),
-    [(16, 16, 1, 12), (16, 32, 2, 12), (32, 32, 1, 5), (32, 32, 1, 1), (32, 64, 2, 8), (16, 16, 1, 96)],
+    [(16, 16, 1, 12), (16, 32, 2, 12), (32, 32, 1, 5), (32, 32, 1, 1), (32, 64, 2, 8), (64, 64, 1, 7), (16, 16, 1, 96)],
 )
 def test_fused_block_equals_native_block(cin: int, cout: int, stride: int, size: int):
     block = random_blaze_block(cin, cout, stride, size, "prelu", False, seed=cin + cout + size)

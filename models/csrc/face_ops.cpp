@@ -16,7 +16,7 @@
 // hmvfas::blaze_block, hmvfas::iris_block - a whole residual block of BlazeFace/FaceMesh or of the iris net in one
 //   dispatch (depthwise, GEMM through ATen, skip, bias + activation): the eager networks' per-operator Python cost
 //   was most of their time on one core. Bit-identical to the same steps done one operator at a time.
-// hmvfas::fused_blaze_block - a narrow BlazeBlock (16-32 -> 16-64 channels) per output position in registers.
+// hmvfas::fused_blaze_block - a narrow BlazeBlock (16-64 channels) fused per output row in registers and L1.
 // hmvfas::attention_mesh - the whole attention face mesh in one dispatch from a packed program (see there).
 //
 // Built on the user's machine by models/native.py (torch.utils.cpp_extension, -O3 -march=<ISA level>, e.g.
@@ -321,24 +321,72 @@ at::Tensor iris_block(at::Tensor& rows, const at::Tensor& reduce_weight, const a
 
 
 
-// ---- a BlazeBlock fused per output position for small channel counts (the attention mesh's large maps, where
-// the separate depthwise pass, GEMM and activation pass were bound by memory traffic): the cin depthwise sums,
-// the 1x1 product as cin broadcast multiply-adds into cout accumulators, the skip (max-pool on stride 2), bias
-// and PReLU all in registers, one write per output position. Same arithmetic as ``blaze_block`` up to float
-// summation order; every position is computed alone, so the result never depends on the batch.
+// ---- a BlazeBlock fused per output row for small channel counts (the attention mesh's large maps, where the
+// separate depthwise pass, GEMM and activation pass were bound by memory traffic): an output row's depthwise sums
+// go to an L1-resident buffer, then the 1x1 product (broadcast multiply-adds, four positions sharing each weight
+// load), the skip (max-pool on stride 2), bias and PReLU in registers, one write per output position. Same
+// arithmetic as ``blaze_block`` up to float summation order; every position is computed alone, so the result
+// never depends on the batch.
 
+// The 1x1 product, skip, bias and PReLU of G output positions (oj .. oj + G - 1 of one output row) whose
+// depthwise sums are in ``drow``: each weight vector is loaded once for the G positions (G x COUT/16 independent
+// accumulators).
+template <int CIN, int COUT, int G>
+inline void pointwise_group(float* yrow, const float* drow, const float* xb, int64_t size, int64_t stride,
+                            int64_t oi, int64_t oj, const float* wt, const float* pw_bias, const float* slope) {
+  constexpr int QI = CIN / 16;
+  constexpr int QO = COUT / 16;
+  const v16 zero = {};
+  v16 acc[G][QO];
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < QO; ++q) acc[g][q] = load_v<v16>(pw_bias + 16 * q);
+    if (stride == 1) {
+      const float* sk = xb + (oi * size + oj + g) * CIN;
+      for (int q = 0; q < QI; ++q) acc[g][q] += load_v<v16>(sk + 16 * q);
+    } else {
+      const float* a = xb + (2 * oi * size + 2 * (oj + g)) * CIN;
+      const float* c = a + size * CIN;
+      for (int q = 0; q < QI; ++q) {
+        const v16 va = load_v<v16>(a + 16 * q), vb = load_v<v16>(a + CIN + 16 * q);
+        const v16 vc = load_v<v16>(c + 16 * q), ve = load_v<v16>(c + CIN + 16 * q);
+        const v16 m1 = va > vb ? va : vb;
+        const v16 m2 = vc > ve ? vc : ve;
+        acc[g][q] += m1 > m2 ? m1 : m2;
+      }
+    }
+  }
+  const float* dg = drow + oj * CIN;
+  for (int k = 0; k < CIN; ++k) {
+    const float* w = wt + k * COUT;
+    for (int q = 0; q < QO; ++q) {
+      const v16 wq = load_v<v16>(w + 16 * q);
+      for (int g = 0; g < G; ++g) acc[g][q] += dg[g * CIN + k] * wq;
+    }
+  }
+  for (int g = 0; g < G; ++g) {
+    float* yo = yrow + (oj + g) * COUT;
+    for (int q = 0; q < QO; ++q) {
+      const v16 v = acc[g][q];
+      store_v(yo + 16 * q, v > zero ? v : v * load_v<v16>(slope + 16 * q));
+    }
+  }
+}
+
+// One output row at a time: its depthwise sums into an L1-resident row buffer, then the 1x1 product, skip, bias
+// and PReLU four positions at a time.
 template <int CIN, int COUT>
 void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t stride, int64_t pad_before,
                       const float* taps, const float* dw_bias, const float* wt, const float* pw_bias,
                       const float* slope) {
   static_assert(CIN % 16 == 0 && COUT % 16 == 0 && COUT >= CIN, "channel counts must be multiples of 16");
   constexpr int QI = CIN / 16;
-  constexpr int QO = COUT / 16;
+  constexpr int G = 4;
   const int64_t out_size = size / stride;
   const v16 zero = {};
   const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * COUT));
   at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
-    alignas(64) float d[CIN];
+    std::vector<float> buffer(out_size * CIN + 16);
+    float* drow = buffer.data();
     for (int64_t task = begin; task < end; ++task) {
       const int64_t bi = task / out_size;
       const int64_t oi = task % out_size;
@@ -379,47 +427,21 @@ void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t
             }
           }
         }
-        for (int q = 0; q < QI; ++q) store_v(d + 16 * q, dv[q]);
-        v16 acc[QO];
-        for (int q = 0; q < QO; ++q) acc[q] = load_v<v16>(pw_bias + 16 * q);
-        if (stride == 1) {
-          const float* sk = xb + (oi * size + oj) * CIN;
-          for (int q = 0; q < QI; ++q) acc[q] += load_v<v16>(sk + 16 * q);
-        } else {
-          const float* a = xb + (2 * oi * size + 2 * oj) * CIN;
-          const float* c = a + size * CIN;
-          for (int q = 0; q < QI; ++q) {
-            const v16 va = load_v<v16>(a + 16 * q), vb = load_v<v16>(a + CIN + 16 * q);
-            const v16 vc = load_v<v16>(c + 16 * q), ve = load_v<v16>(c + CIN + 16 * q);
-            const v16 m1 = va > vb ? va : vb;
-            const v16 m2 = vc > ve ? vc : ve;
-            acc[q] += m1 > m2 ? m1 : m2;
-          }
-        }
-        // four independent chains over k (k mod 4), summed at the end
-        v16 p1[QO], p2[QO], p3[QO];
-        for (int q = 0; q < QO; ++q) p1[q] = p2[q] = p3[q] = zero;
-        for (int k = 0; k < CIN; k += 4) {
-          const float* w = wt + k * COUT;
-          for (int q = 0; q < QO; ++q) {
-            acc[q] += d[k] * load_v<v16>(w + 16 * q);
-            p1[q] += d[k + 1] * load_v<v16>(w + COUT + 16 * q);
-            p2[q] += d[k + 2] * load_v<v16>(w + 2 * COUT + 16 * q);
-            p3[q] += d[k + 3] * load_v<v16>(w + 3 * COUT + 16 * q);
-          }
-        }
-        float* yo = yrow + oj * COUT;
-        for (int q = 0; q < QO; ++q) {
-          const v16 v = acc[q] + ((p1[q] + p2[q]) + p3[q]);
-          store_v(yo + 16 * q, v > zero ? v : v * load_v<v16>(slope + 16 * q));
-        }
+        for (int q = 0; q < QI; ++q) store_v(drow + oj * CIN + 16 * q, dv[q]);
+      }
+      int64_t oj = 0;
+      for (; oj + G <= out_size; oj += G) {
+        pointwise_group<CIN, COUT, G>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope);
+      }
+      for (; oj < out_size; ++oj) {
+        pointwise_group<CIN, COUT, 1>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope);
       }
     }
   });
 }
 
 // The fused form of ``blaze_block`` when its channel counts have one (PReLU; (cin, cout) = (16, 16), (16, 32),
-// (32, 32) or (32, 64); returns an undefined tensor otherwise). The 1x1 weight is transposed to (cin, cout) on the stack.
+// (32, 32), (32, 64) or (64, 64); returns an undefined tensor otherwise). The 1x1 weight is transposed to (cin, cout) on the stack.
 at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
                              const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope,
                              int64_t size, int64_t stride, int64_t pad_before) {
@@ -427,11 +449,11 @@ at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, con
   const int64_t cout = pw_weight.size(0);
   const int64_t key = cin * 1000 + cout;
   if (slope.numel() != cout || !rows.is_contiguous() || size % stride != 0) return at::Tensor();
-  // wider blocks (from 64 channels on 24x24 maps) are as fast or faster through ATen's GEMM
-  if (key != 16016 && key != 16032 && key != 32032 && key != 32064) return at::Tensor();
+  // wider blocks (128 channels) are as fast through ATen's GEMM
+  if (key != 16016 && key != 16032 && key != 32032 && key != 32064 && key != 64064) return at::Tensor();
   const int64_t n = rows.size(0) / (size * size);
   const int64_t out_size = size / stride;
-  alignas(64) float wt[32 * 64];
+  alignas(64) float wt[64 * 64];
   const at::Tensor w = pw_weight.reshape({cout, cin}).contiguous();
   const float* wp = w.data_ptr<float>();
   for (int64_t o = 0; o < cout; ++o) {
@@ -448,7 +470,8 @@ at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, con
     case 16016: fused_block_rows<16, 16>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
     case 16032: fused_block_rows<16, 32>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
     case 32032: fused_block_rows<32, 32>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
-    default: fused_block_rows<32, 64>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
+    case 32064: fused_block_rows<32, 64>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
+    default: fused_block_rows<64, 64>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
   }
   return out;
 }
@@ -955,7 +978,7 @@ TORCH_LIBRARY(hmvfas, m) {
         " int reduce_positions, int expand_positions, bool accumulate) -> Tensor");
   // the whole attention mesh from a packed program (models/attention_native.py): (N, 3, 192, 192) RGB in [0, 1]
   // -> refined landmarks (N, 478, 3) in crop px and the face-presence logits (N,)
-  // a BlazeBlock with PReLU fused per output position, (cin, cout) in (16, 16), (16, 32), (32, 32), (32, 64);
+  // a BlazeBlock with PReLU fused per output row, (cin, cout) in (16, 16), (16, 32), (32, 32), (32, 64), (64, 64);
   // never writes ``rows``
   m.def("fused_blaze_block(Tensor rows, Tensor taps, Tensor dw_bias, Tensor pw_weight, Tensor pw_bias,"
         " Tensor slope, int size, int stride, int pad_before) -> Tensor");
