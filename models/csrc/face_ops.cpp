@@ -333,7 +333,8 @@ at::Tensor iris_block(at::Tensor& rows, const at::Tensor& reduce_weight, const a
 // accumulators).
 template <int CIN, int COUT, int G>
 inline void pointwise_group(float* yrow, const float* drow, const float* xb, int64_t size, int64_t stride,
-                            int64_t oi, int64_t oj, const float* wt, const float* pw_bias, const float* slope) {
+                            int64_t oi, int64_t oj, const float* wt, const float* pw_bias, const float* slope,
+                            int64_t ldx, int64_t ldy) {
   constexpr int QI = CIN / 16;
   constexpr int QO = COUT / 16;
   const v16 zero = {};
@@ -341,14 +342,14 @@ inline void pointwise_group(float* yrow, const float* drow, const float* xb, int
   for (int g = 0; g < G; ++g) {
     for (int q = 0; q < QO; ++q) acc[g][q] = load_v<v16>(pw_bias + 16 * q);
     if (stride == 1) {
-      const float* sk = xb + (oi * size + oj + g) * CIN;
+      const float* sk = xb + (oi * size + oj + g) * ldx;
       for (int q = 0; q < QI; ++q) acc[g][q] += load_v<v16>(sk + 16 * q);
     } else {
-      const float* a = xb + (2 * oi * size + 2 * (oj + g)) * CIN;
-      const float* c = a + size * CIN;
+      const float* a = xb + (2 * oi * size + 2 * (oj + g)) * ldx;
+      const float* c = a + size * ldx;
       for (int q = 0; q < QI; ++q) {
-        const v16 va = load_v<v16>(a + 16 * q), vb = load_v<v16>(a + CIN + 16 * q);
-        const v16 vc = load_v<v16>(c + 16 * q), ve = load_v<v16>(c + CIN + 16 * q);
+        const v16 va = load_v<v16>(a + 16 * q), vb = load_v<v16>(a + ldx + 16 * q);
+        const v16 vc = load_v<v16>(c + 16 * q), ve = load_v<v16>(c + ldx + 16 * q);
         const v16 m1 = va > vb ? va : vb;
         const v16 m2 = vc > ve ? vc : ve;
         acc[g][q] += m1 > m2 ? m1 : m2;
@@ -364,7 +365,7 @@ inline void pointwise_group(float* yrow, const float* drow, const float* xb, int
     }
   }
   for (int g = 0; g < G; ++g) {
-    float* yo = yrow + (oj + g) * COUT;
+    float* yo = yrow + (oj + g) * ldy;
     for (int q = 0; q < QO; ++q) {
       const v16 v = acc[g][q];
       store_v(yo + 16 * q, v > zero ? v : v * load_v<v16>(slope + 16 * q));
@@ -373,11 +374,12 @@ inline void pointwise_group(float* yrow, const float* drow, const float* xb, int
 }
 
 // One output row at a time: its depthwise sums into an L1-resident row buffer, then the 1x1 product, skip, bias
-// and PReLU four positions at a time.
+// and PReLU four positions at a time. ``ldx``, ``ldy``, ``ldt``: row strides (floats) of the input rows, output
+// rows and depthwise taps (CIN, COUT, CIN for one block; wider for one stream of several side by side).
 template <int CIN, int COUT>
 void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t stride, int64_t pad_before,
                       const float* taps, const float* dw_bias, const float* wt, const float* pw_bias,
-                      const float* slope) {
+                      const float* slope, int64_t ldx, int64_t ldy, int64_t ldt) {
   static_assert(CIN % 16 == 0 && COUT % 16 == 0 && COUT >= CIN, "channel counts must be multiples of 16");
   constexpr int QI = CIN / 16;
   constexpr int G = 4;
@@ -390,8 +392,8 @@ void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t
     for (int64_t task = begin; task < end; ++task) {
       const int64_t bi = task / out_size;
       const int64_t oi = task % out_size;
-      const float* xb = x + bi * size * size * CIN;
-      float* yrow = y + (bi * out_size + oi) * out_size * COUT;
+      const float* xb = x + bi * size * size * ldx;
+      float* yrow = y + (bi * out_size + oi) * out_size * ldy;
       const int64_t i0 = oi * stride - pad_before;
       for (int64_t oj = 0; oj < out_size; ++oj) {
         const int64_t j0 = oj * stride - pad_before;
@@ -399,18 +401,18 @@ void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t
         for (int q = 0; q < QI; ++q) dv[q] = load_v<v16>(dw_bias + 16 * q);
         if (i0 >= 0 && i0 + 2 < size && j0 >= 0 && j0 + 2 < size) {
           // three independent chains (one per kernel row), summed at the end
-          const float* base = xb + (i0 * size + j0) * CIN;
+          const float* base = xb + (i0 * size + j0) * ldx;
           v16 r1[QI], r2[QI];
           for (int q = 0; q < QI; ++q) r1[q] = r2[q] = zero;
 #pragma GCC unroll 3
           for (int kj = 0; kj < 3; ++kj) {
-            const float* s0 = base + kj * CIN;
-            const float* s1 = s0 + size * CIN;
-            const float* s2 = s1 + size * CIN;
+            const float* s0 = base + kj * ldx;
+            const float* s1 = s0 + size * ldx;
+            const float* s2 = s1 + size * ldx;
             for (int q = 0; q < QI; ++q) {
-              dv[q] += load_v<v16>(s0 + 16 * q) * load_v<v16>(taps + kj * CIN + 16 * q);
-              r1[q] += load_v<v16>(s1 + 16 * q) * load_v<v16>(taps + (3 + kj) * CIN + 16 * q);
-              r2[q] += load_v<v16>(s2 + 16 * q) * load_v<v16>(taps + (6 + kj) * CIN + 16 * q);
+              dv[q] += load_v<v16>(s0 + 16 * q) * load_v<v16>(taps + kj * ldt + 16 * q);
+              r1[q] += load_v<v16>(s1 + 16 * q) * load_v<v16>(taps + (3 + kj) * ldt + 16 * q);
+              r2[q] += load_v<v16>(s2 + 16 * q) * load_v<v16>(taps + (6 + kj) * ldt + 16 * q);
             }
           }
           for (int q = 0; q < QI; ++q) dv[q] += r1[q] + r2[q];
@@ -421,8 +423,8 @@ void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t
             for (int kj = 0; kj < 3; ++kj) {
               const int64_t j = j0 + kj;
               if (j < 0 || j >= size) continue;
-              const float* src = xb + (i * size + j) * CIN;
-              const float* w = taps + (3 * ki + kj) * CIN;
+              const float* src = xb + (i * size + j) * ldx;
+              const float* w = taps + (3 * ki + kj) * ldt;
               for (int q = 0; q < QI; ++q) dv[q] += load_v<v16>(src + 16 * q) * load_v<v16>(w + 16 * q);
             }
           }
@@ -431,26 +433,56 @@ void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t
       }
       int64_t oj = 0;
       for (; oj + G <= out_size; oj += G) {
-        pointwise_group<CIN, COUT, G>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope);
+        pointwise_group<CIN, COUT, G>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope, ldx, ldy);
       }
       for (; oj < out_size; ++oj) {
-        pointwise_group<CIN, COUT, 1>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope);
+        pointwise_group<CIN, COUT, 1>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope, ldx, ldy);
       }
     }
   });
 }
 
+// The (cin, cout) with a fused form, as a key for ``fused_rows`` (0: none).
+int64_t fused_key(int64_t cin, int64_t cout) {
+  const int64_t key = cin * 1000 + cout;
+  return key == 16016 || key == 16032 || key == 32032 || key == 32064 || key == 64064 ? key : 0;
+}
+
+// fused_block_rows for a ``fused_key``; false for key 0.
+bool fused_rows(int64_t key, const float* x, float* y, int64_t n, int64_t size, int64_t stride, int64_t pad_before,
+                const float* taps, const float* dw_bias, const float* wt, const float* pw_bias, const float* slope,
+                int64_t ldx, int64_t ldy, int64_t ldt) {
+  switch (key) {
+    case 16016:
+      fused_block_rows<16, 16>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
+      return true;
+    case 16032:
+      fused_block_rows<16, 32>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
+      return true;
+    case 32032:
+      fused_block_rows<32, 32>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
+      return true;
+    case 32064:
+      fused_block_rows<32, 64>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
+      return true;
+    case 64064:
+      fused_block_rows<64, 64>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
+      return true;
+    default: return false;
+  }
+}
+
 // The fused form of ``blaze_block`` when its channel counts have one (PReLU; (cin, cout) = (16, 16), (16, 32),
-// (32, 32), (32, 64) or (64, 64); returns an undefined tensor otherwise). The 1x1 weight is transposed to (cin, cout) on the stack.
+// (32, 32), (32, 64) or (64, 64); returns an undefined tensor otherwise). The 1x1 weight is transposed to
+// (cin, cout) on the stack.
 at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
                              const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope,
                              int64_t size, int64_t stride, int64_t pad_before) {
   const int64_t cin = rows.size(1);
   const int64_t cout = pw_weight.size(0);
-  const int64_t key = cin * 1000 + cout;
-  if (slope.numel() != cout || !rows.is_contiguous() || size % stride != 0) return at::Tensor();
+  const int64_t key = fused_key(cin, cout);
   // wider blocks (128 channels) are as fast through ATen's GEMM
-  if (key != 16016 && key != 16032 && key != 32032 && key != 32064 && key != 64064) return at::Tensor();
+  if (key == 0 || slope.numel() != cout || !rows.is_contiguous() || size % stride != 0) return at::Tensor();
   const int64_t n = rows.size(0) / (size * size);
   const int64_t out_size = size / stride;
   alignas(64) float wt[64 * 64];
@@ -460,19 +492,8 @@ at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, con
     for (int64_t k = 0; k < cin; ++k) wt[k * cout + o] = wp[o * cin + k];
   }
   at::Tensor out = at::empty({n * out_size * out_size, cout}, rows.options());
-  const float* x = rows.data_ptr<float>();
-  float* y = out.data_ptr<float>();
-  const float* tp = taps.data_ptr<float>();
-  const float* db = dw_bias.data_ptr<float>();
-  const float* pb = pw_bias.data_ptr<float>();
-  const float* sp = slope.data_ptr<float>();
-  switch (key) {
-    case 16016: fused_block_rows<16, 16>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
-    case 16032: fused_block_rows<16, 32>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
-    case 32032: fused_block_rows<32, 32>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
-    case 32064: fused_block_rows<32, 64>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
-    default: fused_block_rows<64, 64>(x, y, n, size, stride, pad_before, tp, db, wt, pb, sp); break;
-  }
+  fused_rows(key, rows.data_ptr<float>(), out.data_ptr<float>(), n, size, stride, pad_before, taps.data_ptr<float>(),
+             dw_bias.data_ptr<float>(), wt, pw_bias.data_ptr<float>(), slope.data_ptr<float>(), cin, cout, cin);
   return out;
 }
 
@@ -688,6 +709,20 @@ at::Tensor run_stream_block(Program& p, const at::Tensor& rows, int64_t streams)
   const int64_t cin = pw.size(1);
   const int64_t cout = pw.size(2);
   const int64_t out_size = size / stride;
+  const int64_t key = p.fused ? fused_key(cin, cout) : 0;
+  if (key != 0 && size % stride == 0) {
+    // each stream through the fused block kernel on its column block (weights already (cin, cout) per stream)
+    const int64_t n = rows.size(0) / (size * size);
+    at::Tensor out = at::empty({n * out_size * out_size, streams * cout}, rows.options());
+    const at::Tensor x = rows.contiguous();
+    for (int64_t s = 0; s < streams; ++s) {
+      fused_rows(key, x.data_ptr<float>() + s * cin, out.data_ptr<float>() + s * cout, n, size, stride,
+                 stride == 2 ? 0 : 1, taps.data_ptr<float>() + s * cin, dw_bias.data_ptr<float>() + s * cin,
+                 pw.select(0, s).contiguous().data_ptr<float>(), pw_bias.data_ptr<float>() + s * cout,
+                 slope.data_ptr<float>() + s * cout, streams * cin, streams * cout, streams * cin);
+    }
+    return out;
+  }
   const at::Tensor h = depthwise3x3(rows, taps, dw_bias, size, stride, stride == 2 ? 0 : 1, out_size);
   at::Tensor skip = stride == 2 ? max_pool_rows(rows, size) : rows;
   at::Tensor out;
