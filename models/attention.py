@@ -23,6 +23,7 @@ from torch import nn
 from models import detection as det
 from models import roi as roi_mod
 from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionMesh, AttentionOutputs
+from models.attention_native import NativeAttentionMesh
 from models.device import select_device
 from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.loading import WEIGHTS_DIR, load_model
@@ -106,16 +107,17 @@ class TorchAttentionBackend:
         self.eager: nn.Module = RefinedAttentionMesh(self.module).eval()
         self.net: nn.Module = self.eager
         if self.native_status.available and self.device.type == "cpu":
-            from models.attention_native import NativeAttentionMesh
-
-            self.net = NativeAttentionMesh(self.module).eval()
+            self.net = NativeAttentionMesh(self.module, *refinement_sources()).eval()
 
     def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
-            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).permute(0, 3, 1, 2)
+            if isinstance(self.net, NativeAttentionMesh):
+                landmarks, logits = self.net.run(t)  # CPU: no device move, no nn.Module call machinery
+                return landmarks.numpy(), logits.numpy()
             if self.device.type != "cpu":
                 t = t.to(self.device, non_blocking=True)
-            landmarks, logits = self.net(t.permute(0, 3, 1, 2))
+            landmarks, logits = self.net(t)
             return landmarks.cpu().numpy(), logits.cpu().numpy()
 
 

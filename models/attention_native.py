@@ -34,7 +34,6 @@ import torch
 from torch import nn
 
 from models import attention_mesh as am
-from models.attention import refinement_sources
 from models.layers import BlazeBlock, FullFrameConv, native_positions, native_slope
 from models.streams import StreamBlocks
 
@@ -80,10 +79,13 @@ class _Packer:
             self.i(size, stride)
 
 
-def pack(mesh: am.AttentionMesh, fused: bool = True) -> tuple[list[torch.Tensor], list[int], list[float]]:
+def pack(
+    mesh: am.AttentionMesh, sources: torch.Tensor, lids: torch.Tensor, fused: bool = True
+) -> tuple[list[torch.Tensor], list[int], list[float]]:
     """The program of ``mesh`` (CPU float32 weights) for ``torch.ops.hmvfas.attention_mesh``; ``fused``: the stem
     and the narrow blocks run on fused kernels (a direct 3x3 convolution, ``hmvfas::fused_blaze_block``),
-    else on oneDNN's convolution and ``blaze_block`` (depthwise pass, ATen GEMM, activation pass)."""
+    else on oneDNN's convolution and ``blaze_block`` (depthwise pass, ATen GEMM, activation pass). ``sources``,
+    ``lids``: the refinement merge's tables (``models.attention.refinement_sources()``)."""
     p = _Packer()
     p.i(PROGRAM_VERSION, fused)
     stem = mesh.stem
@@ -111,7 +113,6 @@ def pack(mesh: am.AttentionMesh, fused: bool = True) -> tuple[list[torch.Tensor]
     p.t(heads.red_w, heads.red_b, heads.red_slope)
     p.stream_blocks(heads.narrow)
     p.t(heads.fin_w, heads.fin_b)
-    sources, lids = refinement_sources()
     p.t(sources, lids)
     p.i(*STREAM_REGIONS)
     p.i(*STREAM_POINTS)
@@ -121,16 +122,21 @@ def pack(mesh: am.AttentionMesh, fused: bool = True) -> tuple[list[torch.Tensor]
 
 class NativeAttentionMesh(nn.Module):
     """The refined attention mesh as one native call: (N, 3, 192, 192) RGB in [0, 1] -> (N, 478, 3) landmarks in
-    crop px and the presence logits (N,), like ``RefinedAttentionMesh``. The native library must be loaded
-    (models/native.py); the weights are packed at construction (repack after changing ``mesh``)."""
+    crop px and the presence logits (N,), like ``RefinedAttentionMesh`` (models/attention.py, whose merge tables
+    ``sources`` and ``lids`` it takes). The native library must be loaded (models/native.py); the weights are
+    packed at construction (repack after changing ``mesh``)."""
 
-    def __init__(self, mesh: am.AttentionMesh, fused: bool = True) -> None:
+    def __init__(self, mesh: am.AttentionMesh, sources: torch.Tensor, lids: torch.Tensor, fused: bool = True) -> None:
         super().__init__()
         if next(mesh.parameters()).device.type != "cpu":
             raise ValueError("the native attention mesh runs on the CPU only")
-        self.params, self.ints, self.scalars = pack(mesh, fused)
+        self.params, self.ints, self.scalars = pack(mesh, sources, lids, fused)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.run(x)
+
+    def run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward`` without the nn.Module call machinery (hooks; a few us per frame)."""
         out: tuple[torch.Tensor, torch.Tensor] = torch.ops.hmvfas.attention_mesh(
             x, self.params, self.ints, self.scalars
         )

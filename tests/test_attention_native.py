@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from models import native
-from models.attention import RefinedAttentionMesh, TorchAttentionBackend
+from models.attention import RefinedAttentionMesh, TorchAttentionBackend, refinement_sources
 from models.attention_mesh import AttentionMesh
 from models.attention_native import NativeAttentionMesh, pack
 from models.layers import native_positions, native_slope
@@ -49,7 +49,7 @@ def test_native_mesh_equals_eager_module(mesh: AttentionMesh, fused: bool):
     x = _inputs(4, seed=3)
     with torch.inference_mode():
         ref_landmarks, ref_logits = RefinedAttentionMesh(mesh).eval()(x)
-        landmarks, logits = NativeAttentionMesh(mesh, fused=fused)(x)
+        landmarks, logits = NativeAttentionMesh(mesh, *refinement_sources(), fused=fused)(x)
     assert landmarks.shape == (4, 478, 3) and logits.shape == (4,)
     torch.testing.assert_close(landmarks, ref_landmarks, rtol=0, atol=LANDMARK_TOL_PX)
     torch.testing.assert_close(logits, ref_logits, rtol=0, atol=LOGIT_TOL)
@@ -79,7 +79,7 @@ def test_native_mesh_on_a_real_face_equals_eager(mesh: AttentionMesh):
     x = torch.from_numpy(det.to_input_tensor(patch, 0.0, 1.0)).permute(0, 3, 1, 2)
     with torch.inference_mode():
         ref_landmarks, ref_logits = RefinedAttentionMesh(mesh).eval()(x)
-        landmarks, logits = NativeAttentionMesh(mesh)(x)
+        landmarks, logits = NativeAttentionMesh(mesh, *refinement_sources())(x)
     assert float(ref_logits[0]) > 2.0  # a face
     torch.testing.assert_close(landmarks, ref_landmarks, rtol=0, atol=LANDMARK_TOL_PX)
     torch.testing.assert_close(logits, ref_logits, rtol=0, atol=LOGIT_TOL)
@@ -88,7 +88,7 @@ def test_native_mesh_on_a_real_face_equals_eager(mesh: AttentionMesh):
 def test_native_mesh_is_batch_invariant(mesh: AttentionMesh):
     """A sample's outputs are the same bits alone and in a batch (the batched face stage relies on it)."""
     x = _inputs(5, seed=11)
-    net = NativeAttentionMesh(mesh)
+    net = NativeAttentionMesh(mesh, *refinement_sources())
     with torch.inference_mode():
         landmarks, logits = net(x)
         for k in (1, 4):
@@ -97,7 +97,7 @@ def test_native_mesh_is_batch_invariant(mesh: AttentionMesh):
 
 
 def test_native_mesh_rejects_bad_programs_and_inputs(mesh: AttentionMesh):
-    params, ints, scalars = pack(mesh)
+    params, ints, scalars = pack(mesh, *refinement_sources())
     op = torch.ops.hmvfas.attention_mesh
     x = _inputs(1, seed=0)
     with pytest.raises(RuntimeError, match="program version"):
