@@ -896,7 +896,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   h = run_blocks(p, h);
   h = run_linear_act(p, h);
   const at::Tensor narrow = run_block(p, h);
-  const at::Tensor mesh = run_full_frame(p, narrow, n).view({n, -1, 3});
+  const at::Tensor mesh = run_full_frame(p, narrow, n).view({n, -1, 3});  // contiguous (N, 468, 3)
   const at::Tensor flag = run_full_frame(p, narrow, n).view({n});
   // the attention crops
   const at::Tensor& subsets = p.t();
@@ -958,7 +958,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const int64_t widest = heads.size(2);
   at::Tensor landmarks = at::empty({n, count, 3}, input.options());
   std::vector<float> table(table_rows * 2);
-  const float* mp = mesh.contiguous().data_ptr<float>();
+  const float* mp = mesh.data_ptr<float>();  // contiguous: the head's product
   const float* hp = heads.data_ptr<float>();
   const float* mat = matrices.data_ptr<float>();
   const int64_t* src = sources.data_ptr<int64_t>();
