@@ -23,6 +23,7 @@ from torch import nn
 from models import detection as det
 from models import roi as roi_mod
 from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionMesh, AttentionOutputs
+from models.attention_native import NativeAttentionMesh
 from models.device import select_device
 from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.loading import WEIGHTS_DIR, load_model
@@ -86,10 +87,11 @@ class RefinedAttentionMesh(nn.Module):
 
 
 class TorchAttentionBackend:
-    """The attention mesh as a torch module (channels_last, inference mode) on one device, run eagerly like the
-    other face networks (no TorchScript, no compiler at run time). ``native``: on the CPU the depthwise layers and
-    the bias + PReLU steps run on the native operators when they load (models/native.py; ``native_status`` says
-    which). The module takes any batch size."""
+    """The attention mesh on one device (inference mode; no TorchScript, no compiler at run time). ``native``
+    (default True): on the CPU, when the native operators load (models/native.py; ``native_status`` says
+    whether), the whole refined network is one native call (``NativeAttentionMesh``,
+    models/attention_native.py); otherwise, and on CUDA, the eager torch module (``RefinedAttentionMesh``,
+    channels_last; also the reference). ``net`` is the one in use; both take any batch size."""
 
     def __init__(
         self,
@@ -102,14 +104,20 @@ class TorchAttentionBackend:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.module = cast(AttentionMesh, load_model("attention_mesh", self.device, weights_dir))
         self.native_status = enable_native(native, self.module)
-        self.net: nn.Module = RefinedAttentionMesh(self.module).eval()
+        self.eager: nn.Module = RefinedAttentionMesh(self.module).eval()
+        self.net: nn.Module = self.eager
+        if self.native_status.available and self.device.type == "cpu":
+            self.net = NativeAttentionMesh(self.module, *refinement_sources()).eval()
 
     def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
-            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+            t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).permute(0, 3, 1, 2)
+            if isinstance(self.net, NativeAttentionMesh):
+                landmarks, logits = self.net.run(t)  # CPU: no device move, no nn.Module call machinery
+                return landmarks.numpy(), logits.numpy()
             if self.device.type != "cpu":
                 t = t.to(self.device, non_blocking=True)
-            landmarks, logits = self.net(t.permute(0, 3, 1, 2))
+            landmarks, logits = self.net(t)
             return landmarks.cpu().numpy(), logits.cpu().numpy()
 
 
