@@ -181,6 +181,8 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
     one configuration and device. Never raises for a bad video."""
     import threading
 
+    import torch
+
     from dms.face import FaceStage
     from dms.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from models.attention import AttentionPipeline
@@ -197,7 +199,13 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
     ]
     rows: list[dict[str, Any] | None] = [None] * len(jobs)
 
+    threads_per_op = torch.get_num_threads()
+
     def work(i: int) -> None:
+        # torch.set_num_threads sets OpenMP's thread count for the calling thread only: a new thread would run
+        # the networks' BLAS calls with OpenMP's default instead (other blocking: results off by ~5e-7 px from
+        # the one-video path, and more threads than this worker was given)
+        torch.set_num_threads(threads_per_op)
         try:
             rows[i] = _run_video(jobs[i], stages[i], len(jobs))
         finally:

@@ -40,7 +40,15 @@ def _double(x: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _threads(n: int, target: Any) -> None:
-    threads = [threading.Thread(target=target, args=(i,)) for i in range(n)]
+    """Run target(i) for i < n in threads with this thread's torch thread count (as dms.batch does: OpenMP's
+    count is per thread)."""
+    per_op = torch.get_num_threads()
+
+    def run(i: int) -> None:
+        torch.set_num_threads(per_op)
+        target(i)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(n)]
     for t in threads:
         t.start()
     for t in threads:
