@@ -37,7 +37,7 @@ from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
 from control.csvio import ReactionTrace
 from control.infra.histogram import LogHistogram
-from control.replay import replay_schedule
+from control.replay import replay_schedule, step_conditions
 from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
@@ -352,7 +352,9 @@ def run_replay(
     (t = k dt) the estimate is the newest row with time <= t, the watchdog sees the time of the newest known R
     as the arrival time of the last valid estimate (gaps longer than the stale limit and unknown rows give
     fail-safe exactly as a live run would), and past the end of the trace the step is fail-safe ("past the end
-    of the reaction trace"). ``loop_trace`` repeats the trace (like --loop)."""
+    of the reaction trace"). A trace with driver states (a dms frames.csv) gives each step the condition of
+    :func:`control.replay.step_conditions` (None in a gap and past the end). ``loop_trace`` repeats the trace
+    (like --loop)."""
     res = driver.result
     res.steps_planned = n_steps
     times = np.arange(n_steps, dtype=np.float64) * dt_s
@@ -360,11 +362,13 @@ def run_replay(
     row_r = sched.row_r_s.tolist()
     valid_t = sched.valid_time_s.tolist()
     ended = sched.ended.tolist()
+    conds = step_conditions(trace, sched)
     for k in range(n_steps):
         now = float(times[k])
         r = None if math.isnan(row_r[k]) else row_r[k]
         last_valid = None if math.isnan(valid_t[k]) else valid_t[k]
-        driver.step(k, now, now, r, last_valid, True, reason=TRACE_ENDED if ended[k] else None)
+        cond = None if conds is None else conds[k]
+        driver.step(k, now, now, r, last_valid, True, cond, reason=TRACE_ENDED if ended[k] else None)
         if res.collided:
             break
     return res

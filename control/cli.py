@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from control.errors import ControlError
-from control.types import gain_names
+from control.types import MODES, gain_names
 
 if TYPE_CHECKING:
     from control.params import ControlConfig
@@ -221,10 +221,18 @@ def simulate(
             metrics.append(m)
             traces.append(tr)
             if out is not None:
-                header = [*FIELDS, "reported_r_s", "failsafe"] + list(gain_names(tr.gains.shape[1]))
+                header = [*FIELDS, "reported_r_s", "failsafe", "mode", "hazard"]
+                header += list(gain_names(tr.gains.shape[1]))
                 cols = [tr[f] for f in FIELDS]
                 rows = (
-                    [*(c[i] for c in cols), tr.reported_r_s[i], int(tr.failsafe[i]), *tr.gains[i]]
+                    [
+                        *(c[i] for c in cols),
+                        tr.reported_r_s[i],
+                        int(tr.failsafe[i]),
+                        MODES[tr.modes[i]],
+                        int(tr.hazard[i]),
+                        *tr.gains[i],
+                    ]
                     for i in range(tr.n)
                 )
                 write_csv_atomic(out / _safe(f"{sc.name}_R{sc.label}_{name}.csv"), header, rows)

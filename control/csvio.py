@@ -14,10 +14,25 @@ from numpy.typing import NDArray
 
 from control.errors import ControlError
 from control.infra.atomic import atomic_write
+from control.types import FATIGUE_LEVELS, WARNING_LEVELS, DriverCondition, FatigueLevel, WarningLevel
 
 TIME_COLUMNS = ("t_s", "sim_time_s", "timestamp_s", "time_s")
 REACTION_COLUMNS = ("reaction_time_s", "R_s", "r_s")
 LEAD_COLUMNS = ("lead_speed_mps", "v_lead_mps")  # v_lead_mps: the name before the vocabulary was unified
+# The driver-state columns of a dms frames.csv that make a DriverCondition (the names of
+# dms.records.FrameRecord; a test keeps them equal). eyes_off_road is the condition's ``not eyes_on_road``.
+CONDITION_COLUMNS = (
+    "distracted",
+    "fatigue_level",
+    "unresponsive",
+    "unobserved",
+    "eyes_off_road",
+    "awareness",
+    "warning_level",
+    "warning_reason",
+)
+# cells that may be empty in a row that has a condition (unknown gaze; no warning)
+_OPTIONAL_CONDITION_COLUMNS = ("eyes_off_road", "warning_reason")
 
 
 @dataclass(frozen=True)
@@ -106,21 +121,86 @@ def _reactions(table: Table, col: int) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class ReactionTrace:
-    """R samples (NaN = unknown) at times relative to the first row, s."""
+    """R samples (NaN = unknown) at times relative to the first row, s; ``conditions``: each row's driver
+    condition (None in a row whose states are empty), or None for a trace without the state columns (an old
+    trace: R alone decides, as a schema-1 source)."""
 
     t_s: NDArray[np.float64]
     r_s: NDArray[np.float64]
     source: str
+    conditions: tuple[DriverCondition | None, ...] | None = None
+
+
+def _flag(table: Table, line: int, col: int, cells: list[str]) -> bool | None:
+    raw = cells[col].strip()
+    if raw == "":
+        return None
+    if raw in ("0", "1"):
+        return raw == "1"
+    raise ControlError(f"{table.path}:{line}: {table.header[col]} = {raw!r} is not 0 or 1")
+
+
+def _fatigue(table: Table, line: int, raw: str) -> FatigueLevel:
+    for level in FATIGUE_LEVELS:
+        if level == raw:
+            return level
+    raise ControlError(f"{table.path}:{line}: fatigue_level = {raw!r} is not one of {', '.join(FATIGUE_LEVELS)}")
+
+
+def _warning(table: Table, line: int, raw: str) -> WarningLevel:
+    for level in WARNING_LEVELS:
+        if level == raw:
+            return level
+    raise ControlError(f"{table.path}:{line}: warning_level = {raw!r} is not one of {', '.join(WARNING_LEVELS)}")
+
+
+def _conditions(table: Table) -> tuple[DriverCondition | None, ...] | None:
+    """Each row's :class:`DriverCondition` from :data:`CONDITION_COLUMNS` (None for the trace when none of
+    them is in the header; None for a row where a required cell is empty: states not computed/unknown)."""
+    present = [name for name in CONDITION_COLUMNS if name in table.header]
+    if not present:
+        return None
+    missing = [name for name in CONDITION_COLUMNS if name not in table.header]
+    if missing:
+        raise ControlError(f"{table.path}: driver-state columns without {', '.join(missing)}")
+    col = {name: table.header.index(name) for name in CONDITION_COLUMNS}
+    out: list[DriverCondition | None] = []
+    for line, cells in table.rows:
+        if any(cells[col[n]].strip() == "" for n in CONDITION_COLUMNS if n not in _OPTIONAL_CONDITION_COLUMNS):
+            out.append(None)
+            continue
+        awareness = _number(table, line, col["awareness"], cells, allow_empty=False)
+        if not 0.0 <= awareness <= 1.0:
+            raise ControlError(f"{table.path}:{line}: awareness = {awareness} is outside [0, 1]")
+        off_road = _flag(table, line, col["eyes_off_road"], cells)
+        distracted = _flag(table, line, col["distracted"], cells)
+        unresponsive = _flag(table, line, col["unresponsive"], cells)
+        unobserved = _flag(table, line, col["unobserved"], cells)
+        assert distracted is not None and unresponsive is not None and unobserved is not None
+        out.append(
+            DriverCondition(
+                distracted=distracted,
+                fatigue_level=_fatigue(table, line, cells[col["fatigue_level"]].strip()),
+                unresponsive=unresponsive,
+                unobserved=unobserved,
+                eyes_on_road=None if off_road is None else not off_road,
+                awareness=awareness,
+                warning_level=_warning(table, line, cells[col["warning_level"]].strip()),
+                warning_reason=cells[col["warning_reason"]].strip() or None,
+            )
+        )
+    return tuple(out)
 
 
 def read_reaction_trace(path: str | Path) -> ReactionTrace:
-    """Read ``t_s``/``timestamp_s`` and ``reaction_time_s`` (empty or NaN = unknown; e.g. dms frames.csv)."""
+    """Read ``t_s``/``timestamp_s`` and ``reaction_time_s`` (empty or NaN = unknown; e.g. dms frames.csv), and
+    the driver states of :data:`CONDITION_COLUMNS` when the file has them (a dms frames.csv does)."""
     table = read_table(path)
     tc = _find(table, TIME_COLUMNS, "time")
     rc = _find(table, REACTION_COLUMNS, "reaction-time")
     assert tc is not None and rc is not None
     t = _times(table, tc)
-    return ReactionTrace(t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path))
+    return ReactionTrace(t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path), conditions=_conditions(table))
 
 
 @dataclass(frozen=True)
@@ -145,7 +225,11 @@ def read_lead_csv(path: str | Path) -> LeadTrace:
         v[i] = value
     rc = _find(table, REACTION_COLUMNS, "reaction-time", required=False)
     reaction = (
-        None if rc is None else ReactionTrace(t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path))
+        None
+        if rc is None
+        else ReactionTrace(
+            t_s=t - t[0], r_s=_reactions(table, rc), source=str(table.path), conditions=_conditions(table)
+        )
     )
     return LeadTrace(t_s=t, lead_speed_mps=v, reaction=reaction)
 

@@ -13,8 +13,8 @@ from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead
 from control.metrics import MetricsAccumulator, RunMetrics
 from control.params import ControlConfig
-from control.response import ModeChange, ResponseTracker, authority_floor, raised_authority
-from control.types import HELD_STOP, MRM, NORMAL, ControlState, DriverCondition, gain_names
+from control.response import ModeChange, ResponseTracker, response_eta
+from control.types import HELD_STOP, MRM, ControlState, DriverCondition, gain_names
 
 
 class SharedControlLoop:
@@ -120,11 +120,7 @@ class SharedControlLoop:
             failsafe_reason=reason,
         )
         mode = decision.mode
-        floor, _ = authority_floor(cond, self.config.response)
-        if mode in (MRM, HELD_STOP):
-            eta = 1.0
-        elif mode == NORMAL:
-            eta = raised_authority(eta, floor)
+        eta = response_eta(mode, eta, cond, self.config.response)
         v_lead, a_lead = self._lead_at(self._engine.k)
         gains = self._ctl.gains()
         out = self._engine.step(r_drv, eta, v_lead, a_lead, self._response.stop_target_mps2)

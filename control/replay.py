@@ -13,6 +13,12 @@ Rules, for step times ``t`` of the scenario:
   (eta = 1). A recording that stopped says nothing about the driver after it; holding its last R would claim
   knowledge nobody has, and the live controller likewise goes to fail-safe when the vision process ends.
 - ``loop``: the trace repeats with period ``span_s`` (``control --loop-trace``); it never ends.
+- **driver states** (a trace with the state columns of a dms ``frames.csv``, :data:`control.csvio.CONDITION_COLUMNS`):
+  the step's condition is the newest row's, by the same rule: None where that row has no states, where the
+  newest row is older than ``stale_limit_s`` (a gap: the live rule of :func:`bridge.condition.step_condition`,
+  whose newest message must be current) and past the end. A row with states but R unknown still gives its
+  condition (an unobserved or unresponsive driver has no R), as live. A trace without the columns gives None at
+  every step: R alone decides (schema-1 behaviour).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.csvio import ReactionTrace
+from control.types import DriverCondition
 
 DEFAULT_STALE_LIMIT_S = 0.5  # the same default as [bridge] stale_limit_s (a test keeps them equal)
 _EPS_S = 1e-9  # a row at t counts at step time t (float noise of k * dt)
@@ -33,7 +40,8 @@ _EPS_S = 1e-9  # a row at t counts at step time t (float noise of k * dt)
 class ReplaySchedule:
     """Per step: ``reaction_s`` the R to use (NaN = unknown -> fail-safe), ``row_r_s`` the R of the newest row
     (NaN if unknown or none), ``valid_time_s`` the time of the newest known R (NaN: none yet), ``ended`` past
-    the end of the trace. ``span_s``: the trace covers [0, span_s)."""
+    the end of the trace, ``condition_row`` the row of the step's driver condition (-1: None; see
+    :func:`step_conditions`). ``span_s``: the trace covers [0, span_s)."""
 
     times_s: NDArray[np.float64]
     reaction_s: NDArray[np.float64]
@@ -42,6 +50,7 @@ class ReplaySchedule:
     ended: NDArray[np.bool_]
     span_s: float
     stale_limit_s: float
+    condition_row: NDArray[np.int64]  # the row whose driver condition the step gets, -1: none (see the rules)
 
 
 def trace_span_s(trace: ReactionTrace, single_row_period_s: float = DEFAULT_STALE_LIMIT_S) -> float:
@@ -86,6 +95,12 @@ def replay_schedule(
         valid_t = np.where(prev, t[last_known[-1]] + (cycle - 1) * span, valid_t)
     fresh = np.isfinite(valid_t) & ~((times - valid_t) > stale_limit_s)
     reaction = np.where(known[np.clip(idx, 0, n - 1)] & (idx >= 0) & fresh & ~ended, row_r, math.nan)
+    row_t = np.where(idx >= 0, t[np.clip(idx, 0, n - 1)] + cycle * span, math.nan)
+    has_state = np.zeros(n, dtype=bool)
+    if trace.conditions is not None:
+        has_state = np.array([c is not None for c in trace.conditions], dtype=bool)
+    row_current = (idx >= 0) & ~((times - row_t) > stale_limit_s) & ~ended
+    cond_row = np.where(row_current & has_state[np.clip(idx, 0, n - 1)], idx, -1).astype(np.int64)
     return ReplaySchedule(
         times_s=times,
         reaction_s=reaction,
@@ -94,7 +109,17 @@ def replay_schedule(
         ended=ended,
         span_s=span,
         stale_limit_s=stale_limit_s,
+        condition_row=cond_row,
     )
+
+
+def step_conditions(trace: ReactionTrace, schedule: ReplaySchedule) -> list[DriverCondition | None] | None:
+    """The driver condition of each step of ``schedule`` (None where the rules give none); None for a trace
+    without the state columns."""
+    if trace.conditions is None:
+        return None
+    conds = trace.conditions
+    return [None if i < 0 else conds[i] for i in schedule.condition_row.tolist()]
 
 
 def shortfall_warning(schedule: ReplaySchedule, source: str) -> str | None:

@@ -83,6 +83,16 @@ def raised_authority(eta_c: float, floor: float) -> float:
     return eta_c if eta_c >= floor else floor
 
 
+def response_eta(mode: Mode, eta_c: float, condition: DriverCondition | None, p: ResponseParams) -> float:
+    """The step's eta in ``mode`` from eta_c (the R-based eta, 1 in fail-safe): 1 in ``mrm`` and
+    ``held_stop``, raised to the condition's :func:`authority_floor` in ``normal``, eta_c otherwise."""
+    if mode in (MRM, HELD_STOP):
+        return 1.0
+    if mode == NORMAL:
+        return raised_authority(eta_c, authority_floor(condition, p)[0])
+    return eta_c
+
+
 def responsive(r_valid: bool, fault: str | None, condition: DriverCondition | None) -> bool:
     """The driver counts as responsive: a condition present, not unresponsive, a valid R and no fault."""
     return r_valid and fault is None and condition is not None and not condition.unresponsive

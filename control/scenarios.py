@@ -1,4 +1,5 @@
-"""Scenarios: a lead profile plus a reaction-time schedule R(t_k) on the step grid (NaN = unknown)."""
+"""Scenarios: a lead profile plus a reaction-time schedule R(t_k) on the step grid (NaN = unknown) and, from a
+trace with driver states, the driver condition of each step."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from control.csvio import ReactionTrace, read_lead_csv, read_reaction_trace
 from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead, resample_lead
 from control.params import ControlConfig
-from control.replay import DEFAULT_STALE_LIMIT_S, replay_schedule, shortfall_warning
+from control.replay import DEFAULT_STALE_LIMIT_S, replay_schedule, shortfall_warning, step_conditions
+from control.types import DriverCondition
 
 SCENARIO_NAMES = ("eq62", "sudden")
 
@@ -43,6 +45,8 @@ class Scenario:
     label: str
     constant_r_s: float | None = None
     warning: str | None = None  # e.g. the reaction trace ends before the scenario
+    # the driver condition at step k (a trace with driver states); None: R alone decides (schema-1 behaviour)
+    conditions: tuple[DriverCondition | None, ...] | None = None
 
 
 def constant_scenario(lead: LeadProfile, r_s: float, name: str | None = None) -> Scenario:
@@ -65,14 +69,17 @@ def trace_scenario(
     stale_limit_s: float = DEFAULT_STALE_LIMIT_S,
 ) -> Scenario:
     """R on the step grid by the replay rules of :mod:`control.replay` (the same as ``control
-    --reaction-trace``): t = 0 at the first row, unknown past the end or when stale."""
+    --reaction-trace``): t = 0 at the first row, unknown past the end or when stale; the trace's driver
+    states, if any, by the same rules."""
     sched = replay_schedule(trace, lead.times(), stale_limit_s=stale_limit_s)
+    conds = step_conditions(trace, sched)
     return Scenario(
         name=name or lead.name,
         lead=lead,
         reaction_s=sched.reaction_s,
         label=f"trace:{Path(trace.source).name}",
         warning=shortfall_warning(sched, trace.source),
+        conditions=None if conds is None else tuple(conds),
     )
 
 

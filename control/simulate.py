@@ -1,4 +1,8 @@
-"""Offline runs: a scenario through the shared :class:`~control.engine.Engine` step, recorded as arrays."""
+"""Offline runs: a scenario through the shared :class:`~control.engine.Engine` step, recorded as arrays.
+
+Each step goes through the same response rules as the live loop (:class:`control.loop.SharedControlLoop`,
+:mod:`control.response`): with the scenario's driver conditions (a trace with driver states) eta is raised by
+the condition and an unresponsive driver starts the minimum-risk manoeuvre; without them R alone decides."""
 
 from __future__ import annotations
 
@@ -13,7 +17,9 @@ from control.engine import Engine, StepOut, resolve_reaction
 from control.lead import LeadProfile
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
+from control.response import ModeChange, ResponseTracker, response_eta
 from control.scenarios import Scenario
+from control.types import FAILSAFE, HELD_STOP, MODES, MRM, NORMAL, Mode
 
 FIELDS = StepOut._fields
 
@@ -28,7 +34,10 @@ class Trace:
     reaction_time_s: float | None  # the constant R of the run, None for a schedule
     columns: dict[str, NDArray[np.float64]]
     reported_r_s: NDArray[np.float64]  # R given to the step (NaN = unknown)
-    failsafe: NDArray[np.bool_]
+    failsafe: NDArray[np.bool_]  # mode == failsafe
+    modes: NDArray[np.int8]  # the step's mode, an index into control.types.MODES
+    hazard: NDArray[np.bool_]  # hazard flag (mrm, held_stop)
+    transitions: tuple[ModeChange, ...]  # every mode change (sim time, from, to, reason)
     gains: NDArray[np.float64]  # (n, m) adaptive gains read at each step, m = 0 if none
     collision: bool
     collision_time_s: float | None
@@ -51,25 +60,47 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
     r_sched = scenario.reaction_s.tolist()
     eng = Engine(cfg, ctl, v_lead[0])
     driver_only = eng.driver_only
+    tracker = ResponseTracker(cfg.response, cfg.sim.dt_s)
+    rp = cfg.response
+    conds = scenario.conditions if rp.enabled and not driver_only else None
     rows: list[StepOut] = []
     gains: list[tuple[float, ...]] = []
-    fails: list[bool] = []
+    modes: list[int] = []
     has_gains = len(ctl.gains()) > 0
     step = eng.step
+    dt = cfg.sim.dt_s
+    applied = 0.0
+    mode: Mode
+    cap: float | None
+    last_fail: bool | None = None
     for k in range(lead.n_steps):
         r = r_sched[k]
         r_drv, eta, fail = resolve_reaction(None if math.isnan(r) else r, cfg, driver_only)
+        if conds is None:
+            # no driver states: the response rules reduce to R alone (fail-safe iff R unknown, eta_c, no cap),
+            # so the tracker is asked only when that changes (the same transitions, at a fraction of the cost)
+            if fail != last_fail:
+                tracker.update(k * dt, not fail, None, None, eng.v, applied)
+                last_fail = fail
+            mode, cap = (FAILSAFE if fail else NORMAL), None
+        else:
+            cond = conds[k]
+            mode = tracker.update(k * dt, not fail, None, cond, eng.v, applied).mode
+            eta = response_eta(mode, eta, cond, rp)
+            cap = tracker.stop_target_mps2
         if has_gains:
             gains.append(ctl.gains())
-        out = step(r_drv, eta, v_lead[k], a_lead[k])
+        out = step(r_drv, eta, v_lead[k], a_lead[k], cap)
+        applied = out.a_applied_mps2
         rows.append(out)
-        fails.append(fail)
+        modes.append(MODES.index(mode))
         if out.collision:
             break
     arr = np.array(rows, dtype=np.float64)
     columns = {name: arr[:, i] for i, name in enumerate(FIELDS)}
     n = arr.shape[0]
     collided = bool(rows[-1].collision)
+    mode_arr = np.array(modes, dtype=np.int8)
     return Trace(
         scenario=scenario.name,
         label=scenario.label,
@@ -77,7 +108,10 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
         reaction_time_s=scenario.constant_r_s,
         columns=columns,
         reported_r_s=scenario.reaction_s[:n].copy(),
-        failsafe=np.array(fails, dtype=bool),
+        failsafe=mode_arr == MODES.index(FAILSAFE),
+        modes=mode_arr,
+        hazard=(mode_arr == MODES.index(MRM)) | (mode_arr == MODES.index(HELD_STOP)),
+        transitions=tuple(tracker.transitions),
         gains=np.array(gains, dtype=np.float64) if has_gains else np.zeros((n, 0)),
         collision=collided,
         collision_time_s=rows[-1].sim_time_s if collided else None,
