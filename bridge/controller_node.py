@@ -38,6 +38,7 @@ from bridge.schema import ControlStateMsg
 from control.csvio import ReactionTrace
 from control.infra.histogram import LogHistogram
 from control.replay import replay_schedule, step_conditions
+from control.response import ModeChange
 from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
@@ -52,6 +53,11 @@ class StepLoop(Protocol):
     def step(
         self, reaction_time_s: float | None, reason: str | None, condition: DriverCondition | None = None
     ) -> ControlState: ...
+
+    @property
+    def last_transition(self) -> ModeChange | None:
+        """The loop's mode change at its last step (its reason names why, also for a change back to normal)."""
+        ...
 
 
 class WatchdogLike(Protocol):
@@ -254,19 +260,13 @@ class StepDriver:
             condition=condition,
         )
         if mode != self._mode:
-            tr = Transition(
-                k,
-                msg.sim_time_s,
-                wall_time_s,
-                clock_s,
-                self._mode or "start",
-                mode,
-                reason if mode != NORMAL else None,
-            )
+            why = reason if mode != NORMAL else None
+            loop_change = self.loop.last_transition
+            if why is None and loop_change is not None and loop_change.to_mode == mode:
+                why = loop_change.reason  # e.g. "driver responsive for 3 s", "estimate valid again"
+            tr = Transition(k, msg.sim_time_s, wall_time_s, clock_s, self._mode or "start", mode, why)
             self.result.transitions.append(tr)
-            text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (
-                f" ({reason})" if tr.reason else ""
-            )
+            text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (f" ({why})" if why else "")
             log.log(logging.WARNING if mode != NORMAL else logging.INFO, text)
             if self.logger is not None:
                 self.logger.log_event(text, warn=mode != NORMAL, sim_time_s=msg.sim_time_s)

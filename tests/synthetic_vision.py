@@ -6,7 +6,8 @@ For transport tests, the benchmark and controller studies without a camera::
 
 Each message has seq 0, 1, 2, ..., face present, confidence 1 and the given R (``--reaction-time none`` sends
 "unknown"), in ``driver_state`` schema ``--schema`` (2 by default: with ``--driver unresponsive`` it carries
-:func:`unresponsive_status`, the states of a driver asleep and unresponsive; ``--driver none``: states null).
+:func:`unresponsive_status`, the states of a driver asleep and unresponsive, and with ``--recover-after N`` from
+message N on :func:`attentive_status`; ``--driver none``: states null).
 Pacing uses absolute deadlines with ``time.sleep`` (never a busy wait). Exits 0 after ``--count``
 messages (0 = run until SIGINT/SIGTERM).
 """
@@ -18,6 +19,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 from bridge.zsession import add_zenoh_arguments, open_session, settings_from_args
 from dms.state.driver_states import DriverStatus
@@ -60,6 +62,27 @@ def unresponsive_status(t_s: float) -> DriverStatus:
     )
 
 
+ATTENTIVE_FLAGS = replace(UNRESPONSIVE_FLAGS, eye_closed=False, long_closure_active=False)
+
+
+def attentive_status(t_s: float) -> DriverStatus:
+    """An attentive driver: eyes on the road, no fatigue, full awareness, no warning."""
+    return replace(
+        unresponsive_status(t_s),
+        gaze_yaw_deg=0.0,
+        gaze_pitch_deg=-5.0,
+        gaze_source="iris",
+        eyes_off_road=False,
+        fatigue_level="none",
+        drowsy_reason=None,
+        unresponsive_s=0.0,
+        unresponsive=False,
+        awareness=1.0,
+        warning_level="none",
+        warning_reason=None,
+    )
+
+
 def _reaction_time(text: str) -> float | None:
     return None if text.lower() in ("none", "unknown", "") else float(text)
 
@@ -82,6 +105,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("none", "unresponsive"),
         default="none",
         help="driver states to send in schema 2: none (states null, default) or unresponsive",
+    )
+    p.add_argument(
+        "--recover-after",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --driver unresponsive: from message N on the driver is attentive again (a driver who recovers)",
     )
     p.add_argument(
         "--wait-subscriber",
@@ -126,7 +156,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if delay > 0:
                     time.sleep(delay)
                 r = args.reaction_time
-                unresponsive = args.driver == "unresponsive"
+                states = args.driver == "unresponsive"
+                unresponsive = states and (args.recover_after is None or k < args.recover_after)
+                status = None
+                if states:
+                    status = unresponsive_status(k * period) if unresponsive else attentive_status(k * period)
                 pub.publish(
                     DriverState(
                         sequence=k,
@@ -137,8 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         confidence=1.0 if r is not None else 0.0,
                         unknown_reason=None if r is not None else "synthetic unknown",
                         features={"perclos": 0.1},
-                        flags=UNRESPONSIVE_FLAGS if unresponsive else None,
-                        status=unresponsive_status(k * period) if unresponsive else None,
+                        flags=None if not states else (UNRESPONSIVE_FLAGS if unresponsive else ATTENTIVE_FLAGS),
+                        status=status,
                     )
                 )
                 k += 1

@@ -13,6 +13,7 @@ from bridge.errors import BridgeError
 from bridge.receiver import DriverStateReceiver
 from bridge.schema import DriverStateMsg, encode_driver_state
 from control.loop import SharedControlLoop
+from control.response import ModeChange
 from control.types import ControlState, DriverCondition
 from control.watchdog import Watchdog
 from dms.types import DriverState
@@ -100,6 +101,10 @@ class SpyLoop:
     ) -> ControlState:
         self.calls.append((reaction_time_s, reason, condition))
         return self.inner.step(reaction_time_s, reason, condition=condition)
+
+    @property
+    def last_transition(self) -> ModeChange | None:
+        return self.inner.last_transition
 
 
 def test_step_driver_hands_the_condition_to_the_loop_and_traces_its_warning_level() -> None:

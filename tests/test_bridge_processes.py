@@ -63,7 +63,7 @@ def procs() -> Iterator[Procs]:
         ps.kill_all()
 
 
-def start_controller(procs: Procs, port: int, out: Path, duration_s: float) -> subprocess.Popen[bytes]:
+def start_controller(procs: Procs, port: int, out: Path, duration_s: float, *extra: str) -> subprocess.Popen[bytes]:
     p = procs.start(
         "-m",
         "bridge.cli",
@@ -78,6 +78,7 @@ def start_controller(procs: Procs, port: int, out: Path, duration_s: float) -> s
         str(STALE_S),
         "--out",
         str(out),
+        *extra,
     )
     assert wait_for_tcp("127.0.0.1", port, 30.0), "controller did not start listening"
     return p
@@ -448,3 +449,104 @@ def test_schema2_unresponsive_driver_reaches_the_loop_step(procs: Procs) -> None
     last = max(i for i, c in enumerate(given) if c is not None)
     assert all(c is None for c in given[last + 1 :]) and given[-1] is None  # dropped, never held
     assert res.receive["accepted_by_schema"]["2"] == 45
+
+
+def _trace_rows(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# hand computation for the MRM from 20 m/s (the eq62 lead's speed for its first 20 s): the stop target ramps
+# from the applied command (~0) at mrm_jerk 1 m/s^3 to -mrm_decel 2 m/s^2 in 2 s (2 m/s lost), then 18 m/s at
+# 2 m/s^2 take 9 s, the actuator lag tau = 0.3 s comes on top, the held stop starts at 0.1 m/s (0.05 s early):
+# t ~ 2 + 9 + 0.3 - 0.05 = 11.25 s
+HELD_STOP_T_S = (10.9, 11.6)
+
+
+def test_unresponsive_driver_mrm_to_held_stop_through_the_processes(procs: Procs, tmp_path: Path) -> None:
+    """hmvfas control (4x time scale) and the vision stand-in with an unresponsive driver for 1 s of messages:
+    the controller enters the MRM at its first step with the reason, keeps it when the vision process is gone
+    (the safer state), brakes within the stated limit to a held stop with the hazard set throughout; trace and
+    summary record each mode change with its reason."""
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, 16.0, "--time-scale", "4")
+    pub = start_publisher(procs, port, "--rate", "30", "--count", "30", "--driver", "unresponsive")
+    assert "sent=30" in finish(pub, 30)
+    finish(ctrl, 60)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["receive"]["accepted_by_schema"] == {"1": 0, "2": 30}
+    tr = [(t["from_mode"], t["to_mode"], t["reason"]) for t in s["transitions"]]
+    assert tr[0] == ("start", "mrm", "unresponsive driver")
+    assert [(f, t) for f, t, _ in tr] == [("start", "mrm"), ("mrm", "held_stop")]
+    assert tr[1][2].startswith("unresponsive driver; ")  # and why it stays: the estimate is gone
+    t_held = s["transitions"][1]["sim_time_s"]
+    assert HELD_STOP_T_S[0] <= t_held <= HELD_STOP_T_S[1], t_held
+    assert s["steps"] == 1600 and s["collision"] is False and s["min_gap_m"] > 0.0
+    assert s["mode_steps"] == {"mrm": round(t_held / 0.01), "held_stop": 1600 - round(t_held / 0.01)}
+    assert s["hazard_steps"] == 1600 and s["failsafe_steps"] == 0
+    rows = _trace_rows(tmp_path / "control_trace.csv")
+    assert {r["hazard"] for r in rows} == {"True"} and {r["eta"] for r in rows} == {"1.0"}
+    assert all(r["reason"].startswith("unresponsive driver") for r in rows)
+    a_cmd = [float(r["a_applied_mps2"]) for r in rows]
+    v = [float(r["speed_mps"]) for r in rows]
+    assert min(a_cmd) >= -2.0 - 1e-9 and min(float(r["a_mps2"]) for r in rows) >= -2.0 - 1e-9
+    assert min(a_cmd) <= -2.0 + 1e-9  # the stop target reached its limit
+    assert all(v[k + 1] <= v[k] + 1e-9 for k in range(len(v) - 1)) and v[0] == 20.0 and v[-1] == 0.0
+    held = [k for k, r in enumerate(rows) if r["mode"] == "held_stop"]
+    assert held == list(range(held[0], 1600)) and v[held[0]] <= 0.1
+
+
+def test_a_schema_1_source_never_starts_the_mrm(procs: Procs, tmp_path: Path) -> None:
+    """The same unresponsive driver through an old (schema-1) vision process: no states reach the controller,
+    R alone decides: normal, then fail-safe once the vision process is gone; never mrm, no hazard."""
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, 8.0, "--time-scale", "4")
+    pub = start_publisher(procs, port, "--rate", "30", "--count", "30", "--driver", "unresponsive", "--schema", "1")
+    assert "sent=30" in finish(pub, 30)
+    finish(ctrl, 60)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["receive"]["accepted_by_schema"] == {"1": 30, "2": 0}
+    assert set(s["mode_steps"]) == {"normal", "failsafe"} and s["hazard_steps"] == 0
+    assert [(t["from_mode"], t["to_mode"]) for t in s["transitions"]] == [("start", "normal"), ("normal", "failsafe")]
+    assert s["warning_level_steps"] == {}
+    assert {r["hazard"] for r in _trace_rows(tmp_path / "control_trace.csv")} == {"False"}
+
+
+def test_a_driver_who_recovers_is_released_after_release_s(procs: Procs, tmp_path: Path) -> None:
+    """Unresponsive for 30 messages (1 s wall = 4 s of simulation at 4x), then attentive: the MRM ends exactly
+    release_s = 3 s (300 steps) of simulation after the first responsive step, with its reason; then normal
+    with the R-based eta and no hazard, until the vision process ends (fail-safe)."""
+    from control.allocation import authority
+    from control.config import load_config
+
+    cfg = load_config(None)
+    assert cfg.response.release_s == 3.0
+    port = free_tcp_port()
+    ctrl = start_controller(procs, port, tmp_path, 20.0, "--time-scale", "4")
+    pub = start_publisher(
+        procs, port, "--rate", "30", "--count", "120", "--driver", "unresponsive", "--recover-after", "30"
+    )
+    assert "sent=120" in finish(pub, 30)
+    finish(ctrl, 60)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    rows = _trace_rows(tmp_path / "control_trace.csv")
+    first_ok = next(k for k, r in enumerate(rows) if r["warning_level"] == "none")
+    assert all(r["warning_level"] == "critical" for r in rows[:first_ok])
+    tr = [(t["from_mode"], t["to_mode"], t["step"], t["reason"]) for t in s["transitions"]]
+    assert tr[:2] == [
+        ("start", "mrm", 0, "unresponsive driver"),
+        ("mrm", "normal", first_ok + 300, "driver responsive for 3 s"),
+    ]
+    assert [(f, t) for f, t, _, _ in tr[2:]] == [("normal", "failsafe")]  # the vision process ended
+    modes = [r["mode"] for r in rows]
+    assert set(modes[: first_ok + 300]) == {"mrm"}
+    assert all(
+        r["reason"] == "unresponsive driver; responsive again, release after 3 s"
+        for r in rows[first_ok : first_ok + 300]
+    )
+    back = [r for r in rows[first_ok + 300 :] if r["mode"] == "normal"]
+    assert back and {r["hazard"] for r in back} == {"False"}
+    assert {float(r["eta"]) for r in back} == {authority(1.2, cfg.allocation)}  # floor 0: an attentive driver
+    assert s["hazard_steps"] == first_ok + 300 and s["collision"] is False

@@ -180,7 +180,7 @@ def test_simulate_and_control_replay_driver_states_alike(tmp_path: Path) -> None
     assert [(t["from_mode"], t["to_mode"], t["step"], t["reason"]) for t in s["transitions"]][:3] == [
         ("start", "normal", 0, None),
         ("normal", "mrm", 100, "unresponsive driver"),
-        ("mrm", "normal", 600, None),
+        ("mrm", "normal", 600, "driver responsive for 3 s"),
     ]
     assert s["mode_steps"] == {"normal": 1000 - 500 - 149, "mrm": 500, "failsafe": 149}
     assert [(t.from_mode, t.to_mode, round(t.t_s / DT)) for t in sim.transitions][:2] == [
