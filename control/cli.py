@@ -64,8 +64,9 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="PATH.csv",
         help="R(t) trace: t_s or timestamp_s, reaction_time_s (empty/NaN = unknown -> fail-safe); "
-        "a dms frames.csv works. Its first row is t = 0; past its end R is unknown (fail-safe), "
-        "as in hmvfas control --reaction-trace",
+        "a dms frames.csv works, and its driver-state columns (distracted, fatigue_level, unresponsive, ...) "
+        "drive the response (authority floor, minimum-risk manoeuvre). Its first row is t = 0; past its end R "
+        "and states are unknown (fail-safe), as in hmvfas control --reaction-trace",
     )
     p.add_argument(
         "--stale-limit",

@@ -104,6 +104,8 @@ def register(sub: Any) -> None:
         "freshest valid driver reaction time R received over Zenoh (key hmvfas/<vehicle>/driver/state). "
         "When the estimate is stale, unknown, or the vision liveliness token is gone, the controller enters "
         "fail-safe (eta = 1) within the stale limit and leaves it when fresh estimates return. "
+        "Driver states (driver_state schema 2) raise eta; an unresponsive driver starts the minimum-risk "
+        "manoeuvre (mrm, then held_stop, hazard on) until the driver is responsive for [response] release_s. "
         "With --reaction-trace it replays a "
         "recorded frames.csv offline (no Zenoh, simulated clock). Prints a metrics table at the end.",
     )
@@ -113,8 +115,9 @@ def register(sub: Any) -> None:
         type=Path,
         default=None,
         metavar="frames.csv",
-        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown); the first row is "
-        "t = 0 and past its end R is unknown (fail-safe), as in hmvfas simulate --reaction-trace",
+        help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown) and the driver "
+        "states of a dms frames.csv when it has them; the first row is t = 0 and past its end R and states are "
+        "unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
     c.add_argument(
         "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
