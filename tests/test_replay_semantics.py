@@ -278,3 +278,21 @@ def test_condition_columns_are_the_dms_frames_columns(tmp_path: Path) -> None:
     trace = read_reaction_trace(path)
     assert trace.conditions == (driver_condition(asleep), driver_condition(away))
     assert trace.conditions[1] is not None and trace.conditions[1].eyes_on_road is False
+
+
+def test_looped_trace_gives_its_states_every_cycle() -> None:
+    """--loop-trace: the rows' conditions repeat with the trace (period 1 s here), none only in its stale gap."""
+    from control.replay import step_conditions
+    from control.types import DriverCondition
+
+    c = DriverCondition(False, "none", False, True, None, 1.0, "none")
+    tr = ReactionTrace(
+        t_s=np.array([0.0, 0.2, 0.9]), r_s=np.array([1.0, 1.0, 1.0]), source="x", conditions=(c, None, c)
+    )
+    sched = replay_schedule(tr, np.arange(300) * DT, stale_limit_s=0.5, loop=True)
+    conds = step_conditions(tr, sched)
+    assert conds is not None and sched.span_s == pytest.approx(1.35)  # 0.9 + the median spacing 0.45
+    # by hand, per cycle of 135 steps: row 0 on [0, 0.2), row 1 (no states) on [0.2, 0.7] and stale after
+    # 0.2 + 0.5 = 0.7 until row 2 at 0.9, row 2 to the cycle's end (1.35 - 0.9 = 0.45 s, fresh)
+    expected = [c if (k % 135) < 20 or (k % 135) >= 90 else None for k in range(300)]
+    assert conds == expected
