@@ -37,7 +37,8 @@ from bridge.receiver import DriverStateReceiver, Snapshot
 from bridge.schema import ControlStateMsg
 from control.csvio import ReactionTrace
 from control.infra.histogram import LogHistogram
-from control.replay import replay_schedule
+from control.replay import replay_schedule, step_conditions
+from control.response import ModeChange
 from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, Mode, gain_names
 
 log = logging.getLogger("hmvfas.controller")
@@ -52,6 +53,11 @@ class StepLoop(Protocol):
     def step(
         self, reaction_time_s: float | None, reason: str | None, condition: DriverCondition | None = None
     ) -> ControlState: ...
+
+    @property
+    def last_transition(self) -> ModeChange | None:
+        """The loop's mode change at its last step (its reason names why, also for a change back to normal)."""
+        ...
 
 
 class WatchdogLike(Protocol):
@@ -254,19 +260,13 @@ class StepDriver:
             condition=condition,
         )
         if mode != self._mode:
-            tr = Transition(
-                k,
-                msg.sim_time_s,
-                wall_time_s,
-                clock_s,
-                self._mode or "start",
-                mode,
-                reason if mode != NORMAL else None,
-            )
+            why = reason if mode != NORMAL else None
+            loop_change = self.loop.last_transition
+            if why is None and loop_change is not None and loop_change.to_mode == mode:
+                why = loop_change.reason  # e.g. "driver responsive for 3 s", "estimate valid again"
+            tr = Transition(k, msg.sim_time_s, wall_time_s, clock_s, self._mode or "start", mode, why)
             self.result.transitions.append(tr)
-            text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (
-                f" ({reason})" if tr.reason else ""
-            )
+            text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (f" ({why})" if why else "")
             log.log(logging.WARNING if mode != NORMAL else logging.INFO, text)
             if self.logger is not None:
                 self.logger.log_event(text, warn=mode != NORMAL, sim_time_s=msg.sim_time_s)
@@ -352,7 +352,9 @@ def run_replay(
     (t = k dt) the estimate is the newest row with time <= t, the watchdog sees the time of the newest known R
     as the arrival time of the last valid estimate (gaps longer than the stale limit and unknown rows give
     fail-safe exactly as a live run would), and past the end of the trace the step is fail-safe ("past the end
-    of the reaction trace"). ``loop_trace`` repeats the trace (like --loop)."""
+    of the reaction trace"). A trace with driver states (a dms frames.csv) gives each step the condition of
+    :func:`control.replay.step_conditions` (None in a gap and past the end). ``loop_trace`` repeats the trace
+    (like --loop)."""
     res = driver.result
     res.steps_planned = n_steps
     times = np.arange(n_steps, dtype=np.float64) * dt_s
@@ -360,11 +362,13 @@ def run_replay(
     row_r = sched.row_r_s.tolist()
     valid_t = sched.valid_time_s.tolist()
     ended = sched.ended.tolist()
+    conds = step_conditions(trace, sched)
     for k in range(n_steps):
         now = float(times[k])
         r = None if math.isnan(row_r[k]) else row_r[k]
         last_valid = None if math.isnan(valid_t[k]) else valid_t[k]
-        driver.step(k, now, now, r, last_valid, True, reason=TRACE_ENDED if ended[k] else None)
+        cond = None if conds is None else conds[k]
+        driver.step(k, now, now, r, last_valid, True, cond, reason=TRACE_ENDED if ended[k] else None)
         if res.collided:
             break
     return res

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from control.errors import ControlError
-from control.types import gain_names
+from control.types import MODES, gain_names
 
 if TYPE_CHECKING:
     from control.params import ControlConfig
@@ -64,8 +64,9 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="PATH.csv",
         help="R(t) trace: t_s or timestamp_s, reaction_time_s (empty/NaN = unknown -> fail-safe); "
-        "a dms frames.csv works. Its first row is t = 0; past its end R is unknown (fail-safe), "
-        "as in hmvfas control --reaction-trace",
+        "a dms frames.csv works, and its driver-state columns (distracted, fatigue_level, unresponsive, ...) "
+        "drive the response (authority floor, minimum-risk manoeuvre). Its first row is t = 0; past its end R "
+        "and states are unknown (fail-safe), as in hmvfas control --reaction-trace",
     )
     p.add_argument(
         "--stale-limit",
@@ -221,10 +222,18 @@ def simulate(
             metrics.append(m)
             traces.append(tr)
             if out is not None:
-                header = [*FIELDS, "reported_r_s", "failsafe"] + list(gain_names(tr.gains.shape[1]))
+                header = [*FIELDS, "reported_r_s", "failsafe", "mode", "hazard"]
+                header += list(gain_names(tr.gains.shape[1]))
                 cols = [tr[f] for f in FIELDS]
                 rows = (
-                    [*(c[i] for c in cols), tr.reported_r_s[i], int(tr.failsafe[i]), *tr.gains[i]]
+                    [
+                        *(c[i] for c in cols),
+                        tr.reported_r_s[i],
+                        int(tr.failsafe[i]),
+                        MODES[tr.modes[i]],
+                        int(tr.hazard[i]),
+                        *tr.gains[i],
+                    ]
                     for i in range(tr.n)
                 )
                 write_csv_atomic(out / _safe(f"{sc.name}_R{sc.label}_{name}.csv"), header, rows)
