@@ -2,9 +2,10 @@
 ``--cluster local:2`` (Dask), side by side in interleaved rounds; reports frames/s and the ratios.
 
 The goal for the Dask engine: throughput within 10 % of ``--jobs 2`` on this machine (the engine costs little).
-Lockstep (dms/lockstep.py, ``[pipeline] batch_videos``, default 8): ``--jobs 1`` pinned to one core with the
-default (videos side by side, the attention mesh batched across them) against ``batch_videos=1`` (one video after
-another), same results; the ratio is what batching across videos buys a folder run on one core.
+Lockstep (dms/lockstep.py, ``[pipeline] batch_videos``, default 1): ``--jobs 1`` pinned to one core with
+``batch_videos=8`` (videos side by side, the attention mesh batched across them) against ``batch_videos=1`` (one
+video after another, the default), same results; the ratio is what batching across videos buys a folder run on
+one core.
 Each run is a fresh ``hmvfas dms`` process; throughput is the batch's own figure (frames / wall seconds from the
 start of the batch, worker start-up included on both sides). The folder holds ``--videos N`` copies of the
 shipped demo clip (265 frames each) in two subfolders. Run with ``python -m bench batch`` or
@@ -28,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CLIP = ROOT / "sample_videos" / "grid_joined_covered.mp4"
 MODES: dict[str, list[str]] = {
     "1core_sequential": ["--jobs", "1", "--set", "pipeline.batch_videos=1"],
-    "1core_lockstep": ["--jobs", "1"],
+    "1core_lockstep": ["--jobs", "1", "--set", "pipeline.batch_videos=8"],
     "jobs1": ["--jobs", "1"],
     "jobs2": ["--jobs", "2"],
     "dask_local2": ["--cluster", "local:2"],

@@ -71,9 +71,10 @@ class PipelineConfig:
         hi=256,
     )
     batch_videos: int = setting(
-        8,
+        1,
         "a folder of videos in tracking mode with the attention mesh: videos each worker runs side by side, their"
-        " network calls batched across the videos (1 = one after another; same results either way)",
+        " network calls batched across the videos (1 = one after another; same results either way; with the mesh"
+        " as one native operator side by side gains nothing on one core: 0.99x, README)",
         "videos",
         lo=1,
         hi=64,

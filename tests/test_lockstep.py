@@ -176,19 +176,20 @@ def test_folder_videos_in_lockstep_write_what_each_writes_alone(tmp_path: Path) 
         assert (summary_a["face_batch_videos"], summary_b["face_batch_videos"]) == (1, 3)
 
 
-def test_default_folder_run_equals_one_video_after_another(tmp_path: Path) -> None:
-    """``hmvfas dms FOLDER`` with the defaults (lockstep in a spawned worker) against ``batch_videos = 1``."""
+def test_folder_run_side_by_side_equals_one_video_after_another(tmp_path: Path) -> None:
+    """``hmvfas dms FOLDER`` with ``batch_videos = 8`` (lockstep in a spawned worker) against the default, one
+    video after another (``batch_videos = 1``)."""
     folder = tmp_path / "videos"
     folder.mkdir()
     for c in CLIPS:
         (folder / c).symlink_to(SAMPLES / c)
-    default = load_config(None)
-    assert default.pipeline.batch_videos == 8 and lockstep_capable(default)
-    side = run_batch(folder, tmp_path / "default", default, jobs=1, device="cpu", progress=False)
+    side_cfg = load_config(overrides=["pipeline.batch_videos=8"])
+    assert lockstep_capable(side_cfg) and not lockstep_capable(load_config(None))  # the default: one by one
+    side = run_batch(folder, tmp_path / "default", side_cfg, jobs=1, device="cpu", progress=False)
     alone = run_batch(
         folder,
         tmp_path / "alone",
-        load_config(overrides=["pipeline.batch_videos=1"]),
+        load_config(None),
         jobs=1,
         device="cpu",
         progress=False,
