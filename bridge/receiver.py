@@ -138,7 +138,11 @@ class DriverStateReceiver:
             self._s.rejects.accept(msg.schema)
             verdict = self._s.follow.accept(msg.source_id, msg.seq, now)
             if not verdict.accept:
-                if now - self._last_follow_log_s > 1.0:  # rate-limited: at most one line a second
+                if verdict.reason == "duplicate":
+                    # the same message twice is expected once per vision start (the queryable's answer to the
+                    # controller's request for the latest estimate, and the subscription): counted, not alarming
+                    log.debug("dropped duplicate driver-state seq %d from %s", msg.seq, msg.source_id)
+                elif now - self._last_follow_log_s > 1.0:  # rate-limited: at most one line a second
                     self._last_follow_log_s = now
                     log.warning("dropped driver-state seq %d from %s: %s", msg.seq, msg.source_id, verdict.reason)
                 return None

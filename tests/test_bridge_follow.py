@@ -3,8 +3,10 @@ sequence attacks of issue 12 replayed against the receiver (simulated clock, no 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
+import pytest
 import zenoh
 
 from bridge import keys
@@ -168,3 +170,18 @@ def test_forged_first_source_blocks_the_real_one_only_until_it_falls_silent() ->
     assert accepted == 30 - int(policy.takeover_after_s / PERIOD_S)
     st = rx.stats()
     assert st["second_source"] == int(policy.takeover_after_s / PERIOD_S) and st["source_id"] == REAL
+
+
+def test_the_same_message_twice_is_counted_quietly_but_a_replay_warns(caplog: pytest.LogCaptureFixture) -> None:
+    """Each vision start delivers its latest message twice (the queryable's answer and the subscription): the
+    second copy is dropped and counted as a duplicate without a warning; an older seq (a replay) still warns."""
+    rx, clock = _receiver()
+    assert _real(rx, clock, range(0, 5)) == 5
+    with caplog.at_level(logging.DEBUG, logger="hmvfas"):
+        assert rx.handle_payload(_msg(4, REAL, 1.2)) is None  # seq 4 again
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+        clock.t += 2.0  # past the one-line-a-second limit of the warnings
+        assert rx.handle_payload(_msg(1, REAL, 1.2)) is None  # an old seq
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 1 and "replay" in warnings[0]
+    assert (rx.stats()["duplicates"], rx.stats()["out_of_order"]) == (1, 1)
