@@ -131,6 +131,7 @@ def replay_control(
     duration: float | None = None,
     stale_limit: float | None = None,
     loop_trace: bool = False,
+    trace_start: str = "first-row",
     vehicle: str | None = None,
     bridge_config: Path | None = None,
     recording: RecordingConfig | None = None,
@@ -141,7 +142,7 @@ def replay_control(
 
     from bridge.recording import ControlRecorder
     from control.csvio import read_reaction_trace
-    from control.replay import replay_schedule, shortfall_warning
+    from control.replay import replay_schedule, shortfall_warning, start_trace
     from control.watchdog import Watchdog
 
     check_out_dir(out)
@@ -151,7 +152,7 @@ def replay_control(
     loop = _build_loop(scenario, controller, config, duration)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
-    trace = read_reaction_trace(reaction_trace)
+    trace = start_trace(read_reaction_trace(reaction_trace), trace_start)
     writer = TraceWriter(out / TRACE_CSV, loop.gain_names)
     with _discard_on_error(writer), ControlRecorder(recording or RecordingConfig()) as recorder:
         logger = recorder if recorder.enabled else None
@@ -183,6 +184,7 @@ def main_control(args: argparse.Namespace) -> int:
             duration=args.duration,
             stale_limit=args.stale_limit,
             loop_trace=args.loop_trace,
+            trace_start=args.trace_start,
             vehicle=args.vehicle,
             bridge_config=args.bridge_config,
             recording=config_from_args(args),

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from control.errors import ControlError
-from control.types import MODES, gain_names
+from control.types import MODES, TRACE_STARTS, gain_names
 
 if TYPE_CHECKING:
     from control.params import ControlConfig
@@ -75,6 +75,14 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="with --reaction-trace: R unknown (fail-safe) where the newest known R is older than S s "
         "(a gap in the trace; default 0.5, the controller's [bridge] stale_limit_s)",
+    )
+    p.add_argument(
+        "--trace-start",
+        choices=TRACE_STARTS,
+        default="first-row",
+        help="with --reaction-trace: t = 0 at the trace's first row (default; a calibration at its start runs in "
+        "fail-safe) or at its first known R (the rows before it dropped: as a live controller that waited for "
+        "its first valid estimate); the same option as hmvfas control's",
     )
     p.add_argument("--out", default=None, metavar="DIR", help="write per-run trace CSVs, plots, table, JSON")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
@@ -184,7 +192,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not (math.isfinite(stale) and stale > 0.0):
         raise ControlError(f"--stale-limit must be a positive number of seconds, got {stale}")
     scenarios = build_scenarios(
-        args.scenario, cfg, _reaction_times(args.reaction_time), args.reaction_trace, stale_limit_s=stale
+        args.scenario,
+        cfg,
+        _reaction_times(args.reaction_time),
+        args.reaction_trace,
+        stale_limit_s=stale,
+        trace_start=args.trace_start,
     )
     for sc in scenarios:
         if sc.warning:

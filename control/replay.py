@@ -3,9 +3,13 @@
 
 Rules, for step times ``t`` of the scenario:
 
-- **time origin**: the trace's first row is t = 0 (whatever its timestamp says; a dms ``frames.csv`` starts at
-  the clip's clock). Rows before the first known R are kept: R is unknown there (fail-safe), as for a live
-  controller whose vision process is still calibrating.
+- **time origin** (``start``, :data:`TRACE_STARTS`): ``first-row`` (the default): the trace's first row is t = 0
+  (whatever its timestamp says; a dms ``frames.csv`` starts at the clip's clock) and the rows before the first
+  known R are kept: R is unknown there (fail-safe), the scenario runs through the calibration.
+  ``first-estimate``: t = 0 at the first row with a known R, the rows before it dropped (:func:`start_trace`): what
+  a live controller saw that waited for its first valid estimate before its scenario started (``hmvfas run``,
+  ``hmvfas control --wait-for-vision``), so the replay of a live run's ``frames.csv`` starts where the live run
+  did (``hmvfas demo`` compares the two). A trace without any known R starts at its first row either way.
 - **inside the trace**: R is the newest row at or before t (zero-order hold), unknown where that row's R is
   empty/NaN, and unknown where the newest *known* R is older than ``stale_limit_s`` (a gap in the trace: the
   live watchdog's rule, :func:`control.watchdog.assess`).
@@ -30,7 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.csvio import ReactionTrace
-from control.types import DriverCondition
+from control.errors import ControlError
+from control.types import TRACE_STARTS, DriverCondition
 
 DEFAULT_STALE_LIMIT_S = 0.5  # the same default as [bridge] stale_limit_s (a test keeps them equal)
 _EPS_S = 1e-9  # a row at t counts at step time t (float noise of k * dt)
@@ -51,6 +56,23 @@ class ReplaySchedule:
     span_s: float
     stale_limit_s: float
     condition_row: NDArray[np.int64]  # the row whose driver condition the step gets, -1: none (see the rules)
+
+
+def start_trace(trace: ReactionTrace, start: str = "first-row") -> ReactionTrace:
+    """The trace from its time origin (see the module's rules): unchanged for ``first-row``; for
+    ``first-estimate`` the rows from the first known R on, their times shifted so that it is t = 0."""
+    if start not in TRACE_STARTS:
+        raise ControlError(f"unknown trace start {start!r}: choose one of {', '.join(TRACE_STARTS)}")
+    known = np.flatnonzero(np.isfinite(trace.r_s))
+    if start == "first-row" or known.size == 0 or known[0] == 0:
+        return trace
+    i = int(known[0])
+    return ReactionTrace(
+        t_s=trace.t_s[i:] - trace.t_s[i],
+        r_s=trace.r_s[i:],
+        source=trace.source,
+        conditions=None if trace.conditions is None else trace.conditions[i:],
+    )
 
 
 def trace_span_s(trace: ReactionTrace, single_row_period_s: float = DEFAULT_STALE_LIMIT_S) -> float:

@@ -14,7 +14,13 @@ from control.csvio import ReactionTrace, read_lead_csv, read_reaction_trace
 from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead, resample_lead
 from control.params import ControlConfig
-from control.replay import DEFAULT_STALE_LIMIT_S, replay_schedule, shortfall_warning, step_conditions
+from control.replay import (
+    DEFAULT_STALE_LIMIT_S,
+    replay_schedule,
+    shortfall_warning,
+    start_trace,
+    step_conditions,
+)
 from control.types import DriverCondition
 
 SCENARIO_NAMES = ("eq62", "sudden")
@@ -99,6 +105,7 @@ def build_scenarios(
     reaction_times: list[float] | None = None,
     reaction_trace: str | Path | None = None,
     stale_limit_s: float = DEFAULT_STALE_LIMIT_S,
+    trace_start: str = "first-row",
 ) -> list[Scenario]:
     """The runs one CLI invocation asks for (one per reaction time, or one with the trace/sudden schedule)."""
     if reaction_times and reaction_trace is not None:
@@ -113,7 +120,8 @@ def build_scenarios(
         return [sudden_scenario(cfg)]
     lead, own = load_lead(scenario, cfg)
     if reaction_trace is not None:
-        return [trace_scenario(lead, read_reaction_trace(reaction_trace), stale_limit_s=stale_limit_s)]
+        trace = start_trace(read_reaction_trace(reaction_trace), trace_start)
+        return [trace_scenario(lead, trace, stale_limit_s=stale_limit_s)]
     if reaction_times:
         return [constant_scenario(lead, r) for r in reaction_times]
     if own is not None:

@@ -12,6 +12,9 @@ MRM: Mode = "mrm"  # minimum-risk manoeuvre: unresponsive driver, bounded decele
 HELD_STOP: Mode = "held_stop"  # the minimum-risk manoeuvre has stopped the car; held with the hazard flag
 MODES: tuple[Mode, ...] = (NORMAL, FAILSAFE, MRM, HELD_STOP)
 
+# the time origins of a replayed reaction-time trace (``--trace-start`` of simulate and control; control/replay.py)
+TRACE_STARTS: tuple[str, ...] = ("first-row", "first-estimate")
+
 FatigueLevel = Literal["none", "drowsy", "microsleep", "sleep"]
 WarningLevel = Literal["none", "pre_alert", "alert", "critical"]
 FATIGUE_LEVELS: tuple[FatigueLevel, ...] = ("none", "drowsy", "microsleep", "sleep")

@@ -296,3 +296,46 @@ def test_looped_trace_gives_its_states_every_cycle() -> None:
     # 0.2 + 0.5 = 0.7 until row 2 at 0.9, row 2 to the cycle's end (1.35 - 0.9 = 0.45 s, fresh)
     expected = [c if (k % 135) < 20 or (k % 135) >= 90 else None for k in range(300)]
     assert conds == expected
+
+
+def test_first_estimate_start_drops_the_calibration_in_both_replays(tmp_path: Path) -> None:
+    """``--trace-start first-estimate``: t = 0 at the first known R (0.4 s into the trace above). Both replays
+    agree step by step, and equal the default replay of the same file with its calibration rows deleted (the
+    independent expectation: that file's first row is then the first estimate)."""
+    frames = tmp_path / "frames.csv"
+    _frames_csv(frames)
+    with frames.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    trimmed = tmp_path / "trimmed.csv"
+    with trimmed.open("w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows([rows[0], *(r for r in rows[1:] if r[2] != "")])
+    assert len(rows) - 1 - (sum(1 for r in rows[1:] if r[2] != "")) == 10  # 0.4 s at 25 fps dropped
+    cfg_path = tmp_path / "c.toml"
+    cfg_path.write_text("[sim]\nduration_s = 5.0\n")
+    cfg = load_config(cfg_path)
+    (sc,) = build_scenarios("eq62", cfg, reaction_trace=frames, trace_start="first-estimate")
+    (ref,) = build_scenarios("eq62", cfg, reaction_trace=trimmed)
+    sim, sim_ref = run(sc, "a-ftsmc", cfg), run(ref, "a-ftsmc", cfg)
+    assert sc.warning is not None and "covers 2.60 s" in sc.warning  # 3.00 s less the 0.4 s of calibration
+    assert not sim.failsafe[0] and list(sim.failsafe) == list(sim_ref.failsafe)
+    assert np.array_equal(sim["gap_m"], sim_ref["gap_m"]) and np.array_equal(sim["eta"], sim_ref["eta"])
+    for name, path, start in (("a", frames, "first-estimate"), ("b", trimmed, "first-row")):
+        assert replay_control(path, out=tmp_path / name, config=cfg_path, trace_start=start) == 0
+    ctl = [list(csv.DictReader((tmp_path / n / "control_trace.csv").open(newline=""))) for n in ("a", "b")]
+    assert len(ctl[0]) == 500
+    for k in range(500):
+        assert ctl[0][k]["mode"] == ctl[1][k]["mode"] == ("failsafe" if sim.failsafe[k] else "normal"), k
+        assert float(ctl[0][k]["gap_m"]) == float(ctl[1][k]["gap_m"]) == sim["gap_m"][k], k
+
+
+def test_unknown_trace_start_is_one_line() -> None:
+    from control.errors import ControlError
+    from control.replay import start_trace
+
+    tr = ReactionTrace(t_s=np.array([0.0, 0.04]), r_s=np.array([math.nan, 1.0]), source="x")
+    with pytest.raises(ControlError, match="unknown trace start 'middle'"):
+        start_trace(tr, "middle")
+    moved = start_trace(tr, "first-estimate")
+    assert moved.t_s.tolist() == [0.0] and moved.r_s.tolist() == [1.0]
+    none_known = ReactionTrace(t_s=np.array([0.0, 0.04]), r_s=np.array([math.nan, math.nan]), source="y")
+    assert start_trace(none_known, "first-estimate") is none_known  # nothing to start at: the first row

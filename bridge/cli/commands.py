@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import BridgeError
+from control.types import TRACE_STARTS
 from dms.pipeline_cli import add_source_arguments
 
 
@@ -123,6 +124,14 @@ def register(sub: Any) -> None:
     )
     c.add_argument(
         "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
+    )
+    c.add_argument(
+        "--trace-start",
+        choices=TRACE_STARTS,
+        default="first-row",
+        help="with --reaction-trace: t = 0 at the trace's first row (default; a calibration at its start runs in "
+        "fail-safe) or at its first known R (the rows before it dropped: as this live controller, which waits "
+        "for its first valid estimate); the same option as hmvfas simulate's",
     )
     c.add_argument(
         "--wait-for-vision",

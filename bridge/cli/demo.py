@@ -115,10 +115,12 @@ def run_demo(source: str, out: Path, *, duration_s: float = DEMO_DURATION_S, tim
     frames = out / "vision" / "frames.csv"
     _say(
         f"\nhmvfas demo: offline replay of the recorded estimate: hmvfas control --reaction-trace {frames} "
-        f"--scenario eq62 --duration {duration_s:g} --out {out / 'replay'}",
+        f"--scenario eq62 --duration {duration_s:g} --trace-start first-estimate --out {out / 'replay'}",
         prefix=False,
     )
-    rc = replay_control(frames, scenario="eq62", duration=duration_s, out=out / "replay")
+    # the live controller waited for the first valid estimate (the calibration) before its scenario started:
+    # the replay starts at the same point of the trace
+    rc = replay_control(frames, scenario="eq62", duration=duration_s, out=out / "replay", trace_start="first-estimate")
     _print_demo_comparison(out)
     print(f"\nhmvfas demo: controller study  {out / 'simulate'}/table.txt, eq62_R*.png, per-run trace CSVs")
     print(f"hmvfas demo: Rerun recording  {rrd}   (view: .venv/bin/rerun {rrd})")
