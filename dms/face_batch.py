@@ -7,7 +7,7 @@ chosen detection and, with FaceMesh and ``[face] refine_eyes``, the eye crops fr
 of a recorded file can go through each network together: the detector on all frames of a batch, then the
 landmark net on every frame with a face, then (FaceMesh + iris) the iris net on both eyes of every accepted
 frame. One network call per batch instead of per frame amortises the per-operator overhead of these small
-networks on one core (models/batch.py, models/attention_batch.py).
+networks on one core (models/batch.py; the pipelines' ``detect_batch`` / ``landmarks_batch``).
 
 ``BatchedFaceStage.process_batch(frames)`` returns, for each frame, the ``FrameResult`` that
 ``FaceStage.process`` gives for it right after ``FaceStage.reset()`` (what the per_frame pipeline calls): the
@@ -24,8 +24,7 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.face import FaceStage, landmark_box, prepare_frame, select_driver
-from models import attention_batch
-from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionPipeline
+from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE
 from models.detection import Detection
 from models.pipeline import MeshResult
 from models.roi import Roi, roi_from_keypoints
@@ -59,16 +58,10 @@ class BatchedFaceStage:
         return stage.config.landmark_model in ("attention", "facemesh")
 
     def _detect(self, frames: Sequence[np.ndarray]) -> list[list[Detection]]:
-        pipeline = self.stage.pipeline
-        if isinstance(pipeline, AttentionPipeline):
-            return attention_batch.detect_batch(pipeline, frames)
-        return pipeline.detect_batch(frames)
+        return self.stage.pipeline.detect_batch(frames)
 
     def _landmarks(self, frames: Sequence[np.ndarray], rois: Sequence[Roi]) -> list[MeshResult]:
-        pipeline = self.stage.pipeline
-        if isinstance(pipeline, AttentionPipeline):
-            return attention_batch.landmarks_batch(pipeline, frames, rois)
-        return pipeline.landmarks_batch(frames, rois)
+        return self.stage.pipeline.landmarks_batch(frames, rois)
 
     def process_batch(self, frames_bgr: Sequence[np.ndarray]) -> list[FrameResult]:
         """One ``FrameResult`` per input frame, in order (an invalid frame gives its ``no_face`` result)."""

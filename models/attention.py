@@ -13,6 +13,7 @@ The crop, ROI and projection are the FaceMesh ones (models/roi.py); ``AttentionP
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol, cast
 
@@ -135,15 +136,27 @@ class AttentionPipeline(FacePipeline):
         self.attention = attention
         self._input = np.empty((1, 192, 192, 3), dtype=np.float32)  # reused: one allocation, not one per frame
 
-    def detect(self, frame_bgr: np.ndarray) -> list[det.Detection]:
-        rgb, lb = det.letterbox_mediapipe(frame_bgr)
-        reg, logits = self.backend.detector(det.to_input_tensor(rgb, -1.0, 1.0))
-        boxes, kps, scores = det.decode(reg, logits, self.anchors, self.min_score)
-        boxes, kps, scores = det.weighted_nms(boxes, kps, scores, self.nms_iou)
-        return det.detections_in_frame(boxes, kps, scores, lb)
+    def letterbox(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, det.Letterbox]:
+        return det.letterbox_mediapipe(frame_bgr)  # detect and detect_batch: MediaPipe's letterbox
 
     def landmarks(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
         patch = roi_mod.crop_mediapipe(frame_bgr, roi)
         np.multiply(patch, np.float32(1.0 / 255.0), out=self._input[0])  # det.to_input_tensor(patch, 0, 1)
         raw, logits = self.attention.attention_mesh(self._input)
         return MeshResult(roi_mod.project_landmarks(raw[0], roi), sigmoid(float(logits[0])), roi)
+
+    def landmarks_batch(self, frames_bgr: Sequence[np.ndarray], rois: Sequence[Roi]) -> list[MeshResult]:
+        """``landmarks`` of frame i in ROI i for every i, the attention mesh run once on all the crops (the same
+        pre-processing; a sample's outputs do not depend on the batch on the CPU, models/batch.py)."""
+        if len(frames_bgr) != len(rois):
+            raise ValueError(f"{len(frames_bgr)} frames but {len(rois)} ROIs")
+        if not frames_bgr:
+            return []
+        x = np.empty((len(frames_bgr), *self._input.shape[1:]), dtype=np.float32)
+        for i, (frame, roi) in enumerate(zip(frames_bgr, rois, strict=True)):
+            np.multiply(roi_mod.crop_mediapipe(frame, roi), np.float32(1.0 / 255.0), out=x[i])
+        raws, logits = self.attention.attention_mesh(x)
+        return [
+            MeshResult(roi_mod.project_landmarks(raw, roi), sigmoid(float(logit)), roi)
+            for raw, logit, roi in zip(raws, logits, rois, strict=True)
+        ]

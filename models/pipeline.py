@@ -132,9 +132,13 @@ class FacePipeline:
         self.nms_iou = float(nms_iou)
         self.anchors = det.ssd_anchors()
 
+    def letterbox(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, det.Letterbox]:
+        """The detector's input image and its letterbox (the attention pipeline uses MediaPipe's)."""
+        return det.letterbox(frame_bgr)
+
     def detect(self, frame_bgr: np.ndarray) -> list[Detection]:
         """All faces scoring above ``min_score`` after weighted NMS, best score first, in frame pixels."""
-        rgb, lb = det.letterbox(frame_bgr)
+        rgb, lb = self.letterbox(frame_bgr)
         reg, logits = self.backend.detector(det.to_input_tensor(rgb, -1.0, 1.0))
         boxes, kps, scores = det.decode(reg, logits, self.anchors, self.min_score)
         boxes, kps, scores = det.weighted_nms(boxes, kps, scores, self.nms_iou)
@@ -150,7 +154,7 @@ class FacePipeline:
         batched form); the same detections as frame-by-frame calls."""
         if not isinstance(self.backend, BatchInferenceBackend) or not frames_bgr:
             return [self.detect(f) for f in frames_bgr]
-        boxes = [det.letterbox(f) for f in frames_bgr]
+        boxes = [self.letterbox(f) for f in frames_bgr]
         x = np.concatenate([det.to_input_tensor(rgb, -1.0, 1.0) for rgb, _ in boxes])
         regs, logits = self.backend.detector_batch(x)
         out = []
