@@ -2,7 +2,7 @@
 ``--cluster local:2`` (Dask), side by side in interleaved rounds; reports frames/s and the ratios.
 
 The goal for the Dask engine: throughput within 10 % of ``--jobs 2`` on this machine (the engine costs little).
-Lockstep (dms/lockstep.py, ``[pipeline] batch_videos``, default 1): ``--jobs 1`` pinned to one core with
+Lockstep (dms/batch/lockstep.py, ``[pipeline] batch_videos``, default 1): ``--jobs 1`` pinned to one core with
 ``batch_videos=8`` (videos side by side, the attention mesh batched across them) against ``batch_videos=1`` (one
 video after another, the default), same results; the ratio is what batching across videos buys a folder run on
 one core.

@@ -254,7 +254,7 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
       ``hmvfas dms FILE`` runs; the reference of the ratios;
     - ``per_frame`` batch B: the per_frame face mode (detector on every frame), B = 1 frame by frame
       (``process`` after ``reset``), else ``BatchedFaceStage`` on consecutive chunks of B frames;
-    - ``lockstep`` B (a folder run's default, dms/lockstep.py): the frames split into B "videos", each tracked on
+    - ``lockstep`` B (a folder run's default, dms/batch/lockstep.py): the frames split into B "videos", each tracked on
       its own ``FaceStage`` in a thread, their network calls batched across the videos (``[pipeline]
       batch_videos``)."""
     os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
@@ -264,9 +264,9 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
 
     torch.set_num_threads(threads)
     cv2.setNumThreads(1)
+    from dms.batch.face_batch import BatchedFaceStage
+    from dms.batch.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from dms.face import FaceStage, FaceStageConfig
-    from dms.face_batch import BatchedFaceStage
-    from dms.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from models.attention import AttentionPipeline
     from models.pipeline import TorchBackend
 

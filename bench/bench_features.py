@@ -13,7 +13,7 @@ from dms.estimator import FuzzyReactionEstimator
 from dms.features import compute_frame_features
 from dms.gaze import frame_gaze
 from dms.state.driver_states import DriverStatesTracker
-from dms.temporal import DriverMonitor
+from dms.state.temporal import DriverMonitor
 from models.types import LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
 GOAL_US = 200.0

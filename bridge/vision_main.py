@@ -31,7 +31,7 @@ from bridge.vision_node import VisionPublisher
 from bridge.zsession import open_session, settings_from_args
 from dms.pipeline import DmsPipeline, PipelineItem
 from dms.session import StopFlag, parse_source
-from dms.temporal import DriverEvent
+from dms.state.temporal import DriverEvent
 
 log = logging.getLogger("hmvfas.vision")
 

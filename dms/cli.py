@@ -6,7 +6,8 @@ from typing import Any
 
 
 def register(sub: Any) -> None:
-    from dms import eval_cli, pipeline_cli
+    from dms import pipeline_cli
+    from dms.eval import cli as eval_cli
 
     pipeline_cli.register(sub)
     eval_cli.register(sub)

@@ -2,7 +2,7 @@
 
 The defaults live once, in the dataclasses (each setting with its unit and range): :class:`SourceConfig`
 ``[source]``, :class:`PipelineConfig` ``[pipeline]``, ``dms.face.FaceStageConfig`` ``[face]``,
-``dms.temporal.TemporalConfig`` ``[temporal]``, ``dms.state.states_config.DriverStatesConfig`` ``[states]``
+``dms.state.temporal.TemporalConfig`` ``[temporal]``, ``dms.state.states_config.DriverStatesConfig`` ``[states]``
 and :class:`EstimatorConfig` ``[estimator]``. A user file
 (``--config PATH.toml``) and ``--set table.key=value`` override any subset through :mod:`control.infra.tomlconfig`:
 a misspelt key, a wrong type or a value out of range is a one-line :class:`DmsError`.
@@ -22,7 +22,7 @@ from dms.errors import DmsError
 if TYPE_CHECKING:
     from dms.face import FaceStageConfig
     from dms.state.states_config import DriverStatesConfig
-    from dms.temporal import TemporalConfig
+    from dms.state.temporal import TemporalConfig
 
 HEADER = (
     "HM-VFAS driver-monitoring configuration (hmvfas dms / vision / eval --config FILE.toml).\n"
@@ -95,7 +95,7 @@ def _default_face() -> FaceStageConfig:
 
 
 def _default_temporal() -> TemporalConfig:
-    from dms.temporal import TemporalConfig
+    from dms.state.temporal import TemporalConfig
 
     return TemporalConfig()
 

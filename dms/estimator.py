@@ -20,7 +20,7 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.features import FrameFeatures
-from dms.temporal import TemporalState
+from dms.state.temporal import TemporalState
 from dms.types import UnknownReason
 
 DEFAULT_RULES_PATH = Path(__file__).resolve().parent / "fuzzy_rules.toml"

@@ -1,7 +1,7 @@
 """Per-frame driver features from one frame's landmarks (paper Appendix, Algorithm 1, plus head pose).
 
 Pure functions of the landmarks of ONE frame; everything that needs time or a per-driver baseline lives
-in :mod:`dms.temporal`.
+in :mod:`dms.state.temporal`.
 
 - EFV (eye feature vector, the eye aspect ratio): ``(|p2-p6| + |p3-p5|) / (2 |p1-p4|)`` on the six eye
   points in dlib order (corner, two upper, corner, two lower). Dimensionless; about 0.25-0.35 for an

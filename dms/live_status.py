@@ -15,7 +15,7 @@ from control.infra.statusline import RateMeter, StatusLine, fmt_seconds
 if TYPE_CHECKING:
     from dms.pipeline import PipelineItem
     from dms.records import FrameRecord
-    from dms.temporal import DriverEvent
+    from dms.state.temporal import DriverEvent
 
 
 def status_text(record: FrameRecord, fps: float | None) -> str:

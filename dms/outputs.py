@@ -37,7 +37,7 @@ from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
 from dms.state.driver_states import FATIGUE_LEVELS, StateEvent
-from dms.temporal import DriverEvent
+from dms.state.temporal import DriverEvent
 from models.types import FrameResult
 
 FRAMES_CSV = "frames.csv"

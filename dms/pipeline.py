@@ -24,7 +24,7 @@ makes each result a pure function of the frame. The windowed temporal columns (P
 R) integrate over the frames that were processed, so they agree exactly only where no frame was dropped.
 
 Batching: a recorded source (not live, not a camera) in per_frame mode runs the face stage on ``[pipeline]
-batch_frames`` frames at a time (:mod:`dms.face_batch`), with the same results as frame by frame; features,
+batch_frames`` frames at a time (:mod:`dms.batch.face_batch`), with the same results as frame by frame; features,
 temporal state, estimate and the yielded items stay per frame.
 """
 
@@ -48,7 +48,7 @@ from dms.gaze import frame_gaze
 from dms.records import STATUS_COLUMNS, FrameRecord
 from dms.sources import CaptureFactory, Frame, FrameSource, open_source
 from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
-from dms.temporal import DriverEvent, TemporalState
+from dms.state.temporal import DriverEvent, TemporalState
 from models.types import FrameResult
 
 if TYPE_CHECKING:
@@ -68,7 +68,7 @@ class BatchFaceStageLike(Protocol):
 
 
 class MonitorLike(Protocol):
-    """``dms.temporal.DriverMonitor``."""
+    """``dms.state.temporal.DriverMonitor``."""
 
     def update(
         self, timestamp_s: float, features: FrameFeatures | None, frame_index: int | None = None
@@ -130,7 +130,7 @@ def _build_estimator(cfg: DmsConfig) -> EstimatorLike:
 
 
 def _build_monitor(cfg: DmsConfig) -> MonitorLike:
-    from dms.temporal import DriverMonitor
+    from dms.state.temporal import DriverMonitor
 
     mon: MonitorLike = DriverMonitor(cfg.temporal)
     return mon
@@ -170,12 +170,12 @@ class DmsPipeline:
         self.features_fn = features_fn or _compute_features
         self.per_frame_face = self.config.pipeline.face_mode == "per_frame"
         self.batch_frames = self.config.pipeline.batch_frames
-        # recorded sources in per_frame mode go through the networks in batches (dms/face_batch.py); an
+        # recorded sources in per_frame mode go through the networks in batches (dms/batch/face_batch.py); an
         # injected stage that is not a FaceStage runs frame by frame
         self.batched_face: BatchFaceStageLike | None = None
         if self.per_frame_face and self.batch_frames > 1:
+            from dms.batch.face_batch import BatchedFaceStage
             from dms.face import FaceStage
-            from dms.face_batch import BatchedFaceStage
 
             if isinstance(self.face_stage, FaceStage) and BatchedFaceStage.supports(self.face_stage):
                 self.batched_face = BatchedFaceStage(self.face_stage)

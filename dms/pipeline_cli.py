@@ -166,7 +166,7 @@ def handle(args: argparse.Namespace) -> int:
     if problem is not None:  # refused before any frame is read
         raise DmsError(problem)
     if source.path is not None:
-        from dms.batch import find_videos
+        from dms.batch.run import find_videos
         from dms.sources import list_images, list_videos
 
         if source.path.is_dir():
@@ -222,7 +222,7 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -> int:
-    from dms.batch import format_table, run_batch
+    from dms.batch.run import format_table, run_batch
 
     if args.live or args.loop:
         from dms.errors import DmsError

@@ -23,7 +23,7 @@ from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.pipeline import DmsPipeline, PipelineItem, open_pipeline_source
 from dms.sources import CaptureFactory
-from dms.temporal import DriverEvent
+from dms.state.temporal import DriverEvent
 
 
 @dataclass(frozen=True)

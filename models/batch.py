@@ -2,8 +2,8 @@
 memory) and returns a tuple of tensors with the batch first runs on N inputs in one call.
 
 The per-operator cost (dispatch, oneDNN/BLAS call overhead) is paid once per call instead of once per frame,
-which is what the batched face stage of recorded files (dms/face_batch.py, per_frame mode) and the lockstep of
-a folder's videos (dms/lockstep.py, tracking mode) amortise. A sample's outputs do not depend on the other
+which is what the batched face stage of recorded files (dms/batch/face_batch.py, per_frame mode) and the lockstep of
+a folder's videos (dms/batch/lockstep.py, tracking mode) amortise. A sample's outputs do not depend on the other
 samples in the call: the networks keep every step per sample (the native kernels loop over samples; GEMMs with
 few rows per sample run one product per sample, models.layers.per_sample_gemm, and in the attention mesh's fused
 sub-networks one product per stream and sample, models.streams.stream_product), so a batch of N gives exactly

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from dms.batch import format_table, run_batch
+from dms.batch.run import format_table, run_batch
 from dms.config import load_config
 from dms.errors import DmsError
 from dms.outputs import read_frames_csv

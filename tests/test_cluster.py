@@ -17,8 +17,8 @@ from pathlib import Path
 import cv2
 import pytest
 
-from dms.batch import find_videos, natural_key, plan_jobs, printable_path, run_batch
-from dms.cluster import ClusterSpec, parse_cluster_spec
+from dms.batch.cluster import ClusterSpec, parse_cluster_spec
+from dms.batch.run import find_videos, natural_key, plan_jobs, printable_path, run_batch
 from dms.config import load_config
 from dms.errors import DmsError
 from dms.outputs import read_frames_csv
@@ -196,7 +196,7 @@ def test_killed_worker_video_is_rescheduled(tree: Path, tmp_path: Path) -> None:
 
 
 def test_unreachable_scheduler_is_one_line(tree: Path, tmp_path: Path) -> None:
-    from dms import cluster
+    from dms.batch import cluster
 
     with pytest.raises(DmsError, match="cannot reach the Dask scheduler tcp://127.0.0.1:9"):
         with cluster.open_client(parse_cluster_spec("tcp://127.0.0.1:9"), timeout_s=2):

@@ -16,7 +16,7 @@ import numpy as np
 from bridge.controller_main import trace_csv
 from bridge.schema import ControlStateMsg
 from control.csvio import write_csv_atomic
-from dms.batch import _csv_cell
+from dms.batch.run import _csv_cell
 from dms.records import COLUMNS, FrameRecord
 
 N = 300

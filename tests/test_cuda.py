@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from dms.batch import BatchJob, _spread_devices
+from dms.batch.job import BatchJob
+from dms.batch.run import _spread_devices
 from dms.config import load_config
 from dms.face import FaceStage, FaceStageConfig
 from models.device import select_device

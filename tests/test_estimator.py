@@ -16,7 +16,7 @@ import simpful  # test-only dev dependency (pyproject [dev])
 from dms.errors import DmsError
 from dms.estimator import DEFAULT_RULES_PATH, FuzzyReactionEstimator, load_rule_base, parse_rule_base
 from dms.features import FrameFeatures
-from dms.temporal import TemporalState
+from dms.state.temporal import TemporalState
 
 FEAT = FrameFeatures(0.3, 0.3, 0.3, 0.05, 2.0, 0.0, 0.0, 0.0, 80.0, 1.0)
 
@@ -249,7 +249,7 @@ def test_missing_rule_file() -> None:
 def _drive(
     signal: Callable[[float], FrameFeatures], duration_s: float, fps: float = 30.0
 ) -> list[float | None]:
-    from dms.temporal import DriverMonitor
+    from dms.state.temporal import DriverMonitor
 
     mon = DriverMonitor()
     est = FuzzyReactionEstimator.from_toml()

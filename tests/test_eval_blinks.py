@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dms.errors import DmsError
-from dms.eval_blinks import (
+from dms.eval.blinks import (
     ClipLabels,
     ClipScore,
     LabelSpec,
@@ -25,8 +25,8 @@ from dms.eval_blinks import (
     tag_to_video_frame,
     trace_clip,
 )
-from dms.eval_match import Interval, Span, match_events
-from dms.eval_report import report_json, report_text, worst_clips
+from dms.eval.match import Interval, Span, match_events
+from dms.eval.report import report_json, report_text, worst_clips
 from dms.labels import LabelInterval, TagAnnotation
 from models.types import FrameResult
 from tests.data_paths import SHARED_DATA

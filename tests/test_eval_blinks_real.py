@@ -13,14 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dms import eval_blinks, eval_cli, eval_jobs
 from dms.errors import DmsError
 from dms.estimator import FuzzyReactionEstimator
-from dms.eval_blinks import ClipScore, ClipTrace, LabelSpec, labels_from_tag, rebuilt_frames, score_trace, trace_clip
-from dms.eval_match import match_events
+from dms.eval import blinks as eval_blinks
+from dms.eval import cli as eval_cli
+from dms.eval import jobs as eval_jobs
+from dms.eval.blinks import ClipScore, ClipTrace, LabelSpec, labels_from_tag, rebuilt_frames, score_trace, trace_clip
+from dms.eval.match import match_events
 from dms.features import compute_frame_features
 from dms.labels import read_tag
-from dms.temporal import DriverEvent, DriverMonitor
+from dms.state.temporal import DriverEvent, DriverMonitor
 from models.types import FrameResult
 from tests.data_paths import SHARED_DATA
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from bridge.cli import build_parser, main
-from dms import eval_jobs
+from dms.eval import jobs as eval_jobs
 from tests.test_eval_fakes import FakeFace, write_video
 
 

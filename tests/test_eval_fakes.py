@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dms.eval_blinks import FrameProcessor
+from dms.eval.blinks import FrameProcessor
 from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
 FPS = 30.0

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from dms.errors import DmsError
-from dms.eval_blinks import BLINK_KINDS, LabelSpec, score_trace
-from dms.eval_jobs import run_traces
-from dms.eval_report import report_json
-from dms.temporal import TemporalConfig
+from dms.eval.blinks import BLINK_KINDS, LabelSpec, score_trace
+from dms.eval.jobs import run_traces
+from dms.eval.report import report_json
+from dms.state.temporal import TemporalConfig
 from tests.data_paths import SHARED_DATA
 from tests.test_eval_fakes import FakeFace, write_video
 

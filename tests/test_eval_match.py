@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from dms.eval_match import Interval, Span, f1_score, match_events, maximum_matching, ratio
+from dms.eval.match import Interval, Span, f1_score, match_events, maximum_matching, ratio
 
 
 def iv(a: int, b: int, kind: str = "blink") -> Interval:

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import torch
 
+from dms.batch.face_batch import BatchedFaceStage
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig
-from dms.face_batch import BatchedFaceStage
 from dms.pipeline import DmsPipeline
 from dms.session import SourceSpec, run_session
 from models import native

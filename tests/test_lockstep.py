@@ -1,4 +1,4 @@
-"""Lockstep (dms/lockstep.py): network calls of several threads merged into batches only when every live thread
+"""Lockstep (dms/batch/lockstep.py): network calls of several threads merged into batches only when every live thread
 waits, each thread getting its own outputs; videos tracked side by side give exactly the results of running each
 alone (FrameResults, and frames.csv rows and events of a folder run)."""
 
@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-from dms.batch import lockstep_capable, lockstep_groups, plan_jobs, run_batch, run_job, run_lockstep_jobs
+from dms.batch.lockstep import DETECTOR, MESH, Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
+from dms.batch.run import lockstep_capable, lockstep_groups, plan_jobs, run_batch, run_job, run_lockstep_jobs
 from dms.config import load_config
 from dms.face import FaceStage, FaceStageConfig
-from dms.lockstep import DETECTOR, MESH, Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
 from models.attention import AttentionPipeline
 from models.pipeline import BatchInferenceBackend
 from models.types import FrameResult
@@ -40,7 +40,7 @@ def _double(x: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _threads(n: int, target: Any) -> None:
-    """Run target(i) for i < n in threads with this thread's torch thread count (as dms.batch does: OpenMP's
+    """Run target(i) for i < n in threads with this thread's torch thread count (as dms.batch.run does: OpenMP's
     count is per thread)."""
     per_op = torch.get_num_threads()
 

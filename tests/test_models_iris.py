@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dms.errors import DmsError
-from dms.eval_blinks import read_tag, rebuilt_frames, tag_to_video_frame
+from dms.eval.blinks import read_tag, rebuilt_frames, tag_to_video_frame
 from dms.face import FaceStage, FaceStageConfig
 from dms.features import eye_feature_vector
 from models import convert

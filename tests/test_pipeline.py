@@ -21,7 +21,7 @@ from dms.outputs import RunWriter, percentiles, read_frames_csv
 from dms.pipeline import DmsPipeline, iter_pipeline, iter_records
 from dms.records import COLUMNS, PER_FRAME_COLUMNS, FrameRecord
 from dms.session import SourceSpec, StopFlag, run_session
-from dms.temporal import DriverEvent
+from dms.state.temporal import DriverEvent
 from tests.data_paths import SAMPLES, TEST_DATA
 
 VIDEOS = SAMPLES

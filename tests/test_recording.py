@@ -33,7 +33,7 @@ from bridge.recording.images import blur_face
 from bridge.recording.vision import event_text
 from bridge.recording.worker import LogWorker
 from dms.outputs import RunWriter, read_frames_csv
-from dms.temporal import DriverEvent
+from dms.state.temporal import DriverEvent
 from tests.recording_support import (
     NO_FACE_FRAMES,
     face_box,

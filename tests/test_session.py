@@ -14,7 +14,7 @@ from dms.config import load_config
 from dms.features import FrameFeatures
 from dms.pipeline import DmsPipeline, PipelineItem
 from dms.session import SourceSpec, StopFlag, run_session
-from dms.temporal import DriverEvent, DriverMonitor, TemporalState
+from dms.state.temporal import DriverEvent, DriverMonitor, TemporalState
 from models.types import FrameResult
 
 N_FRAMES = 12

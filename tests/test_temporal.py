@@ -9,7 +9,7 @@ import pytest
 
 from dms.errors import DmsError
 from dms.features import FrameFeatures
-from dms.temporal import DriverEvent, DriverMonitor, TemporalConfig, TemporalState, count_reversals
+from dms.state.temporal import DriverEvent, DriverMonitor, TemporalConfig, TemporalState, count_reversals
 
 OPEN = 0.30  # open-eye EFV of the synthetic driver
 SHUT = 0.10  # EFV with the eyes shut (closure = 1 with the default closed_eye_ratio 0.45)

@@ -3,7 +3,7 @@
 ``log(record, frame_image_bgr, face_result)`` is called on the hot path: it only takes the wall time, copies
 the frame reference into a queue item and returns. The worker thread blurs (``--blur-faces``), JPEG-encodes
 and logs. ``record`` is a ``dms.records.FrameRecord`` (one row of frames.csv), ``face_result`` a
-``models.types.FrameResult`` and the events ``dms.temporal.DriverEvent``s; each entity's leaf is the
+``models.types.FrameResult`` and the events ``dms.state.temporal.DriverEvent``s; each entity's leaf is the
 FrameRecord field it shows.
 """
 
@@ -22,7 +22,7 @@ from bridge.recording.config import RecordingConfig
 from bridge.recording.images import blur_face, encode_jpeg
 from dms.records import FrameRecord
 from dms.state.driver_states import StateEvent
-from dms.temporal import DriverEvent
+from dms.state.temporal import DriverEvent
 from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
 if TYPE_CHECKING:

@@ -1,4 +1,4 @@
-"""The parts of the temporal driver state, each with one job, behind :class:`dms.temporal.DriverMonitor`.
+"""The parts of the temporal driver state, each with one job, behind :class:`dms.state.temporal.DriverMonitor`.
 
 - :mod:`dms.state.config`: :class:`TemporalConfig`, the thresholds and windows (``[temporal]``);
 - :mod:`dms.state.events`: :class:`DriverEvent` (a completed event) and the open :class:`Episode`;

@@ -1,7 +1,7 @@
 """Driver states with timing: distraction, fatigue levels, unobserved, unresponsive, awareness and warnings.
 
-:class:`DriverStatesTracker` runs after :class:`dms.temporal.DriverMonitor` on every frame and turns its
-:class:`~dms.temporal.TemporalState`, the frame's gaze (:mod:`dms.gaze`) and the completed eye events into one
+:class:`DriverStatesTracker` runs after :class:`dms.state.temporal.DriverMonitor` on every frame and turns its
+:class:`~dms.state.temporal.TemporalState`, the frame's gaze (:mod:`dms.gaze`) and the completed eye events into one
 :class:`DriverStatus` per frame (a frozen record a bus message can copy field by field) and :class:`StateEvent` s
 with onset and offset. Thresholds: :class:`dms.state.states_config.DriverStatesConfig` (``[states]``).
 
@@ -43,7 +43,7 @@ from dms.state.awareness import (
 )
 from dms.state.events import DriverEvent
 from dms.state.states_config import DriverStatesConfig
-from dms.temporal import TemporalState
+from dms.state.temporal import TemporalState
 
 StateKind = Literal[
     "glance_away", "distraction", "drowsy", "microsleep", "sleep", "unobserved", "unresponsive", "warning"

@@ -1,4 +1,4 @@
-"""Regenerate the golden files that pin the behaviour of dms.sources and the temporal stage (dms.temporal).
+"""Regenerate the golden files that pin the behaviour of dms.sources and the temporal stage (dms.state.temporal).
 
 Written before the sources and DriverMonitor were split into readers / detectors, and run on that code, so the
 split is checked to be bit-identical (tests/test_golden.py). Run from the repository root:
@@ -68,7 +68,7 @@ def features_from_json(d: Any) -> FrameFeatures | None:
 
 def run_monitor(stream: Iterable[tuple[float, FrameFeatures | None, int]]) -> dict[str, Any]:
     """Feed ``stream`` to a default DriverMonitor; hash every state, list every event (finish() included)."""
-    from dms.temporal import DriverMonitor, TemporalConfig
+    from dms.state.temporal import DriverMonitor, TemporalConfig
 
     # the golden files were computed with the defaults of that time; closed_eye_ratio's default moved from 0.45
     # to 0.25 with the attention mesh (its shut eyelids measure lower), so the comparison pins the old value

@@ -4,7 +4,7 @@ Dask (``dask.distributed``, the optional extra ``hmvfas[cluster]``) does the sch
 per video, a task whose worker dies is rescheduled on another worker by the scheduler (up to
 ``distributed.scheduler.allowed-failures`` times, 3 by default; then the video is reported failed with the
 reason). Each worker process builds its face networks once and reuses them for every video it gets
-(:func:`dms.batch.run_job`), so per-video state never crosses tasks.
+(:func:`dms.batch.run.run_job`), so per-video state never crosses tasks.
 
 ``SPEC`` is one of
 
@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 from dms.errors import DmsError
 
 if TYPE_CHECKING:
-    from dms.batch import BatchJob
+    from dms.batch.job import BatchJob
 
 INSTALL_HINT = "the Dask cluster needs the optional extra: pip install 'hmvfas[cluster]' (dask + distributed)"
 

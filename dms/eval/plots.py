@@ -10,7 +10,7 @@ import uuid
 from pathlib import Path
 
 from dms.errors import DmsError
-from dms.eval_blinks import ClipScore, ClipTrace
+from dms.eval.blinks import ClipScore, ClipTrace
 
 LABEL_COLOUR = "#2ca02c"
 DETECT_COLOUR = "#ff7f0e"

@@ -15,9 +15,9 @@ from typing import Any, Protocol
 
 from dms.config import DmsConfig
 from dms.errors import DmsError
-from dms.eval_blinks import ClipTrace, FrameProcessor, trace_clip
+from dms.eval.blinks import ClipTrace, FrameProcessor, trace_clip
 from dms.progress import Progress
-from dms.temporal import TemporalConfig
+from dms.state.temporal import TemporalConfig
 
 
 class ProcessorFactory(Protocol):

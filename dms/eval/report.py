@@ -3,8 +3,8 @@ the text table (per clip, overall, and the worst clips with their misses and ext
 
 from __future__ import annotations
 
-from dms.eval_blinks import ClipScore, overall
-from dms.eval_match import Interval
+from dms.eval.blinks import ClipScore, overall
+from dms.eval.match import Interval
 
 WORST_CLIPS = 3  # the text report details at most this many clips below F1 1
 

@@ -66,7 +66,7 @@ def _non_negative_int(text: str) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    from dms.eval_blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
+    from dms.eval.blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
 
     p.add_argument("path", metavar="PATH", help="a video, or a folder searched recursively")
     p.add_argument("--labels", type=Path, metavar="FILE", help="label file of a single video (.tag or .csv)")
@@ -96,7 +96,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: Any) -> None:
-    from dms.eval_blinks import EVENT_KINDS
+    from dms.eval.blinks import EVENT_KINDS
 
     p = sub.add_parser("eval", help="evaluate the driver-monitoring stage on labelled data")
     esub = p.add_subparsers(dest="eval_command", metavar="WHAT")
@@ -127,7 +127,7 @@ def register(sub: Any) -> None:
 
 def _kinds(text: str) -> tuple[str, ...]:
     from dms.errors import DmsError
-    from dms.eval_blinks import EVENT_KINDS
+    from dms.eval.blinks import EVENT_KINDS
 
     kinds = tuple(k.strip() for k in text.split(",") if k.strip())
     unknown = [k for k in kinds if k not in EVENT_KINDS]
@@ -138,7 +138,7 @@ def _kinds(text: str) -> tuple[str, ...]:
 
 
 def _blinks(args: argparse.Namespace) -> int:
-    from dms.eval_blinks import BLINK_KINDS
+    from dms.eval.blinks import BLINK_KINDS
 
     return _run(args, BLINK_KINDS, ".tag")
 
@@ -150,7 +150,7 @@ def _events(args: argparse.Namespace) -> int:
 def _clips(args: argparse.Namespace, suffix: str) -> list[tuple[Path, Path]]:
     """(video, label file) pairs."""
     from dms.errors import DmsError
-    from dms.eval_blinks import VIDEO_SUFFIXES, find_clips
+    from dms.eval.blinks import VIDEO_SUFFIXES, find_clips
 
     root = Path(args.path)
     if args.labels is not None:
@@ -179,9 +179,9 @@ def _plot_names(videos: list[Path]) -> list[str]:
 
 def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
     from dms.config import load_config
-    from dms.eval_blinks import LabelSpec, check_labels, score_trace
-    from dms.eval_jobs import FaceStageFactory, run_traces
-    from dms.eval_report import report_json, report_text
+    from dms.eval.blinks import LabelSpec, check_labels, score_trace
+    from dms.eval.jobs import FaceStageFactory, run_traces
+    from dms.eval.report import report_json, report_text
 
     cfg = load_config(args.config)
     pairs = _clips(args, suffix)
@@ -194,7 +194,7 @@ def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
     scores = [score_trace(t, s, kinds, args.mapping, args.slack_frames) for t, s in zip(traces, specs, strict=True)]
     written: list[Path] = []
     if args.plots is not None:
-        from dms.eval_plots import write_plot
+        from dms.eval.plots import write_plot
 
         for name, trace, score in zip(_plot_names(videos), traces, scores, strict=True):
             written.append(write_plot(Path(args.plots), trace, score, name))

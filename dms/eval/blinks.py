@@ -11,7 +11,7 @@
    the default) or the number of rows (``mapping="rows"``). The annotated span runs from the first to the
    last annotated frame; a CSV covers the whole video. A CSV time t maps to video frame round(t fps).
 4. Only detections whose onset lies inside the span are scored; they match labelled intervals one to one
-   with ``slack_frames`` (3) of tolerance (``dms.eval_match``). Precision = matches / scored detections,
+   with ``slack_frames`` (3) of tolerance (``dms.eval.match``). Precision = matches / scored detections,
    recall = matches / labelled, F1 their harmonic mean; "overall" pools the counts of all clips.
 """
 
@@ -25,10 +25,10 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from dms.errors import DmsError
-from dms.eval_match import Interval, MatchResult, Span, f1_score, match_events, ratio
+from dms.eval.match import Interval, MatchResult, Span, f1_score, match_events, ratio
 from dms.features import compute_frame_features
 from dms.labels import LabelInterval, TagAnnotation, read_interval_csv, read_tag
-from dms.temporal import DriverEvent, DriverMonitor, EventKind, TemporalConfig
+from dms.state.temporal import DriverEvent, DriverMonitor, EventKind, TemporalConfig
 from models.types import FrameResult
 
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mpg", ".mpeg", ".mov", ".mkv", ".m4v", ".webm", ".wmv")

@@ -9,7 +9,7 @@ one-line reason and the others finish. The combined table goes to ``OUT/batch_su
 complete for the same source file.
 
 Executors: ``jobs`` worker processes on this machine (``spawn`` start method, no inherited threads or torch
-state, one torch thread each from ``[pipeline] torch_threads``), or a Dask cluster (:mod:`dms.cluster`).
+state, one torch thread each from ``[pipeline] torch_threads``), or a Dask cluster (:mod:`dms.batch.cluster`).
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ import os
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error
+from dms.batch.job import BatchJob
 from dms.config import DmsConfig
 from dms.errors import DmsError
 from dms.outputs import SUMMARY_JSON, atomic_write_json
@@ -54,19 +54,6 @@ TABLE_COLUMNS: tuple[str, ...] = (
     "latency_p99_ms",
     "wall_s",
 )
-
-
-@dataclass(frozen=True)
-class BatchJob:
-    """One video of a batch: ``name`` is its path relative to the batch folder (POSIX separators)."""
-
-    video: str
-    out_dir: str
-    config: DmsConfig
-    device: str | None
-    name: str = ""
-    frames_format: str = "csv"  # "csv" | "parquet" (see dms.columnar)
-    landmarks: bool = False  # also write landmarks.parquet
 
 
 def printable_path(text: str) -> str:
@@ -170,21 +157,21 @@ def run_job(job: BatchJob) -> dict[str, Any]:
 
 def lockstep_capable(config: DmsConfig) -> bool:
     """Whether a batch with this configuration runs ``[pipeline] batch_videos`` videos side by side per worker
-    (dms/lockstep.py): the attention mesh in tracking mode (per_frame mode batches within each video)."""
+    (dms/batch/lockstep.py): the attention mesh in tracking mode (per_frame mode batches within each video)."""
     p = config.pipeline
     return p.batch_videos > 1 and p.face_mode == "tracking" and config.face.landmark_model == "attention"
 
 
 def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
     """Process several videos side by side in this worker, each tracked on its own, their network calls batched
-    across the videos (dms/lockstep.py; each video's results are those of running it alone). The jobs share
+    across the videos (dms/batch/lockstep.py; each video's results are those of running it alone). The jobs share
     one configuration and device. Never raises for a bad video."""
     import threading
 
     import torch
 
+    from dms.batch.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from dms.face import FaceStage
-    from dms.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from models.attention import AttentionPipeline
     from models.pipeline import BatchInferenceBackend
 
@@ -330,11 +317,11 @@ def run_batch(
 ) -> dict[str, Any]:
     """Process every video under ``folder``; returns {"rows": [...], "jobs", "wall_s", ...}.
 
-    ``jobs``: worker processes on this machine; ``cluster``: a Dask cluster spec (see :mod:`dms.cluster`)
+    ``jobs``: worker processes on this machine; ``cluster``: a Dask cluster spec (see :mod:`dms.batch.cluster`)
     instead. ``resume``: skip videos already complete in ``out_dir``. ``progress``: a bar over the whole
     batch (videos done) on a terminal; None shows it when stderr is a TTY.
     """
-    from dms.cluster import parse_cluster_spec, run_on_cluster
+    from dms.batch.cluster import parse_cluster_spec, run_on_cluster
 
     folder = Path(folder)
     if not folder.is_dir():
