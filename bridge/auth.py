@@ -82,6 +82,29 @@ def write_credentials(path: Path, user: str, password: str, *, overwrite: bool =
     return path
 
 
+def make_private_folders(folder: Path) -> list[Path]:
+    """Create ``folder`` and any missing parent, each with mode 0700 (``~/.config/hmvfas`` on a fresh account);
+    folders that exist are left as they are. Returns the folders created, outermost first."""
+    missing: list[Path] = []
+    here = folder
+    while not here.is_dir():
+        if here.exists() or here.is_symlink():
+            raise BridgeError(f"{here} is not a folder")
+        missing.append(here)
+        if here.parent == here:
+            break
+        here = here.parent
+    for path in reversed(missing):
+        try:
+            path.mkdir(mode=0o700)
+            os.chmod(path, 0o700)  # mkdir's mode is masked by the umask
+        except FileExistsError:
+            continue  # made by another process meanwhile
+        except OSError as exc:
+            raise BridgeError(f"cannot create folder {path}: {exc.strerror or exc}") from None
+    return list(reversed(missing))
+
+
 def load_credentials(path: Path) -> Credentials:
     """Read and check a credentials file: a regular file of this user, mode 0600 or stricter, valid lines."""
     try:
@@ -246,10 +269,17 @@ def register(sub: Any) -> None:
     i = asub.add_parser(
         "init",
         help="write a fresh credentials file (mode 0600)",
-        description="Write USER:PASSWORD (a random 256-bit password) to PATH with mode 0600. Give the same file "
-        "to both processes (`--auth PATH`); copy it to another machine only over a secure channel.",
+        description="Write USER:PASSWORD (a random 256-bit password) to PATH with mode 0600; missing folders on "
+        "the way are created with mode 0700. Give the same file to both processes (`--auth PATH`); copy it to "
+        "another machine only over a secure channel.",
     )
-    i.add_argument("--out", type=Path, default=Path("hmvfas-auth"), help="file to write (default ./hmvfas-auth)")
+    i.add_argument(
+        "--out",
+        type=Path,
+        default=Path("hmvfas-auth"),
+        metavar="PATH",
+        help="file to write (default ./hmvfas-auth; missing folders are created, mode 0700)",
+    )
     i.add_argument("--user", default="hmvfas", help="user name (default hmvfas)")
     i.add_argument("--force", action="store_true", help="replace an existing file")
     i.set_defaults(func=_auth_init)
@@ -259,9 +289,8 @@ def _auth_init(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.is_dir():
         raise BridgeError(f"{out} is a folder: give a file name with --out")
-    if not out.parent.is_dir():
-        raise BridgeError(f"folder {out.parent} does not exist")
     user, password = new_identity(args.user)
+    make_private_folders(out.parent)
     write_credentials(out, user, password, overwrite=bool(args.force))
     print(f"hmvfas auth: wrote credentials for user {user!r} to {out} (mode 0600)")
     return 0

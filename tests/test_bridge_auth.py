@@ -51,7 +51,26 @@ def test_auth_init_writes_a_private_file_that_loads(tmp_path: Path) -> None:
     assert path.read_text().startswith("car-7:")
     assert _cli("auth", "init", "--out", str(path), "--force").returncode == 0
     assert path.read_text().startswith("hmvfas:") and stat.S_IMODE(path.stat().st_mode) == 0o600
-    assert _cli("auth", "init", "--out", str(tmp_path / "no" / "such" / "x")).returncode == 2
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    assert _cli("auth", "init", "--out", str(blocked / "x")).returncode == 2  # a file where a folder should be
+
+
+def test_auth_init_creates_missing_folders_private(tmp_path: Path) -> None:
+    """The README's quick path on a fresh account: ~/.config/hmvfas does not exist yet."""
+    home = tmp_path / "home"
+    home.mkdir(mode=0o755)
+    env = {**os.environ, "HOME": str(home)}
+    out = home / ".config" / "hmvfas" / "bus.auth"
+    p = subprocess.run(
+        [*HMVFAS, "auth", "init", "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60,
+        env={**env, "PYTHONPATH": str(ROOT)},
+    )
+    assert p.returncode == 0, p.stderr
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600 and load_credentials(out).user == "hmvfas"
+    for folder in (home / ".config", home / ".config" / "hmvfas"):  # both created, both private
+        assert stat.S_IMODE(folder.stat().st_mode) == 0o700, folder
+    assert stat.S_IMODE(home.stat().st_mode) == 0o755  # an existing folder is left alone
 
 
 @pytest.mark.parametrize(
