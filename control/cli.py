@@ -205,6 +205,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     try:
         return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
+    except BrokenPipeError:  # stdout's reader went away: the entry point stops quietly (bridge.cli.main)
+        raise
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
         from control.infra.outputs import OutputWriteError, describe_os_error
 

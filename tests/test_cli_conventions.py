@@ -64,3 +64,31 @@ def test_demo_outside_the_repository_is_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "hmvfas demo SOURCE" in err[0] and "is not here" in err[0]
     assert not (tmp_path / "o").exists()  # nothing ran
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["scenarios", "run", "--json", "glance_3_5s"],
+        ["scenarios", "list"],
+        ["simulate", "--controller", "pid", "--reaction-time", "1.0"],
+        ["--help"],
+        ["simulate", "--print-config"],
+    ],
+)
+def test_a_closed_stdout_ends_quietly(argv: list[str]) -> None:
+    """`hmvfas ... | head` where head has already gone: a real pipe whose read end is closed before the command
+    writes (EPIPE on the first write, as Python ignores SIGPIPE): no traceback, nothing on stderr but the
+    command's own diagnostics, exit 141 (128 + SIGPIPE, what a shell reports)."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "bridge.cli", "-q", *argv],
+            cwd=ROOT, stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    # argparse's own printing (--help) swallows the write error and exits 0; everything else is 141
+    assert r.returncode == (0 if argv == ["--help"] else 141), r.stderr
+    assert r.stderr == ""  # -q: no progress lines; and no BrokenPipeError, no "Exception ignored"

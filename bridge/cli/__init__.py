@@ -14,6 +14,8 @@ handlers, so ``hmvfas --help`` and ``hmvfas simulate`` stay fast and never load 
 from __future__ import annotations
 
 import argparse
+import io
+import os
 import signal
 import sys
 from collections.abc import Iterator, Sequence
@@ -143,12 +145,44 @@ class _StopSignals:
         return 143 if term else 130
 
 
+STDOUT_CLOSED = 141  # 128 + SIGPIPE: what a shell reports for a command stopped by a closed pipe
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``hmvfas scenarios run --json | head``): stop quietly. As Python's
+    documentation of SIGPIPE recommends, stdout is pointed at devnull so that the flush at interpreter exit
+    does not raise the same error again (a second traceback)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stdout is not a file descriptor (in-process callers): nothing left to flush into the pipe
+    return STDOUT_CLOSED
+
+
+def _reraise_closed_pipe(exc: BaseException) -> None:
+    """A command that wrapped the closed stdout's BrokenPipeError in its own error (``except OSError``) still
+    ends quietly: the BrokenPipeError is raised again for :func:`main`."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, BrokenPipeError):
+            raise seen
+        seen = seen.__cause__ or seen.__context__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``hmvfas`` console script. Exit status: 0 done, 1 failed (e.g. a collision), 2 bad input (one line),
-    130 Ctrl-C (SIGINT), 143 SIGTERM."""
+    130 Ctrl-C (SIGINT), 141 stdout closed by its reader (quietly), 143 SIGTERM."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return _main(argv)
+        try:
+            status = _main(argv)
+        finally:  # flushed here, inside the handler below (also for --help and --version: SystemExit)
+            sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        return _stdout_closed()
     finally:  # called in-process (tests, embedding): leave the caller's handlers as they were
         for s, h in previous.items():
             if h is not None:
@@ -179,11 +213,13 @@ def _main(argv: Sequence[str] | None) -> int:
     except USER_ERRORS as exc:
         if stop.received is not None:  # a stop signal inside an import, re-raised as another error
             return stop.status(command, terminated=False)
+        _reraise_closed_pipe(exc)
         print(f"hmvfas{f' {command}' if command else ''}: error: {exc}", file=sys.stderr)
         return 2
     except OutputWriteError as exc:  # a write failed mid-run (disk full, permission, vanished folder)
         if stop.received is not None:
             return stop.status(command, terminated=False)
+        _reraise_closed_pipe(exc)
         print(f"hmvfas{f' {command}' if command else ''}: error: {exc}", file=sys.stderr)
         return 1
     except Exception:
