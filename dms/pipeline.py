@@ -31,6 +31,7 @@ temporal state, estimate and the yielded items stay per frame.
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -53,6 +54,8 @@ from models.types import FrameResult
 
 if TYPE_CHECKING:
     from dms.face import FaceStage
+
+log = logging.getLogger("hmvfas.dms")
 
 
 class FaceStageLike(Protocol):
@@ -162,6 +165,7 @@ class DmsPipeline:
         spec = device or self.config.pipeline.device
         # the device actually used ("auto" resolved); an injected stage is described by the spec
         self.device = resolve_device(spec) if face_stage is None else spec
+        log.debug("device %s (asked for %s: --device, else [pipeline] device)", self.device, spec)
         self.face_stage: FaceStageLike = (
             face_stage if face_stage is not None else build_face_stage(self.config, self.device)
         )

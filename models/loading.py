@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from pathlib import Path
 
 import torch
@@ -17,6 +18,8 @@ from models.irisnet import IrisLandmarkNet
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 MODEL_KEYS: tuple[str, ...] = ("blazeface_short", "facemesh", "iris_landmark", "attention_mesh")
+
+log = logging.getLogger("hmvfas.models")
 
 
 def build_model(key: str) -> nn.Module:
@@ -73,4 +76,5 @@ def load_model(key: str, device: torch.device | str = "cpu", weights_dir: Path =
     model.requires_grad_(False)
     model.to(torch.device(device))
     model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    log.debug("weights %s: %s (sha256 %s...) on %s", key, path, digest[:12], torch.device(device))
     return model

@@ -6,6 +6,7 @@ ports with the converted weights); tests plug in a TFLite interpreter with the s
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,6 +26,8 @@ from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
 from models.native import NativeStatus
 from models.roi import Roi
+
+log = logging.getLogger("hmvfas.models")
 
 
 class InferenceBackend(Protocol):
@@ -54,12 +57,18 @@ class BatchInferenceBackend(InferenceBackend, Protocol):
 def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
     """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
     library), or why nothing was switched."""
-    if not wanted:
-        return NativeStatus(False, "disabled by configuration")
     status = NativeStatus(False, "no CPU model")
     for model in models:
-        if next(model.parameters()).device.type == "cpu":
+        if not wanted:
+            status = NativeStatus(False, "disabled by configuration ([face] native_kernels = false)")
+        elif next(model.parameters()).device.type == "cpu":
             status = native.enable(model)
+        else:
+            status = NativeStatus(False, f"on {next(model.parameters()).device} (native kernels are CPU only)")
+        log.debug(
+            "native kernels for %s: %s (%s)", type(model).__name__, "used" if status.available else "not used",
+            status.reason,
+        )
     return status
 
 

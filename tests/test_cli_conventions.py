@@ -3,8 +3,11 @@ the demo outside the repository."""
 
 from __future__ import annotations
 
+import argparse
+import hashlib
 import logging
 import os
+import re
 import subprocess
 import sys
 from importlib.metadata import version
@@ -12,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge.cli import main
+from bridge.cli import build_parser, diagnostics_flags, main
 from bridge.logs import LEVEL_ENV, configure_logging, level_from_flags
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,3 +95,81 @@ def test_a_closed_stdout_ends_quietly(argv: list[str]) -> None:
     # argparse's own printing (--help) swallows the write error and exits 0; everything else is 141
     assert r.returncode == (0 if argv == ["--help"] else 141), r.stderr
     assert r.stderr == ""  # -q: no progress lines; and no BrokenPipeError, no "Exception ignored"
+
+
+def _all_parsers(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    """The path of every (sub-)command of ``parser``: (), ("dms",), ("scenarios", "run"), ..."""
+    found = [path]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                found += _all_parsers(child, (*path, name))
+    return found
+
+
+def _parser_at(path: tuple[str, ...]) -> argparse.ArgumentParser:
+    parser = build_parser()
+    for name in path:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[name]
+    return parser
+
+
+COMMAND_PATHS = _all_parsers(build_parser())
+
+
+@pytest.mark.parametrize("path", COMMAND_PATHS, ids=lambda p: " ".join(p) or "hmvfas")
+def test_every_command_takes_v_and_q(path: tuple[str, ...]) -> None:
+    options = {s for a in _parser_at(path)._actions for s in a.option_strings}
+    assert {"-v", "--verbose", "-q", "--quiet"} <= options
+
+
+@pytest.mark.parametrize(
+    ("argv", "flags"),
+    [
+        (["-v", "scenarios", "run"], (1, 0)),
+        (["scenarios", "run", "-q"], (0, 1)),
+        (["scenarios", "-q", "run", "glance_3_5s", "-q"], (0, 2)),  # counted at every level
+        (["-q", "dms", "clip.mp4", "-q"], (0, 2)),
+        (["auth", "init", "-v", "--out", "x"], (1, 0)),
+        (["eval", "blinks", "labels", "-vv"], (2, 0)),
+        (["simulate"], (0, 0)),
+    ],
+)
+def test_v_and_q_count_before_and_after_the_command(argv: list[str], flags: tuple[int, int]) -> None:
+    args, _ = build_parser().parse_known_args(argv)
+    assert diagnostics_flags(args) == flags
+
+
+def test_quiet_after_the_command_hides_progress(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scenarios", "run", "glance_3_5s"]) == 0
+    assert "[1/1] glance_3_5s" in capsys.readouterr().err  # progress at the default level
+    try:
+        assert main(["scenarios", "run", "glance_3_5s", "-q"]) == 0
+        assert capsys.readouterr().err == ""
+    finally:
+        configure_logging(logging.INFO)
+
+
+def test_verbose_names_device_weights_native_kernels_and_configuration(tmp_path: Path) -> None:
+    """`hmvfas -v dms CLIP`: the debug lines a user needs to tell what ran; each weights line's hash prefix is
+    the SHA-256 of the file it names (computed here independently)."""
+    cfg = tmp_path / "my.toml"
+    cfg.write_text("[pipeline]\ndevice = \"cpu\"\n")
+    clip = ROOT / "sample_videos" / "grid_joined_covered.mp4"
+    r = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", "-v", "dms", str(clip), "--max-frames", "1", "--config", str(cfg),
+         "--out", str(tmp_path / "o")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert f"hmvfas: configuration DmsConfig: {cfg.resolve()}" in lines
+    assert "hmvfas: device cpu (asked for cpu: --device, else [pipeline] device)" in lines
+    weights = [re.fullmatch(r"hmvfas: weights (\w+): (\S+) \(sha256 ([0-9a-f]{12})\.\.\.\) on cpu", ln) for ln in lines]
+    found = [m for m in weights if m]
+    assert {m[1] for m in found} >= {"blazeface_short"} and len(found) >= 2  # the detector and a landmark net
+    for m in found:
+        assert hashlib.sha256(Path(m[2]).read_bytes()).hexdigest()[:12] == m[3]
+    native = [ln for ln in lines if ln.startswith("hmvfas: native kernels for BlazeFace: ")]
+    assert len(native) == 1 and re.search(r": (used|not used) \(.+\)$", native[0])

@@ -16,10 +16,12 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import re
 import signal
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 from bridge.errors import BridgeError
 from control.errors import ControlError
@@ -37,12 +39,6 @@ def build_parser() -> argparse.ArgumentParser:
         "estimates the driver's reaction time R; the controller shares acceleration authority with the driver.",
     )
     parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
-    parser.add_argument(
-        "-v", "--verbose", action="count", default=0, help="more diagnostics on stderr (debug messages)"
-    )
-    parser.add_argument(
-        "-q", "--quiet", action="count", default=0, help="fewer diagnostics: -q warnings and errors, -qq errors only"
-    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     from bridge.cli import commands, demo
     from control import cli as control_cli
@@ -52,7 +48,41 @@ def build_parser() -> argparse.ArgumentParser:
     dms_cli.register(sub)
     commands.register(sub)
     demo.register(sub)
+    add_diagnostics_options(parser)
     return parser
+
+
+VERBOSE_HELP = (
+    "more diagnostics on stderr: debug messages (the device, the weights and their hashes, whether the native "
+    "kernels are used and why, the configuration file in effect)"
+)
+QUIET_HELP = "fewer diagnostics: -q warnings and errors, -qq errors only"
+
+
+def add_diagnostics_options(parser: argparse.ArgumentParser, depth: int = 0) -> None:
+    """``-v/--verbose`` and ``-q/--quiet`` on ``parser`` and on every sub-command below it, so that they work
+    before or after the sub-command (``hmvfas -v dms CLIP``, ``hmvfas dms CLIP -q``). Each level counts into
+    its own attribute (``verbose``, ``verbose_1``, ...: argparse copies a sub-command's namespace over its
+    parent's, so one shared attribute would lose the count given before the sub-command);
+    :func:`diagnostics_flags` adds them up."""
+    suffix = f"_{depth}" if depth else ""
+    default: Any = 0 if depth == 0 else argparse.SUPPRESS
+    parser.add_argument("-v", "--verbose", dest=f"verbose{suffix}", action="count", default=default, help=VERBOSE_HELP)
+    parser.add_argument("-q", "--quiet", dest=f"quiet{suffix}", action="count", default=default, help=QUIET_HELP)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in {id(p): p for p in action.choices.values()}.values():  # aliases share a parser
+                add_diagnostics_options(child, depth + 1)
+
+
+def diagnostics_flags(args: argparse.Namespace) -> tuple[int, int]:
+    """(-v count, -q count) given anywhere on the command line (see :func:`add_diagnostics_options`)."""
+    found = vars(args)
+
+    def total(name: str) -> int:
+        return sum(int(v) for k, v in found.items() if k == name or re.fullmatch(rf"{name}_\d+", k))
+
+    return total("verbose"), total("quiet")
 
 
 def _version() -> str:
@@ -200,7 +230,7 @@ def _main(argv: Sequence[str] | None) -> int:
         parser = build_parser()
         args = parser.parse_args(argv)
         command = args.command
-        configure_logging(level_from_flags(args.verbose, args.quiet))
+        configure_logging(level_from_flags(*diagnostics_flags(args)))
         if command in NATIVE_COMMANDS:
             with stop.deferred():
                 import cv2  # noqa: F401  (loaded here, with stop signals held back: see _StopSignals.deferred)

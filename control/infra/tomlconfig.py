@@ -25,6 +25,7 @@ Standard library only (:mod:`infra` is a leaf every package may import).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import tomllib
@@ -33,6 +34,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import Field, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, TypeVar
+
+log = logging.getLogger("hmvfas.config")
 
 T = TypeVar("T")
 ErrorFactory = Callable[[str], Exception]
@@ -277,7 +280,14 @@ def load(
         mapping = assignments_to_mapping([parse_assignment(text, error) for text in overrides])
     if mapping:
         cfg = apply(cfg, mapping, error, where="--set")
-    return check(cfg, error)
+    cfg = check(cfg, error)
+    log.debug(
+        "configuration %s: %s%s",
+        type(defaults).__name__,
+        Path(path).resolve() if path is not None else "the built-in defaults (no file)",
+        f" with --set {', '.join(overrides)}" if overrides and not isinstance(overrides, Mapping) else "",
+    )
+    return cfg
 
 
 # ---------------------------------------------------------------------------------------------- printing
