@@ -233,7 +233,7 @@ def main_router(args: argparse.Namespace) -> int:
     """``hmvfas router`` until SIGINT (exit 130) or SIGTERM (exit 143); ``--auth``/``--insecure`` as for the
     other commands (an unauthenticated router is allowed on loopback only)."""
     from bridge.auth import check_open_session, load_credentials
-    from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
+    from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session, zenoh_config_path
 
     listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
     stopped_by: list[str] = []
@@ -247,7 +247,7 @@ def main_router(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     auth = None if args.auth is None else load_credentials(args.auth)
-    settings = ZenohSettings(mode="router", listen=listen, config_path=args.zenoh_config, auth=auth)
+    settings = ZenohSettings(mode="router", listen=listen, config_path=zenoh_config_path(args.zenoh_config), auth=auth)
     cfg = build_config(settings)
     check_open_session(cfg, insecure=bool(args.insecure), prog="hmvfas router")
     session = open_session(settings)

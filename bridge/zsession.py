@@ -3,13 +3,14 @@
 Defaults are safe for one machine: peer mode, multicast and gossip scouting off (nothing is discovered,
 only the endpoints given are used), listen endpoints bound to loopback, and a short link lease (1 s instead of
 Zenoh's 10 s) so that a hung peer is declared dead quickly. ``--zenoh-config PATH.json5`` loads a full Zenoh
-configuration (TLS, access control, ...) as the base; explicitly given ``--listen`` / ``--connect`` /
-``--mode`` still win.
+configuration (TLS, access control, ...) as the base; without it, the file named by ``$ZENOH_CONFIG`` (Zenoh's
+own convention) is; explicitly given ``--listen`` / ``--connect`` / ``--mode`` still win.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,21 @@ from bridge.errors import BridgeError
 
 MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a lone `hmvfas control` listens and `hmvfas vision` dials
+CONFIG_ENV = "ZENOH_CONFIG"  # Zenoh's own variable for a configuration file (zenoh.Config.from_env)
+
+
+def zenoh_config_path(given: Path | None) -> Path | None:
+    """The Zenoh configuration file to use: ``--zenoh-config`` when given, else ``$ZENOH_CONFIG`` when set and
+    not empty (a missing file named there is one line, BridgeError), else None (the built-in defaults)."""
+    if given is not None:
+        return given
+    named = os.environ.get(CONFIG_ENV, "").strip()
+    if not named:
+        return None
+    path = Path(named)
+    if not path.is_file():
+        raise BridgeError(f"${CONFIG_ENV} names {path}, which is not a file (unset it or give --zenoh-config)")
+    return path
 
 
 @dataclass(frozen=True)
@@ -170,7 +186,8 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
         type=Path,
         default=None,
         metavar="PATH.json5",
-        help="full Zenoh configuration (TLS, access control); --connect/--listen/--mode override it",
+        help=f"full Zenoh configuration (TLS, access control; default ${CONFIG_ENV} when set); "
+        "--connect/--listen/--mode override it",
     )
     g.add_argument(
         "--lease-ms",
@@ -192,7 +209,8 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
     if lease <= 0:
         raise BridgeError("--lease-ms must be positive")
     listen, connect = tuple(args.listen), tuple(args.connect)
-    if not listen and not connect and args.zenoh_config is None and args.mode == "peer":
+    config_path = zenoh_config_path(args.zenoh_config)
+    if not listen and not connect and config_path is None and args.mode == "peer":
         if role == "controller":
             listen = (DEFAULT_ENDPOINT,)
         elif role == "vision":
@@ -202,7 +220,7 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
         mode=args.mode,
         listen=listen,
         connect=connect,
-        config_path=args.zenoh_config,
+        config_path=config_path,
         lease_ms=lease,
         auth=None if auth_path is None else load_credentials(auth_path),
     )

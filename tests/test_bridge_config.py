@@ -121,3 +121,30 @@ def test_bridge_settings_print_as_commented_toml_that_loads_back(tmp_path: Path)
     f.write_text(text)
     assert load_bridge_config(f).bridge.stale_limit_s == 0.3
     assert load_bridge_config(f).zenoh == BridgeConfig().zenoh
+
+
+def test_zenoh_config_env_is_the_default_configuration(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Zenoh's convention: $ZENOH_CONFIG names the configuration file when --zenoh-config is not given."""
+    from bridge.cli import build_parser
+    from bridge.zsession import settings_from_args
+
+    env_file, flag_file = tmp_path / "env.json5", tmp_path / "flag.json5"
+    env_file.write_text(
+        '{ listen: { endpoints: ["tcp/127.0.0.1:7991"] }, transport: { link: { tx: { lease: 3000 } } } }'
+    )
+    flag_file.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7992"] } }')
+    monkeypatch.setenv("ZENOH_CONFIG", str(env_file))
+    from_env = settings_from_args(build_parser().parse_args(["control"]), role="controller")
+    assert from_env.config_path == env_file
+    cfg = build_config(from_env)
+    # the file's endpoint, not the lone controller's default tcp/127.0.0.1:7447; the file's lease, not ours
+    assert _get(cfg, "listen/endpoints") == ["tcp/127.0.0.1:7991"] and _get(cfg, "transport/link/tx/lease") == 3000
+    flagged = settings_from_args(build_parser().parse_args(["control", "--zenoh-config", str(flag_file)]))
+    assert flagged.config_path == flag_file  # the option wins over the environment
+    monkeypatch.setenv("ZENOH_CONFIG", "")
+    assert settings_from_args(build_parser().parse_args(["control"]), role="controller").listen == (
+        "tcp/127.0.0.1:7447",
+    )  # empty: as if unset
+    monkeypatch.setenv("ZENOH_CONFIG", str(tmp_path / "missing.json5"))
+    with pytest.raises(BridgeError, match=r"\$ZENOH_CONFIG names .*missing.json5, which is not a file"):
+        settings_from_args(build_parser().parse_args(["control"]), role="controller")

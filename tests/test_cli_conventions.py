@@ -173,3 +173,23 @@ def test_verbose_names_device_weights_native_kernels_and_configuration(tmp_path:
         assert hashlib.sha256(Path(m[2]).read_bytes()).hexdigest()[:12] == m[3]
     native = [ln for ln in lines if ln.startswith("hmvfas: native kernels for BlazeFace: ")]
     assert len(native) == 1 and re.search(r": (used|not used) \(.+\)$", native[0])
+
+
+def test_package_metadata(tmp_path: Path) -> None:
+    """What setuptools itself writes into the wheel's METADATA (built here from pyproject.toml, not read back
+    from the possibly stale installed copy): an SPDX licence expression (PEP 639), authors, classifiers."""
+    from email.parser import Parser
+
+    code = (
+        "import sys; from setuptools import build_meta; "
+        f"print(build_meta.prepare_metadata_for_build_wheel({str(tmp_path)!r}))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    meta = Parser().parsestr((tmp_path / r.stdout.strip().splitlines()[-1] / "METADATA").read_text())
+    assert meta["License-Expression"] == "Apache-2.0" and meta["License"] is None  # no {text = } table
+    assert meta["Author"] or meta["Author-email"]
+    classifiers = meta.get_all("Classifier") or []
+    assert "Programming Language :: Python :: 3.11" in classifiers
+    assert not [c for c in classifiers if c.startswith("License ::")]  # PEP 639: the expression only
+    assert meta["Requires-Python"] == ">=3.11"

@@ -206,7 +206,7 @@ def register(sub: Any) -> None:
         type=Path,
         default=None,
         metavar="PATH.json5",
-        help="Zenoh configuration given to both processes",
+        help="Zenoh configuration given to both processes (default $ZENOH_CONFIG when set: they inherit it)",
     )
     r.add_argument(
         "--startup-timeout",
@@ -236,7 +236,11 @@ def register(sub: Any) -> None:
         help="endpoint to bind (default tcp/127.0.0.1:7447; use tcp/0.0.0.0:7447 for the network)",
     )
     ro.add_argument(
-        "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
+        "--zenoh-config",
+        type=Path,
+        default=None,
+        metavar="PATH.json5",
+        help="Zenoh configuration (default $ZENOH_CONFIG when set)",
     )
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
