@@ -227,13 +227,13 @@ def check_open_session(cfg: Any, *, insecure: bool, prog: str) -> None:
     outside = [e for e in config_endpoints(cfg) if not is_loopback_endpoint(e)]
     if outside and not insecure:
         raise BridgeError(
-            f"refusing an unauthenticated Zenoh session on {', '.join(outside)}: give --auth FILE "
+            f"refusing an unauthenticated Zenoh session on {', '.join(outside)}: give --auth PATH "
             "(hmvfas auth init), or a --zenoh-config with mutual TLS, or --insecure"
         )
     where = "open to the network (--insecure)" if outside else "on loopback, open"
     print(
         f"{prog}: warning: unauthenticated Zenoh session {where}: any process that reaches it can publish and "
-        "read driver state (use --auth FILE)",
+        "read driver state (use --auth PATH)",
         file=sys.stderr,
         flush=True,
     )

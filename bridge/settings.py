@@ -1,6 +1,6 @@
-"""The bridge's typed configuration (``--bridge-config FILE.toml``), through :mod:`control.infra.tomlconfig`.
+"""The bridge's typed configuration (``--bridge-config PATH.toml``), through :mod:`control.infra.tomlconfig`.
 
-The defaults live here, once, with their units and ranges; ``python -m bridge.settings [FILE.toml]`` prints the
+The defaults live here, once, with their units and ranges; ``python -m bridge.settings [PATH.toml]`` prints the
 effective settings as commented TOML.
 """
 
@@ -17,7 +17,7 @@ from bridge.keys import check_vehicle_id
 from control.infra.tomlconfig import load, section, setting, to_toml
 
 HEADER = (
-    "HM-VFAS bridge settings (hmvfas control / vision / run / router --bridge-config FILE.toml).\n"
+    "HM-VFAS bridge settings (hmvfas control / vision / run / router --bridge-config PATH.toml).\n"
     "Units in each comment as [unit]; ranges as [lo, hi]. Unknown keys are rejected."
 )
 

@@ -84,7 +84,7 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
         "fail-safe) or at its first known R (the rows before it dropped: as a live controller that waited for "
         "its first valid estimate); the same option as hmvfas control's",
     )
-    p.add_argument("--out", default=None, metavar="DIR", help="write per-run trace CSVs, plots, table, JSON")
+    p.add_argument("--out", default=None, metavar="OUT", help="write per-run trace CSVs, plots, table, JSON")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
 
 

@@ -17,7 +17,7 @@ from control.infra import tomlconfig
 from control.params import ControlConfig, validate
 
 HEADER = (
-    "HM-VFAS control configuration (hmvfas simulate / sweep / control --config FILE.toml; --set section.key=value).\n"
+    "HM-VFAS control configuration (hmvfas simulate / sweep / control --config PATH.toml; --set section.key=value).\n"
     "SI units, named in each comment as [unit]; ranges as [lo, hi]. Unknown keys are rejected."
 )
 

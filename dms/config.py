@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from dms.state.temporal import TemporalConfig
 
 HEADER = (
-    "HM-VFAS driver-monitoring configuration (hmvfas dms / vision / eval --config FILE.toml).\n"
+    "HM-VFAS driver-monitoring configuration (hmvfas dms / vision / eval --config PATH.toml).\n"
     "Units in each comment as [unit]; ranges as [lo, hi]. Unknown tables or keys are rejected."
 )
 

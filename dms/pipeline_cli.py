@@ -24,8 +24,11 @@ look-aways) and OUT/summary.json (counts, rates, PERCLOS, dropped frames, fps, l
 --live replays a file at its timestamps in wall-clock time and drops frames the pipeline cannot keep up
 with (latest-frame semantics); on a terminal it shows a one-line status (frame, fps, R, driver state).
 Ctrl-C or SIGTERM stops after the frame in progress; the outputs then hold every finished frame and
-summary.json says "complete": false. Exit status: 0 done, 2 bad input, 130 (SIGINT) / 143 (SIGTERM)
-interrupted."""
+summary.json says "complete": false. Exit status: 0 done, 1 failed (a video of a batch failed, or a write
+to OUT failed: disk full, permission), 2 bad input (one line), 130 (SIGINT) / 143 (SIGTERM) interrupted."""
+
+
+DEVICE_METAVAR = "auto|cpu|cuda|cuda:N"  # every --device (dms, vision, run, eval) reads and shows the same
 
 
 def device_arg(text: str) -> str:
@@ -43,10 +46,15 @@ def register(sub: Any) -> None:
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    add_source_arguments(p)
-    p.add_argument("--out", type=Path, metavar="DIR", help="output folder (default: out/dms/<source name>)")
+    add_source_arguments(p, batch=True)
+    p.add_argument("--out", type=Path, metavar="OUT", help="output folder (default: out/dms/<source name>)")
     p.add_argument(
-        "--set", dest="sets", action="append", default=[], metavar="TABLE.KEY=VALUE", help="override one setting"
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one setting (repeatable), e.g. --set pipeline.device=cpu",
     )
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes for a folder of videos")
     p.add_argument(
@@ -93,14 +101,17 @@ def _stop_on_signals(stop: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def add_source_arguments(p: argparse.ArgumentParser) -> None:
+def add_source_arguments(p: argparse.ArgumentParser, batch: bool = False) -> None:
     """SOURCE and the options that go with it, the same for ``dms``, ``vision`` and ``run`` (SOURCE is checked
-    by :func:`dms.session.parse_source`, which also takes the deprecated ``--camera N``)."""
+    by :func:`dms.session.parse_source`, which also takes the deprecated ``--camera N``); ``batch``: the command
+    also takes a folder of videos (``dms`` only, and only its help says so)."""
     p.add_argument(
         "source",
         nargs="?",
         metavar="SOURCE",
-        help="video file, image folder, folder of videos (dms only), or camera index (a bare integer: 0, 1, ...)",
+        help="video file, image folder, "
+        + ("folder of videos (a batch), " if batch else "")
+        + "or camera index (a bare integer: 0, 1, ...)",
     )
     p.add_argument("--live", action="store_true", help="replay a file at its real frame times, dropping late frames")
     p.add_argument("--loop", action="store_true", help="restart the file at its end (with --live: an endless feed)")
@@ -111,7 +122,7 @@ def add_source_arguments(p: argparse.ArgumentParser) -> None:
         "--device",
         type=device_arg,
         default=None,
-        metavar="auto|cpu|cuda|cuda:N",
+        metavar=DEVICE_METAVAR,
         help="torch device (default: [pipeline] device, auto = the first GPU when torch sees one, else the CPU)",
     )
     # deprecated spellings, hidden: `--camera N` (now SOURCE N) and `--dms-config` (now --config)

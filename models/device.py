@@ -26,7 +26,7 @@ def select_device(spec: str = "auto") -> torch.device:
         if device.index is not None and device.index >= torch.cuda.device_count():
             raise ModelError(f"device {spec!r} requested but only {torch.cuda.device_count()} CUDA device(s) exist")
         return device
-    raise ModelError(f"unknown device {spec!r}; use one of {', '.join(DEVICE_CHOICES)}")
+    raise ModelError(f"unknown device {spec!r}; use {', '.join(DEVICE_CHOICES)} or cuda:N")
 
 
 def configure_threads(num_threads: int | None) -> None:

@@ -194,7 +194,7 @@ def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
                 return _fail(path, f"cannot load {path}: {str(exc).splitlines()[0]}")
     elif not build_if_missing:
         return NativeStatus(False, f"not built for this machine ({path} missing); run python -m models.native")
-    log.warning("hmvfas: building the native CPU kernels once for this machine (~10 s) into %s", path.parent)
+    log.warning("building the native CPU kernels once for this machine (up to a minute) into %s", path.parent)
     start = time.monotonic()
     try:
         build(root)
@@ -207,7 +207,7 @@ def _fail(path: Path, reason: str) -> NativeStatus:
     """Record a failed build/load (not retried in this process) and say so once, in one line."""
     status = NativeStatus(False, reason)
     _FAILED[path] = status
-    log.warning("hmvfas: native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
+    log.warning("native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
     return status
 
 

@@ -183,7 +183,7 @@ def test_open_loopback_session_says_so_in_one_line(tmp_path: Path) -> None:
     warnings = [line for line in p.stderr.splitlines() if "unauthenticated" in line]
     assert warnings == [
         "hmvfas control: warning: unauthenticated Zenoh session on loopback, open: any process that reaches it can "
-        "publish and read driver state (use --auth FILE)"
+        "publish and read driver state (use --auth PATH)"
     ]
     creds = tmp_path / "c.auth"
     assert _cli("auth", "init", "--out", str(creds)).returncode == 0

@@ -193,3 +193,27 @@ def test_package_metadata(tmp_path: Path) -> None:
     assert "Programming Language :: Python :: 3.11" in classifiers
     assert not [c for c in classifiers if c.startswith("License ::")]  # PEP 639: the expression only
     assert meta["Requires-Python"] == ">=3.11"
+
+
+def test_no_log_message_repeats_the_prefix_the_handler_adds() -> None:
+    """The stderr handler writes `hmvfas[ ROLE]: ` before every message (bridge.logs); a message that starts with
+    `hmvfas` itself printed "hmvfas: hmvfas: building ..."."""
+    import ast
+
+    levels = {"debug", "info", "warning", "error", "exception", "critical"}
+    bad = []
+    for package in ("bridge", "control", "dms", "models"):
+        for path in (ROOT / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if (
+                    isinstance(node, ast.Call)
+                    and isinstance(node.func, ast.Attribute)
+                    and node.func.attr in levels
+                    and node.args
+                    and isinstance(node.args[0], ast.Constant | ast.JoinedStr)
+                ):
+                    first = node.args[0]
+                    text = first.value if isinstance(first, ast.Constant) else ast.unparse(first)[2:]
+                    if isinstance(text, str) and text.lower().startswith("hmvfas"):
+                        bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {text[:60]}")
+    assert not bad, "\n".join(bad)

@@ -75,10 +75,10 @@ def test_labels_from_tag_late_start_ids_vs_rows() -> None:
     """IDs 11..100 (90 rows) of a 150-frame video: ids -> T = 100, frame N -> round((N - 1) * 1.5)."""
     tag = _tag(11, 100, 90, ((21, 25), (91, 100)))
     ids = labels_from_tag(tag, 150, "ids")
-    assert [(i.onset_frame, i.offset_frame) for i in ids.intervals] == [(30, 36), (135, 148)]
+    assert [(i.onset_frame, i.last_frame) for i in ids.intervals] == [(30, 36), (135, 148)]
     assert ids.span == Span(15, 148)
     rows = labels_from_tag(tag, 150, "rows")  # T = 90: round((N - 1) * 150 / 90), clipped to frame 149
-    assert [(i.onset_frame, i.offset_frame) for i in rows.intervals] == [(33, 40), (149, 149)]
+    assert [(i.onset_frame, i.last_frame) for i in rows.intervals] == [(33, 40), (149, 149)]
     assert rows.span == Span(17, 149)
     assert "T = 100 (ids)" in ids.detail and "T = 90 (rows)" in rows.detail
 
@@ -165,9 +165,9 @@ def test_score_clip_with_scripted_landmarks() -> None:
         source.append(i if fresh else source[-1])
     expected = []
     for lab in s.labelled:
-        frames = [i for i in range(lab.onset_frame, lab.offset_frame + 1) if source[i] in shut]
+        frames = [i for i in range(lab.onset_frame, lab.last_frame + 1) if source[i] in shut]
         expected.append((frames[0], frames[-1]))
-    assert [(d.onset_frame, d.offset_frame) for d in s.detected] == expected
+    assert [(d.onset_frame, d.last_frame) for d in s.detected] == expected
 
 
 def test_trace_of_a_synthetic_video(tmp_path: Path) -> None:
@@ -208,7 +208,7 @@ def test_scores_and_reports() -> None:
         "index": 2,
         "kind": "blink",
         "onset_frame": 70,
-        "offset_frame": 75,
+        "last_frame": 75,
         "onset_s": 2.8,
         "offset_s": 3.04,
         "matched_detection": None,

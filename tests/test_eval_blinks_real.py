@@ -137,10 +137,10 @@ def test_trimmed_tag_blink_before_span_is_not_a_false_positive(traces: dict[str,
     full = labels_from_tag(read_tag(full_tag), trace.video_frames, "ids")
     cut = labels_from_tag(tag, trace.video_frames, "ids")
     assert cut.intervals == full.intervals[1:]  # same video frames: (82, 88) and (139, 145)
-    assert [(i.onset_frame, i.offset_frame) for i in cut.intervals] == [(82, 88), (139, 145)]
+    assert [(i.onset_frame, i.last_frame) for i in cut.intervals] == [(82, 88), (139, 145)]
     assert cut.span.first_frame == round(31 * 149 / 142) == 33
     rows = labels_from_tag(tag, trace.video_frames, "rows")  # T = 111 rows: round((N - 1) 149 / 111), late
-    assert [(i.onset_frame, i.offset_frame) for i in rows.intervals] == [(105, 113), (148, 148)]
+    assert [(i.onset_frame, i.last_frame) for i in rows.intervals] == [(105, 113), (148, 148)]
 
     s = score_trace(trace, LabelSpec(str(trimmed)))
     assert s.detected[0].onset_frame < cut.span.first_frame  # the detected blink at video frames 26-29
@@ -222,7 +222,7 @@ def test_csv_labels_score_like_the_tag(traces: dict[str, ClipTrace], tmp_path: P
         trace = traces[name]
         by_tag = score_trace(trace, LabelSpec(str((VIDEOS / name).with_suffix(".tag"))))
         csv = tmp_path / f"{Path(name).stem}.csv"
-        rows = [f"{iv.onset_frame / trace.fps!r},{iv.offset_frame / trace.fps!r},blink" for iv in by_tag.labelled]
+        rows = [f"{iv.onset_frame / trace.fps!r},{iv.last_frame / trace.fps!r},blink" for iv in by_tag.labelled]
         csv.write_text("start_s,end_s,kind\n" + "\n".join(rows) + "\n")
         by_csv = score_trace(trace, LabelSpec(str(csv)))
         assert by_csv.labelled == by_tag.labelled, name

@@ -57,8 +57,8 @@ def test_blinks_span_and_per_event_json(clips: Path, capsys: pytest.CaptureFixtu
     assert a["name"] == "a.avi" and b["name"] == "b.avi"
     # a: 2 matched, the closure at 220-224 is an extra detection
     assert (a["true_events"], a["detected_events"], a["matched"]) == (2, 3, 2)
-    assert [(e["onset_frame"], e["offset_frame"]) for e in a["labelled"]] == [(80, 85), (150, 155)]
-    assert [(e["onset_frame"], e["offset_frame"]) for e in a["detected"]] == [(80, 85), (150, 155), (220, 224)]
+    assert [(e["onset_frame"], e["last_frame"]) for e in a["labelled"]] == [(80, 85), (150, 155)]
+    assert [(e["onset_frame"], e["last_frame"]) for e in a["detected"]] == [(80, 85), (150, 155), (220, 224)]
     assert a["unmatched_detected"] == [2] and a["unmatched_labelled"] == []
     assert a["detected"][2]["onset_s"] == pytest.approx(220 / 30) and a["detected"][2]["offset_s"] == pytest.approx(
         225 / 30
@@ -83,8 +83,8 @@ def test_events_yawn_against_csv(clips: Path, capsys: pytest.CaptureFixture[str]
         capsys, ["eval", "events", str(clips / "a.avi"), "--labels", str(clips / "a.csv"), "--kind", "yawn", "--json"]
     )
     (clip,) = doc["clips"]  # type: ignore[misc]
-    assert [(e["onset_frame"], e["offset_frame"], e["kind"]) for e in clip["labelled"]] == [(99, 141, "yawn")]
-    assert [(e["onset_frame"], e["offset_frame"], e["kind"]) for e in clip["detected"]] == [(100, 139, "yawn")]
+    assert [(e["onset_frame"], e["last_frame"], e["kind"]) for e in clip["labelled"]] == [(99, 141, "yawn")]
+    assert [(e["onset_frame"], e["last_frame"], e["kind"]) for e in clip["detected"]] == [(100, 139, "yawn")]
     assert clip["matches"] == [{"label": 0, "detection": 0}] and clip["f1"] == 1.0
     # a folder: the .csv beside a.avi (b.avi has none); the blink row counts with --kind blink
     doc = _json(capsys, ["eval", "events", str(clips), "--kind", "blink", "--json"])

@@ -36,7 +36,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         "--bridge-config",
         type=Path,
         default=None,
-        metavar="FILE.toml",
+        metavar="PATH.toml",
         help="bridge settings (stale limit, lease, ...; python -m bridge.settings prints them)",
     )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
@@ -57,7 +57,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
         config_flag,
         type=Path,
         default=None,
-        metavar="FILE.toml",
+        metavar="PATH.toml",
         help="control configuration (hmvfas simulate --print-config prints it)",
     )
     p.add_argument(
@@ -117,7 +117,7 @@ def register(sub: Any) -> None:
         "--reaction-trace",
         type=Path,
         default=None,
-        metavar="frames.csv",
+        metavar="PATH.csv",
         help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown) and the driver "
         "states of a dms frames.csv when it has them; the first row is t = 0 and past its end R and states are "
         "unknown (fail-safe), as in hmvfas simulate --reaction-trace",
@@ -144,6 +144,7 @@ def register(sub: Any) -> None:
         "--out",
         type=Path,
         default=Path("out/control"),
+        metavar="OUT",
         help="output folder: control_trace.csv, summary.json (default out/control)",
     )
     _add_common(c)
@@ -163,8 +164,8 @@ def register(sub: Any) -> None:
         "143 SIGTERM.",
     )
     add_source_arguments(v)
-    v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
-    v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    v.add_argument("--out", type=Path, default=None, metavar="OUT", help="also write frames.csv / summary.json here")
+    v.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N processed frames")
     v.add_argument(
         "--nice",
         type=int,
@@ -186,10 +187,11 @@ def register(sub: Any) -> None:
         description="Start the controller and the vision process, connected peer to peer on 127.0.0.1 "
         "(no multicast, no router), authenticated with fresh credentials, and supervise them: a vision process "
         "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted with backoff (1, 2, "
-        "4 ... s; at most [run] vision_restarts_per_minute, 5, then the run stops with exit 1) while the "
-        "controller stays in fail-safe; a dead controller stops vision (exit 1). Ctrl-C or SIGTERM stops both "
-        "cleanly (exit 130 / 143). OUT/summary.json says how the run ended and lists the restarts. With --rerun "
-        "both processes write one recording.",
+        "4 ... s; at most [run] vision_restarts_per_minute, 5, then the run stops) while the controller stays "
+        "in fail-safe; a dead controller stops vision. OUT/summary.json says how the run ended and lists the "
+        "restarts. With --rerun both processes write one recording. Exit status: 0 done, 1 the controller died "
+        "or the vision restarts ran out, 2 bad input, 130 Ctrl-C, 143 SIGTERM (both processes "
+        "stopped cleanly).",
     )
     add_source_arguments(r)
     _add_control_options(r, rt_priority=10, config_flag="--control-config")
@@ -197,6 +199,7 @@ def register(sub: Any) -> None:
         "--out",
         type=Path,
         default=Path("out/run"),
+        metavar="OUT",
         help="output folder: control/ (trace, summary), vision/ (frames.csv; vision-restart-N/ after restarts) "
         "and summary.json (how the run ended, the restarts) (default out/run)",
     )
@@ -225,7 +228,7 @@ def register(sub: Any) -> None:
         "router",
         help="a Zenoh router in a Python process (for several machines)",
         description="Run a Zenoh router until Ctrl-C (exit 130) or SIGTERM (exit 143). Other processes join it "
-        "with `--mode client --connect tcp/HOST:PORT` (or as peers with --connect); with --auth FILE they must "
+        "with `--mode client --connect tcp/HOST:PORT` (or as peers with --connect); with --auth PATH they must "
         "present the same credentials. Without credentials it listens on loopback only (unless --insecure).",
     )
     ro.add_argument(

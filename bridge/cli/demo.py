@@ -39,7 +39,9 @@ def register(sub: Any) -> None:
         metavar="SOURCE",
         help=f"the video (or camera index) of the live part (default: {DEMO_SOURCE}, in the repository root)",
     )
-    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
+    demo.add_argument(
+        "--out", type=Path, default=Path("out/demo"), metavar="OUT", help="output folder (default: out/demo)"
+    )
     demo.add_argument(
         "--duration",
         type=positive,

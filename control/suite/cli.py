@@ -1,7 +1,7 @@
 """``hmvfas scenarios list|run``: the driver-state scenario suite (registered by :mod:`control.cli`).
 
 ``run`` prints one row per scenario (pass/fail, first warning and mode times, minimum gap, largest MRM
-deceleration, end state) and the failed checks; ``--json`` prints the summary as JSON instead; ``--out DIR``
+deceleration, end state) and the failed checks; ``--json`` prints the summary as JSON instead; ``--out OUT``
 writes ``summary.json``, ``table.txt`` and one ``<name>.png`` timeline per scenario (atomically); progress goes
 to the ``hmvfas.scenarios`` logger (stderr; ``-q`` hides it). Exit status 0 when every scenario passes, 1
 otherwise. numpy and the control package only (no torch).
@@ -44,7 +44,7 @@ def register(sub: Any) -> None:
         "--out",
         type=Path,
         default=None,
-        metavar="DIR",
+        metavar="OUT",
         help="write summary.json, table.txt and one NAME.png timeline per scenario",
     )
     run.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG timelines")

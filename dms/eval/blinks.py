@@ -163,7 +163,7 @@ def labels_from_csv(
         a = min(video_frames - 1, int(round(r.start_s * fps)))
         b = min(video_frames - 1, max(a, int(round(r.end_s * fps))))
         out.append(Interval(a, b, kind))
-    out.sort(key=lambda iv: (iv.onset_frame, iv.offset_frame))
+    out.sort(key=lambda iv: (iv.onset_frame, iv.last_frame))
     detail = f"csv, {len(out)} of {len(rows)} intervals of kind {','.join(kinds)}"
     return ClipLabels(tuple(out), Span(0, video_frames - 1), source, detail)
 
@@ -210,7 +210,7 @@ def detected_intervals(trace: ClipTrace, kinds: tuple[str, ...]) -> tuple[Interv
         for e in trace.events
         if e.kind in kinds
     ]
-    return tuple(sorted(out, key=lambda iv: (iv.onset_frame, iv.offset_frame)))
+    return tuple(sorted(out, key=lambda iv: (iv.onset_frame, iv.last_frame)))
 
 
 def score_trace(

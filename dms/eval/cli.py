@@ -67,6 +67,7 @@ def _non_negative_int(text: str) -> int:
 
 def _common(p: argparse.ArgumentParser) -> None:
     from dms.eval.blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
+    from dms.pipeline_cli import DEVICE_METAVAR, device_arg
 
     p.add_argument("path", metavar="PATH", help="a video, or a folder searched recursively")
     p.add_argument("--labels", type=Path, metavar="FILE", help="label file of a single video (.tag or .csv)")
@@ -86,7 +87,13 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print every clip's events and matches as JSON")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write one PNG per clip into DIR")
     p.add_argument("--jobs", type=_positive_int, default=1, metavar="N", help="worker processes across clips")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
+    p.add_argument(
+        "--device",
+        type=device_arg,
+        default=None,
+        metavar=DEVICE_METAVAR,
+        help="torch device (default: [pipeline] device, auto = the first GPU when torch sees one, else the CPU)",
+    )
     p.add_argument(
         "--config",
         type=Path,

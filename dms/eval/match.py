@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class Interval:
-    """An event on the video's frame grid: frames ``onset_frame`` .. ``offset_frame`` (inclusive)."""
+    """An event on the video's frame grid: frames ``onset_frame`` .. ``last_frame`` (inclusive)."""
 
     onset_frame: int
-    offset_frame: int
+    last_frame: int
     kind: str
 
 
@@ -49,7 +49,7 @@ class MatchResult:
 
 
 def _overlap(a: Interval, b: Interval) -> int:
-    return min(a.offset_frame, b.offset_frame) - max(a.onset_frame, b.onset_frame) + 1
+    return min(a.last_frame, b.last_frame) - max(a.onset_frame, b.onset_frame) + 1
 
 
 def maximum_matching(
@@ -61,7 +61,7 @@ def maximum_matching(
         cand = [
             j
             for j, lab in enumerate(labelled)
-            if d.onset_frame <= lab.offset_frame + slack_frames and lab.onset_frame <= d.offset_frame + slack_frames
+            if d.onset_frame <= lab.last_frame + slack_frames and lab.onset_frame <= d.last_frame + slack_frames
         ]
         cand.sort(key=lambda j: (-_overlap(d, labelled[j]), j))
         adj.append(cand)

@@ -49,7 +49,7 @@ def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
             if x1 < end:
                 a.axvspan(x1, end, color="0.85", zorder=0)
         for iv in score.labelled:
-            ax.axvspan(iv.onset_frame / fps, (iv.offset_frame + 1) / fps, color=LABEL_COLOUR, alpha=0.15, lw=0)
+            ax.axvspan(iv.onset_frame / fps, (iv.last_frame + 1) / fps, color=LABEL_COLOUR, alpha=0.15, lw=0)
         ax.set_ylabel("EFV (eye aspect ratio)")
         ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
         ax.grid(alpha=0.3)
@@ -69,7 +69,7 @@ def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
         extra = set(score.match.unmatched_detected)
         excluded = set(score.match.excluded_detected)
         for j, iv in enumerate(score.labelled):
-            a, w = iv.onset_frame / fps, (iv.offset_frame - iv.onset_frame + 1) / fps
+            a, w = iv.onset_frame / fps, (iv.last_frame - iv.onset_frame + 1) / fps
             ev.add_patch(
                 Rectangle(
                     (a, y_lab - h / 2),
@@ -86,7 +86,7 @@ def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
                     a + w / 2, y_lab + h / 2 + 0.08, "missed", ha="center", va="bottom", fontsize=8, color=ERROR_COLOUR
                 )
         for i, iv in enumerate(score.detected):
-            a, w = iv.onset_frame / fps, (iv.offset_frame - iv.onset_frame + 1) / fps
+            a, w = iv.onset_frame / fps, (iv.last_frame - iv.onset_frame + 1) / fps
             colour = "0.55" if i in excluded else DETECT_COLOUR
             ev.add_patch(
                 Rectangle(
@@ -108,8 +108,8 @@ def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
                 ev.text(a + w / 2, y_det, iv.kind.replace("_", " "), ha="center", va="center", fontsize=6.5)
         for j, i in score.match.pairs:
             lab, det = score.labelled[j], score.detected[i]
-            xl = (lab.onset_frame + lab.offset_frame + 1) / 2 / fps
-            xd = (det.onset_frame + det.offset_frame + 1) / 2 / fps
+            xl = (lab.onset_frame + lab.last_frame + 1) / 2 / fps
+            xd = (det.onset_frame + det.last_frame + 1) / 2 / fps
             ev.plot([xl, xd], [y_lab - h / 2, y_det + h / 2], color="0.2", lw=1.2)
         ev.set_ylim(-0.9, 1.9)
         ev.set_yticks([y_det, y_lab], ["detected", "labelled"])

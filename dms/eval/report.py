@@ -14,9 +14,9 @@ def _event(iv: Interval, index: int, fps: float) -> dict[str, object]:
         "index": index,
         "kind": iv.kind,
         "onset_frame": iv.onset_frame,
-        "offset_frame": iv.offset_frame,
+        "last_frame": iv.last_frame,
         "onset_s": iv.onset_frame / fps,
-        "offset_s": (iv.offset_frame + 1) / fps,  # end of the last frame
+        "offset_s": (iv.last_frame + 1) / fps,  # end of the last frame
     }
 
 
@@ -66,8 +66,8 @@ def report_json(scores: list[ClipScore], settings: dict[str, object] | None = No
 
 
 def _frames(iv: Interval, fps: float) -> str:
-    a, b = iv.onset_frame / fps, (iv.offset_frame + 1) / fps
-    return f"{iv.kind} frames {iv.onset_frame}-{iv.offset_frame} ({a:.2f}-{b:.2f} s)"
+    a, b = iv.onset_frame / fps, (iv.last_frame + 1) / fps
+    return f"{iv.kind} frames {iv.onset_frame}-{iv.last_frame} ({a:.2f}-{b:.2f} s)"
 
 
 def worst_clips(scores: list[ClipScore], n: int = WORST_CLIPS) -> list[ClipScore]:
