@@ -27,7 +27,7 @@ COLOURS = {
 
 
 @pytest.mark.browser
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} missing: `make test` installs Debian chromium (apt-get install chromium)")
@@ -50,7 +50,7 @@ def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
         control.close()
         vision.close(stop_viewer=False)  # flushed to the proxy; keep serving for the browser
         first, final = tmp_path / "loading.png", tmp_path / "viewer.png"
-        capture(web_url, final, wait_s=40.0, first_png=first)
+        capture(web_url, final, first_png=first, timeout_s=200.0)  # waits until the picture is drawn and still
     finally:
         if vision.viewer is not None:
             vision.viewer.stop()

@@ -23,7 +23,7 @@ from bridge.recording.config import RecordingConfig, add_rerun_arguments, config
 
 if TYPE_CHECKING:
     from bridge.recording.control import ControlRecorder
-    from bridge.recording.sinks import LiveViewer, RecordingHost, merge_rrd
+    from bridge.recording.sinks import LiveViewer, RecordingHost, optimize_rrd
     from bridge.recording.vision import VisionRecorder
 
 # loaded on first use, so the CLI's flags (config only) do not import numpy/cv2
@@ -32,7 +32,7 @@ _LAZY = {
     "VisionRecorder": "bridge.recording.vision",
     "LiveViewer": "bridge.recording.sinks",
     "RecordingHost": "bridge.recording.sinks",
-    "merge_rrd": "bridge.recording.sinks",
+    "optimize_rrd": "bridge.recording.sinks",
     "layout": "bridge.recording.layout",
 }
 
@@ -52,5 +52,5 @@ __all__ = [
     "VisionRecorder",
     "add_rerun_arguments",
     "config_from_args",
-    "merge_rrd",
+    "optimize_rrd",
 ]

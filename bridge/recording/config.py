@@ -34,7 +34,9 @@ class RecordingConfig:
       ``serve``     serve the web viewer on ``serve_bind`` (``web_port``) with a gRPC proxy (``grpc_port``);
       ``connect_url`` stream to an already running gRPC proxy (set by ``hmvfas run`` for its children).
     Privacy: ``frames=False`` logs everything but the camera images; ``blur_faces`` blurs the face region
-    (the whole frame when no face was found) before encoding.
+    (the whole frame when no face was found) before encoding. ``compact``: on close, the file's chunks are
+    merged (``rerun rrd optimize``: the SDK cuts a chunk per entity every 200 ms); off for the part files of
+    ``hmvfas run``'s children, which the parent compacts when it merges them.
     """
 
     rrd_path: Path | None = None
@@ -52,6 +54,7 @@ class RecordingConfig:
     queue_size: int = DEFAULT_QUEUE_SIZE
     queue_policy: QueuePolicy = "drop"
     send_blueprint: bool = True
+    compact: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.jpeg_quality <= 100:
@@ -106,6 +109,7 @@ def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
     # Set by `hmvfas run` for its child processes: one recording id, and the live proxy to stream to.
     g.add_argument("--rerun-recording-id", default=None, help=argparse.SUPPRESS)
     g.add_argument("--rerun-connect", default=None, help=argparse.SUPPRESS)
+    g.add_argument("--rerun-part", action="store_true", help=argparse.SUPPRESS)  # the parent compacts the parts
 
 
 def config_from_args(args: argparse.Namespace) -> RecordingConfig:
@@ -123,4 +127,5 @@ def config_from_args(args: argparse.Namespace) -> RecordingConfig:
         blur_faces=bool(getattr(args, "blur_faces", False)),
         jpeg_quality=int(getattr(args, "rerun_jpeg_quality", DEFAULT_JPEG_QUALITY)),
         queue_size=int(getattr(args, "rerun_queue", DEFAULT_QUEUE_SIZE)),
+        compact=not bool(getattr(args, "rerun_part", False)),
     )

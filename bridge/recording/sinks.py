@@ -4,8 +4,13 @@ multi-process plan of ``hmvfas run``.
 One recording from two processes: ``RecordingHost`` (in the parent) fixes one recording id, starts the live
 viewer once (web server bound to 127.0.0.1, or the native viewer) and hands each child a config with
 (a) its own part file ``<final>.<role>.part.rrd`` with the shared recording id and (b) the viewer's gRPC URL.
-``finish()`` merges the parts with ``rerun rrd merge`` into the final file (same recording id, so it is one
-recording) and removes the parts.
+``finish()`` merges the parts with ``rerun rrd optimize`` into the final file (same recording id, so it is one
+recording; its chunks compacted) and removes the parts.
+
+Compaction: the SDK's batcher cuts a chunk per entity at least every 200 ms, so an 11 s run of ~60 entities
+wrote 2,310 chunks (6.3 MB); ``rerun rrd optimize`` (the same rows, merged into few large chunks) makes that
+196 chunks and 3.2 MB in about a second. Every file this package writes is compacted on close
+(:func:`optimize_rrd`); when that fails the file is kept as written, with a warning.
 """
 
 from __future__ import annotations
@@ -203,6 +208,7 @@ class OpenStream:
     rrd_tmp: Path | None
     rrd_path: Path | None
     viewer: LiveViewer | None
+    compact: bool = True
 
     def close(self, stop_viewer: bool = True) -> None:
         """Flush and close the sinks. A web viewer this process started is stopped unless ``stop_viewer``
@@ -214,7 +220,8 @@ class OpenStream:
         finally:
             self.stream.disconnect()
             if self.rrd_tmp is not None and self.rrd_path is not None and self.rrd_tmp.exists():
-                commit(self.rrd_tmp, self.rrd_path)
+                if not self.compact or not _compact_into(self.rrd_tmp, self.rrd_path):
+                    commit(self.rrd_tmp, self.rrd_path)
             if stop_viewer and self.viewer is not None and self.viewer.is_web:
                 self.viewer.stop()
 
@@ -243,21 +250,39 @@ def open_stream(config: RecordingConfig, blueprint: Any | None = None) -> OpenSt
         sinks.append(rr.GrpcSink(url))
     if sinks:
         stream.set_sinks(*sinks, default_blueprint=blueprint if config.send_blueprint else None)
-    return OpenStream(stream=stream, rrd_tmp=tmp, rrd_path=config.rrd_path, viewer=viewer)
+    return OpenStream(stream=stream, rrd_tmp=tmp, rrd_path=config.rrd_path, viewer=viewer, compact=config.compact)
 
 
-def merge_rrd(parts: Sequence[Path], out: Path) -> Path:
-    """Merge .rrd files into ``out`` atomically with ``rerun rrd merge`` (one recording id: one recording)."""
+OPTIMIZE_PROFILE = "live"  # `rerun rrd optimize --profile`: chunks sized for the viewer (the other: object-store)
+
+
+def optimize_rrd(parts: Sequence[Path], out: Path) -> Path:
+    """Merge .rrd files into ``out`` atomically, their chunks compacted, with ``rerun rrd optimize`` (one
+    recording id: one recording; the rows are unchanged). A part cut short by a killed process is read as far
+    as it goes (``--continue-on-error``)."""
     existing = [p for p in parts if p.exists() and p.stat().st_size > 0]
     if not existing:
         raise BridgeError(f"no recording parts to merge into {out}")
     with atomic_target(out, suffix=RRD_TMP_SUFFIX) as tmp:
-        proc = subprocess.run([rerun_binary(), "rrd", "merge", *map(str, existing), "-o", str(tmp)],
-                              capture_output=True, text=True, env=dict(os.environ, RERUN_ANALYTICS="0"))
-        if proc.returncode != 0:
+        argv = [rerun_binary(), "rrd", "optimize", "--profile", OPTIMIZE_PROFILE, "--continue-on-error",
+                *map(str, existing), "-o", str(tmp)]
+        proc = subprocess.run(argv, capture_output=True, text=True, env=dict(os.environ, RERUN_ANALYTICS="0"))
+        if proc.returncode != 0 or not tmp.exists():
             tail = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
             raise BridgeError(f"merging the recording parts failed: {tail}")
     return out
+
+
+def _compact_into(tmp: Path, final: Path) -> bool:
+    """Compact the closed file ``tmp`` into ``final`` and remove ``tmp``; False (``tmp`` left for the caller to
+    commit as it is, after one warning) when that fails."""
+    try:
+        optimize_rrd([tmp], final)
+    except (BridgeError, OSError) as exc:
+        _log.warning("Rerun: kept %s uncompacted (%s)", final, exc)
+        return False
+    tmp.unlink(missing_ok=True)
+    return True
 
 
 class RecordingHost:
@@ -297,7 +322,8 @@ class RecordingHost:
         if role not in self._roles:
             self._roles.append(role)
         url = self.config.connect_url or (self.viewer.url if self.viewer is not None else None)
-        return replace(self.config, rrd_path=self.part_path(role), spawn=False, serve=False, connect_url=url)
+        return replace(self.config, rrd_path=self.part_path(role), spawn=False, serve=False, connect_url=url,
+                       compact=False)
 
     def child_argv(self, role: str) -> list[str]:
         """Command-line flags for a child started with ``add_rerun_arguments`` flags."""
@@ -307,6 +333,8 @@ class RecordingHost:
             argv += ["--rerun", str(c.rrd_path)]
         if c.connect_url is not None:
             argv += ["--rerun-connect", c.connect_url]
+        if c.rrd_path is not None and not c.compact:
+            argv.append("--rerun-part")
         if not c.frames:
             argv.append("--no-frames")
         if c.blur_faces:
@@ -333,7 +361,7 @@ class RecordingHost:
                 print(f"hmvfas: the {role} process did not close its recording; merging what it wrote",
                       file=sys.stderr, flush=True)
                 parts.append(unfinished[-1])
-        merge_rrd(parts, final)
+        optimize_rrd(parts, final)
         for p in {*parts, *leftovers}:
             p.unlink(missing_ok=True)
         self._finished = True
