@@ -177,7 +177,7 @@ class Engine:
         self.s = s + dt * (v_lead - v)
         v_new = v + dt * a
         a_new = a + dt * (u - a) / tau
-        if v_new < 0.0:
+        if v_new < 0.0 or (v_new == 0.0 and a_new < 0.0):  # stopped: no backward acceleration
             v_new = 0.0
             if a_new < 0.0:
                 a_new = 0.0

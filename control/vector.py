@@ -276,7 +276,7 @@ def simulate_batch(
         s = np.where(alive, s + dt * (vl - v), s)
         v_new = v + dt * a
         a_new = a + dt * (u - a) / tau
-        neg = v_new < 0.0
+        neg = (v_new < 0.0) | ((v_new == 0.0) & (a_new < 0.0))  # stopped: no backward acceleration
         v_new = np.where(neg, 0.0, v_new)
         a_new = np.where(neg & (a_new < 0.0), 0.0, a_new)
         v = np.where(alive, v_new, v)

@@ -126,3 +126,18 @@ def test_boundary_counts_the_runs_of_each_config_apart(monkeypatch: pytest.Monke
     assert collides.runs == coarse + 3 * points and collides.r_star_s == pytest.approx(1.0, abs=tol)
     assert safe.r_star_s is None and safe.runs == coarse
     assert collides.runs + safe.runs == sum(simulated)
+
+
+def test_a_stopped_vehicle_never_accelerates_backwards() -> None:
+    """Physical invariant of the plant at standstill, in both paths: the driver-only eq62 run with R = 1.2 s
+    stops twice (near 37 s and 77 s) under a braking command; the plant used to alternate a between 0 and
+    dt (u - a) / tau = -0.2 m/s^2 on every other step while stopped (the stray marks in the acceleration panel
+    and 0.7 m/s^3 of its jerk RMS)."""
+    tr = run(constant_scenario(LEAD, 1.2), "driver", CFG)
+    stopped = tr["speed_mps"] == 0.0
+    assert stopped.sum() > 400  # it does stop, for several seconds
+    assert np.all(tr["a_mps2"][stopped] >= 0.0)
+    res = simulate_batch("driver", LEAD, np.array([[1.2]]), [CFG], record=True)
+    assert res.traces is not None
+    v, a = res.traces["speed_mps"][:, 0], res.traces["a_mps2"][:, 0]
+    assert np.all(a[v == 0.0] >= 0.0)
