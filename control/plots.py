@@ -1,4 +1,8 @@
-"""PNG plots of runs (matplotlib, Agg backend; imported only when plots are requested)."""
+"""PNG plots of runs (matplotlib, Agg backend; imported only when plots are requested).
+
+Conventions shared by every plot of the package (and control/suite/plot.py): the time axis is ``t [s]``, a value
+axis ``name [unit]``; an axis whose data hardly change is widened to a minimum span in its unit
+(:func:`min_span_limits`: a constant speed of 20 m/s is drawn as 19-21 m/s, not as +-0.02 m/s of noise)."""
 
 from __future__ import annotations
 
@@ -16,6 +20,27 @@ if TYPE_CHECKING:
 
 
 GAIN_STYLES = ("-", "--", ":", "-.")
+TIME_LABEL = "t [s]"
+# the least span each value axis shows, in its unit (speed m/s, gap m, acceleration m/s^2, error m, gains)
+MIN_SPAN = {"speed": 2.0, "gap": 5.0, "accel": 1.0, "e1": 1.0, "gains": 0.2}
+
+
+def min_span_limits(lo: float, hi: float, span: float) -> tuple[float, float]:
+    """Axis limits for data in [lo, hi]: unchanged when they span at least ``span``, else ``span`` wide around
+    the data's centre (never below 0 when the data are not: a speed or gap does not look negative)."""
+    if not (np.isfinite(lo) and np.isfinite(hi)) or hi - lo >= span:
+        return lo, hi
+    centre = 0.5 * (lo + hi)
+    a, b = centre - 0.5 * span, centre + 0.5 * span
+    if lo >= 0.0 > a:
+        a, b = 0.0, span
+    return a, b
+
+
+def apply_min_span(ax: object, span: float) -> None:
+    """Widen ``ax``'s y limits to :func:`min_span_limits` (after everything is drawn)."""
+    lo, hi = ax.get_ylim()  # type: ignore[attr-defined]
+    ax.set_ylim(*min_span_limits(lo, hi, span))  # type: ignore[attr-defined]
 
 
 def eta_groups(traces: Sequence[Trace]) -> list[list[int]]:
@@ -84,8 +109,10 @@ def figure(traces: Sequence[Trace], title: str) -> Figure:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="best", framealpha=0.6)
     ax_eta.set_ylim(-0.05, 1.05)
-    ax_eta.set_xlabel("t [s]")
-    ax_g.set_xlabel("t [s]")
+    for ax, key in ((ax_v, "speed"), (ax_s, "gap"), (ax_a, "accel"), (ax_e, "e1"), (ax_g, "gains")):
+        apply_min_span(ax, MIN_SPAN[key])
+    ax_eta.set_xlabel(TIME_LABEL)
+    ax_g.set_xlabel(TIME_LABEL)
     handles = [
         Line2D([], [], color=colour[tr.controller], lw=1.5,
                label=tr.controller + (f" (collides at {tr.collision_time_s:.1f} s)" if tr.collision else ""))

@@ -114,7 +114,7 @@ def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
         ev.set_ylim(-0.9, 1.9)
         ev.set_yticks([y_det, y_lab], ["detected", "labelled"])
         ev.set_xlim(-0.01 * end, 1.02 * end)
-        ev.set_xlabel(f"time (s)   [frame = round(time x {fps:.2f}); grey: outside the annotated span, not scored]")
+        ev.set_xlabel(f"t [s]   (frame = round(t x {fps:.2f}); grey: outside the annotated span, not scored)")
         ev.grid(axis="x", alpha=0.3)
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
