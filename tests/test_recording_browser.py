@@ -26,6 +26,10 @@ COLOURS = {
 }
 
 
+def _drawn(rgb: np.ndarray) -> bool:
+    return sum(colour_pixels(rgb, c, tol=30) >= 50 for c in COLOURS.values()) >= 3
+
+
 @pytest.mark.browser
 @pytest.mark.timeout(300)
 def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
@@ -50,7 +54,8 @@ def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
         control.close()
         vision.close(stop_viewer=False)  # flushed to the proxy; keep serving for the browser
         first, final = tmp_path / "loading.png", tmp_path / "viewer.png"
-        capture(web_url, final, first_png=first, timeout_s=200.0)  # waits until the picture is drawn and still
+        # a live view never stands still (latency readout, time cursor): ready when the series are drawn
+        capture(web_url, final, first_png=first, timeout_s=200.0, ready=_drawn)
     finally:
         if vision.viewer is not None:
             vision.viewer.stop()
@@ -59,6 +64,6 @@ def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
     counts = {name: colour_pixels(shot, c, tol=30) for name, c in COLOURS.items()}
     base = {name: colour_pixels(loading, c, tol=30) for name, c in COLOURS.items()}
     assert all(v == 0 for v in base.values()), base  # the loading page has none of them
-    assert sum(v >= 50 for v in counts.values()) >= 3, counts
+    assert sum(v >= 50 for v in counts.values()) >= 3, counts  # as _drawn, on the saved file
     # and the picture changed a lot from the loading page (not just a spinner)
     assert float(np.mean(np.abs(shot.astype(float) - loading.astype(float)))) > 10.0

@@ -122,3 +122,22 @@ def test_a_still_picture_counts_only_once_the_viewer_has_read_the_whole_file() -
     with pytest.raises(BridgeError, match="had not reported the whole file read"):
         wait_until_loaded(never.snap, timeout_s=20, poll_s=2.0, settle_s=10.0, clock=never.clock,
                           sleep=never.sleep, data_in=lambda: False)
+
+
+def test_a_ready_test_replaces_stillness_for_a_live_view() -> None:
+    """A live view keeps changing (here: a spinner that never stops beside the panels); with ``ready`` the
+    capture comes at the first poll whose picture passes it (the third panel drawn at 12 s)."""
+
+    def live(t: float) -> np.ndarray:
+        img = _viewer(3 if t >= 12.0 else 1)
+        img[0:4, int(t) % 40 : int(t) % 40 + 4] = 255  # the moving latency readout
+        return img
+
+    screen = FakeScreen([(4.0, lambda t: _spinner(int(t))), (1e9, live)])
+
+    def third_panel(img: np.ndarray) -> bool:
+        return bool(np.all(img[H // 2 + 5 :, W // 2 + 5 :] == 90))
+
+    waited = wait_until_loaded(screen.snap, timeout_s=60, poll_s=2.0, clock=screen.clock, sleep=screen.sleep,
+                               ready=third_panel)
+    assert waited == 12.0

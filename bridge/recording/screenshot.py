@@ -60,7 +60,8 @@ class LoadWatch:
     ``still`` for ``settle_s``, counted from when the data was all in (``data_in``: the viewer said it read the
     whole file; True from the start for a live stream, where nothing says so). Feed it ``(t_s, image)``;
     ``loaded`` says when. An image of None is a poll the browser could not answer in time (its main thread busy
-    compiling or decoding): not still."""
+    compiling or decoding): not still. ``ready`` replaces the stillness test where the caller knows what the
+    finished picture shows (a live view never stands still: its latency readout and time cursor move)."""
 
     settle_s: float = 10.0
     drawn: float = DRAWN_MEAN_DIFF
@@ -70,6 +71,7 @@ class LoadWatch:
     still_since_s: float | None = None
     changed_from_loading: bool = False
     data_in: bool = True
+    ready: Callable[[np.ndarray], bool] | None = None
     history: list[tuple[float, float]] = field(default_factory=list)  # (t_s, change since the previous poll)
 
     def add(self, t_s: float, image: np.ndarray | None) -> bool:
@@ -92,6 +94,8 @@ class LoadWatch:
         elif self.still_since_s is None:
             self.still_since_s = t_s
         self.last = image
+        if self.ready is not None:
+            return self.data_in and self.changed_from_loading and self.ready(image)
         return self.loaded(t_s)
 
     def loaded(self, t_s: float) -> bool:
@@ -107,12 +111,13 @@ def wait_until_loaded(
     poll_s: float = 2.0,
     settle_s: float = 10.0,
     data_in: Callable[[], bool] = lambda: True,
+    ready: Callable[[np.ndarray], bool] | None = None,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
 ) -> float:
     """Poll ``snap`` until :class:`LoadWatch` says loaded; returns the seconds waited. ``data_in`` says whether
     the viewer has reported the whole recording read. BridgeError after ``timeout_s`` (saying how far it got)."""
-    watch = LoadWatch(settle_s=settle_s, data_in=data_in())
+    watch = LoadWatch(settle_s=settle_s, data_in=data_in(), ready=ready)
     start = clock()
     while True:
         image = snap()  # may itself take long: the browser answers when its main thread is free
@@ -140,10 +145,10 @@ FILE_READ_MESSAGE = "Finished decoding .rrd file from"  # the viewer's console l
 
 def capture(url: str, out_png: Path, *, timeout_s: float = 300.0, settle_s: float = 10.0, poll_s: float = 2.0,
             width: int = 1600, height: int = 1000, first_png: Path | None = None, wait_for_file: bool = False,
-            executable: str = CHROMIUM) -> float:
+            ready: Callable[[np.ndarray], bool] | None = None, executable: str = CHROMIUM) -> float:
     """Open ``url`` headless, wait until the viewer has drawn the recording (:func:`wait_until_loaded`; with
     ``wait_for_file``, only after the viewer said it read the whole file), save a screenshot (one right after
-    the load event to ``first_png``). Returns the seconds waited after load."""
+    the load event to ``first_png``; ``ready``: see :class:`LoadWatch`). Returns the seconds waited after load."""
     file_read = threading.Event()
 
     def on_console(text: str) -> None:
@@ -175,6 +180,7 @@ def capture(url: str, out_png: Path, *, timeout_s: float = 300.0, settle_s: floa
             waited = wait_until_loaded(
                 snap,
                 data_in=lambda: file_read.is_set() or not wait_for_file,
+                ready=ready,
                 timeout_s=timeout_s,
                 poll_s=poll_s,
                 settle_s=settle_s,
