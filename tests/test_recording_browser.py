@@ -31,7 +31,7 @@ def _drawn(rgb: np.ndarray) -> bool:
 
 
 @pytest.mark.browser
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(450)
 def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} missing: `make test` installs Debian chromium (apt-get install chromium)")
@@ -55,7 +55,7 @@ def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
         vision.close(stop_viewer=False)  # flushed to the proxy; keep serving for the browser
         first, final = tmp_path / "loading.png", tmp_path / "viewer.png"
         # a live view never stands still (latency readout, time cursor): ready when the series are drawn
-        capture(web_url, final, first_png=first, timeout_s=200.0, ready=_drawn)
+        capture(web_url, final, first_png=first, timeout_s=330.0, ready=_drawn)  # 180 s on a loaded 2-core machine
     finally:
         if vision.viewer is not None:
             vision.viewer.stop()

@@ -126,7 +126,8 @@ def wait_until_loaded(
         log.debug("viewer poll at %.1f s: change %s", now, "busy" if image is None else
                   f"{mean_abs_diff(image, watch.last):.3f}" if watch.last is not None else "first")
         if watch.add(now, image):
-            log.debug("viewer loaded after %.1f s (picture unchanged for %.1f s)", now, settle_s)
+            log.debug("viewer loaded after %.1f s (%s)", now,
+                      "the ready test passed" if ready is not None else f"picture unchanged for {settle_s:.1f} s")
             return now
         if now >= timeout_s:
             what = (
