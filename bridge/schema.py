@@ -20,7 +20,9 @@ Two message kinds share one envelope ``{"schema": N, "kind": ..., "vehicle": ...
     microsleep | sleep), drowsy_reason (perclos | blink_duration | yawns or null), no_face_s (s >= 0),
     unobserved (bool), unresponsive_s (s >= 0), unresponsive (bool), awareness (0..1), warning_level (none |
     pre_alert | alert | critical), warning_reason (a code of dms.state.driver_states.WARNING_REASONS when the
-    level is above none, else null). A schema-1 message is accepted as before (flags and states None).
+    level is above none, else null), yaw_from_neutral_deg / pitch_from_neutral_deg (head pose minus the driver's
+    neutral pose, deg, -360..360, or null), neutral_calibrated (bool). A schema-1 message is accepted as before
+    (flags and states None).
 
 ``control_state`` (controller -> anyone, key ``hmvfas/<vehicle>/control/state``)
     seq (step index), sim_time_s, wall_time_s, reaction_time_s (R used, or null in fail-safe), eta (0..1),
@@ -336,6 +338,9 @@ _STATE_FIELDS: dict[str, _Spec] = {
     "awareness": ("number", False, (0.0, 1.0)),
     "warning_level": ("enum", False, None),
     "warning_reason": ("enum", True, None),
+    "yaw_from_neutral_deg": ("number", True, (-360.0, 360.0)),
+    "pitch_from_neutral_deg": ("number", True, (-360.0, 360.0)),
+    "neutral_calibrated": ("bool", False, None),
 }
 GAZE_SOURCES: tuple[GazeSource, ...] = ("iris", "head", "none")
 DISTRACTION_REASONS = ("long_glance", "time_sharing")

@@ -31,6 +31,7 @@ import numpy as np
 
 from control.infra.tomlconfig import check, setting
 from dms.errors import DmsError
+from dms.face_geometry import DEFAULT_FOV_DEG, Camera, with_geometry
 from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionBackend, AttentionPipeline
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
@@ -84,6 +85,21 @@ class FaceStageConfig:
     native_kernels: bool = setting(
         True, "CPU: depthwise and bias + activation layers on the native kernels (models/native.py); false = torch's"
     )
+    camera_fov_deg: float = setting(
+        DEFAULT_FOV_DEG,
+        "head pose: the camera's vertical field of view (MediaPipe's face-geometry camera: 63)",
+        "deg",
+        lo=1.0,
+        hi=179.0,
+    )
+    camera_focal_px: float = setting(
+        0.0, "head pose: the camera's focal length in px of the frame height (0 = from camera_fov_deg)", "px", lo=0.0
+    )
+
+    @property
+    def camera(self) -> Camera:
+        """The pinhole camera of the head-pose fit (dms.face_geometry)."""
+        return Camera(self.camera_fov_deg, self.camera_focal_px)
 
     def __post_init__(self) -> None:
         check(self, DmsError, "face.")
@@ -320,7 +336,7 @@ class FaceStage:
             refined = self.refiner.refine(frame, mesh.landmarks)
             if refined is not None:
                 landmarks, iris_px = refined.landmarks_478, refined.iris_px
-        return FrameResult(
+        result = FrameResult(
             face_present=True,
             num_faces=num_faces,
             box_xyxy=box,
@@ -332,3 +348,4 @@ class FaceStage:
             iris_px=iris_px,
             frame_wh=(w, h),
         )
+        return with_geometry([result], self.config.camera)[0]

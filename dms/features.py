@@ -19,8 +19,12 @@ in :mod:`dms.state.temporal`.
   ``i_max = int(max(l) / (mu / sigma) + 1)``, ``q_i = n_i / N``, ``H = -sum q_i ln q_i`` (nats).
   Intervals are half-open, ``[(i-1) w, i w)``. Like the paper it works on pixel coordinates, so its level
   depends on the face size in pixels; the temporal stage compares it with the driver's own baseline.
-- Head pose (yaw, pitch, roll, degrees) from the 3D landmarks: an orthonormal face frame from the outer
-  eye corners (x axis) and forehead -> chin (y axis); see :func:`head_pose_deg` for the conventions.
+- Head pose (yaw, pitch, roll, degrees, relative to the camera): MediaPipe's face geometry
+  (:mod:`dms.face_geometry`: the canonical face fitted to the whole mesh under the perspective camera of
+  ``[face] camera_fov_deg``), the face stage's ``FrameResult.face_transform``. Conventions (as the four-point
+  :func:`head_pose_deg` it replaced, kept for comparison): yaw + = nose towards image right (the subject turns to
+  their left), pitch + = nose up, roll + = eye line clockwise in the image; the subject's right eye (landmark 33)
+  is the one at image left. A frontal, upright face at the principal point gives (0, 0, 0).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dms.face_geometry import Camera, face_geometry, pose_angles_deg
 from models.types import INNER_MOUTH_IDX, LEFT_EYE_IDX, RIGHT_EYE_IDX, FrameResult
 
 # FaceMesh points used for the head-pose frame.
@@ -56,6 +61,7 @@ class FrameFeatures:
     roll_deg: float  # + = eye line rotated clockwise in the image (x right, y down)
     interocular_px: float = math.nan  # outer eye corner distance, px (scale of the face)
     presence_score: float | None = None  # copied from the FrameResult
+    pose_reason: str | None = None  # why yaw/pitch/roll are NaN (None when defined)
 
     @property
     def valid(self) -> bool:
@@ -124,7 +130,8 @@ def motion_entropy(points: np.ndarray) -> float:
 
 
 def head_pose_deg(landmarks: np.ndarray) -> tuple[float, float, float]:
-    """(yaw, pitch, roll) in degrees from (468, 3) landmarks (x right, y down, z away from the camera, px).
+    """The four-point estimate (before the face geometry; kept for comparison): (yaw, pitch, roll) in degrees from
+    (468, 3) landmarks (x right, y down, z away from the camera, px).
 
     Face frame: ``ex`` = unit vector from the subject's right outer eye corner (33) to the left one (263),
     ``ey`` = forehead (10) -> chin (152) made orthogonal to ``ex``, ``ez = ex x ey``. The rotation
@@ -159,8 +166,63 @@ def _mean_finite(a: float, b: float) -> float:
     return b
 
 
-def features_from_landmarks(landmarks: np.ndarray, presence_score: float | None = None) -> FrameFeatures:
-    """All per-frame features from (468 or 478, 2 or 3) landmarks in px (pose needs z; with 2 columns it is NaN)."""
+def transform_pose_deg(transform: np.ndarray | None) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) in degrees of a 4x4 face transform (``FrameResult.face_transform``); NaN when undefined."""
+    if transform is None:
+        return math.nan, math.nan, math.nan
+    t = np.asarray(transform, dtype=np.float64)
+    if t.shape != (4, 4) or not np.isfinite(t).all():
+        return math.nan, math.nan, math.nan
+    norm = float(np.linalg.norm(t[:3, 0]))
+    if not norm > 0.0:
+        return math.nan, math.nan, math.nan
+    y, p, r = pose_angles_deg(t[None, :3, :3] / norm)
+    return float(y[0]), float(p[0]), float(r[0])
+
+
+def virtual_frame(landmarks: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+    """For landmarks without a frame size: the landmarks moved into a square frame centred on the face and four
+    times its larger extent (a face that fills a quarter of the frame height, at the principal point)."""
+    xy = landmarks[:NUM_POSE_POINTS, :2]
+    lo, hi = np.nanmin(xy, axis=0), np.nanmax(xy, axis=0)
+    side = max(16, int(math.ceil(4.0 * float(np.nanmax(hi - lo))))) if np.isfinite(hi - lo).all() else 16
+    moved = landmarks.copy()
+    moved[:, :2] += 0.5 * side - 0.5 * (lo + hi)
+    return moved, (side, side)
+
+
+NUM_POSE_POINTS = 468
+
+
+def geometry_pose(
+    landmarks: np.ndarray, frame_wh: tuple[int, int] | None, camera: Camera | None = None
+) -> tuple[float, float, float, str | None]:
+    """(yaw, pitch, roll, reason) of one face from its landmarks (px) by the face geometry; without ``frame_wh``
+    in a :func:`virtual_frame`."""
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.ndim != 2 or lm.shape[0] < NUM_POSE_POINTS or lm.shape[1] < 3:
+        return math.nan, math.nan, math.nan, "no 3D landmarks"
+    wh: tuple[int, int]
+    if frame_wh is None:
+        lm, wh = virtual_frame(lm[:, :3])
+    else:
+        wh = frame_wh
+    g = face_geometry(lm[:, :3], wh, camera)
+    return float(g.yaw_deg[0]), float(g.pitch_deg[0]), float(g.roll_deg[0]), g.reasons[0]
+
+
+def features_from_landmarks(
+    landmarks: np.ndarray,
+    presence_score: float | None = None,
+    frame_wh: tuple[int, int] | None = None,
+    camera: Camera | None = None,
+    transform: np.ndarray | None = None,
+    pose_reason: str | None = None,
+) -> FrameFeatures:
+    """All per-frame features from (468 or 478, 2 or 3) landmarks in px (pose needs z; with 2 columns it is NaN).
+
+    The head pose is that of ``transform`` (the face stage's fit) when given, else fitted here under ``camera`` in
+    the frame ``frame_wh`` (or a :func:`virtual_frame`)."""
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.ndim != 2 or lm.shape[0] < 468 or lm.shape[1] < 2:
         raise ValueError(f"landmarks must be (468 or 478, 3), got shape {lm.shape}")
@@ -168,10 +230,15 @@ def features_from_landmarks(landmarks: np.ndarray, presence_score: float | None 
     efv_l = eye_feature_vector(lm[list(LEFT_EYE_IDX), :2])
     mfv = mouth_feature_vector(lm[list(INNER_MOUTH_IDX), :2])
     h_f = motion_entropy(lm[list(ENTROPY_IDX), :2])
-    if lm.shape[1] >= 3:
-        yaw, pitch, roll = head_pose_deg(lm)
+    reason: str | None
+    if transform is not None:
+        yaw, pitch, roll = transform_pose_deg(transform)
+        reason = pose_reason if pose_reason is not None or math.isfinite(yaw) else "no head-pose fit"
+    elif lm.shape[1] >= 3:
+        yaw, pitch, roll, reason = geometry_pose(lm, frame_wh, camera)
     else:
         yaw = pitch = roll = math.nan
+        reason = "no 3D landmarks"
     iod = _dist(lm[POSE_RIGHT_EYE_OUTER], lm[POSE_LEFT_EYE_OUTER])
     return FrameFeatures(
         efv_left=efv_l,
@@ -184,6 +251,7 @@ def features_from_landmarks(landmarks: np.ndarray, presence_score: float | None 
         roll_deg=roll,
         interocular_px=iod,
         presence_score=presence_score,
+        pose_reason=reason,
     )
 
 
@@ -194,4 +262,6 @@ def compute_frame_features(result: FrameResult) -> FrameFeatures | None:
     lm = np.asarray(result.landmarks)
     if lm.ndim != 2 or lm.shape[0] < 468 or lm.shape[1] < 2:
         return None
-    return features_from_landmarks(lm, result.presence_score)
+    return features_from_landmarks(
+        lm, result.presence_score, result.frame_wh, transform=result.face_transform, pose_reason=result.pose_reason
+    )

@@ -5,8 +5,12 @@ subject's right eye, 362/263 for the left: the same indices in the 478-point att
 frame (x along the corner line, image left to right; y perpendicular, image down), divided by the eye width
 (corner distance). An eyeball of radius r turned by theta moves the iris by r sin(theta), and the eye opening is
 about 2.5 r wide, so ``theta = asin(gain * offset / width)`` with ``gain`` = ``[states] eye_gaze_gain`` (2.5).
-Gaze = head pose + eye-in-head angle, in the head-pose conventions of :func:`dms.features.head_pose_deg`: yaw + =
-towards image right, pitch + = up. Without iris points the gaze is the head pose alone (``source = "head"``).
+With the face stage's head-pose fit (``FrameResult.metric_landmarks_cm``, the 478 landmarks brought into the
+canonical face's frame by the inverse of the face transform, :mod:`dms.face_geometry`) the offsets are measured
+there, on the frontalised eye (x = subject's left, read as image right; y up, read as image up), so a turned head
+no longer foreshortens the eye and shifts the iris; without the fit, in the image.
+Gaze = head pose + eye-in-head angle, in the head-pose conventions of :mod:`dms.features`: yaw + = towards image
+right, pitch + = up. Without iris points the gaze is the head pose alone (``source = "head"``).
 The absolute level does not matter much: the road direction is learnt per driver (:mod:`dms.state.attention`).
 """
 
@@ -90,8 +94,26 @@ def gaze_of(
     return Gaze(head_yaw_deg + eye_yaw, head_pitch_deg + eye_pitch, eye_yaw, eye_pitch, "iris")
 
 
+IRIS_CENTRES = (468, 473)  # the refined convention's iris centres: subject's right eye, left eye
+
+
+def frontal_eye_points(metric_cm: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(landmarks (P, 2), iris centres (2, 2)) of the metric face in its canonical frame, as image-like
+    coordinates (x right, y down: canonical (x, -y)); None without the 478 refined points."""
+    if metric_cm is None:
+        return None
+    m = np.asarray(metric_cm, dtype=np.float64)
+    if m.ndim != 2 or m.shape[0] < 478 or m.shape[1] < 2:
+        return None
+    flat = np.stack([m[:, 0], -m[:, 1]], axis=1)
+    return flat, flat[list(IRIS_CENTRES)]
+
+
 def frame_gaze(face: FrameResult, features: FrameFeatures | None, gain: float) -> Gaze:
     """The gaze of one face-stage result with its features (unknown without a face or a head pose)."""
     if features is None or not face.face_present:
         return NO_GAZE
+    frontal = frontal_eye_points(face.metric_landmarks_cm)
+    if frontal is not None:
+        return gaze_of(frontal[0], frontal[1], features.yaw_deg, features.pitch_deg, gain)
     return gaze_of(face.landmarks, face.iris_px, features.yaw_deg, features.pitch_deg, gain)

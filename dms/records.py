@@ -47,9 +47,9 @@ class FrameRecord:
     efv: float | None  # combined EFV
     mfv: float | None  # mouth feature value (inner-mouth aspect ratio)
     h_f: float | None  # head-motion feature H_F
-    yaw_deg: float | None
-    pitch_deg: float | None
-    roll_deg: float | None
+    yaw_deg: float | None  # head yaw relative to the camera, deg (+ = nose towards image right)
+    pitch_deg: float | None  # deg, + = nose up
+    roll_deg: float | None  # deg, + = eye line clockwise in the image
     perclos: float | None  # fraction of eye-closed time in the PERCLOS window, [0, 1]
     eye_closed: bool
     blink_active: bool
@@ -82,6 +82,9 @@ class FrameRecord:
     awareness: float | None = None  # awareness budget [0, 1]
     warning_level: str | None = None  # none | pre_alert | alert | critical
     warning_reason: str | None = None  # eyes_off_road | eyes_closed | drowsy | microsleep | sleep | unresponsive
+    yaw_from_neutral_deg: float | None = None  # yaw_deg - the driver's neutral (road-facing) head yaw, deg
+    pitch_from_neutral_deg: float | None = None  # pitch_deg - the neutral head pitch, deg
+    neutral_calibrated: bool | None = None  # the neutral pose is calibrated (else the running estimate so far)
 
     def to_driver_state(self, status: DriverStatus | None = None) -> DriverState:
         """The controller-facing view of this frame (sequence = frame index): its flags, and ``status`` (the

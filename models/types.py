@@ -43,6 +43,14 @@ class FrameResult:
     # face stage refined the eyes with the iris model; None otherwise
     iris_px: np.ndarray | None = None
     frame_wh: tuple[int, int] | None = None  # (width, height) px of the frame the landmarks refer to
+    # (4, 4) float64: the face pose as FaceLandmarker's facial_transformation_matrixes (MediaPipe's canonical face
+    # model, cm, -> camera space, cm: x right, y up, z towards the viewer; the face at negative z), fitted by the
+    # face stage (dms.face_geometry) under its camera ([face] camera_fov_deg); NaN when the fit is undefined
+    face_transform: np.ndarray | None = None
+    # (P, 3) float64 cm: the landmarks in the canonical model's frame (x = subject's left, y up, z out of the face),
+    # MediaPipe's metric face mesh; None without a fit
+    metric_landmarks_cm: np.ndarray | None = None
+    pose_reason: str | None = None  # why face_transform is NaN (None when fitted or not computed)
 
     @property
     def landmarks_norm(self) -> np.ndarray | None:

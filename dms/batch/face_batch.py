@@ -24,6 +24,7 @@ import numpy as np
 
 from dms.errors import DmsError
 from dms.face import FaceStage, landmark_box, prepare_frame, select_driver
+from dms.face_geometry import with_geometry
 from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE
 from models.detection import Detection
 from models.pipeline import MeshResult
@@ -124,4 +125,4 @@ class BatchedFaceStage:
         done = [r for r in results if r is not None]
         if len(done) != len(results):  # every path above fills its slot; a gap is a bug, not bad input
             raise AssertionError("batched face stage left a frame without a result")
-        return done
+        return with_geometry(done, cfg.camera)  # one vectorised head-pose fit for the batch's faces

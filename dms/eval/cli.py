@@ -2,6 +2,8 @@
 
 ``hmvfas eval blinks PATH``: blinks (and long closures) against blinkmatters ``.tag`` files.
 ``hmvfas eval events PATH --kind KIND``: any event kind the pipeline emits against CSV interval labels.
+``hmvfas eval head-pose LABELS.csv --source PATH | --predictions FRAMES.csv``: head yaw (and pitch) against
+labelled images or frames.
 """
 
 from __future__ import annotations
@@ -95,6 +97,29 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
 
 
+HEAD_POSE_DESCRIPTION = """\
+Score the head pose against labelled images or frames. LABELS.csv has a header with image (a file name) or
+frame (a 0-based frame index), yaw_deg and optionally pitch_deg, in the conventions of frames.csv: yaw + = nose
+towards image right (the subject turns to their left), pitch + = nose up; # lines are comments. The predictions
+come from running the pipeline on --source (an image folder or a video; images are processed one by one,
+face_mode per_frame) or from a frames.csv written earlier (--predictions), matched on image_name or frame_index.
+Reports the yaw (and pitch) mean absolute error, bias, RMSE and Pearson r over the labels with a prediction
+(coverage = their share), the mean prediction per label value, and the right / frontal / left confusion: right
+when yaw < -threshold, left when yaw > threshold (the subject's sides), frontal between, for labels and
+predictions alike, with per-class recall and balanced accuracy. --column yaw_from_neutral_deg scores the
+angles relative to the driver's neutral pose instead. Exit status 0, or 2 on bad input (one line)."""
+
+
+def _threshold(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 90.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 90] deg, got {text}")
+    return v
+
+
 def register(sub: Any) -> None:
     from dms.eval.blinks import EVENT_KINDS
 
@@ -123,6 +148,35 @@ def register(sub: Any) -> None:
         help=f"event kinds to score, comma-separated: {', '.join(EVENT_KINDS)}",
     )
     e.set_defaults(func=_events)
+    from dms.eval.head_pose import DEFAULT_THRESHOLD_DEG
+
+    h = esub.add_parser(
+        "head-pose",
+        help="head yaw/pitch MAE, correlation and left/frontal/right confusion against labelled images or frames",
+        description=HEAD_POSE_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    h.add_argument("labels", type=Path, metavar="LABELS.csv", help="image|frame,yaw_deg[,pitch_deg] per row")
+    src = h.add_mutually_exclusive_group(required=True)
+    src.add_argument("--source", type=Path, metavar="PATH", help="image folder or video to run the pipeline on")
+    src.add_argument("--predictions", type=Path, metavar="FRAMES.csv", help="a frames.csv to score instead")
+    h.add_argument(
+        "--threshold-deg",
+        type=_threshold,
+        default=DEFAULT_THRESHOLD_DEG,
+        metavar="DEG",
+        help=f"|yaw| above this is left or right, else frontal (default: {DEFAULT_THRESHOLD_DEG:g})",
+    )
+    h.add_argument(
+        "--column",
+        choices=("yaw_deg", "yaw_from_neutral_deg"),
+        default="yaw_deg",
+        help="predicted yaw column (pitch: the matching pitch column; default: yaw_deg)",
+    )
+    h.add_argument("--json", action="store_true", help="print the scores as JSON")
+    h.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
+    h.add_argument("--config", type=Path, metavar="PATH.toml", help="dms configuration (as for hmvfas dms)")
+    h.set_defaults(func=_head_pose)
 
 
 def _kinds(text: str) -> tuple[str, ...]:
@@ -205,4 +259,39 @@ def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
         print(report_text(scores))
         if written:
             print(f"\nplots: {len(written)} PNG in {args.plots}")
+    return 0
+
+
+def _head_pose(args: argparse.Namespace) -> int:
+    import csv
+    import dataclasses
+
+    from dms.config import load_config
+    from dms.errors import DmsError
+    from dms.eval.head_pose import predictions_from_rows, read_labels, score_head_pose, score_json, score_text
+
+    key_col, labels = read_labels(args.labels)
+    rows: list[dict[str, Any]]
+    if args.predictions is not None:
+        try:
+            with Path(args.predictions).open(newline="", encoding="utf-8") as fh:
+                rows = list(csv.DictReader(fh))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise DmsError(f"cannot read predictions {args.predictions}: {exc}") from None
+        if rows and args.column not in rows[0]:
+            raise DmsError(f"{args.predictions}: no {args.column} column")
+    else:
+        from dms.pipeline import iter_records
+
+        if not Path(args.source).exists():
+            raise DmsError(f"no such source: {args.source}")
+        cfg = load_config(args.config)
+        if key_col == "image":  # independent images: no tracking from one image into the next
+            cfg = dataclasses.replace(cfg, pipeline=dataclasses.replace(cfg.pipeline, face_mode="per_frame"))
+        rows = [dataclasses.asdict(r) for r in iter_records(args.source, cfg, device=args.device)]
+    score = score_head_pose(labels, predictions_from_rows(rows, key_col, args.column), args.threshold_deg, args.column)
+    if args.json:
+        print(json.dumps(score_json(score), indent=2))
+    else:
+        print(score_text(score))
     return 0

@@ -1,8 +1,13 @@
 """Attention: the driver's road zone (learnt while calibrating), eyes off road, glances away and time-sharing.
 
-- Road zone: until learnt, centred on ``default_road_{yaw,pitch}_deg`` and ``default_margin_deg`` wider on each
-  side; the median gaze of the first ``road_calibration_s`` of valid, eyes-open samples then becomes the centre
-  (openpilot's pose offsets are the same idea: the driver's own "straight ahead").
+- Neutral pose (:class:`NeutralPose`): the driver's road-facing head pose and gaze, one model for both. From the
+  first valid, eyes-open sample on it is the running median of those samples (``calibrated`` False); after
+  ``road_calibration_s`` of them it is calibrated, and from then on it follows the median of the on-road samples
+  of the last ``neutral_update_s`` (refreshed every second), so a driver who settles into the seat moves it and a
+  glance away does not. A dashboard or A-pillar camera does not see the driver straight on: looking at the road is
+  the neutral pose, not yaw 0 (openpilot's pose offsets are the same idea).
+- Road zone: until the neutral pose is calibrated, centred on ``default_road_{yaw,pitch}_deg`` and
+  ``default_margin_deg`` wider on each side; then centred on the neutral gaze.
 - Eyes off road: |gaze - centre| beyond ``road_yaw_deg`` / ``road_pitch_deg`` (:func:`off_road`).
 - Glance away: a stretch of off-road samples, from the first off-road sample (onset) to the first on-road sample
   (offset); samples with the eyes closed hold the glance as it is (a blink does not split it), a frame without a
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,30 +60,135 @@ def time_in_window_s(intervals: deque[tuple[float, float]], t0: float, t1: float
     return sum(max(0.0, min(b, t1) - max(a, t0)) for a, b in intervals)
 
 
+@dataclass(frozen=True)
+class NeutralPose:
+    """The driver's neutral (road-facing) head pose and gaze, degrees in the head-pose conventions; NaN before
+    the first sample. Serialisable (:meth:`to_dict` / :meth:`from_dict`) so a restarted vision process of the same
+    run can start from it instead of recalibrating."""
+
+    head_yaw_deg: float
+    head_pitch_deg: float
+    gaze_yaw_deg: float
+    gaze_pitch_deg: float
+    calibrated: bool
+
+    def to_dict(self) -> dict[str, float | bool | None]:
+        """JSON-safe (NaN as null)."""
+        def num(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        return {
+            "head_yaw_deg": num(self.head_yaw_deg),
+            "head_pitch_deg": num(self.head_pitch_deg),
+            "gaze_yaw_deg": num(self.gaze_yaw_deg),
+            "gaze_pitch_deg": num(self.gaze_pitch_deg),
+            "calibrated": self.calibrated,
+        }
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, object]) -> NeutralPose:
+        """The inverse of :meth:`to_dict`; ValueError (one line) on a missing or wrong field."""
+        keys = ("head_yaw_deg", "head_pitch_deg", "gaze_yaw_deg", "gaze_pitch_deg", "calibrated")
+        if set(obj) != set(keys):
+            raise ValueError(f"neutral pose: expected the fields {', '.join(keys)}")
+
+        def angle(key: str) -> float:
+            v = obj[key]
+            if v is None:
+                return math.nan
+            if isinstance(v, bool) or not isinstance(v, int | float) or not -180.0 <= float(v) <= 180.0:
+                raise ValueError(f"neutral pose: {key} must be an angle in [-180, 180] deg or null, got {v!r}"[:100])
+            return float(v)
+
+        cal = obj["calibrated"]
+        if not isinstance(cal, bool):
+            raise ValueError("neutral pose: calibrated must be true or false")
+        out = cls(angle("head_yaw_deg"), angle("head_pitch_deg"), angle("gaze_yaw_deg"), angle("gaze_pitch_deg"), cal)
+        if cal and not all(math.isfinite(v) for v in (out.head_yaw_deg, out.head_pitch_deg, out.gaze_yaw_deg)):
+            raise ValueError("neutral pose: a calibrated pose needs every angle")
+        return out
+
+
+UNKNOWN_NEUTRAL = NeutralPose(math.nan, math.nan, math.nan, math.nan, False)
+REFRESH_S = 1.0  # the calibrated neutral pose is recomputed at most this often
+
+
 class RoadZoneLearner:
-    """Median gaze of the first ``road_calibration_s`` of valid, eyes-open samples."""
+    """The driver's :class:`NeutralPose` (head pose and gaze) and the road zone centred on its gaze part."""
 
     def __init__(self, cfg: DriverStatesConfig, max_gap_s: float) -> None:
         self.cfg = cfg
         self.max_gap_s = max_gap_s
-        self.zone = default_zone(cfg)
-        self._yaw: list[float] = []
-        self._pitch: list[float] = []
+        self.neutral = UNKNOWN_NEUTRAL
+        self._zone = default_zone(cfg)
+        self._samples: list[tuple[float, float, float, float]] = []  # calibration: (gaze yaw, pitch, head yaw, pitch)
+        self._recent: deque[tuple[float, float, float, float, float]] = deque()  # calibrated: (t, ...) on road
         self._last_t: float | None = None
+        self._refreshed_t = -math.inf
         self.learnt_s = 0.0
 
+    @property
+    def zone(self) -> RoadZone:
+        """The road zone in use (the defaults until the neutral pose is calibrated)."""
+        return self._zone
+
+    @zone.setter
+    def zone(self, zone: RoadZone) -> None:
+        """A road zone from elsewhere (a restarted process): the neutral gaze; the head keeps its estimate."""
+        self._zone = zone
+        if zone.learnt:
+            n = self.neutral
+            self.neutral = NeutralPose(n.head_yaw_deg, n.head_pitch_deg, zone.yaw_deg, zone.pitch_deg, True)
+
+    def restore(self, neutral: NeutralPose) -> None:
+        """Start from the neutral pose of an earlier process of the same run (:meth:`NeutralPose.from_dict`)."""
+        self.neutral = neutral
+        if neutral.calibrated:
+            self._zone = RoadZone(neutral.gaze_yaw_deg, neutral.gaze_pitch_deg, True)
+            self._samples = []
+
     def add(self, t: float, gaze: Gaze, eyes_open: bool) -> RoadZone:
-        if self.zone.learnt or not eyes_open or not math.isfinite(gaze.yaw_deg) or not math.isfinite(gaze.pitch_deg):
-            return self.zone
+        """One sample (the head pose is the gaze less its eye-in-head part); returns the road zone in use."""
+        head_yaw, head_pitch = gaze.yaw_deg - gaze.eye_yaw_deg, gaze.pitch_deg - gaze.eye_pitch_deg
+        sample = (gaze.yaw_deg, gaze.pitch_deg, head_yaw, head_pitch)
+        if not eyes_open or not all(math.isfinite(v) for v in sample):
+            return self._zone
+        if self.neutral.calibrated:
+            self._follow(t, sample)
+            return self._zone
         if self._last_t is not None and t - self._last_t <= self.max_gap_s:
             self.learnt_s += t - self._last_t
         self._last_t = t
-        self._yaw.append(gaze.yaw_deg)
-        self._pitch.append(gaze.pitch_deg)
-        if self.learnt_s >= self.cfg.road_calibration_s - 1e-9:
-            self.zone = RoadZone(float(np.median(self._yaw)), float(np.median(self._pitch)), True)
-            self._yaw, self._pitch = [], []
-        return self.zone
+        self._samples.append(sample)
+        med = np.median(np.asarray(self._samples), axis=0)
+        done = self.learnt_s >= self.cfg.road_calibration_s - 1e-9
+        self.neutral = NeutralPose(float(med[2]), float(med[3]), float(med[0]), float(med[1]), done)
+        if done:
+            self._zone = RoadZone(float(med[0]), float(med[1]), True)
+            self._samples = []
+            self._refreshed_t = t
+        return self._zone
+
+    def _follow(self, t: float, sample: tuple[float, float, float, float]) -> None:
+        """After calibration: keep the on-road samples of the last ``neutral_update_s``; refresh every second."""
+        window = self.cfg.neutral_update_s
+        if window <= 0.0:
+            return
+        n = self.neutral
+        if abs(sample[0] - n.gaze_yaw_deg) <= self.cfg.road_yaw_deg and abs(sample[1] - n.gaze_pitch_deg) <= (
+            self.cfg.road_pitch_deg
+        ):
+            self._recent.append((t, *sample))
+        while self._recent and self._recent[0][0] < t - window:
+            self._recent.popleft()
+        if t - self._refreshed_t < REFRESH_S or len(self._recent) < 2:
+            return
+        self._refreshed_t = t
+        if self._recent[-1][0] - self._recent[0][0] < self.cfg.road_calibration_s - 1e-9:
+            return
+        med = np.median(np.asarray(self._recent)[:, 1:], axis=0)
+        self.neutral = NeutralPose(float(med[2]), float(med[3]), float(med[0]), float(med[1]), True)
+        self._zone = RoadZone(float(med[0]), float(med[1]), True)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ from typing import Literal
 
 from dms.errors import DmsError
 from dms.gaze import Gaze
-from dms.state.attention import Glance, GlanceTracker, RoadZoneLearner, off_road
+from dms.state.attention import Glance, GlanceTracker, NeutralPose, RoadZoneLearner, off_road
 from dms.state.awareness import (
     WARNING_LEVELS,
     Drive,
@@ -116,6 +116,11 @@ class DriverStatus:
     awareness: float  # [0, 1]
     warning_level: str  # none | pre_alert | alert | critical
     warning_reason: str | None  # a code of WARNING_REASONS (None at level none)
+    # head pose relative to the driver's neutral pose (dms.state.attention.NeutralPose), deg (None = unknown);
+    # from the first frames on with the running estimate, calibrated once neutral_calibrated
+    yaw_from_neutral_deg: float | None = None
+    pitch_from_neutral_deg: float | None = None
+    neutral_calibrated: bool = False
 
 
 class _Open:
@@ -167,6 +172,15 @@ class DriverStatesTracker:
         self._drive: Drive = "hold"  # what the last frame showed: applies until the next one
         self._aw_at_glance_onset = 1.0  # awareness when the glance in progress began
         self.last: DriverStatus | None = None
+
+    @property
+    def neutral(self) -> NeutralPose:
+        """The driver's neutral head pose and gaze (serialisable: ``to_dict`` / ``NeutralPose.from_dict``)."""
+        return self._zone.neutral
+
+    def restore_neutral(self, neutral: NeutralPose) -> None:
+        """Start from the neutral pose of an earlier vision process of the same run (before the first frame)."""
+        self._zone.restore(neutral)
 
     # ---------------------------------------------------------------- helpers
     def _set(
@@ -319,6 +333,9 @@ class DriverStatesTracker:
         elif "warning" in self._open:
             self._open["warning"].last_frame = frame
         w = self._open.get("warning")
+        neutral = self._zone.neutral
+        yaw_n = head_yaw_deg - neutral.head_yaw_deg if valid else math.nan
+        pitch_n = head_pitch_deg - neutral.head_pitch_deg if valid else math.nan
         status = DriverStatus(
             timestamp_s=t,
             gaze_yaw_deg=gaze.yaw_deg if math.isfinite(gaze.yaw_deg) else None,
@@ -341,6 +358,9 @@ class DriverStatesTracker:
             awareness=float(self.awareness),
             warning_level=WARNING_LEVELS[self._level],
             warning_reason=None if w is None else w.reason,
+            yaw_from_neutral_deg=yaw_n if math.isfinite(yaw_n) else None,
+            pitch_from_neutral_deg=pitch_n if math.isfinite(pitch_n) else None,
+            neutral_calibrated=neutral.calibrated,
         )
         self.last = status
         return status, out

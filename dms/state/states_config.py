@@ -47,6 +47,13 @@ class DriverStatesConfig:
         "deg",
         lo=0,
     )
+    neutral_update_s: float = setting(
+        60.0,
+        "after calibration the neutral pose (road zone and head) follows the median of the on-road, eyes-open"
+        " samples of this last stretch, refreshed every second (0 = kept from calibration; chosen)",
+        "s",
+        lo=0.0,
+    )
     default_road_yaw_deg: float = setting(0.0, "road direction until learnt: camera ahead of the driver", "deg")
     default_road_pitch_deg: float = setting(0.0, "road direction until learnt", "deg")
     default_margin_deg: float = setting(
