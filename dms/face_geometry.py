@@ -50,6 +50,7 @@ NEAR = 1.0  # MediaPipe's near plane (the results do not depend on it)
 TOO_COMPACT = 1e-3  # MediaPipe's limit: largest distance from the mean in normalised coordinates
 MAX_OUTSIDE_WEIGHT = 0.5  # a face with more than this share of the basis weight outside the frame is not fitted
 _EPS = 1e-9
+MIN_CONDITIONING = 1e-3  # a fit whose target is flatter than this (singular value ratio) is degenerate
 
 # camera space (y up, z towards the viewer) <-> image-like axes (y down, z away from the camera)
 _FLIP = np.array([1.0, -1.0, -1.0])
@@ -143,9 +144,12 @@ def procrustes_scale(dst: np.ndarray, model: GeometryModel) -> np.ndarray:
     return scale
 
 
-def procrustes(dst: np.ndarray, model: GeometryModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def procrustes(
+    dst: np.ndarray, model: GeometryModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Weighted orthogonal Procrustes of the basis onto ``dst`` (N, K, 3): minimise sum_k w_k |s R a_k + t - b_k|^2
-    over R (det +1), s, t. Returns (s (N,), R (N, 3, 3), t (N, 3))."""
+    over R (det +1), s, t. Returns (s (N,), R (N, 3, 3), t (N, 3), smallest / largest singular value of the
+    cross-covariance (N,): near 0 when the target is flat or a line, so R is not determined)."""
     cov = _cross_cov(dst, model)
     u, sv, vt = np.linalg.svd(cov)
     sign = np.where(_det3(cov) < 0.0, -1.0, 1.0)
@@ -154,7 +158,7 @@ def procrustes(dst: np.ndarray, model: GeometryModel) -> tuple[np.ndarray, np.nd
     scale = (sv[:, 0] + sv[:, 1] + sign * sv[:, 2]) / model.src_spread
     dst_mean = np.einsum("k,nkc->nc", model.basis_weights, dst)
     trans = dst_mean - scale[:, None] * (rot @ model.src_mean)
-    return scale, rot, trans
+    return scale, rot, trans, sv[:, 2] / sv[:, 0]
 
 
 _FLIP_Y = np.array([1.0, -1.0, 1.0])
@@ -295,7 +299,7 @@ def _fit(
     s1 = procrustes_scale(basis * _FLIP_Z, model)  # first pass on the near plane itself (handedness changed)
     s2 = procrustes_scale(_unproject(basis, depth_offset, s1), model)
     total = s1 * s2
-    scale, rot, trans = procrustes(_unproject(basis, depth_offset, total), model)
+    scale, rot, trans, conditioning = procrustes(_unproject(basis, depth_offset, total), model)
     metric_cam = _unproject((lm - centre) * kk, depth_offset, total)
     m = lm.shape[0]
     transform = np.zeros((m, 4, 4))
@@ -304,7 +308,8 @@ def _fit(
     transform[:, 3, 3] = 1.0
     # the landmarks in the canonical frame: (s R)^-1 (b - t) = R^T (b - t) / s
     metric = (metric_cam - trans[:, None, :]) @ (rot / scale[:, None, None])
-    good = (s1 > _EPS) & (s2 > _EPS) & (scale > _EPS) & np.isfinite(transform).all(axis=(1, 2))
+    good = (s1 > _EPS) & (s2 > _EPS) & (scale > _EPS) & (conditioning > MIN_CONDITIONING)
+    good &= np.isfinite(transform).all(axis=(1, 2))
     good &= np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2)))
     return transform, metric, good
 
