@@ -369,3 +369,27 @@ def with_geometry(results: Sequence[FrameResult], camera: Camera | None = None) 
                 pose_reason=geo.reasons[j],
             )
     return out
+
+
+NOSE_TIP = 4  # FaceMesh landmark at the tip of the nose
+
+
+def pose_axes_px(transform: np.ndarray | None, landmarks_px: np.ndarray) -> np.ndarray | None:
+    """(4, 2) px for drawing the head's axes: the nose tip, then the image vectors of the canonical x (subject's
+    left), y (up) and z (out of the face) axes, each one interocular distance long at full length (shorter as the
+    axis turns towards the camera; weak perspective, so no camera is needed). None without a finite pose."""
+    if transform is None:
+        return None
+    t = np.asarray(transform, dtype=np.float64)
+    lm = np.asarray(landmarks_px, dtype=np.float64)
+    if t.shape != (4, 4) or not np.isfinite(t).all() or lm.ndim != 2 or lm.shape[0] < NUM_MESH:
+        return None
+    scale = float(np.linalg.norm(t[:3, 0]))
+    length = float(np.hypot(*(lm[263, :2] - lm[33, :2])))
+    if not (scale > 0.0 and math.isfinite(length) and length > 0.0 and np.isfinite(lm[NOSE_TIP, :2]).all()):
+        return None
+    image_axes = (t[:3, :3] / scale * _FLIP[:, None])[:2]  # camera y up -> image y down; columns x, y, z
+    out = np.empty((4, 2))
+    out[0] = lm[NOSE_TIP, :2]
+    out[1:] = length * image_axes.T
+    return out

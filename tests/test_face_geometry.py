@@ -197,3 +197,17 @@ def test_pose_angles_invert_rotation_from_angles() -> None:
         ang = (rng.uniform(-80, 80), rng.uniform(-60, 60), rng.uniform(-90, 90))
         y, p, r = pose_angles_deg(rotation_from_angles(*ang)[None])
         assert (y[0], p[0], r[0]) == pytest.approx(ang, abs=1e-9)
+
+
+def test_pose_axes_for_rerun_point_where_the_head_does() -> None:
+    from dms.face_geometry import pose_axes_px
+
+    lm = project_face(rotation_from_angles(30.0, 0.0, 0.0), _place(0, 0, 60), (W, H))
+    axes = pose_axes_px(face_geometry(lm, (W, H)).transform[0], lm)
+    assert axes is not None
+    iod = float(np.hypot(*(lm[263, :2] - lm[33, :2])))
+    np.testing.assert_allclose(axes[0], lm[4, :2])
+    # yaw 30: the nose axis points right by sin 30, the up axis straight up, the left axis right by cos 30
+    np.testing.assert_allclose(axes[1:], iod * np.array([[math.cos(math.radians(30)), 0.0], [0.0, -1.0],
+                                                         [math.sin(math.radians(30)), 0.0]]), atol=1e-9)  # fmt: skip
+    assert pose_axes_px(np.full((4, 4), math.nan), lm) is None and pose_axes_px(None, lm) is None

@@ -25,6 +25,9 @@ FACE_BOX = "camera/image/face/box"  # Boxes2D
 FACE_LANDMARKS = "camera/image/face/landmarks"  # Points2D, all 468 FaceMesh points, small and grey
 FACE_EYES = "camera/image/face/eyes"  # Points2D, the 12 eye points used by EFV (highlighted)
 FACE_MOUTH = "camera/image/face/mouth"  # Points2D, the 8 inner-mouth points used by MFV (highlighted)
+# Arrows2D from the nose tip: the head's axes from the face transform (red = subject's left, green = up,
+# blue = out of the face, i.e. where the nose points), one interocular distance long at full length
+FACE_POSE = "camera/image/face/pose"
 
 DRIVER = "driver"
 EFV = "driver/eye/efv"
@@ -152,6 +155,7 @@ BOX_COLOR = (0, 255, 0)
 LANDMARK_COLOR = (170, 170, 170)
 EYE_COLOR = (0, 220, 255)
 MOUTH_COLOR = (255, 60, 200)
+POSE_COLORS = ((255, 60, 60), (60, 255, 60), (60, 120, 255))  # head axes x, y, z
 
 
 def default_blueprint(live: bool = False) -> Any:

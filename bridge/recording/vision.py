@@ -20,6 +20,7 @@ from bridge.recording import layout
 from bridge.recording.common import Recorder, finite, latency_fields
 from bridge.recording.config import RecordingConfig
 from bridge.recording.images import blur_face, encode_jpeg
+from dms.face_geometry import pose_axes_px
 from dms.records import FrameRecord
 from dms.state.driver_states import StateEvent
 from dms.state.temporal import DriverEvent
@@ -266,6 +267,12 @@ class VisionRecorder(Recorder):
             if len(pts) > max(EYE_IDX.max(), MOUTH_IDX.max()):
                 s.log(layout.FACE_EYES, rr.Points2D(pts[EYE_IDX], radii=2.5, colors=[layout.EYE_COLOR]))
                 s.log(layout.FACE_MOUTH, rr.Points2D(pts[MOUTH_IDX], radii=2.5, colors=[layout.MOUTH_COLOR]))
+            axes = pose_axes_px(face.face_transform, np.asarray(lm, dtype=np.float64))
+            if axes is not None:
+                s.log(layout.FACE_POSE, rr.Arrows2D(origins=[axes[0]] * 3, vectors=axes[1:],
+                                                    colors=list(layout.POSE_COLORS)))
+            else:
+                s.log(layout.FACE_POSE, rr.Clear(recursive=False))  # no stale axes on a face without a pose
 
     def _transitions(self, rec: FrameRecord, face: FrameResult | None, present: bool) -> list[tuple[str, str]]:
         """Face lost/found and R unknown/available, on the frame where they change."""
