@@ -121,11 +121,12 @@ class FaceGeometry:
 
 def _det3(m: np.ndarray) -> np.ndarray:
     """Determinants of (N, 3, 3) matrices."""
-    return (
+    det: np.ndarray = (
         m[:, 0, 0] * (m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1])
         - m[:, 0, 1] * (m[:, 1, 0] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 0])
         + m[:, 0, 2] * (m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0])
     )
+    return det
 
 
 def _cross_cov(dst: np.ndarray, model: GeometryModel) -> np.ndarray:

@@ -31,7 +31,8 @@ def test_scores_by_hand() -> None:
     assert s.balanced_accuracy == pytest.approx(2.5 / 3)
     assert s.yaw.by_label["-30"] == {"n": 1, "mae_deg": 10.0, "mean_predicted_deg": -20.0}
     assert s.pitch is None
-    assert pose_class(-22.5, 22.5) == "frontal" and pose_class(-22.6, 22.5) == "right" and pose_class(23, 22.5) == "left"
+    assert pose_class(-22.5, 22.5) == "frontal" and pose_class(-22.6, 22.5) == "right"
+    assert pose_class(23.0, 22.5) == "left"
 
 
 def test_label_files_and_their_errors(tmp_path: Path) -> None:
@@ -62,7 +63,8 @@ def test_the_command_scores_a_frames_csv(tmp_path: Path, capsys: pytest.CaptureF
     out = json.loads(capsys.readouterr().out)
     assert out["scored"] == 3 and out["unscored"] == ["3"] and out["yaw"]["mae_deg"] == pytest.approx(5 / 3)
     assert out["pitch"]["mae_deg"] == pytest.approx(4 / 3) and out["balanced_accuracy"] == 1.0
-    assert main(["eval", "head-pose", str(labels), "--predictions", str(frames), "--column", "yaw_from_neutral_deg"]) == 0
+    neutral = ["--column", "yaw_from_neutral_deg"]
+    assert main(["eval", "head-pose", str(labels), "--predictions", str(frames), *neutral]) == 0
     text = capsys.readouterr().out
     assert "MAE 2.33 deg" in text and "balanced accuracy: 1.00" in text  # errors 0, 4, 3 (neutral columns): 7 / 3
     assert main(["eval", "head-pose", str(tmp_path / "none.csv"), "--predictions", str(frames)]) == 2
