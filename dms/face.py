@@ -93,7 +93,7 @@ class FaceStageConfig:
         hi=179.0,
     )
     camera_focal_px: float = setting(
-        0.0, "head pose: the camera's focal length in px of the frame height (0 = from camera_fov_deg)", "px", lo=0.0
+        0.0, "head pose: the camera's focal length (0 = from camera_fov_deg)", "px", lo=0.0
     )
 
     @property

@@ -119,16 +119,6 @@ class FaceGeometry:
     reasons: tuple[str | None, ...]
 
 
-def _det3(m: np.ndarray) -> np.ndarray:
-    """Determinants of (N, 3, 3) matrices."""
-    det: np.ndarray = (
-        m[:, 0, 0] * (m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1])
-        - m[:, 0, 1] * (m[:, 1, 0] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 0])
-        + m[:, 0, 2] * (m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0])
-    )
-    return det
-
-
 def _cross_cov(dst: np.ndarray, model: GeometryModel) -> np.ndarray:
     """sum_k w_k b_k (a_k - a_mean)^T for targets ``dst`` (N, K, 3): (N, 3, 3)."""
     cov: np.ndarray = np.swapaxes(dst, 1, 2) @ model.src_cw
@@ -140,7 +130,7 @@ def procrustes_scale(dst: np.ndarray, model: GeometryModel) -> np.ndarray:
     s = trace(E S) / spread, S the singular values of the cross-covariance, E the reflection fix."""
     cov = _cross_cov(dst, model)
     sv = np.linalg.svd(cov, compute_uv=False)
-    sign = np.where(_det3(cov) < 0.0, -1.0, 1.0)
+    sign = np.where(np.linalg.det(cov) < 0.0, -1.0, 1.0)
     scale: np.ndarray = (sv[:, 0] + sv[:, 1] + sign * sv[:, 2]) / model.src_spread
     return scale
 
@@ -153,7 +143,7 @@ def procrustes(
     cross-covariance (N,): near 0 when the target is flat or a line, so R is not determined)."""
     cov = _cross_cov(dst, model)
     u, sv, vt = np.linalg.svd(cov)
-    sign = np.where(_det3(cov) < 0.0, -1.0, 1.0)
+    sign = np.where(np.linalg.det(cov) < 0.0, -1.0, 1.0)
     u[:, :, 2] *= sign[:, None]
     rot = u @ vt
     scale = (sv[:, 0] + sv[:, 1] + sign * sv[:, 2]) / model.src_spread
