@@ -171,27 +171,32 @@ def _input_reasons(lm: np.ndarray, frame_wh: np.ndarray, model: GeometryModel) -
     """Why each face cannot be fitted (None when it can): frame size, finiteness, MediaPipe's compactness limit
     (here on the extent: all 468 points within ``TOO_COMPACT`` of the frame size), the basis mostly outside."""
     n = lm.shape[0]
-    size_ok = np.isfinite(frame_wh).all(axis=1) & (frame_wh >= 1.0).all(axis=1)
-    finite = np.isfinite(lm[:, :NUM_MESH].sum(axis=(1, 2)))
-    with np.errstate(all="ignore"):
-        extent = (lm[:, :NUM_MESH, :2].max(axis=1) - lm[:, :NUM_MESH, :2].min(axis=1)) / frame_wh
-        b = lm[:, model.basis_ids, :2] / frame_wh[:, None, :]
-    outside_weight = ((b < 0.0) | (b > 1.0)).any(axis=2).astype(np.float64) @ model.basis_weights
-    compact = ~(extent.max(axis=1) > TOO_COMPACT)
-    if size_ok.all() and finite.all() and not compact.any() and not (outside_weight > MAX_OUTSIDE_WEIGHT).any():
-        return [None] * n
+    size_ok = (frame_wh >= 1.0).all(axis=1) & (frame_wh < math.inf).all(axis=1)
+    pts = lm[:, :NUM_MESH, :2]
+    finite = np.isfinite(pts.sum(axis=(1, 2)) + lm[:, :NUM_MESH, 2].sum(axis=1))
+    if size_ok.all() and finite.all():  # the common case: no division by a bad size, no NaN compared
+        extent = ((pts.max(axis=1) - pts.min(axis=1)) / frame_wh).max(axis=1)
+        b = lm[:, model.basis_ids, :2]
+        outside = ((b < 0.0) | (b > frame_wh[:, None, :])).any(axis=2) @ model.basis_weights
+        if (extent > TOO_COMPACT).all() and (outside <= MAX_OUTSIDE_WEIGHT).all():
+            return [None] * n
     reasons: list[str | None] = []
     for i in range(n):
         if not size_ok[i]:
             reasons.append("invalid frame size")
         elif not finite[i]:
             reasons.append("landmarks not finite")
-        elif compact[i]:
-            reasons.append("landmarks too compact")
-        elif outside_weight[i] > MAX_OUTSIDE_WEIGHT:
-            reasons.append("face mostly outside the frame")
         else:
-            reasons.append(None)
+            wh = frame_wh[i]
+            ext = float(((pts[i].max(axis=0) - pts[i].min(axis=0)) / wh).max())
+            b = lm[i, model.basis_ids, :2]
+            out = float(((b < 0.0) | (b > wh)).any(axis=1) @ model.basis_weights)
+            if not ext > TOO_COMPACT:
+                reasons.append("landmarks too compact")
+            elif out > MAX_OUTSIDE_WEIGHT:
+                reasons.append("face mostly outside the frame")
+            else:
+                reasons.append(None)
     return reasons
 
 
