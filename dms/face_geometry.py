@@ -50,7 +50,7 @@ NEAR = 1.0  # MediaPipe's near plane (the results do not depend on it)
 TOO_COMPACT = 1e-3  # MediaPipe's limit: largest distance from the mean in normalised coordinates
 MAX_OUTSIDE_WEIGHT = 0.5  # a face with more than this share of the basis weight outside the frame is not fitted
 _EPS = 1e-9
-MIN_CONDITIONING = 1e-3  # a fit whose target is flatter than this (singular value ratio) is degenerate
+MIN_CONDITIONING = 1e-3  # a fit whose target is closer to a line than this (singular value ratio) is degenerate
 
 # camera space (y up, z towards the viewer) <-> image-like axes (y down, z away from the camera)
 _FLIP = np.array([1.0, -1.0, -1.0])
@@ -139,8 +139,9 @@ def procrustes(
     dst: np.ndarray, model: GeometryModel
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Weighted orthogonal Procrustes of the basis onto ``dst`` (N, K, 3): minimise sum_k w_k |s R a_k + t - b_k|^2
-    over R (det +1), s, t. Returns (s (N,), R (N, 3, 3), t (N, 3), smallest / largest singular value of the
-    cross-covariance (N,): near 0 when the target is flat or a line, so R is not determined)."""
+    over R (det +1), s, t. Returns (s (N,), R (N, 3, 3), t (N, 3), second / largest singular value of the
+    cross-covariance (N,): near 0 when the target is a line or a point, so R is not determined; a flat target
+    still determines it, the third axis by orthogonality)."""
     cov = _cross_cov(dst, model)
     u, sv, vt = np.linalg.svd(cov)
     sign = np.where(np.linalg.det(cov) < 0.0, -1.0, 1.0)
@@ -149,7 +150,7 @@ def procrustes(
     scale = (sv[:, 0] + sv[:, 1] + sign * sv[:, 2]) / model.src_spread
     dst_mean = np.einsum("k,nkc->nc", model.basis_weights, dst)
     trans = dst_mean - scale[:, None] * (rot @ model.src_mean)
-    return scale, rot, trans, sv[:, 2] / sv[:, 0]
+    return scale, rot, trans, sv[:, 1] / sv[:, 0]
 
 
 _FLIP_Y = np.array([1.0, -1.0, 1.0])
@@ -171,9 +172,9 @@ def _input_reasons(lm: np.ndarray, frame_wh: np.ndarray, model: GeometryModel) -
     """Why each face cannot be fitted (None when it can): frame size, finiteness, MediaPipe's compactness limit
     (here on the extent: all 468 points within ``TOO_COMPACT`` of the frame size), the basis mostly outside."""
     n = lm.shape[0]
-    size_ok = (frame_wh >= 1.0).all(axis=1) & (frame_wh < math.inf).all(axis=1)
+    size_ok = np.asarray((frame_wh >= 1.0).all(axis=1) & (frame_wh < math.inf).all(axis=1))
     pts = lm[:, :NUM_MESH, :2]
-    finite = np.isfinite(pts.sum(axis=(1, 2)) + lm[:, :NUM_MESH, 2].sum(axis=1))
+    finite = np.asarray(np.isfinite(pts.sum(axis=(1, 2)) + lm[:, :NUM_MESH, 2].sum(axis=1)))
     if size_ok.all() and finite.all():  # the common case: no division by a bad size, no NaN compared
         extent = ((pts.max(axis=1) - pts.min(axis=1)) / frame_wh).max(axis=1)
         b = lm[:, model.basis_ids, :2]

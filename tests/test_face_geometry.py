@@ -166,9 +166,12 @@ def test_bad_input_gives_nan_and_a_reason_never_an_exception() -> None:
     assert g.yaw_deg[0] == pytest.approx(10.0, abs=1e-9)  # a bad face in the batch does not touch the others
     assert face_geometry(good, (0, H)).reasons == ("invalid frame size",)
     assert face_geometry(np.zeros((10, 3)), (W, H)).reasons[0].startswith("landmarks must be")  # type: ignore[union-attr]
+    line = good.copy()
+    line[:, 0], line[:, 2] = 640.0, 0.0  # every point on one vertical line: no rotation fits it
+    assert face_geometry(line, (W, H)).reasons == ("degenerate landmarks",)
     flat = good.copy()
-    flat[:, 0] = 640.0  # every point on one vertical line: the fit is degenerate
-    assert face_geometry(flat, (W, H)).reasons == ("degenerate landmarks",)
+    flat[:, 2] = 0.0  # a flat face (no depth) still determines the rotation: defined, not an error
+    assert face_geometry(flat, (W, H)).reasons == (None,)
 
 
 def test_the_face_stage_result_carries_the_transform_and_the_features_use_it() -> None:
