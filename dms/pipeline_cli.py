@@ -101,6 +101,17 @@ def _stop_on_signals(stop: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def add_device_argument(p: Any) -> None:
+    """``--device auto|cpu|cuda|cuda:N``, the same wherever the networks run (dms, vision, run, eval)."""
+    p.add_argument(
+        "--device",
+        type=device_arg,
+        default=None,
+        metavar=DEVICE_METAVAR,
+        help="torch device (default: [pipeline] device, auto = the first GPU when torch sees one, else the CPU)",
+    )
+
+
 def add_source_arguments(p: argparse.ArgumentParser, batch: bool = False) -> None:
     """SOURCE and the options that go with it, the same for ``dms``, ``vision`` and ``run`` (SOURCE is checked
     by :func:`dms.session.parse_source`, which also takes the deprecated ``--camera N``); ``batch``: the command
@@ -118,13 +129,7 @@ def add_source_arguments(p: argparse.ArgumentParser, batch: bool = False) -> Non
     p.add_argument(
         "--config", type=Path, default=None, metavar="PATH.toml", help="TOML over the defaults (--print-config)"
     )
-    p.add_argument(
-        "--device",
-        type=device_arg,
-        default=None,
-        metavar=DEVICE_METAVAR,
-        help="torch device (default: [pipeline] device, auto = the first GPU when torch sees one, else the CPU)",
-    )
+    add_device_argument(p)
     # deprecated spellings, hidden: `--camera N` (now SOURCE N) and `--dms-config` (now --config)
     p.add_argument("--camera", type=int, default=None, metavar="N", help=argparse.SUPPRESS)
     p.add_argument("--dms-config", dest="config", type=Path, help=argparse.SUPPRESS)

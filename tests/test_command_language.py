@@ -140,7 +140,9 @@ def test_only_dms_takes_a_folder_of_videos() -> None:
 
 def test_every_device_option_reads_the_same_values() -> None:
     parsers = {path: p for path, p in _walk(build_parser()) if any("--device" in a.option_strings for a in p._actions)}
-    assert {("dms",), ("vision",), ("run",), ("eval", "blinks"), ("eval", "events")} <= set(parsers)
+    assert {("dms",), ("vision",), ("run",), ("eval", "blinks"), ("eval", "events"), ("eval", "head-pose")} <= set(
+        parsers
+    )
     for path, parser in parsers.items():
         action = next(a for a in parser._actions if "--device" in a.option_strings)
         assert action.metavar == "auto|cpu|cuda|cuda:N" and not action.choices, path
