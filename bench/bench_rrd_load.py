@@ -6,7 +6,8 @@ Without an argument it records 11 s of synthetic driver monitoring (25 frames/s,
 pacing matters), keeping the file as the SDK wrote it; ``python -m bench.bench_rrd_load REC.rrd`` measures a
 given file instead (e.g. the uncompacted part of an ``hmvfas run``). It prints, for the file as written and
 compacted: chunks (``rerun rrd stats``), bytes, and the seconds the web viewer in headless Chromium takes from
-"Downloading" to "Finished decoding" the file (its own console lines), interleaved, ``--repeat`` times each.
+"Downloading .rrd file" to "Data source URL has finished" (its own console lines: the file downloaded, decoded
+and taken into its store), interleaved, ``--repeat`` times each.
 Without /usr/bin/chromium the viewer column is left out.
 """
 
@@ -60,7 +61,7 @@ def num_chunks(path: Path) -> int:
 
 
 def viewer_load_s(path: Path, timeout_s: float = 600.0) -> float:
-    """Seconds from the web viewer's "Downloading .rrd file" to its "Finished decoding .rrd file" line."""
+    """Seconds from the web viewer's "Downloading .rrd file" to its "Data source URL has finished" line."""
     from playwright.sync_api import sync_playwright
 
     marks: dict[str, float] = {}
@@ -68,7 +69,7 @@ def viewer_load_s(path: Path, timeout_s: float = 600.0) -> float:
     def on_console(text: str) -> None:
         if "Downloading .rrd file" in text:
             marks.setdefault("start", time.perf_counter())
-        elif FILE_READ_MESSAGE in text:
+        elif FILE_READ_MESSAGE.search(text):
             marks.setdefault("end", time.perf_counter())
 
     with serve_file_in_viewer(path) as url, sync_playwright() as p:
@@ -90,7 +91,7 @@ def viewer_load_s(path: Path, timeout_s: float = 600.0) -> float:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.bench_rrd_load", description=__doc__.split("\n\n")[0])
     ap.add_argument("rrd", nargs="?", type=Path, help="an uncompacted recording (default: record 11 s)")
-    ap.add_argument("--repeat", type=int, default=3, metavar="N", help="viewer loads per file (default 3)")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N", help="viewer loads per file (default 1)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         raw = args.rrd or record_synthetic(Path(tmp) / "synthetic11.rrd")

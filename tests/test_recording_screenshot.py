@@ -141,3 +141,14 @@ def test_a_ready_test_replaces_stillness_for_a_live_view() -> None:
     waited = wait_until_loaded(screen.snap, timeout_s=60, poll_s=2.0, clock=screen.clock, sleep=screen.sleep,
                                ready=third_panel)
     assert waited == 12.0
+
+
+def test_the_file_is_in_only_when_the_viewer_says_its_data_source_finished() -> None:
+    """The console lines of Rerun 0.41's web viewer loading a file, as seen (in this order, 31 s and 240 s after
+    the page loaded on the loaded 2-core machine): the first means downloaded, the layout still says "No data"."""
+    from bridge.recording.screenshot import FILE_READ_MESSAGE
+
+    decoded = 'DEBUG re_log_encoding::rrd::stream_from_http: Finished decoding .rrd file from "http://127.0.0.1:34955/r.rrd"…\n'
+    finished = "DEBUG re_viewer::app::logic: Data source http://127.0.0.1:34955/r.rrd has finished\n"
+    assert FILE_READ_MESSAGE.search(decoded) is None
+    assert FILE_READ_MESSAGE.search(finished) is not None

@@ -2,12 +2,14 @@
 
 The wasm viewer compiles after the page's load event and JPEG frames decode later still (40 s and more on a
 software rasteriser; see shared docs/zenoh-rerun-notes.md section 7). Two signals say when it is done: the
-viewer reports on the browser console when it has read a whole file (``Finished decoding .rrd file from
-"URL"``, Rerun 0.41), and after that the picture stops changing once everything is drawn (egui repaints only on
-change, and its loading spinners move). :func:`capture` takes a screenshot every ``poll_s`` and saves the last
-one once the file is in (when ``wait_for_file``) and the picture has changed from the loading page and then
-stayed the same for ``settle_s``; after ``timeout_s`` without that it fails in one line (:class:`BridgeError`)
-instead of saving a half-loaded view. The decision is :class:`LoadWatch`, a pure function of its inputs.
+viewer reports on the browser console when it has taken in a whole file (``Data source URL has finished``,
+Rerun 0.41; its earlier ``Finished decoding .rrd file`` only means downloaded: the layout then shows "No data"
+for a minute and more while the chunks are ingested, a still picture that is not the recording), and after that
+the picture stops changing once everything is drawn (egui repaints only on change, and its spinners move).
+:func:`capture` takes a screenshot every ``poll_s`` and saves the last one once the file is in (when
+``wait_for_file``) and the picture has changed from the loading page and then stayed the same for ``settle_s``;
+after ``timeout_s`` without that it fails in one line (:class:`BridgeError`) instead of saving a half-loaded view.
+The decision is :class:`LoadWatch`, a pure function of its inputs.
 ``python -m bridge.recording.screenshot REC.rrd OUT.png`` serves a recording on 127.0.0.1 and saves one: the
 viewer loads the file over plain HTTP (``?url=http://.../REC.rrd``), which is much faster in a
 software-rendered browser than streaming the same file through the gRPC proxy.
@@ -19,6 +21,7 @@ import argparse
 import functools
 import logging
 import os
+import re
 import sys
 import threading
 import time
@@ -141,7 +144,8 @@ def wait_until_loaded(
         sleep(poll_s)
 
 
-FILE_READ_MESSAGE = "Finished decoding .rrd file from"  # the viewer's console line once it read a whole file
+# the viewer's console line once it has taken in a whole file ("Data source URL has finished", Rerun 0.41)
+FILE_READ_MESSAGE = re.compile(r"Data source \S+ has finished")
 
 
 def capture(url: str, out_png: Path, *, timeout_s: float = 300.0, settle_s: float = 10.0, poll_s: float = 2.0,
@@ -153,7 +157,7 @@ def capture(url: str, out_png: Path, *, timeout_s: float = 300.0, settle_s: floa
     file_read = threading.Event()
 
     def on_console(text: str) -> None:
-        if FILE_READ_MESSAGE in text:
+        if FILE_READ_MESSAGE.search(text):
             log.debug("viewer: %s", text.strip())
             file_read.set()
 
