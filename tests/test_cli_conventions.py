@@ -217,3 +217,21 @@ def test_no_log_message_repeats_the_prefix_the_handler_adds() -> None:
                     if isinstance(text, str) and text.lower().startswith("hmvfas"):
                         bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {text[:60]}")
     assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize(
+    ("argv", "who"),
+    [
+        (["simulate", "--duration", "1"], "hmvfas simulate"),
+        (["scenarios", "run", "--bogus"], "hmvfas scenarios run"),
+        (["dms", "clip.mp4", "-q", "--frames", "3"], "hmvfas dms"),
+    ],
+)
+def test_an_unknown_argument_is_reported_by_its_command(
+    argv: list[str], who: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith(f"usage: {who} ") and err[-1].startswith(f"{who}: error: unrecognized arguments: ")

@@ -75,6 +75,22 @@ def add_diagnostics_options(parser: argparse.ArgumentParser, depth: int = 0) -> 
                 add_diagnostics_options(child, depth + 1)
 
 
+def parse_args(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
+    """``parser.parse_args``, but an unknown argument is reported by the sub-command it was given to, with that
+    command's usage (``hmvfas simulate: error: unrecognized arguments: --duration 1``), not the top level's."""
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        leaf = parser
+        while True:
+            sub = next((a for a in leaf._actions if isinstance(a, argparse._SubParsersAction)), None)
+            name = None if sub is None else getattr(args, str(sub.dest), None)
+            if sub is None or name not in sub.choices:
+                break
+            leaf = sub.choices[name]
+        leaf.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def diagnostics_flags(args: argparse.Namespace) -> tuple[int, int]:
     """(-v count, -q count) given anywhere on the command line (see :func:`add_diagnostics_options`)."""
     found = vars(args)
@@ -228,7 +244,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         stop.install()
         parser = build_parser()
-        args = parser.parse_args(argv)
+        args = parse_args(parser, argv)
         command = args.command
         configure_logging(level_from_flags(*diagnostics_flags(args)))
         if command in NATIVE_COMMANDS:
