@@ -148,7 +148,7 @@ def wait_until_loaded(
 FILE_READ_MESSAGE = re.compile(r"Data source \S+ has finished")
 
 
-def capture(url: str, out_png: Path, *, timeout_s: float = 300.0, settle_s: float = 10.0, poll_s: float = 2.0,
+def capture(url: str, out_png: Path, *, timeout_s: float = 600.0, settle_s: float = 10.0, poll_s: float = 2.0,
             width: int = 1600, height: int = 1000, first_png: Path | None = None, wait_for_file: bool = False,
             ready: Callable[[np.ndarray], bool] | None = None, executable: str = CHROMIUM) -> float:
     """Open ``url`` headless, wait until the viewer has drawn the recording (:func:`wait_until_loaded`; with
@@ -267,7 +267,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("rrd", type=Path, metavar="REC.rrd")
     ap.add_argument("out", type=Path, metavar="OUT.png", help="PNG to write")
     ap.add_argument(
-        "--timeout", type=float, default=300.0, metavar="S", help="longest wait for the viewer (default 300)"
+        "--timeout", type=float, default=600.0, metavar="S", help="longest wait for the viewer (default 600)"
     )
     ap.add_argument("--wait", dest="timeout", type=float, help=argparse.SUPPRESS)  # the old fixed wait: now a limit
     ap.add_argument(
