@@ -24,18 +24,28 @@ Anything else yields ``FrameResult.no_face("invalid frame: ...")``; a non-array 
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from control.infra.tomlconfig import check, setting
+from control.infra.tomlconfig import check, setting, toml_value
 from dms.errors import DmsError
-from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionBackend, AttentionPipeline
+from models.attention import (
+    LEFT_IRIS_SLICE,
+    NUM_REFINED,
+    RIGHT_IRIS_SLICE,
+    AttentionBackend,
+    AttentionPipeline,
+    TorchAttentionBackend,
+)
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
-from models.iris import IrisBackend, IrisRefiner
-from models.pipeline import FacePipeline, InferenceBackend, MeshResult
+from models.iris import IrisBackend, IrisRefiner, TorchIrisBackend
+from models.path_choice import BLOCKS, NATIVE, TORCH, NetworkPaths, PathPlan, face_paths
+from models.pipeline import FacePipeline, InferenceBackend, MeshResult, TorchBackend
 from models.roi import Roi, roi_from_keypoints, roi_from_landmarks
 from models.types import FrameResult
 
@@ -43,6 +53,9 @@ MIN_FRAME_SIDE_PX = 16  # smaller frames cannot hold a detectable face
 MAX_FRAME_SIDE_PX = 16384  # larger frames are rejected rather than resampled
 MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
 LANDMARK_MODELS = ("attention", "facemesh")
+NATIVE_KERNEL_CHOICES = ("auto", NATIVE, BLOCKS, TORCH)
+
+log = logging.getLogger("hmvfas.dms.face")
 
 
 @dataclass(frozen=True)
@@ -81,9 +94,22 @@ class FaceStageConfig:
     refine_eyes: bool = setting(
         True, "facemesh only: refine the eye contours with MediaPipe's iris model (eyelids follow blinks)"
     )
-    native_kernels: bool = setting(
-        True, "CPU: depthwise and bias + activation layers on the native kernels (models/native.py); false = torch's"
+    native_kernels: bool | str = setting(
+        "auto",
+        "CPU path of the face networks (models/path_choice.py): auto = the fastest, timed at first use on this"
+        " machine and cached with the native build | native (or true) = the attention mesh as one native operator,"
+        " the other networks' blocks on the native kernels | blocks = the eager modules with native blocks |"
+        " torch (or false) = torch's operators only",
+        choices=NATIVE_KERNEL_CHOICES,
     )
+
+    @property
+    def forced_path(self) -> str | None:
+        """The path ``native_kernels`` forces (None for "auto": chosen by measurement)."""
+        value = self.native_kernels
+        if isinstance(value, bool):
+            return NATIVE if value else TORCH
+        return None if value == "auto" else value
 
     def __post_init__(self) -> None:
         check(self, DmsError, "face.")
@@ -185,20 +211,16 @@ class FaceStage:
         ``attention_backend`` likewise replaces the torch attention mesh (``landmark_model = "attention"``)."""
         self.config = config or FaceStageConfig()
         own_networks = backend is None
+        native = self.config.forced_path != TORCH
         if backend is None:
-            from models.pipeline import TorchBackend
-
-            backend = TorchBackend(device or "auto", native=self.config.native_kernels)
+            backend = TorchBackend(device or "auto", native=native)
         self.backend = backend
         self.refiner: IrisRefiner | None = None
         self.pipeline: FacePipeline
         if self.config.landmark_model == "attention":
             if attention_backend is None:
-                from models.attention import TorchAttentionBackend
-
                 attention_backend = TorchAttentionBackend(
-                    getattr(backend, "device", None) or device or "auto",
-                    native=self.config.native_kernels,
+                    getattr(backend, "device", None) or device or "auto", native=native
                 )
             self.pipeline = AttentionPipeline(
                 backend, attention_backend, self.config.min_detector_score, self.config.nms_iou
@@ -207,18 +229,66 @@ class FaceStage:
             if iris_backend is None and callable(getattr(backend, "iris", None)):
                 iris_backend = backend  # type: ignore[assignment]
             if iris_backend is None:
-                from models.iris import TorchIrisBackend
-
-                iris_backend = TorchIrisBackend(
-                    getattr(backend, "device", None) or device or "auto",
-                    native=self.config.native_kernels,
-                )
+                iris_backend = TorchIrisBackend(getattr(backend, "device", None) or device or "auto", native=native)
             self.refiner = IrisRefiner(iris_backend)
         if self.config.landmark_model != "attention":
             self.pipeline = FacePipeline(backend, self.config.min_detector_score, self.config.nms_iou)
+        self.path_plan: PathPlan | None = self._choose_paths()
         if own_networks:
             self._warm_up()
         self.reset()
+
+    def network_paths(self) -> list[NetworkPaths]:
+        """This stage's torch networks (those of models.pipeline.TorchBackend, TorchAttentionBackend and
+        TorchIrisBackend; injected backends of other kinds are not switched) as the path choice sees them."""
+        nets: list[NetworkPaths] = []
+        b = self.backend
+        if isinstance(b, TorchBackend):
+            nets.append(
+                NetworkPaths(
+                    "blazeface_short",
+                    b.paths(),
+                    lambda p: b.use_path("blazeface_short", p),
+                    b.detector,
+                    (1, 128, 128, 3),
+                    (-1.0, 1.0),
+                )
+            )
+            if self.config.landmark_model == "facemesh":
+                nets.append(
+                    NetworkPaths("facemesh", b.paths(), lambda p: b.use_path("facemesh", p), b.mesh, (1, 192, 192, 3))
+                )
+        pipe = self.pipeline
+        if isinstance(pipe, AttentionPipeline) and isinstance(pipe.attention, TorchAttentionBackend):
+            att = pipe.attention
+            nets.append(NetworkPaths("attention_mesh", att.paths(), att.use_path, att.attention_mesh, (1, 192, 192, 3)))
+        iris = self.refiner.backend if self.refiner is not None else None
+        if isinstance(iris, TorchIrisBackend):
+            nets.append(NetworkPaths("iris_landmark", iris.paths(), iris.use_path, iris.iris, (2, 64, 64, 3)))
+        return nets
+
+    def _choose_paths(self) -> PathPlan | None:
+        """Put every torch network on its path (``face.native_kernels``; "auto": models.path_choice measures or
+        reads the cache) and log which and why (debug; one info line when it timed them)."""
+        nets = self.network_paths()
+        if not nets:
+            return None
+        setting = f"face.native_kernels = {toml_value(self.config.native_kernels)}"
+        plan = face_paths(nets, self.config.forced_path, setting)
+        if plan.source == "measured" and plan.measure_s is not None:
+            log.info(
+                "hmvfas: timed the face networks' paths once for this machine (%.1f s; cached in %s)",
+                plan.measure_s,
+                plan.detail or "nowhere: not writable",
+            )
+        for line in plan.describe():
+            log.debug("hmvfas: %s", line)
+        return plan
+
+    def path_record(self) -> dict[str, Any] | None:
+        """``summary.json``'s ``face_stage`` record: which path each network runs on and why (None with injected
+        backends only)."""
+        return None if self.path_plan is None else self.path_plan.record()
 
     def _warm_up(self, runs: int = 3) -> None:
         """Run every network a few times on a blank frame, so that one-off costs (first-call allocations, the

@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -61,6 +61,20 @@ class FaceStageLike(Protocol):
     def process(self, frame_bgr: np.ndarray) -> FrameResult: ...
 
     def reset(self) -> None: ...
+
+
+@runtime_checkable
+class PathRecording(Protocol):
+    """A face stage that says which path its networks run on (``dms.face.FaceStage``)."""
+
+    def path_record(self) -> dict[str, Any] | None: ...
+
+
+def face_stage_record(stage: object) -> dict[str, Any] | None:
+    """``summary.json``'s ``face_stage``: which path each face network runs on, at which instruction-set level,
+    and why (measured timings, the cache, or the configuration; models/path_choice.py); None for a stage that
+    does not say (an injected one)."""
+    return stage.path_record() if isinstance(stage, PathRecording) else None
 
 
 class BatchFaceStageLike(Protocol):

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
-from dms.pipeline import DmsPipeline, PipelineItem, open_pipeline_source
+from dms.pipeline import DmsPipeline, PipelineItem, face_stage_record, open_pipeline_source
 from dms.sources import CaptureFactory
 from dms.state.temporal import DriverEvent
 
@@ -143,6 +143,7 @@ def run_session(
                 "device": pipe.device,
                 "face_mode": cfg.pipeline.face_mode,
                 "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
+                "face_stage": face_stage_record(pipe.face_stage),
                 **(info or {}),
             }
             writer = RunWriter(

@@ -28,6 +28,7 @@ from models.attention_native import NativeAttentionMesh
 from models.device import select_device
 from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.loading import WEIGHTS_DIR, load_model
+from models.path_choice import NATIVE, PATHS, TORCH, set_native_layers
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult, sigmoid
 from models.roi import Roi
 
@@ -88,11 +89,13 @@ class RefinedAttentionMesh(nn.Module):
 
 
 class TorchAttentionBackend:
-    """The attention mesh on one device (inference mode; no TorchScript, no compiler at run time). ``native``
-    (default True): on the CPU, when the native operators load (models/native.py; ``native_status`` says
-    whether), the whole refined network is one native call (``NativeAttentionMesh``,
-    models/attention_native.py); otherwise, and on CUDA, the eager torch module (``RefinedAttentionMesh``,
-    channels_last; also the reference). ``net`` is the one in use; both take any batch size."""
+    """The attention mesh on one device (inference mode; no TorchScript, no compiler at run time), on one of the
+    paths of models/path_choice.py (``use_path``; the face stage chooses by measurement): ``native``, the whole
+    refined network as one native call (``NativeAttentionMesh``, models/attention_native.py); ``blocks``, the
+    eager module (``RefinedAttentionMesh``, channels_last; also the reference) with native blocks; ``torch``, the
+    eager module on torch's operators. ``native`` (default True) loads the native operators (models/native.py;
+    ``native_status`` says whether they loaded) and starts on the ``native`` path; without them, and on CUDA,
+    only ``torch`` exists. ``net`` is the module in use; every path takes any batch size."""
 
     def __init__(
         self,
@@ -107,8 +110,24 @@ class TorchAttentionBackend:
         self.native_status = enable_native(native, self.module)
         self.eager: nn.Module = RefinedAttentionMesh(self.module).eval()
         self.net: nn.Module = self.eager
-        if self.native_status.available and self.device.type == "cpu":
-            self.net = NativeAttentionMesh(self.module, *refinement_sources()).eval()
+        self._native: NativeAttentionMesh | None = None
+        self.path = TORCH
+        self.use_path(self.paths()[0])
+
+    def paths(self) -> tuple[str, ...]:
+        """The paths this backend can run, most native first."""
+        return PATHS if self.native_status.available and self.device.type == "cpu" else (TORCH,)
+
+    def use_path(self, path: str) -> None:
+        """Run on ``path`` (one of ``paths()``; ValueError otherwise) from now on."""
+        if path not in self.paths():
+            raise ValueError(f"attention mesh: path {path!r} not available here (only {', '.join(self.paths())})")
+        if self.native_status.available:
+            set_native_layers(self.module, path != TORCH)
+        if path == NATIVE and self._native is None:
+            self._native = NativeAttentionMesh(self.module, *refinement_sources()).eval()
+        self.net = self._native if path == NATIVE and self._native is not None else self.eager
+        self.path = path
 
     def attention_mesh(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():

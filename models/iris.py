@@ -31,6 +31,7 @@ from models.batch import run_net
 from models.device import select_device
 from models.irisnet import INPUT_SIZE, NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
 from models.loading import WEIGHTS_DIR, load_model
+from models.path_choice import BLOCKS, TORCH, set_native_layers
 from models.roi import Roi
 from models.types import LEFT_EYE_CONTOUR_TO_MESH as LEFT_EYE_CONTOUR_TO_MESH
 from models.types import RIGHT_EYE_CONTOUR_TO_MESH as RIGHT_EYE_CONTOUR_TO_MESH
@@ -69,6 +70,17 @@ class TorchIrisBackend:
         self.device = device if isinstance(device, torch.device) else select_device(device)
         self.net = load_model("iris_landmark", self.device, weights_dir)
         self.native_status = enable_native(native, self.net)
+
+    def paths(self) -> tuple[str, ...]:
+        """The paths of the net (models/path_choice.py), most native first."""
+        return (BLOCKS, TORCH) if self.native_status.available and self.device.type == "cpu" else (TORCH,)
+
+    def use_path(self, path: str) -> None:
+        """Run on ``path`` (one of ``paths()``; ValueError otherwise) from now on."""
+        if path not in self.paths():
+            raise ValueError(f"iris_landmark: path {path!r} not available here (only {', '.join(self.paths())})")
+        if self.native_status.available:
+            set_native_layers(self.net, path == BLOCKS)
 
     def iris(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         contours, iris = run_net(self.net, x, self.device)

@@ -24,6 +24,7 @@ from models.detection import Detection
 from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
 from models.native import NativeStatus
+from models.path_choice import BLOCKS, TORCH, set_native_layers
 from models.roi import Roi
 
 
@@ -93,6 +94,21 @@ class TorchBackend:
             self._facemesh = load_model("facemesh", self.device, self.weights_dir)
             enable_native(self.native, self._facemesh)
         return self._facemesh
+
+    def paths(self) -> tuple[str, ...]:
+        """The paths of both networks (models/path_choice.py), most native first: ``blocks`` (native blocks)
+        when the native kernels loaded on the CPU, and ``torch``."""
+        return (BLOCKS, TORCH) if self.native_status.available and self.device.type == "cpu" else (TORCH,)
+
+    def use_path(self, network: str, path: str) -> None:
+        """Run ``network`` ("blazeface_short" or "facemesh") on ``path`` (one of ``paths()``) from now on."""
+        if path not in self.paths():
+            raise ValueError(f"{network}: path {path!r} not available here (only {', '.join(self.paths())})")
+        models = {"blazeface_short": lambda: self.blazeface, "facemesh": lambda: self.facemesh}
+        if network not in models:
+            raise ValueError(f"unknown network {network!r}; this backend runs {', '.join(models)}")
+        if self.native_status.available:
+            set_native_layers(models[network](), path == BLOCKS)
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         reg, logits = self.detector_batch(x)

@@ -126,3 +126,37 @@ def test_parse_assignment_values() -> None:
 
 def test_integer_out_of_range_is_shown_as_written() -> None:
     assert "clock.steps = 0 out of range: must be >= 1" in _err(overrides=["clock.steps=0"])
+
+
+@dataclass(frozen=True)
+class Either:
+    mode: bool | str = setting("auto", "true, false or a named mode", choices=("auto", "fast"))
+
+
+@dataclass(frozen=True)
+class EitherConf:
+    run: Either = section(Either)
+
+
+@pytest.mark.parametrize(
+    ("assignment", "expected"),
+    [("run.mode=true", True), ("run.mode=false", False), ("run.mode=fast", "fast"), ('run.mode="auto"', "auto")],
+)
+def test_union_setting_takes_either_type(assignment: str, expected: bool | str):
+    cfg = load(EitherConf(), ConfError, overrides=[assignment])
+    assert cfg.run.mode == expected and type(cfg.run.mode) is type(expected)
+    text = to_toml(cfg)
+    assert apply(EitherConf(), tomllib.loads(text), ConfError) == cfg  # round trip, the bool stays a bool
+
+
+@pytest.mark.parametrize(
+    ("assignment", "message"),
+    [
+        ("run.mode=3", "--set: run.mode must be true or false or a string, got 3"),
+        ("run.mode=slow", "run.mode must be one of auto, fast, got 'slow'"),
+    ],
+)
+def test_union_setting_refuses_other_values_in_one_line(assignment: str, message: str):
+    with pytest.raises(ConfError) as err:
+        load(EitherConf(), ConfError, overrides=[assignment])
+    assert str(err.value) == message

@@ -1,7 +1,8 @@
 """Typed TOML configuration: frozen dataclasses with types, units and ranges, loaded from TOML.
 
 One mechanism for every package. A configuration is a frozen dataclass whose fields are *sections* (frozen
-dataclasses, TOML tables) or *settings* (bool, int, float, str, or a tuple of them). The dataclasses are the
+dataclasses, TOML tables) or *settings* (bool, int, float, str, a tuple of them, or a union such as
+``bool | str``: a value of either type, strings checked against the choices). The dataclasses are the
 one place where defaults live; a setting documents itself in one line::
 
     @dataclass(frozen=True)
@@ -28,6 +29,7 @@ import json
 import math
 import re
 import tomllib
+import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import Field, dataclass, field, fields, is_dataclass, replace
@@ -153,6 +155,9 @@ def _hints(cls: type) -> dict[str, Any]:
         return {}
 
 
+_TYPE_WORDS: dict[Any, str] = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
 def _coerce(value: Any, tp: Any, key: str, error: ErrorFactory) -> Any:
     origin = typing.get_origin(tp)
     if tp is bool:
@@ -184,6 +189,16 @@ def _coerce(value: Any, tp: Any, key: str, error: ErrorFactory) -> Any:
         return tuple(
             _coerce(v, t, f"{key}[{i}]", error) for i, (v, t) in enumerate(zip(value, item_types, strict=True))
         )
+    if origin in (typing.Union, types.UnionType):
+        arms = typing.get_args(tp)
+        refused = type(error(""))  # the caller's error type: an arm that refuses the value raises it
+        for arm in arms:
+            try:
+                return _coerce(value, arm, key, error)
+            except refused:
+                continue
+        names = " or ".join(_TYPE_WORDS.get(a, getattr(a, "__name__", str(a))) for a in arms)
+        raise error(f"{key} must be {names}, got {value!r}")
     raise error(f"{key}: unsupported setting type {tp!r}")
 
 
