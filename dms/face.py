@@ -269,18 +269,14 @@ class FaceStage:
 
     def _choose_paths(self) -> PathPlan | None:
         """Put every torch network on its path (``face.native_kernels``; "auto": models.path_choice measures or
-        reads the cache) and log which and why (debug; one info line when it timed them)."""
+        reads the cache) and log which and why (debug level: ``hmvfas -v``)."""
         nets = self.network_paths()
         if not nets:
             return None
         setting = f"face.native_kernels = {toml_value(self.config.native_kernels)}"
         plan = face_paths(nets, self.config.forced_path, setting)
         if plan.source == "measured" and plan.measure_s is not None:
-            log.info(
-                "hmvfas: timed the face networks' paths once for this machine (%.1f s; cached in %s)",
-                plan.measure_s,
-                plan.detail or "nowhere: not writable",
-            )
+            log.debug("hmvfas: timed the face networks' paths in %.1f s", plan.measure_s)
         for line in plan.describe():
             log.debug("hmvfas: %s", line)
         return plan

@@ -295,3 +295,146 @@ def test_a_single_path_everywhere_is_not_timed(tmp_path: Path):
     plan = pc.choose([nets[0].handle()], [], select, tmp_path / pc.CACHE_NAME, {"threads": 1})
     assert plan.source == "only path" and plan.isa == "" and nets[0].calls == {}
     assert not (tmp_path / pc.CACHE_NAME).exists()
+
+
+# ------------------------------------------------------------------------------- configuration and backends
+
+
+@pytest.mark.parametrize(
+    ("assignment", "value", "forced"),
+    [
+        (None, "auto", None),
+        ("face.native_kernels=true", True, NATIVE),  # the old TOML values keep working
+        ("face.native_kernels=false", False, TORCH),
+        ("face.native_kernels=blocks", BLOCKS, BLOCKS),
+        ("face.native_kernels=native", NATIVE, NATIVE),
+        ("face.native_kernels=torch", TORCH, TORCH),
+    ],
+)
+def test_native_kernels_grammar(assignment: str | None, value: bool | str, forced: str | None):
+    from dms.config import config_to_toml, load_config
+
+    cfg = load_config(None, [assignment] if assignment else [])
+    assert cfg.face.native_kernels == value and cfg.face.forced_path == forced
+    text = config_to_toml(cfg)
+    assert "native_kernels = " in text and load_config(None, {}).face.native_kernels == "auto"
+
+
+def test_native_kernels_refuses_other_words():
+    from dms.config import load_config
+    from dms.errors import DmsError
+
+    with pytest.raises(DmsError, match="face.native_kernels must be one of auto, native, blocks, torch, got 'fast'"):
+        load_config(None, ["face.native_kernels=fast"])
+
+
+@pytest.fixture(scope="module")
+def native_loaded() -> None:
+    from models import native
+
+    status = native.ensure_loaded()
+    assert status.available, status.reason
+
+
+def test_attention_backend_paths_switch_the_module_and_agree(native_loaded: None):
+    """Each path really runs what it names (the native operator, native blocks, torch's operators) and all three
+    give the same landmarks to float rounding (the tolerance of tests/test_attention_native.py)."""
+    from models.attention import TorchAttentionBackend
+    from models.attention_native import NativeAttentionMesh
+    from models.layers import SameConv2d
+
+    att = TorchAttentionBackend("cpu")
+    assert att.paths() == (NATIVE, BLOCKS, TORCH) and att.path == NATIVE
+    x = pc.synthetic_input((2, 192, 192, 3), (0.0, 1.0))
+    out = {}
+    for path in (NATIVE, BLOCKS, TORCH):
+        att.use_path(path)
+        depthwise = [m.native for m in att.module.modules() if isinstance(m, SameConv2d) and m.depthwise]
+        assert isinstance(att.net, NativeAttentionMesh) == (path == NATIVE)
+        assert depthwise and all(d == (path != TORCH) for d in depthwise)
+        out[path] = att.attention_mesh(x)
+    for path in (BLOCKS, TORCH):
+        np.testing.assert_allclose(out[path][0], out[NATIVE][0], rtol=0, atol=1e-3)
+        np.testing.assert_allclose(out[path][1], out[NATIVE][1], rtol=0, atol=1e-4)
+    with pytest.raises(ValueError, match="not available"):
+        TorchAttentionBackend("cpu", native=False).use_path(NATIVE)
+
+
+def test_face_stage_forced_by_configuration_records_why(native_loaded: None):
+    from dms.face import FaceStage, FaceStageConfig
+    from dms.pipeline import face_stage_record
+
+    stage = FaceStage(FaceStageConfig(native_kernels=BLOCKS), device="cpu")
+    record = face_stage_record(stage)
+    assert record is not None and record["chosen_by"] == "config"
+    assert record["detail"] == 'face.native_kernels = "blocks"'
+    assert {k: v["path"] for k, v in record["networks"].items()} == {
+        "blazeface_short": BLOCKS,
+        "attention_mesh": BLOCKS,
+    }
+    assert stage.pipeline.attention.path == BLOCKS  # type: ignore[attr-defined]
+    off = FaceStage(FaceStageConfig(native_kernels=False, landmark_model="facemesh"), device="cpu")
+    record = face_stage_record(off)
+    assert record is not None and record["isa"] is None
+    assert {k: v["path"] for k, v in record["networks"].items()} == {
+        "blazeface_short": TORCH,
+        "facemesh": TORCH,
+        "iris_landmark": TORCH,
+    }
+    assert face_stage_record(object()) is None  # an injected stage of another kind says nothing
+
+
+def _fastest_was_chosen(record: dict[str, object]) -> None:
+    """Each measured network runs on its fastest timed candidate at the plan's level."""
+    networks = record["networks"]
+    assert isinstance(networks, dict) and networks
+    for name, entry in networks.items():
+        fits = {
+            k: v
+            for k, v in entry["timings_ms"].items()
+            if v is not None and ("@" not in k or k.endswith(str(record["isa"])))
+        }
+        chosen = entry["path"] + (f"@{entry['isa']}" if entry["isa"] else "")
+        assert fits[chosen] == min(fits.values()), name
+
+
+def test_auto_measures_once_then_reads_the_cache(native_loaded: None, tmp_path: Path, monkeypatch):
+    from dms.face import FaceStage, FaceStageConfig
+
+    cache = tmp_path / pc.CACHE_NAME
+    monkeypatch.setattr(pc, "cache_file", lambda: cache)
+    first = FaceStage(FaceStageConfig(), device="cpu")
+    record = first.path_record()
+    assert record is not None and record["chosen_by"] == "measured" and record["detail"] == str(cache)
+    assert record["runnable_isas"] and record["isa"] in record["runnable_isas"]
+    assert set(record["networks"]) == {"blazeface_short", "attention_mesh"}
+    assert set(record["networks"]["attention_mesh"]["timings_ms"]) == {
+        f"{p}@{lv}" for p in (NATIVE, BLOCKS) for lv in record["runnable_isas"]
+    } | {TORCH}
+    _fastest_was_chosen(record)
+    assert first.pipeline.attention.path == record["networks"]["attention_mesh"]["path"]  # type: ignore[attr-defined]
+    assert record["measure_s"] > 0
+    second = FaceStage(FaceStageConfig(), device="cpu")
+    again = second.path_record()
+    assert again is not None and again["chosen_by"] == "cache" and again["measure_s"] is None
+    assert {k: v["path"] for k, v in again["networks"].items()} == {k: v["path"] for k, v in record["networks"].items()}
+
+
+def test_dms_verbose_says_which_path_runs_and_summary_records_it(tmp_path: Path):
+    import subprocess
+    import sys
+
+    from tests.data_paths import SAMPLES
+
+    root = Path(__file__).resolve().parents[1]
+    clip = SAMPLES / "id2_vcd_swwp2s.mpg"
+    cmd = [sys.executable, "-m", "bridge.cli", "-v", "dms", str(clip), "--out", str(tmp_path), "--device", "cpu"]
+    r = subprocess.run([*cmd, "--max-frames", "5"], cwd=root, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    record = summary["face_stage"]
+    assert record["chosen_by"] in ("measured", "cache")
+    for name, entry in record["networks"].items():
+        label = entry["path"] + (f"@{entry['isa']}" if entry["isa"] else "")
+        assert f"face stage: {name} on {label} (" in r.stderr
+    _fastest_was_chosen(record)
