@@ -8,20 +8,21 @@ deprecated API. The eager ``RefinedAttentionMesh`` stays the reference and the f
 ``native_kernels = false``); both give the same landmarks up to float summation order
 (tests/test_attention_native.py).
 
-The program is a list of tensors and a list of ints that the C++ side reads in order (version 1; the ints start
+The program is a list of tensors and a list of ints that the C++ side reads in order (version 2; the ints start
 with the version and the ``fused`` flag):
 
 - stem: weight, bias, slope | pad before, pad after, stride;
 - backbone: | block count, index of the block whose output the crops sample, that map's side; then each block;
-- mesh head: | block count, blocks; reduce weight, bias, slope | per-sample rows; the narrow block; mesh and
-  face-flag convolutions (weight (O, P*C) in H, W, C order, bias);
+- mesh head: | block count, blocks; reduce weight, bias, slope, weight as (K, O) | per-sample rows; the narrow
+  block; mesh and face-flag convolutions (weight (O, P*C) in H, W, C order, bias);
 - crops: subsets (R, K), rotation landmarks left (R,), right (R,) | crop side;
 - trunks: | count, stream blocks (S = R); branch channels (index_select of the trunks' columns); | S, count,
   stream blocks; heads: reduce weights (S, W, 32), bias, slope; | count, the narrow stream block; final weights
   (S, P*32, widest), bias (S, 1, widest);
 - merge: sources (478,), eyelid indices (2, 16) | each stream's crop, point count, place in the x, y table.
 
-A block is 5 tensors (depthwise taps (9, C), depthwise bias, 1x1 weight, 1x1 bias, PReLU slopes) and 5 ints
+A block is 6 tensors (depthwise taps (9, C), depthwise bias, 1x1 weight, 1x1 bias, PReLU slopes, the 1x1 weight
+as (C, O)) and 5 ints
 (size, stride, pad before, per-sample rows, accumulate); a stream block is 5 tensors (taps (9, S*C), bias,
 (S, cin, cout) weights, bias, slopes) and 2 ints (size, stride).
 """
@@ -37,12 +38,17 @@ from models import attention_mesh as am
 from models.layers import BlazeBlock, FullFrameConv, native_positions, native_slope
 from models.streams import StreamBlocks
 
-PROGRAM_VERSION = 1
+PROGRAM_VERSION = 2
 # the five sub-network streams (lips, right contour, right iris, left contour, left iris): their crops, point
 # counts and their order in the refinement's x, y table (mesh, lips, right eye, left eye, right iris, left iris)
 STREAM_REGIONS = (0, 1, 1, 2, 2)
 STREAM_POINTS = (am.NUM_LIPS, am.NUM_EYE, am.NUM_IRIS, am.NUM_EYE, am.NUM_IRIS)
 TABLE_ORDER = (0, 1, 3, 2, 4)
+
+
+def _transposed(weight: torch.Tensor) -> torch.Tensor:
+    """A 1x1 weight (O, K[, 1, 1]) as (K, O), the layout of the fused kernels' products."""
+    return weight.detach().reshape(weight.shape[0], -1).t()
 
 
 class _Packer:
@@ -58,7 +64,7 @@ class _Packer:
 
     def block(self, b: BlazeBlock) -> None:
         assert b.dw.conv.bias is not None and b.pw.bias is not None
-        self.t(b.dw.tap_weight, b.dw.conv.bias, b.pw.weight, b.pw.bias, native_slope(b.act))
+        self.t(b.dw.tap_weight, b.dw.conv.bias, b.pw.weight, b.pw.bias, native_slope(b.act), _transposed(b.pw.weight))
         self.i(b.size, b.stride, b.dw.tf_pad[0], native_positions(b.pw.positions, b.pw.per_sample), b.accumulate)
 
     def blocks(self, blocks: nn.ModuleList | list[BlazeBlock]) -> None:
@@ -98,7 +104,7 @@ def pack(
     head = mesh.mesh_head
     p.blocks(head.blocks)
     assert head.reduce.bias is not None
-    p.t(head.reduce.weight, head.reduce.bias, head.reduce_act.weight)
+    p.t(head.reduce.weight, head.reduce.bias, head.reduce_act.weight, _transposed(head.reduce.weight))
     p.i(native_positions(head.reduce.positions, head.reduce.per_sample))
     p.block(head.narrow)
     p.full_frame(head.out)

@@ -43,12 +43,26 @@ from pathlib import Path
 import torch
 from torch import nn
 
-SOURCE = Path(__file__).resolve().parent / "csrc" / "face_ops.cpp"
+CSRC = Path(__file__).resolve().parent / "csrc"
+SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, baseline flags); the kernels of each level beside it
+KERNEL_SOURCES = tuple(CSRC / name for name in ("kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp"))
+HEADERS = tuple(CSRC / name for name in ("kernels.h", "kernels_impl.h"))
 OP_NAMESPACE = "hmvfas"
-OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_", "blaze_block", "iris_block", "attention_mesh")
+OP_NAMES: tuple[str, ...] = (
+    "depthwise3x3",
+    "bias_prelu_",
+    "blaze_block",
+    "iris_block",
+    "attention_mesh",
+    "runnable_isas",
+    "select_isa",
+)
+ISA_ENV = "HMVFAS_ISA"
+# The kernel variants one library carries, best first: on x86-64 AVX-512 (x86-64-v4), AVX2 + FMA (x86-64-v3)
+# and the portable baseline; elsewhere the portable one only (named by the machine's baseline level).
+X86_KERNEL_LEVELS: tuple[str, ...] = ("x86-64-v4", "x86-64-v3", "x86-64")
 # x86-64 micro-architecture levels (the psABI's; GCC >= 11 -march names) by the /proc/cpuinfo flags each needs
-# (each level also needs the ones before it). The library is built for the highest level this CPU has, never
-# for "native": it then runs on any CPU of that level, and a CPU of another level has another key.
+# (each level also needs the ones before it).
 X86_LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
     ("x86-64-v2", frozenset({"cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"})),
     ("x86-64-v3", frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})),
@@ -68,6 +82,7 @@ class NativeStatus:
 
 _LOAD_LOCK = threading.Lock()  # one load per process: a second TORCH_LIBRARY registration of the namespace fails
 _FAILED: dict[Path, NativeStatus] = {}  # per process: a library that failed to build or load is not retried
+_ENV_KEY = Path(ISA_ENV)  # the _FAILED entry of an invalid $HMVFAS_ISA
 
 
 def cache_dir() -> Path:
@@ -108,22 +123,41 @@ def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -
     return ""
 
 
+def baseline_level(machine: str | None = None) -> str:
+    """The level every CPU of this architecture has: what the library as a whole is compiled for."""
+    machine = (machine or platform.machine()).lower()
+    if machine in ("x86_64", "amd64"):
+        return "x86-64"
+    return "armv8-a" if machine in ("aarch64", "arm64") else ""
+
+
+def kernel_levels(machine: str | None = None) -> tuple[str, ...]:
+    """The kernel variants a library of this architecture carries, best first."""
+    machine = (machine or platform.machine()).lower()
+    if machine in ("x86_64", "amd64"):
+        return X86_KERNEL_LEVELS
+    return (baseline_level(machine) or "generic",)
+
+
 def compile_flags(level: str | None = None) -> tuple[str, ...]:
-    """g++ flags of the build: -O3 and ``-march=<isa_level()>`` (never -march=native)."""
-    target = isa_level() if level is None else level
+    """g++ flags of the build: -O3 and ``-march=<level>``, by default the architecture's baseline (never
+    -march=native): the wider levels' kernels are compiled for their own level inside their translation units
+    (``#pragma GCC target``) and chosen at load from the CPU's features, so one library runs on every CPU."""
+    target = baseline_level() if level is None else level
     return ("-O3", f"-march={target}") if target else ("-O3",)
 
 
 def build_key() -> str:
-    """16 hex digits naming one build: source bytes, torch version, Python version and compiler flags (which
-    name the instruction-set level: a build is shared by every CPU of that level and by no other)."""
+    """16 hex digits naming one build: every source's bytes, torch version, Python version, compiler flags,
+    the machine and the kernel levels it carries (one build serves every CPU of the architecture)."""
     h = hashlib.sha256()
     for part in (
-        SOURCE.read_bytes(),
+        *(path.read_bytes() for path in (SOURCE, *KERNEL_SOURCES, *HEADERS)),
         torch.__version__.encode(),
         f"{sys.version_info[0]}.{sys.version_info[1]}".encode(),
         " ".join(compile_flags()).encode(),
         platform.machine().encode(),
+        ",".join(kernel_levels()).encode(),
     ):
         h.update(hashlib.sha256(part).digest())
     return h.hexdigest()[:16]
@@ -159,7 +193,7 @@ def build(root: Path | None = None) -> Path:
     try:
         cpp_extension.load(
             name=target.stem,
-            sources=[str(SOURCE)],
+            sources=[str(SOURCE), *(str(path) for path in KERNEL_SOURCES)],
             extra_cflags=list(compile_flags()),
             build_directory=str(target.parent),
             is_python_module=False,
@@ -174,41 +208,94 @@ def build(root: Path | None = None) -> Path:
 
 
 def ensure_loaded(build_if_missing: bool = True, root: Path | None = None) -> NativeStatus:
-    """Load the native operators into this process (building them first when allowed and not built yet)."""
+    """Load the native operators into this process (building them first when allowed and not built yet); the
+    kernels' level is the best this CPU runs, or ``$HMVFAS_ISA`` when set (``select_isa``)."""
     with _LOAD_LOCK:
         return _ensure_loaded(build_if_missing, root)
 
 
 def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
+    if _ENV_KEY in _FAILED:
+        return _FAILED[_ENV_KEY]
     if is_loaded():
-        return NativeStatus(True, "already loaded")
+        return NativeStatus(True, f"already loaded, kernels {active_isa()}")
     path = library_path(root)
     if path in _FAILED:
         return _FAILED[path]
     if path.exists():
         try:
             torch.ops.load_library(str(path))  # type: ignore[no-untyped-call]
-            return NativeStatus(True, f"loaded {path}")
+            return _with_level(f"loaded {path}")
         except (OSError, RuntimeError) as exc:
             if not build_if_missing:
                 return _fail(path, f"cannot load {path}: {str(exc).splitlines()[0]}")
     elif not build_if_missing:
         return NativeStatus(False, f"not built for this machine ({path} missing); run python -m models.native")
-    log.warning("hmvfas: building the native CPU kernels once for this machine (~10 s) into %s", path.parent)
+    log.warning("building the native CPU kernels once for this machine into %s", path.parent)
     start = time.monotonic()
     try:
         build(root)
     except RuntimeError as exc:
         return _fail(path, str(exc))
-    return NativeStatus(True, f"built {path} in {time.monotonic() - start:.1f} s")
+    took_s = time.monotonic() - start
+    log.warning("built the native CPU kernels in %.1f s", took_s)
+    return _with_level(f"built {path} in {took_s:.1f} s")
 
 
-def _fail(path: Path, reason: str) -> NativeStatus:
+def _with_level(done: str) -> NativeStatus:
+    """The status after a load: the level forced by ``$HMVFAS_ISA`` (an invalid one makes the operators
+    unavailable in this process, one line says why) or the best this CPU runs."""
+    wanted = os.environ.get(ISA_ENV, "").strip()
+    if wanted:
+        try:
+            select_isa(wanted)
+        except ValueError as exc:
+            return _fail(_ENV_KEY, f"{ISA_ENV}={wanted}: {exc}")
+    return NativeStatus(True, f"{done}, kernels {active_isa()}{f' ({ISA_ENV})' if wanted else ''}")
+
+
+def _fail(key: Path, reason: str) -> NativeStatus:
     """Record a failed build/load (not retried in this process) and say so once, in one line."""
     status = NativeStatus(False, reason)
-    _FAILED[path] = status
-    log.warning("hmvfas: native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
+    _FAILED[key] = status
+    log.warning("native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
     return status
+
+
+def runnable_isas() -> tuple[str, ...]:
+    """The kernel levels built into the library that this CPU runs, best first (e.g. ("x86-64-v4",
+    "x86-64-v3", "x86-64")): the loaded library's own answer (``__builtin_cpu_supports``), else from the CPU's
+    flags."""
+    if is_loaded():
+        return tuple(str(torch.ops.hmvfas.runnable_isas()).split(","))
+    levels = kernel_levels()
+    if levels != X86_KERNEL_LEVELS:
+        return levels
+    have = isa_level()
+    if have == "x86-64-v4":
+        return levels
+    return levels[1:] if have == "x86-64-v3" else levels[2:]
+
+
+def active_isa() -> str:
+    """The kernel level the native operators use in this process ("" when they are not loaded)."""
+    return str(torch.ops.hmvfas.select_isa("")) if is_loaded() else ""
+
+
+def select_isa(level: str) -> None:
+    """Switch the native kernels of this process to ``level`` (one of ``runnable_isas()``); loads the library
+    first (building it when missing). ValueError (one line) for a level this library lacks or this CPU cannot
+    run; RuntimeError (one line) when the library cannot be built or loaded."""
+    runnable = runnable_isas()
+    if level not in runnable:
+        known = kernel_levels()
+        why = "not a level this CPU runs" if level in known else "not a kernel level of this library"
+        raise ValueError(f"{level!r} is {why} (this CPU runs {', '.join(runnable)})")
+    if not is_loaded():
+        status = ensure_loaded(build_if_missing=True)
+        if not status.available:
+            raise RuntimeError(f"native kernels unavailable: {status.reason}")
+    torch.ops.hmvfas.select_isa(level)
 
 
 def native_capable(module: nn.Module) -> bool:

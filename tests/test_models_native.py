@@ -255,7 +255,9 @@ def test_build_is_portable_not_native():
     assert not any("native" in f for f in flags)
     assert native.compile_flags("x86-64-v3") == ("-O3", "-march=x86-64-v3")
     assert native.compile_flags("") == ("-O3",)
-    assert f"-march={native.isa_level()}" in flags or native.isa_level() == ""
+    # the library as a whole targets the architecture's baseline; its wider kernels are chosen at load
+    assert native.compile_flags("x86-64-v3") != flags
+    assert flags == (("-O3", "-march=x86-64") if native.kernel_levels() == native.X86_KERNEL_LEVELS else flags)
 
 
 def test_default_backends_use_no_deprecated_api():

@@ -28,58 +28,61 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
-#include <tuple>
 #include <cstdint>
 #include <cstring>
+#include <string>
+#include <tuple>
 #include <vector>
+
+#include "kernels.h"
 
 namespace {
 
-typedef float v16 __attribute__((vector_size(64)));
-typedef float v8 __attribute__((vector_size(32)));
-
-template <typename V>
-inline V load_v(const float* p) {
-  V v;
-  std::memcpy(&v, p, sizeof(V));
-  return v;
+// The kernel table this process runs (kernels.h): the best level this CPU supports unless ``select_isa`` or
+// models/native.py (HMVFAS_ISA) chose another it can run.
+std::vector<const hmvfas::Kernels*> runnable_tables() {
+  std::vector<const hmvfas::Kernels*> out;
+#if defined(__x86_64__)
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("x86-64-v4")) out.push_back(&hmvfas::kernels_x86_64_v4());
+  if (__builtin_cpu_supports("x86-64-v3")) out.push_back(&hmvfas::kernels_x86_64_v3());
+#endif
+  out.push_back(&hmvfas::kernels_portable());
+  return out;
 }
 
-template <typename V>
-inline void store_v(float* p, V v) {
-  std::memcpy(p, &v, sizeof(V));
+std::atomic<const hmvfas::Kernels*> g_active{nullptr};
+
+const hmvfas::Kernels& K() {
+  const hmvfas::Kernels* k = g_active.load(std::memory_order_acquire);
+  if (k == nullptr) {
+    k = runnable_tables().front();
+    g_active.store(k, std::memory_order_release);
+  }
+  return *k;
 }
 
-// Output row yo (c channels) = bias + sum over the k taps of src[t] * wt[t] (each c contiguous floats).
-inline void sum_taps(float* yo, const float* const* src, const float* const* wt, int k, const float* b, int64_t c) {
-  int64_t ch = 0;
-  for (; ch + 16 <= c; ch += 16) {
-    v16 acc = load_v<v16>(b + ch);
-    for (int t = 0; t < k; ++t) acc += load_v<v16>(src[t] + ch) * load_v<v16>(wt[t] + ch);
-    store_v(yo + ch, acc);
-  }
-  for (; ch + 8 <= c; ch += 8) {
-    v8 acc = load_v<v8>(b + ch);
-    for (int t = 0; t < k; ++t) acc += load_v<v8>(src[t] + ch) * load_v<v8>(wt[t] + ch);
-    store_v(yo + ch, acc);
-  }
-  for (; ch < c; ++ch) {
-    float acc = b[ch];
-    for (int t = 0; t < k; ++t) acc += src[t][ch] * wt[t][ch];
-    yo[ch] = acc;
-  }
+// The levels this library carries and this CPU runs, best first, comma-separated.
+std::string runnable_isas() {
+  std::string out;
+  for (const hmvfas::Kernels* k : runnable_tables()) out += (out.empty() ? "" : ",") + std::string(k->level);
+  return out;
 }
 
-// Interior position (all 9 taps inside the map) with a channel count known at compile time (multiple of 16).
-template <int C>
-inline void interior(float* yo, const float* base, const int64_t* offset, const float* w, const float* b) {
-  for (int ch = 0; ch < C; ch += 16) {
-    v16 acc = load_v<v16>(b + ch);
-#pragma GCC unroll 9
-    for (int t = 0; t < 9; ++t) acc += load_v<v16>(base + offset[t] + ch) * load_v<v16>(w + t * C + ch);
-    store_v(yo + ch, acc);
+// Switch to ``level`` (one of ``runnable_isas``; "" keeps the current one); returns the level in use.
+std::string select_isa(const std::string& level) {
+  if (!level.empty()) {
+    const hmvfas::Kernels* chosen = nullptr;
+    for (const hmvfas::Kernels* k : runnable_tables()) {
+      if (level == k->level) chosen = k;
+    }
+    TORCH_CHECK(chosen != nullptr, "hmvfas::select_isa: ", level,
+                " is not a level this library has that this CPU runs (", runnable_isas(), ")");
+    g_active.store(chosen, std::memory_order_release);
   }
+  return K().level;
 }
 
 at::Tensor depthwise3x3(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& bias, int64_t size,
@@ -102,56 +105,12 @@ at::Tensor depthwise3x3(const at::Tensor& rows, const at::Tensor& taps, const at
 
   const int64_t n = rows.size(0) / (size * size);
   at::Tensor out = at::empty({n * out_size * out_size, c}, rows.options());
-  const float* x = rows.data_ptr<float>();
-  const float* w = taps.data_ptr<float>();
-  const float* b = bias.data_ptr<float>();
-  float* y = out.data_ptr<float>();
-  int64_t offset[9];
-  for (int ki = 0; ki < 3; ++ki) {
-    for (int kj = 0; kj < 3; ++kj) offset[3 * ki + kj] = (ki * size + kj) * c;
-  }
-  const bool fixed_c = c == 16 || c == 32 || c == 64 || c == 128;
+  const hmvfas::DepthwiseArgs args{rows.data_ptr<float>(), taps.data_ptr<float>(), bias.data_ptr<float>(),
+                                   out.data_ptr<float>(), c, size, stride, pad_before, out_size};
+  const hmvfas::Kernels& k = K();
   // one task = one output row of one sample; about 16k output values per task before threads are used
   const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * c));
-  at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
-    for (int64_t task = begin; task < end; ++task) {
-      const int64_t bi = task / out_size;
-      const int64_t oi = task % out_size;
-      const float* xb = x + bi * size * size * c;
-      float* yrow = y + (bi * out_size + oi) * out_size * c;
-      const int64_t i0 = oi * stride - pad_before;
-      const bool rows_inside = i0 >= 0 && i0 + 2 < size;
-      for (int64_t oj = 0; oj < out_size; ++oj) {
-        const int64_t j0 = oj * stride - pad_before;
-        float* yo = yrow + oj * c;
-        if (fixed_c && rows_inside && j0 >= 0 && j0 + 2 < size) {
-          const float* base = xb + (i0 * size + j0) * c;
-          switch (c) {
-            case 16: interior<16>(yo, base, offset, w, b); break;
-            case 32: interior<32>(yo, base, offset, w, b); break;
-            case 64: interior<64>(yo, base, offset, w, b); break;
-            default: interior<128>(yo, base, offset, w, b); break;
-          }
-          continue;
-        }
-        const float* src[9];
-        const float* wt[9];
-        int k = 0;
-        for (int ki = 0; ki < 3; ++ki) {
-          const int64_t i = i0 + ki;
-          if (i < 0 || i >= size) continue;
-          for (int kj = 0; kj < 3; ++kj) {
-            const int64_t j = j0 + kj;
-            if (j < 0 || j >= size) continue;
-            src[k] = xb + (i * size + j) * c;
-            wt[k] = w + (3 * ki + kj) * c;
-            ++k;
-          }
-        }
-        sum_taps(yo, src, wt, k, b, c);
-      }
-    }
-  });
+  at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) { k.depthwise_rows(args, begin, end); });
   return out;
 }
 
@@ -163,28 +122,9 @@ void bias_act_inplace(at::Tensor& x, const at::Tensor& bias, const at::Tensor& s
   const bool relu = slope.numel() == 0;
   std::vector<float> zeros(relu ? c : 0, 0.0f);
   const float* a = relu ? zeros.data() : slope.data_ptr<float>();
-  const int64_t m = x.size(0);
-  const v16 zero16 = {};
-  const v8 zero8 = {};
+  const hmvfas::Kernels& k = K();
   const int64_t grain = std::max<int64_t>(1, 32768 / std::max<int64_t>(1, c));
-  at::parallel_for(0, m, grain, [&](int64_t begin, int64_t end) {
-    for (int64_t r = begin; r < end; ++r) {
-      float* row = p + r * c;
-      int64_t ch = 0;
-      for (; ch + 16 <= c; ch += 16) {
-        const v16 v = load_v<v16>(row + ch) + load_v<v16>(b + ch);
-        store_v(row + ch, v > zero16 ? v : v * load_v<v16>(a + ch));
-      }
-      for (; ch + 8 <= c; ch += 8) {
-        const v8 v = load_v<v8>(row + ch) + load_v<v8>(b + ch);
-        store_v(row + ch, v > zero8 ? v : v * load_v<v8>(a + ch));
-      }
-      for (; ch < c; ++ch) {
-        const float v = row[ch] + b[ch];
-        row[ch] = v > 0.0f ? v : v * a[ch];
-      }
-    }
-  });
+  at::parallel_for(0, x.size(0), grain, [&](int64_t begin, int64_t end) { k.bias_act_rows(p, b, a, c, begin, end); });
 }
 
 at::Tensor& bias_prelu_(at::Tensor& x, const at::Tensor& bias, const at::Tensor& slope) {
@@ -321,179 +261,59 @@ at::Tensor iris_block(at::Tensor& rows, const at::Tensor& reduce_weight, const a
 
 
 
-// ---- a BlazeBlock fused per output row for small channel counts (the attention mesh's large maps, where the
-// separate depthwise pass, GEMM and activation pass were bound by memory traffic): an output row's depthwise sums
-// go to an L1-resident buffer, then the 1x1 product (broadcast multiply-adds, four positions sharing each weight
-// load), the skip (max-pool on stride 2), bias and PReLU in registers, one write per output position. Same
-// arithmetic as ``blaze_block`` up to float summation order; every position is computed alone, so the result
-// never depends on the batch.
-
-// The 1x1 product, skip, bias and PReLU of G output positions (oj .. oj + G - 1 of one output row) whose
-// depthwise sums are in ``drow``: each weight vector is loaded once for the G positions (G x COUT/16 independent
-// accumulators).
-template <int CIN, int COUT, int G>
-inline void pointwise_group(float* yrow, const float* drow, const float* xb, int64_t size, int64_t stride,
-                            int64_t oi, int64_t oj, const float* wt, const float* pw_bias, const float* slope,
-                            int64_t ldx, int64_t ldy) {
-  constexpr int QI = CIN / 16;
-  constexpr int QO = COUT / 16;
-  const v16 zero = {};
-  v16 acc[G][QO];
-  for (int g = 0; g < G; ++g) {
-    for (int q = 0; q < QO; ++q) acc[g][q] = load_v<v16>(pw_bias + 16 * q);
-    if (stride == 1) {
-      const float* sk = xb + (oi * size + oj + g) * ldx;
-      for (int q = 0; q < QI; ++q) acc[g][q] += load_v<v16>(sk + 16 * q);
-    } else {
-      const float* a = xb + (2 * oi * size + 2 * (oj + g)) * ldx;
-      const float* c = a + size * ldx;
-      for (int q = 0; q < QI; ++q) {
-        const v16 va = load_v<v16>(a + 16 * q), vb = load_v<v16>(a + ldx + 16 * q);
-        const v16 vc = load_v<v16>(c + 16 * q), ve = load_v<v16>(c + ldx + 16 * q);
-        const v16 m1 = va > vb ? va : vb;
-        const v16 m2 = vc > ve ? vc : ve;
-        acc[g][q] += m1 > m2 ? m1 : m2;
-      }
-    }
-  }
-  const float* dg = drow + oj * CIN;
-  for (int k = 0; k < CIN; ++k) {
-    const float* w = wt + k * COUT;
-    for (int q = 0; q < QO; ++q) {
-      const v16 wq = load_v<v16>(w + 16 * q);
-      for (int g = 0; g < G; ++g) acc[g][q] += dg[g * CIN + k] * wq;
-    }
-  }
-  for (int g = 0; g < G; ++g) {
-    float* yo = yrow + (oj + g) * ldy;
-    for (int q = 0; q < QO; ++q) {
-      const v16 v = acc[g][q];
-      store_v(yo + 16 * q, v > zero ? v : v * load_v<v16>(slope + 16 * q));
-    }
-  }
-}
-
-// One output row at a time: its depthwise sums into an L1-resident row buffer, then the 1x1 product, skip, bias
-// and PReLU four positions at a time. ``ldx``, ``ldy``, ``ldt``: row strides (floats) of the input rows, output
-// rows and depthwise taps (CIN, COUT, CIN for one block; wider for one stream of several side by side).
-template <int CIN, int COUT>
-void fused_block_rows(const float* x, float* y, int64_t n, int64_t size, int64_t stride, int64_t pad_before,
-                      const float* taps, const float* dw_bias, const float* wt, const float* pw_bias,
-                      const float* slope, int64_t ldx, int64_t ldy, int64_t ldt) {
-  static_assert(CIN % 16 == 0 && COUT % 16 == 0 && COUT >= CIN, "channel counts must be multiples of 16");
-  constexpr int QI = CIN / 16;
-  constexpr int G = 4;
-  const int64_t out_size = size / stride;
-  const v16 zero = {};
-  const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * COUT));
-  at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
-    std::vector<float> buffer(out_size * CIN + 16);
-    float* drow = buffer.data();
-    for (int64_t task = begin; task < end; ++task) {
-      const int64_t bi = task / out_size;
-      const int64_t oi = task % out_size;
-      const float* xb = x + bi * size * size * ldx;
-      float* yrow = y + (bi * out_size + oi) * out_size * ldy;
-      const int64_t i0 = oi * stride - pad_before;
-      for (int64_t oj = 0; oj < out_size; ++oj) {
-        const int64_t j0 = oj * stride - pad_before;
-        v16 dv[QI];
-        for (int q = 0; q < QI; ++q) dv[q] = load_v<v16>(dw_bias + 16 * q);
-        if (i0 >= 0 && i0 + 2 < size && j0 >= 0 && j0 + 2 < size) {
-          // three independent chains (one per kernel row), summed at the end
-          const float* base = xb + (i0 * size + j0) * ldx;
-          v16 r1[QI], r2[QI];
-          for (int q = 0; q < QI; ++q) r1[q] = r2[q] = zero;
-#pragma GCC unroll 3
-          for (int kj = 0; kj < 3; ++kj) {
-            const float* s0 = base + kj * ldx;
-            const float* s1 = s0 + size * ldx;
-            const float* s2 = s1 + size * ldx;
-            for (int q = 0; q < QI; ++q) {
-              dv[q] += load_v<v16>(s0 + 16 * q) * load_v<v16>(taps + kj * ldt + 16 * q);
-              r1[q] += load_v<v16>(s1 + 16 * q) * load_v<v16>(taps + (3 + kj) * ldt + 16 * q);
-              r2[q] += load_v<v16>(s2 + 16 * q) * load_v<v16>(taps + (6 + kj) * ldt + 16 * q);
-            }
-          }
-          for (int q = 0; q < QI; ++q) dv[q] += r1[q] + r2[q];
-        } else {
-          for (int ki = 0; ki < 3; ++ki) {
-            const int64_t i = i0 + ki;
-            if (i < 0 || i >= size) continue;
-            for (int kj = 0; kj < 3; ++kj) {
-              const int64_t j = j0 + kj;
-              if (j < 0 || j >= size) continue;
-              const float* src = xb + (i * size + j) * ldx;
-              const float* w = taps + (3 * ki + kj) * ldt;
-              for (int q = 0; q < QI; ++q) dv[q] += load_v<v16>(src + 16 * q) * load_v<v16>(w + 16 * q);
-            }
-          }
-        }
-        for (int q = 0; q < QI; ++q) store_v(drow + oj * CIN + 16 * q, dv[q]);
-      }
-      int64_t oj = 0;
-      for (; oj + G <= out_size; oj += G) {
-        pointwise_group<CIN, COUT, G>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope, ldx, ldy);
-      }
-      for (; oj < out_size; ++oj) {
-        pointwise_group<CIN, COUT, 1>(yrow, drow, xb, size, stride, oi, oj, wt, pw_bias, slope, ldx, ldy);
-      }
-    }
-  });
-}
+// ---- a BlazeBlock fused per output row (the attention mesh's blocks, where the separate depthwise pass, GEMM and
+// activation pass were bound by memory traffic and per-call overhead): an output row's depthwise sums go to an
+// L1-resident buffer, then the 1x1 product, the skip (max-pool on stride 2), bias and PReLU in registers, one
+// write per output position (kernels.h: the loops of each ISA level). Same arithmetic as ``blaze_block`` up to
+// float summation order; every position is computed alone in one fixed order, so the result never depends on
+// the batch.
 
 // The (cin, cout) with a fused form, as a key for ``fused_rows`` (0: none).
 int64_t fused_key(int64_t cin, int64_t cout) {
   const int64_t key = cin * 1000 + cout;
-  return key == 16016 || key == 16032 || key == 32032 || key == 32064 || key == 64064 ? key : 0;
+  return key == 16016 || key == 16032 || key == 32032 || key == 32064 || key == 64064 || key == 64128 ||
+                 key == 128128
+             ? key
+             : 0;
 }
 
-// fused_block_rows for a ``fused_key``; false for key 0.
-bool fused_rows(int64_t key, const float* x, float* y, int64_t n, int64_t size, int64_t stride, int64_t pad_before,
-                const float* taps, const float* dw_bias, const float* wt, const float* pw_bias, const float* slope,
-                int64_t ldx, int64_t ldy, int64_t ldt) {
-  switch (key) {
-    case 16016:
-      fused_block_rows<16, 16>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
-      return true;
-    case 16032:
-      fused_block_rows<16, 32>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
-      return true;
-    case 32032:
-      fused_block_rows<32, 32>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
-      return true;
-    case 32064:
-      fused_block_rows<32, 64>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
-      return true;
-    case 64064:
-      fused_block_rows<64, 64>(x, y, n, size, stride, pad_before, taps, dw_bias, wt, pw_bias, slope, ldx, ldy, ldt);
-      return true;
-    default: return false;
-  }
+// The fused rows of ``n`` samples (tasks: sample, output row) on the active level; false for key 0.
+bool fused_rows(int64_t key, const hmvfas::FusedArgs& args, int64_t n) {
+  if (key == 0) return false;
+  const int64_t cin = key / 1000, cout = key % 1000;
+  const int64_t out_size = args.size / args.stride;
+  const hmvfas::Kernels& k = K();
+  const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * cout));
+  at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
+    std::vector<float> scratch(out_size * cin + 16);
+    k.fused_rows(cin, cout, args, begin, end, scratch.data());
+  });
+  return true;
+}
+
+// The 1x1 weight (cout, cin[, 1, 1]) as (cin, cout) contiguous.
+at::Tensor transposed(const at::Tensor& pw_weight) {
+  return pw_weight.reshape({pw_weight.size(0), -1}).t().contiguous();
 }
 
 // The fused form of ``blaze_block`` when its channel counts have one (PReLU; (cin, cout) = (16, 16), (16, 32),
-// (32, 32), (32, 64) or (64, 64); returns an undefined tensor otherwise). The 1x1 weight is transposed to
-// (cin, cout) on the stack.
+// (32, 32), (32, 64), (64, 64), (64, 128) or (128, 128); returns an undefined tensor otherwise). ``wt``: the
+// 1x1 weight as (cin, cout) (transposed here when undefined).
 at::Tensor fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
                              const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope,
-                             int64_t size, int64_t stride, int64_t pad_before) {
+                             int64_t size, int64_t stride, int64_t pad_before, const at::Tensor& wt = at::Tensor()) {
   const int64_t cin = rows.size(1);
   const int64_t cout = pw_weight.size(0);
   const int64_t key = fused_key(cin, cout);
-  // wider blocks (128 channels) are as fast through ATen's GEMM
   if (key == 0 || slope.numel() != cout || !rows.is_contiguous() || size % stride != 0) return at::Tensor();
   const int64_t n = rows.size(0) / (size * size);
   const int64_t out_size = size / stride;
-  alignas(64) float wt[64 * 64];
-  const at::Tensor w = pw_weight.reshape({cout, cin}).contiguous();
-  const float* wp = w.data_ptr<float>();
-  for (int64_t o = 0; o < cout; ++o) {
-    for (int64_t k = 0; k < cin; ++k) wt[k * cout + o] = wp[o * cin + k];
-  }
+  const at::Tensor w = wt.defined() ? wt : transposed(pw_weight);
   at::Tensor out = at::empty({n * out_size * out_size, cout}, rows.options());
-  fused_rows(key, rows.data_ptr<float>(), out.data_ptr<float>(), n, size, stride, pad_before, taps.data_ptr<float>(),
-             dw_bias.data_ptr<float>(), wt, pw_bias.data_ptr<float>(), slope.data_ptr<float>(), cin, cout, cin);
+  const hmvfas::FusedArgs args{rows.data_ptr<float>(), out.data_ptr<float>(), size, stride, pad_before,
+                               taps.data_ptr<float>(), dw_bias.data_ptr<float>(), w.data_ptr<float>(),
+                               pw_bias.data_ptr<float>(), slope.data_ptr<float>(), cin, cout, cin};
+  fused_rows(key, args, n);
   return out;
 }
 
@@ -506,11 +326,9 @@ at::Tensor fused_blaze_block_op(const at::Tensor& rows, const at::Tensor& taps, 
   return out;
 }
 
-
 // ---- the stem of the face networks: a 3x3 convolution of (N, S, S, 3) NHWC pixels to 16 channels with TFLite
 // 'SAME' padding, then bias + PReLU. oneDNN spends ~0.2 ms on the attention mesh's 192x192 stem on one core; here
-// each output position is 27 broadcast multiply-adds into one 16-lane accumulator, four positions at a time
-// (four independent chains).
+// each output position is 27 broadcast multiply-adds into 16 lanes, several positions at a time (kernels.h).
 at::Tensor stem_rows(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias, const at::Tensor& slope,
                      int64_t stride, int64_t pad_before) {
   const int64_t n = x.size(0);
@@ -525,63 +343,26 @@ at::Tensor stem_rows(const at::Tensor& x, const at::Tensor& weight, const at::Te
     }
   }
   at::Tensor out = at::empty({n * out_size * out_size, 16}, x.options());
-  const float* xp = x.data_ptr<float>();
-  float* yp = out.data_ptr<float>();
-  const v16 b = load_v<v16>(bias.data_ptr<float>());
-  const v16 a = load_v<v16>(slope.data_ptr<float>());
-  const v16 zero = {};
   // output columns whose three input columns are all inside the map
   const int64_t j_first = pad_before == 0 ? 0 : 1;
   int64_t j_last = out_size - 1;
   while (j_last >= 0 && j_last * stride - pad_before + 2 >= size) --j_last;
-  at::parallel_for(0, n * out_size, 8, [&](int64_t begin, int64_t end) {
-    for (int64_t task = begin; task < end; ++task) {
-      const int64_t bi = task / out_size;
-      const int64_t oi = task % out_size;
-      const float* xb = xp + bi * size * size * 3;
-      float* yrow = yp + task * out_size * 16;
-      const int64_t i0 = oi * stride - pad_before;
-      int ki_lo = 0, ki_hi = 3;
-      while (i0 + ki_lo < 0) ++ki_lo;
-      while (i0 + ki_hi - 1 >= size) --ki_hi;
-      auto one = [&](int64_t oj) {
-        const int64_t j0 = oj * stride - pad_before;
-        v16 acc = b;
-        for (int ki = ki_lo; ki < ki_hi; ++ki) {
-          for (int kj = 0; kj < 3; ++kj) {
-            const int64_t j = j0 + kj;
-            if (j < 0 || j >= size) continue;
-            const float* src = xb + ((i0 + ki) * size + j) * 3;
-            const float* wk = wt + (ki * 3 + kj) * 3 * 16;
-            for (int c = 0; c < 3; ++c) acc += src[c] * load_v<v16>(wk + c * 16);
-          }
-        }
-        store_v(yrow + oj * 16, acc > zero ? acc : acc * a);
-      };
-      int64_t oj = 0;
-      for (; oj < j_first && oj < out_size; ++oj) one(oj);
-      for (; oj + 3 <= j_last; oj += 4) {
-        v16 acc[4] = {b, b, b, b};
-        const float* base = xb + (oj * stride - pad_before) * 3;
-        for (int ki = ki_lo; ki < ki_hi; ++ki) {
-          const float* row = base + (i0 + ki) * size * 3;
-          for (int kj = 0; kj < 3; ++kj) {
-            const float* wk = wt + (ki * 3 + kj) * 3 * 16;
-            const v16 w0 = load_v<v16>(wk), w1 = load_v<v16>(wk + 16), w2 = load_v<v16>(wk + 32);
-            for (int g = 0; g < 4; ++g) {
-              const float* src = row + (g * stride + kj) * 3;
-              acc[g] += src[0] * w0;
-              acc[g] += src[1] * w1;
-              acc[g] += src[2] * w2;
-            }
-          }
-        }
-        for (int g = 0; g < 4; ++g) store_v(yrow + (oj + g) * 16, acc[g] > zero ? acc[g] : acc[g] * a);
-      }
-      for (; oj < out_size; ++oj) one(oj);
-    }
-  });
+  const at::Tensor xc = x.contiguous();
+  const hmvfas::StemArgs args{xc.data_ptr<float>(), wt, bias.data_ptr<float>(), slope.data_ptr<float>(),
+                              out.data_ptr<float>(), size, out_size, stride, pad_before, j_first, j_last};
+  const hmvfas::Kernels& k = K();
+  at::parallel_for(0, n * out_size, 8, [&](int64_t begin, int64_t end) { k.stem_rows(args, begin, end); });
   return out;
+}
+
+// act(x @ wt + bias) on (M, ldx-strided) rows into (M, ldy-strided) rows on the active level: wt (K, O)
+// contiguous, ``slope`` (O) PReLU slopes. Each row alone, inputs in ascending order: independent of the batch.
+void linear_rows(const float* x, int64_t ldx, int64_t m, const at::Tensor& wt, const float* bias, const float* slope,
+                 float* y, int64_t ldy) {
+  const hmvfas::LinearArgs args{x, wt.data_ptr<float>(), bias, slope, y, wt.size(0), wt.size(1), ldx, ldy};
+  const hmvfas::Kernels& k = K();
+  const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, wt.size(0) * wt.size(1) / 16));
+  at::parallel_for(0, m, grain, [&](int64_t begin, int64_t end) { k.linear_rows(args, begin, end); });
 }
 
 // ---- the attention face mesh in one dispatch (hmvfas::attention_mesh): the whole network of
@@ -608,21 +389,22 @@ struct Program {
   }
 };
 
-// One BlazeBlock record: 5 tensors (taps, dw bias, pw weight, pw bias, slope) and 5 ints (size, stride,
-// pad_before, positions, accumulate).
+// One BlazeBlock record: 6 tensors (taps, dw bias, pw weight, pw bias, slope, pw weight as (cin, cout)) and 5
+// ints (size, stride, pad_before, positions, accumulate).
 at::Tensor run_block(Program& p, at::Tensor rows) {
   const at::Tensor& taps = p.t();
   const at::Tensor& dw_bias = p.t();
   const at::Tensor& pw_weight = p.t();
   const at::Tensor& pw_bias = p.t();
   const at::Tensor& slope = p.t();
+  const at::Tensor& wt = p.t();
   const int64_t size = p.i();
   const int64_t stride = p.i();
   const int64_t pad_before = p.i();
   const int64_t positions = p.i();
   const bool accumulate = p.i() != 0;
   if (p.fused) {
-    at::Tensor out = fused_blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before);
+    at::Tensor out = fused_blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before, wt);
     if (out.defined()) return out;
   }
   return blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before, positions,
@@ -636,13 +418,21 @@ at::Tensor run_blocks(Program& p, at::Tensor rows) {
   return rows;
 }
 
-// act(rows @ W^T + bias) for a (O, K[, 1, 1]) weight: tensors weight, bias, slope; int positions (per-sample
-// rows of a per-sample product, 0 = one product).
+// act(rows @ W^T + bias) for a (O, K[, 1, 1]) weight: tensors weight, bias, slope, the weight as (K, O); int
+// positions (per-sample rows of a per-sample product, 0 = one product). Fused: the rows one by one
+// (``linear_rows``), else through ATen's product.
 at::Tensor run_linear_act(Program& p, const at::Tensor& rows) {
   const at::Tensor& weight = p.t();
   const at::Tensor& bias = p.t();
   const at::Tensor& slope = p.t();
+  const at::Tensor& wt = p.t();
   const int64_t positions = p.i();
+  if (p.fused && slope.numel() == weight.size(0) && rows.is_contiguous()) {
+    at::Tensor out = at::empty({rows.size(0), weight.size(0)}, rows.options());
+    linear_rows(rows.data_ptr<float>(), rows.size(1), rows.size(0), wt, bias.data_ptr<float>(),
+                slope.data_ptr<float>(), out.data_ptr<float>(), out.size(1));
+    return out;
+  }
   at::Tensor out = product(rows, weight.reshape({weight.size(0), -1}), positions);
   bias_act_inplace(out, bias, slope);
   return out;
@@ -715,11 +505,14 @@ at::Tensor run_stream_block(Program& p, const at::Tensor& rows, int64_t streams)
     const int64_t n = rows.size(0) / (size * size);
     at::Tensor out = at::empty({n * out_size * out_size, streams * cout}, rows.options());
     const at::Tensor x = rows.contiguous();
+    const at::Tensor w = pw.contiguous();
     for (int64_t s = 0; s < streams; ++s) {
-      fused_rows(key, x.data_ptr<float>() + s * cin, out.data_ptr<float>() + s * cout, n, size, stride,
-                 stride == 2 ? 0 : 1, taps.data_ptr<float>() + s * cin, dw_bias.data_ptr<float>() + s * cin,
-                 pw.select(0, s).contiguous().data_ptr<float>(), pw_bias.data_ptr<float>() + s * cout,
-                 slope.data_ptr<float>() + s * cout, streams * cin, streams * cout, streams * cin);
+      const hmvfas::FusedArgs args{x.data_ptr<float>() + s * cin, out.data_ptr<float>() + s * cout, size, stride,
+                                   stride == 2 ? 0 : 1, taps.data_ptr<float>() + s * cin,
+                                   dw_bias.data_ptr<float>() + s * cin, w.data_ptr<float>() + s * cin * cout,
+                                   pw_bias.data_ptr<float>() + s * cout, slope.data_ptr<float>() + s * cout,
+                                   streams * cin, streams * cout, streams * cin};
+      fused_rows(key, args, n);
     }
     return out;
   }
@@ -856,7 +649,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   TORCH_CHECK(scalars.size() == 3, "hmvfas::attention_mesh: expected 3 scalars");
   const std::vector<at::Tensor> tensors = params.vec();
   Program p{tensors, ints};
-  TORCH_CHECK(p.i() == 1, "hmvfas::attention_mesh: unknown program version");
+  TORCH_CHECK(p.i() == 2, "hmvfas::attention_mesh: unknown program version");
   p.fused = p.i() != 0;
   const int64_t n = input.size(0);
   const float to_feature = static_cast<float>(scalars[0]);
@@ -917,9 +710,22 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const at::Tensor& red_slope = p.t();
   const int64_t reduced_width = red_w.size(2);
   const int64_t head_positions = rows.size(0) / n;
-  at::Tensor reduced = at::zeros({rows.size(0), streams * reduced_width}, rows.options());
-  stream_accumulate(reduced, rows, red_w, head_positions);
-  bias_act_inplace(reduced, red_b, red_slope);
+  at::Tensor reduced;
+  if (p.fused && rows.is_contiguous() && red_slope.numel() == streams * reduced_width) {
+    // each stream's rows one by one (``linear_rows``) into its column block
+    reduced = at::empty({rows.size(0), streams * reduced_width}, rows.options());
+    const at::Tensor w = red_w.contiguous();
+    const int64_t width = red_w.size(1);
+    for (int64_t s = 0; s < streams; ++s) {
+      linear_rows(rows.data_ptr<float>() + s * width, rows.size(1), rows.size(0), w.select(0, s),
+                  red_b.data_ptr<float>() + s * reduced_width, red_slope.data_ptr<float>() + s * reduced_width,
+                  reduced.data_ptr<float>() + s * reduced_width, reduced.size(1));
+    }
+  } else {
+    reduced = at::zeros({rows.size(0), streams * reduced_width}, rows.options());
+    stream_accumulate(reduced, rows, red_w, head_positions);
+    bias_act_inplace(reduced, red_b, red_slope);
+  }
   const at::Tensor narrowed = run_stream_blocks(p, reduced, streams);  // (N*P, S*32)
   const at::Tensor& fin_w = p.t();  // (S, P*32, widest)
   const at::Tensor& fin_b = p.t();  // (S, 1, widest)
@@ -1018,6 +824,10 @@ TORCH_LIBRARY(hmvfas, m) {
   m.def("fused_blaze_block(Tensor rows, Tensor taps, Tensor dw_bias, Tensor pw_weight, Tensor pw_bias,"
         " Tensor slope, int size, int stride, int pad_before) -> Tensor");
   m.def("attention_mesh(Tensor input, Tensor[] params, int[] ints, float[] scalars) -> (Tensor, Tensor)");
+  // the ISA levels of the kernels (kernels.h): the ones this CPU runs, best first, comma-separated; switch to
+  // one ("" keeps the current), returns the level in use
+  m.def("runnable_isas() -> str", &runnable_isas);
+  m.def("select_isa(str level) -> str", &select_isa);
 }
 
 TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {

@@ -1,0 +1,348 @@
+// The kernels' loops, compiled once per instruction-set level (see kernels.h). The including file defines
+// HV_WIDTH (floats per vector), HV_DW_CHUNK (vectors of channels a depthwise position sums at once, three
+// chains each), HV_PW_ACC (accumulator vectors of a 1x1 register block), HV_PW_GMAX (positions per block at
+// most), HV_LEVEL (the level's name) and HV_TABLE (the table's function name), then sets its target.
+// Everything here has internal linkage, and nothing from a header is instantiated here (no std templates).
+
+namespace {
+
+constexpr int W = HV_WIDTH;
+typedef float vf __attribute__((vector_size(W * 4)));
+
+inline vf ld(const float* p) {
+  vf v;
+  __builtin_memcpy(&v, p, sizeof(vf));
+  return v;
+}
+inline void st(float* p, vf v) { __builtin_memcpy(p, &v, sizeof(vf)); }
+inline vf zero_v() { return vf{}; }
+inline vf prelu(vf v, vf a) { return v > zero_v() ? v : v * a; }
+inline vf vmax(vf a, vf b) { return a > b ? a : b; }
+inline float prelu1(float v, float a) { return v > 0.0f ? v : v * a; }
+constexpr int cmin(int a, int b) { return a < b ? a : b; }
+inline int64_t imax(int64_t a, int64_t b) { return a > b ? a : b; }
+
+// ---- 3x3 depthwise on NHWC rows
+
+// Output position = bias + sum over the k taps of src[t] * wt[t] (c contiguous floats each).
+inline void sum_taps(float* yo, const float* const* src, const float* const* wt, int k, const float* b, int64_t c) {
+  int64_t ch = 0;
+  for (; ch + W <= c; ch += W) {
+    vf acc = ld(b + ch);
+    for (int t = 0; t < k; ++t) acc += ld(src[t] + ch) * ld(wt[t] + ch);
+    st(yo + ch, acc);
+  }
+  for (; ch < c; ++ch) {
+    float acc = b[ch];
+    for (int t = 0; t < k; ++t) acc += src[t][ch] * wt[t][ch];
+    yo[ch] = acc;
+  }
+}
+
+// An interior position (all 9 taps inside) with C (a multiple of W) channels known at compile time.
+template <int C>
+inline void interior(float* yo, const float* base, const int64_t* offset, const float* w, const float* b) {
+  for (int ch = 0; ch < C; ch += W) {
+    vf acc = ld(b + ch);
+#pragma GCC unroll 9
+    for (int t = 0; t < 9; ++t) acc += ld(base + offset[t] + ch) * ld(w + t * C + ch);
+    st(yo + ch, acc);
+  }
+}
+
+void depthwise_rows(const hmvfas::DepthwiseArgs& a, int64_t begin, int64_t end) {
+  const int64_t c = a.c, size = a.size, stride = a.stride, pad_before = a.pad_before, out_size = a.out_size;
+  int64_t offset[9];
+  for (int ki = 0; ki < 3; ++ki) {
+    for (int kj = 0; kj < 3; ++kj) offset[3 * ki + kj] = (ki * size + kj) * c;
+  }
+  const bool fixed_c = (c == 16 || c == 32 || c == 64 || c == 128) && c % W == 0;
+  for (int64_t task = begin; task < end; ++task) {
+    const int64_t bi = task / out_size;
+    const int64_t oi = task % out_size;
+    const float* xb = a.x + bi * size * size * c;
+    float* yrow = a.y + (bi * out_size + oi) * out_size * c;
+    const int64_t i0 = oi * stride - pad_before;
+    const bool rows_inside = i0 >= 0 && i0 + 2 < size;
+    for (int64_t oj = 0; oj < out_size; ++oj) {
+      const int64_t j0 = oj * stride - pad_before;
+      float* yo = yrow + oj * c;
+      if (fixed_c && rows_inside && j0 >= 0 && j0 + 2 < size) {
+        const float* base = xb + (i0 * size + j0) * c;
+        switch (c) {
+          case 16: interior<16>(yo, base, offset, a.taps, a.bias); break;
+          case 32: interior<32>(yo, base, offset, a.taps, a.bias); break;
+          case 64: interior<64>(yo, base, offset, a.taps, a.bias); break;
+          default: interior<128>(yo, base, offset, a.taps, a.bias); break;
+        }
+        continue;
+      }
+      const float* src[9];
+      const float* wt[9];
+      int k = 0;
+      for (int ki = 0; ki < 3; ++ki) {
+        const int64_t i = i0 + ki;
+        if (i < 0 || i >= size) continue;
+        for (int kj = 0; kj < 3; ++kj) {
+          const int64_t j = j0 + kj;
+          if (j < 0 || j >= size) continue;
+          src[k] = xb + (i * size + j) * c;
+          wt[k] = a.taps + (3 * ki + kj) * c;
+          ++k;
+        }
+      }
+      sum_taps(yo, src, wt, k, a.bias, c);
+    }
+  }
+}
+
+// ---- bias + PReLU in place
+
+void bias_act_rows(float* x, const float* b, const float* slope, int64_t c, int64_t begin, int64_t end) {
+  for (int64_t r = begin; r < end; ++r) {
+    float* row = x + r * c;
+    int64_t ch = 0;
+    for (; ch + W <= c; ch += W) st(row + ch, prelu(ld(row + ch) + ld(b + ch), ld(slope + ch)));
+    for (; ch < c; ++ch) row[ch] = prelu1(row[ch] + b[ch], slope[ch]);
+  }
+}
+
+// ---- a BlazeBlock fused per output row: the row's depthwise sums into ``drow`` (L1), then the 1x1 product,
+// skip (max-pool on stride 2), bias and PReLU in registers, blocks of G positions x OB output vectors (each
+// weight vector loaded once per block), one write per output position.
+
+template <int CIN, int COUT, int OB, int G>
+inline void pointwise_block(const hmvfas::FusedArgs& a, float* yrow, const float* drow, const float* xb, int64_t oi,
+                            int64_t oj, int ob) {
+  constexpr int QI = CIN / W;
+  const int64_t size = a.size, ldx = a.ldx;
+  vf acc[G][OB];
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < OB; ++q) {
+      const int qa = ob + q;
+      acc[g][q] = ld(a.pw_bias + W * qa);
+      if (qa >= QI) continue;  // the skip is zero-padded in channels
+      if (a.stride == 1) {
+        acc[g][q] += ld(xb + (oi * size + oj + g) * ldx + W * qa);
+      } else {
+        const float* p = xb + (2 * oi * size + 2 * (oj + g)) * ldx + W * qa;
+        const float* r = p + size * ldx;
+        acc[g][q] += vmax(vmax(ld(p), ld(p + ldx)), vmax(ld(r), ld(r + ldx)));
+      }
+    }
+  }
+  const float* dg = drow + oj * CIN;
+  const float* wb = a.wt + W * ob;
+  for (int k = 0; k < CIN; ++k) {
+    const float* w = wb + k * COUT;
+    for (int q = 0; q < OB; ++q) {
+      const vf wq = ld(w + W * q);
+      for (int g = 0; g < G; ++g) acc[g][q] += dg[g * CIN + k] * wq;
+    }
+  }
+  for (int g = 0; g < G; ++g) {
+    float* yo = yrow + (oj + g) * a.ldy + W * ob;
+    for (int q = 0; q < OB; ++q) st(yo + W * q, prelu(acc[g][q], ld(a.slope + W * (ob + q))));
+  }
+}
+
+// One output row's depthwise sums, DQ vectors of channels at a time in three chains (one per kernel row).
+template <int CIN>
+inline void depthwise_row(const hmvfas::FusedArgs& a, const float* xb, int64_t i0, int64_t out_size, float* drow) {
+  constexpr int QI = CIN / W;
+  constexpr int DQ = cmin(QI, HV_DW_CHUNK);
+  static_assert(QI % DQ == 0, "channel chunks must divide the channels");
+  const int64_t size = a.size, ldx = a.ldx, ldt = a.ldt;
+  for (int64_t oj = 0; oj < out_size; ++oj) {
+    const int64_t j0 = oj * a.stride - a.pad_before;
+    const bool inside = i0 >= 0 && i0 + 2 < size && j0 >= 0 && j0 + 2 < size;
+    for (int q0 = 0; q0 < QI; q0 += DQ) {
+      vf dv[DQ];
+      for (int q = 0; q < DQ; ++q) dv[q] = ld(a.dw_bias + W * (q0 + q));
+      if (inside) {
+        const float* base = xb + (i0 * size + j0) * ldx + W * q0;
+        const float* tp = a.taps + W * q0;
+        vf r1[DQ], r2[DQ];
+        for (int q = 0; q < DQ; ++q) r1[q] = r2[q] = zero_v();
+#pragma GCC unroll 3
+        for (int kj = 0; kj < 3; ++kj) {
+          const float* s0 = base + kj * ldx;
+          const float* s1 = s0 + size * ldx;
+          const float* s2 = s1 + size * ldx;
+          for (int q = 0; q < DQ; ++q) {
+            dv[q] += ld(s0 + W * q) * ld(tp + kj * ldt + W * q);
+            r1[q] += ld(s1 + W * q) * ld(tp + (3 + kj) * ldt + W * q);
+            r2[q] += ld(s2 + W * q) * ld(tp + (6 + kj) * ldt + W * q);
+          }
+        }
+        for (int q = 0; q < DQ; ++q) dv[q] += r1[q] + r2[q];
+      } else {
+        for (int ki = 0; ki < 3; ++ki) {
+          const int64_t i = i0 + ki;
+          if (i < 0 || i >= size) continue;
+          for (int kj = 0; kj < 3; ++kj) {
+            const int64_t j = j0 + kj;
+            if (j < 0 || j >= size) continue;
+            const float* src = xb + (i * size + j) * ldx + W * q0;
+            const float* w = a.taps + (3 * ki + kj) * ldt + W * q0;
+            for (int q = 0; q < DQ; ++q) dv[q] += ld(src + W * q) * ld(w + W * q);
+          }
+        }
+      }
+      for (int q = 0; q < DQ; ++q) st(drow + oj * CIN + W * (q0 + q), dv[q]);
+    }
+  }
+}
+
+template <int CIN, int COUT>
+void fused_block_rows(const hmvfas::FusedArgs& a, int64_t begin, int64_t end, float* drow) {
+  static_assert(CIN % W == 0 && COUT % W == 0 && COUT >= CIN, "channel counts must be multiples of the vector");
+  constexpr int QO = COUT / W;
+  constexpr int OB = cmin(QO, 4);
+  constexpr int G = cmin(HV_PW_GMAX, HV_PW_ACC / OB);
+  static_assert(QO % OB == 0, "output blocks must divide the outputs");
+  const int64_t out_size = a.size / a.stride;
+  for (int64_t task = begin; task < end; ++task) {
+    const int64_t bi = task / out_size;
+    const int64_t oi = task % out_size;
+    const float* xb = a.x + bi * a.size * a.size * a.ldx;
+    float* yrow = a.y + (bi * out_size + oi) * out_size * a.ldy;
+    depthwise_row<CIN>(a, xb, oi * a.stride - a.pad_before, out_size, drow);
+    for (int ob = 0; ob < QO; ob += OB) {
+      int64_t oj = 0;
+      for (; oj + G <= out_size; oj += G) pointwise_block<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob);
+      for (; oj < out_size; ++oj) pointwise_block<CIN, COUT, OB, 1>(a, yrow, drow, xb, oi, oj, ob);
+    }
+  }
+}
+
+bool fused_rows(int64_t cin, int64_t cout, const hmvfas::FusedArgs& a, int64_t begin, int64_t end, float* scratch) {
+  switch (cin * 1000 + cout) {
+    case 16016: fused_block_rows<16, 16>(a, begin, end, scratch); return true;
+    case 16032: fused_block_rows<16, 32>(a, begin, end, scratch); return true;
+    case 32032: fused_block_rows<32, 32>(a, begin, end, scratch); return true;
+    case 32064: fused_block_rows<32, 64>(a, begin, end, scratch); return true;
+    case 64064: fused_block_rows<64, 64>(a, begin, end, scratch); return true;
+    case 64128: fused_block_rows<64, 128>(a, begin, end, scratch); return true;
+    case 128128: fused_block_rows<128, 128>(a, begin, end, scratch); return true;
+    default: return false;
+  }
+}
+
+// ---- the 16-channel stem: 27 broadcast multiply-adds per position into NQ accumulators, G positions at once
+
+void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
+  constexpr int NQ = 16 / W;
+  constexpr int G = NQ <= 2 ? 4 : 2;
+  const int64_t size = a.size, out_size = a.out_size, stride = a.stride, pad_before = a.pad_before;
+  vf b[NQ], s[NQ];
+  for (int q = 0; q < NQ; ++q) {
+    b[q] = ld(a.bias + W * q);
+    s[q] = ld(a.slope + W * q);
+  }
+  for (int64_t task = begin; task < end; ++task) {
+    const int64_t bi = task / out_size;
+    const int64_t oi = task % out_size;
+    const float* xb = a.x + bi * size * size * 3;
+    float* yrow = a.y + task * out_size * 16;
+    const int64_t i0 = oi * stride - pad_before;
+    int ki_lo = 0, ki_hi = 3;
+    while (i0 + ki_lo < 0) ++ki_lo;
+    while (i0 + ki_hi - 1 >= size) --ki_hi;
+    auto one = [&](int64_t oj) {
+      const int64_t j0 = oj * stride - pad_before;
+      vf acc[NQ];
+      for (int q = 0; q < NQ; ++q) acc[q] = b[q];
+      for (int ki = ki_lo; ki < ki_hi; ++ki) {
+        for (int kj = 0; kj < 3; ++kj) {
+          const int64_t j = j0 + kj;
+          if (j < 0 || j >= size) continue;
+          const float* src = xb + ((i0 + ki) * size + j) * 3;
+          const float* wk = a.wt + (ki * 3 + kj) * 3 * 16;
+          for (int c = 0; c < 3; ++c) {
+            for (int q = 0; q < NQ; ++q) acc[q] += src[c] * ld(wk + c * 16 + W * q);
+          }
+        }
+      }
+      for (int q = 0; q < NQ; ++q) st(yrow + oj * 16 + W * q, prelu(acc[q], s[q]));
+    };
+    int64_t oj = 0;
+    for (; oj < a.j_first && oj < out_size; ++oj) one(oj);
+    for (; oj + G - 1 <= a.j_last; oj += G) {
+      vf acc[G][NQ];
+      for (int g = 0; g < G; ++g) {
+        for (int q = 0; q < NQ; ++q) acc[g][q] = b[q];
+      }
+      const float* base = xb + (oj * stride - pad_before) * 3;
+      for (int ki = ki_lo; ki < ki_hi; ++ki) {
+        const float* row = base + (i0 + ki) * size * 3;
+        for (int kj = 0; kj < 3; ++kj) {
+          const float* wk = a.wt + (ki * 3 + kj) * 3 * 16;
+          for (int c = 0; c < 3; ++c) {
+            vf w[NQ];
+            for (int q = 0; q < NQ; ++q) w[q] = ld(wk + c * 16 + W * q);
+            for (int g = 0; g < G; ++g) {
+              const float v = row[(g * stride + kj) * 3 + c];
+              for (int q = 0; q < NQ; ++q) acc[g][q] += v * w[q];
+            }
+          }
+        }
+      }
+      for (int g = 0; g < G; ++g) {
+        for (int q = 0; q < NQ; ++q) st(yrow + (oj + g) * 16 + W * q, prelu(acc[g][q], s[q]));
+      }
+    }
+    for (; oj < out_size; ++oj) one(oj);
+  }
+}
+
+// ---- y = act(bias + x @ wt) on rows: blocks of G rows x OB output vectors, the inputs in ascending order
+
+template <int OB, int G>
+inline void linear_block(const hmvfas::LinearArgs& a, int64_t r, int64_t o0) {
+  vf acc[G][OB];
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < OB; ++q) acc[g][q] = ld(a.bias + o0 + W * q);
+  }
+  const float* x = a.x + r * a.ldx;
+  for (int64_t k = 0; k < a.k; ++k) {
+    const float* w = a.wt + k * a.o + o0;
+    for (int q = 0; q < OB; ++q) {
+      const vf wq = ld(w + W * q);
+      for (int g = 0; g < G; ++g) acc[g][q] += x[g * a.ldx + k] * wq;
+    }
+  }
+  for (int g = 0; g < G; ++g) {
+    float* yo = a.y + (r + g) * a.ldy + o0;
+    for (int q = 0; q < OB; ++q) st(yo + W * q, prelu(acc[g][q], ld(a.slope + o0 + W * q)));
+  }
+}
+
+template <int OB>
+inline void linear_columns(const hmvfas::LinearArgs& a, int64_t begin, int64_t end, int64_t o0) {
+  constexpr int G = cmin(HV_PW_GMAX, HV_PW_ACC / OB);
+  int64_t r = begin;
+  for (; r + G <= end; r += G) linear_block<OB, G>(a, r, o0);
+  for (; r < end; ++r) linear_block<OB, 1>(a, r, o0);
+}
+
+void linear_rows(const hmvfas::LinearArgs& a, int64_t begin, int64_t end) {
+  int64_t o0 = 0;
+  for (; o0 + 4 * W <= a.o; o0 += 4 * W) linear_columns<4>(a, begin, end, o0);
+  for (; o0 + W <= a.o; o0 += W) linear_columns<1>(a, begin, end, o0);
+  for (; o0 < a.o; ++o0) {  // scalar tail, the same order
+    for (int64_t r = begin; r < end; ++r) {
+      float acc = a.bias[o0];
+      for (int64_t k = 0; k < a.k; ++k) acc += a.x[r * a.ldx + k] * a.wt[k * a.o + o0];
+      a.y[r * a.ldy + o0] = prelu1(acc, a.slope[o0]);
+    }
+  }
+}
+
+const hmvfas::Kernels kTable = {HV_LEVEL, depthwise_rows, bias_act_rows, fused_rows, stem_rows, linear_rows};
+
+}  // namespace
+
+namespace hmvfas {
+const Kernels& HV_TABLE() { return kTable; }
+}  // namespace hmvfas
