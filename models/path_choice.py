@@ -31,6 +31,7 @@ import hashlib
 import json
 import logging
 import math
+import os
 import platform
 import statistics
 import time
@@ -511,26 +512,29 @@ def apply_plan(plan: PathPlan, nets: Sequence[NetworkPaths], select_isa: Callabl
 
 
 def runnable_levels() -> tuple[str, ...]:
-    """The instruction-set levels the loaded native library can run here, best first (() when it is not
-    loaded): ``HMVFAS_ISA`` (models.native) narrows them to the one level named."""
+    """The kernel levels of the loaded native library that this CPU runs, best first (``models.native
+    .runnable_isas``; () when the library is not loaded); with ``$HMVFAS_ISA`` set only the level it forced."""
     from models import native
 
     if not native.is_loaded():
         return ()
-    level = native.isa_level()
-    return (level,) if level else ("default",)
+    if os.environ.get(native.ISA_ENV, "").strip():
+        return (native.active_isa(),)
+    return native.runnable_isas()
 
 
 def select_level(level: str) -> None:
-    """Run the native kernels at ``level`` from now on (process-wide)."""
-    if level not in runnable_levels():
-        raise ValueError(f"instruction-set level {level!r} is not runnable here ({', '.join(runnable_levels())})")
+    """Run the native kernels at ``level`` from now on (process-wide; ``models.native.select_isa``)."""
+    from models import native
+
+    native.select_isa(level)
 
 
 def active_level() -> str:
     """The level the native kernels run at now ("" when they are not loaded)."""
-    levels = runnable_levels()
-    return levels[0] if levels else ""
+    from models import native
+
+    return native.active_isa()
 
 
 def face_paths(nets: Sequence[NetworkPaths], forced: str | None, setting: str = "") -> PathPlan:
