@@ -33,7 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from control.infra.atomic import atomic_write
 
@@ -113,21 +113,38 @@ def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
 
 
 RUNTIMES = {
-    "torch": "torch, native kernels (default; the attention mesh as one native operator)",
-    "torch-eager": "torch, native kernels, the attention mesh as the eager module (one dispatch per layer)",
-    "torch-ops": "torch operators only (native_kernels = false)",
+    "auto": "torch, each network's path chosen by measurement (the default; models/path_choice.py)",
+    "native": "the attention mesh as one native operator, the detector's blocks native (native_kernels = native)",
+    "blocks": "the eager modules with native blocks (native_kernels = blocks)",
+    "torch": "torch operators only (native_kernels = torch)",
     "litert": "same pipeline, nets on LiteRT/XNNPACK",
 }
-# (runtime, landmark model, face mode) of our variants; the first is the default face stage
+# (runtime, landmark model, face mode) of our variants; the first is the default face stage. "native@L" and
+# "blocks@L" run the native kernels at instruction-set level L (a worker with HMVFAS_ISA=L), one per level this
+# CPU runs (path_variants)
 VARIANTS: tuple[tuple[str, str, str], ...] = (
-    ("torch", "attention", "tracking"),
-    ("torch-eager", "attention", "tracking"),
-    ("torch", "attention", "per_frame"),
-    ("torch", "facemesh", "tracking"),
-    ("torch", "facemesh", "per_frame"),
-    ("torch-ops", "attention", "tracking"),
+    ("auto", "attention", "tracking"),
+    ("auto", "attention", "per_frame"),
+    ("auto", "facemesh", "tracking"),
+    ("auto", "facemesh", "per_frame"),
     ("litert", "facemesh", "tracking"),
 )
+
+
+def path_variants(levels: Sequence[str]) -> list[tuple[str, str, str]]:
+    """The default face stage (attention mesh, tracking) on every forced path: native and blocks at each level
+    (best first), then torch's operators."""
+    forced = [f"{path}@{level}" for level in levels for path in ("native", "blocks")] + ["torch"]
+    return [(runtime, "attention", "tracking") for runtime in forced]
+
+
+def _runtime_env(runtime: str, env: dict[str, str]) -> dict[str, str]:
+    """The worker's environment: ``HMVFAS_ISA`` set for a runtime pinned to a level, else removed."""
+    out = {k: v for k, v in env.items() if k != "HMVFAS_ISA"}
+    _, _, level = runtime.partition("@")
+    if level:
+        out["HMVFAS_ISA"] = level
+    return out
 
 
 def _ours_worker(
@@ -135,7 +152,7 @@ def _ours_worker(
     cores: int,
     threads: int,
     refine_eyes: bool = True,
-    runtime: str = "torch",
+    runtime: str = "auto",
     landmark_model: str = "attention",
     mode: str = "tracking",
 ) -> dict[str, Any]:
@@ -150,27 +167,24 @@ def _ours_worker(
     from models import detection as det
     from models import iris as iris_mod
     from models import roi as roi_mod
-    from models.attention import AttentionPipeline, TorchAttentionBackend
     from models.pipeline import TorchBackend
     from models.roi import roi_from_landmarks
 
     frames = np.load(frames_path)
-    native = runtime in ("torch", "torch-eager")
+    path = runtime.partition("@")[0]  # auto | native | blocks | torch | litert
     backend: Any
     if runtime == "litert":
         from models.litert import LiteRtBackend
 
         backend = LiteRtBackend(num_threads=threads)
     else:
-        backend = TorchBackend("cpu", native=native)
+        backend = TorchBackend("cpu", native=path != "torch")
     if not refine_eyes and landmark_model == "attention":
         landmark_model = "facemesh"  # the attention mesh always refines
-    config = FaceStageConfig(refine_eyes=refine_eyes, native_kernels=native, landmark_model=landmark_model)
+    kernels = path if path in ("native", "blocks", "torch") else "auto"
+    config = FaceStageConfig(refine_eyes=refine_eyes, native_kernels=kernels, landmark_model=landmark_model)
     stage = FaceStage(config, backend=backend)
     pipe = stage.pipeline
-    if runtime == "torch-eager" and isinstance(pipe, AttentionPipeline):
-        attention = cast(TorchAttentionBackend, pipe.attention)
-        attention.net = attention.eager
     per_frame = mode == "per_frame"
     for f in frames[:WARMUP]:
         stage.process(f)
@@ -234,6 +248,7 @@ def _ours_worker(
         "landmark_model": landmark_model,
         "mode": mode,
         "native": getattr(getattr(backend, "native_status", None), "available", False),
+        "face_stage": stage.path_record(),
         "step": _ms(step),
         "step_s": step,
         "found": found,
@@ -516,13 +531,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--frames-file", help=argparse.SUPPRESS)
     parser.add_argument("--refine", type=int, default=1, help=argparse.SUPPRESS)
-    parser.add_argument("--runtime", choices=sorted(RUNTIMES), default="torch", help=argparse.SUPPRESS)
+    parser.add_argument("--runtime", default="auto", help=argparse.SUPPRESS)
     parser.add_argument("--landmark-model", default="attention", help=argparse.SUPPRESS)
     parser.add_argument("--mode", default="tracking", help=argparse.SUPPRESS)
     parser.add_argument(
         "--no-alternatives",
         action="store_true",
-        help="skip the torch-operators-only and LiteRT runs of our pipeline (only ours with native kernels)",
+        help="only the default face stage (no forced paths, per_frame, FaceMesh or LiteRT runs)",
+    )
+    parser.add_argument(
+        "--paths-only",
+        action="store_true",
+        help="only the default face stage and the same on every forced path (native and blocks at each "
+        "instruction-set level this CPU runs, torch's operators)",
+    )
+    parser.add_argument(
+        "--levels",
+        help="comma-separated instruction-set levels of the forced native paths (default: every level this CPU "
+        "runs, models.native.runnable_isas)",
     )
     args = parser.parse_args(list(argv) if argv is not None else [])
     if args.worker == "batch":
@@ -541,14 +567,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     import numpy as np
 
+    from models import native
+
     cores = [int(c) for c in args.cores.split(",")]
     available = len(os.sched_getaffinity(0))
+    levels = args.levels.split(",") if args.levels else list(native.runnable_isas())
     mp_python = None if args.no_mediapipe else ensure_mediapipe_venv(not args.no_install)
     refine = "0" if args.no_refine_eyes else "1"
     report: dict[str, Any] = {
         "frame_wh": FRAME_WH,
         "cores_available": available,
         "refine_eyes": refine == "1",
+        "cpu": _cpu_model(),
+        "levels": levels,
         "runs": {},
     }
     ours_cmd = [sys.executable, "-m", "bench.bench_face", "--worker", "ours", "--frames-file"]
@@ -564,6 +595,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             # alternatives (torch operators only, LiteRT) with c threads
             variants = [(*VARIANTS[0], c)] + ([(*VARIANTS[0], 1)] if c > 1 else [])
             if not args.no_alternatives:
+                variants += [(*v, c) for v in path_variants(levels)]
+            if not args.no_alternatives and not args.paths_only:
                 variants += [(*v, c) for v in VARIANTS[1:]]
             if refine == "0":  # without refinement only FaceMesh applies
                 variants = list(dict.fromkeys((r, "facemesh", m, t) for r, _lm, m, t in variants))
@@ -587,7 +620,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for runtime, model, mode, t in variants:
                     cmd = ours_cmd + [frames_file, "--cores", str(c), "--threads", str(t), "--refine", refine]
                     cmd += ["--runtime", runtime, "--landmark-model", model, "--mode", mode]
-                    ours_runs[(runtime, model, mode, t)].append(_run_json(cmd, env))
+                    ours_runs[(runtime, model, mode, t)].append(_run_json(cmd, _runtime_env(runtime, env)))
                 if mp_python is not None:
                     for mode_arg, runs_list in (("video", mp_runs), ("static", mp_static_runs)):
                         mp = _run_json([str(mp_python), "-c", MP_WORKER, frames_file, str(c), refine, mode_arg], env)
@@ -619,7 +652,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if best_static is not None:
                     run["mediapipe_static"] = best_static
                     run["fps_ratio_vs_static"] = best_static["step"]["median_ms"] / ours["step"]["median_ms"]
-                suffix = "" if runtime == "torch" else f", {runtime}"
+                suffix = "" if runtime == "auto" else f", {runtime}"
                 default = " (DEFAULT)" if (runtime, model, mode) == VARIANTS[0] else ""
                 report["runs"][f"{c} cores, {t} threads, {model}, {mode}{suffix}{default}"] = run
     _print(report)
@@ -717,6 +750,40 @@ def _print_throughput(report: dict[str, Any]) -> None:
                 print(f"  {name:48s} {ms['1']:6.3f} / {ms['8']:6.3f}{extra}")
 
 
+def _label(entry: dict[str, Any]) -> str:
+    """``native@x86-64-v4`` from a face_stage network record."""
+    return str(entry["path"]) + (f"@{entry['isa']}" if entry.get("isa") else "")
+
+
+def _cpu_model() -> str:
+    from models.path_choice import cpu_identity
+
+    return cpu_identity()[0]
+
+
+def _print_table(report: dict[str, Any]) -> None:
+    """One line per variant: median ms per frame, fps ratio to MediaPipe's video step and to our default."""
+    runs = report["runs"]
+    if not runs:
+        return
+    print(f"\n--- side by side ({report.get('cpu', '?')}; levels {', '.join(report.get('levels', []))}) ---")
+    print(f"{'variant':58s} {'ms/frame':>9s} {'x MediaPipe':>12s} {'x default':>10s}")
+    defaults = {
+        (r["cores"], r["threads"]): r
+        for r in runs.values()
+        if (r["runtime"], r["landmark_model"], r["mode"]) == VARIANTS[0]
+    }
+    for name, run in runs.items():
+        ms = run["ours"]["step"]["median_ms"]
+        base = defaults.get((run["cores"], run["threads"]))
+        vs_mp = f"{run['fps_ratio']:.2f}x" if "fps_ratio" in run else "-"
+        vs_default = f"{base['ours']['step']['median_ms'] / ms:.2f}x" if base else "-"
+        print(f"{name:58s} {ms:9.2f} {vs_mp:>12s} {vs_default:>10s}")
+    mp = next((r["mediapipe"] for r in runs.values() if "mediapipe" in r), None)
+    if mp is not None:
+        print(f"{'MediaPipe ' + mp['version'] + ' face_mesh (video mode)':58s} {mp['step']['median_ms']:9.2f}")
+
+
 def _print(report: dict[str, Any]) -> None:
     _print_throughput(report)
     w, h = report["frame_wh"]
@@ -725,11 +792,15 @@ def _print(report: dict[str, Any]) -> None:
     for c, run in report["runs"].items():
         o = run["ours"]
         p = o["parts"]
-        kind = run.get("runtime", "torch")
-        runtime = RUNTIMES[kind]
+        kind = run.get("runtime", "auto")
+        path, _, level = kind.partition("@")
+        runtime = RUNTIMES.get(path, kind) + (f", kernels {level}" if level else "")
         if kind != "litert":
-            missing = kind == "torch" and not o.get("native")
+            missing = path != "torch" and not o.get("native")
             runtime += f" (torch {o['torch']}{', NATIVE KERNELS NOT BUILT' if missing else ''})"
+        if o.get("face_stage"):
+            chosen = ", ".join(f"{k} {_label(v)}" for k, v in o["face_stage"]["networks"].items())
+            runtime += f"; runs {chosen} ({o['face_stage']['chosen_by']})"
         print(f"\n--- {c}: {runtime}; MediaPipe on the same cores ---")
         print(f"{'detector (letterbox+net+decode+NMS)':44s} {p['detector_total']['median_ms']:7.2f}")
         print(f"{'  net only':44s} {p['detector_net']['median_ms']:7.2f}")
@@ -770,6 +841,7 @@ def _print(report: dict[str, Any]) -> None:
             )
         if o["facemesh_profile"]:
             print("landmark net profile (self CPU %): " + ", ".join(f"{k} {v}" for k, v in o["facemesh_profile"]))
+    _print_table(report)
 
 
 if __name__ == "__main__":
