@@ -6,12 +6,13 @@ cores and, on 2 cores, also with 1 thread), it reports ms per frame for the dete
 the whole detect-or-track step, MediaPipe's ms per frame for ``FaceMesh(static_image_mode=False).process``
 (its tracking step) and ``static_image_mode=True`` (detector on every frame), the fps ratio ours / MediaPipe's
 (tracking variants against MediaPipe's tracking step, the goal >= 1.0x; per_frame variants also against its
-static step) and where our time goes. Our variants (``VARIANTS``; only the default with
-``--no-alternatives``): the default face stage (attention mesh, tracking, torch with the native kernels: the
-whole mesh as one native operator), the same with the eager attention module (one dispatch per layer, the
-fallback's structure), the attention mesh in per_frame mode (the detector on every frame, as
-``[pipeline] face_mode = "per_frame"``),
-FaceMesh + the iris model in both modes, the attention mesh on torch's operators only, and FaceMesh + iris
+static step) and where our time goes. Our variants (only the default with ``--no-alternatives``; the default
+and the forced paths only with ``--paths-only``): the default face stage (attention mesh, tracking, each network
+on the path measured fastest on this machine, ``face.native_kernels = "auto"``; the report names what it chose),
+the same stage forced on every path at every instruction-set level this CPU runs (``path_variants``: the mesh as
+one native operator and the eager modules with native blocks, each at x86-64-v4 / v3 / baseline in a worker with
+``HMVFAS_ISA`` set, then torch's operators only), the attention mesh in per_frame mode (the detector on every
+frame, as ``[pipeline] face_mode = "per_frame"``), FaceMesh + the iris model in both modes, and FaceMesh + iris
 with the nets on LiteRT (XNNPACK, MediaPipe's CPU runtime; models/litert.py) - separating what the runtime
 costs from what the models cost. Both sides refine the eyes unless ``--no-refine-eyes`` is given (then
 FaceMesh alone against face_mesh without refinement). MediaPipe runs
