@@ -44,9 +44,9 @@ import torch
 from torch import nn
 
 CSRC = Path(__file__).resolve().parent / "csrc"
-SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, baseline flags); the kernels of each level beside it
-KERNEL_SOURCES = tuple(CSRC / name for name in ("kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp"))
-HEADERS = tuple(CSRC / name for name in ("kernels.h", "kernels_impl.h"))
+SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, threading); the registration and each level's kernels beside it
+SOURCES = (SOURCE, *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")))
+HEADERS = tuple(CSRC / name for name in ("ops.h", "kernels.h", "kernels_impl.h"))
 OP_NAMESPACE = "hmvfas"
 OP_NAMES: tuple[str, ...] = (
     "depthwise3x3",
@@ -152,7 +152,7 @@ def build_key() -> str:
     the machine and the kernel levels it carries (one build serves every CPU of the architecture)."""
     h = hashlib.sha256()
     for part in (
-        *(path.read_bytes() for path in (SOURCE, *KERNEL_SOURCES, *HEADERS)),
+        *(path.read_bytes() for path in (*SOURCES, *HEADERS)),
         torch.__version__.encode(),
         f"{sys.version_info[0]}.{sys.version_info[1]}".encode(),
         " ".join(compile_flags()).encode(),
@@ -193,14 +193,16 @@ def build(root: Path | None = None) -> Path:
     try:
         cpp_extension.load(
             name=target.stem,
-            sources=[str(SOURCE), *(str(path) for path in KERNEL_SOURCES)],
+            sources=[str(path) for path in SOURCES],
             extra_cflags=list(compile_flags()),
             build_directory=str(target.parent),
             is_python_module=False,
             verbose=False,
         )
     except Exception as exc:  # compiler missing or failing: one line, the caller falls back to oneDNN
-        detail = next((ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()), str(exc).strip())
+        lines = str(exc).splitlines()
+        detail = next((ln.strip() for ln in lines if "error:" in ln), None)
+        detail = detail or next((ln.strip() for ln in lines if "error" in ln.lower()), str(exc).strip())
         raise RuntimeError(f"building {SOURCE.name} failed: {detail[:300]}") from exc
     if not target.exists():
         raise RuntimeError(f"building {SOURCE.name} produced no {target}")

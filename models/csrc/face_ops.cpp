@@ -19,13 +19,22 @@
 // hmvfas::fused_blaze_block - a narrow BlazeBlock (16-64 channels) fused per output row in registers and L1.
 // hmvfas::attention_mesh - the whole attention face mesh in one dispatch from a packed program (see there).
 //
-// Built on the user's machine by models/native.py (torch.utils.cpp_extension, -O3 -march=<ISA level>, e.g.
-// x86-64-v4: never -march=native, so the library runs on any CPU of its level).
+// Built on the user's machine by models/native.py (torch.utils.cpp_extension): this file, register.cpp (the
+// TORCH_LIBRARY registration) and the kernels of each ISA level (kernels.h: x86-64-v4, x86-64-v3 and the portable
+// baseline, chosen at load from the CPU's features) compile in parallel into one library for the architecture's
+// baseline (-march=x86-64: never -march=native), so the library runs well on any CPU it is copied to.
 
-#include <ATen/ATen.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/baddbmm.h>
+#include <ATen/ops/bmm.h>
+#include <ATen/ops/constant_pad_nd.h>
+#include <ATen/ops/conv2d.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/mm.h>
+#include <ATen/ops/zeros.h>
 #include <ATen/Parallel.h>
+#include <ATen/core/grad_mode.h>
 #include <c10/util/Exception.h>
-#include <torch/library.h>
 
 #include <algorithm>
 #include <atomic>
@@ -37,6 +46,7 @@
 #include <vector>
 
 #include "kernels.h"
+#include "ops.h"
 
 namespace {
 
@@ -807,34 +817,46 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
 
 }  // namespace
 
-TORCH_LIBRARY(hmvfas, m) {
-  m.def("depthwise3x3(Tensor rows, Tensor taps, Tensor bias, int size, int stride, int pad_before, int out_size)"
-        " -> Tensor");
-  m.def("bias_prelu_(Tensor(a!) x, Tensor bias, Tensor slope) -> Tensor(a!)");
-  // rows: overwritten (the result is written into it) when ``accumulate`` on a stride-1 block
-  m.def("blaze_block(Tensor(a!) rows, Tensor taps, Tensor dw_bias, Tensor pw_weight, Tensor pw_bias, Tensor slope,"
-        " int size, int stride, int pad_before, int positions, bool accumulate) -> Tensor");
-  m.def("iris_block(Tensor(a!) rows, Tensor reduce_weight, Tensor reduce_bias, Tensor reduce_slope, Tensor taps,"
-        " Tensor dw_bias, Tensor expand_weight, Tensor expand_bias, Tensor slope, int size, bool down,"
-        " int reduce_positions, int expand_positions, bool accumulate) -> Tensor");
-  // the whole attention mesh from a packed program (models/attention_native.py): (N, 3, 192, 192) RGB in [0, 1]
-  // -> refined landmarks (N, 478, 3) in crop px and the face-presence logits (N,)
-  // a BlazeBlock with PReLU fused per output row, (cin, cout) in (16, 16), (16, 32), (32, 32), (32, 64), (64, 64);
-  // never writes ``rows``
-  m.def("fused_blaze_block(Tensor rows, Tensor taps, Tensor dw_bias, Tensor pw_weight, Tensor pw_bias,"
-        " Tensor slope, int size, int stride, int pad_before) -> Tensor");
-  m.def("attention_mesh(Tensor input, Tensor[] params, int[] ints, float[] scalars) -> (Tensor, Tensor)");
-  // the ISA levels of the kernels (kernels.h): the ones this CPU runs, best first, comma-separated; switch to
-  // one ("" keeps the current), returns the level in use
-  m.def("runnable_isas() -> str", &runnable_isas);
-  m.def("select_isa(str level) -> str", &select_isa);
+// ---- the operators' entry points (ops.h; registered in register.cpp)
+
+namespace hmvfas {
+
+at::Tensor op_depthwise3x3(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& bias, int64_t size,
+                           int64_t stride, int64_t pad_before, int64_t out_size) {
+  return depthwise3x3(rows, taps, bias, size, stride, pad_before, out_size);
 }
 
-TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {
-  m.impl("depthwise3x3", &depthwise3x3);
-  m.impl("bias_prelu_", &bias_prelu_);
-  m.impl("blaze_block", &blaze_block);
-  m.impl("iris_block", &iris_block);
-  m.impl("attention_mesh", &attention_mesh);
-  m.impl("fused_blaze_block", &fused_blaze_block_op);
+at::Tensor& op_bias_prelu_(at::Tensor& x, const at::Tensor& bias, const at::Tensor& slope) {
+  return bias_prelu_(x, bias, slope);
 }
+
+at::Tensor op_blaze_block(at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
+                          const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope, int64_t size,
+                          int64_t stride, int64_t pad_before, int64_t positions, bool accumulate) {
+  return blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before, positions, accumulate);
+}
+
+at::Tensor op_iris_block(at::Tensor& rows, const at::Tensor& reduce_weight, const at::Tensor& reduce_bias,
+                         const at::Tensor& reduce_slope, const at::Tensor& taps, const at::Tensor& dw_bias,
+                         const at::Tensor& expand_weight, const at::Tensor& expand_bias, const at::Tensor& slope,
+                         int64_t size, bool down, int64_t reduce_positions, int64_t expand_positions, bool accumulate) {
+  return iris_block(rows, reduce_weight, reduce_bias, reduce_slope, taps, dw_bias, expand_weight, expand_bias, slope,
+                    size, down, reduce_positions, expand_positions, accumulate);
+}
+
+at::Tensor op_fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, const at::Tensor& dw_bias,
+                                const at::Tensor& pw_weight, const at::Tensor& pw_bias, const at::Tensor& slope,
+                                int64_t size, int64_t stride, int64_t pad_before) {
+  return fused_blaze_block_op(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before);
+}
+
+std::tuple<at::Tensor, at::Tensor> op_attention_mesh(const at::Tensor& input, at::TensorList params,
+                                                     at::IntArrayRef ints, c10::ArrayRef<double> scalars) {
+  return attention_mesh(input, params, ints, scalars);
+}
+
+std::string op_runnable_isas() { return runnable_isas(); }
+
+std::string op_select_isa(const std::string& level) { return select_isa(level); }
+
+}  // namespace hmvfas

@@ -111,6 +111,26 @@ void bias_act_rows(float* x, const float* b, const float* slope, int64_t c, int6
 // skip (max-pool on stride 2), bias and PReLU in registers, blocks of G positions x OB output vectors (each
 // weight vector loaded once per block), one write per output position.
 
+// acc[g][q] += x[g * ldx] * w[q] for one input channel: G broadcasts x OB weight vectors. The loop nest keeps
+// the fewer of the two live beside the G x OB accumulators (G broadcasts and one weight vector, or OB weight
+// vectors and one broadcast), so that a block fits the register file (16 ymm on x86-64-v3: 12 + 3 + 1).
+template <int OB, int G>
+inline void multiply_add(vf (&acc)[G][OB], const float* w, const float* x, int64_t ldx) {
+  if constexpr (G > OB) {
+    vf wq[OB];
+    for (int q = 0; q < OB; ++q) wq[q] = ld(w + W * q);
+    for (int g = 0; g < G; ++g) {
+      const float v = x[g * ldx];
+      for (int q = 0; q < OB; ++q) acc[g][q] += v * wq[q];
+    }
+  } else {
+    for (int q = 0; q < OB; ++q) {
+      const vf wq = ld(w + W * q);
+      for (int g = 0; g < G; ++g) acc[g][q] += x[g * ldx] * wq;
+    }
+  }
+}
+
 template <int CIN, int COUT, int OB, int G>
 inline void pointwise_block(const hmvfas::FusedArgs& a, float* yrow, const float* drow, const float* xb, int64_t oi,
                             int64_t oj, int ob) {
@@ -133,13 +153,7 @@ inline void pointwise_block(const hmvfas::FusedArgs& a, float* yrow, const float
   }
   const float* dg = drow + oj * CIN;
   const float* wb = a.wt + W * ob;
-  for (int k = 0; k < CIN; ++k) {
-    const float* w = wb + k * COUT;
-    for (int q = 0; q < OB; ++q) {
-      const vf wq = ld(w + W * q);
-      for (int g = 0; g < G; ++g) acc[g][q] += dg[g * CIN + k] * wq;
-    }
-  }
+  for (int k = 0; k < CIN; ++k) multiply_add<OB, G>(acc, wb + k * COUT, dg + k, CIN);
   for (int g = 0; g < G; ++g) {
     float* yo = yrow + (oj + g) * a.ldy + W * ob;
     for (int q = 0; q < OB; ++q) st(yo + W * q, prelu(acc[g][q], ld(a.slope + W * (ob + q))));
@@ -305,13 +319,7 @@ inline void linear_block(const hmvfas::LinearArgs& a, int64_t r, int64_t o0) {
     for (int q = 0; q < OB; ++q) acc[g][q] = ld(a.bias + o0 + W * q);
   }
   const float* x = a.x + r * a.ldx;
-  for (int64_t k = 0; k < a.k; ++k) {
-    const float* w = a.wt + k * a.o + o0;
-    for (int q = 0; q < OB; ++q) {
-      const vf wq = ld(w + W * q);
-      for (int g = 0; g < G; ++g) acc[g][q] += x[g * a.ldx + k] * wq;
-    }
-  }
+  for (int64_t k = 0; k < a.k; ++k) multiply_add<OB, G>(acc, a.wt + k * a.o + o0, x + k, a.ldx);
   for (int g = 0; g < G; ++g) {
     float* yo = a.y + (r + g) * a.ldy + o0;
     for (int q = 0; q < OB; ++q) st(yo + W * q, prelu(acc[g][q], ld(a.slope + o0 + W * q)));
