@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch
 
+from models import native
 from models.layers import BlazeBlock
 
 
@@ -17,3 +21,15 @@ def random_blaze_block(cin: int, cout: int, stride: int, size: int, act: str, co
             p.uniform_(-0.5, 0.5)
     block.dw.refresh()
     return block
+
+
+@contextmanager
+def kernel_level(level: str) -> Iterator[str]:
+    """The native kernels of this process switched to ISA ``level`` (models.native.select_isa) inside the block,
+    the previous level restored after it."""
+    before = native.active_isa()
+    native.select_isa(level)
+    try:
+        yield level
+    finally:
+        native.select_isa(before)

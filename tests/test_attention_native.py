@@ -1,9 +1,13 @@
 """The attention mesh as one native operator (models/attention_native.py, ``hmvfas::attention_mesh``) against the
 eager torch module it is packed from (the reference, itself checked against MediaPipe in
-tests/test_attention_mesh.py), and the fused per-row BlazeBlock against the unfused native block."""
+tests/test_attention_mesh.py) and against MediaPipe's recorded face_mesh landmarks, and the fused per-row
+BlazeBlock against the unfused native block: each on every kernel ISA level this CPU runs
+(``native.runnable_isas()``: x86-64-v4, x86-64-v3 and the portable baseline on an AVX-512 machine)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from pathlib import Path
 from typing import cast
 
 import numpy as np
@@ -16,16 +20,27 @@ from models.attention_mesh import AttentionMesh
 from models.attention_native import NativeAttentionMesh, pack
 from models.layers import native_positions, native_slope
 from models.loading import load_model
-from tests.model_support import random_blaze_block
+from tests.model_support import kernel_level, random_blaze_block
 
 LANDMARK_TOL_PX = 1e-3  # crop px (0-192): float summation order only
 LOGIT_TOL = 1e-4
+E2E_TOL_PX = 0.5  # vs MediaPipe's face_mesh, frame px (tests/test_attention_mesh.py)
+REFERENCE = Path(__file__).resolve().parent / "data" / "attention_mesh_reference.npz"
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+LEVELS = native.runnable_isas()
 
 
 @pytest.fixture(scope="module", autouse=True)
 def loaded() -> None:
     status = native.ensure_loaded()
     assert status.available, status.reason  # CI machines have g++ and ninja: the kernels must build there
+
+
+@pytest.fixture(params=LEVELS)
+def isa(request: pytest.FixtureRequest) -> Iterator[str]:
+    """Each kernel level this CPU runs, selected for the test."""
+    with kernel_level(request.param) as level:
+        yield level
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +60,7 @@ def _inputs(n: int, seed: int) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("fused", [True, False])
-def test_native_mesh_equals_eager_module(mesh: AttentionMesh, fused: bool):
+def test_native_mesh_equals_eager_module(mesh: AttentionMesh, fused: bool, isa: str):
     x = _inputs(4, seed=3)
     with torch.inference_mode():
         ref_landmarks, ref_logits = RefinedAttentionMesh(mesh).eval()(x)
@@ -57,7 +72,7 @@ def test_native_mesh_equals_eager_module(mesh: AttentionMesh, fused: bool):
     assert float((landmarks[1, 468:] - landmarks[2, 468:]).abs().max()) > 1.0
 
 
-def test_native_mesh_on_a_real_face_equals_eager(mesh: AttentionMesh):
+def test_native_mesh_on_a_real_face_equals_eager(mesh: AttentionMesh, isa: str):
     """A real face crop (the bundled clip's first frame through the default stage's ROI): a face with the eye
     and lip crops where the eager module puts them."""
     import cv2
@@ -85,15 +100,70 @@ def test_native_mesh_on_a_real_face_equals_eager(mesh: AttentionMesh):
     torch.testing.assert_close(logits, ref_logits, rtol=0, atol=LOGIT_TOL)
 
 
-def test_native_mesh_is_batch_invariant(mesh: AttentionMesh):
-    """A sample's outputs are the same bits alone and in a batch (the batched face stage relies on it)."""
-    x = _inputs(5, seed=11)
+def test_native_mesh_is_batch_invariant(mesh: AttentionMesh, isa: str):
+    """A sample's outputs are the same bits alone and in a batch of 5 or 16 (the batched face stage relies on
+    it), on every level: each product is the kernels' own per-row sum in one fixed order or a per-sample call."""
+    x = _inputs(16, seed=11)
     net = NativeAttentionMesh(mesh, *refinement_sources())
     with torch.inference_mode():
         landmarks, logits = net(x)
-        for k in (1, 4):
+        five, five_logits = net(x[:5])
+        assert torch.equal(five, landmarks[:5]) and torch.equal(five_logits, logits[:5])
+        for k in (1, 4, 15):
             alone, logit = net(x[k : k + 1])
             assert torch.equal(alone[0], landmarks[k]) and torch.equal(logit[0], logits[k])
+
+
+def test_levels_agree_within_float_tolerance(mesh: AttentionMesh):
+    """Every level this CPU runs gives the landmarks of the best one up to float summation order (FMA or not,
+    8 or 16 lanes), and the levels are really different code (not all the same bits)."""
+    x = _inputs(4, seed=7)
+    net = NativeAttentionMesh(mesh, *refinement_sources())
+    results = {}
+    with torch.inference_mode():
+        for level in LEVELS:
+            with kernel_level(level):
+                results[level] = net(x)
+    best_landmarks, best_logits = results[LEVELS[0]]
+    for level in LEVELS[1:]:
+        landmarks, logits = results[level]
+        torch.testing.assert_close(landmarks, best_landmarks, rtol=0, atol=LANDMARK_TOL_PX, msg=level)
+        torch.testing.assert_close(logits, best_logits, rtol=0, atol=LOGIT_TOL, msg=level)
+    if len(LEVELS) > 1:
+        assert any(not torch.equal(results[level][0], best_landmarks) for level in LEVELS[1:])
+
+
+def test_native_mesh_matches_mediapipe_face_mesh(isa: str):
+    """Detection, ROI, crop, the native mesh and refinement vs MediaPipe's recorded face_mesh landmarks
+    (static_image_mode, refine_landmarks; tests/test_attention_mesh.py's end-to-end tolerance) on every level."""
+    from bench.mediapipe_reference import test_frames
+    from models import roi as roi_mod
+    from models.attention import AttentionPipeline
+    from models.pipeline import TorchBackend
+
+    if not DATA.is_dir():
+        pytest.skip(f"no shared test data at {DATA}")
+    reference = dict(np.load(REFERENCE))
+    backend = TorchAttentionBackend("cpu")
+    assert isinstance(backend.net, NativeAttentionMesh)
+    pipe = AttentionPipeline(TorchBackend("cpu"), backend)
+    points, counts = reference["e2e_landmarks_px"], reference["e2e_faces"]
+    start = np.concatenate([[0], np.cumsum(counts)])
+    worst, faces = 0.0, 0
+    for k, (name, frame) in enumerate(test_frames()):
+        theirs = points[start[k] : start[k + 1]]
+        ours = [
+            mesh.landmarks
+            for d in pipe.detect(frame)
+            if (mesh := pipe.landmarks(frame, roi_mod.roi_from_keypoints(d.box_xyxy, d.keypoints))).presence >= 0.5
+        ]
+        assert len(ours) == len(theirs), name
+        for lm in ours:
+            j = int(np.argmin(np.linalg.norm(theirs.mean(1) - lm[:, :2].mean(0), axis=1)))
+            worst = max(worst, float(np.linalg.norm(lm[:, :2] - theirs[j], axis=1).max()))
+            faces += 1
+    assert faces >= 20
+    assert worst < E2E_TOL_PX, worst
 
 
 def test_native_mesh_rejects_bad_programs_and_inputs(mesh: AttentionMesh):
@@ -110,7 +180,7 @@ def test_native_mesh_rejects_bad_programs_and_inputs(mesh: AttentionMesh):
         op(x.double(), params, ints, scalars)
 
 
-def test_backend_uses_the_native_mesh_on_cpu_and_eager_without_it():
+def test_backend_uses_the_native_mesh_on_cpu_and_eager_without_it(isa: str):
     fast = TorchAttentionBackend("cpu")
     assert fast.native_status.available and isinstance(fast.net, NativeAttentionMesh)
     plain = TorchAttentionBackend("cpu", native=False)
@@ -124,9 +194,20 @@ def test_backend_uses_the_native_mesh_on_cpu_and_eager_without_it():
 
 @pytest.mark.parametrize(
     ("cin", "cout", "stride", "size"),
-    [(16, 16, 1, 12), (16, 32, 2, 12), (32, 32, 1, 5), (32, 32, 1, 1), (32, 64, 2, 8), (64, 64, 1, 7), (16, 16, 1, 96)],
+    [
+        (16, 16, 1, 12),
+        (16, 32, 2, 12),
+        (32, 32, 1, 5),
+        (32, 32, 1, 1),
+        (32, 64, 2, 8),
+        (64, 64, 1, 7),
+        (16, 16, 1, 96),
+        (64, 128, 2, 24),
+        (128, 128, 1, 6),
+        (128, 128, 2, 6),
+    ],
 )
-def test_fused_block_equals_native_block(cin: int, cout: int, stride: int, size: int):
+def test_fused_block_equals_native_block(cin: int, cout: int, stride: int, size: int, isa: str):
     block = random_blaze_block(cin, cout, stride, size, "prelu", False, seed=cin + cout + size)
     assert block.dw.conv.bias is not None and block.pw.bias is not None
     args = (block.dw.tap_weight, block.dw.conv.bias, block.pw.weight, block.pw.bias, native_slope(block.act))

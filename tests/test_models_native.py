@@ -1,12 +1,14 @@
-"""The native operators (models/native.py, models/csrc/face_ops.cpp) against torch's own convolution with
-TFLite 'SAME' padding written out explicitly and F.prelu, their input checks, the networks with them switched
-on, and the fallback when they cannot be built."""
+"""The native operators (models/native.py, models/csrc/) against torch's own convolution with TFLite 'SAME'
+padding written out explicitly and F.prelu, on every kernel ISA level this CPU runs; their input checks, the
+networks with them switched on, the choice of level (``runnable_isas`` against /proc/cpuinfo, ``select_isa``,
+``$HMVFAS_ISA``), and the fallback when they cannot be built."""
 
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -17,15 +19,23 @@ import torch.nn.functional as F
 from models import native
 from models.layers import BlazeBlock, SameConv2d, tf_same_pad
 from models.loading import load_model
-from tests.model_support import random_blaze_block
+from tests.model_support import kernel_level, random_blaze_block
 
 ROOT = Path(__file__).resolve().parents[1]
+LEVELS = native.runnable_isas()
 
 
 @pytest.fixture(scope="module", autouse=True)
 def loaded() -> None:
     status = native.ensure_loaded()
     assert status.available, status.reason  # CI machines have g++ and ninja: the kernel must build there
+
+
+@pytest.fixture(params=LEVELS)
+def isa(request: pytest.FixtureRequest) -> Iterator[str]:
+    """Each kernel level this CPU runs, selected for the test."""
+    with kernel_level(request.param) as level:
+        yield level
 
 
 def _reference(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, stride: int) -> torch.Tensor:
@@ -50,7 +60,7 @@ def _reference(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, stride
         (1, 32, 64),
     ],
 )
-def test_native_depthwise_matches_torch_convolution(batch: int, size: int, channels: int, stride: int):
+def test_native_depthwise_matches_torch_convolution(batch: int, size: int, channels: int, stride: int, isa: str):
     torch.manual_seed(size * 100 + channels + stride)
     conv = SameConv2d(channels, channels, 3, stride, size, groups=channels)
     with torch.no_grad():
@@ -87,7 +97,7 @@ def test_native_operator_rejects_bad_inputs_with_one_line_errors():
 
 @pytest.mark.parametrize(("rows", "channels"), [(1, 1), (5, 8), (7, 16), (33, 28), (300, 128), (2, 42)])
 @pytest.mark.parametrize("relu", [False, True])
-def test_native_bias_prelu_matches_torch_in_place(rows: int, channels: int, relu: bool):
+def test_native_bias_prelu_matches_torch_in_place(rows: int, channels: int, relu: bool, isa: str):
     gen = torch.Generator().manual_seed(rows * channels)
     x = torch.randn(rows, channels, generator=gen)
     bias = torch.randn(channels, generator=gen)
@@ -114,7 +124,9 @@ def test_native_bias_prelu_rejects_bad_inputs():
     ("cin", "cout", "stride", "size", "act", "consume"),
     [(16, 16, 1, 12, "prelu", True), (16, 16, 2, 12, "relu", False), (24, 28, 1, 9, "relu", False)],
 )
-def test_native_blaze_block_equals_torch_block(cin: int, cout: int, stride: int, size: int, act: str, consume: bool):
+def test_native_blaze_block_equals_torch_block(
+    cin: int, cout: int, stride: int, size: int, act: str, consume: bool, isa: str
+):
     plain = random_blaze_block(cin, cout, stride, size, act, consume, seed=7)
     fast = BlazeBlock(cin, cout, stride, size, act, consume_input=consume)
     fast.load_state_dict(plain.state_dict())
@@ -125,7 +137,7 @@ def test_native_blaze_block_equals_torch_block(cin: int, cout: int, stride: int,
 
 
 @pytest.mark.parametrize("key", ["blazeface_short", "facemesh", "iris_landmark"])
-def test_enabled_networks_equal_torch_operators(key: str):
+def test_enabled_networks_equal_torch_operators(key: str, isa: str):
     """Every 3x3 depthwise layer of the real networks switches to the native operator; outputs are unchanged
     to float rounding (max relative difference < 1e-5 of the output range)."""
     size, batch = {"blazeface_short": (128, 1), "facemesh": (192, 1), "iris_landmark": (64, 2)}[key]
@@ -197,7 +209,9 @@ def test_without_a_compiler_the_face_networks_fall_back_and_say_so(tmp_path: Pat
         (16, 8, 16, 2, False, False),
     ],
 )
-def test_fused_iris_block_equals_torch_block(cin: int, mid: int, cout: int, size: int, down: bool, consume: bool):
+def test_fused_iris_block_equals_torch_block(
+    cin: int, mid: int, cout: int, size: int, down: bool, consume: bool, isa: str
+):
     """The fused ``hmvfas::iris_block`` (down-sampling, widening, per-sample GEMMs on 2x2 and 4x4 maps) against
     the same block on torch's operators."""
     from models.irisnet import IrisBlock
@@ -279,3 +293,65 @@ def test_default_backends_use_no_deprecated_api():
         for path in sorted((ROOT / package).rglob("*.py")):
             text = path.read_text()
             assert "torch.jit" not in text and 'simplefilter("ignore")' not in text, path
+
+
+def test_runnable_levels_agree_with_the_cpu_flags():
+    """The loaded library's own answer (cpuid through __builtin_cpu_supports) is the list /proc/cpuinfo's flags
+    give, best first, ending in the portable baseline; the best is active unless $HMVFAS_ISA chose another."""
+    flags_level = native.isa_level()
+    expected = {
+        "x86-64-v4": ("x86-64-v4", "x86-64-v3", "x86-64"),
+        "x86-64-v3": ("x86-64-v3", "x86-64"),
+        "x86-64-v2": ("x86-64",),
+        "x86-64": ("x86-64",),
+    }.get(flags_level, native.kernel_levels())
+    assert native.is_loaded()
+    assert native.runnable_isas() == expected
+    assert native.active_isa() == os.environ.get(native.ISA_ENV, expected[0])
+
+
+def test_select_isa_switches_and_rejects_levels_with_one_line():
+    before = native.active_isa()
+    for level in LEVELS:
+        with kernel_level(level):
+            assert native.active_isa() == level
+    assert native.active_isa() == before
+    for bad, why in [("x86-64-v9", "not a kernel level"), ("armv8-a", "not a kernel level"), ("", "not a kernel")]:
+        if bad in LEVELS:
+            continue
+        with pytest.raises(ValueError, match=why) as info:
+            native.select_isa(bad)
+        assert "\n" not in str(info.value)
+    if "x86-64-v4" not in LEVELS and native.kernel_levels() == native.X86_KERNEL_LEVELS:
+        with pytest.raises(ValueError, match="not a level this CPU runs"):
+            native.select_isa("x86-64-v4")
+    assert native.active_isa() == before
+
+
+def _status_in_fresh_process(isa: str) -> subprocess.CompletedProcess[str]:
+    code = (
+        "from models import native; s = native.ensure_loaded(build_if_missing=False); "
+        "print(s.available, native.active_isa(), s.reason, sep='|')"
+    )
+    env = {**os.environ, native.ISA_ENV: isa, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300, check=False
+    )
+
+
+@pytest.mark.parametrize("level", LEVELS[1:])
+def test_isa_environment_forces_a_level_at_load(level: str):
+    proc = _status_in_fresh_process(level)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    available, active, reason = proc.stdout.strip().split("|")
+    assert (available, active) == ("True", level)
+    assert f"kernels {level}" in reason
+
+
+def test_invalid_isa_environment_says_so_in_one_line_and_falls_back():
+    proc = _status_in_fresh_process("x86-64-v7")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    available, active, reason = proc.stdout.strip().split("|")
+    assert available == "False" and "HMVFAS_ISA=x86-64-v7" in reason
+    lines = [ln for ln in proc.stderr.splitlines() if "native CPU kernels unavailable" in ln]
+    assert len(lines) == 1 and "HMVFAS_ISA=x86-64-v7" in lines[0] and "hmvfas: hmvfas" not in proc.stderr
