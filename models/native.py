@@ -209,14 +209,57 @@ def build(root: Path | None = None) -> Path:
     return target
 
 
-def ensure_loaded(build_if_missing: bool = True, root: Path | None = None) -> NativeStatus:
+def ensure_loaded(build_if_missing: bool = True, root: Path | None = None, background: bool = False) -> NativeStatus:
     """Load the native operators into this process (building them first when allowed and not built yet); the
-    kernels' level is the best this CPU runs, or ``$HMVFAS_ISA`` when set (``select_isa``)."""
+    kernels' level is the best this CPU runs, or ``$HMVFAS_ISA`` when set (``select_isa``).
+
+    ``background``: a missing library is built on a thread (once per process; loaded into the process when
+    done, for the models built after it) and this call returns at once, unavailable: the caller serves on
+    torch's operators meanwhile. One line says so, another the measured build time (``wait_for_build``)."""
     with _LOAD_LOCK:
+        if background and build_if_missing and not is_loaded() and not library_path(root).exists():
+            return _start_background_build(root)
         return _ensure_loaded(build_if_missing, root)
 
 
-def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
+_BUILDS: dict[Path, tuple[threading.Thread, list[NativeStatus]]] = {}  # per process: background builds
+
+
+def _start_background_build(root: Path | None) -> NativeStatus:
+    path = library_path(root)
+    if path in _FAILED:
+        return _FAILED[path]
+    waiting = NativeStatus(False, f"being built in the background into {path.parent}; torch's operators meanwhile")
+    if path not in _BUILDS:
+        log.warning(
+            "building the native CPU kernels once for this machine in the background into %s; the face networks "
+            "use torch's operators until it is done (python -m models.native builds it ahead)",
+            path.parent,
+        )
+        result: list[NativeStatus] = []
+
+        def run() -> None:
+            with _LOAD_LOCK:
+                result.append(_ensure_loaded(True, root, announce=False))
+
+        thread = threading.Thread(target=run, name="hmvfas-native-build", daemon=True)
+        _BUILDS[path] = (thread, result)
+        thread.start()
+    return waiting
+
+
+def wait_for_build(timeout_s: float | None = None, root: Path | None = None) -> NativeStatus | None:
+    """The outcome of this process's background build (``ensure_loaded(background=True)``) once it is done
+    (waiting up to ``timeout_s``); None when none was started or it is still running."""
+    started = _BUILDS.get(library_path(root))
+    if started is None:
+        return None
+    thread, result = started
+    thread.join(timeout_s)
+    return result[0] if result else None
+
+
+def _ensure_loaded(build_if_missing: bool, root: Path | None, announce: bool = True) -> NativeStatus:
     if _ENV_KEY in _FAILED:
         return _FAILED[_ENV_KEY]
     if is_loaded():
@@ -233,14 +276,15 @@ def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
                 return _fail(path, f"cannot load {path}: {str(exc).splitlines()[0]}")
     elif not build_if_missing:
         return NativeStatus(False, f"not built for this machine ({path} missing); run python -m models.native")
-    log.warning("building the native CPU kernels once for this machine into %s", path.parent)
+    if announce:
+        log.warning("building the native CPU kernels once for this machine into %s", path.parent)
     start = time.monotonic()
     try:
         build(root)
     except RuntimeError as exc:
         return _fail(path, str(exc))
     took_s = time.monotonic() - start
-    log.warning("built the native CPU kernels in %.1f s", took_s)
+    log.warning("built the native CPU kernels in %.1f s into %s", took_s, path.parent)
     return _with_level(f"built {path} in {took_s:.1f} s")
 
 
@@ -323,15 +367,16 @@ def native_capable(module: nn.Module) -> bool:
     )
 
 
-def enable(model: nn.Module, build_if_missing: bool = True) -> NativeStatus:
-    """Switch every native-capable layer of ``model`` to the native operators (when they load).
+def enable(model: nn.Module, build_if_missing: bool = True, background: bool = False) -> NativeStatus:
+    """Switch every native-capable layer of ``model`` to the native operators (when they load; ``background``:
+    a missing library is built on a thread while the model stays on torch's operators, ``ensure_loaded``).
 
     Returns the load status; on failure the model is unchanged (torch's operators); a failed build or load
     is logged once per process (one line on stderr) and not retried."""
     layers = [m for m in model.modules() if native_capable(m)]
     if not layers:
         return NativeStatus(False, "no CPU layer with a native form")
-    status = ensure_loaded(build_if_missing)
+    status = ensure_loaded(build_if_missing, background=background)
     if not status.available:
         return status
     for m in layers:

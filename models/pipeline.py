@@ -53,13 +53,14 @@ class BatchInferenceBackend(InferenceBackend, Protocol):
 
 def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
     """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
-    library), or why nothing was switched."""
+    library), or why nothing was switched. A library not built yet is built in the background (models stay
+    on torch's operators in this process meanwhile; ``make venv`` builds it at install)."""
     if not wanted:
         return NativeStatus(False, "disabled by configuration")
     status = NativeStatus(False, "no CPU model")
     for model in models:
         if next(model.parameters()).device.type == "cpu":
-            status = native.enable(model)
+            status = native.enable(model, background=True)
     return status
 
 

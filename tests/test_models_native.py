@@ -175,23 +175,26 @@ def test_cache_dir_follows_environment(monkeypatch: pytest.MonkeyPatch, tmp_path
 
 
 def test_without_a_compiler_the_face_networks_fall_back_and_say_so(tmp_path: Path):
-    """A fresh process with an empty cache and a failing compiler: one warning, torch's operators, same
-    landmarks as this process's native networks."""
+    """A fresh process with an empty cache and a failing compiler: the build starts in the background (one
+    line) while the networks run on torch's operators, fails (one line), and the landmarks are this
+    process's native networks' ones."""
     from models.pipeline import TorchBackend
 
     x = np.random.default_rng(6).random((1, 192, 192, 3), dtype=np.float32)
     np.save(tmp_path / "x.npy", x)
     code = (
-        "import numpy as np, sys; from models.pipeline import TorchBackend; "
+        "import numpy as np, sys; from models import native; from models.pipeline import TorchBackend; "
         f"b = TorchBackend('cpu'); lm, p = b.mesh(np.load(r'{tmp_path / 'x.npy'}')); "
-        f"np.save(r'{tmp_path / 'lm.npy'}', lm); print(b.native_status.available)"
+        f"np.save(r'{tmp_path / 'lm.npy'}', lm); done = native.wait_for_build(240); "
+        "print(b.native_status.available, done is not None and done.available, 'background' in "
+        "b.native_status.reason)"
     )
     env = {**os.environ, "HMVFAS_CACHE_DIR": str(tmp_path / "cache"), "CXX": "/bin/false", "PYTHONPATH": str(ROOT)}
     proc = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300, check=False
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.strip() == "False"
+    assert proc.stdout.strip() == "False False True"
     # two networks, one build attempt and one line saying why
     assert proc.stderr.count("native CPU kernels unavailable") == 1, proc.stderr
     assert proc.stderr.count("building the native CPU kernels") == 1, proc.stderr
