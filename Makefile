@@ -24,7 +24,8 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet $(TORCH) $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL))
 	$(PIP) install --quiet -e '.[dev,cluster]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
-	# native CPU kernels of the face networks (~10 s, g++): without them the networks use torch's operators
+	# native CPU kernels of the face networks, every ISA level in one library (g++, ~30 s of CPU in parallel files):
+	# without them a face stage builds them in the background and uses torch's operators meanwhile
 	$(PY) -m models.native || echo "warning: native kernels not built; the face networks will use torch's operators"
 	touch $(STAMP)
 

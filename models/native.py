@@ -12,16 +12,18 @@ one core, almost all of it fixed per-call overhead; the native loop does the sam
 models/layers.py ``SameConv2d``), and each bias + activation becomes one pass instead of two operators. Nothing
 changes beyond float rounding (tests/test_models_native.py).
 
-Build: ``python -m models.native`` (``make venv`` runs it), or automatically on first use
-(``ensure_loaded(build_if_missing=True)``, what the face backends call); ~10 s with g++ and ninja, once per
-machine, torch version and source. The
-library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
-``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, Python's version
-and the compiler flags. The flags never say ``-march=native``: they name the highest instruction-set level this
-CPU has (``isa_level``: x86-64-v4 = AVX-512, v3 = AVX2 + FMA, v2, or baseline x86-64; armv8-a), so a library
-runs on every CPU of its level, and a CPU of another level (a cache directory shared or copied between machines)
-computes another key and builds its own. Concurrent builds are serialised by torch's build lock. Without a
-compiler the networks run on torch's own operators (oneDNN) and say so once.
+Build: ``python -m models.native`` (``make venv`` runs it), or on first use (``ensure_loaded``; the face
+backends pass ``background=True``: the build runs on a thread while they serve on torch's operators): g++ and
+ninja compile five files in parallel (about 30 s of CPU time in all), once per machine, torch version and source.
+The library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
+``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes every source, torch's version, Python's version,
+the compiler flags, the machine and the kernel levels built in. One library carries the kernels of every ISA level
+(models/csrc/kernels.h: x86-64-v4 = AVX-512, x86-64-v3 = AVX2 + FMA, and the portable baseline, which is SSE2 on
+x86-64 and NEON on aarch64); the library as a whole is compiled for the architecture's baseline (never
+``-march=native``) and picks at load the best level this CPU runs (``runnable_isas``), or ``$HMVFAS_ISA``
+(``select_isa`` switches at run time), so it runs well on any CPU it is copied to. Concurrent builds are
+serialised by torch's build lock. Without a compiler the networks run on torch's own operators (oneDNN) and say
+so once.
 
 Only CPU float32 models use it; CUDA models keep cuDNN's depthwise convolution.
 """
@@ -106,7 +108,7 @@ def _cpu_flags() -> frozenset[str]:
 
 
 def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -> str:
-    """The instruction-set level the library is compiled for on this CPU: the highest ``X86_LEVELS`` entry
+    """The highest instruction-set level this CPU's /proc/cpuinfo flags show: the highest ``X86_LEVELS`` entry
     whose flags (and every earlier level's) the CPU has, "x86-64" below v2 (or with unreadable flags);
     "armv8-a" on 64-bit ARM; "" elsewhere (the compiler's default target)."""
     machine = (machine or platform.machine()).lower()
@@ -388,8 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m models.native",
         description="Build (or check) the native CPU kernels of the face networks for this machine: a torch C++ "
-        "extension compiled with g++ and ninja into the cache directory (~10 s, once per machine, torch version "
-        "and source).",
+        "extension compiled with g++ and ninja into the cache directory (every ISA level in one library, chosen at "
+        "load; ~30 s of CPU time in parallel files, once per machine, torch version and source).",
     )
     parser.add_argument("--check", action="store_true", help="only report whether a build for this machine exists")
     parser.add_argument(
@@ -404,7 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not status.available:
         print(f"python -m models.native: error: {status.reason}", file=sys.stderr)
         return 1
-    print(f"native kernels: {status.reason}")
+    print(f"native kernels: {status.reason}; levels this CPU runs: {', '.join(runnable_isas())}")
     return 0
 
 
