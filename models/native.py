@@ -12,16 +12,18 @@ one core, almost all of it fixed per-call overhead; the native loop does the sam
 models/layers.py ``SameConv2d``), and each bias + activation becomes one pass instead of two operators. Nothing
 changes beyond float rounding (tests/test_models_native.py).
 
-Build: ``python -m models.native`` (``make venv`` runs it), or automatically on first use
-(``ensure_loaded(build_if_missing=True)``, what the face backends call); ~10 s with g++ and ninja, once per
-machine, torch version and source. The
-library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
-``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, Python's version
-and the compiler flags. The flags never say ``-march=native``: they name the highest instruction-set level this
-CPU has (``isa_level``: x86-64-v4 = AVX-512, v3 = AVX2 + FMA, v2, or baseline x86-64; armv8-a), so a library
-runs on every CPU of its level, and a CPU of another level (a cache directory shared or copied between machines)
-computes another key and builds its own. Concurrent builds are serialised by torch's build lock. Without a
-compiler the networks run on torch's own operators (oneDNN) and say so once.
+Build: ``python -m models.native`` (``make venv`` runs it), or on first use (``ensure_loaded``; the face
+backends pass ``background=True``: the build runs on a thread while they serve on torch's operators): g++ and
+ninja compile five files in parallel (about 30 s of CPU time in all), once per machine, torch version and source.
+The library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
+``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes every source, torch's version, Python's version,
+the compiler flags, the machine and the kernel levels built in. One library carries the kernels of every ISA level
+(models/csrc/kernels.h: x86-64-v4 = AVX-512, x86-64-v3 = AVX2 + FMA, and the portable baseline, which is SSE2 on
+x86-64 and NEON on aarch64); the library as a whole is compiled for the architecture's baseline (never
+``-march=native``) and picks at load the best level this CPU runs (``runnable_isas``), or ``$HMVFAS_ISA``
+(``select_isa`` switches at run time), so it runs well on any CPU it is copied to. Concurrent builds are
+serialised by torch's build lock. Without a compiler the networks run on torch's own operators (oneDNN) and say
+so once.
 
 Only CPU float32 models use it; CUDA models keep cuDNN's depthwise convolution.
 """
@@ -44,9 +46,9 @@ import torch
 from torch import nn
 
 CSRC = Path(__file__).resolve().parent / "csrc"
-SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, baseline flags); the kernels of each level beside it
-KERNEL_SOURCES = tuple(CSRC / name for name in ("kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp"))
-HEADERS = tuple(CSRC / name for name in ("kernels.h", "kernels_impl.h"))
+SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, threading); the registration and each level's kernels beside it
+SOURCES = (SOURCE, *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")))
+HEADERS = tuple(CSRC / name for name in ("ops.h", "kernels.h", "kernels_impl.h"))
 OP_NAMESPACE = "hmvfas"
 OP_NAMES: tuple[str, ...] = (
     "depthwise3x3",
@@ -106,7 +108,7 @@ def _cpu_flags() -> frozenset[str]:
 
 
 def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -> str:
-    """The instruction-set level the library is compiled for on this CPU: the highest ``X86_LEVELS`` entry
+    """The highest instruction-set level this CPU's /proc/cpuinfo flags show: the highest ``X86_LEVELS`` entry
     whose flags (and every earlier level's) the CPU has, "x86-64" below v2 (or with unreadable flags);
     "armv8-a" on 64-bit ARM; "" elsewhere (the compiler's default target)."""
     machine = (machine or platform.machine()).lower()
@@ -152,7 +154,7 @@ def build_key() -> str:
     the machine and the kernel levels it carries (one build serves every CPU of the architecture)."""
     h = hashlib.sha256()
     for part in (
-        *(path.read_bytes() for path in (SOURCE, *KERNEL_SOURCES, *HEADERS)),
+        *(path.read_bytes() for path in (*SOURCES, *HEADERS)),
         torch.__version__.encode(),
         f"{sys.version_info[0]}.{sys.version_info[1]}".encode(),
         " ".join(compile_flags()).encode(),
@@ -193,28 +195,73 @@ def build(root: Path | None = None) -> Path:
     try:
         cpp_extension.load(
             name=target.stem,
-            sources=[str(SOURCE), *(str(path) for path in KERNEL_SOURCES)],
+            sources=[str(path) for path in SOURCES],
             extra_cflags=list(compile_flags()),
             build_directory=str(target.parent),
             is_python_module=False,
             verbose=False,
         )
     except Exception as exc:  # compiler missing or failing: one line, the caller falls back to oneDNN
-        detail = next((ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()), str(exc).strip())
+        lines = str(exc).splitlines()
+        detail = next((ln.strip() for ln in lines if "error:" in ln), None)
+        detail = detail or next((ln.strip() for ln in lines if "error" in ln.lower()), str(exc).strip())
         raise RuntimeError(f"building {SOURCE.name} failed: {detail[:300]}") from exc
     if not target.exists():
         raise RuntimeError(f"building {SOURCE.name} produced no {target}")
     return target
 
 
-def ensure_loaded(build_if_missing: bool = True, root: Path | None = None) -> NativeStatus:
+def ensure_loaded(build_if_missing: bool = True, root: Path | None = None, background: bool = False) -> NativeStatus:
     """Load the native operators into this process (building them first when allowed and not built yet); the
-    kernels' level is the best this CPU runs, or ``$HMVFAS_ISA`` when set (``select_isa``)."""
+    kernels' level is the best this CPU runs, or ``$HMVFAS_ISA`` when set (``select_isa``).
+
+    ``background``: a missing library is built on a thread (once per process; loaded into the process when
+    done, for the models built after it) and this call returns at once, unavailable: the caller serves on
+    torch's operators meanwhile. One line says so, another the measured build time (``wait_for_build``)."""
     with _LOAD_LOCK:
+        if background and build_if_missing and not is_loaded() and not library_path(root).exists():
+            return _start_background_build(root)
         return _ensure_loaded(build_if_missing, root)
 
 
-def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
+_BUILDS: dict[Path, tuple[threading.Thread, list[NativeStatus]]] = {}  # per process: background builds
+
+
+def _start_background_build(root: Path | None) -> NativeStatus:
+    path = library_path(root)
+    if path in _FAILED:
+        return _FAILED[path]
+    waiting = NativeStatus(False, f"being built in the background into {path.parent}; torch's operators meanwhile")
+    if path not in _BUILDS:
+        log.warning(
+            "building the native CPU kernels once for this machine in the background into %s; the face networks "
+            "use torch's operators until it is done (python -m models.native builds it ahead)",
+            path.parent,
+        )
+        result: list[NativeStatus] = []
+
+        def run() -> None:
+            with _LOAD_LOCK:
+                result.append(_ensure_loaded(True, root, announce=False))
+
+        thread = threading.Thread(target=run, name="hmvfas-native-build", daemon=True)
+        _BUILDS[path] = (thread, result)
+        thread.start()
+    return waiting
+
+
+def wait_for_build(timeout_s: float | None = None, root: Path | None = None) -> NativeStatus | None:
+    """The outcome of this process's background build (``ensure_loaded(background=True)``) once it is done
+    (waiting up to ``timeout_s``); None when none was started or it is still running."""
+    started = _BUILDS.get(library_path(root))
+    if started is None:
+        return None
+    thread, result = started
+    thread.join(timeout_s)
+    return result[0] if result else None
+
+
+def _ensure_loaded(build_if_missing: bool, root: Path | None, announce: bool = True) -> NativeStatus:
     if _ENV_KEY in _FAILED:
         return _FAILED[_ENV_KEY]
     if is_loaded():
@@ -231,14 +278,15 @@ def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
                 return _fail(path, f"cannot load {path}: {str(exc).splitlines()[0]}")
     elif not build_if_missing:
         return NativeStatus(False, f"not built for this machine ({path} missing); run python -m models.native")
-    log.warning("building the native CPU kernels once for this machine into %s", path.parent)
+    if announce:
+        log.warning("building the native CPU kernels once for this machine into %s", path.parent)
     start = time.monotonic()
     try:
         build(root)
     except RuntimeError as exc:
         return _fail(path, str(exc))
     took_s = time.monotonic() - start
-    log.warning("built the native CPU kernels in %.1f s", took_s)
+    log.warning("built the native CPU kernels in %.1f s into %s", took_s, path.parent)
     return _with_level(f"built {path} in {took_s:.1f} s")
 
 
@@ -321,15 +369,16 @@ def native_capable(module: nn.Module) -> bool:
     )
 
 
-def enable(model: nn.Module, build_if_missing: bool = True) -> NativeStatus:
-    """Switch every native-capable layer of ``model`` to the native operators (when they load).
+def enable(model: nn.Module, build_if_missing: bool = True, background: bool = False) -> NativeStatus:
+    """Switch every native-capable layer of ``model`` to the native operators (when they load; ``background``:
+    a missing library is built on a thread while the model stays on torch's operators, ``ensure_loaded``).
 
     Returns the load status; on failure the model is unchanged (torch's operators); a failed build or load
     is logged once per process (one line on stderr) and not retried."""
     layers = [m for m in model.modules() if native_capable(m)]
     if not layers:
         return NativeStatus(False, "no CPU layer with a native form")
-    status = ensure_loaded(build_if_missing)
+    status = ensure_loaded(build_if_missing, background=background)
     if not status.available:
         return status
     for m in layers:
@@ -341,8 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m models.native",
         description="Build (or check) the native CPU kernels of the face networks for this machine: a torch C++ "
-        "extension compiled with g++ and ninja into the cache directory (~10 s, once per machine, torch version "
-        "and source).",
+        "extension compiled with g++ and ninja into the cache directory (every ISA level in one library, chosen at "
+        "load; ~30 s of CPU time in parallel files, once per machine, torch version and source).",
     )
     parser.add_argument("--check", action="store_true", help="only report whether a build for this machine exists")
     parser.add_argument(
@@ -357,7 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not status.available:
         print(f"python -m models.native: error: {status.reason}", file=sys.stderr)
         return 1
-    print(f"native kernels: {status.reason}")
+    print(f"native kernels: {status.reason}; levels this CPU runs: {', '.join(runnable_isas())}")
     return 0
 
 
