@@ -33,6 +33,7 @@ import numpy as np
 
 from control.infra.tomlconfig import check, setting, toml_value
 from dms.errors import DmsError
+from dms.face_geometry import DEFAULT_FOV_DEG, Camera, with_geometry
 from models.attention import (
     LEFT_IRIS_SLICE,
     NUM_REFINED,
@@ -102,6 +103,21 @@ class FaceStageConfig:
         " torch (or false) = torch's operators only",
         choices=NATIVE_KERNEL_CHOICES,
     )
+    camera_fov_deg: float = setting(
+        DEFAULT_FOV_DEG,
+        "head pose: the camera's vertical field of view (MediaPipe's face-geometry camera: 63)",
+        "deg",
+        lo=1.0,
+        hi=179.0,
+    )
+    camera_focal_px: float = setting(
+        0.0, "head pose: the camera's focal length (0 = from camera_fov_deg)", "px", lo=0.0
+    )
+
+    @property
+    def camera(self) -> Camera:
+        """The pinhole camera of the head-pose fit (dms.face_geometry)."""
+        return Camera(self.camera_fov_deg, self.camera_focal_px)
 
     @property
     def forced_path(self) -> str | None:
@@ -386,7 +402,7 @@ class FaceStage:
             refined = self.refiner.refine(frame, mesh.landmarks)
             if refined is not None:
                 landmarks, iris_px = refined.landmarks_478, refined.iris_px
-        return FrameResult(
+        result = FrameResult(
             face_present=True,
             num_faces=num_faces,
             box_xyxy=box,
@@ -398,3 +414,4 @@ class FaceStage:
             iris_px=iris_px,
             frame_wh=(w, h),
         )
+        return with_geometry([result], self.config.camera)[0]
