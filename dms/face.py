@@ -24,6 +24,7 @@ Anything else yields ``FrameResult.no_face("invalid frame: ...")``; a non-array 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -291,6 +292,10 @@ class FaceStage:
             return None
         setting = f"face.native_kernels = {toml_value(self.config.native_kernels)}"
         plan = face_paths(nets, self.config.forced_path, setting)
+        b = self.backend
+        if plan.source == "only path" and isinstance(b, TorchBackend):
+            why = "CUDA" if b.device.type != "cpu" else f"native kernels unavailable: {b.native_status.reason}"
+            plan = dataclasses.replace(plan, detail=why)
         if plan.source == "measured" and plan.measure_s is not None:
             log.debug("hmvfas: timed the face networks' paths in %.1f s", plan.measure_s)
         for line in plan.describe():

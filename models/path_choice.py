@@ -101,7 +101,8 @@ class NetworkChoice:
 class PathPlan:
     """The face networks' paths: ``isa`` is the level the native kernels run at ("" when none does); ``source``
     says how the plan came about: "measured", "cache", "config" (forced by ``face.native_kernels``) or
-    "only path" (one candidate per network: CUDA, no native build); ``detail`` the cache file or the setting."""
+    "only path" (one candidate per network: CUDA, no native build); ``detail`` the cache file, the setting or
+    why there is one path only."""
 
     isa: str
     networks: tuple[NetworkChoice, ...]
@@ -139,7 +140,10 @@ class PathPlan:
 
     def describe(self) -> list[str]:
         """One line per network: ``face stage: attention_mesh on native@x86-64-v4 (measured: ...)``."""
-        how = {"cache": f"measured earlier, cached in {self.detail}", "config": self.detail}.get(self.source, "")
+        how = {
+            "cache": f"measured earlier, cached in {self.detail}",
+            "measured": f"measured now, cached in {self.detail}" if self.detail else "measured now, not cached",
+        }.get(self.source, self.detail)
         lines = []
         for c in self.networks:
             tail = f"; {how}" if how else ""
