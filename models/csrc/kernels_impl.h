@@ -249,11 +249,9 @@ void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
   constexpr int NQ = 16 / W;
   constexpr int G = NQ <= 2 ? 4 : 2;
   const int64_t size = a.size, out_size = a.out_size, stride = a.stride, pad_before = a.pad_before;
-  vf b[NQ], s[NQ];
-  for (int q = 0; q < NQ; ++q) {
-    b[q] = ld(a.bias + W * q);
-    s[q] = ld(a.slope + W * q);
-  }
+  // bias and slopes read where used (L1): kept in registers across the loop they would crowd out accumulators
+  const float* b = a.bias;
+  const float* s = a.slope;
   for (int64_t task = begin; task < end; ++task) {
     const int64_t bi = task / out_size;
     const int64_t oi = task % out_size;
@@ -266,7 +264,7 @@ void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
     auto one = [&](int64_t oj) {
       const int64_t j0 = oj * stride - pad_before;
       vf acc[NQ];
-      for (int q = 0; q < NQ; ++q) acc[q] = b[q];
+      for (int q = 0; q < NQ; ++q) acc[q] = ld(b + W * q);
       for (int ki = ki_lo; ki < ki_hi; ++ki) {
         for (int kj = 0; kj < 3; ++kj) {
           const int64_t j = j0 + kj;
@@ -278,14 +276,14 @@ void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
           }
         }
       }
-      for (int q = 0; q < NQ; ++q) st(yrow + oj * 16 + W * q, prelu(acc[q], s[q]));
+      for (int q = 0; q < NQ; ++q) st(yrow + oj * 16 + W * q, prelu(acc[q], ld(s + W * q)));
     };
     int64_t oj = 0;
     for (; oj < a.j_first && oj < out_size; ++oj) one(oj);
     for (; oj + G - 1 <= a.j_last; oj += G) {
       vf acc[G][NQ];
       for (int g = 0; g < G; ++g) {
-        for (int q = 0; q < NQ; ++q) acc[g][q] = b[q];
+        for (int q = 0; q < NQ; ++q) acc[g][q] = ld(b + W * q);
       }
       const float* base = xb + (oj * stride - pad_before) * 3;
       for (int ki = ki_lo; ki < ki_hi; ++ki) {
@@ -303,7 +301,7 @@ void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
         }
       }
       for (int g = 0; g < G; ++g) {
-        for (int q = 0; q < NQ; ++q) st(yrow + (oj + g) * 16 + W * q, prelu(acc[g][q], s[q]));
+        for (int q = 0; q < NQ; ++q) st(yrow + (oj + g) * 16 + W * q, prelu(acc[g][q], ld(s + W * q)));
       }
     }
     for (; oj < out_size; ++oj) one(oj);
