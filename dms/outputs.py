@@ -11,8 +11,9 @@ copy, so it needs no free space). An interrupted run (Ctrl-C, SIGTERM) closes wi
 A failed write or checkpoint (disk full, permission, a vanished folder) raises
 :class:`~control.infra.outputs.OutputWriteError` (one line; ``hmvfas`` exits 1). The work file is never deleted
 after a failure: it is cut back to its last complete row and renamed onto ``frames.csv`` (``summary.json``
-marked ``stopped_by: "write error"`` when it still fits), or, when even the rename fails, kept under its own
-name; the message says how many rows were kept and where.
+marked ``stopped_by: "write error"`` when it still fits, its counts taken from the rows kept, so the two agree
+even when rows buffered in memory were lost), or, when even the rename fails, kept under its own name; the
+message says how many rows were kept and where.
 """
 
 from __future__ import annotations
@@ -381,10 +382,14 @@ class RunWriter:
             commit(self._work, target)
         except OSError:
             return OutputWriteError(f"{failed} ({_count_rows(self._work)} rows kept in {self._work})")
-        try:  # best effort: the summary of the rows kept (it may not fit either)
+        try:  # best effort: the summary of the rows kept (it may not fit either), counted from the file: rows
+            # the writer had accepted into its buffer were lost with the failed flush
+            self.acc = SummaryAccumulator()
+            for record in read_frames_csv(target):
+                self.acc.add(record)
             self.last_summary = self.summary(complete=False)
             atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
-        except OSError:
+        except (OSError, ValueError):
             pass
         return OutputWriteError(f"{failed} ({rows} rows kept in {target})")
 

@@ -43,3 +43,36 @@ def test_folder_in_natural_order_with_names(tmp_path: Path) -> None:
     records = list(iter_records(tmp_path, load_config(None)))
     assert [r.image_name for r in records] == ["f1.png", "f2.png", "f10.png"]
     assert all(not r.face_present for r in records)  # flat grey: no face, and the run still names its frames
+
+
+def test_unreadable_image_warns_on_stderr_once_per_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Through ``hmvfas dms``: each corrupt file named once on stderr (not only in summary.json), also when
+    --loop passes over it again; the summary lists the same files once."""
+    import itertools
+    import json
+
+    from bridge.cli import main as cli_main
+
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in range(4):
+        cv2.imwrite(str(folder / f"f{i}.png"), np.full((24, 32, 3), 10 * i, np.uint8))
+    (folder / "f1.png").write_bytes(b"\x89PNG broken")
+    (folder / "f3.png").write_bytes(b"")
+    assert cli_main(["dms", str(folder), "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "unreadable image skipped" in line]
+    assert lines == [
+        f"hmvfas: unreadable image skipped: {folder / 'f1.png'}",
+        f"hmvfas: unreadable image skipped: {folder / 'f3.png'}",
+    ]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["frames_processed"] == 2
+    assert summary["source_warnings"] == ["unreadable image skipped: f1.png", "unreadable image skipped: f3.png"]
+    # three passes of a looping reader: still one warning per file
+    reader = ImageFolderReader(folder, sorted(folder.iterdir()), image_fps=10.0, loop=True)
+    got = list(itertools.islice(reader.frames(), 6))
+    assert [t for t, _ in got] == [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]
+    assert reader.warnings == ["unreadable image skipped: f1.png", "unreadable image skipped: f3.png"]

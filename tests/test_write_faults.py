@@ -86,6 +86,56 @@ def test_disk_full_mid_row_keeps_every_complete_row(tmp_path: Path) -> None:
     assert s["complete"] is False and s["stopped_by"] == "write error"
 
 
+class _FullRaw(io.RawIOBase):
+    """A file on a disk with ``room`` bytes left: a write beyond it puts what fits and fails with ENOSPC."""
+
+    def __init__(self, path: Path, room: int) -> None:
+        self._fh = open(path, "ab", buffering=0)
+        self.room = room
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b: Any) -> int:
+        data = bytes(b)
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        n = self._fh.write(data[: self.room]) or 0
+        self.room -= n
+        return n
+
+    def close(self) -> None:
+        self._fh.close()
+        super().close()
+
+
+def test_full_disk_summary_counts_the_rows_kept(tmp_path: Path) -> None:
+    """Rows buffered in memory when the disk fills are lost at the flush: the summary written with the rows kept
+    counts exactly those rows (frames_processed, latency samples), not the frames the writer had accepted."""
+    out = tmp_path / "run"
+    w = _writer(out)
+    _fill(w, 0, 10)
+    w.checkpoint(complete=False)
+    fh = w._fh
+    assert fh is not None
+    fh.close()
+    row_bytes = len(",".join(str(v) for v in _record(frame_index=10).to_row().values())) + 1
+    # room for about 3.5 more rows; the 8 KiB text buffer holds far more, so the writes succeed until a flush
+    buffered = io.TextIOWrapper(io.BufferedWriter(_FullRaw(w._work, int(3.5 * row_bytes))), encoding="utf-8", newline="")
+    w._fh = buffered
+    w._csv = csv.DictWriter(buffered, fieldnames=list(COLUMNS), lineterminator="\n")
+    _fill(w, 10, 15)  # accepted into the buffer: the writer has seen 15 frames
+    assert w.acc.frames == 15
+    with pytest.raises(OutputWriteError) as err:
+        w.close(complete=True)
+    rows = read_frames_csv(out / "frames.csv")
+    assert [r.frame_index for r in rows] == list(range(13))  # 10 checkpointed + 3 whole rows that fitted
+    s = json.loads((out / "summary.json").read_text())
+    assert s["frames_processed"] == len(rows) == 13, (s["frames_processed"], len(rows))
+    assert s["latency_ms"]["max"] == 12.0 and s["complete"] is False and s["stopped_by"] == "write error"
+    assert f"(13 rows kept in {out / 'frames.csv'})" in str(err.value)
+
+
 def test_failed_checkpoint_never_deletes_the_work_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "run"
     w = _writer(out)

@@ -1,8 +1,11 @@
 """A folder of images in natural order (``f2`` before ``f10``); timestamp = index / image_fps (a folder carries no
-clock); each frame carries its file name."""
+clock); each frame carries its file name. An unreadable image is skipped (its slot on the clock stays empty) with
+one warning per file on stderr (the ``dms.readers.images`` logger) and in the source's warnings (summary.json),
+however often ``--loop`` passes over it."""
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -12,6 +15,8 @@ import numpy as np
 from dms.errors import DmsError
 from dms.readers.base import Reader
 from dms.readers.capture import as_bgr, read_image
+
+log = logging.getLogger(__name__)
 
 
 class ImageFolderReader(Reader):
@@ -30,12 +35,16 @@ class ImageFolderReader(Reader):
     def frames(self) -> Iterator[tuple[float, np.ndarray]]:
         fps = float(self.fps or 30.0)
         k = 0
+        warned: set[Path] = set()
         while True:
             yielded = 0
             for f in self.files:
                 image = as_bgr(read_image(f))
                 if image is None:
-                    self.warnings.append(f"unreadable image skipped: {f.name}")
+                    if f not in warned:
+                        warned.add(f)
+                        self.warnings.append(f"unreadable image skipped: {f.name}")
+                        log.warning("unreadable image skipped: %s", f)
                     k += 1
                     continue
                 yielded += 1
