@@ -45,9 +45,7 @@ def test_folder_in_natural_order_with_names(tmp_path: Path) -> None:
     assert all(not r.face_present for r in records)  # flat grey: no face, and the run still names its frames
 
 
-def test_unreadable_image_warns_on_stderr_once_per_file(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_unreadable_image_warns_on_stderr_once_per_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Through ``hmvfas dms``: each corrupt file named once on stderr (not only in summary.json), also when
     --loop passes over it again; the summary lists the same files once."""
     import itertools

@@ -121,7 +121,9 @@ def test_full_disk_summary_counts_the_rows_kept(tmp_path: Path) -> None:
     fh.close()
     row_bytes = len(",".join(str(v) for v in _record(frame_index=10).to_row().values())) + 1
     # room for about 3.5 more rows; the 8 KiB text buffer holds far more, so the writes succeed until a flush
-    buffered = io.TextIOWrapper(io.BufferedWriter(_FullRaw(w._work, int(3.5 * row_bytes))), encoding="utf-8", newline="")
+    buffered = io.TextIOWrapper(
+        io.BufferedWriter(_FullRaw(w._work, int(3.5 * row_bytes))), encoding="utf-8", newline=""
+    )
     w._fh = buffered
     w._csv = csv.DictWriter(buffered, fieldnames=list(COLUMNS), lineterminator="\n")
     _fill(w, 10, 15)  # accepted into the buffer: the writer has seen 15 frames
