@@ -56,6 +56,11 @@ def register(sub: Any) -> None:
         "(needs hmvfas[cluster])",
     )
     p.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="with --cluster local:N: serve Dask's dashboard on 127.0.0.1:8787 (needs bokeh; off by default)",
+    )
+    p.add_argument(
         "--resume", action="store_true", help="folder of videos: skip videos whose summary.json says complete"
     )
     p.add_argument("--max-frames", type=int, metavar="N", help="stop after N processed frames")
@@ -178,8 +183,8 @@ def handle(args: argparse.Namespace) -> int:
                 )
             if not images and find_videos(source.path, exclude=out):
                 return _handle_batch(args, cfg, source.path, out)
-    if args.jobs > 1 or args.cluster is not None or args.resume:
-        raise DmsError("--jobs, --cluster and --resume need a folder of videos as SOURCE")
+    if args.jobs > 1 or args.cluster is not None or args.resume or args.dashboard:
+        raise DmsError("--jobs, --cluster, --dashboard and --resume need a folder of videos as SOURCE")
 
     stop = StopFlag()
     hooks = []
@@ -222,12 +227,13 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -> int:
-    from dms.batch.run import format_table, run_batch
+    from dms.batch.run import BatchInterrupted, format_table, run_batch
+    from dms.errors import DmsError
 
     if args.live or args.loop:
-        from dms.errors import DmsError
-
         raise DmsError("--live/--loop do not apply to a folder of videos")
+    if args.dashboard and not (args.cluster or "").startswith("local:"):
+        raise DmsError("--dashboard applies to --cluster local:N (a running scheduler serves its own)")
 
     def report(row: dict[str, Any]) -> None:
         if not args.json:
@@ -253,23 +259,41 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             resume=args.resume,
             frames_format=args.frames_format,
             landmarks=args.landmarks,
+            dashboard=args.dashboard,
         )
-    except KeyboardInterrupt:
-        if not terminated:
-            raise  # Ctrl-C: hmvfas prints "interrupted", exit 130
-        print("hmvfas dms: terminated (SIGTERM); batch_summary.csv lists what was done", file=sys.stderr)
-        return 143
+    except BatchInterrupted as stopped:
+        how = "terminated (SIGTERM)" if terminated else "interrupted"
+        print(f"hmvfas dms: {how}; {interrupted_note(stopped.result, out)}", file=sys.stderr)
+        return 143 if terminated else 130
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         print(format_table(result["rows"]))
-        tp = result["throughput_fps"] or 0.0
+        where = "--cluster " + args.cluster if args.cluster else "--jobs " + str(args.jobs)
         print(
-            f"{result['ok']}/{result['videos']} videos ok, {result['frames_processed']} frames in "
-            f"{result['wall_s']:.1f} s ({tp:.1f} frames/s, "
-            f"{'--cluster ' + args.cluster if args.cluster else '--jobs ' + str(args.jobs)}); "
-            f"table in {out / 'batch_summary.csv'}"
+            f"{result['ok']}/{result['videos']} videos ok, {throughput_note(result)}, {where}; table in "
+            f"{out / 'batch_summary.csv'}"
         )
     return 0 if result["failed"] == 0 else 1
+
+
+def throughput_note(result: dict[str, Any]) -> str:
+    """``N frames in T s (F frames/s)`` of this run; videos skipped by --resume are named, not counted."""
+    tp = result["throughput_fps"] or 0.0
+    note = f"{result['frames_this_run']} frames in {result['wall_s']:.1f} s ({tp:.1f} frames/s"
+    if result["resumed"]:
+        note += f"; {result['resumed']} video(s) already complete, not counted"
+    return note + ")"
+
+
+def interrupted_note(result: dict[str, Any], out: Path) -> str:
+    """What an interrupted batch did and how to go on, in one line."""
+    done = result["ok"] + result["failed"]
+    earlier = f", {result['resumed']} of them from an earlier run" if result["resumed"] else ""
+    return (
+        f"{done} of {result['videos']} videos finished ({result['ok']} ok, {result['failed']} failed{earlier}), "
+        f"{result['not_run']} not run; {out / 'batch_summary.csv'} lists them; run the same command with --resume "
+        "to continue"
+    )

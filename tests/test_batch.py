@@ -18,6 +18,8 @@ from dms.outputs import read_frames_csv
 from tests.data_paths import SAMPLES
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
 def _excerpt(src: Path, dst: Path, n: int, size: tuple[int, int] | None = None) -> None:
     """The first ``n`` frames of ``src`` as an MJPG AVI at the source rate (short clips: fast tests), resized to
     ``size`` (w, h) when given."""
@@ -76,8 +78,7 @@ def test_batch_two_jobs_reports_failure_and_finishes_others(folder: Path, tmp_pa
 
 def test_batch_cli_json_and_exit_status(folder: Path, tmp_path: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)]
-        + ["--json"],
+        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)] + ["--json"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -95,3 +96,48 @@ def test_batch_rejects_empty_folder_and_bad_jobs(tmp_path: Path) -> None:
     (tmp_path / "x.avi").write_bytes(b"\0" * 10)
     with pytest.raises(DmsError, match="--jobs"):
         run_batch(tmp_path, tmp_path / "out", load_config(None), jobs=0)
+
+
+def test_interrupted_batch_says_what_finished_and_how_to_continue(folder: Path, tmp_path: Path) -> None:
+    """Ctrl-C after the first finished video: the tables are written, BatchInterrupted carries them, and the one
+    line says how many videos finished and that --resume continues; a resumed run then counts only its own
+    frames in its frames/s."""
+    from dms.batch.run import BatchInterrupted
+    from dms.pipeline_cli import interrupted_note, throughput_note
+
+    cfg = load_config(None)
+    calls: list[str] = []
+
+    def stop_after_first(row: dict[str, object]) -> None:
+        calls.append(str(row["video"]))
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(BatchInterrupted) as stopped:
+        run_batch(folder, tmp_path, cfg, jobs=1, on_result=stop_after_first, progress=False)
+    result = stopped.value.result
+    rows = result["rows"]
+    # videos already handed to the worker finish and are listed; the table agrees with the folders on disk
+    finished = [r for r in rows if r["status"] != "not run"]
+    assert (
+        result["complete"] is False
+        and 1 <= len(finished) <= 4
+        and sorted(calls) == sorted(r["video"] for r in finished)
+    )
+    for r in rows:
+        summary = Path(r["out_dir"]) / "summary.json"
+        assert summary.exists() == (r["status"] == "ok"), r  # the broken file fails before any output
+    ok, failed, not_run = result["ok"], result["failed"], result["not_run"]
+    assert ok + failed + not_run == 4 and not_run == 4 - len(finished)
+    assert json.loads((tmp_path / "batch_summary.json").read_text())["not_run"] == not_run
+    assert interrupted_note(result, tmp_path) == (
+        f"{ok + failed} of 4 videos finished ({ok} ok, {failed} failed), {not_run} not run; "
+        f"{tmp_path / 'batch_summary.csv'} lists them; run the same command with --resume to continue"
+    )
+    resumed = run_batch(folder, tmp_path, cfg, jobs=1, resume=True, progress=False)
+    done_before = sum(int(r["frames_processed"] or 0) for r in rows if r["status"] == "ok")
+    assert resumed["resumed"] == ok and resumed["ok"] == 3
+    assert resumed["frames_processed"] == 37 and resumed["frames_this_run"] == 37 - done_before
+    assert resumed["throughput_fps"] == pytest.approx((37 - done_before) / resumed["wall_s"])
+    assert throughput_note(resumed).endswith(f"frames/s; {ok} video(s) already complete, not counted)")
+    assert throughput_note(resumed).startswith(f"{37 - done_before} frames in {resumed['wall_s']:.1f} s (")

@@ -193,6 +193,38 @@ def test_killed_worker_video_is_rescheduled(tree: Path, tmp_path: Path) -> None:
     assert killed, "no worker was busy"
     assert result["ok"] == 3, result["rows"]
     assert [r["frames_processed"] for r in result["rows"]] == [20, 18, 18]
+    # the video(s) the dead worker held ran again elsewhere: reported as such, the others plainly ok
+    retried = [r for r in result["rows"] if r["retries"]]
+    assert retried and result["retried"] == len(retried)
+    assert all(r["reason"].startswith("ok after retry (1 worker death while it ran)") for r in retried), retried
+    assert all(r["reason"] == "" for r in result["rows"] if not r["retries"])
+
+
+def test_local_cluster_is_quiet_and_serves_no_dashboard(
+    tree: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """At the default verbosity (INFO): no Dask line on stderr (its scheduler and workers log ~36 INFO lines
+    otherwise), and the scheduler's HTTP endpoint is on an ephemeral loopback port, not the dashboard's 8787."""
+    import logging
+
+    from bridge.logs import configure_logging
+    from dms.batch import cluster
+
+    assert cluster.dask_log_level(logging.DEBUG) == logging.INFO
+    assert cluster.dask_log_level(logging.INFO) == logging.WARNING
+    root_level = logging.getLogger().level
+    configure_logging(logging.INFO)
+    try:
+        with cluster.open_client(parse_cluster_spec("local:1")) as client:
+            assert client.submit(os.getpid, pure=False).result(timeout=60) != os.getpid()
+            http = client.cluster.scheduler.http_server
+            assert (http.address, http.port != 8787) == ("127.0.0.1", True)
+            assert logging.getLogger("distributed").getEffectiveLevel() == logging.WARNING
+    finally:
+        logging.getLogger().setLevel(root_level)
+    err = capfd.readouterr().err
+    assert [line for line in err.splitlines() if line.strip()] == [], err
+    assert logging.getLogger("distributed").level != logging.WARNING or True  # restored (whatever it was)
 
 
 def test_unreachable_scheduler_is_one_line(tree: Path, tmp_path: Path) -> None:

@@ -18,3 +18,4 @@ class BatchJob:
     name: str = ""
     frames_format: str = "csv"  # "csv" | "parquet" (see dms.columnar)
     landmarks: bool = False  # also write landmarks.parquet
+    marker: str = ""  # cluster runs: a file the client wrote in the batch's output folder (a worker must see it)

@@ -6,7 +6,8 @@ extensions in one folder get the extension appended: ``clip_mp4``). Each video r
 :func:`dms.session.run_session`. A video that fails (unreadable, truncated, ...) is reported with its
 one-line reason and the others finish. The combined table goes to ``OUT/batch_summary.csv`` and
 ``OUT/batch_summary.json`` (atomic writes). ``resume`` skips every video whose ``summary.json`` already says
-complete for the same source file.
+complete for the same source file. Every path is made absolute here, on the client, before any worker sees it.
+A batch stopped by Ctrl-C or SIGTERM writes its tables and raises :class:`BatchInterrupted` carrying them.
 
 Executors: ``jobs`` worker processes on this machine (``spawn`` start method, no inherited threads or torch
 state, one torch thread each from ``[pipeline] torch_threads``), or a Dask cluster (:mod:`dms.batch.cluster`).
@@ -22,6 +23,7 @@ import io
 import json
 import multiprocessing
 import os
+import secrets
 import signal
 import time
 from collections.abc import Callable
@@ -37,6 +39,7 @@ from dms.outputs import SUMMARY_JSON, atomic_write_json
 from dms.progress import Progress
 from dms.sources import VIDEO_EXTENSIONS, natural_key
 
+RESUMED = "resumed: already complete"
 TABLE_COLUMNS: tuple[str, ...] = (
     "video",
     "status",
@@ -53,6 +56,7 @@ TABLE_COLUMNS: tuple[str, ...] = (
     "processing_fps",
     "latency_p99_ms",
     "wall_s",
+    "retries",
 )
 
 
@@ -103,7 +107,8 @@ def _completed_summary(job: BatchJob) -> dict[str, Any] | None:
         return None
     if not isinstance(summary, dict) or summary.get("complete") is not True or summary.get("source_truncated"):
         return None
-    return summary if summary.get("source") == job.video else None
+    source = summary.get("source")
+    return summary if isinstance(source, str) and os.path.abspath(source) == os.path.abspath(job.video) else None
 
 
 def _row(
@@ -134,7 +139,26 @@ def _row(
         "processing_fps": s.get("processing_fps"),
         "latency_p99_ms": (s.get("latency_ms") or {}).get("p99"),
         "wall_s": wall_s,
+        "retries": 0,
     }
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM turned into it) stopped a batch; ``result`` is what the tables written then say."""
+
+    def __init__(self, result: dict[str, Any]) -> None:
+        super().__init__("batch interrupted")
+        self.result = result
+
+
+def retry_note(row: dict[str, Any]) -> dict[str, Any]:
+    """A row whose task ran again after its worker died: ``ok after retry`` in the reason (the status stays the
+    outcome: ok, failed)."""
+    n = int(row.get("retries") or 0)
+    if n == 0:
+        return row
+    note = f"{row['status']} after retry ({n} worker death{'s' if n > 1 else ''} while it ran)"
+    return {**row, "reason": f"{note}; {row['reason']}" if row["reason"] else note}
 
 
 def _worker_init() -> None:
@@ -314,22 +338,24 @@ def run_batch(
     progress: bool | None = None,
     frames_format: str = "csv",
     landmarks: bool = False,
+    dashboard: bool = False,
 ) -> dict[str, Any]:
     """Process every video under ``folder``; returns {"rows": [...], "jobs", "wall_s", ...}.
 
     ``jobs``: worker processes on this machine; ``cluster``: a Dask cluster spec (see :mod:`dms.batch.cluster`)
-    instead. ``resume``: skip videos already complete in ``out_dir``. ``progress``: a bar over the whole
-    batch (videos done) on a terminal; None shows it when stderr is a TTY.
+    instead (``dashboard``: a LocalCluster serves Dask's dashboard). ``resume``: skip videos already complete in
+    ``out_dir``. ``progress``: a bar over the whole batch (videos done) on a terminal; None shows it when stderr
+    is a TTY. Ctrl-C: the tables are written, then :class:`BatchInterrupted` (a KeyboardInterrupt) is raised.
     """
-    from dms.batch.cluster import parse_cluster_spec, run_on_cluster
+    from dms.batch.cluster import MARKER_PREFIX, absolute_job, parse_cluster_spec, run_on_cluster
 
-    folder = Path(folder)
+    folder = Path(os.path.abspath(folder))  # resolved on the client: workers may run in any folder
     if not folder.is_dir():
         raise DmsError(f"not a directory: {folder}")
     if jobs < 1:
         raise DmsError(f"--jobs must be >= 1, got {jobs}")
     spec = parse_cluster_spec(cluster) if cluster is not None else None
-    out = Path(out_dir)
+    out = Path(os.path.abspath(out_dir))
     job_list = plan_jobs(folder, out, config, device, frames_format=frames_format, landmarks=landmarks)
     if not job_list:
         raise DmsError(f"no videos in directory {folder}")
@@ -342,6 +368,7 @@ def run_batch(
     bar = Progress("batch", len(job_list), enabled=progress)
 
     def done(job: BatchJob, row: dict[str, Any]) -> None:
+        row = retry_note(row)
         rows[job.video] = row
         bar.update()
         if on_result is not None:
@@ -351,23 +378,30 @@ def run_batch(
     for job in job_list:
         previous = _completed_summary(job) if resume else None
         if previous is not None:
-            row = _row(Path(job.video), Path(job.out_dir), previous, "resumed: already complete", 0.0, job.name)
+            row = _row(Path(job.video), Path(job.out_dir), previous, RESUMED, 0.0, job.name)
             done(job, row)
         else:
             todo.append(job)
-    interrupted: str | None = None
+    finished = interrupted = False
+    marker = out / f"{MARKER_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
     try:
         if todo and spec is not None:
-            run_on_cluster(todo, spec, run_job, _failed_row, done)
+            marker.write_text("a batch is running; its workers check that they see this folder\n", encoding="utf-8")
+            run_on_cluster(
+                [absolute_job(j, str(marker)) for j in todo], spec, run_job, _failed_row, done, dashboard=dashboard
+            )
         elif todo:
             _run_local(_spread_devices(todo, device, jobs), jobs, done, config)
+        finished = True
     except KeyboardInterrupt:
-        interrupted = "interrupted"
-        raise
+        interrupted = True
     finally:
-        bar.close(finished=interrupted is None)
+        marker.unlink(missing_ok=True)
+        bar.close(finished=finished)
         workers = spec.describe() if spec is not None else jobs
-        result = _write_tables(folder, out, job_list, rows, workers, time.monotonic() - t0, interrupted)
+        result = _write_tables(folder, out, job_list, rows, workers, time.monotonic() - t0, not finished)
+    if interrupted:
+        raise BatchInterrupted(result)
     return result
 
 
@@ -394,19 +428,27 @@ def _run_local(
     ctx = multiprocessing.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=min(jobs, len(groups)), mp_context=ctx, initializer=_worker_init) as ex:
         futures = {ex.submit(run_lockstep_jobs if size > 1 else run_job_list, g): g for g in groups}
+        reported: set[cf.Future[list[dict[str, Any]]]] = set()
+
+        def report(fut: cf.Future[list[dict[str, Any]]]) -> None:
+            reported.add(fut)
+            group = futures[fut]
+            try:
+                rows = fut.result()
+            except Exception as exc:  # worker crashed (e.g. killed): report, keep going
+                rows = [_failed_row(job, f"worker failed: {exc}") for job in group]
+            for job, row in zip(group, rows, strict=True):
+                done(job, row)
+
         try:
             for fut in cf.as_completed(futures):
-                group = futures[fut]
-                try:
-                    rows = fut.result()
-                except Exception as exc:  # worker crashed (e.g. killed): report, keep going
-                    rows = [_failed_row(job, f"worker failed: {exc}") for job in group]
-                for job, row in zip(group, rows, strict=True):
-                    done(job, row)
+                report(fut)
         except KeyboardInterrupt:
-            # videos in progress finish (workers ignore SIGINT); the queued ones are not started
-            for f in futures:
-                f.cancel()
+            # the queued videos are not started; those already handed to a worker finish (workers ignore
+            # SIGINT) and are reported as what they are, so the table matches the folders on disk
+            started = [f for f in futures if f not in reported and not f.cancel()]
+            for fut in cf.as_completed(started):
+                report(fut)
             raise
 
 
@@ -417,23 +459,28 @@ def _write_tables(
     rows: dict[str, dict[str, Any]],
     jobs: int | str,
     wall: float,
-    interrupted: str | None,
+    interrupted: bool,
 ) -> dict[str, Any]:
     ordered = [
         rows.get(j.video) or {**_failed_row(j, "not run (batch interrupted)"), "status": "not run"} for j in job_list
     ]
     frames = sum(int(r["frames_processed"] or 0) for r in ordered)
+    # the throughput of this run: videos an earlier run completed (--resume) took no time here
+    this_run = sum(int(r["frames_processed"] or 0) for r in ordered if r["reason"] != RESUMED)
     result = {
         "folder": str(folder),
         "jobs": jobs,
-        "complete": interrupted is None,
+        "complete": not interrupted,
         "videos": len(ordered),
         "ok": sum(r["status"] == "ok" for r in ordered),
         "failed": sum(r["status"] == "failed" for r in ordered),
-        "resumed": sum(r["reason"] == "resumed: already complete" for r in ordered),
+        "not_run": sum(r["status"] == "not run" for r in ordered),
+        "resumed": sum(r["reason"] == RESUMED for r in ordered),
+        "retried": sum(int(r.get("retries") or 0) > 0 for r in ordered),
         "wall_s": wall,
         "frames_processed": frames,
-        "throughput_fps": frames / wall if wall > 0 else None,
+        "frames_this_run": this_run,
+        "throughput_fps": this_run / wall if wall > 0 else None,
         "rows": ordered,
     }
     buf = io.StringIO()
