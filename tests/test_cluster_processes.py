@@ -139,7 +139,8 @@ def test_worker_that_cannot_see_the_files_fails_each_video_in_one_line(
     try:
         address = cluster.scheduler()
         # this worker's view of the client's folder is an empty tmpfs: a host without the shared file system
-        cluster.worker("blind", prefix=("unshare", "-m", "sh", "-c", f'mount -t tmpfs tmpfs {client} && exec "$@"', "-"))
+        hide = f'mount -t tmpfs tmpfs {client} && exec "$@"'
+        cluster.worker("blind", prefix=("unshare", "-m", "sh", "-c", hide, "-"))
         cluster.wait_for_workers(address, 1)
         monkeypatch.chdir(client)
         code = cli_main(["dms", "vids", "--cluster", address, "--out", "b_tcp2"])
