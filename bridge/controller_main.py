@@ -165,7 +165,7 @@ def replay_control(
                 log.warning("%s", warning)
         driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger, sink=writer)
         result = run_replay(driver, trace, n_steps, dt, loop_trace=loop_trace)
-    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0)
+    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0, config, duration)
     return _write_results(out, _summary(info, loop, result, dt), writer)
 
 
@@ -249,9 +249,7 @@ def main_control(args: argparse.Namespace) -> int:
         from bridge.status import ControllerStatus
 
         status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
-        driver = StepDriver(
-            loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer
-        )
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer)
         driver.result.waited_for_vision_s = waited
         status.start(driver.result)
         stack.callback(status.close)
@@ -266,7 +264,7 @@ def main_control(args: argparse.Namespace) -> int:
         # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
         sys.setswitchinterval(0.0005)
         result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
-    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
+    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale, args.config, args.duration)
     summary = _summary(info, loop, result, dt)
     # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
     summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
@@ -345,6 +343,8 @@ class _RunInfo:
     reaction_trace: Path | None
     stale_limit_s: float
     time_scale: float
+    config_file: Path | None = None  # --config (the provenance's)
+    duration_s: float | None = None  # --duration, an override of sim.duration_s
 
 
 def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: float) -> dict[str, Any]:
@@ -365,9 +365,19 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             "time_scale": info.time_scale,
             "metrics": _finite_json(metrics),
             "finished_at_wall_s": time.time(),
+            "provenance": _provenance(info, loop),
         }
     )
     return s
+
+
+def _provenance(info: _RunInfo, loop: SharedControlLoop) -> dict[str, Any]:
+    from control.infra.provenance import Invocation
+    from control.provenance import control_provenance, run_inputs
+
+    overrides = () if info.duration_s is None else (f"sim.duration_s={float(info.duration_s)!r}",)
+    invocation = Invocation("control", None if info.config_file is None else str(info.config_file), overrides)
+    return control_provenance(loop.config, invocation, run_inputs(info.scenario, info.reaction_trace))
 
 
 def _finite_json(obj: Any) -> Any:

@@ -194,6 +194,7 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
     """OUT/summary.json (how the run ended, the vision restarts), the result lines of the outputs that exist,
     the one-line reason of a failed run last; returns the exit status."""
     from control.infra.atomic import atomic_write
+    from control.infra.provenance import Invocation, build_provenance
 
     control_ok = _written_since(out / "control" / "summary.json", t_start_wall_s)
     visions = [vision_folder(i) for i in range(outcome.vision_instances)]
@@ -210,6 +211,8 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
         "restarts": [asdict(r) for r in outcome.restarts],
         "started_at_wall_s": t_start_wall_s,
         "finished_at_wall_s": time.time(),
+        # the run's own provenance; its processes' (configuration, inputs, models) are in control/ and vision*/
+        "provenance": build_provenance(Invocation("run"), config={}, inputs=[]),
     }
     atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if control_ok:

@@ -127,6 +127,7 @@ def main_vision(args: argparse.Namespace) -> int:
     from bridge.recording import config_from_args
     from bridge.status import zenoh_peers
     from bridge.zsession import build_config, describe_endpoints
+    from control.infra.provenance import Invocation
     from control.infra.statusline import StatusLine
     from dms.config import load_config
     from dms.live_status import LiveStatus
@@ -160,9 +161,7 @@ def main_vision(args: argparse.Namespace) -> int:
         report = MatchReport(keys.driver_state(vehicle), where)
         stack.callback(report.close)
         pub = stack.enter_context(
-            VisionPublisher(
-                session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching
-            )
+            VisionPublisher(session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching)
         )
         log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
         report.start(pub.matched)
@@ -187,6 +186,7 @@ def main_vision(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             hooks=[PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat), LiveStatus(line, extra)],
             info={"vehicle": vehicle},
+            invocation=Invocation("vision", None if args.config is None else str(args.config)),
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""
     log.info(

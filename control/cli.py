@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from control.errors import ControlError
+from control.infra.provenance import Invocation
 from control.types import MODES, TRACE_STARTS, gain_names
 
 if TYPE_CHECKING:
@@ -204,7 +205,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             print(f"hmvfas simulate: warning: {sc.warning}", file=sys.stderr)
     out = Path(args.out) if args.out else None
     try:
-        return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
+        from control.provenance import run_inputs
+
+        invocation = Invocation("simulate", None if args.config is None else str(args.config), tuple(args.sets))
+        inputs = run_inputs(args.scenario, args.reaction_trace)
+        return simulate(
+            cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json, invocation=invocation, inputs=inputs
+        )
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
         from control.infra.outputs import OutputWriteError, describe_os_error
 
@@ -219,9 +226,12 @@ def simulate(
     *,
     plots: bool = True,
     as_json: bool = False,
+    invocation: Invocation | None = None,
+    inputs: Sequence[dict[str, Any]] = (),
 ) -> int:
     """``hmvfas simulate`` as a function: every scenario with every controller; the table (or JSON) on stdout,
-    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status."""
+    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json`` (``{"runs": [one object per run],
+    "provenance": ...}``; ``invocation`` and ``inputs`` go into the provenance). Returns the exit status."""
     from control import report
     from control.csvio import write_csv_atomic
     from control.infra.atomic import atomic_write
@@ -257,7 +267,11 @@ def simulate(
     text = report.table(metrics)
     if out is not None:
         atomic_write(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
-        atomic_write(out / "summary.json", report.to_json(metrics) + "\n")
+        from control.provenance import control_provenance
+
+        provenance = control_provenance(cfg, invocation or Invocation("simulate"), inputs)
+        summary = {"runs": [m.to_json() for m in metrics], "provenance": provenance}
+        atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if as_json:
         print(report.to_json(metrics))
     else:

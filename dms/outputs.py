@@ -34,6 +34,7 @@ import numpy as np
 
 from control.infra.atomic import atomic_target, atomic_write, commit
 from control.infra.outputs import OutputWriteError, describe_os_error
+from control.infra.provenance import PROVENANCE_KEY
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
@@ -216,8 +217,10 @@ class RunWriter:
             raise DmsError(f"unknown frames format {frames_format!r}; use one of {', '.join(FRAME_FORMATS)}")
         self.frames_format = frames_format
         self.info["frames_file"] = FRAMES_CSV if frames_format == "csv" else "frames.parquet"
-        self._parquet = FramesParquetWriter(self.out_dir) if frames_format == "parquet" else None
-        self._landmarks = LandmarksWriter(self.out_dir) if landmarks else None
+        # what produced the run (dms.provenance), kept last in summary.json and in the Parquet files' metadata
+        self.provenance: dict[str, Any] | None = self.info.pop(PROVENANCE_KEY, None)
+        self._parquet = FramesParquetWriter(self.out_dir, self.provenance) if frames_format == "parquet" else None
+        self._landmarks = LandmarksWriter(self.out_dir, self.provenance) if landmarks else None
         if landmarks:
             self.info["landmarks_file"] = "landmarks.parquet"
         self._work = self.out_dir / f".{FRAMES_CSV}.work"
@@ -332,6 +335,8 @@ class RunWriter:
             }
         )
         out.update(self.extra)
+        if self.provenance is not None:
+            out[PROVENANCE_KEY] = self.provenance
         return out
 
     def close(self, *, complete: bool) -> None:

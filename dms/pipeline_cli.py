@@ -13,6 +13,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from control.infra.provenance import Invocation
+
 DESCRIPTION = """\
 Driver monitoring over SOURCE: a video file (anything OpenCV's FFmpeg reads), a folder of images, a camera
 index (a bare integer: 0, 1, ...), or a folder of videos (batch, searched recursively: one result folder per
@@ -166,6 +168,7 @@ def handle(args: argparse.Namespace) -> int:
         raise DmsError(f"--max-frames must be >= 1, got {args.max_frames}")
     source = parse_source(args.source, args.camera)
     cfg = load_config(args.config, args.sets)
+    invocation = Invocation("dms", None if args.config is None else str(args.config), tuple(args.sets))
     out = args.out if args.out is not None else Path("out") / "dms" / source.stem
     problem = output_dir_problem(out)
     if problem is not None:  # refused before any frame is read
@@ -182,7 +185,7 @@ def handle(args: argparse.Namespace) -> int:
                     "folder (one stream) or a folder of videos (a batch), not both"
                 )
             if not images and find_videos(source.path, exclude=out):
-                return _handle_batch(args, cfg, source.path, out)
+                return _handle_batch(args, cfg, source.path, out, invocation)
     if args.jobs > 1 or args.cluster is not None or args.resume or args.dashboard:
         raise DmsError("--jobs, --cluster, --dashboard and --resume need a folder of videos as SOURCE")
 
@@ -208,6 +211,7 @@ def handle(args: argparse.Namespace) -> int:
             frames_format=args.frames_format,
             landmarks=args.landmarks,
             hooks=hooks,
+            invocation=invocation,
         )
     summary = result.summary
     assert summary is not None
@@ -226,7 +230,7 @@ def handle(args: argparse.Namespace) -> int:
     return 0
 
 
-def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -> int:
+def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, invocation: Invocation) -> int:
     from dms.batch.run import BatchInterrupted, format_table, run_batch
     from dms.errors import DmsError
 
@@ -260,6 +264,7 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             frames_format=args.frames_format,
             landmarks=args.landmarks,
             dashboard=args.dashboard,
+            invocation=invocation,
         )
     except BatchInterrupted as stopped:
         how = "terminated (SIGTERM)" if terminated else "interrupted"

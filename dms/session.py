@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from control.infra.provenance import Invocation
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.pipeline import DmsPipeline, PipelineItem, open_pipeline_source
@@ -112,6 +113,7 @@ def run_session(
     info: dict[str, Any] | None = None,
     frames_format: str = "csv",
     landmarks: bool = False,
+    invocation: Invocation | None = None,
 ) -> SessionResult:
     """Run the pipeline over ``source`` until it ends, ``stop`` is set or ``max_frames`` frames are done.
 
@@ -119,10 +121,12 @@ def run_session(
     for live sources). ``info`` adds keys to the summary's source description. A hook that raises ends the
     session (outputs closed and marked stopped by the exception's name) and the exception propagates.
     ``frames_format`` "csv" | "parquet" picks ``frames.csv`` or ``frames.parquet``; ``landmarks`` also writes
-    ``landmarks.parquet`` (see :mod:`dms.columnar`).
+    ``landmarks.parquet`` (see :mod:`dms.columnar`). ``invocation`` (command, config file, overrides) goes
+    into the summary's ``provenance`` block (:mod:`dms.provenance`).
     """
     from dms.outputs import RunWriter
     from dms.progress import Progress
+    from dms.provenance import run_provenance
 
     cfg = config if config is not None else load_config(None)
     spec: str | Path | None = source.path
@@ -145,6 +149,10 @@ def run_session(
                 "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
                 **(info or {}),
             }
+            described["provenance"] = run_provenance(
+                cfg, invocation or Invocation("dms"), source=source.path, camera=source.camera,
+                frame_count=src.frame_count_hint,
+            )  # fmt: skip
             writer = RunWriter(
                 Path(out_dir),
                 info=described,

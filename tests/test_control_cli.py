@@ -79,7 +79,8 @@ def test_simulate_table_and_out_dir(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert trace.shape[0] == 10001 and {"gap_m", "eta", "xi0", "failsafe"} <= names
     assert {"sim_time_s", "a_machine_mps2", "a_applied_mps2", "speed_mps", "lead_speed_mps"} <= names
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary) == 2 and (out / "table.txt").exists()
+    assert len(summary["runs"]) == 2 and (out / "table.txt").exists()
+    assert summary["provenance"]["command"] == "simulate" and summary["provenance"]["config"]["sim"]["dt_s"] > 0
     assert not list(out.glob(".*tmp"))  # no temp files left behind
 
 

@@ -4,7 +4,8 @@ Layout of this subpackage (below the process entry points it calls, never import
 
 - ``bridge.cli`` (here): :func:`main` (the console script) and :func:`build_parser`;
 - :mod:`bridge.cli.commands`: the bridge's sub-commands ``control``, ``vision``, ``run``, ``router``;
-- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser).
+- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser);
+- :mod:`bridge.cli.info`: ``hmvfas info OUT``, the provenance of an output folder.
 
 Each package exposes ``register(subparsers)`` in its ``cli`` module (``control.cli``, ``dms.cli``); a
 registered sub-command sets ``func(args) -> int``. Heavy imports (torch, zenoh, rerun) happen inside the
@@ -42,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         "-q", "--quiet", action="count", default=0, help="fewer diagnostics: -q warnings and errors, -qq errors only"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from bridge.cli import commands, demo
+    from bridge.cli import commands, demo, info
     from control import cli as control_cli
     from dms import cli as dms_cli
 
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     dms_cli.register(sub)
     commands.register(sub)
     demo.register(sub)
+    info.register(sub)
     return parser
 
 
@@ -136,8 +138,10 @@ class _StopSignals:
         """Print the one line and return 130 (SIGINT) or 143 (SIGTERM)."""
         term = terminated or self.received == signal.SIGTERM
         who = f"hmvfas {command}" if command else "hmvfas"
-        what = ("terminated (SIGTERM)" if term else "interrupted") if command else (
-            "terminated while starting" if term else "interrupted while starting"
+        what = (
+            ("terminated (SIGTERM)" if term else "interrupted")
+            if command
+            else ("terminated while starting" if term else "interrupted while starting")
         )
         print(f"{who}: {what}", file=sys.stderr)
         return 143 if term else 130

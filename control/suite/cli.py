@@ -127,7 +127,12 @@ def cmd_run(args: argparse.Namespace) -> int:
             plot_result(res, args.out / f"{sc.name}.png")
     text = table(results)
     if args.out is not None:
-        atomic_write(args.out / "summary.json", to_json(results, controller) + "\n")
+        from control.infra.provenance import Invocation
+        from control.provenance import control_provenance
+
+        invocation = Invocation("scenarios run", None if args.config is None else str(args.config), tuple(args.sets))
+        provenance = control_provenance(cfg, invocation)
+        atomic_write(args.out / "summary.json", to_json(results, controller, provenance) + "\n")
         atomic_write(args.out / "table.txt", text + "\n")
     if args.json:
         print(to_json(results, controller))

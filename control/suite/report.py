@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from typing import Any
 
 from control.suite.runner import ScenarioResult, to_dict
 
@@ -54,13 +55,14 @@ def table(results: Sequence[ScenarioResult]) -> str:
     return "\n".join(lines)
 
 
-def to_json(results: Sequence[ScenarioResult], controller: str) -> str:
-    return json.dumps(
-        {
-            "controller": controller,
-            "passed": sum(r.passed for r in results),
-            "failed": sum(not r.passed for r in results),
-            "scenarios": [to_dict(r) for r in results],
-        },
-        indent=2,
-    )
+def to_json(results: Sequence[ScenarioResult], controller: str, provenance: dict[str, Any] | None = None) -> str:
+    """The suite's results as JSON (``--json``; ``summary.json`` adds the ``provenance`` block)."""
+    data: dict[str, Any] = {
+        "controller": controller,
+        "passed": sum(r.passed for r in results),
+        "failed": sum(not r.passed for r in results),
+        "scenarios": [to_dict(r) for r in results],
+    }
+    if provenance is not None:
+        data["provenance"] = provenance
+    return json.dumps(data, indent=2)

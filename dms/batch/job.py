@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from control.infra.provenance import Invocation
 from dms.config import DmsConfig
 
 
@@ -18,4 +19,5 @@ class BatchJob:
     name: str = ""
     frames_format: str = "csv"  # "csv" | "parquet" (see dms.columnar)
     landmarks: bool = False  # also write landmarks.parquet
+    invocation: Invocation | None = None  # the command line's config file and --set overrides (provenance)
     marker: str = ""  # cluster runs: a file the client wrote in the batch's output folder (a worker must see it)

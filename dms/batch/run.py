@@ -32,6 +32,7 @@ from typing import Any
 
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error
+from control.infra.provenance import Invocation
 from dms.batch.job import BatchJob
 from dms.config import DmsConfig
 from dms.errors import DmsError
@@ -85,6 +86,7 @@ def plan_jobs(
     *,
     frames_format: str = "csv",
     landmarks: bool = False,
+    invocation: Invocation | None = None,
 ) -> list[BatchJob]:
     """One job per video under ``folder``, each with its own output folder under ``out`` (no collisions)."""
     jobs: list[BatchJob] = []
@@ -95,7 +97,9 @@ def plan_jobs(
         if key in taken:
             key = f"{key}_{video.suffix.lstrip('.').lower()}"
         taken.add(key)
-        jobs.append(BatchJob(str(video), str(out / key), config, device, rel.as_posix(), frames_format, landmarks))
+        jobs.append(
+            BatchJob(str(video), str(out / key), config, device, rel.as_posix(), frames_format, landmarks, invocation)
+        )
     return jobs
 
 
@@ -253,6 +257,7 @@ def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, An
             frames_format=job.frames_format,
             landmarks=job.landmarks,
             info={"face_batch_videos": batch_videos},
+            invocation=job.invocation,
         )
         summary = result.summary
         assert summary is not None  # an output folder was given
@@ -339,6 +344,7 @@ def run_batch(
     frames_format: str = "csv",
     landmarks: bool = False,
     dashboard: bool = False,
+    invocation: Invocation | None = None,
 ) -> dict[str, Any]:
     """Process every video under ``folder``; returns {"rows": [...], "jobs", "wall_s", ...}.
 
@@ -346,6 +352,8 @@ def run_batch(
     instead (``dashboard``: a LocalCluster serves Dask's dashboard). ``resume``: skip videos already complete in
     ``out_dir``. ``progress``: a bar over the whole batch (videos done) on a terminal; None shows it when stderr
     is a TTY. Ctrl-C: the tables are written, then :class:`BatchInterrupted` (a KeyboardInterrupt) is raised.
+    ``invocation``: the command line's config file and overrides, in every summary's ``provenance`` and in
+    ``batch_summary.json``'s.
     """
     from dms.batch.cluster import MARKER_PREFIX, absolute_job, parse_cluster_spec, run_on_cluster
 
@@ -356,7 +364,10 @@ def run_batch(
         raise DmsError(f"--jobs must be >= 1, got {jobs}")
     spec = parse_cluster_spec(cluster) if cluster is not None else None
     out = Path(os.path.abspath(out_dir))
-    job_list = plan_jobs(folder, out, config, device, frames_format=frames_format, landmarks=landmarks)
+    invocation = invocation or Invocation("dms")
+    job_list = plan_jobs(
+        folder, out, config, device, frames_format=frames_format, landmarks=landmarks, invocation=invocation
+    )
     if not job_list:
         raise DmsError(f"no videos in directory {folder}")
     try:
@@ -399,10 +410,21 @@ def run_batch(
         marker.unlink(missing_ok=True)
         bar.close(finished=finished)
         workers = spec.describe() if spec is not None else jobs
-        result = _write_tables(folder, out, job_list, rows, workers, time.monotonic() - t0, not finished)
+        provenance = batch_provenance(config, invocation, folder, len(job_list))
+        result = _write_tables(folder, out, job_list, rows, workers, time.monotonic() - t0, not finished, provenance)
     if interrupted:
         raise BatchInterrupted(result)
     return result
+
+
+def batch_provenance(config: DmsConfig, invocation: Invocation, folder: Path, videos: int) -> dict[str, Any]:
+    """``batch_summary.json``'s provenance: the batch's configuration and models, the folder as its input (each
+    video's own identity is in its ``summary.json``)."""
+    from dms.provenance import run_provenance
+
+    block = run_provenance(config, invocation, source=None)
+    block["inputs"] = [{"path": str(folder), "kind": "folder of videos", "videos": videos}]
+    return block
 
 
 def lockstep_groups(job_list: list[BatchJob], jobs: int, batch_videos: int) -> list[list[BatchJob]]:
@@ -460,6 +482,7 @@ def _write_tables(
     jobs: int | str,
     wall: float,
     interrupted: bool,
+    provenance: dict[str, Any],
 ) -> dict[str, Any]:
     ordered = [
         rows.get(j.video) or {**_failed_row(j, "not run (batch interrupted)"), "status": "not run"} for j in job_list
@@ -482,6 +505,7 @@ def _write_tables(
         "frames_this_run": this_run,
         "throughput_fps": this_run / wall if wall > 0 else None,
         "rows": ordered,
+        "provenance": provenance,
     }
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(TABLE_COLUMNS), lineterminator="\n")
