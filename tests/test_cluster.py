@@ -233,3 +233,31 @@ def test_unreachable_scheduler_is_one_line(tree: Path, tmp_path: Path) -> None:
     with pytest.raises(DmsError, match="cannot reach the Dask scheduler tcp://127.0.0.1:9"):
         with cluster.open_client(parse_cluster_spec("tcp://127.0.0.1:9"), timeout_s=2):
             pass
+
+
+def test_batch_provenance_and_info(
+    tree: Path, serial: tuple[Path, dict[str, object]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """batch_summary.json names the folder and the configuration; each video's summary.json its own file; hmvfas
+    info prints the batch once and, for each video, only its input (the rest is the same)."""
+    import hashlib
+
+    from bridge.cli import main as cli_main
+
+    out, result = serial
+    prov = result["provenance"]
+    assert isinstance(prov, dict) and prov["inputs"] == [{"path": str(tree), "kind": "folder of videos", "videos": 3}]
+    on_disk = json.loads((out / "batch_summary.json").read_text())["provenance"]
+    assert on_disk == prov
+    video = json.loads((out / "top" / "summary.json").read_text())["provenance"]["inputs"][0]
+    blob = (tree / "top.avi").read_bytes()
+    assert (
+        video["path"] == str(tree / "top.avi")
+        and video["sha256_first_mib"] == hashlib.sha256(blob[: 1 << 20]).hexdigest()
+    )
+    assert video["frame_count"] == 18
+    assert cli_main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("batch_summary.json:\n  produced by: hmvfas ")
+    assert text.count("(version, configuration, models and runtime as above)") == 3
+    assert f"top/summary.json:\n  input:       {tree / 'top.avi'} ({len(blob)} bytes" in text

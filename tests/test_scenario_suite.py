@@ -160,7 +160,9 @@ def test_cli_run_writes_table_json_and_timelines(tmp_path: Path, capsys: pytest.
     unr = data["scenarios"][0]
     assert unr["end_mode"] == "held_stop" and unr["end_hazard"] and unr["end_speed_mps"] == 0.0
     assert unr["transitions"][0] == {"t_s": 16.0, "from": "normal", "to": "mrm", "reason": "unresponsive driver"}
-    assert json.loads((tmp_path / "summary.json").read_text()) == data
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    provenance = on_disk.pop("provenance")  # the file also says what produced it
+    assert on_disk == data and provenance["command"] == "scenarios run" and provenance["inputs"] == []
     assert "1/1 scenarios passed" in (tmp_path / "table.txt").read_text()
     assert (tmp_path / "unresponsive.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tmp_path.glob(".*"))  # no temporary files left
