@@ -144,3 +144,29 @@ def test_interrupted_parquet_run_keeps_its_rows(tmp_path: Path) -> None:
 def test_unknown_format_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(DmsError, match="unknown frames format 'xlsx'"):
         RunWriter(tmp_path, frames_format="xlsx")
+
+
+def test_landmarks_file_of_the_flat_layout_still_reads(tmp_path: Path) -> None:
+    """A landmarks.parquet written before the fixed-size points (landmarks/1: flat float lists) gives the same
+    arrays."""
+    import pyarrow.parquet as pq
+
+    pts = np.arange(12, dtype=np.float32).reshape(4, 3)
+    old = pa.schema(
+        [
+            pa.field("frame_index", pa.int64()),
+            pa.field("timestamp_s", pa.float64()),
+            pa.field("face_present", pa.bool_()),
+            *(pa.field(f"box_{c}_px", pa.float64()) for c in ("x0", "y0", "x1", "y1")),
+            pa.field("landmark_count", pa.int32()),
+            pa.field("landmarks_px", pa.list_(pa.float32())),
+            pa.field("iris_px", pa.list_(pa.float32())),
+        ]
+    )
+    row = {"frame_index": 0, "timestamp_s": 0.0, "face_present": True, "box_x0_px": 1.0, "box_y0_px": 2.0}
+    row |= {"box_x1_px": 3.0, "box_y1_px": 4.0, "landmark_count": 4, "landmarks_px": pts.reshape(-1).tolist()}
+    row |= {"iris_px": [5.0, 6.0, 7.0, 8.0]}
+    pq.write_table(pa.Table.from_pylist([row], schema=old), tmp_path / "old.parquet")
+    (back,) = list(read_landmarks(tmp_path / "old.parquet"))
+    np.testing.assert_array_equal(back.landmarks_px, pts)
+    np.testing.assert_array_equal(back.iris_px, np.array([[5, 6], [7, 8]], np.float32))
