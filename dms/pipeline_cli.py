@@ -236,8 +236,12 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, i
 
     if args.live or args.loop:
         raise DmsError("--live/--loop do not apply to a folder of videos")
-    if args.dashboard and not (args.cluster or "").startswith("local:"):
-        raise DmsError("--dashboard applies to --cluster local:N (a running scheduler serves its own)")
+    if args.dashboard:
+        from dms.batch.cluster import require_bokeh
+
+        if not (args.cluster or "").startswith("local:"):
+            raise DmsError("--dashboard applies to --cluster local:N (a running scheduler serves its own)")
+        require_bokeh()  # before any output is written
 
     def report(row: dict[str, Any]) -> None:
         if not args.json:

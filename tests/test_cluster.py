@@ -261,3 +261,18 @@ def test_batch_provenance_and_info(
     assert text.startswith("batch_summary.json:\n  produced by: hmvfas ")
     assert text.count("(version, configuration, models and runtime as above)") == 3
     assert f"top/summary.json:\n  input:       {tree / 'top.avi'} ({len(blob)} bytes" in text
+
+
+def test_dashboard_option_is_checked_before_any_work(
+    tree: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from bridge.cli import main as cli_main
+
+    assert cli_main(["dms", str(tree), "--out", str(tmp_path / "a"), "--dashboard"]) == 2
+    assert "--dashboard applies to --cluster local:N" in capsys.readouterr().err
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        assert cli_main(["dms", str(tree), "--out", str(tmp_path / "b"), "--cluster", "local:1", "--dashboard"]) == 2
+        assert "--dashboard needs bokeh" in capsys.readouterr().err
+        assert not (tmp_path / "b").exists()  # refused before any output

@@ -126,7 +126,7 @@ def open_client(spec: ClusterSpec, *, timeout_s: float = 30.0, dashboard: bool =
         try:
             if spec.kind == "local":
                 if dashboard:
-                    _require_bokeh()
+                    require_bokeh()
                 cluster = distributed.LocalCluster(
                     n_workers=spec.workers,
                     threads_per_worker=1,
@@ -156,7 +156,8 @@ def open_client(spec: ClusterSpec, *, timeout_s: float = 30.0, dashboard: bool =
                 cluster.close()
 
 
-def _require_bokeh() -> None:
+def require_bokeh() -> None:
+    """DmsError (one line) unless bokeh, which Dask's dashboard needs, is installed."""
     try:
         import bokeh  # noqa: F401
     except ImportError as exc:
