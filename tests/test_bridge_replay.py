@@ -3,6 +3,7 @@ determinism, and equivalence with a hand-stepped control loop."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import subprocess
@@ -133,6 +134,14 @@ def test_cli_replay_of_frames_csv(tmp_path: Path) -> None:
     assert s["failsafe_steps"] == 100 + 100
     assert math.isclose(s["failsafe_time_s"], 2.0)
     assert "covers 4.00 s, the scenario runs to t = 4.99 s" in p.stderr
+    # provenance: the replayed trace identified by its bytes, --duration recorded as the override it is
+    prov = s["provenance"]
+    assert prov["command"] == "control" and prov["overrides"] == ["sim.duration_s=5.0"]
+    assert prov["config_changed"] == {"sim.duration_s": {"value": 5.0, "default": 100.0}}
+    (trace,) = prov["inputs"]
+    blob = csv_path.read_bytes()
+    assert trace["role"] == "reaction-time trace" and trace["size_bytes"] == len(blob)
+    assert trace["sha256_first_mib"] == hashlib.sha256(blob[: 1 << 20]).hexdigest()
 
 
 def test_cli_bad_trace_is_one_line_error(tmp_path: Path) -> None:
