@@ -141,3 +141,45 @@ def test_interrupted_batch_says_what_finished_and_how_to_continue(folder: Path, 
     assert resumed["throughput_fps"] == pytest.approx((37 - done_before) / resumed["wall_s"])
     assert throughput_note(resumed).endswith(f"frames/s; {ok} video(s) already complete, not counted)")
     assert throughput_note(resumed).startswith(f"{37 - done_before} frames in {resumed['wall_s']:.1f} s (")
+
+
+def test_ctrl_c_on_a_batch_says_how_far_it_got(tmp_path: Path) -> None:
+    """SIGINT to ``hmvfas dms FOLDER`` after its first video: exit 130 and one line naming what finished and
+    --resume (not a bare "interrupted"); the table agrees."""
+    import os
+    import signal
+
+    folder = tmp_path / "vids"
+    folder.mkdir()
+    for i in range(6):
+        _excerpt(SAMPLES / "bbaf2n.mpg", folder / f"v{i}.avi", 75)
+    out = tmp_path / "out"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert p.stderr is not None
+        lines = []
+        for line in p.stderr:  # the first finished video's line, then Ctrl-C
+            lines.append(line)
+            if line.startswith("  v0.avi: "):
+                os.kill(p.pid, signal.SIGINT)
+                break
+        rest = p.communicate(timeout=300)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, "".join(lines) + rest
+    last = rest.strip().splitlines()[-1]
+    table = json.loads((out / "batch_summary.json").read_text())
+    ok, not_run = table["ok"], table["not_run"]
+    assert 1 <= ok < 6 and ok + not_run == 6, last
+    assert last == (
+        f"hmvfas dms: interrupted; {ok} of 6 videos finished ({ok} ok, 0 failed), {not_run} not run; "
+        f"{out / 'batch_summary.csv'} lists them; run the same command with --resume to continue"
+    )
