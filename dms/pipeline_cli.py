@@ -245,8 +245,7 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, i
 
     def report(row: dict[str, Any]) -> None:
         if not args.json:
-            tail = f" ({row['reason']})" if row["reason"] else ""
-            print(f"  {row['video']}: {row['status']}{tail}", file=sys.stderr, flush=True)
+            print(f"  {row['video']}: {row_outcome(row)}", file=sys.stderr, flush=True)
 
     terminated: list[bool] = []
 
@@ -286,6 +285,16 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, i
             f"{out / 'batch_summary.csv'}"
         )
     return 0 if result["failed"] == 0 else 1
+
+
+def row_outcome(row: dict[str, Any]) -> str:
+    """``ok``, ``failed (reason)``, ``ok after retry (1 worker death while it ran)``, ..."""
+    from dms.batch.run import RETRY_NOTE
+
+    reason = str(row["reason"])
+    if reason.startswith(RETRY_NOTE):
+        return f"{row['status']} {reason}"
+    return f"{row['status']} ({reason})" if reason else str(row["status"])
 
 
 def throughput_note(result: dict[str, Any]) -> str:

@@ -22,6 +22,7 @@ from dms.batch.run import find_videos, natural_key, plan_jobs, printable_path, r
 from dms.config import load_config
 from dms.errors import DmsError
 from dms.outputs import read_frames_csv
+from dms.pipeline_cli import row_outcome
 from dms.records import PER_FRAME_COLUMNS
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_videos"
@@ -196,7 +197,7 @@ def test_killed_worker_video_is_rescheduled(tree: Path, tmp_path: Path) -> None:
     # the video(s) the dead worker held ran again elsewhere: reported as such, the others plainly ok
     retried = [r for r in result["rows"] if r["retries"]]
     assert retried and result["retried"] == len(retried)
-    assert all(r["reason"].startswith("ok after retry (1 worker death while it ran)") for r in retried), retried
+    assert all(row_outcome(r) == "ok after retry (1 worker death while it ran)" for r in retried), retried
     assert all(r["reason"] == "" for r in result["rows"] if not r["retries"])
 
 

@@ -147,7 +147,7 @@ def open_client(spec: ClusterSpec, *, timeout_s: float = 30.0, dashboard: bool =
                 cluster.close()
             raise DmsError(f"cannot reach the {spec.describe()}: {exc}") from exc
         if dashboard:
-            logging.getLogger(__name__).warning("Dask dashboard: %s", client.dashboard_link)
+            logging.getLogger(__name__).info("Dask dashboard: %s", client.dashboard_link)
         try:
             yield client
         finally:

@@ -155,13 +155,16 @@ class BatchInterrupted(KeyboardInterrupt):
         self.result = result
 
 
+RETRY_NOTE = "after retry"
+
+
 def retry_note(row: dict[str, Any]) -> dict[str, Any]:
-    """A row whose task ran again after its worker died: ``ok after retry`` in the reason (the status stays the
-    outcome: ok, failed)."""
+    """A row whose task ran again after its worker died: its reason starts ``after retry (N worker death(s) while
+    it ran)``, so the batch reports ``ok after retry`` (the status stays the outcome: ok, failed)."""
     n = int(row.get("retries") or 0)
     if n == 0:
         return row
-    note = f"{row['status']} after retry ({n} worker death{'s' if n > 1 else ''} while it ran)"
+    note = f"{RETRY_NOTE} ({n} worker death{'s' if n > 1 else ''} while it ran)"
     return {**row, "reason": f"{note}; {row['reason']}" if row["reason"] else note}
 
 
