@@ -50,6 +50,20 @@ ROW_GROUP_ROWS = 4096
 FRAMES_FORMAT = "frames/1"
 LANDMARKS_FORMAT = "landmarks/2"  # 2: landmarks_px and iris_px as lists of fixed-size points (1: flat lists)
 _UNIT_SUFFIXES: tuple[tuple[str, str], ...] = (("_ms", "ms"), ("_s", "s"), ("_deg", "deg"), ("_px", "px"))
+# frames.parquet descriptions of the FrameRecord fields that carry no comment of their own
+RECORD_DOCS_FALLBACK: dict[str, str] = {
+    "face_present": "the face stage found the driver's face in this frame",
+    "efv_right": "eye feature value (eye aspect ratio) of the subject's right eye",
+    "yaw_deg": "head yaw, deg (+ = nose towards image right)",
+    "pitch_deg": "head pitch, deg (+ = nose up)",
+    "roll_deg": "head roll, deg (+ = eye line clockwise in the image)",
+    "eye_closed": "the eyes are closed in this frame (temporal state)",
+    "blink_active": "a blink is in progress",
+    "yawn_active": "a yawn is in progress",
+    "long_closure_active": "a long eye closure is in progress",
+    "looking_away": "head yaw or pitch beyond the look-away threshold from the calibrated baseline",
+    "calibrated": "the driver's open-eye level and baselines are calibrated",
+}
 LANDMARK_DOCS: dict[str, str] = {
     "frame_index": "0-based decoded-frame index in the source",
     "timestamp_s": "source clock (container PTS / camera clock), s",
@@ -97,7 +111,7 @@ def record_docs() -> dict[str, str]:
     for tok in tokenize.generate_tokens(io.StringIO(source).readline):
         if tok.type == tokenize.COMMENT and tok.start[0] in line_field:
             docs[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
-    return docs
+    return {**RECORD_DOCS_FALLBACK, **docs}
 
 
 def _field(pa: Any, name: str, kind: Any, *, nullable: bool = True, doc: str = "") -> Any:

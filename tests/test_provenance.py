@@ -136,6 +136,7 @@ def test_parquet_files_describe_themselves(dms_out: Path) -> None:
     assert cols["yaw_deg"]["unit"] == "deg" and cols["perclos"]["unit"] == "1" and cols["face_present"]["unit"] == ""
     assert cols["reaction_time_s"]["description"] == "estimated driver reaction time R, s; None = unknown"
     assert cols["frame_index"]["description"] == "0-based decoded-frame index in the source"
+    assert all(c["description"] for c in cols.values()), [n for n, c in cols.items() if not c["description"]]
     marks = file_metadata(dms_out / "landmarks.parquet")
     assert marks["format"] == "landmarks/2" and marks["columns"]["landmarks_px"]["unit"] == "px"
     table = pq.read_table(dms_out / "landmarks.parquet")
