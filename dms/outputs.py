@@ -282,18 +282,26 @@ class RunWriter:
                 self._fh.flush()
                 target = self.out_dir / FRAMES_CSV
                 if final:
+                    # the summary first: when it does not fit, the work file is still there for the salvage,
+                    # which renames it onto frames.csv (freeing the last copy's space) and then writes a summary
+                    # of exactly the rows kept; frames.csv renamed first would leave the older summary beside it
+                    self._write_summary(complete)
                     self._fh.close()
                     self._fh = None
                     commit(self._work, target)
-                else:
-                    with atomic_target(target) as tmp:
-                        shutil.copyfile(self._work, tmp)
-            atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
-            self.last_summary = self.summary(complete=complete)
-            atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
+                    self._last_ckpt = time.monotonic()
+                    return
+                with atomic_target(target) as tmp:
+                    shutil.copyfile(self._work, tmp)
+            self._write_summary(complete)
         except OSError as exc:
             raise self._fail(exc) from None
         self._last_ckpt = time.monotonic()
+
+    def _write_summary(self, complete: bool) -> None:
+        atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
+        self.last_summary = self.summary(complete=complete)
+        atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
 
     def summary(self, *, complete: bool) -> dict[str, Any]:
         a = self.acc

@@ -138,6 +138,37 @@ def test_full_disk_summary_counts_the_rows_kept(tmp_path: Path) -> None:
     assert f"(13 rows kept in {out / 'frames.csv'})" in str(err.value)
 
 
+def test_final_summary_that_does_not_fit_still_agrees_with_frames(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The last summary.json fails to fit (ENOSPC) at the close: frames.csv and summary.json still agree (the
+    salvage renames the work file, freeing the last copy, then writes the summary of the rows kept)."""
+    import dms.outputs as outputs
+
+    out = tmp_path / "run"
+    w = _writer(out)
+    _fill(w, 0, 10)
+    w.checkpoint(complete=False)  # frames.csv and summary.json: 10 rows
+    _fill(w, 10, 16)
+    real = outputs.atomic_write_json
+    failures: list[Path] = []
+
+    def summary_fails_once(path: Path, obj: Any) -> None:
+        if path.name == "summary.json" and not failures:
+            failures.append(path)
+            raise ENOSPC
+        real(path, obj)
+
+    monkeypatch.setattr(outputs, "atomic_write_json", summary_fails_once)
+    with pytest.raises(OutputWriteError) as err:
+        w.close(complete=True)
+    assert failures and "No space left on device" in str(err.value)
+    rows = read_frames_csv(out / "frames.csv")
+    s = json.loads((out / "summary.json").read_text())
+    assert len(rows) == s["frames_processed"] == 16 and s["complete"] is False
+    assert s["stopped_by"] == "write error"
+
+
 def test_failed_checkpoint_never_deletes_the_work_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "run"
     w = _writer(out)
