@@ -249,7 +249,9 @@ def main_control(args: argparse.Namespace) -> int:
         from bridge.status import ControllerStatus
 
         status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
-        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer)
+        driver = StepDriver(
+            loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer
+        )
         driver.result.waited_for_vision_s = waited
         status.start(driver.result)
         stack.callback(status.close)

@@ -117,10 +117,14 @@ def to_message(
         desired_gap_m=fin(state.desired_gap_m),
         e1_m=fin(state.e1_m),
         e2_mps=fin(state.e2_mps),
-        gains={name: g for name, g in zip(gain_names(len(state.gains)), state.gains, strict=True) if math.isfinite(g)},
+        gains={
+            name: g for name, g in zip(gain_names(len(state.gains)), state.gains, strict=True) if math.isfinite(g)
+        },
         mode=mode,
         reason=reason,
-        estimate_age_s=None if estimate_age_s is None or not math.isfinite(estimate_age_s) else estimate_age_s,
+        estimate_age_s=None
+        if estimate_age_s is None or not math.isfinite(estimate_age_s)
+        else estimate_age_s,
         hazard=state.hazard,
         warning_level=None if condition is None else condition.warning_level,
     )

@@ -76,7 +76,9 @@ class DriverStateReceiver:
         """Declare the state subscriber and the liveliness subscriber (with history) on ``session``."""
         self._subs.append(session.declare_subscriber(keys.driver_state(self.vehicle), self._on_sample))
         self._subs.append(
-            session.liveliness().declare_subscriber(keys.driver_alive(self.vehicle), self._on_liveliness, history=True)
+            session.liveliness().declare_subscriber(
+                keys.driver_alive(self.vehicle), self._on_liveliness, history=True
+            )
         )
 
     def fetch_latest(self, session: Any, timeout_s: float = 0.5) -> bool:
@@ -158,7 +160,9 @@ class DriverStateReceiver:
     def snapshot(self) -> Snapshot:
         with self._lock:
             s = self._s
-            return Snapshot(s.latest, s.latest_recv_s, s.last_valid_recv_s, bool(s.alive_tokens), s.rejects.accepted)
+            return Snapshot(
+                s.latest, s.latest_recv_s, s.last_valid_recv_s, bool(s.alive_tokens), s.rejects.accepted
+            )
 
     def stats(self) -> dict[str, Any]:
         with self._lock:

@@ -161,7 +161,9 @@ def main_vision(args: argparse.Namespace) -> int:
         report = MatchReport(keys.driver_state(vehicle), where)
         stack.callback(report.close)
         pub = stack.enter_context(
-            VisionPublisher(session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching)
+            VisionPublisher(
+                session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching
+            )
         )
         log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
         report.start(pub.matched)

@@ -158,7 +158,8 @@ class SlidingMode:
         ae1 = abs(e1)
         robust = xi[0] + xi[1] * ae1 + xi[2] * ae2
         ha: float = (
-            -(self.k3 * sigma + self.k4 * asig**self.p2 * ss + abs(self.theta * ex * c0) * ss + robust * ss) / km
+            -(self.k3 * sigma + self.k4 * asig**self.p2 * ss + abs(self.theta * ex * c0) * ss + robust * ss)
+            / km
         )
         if not hold:
             dt = self._dt

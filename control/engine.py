@@ -72,7 +72,9 @@ class Engine:
         "v",
     )
 
-    def __init__(self, cfg: ControlConfig, controller: Controller, v0_mps: float, gap0_m: float | None = None) -> None:
+    def __init__(
+        self, cfg: ControlConfig, controller: Controller, v0_mps: float, gap0_m: float | None = None
+    ) -> None:
         p, veh = cfg.idm, cfg.vehicle
         self.dt = cfg.sim.dt_s
         self._s0, self._tg = p.s0_m, p.time_gap_s

@@ -50,7 +50,9 @@ class LeadProfile:
         """Maximal intervals [start, end) of step times with nonzero effective lead acceleration."""
         moving = np.abs(self.a_mps2) > _ACC_EPS
         edges = np.flatnonzero(np.diff(np.concatenate(([0], moving.astype(np.int8), [0]))))
-        return [(float(b * self.dt_s), float(e * self.dt_s)) for b, e in zip(edges[::2], edges[1::2], strict=True)]
+        return [
+            (float(b * self.dt_s), float(e * self.dt_s)) for b, e in zip(edges[::2], edges[1::2], strict=True)
+        ]
 
     def accel_steps(self) -> list[float]:
         """Step times at which the effective lead acceleration changes value."""
@@ -87,7 +89,9 @@ def constant_lead(speed_mps: float, dt_s: float, duration_s: float) -> LeadProfi
     return from_speeds("constant", dt_s, np.full(n + 1, float(speed_mps)))
 
 
-def resample_lead(name: str, t_s: NDArray[np.float64], v_mps: NDArray[np.float64], dt_s: float) -> LeadProfile:
+def resample_lead(
+    name: str, t_s: NDArray[np.float64], v_mps: NDArray[np.float64], dt_s: float
+) -> LeadProfile:
     """Linear interpolation of a sampled lead speed onto the step grid from the first sample time."""
     if t_s.shape[0] < 2:
         raise ControlError(f"lead profile {name}: needs at least two rows")

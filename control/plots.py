@@ -63,9 +63,8 @@ def figure(traces: Sequence[Trace], title: str) -> Figure:
             for ax in (ax_v, ax_s, ax_a, ax_e):
                 ax.axvline(tr.collision_time_s, color=c, lw=0.8, ls=":")
         for i in range(tr.gains.shape[1]):
-            ax_g.plot(
-                t, tr.gains[:, i], lw=1.0, color=c, ls=GAIN_STYLES[i % len(GAIN_STYLES)], label=f"{tr.controller} xi{i}"
-            )
+            ax_g.plot(t, tr.gains[:, i], lw=1.0, color=c, ls=GAIN_STYLES[i % len(GAIN_STYLES)],
+                      label=f"{tr.controller} xi{i}")
     for group in eta_groups(traces):
         first = traces[group[0]]
         label = " = ".join(traces[i].controller for i in group)
@@ -88,18 +87,12 @@ def figure(traces: Sequence[Trace], title: str) -> Figure:
     ax_eta.set_xlabel("t [s]")
     ax_g.set_xlabel("t [s]")
     handles = [
-        Line2D(
-            [],
-            [],
-            color=colour[tr.controller],
-            lw=1.5,
-            label=tr.controller + (f" (collides at {tr.collision_time_s:.1f} s)" if tr.collision else ""),
-        )
+        Line2D([], [], color=colour[tr.controller], lw=1.5,
+               label=tr.controller + (f" (collides at {tr.collision_time_s:.1f} s)" if tr.collision else ""))
         for tr in traces
     ]
-    fig.legend(
-        handles=handles, loc="upper center", ncol=len(handles), fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.965)
-    )
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=9, frameon=False,
+               bbox_to_anchor=(0.5, 0.965))
     fig.suptitle(title)
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.95))
     return fig

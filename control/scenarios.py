@@ -114,7 +114,9 @@ def build_scenarios(
         check_reaction_time(r)
     if scenario == "sudden":
         if reaction_times or reaction_trace is not None:
-            raise ControlError("the sudden scenario defines its own R(t); do not pass --reaction-time/--reaction-trace")
+            raise ControlError(
+                "the sudden scenario defines its own R(t); do not pass --reaction-time/--reaction-trace"
+            )
         return [sudden_scenario(cfg)]
     lead, own = load_lead(scenario, cfg)
     if reaction_trace is not None:

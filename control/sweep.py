@@ -25,7 +25,9 @@ class GridRow:
     rms_jerk_mps3: float
 
 
-def grid(controllers: list[str], r_values: list[float], cfgs: list[ControlConfig], lead: LeadProfile) -> list[GridRow]:
+def grid(
+    controllers: list[str], r_values: list[float], cfgs: list[ControlConfig], lead: LeadProfile
+) -> list[GridRow]:
     """Every (controller, config, R) combination; one vectorised batch per controller."""
     rows: list[GridRow] = []
     for name in controllers:
@@ -96,7 +98,9 @@ def boundary(
     while active and max(hi[ci] - lo[ci] for ci in active) > tol_s:
         frac = np.arange(1, points + 1) / (points + 1)
         rs = np.concatenate([lo[ci] + frac * (hi[ci] - lo[ci]) for ci in active])
-        res = simulate_batch(controller, lead, rs[:, None], [cfgs[ci] for ci in active for _ in range(points)])
+        res = simulate_batch(
+            controller, lead, rs[:, None], [cfgs[ci] for ci in active for _ in range(points)]
+        )
         runs[active] += points
         c = res.collision.reshape(len(active), points)
         for j, ci in enumerate(active):

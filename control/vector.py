@@ -65,7 +65,9 @@ def _reaction_tables(reaction_s: F64, cfgs: list[ControlConfig], driver_only: bo
     eta = np.empty_like(r)
     cfg_rows = cfgs if len(cfgs) == rows else [cfgs[0]] * rows
     if r.size > 400_000:
-        raise ControlError("reaction schedule too large for a batch; use constant R per run or one shared schedule")
+        raise ControlError(
+            "reaction schedule too large for a batch; use constant R per run or one shared schedule"
+        )
     for i in range(rows):
         cfg = cfg_rows[i]
         for j, value in enumerate(r[i].tolist()):

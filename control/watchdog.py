@@ -66,7 +66,9 @@ class Watchdog:
         reaction_time_s: float | None,
         vision_alive: bool,
     ) -> tuple[Mode, str | None]:
-        mode, reason = assess(now_s, last_valid_estimate_time_s, reaction_time_s, vision_alive, self.stale_limit_s)
+        mode, reason = assess(
+            now_s, last_valid_estimate_time_s, reaction_time_s, vision_alive, self.stale_limit_s
+        )
         self.last_transition = None
         if mode != self.mode:
             tr = Transition(now_s, self.mode, mode, reason)

@@ -25,7 +25,9 @@ def render(name: str, done: int, total: int | None, fps: float | None, width: in
         frac = min(1.0, done / total)
         fill = int(round(frac * width))
         eta = format_eta((total - done) / fps if fps else None)
-        return f"{name} |{'#' * fill}{'.' * (width - fill)}| {done}/{total} {100 * frac:3.0f}% {rate} ETA {eta}"
+        return (
+            f"{name} |{'#' * fill}{'.' * (width - fill)}| {done}/{total} {100 * frac:3.0f}% {rate} ETA {eta}"
+        )
     return f"{name} {done} frames {rate}"
 
 

@@ -47,18 +47,8 @@ def main() -> int:
         time.sleep(0.005)
     rec.close()
     s = rec.stats
-    print(
-        json.dumps(
-            {
-                "submitted": s.submitted,
-                "handled": s.handled,
-                "items_dropped": s.items_dropped,
-                "images_dropped": s.images_dropped,
-                "frames": i,
-            }
-        ),
-        flush=True,
-    )
+    print(json.dumps({"submitted": s.submitted, "handled": s.handled, "items_dropped": s.items_dropped,
+                      "images_dropped": s.images_dropped, "frames": i}), flush=True)
     return 130
 
 

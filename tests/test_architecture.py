@@ -78,6 +78,7 @@ def test_leaf_exception_is_only_the_leaf(tmp_path: Path) -> None:
     assert {m for m in imported_modules(src) if not _is_leaf(m)} == {"control"}
 
 
+
 # ------------------------------------------------------------------ modules: the layering inside the packages
 PACKAGES = ("models", "dms", "control", "bridge")
 

@@ -18,8 +18,6 @@ from dms.outputs import read_frames_csv
 from tests.data_paths import SAMPLES
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
 def _excerpt(src: Path, dst: Path, n: int, size: tuple[int, int] | None = None) -> None:
     """The first ``n`` frames of ``src`` as an MJPG AVI at the source rate (short clips: fast tests), resized to
     ``size`` (w, h) when given."""
@@ -78,7 +76,8 @@ def test_batch_two_jobs_reports_failure_and_finishes_others(folder: Path, tmp_pa
 
 def test_batch_cli_json_and_exit_status(folder: Path, tmp_path: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)] + ["--json"],
+        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(tmp_path)]
+        + ["--json"],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -36,7 +36,9 @@ class Procs:
         self.items: list[subprocess.Popen[bytes]] = []
 
     def start(self, *argv: str) -> subprocess.Popen[bytes]:
-        p = subprocess.Popen([sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        p = subprocess.Popen(
+            [sys.executable, *argv], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
         self.items.append(p)
         return p
 
@@ -125,7 +127,9 @@ class ModeWatch:
             if self.mode() == mode:
                 return time.time()
             time.sleep(0.01)
-        raise AssertionError(f"controller did not reach mode {mode!r} within {timeout_s} s (modes {self.modes})")
+        raise AssertionError(
+            f"controller did not reach mode {mode!r} within {timeout_s} s (modes {self.modes})"
+        )
 
     def close(self) -> None:
         self.sub.undeclare()
@@ -179,7 +183,9 @@ def test_vision_killed_hung_and_restarted(procs: Procs, tmp_path: Path) -> None:
         t_back = watch.wait_mode("normal", 15)
         time.sleep(1.0)
         t_stop = time.time()
-        b.send_signal(signal.SIGSTOP)  # the vision process hangs: its link lease (1 s) outlasts the stale limit
+        b.send_signal(
+            signal.SIGSTOP
+        )  # the vision process hangs: its link lease (1 s) outlasts the stale limit
         watch.wait_mode("failsafe", 5)
         time.sleep(0.3)
         b.send_signal(signal.SIGCONT)

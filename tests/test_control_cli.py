@@ -47,7 +47,9 @@ def _err(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
 
 
 def test_simulate_json_keys_and_values(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["simulate", "--reaction-time", "1.2", "2.0", "--controller", "driver,a-ftsmc", "--json"]) == 0
+    assert (
+        main(["simulate", "--reaction-time", "1.2", "2.0", "--controller", "driver,a-ftsmc", "--json"]) == 0
+    )
     data = json.loads(capsys.readouterr().out)
     assert len(data) == 4 and set(JSON_KEYS) == ISSUE_KEYS
     for obj in data:

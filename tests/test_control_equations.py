@@ -126,7 +126,10 @@ def test_aftsmc_first_two_steps_by_hand() -> None:
     # h_a = -(sigma + 0.5 sqrt(sigma) sat + Gamma sat + (0.1 + 0.01*0.4 + 0.05*0.5) sat) / 0.77
     sigma = 0.5 + 0.01 * 0.77 * 5.512468 - math.exp(-0.02) * 0.5
     ss = sigma / 0.3
-    ha = -(sigma + 0.5 * math.sqrt(sigma) * ss + 2 * math.exp(-0.02) * 0.5 * ss + (0.1 + 0.004 + 0.025) * ss) / 0.77
+    ha = (
+        -(sigma + 0.5 * math.sqrt(sigma) * ss + 2 * math.exp(-0.02) * 0.5 * ss + (0.1 + 0.004 + 0.025) * ss)
+        / 0.77
+    )
     hn = -(0.930330 + (1 + 2 * math.exp(-0.005)) + 0.314270) / 0.77
     assert ctl.command(0.01, 0.4, 0.5, 0.77, hold=False) == pytest.approx(ha + hn, abs=1e-5)
     # xi update with sigma < phi: xi_k > floor -> decreases by dt k_k |sigma| reg_k

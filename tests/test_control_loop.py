@@ -90,11 +90,17 @@ def test_watchdog_modes_and_transitions() -> None:
     assert wd.evaluate(0.0, None, None, True) == ("failsafe", "no valid estimate yet")
     assert wd.last_transition is None  # starts in fail-safe
     assert wd.evaluate(1.0, 0.95, 0.8, True) == ("normal", None)
-    assert wd.last_transition is not None and wd.last_transition.message == "left fail-safe: estimate valid again"
+    assert (
+        wd.last_transition is not None
+        and wd.last_transition.message == "left fail-safe: estimate valid again"
+    )
     assert wd.evaluate(1.3, 0.95, 0.8, True) == ("normal", None) and wd.last_transition is None
     mode, reason = wd.evaluate(1.57, 0.95, 0.8, True)
     assert (mode, reason) == ("failsafe", "estimate stale 0.62 s")
-    assert wd.last_transition is not None and wd.last_transition.message == "entered fail-safe: estimate stale 0.62 s"
+    assert (
+        wd.last_transition is not None
+        and wd.last_transition.message == "entered fail-safe: estimate stale 0.62 s"
+    )
     assert wd.evaluate(1.6, 1.59, 0.8, False) == ("failsafe", "vision process not alive")
     assert wd.last_transition is None
     assert assess(2.0, 1.9, math.nan, True, 0.5) == ("failsafe", "reaction time unknown")

@@ -26,7 +26,9 @@ HMVFAS = [sys.executable, "-m", "bridge.cli"]
 
 
 def _run(*args: str | Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*HMVFAS, "dms", *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [*HMVFAS, "dms", *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_help_lists_options() -> None:
@@ -70,7 +72,9 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[Path, str]]:
     }
 
 
-def test_bad_inputs_give_one_line_error_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_inputs_give_one_line_error_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     for name, (path, match) in _bad_inputs(tmp_path).items():
         code = cli_main(["dms", str(path), "--out", str(tmp_path / f"out_{name}")])
         err = capsys.readouterr().err
@@ -112,7 +116,9 @@ def _wait_for_frames(summary: Path, n: int, proc: subprocess.Popen[str], timeout
     raise AssertionError(f"fewer than {n} frames after {timeout_s} s")
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize(
+    ("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"]
+)
 def test_interrupted_run_keeps_finished_frames_and_marks_summary_incomplete(
     tmp_path: Path, sig: signal.Signals, code: int
 ) -> None:

@@ -153,10 +153,7 @@ def test_unknown_cases_never_make_up_a_number(est: FuzzyReactionEstimator) -> No
     """Each unknown case: R None, confidence 0, a reason code and the detail in words."""
     no_face = est.estimate(state(face_present=False), None)
     assert (no_face.reaction_time_s, no_face.reason, no_face.detail, no_face.confidence) == (
-        None,
-        "no_face",
-        "no face",
-        0.0,
+        None, "no_face", "no face", 0.0
     )
     calib = est.estimate(state(calibrated=False, calibration_progress=0.4), FEAT)
     assert (calib.reaction_time_s, calib.reason, calib.detail) == (None, "calibrating", "calibrating (40 %)")
@@ -249,7 +246,9 @@ def test_missing_rule_file() -> None:
 # ---------------------------------------------------------------- temporal stage -> estimator
 
 
-def _drive(signal: Callable[[float], FrameFeatures], duration_s: float, fps: float = 30.0) -> list[float | None]:
+def _drive(
+    signal: Callable[[float], FrameFeatures], duration_s: float, fps: float = 30.0
+) -> list[float | None]:
     from dms.state.temporal import DriverMonitor
 
     mon = DriverMonitor()

@@ -41,10 +41,10 @@ RTOL = 1e-3
 THREADS = 1  # the suite shares two cores; one torch thread avoids OpenMP spinning
 
 
+
 @pytest.fixture(scope="module", autouse=True)
 def _torch_threads() -> None:
     configure_threads(THREADS)  # process-wide, as the pipeline does from [pipeline] torch_threads
-
 
 @pytest.fixture(scope="module")
 def nets() -> tuple[TorchIrisBackend, LiteRtBackend]:
@@ -226,7 +226,9 @@ def _ear(lm: np.ndarray) -> float:
 
 def _closure_ratios(clip: str, refine: bool) -> tuple[list[float], list[FrameResult]]:
     """min EAR inside each labelled blink / median EAR outside all blinks (3 frames margin), and the results."""
-    stage = FaceStage(FaceStageConfig(landmark_model="facemesh", refine_eyes=refine), device="cpu")
+    stage = FaceStage(
+        FaceStageConfig(landmark_model="facemesh", refine_eyes=refine), device="cpu"
+    )
     ears: list[float] = []
     results: list[FrameResult] = []
     res: FrameResult | None = None

@@ -28,6 +28,7 @@ VIDEOS = SAMPLES
 CLIP = VIDEOS / "bbaf2n.mpg"  # frontal GRID speaker, 75 frames at 25 fps
 
 
+
 def _run(source: SourceSpec, out: Path, cfg: DmsConfig, **kwargs: Any) -> dict[str, Any]:
     """The summary.json of one run session into ``out``."""
     summary = run_session(source, cfg, out_dir=out, **kwargs).summary
@@ -111,7 +112,9 @@ def test_default_config_loads_and_round_trips_through_toml() -> None:
 
 def test_user_config_overrides_and_rejects_unknown_keys(tmp_path: Path) -> None:
     p = tmp_path / "c.toml"
-    p.write_text("[source]\nimage_fps = 12\n[temporal]\nlong_closure_s = 0.7\n[face]\ndetect_every_n_frames = 5\n")
+    p.write_text(
+        "[source]\nimage_fps = 12\n[temporal]\nlong_closure_s = 0.7\n[face]\ndetect_every_n_frames = 5\n"
+    )
     cfg = load_config(p)
     assert cfg.source.image_fps == 12.0 and isinstance(cfg.source.image_fps, float)
     assert cfg.temporal.long_closure_s == 0.7 and cfg.face.detect_every_n_frames == 5
@@ -176,7 +179,9 @@ def pipeline_cfg() -> DmsConfig:
 
 
 @pytest.fixture(scope="module")
-def recorded(pipeline_cfg: DmsConfig, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+def recorded(
+    pipeline_cfg: DmsConfig, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("recorded")
     summary = _run(SourceSpec(path=CLIP), out, pipeline_cfg, progress=False)
     return out, summary
@@ -203,7 +208,9 @@ def test_recorded_run_outputs(recorded: tuple[Path, dict[str, Any]]) -> None:
     assert len({r.unknown_detail for r in rows if r.unknown_reason == "calibrating"}) > 10
     events = json.loads((out / "events.json").read_text())
     for ev in events:
-        assert ev["offset_s"] >= ev["onset_s"] and ev["duration_s"] == pytest.approx(ev["offset_s"] - ev["onset_s"])
+        assert ev["offset_s"] >= ev["onset_s"] and ev["duration_s"] == pytest.approx(
+            ev["offset_s"] - ev["onset_s"]
+        )
 
 
 def test_generator_api_yields_frame_face_and_record(pipeline_cfg: DmsConfig) -> None:
@@ -254,7 +261,13 @@ class _FakeCamera:
         return self.cap.read()
 
     def get(self, prop: int) -> float:
-        return 5000.0 + 40.0 * self.k if prop == cv2.CAP_PROP_POS_MSEC else 25.0 if prop == cv2.CAP_PROP_FPS else 0
+        return (
+            5000.0 + 40.0 * self.k
+            if prop == cv2.CAP_PROP_POS_MSEC
+            else 25.0
+            if prop == cv2.CAP_PROP_FPS
+            else 0
+        )
 
     def release(self) -> None:
         self.cap.release()
@@ -333,7 +346,9 @@ def test_tracking_is_the_default_face_mode() -> None:
 
 
 def test_tracking_mode_is_available(pipeline_cfg: DmsConfig) -> None:
-    cfg = dataclasses.replace(pipeline_cfg, pipeline=dataclasses.replace(pipeline_cfg.pipeline, face_mode="tracking"))
+    cfg = dataclasses.replace(
+        pipeline_cfg, pipeline=dataclasses.replace(pipeline_cfg.pipeline, face_mode="tracking")
+    )
     records = list(iter_records(VIDEOS / "id2_vcd_swwp2s.mpg", cfg))
     assert len(records) == 75 and sum(r.face_present for r in records) >= 70
     assert records[0].detector_score is not None  # the detector ran on the first frame

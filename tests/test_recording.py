@@ -87,13 +87,8 @@ def run(tmp_path_factory: pytest.TempPathFactory, frames: list[np.ndarray]) -> d
         vision.close()
         control.close()
         stats = (vision.stats, control.stats)
-    return {
-        "rrd": out / "run.rrd",
-        "csv": out / "dms" / "frames.csv",
-        "id": host.recording_id,
-        "stats": stats,
-        "dir": out,
-    }
+    return {"rrd": out / "run.rrd", "csv": out / "dms" / "frames.csv", "id": host.recording_id,
+            "stats": stats, "dir": out}
 
 
 def test_recording_verifies_and_lists_the_layout(run: dict[str, object]) -> None:
@@ -103,40 +98,15 @@ def test_recording_verifies_and_lists_the_layout(run: dict[str, object]) -> None
     assert "verified without error" in verify.stdout + verify.stderr
     assert not list(rrd.parent.glob("*.part.rrd")), "parts are removed after the merge"
     ents = printed_entities(rrd)
-    expected = {
-        "/" + p
-        for p in (
-            layout.IMAGE,
-            layout.FACE_BOX,
-            layout.FACE_LANDMARKS,
-            layout.FACE_EYES,
-            layout.FACE_MOUTH,
-            layout.EFV,
-            layout.EFV_LEFT,
-            layout.EFV_RIGHT,
-            layout.MFV,
-            layout.H_F,
-            layout.PERCLOS,
-            layout.REACTION_TIME,
-            layout.REACTION_CONFIDENCE,
-            layout.VISION_EVENTS,
-            layout.ETA,
-            layout.A_DRIVER,
-            layout.A_MACHINE,
-            layout.A_APPLIED,
-            layout.A_ACTUAL,
-            layout.DESIRED_GAP,
-            layout.SPEED,
-            layout.LEAD_SPEED,
-            layout.GAP,
-            layout.E1,
-            layout.E2,
-            layout.CONTROL_EVENTS,
-            f"{layout.GAINS}/xi1",
-            f"{layout.VISION_LATENCY}/face",
-            f"{layout.VISION_LATENCY}/capture_to_r",
-        )
-    }
+    expected = {"/" + p for p in (
+        layout.IMAGE, layout.FACE_BOX, layout.FACE_LANDMARKS, layout.FACE_EYES, layout.FACE_MOUTH,
+        layout.EFV, layout.EFV_LEFT, layout.EFV_RIGHT, layout.MFV, layout.H_F, layout.PERCLOS,
+        layout.REACTION_TIME, layout.REACTION_CONFIDENCE, layout.VISION_EVENTS, layout.ETA, layout.A_DRIVER,
+        layout.A_MACHINE, layout.A_APPLIED, layout.A_ACTUAL, layout.DESIRED_GAP, layout.SPEED,
+        layout.LEAD_SPEED, layout.GAP, layout.E1, layout.E2,
+        layout.CONTROL_EVENTS, f"{layout.GAINS}/xi1", f"{layout.VISION_LATENCY}/face",
+        f"{layout.VISION_LATENCY}/capture_to_r",
+    )}
     assert expected <= ents, sorted(expected - ents)
     vision_stats, control_stats = run["stats"]  # type: ignore[misc]
     assert vision_stats.items_dropped == 0 and vision_stats.errors == 0
@@ -172,13 +142,8 @@ def test_values_match_frames_csv(run: dict[str, object], frames: list[np.ndarray
         box = table(ds, [f"/{layout.FACE_BOX}"], "frame").set_index("frame")
         img = table(ds, [f"/{layout.IMAGE}"], "frame").set_index("frame")
     for rec in records:
-        for field, path in (
-            ("efv", layout.EFV),
-            ("mfv", layout.MFV),
-            ("h_f", layout.H_F),
-            ("perclos", layout.PERCLOS),
-            ("reaction_time_s", layout.REACTION_TIME),
-        ):
+        for field, path in (("efv", layout.EFV), ("mfv", layout.MFV), ("h_f", layout.H_F),
+                            ("perclos", layout.PERCLOS), ("reaction_time_s", layout.REACTION_TIME)):
             got = scalar(drv.loc[rec.frame_index, f"/{path}:Scalars:scalars"])
             want = getattr(rec, field)
             if want is None:
@@ -204,13 +169,9 @@ def test_values_match_frames_csv(run: dict[str, object], frames: list[np.ndarray
 def test_event_log(run: dict[str, object]) -> None:
     with open_dataset(Path(str(run["rrd"]))) as ds:
         ev = table(ds, ["/events/**"], "wall_time")
-    vis = [
-        (t[0], lv[0])
-        for t, lv in zip(
-            ev[f"/{layout.VISION_EVENTS}:TextLog:text"], ev[f"/{layout.VISION_EVENTS}:TextLog:level"], strict=True
-        )
-        if t is not None and not (isinstance(t, float))
-    ]
+    vis = [(t[0], lv[0]) for t, lv in zip(ev[f"/{layout.VISION_EVENTS}:TextLog:text"],
+                                          ev[f"/{layout.VISION_EVENTS}:TextLog:level"], strict=True)
+           if t is not None and not (isinstance(t, float))]
     texts = [t for t, _ in vis]
     assert texts[0] == "R unknown: calibrating"
     assert "R estimate available" in texts
@@ -281,12 +242,8 @@ def test_worker_drops_instead_of_blocking() -> None:
 
 def test_ctrl_c_flushes_everything_accepted(tmp_path: Path) -> None:
     rrd = tmp_path / "int.rrd"
-    child = subprocess.Popen(
-        [sys.executable, "-m", "tests.recording_child", "loop", "--rerun", str(rrd)],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+    child = subprocess.Popen([sys.executable, "-m", "tests.recording_child", "loop", "--rerun", str(rrd)],
+                             cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     assert child.stdout.readline().strip() == "ready"
     time.sleep(0.8)
@@ -307,15 +264,9 @@ def test_ctrl_c_flushes_everything_accepted(tmp_path: Path) -> None:
 def test_two_processes_one_recording_via_cli_flags(tmp_path: Path) -> None:
     final = tmp_path / "both.rrd"
     with RecordingHost(RecordingConfig(rrd_path=final, frames=False)) as host:
-        procs = [
-            subprocess.Popen(
-                [sys.executable, "-m", "tests.recording_child", role, *host.child_argv(role)],
-                cwd=REPO,
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            for role in ("vision", "control")
-        ]
+        procs = [subprocess.Popen([sys.executable, "-m", "tests.recording_child", role,
+                                   *host.child_argv(role)], cwd=REPO, stdout=subprocess.PIPE, text=True)
+                 for role in ("vision", "control")]
         for p in procs:
             p.communicate(timeout=60)
             assert p.returncode == 0
@@ -332,17 +283,10 @@ def test_two_processes_one_recording_via_cli_flags(tmp_path: Path) -> None:
 def test_killed_process_part_is_salvaged(tmp_path: Path) -> None:
     final = tmp_path / "killed.rrd"
     with RecordingHost(RecordingConfig(rrd_path=final, frames=False)) as host:
-        child = subprocess.Popen(
-            [sys.executable, "-m", "tests.recording_child", "loop", *host.child_argv("vision")],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            text=True,
-        )
-        ctl = subprocess.run(
-            [sys.executable, "-m", "tests.recording_child", "control", *host.child_argv("control")],
-            cwd=REPO,
-            timeout=60,
-        )
+        child = subprocess.Popen([sys.executable, "-m", "tests.recording_child", "loop",
+                                  *host.child_argv("vision")], cwd=REPO, stdout=subprocess.PIPE, text=True)
+        ctl = subprocess.run([sys.executable, "-m", "tests.recording_child", "control",
+                              *host.child_argv("control")], cwd=REPO, timeout=60)
         assert ctl.returncode == 0
         assert child.stdout is not None and child.stdout.readline().strip() == "ready"
         time.sleep(1.0)
@@ -359,20 +303,13 @@ def test_killed_process_part_is_salvaged(tmp_path: Path) -> None:
 def test_flags_and_config() -> None:
     ap = argparse.ArgumentParser()
     add_rerun_arguments(ap)
-    cfg = config_from_args(
-        ap.parse_args(
-            ["--rerun", "out/x.rrd", "--no-frames", "--blur-faces", "--rerun-serve", "--rerun-web-port", "9100"]
-        )
-    )
+    cfg = config_from_args(ap.parse_args(["--rerun", "out/x.rrd", "--no-frames", "--blur-faces",
+                                          "--rerun-serve", "--rerun-web-port", "9100"]))
     assert cfg.rrd_path == Path("out/x.rrd") and not cfg.frames and cfg.blur_faces and cfg.serve
     assert cfg.serve_bind == "127.0.0.1" and cfg.web_port == 9100 and cfg.enabled
     assert not config_from_args(ap.parse_args([])).enabled
-    for bad in (
-        ["--rerun", "x.txt"],
-        ["--rerun-jpeg-quality", "101"],
-        ["--rerun-queue", "1"],
-        ["--rerun-web-port", "70000"],
-    ):
+    for bad in (["--rerun", "x.txt"], ["--rerun-jpeg-quality", "101"], ["--rerun-queue", "1"],
+                ["--rerun-web-port", "70000"]):
         with pytest.raises(BridgeError):
             config_from_args(ap.parse_args(bad))
     assert "--rerun-connect" not in ap.format_help()  # the parent's hidden flags

@@ -31,9 +31,8 @@ COLOURS = {
 def test_live_web_viewer_renders_in_headless_chromium(tmp_path: Path) -> None:
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} missing: `make test` installs Debian chromium (apt-get install chromium)")
-    cfg = RecordingConfig(
-        serve=True, web_port=free_port(), grpc_port=free_port(), queue_policy="block", recording_id="browser-test"
-    ).with_recording_id()
+    cfg = RecordingConfig(serve=True, web_port=free_port(), grpc_port=free_port(), queue_policy="block",
+                          recording_id="browser-test").with_recording_id()
     vision = VisionRecorder(cfg)
     try:
         assert vision.viewer is not None and vision.viewer.web_url is not None

@@ -34,29 +34,10 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("hmvfas_run")
-    cmd = [
-        sys.executable,
-        "-m",
-        "bridge.cli",
-        "run",
-        str(SAMPLE_VIDEO),
-        "--live",
-        "--loop",
-        "--duration",
-        "60",
-        "--out",
-        str(out),
-        "--rerun",
-        str(out / "run.rrd"),
-    ]
-    proc = subprocess.Popen(
-        cmd,
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=dict(os.environ, RERUN_ANALYTICS="0"),
-    )
+    cmd = [sys.executable, "-m", "bridge.cli", "run", str(SAMPLE_VIDEO), "--live", "--loop",
+           "--duration", "60", "--out", str(out), "--rerun", str(out / "run.rrd")]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, RERUN_ANALYTICS="0"))
     frames_csv = out / "vision" / "frames.csv"
     deadline = time.monotonic() + 180
     try:  # wait until the vision process has checkpointed 3 s of frames, then press Ctrl-C
@@ -84,23 +65,10 @@ def test_hmvfas_run_recording_matches_its_outputs(run_dir: Path) -> None:
     assert verify.returncode == 0, verify.stderr
     assert not list(run_dir.glob("*.part.rrd"))
     ents = printed_entities(rrd)
-    for path in (
-        layout.IMAGE,
-        layout.FACE_BOX,
-        layout.FACE_EYES,
-        layout.FACE_MOUTH,
-        layout.EFV,
-        layout.MFV,
-        layout.H_F,
-        layout.REACTION_TIME,
-        layout.ETA,
-        layout.GAP,
-        layout.DESIRED_GAP,
-        layout.A_APPLIED,
-        layout.CONTROL_EVENTS,
-        layout.VISION_EVENTS,
-        f"{layout.VISION_LATENCY}/face",
-    ):
+    for path in (layout.IMAGE, layout.FACE_BOX, layout.FACE_EYES, layout.FACE_MOUTH, layout.EFV,
+                 layout.MFV, layout.H_F, layout.REACTION_TIME, layout.ETA, layout.GAP, layout.DESIRED_GAP,
+                 layout.A_APPLIED, layout.CONTROL_EVENTS, layout.VISION_EVENTS,
+                 f"{layout.VISION_LATENCY}/face"):
         assert "/" + path in ents, path
 
     records = read_frames_csv(run_dir / "vision" / "frames.csv")
@@ -124,7 +92,8 @@ def test_hmvfas_run_recording_matches_its_outputs(run_dir: Path) -> None:
     assert len(img) == len(records)
     assert len(box) == sum(r.face_present for r in records)
     for r in records[:: max(1, len(records) // 10)]:
-        for field, path in (("efv", layout.EFV), ("mfv", layout.MFV), ("reaction_time_s", layout.REACTION_TIME)):
+        for field, path in (("efv", layout.EFV), ("mfv", layout.MFV),
+                            ("reaction_time_s", layout.REACTION_TIME)):
             got, want = scalar(drv.loc[r.frame_index, f"/{path}:Scalars:scalars"]), getattr(r, field)
             if want is None:
                 assert math.isnan(got)
@@ -135,10 +104,10 @@ def test_hmvfas_run_recording_matches_its_outputs(run_dir: Path) -> None:
     assert len(ctl) == len(steps)
     ctl = ctl.reset_index(drop=True)
     for k in range(0, len(steps), max(1, len(steps) // 10)):
-        assert scalar(ctl.loc[k, f"/{layout.GAP}:Scalars:scalars"]) == pytest.approx(float(steps[k]["gap_m"]), rel=1e-5)
-        assert scalar(ctl.loc[k, f"/{layout.ETA}:Scalars:scalars"]) == pytest.approx(
-            float(steps[k]["eta"]), rel=1e-5, abs=1e-9
-        )
+        assert scalar(ctl.loc[k, f"/{layout.GAP}:Scalars:scalars"]) == pytest.approx(float(steps[k]["gap_m"]),
+                                                                                    rel=1e-5)
+        assert scalar(ctl.loc[k, f"/{layout.ETA}:Scalars:scalars"]) == pytest.approx(float(steps[k]["eta"]),
+                                                                                    rel=1e-5, abs=1e-9)
     # every fail-safe mode transition is in the event log, once
     texts = texts_of(ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"])
     assert len(texts) == len(summary["transitions"])

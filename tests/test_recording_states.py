@@ -89,29 +89,21 @@ def _static(ds: Any, path: str, archetype: str, component: str) -> list[Any]:
 def test_driver_state_lanes_change_where_the_states_change(rec: dict[str, Path]) -> None:
     with open_dataset(rec["vision"]) as ds:
         df = table(ds, [f"/{layout.DRIVER_STATE}/**", f"/{layout.ATTENTION}/**"], "frame")
-        assert _changes(df, layout.WARNING_LEVEL, "frame") == [
-            (0, "none"),
-            (12, "pre_alert"),
-            (20, "alert"),
-            (25, "none"),
-        ]
+        assert _changes(df, layout.WARNING_LEVEL, "frame") == [(0, "none"), (12, "pre_alert"), (20, "alert"),
+                                                              (25, "none")]
         assert _changes(df, layout.DISTRACTED, "frame") == [(0, "false"), (10, "true"), (25, "false")]
-        assert _changes(df, layout.EYES_OFF_ROAD, "frame") == [(0, "unknown"), (2, "false"), (5, "true"), (25, "false")]
+        assert _changes(df, layout.EYES_OFF_ROAD, "frame") == [(0, "unknown"), (2, "false"), (5, "true"),
+                                                              (25, "false")]
         assert _changes(df, layout.FATIGUE_LEVEL, "frame") == [(0, "none"), (28, "drowsy")]
         assert _changes(df, layout.UNRESPONSIVE, "frame") == [(0, "false")]
         assert _changes(df, layout.UNOBSERVED, "frame") == [(0, "false")]
         # awareness on every frame, the value of the record
-        got = [
-            scalar(c) for c in df.set_index("frame").loc[list(range(N_FRAMES)), f"/{layout.AWARENESS}:Scalars:scalars"]
-        ]
+        got = [scalar(c) for c in df.set_index("frame").loc[list(range(N_FRAMES)),
+                                                              f"/{layout.AWARENESS}:Scalars:scalars"]]
         assert got == pytest.approx([driver_record(i).awareness for i in range(N_FRAMES)])
         # the lanes' labels and colours (static), as layout.STATES spells them
         assert _static(ds, layout.WARNING_LEVEL, "StateConfiguration", "labels") == [
-            "none",
-            "pre-alert",
-            "alert",
-            "critical",
-        ]
+            "none", "pre-alert", "alert", "critical"]
         red = (235 << 24) | (40 << 16) | (40 << 8) | 0xFF
         assert _static(ds, layout.WARNING_LEVEL, "StateConfiguration", "colors")[-1] == red
         ev = table(ds, [f"/{layout.VISION_EVENTS}"], "frame")
@@ -135,12 +127,8 @@ def test_control_mode_hazard_and_warning_lanes(rec: dict[str, Path]) -> None:
         ev = table(ds, [f"/{layout.CONTROL_EVENTS}"], "sim_time")
         texts = texts_of(ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"])
         levels = texts_of(ev[f"/{layout.CONTROL_EVENTS}:TextLog:level"])
-    assert texts == [
-        "mode start -> normal",
-        "mode normal -> failsafe: estimate stale",
-        "mode failsafe -> mrm: driver unresponsive",
-        "mode mrm -> held_stop: driver unresponsive",
-    ]
+    assert texts == ["mode start -> normal", "mode normal -> failsafe: estimate stale",
+                     "mode failsafe -> mrm: driver unresponsive", "mode mrm -> held_stop: driver unresponsive"]
     assert levels == ["INFO", "WARN", "WARN", "WARN"]
 
 
@@ -175,11 +163,7 @@ def test_controller_event_lines_carry_their_simulation_time(tmp_path: Path) -> N
     control.close()
     with open_dataset(tmp_path / "c.rrd") as ds:
         ev = table(ds, [f"/{layout.CONTROL_EVENTS}"], "sim_time")
-    rows = [
-        (t.total_seconds(), txt)
-        for t, txt in zip(ev["sim_time"], ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"], strict=True)
-        if txt is not None and not isinstance(txt, float)
-    ]
+    rows = [(t.total_seconds(), txt) for t, txt in zip(ev["sim_time"], ev[f"/{layout.CONTROL_EVENTS}:TextLog:text"],
+                                                       strict=True) if txt is not None and not isinstance(txt, float)]
     assert [(t, str(np.asarray(x).reshape(-1)[0])) for t, x in rows] == [
-        (0.8, "t=0.80 s: failsafe -> mrm (driver unresponsive)")
-    ]
+        (0.8, "t=0.80 s: failsafe -> mrm (driver unresponsive)")]

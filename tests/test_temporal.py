@@ -176,7 +176,9 @@ def test_slow_reopening_is_not_a_long_closure() -> None:
 
 
 def test_noise_and_single_frame_dips_are_not_blinks() -> None:
-    _, _, events = run(lambda t: feat(SHUT if abs(t - 3.0) < 0.01 else OPEN * (1 + 0.05 * math.sin(7 * t))), 5.0)
+    _, _, events = run(
+        lambda t: feat(SHUT if abs(t - 3.0) < 0.01 else OPEN * (1 + 0.05 * math.sin(7 * t))), 5.0
+    )
     assert events == []
 
 
@@ -232,7 +234,9 @@ def test_yawn_needs_one_second_of_wide_opening() -> None:
 
 def test_yawn_survives_short_dips() -> None:
     # 0.55 with a 0.1 s dip to 0.48 (below yawn_mfv 0.5, a wobble smaller than talk_mfv_swing)
-    _, _, events = run(lambda t: feat(mfv=(0.48 if 3.6 <= t < 3.7 else 0.55) if 3.0 <= t < 4.5 else 0.05), 6.0)
+    _, _, events = run(
+        lambda t: feat(mfv=(0.48 if 3.6 <= t < 3.7 else 0.55) if 3.0 <= t < 4.5 else 0.05), 6.0
+    )
     assert len(kinds(events, "yawn")) == 1
 
 

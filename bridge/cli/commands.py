@@ -122,7 +122,9 @@ def register(sub: Any) -> None:
         "states of a dms frames.csv when it has them; the first row is t = 0 and past its end R and states are "
         "unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
-    c.add_argument("--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)")
+    c.add_argument(
+        "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
+    )
     c.add_argument(
         "--trace-start",
         choices=TRACE_STARTS,
@@ -233,12 +235,13 @@ def register(sub: Any) -> None:
         metavar="ENDPOINT",
         help="endpoint to bind (default tcp/127.0.0.1:7447; use tcp/0.0.0.0:7447 for the network)",
     )
-    ro.add_argument("--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration")
+    ro.add_argument(
+        "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
+    )
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
 
     register_auth(sub)  # hmvfas auth init
-
 
 def _control(args: argparse.Namespace) -> int:
     from bridge.controller_main import main_control
