@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet --upgrade pip
 	# torch first, pinned: the CPU build lying on local disk (an unpinned torch pulls a multi-GB CUDA build)
 	$(PIP) install --quiet $(TORCH) $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL))
-	$(PIP) install --quiet -e '.[dev,cluster]'
+	$(PIP) install --quiet -e '.[dev,cluster,sumo]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	# native CPU kernels of the face networks (~10 s, g++): without them the networks use torch's operators
 	$(PY) -m models.native || echo "warning: native kernels not built; the face networks will use torch's operators"

@@ -21,7 +21,10 @@ if TYPE_CHECKING:
     from control.params import ControlConfig
     from control.scenarios import Scenario
 
-CONTROLLER_HELP = "driver|a-ftsmc|ftsmc|pid|hinf|a-ftsmc-no-ism|all (comma-separated list allowed)"
+CONTROLLER_HELP = (
+    "driver|a-ftsmc|ftsmc|pid|hinf|a-ftsmc-no-ism|all, with --plant sumo also SUMO's own models as the ego: "
+    "sumo-krauss|sumo-idm|sumo-acc|sumo-cacc (in all) (comma-separated list allowed)"
+)
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -86,6 +89,29 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", default=None, metavar="DIR", help="write per-run trace CSVs, plots, table, JSON")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
+    add_plant_args(p)
+
+
+def add_plant_args(p: argparse.ArgumentParser) -> None:
+    """--plant, --sumo-config, --ego (simulate, scenarios run, control)."""
+    from control.plant import PLANTS
+
+    p.add_argument(
+        "--plant",
+        choices=PLANTS,
+        default="builtin",
+        help="the vehicle and its world: builtin (the paper's point mass behind the scripted lead; default) or "
+        "sumo (Eclipse SUMO, the hmvfas[sumo] extra: ego and lead as SUMO vehicles on a generated straight "
+        "road, SUMO traffic in the traffic scenarios, or --sumo-config)",
+    )
+    p.add_argument(
+        "--sumo-config",
+        default=None,
+        metavar="FILE.sumocfg",
+        help="with --plant sumo: drive vehicle --ego of this SUMO scenario (all other vehicles are SUMO's) for "
+        "sim.duration_s from the ego's departure; SUMO's step length is set to sim.dt_s",
+    )
+    p.add_argument("--ego", default=None, metavar="VEHICLE_ID", help="with --sumo-config: the vehicle HM-VFAS drives")
 
 
 def add_sweep_args(p: argparse.ArgumentParser) -> None:
@@ -126,20 +152,45 @@ def register(sub: Any) -> None:
     suite_cli.register(sub)
 
 
-def _controllers(text: str) -> list[str]:
+def _controllers(text: str, plant: str = "builtin") -> list[str]:
     from control.controllers import CONTROLLERS, check_name
+    from control.plant import PEER_NAMES
 
-    if text == "all":
-        return list(CONTROLLERS)
+    every = list(CONTROLLERS) + (list(PEER_NAMES) if plant == "sumo" else [])
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise ControlError("empty --controller")
     out: list[str] = []
     for n in names:
-        for name in CONTROLLERS if n == "all" else [check_name(n)]:
+        if n in PEER_NAMES and plant != "sumo":
+            raise ControlError(f"controller {n} is SUMO's own model: it needs --plant sumo")
+        for name in every if n == "all" else [n if n in PEER_NAMES else check_name(n)]:
             if name not in out:
                 out.append(name)
     return out
+
+
+def check_plant_args(args: argparse.Namespace) -> tuple[str, Path] | None:
+    """(ego, sumocfg) of --sumo-config/--ego, None without; refuses a bad combination in one line, and
+    --plant sumo without SUMO installed says how to install it."""
+    if args.plant == "sumo":
+        from control.sumo.api import missing
+
+        problem = missing()
+        if problem is not None:
+            raise ControlError(problem)
+    if args.sumo_config is None:
+        if args.ego is not None:
+            raise ControlError("--ego names a vehicle of --sumo-config: give both")
+        return None
+    if args.plant != "sumo":
+        raise ControlError("--sumo-config needs --plant sumo")
+    if args.ego is None:
+        raise ControlError("--sumo-config needs --ego VEHICLE_ID (the vehicle HM-VFAS drives)")
+    path = Path(args.sumo_config)
+    if not path.is_file():
+        raise ControlError(f"--sumo-config {path}: no such file")
+    return str(args.ego), path
 
 
 def _reaction_times(values: list[str] | None) -> list[float] | None:
@@ -187,24 +238,38 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if problem is not None:  # refused before any run
             raise ControlError(problem)
     cfg = _config(args)
-    names = _controllers(args.controller)
+    own_world = check_plant_args(args)
+    names = _controllers(args.controller, args.plant)
     stale = DEFAULT_STALE_LIMIT_S if args.stale_limit is None else args.stale_limit
     if not (math.isfinite(stale) and stale > 0.0):
         raise ControlError(f"--stale-limit must be a positive number of seconds, got {stale}")
-    scenarios = build_scenarios(
-        args.scenario,
-        cfg,
-        _reaction_times(args.reaction_time),
-        args.reaction_trace,
-        stale_limit_s=stale,
-        trace_start=args.trace_start,
-    )
+    if own_world is not None:
+        from control.sumo.runs import sumocfg_scenarios
+
+        peers = [n for n in names if n.startswith("sumo-")]
+        if peers and args.controller != "all":
+            raise ControlError(f"{peers[0]} needs a generated world (the ego's type is the user's in --sumo-config)")
+        names = [n for n in names if not n.startswith("sumo-")]
+        scenarios = sumocfg_scenarios(
+            own_world[1], cfg, _reaction_times(args.reaction_time), args.reaction_trace, stale, args.trace_start
+        )
+    else:
+        scenarios = build_scenarios(
+            args.scenario,
+            cfg,
+            _reaction_times(args.reaction_time),
+            args.reaction_trace,
+            stale_limit_s=stale,
+            trace_start=args.trace_start,
+        )
     for sc in scenarios:
         if sc.warning:
             print(f"hmvfas simulate: warning: {sc.warning}", file=sys.stderr)
     out = Path(args.out) if args.out else None
     try:
-        return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
+        return simulate(
+            cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json, plant=args.plant, world=own_world
+        )
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
         from control.infra.outputs import OutputWriteError, describe_os_error
 
@@ -219,19 +284,28 @@ def simulate(
     *,
     plots: bool = True,
     as_json: bool = False,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
 ) -> int:
     """``hmvfas simulate`` as a function: every scenario with every controller; the table (or JSON) on stdout,
-    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status."""
+    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status.
+    ``plant``: "builtin" or "sumo" (:mod:`control.plant`); ``world``: (ego, FILE.sumocfg) of --sumo-config."""
     from control import report
     from control.csvio import write_csv_atomic
     from control.infra.atomic import atomic_write
-    from control.simulate import FIELDS, run_with_metrics
+    from control.simulate import FIELDS, run_with_metrics, trace_metrics
 
     metrics = []
     for sc in scenarios:
         traces = []
         for name in names:
-            tr, m = run_with_metrics(sc, name, cfg)
+            if plant == "sumo":
+                from control.sumo.runs import run_sumo
+
+                tr = run_sumo(sc, name, cfg, world)
+                m = trace_metrics(tr, sc.lead)
+            else:
+                tr, m = run_with_metrics(sc, name, cfg)
             metrics.append(m)
             traces.append(tr)
             if out is not None:

@@ -183,6 +183,31 @@ class ResponseParams:
 
 
 @dataclass(frozen=True)
+class SumoParams:
+    """[sumo]: the Eclipse SUMO plant (``--plant sumo``, the ``hmvfas[sumo]`` extra; control/sumo/)."""
+
+    seed: int = setting(42, "SUMO's random seed (--seed): the same seed, the same traffic", lo=0, hi=2**31 - 1)
+    step_method: str = setting(
+        "euler",
+        "SUMO's position update: euler (SUMO's default; the ego moves as the built-in plant's explicit Euler) or"
+        " ballistic (exact under the held acceleration)",
+        choices=("euler", "ballistic"),
+    )
+    lookahead_m: float = setting(
+        200.0,
+        "range of the ego's leader search (a radar's); no vehicle within it: a virtual lead at this range",
+        "m",
+        lo=1.0,
+        hi=5000.0,
+    )
+    view_radius_m: float = setting(200.0, "Rerun's top-down view: vehicles within this distance", "m", lo=1.0, hi=5e3)
+    vehicle_length_m: float = setting(
+        5.0, "length of the ego and the scripted lead (SUMO's passenger car)", "m", lo=0.5, hi=30.0
+    )
+    traci: bool = setting(False, "true: TraCI (a sumo process over a socket) instead of libsumo in-process")
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """All parameter groups; TOML section names are the attribute names."""
 
@@ -196,6 +221,7 @@ class ControlConfig:
     hinf: HinfParams = section(HinfParams)
     failsafe: FailsafeParams = section(FailsafeParams)
     response: ResponseParams = section(ResponseParams)
+    sumo: SumoParams = section(SumoParams)
 
 
 def eta_jumps(p: AllocationParams) -> tuple[float, float]:

@@ -14,9 +14,11 @@ from numpy.typing import NDArray
 
 from control.controllers import make_controller
 from control.engine import Engine, StepOut, resolve_reaction
+from control.errors import ControlError
 from control.lead import LeadProfile
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
+from control.plant import Plant, PlantEnded, ProfilePlant, plant_step
 from control.response import ModeChange, ResponseTracker, response_eta
 from control.scenarios import Scenario
 from control.types import FAILSAFE, HELD_STOP, MODES, MRM, NORMAL, Mode
@@ -51,12 +53,14 @@ class Trace:
         return int(self.columns["sim_time_s"].shape[0])
 
 
-def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
-    """Simulate ``scenario`` with ``controller``; stops at the first gap <= 0."""
+def run(scenario: Scenario, controller: str, cfg: ControlConfig, plant: Plant | None = None) -> Trace:
+    """Simulate ``scenario`` with ``controller``; stops at the first gap <= 0. ``plant``: the vehicle and the
+    world (:mod:`control.plant`; default the built-in point mass behind the scenario's lead); a plant whose ego
+    leaves its world (:class:`control.plant.PlantEnded`) ends the run there. The caller closes the plant."""
     ctl = make_controller(controller, cfg)
     lead = scenario.lead
     v_lead = lead.v_mps.tolist()
-    a_lead = lead.a_mps2.tolist()
+    world = plant if plant is not None else ProfilePlant(lead)
     r_sched = scenario.reaction_s.tolist()
     eng = Engine(cfg, ctl, v_lead[0])
     driver_only = eng.driver_only
@@ -67,7 +71,6 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
     gains: list[tuple[float, ...]] = []
     modes: list[int] = []
     has_gains = len(ctl.gains()) > 0
-    step = eng.step
     dt = cfg.sim.dt_s
     applied = 0.0
     mode: Mode
@@ -90,7 +93,12 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
             cap = tracker.stop_target_mps2
         if has_gains:
             gains.append(ctl.gains())
-        out = step(r_drv, eta, v_lead[k], a_lead[k], cap)
+        try:
+            out, _ = plant_step(eng, world, r_drv, eta, cap)
+        except PlantEnded:
+            if has_gains:
+                gains.pop()
+            break
         applied = out.a_applied_mps2
         rows.append(out)
         modes.append(MODES.index(mode))
@@ -99,6 +107,8 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
     arr = np.array(rows, dtype=np.float64)
     columns = {name: arr[:, i] for i, name in enumerate(FIELDS)}
     n = arr.shape[0]
+    if not rows:
+        raise ControlError(f"{scenario.name}: the plant ended before the first step")
     collided = bool(rows[-1].collision)
     mode_arr = np.array(modes, dtype=np.int8)
     return Trace(
