@@ -13,6 +13,7 @@ from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead
 from control.metrics import MetricsAccumulator, RunMetrics
 from control.params import ControlConfig
+from control.plant import Plant, PlantEnded, ProfilePlant, plant_step
 from control.response import ModeChange, ResponseTracker, response_eta
 from control.types import HELD_STOP, MRM, ControlState, DriverCondition, gain_names
 
@@ -21,8 +22,10 @@ class SharedControlLoop:
     """Closed loop of simulated lead, IDM-RTD driver and ``controller`` that advances one dt per :meth:`step`.
 
     ``lead``: "eq62" or a :class:`LeadProfile`; after its end the lead keeps its last speed (a_lead = 0), so a
-    live session can run longer than the profile. After a collision the loop stops: :attr:`finished` is
-    True and :meth:`step` returns the collision state again without advancing.
+    live session can run longer than the profile. ``plant``: the vehicle and its world (:mod:`control.plant`;
+    default the built-in point mass behind ``lead``; the caller closes it). After a collision, or when the
+    plant's ego left its world, the loop stops: :attr:`finished` is True and :meth:`step` returns the last
+    state again without advancing.
     """
 
     def __init__(
@@ -31,6 +34,7 @@ class SharedControlLoop:
         controller: str = "a-ftsmc",
         config: ControlConfig | None = None,
         record: bool = True,
+        plant: Plant | None = None,
     ) -> None:
         self.config = config if config is not None else load_config()
         if isinstance(lead, str):
@@ -43,8 +47,8 @@ class SharedControlLoop:
         self.controller_name = check_name(controller)
         self._ctl = make_controller(controller, self.config)
         self._engine = Engine(self.config, self._ctl, float(lead.v_mps[0]))
-        self._v_lead = lead.v_mps.tolist()
-        self._a_lead = lead.a_mps2.tolist()
+        self._plant: Plant = plant if plant is not None else ProfilePlant(lead)
+        self._ended = False
         self._metrics = MetricsAccumulator(lead) if record else None  # O(1) memory: no step history
         self._last: ControlState | None = None
         self._response = ResponseTracker(self.config.response, self.config.sim.dt_s)
@@ -65,7 +69,11 @@ class SharedControlLoop:
 
     @property
     def finished(self) -> bool:
-        return self._engine.collided
+        return self._engine.collided or self._ended
+
+    @property
+    def plant(self) -> Plant:
+        return self._plant
 
     @property
     def transitions(self) -> list[ModeChange]:
@@ -76,11 +84,6 @@ class SharedControlLoop:
     def last_transition(self) -> ModeChange | None:
         """The mode change of the last :meth:`step`, or None."""
         return self._response.last_transition
-
-    def _lead_at(self, k: int) -> tuple[float, float]:
-        if k < len(self._a_lead):
-            return self._v_lead[k], self._a_lead[k]
-        return self._v_lead[-1], 0.0
 
     def step(
         self,
@@ -96,7 +99,7 @@ class SharedControlLoop:
         controller) the driver states raise eta and an unresponsive driver starts the minimum-risk manoeuvre
         (modes ``mrm`` then ``held_stop``, hazard on; :mod:`control.response`); each mode change is in
         :attr:`transitions`."""
-        if self._engine.collided and self._last is not None:
+        if self.finished and self._last is not None:
             return self._last
         r = reaction_time_s
         valid = r is not None and math.isfinite(r) and r >= 0.0
@@ -121,9 +124,14 @@ class SharedControlLoop:
         )
         mode = decision.mode
         eta = response_eta(mode, eta, cond, self.config.response)
-        v_lead, a_lead = self._lead_at(self._engine.k)
         gains = self._ctl.gains()
-        out = self._engine.step(r_drv, eta, v_lead, a_lead, self._response.stop_target_mps2)
+        try:
+            out, _ = plant_step(self._engine, self._plant, r_drv, eta, self._response.stop_target_mps2)
+        except PlantEnded:
+            self._ended = True
+            if self._last is None:
+                raise
+            return self._last
         if self._metrics is not None:
             self._metrics.add(out.sim_time_s, out.gap_m, out.e1_m, out.a_mps2, out.a_lead_mps2)
         state = ControlState(

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from control.errors import ControlError
+from control.plant import PLANTS
 
 log = logging.getLogger("hmvfas.scenarios")
 
@@ -32,6 +33,7 @@ def register(sub: Any) -> None:
     ss = p.add_subparsers(dest="scenarios_command", required=True, metavar="ACTION")
     ls = ss.add_parser("list", help="list the scenarios", description="List the scenarios with a description.")
     ls.add_argument("--json", action="store_true", help="print JSON instead of the list")
+    ls.add_argument("--plant", choices=PLANTS, default="builtin", help="sumo: also the SUMO traffic scenarios")
     ls.set_defaults(func=cmd_list)
     run = ss.add_parser(
         "run",
@@ -68,34 +70,58 @@ def register(sub: Any) -> None:
         action="store_true",
         help="print every effective setting (defaults, --config, --set) as commented TOML and exit",
     )
+    run.add_argument(
+        "--plant",
+        choices=PLANTS,
+        default="builtin",
+        help="builtin (default) or sumo: every scenario on Eclipse SUMO (the hmvfas[sumo] extra; its scripted lead on"
+        " a generated straight road) plus the traffic scenarios among SUMO-driven vehicles (ring_waves,"
+        " onramp_cut_in, mrm_in_traffic; \"traffic\": true in the JSON)",
+    )
     run.set_defaults(func=cmd_run)
 
 
-def _scenarios(names: list[str] | None) -> list[Any]:
-    from control.suite.catalogue import by_name
+def _scenarios(names: list[str] | None, plant: str = "builtin") -> list[Any]:
+    """The DriveScenarios and (with --plant sumo) TrafficScenarios called ``names`` (all when empty)."""
+    from control.suite.catalogue import SCENARIOS, by_name
+    from control.suite.traffic import TRAFFIC_SCENARIOS
 
+    traffic = {t.name: t for t in TRAFFIC_SCENARIOS} if plant == "sumo" else {}
+    if not names:
+        return [*SCENARIOS, *traffic.values()]
     try:
-        return by_name(names)
+        return [traffic[n] if n in traffic else by_name([n])[0] for n in names]
     except ValueError as exc:
-        raise ControlError(str(exc)) from None
+        extra = f"; with --plant sumo also {', '.join(t.name for t in TRAFFIC_SCENARIOS)}" if not traffic else ""
+        raise ControlError(f"{exc}{extra}") from None
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    scs = _scenarios(None)
+    from control.suite.traffic import TrafficScenario
+
+    scs = _scenarios(None, args.plant)
+    drives = [s.drive if isinstance(s, TrafficScenario) else s for s in scs]
     if args.json:
         print(
             json.dumps(
                 [
-                    {"name": s.name, "description": s.description, "duration_s": s.duration_s, "lead": s.lead}
-                    for s in scs
+                    {
+                        "name": d.name,
+                        "description": d.description,
+                        "duration_s": d.duration_s,
+                        "lead": "traffic" if isinstance(s, TrafficScenario) else d.lead,
+                        "traffic": isinstance(s, TrafficScenario),
+                    }
+                    for s, d in zip(scs, drives, strict=True)
                 ],
                 indent=2,
             )
         )
     else:
-        width = max(len(s.name) for s in scs)
-        for s in scs:
-            print(f"{s.name:<{width}}  {s.description}")
+        width = max(len(d.name) for d in drives)
+        for s, d in zip(scs, drives, strict=True):
+            tag = " [SUMO traffic]" if isinstance(s, TrafficScenario) else ""
+            print(f"{d.name:<{width}}  {d.description}{tag}")
     return 0
 
 
@@ -115,16 +141,29 @@ def cmd_run(args: argparse.Namespace) -> int:
     controller = check_name(args.controller)
     if controller == "driver":
         raise ControlError("the scenario suite needs a machine controller (the driver-only run has no response)")
-    scs = _scenarios(args.names)
+    if args.plant == "sumo":
+        from control.sumo.api import missing
+
+        problem = missing()
+        if problem is not None:
+            raise ControlError(problem)
+    from control.suite.traffic import TrafficScenario, evaluate_traffic
+
+    scs = _scenarios(args.names, args.plant)
     results = []
     for i, sc in enumerate(scs, start=1):
         log.info("[%d/%d] %s", i, len(scs), sc.name)
-        res = evaluate(sc, cfg, controller)
+        if isinstance(sc, TrafficScenario):
+            res = evaluate_traffic(sc, cfg, controller)
+        elif args.plant == "sumo":
+            res = _evaluate_on_sumo(sc, cfg, controller)
+        else:
+            res = evaluate(sc, cfg, controller)
         results.append(res)
         if args.out is not None and not args.no_plots:
             from control.suite.plot import plot_result
 
-            plot_result(res, args.out / f"{sc.name}.png")
+            plot_result(res, args.out / f"{res.scenario.name}.png")
     text = table(results)
     if args.out is not None:
         atomic_write(args.out / "summary.json", to_json(results, controller) + "\n")
@@ -136,3 +175,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.out is not None:
             print(f"\nwrote summary.json, table.txt{'' if args.no_plots else ' and the timelines'} to {args.out}")
     return 0 if all(r.passed for r in results) else 1
+
+
+def _evaluate_on_sumo(sc: Any, cfg: Any, controller: str) -> Any:
+    """A driver-state scenario on the SUMO plant: its scripted lead on a generated straight road."""
+    from control.suite.runner import evaluate, lead_for
+    from control.sumo.plant import scripted_plant
+
+    plant = scripted_plant(cfg, lead_for(sc, cfg))
+    try:
+        return evaluate(sc, cfg, controller, plant)
+    finally:
+        plant.close()

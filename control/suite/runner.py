@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from control.lead import LeadProfile, constant_lead, eq62_lead, from_speeds
 from control.loop import SharedControlLoop
 from control.params import ControlConfig
+from control.plant import Plant
 from control.response import ModeChange, authority_floor
 from control.suite.catalogue import DriveScenario, Expect, Never
 from control.suite.driver import LOOKS, SyntheticDriver
@@ -60,6 +61,9 @@ class ScenarioResult:
     checks: list[Check]
     transitions: list[ModeChange]
     first_s: dict[str, float | None] = field(default_factory=dict)  # first time of each warning/state/mode
+    plant: str = "builtin"  # the plant it ran on (control/plant.py)
+    traffic: bool = False  # driven among SUMO traffic (control/suite/traffic.py)
+    extra: dict[str, object] = field(default_factory=dict)  # a traffic scenario's measurements
 
     @property
     def passed(self) -> bool:
@@ -88,10 +92,13 @@ def lead_for(sc: DriveScenario, cfg: ControlConfig) -> LeadProfile:
     return constant_lead(sc.lead_speed_mps, cfg.sim.dt_s, sc.duration_s)
 
 
-def simulate(sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc") -> tuple[Timeline, list[ModeChange]]:
-    """One run: the synthetic driver's condition and the scheduled R each step, through the loop's step."""
+def simulate(
+    sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc", plant: Plant | None = None
+) -> tuple[Timeline, list[ModeChange]]:
+    """One run: the synthetic driver's condition and the scheduled R each step, through the loop's step.
+    ``plant``: the world (default the built-in point mass behind the scenario's lead); the caller closes it."""
     lead = lead_for(sc, cfg)
-    loop = SharedControlLoop(lead, controller, cfg)
+    loop = SharedControlLoop(lead, controller, cfg, plant=plant)
     driver = SyntheticDriver()
     n = lead.n_steps
     dt = cfg.sim.dt_s
@@ -136,6 +143,8 @@ def simulate(sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc")
         st["unresponsive"].append(cond is not None and cond.unresponsive)
         if s.collision:
             collision = True
+            break
+        if loop.finished:
             break
     f = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
     tl = Timeline(
@@ -223,10 +232,12 @@ def mrm_max_decel_mps2(tl: Timeline) -> float:
     return float(max(0.0, -min(tl.a_applied_mps2[mask].min(), tl.a_mps2[mask].min())))
 
 
-def evaluate(sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc") -> ScenarioResult:
-    """Run ``sc`` and check every expectation, no collision, the end state and (where asked) the MRM's
-    deceleration limit ``response.mrm_decel_mps2``."""
-    tl, transitions = simulate(sc, cfg, controller)
+def evaluate(
+    sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc", plant: Plant | None = None
+) -> ScenarioResult:
+    """Run ``sc`` (on ``plant``, default the built-in one) and check every expectation, no collision, the end
+    state and (where asked) the MRM's deceleration limit ``response.mrm_decel_mps2``."""
+    tl, transitions = simulate(sc, cfg, controller, plant)
     checks = [check_expect(tl, e) for e in sc.expects] + [check_never(tl, e) for e in sc.nevers]
     for e in sc.etas:
         k = int(round(e.t_s / cfg.sim.dt_s))
@@ -245,7 +256,8 @@ def evaluate(sc: DriveScenario, cfg: ControlConfig, controller: str = "a-ftsmc")
         lim = cfg.response.mrm_decel_mps2
         got = mrm_max_decel_mps2(tl)
         checks.append(Check(f"MRM deceleration <= {lim:g} m/s^2", got <= lim + DECEL_TOL_MPS2, f"max {got:.3f}"))
-    return ScenarioResult(sc, tl, checks, transitions, first_times(tl))
+    name = plant.name if plant is not None else "builtin"
+    return ScenarioResult(sc, tl, checks, transitions, first_times(tl), name, plant.traffic if plant else False)
 
 
 def to_dict(res: ScenarioResult) -> dict[str, object]:
@@ -268,4 +280,7 @@ def to_dict(res: ScenarioResult) -> dict[str, object]:
         "end_mode": MODES[int(tl.mode[-1])],
         "end_speed_mps": float(tl.speed_mps[-1]),
         "end_hazard": bool(tl.hazard[-1]),
+        "plant": res.plant,
+        "traffic": res.traffic,
+        **res.extra,
     }
