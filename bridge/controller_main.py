@@ -20,7 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -90,13 +90,27 @@ def metrics_table(summary: dict[str, Any]) -> str:
     return "\n".join([line, *(f"{k:<{width}}  {v}" for k, v in rows), line])
 
 
-def _build_loop(scenario: str, controller: str, config: Path | None, duration: float | None) -> SharedControlLoop:
+def _build_loop(
+    scenario: str,
+    controller: str,
+    config: Path | None,
+    duration: float | None,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
+) -> SharedControlLoop:
+    """The loop of a run; with ``plant`` "sumo" on a SUMO plant (control.sumo.live), closed by the caller
+    through ``loop.plant.close()``."""
     from control.config import load_config
     from control.loop import SharedControlLoop
     from control.scenarios import load_lead
 
     overrides = {"sim": {"duration_s": float(duration)}} if duration is not None else None
     cfg = load_config(config, overrides)
+    if plant == "sumo":
+        from control.sumo.runs import live_parts
+
+        lead, sumo = live_parts(cfg, scenario, world)
+        return SharedControlLoop(lead, controller, cfg, plant=sumo)
     lead, _ = load_lead(scenario, cfg)
     return SharedControlLoop(lead, controller, cfg)
 
@@ -135,6 +149,8 @@ def replay_control(
     vehicle: str | None = None,
     bridge_config: Path | None = None,
     recording: RecordingConfig | None = None,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
 ) -> int:
     """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
     Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
@@ -149,12 +165,16 @@ def replay_control(
     cfg = load_bridge_config(bridge_config)
     vehicle_id = keys.check_vehicle_id(vehicle or cfg.bridge.vehicle)
     stale = stale_limit if stale_limit is not None else cfg.bridge.stale_limit_s
-    loop = _build_loop(scenario, controller, config, duration)
+    loop = _build_loop(scenario, controller, config, duration, plant, world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     trace = start_trace(read_reaction_trace(reaction_trace), trace_start)
     writer = TraceWriter(out / TRACE_CSV, loop.gain_names)
-    with _discard_on_error(writer), ControlRecorder(recording or RecordingConfig()) as recorder:
+    with (
+        closing(loop.plant),
+        _discard_on_error(writer),
+        ControlRecorder(recording or RecordingConfig()) as recorder,
+    ):
         logger = recorder if recorder.enabled else None
         if not loop_trace:
             warning = shortfall_warning(
@@ -174,6 +194,9 @@ def main_control(args: argparse.Namespace) -> int:
     from control.watchdog import Watchdog
 
     configure_logging(role="control")  # the level set by hmvfas -v/-q (or the parent's, for a child)
+    from control.cli import check_plant_args
+
+    world = check_plant_args(args)
     if args.reaction_trace is not None:
         return replay_control(
             args.reaction_trace,
@@ -188,13 +211,15 @@ def main_control(args: argparse.Namespace) -> int:
             vehicle=args.vehicle,
             bridge_config=args.bridge_config,
             recording=config_from_args(args),
+            plant=args.plant,
+            world=world,
         )
     check_out_dir(args.out)
     cfg = load_bridge_config(args.bridge_config)
     vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
     stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
     wait_s = args.wait_for_vision if args.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
-    loop = _build_loop(args.scenario, args.controller, args.config, args.duration)
+    loop = _build_loop(args.scenario, args.controller, args.config, args.duration, args.plant, world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     stop = threading.Event()
@@ -211,6 +236,7 @@ def main_control(args: argparse.Namespace) -> int:
         _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
     writer = TraceWriter(args.out / TRACE_CSV, loop.gain_names)
     with ExitStack() as stack:
+        stack.enter_context(closing(loop.plant))
         stack.enter_context(_discard_on_error(writer))
         recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
         logger = recorder if recorder.enabled else None

@@ -47,6 +47,9 @@ class RunOptions:
     camera: int | None = None  # deprecated --camera N
     scenario: str = "eq62"
     controller: str = "a-ftsmc"
+    plant: str = "builtin"
+    sumo_config: str | None = None
+    ego: str | None = None
     control_config: Path | None = None
     duration: float | None = None
     time_scale: float = 1.0
@@ -119,6 +122,10 @@ def run_system(args: RunOptions) -> int:
             args.scenario,
             "--controller",
             args.controller,
+            "--plant",
+            args.plant,
+            *_opt("--sumo-config", args.sumo_config),
+            *_opt("--ego", args.ego),
             *_opt("--config", args.control_config),
             *_opt("--duration", args.duration),
             "--time-scale",

@@ -31,7 +31,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scenario",
         default="eq62",
-        help="eq62, sudden, or PATH.csv lead profile (t_s, lead_speed_mps [, reaction_time_s])  (default eq62)",
+        help="eq62, sudden, or PATH.csv lead profile (t_s, lead_speed_mps [, reaction_time_s]); with --plant sumo "
+        "also the traffic worlds ring, onramp, queue (SUMO traffic; constant R)  (default eq62)",
     )
     p.add_argument("--controller", default="all", help=f"{CONTROLLER_HELP} (default all)")
     p.add_argument(
@@ -170,6 +171,12 @@ def _controllers(text: str, plant: str = "builtin") -> list[str]:
     return out
 
 
+def _worlds() -> tuple[str, ...]:
+    from control.sumo.traffic import WORLDS
+
+    return WORLDS
+
+
 def check_plant_args(args: argparse.Namespace) -> tuple[str, Path] | None:
     """(ego, sumocfg) of --sumo-config/--ego, None without; refuses a bad combination in one line, and
     --plant sumo without SUMO installed says how to install it."""
@@ -239,6 +246,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise ControlError(problem)
     cfg = _config(args)
     own_world = check_plant_args(args)
+    world: tuple[str, Path] | str | None = own_world
     names = _controllers(args.controller, args.plant)
     stale = DEFAULT_STALE_LIMIT_S if args.stale_limit is None else args.stale_limit
     if not (math.isfinite(stale) and stale > 0.0):
@@ -253,6 +261,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         scenarios = sumocfg_scenarios(
             own_world[1], cfg, _reaction_times(args.reaction_time), args.reaction_trace, stale, args.trace_start
         )
+    elif args.plant == "sumo" and args.scenario in _worlds():
+        from control.sumo.runs import world_scenarios
+
+        if args.reaction_trace is not None:
+            raise ControlError(f"--scenario {args.scenario} runs constant R: give --reaction-time")
+        scenarios = world_scenarios(args.scenario, cfg, _reaction_times(args.reaction_time))
+        world = args.scenario
     else:
         scenarios = build_scenarios(
             args.scenario,
@@ -268,7 +283,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else None
     try:
         return simulate(
-            cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json, plant=args.plant, world=own_world
+            cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json, plant=args.plant, world=world
         )
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
         from control.infra.outputs import OutputWriteError, describe_os_error
@@ -285,11 +300,12 @@ def simulate(
     plots: bool = True,
     as_json: bool = False,
     plant: str = "builtin",
-    world: tuple[str, Path] | None = None,
+    world: tuple[str, Path] | str | None = None,
 ) -> int:
     """``hmvfas simulate`` as a function: every scenario with every controller; the table (or JSON) on stdout,
     and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status.
-    ``plant``: "builtin" or "sumo" (:mod:`control.plant`); ``world``: (ego, FILE.sumocfg) of --sumo-config."""
+    ``plant``: "builtin" or "sumo" (:mod:`control.plant`); ``world`` (with sumo): None = the generated straight
+    road, a traffic world's name (ring, onramp, queue), or (ego, FILE.sumocfg) of --sumo-config."""
     from control import report
     from control.csvio import write_csv_atomic
     from control.infra.atomic import atomic_write

@@ -82,6 +82,9 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
         metavar="S",
         help="fail-safe when the newest valid R is older than this (wall-clock s, default 0.5)",
     )
+    from control.cli import add_plant_args
+
+    add_plant_args(p)
     p.add_argument(
         "--rt-priority",
         type=int,

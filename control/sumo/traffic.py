@@ -16,9 +16,7 @@ HM-VFAS) among SUMO-driven vehicles.
 from __future__ import annotations
 
 import dataclasses
-import math
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 from control.params import ControlConfig
@@ -142,24 +140,23 @@ def queue_world(cfg: ControlConfig) -> World:
     )
 
 
-@dataclass(frozen=True)
-class TrafficWorld:
-    name: str
-    description: str
+WORLD_DURATION_S = {"ring": 120.0, "onramp": 90.0, "queue": 45.0}  # the length of a run in each world
 
 
-def open_world(name: str, cfg: ControlConfig) -> SumoPlant:
-    """The SUMO plant of traffic world ``name`` (one of :data:`WORLDS`), files in a temporary folder."""
+def open_world(name: str, cfg: ControlConfig, ego_vtype: VType | None = None) -> SumoPlant:
+    """The SUMO plant of traffic world ``name`` (one of :data:`WORLDS`), files in a temporary folder.
+    ``ego_vtype``: a peer's type (SUMO drives the ego); None: HM-VFAS commands it."""
     build = {"ring": ring_world, "onramp": onramp_world, "queue": queue_world}[name]
+    world = build(cfg)
+    if ego_vtype is not None:
+        world = dataclasses.replace(
+            world, vtypes=tuple(ego_vtype if t.id == EGO_ID else t for t in world.vtypes)
+        )
     work = tempfile.TemporaryDirectory(prefix=f"hmvfas-sumo-{name}-")
     try:
-        path = write_world(build(cfg), Path(work.name))
+        path = write_world(world, Path(work.name))
     except BaseException:
         work.cleanup()
         raise
-    return SumoPlant(cfg, path, EGO_ID, traffic=True, workdir=work)
+    return SumoPlant(cfg, path, EGO_ID, traffic=True, workdir=work, commanded=ego_vtype is None)
 
-
-def speed_range_mps(speeds: list[float]) -> tuple[float, float]:
-    finite = [s for s in speeds if math.isfinite(s)]
-    return (min(finite), max(finite)) if finite else (math.nan, math.nan)
