@@ -18,7 +18,7 @@ from control.errors import ControlError
 from control.lead import LeadProfile
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
-from control.plant import Plant, PlantEnded, ProfilePlant, plant_step
+from control.plant import Plant, PlantEnded, plant_step
 from control.response import ModeChange, ResponseTracker, response_eta
 from control.scenarios import Scenario
 from control.types import FAILSAFE, HELD_STOP, MODES, MRM, NORMAL, Mode
@@ -60,7 +60,7 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig, plant: Plant | 
     ctl = make_controller(controller, cfg)
     lead = scenario.lead
     v_lead = lead.v_mps.tolist()
-    world = plant if plant is not None else ProfilePlant(lead)
+    a_lead = lead.a_mps2.tolist()
     r_sched = scenario.reaction_s.tolist()
     eng = Engine(cfg, ctl, v_lead[0])
     driver_only = eng.driver_only
@@ -71,6 +71,7 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig, plant: Plant | 
     gains: list[tuple[float, ...]] = []
     modes: list[int] = []
     has_gains = len(ctl.gains()) > 0
+    step = eng.step
     dt = cfg.sim.dt_s
     applied = 0.0
     mode: Mode
@@ -93,12 +94,15 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig, plant: Plant | 
             cap = tracker.stop_target_mps2
         if has_gains:
             gains.append(ctl.gains())
-        try:
-            out, _ = plant_step(eng, world, r_drv, eta, cap)
-        except PlantEnded:
-            if has_gains:
-                gains.pop()
-            break
+        if plant is None:  # the built-in plant (control.plant.ProfilePlant) inline: the engine's own update
+            out = step(r_drv, eta, v_lead[k], a_lead[k], cap)
+        else:
+            try:
+                out, _ = plant_step(eng, plant, r_drv, eta, cap)
+            except PlantEnded:
+                if has_gains:
+                    gains.pop()
+                break
         applied = out.a_applied_mps2
         rows.append(out)
         modes.append(MODES.index(mode))
