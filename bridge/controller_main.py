@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from bridge import keys
 from bridge.control_trace import TraceWriter, trace_csv
-from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
+from bridge.controller_node import RunResult, StepDriver, StepLogger, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
 from bridge.recording.config import RecordingConfig
@@ -37,6 +37,7 @@ from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
 
 if TYPE_CHECKING:
+    from bridge.recording import ControlRecorder
     from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
@@ -115,6 +116,19 @@ def _build_loop(
     return SharedControlLoop(lead, controller, cfg)
 
 
+def _step_logger(recorder: ControlRecorder, loop: SharedControlLoop) -> StepLogger | None:
+    """The recorder (None when disabled); on a SUMO plant with the top-down traffic view beside it."""
+    if not recorder.enabled:
+        return None
+    from control.sumo.plant import SumoPlant
+
+    if isinstance(loop.plant, SumoPlant):
+        from bridge.recording.traffic import TrafficLogger
+
+        return TrafficLogger(recorder, loop.plant, loop.config.sumo.view_radius_m)
+    return recorder
+
+
 class _Publisher:
     """Publishes each step on hmvfas/<vehicle>/control/state (never blocks the loop: DROP)."""
 
@@ -175,7 +189,7 @@ def replay_control(
         _discard_on_error(writer),
         ControlRecorder(recording or RecordingConfig()) as recorder,
     ):
-        logger = recorder if recorder.enabled else None
+        logger = _step_logger(recorder, loop)
         if not loop_trace:
             warning = shortfall_warning(
                 replay_schedule(trace, np.arange(n_steps, dtype=np.float64) * dt, stale_limit_s=stale),
@@ -239,7 +253,7 @@ def main_control(args: argparse.Namespace) -> int:
         stack.enter_context(closing(loop.plant))
         stack.enter_context(_discard_on_error(writer))
         recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
-        logger = recorder if recorder.enabled else None
+        logger = _step_logger(recorder, loop)
         from bridge.process import check_parent, watch_parent
         from bridge.receiver import DriverStateReceiver
         from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_args

@@ -61,6 +61,7 @@ VISION_LATENCY = "latency/vision"  # latency/vision/<stage>_ms, one Scalars enti
 
 # --- controller ------------------------------------------------------------------------------------------
 CONTROL = "control"
+TRAFFIC = "control/traffic"  # top-down SUMO traffic around the ego (--plant sumo; bridge/recording/traffic.py)
 CONTROL_R = "control/reaction_time_s"  # R the controller uses (after hold / fail-safe)
 # The leaf of each controller entity is the ControlStateMsg / ControlState field it shows (one vocabulary).
 ETA = "control/authority/eta"  # machine authority eta in [0, 1] (1 = the machine alone)
@@ -187,6 +188,7 @@ def default_blueprint(live: bool = False) -> Any:
     accel = rrb.TimeSeriesView(origin="/control/accel", name="Accelerations (m/s²)")
     gap = rrb.TimeSeriesView(origin="/control/gap", name="Gap (m)")
     speed = rrb.TimeSeriesView(origin="/control/speed", name="Speeds (m/s)")
+    traffic = rrb.Spatial2DView(origin=f"/{TRAFFIC}", name="Traffic (SUMO, m from the ego, north up)")
     errors = rrb.TimeSeriesView(origin="/control/error", name="Errors")
     gains = rrb.TimeSeriesView(origin=f"/{GAINS}", name="Adaptive gains")
     latency = rrb.TimeSeriesView(origin="/latency", name="Stage latency (ms)")
@@ -194,7 +196,7 @@ def default_blueprint(live: bool = False) -> Any:
         rrb.Horizontal(
             rrb.Vertical(camera, events, row_shares=[3, 2]),
             rrb.Vertical(states, rrb.Tabs(attention, eye, mouth, flags, head), reaction, row_shares=[2, 2, 2]),
-            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency),
+            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed, traffic), rrb.Tabs(errors, gains, latency),
                          row_shares=[2, 3, 3, 3]),
             column_shares=[4, 3, 3],
         ),

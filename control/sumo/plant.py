@@ -148,6 +148,11 @@ class SumoPlant:
         return float(self._api.simulation.getTime()) - self._t0
 
     @property
+    def lead_id(self) -> str:
+        """SUMO id of the ego's leader at the last :meth:`sense` ("" = none within the range)."""
+        return self._last_lead or ""
+
+    @property
     def api(self) -> Any:
         return self._api
 
