@@ -405,8 +405,17 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             "time_scale": info.time_scale,
             "metrics": _finite_json(metrics),
             "finished_at_wall_s": time.time(),
+            "plant": loop.plant.name,
+            "traffic": loop.plant.traffic,
         }
     )
+    from control.sumo.plant import SumoPlant
+
+    if isinstance(loop.plant, SumoPlant):  # collisions among SUMO traffic (the ego's own is "collision")
+        s["sumo_collisions"] = [
+            {"t_s": round(c.t_s, 3), "collider": c.collider, "victim": c.victim, "type": c.kind}
+            for c in loop.plant.collisions
+        ]
     return s
 
 

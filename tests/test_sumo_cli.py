@@ -86,5 +86,7 @@ def test_control_replay_on_sumo_matches_builtin(tmp_path: Path) -> None:
         summaries.append(json.loads((out / "summary.json").read_text()))
     a, b = (s["metrics"] for s in summaries)
     assert summaries[1]["steps"] == 3000
+    assert (summaries[0]["plant"], summaries[1]["plant"]) == ("builtin", "sumo")
+    assert summaries[1]["sumo_collisions"] == [] and summaries[1]["traffic"] is False
     assert abs(a["min_gap_m"] - b["min_gap_m"]) < 1e-6
     assert abs(a["max_abs_e1_m"] - b["max_abs_e1_m"]) < 1e-6
