@@ -159,3 +159,20 @@ def test_peers_follow_the_lead() -> None:
         e1 = tr["gap_m"] - (cfg.idm.s0_m + cfg.idm.time_gap_s * tr["speed_mps"])
         assert np.allclose(tr["e1_m"], e1)
         assert math.isnan(float(tr["eta"][0]))
+
+
+@needs_sumo
+def test_traci_gives_the_same_run_as_libsumo() -> None:
+    """[sumo] traci = true (a sumo process over a socket, the fallback): the same gaps as libsumo in-process."""
+    from control.sumo.plant import scripted_plant
+
+    gaps = []
+    for traci in ("false", "true"):
+        cfg = load_config(None, ["sim.duration_s=10", f"sumo.traci={traci}"])
+        sc = build_scenarios("eq62", cfg, [1.2])[0]
+        plant = scripted_plant(cfg, sc.lead)
+        try:
+            gaps.append(run(sc, "a-ftsmc", cfg, plant)["gap_m"])
+        finally:
+            plant.close()
+    assert np.array_equal(gaps[0], gaps[1])

@@ -13,6 +13,7 @@ import contextlib
 import io
 import logging
 import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -79,7 +80,11 @@ def start(args: list[str], use_traci: bool = False) -> Any:
             return lib
         import traci
 
-        traci.start(cmd)
+        quiet = io.StringIO()  # traci prints its connection retries on stdout
+        with contextlib.redirect_stdout(quiet):
+            traci.start(cmd, stdout=subprocess.DEVNULL)
+        if quiet.getvalue().strip():
+            log.debug("traci: %s", quiet.getvalue().strip())
         return traci
     except ControlError:
         raise
