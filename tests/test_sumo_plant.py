@@ -1,8 +1,9 @@
 """The SUMO plant (control/sumo/) against the built-in plant, and its interface rules.
 
-The first test is the issue's goal: eq 62 with R = 0.2, 1.2, 2.0 s, A-FTSMC and the driver alone, on the SUMO
-plant (ego and scripted lead as SUMO vehicles) and on the built-in point mass: the same collision verdict, the
-minimum gap within 0.05 m and max |e1| within 2 % + 0.01 m. Skipped only where the hmvfas[sumo] extra is missing.
+The first test is the issue's goal: eq 62 with R = 0.2, 1.2, 2.0 s (and the sudden R schedule), A-FTSMC and the
+driver alone, on the SUMO plant (ego and scripted lead as SUMO vehicles) and on the built-in point mass: the same
+collision verdict, the minimum gap within 0.05 m and max |e1| within 2 % + 0.01 m. Skipped only where the
+hmvfas[sumo] extra is missing.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def test_sumo_agrees_with_builtin_on_eq62(controller: str, step_method: str) -> 
     from control.sumo.plant import scripted_plant
 
     cfg = load_config(None, [f'sumo.step_method="{step_method}"'])
-    for sc in build_scenarios("eq62", cfg, [0.2, 1.2, 2.0]):
+    for sc in [*build_scenarios("eq62", cfg, [0.2, 1.2, 2.0]), *build_scenarios("sudden", cfg)]:
         _, mb = run_with_metrics(sc, controller, cfg)
         plant = scripted_plant(cfg, sc.lead)
         try:
