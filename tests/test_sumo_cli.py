@@ -67,6 +67,12 @@ def test_own_sumo_config_errors_are_one_line(tmp_path: Path) -> None:
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "'nobody' is not in the simulation" in lines[0]
+    broken = tmp_path / "broken.sumocfg"  # names a network that is not there: SUMO's own error, in one line
+    broken.write_text('<configuration><input><net-file value="gone.net.xml"/></input></configuration>\n')
+    done = _hmvfas("simulate", "--plant", "sumo", "--sumo-config", str(broken), "--ego", "ego")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert lines[0].startswith("hmvfas simulate: error: SUMO did not start:") and "gone.net.xml" in lines[0]
     assert _hmvfas("simulate", "--sumo-config", str(sumocfg), "--ego", "ego").returncode == 2  # needs --plant sumo
     assert _hmvfas("simulate", "--plant", "sumo", "--sumo-config", str(sumocfg)).returncode == 2  # needs --ego
 

@@ -12,8 +12,11 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
 import shutil
 import subprocess
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -67,21 +70,53 @@ def _libsumo() -> Any | None:
         return None
 
 
-def start(args: list[str], use_traci: bool = False) -> Any:
-    """Start SUMO with command-line ``args`` (without the binary); returns the API handle (libsumo or traci)."""
+def _first_error(error_log: Path | None) -> str | None:
+    if error_log is None or not error_log.exists():
+        return None
+    for line in error_log.read_text(encoding="utf-8", errors="replace").splitlines():
+        if line.startswith("Error:"):
+            return line[len("Error:") :].strip()
+    return None
+
+
+@contextlib.contextmanager
+def _stderr_into(path: Path | None) -> Iterator[None]:
+    """File descriptor 2 into ``path`` while SUMO starts: SUMO's native code prints its errors on stderr besides
+    its ``--error-log`` (a failed start is then one line of ours, naming SUMO's first error). A TraCI child
+    keeps the redirection for its lifetime. Called before the controller starts its threads."""
+    if path is None:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with path.open("ab") as f:
+            os.dup2(f.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def start(args: list[str], use_traci: bool = False, error_log: Path | None = None) -> Any:
+    """Start SUMO with command-line ``args`` (without the binary); returns the API handle (libsumo or traci).
+    ``error_log``: SUMO's messages go to this file instead of stderr; a failed start names its first error."""
     # the project's own files are written by its code: no schema validation (it would look for SUMO_HOME)
     cmd = [binary("sumo"), "--xml-validation", "never", *args]
+    if error_log is not None:
+        cmd += ["--error-log", str(error_log)]
     lib = None if use_traci else _libsumo()
     try:
         if lib is not None:
             if lib.isLoaded():
                 raise ControlError("a SUMO simulation already runs in this process (libsumo runs one at a time)")
-            lib.start(cmd)
+            with _stderr_into(error_log):
+                lib.start(cmd)
             return lib
         import traci
 
         quiet = io.StringIO()  # traci prints its connection retries on stdout
-        with contextlib.redirect_stdout(quiet):
+        with contextlib.redirect_stdout(quiet), _stderr_into(error_log):
             traci.start(cmd, stdout=subprocess.DEVNULL)
         if quiet.getvalue().strip():
             log.debug("traci: %s", quiet.getvalue().strip())
@@ -89,7 +124,8 @@ def start(args: list[str], use_traci: bool = False) -> Any:
     except ControlError:
         raise
     except Exception as exc:  # libsumo raises its own error types; traci FatalTraCIError
-        raise ControlError(f"SUMO did not start: {str(exc).strip() or type(exc).__name__}") from None
+        why = _first_error(error_log) or str(exc).strip() or type(exc).__name__
+        raise ControlError(f"SUMO did not start: {why}") from None
 
 
 def close(api: Any) -> None:

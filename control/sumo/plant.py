@@ -117,8 +117,11 @@ class SumoPlant:
         self.collisions: list[TrafficCollision] = []
         self.lead_changes: list[tuple[float, str, str]] = []  # (t_s, old lead id, new lead id)
         self._last_lead: str | None = None
-        self._api: Any = api.start(sumo_args(cfg, sumocfg), use_traci=cfg.sumo.traci)
+        self._logs = tempfile.TemporaryDirectory(prefix="hmvfas-sumo-log-")  # SUMO's messages, off stderr
         try:
+            self._api: Any = api.start(
+                sumo_args(cfg, sumocfg), use_traci=cfg.sumo.traci, error_log=Path(self._logs.name) / "sumo.log"
+            )
             self._t0 = self._wait_for(ego)
             veh = self._api.vehicle
             if commanded:
@@ -230,7 +233,10 @@ class SumoPlant:
         return out
 
     def close(self) -> None:
-        api.close(self._api) if hasattr(self, "_api") else None
+        """End the simulation and remove the generated files (idempotent)."""
+        if hasattr(self, "_api"):
+            api.close(self._api)
+        self._logs.cleanup()
         if self._workdir is not None:
             self._workdir.cleanup()
             self._workdir = None
