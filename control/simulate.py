@@ -108,11 +108,11 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig, plant: Plant | 
         modes.append(MODES.index(mode))
         if out.collision:
             break
+    if not rows:
+        raise ControlError(f"{scenario.name}: the plant ended before the first step")
     arr = np.array(rows, dtype=np.float64)
     columns = {name: arr[:, i] for i, name in enumerate(FIELDS)}
     n = arr.shape[0]
-    if not rows:
-        raise ControlError(f"{scenario.name}: the plant ended before the first step")
     collided = bool(rows[-1].collision)
     mode_arr = np.array(modes, dtype=np.int8)
     return Trace(
