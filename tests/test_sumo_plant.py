@@ -177,3 +177,19 @@ def test_traci_gives_the_same_run_as_libsumo() -> None:
         finally:
             plant.close()
     assert np.array_equal(gaps[0], gaps[1])
+
+
+@needs_sumo
+def test_run_ends_where_the_ego_leaves_the_network(tmp_path: Path) -> None:
+    """A user's scenario whose road ends: the queue world's ego starts at 400 m of 3000 m; A-FTSMC behind the
+    20 m/s lead leaves the 3000 m road after about (3000 - 400) / 20 = 130 s, so a 200 s run ends there."""
+    from control.sumo.net import write_world
+    from control.sumo.runs import run_sumo, sumocfg_scenarios
+    from control.sumo.traffic import queue_world
+
+    cfg = load_config(None, ["sim.duration_s=200"])
+    sumocfg = write_world(queue_world(cfg), tmp_path / "user")
+    sc = sumocfg_scenarios(sumocfg, cfg, [0.8], None, 0.5, "first-row")[0]
+    tr = run_sumo(sc, "a-ftsmc", cfg, ("ego", sumocfg))
+    end_s = float(tr["sim_time_s"][-1])
+    assert 125.0 < end_s < 135.0 and not tr.collision

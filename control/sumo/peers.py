@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from control.engine import StepOut
+from control.errors import ControlError
 from control.params import ControlConfig
 from control.plant import PlantEnded
 from control.response import ModeChange
@@ -82,10 +83,12 @@ def run_peer(
             plant.step_free()
     finally:
         plant.close()
+    if not rows:
+        raise ControlError(f"{scenario.name}: the ego left SUMO's network before the first step")
     arr = np.array(rows, dtype=np.float64)
     n = arr.shape[0]
     modes = np.full(n, MODES.index(NORMAL), dtype=np.int8)
-    collided = bool(rows[-1].collision) if rows else False
+    collided = bool(rows[-1].collision)
     transitions: tuple[ModeChange, ...] = ()
     return Trace(
         scenario=scenario.name,
