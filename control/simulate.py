@@ -14,9 +14,11 @@ from numpy.typing import NDArray
 
 from control.controllers import make_controller
 from control.engine import Engine, StepOut, resolve_reaction
+from control.errors import ControlError
 from control.lead import LeadProfile
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
+from control.plant import Plant, PlantEnded, plant_step
 from control.response import ModeChange, ResponseTracker, response_eta
 from control.scenarios import Scenario
 from control.types import FAILSAFE, HELD_STOP, MODES, MRM, NORMAL, Mode
@@ -51,8 +53,10 @@ class Trace:
         return int(self.columns["sim_time_s"].shape[0])
 
 
-def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
-    """Simulate ``scenario`` with ``controller``; stops at the first gap <= 0."""
+def run(scenario: Scenario, controller: str, cfg: ControlConfig, plant: Plant | None = None) -> Trace:
+    """Simulate ``scenario`` with ``controller``; stops at the first gap <= 0. ``plant``: the vehicle and the
+    world (:mod:`control.plant`; default the built-in point mass behind the scenario's lead); a plant whose ego
+    leaves its world (:class:`control.plant.PlantEnded`) ends the run there. The caller closes the plant."""
     ctl = make_controller(controller, cfg)
     lead = scenario.lead
     v_lead = lead.v_mps.tolist()
@@ -90,12 +94,22 @@ def run(scenario: Scenario, controller: str, cfg: ControlConfig) -> Trace:
             cap = tracker.stop_target_mps2
         if has_gains:
             gains.append(ctl.gains())
-        out = step(r_drv, eta, v_lead[k], a_lead[k], cap)
+        if plant is None:  # the built-in plant (control.plant.ProfilePlant) inline: the engine's own update
+            out = step(r_drv, eta, v_lead[k], a_lead[k], cap)
+        else:
+            try:
+                out, _ = plant_step(eng, plant, r_drv, eta, cap)
+            except PlantEnded:
+                if has_gains:
+                    gains.pop()
+                break
         applied = out.a_applied_mps2
         rows.append(out)
         modes.append(MODES.index(mode))
         if out.collision:
             break
+    if not rows:
+        raise ControlError(f"{scenario.name}: the plant ended before the first step")
     arr = np.array(rows, dtype=np.float64)
     columns = {name: arr[:, i] for i, name in enumerate(FIELDS)}
     n = arr.shape[0]
