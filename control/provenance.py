@@ -25,12 +25,17 @@ def run_inputs(scenario: str | None, reaction_trace: str | Path | None = None) -
 
 
 def control_provenance(
-    cfg: ControlConfig, invocation: Invocation, inputs: Sequence[dict[str, Any]] = ()
+    cfg: ControlConfig,
+    invocation: Invocation,
+    inputs: Sequence[dict[str, Any]] = (),
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ``provenance`` block of a control-side run with configuration ``cfg``."""
+    """The ``provenance`` block of a control-side run with configuration ``cfg`` (``extra``: named blocks, e.g.
+    the plant)."""
     return build_provenance(
         invocation,
         config=dataclasses.asdict(cfg),
         defaults=dataclasses.asdict(ControlConfig()),
         inputs=inputs,
+        extra=extra,
     )
