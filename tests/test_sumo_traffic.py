@@ -28,7 +28,9 @@ def summary(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, obj
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
     data = json.loads(done.stdout)
-    assert json.loads((out / "summary.json").read_text()) == data
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk.pop("provenance")["command"] == "scenarios run"  # the file also says what produced it
+    assert on_disk == data
     assert all((out / f"{n}.png").stat().st_size > 10_000 for n in ("ring_waves", "onramp_cut_in", "mrm_in_traffic"))
     return {s["name"]: s for s in data["scenarios"]}
 
