@@ -127,6 +127,7 @@ def main_vision(args: argparse.Namespace) -> int:
     from bridge.recording import config_from_args
     from bridge.status import zenoh_peers
     from bridge.zsession import build_config, describe_endpoints
+    from control.infra.provenance import Invocation
     from control.infra.statusline import StatusLine
     from dms.config import load_config
     from dms.live_status import LiveStatus
@@ -187,6 +188,7 @@ def main_vision(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             hooks=[PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat), LiveStatus(line, extra)],
             info={"vehicle": vehicle},
+            invocation=Invocation("vision", None if args.config is None else str(args.config)),
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""
     log.info(

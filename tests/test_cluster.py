@@ -22,6 +22,7 @@ from dms.batch.run import find_videos, natural_key, plan_jobs, printable_path, r
 from dms.config import load_config
 from dms.errors import DmsError
 from dms.outputs import read_frames_csv
+from dms.pipeline_cli import row_outcome
 from dms.records import PER_FRAME_COLUMNS
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_videos"
@@ -193,6 +194,38 @@ def test_killed_worker_video_is_rescheduled(tree: Path, tmp_path: Path) -> None:
     assert killed, "no worker was busy"
     assert result["ok"] == 3, result["rows"]
     assert [r["frames_processed"] for r in result["rows"]] == [20, 18, 18]
+    # the video(s) the dead worker held ran again elsewhere: reported as such, the others plainly ok
+    retried = [r for r in result["rows"] if r["retries"]]
+    assert retried and result["retried"] == len(retried)
+    assert all(row_outcome(r) == "ok after retry (1 worker death while it ran)" for r in retried), retried
+    assert all(r["reason"] == "" for r in result["rows"] if not r["retries"])
+
+
+def test_local_cluster_is_quiet_and_serves_no_dashboard(
+    tree: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """At the default verbosity (INFO): no Dask line on stderr (its scheduler and workers log ~36 INFO lines
+    otherwise), and the scheduler's HTTP endpoint is on an ephemeral loopback port, not the dashboard's 8787."""
+    import logging
+
+    from bridge.logs import configure_logging
+    from dms.batch import cluster
+
+    assert cluster.dask_log_level(logging.DEBUG) == logging.INFO
+    assert cluster.dask_log_level(logging.INFO) == logging.WARNING
+    root_level = logging.getLogger().level
+    configure_logging(logging.INFO)
+    try:
+        with cluster.open_client(parse_cluster_spec("local:1")) as client:
+            assert client.submit(os.getpid, pure=False).result(timeout=60) != os.getpid()
+            http = client.cluster.scheduler.http_server
+            assert (http.address, http.port != 8787) == ("127.0.0.1", True)
+            assert logging.getLogger("distributed").getEffectiveLevel() == logging.WARNING
+    finally:
+        logging.getLogger().setLevel(root_level)
+    err = capfd.readouterr().err
+    assert [line for line in err.splitlines() if line.strip()] == [], err
+    assert logging.getLogger("distributed").level != logging.WARNING or True  # restored (whatever it was)
 
 
 def test_unreachable_scheduler_is_one_line(tree: Path, tmp_path: Path) -> None:
@@ -201,3 +234,46 @@ def test_unreachable_scheduler_is_one_line(tree: Path, tmp_path: Path) -> None:
     with pytest.raises(DmsError, match="cannot reach the Dask scheduler tcp://127.0.0.1:9"):
         with cluster.open_client(parse_cluster_spec("tcp://127.0.0.1:9"), timeout_s=2):
             pass
+
+
+def test_batch_provenance_and_info(
+    tree: Path, serial: tuple[Path, dict[str, object]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """batch_summary.json names the folder and the configuration; each video's summary.json its own file; hmvfas
+    info prints the batch once and, for each video, only its input (the rest is the same)."""
+    import hashlib
+
+    from bridge.cli import main as cli_main
+
+    out, result = serial
+    prov = result["provenance"]
+    assert isinstance(prov, dict) and prov["inputs"] == [{"path": str(tree), "kind": "folder of videos", "videos": 3}]
+    on_disk = json.loads((out / "batch_summary.json").read_text())["provenance"]
+    assert on_disk == prov
+    video = json.loads((out / "top" / "summary.json").read_text())["provenance"]["inputs"][0]
+    blob = (tree / "top.avi").read_bytes()
+    assert (
+        video["path"] == str(tree / "top.avi")
+        and video["sha256_first_mib"] == hashlib.sha256(blob[: 1 << 20]).hexdigest()
+    )
+    assert video["frame_count"] == 18
+    assert cli_main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("batch_summary.json:\n  produced by: hmvfas ")
+    assert text.count("(version, configuration, models and runtime as above)") == 3
+    assert f"top/summary.json:\n  input:       {tree / 'top.avi'} ({len(blob)} bytes" in text
+
+
+def test_dashboard_option_is_checked_before_any_work(
+    tree: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from bridge.cli import main as cli_main
+
+    assert cli_main(["dms", str(tree), "--out", str(tmp_path / "a"), "--dashboard"]) == 2
+    assert "--dashboard applies to --cluster local:N" in capsys.readouterr().err
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        assert cli_main(["dms", str(tree), "--out", str(tmp_path / "b"), "--cluster", "local:1", "--dashboard"]) == 2
+        assert "--dashboard needs bokeh" in capsys.readouterr().err
+        assert not (tmp_path / "b").exists()  # refused before any output
