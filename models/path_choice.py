@@ -268,6 +268,14 @@ def synthetic_input(shape: tuple[int, int, int, int], value_range: tuple[float, 
     return (lo + (hi - lo) * rng.random(shape)).astype(np.float32)
 
 
+def timing_clock(threads: int) -> Callable[[], float]:
+    """The clock the paths are timed with: the calling thread's CPU time when the networks run on one torch
+    thread (their work is then all on this thread, and CPU time is what other processes on a loaded machine
+    disturb least: a choice cached from a busy minute stays right), wall time with more threads (their
+    workers' time is not the caller's)."""
+    return time.thread_time if threads == 1 else time.perf_counter
+
+
 def measure(
     nets: Sequence[NetworkPaths],
     levels: Sequence[str],
@@ -454,12 +462,14 @@ def choose(
     cache: Path | None,
     key: Mapping[str, Any],
     budget_s: float = BUDGET_S,
-    clock: Callable[[], float] = time.perf_counter,
+    clock: Callable[[], float] | None = None,
 ) -> PathPlan:
     """Measure (or read from ``cache``) and decide every network's path, then switch the backends to it
     (``select_isa`` the chosen level, ``use`` each network's path). Networks with a single candidate are not
     timed; without any choice to make the plan says "only path"."""
     threads = int(key.get("threads", 0))
+    if clock is None:
+        clock = timing_clock(threads)
     if all(len(n.candidates(levels)) <= 1 for n in nets):
         only = tuple(
             NetworkChoice(n.network, (n.candidates(levels) or [Candidate(TORCH)])[0], "the only path here")

@@ -438,3 +438,18 @@ def test_dms_verbose_says_which_path_runs_and_summary_records_it(tmp_path: Path)
         label = entry["path"] + (f"@{entry['isa']}" if entry["isa"] else "")
         assert f"face stage: {name} on {label} (" in r.stderr
     _fastest_was_chosen(record)
+
+
+def test_one_thread_is_timed_on_cpu_time_not_wall_time() -> None:
+    """With one torch thread every network's work is on the calling thread: its CPU time is the measure, and a
+    sleep (what another process's load looks like to this thread) does not count; with more threads wall time."""
+    import time
+
+    clock = pc.timing_clock(1)
+    t0 = clock()
+    time.sleep(0.05)
+    assert clock() - t0 < 0.02
+    wall = pc.timing_clock(2)
+    t0 = wall()
+    time.sleep(0.05)
+    assert wall() - t0 >= 0.05
