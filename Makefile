@@ -22,9 +22,10 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet --upgrade pip
 	# torch first, pinned: the CPU build lying on local disk (an unpinned torch pulls a multi-GB CUDA build)
 	$(PIP) install --quiet $(TORCH) $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL))
-	$(PIP) install --quiet -e '.[dev,cluster]'
+	$(PIP) install --quiet -e '.[dev,cluster,sumo]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
-	# native CPU kernels of the face networks (~10 s, g++): without them the networks use torch's operators
+	# native CPU kernels of the face networks, every ISA level in one library (g++, ~30 s of CPU in parallel files):
+	# without them a face stage builds them in the background and uses torch's operators meanwhile
 	$(PY) -m models.native || echo "warning: native kernels not built; the face networks will use torch's operators"
 	touch $(STAMP)
 

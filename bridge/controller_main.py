@@ -20,14 +20,14 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from bridge import keys
 from bridge.control_trace import TraceWriter, trace_csv
-from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
+from bridge.controller_node import RunResult, StepDriver, StepLogger, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
 from bridge.recording.config import RecordingConfig
@@ -37,6 +37,7 @@ from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
 
 if TYPE_CHECKING:
+    from bridge.recording import ControlRecorder
     from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
@@ -90,15 +91,42 @@ def metrics_table(summary: dict[str, Any]) -> str:
     return "\n".join([line, *(f"{k:<{width}}  {v}" for k, v in rows), line])
 
 
-def _build_loop(scenario: str, controller: str, config: Path | None, duration: float | None) -> SharedControlLoop:
+def _build_loop(
+    scenario: str,
+    controller: str,
+    config: Path | None,
+    duration: float | None,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
+) -> SharedControlLoop:
+    """The loop of a run; with ``plant`` "sumo" on a SUMO plant (control.sumo.live), closed by the caller
+    through ``loop.plant.close()``."""
     from control.config import load_config
     from control.loop import SharedControlLoop
     from control.scenarios import load_lead
 
     overrides = {"sim": {"duration_s": float(duration)}} if duration is not None else None
     cfg = load_config(config, overrides)
+    if plant == "sumo":
+        from control.sumo.runs import live_parts
+
+        lead, sumo = live_parts(cfg, scenario, world)
+        return SharedControlLoop(lead, controller, cfg, plant=sumo)
     lead, _ = load_lead(scenario, cfg)
     return SharedControlLoop(lead, controller, cfg)
+
+
+def _step_logger(recorder: ControlRecorder, loop: SharedControlLoop) -> StepLogger | None:
+    """The recorder (None when disabled); on a SUMO plant with the top-down traffic view beside it."""
+    if not recorder.enabled:
+        return None
+    from control.sumo.plant import SumoPlant
+
+    if isinstance(loop.plant, SumoPlant):
+        from bridge.recording.traffic import TrafficLogger
+
+        return TrafficLogger(recorder, loop.plant, loop.config.sumo.view_radius_m)
+    return recorder
 
 
 class _Publisher:
@@ -135,6 +163,8 @@ def replay_control(
     vehicle: str | None = None,
     bridge_config: Path | None = None,
     recording: RecordingConfig | None = None,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
 ) -> int:
     """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
     Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
@@ -149,13 +179,17 @@ def replay_control(
     cfg = load_bridge_config(bridge_config)
     vehicle_id = keys.check_vehicle_id(vehicle or cfg.bridge.vehicle)
     stale = stale_limit if stale_limit is not None else cfg.bridge.stale_limit_s
-    loop = _build_loop(scenario, controller, config, duration)
+    loop = _build_loop(scenario, controller, config, duration, plant, world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     trace = start_trace(read_reaction_trace(reaction_trace), trace_start)
     writer = TraceWriter(out / TRACE_CSV, loop.gain_names)
-    with _discard_on_error(writer), ControlRecorder(recording or RecordingConfig()) as recorder:
-        logger = recorder if recorder.enabled else None
+    with (
+        closing(loop.plant),
+        _discard_on_error(writer),
+        ControlRecorder(recording or RecordingConfig()) as recorder,
+    ):
+        logger = _step_logger(recorder, loop)
         if not loop_trace:
             warning = shortfall_warning(
                 replay_schedule(trace, np.arange(n_steps, dtype=np.float64) * dt, stale_limit_s=stale),
@@ -165,7 +199,7 @@ def replay_control(
                 log.warning("%s", warning)
         driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger, sink=writer)
         result = run_replay(driver, trace, n_steps, dt, loop_trace=loop_trace)
-    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0)
+    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0, config, duration)
     return _write_results(out, _summary(info, loop, result, dt), writer)
 
 
@@ -174,6 +208,9 @@ def main_control(args: argparse.Namespace) -> int:
     from control.watchdog import Watchdog
 
     configure_logging(role="control")  # the level set by hmvfas -v/-q (or the parent's, for a child)
+    from control.cli import check_plant_args
+
+    world = check_plant_args(args)
     if args.reaction_trace is not None:
         return replay_control(
             args.reaction_trace,
@@ -188,13 +225,15 @@ def main_control(args: argparse.Namespace) -> int:
             vehicle=args.vehicle,
             bridge_config=args.bridge_config,
             recording=config_from_args(args),
+            plant=args.plant,
+            world=world,
         )
     check_out_dir(args.out)
     cfg = load_bridge_config(args.bridge_config)
     vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
     stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
     wait_s = args.wait_for_vision if args.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
-    loop = _build_loop(args.scenario, args.controller, args.config, args.duration)
+    loop = _build_loop(args.scenario, args.controller, args.config, args.duration, args.plant, world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     stop = threading.Event()
@@ -211,9 +250,10 @@ def main_control(args: argparse.Namespace) -> int:
         _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
     writer = TraceWriter(args.out / TRACE_CSV, loop.gain_names)
     with ExitStack() as stack:
+        stack.enter_context(closing(loop.plant))
         stack.enter_context(_discard_on_error(writer))
         recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
-        logger = recorder if recorder.enabled else None
+        logger = _step_logger(recorder, loop)
         from bridge.process import check_parent, watch_parent
         from bridge.receiver import DriverStateReceiver
         from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_args
@@ -266,7 +306,7 @@ def main_control(args: argparse.Namespace) -> int:
         # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
         sys.setswitchinterval(0.0005)
         result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
-    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
+    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale, args.config, args.duration)
     summary = _summary(info, loop, result, dt)
     # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
     summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
@@ -345,6 +385,8 @@ class _RunInfo:
     reaction_trace: Path | None
     stale_limit_s: float
     time_scale: float
+    config_file: Path | None = None  # --config (the provenance's)
+    duration_s: float | None = None  # --duration, an override of sim.duration_s
 
 
 def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: float) -> dict[str, Any]:
@@ -365,9 +407,28 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             "time_scale": info.time_scale,
             "metrics": _finite_json(metrics),
             "finished_at_wall_s": time.time(),
+            "plant": loop.plant.name,
+            "traffic": loop.plant.traffic,
+            "provenance": _provenance(info, loop),
         }
     )
+    from control.sumo.plant import SumoPlant
+
+    if isinstance(loop.plant, SumoPlant):  # collisions among SUMO traffic (the ego's own is "collision")
+        s["sumo_collisions"] = [
+            {"t_s": round(c.t_s, 3), "collider": c.collider, "victim": c.victim, "type": c.kind}
+            for c in loop.plant.collisions
+        ]
     return s
+
+
+def _provenance(info: _RunInfo, loop: SharedControlLoop) -> dict[str, Any]:
+    from control.infra.provenance import Invocation
+    from control.provenance import control_provenance, run_inputs
+
+    overrides = () if info.duration_s is None else (f"sim.duration_s={float(info.duration_s)!r}",)
+    invocation = Invocation("control", None if info.config_file is None else str(info.config_file), overrides)
+    return control_provenance(loop.config, invocation, run_inputs(info.scenario, info.reaction_trace))
 
 
 def _finite_json(obj: Any) -> Any:

@@ -25,6 +25,7 @@ from models.detection import Detection
 from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
 from models.native import NativeStatus
+from models.path_choice import BLOCKS, TORCH, set_native_layers
 from models.roi import Roi
 
 log = logging.getLogger("hmvfas.models")
@@ -56,13 +57,15 @@ class BatchInferenceBackend(InferenceBackend, Protocol):
 
 def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
     """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
-    library), or why nothing was switched."""
+    library), or why nothing was switched. A library not built yet is built in the background (models stay
+    on torch's operators in this process meanwhile; ``make venv`` builds it at install). With ``-v`` one line
+    per network says whether it uses them and why not."""
     status = NativeStatus(False, "no CPU model")
     for model in models:
         if not wanted:
             status = NativeStatus(False, "disabled by configuration ([face] native_kernels = false)")
         elif next(model.parameters()).device.type == "cpu":
-            status = native.enable(model)
+            status = native.enable(model, background=True)
         else:
             status = NativeStatus(False, f"on {next(model.parameters()).device} (native kernels are CPU only)")
         log.debug(
@@ -102,6 +105,21 @@ class TorchBackend:
             self._facemesh = load_model("facemesh", self.device, self.weights_dir)
             enable_native(self.native, self._facemesh)
         return self._facemesh
+
+    def paths(self) -> tuple[str, ...]:
+        """The paths of both networks (models/path_choice.py), most native first: ``blocks`` (native blocks)
+        when the native kernels loaded on the CPU, and ``torch``."""
+        return (BLOCKS, TORCH) if self.native_status.available and self.device.type == "cpu" else (TORCH,)
+
+    def use_path(self, network: str, path: str) -> None:
+        """Run ``network`` ("blazeface_short" or "facemesh") on ``path`` (one of ``paths()``) from now on."""
+        if path not in self.paths():
+            raise ValueError(f"{network}: path {path!r} not available here (only {', '.join(self.paths())})")
+        models = {"blazeface_short": lambda: self.blazeface, "facemesh": lambda: self.facemesh}
+        if network not in models:
+            raise ValueError(f"unknown network {network!r}; this backend runs {', '.join(models)}")
+        if self.native_status.available:
+            set_native_layers(models[network](), path == BLOCKS)
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         reg, logits = self.detector_batch(x)

@@ -95,3 +95,90 @@ def test_batch_rejects_empty_folder_and_bad_jobs(tmp_path: Path) -> None:
     (tmp_path / "x.avi").write_bytes(b"\0" * 10)
     with pytest.raises(DmsError, match="--jobs"):
         run_batch(tmp_path, tmp_path / "out", load_config(None), jobs=0)
+
+
+def test_interrupted_batch_says_what_finished_and_how_to_continue(folder: Path, tmp_path: Path) -> None:
+    """Ctrl-C after the first finished video: the tables are written, BatchInterrupted carries them, and the one
+    line says how many videos finished and that --resume continues; a resumed run then counts only its own
+    frames in its frames/s."""
+    from dms.batch.run import BatchInterrupted
+    from dms.pipeline_cli import interrupted_note, throughput_note
+
+    cfg = load_config(None)
+    calls: list[str] = []
+
+    def stop_after_first(row: dict[str, object]) -> None:
+        calls.append(str(row["video"]))
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(BatchInterrupted) as stopped:
+        run_batch(folder, tmp_path, cfg, jobs=1, on_result=stop_after_first, progress=False)
+    result = stopped.value.result
+    rows = result["rows"]
+    # videos already handed to the worker finish and are listed; the table agrees with the folders on disk
+    finished = [r for r in rows if r["status"] != "not run"]
+    assert (
+        result["complete"] is False
+        and 1 <= len(finished) <= 4
+        and sorted(calls) == sorted(r["video"] for r in finished)
+    )
+    for r in rows:
+        summary = Path(r["out_dir"]) / "summary.json"
+        assert summary.exists() == (r["status"] == "ok"), r  # the broken file fails before any output
+    ok, failed, not_run = result["ok"], result["failed"], result["not_run"]
+    assert ok + failed + not_run == 4 and not_run == 4 - len(finished)
+    assert json.loads((tmp_path / "batch_summary.json").read_text())["not_run"] == not_run
+    assert interrupted_note(result, tmp_path) == (
+        f"{ok + failed} of 4 videos finished ({ok} ok, {failed} failed), {not_run} not run; "
+        f"{tmp_path / 'batch_summary.csv'} lists them; run the same command with --resume to continue"
+    )
+    resumed = run_batch(folder, tmp_path, cfg, jobs=1, resume=True, progress=False)
+    done_before = sum(int(r["frames_processed"] or 0) for r in rows if r["status"] == "ok")
+    assert resumed["resumed"] == ok and resumed["ok"] == 3
+    assert resumed["frames_processed"] == 37 and resumed["frames_this_run"] == 37 - done_before
+    assert resumed["throughput_fps"] == pytest.approx((37 - done_before) / resumed["wall_s"])
+    assert throughput_note(resumed).endswith(f"frames/s; {ok} video(s) already complete, not counted)")
+    assert throughput_note(resumed).startswith(f"{37 - done_before} frames in {resumed['wall_s']:.1f} s (")
+
+
+def test_ctrl_c_on_a_batch_says_how_far_it_got(tmp_path: Path) -> None:
+    """SIGINT to ``hmvfas dms FOLDER`` after its first video: exit 130 and one line naming what finished and
+    --resume (not a bare "interrupted"); the table agrees."""
+    import os
+    import signal
+
+    folder = tmp_path / "vids"
+    folder.mkdir()
+    for i in range(6):
+        _excerpt(SAMPLES / "bbaf2n.mpg", folder / f"v{i}.avi", 75)
+    out = tmp_path / "out"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "bridge.cli", "dms", str(folder), "--jobs", "1", "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert p.stderr is not None
+        lines = []
+        for line in p.stderr:  # the first finished video's line, then Ctrl-C
+            lines.append(line)
+            if line.startswith("  v0.avi: "):
+                os.kill(p.pid, signal.SIGINT)
+                break
+        rest = p.communicate(timeout=300)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, "".join(lines) + rest
+    last = rest.strip().splitlines()[-1]
+    table = json.loads((out / "batch_summary.json").read_text())
+    ok, not_run = table["ok"], table["not_run"]
+    assert 1 <= ok < 6 and ok + not_run == 6, last
+    assert last == (
+        f"hmvfas dms: interrupted; {ok} of 6 videos finished ({ok} ok, 0 failed), {not_run} not run; "
+        f"{out / 'batch_summary.csv'} lists them; run the same command with --resume to continue"
+    )

@@ -86,6 +86,7 @@ def _options() -> dict[str, dict[tuple[str, ...], str]]:
     return found
 
 
+NOT_TOML = {"--zenoh-config", "--sumo-config"}  # Zenoh's JSON5, SUMO's .sumocfg
 # the same option name for another concept, on purpose
 OTHER_CONCEPT = {("--out", ("auth", "init")): "PATH"}  # a credentials file, not an output folder
 
@@ -96,7 +97,9 @@ def test_one_metavar_per_option_across_commands() -> None:
         assert len(metavars) == 1, f"{opt}: {by_path}"
     assert {mv for path, mv in _options()["--out"].items() if (("--out", path)) not in OTHER_CONCEPT} == {"OUT"}
     assert set(_options()["--max-frames"].values()) == {"N"}
-    toml_options = [d for o, d in _options().items() if o.endswith("config") and o != "--zenoh-config"]
+    files = {mv for o, d in _options().items() if o.endswith("config") for mv in d.values()}
+    assert {mv.partition(".")[0] for mv in files} == {"PATH"}  # PATH.toml, PATH.json5, PATH.sumocfg: never FILE
+    toml_options = [d for o, d in _options().items() if o.endswith("config") and o not in NOT_TOML]
     assert {mv for d in toml_options for mv in d.values()} == {"PATH.toml"}
 
 

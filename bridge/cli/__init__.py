@@ -4,7 +4,8 @@ Layout of this subpackage (below the process entry points it calls, never import
 
 - ``bridge.cli`` (here): :func:`main` (the console script) and :func:`build_parser`;
 - :mod:`bridge.cli.commands`: the bridge's sub-commands ``control``, ``vision``, ``run``, ``router``;
-- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser).
+- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser);
+- :mod:`bridge.cli.info`: ``hmvfas info OUT``, the provenance of an output folder.
 
 Each package exposes ``register(subparsers)`` in its ``cli`` module (``control.cli``, ``dms.cli``); a
 registered sub-command sets ``func(args) -> int``. Heavy imports (torch, zenoh, rerun) happen inside the
@@ -40,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from bridge.cli import commands, demo
+    from bridge.cli import commands, demo, info
     from control import cli as control_cli
     from dms import cli as dms_cli
 
@@ -48,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     dms_cli.register(sub)
     commands.register(sub)
     demo.register(sub)
-    add_diagnostics_options(parser)
+    info.register(sub)
+    add_diagnostics_options(parser)  # last: on every sub-command registered above
     return parser
 
 
