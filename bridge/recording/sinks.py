@@ -9,8 +9,8 @@ recording; its chunks compacted) and removes the parts.
 
 Compaction: the SDK's batcher cuts a chunk per entity at least every 200 ms, so an 11 s run of ~60 entities
 wrote 2,310 chunks (6.3 MB); ``rerun rrd optimize`` (the same rows, merged into few large chunks) makes that
-196 chunks and 3.2 MB in about a second, and the web viewer takes it in within 35 s instead of 552 s (headless
-Chromium on a loaded 2-core machine; bench/bench_rrd_load.py). Every file this package writes is compacted on close
+196 chunks and 3.2 MB in about a second, and the web viewer takes it in in 31-35 s instead of 77-552 s (headless
+Chromium on a loaded 2-core machine, two pairs; bench/bench_rrd_load.py). Every file this package writes is compacted on close
 (:func:`optimize_rrd`); when that fails the file is kept as written, with a warning.
 """
 
