@@ -53,6 +53,7 @@ from models.types import FrameResult
 
 if TYPE_CHECKING:
     from dms.face import FaceStage
+    from dms.state.snapshot import DriverSnapshot
 
 
 class FaceStageLike(Protocol):
@@ -273,6 +274,43 @@ class DmsPipeline:
             **{name: getattr(status, name) for name in STATUS_COLUMNS},
         )
         return PipelineItem(record, frame, face, feats, state, est, new_events, status, state_events)
+
+    def driver_snapshot(self) -> DriverSnapshot | None:
+        """The calibrated driver as a :class:`dms.state.snapshot.DriverSnapshot` (None while calibrating, or with
+        an injected monitor that is not a ``DriverMonitor``)."""
+        from dms.state.snapshot import DriverSnapshot, HeadNeutral
+        from dms.state.temporal import DriverMonitor
+
+        mon = self.monitor
+        b = mon.baselines if isinstance(mon, DriverMonitor) else None
+        if not isinstance(mon, DriverMonitor) or b is None:
+            return None
+        values = (b.open_level, b.mfv, b.h_f, b.yaw_deg, b.pitch_deg, mon.open_level, mon.closed_ratio)
+        if not all(math.isfinite(v) for v in values) or b.open_level <= 0.0 or mon.open_level <= 0.0:
+            return None  # not a calibration another process could use
+        zone = self.states.road_zone
+        return DriverSnapshot(
+            calibration_open_level=b.open_level,
+            mfv_baseline=b.mfv,
+            h_f_baseline=b.h_f,
+            head=HeadNeutral(b.yaw_deg, b.pitch_deg),
+            eye_open_level=mon.open_level,
+            closed_ratio=mon.closed_ratio,
+            road_zone=zone if zone.learnt else None,
+            saved_at_wall_s=time.time(),
+        )
+
+    def restore_driver(self, snapshot: DriverSnapshot) -> bool:
+        """Start from an earlier process's calibrated driver (before the first frame); False when the monitor
+        cannot take it (an injected one that is not a ``DriverMonitor``)."""
+        from dms.state.temporal import DriverMonitor
+
+        if not isinstance(self.monitor, DriverMonitor):
+            return False
+        self.monitor.restore_calibration(snapshot.baselines, snapshot.eye_open_level, snapshot.closed_ratio)
+        if snapshot.road_zone is not None:
+            self.states.restore_road_zone(snapshot.road_zone)
+        return True
 
     def finish(self) -> list[DriverEvent]:
         """Close open events at the end of the stream; returns the events completed now (idempotent)."""

@@ -32,7 +32,7 @@ from typing import Literal
 
 from dms.errors import DmsError
 from dms.gaze import Gaze
-from dms.state.attention import Glance, GlanceTracker, RoadZoneLearner, off_road
+from dms.state.attention import Glance, GlanceTracker, RoadZone, RoadZoneLearner, off_road
 from dms.state.awareness import (
     WARNING_LEVELS,
     Drive,
@@ -167,6 +167,15 @@ class DriverStatesTracker:
         self._drive: Drive = "hold"  # what the last frame showed: applies until the next one
         self._aw_at_glance_onset = 1.0  # awareness when the glance in progress began
         self.last: DriverStatus | None = None
+
+    @property
+    def road_zone(self) -> RoadZone:
+        """The road zone in use (the defaults until learnt)."""
+        return self._zone.zone
+
+    def restore_road_zone(self, zone: RoadZone) -> None:
+        """Use a road zone learnt by an earlier process for the same driver (:mod:`dms.state.snapshot`)."""
+        self._zone.zone = RoadZone(float(zone.yaw_deg), float(zone.pitch_deg), True)
 
     # ---------------------------------------------------------------- helpers
     def _set(

@@ -94,6 +94,23 @@ class DriverMonitor:
         return self._baselines is not None
 
     @property
+    def baselines(self) -> Baselines | None:
+        """The calibration baselines; None while calibrating."""
+        return self._baselines
+
+    def restore_calibration(self, baselines: Baselines, open_level: float, closed_ratio: float) -> None:
+        """Start calibrated from an earlier process's calibration of the same driver (:mod:`dms.state.snapshot`):
+        the detectors start with ``baselines``, the drift-tracked ``open_level`` and the adapted
+        ``closed_ratio``; only before the first frame (DmsError otherwise)."""
+        if self._last_t is not None:
+            raise DmsError("a calibration can only be restored before the first frame")
+        self._baselines = baselines
+        self._calib = Calibration(self.cfg)
+        self._start_detectors(baselines)
+        self._eyes.open_level = float(open_level)
+        self._eyes.closed_ratio = float(closed_ratio)
+
+    @property
     def open_level(self) -> float:
         """The calibrated (and drift-tracked) open-eye EFV level; NaN before calibration."""
         return self._eyes.open_level
