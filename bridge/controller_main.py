@@ -84,6 +84,7 @@ def metrics_table(summary: dict[str, Any]) -> str:
             ("estimates accepted / rejected", f"{rx.get('accepted', 0)} / {rx.get('rejected', 0)}"),
             ("accepted by schema 1 / 2", " / ".join(str(v) for v in rx.get("accepted_by_schema", {}).values())),
             ("lost / out of order", f"{rx.get('lost', 0)} / {rx.get('out_of_order', 0)}"),
+            ("source conflicts (s)", f"{rx.get('source_conflicts', 0)} ({rx.get('source_conflict_s', 0.0):.2f})"),
         ]
     width = max(len(k) for k, _ in rows)
     line = "-" * (width + 40)
@@ -221,7 +222,7 @@ def main_control(args: argparse.Namespace) -> int:
         zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="controller")
         session = open_session(zsettings)
         stack.callback(session.close)
-        receiver = DriverStateReceiver(vehicle)
+        receiver = DriverStateReceiver(vehicle, clock_window_s=cfg.bridge.clock_window_s)
         receiver.attach(session)
         stack.callback(receiver.detach)
         publish = None
@@ -243,16 +244,20 @@ def main_control(args: argparse.Namespace) -> int:
             wait_s,
         )
         waited = wait_for_estimate(receiver, session, wait_s, stop)
-        if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
-            log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
+        without_vision = receiver.snapshot().last_valid_recv_s is None
+        if without_vision and not stop.is_set():
+            log.warning(
+                "no valid estimate from vision after %.1f s: starting without vision, in fail-safe until one "
+                "arrives (summary.json: started_without_vision)",
+                waited,
+            )
         # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
         from bridge.status import ControllerStatus
 
         status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
-        driver = StepDriver(
-            loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer
-        )
+        driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer)
         driver.result.waited_for_vision_s = waited
+        driver.result.started_without_vision = without_vision
         status.start(driver.result)
         stack.callback(status.close)
         log.info(

@@ -3,7 +3,8 @@
 Each step (default 10 ms of simulation time, ``period = dt / time_scale`` of wall time):
 
 1. take a :class:`~bridge.receiver.Snapshot` of the receiver (newest valid message, when it arrived, whether
-   the vision liveliness token exists);
+   the vision liveliness token exists, and whether two streams claim the source: then the step is fail-safe
+   with that reason and no estimate or condition is used);
 2. the watchdog turns it into a mode: ``normal`` with the estimate's R, or ``failsafe`` (the loop is
    stepped with R = None, which the control loop declares as full machine authority, eta = 1) when the
    estimate is older than the stale limit (default 0.5 s), unknown, or the vision token is gone;
@@ -117,14 +118,10 @@ def to_message(
         desired_gap_m=fin(state.desired_gap_m),
         e1_m=fin(state.e1_m),
         e2_mps=fin(state.e2_mps),
-        gains={
-            name: g for name, g in zip(gain_names(len(state.gains)), state.gains, strict=True) if math.isfinite(g)
-        },
+        gains={name: g for name, g in zip(gain_names(len(state.gains)), state.gains, strict=True) if math.isfinite(g)},
         mode=mode,
         reason=reason,
-        estimate_age_s=None
-        if estimate_age_s is None or not math.isfinite(estimate_age_s)
-        else estimate_age_s,
+        estimate_age_s=None if estimate_age_s is None or not math.isfinite(estimate_age_s) else estimate_age_s,
         hazard=state.hazard,
         warning_level=None if condition is None else condition.warning_level,
     )
@@ -162,6 +159,7 @@ class RunResult:
     warning_level_steps: dict[str, int] = field(default_factory=dict)  # steps per driver warning level given
     receive: dict[str, Any] = field(default_factory=dict)
     waited_for_vision_s: float = 0.0
+    started_without_vision: bool = False  # the wait for the first valid estimate ended without one
 
     def count(self, msg: ControlStateMsg) -> None:
         """Add one step's row to the counters."""
@@ -192,6 +190,7 @@ class RunResult:
             "start_lateness_max_s": late.max,
             "start_lateness_resolution": f"{late.rel:.0%} of the value or {late.floor_s * 1e6:g} us",
             "waited_for_vision_s": self.waited_for_vision_s,
+            "started_without_vision": self.started_without_vision,
             "transitions": [asdict(t) for t in self.transitions],
             "mode_steps": dict(self.mode_steps),
             "hazard_steps": self.hazard_steps,
@@ -283,10 +282,18 @@ class StepDriver:
         return msg
 
 
-def wait_for_estimate(receiver: DriverStateReceiver, session: Any, timeout_s: float, stop: threading.Event) -> float:
-    """Wait until a valid estimate arrives (asking the queryable now and then); returns the time waited, s."""
+def wait_for_estimate(
+    receiver: DriverStateReceiver,
+    session: Any,
+    timeout_s: float,
+    stop: threading.Event,
+    report_every_s: float = 5.0,
+) -> float:
+    """Wait until a valid estimate arrives (asking the queryable now and then), saying on stderr every
+    ``report_every_s`` that it still waits; returns the time waited, s."""
     t0 = time.monotonic()
     next_query = t0
+    next_report = t0 + report_every_s
     while not stop.is_set():
         now = time.monotonic()
         if receiver.snapshot().last_valid_recv_s is not None or now - t0 >= timeout_s:
@@ -294,6 +301,11 @@ def wait_for_estimate(receiver: DriverStateReceiver, session: Any, timeout_s: fl
         if now >= next_query:
             receiver.fetch_latest(session, timeout_s=0.2)
             next_query = time.monotonic() + 0.5
+        if now >= next_report:
+            snap = receiver.snapshot()
+            heard = "its token is there but no valid estimate yet" if snap.vision_alive else "nothing heard from it"
+            log.info("waiting for vision (%.0f s of at most %.0f s): %s", now - t0, timeout_s, heard)
+            next_report += report_every_s
         stop.wait(0.02)
     return time.monotonic() - t0
 
@@ -328,7 +340,11 @@ def run_live(
         snap: Snapshot = receiver.snapshot()
         r = snap.latest.reaction_time_s if snap.latest is not None else None
         cond = step_condition(snap.latest, snap.latest_recv_s, start, snap.vision_alive, driver.watchdog.stale_limit_s)
-        msg = driver.step(k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive, cond)
+        if snap.conflict is not None:  # two streams claim the source: neither is used (bridge.follow)
+            r, cond = None, None
+        msg = driver.step(
+            k, start, time.time(), r, snap.last_valid_recv_s, snap.vision_alive, cond, reason=snap.conflict
+        )
         if time.monotonic() > deadline + period_s:
             res.deadline_misses += 1
         if res.collided:

@@ -8,11 +8,15 @@ interpreter start-up is delivered then, never as a traceback), and exit by thems
 (``--exit-with-parent``).
 
 Supervision (the rules are :mod:`bridge.supervise`): the vision child reports each published estimate on a
-heartbeat pipe; when it dies or hangs it is restarted with backoff (each restart one line on stderr and a
-:class:`Restart` in the outcome) while the controller keeps running in fail-safe; with the restarts exhausted
-the run stops (exit 1). The run ends when the controller ends (its scenario's duration), on SIGINT or SIGTERM
-(forwarded to both children as the same signal, then SIGTERM and SIGKILL after ``grace_s`` each), or when
-the controller dies (the vision child is then stopped, exit 1).
+heartbeat pipe (and, with another byte, that it is done: its source ended); when it dies or hangs it is
+restarted (each restart one line on stderr and a :class:`Restart` in the outcome) while the controller keeps
+running in fail-safe; with the restarts exhausted the run stops (exit 1). With ``RunPlan.standby`` a second
+vision process is started once the first one publishes: it loads its models, opens its session and waits on a
+pipe; a restart hands over to it at once (it reads the driver snapshot the failed one kept, so it publishes R
+from its first frame with a face), and a new standby is started once the new process publishes.
+The run ends when the controller ends (its scenario's duration), on SIGINT or SIGTERM (forwarded to every
+child as the same signal, then SIGTERM and SIGKILL after ``grace_s`` each), or when the controller dies (the
+vision children are then stopped, exit 1).
 """
 
 from __future__ import annotations
@@ -27,7 +31,15 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from bridge.errors import BridgeError
-from bridge.supervise import WINDOW_S, RestartPolicy, classify_exit, describe_status, is_hung, restart_delay
+from bridge.supervise import (
+    WINDOW_S,
+    RestartPolicy,
+    classify_exit,
+    describe_status,
+    exit_overdue,
+    is_hung,
+    restart_delay,
+)
 from bridge.zsession import free_tcp_port, wait_for_tcp
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -111,6 +123,7 @@ class RunPlan:
     policy: RestartPolicy = RestartPolicy()
     connect_timeout_s: float = 15.0
     poll_s: float = 0.05
+    standby: bool = False  # keep a standby vision process ready for the next restart
 
 
 @dataclass(frozen=True)
@@ -121,6 +134,7 @@ class Restart:
     at_wall_s: float  # time.time() when the failure was seen
     reason: str  # "killed by SIGKILL", "hung (no estimate for 2.0 s)", ...
     delay_s: float
+    standby: bool = False  # a standby process took over (else a process was started)
 
 
 @dataclass(frozen=True)
@@ -132,7 +146,7 @@ class RunOutcome:
     controller_status: int | None
     reason: str | None = None  # one line when the run failed
     restarts: tuple[Restart, ...] = ()
-    vision_instances: int = 0  # vision processes started
+    vision_instances: int = 0  # vision processes that ran (a standby that was never needed does not count)
 
 
 def plan_endpoint(port: int | None) -> tuple[int, str]:
@@ -160,15 +174,22 @@ class _StopSignals:
                 signal.signal(s, h)
 
 
+BEAT_BYTE = b"."  # one estimate published (bridge.vision_main)
+DONE_BYTE = b"E"  # no more estimates on purpose: the source ended, or the process stops
+
+
 @dataclass
 class _Vision:
-    """One vision child and its heartbeat pipe (one byte per published estimate)."""
+    """One vision child and its heartbeat pipe (one byte per published estimate; DONE_BYTE when done); a
+    standby also has the write end of its go pipe."""
 
     child: Child
     instance: int
     fd: int
     started_s: float
     last_beat_s: float | None = None
+    done_s: float | None = None
+    go_fd: int | None = None  # a standby's: one byte = take over; closed = not needed
 
     def drain(self, now_s: float) -> None:
         while True:
@@ -180,13 +201,36 @@ class _Vision:
                 return
             if not data:  # the child closed it (exited)
                 return
-            self.last_beat_s = now_s
+            if BEAT_BYTE in data:
+                self.last_beat_s = now_s
+            if DONE_BYTE in data and self.done_s is None:
+                self.done_s = now_s
+
+    def go(self, now_s: float) -> bool:
+        """Wake a standby: it becomes the running vision process from ``now_s``; False when it is gone."""
+        if self.go_fd is None or not self.child.running():
+            return False
+        try:
+            os.write(self.go_fd, b"g")
+        except OSError:
+            return False
+        os.close(self.go_fd)
+        self.go_fd = None
+        self.started_s = now_s
+        return True
 
     def close(self) -> None:
-        try:
-            os.close(self.fd)
-        except OSError:
-            pass
+        for fd in (self.fd, self.go_fd):
+            if fd is None:
+                continue
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self.go_fd = None
+
+
+MAX_STANDBY_FAILURES = 3  # standbys that ended by themselves before giving up on them
 
 
 @dataclass
@@ -198,24 +242,80 @@ class _Supervisor:
     restarts: list[Restart] = field(default_factory=list)
     restart_times_s: list[float] = field(default_factory=list)
     instances: int = 0
+    standby: _Vision | None = None
+    standby_failures: int = 0
 
     def outcome(self, status: int, stopped_by: str, ctrl: int | None, reason: str | None = None) -> RunOutcome:
         return RunOutcome(status, stopped_by, ctrl, reason, tuple(self.restarts), self.instances)
 
-    def start_vision(self, instance: int) -> _Vision:
+    def start_vision(self, instance: int, standby: bool = False) -> _Vision:
         r, w = os.pipe()
         os.set_blocking(r, False)
+        go_r, go_w = os.pipe() if standby else (None, None)
         try:
             argv = [*self.plan.vision_argv(instance), "--heartbeat-fd", str(w)]
-            child = start_child("vision", argv, pass_fds=(w,))
+            if go_r is not None:
+                argv += ["--standby-fd", str(go_r)]
+            child = start_child("vision", argv, pass_fds=(w,) if go_r is None else (w, go_r))
         except BaseException:
             os.close(r)
+            if go_w is not None:
+                os.close(go_w)
             raise
         finally:
             os.close(w)
+            if go_r is not None:
+                os.close(go_r)
         self.children.append(child)
-        self.instances += 1
-        return _Vision(child, instance, r, time.monotonic())
+        if not standby:
+            self.instances += 1
+        return _Vision(child, instance, r, time.monotonic(), go_fd=go_w)
+
+    def take_over(self, now: float) -> _Vision:
+        """The next running vision process: the standby when it is ready (started with this instance's
+        number), else a new process."""
+        sb, self.standby = self.standby, None
+        if sb is not None and sb.instance == self.instances and sb.go(now):
+            self.instances += 1
+            self.say(f"hmvfas run: the standby vision process (pid {sb.child.proc.pid}) takes over")
+            return sb
+        if sb is not None:
+            self.drop(sb)
+        vision = self.start_vision(self.instances)
+        self.say(f"hmvfas run: vision process started (pid {vision.child.proc.pid})")
+        return vision
+
+    def drop(self, vision: _Vision) -> None:
+        """Stop (if needed) and forget a vision child."""
+        vision.close()  # a standby reads the closed go pipe as "not needed" and exits 0
+        if vision.child.running():
+            stop_children([vision.child], self.plan.grace_s)
+        if vision.child in self.children:
+            self.children.remove(vision.child)
+
+    def keep_standby(self, vision: _Vision | None, restart_pending: bool) -> None:
+        """Start a standby once the running process publishes; forget one that ended by itself."""
+        sb = self.standby
+        if sb is not None and (vision.done_s is not None if vision is not None else not restart_pending):
+            self.standby = None  # the source ended: no restart will need it
+            self.drop(sb)
+            return
+        if sb is not None and not sb.child.running():
+            self.standby = None
+            self.drop(sb)
+            self.standby_failures += 1
+            self.say(f"hmvfas run: the standby vision process {_was(describe_status(sb.child.proc.returncode))}")
+            sb = None
+        if (
+            sb is None
+            and self.plan.standby
+            and not restart_pending
+            and vision is not None
+            and vision.last_beat_s is not None
+            and vision.done_s is None
+            and self.standby_failures < MAX_STANDBY_FAILURES
+        ):
+            self.standby = self.start_vision(self.instances, standby=True)
 
     def on_signal(self, name: str, ctrl: Child) -> RunOutcome:
         self.say(f"hmvfas run: stopping both processes ({name})")
@@ -260,17 +360,28 @@ class _Supervisor:
                             restart_at = now + delay
                 if restart_at is not None and now >= restart_at:
                     restart_at = None
-                    vision = self.start_vision(self.instances)
+                    vision = self.take_over(now)
+                self.keep_standby(vision, restart_at is not None)
                 time.sleep(plan.poll_s)
         finally:
-            if vision is not None:
-                vision.close()
+            for v in (vision, self.standby):
+                if v is not None:
+                    v.close()
             stop_children(self.children, plan.grace_s)
 
     def vision_failure(self, vision: _Vision, now: float) -> str | None:
         """Why ``vision`` must be restarted (it died or hung), None while it is well or finished by itself."""
+        policy = self.plan.policy
         if vision.child.running():
-            if not is_hung(now, vision.started_s, vision.last_beat_s, self.plan.policy):
+            if exit_overdue(now, vision.done_s, policy):
+                vision.child.proc.kill()
+                vision.child.proc.wait(timeout=self.plan.grace_s)
+                self.say(
+                    f"hmvfas run: the vision process did not exit within {policy.done_exit_limit_s:g} s of its "
+                    "source's end: killed (not restarted)"
+                )
+                return None
+            if not is_hung(now, vision.started_s, vision.last_beat_s, policy, vision.done_s):
                 return None
             vision.child.proc.kill()  # also works on a stopped (SIGSTOP) process
             vision.child.proc.wait(timeout=self.plan.grace_s)
@@ -298,9 +409,12 @@ class _Supervisor:
         self.restart_times_s[:] = [t for t in self.restart_times_s if now - t < WINDOW_S]  # only these count
         self.restart_times_s.append(now)
         n = len(self.restarts) + 1
-        self.restarts.append(Restart(n, time.time(), reason, delay))
+        sb = self.standby
+        standby = sb is not None and sb.child.running()
+        self.restarts.append(Restart(n, time.time(), reason, delay, standby))
+        when = "now" if delay == 0 else f"in {delay:g} s"
         self.say(
-            f"hmvfas run: the vision process {_was(reason)}: restart {n} in {delay:g} s "
+            f"hmvfas run: the vision process {_was(reason)}: restart {n} {when} "
             "(the controller is in fail-safe until the new one publishes)"
         )
         return delay

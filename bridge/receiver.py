@@ -5,10 +5,18 @@ Zenoh delivers each sample to a short callback on its own thread; the callback v
 Nothing is queued, so a slow control loop can never stall the session (the head-of-line blocking of an
 undrained FIFO). Invalid payloads are counted by reason, logged (rate-limited) and dropped: they never
 reach the controller. Accepted ones are counted by schema (``driver_state`` 1 and 2 are both accepted).
+A message whose ``wall_time_s`` or ``publish_time_s`` is further than ``clock_window_s`` from this process's
+clock is rejected as ``clock_window`` (:func:`bridge.schema.check_times`).
+
+Which valid message becomes the newest is :mod:`bridge.follow`'s rule (one live stream at a time). When it
+detects a conflict (two streams claim the source) the newest estimate is withdrawn at once and
+:attr:`Snapshot.conflict` says why until a message is used again, so the controller goes fail-safe with that
+reason and never uses a message of either stream meanwhile; each conflict is one warning, its end one line.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import threading
 import time
@@ -17,8 +25,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bridge import keys
-from bridge.follow import SourceFollower
-from bridge.schema import DriverStateMsg, MessageRejected, RejectCounter, decode_driver_state
+from bridge.follow import SourceFollower, Verdict
+from bridge.schema import (
+    CLOCK_WINDOW_S,
+    DriverStateMsg,
+    MessageRejected,
+    RejectCounter,
+    check_times,
+    decode_driver_state,
+)
 
 log = logging.getLogger("hmvfas.controller")
 
@@ -32,6 +47,7 @@ class Snapshot:
     last_valid_recv_s: float | None  # when the newest message with a known R arrived
     vision_alive: bool
     accepted: int
+    conflict: str | None = None  # why no message is used (two streams claim the source), None when none
 
 
 @dataclass
@@ -43,6 +59,7 @@ class _State:
     follow: SourceFollower = field(default_factory=SourceFollower)  # one source at a time (bridge.follow)
     rejects: RejectCounter = field(default_factory=RejectCounter)
     latencies_s: list[float] = field(default_factory=list)  # publish -> receive, wall clock (same host)
+    conflict: str | None = None  # see Snapshot.conflict
 
 
 class DriverStateReceiver:
@@ -60,6 +77,8 @@ class DriverStateReceiver:
         keep_latencies: bool = False,
         on_accept: Callable[[DriverStateMsg, float], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        clock_window_s: float = CLOCK_WINDOW_S,
     ) -> None:
         self.vehicle = keys.check_vehicle_id(vehicle)
         self._lock = threading.Lock()
@@ -67,6 +86,8 @@ class DriverStateReceiver:
         self._keep_latencies = keep_latencies
         self._on_accept = on_accept
         self._clock = clock
+        self._wall_clock = wall_clock
+        self.clock_window_s = clock_window_s
         self._last_reject_log_s = -1e9
         self._last_follow_log_s = -1e9
         self._subs: list[Any] = []
@@ -76,9 +97,7 @@ class DriverStateReceiver:
         """Declare the state subscriber and the liveliness subscriber (with history) on ``session``."""
         self._subs.append(session.declare_subscriber(keys.driver_state(self.vehicle), self._on_sample))
         self._subs.append(
-            session.liveliness().declare_subscriber(
-                keys.driver_alive(self.vehicle), self._on_liveliness, history=True
-            )
+            session.liveliness().declare_subscriber(keys.driver_alive(self.vehicle), self._on_liveliness, history=True)
         )
 
     def fetch_latest(self, session: Any, timeout_s: float = 0.5) -> bool:
@@ -86,7 +105,7 @@ class DriverStateReceiver:
         got = False
         for reply in session.get(keys.driver_state(self.vehicle), timeout=timeout_s):
             if reply.ok is not None:
-                self.handle_payload(bytes(reply.ok.payload.to_bytes()))
+                self.handle_payload(bytes(reply.ok.payload.to_bytes()), from_query=True)
                 got = True
         return got
 
@@ -116,11 +135,13 @@ class DriverStateReceiver:
         log.info("vision token %s: %s", "PUT" if alive else "DELETE", key)
 
     # ------------------------------------------------------------------ validation (also used by tests)
-    def handle_payload(self, payload: bytes) -> DriverStateMsg | None:
-        """Validate one payload; keep it if valid and newer; count it either way. Never raises."""
+    def handle_payload(self, payload: bytes, *, from_query: bool = False) -> DriverStateMsg | None:
+        """Validate one payload; keep it if :mod:`bridge.follow` uses it; count it either way. Never raises.
+        ``from_query``: the answer to this receiver's own query for the latest state."""
         now = self._clock()
         try:
             msg = decode_driver_state(payload, self.vehicle)
+            check_times(msg, self._wall_clock(), self.clock_window_s)
         except MessageRejected as exc:
             with self._lock:
                 self._s.rejects.add(exc.reason)
@@ -134,34 +155,71 @@ class DriverStateReceiver:
                 self._s.rejects.add("not_json")
             log.warning("dropped undecodable driver-state message: %s", exc)
             return None
+        digest = hashlib.blake2b(payload, digest_size=16).digest()
         with self._lock:
-            self._s.rejects.accept(msg.schema)
-            verdict = self._s.follow.accept(msg.source_id, msg.seq, now)
-            if not verdict.accept:
-                if verdict.reason == "duplicate":
-                    # the same message twice is expected once per vision start (the queryable's answer to the
-                    # controller's request for the latest estimate, and the subscription): counted, not alarming
-                    log.debug("dropped duplicate driver-state seq %d from %s", msg.seq, msg.source_id)
-                elif now - self._last_follow_log_s > 1.0:  # rate-limited: at most one line a second
-                    self._last_follow_log_s = now
-                    log.warning("dropped driver-state seq %d from %s: %s", msg.seq, msg.source_id, verdict.reason)
-                return None
-            self._s.latest = msg
-            self._s.latest_recv_s = now
-            if msg.reaction_time_s is not None:
-                self._s.last_valid_recv_s = now
-            if self._keep_latencies:
-                self._s.latencies_s.append(time.time() - msg.publish_time_s)
+            s = self._s
+            s.rejects.accept(msg.schema)
+            was_conflict = s.conflict
+            verdict = s.follow.accept(msg.source_id, msg.seq, digest, now, from_query=from_query)
+            if verdict.conflict_started:
+                # withdraw the newest estimate: it may be the forged one (used until this message showed it)
+                s.latest = None
+                s.latest_recv_s = None
+                s.last_valid_recv_s = None
+                s.conflict = (
+                    f"source conflict: two streams claim to be the vision source ({verdict.reason}, "
+                    f"source_id {msg.source_id})"
+                )
+            if verdict.accept:
+                s.conflict = None
+                s.latest = msg
+                s.latest_recv_s = now
+                if msg.reaction_time_s is not None:
+                    s.last_valid_recv_s = now
+                if self._keep_latencies:
+                    s.latencies_s.append(time.time() - msg.publish_time_s)
+            conflict_s = s.follow.conflict_s
+        if not verdict.accept:
+            self._log_drop(msg, verdict, now)
+            return None
+        if was_conflict is not None:
+            log.warning(
+                "source conflict over (%.2f s in conflicts so far): following source_id %s from seq %d (%s)",
+                conflict_s,
+                msg.source_id,
+                msg.seq,
+                verdict.reason,
+            )
         if self._on_accept is not None:
             self._on_accept(msg, now)
         return msg
+
+    def _log_drop(self, msg: DriverStateMsg, verdict: Verdict, now: float) -> None:
+        """One warning per conflict (its messages quietly); other drops at most one line a second; duplicates
+        quietly."""
+        reason = verdict.reason
+        if verdict.conflict_started:
+            log.warning(
+                "source conflict: two streams claim to be the vision source (source_id %s seq %d: %s): no "
+                "estimate is used until one stops (fail-safe)",
+                msg.source_id,
+                msg.seq,
+                reason,
+            )
+        elif reason in ("duplicate", "held") or verdict.conflict:
+            # the same message twice is expected once per vision start (the queryable's answer to the
+            # controller's request for the latest estimate, and the subscription): counted, not alarming
+            log.debug("dropped driver-state seq %d from %s: %s", msg.seq, msg.source_id, reason)
+        elif now - self._last_follow_log_s > 1.0:  # rate-limited: at most one line a second
+            self._last_follow_log_s = now
+            log.warning("dropped driver-state seq %d from %s: %s", msg.seq, msg.source_id, reason)
 
     # ------------------------------------------------------------------ reading
     def snapshot(self) -> Snapshot:
         with self._lock:
             s = self._s
             return Snapshot(
-                s.latest, s.latest_recv_s, s.last_valid_recv_s, bool(s.alive_tokens), s.rejects.accepted
+                s.latest, s.latest_recv_s, s.last_valid_recv_s, bool(s.alive_tokens), s.rejects.accepted, s.conflict
             )
 
     def stats(self) -> dict[str, Any]:

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -108,6 +112,8 @@ def run_system(args: RunOptions) -> int:
     with ExitStack() as stack:
         # fresh credentials for this run unless --auth: removed when this block ends (also on errors, SIGTERM)
         creds = given if given is not None else stack.enter_context(run_credentials())
+        # the driver's calibration, kept by each vision process for the next one (removed with the run)
+        snapshot = stack.enter_context(private_run_folder()) / "driver_snapshot.json"
         common += ["--auth", str(creds.dictionary_path), *(["--insecure"] if args.insecure else [])]
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
         ctrl = [
@@ -150,6 +156,8 @@ def run_system(args: RunOptions) -> int:
                 str(out / vision_folder(instance)),
                 "--nice",
                 "5",
+                "--driver-snapshot",
+                str(snapshot),
                 *common,
                 *(host.child_argv("vision") if host else []),
             ]
@@ -160,12 +168,32 @@ def run_system(args: RunOptions) -> int:
             file=sys.stderr,
             flush=True,
         )
-        plan = RunPlan(ctrl, vision_argv, port, cfg.run.shutdown_grace_s, restart_policy(cfg.run, startup))
+        plan = RunPlan(
+            ctrl,
+            vision_argv,
+            port,
+            cfg.run.shutdown_grace_s,
+            restart_policy(cfg.run, startup),
+            standby=cfg.run.vision_standby,
+        )
         outcome = run_children(plan)
         rrd = host.finish() if host is not None else None
         if host is not None:
             host.wait_while_serving()
     return report_run(out, outcome, t_start, rrd)
+
+
+@contextmanager
+def private_run_folder() -> Iterator[Path]:
+    """A folder only this user can enter (0700; in ``$XDG_RUNTIME_DIR`` when set, else the temporary folder),
+    removed with everything in it when the block ends (also on errors and SIGTERM)."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    folder = Path(tempfile.mkdtemp(prefix="hmvfas-run-", dir=base if base and os.path.isdir(base) else None))
+    try:
+        os.chmod(folder, 0o700)
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def vision_folder(instance: int) -> str:

@@ -30,6 +30,10 @@ Two message kinds share one envelope ``{"schema": N, "kind": ..., "vehicle": ...
     estimate_age_s (s or null), hazard (bool: the hazard flag of the minimum-risk manoeuvre),
     warning_level (the driver's warning level the step was given, or null = no driver condition).
 
+Times: ``source_timestamp_s`` in [0, 1e10] s (a file position or a camera clock); ``wall_time_s`` and
+``publish_time_s`` >= 0 here, and within ``clock_window_s`` of the receiver's own clock there
+(:func:`check_times`, reason ``clock_window``: a far-future or long-past stamp is no estimate of now).
+
 Validation (``decode_driver_state`` / ``decode_control_state``) checks, in order: payload size (<= 16 KiB),
 UTF-8 JSON object, NaN/Infinity literals, schema version, kind, unknown or missing fields, types (bool is
 never accepted as a number), finite numbers, ranges and enumerations (``out_of_range``), then the nested
@@ -61,6 +65,8 @@ MAX_PAYLOAD_BYTES = 16 * 1024
 MAX_FEATURES = 64
 MAX_TEXT_CHARS = 200
 MAX_REACTION_TIME_S = 10.0
+MAX_SOURCE_TIME_S = 1e10  # largest source_timestamp_s accepted (a camera clock in epoch seconds fits), s
+CLOCK_WINDOW_S = 10.0  # default largest |wall_time_s - receiver clock| (bridge.settings: clock_window_s), s
 _NAME_RE = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
 
 # rejection reason codes (the keys of RejectCounter.counts)
@@ -76,6 +82,7 @@ REASONS = (
     "bad_type",
     "out_of_range",
     "vehicle_mismatch",
+    "clock_window",
 )
 
 
@@ -236,6 +243,15 @@ def encode_driver_state(
     elif not reason:
         reason = "unknown"
     conf = min(max(_finite("confidence", state.confidence), 0.0), 1.0)
+    times = {
+        "source_timestamp_s": _finite("source_timestamp_s", state.source_timestamp_s),
+        "wall_time_s": _finite("wall_time_s", state.wall_time_s),
+        "publish_time_s": _finite("publish_time_s", publish_time_s),
+    }
+    for name, t in times.items():
+        lo, hi = _DRIVER_FIELDS[name][2] or (-math.inf, math.inf)
+        if not lo <= t <= hi:
+            raise BridgeError(f"cannot encode {name}={t}: outside [{lo}, {hi}] s")
     obj: dict[str, Any] = {
         "schema": schema,
         "kind": "driver_state",
@@ -243,9 +259,7 @@ def encode_driver_state(
         "source_id": source_id,
         "seq": int(state.sequence if seq is None else seq),
         "frame_index": int(state.sequence),
-        "source_timestamp_s": _finite("source_timestamp_s", state.source_timestamp_s),
-        "wall_time_s": _finite("wall_time_s", state.wall_time_s),
-        "publish_time_s": _finite("publish_time_s", publish_time_s),
+        **times,
         "face_present": bool(state.face_present),
         "reaction_time_s": r,
         "unknown_reason": _clip_text(reason),
@@ -295,9 +309,9 @@ _DRIVER_FIELDS: dict[str, _Spec] = {
     "source_id": ("vehicle", False, None),  # same character set as a vehicle id
     "seq": ("int", False, (0, 2**63 - 1)),
     "frame_index": ("int", False, (0, 2**63 - 1)),
-    "source_timestamp_s": ("number", False, None),
-    "wall_time_s": ("number", False, None),
-    "publish_time_s": ("number", False, None),
+    "source_timestamp_s": ("number", False, (0.0, MAX_SOURCE_TIME_S)),
+    "wall_time_s": ("number", False, (0.0, math.inf)),
+    "publish_time_s": ("number", False, (0.0, math.inf)),
     "face_present": ("bool", False, None),
     "reaction_time_s": ("number", True, (0.0, MAX_REACTION_TIME_S)),
     "unknown_reason": ("text", True, None),
@@ -357,8 +371,8 @@ _DRIVER_FIELDS_2: dict[str, _Spec] = {
 _CONTROL_FIELDS: dict[str, _Spec] = {
     "vehicle": ("vehicle", False, None),
     "seq": ("int", False, (0, 2**63 - 1)),
-    "sim_time_s": ("number", False, None),
-    "wall_time_s": ("number", False, None),
+    "sim_time_s": ("number", False, (0.0, math.inf)),
+    "wall_time_s": ("number", False, (0.0, math.inf)),
     "reaction_time_s": ("number", True, (0.0, MAX_REACTION_TIME_S)),
     "eta": ("number", False, (0.0, 1.0)),
     "a_driver_mps2": ("number", False, None),
@@ -512,6 +526,16 @@ def decode_driver_state(payload: bytes, vehicle: str | None = None) -> DriverSta
         flags=None if flags is None else FrameFlags(**flags),
         states=None if states is None else _driver_status(states, d["source_timestamp_s"]),
     )
+
+
+def check_times(msg: DriverStateMsg, now_wall_s: float, window_s: float = CLOCK_WINDOW_S) -> None:
+    """MessageRejected (``clock_window``) when ``msg.wall_time_s`` or ``msg.publish_time_s`` differs from the
+    receiver's clock ``now_wall_s`` (``time.time()``) by more than ``window_s``."""
+    for name, t in (("wall_time_s", msg.wall_time_s), ("publish_time_s", msg.publish_time_s)):
+        if abs(t - now_wall_s) > window_s:
+            raise MessageRejected(
+                "clock_window", f"{name}={t:.3f} is {t - now_wall_s:+.3f} s from this clock (window {window_s:g} s)"
+            )
 
 
 def decode_control_state(payload: bytes, vehicle: str | None = None) -> ControlStateMsg:

@@ -39,6 +39,14 @@ class BridgeSection:
     wait_for_vision_s: float = setting(
         10.0, "hmvfas control: wait for a first valid estimate before starting", "s", lo=0
     )
+    clock_window_s: float = setting(
+        10.0,
+        "hmvfas control: a driver_state whose wall_time_s or publish_time_s is further than this from the "
+        "controller's clock is rejected (clock_window)",
+        "s",
+        lo=0,
+        lo_open=True,
+    )
     publish_control: bool = setting(True, "publish every controller step on hmvfas/<vehicle>/control/state")
     driver_state_schema: int = setting(
         2,
@@ -78,9 +86,17 @@ class RunSection:
         lo_open=True,
     )
     vision_restart_backoff_s: float = setting(
-        1.0, "wait before restarting a dead or hung vision process; doubled per restart in the last 60 s", "s", lo=0
+        1.0,
+        "wait before the second restart within 60 s (the first is immediate); doubled for each further one",
+        "s",
+        lo=0,
     )
     vision_restart_backoff_max_s: float = setting(30.0, "longest wait before a vision restart", "s", lo=0)
+    vision_standby: bool = setting(
+        True,
+        "keep a second vision process ready (models loaded, waiting) that takes over at once when the running "
+        "one dies or hangs",
+    )
     vision_restarts_per_minute: int = setting(
         5, "restarts allowed within any 60 s; one more failure ends the run (exit 1); 0 = never restart", lo=0
     )

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import select
 import signal
 import threading
 import time
@@ -27,6 +28,7 @@ from bridge.logs import configure_logging
 from bridge.process import check_parent
 from bridge.recording.vision import VisionRecorder
 from bridge.settings import load_bridge_config
+from bridge.snapshot_file import SnapshotKeeper, restore_driver
 from bridge.vision_node import VisionPublisher
 from bridge.zsession import open_session, settings_from_args
 from dms.pipeline import DmsPipeline, PipelineItem
@@ -34,6 +36,9 @@ from dms.session import StopFlag, parse_source
 from dms.state.temporal import DriverEvent
 
 log = logging.getLogger("hmvfas.vision")
+
+BEAT_BYTE = b"."  # heartbeat: one estimate published
+DONE_BYTE = b"E"  # heartbeat: no more estimates on purpose (end of the source, or stopping)
 
 
 class PublishHook:
@@ -67,7 +72,7 @@ class PublishHook:
         if self.heartbeat_fd is None:
             return
         try:
-            os.write(self.heartbeat_fd, b".")
+            os.write(self.heartbeat_fd, BEAT_BYTE)
         except BlockingIOError:
             pass
         except OSError:  # the parent closed its end: it is gone (check_parent ends this process)
@@ -76,6 +81,17 @@ class PublishHook:
     def on_finish(self, events: list[DriverEvent]) -> None:
         closed = self.pipeline.finished_state_events if self.pipeline is not None else []
         self.recorder.log_events([*events, *closed])
+        self.done()
+
+    def done(self) -> None:
+        """Tell the supervising ``hmvfas run`` that this process has stopped publishing on purpose (its source
+        ended, or it stops): no hang from now on; its exit status says whether it failed."""
+        if self.heartbeat_fd is None:
+            return
+        try:
+            os.write(self.heartbeat_fd, DONE_BYTE)
+        except OSError:  # a full pipe or a parent gone: the exit itself is seen anyway
+            pass
 
 
 class MatchReport:
@@ -123,6 +139,26 @@ class MatchReport:
         self._timer.cancel()
 
 
+def wait_for_go(fd: int, stop: StopFlag) -> bool:
+    """A standby process (``--standby-fd``, set by ``hmvfas run``): its models are loaded and its session is
+    open; block until the supervisor writes one byte (take over now: True) or closes the pipe, or a stop signal
+    arrives (False)."""
+    os.set_blocking(fd, True)
+    log.info("standby: ready to take over")
+    while not stop:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if not ready:
+            continue
+        try:
+            data = os.read(fd, 1)
+        except OSError:
+            return False
+        if data:
+            log.info("standby: taking over")
+        return bool(data)
+    return False
+
+
 def main_vision(args: argparse.Namespace) -> int:
     from bridge.recording import config_from_args
     from bridge.status import zenoh_peers
@@ -157,12 +193,16 @@ def main_vision(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         session = open_session(zsettings)
         stack.callback(session.close)
+        standby = args.standby_fd
+        if standby is not None and not wait_for_go(standby, stop):
+            return 0  # a standby that was never needed: nothing published, nothing written
+        snapshot_path = args.driver_snapshot
+        if snapshot_path is not None:
+            restore_driver(pipe, snapshot_path)
         report = MatchReport(keys.driver_state(vehicle), where)
         stack.callback(report.close)
         pub = stack.enter_context(
-            VisionPublisher(
-                session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching
-            )
+            VisionPublisher(session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching)
         )
         log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
         report.start(pub.matched)
@@ -185,7 +225,11 @@ def main_vision(args: argparse.Namespace) -> int:
             stop=stop,
             pipeline=pipe,
             max_frames=args.max_frames,
-            hooks=[PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat), LiveStatus(line, extra)],
+            hooks=[
+                PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat),
+                LiveStatus(line, extra),
+                *([SnapshotKeeper(pipe, snapshot_path)] if snapshot_path is not None else []),
+            ],
             info={"vehicle": vehicle},
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""

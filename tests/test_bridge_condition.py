@@ -3,6 +3,7 @@ never kept from a stale, missing or invalid estimate, and handed to the loop's s
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -33,7 +34,7 @@ ASLEEP = DriverCondition(
 
 
 def _msg(seq: int, r: float | None = 1.2, schema: int = 2, states: bool = True) -> DriverStateMsg:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     state = DriverState(
         sequence=seq,
         source_timestamp_s=seq / 30,

@@ -141,7 +141,7 @@ def test_missing_field_rejected() -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=300) | st.text(max_size=200).map(str.encode))
 def test_receiver_never_raises_on_arbitrary_bytes(payload: bytes) -> None:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     rx.handle_payload(payload)
     stats = rx.stats()
     assert stats["accepted"] + stats["rejected"] == 1
@@ -158,7 +158,7 @@ def test_receiver_never_raises_on_arbitrary_bytes(payload: bytes) -> None:
 def test_receiver_never_raises_on_mutated_fields(change: dict[str, object]) -> None:
     obj = _good()
     obj.update(change)
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     msg = rx.handle_payload(json.dumps(obj).encode())
     if msg is not None:  # whatever got through is fully valid
         assert msg.reaction_time_s is None or 0.0 <= msg.reaction_time_s <= 10.0
@@ -166,7 +166,7 @@ def test_receiver_never_raises_on_mutated_fields(change: dict[str, object]) -> N
 
 
 def test_receiver_counts_by_reason_and_keeps_last_valid() -> None:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     good = encode_driver_state(_state(sequence=0), "ego", 1.0)
     assert rx.handle_payload(good) is not None
     for bad in (
@@ -356,7 +356,7 @@ def test_encoder_refuses_driver_states_the_receiver_would_reject() -> None:
 
 
 def test_receiver_accepts_and_counts_both_schemas() -> None:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     for k in range(3):
         assert rx.handle_payload(encode_driver_state(_state(sequence=k), "ego", 1.0, seq=k, schema=1)) is not None
     for k in range(3, 5):

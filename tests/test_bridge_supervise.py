@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from bridge.launcher import hmvfas_argv, start_child
-from bridge.supervise import RestartPolicy, classify_exit, describe_status, is_hung, restart_delay
+from bridge.supervise import RestartPolicy, classify_exit, describe_status, exit_overdue, is_hung, restart_delay
 from control.infra.statusline import RateMeter, StatusLine
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,15 +22,16 @@ CLIP = ROOT / "sample_videos" / "grid_joined_covered.mp4"
 
 def test_backoff_doubles_within_a_minute_and_is_capped() -> None:
     p = RestartPolicy(backoff_s=1.0, backoff_max_s=30.0, max_per_minute=5)
-    assert restart_delay([], 100.0, p) == 1.0
-    assert restart_delay([100.0], 101.0, p) == 2.0
-    assert restart_delay([100.0, 101.0], 103.0, p) == 4.0
-    assert restart_delay([100.0, 101.0, 103.0, 107.0], 115.0, p) == 16.0
+    assert restart_delay([], 100.0, p) == 0.0  # the first restart: at once (a standby takes over)
+    assert restart_delay([100.0], 101.0, p) == 1.0
+    assert restart_delay([100.0, 101.0], 103.0, p) == 2.0
+    assert restart_delay([100.0, 101.0, 103.0, 107.0], 115.0, p) == 8.0
     assert restart_delay([100.0, 101.0, 103.0, 107.0, 115.0], 131.0, p) is None  # the 6th within 60 s
-    # restarts older than 60 s no longer count: the backoff starts again at 1 s
-    assert restart_delay([100.0], 160.0, p) == 1.0
-    assert restart_delay([100.0, 101.0, 103.0, 107.0, 115.0], 175.5, p) == 1.0
-    assert restart_delay([0.0, 1.0, 2.0], 3.0, RestartPolicy(backoff_s=1.0, backoff_max_s=3.0)) == 3.0  # not 8
+    # restarts older than 60 s no longer count: the first is immediate again
+    assert restart_delay([100.0], 160.0, p) == 0.0
+    assert restart_delay([100.0, 101.0, 103.0, 107.0, 115.0], 175.5, p) == 0.0
+    assert restart_delay([100.0, 101.0, 103.0, 107.0, 115.0], 168.0, p) == 1.0  # only 115 is within 60 s
+    assert restart_delay([0.0, 1.0, 2.0, 3.0], 4.0, RestartPolicy(backoff_s=1.0, backoff_max_s=3.0)) == 3.0  # not 8
     assert restart_delay([], 0.0, RestartPolicy(max_per_minute=0)) is None  # restarts off
 
 
@@ -50,6 +51,10 @@ def test_hang_is_silence_past_the_limit() -> None:
     assert is_hung(now_s=30.5, started_s=0.0, last_beat_s=None, policy=p)
     assert not is_hung(now_s=11.9, started_s=0.0, last_beat_s=10.0, policy=p)
     assert is_hung(now_s=12.1, started_s=0.0, last_beat_s=10.0, policy=p)
+    # a process that said its source ended is done, not hung, however long it takes to exit ...
+    assert not is_hung(now_s=100.0, started_s=0.0, last_beat_s=10.0, policy=p, done_s=10.5)
+    # ... up to done_exit_limit_s (then it is killed, not restarted)
+    assert not exit_overdue(20.5, 10.5, p) and exit_overdue(20.6, 10.5, p) and not exit_overdue(1e9, None, p)
 
 
 class _Tty(io.StringIO):

@@ -122,9 +122,7 @@ def register(sub: Any) -> None:
         "states of a dms frames.csv when it has them; the first row is t = 0 and past its end R and states are "
         "unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
-    c.add_argument(
-        "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
-    )
+    c.add_argument("--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)")
     c.add_argument(
         "--trace-start",
         choices=TRACE_STARTS,
@@ -173,7 +171,17 @@ def register(sub: Any) -> None:
         help="lower this process's CPU priority by N (hmvfas run uses 5 so the controller's "
         "10 ms loop wins when the cores are busy; default 0)",
     )
+    v.add_argument(
+        "--driver-snapshot",
+        type=Path,
+        default=None,
+        metavar="PATH.json",
+        help="start from the calibrated driver in this file when it is valid (no recalibration), and keep it "
+        "there (written atomically once calibrated, then every 5 s); hmvfas run gives each vision process one "
+        "in its private folder, so a restarted one publishes R as soon as it sees the face",
+    )
     v.add_argument("--heartbeat-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
+    v.add_argument("--standby-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
     _add_common(v)
     add_zenoh_arguments(v)
     _add_rerun(v)
@@ -235,13 +243,12 @@ def register(sub: Any) -> None:
         metavar="ENDPOINT",
         help="endpoint to bind (default tcp/127.0.0.1:7447; use tcp/0.0.0.0:7447 for the network)",
     )
-    ro.add_argument(
-        "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
-    )
+    ro.add_argument("--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration")
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
 
     register_auth(sub)  # hmvfas auth init
+
 
 def _control(args: argparse.Namespace) -> int:
     from bridge.controller_main import main_control
