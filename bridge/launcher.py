@@ -231,6 +231,7 @@ class _Vision:
 
 
 MAX_STANDBY_FAILURES = 3  # standbys that ended by themselves before giving up on them
+STANDBY_QUIT_S = 0.5  # a standby that is not needed gets this long to exit by itself, s
 
 
 @dataclass
@@ -286,12 +287,23 @@ class _Supervisor:
         return vision
 
     def drop(self, vision: _Vision) -> None:
-        """Stop (if needed) and forget a vision child."""
-        vision.close()  # a standby reads the closed go pipe as "not needed" and exits 0
-        if vision.child.running():
-            stop_children([vision.child], self.plan.grace_s)
+        """Stop (if needed) and forget a standby that is not needed: its go pipe closed (one that waits exits
+        0), SIGKILL if it is still loading after ``STANDBY_QUIT_S`` (it has published and written nothing)."""
+        vision.close()
+        try:
+            vision.child.proc.wait(timeout=STANDBY_QUIT_S)
+        except subprocess.TimeoutExpired:
+            vision.child.proc.kill()
+            vision.child.proc.wait(timeout=self.plan.grace_s)
         if vision.child in self.children:
             self.children.remove(vision.child)
+
+    def stop_all(self, first: int = signal.SIGINT) -> None:
+        """Every child: the standby quietly (:meth:`drop`), the others with ``first`` then the ladder."""
+        if self.standby is not None:
+            self.drop(self.standby)
+            self.standby = None
+        stop_children(self.children, self.plan.grace_s, first=first)
 
     def keep_standby(self, vision: _Vision | None, restart_pending: bool) -> None:
         """Start a standby once the running process publishes; forget one that ended by itself."""
@@ -319,7 +331,7 @@ class _Supervisor:
 
     def on_signal(self, name: str, ctrl: Child) -> RunOutcome:
         self.say(f"hmvfas run: stopping both processes ({name})")
-        stop_children(self.children, self.plan.grace_s, first=signal.Signals[name])
+        self.stop_all(first=signal.Signals[name])
         return self.outcome(143 if name == "SIGTERM" else 130, name, ctrl.proc.returncode)
 
     def run(self) -> RunOutcome:
@@ -364,10 +376,9 @@ class _Supervisor:
                 self.keep_standby(vision, restart_at is not None)
                 time.sleep(plan.poll_s)
         finally:
-            for v in (vision, self.standby):
-                if v is not None:
-                    v.close()
-            stop_children(self.children, plan.grace_s)
+            if vision is not None:
+                vision.close()
+            self.stop_all()
 
     def vision_failure(self, vision: _Vision, now: float) -> str | None:
         """Why ``vision`` must be restarted (it died or hung), None while it is well or finished by itself."""
@@ -397,7 +408,7 @@ class _Supervisor:
             )
             return None
         if kind == "bad_input":
-            stop_children(self.children, self.plan.grace_s)
+            self.stop_all()
             raise BridgeError(f"the vision process failed (status {status}); both processes stopped")
         return describe_status(status)
 
@@ -428,12 +439,12 @@ class _Supervisor:
             else f"the vision process {_was(reason)} and restarts are off (vision_restarts_per_minute = 0): both "
             "processes stopped"
         )
-        stop_children(self.children, self.plan.grace_s)
+        self.stop_all()
         return self.outcome(1, "vision_restarts_exhausted", ctrl.proc.returncode, why)
 
     def controller_ended(self, ctrl: Child) -> RunOutcome:
         status = int(ctrl.proc.returncode)
-        stop_children(self.children, self.plan.grace_s)
+        self.stop_all()
         if status in CONTROLLER_END_STATUSES:
             return self.outcome(status, "controller_finished", status)
         why = f"the controller process {_was(describe_status(status))}; the vision process was stopped"

@@ -204,7 +204,7 @@ def main_vision(args: argparse.Namespace) -> int:
         pub = stack.enter_context(
             VisionPublisher(session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching)
         )
-        log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
+        log.info("publishing on %s as source_id %s; session %s", keys.driver_state(vehicle), pub.source_id, where)
         report.start(pub.matched)
         recorder = stack.enter_context(VisionRecorder(config_from_args(args)))
         # the status line only for a process of its own on a terminal (hmvfas run's two children share one)

@@ -36,6 +36,7 @@ class ZenohSettings:
     multicast: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # further "path/to/key": value insertions
     auth: Credentials | None = None  # usrpwd authentication (bridge.auth)
+    listen_none: bool = False  # dial only: no listen endpoint at all (the vision process, see settings_from_args)
 
 
 def _check_endpoint(ep: str) -> str:
@@ -69,7 +70,9 @@ def build_config(settings: ZenohSettings) -> Any:
                 "period_increase_factor": 2,
             }
             cfg.insert_json5("connect/retry", json.dumps(retry))
-            if not settings.listen and settings.mode != "client":
+            if settings.listen_none and not settings.listen:
+                cfg.insert_json5("listen/endpoints", json.dumps([]))
+            elif not settings.listen and settings.mode != "client":
                 # never listen on every interface by default (Zenoh's own default is tcp/[::]:0)
                 cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
         if settings.config_path is None or settings.mode != "peer":
@@ -186,7 +189,9 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
 
     With no endpoint and no configuration file at all, a peer-mode ``role="controller"`` listens on
     :data:`DEFAULT_ENDPOINT` and a ``role="vision"`` connects to it, so ``hmvfas control`` and
-    ``hmvfas vision SOURCE`` started in two terminals find each other (there is no scouting).
+    ``hmvfas vision SOURCE`` started in two terminals find each other (there is no scouting). A vision process
+    without ``--listen`` and without a configuration file listens nowhere: it only dials, so no peer can dial it
+    and subscribe to its driver state or query it (its estimates go to the peers it dialled).
     """
     lease = default_lease_ms if args.lease_ms is None else int(args.lease_ms)
     if lease <= 0:
@@ -205,6 +210,7 @@ def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") 
         config_path=args.zenoh_config,
         lease_ms=lease,
         auth=None if auth_path is None else load_credentials(auth_path),
+        listen_none=role == "vision" and not listen and args.zenoh_config is None and args.mode == "peer",
     )
     # before any model loading or session: refuse an unauthenticated non-loopback session, announce an open one
     prog = {"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas")

@@ -126,10 +126,13 @@ def test_attacks_on_hmvfas_run_with_defaults(tmp_path: Path) -> None:
     wrong_dict.chmod(0o600)
     attackers: list[Attacker] = []
     folder_modes: list[tuple[int, int]] = []
+    run_folder_modes: list[int] = []
     try:
         assert wait_for_tcp("127.0.0.1", port, 60), "the controller never listened"
-        for d in runtime.iterdir():
+        for d in runtime.glob("hmvfas-auth-*"):
             folder_modes.append((stat.S_IMODE(d.stat().st_mode), stat.S_IMODE((d / "credentials").stat().st_mode)))
+        # the run's private folder (the driver snapshot a restarted vision process reads) is private too
+        run_folder_modes.extend(stat.S_IMODE(d.stat().st_mode) for d in runtime.glob("hmvfas-run-*"))
         attackers = [
             Attacker("anonymous", port, None),
             Attacker(
@@ -153,7 +156,7 @@ def test_attacks_on_hmvfas_run_with_defaults(tmp_path: Path) -> None:
     text = "\n".join(line for _, line in lines)
     assert proc.returncode == 0, text[-3000:]
     # the credentials lived in a private folder during the run and are gone after it
-    assert folder_modes == [(0o700, 0o600)], folder_modes
+    assert folder_modes == [(0o700, 0o600)] and run_folder_modes == [0o700], (folder_modes, run_folder_modes)
     assert list(runtime.iterdir()) == []
     for a in attackers:
         assert a.sent > 100, (a.name, a.sent)

@@ -71,7 +71,7 @@ def test_run_reaches_normal_and_ctrl_c_stops_both(sig: signal.Signals, tmp_path:
         assert wait_for_tcp("127.0.0.1", port, 60), "controller never listened"
         watch = ModeWatch(port, creds)
         watch.wait_mode("normal", 120)  # model load + calibration of the driver monitor
-        assert len(_children_of(proc.pid)) == 2
+        assert len(_children_of(proc.pid)) in (2, 3)  # controller, vision and (once it publishes) a standby
         time.sleep(1.0)
         t_int = time.monotonic()
         proc.send_signal(sig)
@@ -203,7 +203,8 @@ def test_run_restarts_a_killed_and_a_hung_vision_process(tmp_path: Path) -> None
     line and counted in OUT/summary.json."""
     port = free_tcp_port()
     bcfg = tmp_path / "bridge.toml"  # short limits keep the test short; the defaults are 2 s and 1 s
-    bcfg.write_text("[run]\nvision_hang_limit_s = 1.5\nvision_restart_backoff_s = 0.5\n")
+    # (the cold restarts of a run without a standby; tests/test_bridge_recovery.py has the standby's)
+    bcfg.write_text("[run]\nvision_hang_limit_s = 1.5\nvision_restart_backoff_s = 0.5\nvision_standby = false\n")
     proc = _run(tmp_path, port, tmp_path / "creds", "--duration", "200", "--bridge-config", str(bcfg))
     watch: ModeWatch | None = None
     try:
@@ -236,9 +237,10 @@ def test_run_restarts_a_killed_and_a_hung_vision_process(tmp_path: Path) -> None
         "hung (no estimate for more than 1.5 s; killed)",
     ]
     assert run["vision_restarts"] == 2 and run["vision_processes"] == 3 and run["stopped_by"] == "SIGINT"
-    assert [r["delay_s"] for r in run["restarts"]] == [0.5, 1.0]  # backoff doubles within the minute
-    assert "hmvfas run: the vision process was killed by SIGKILL: restart 1 in 0.5 s" in text
-    assert "hmvfas run: the vision process hung (no estimate for more than 1.5 s; killed): restart 2 in 1 s" in text
+    assert [r["delay_s"] for r in run["restarts"]] == [0.0, 0.5]  # the first at once, then the backoff
+    assert [r["standby"] for r in run["restarts"]] == [False, False]
+    assert "hmvfas run: the vision process was killed by SIGKILL: restart 1 now" in text
+    assert "hmvfas run: the vision process hung (no estimate for more than 1.5 s; killed): restart 2 in 0.5 s" in text
     # after each failure: fail-safe first, and no normal step before the new process was started
     for t_fail, restart in ((t_kill, run["restarts"][0]), (t_stop, run["restarts"][1])):
         after = [(t, m) for t, m in modes if t >= t_fail]
@@ -288,7 +290,7 @@ def test_run_ends_when_vision_restarts_are_exhausted(tmp_path: Path) -> None:
     exit status 1, both processes stopped."""
     port = free_tcp_port()
     bcfg = tmp_path / "bridge.toml"
-    bcfg.write_text("[run]\nvision_restarts_per_minute = 1\nvision_restart_backoff_s = 0.2\n")
+    bcfg.write_text("[run]\nvision_restarts_per_minute = 1\nvision_restart_backoff_s = 0.2\nvision_standby = false\n")
     proc = _run(tmp_path, port, tmp_path / "creds", "--duration", "200", "--bridge-config", str(bcfg))
     try:
         assert wait_for_tcp("127.0.0.1", port, 60), "controller never listened"
