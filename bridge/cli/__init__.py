@@ -136,10 +136,8 @@ class _StopSignals:
         """Print the one line and return 130 (SIGINT) or 143 (SIGTERM)."""
         term = terminated or self.received == signal.SIGTERM
         who = f"hmvfas {command}" if command else "hmvfas"
-        what = (
-            ("terminated (SIGTERM)" if term else "interrupted")
-            if command
-            else ("terminated while starting" if term else "interrupted while starting")
+        what = ("terminated (SIGTERM)" if term else "interrupted") if command else (
+            "terminated while starting" if term else "interrupted while starting"
         )
         print(f"{who}: {what}", file=sys.stderr)
         return 143 if term else 130

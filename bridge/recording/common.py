@@ -44,14 +44,9 @@ def latency_fields(record: FrameRecord) -> Iterator[tuple[str, float]]:
 class Recorder:
     """Base: one RecordingStream with its sinks, fed by one LogWorker; context manager; closes at exit."""
 
-    def __init__(
-        self,
-        config: RecordingConfig,
-        handle: Callable[[Any], None],
-        strip_image: Callable[[Any], Any] | None = None,
-        name: str = "rerun-log",
-        on_idle: Callable[[], None] | None = None,
-    ) -> None:
+    def __init__(self, config: RecordingConfig, handle: Callable[[Any], None],
+                 strip_image: Callable[[Any], Any] | None = None, name: str = "rerun-log",
+                 on_idle: Callable[[], None] | None = None) -> None:
         self.config = config
         self._open: OpenStream | None = None
         if config.enabled:
@@ -60,14 +55,8 @@ class Recorder:
         self.stream: Any = self._open.stream if self._open is not None else None
         self._worker: LogWorker[Any] | None = None
         if self._open is not None:
-            self._worker = LogWorker(
-                handle,
-                maxsize=config.queue_size,
-                policy=config.queue_policy,
-                strip_image=strip_image,
-                on_idle=on_idle,
-                name=name,
-            )
+            self._worker = LogWorker(handle, maxsize=config.queue_size, policy=config.queue_policy,
+                                     strip_image=strip_image, on_idle=on_idle, name=name)
             atexit.register(self.close)
         self._closed = False
 
@@ -97,15 +86,9 @@ class Recorder:
         import rerun as rr
 
         for path, values in lanes.items():
-            self.stream.log(
-                path,
-                rr.StateConfiguration(
-                    values=[v for v, _, _ in values],
-                    labels=[lb for _, lb, _ in values],
-                    colors=[c for _, _, c in values],
-                ),
-                static=True,
-            )
+            self.stream.log(path, rr.StateConfiguration(values=[v for v, _, _ in values],
+                                                        labels=[lb for _, lb, _ in values],
+                                                        colors=[c for _, _, c in values]), static=True)
 
     def scalar(self, path: str, value: Any) -> None:
         import rerun as rr
@@ -116,11 +99,9 @@ class Recorder:
 
     def _summary(self) -> str:
         s = self.stats
-        return (
-            f"recorder: {s.handled} items logged, {s.images_dropped} images and {s.items_dropped} "
-            f"items dropped (queue max depth {s.max_depth}), {s.errors} errors, "
-            f"mean {s.mean_handle_ms:.2f} ms per item"
-        )
+        return (f"recorder: {s.handled} items logged, {s.images_dropped} images and {s.items_dropped} "
+                f"items dropped (queue max depth {s.max_depth}), {s.errors} errors, "
+                f"mean {s.mean_handle_ms:.2f} ms per item")
 
     def close(self, stop_viewer: bool = True) -> None:
         """Write out everything queued, flush the sinks, move the .rrd into place (safe to call twice)."""
@@ -148,9 +129,8 @@ class Recorder:
         viewer = self.viewer
         if exc_type is None and viewer is not None and viewer.is_web and viewer.running:
             self.close(stop_viewer=False)
-            print(
-                f"hmvfas: still serving the recording at {viewer.web_url} (Ctrl-C to stop)", file=sys.stderr, flush=True
-            )
+            print(f"hmvfas: still serving the recording at {viewer.web_url} (Ctrl-C to stop)",
+                  file=sys.stderr, flush=True)
             viewer.wait_until_interrupted()
         else:
             self.close()

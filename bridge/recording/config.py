@@ -80,61 +80,29 @@ class RecordingConfig:
 def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``--rerun*`` flags (and the privacy flags) to a sub-command's parser."""
     g = parser.add_argument_group("Rerun diagnostics (video, face, signals and decisions on one timeline)")
-    g.add_argument(
-        "--rerun",
-        metavar="PATH.rrd",
-        type=Path,
-        default=None,
-        help="write a Rerun recording to PATH.rrd (open it later with `rerun PATH.rrd`)",
-    )
-    g.add_argument("--rerun-spawn", action="store_true", help="start the native Rerun viewer and stream to it")
-    g.add_argument(
-        "--rerun-serve", action="store_true", help="serve the Rerun web viewer (http://BIND:WEB_PORT) and stream to it"
-    )
-    g.add_argument(
-        "--rerun-bind",
-        default="127.0.0.1",
-        metavar="ADDR",
-        help="address the web viewer binds to (default 127.0.0.1: this machine only)",
-    )
-    g.add_argument(
-        "--rerun-web-port",
-        type=int,
-        default=DEFAULT_WEB_PORT,
-        metavar="PORT",
-        help=f"web viewer HTTP port (default {DEFAULT_WEB_PORT})",
-    )
-    g.add_argument(
-        "--rerun-grpc-port",
-        type=int,
-        default=DEFAULT_GRPC_PORT,
-        metavar="PORT",
-        help=f"gRPC port of the viewer/proxy (default {DEFAULT_GRPC_PORT})",
-    )
-    g.add_argument(
-        "--no-frames",
-        action="store_true",
-        help="privacy: log everything except the camera images (driver video is personal data)",
-    )
-    g.add_argument(
-        "--blur-faces",
-        action="store_true",
-        help="privacy: blur the face region of logged frames (the whole frame when no face is found)",
-    )
-    g.add_argument(
-        "--rerun-jpeg-quality",
-        type=int,
-        default=DEFAULT_JPEG_QUALITY,
-        metavar="Q",
-        help=f"JPEG quality of logged frames, 1..100; 0 logs raw images (default {DEFAULT_JPEG_QUALITY})",
-    )
-    g.add_argument(
-        "--rerun-queue",
-        type=int,
-        default=DEFAULT_QUEUE_SIZE,
-        metavar="N",
-        help=f"frames buffered for the logging thread before frames are dropped (default {DEFAULT_QUEUE_SIZE})",
-    )
+    g.add_argument("--rerun", metavar="PATH.rrd", type=Path, default=None,
+                   help="write a Rerun recording to PATH.rrd (open it later with `rerun PATH.rrd`)")
+    g.add_argument("--rerun-spawn", action="store_true",
+                   help="start the native Rerun viewer and stream to it")
+    g.add_argument("--rerun-serve", action="store_true",
+                   help="serve the Rerun web viewer (http://BIND:WEB_PORT) and stream to it")
+    g.add_argument("--rerun-bind", default="127.0.0.1", metavar="ADDR",
+                   help="address the web viewer binds to (default 127.0.0.1: this machine only)")
+    g.add_argument("--rerun-web-port", type=int, default=DEFAULT_WEB_PORT, metavar="PORT",
+                   help=f"web viewer HTTP port (default {DEFAULT_WEB_PORT})")
+    g.add_argument("--rerun-grpc-port", type=int, default=DEFAULT_GRPC_PORT, metavar="PORT",
+                   help=f"gRPC port of the viewer/proxy (default {DEFAULT_GRPC_PORT})")
+    g.add_argument("--no-frames", action="store_true",
+                   help="privacy: log everything except the camera images (driver video is personal data)")
+    g.add_argument("--blur-faces", action="store_true",
+                   help="privacy: blur the face region of logged frames "
+                   "(the whole frame when no face is found)")
+    g.add_argument("--rerun-jpeg-quality", type=int, default=DEFAULT_JPEG_QUALITY, metavar="Q",
+                   help="JPEG quality of logged frames, 1..100; 0 logs raw images "
+                   f"(default {DEFAULT_JPEG_QUALITY})")
+    g.add_argument("--rerun-queue", type=int, default=DEFAULT_QUEUE_SIZE, metavar="N",
+                   help="frames buffered for the logging thread before frames are dropped "
+                   f"(default {DEFAULT_QUEUE_SIZE})")
     # Set by `hmvfas run` for its child processes: one recording id, and the live proxy to stream to.
     g.add_argument("--rerun-recording-id", default=None, help=argparse.SUPPRESS)
     g.add_argument("--rerun-connect", default=None, help=argparse.SUPPRESS)

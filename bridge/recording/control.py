@@ -116,9 +116,8 @@ class ControlRecorder(Recorder):
         """``bridge.controller_node.StepLogger``: one step."""
         self.log(msg)
 
-    def log_event(
-        self, text: str, *, warn: bool = False, wall_time_s: float | None = None, sim_time_s: float | None = None
-    ) -> None:
+    def log_event(self, text: str, *, warn: bool = False, wall_time_s: float | None = None,
+                  sim_time_s: float | None = None) -> None:
         """``StepLogger``: a controller event line (mode changes, ...) at ``sim_time_s`` when given (the event
         table's time column); switches off automatic mode events."""
         if not self.enabled:
@@ -127,15 +126,8 @@ class ControlRecorder(Recorder):
         wall = time.time() if wall_time_s is None else wall_time_s
         self._submit(_TextItem(text, "WARN" if warn else "INFO", wall, sim_time_s), droppable=False)
 
-    def log_mode_change(
-        self,
-        new_mode: str,
-        reason: str | None = None,
-        *,
-        old_mode: str | None = None,
-        sim_time_s: float | None = None,
-        wall_time_s: float | None = None,
-    ) -> None:
+    def log_mode_change(self, new_mode: str, reason: str | None = None, *, old_mode: str | None = None,
+                        sim_time_s: float | None = None, wall_time_s: float | None = None) -> None:
         """Queue a fail-safe mode change as a text log entry (never dropped). Mode changes seen in
         successive ``log(state)`` calls are logged automatically until the first explicit call."""
         if not self.enabled:
@@ -155,7 +147,8 @@ class ControlRecorder(Recorder):
             self.stream.log(layout.CONTROL_EVENTS, rr.TextLog(item.text, level=item.level))
         elif isinstance(item, _ModeItem):
             self._set_times(item.wall_time_s, item.sim_time_s)
-            self._mode_event(item.old_mode if item.old_mode is not None else self._mode, item.new_mode, item.reason)
+            self._mode_event(item.old_mode if item.old_mode is not None else self._mode, item.new_mode,
+                             item.reason)
         else:
             self._handle_state(item)
 
@@ -178,10 +171,8 @@ class ControlRecorder(Recorder):
             sel = [(w, t, r[path]) for w, t, r in rows if path in r]
             self.stream.send_columns(
                 path,
-                indexes=[
-                    rr.TimeColumn(layout.TL_SIM, duration=[t for _, t, _ in sel]),
-                    rr.TimeColumn(layout.TL_WALL, timestamp=[w for w, _, _ in sel]),
-                ],
+                indexes=[rr.TimeColumn(layout.TL_SIM, duration=[t for _, t, _ in sel]),
+                         rr.TimeColumn(layout.TL_WALL, timestamp=[w for w, _, _ in sel])],
                 columns=rr.Scalars.columns(scalars=[v for _, _, v in sel]),
             )
 

@@ -128,41 +128,21 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
 # state lanes: entity -> ((raw value, label, colour), ...) logged once as a static StateConfiguration. Raw values
 # are the DriverStatus / ControlStateMsg values ("true"/"false" for flags); "" ends a lane (unknown / none given).
 _GREY, _GREEN, _YELLOW, _ORANGE, _RED, _PURPLE = (
-    (150, 150, 150),
-    (0, 200, 100),
-    (255, 210, 0),
-    (255, 130, 0),
-    (235, 40, 40),
-    (170, 90, 255),
+    (150, 150, 150), (0, 200, 100), (255, 210, 0), (255, 130, 0), (235, 40, 40), (170, 90, 255),
 )
-_LEVELS = (
-    ("none", "none", _GREY),
-    ("pre_alert", "pre-alert", _YELLOW),
-    ("alert", "alert", _ORANGE),
-    ("critical", "critical", _RED),
-)
+_LEVELS = (("none", "none", _GREY), ("pre_alert", "pre-alert", _YELLOW), ("alert", "alert", _ORANGE),
+           ("critical", "critical", _RED))
 STATES: dict[str, tuple[tuple[str, str, tuple[int, int, int]], ...]] = {
     WARNING_LEVEL: _LEVELS,
-    FATIGUE_LEVEL: (
-        ("none", "awake", _GREY),
-        ("drowsy", "drowsy", _YELLOW),
-        ("microsleep", "microsleep", _ORANGE),
-        ("sleep", "sleep", _RED),
-    ),
+    FATIGUE_LEVEL: (("none", "awake", _GREY), ("drowsy", "drowsy", _YELLOW), ("microsleep", "microsleep", _ORANGE),
+                    ("sleep", "sleep", _RED)),
     DISTRACTED: (("false", "attentive", _GREY), ("true", "distracted", _ORANGE)),
-    EYES_OFF_ROAD: (
-        ("false", "eyes on road", _GREY),
-        ("true", "eyes off road", _YELLOW),
-        ("unknown", "gaze unknown", _PURPLE),
-    ),
+    EYES_OFF_ROAD: (("false", "eyes on road", _GREY), ("true", "eyes off road", _YELLOW),
+                    ("unknown", "gaze unknown", _PURPLE)),
     UNOBSERVED: (("false", "observed", _GREY), ("true", "unobserved", _PURPLE)),
     UNRESPONSIVE: (("false", "responsive", _GREY), ("true", "unresponsive", _RED)),
-    MODE: (
-        ("normal", "normal", _GREEN),
-        ("failsafe", "fail-safe (eta = 1)", _YELLOW),
-        ("mrm", "minimum-risk manoeuvre", _ORANGE),
-        ("held_stop", "held stop", _RED),
-    ),
+    MODE: (("normal", "normal", _GREEN), ("failsafe", "fail-safe (eta = 1)", _YELLOW),
+           ("mrm", "minimum-risk manoeuvre", _ORANGE), ("held_stop", "held stop", _RED)),
     HAZARD: (("false", "hazard off", _GREY), ("true", "hazard on", _ORANGE)),
     CONTROL_WARNING: _LEVELS,
 }
@@ -187,14 +167,12 @@ def default_blueprint(live: bool = False) -> Any:
     # the event table: the frame (driver events) or the simulation time (controller events), the level and the
     # text in full. The wall-clock and entity-path columns were clipped to "03:26:..." and "/eve..."
     events = rrb.TextLogView(
-        origin=f"/{EVENTS}",
-        name="Events: driver (frame), controller (sim_time)",
+        origin=f"/{EVENTS}", name="Events: driver (frame), controller (sim_time)",
         columns=rrb.TextLogColumns(timeline_columns=[TL_FRAME, TL_SIM], text_log_columns=["loglevel", "body"]),
     )
     eye = rrb.TimeSeriesView(origin="/driver/eye", name="Eyes: EFV, PERCLOS")
     mouth = rrb.TimeSeriesView(
-        origin="/driver",
-        contents=["/driver/mouth/**", "/driver/motion/**", f"/{FACE_PRESENT}"],
+        origin="/driver", contents=["/driver/mouth/**", "/driver/motion/**", f"/{FACE_PRESENT}"],
         name="Mouth MFV, motion H_F",
     )
     flags = rrb.TimeSeriesView(origin="/driver/flags", name="Driver flags")
@@ -202,8 +180,7 @@ def default_blueprint(live: bool = False) -> Any:
     states = rrb.StateTimelineView(origin=f"/{DRIVER_STATE}", name="Driver states, warning level")
     attention = rrb.TimeSeriesView(origin=f"/{ATTENTION}", name="Awareness [0, 1], glances (s)")
     reaction = rrb.TimeSeriesView(
-        origin="/",
-        contents=["/driver/reaction/**", f"/{CONTROL_R}", f"/{ETA}", f"/{ESTIMATE_AGE}"],
+        origin="/", contents=["/driver/reaction/**", f"/{CONTROL_R}", f"/{ETA}", f"/{ESTIMATE_AGE}"],
         name="R, R used, confidence, eta (machine authority)",
     )
     modes = rrb.StateTimelineView(origin=f"/{CONTROL_STATE}", name="Controller mode, hazard, driver warning")
@@ -217,7 +194,8 @@ def default_blueprint(live: bool = False) -> Any:
         rrb.Horizontal(
             rrb.Vertical(camera, events, row_shares=[3, 2]),
             rrb.Vertical(states, rrb.Tabs(attention, eye, mouth, flags, head), reaction, row_shares=[2, 2, 2]),
-            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency), row_shares=[2, 3, 3, 3]),
+            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency),
+                         row_shares=[2, 3, 3, 3]),
             column_shares=[4, 3, 3],
         ),
         rrb.BlueprintPanel(state="collapsed"),

@@ -27,27 +27,12 @@ from bridge.errors import BridgeError
 from control.infra.atomic import atomic_target
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = (
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-)
+CHROMIUM_ARGS = ("--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync")
 
 
-def capture(
-    url: str,
-    out_png: Path,
-    *,
-    wait_s: float = 40.0,
-    width: int = 1600,
-    height: int = 1000,
-    first_png: Path | None = None,
-    executable: str = CHROMIUM,
-) -> None:
+def capture(url: str, out_png: Path, *, wait_s: float = 40.0, width: int = 1600, height: int = 1000,
+            first_png: Path | None = None, executable: str = CHROMIUM) -> None:
     """Open ``url`` headless, wait ``wait_s``, save a screenshot (one right after load to ``first_png``)."""
     if not os.access(executable, os.X_OK):
         raise BridgeError(f"{executable} not found: install Debian chromium (apt-get install chromium)")
@@ -117,10 +102,8 @@ def serve_file_in_viewer(rrd: Path) -> Iterator[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m bridge.recording.screenshot",
-        description="Serve a .rrd in the web viewer on 127.0.0.1 and screenshot it.",
-    )
+    ap = argparse.ArgumentParser(prog="python -m bridge.recording.screenshot",
+                                 description="Serve a .rrd in the web viewer on 127.0.0.1 and screenshot it.")
     ap.add_argument("rrd", type=Path)
     ap.add_argument("out", type=Path, help="PNG to write")
     ap.add_argument("--wait", type=float, default=40.0, help="seconds to wait after load (default 40)")

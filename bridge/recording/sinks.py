@@ -98,26 +98,14 @@ class LiveViewer:
         self._log: Any = None  # the viewer's stderr goes to a temporary file (a pipe nobody reads would fill)
 
     @classmethod
-    def serve_web(
-        cls, bind: str, web_port: int, grpc_port: int, memory_limit: str = "2GiB", files: Sequence[Path] = ()
-    ) -> LiveViewer:
+    def serve_web(cls, bind: str, web_port: int, grpc_port: int, memory_limit: str = "2GiB",
+                  files: Sequence[Path] = ()) -> LiveViewer:
         """The CLI web server honours ``--bind`` (the SDK's serve_grpc/serve_web_viewer bind 0.0.0.0).
         With ``files`` it serves those recordings (and still accepts live streams)."""
         web_port = web_port or free_port()
         grpc_port = grpc_port or free_port()
-        argv = [
-            rerun_binary(),
-            "--serve-web",
-            "--bind",
-            bind,
-            "--web-viewer-port",
-            str(web_port),
-            "--port",
-            str(grpc_port),
-            "--server-memory-limit",
-            memory_limit,
-            *map(str, files),
-        ]
+        argv = [rerun_binary(), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
+                "--port", str(grpc_port), "--server-memory-limit", memory_limit, *map(str, files)]
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         return cls(argv, host, grpc_port, web_viewer_url(bind, web_port, grpc_port))
 
@@ -133,15 +121,9 @@ class LiveViewer:
         env = dict(os.environ, RERUN_ANALYTICS="0")  # no telemetry banner or calls
         # the web server lives and dies with this process; a native viewer window stays open for the user
         self._log = tempfile.TemporaryFile()
-        self._proc = subprocess.Popen(
-            self.argv,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=self._log,
-            env=env,
-            start_new_session=True,
-            preexec_fn=_die_with_parent if self.is_web else None,
-        )
+        self._proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=self._log, env=env, start_new_session=True,
+                                      preexec_fn=_die_with_parent if self.is_web else None)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self._proc.poll() is not None:
@@ -270,12 +252,8 @@ def merge_rrd(parts: Sequence[Path], out: Path) -> Path:
     if not existing:
         raise BridgeError(f"no recording parts to merge into {out}")
     with atomic_target(out, suffix=RRD_TMP_SUFFIX) as tmp:
-        proc = subprocess.run(
-            [rerun_binary(), "rrd", "merge", *map(str, existing), "-o", str(tmp)],
-            capture_output=True,
-            text=True,
-            env=dict(os.environ, RERUN_ANALYTICS="0"),
-        )
+        proc = subprocess.run([rerun_binary(), "rrd", "merge", *map(str, existing), "-o", str(tmp)],
+                              capture_output=True, text=True, env=dict(os.environ, RERUN_ANALYTICS="0"))
         if proc.returncode != 0:
             tail = (proc.stderr.strip().splitlines() or ["unknown error"])[-1]
             raise BridgeError(f"merging the recording parts failed: {tail}")
@@ -352,11 +330,8 @@ class RecordingHost:
             if part.exists():
                 parts.append(part)
             elif unfinished:  # the process was killed before it closed its part: keep what it wrote
-                print(
-                    f"hmvfas: the {role} process did not close its recording; merging what it wrote",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                print(f"hmvfas: the {role} process did not close its recording; merging what it wrote",
+                      file=sys.stderr, flush=True)
                 parts.append(unfinished[-1])
         merge_rrd(parts, final)
         for p in {*parts, *leftovers}:
@@ -367,11 +342,8 @@ class RecordingHost:
     def wait_while_serving(self) -> None:
         """With a web viewer: keep it serving until Ctrl-C. Otherwise return at once."""
         if self.viewer is not None and self.viewer.is_web:
-            print(
-                f"hmvfas: still serving the recording at {self.viewer.web_url} (Ctrl-C to stop)",
-                file=sys.stderr,
-                flush=True,
-            )
+            print(f"hmvfas: still serving the recording at {self.viewer.web_url} (Ctrl-C to stop)",
+                  file=sys.stderr, flush=True)
             self.viewer.wait_until_interrupted()
 
     def stop(self) -> None:

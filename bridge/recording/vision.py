@@ -96,18 +96,8 @@ def _strip(item: _FrameItem | _EventsItem) -> _FrameItem | None:
     return None
 
 
-WARN_KINDS = (
-    "yawn",
-    "long_closure",
-    "look_away",
-    "distraction",
-    "drowsy",
-    "microsleep",
-    "sleep",
-    "unobserved",
-    "unresponsive",
-    "warning",
-)
+WARN_KINDS = ("yawn", "long_closure", "look_away", "distraction", "drowsy", "microsleep", "sleep", "unobserved",
+              "unresponsive", "warning")
 
 
 def event_text(event: DriverEvent | StateEvent) -> tuple[str, str]:
@@ -160,13 +150,8 @@ class VisionRecorder(Recorder):
             self._style_states({p: layout.STATES[p] for p in VISION_STATES})
 
     # --- hot path -----------------------------------------------------------------------------
-    def log(
-        self,
-        record: FrameRecord,
-        frame_image_bgr: np.ndarray | None = None,
-        face_result: FrameResult | None = None,
-        wall_time_s: float | None = None,
-    ) -> bool:
+    def log(self, record: FrameRecord, frame_image_bgr: np.ndarray | None = None,
+            face_result: FrameResult | None = None, wall_time_s: float | None = None) -> bool:
         """Queue one frame. Returns False when it was dropped because the logging thread is behind."""
         if not self.enabled:
             return False
@@ -234,10 +219,8 @@ class VisionRecorder(Recorder):
         if item.image is not None:
             img = blur_face(item.image, box if present else None) if self.config.blur_faces else item.image
             if self.config.jpeg_quality > 0:
-                s.log(
-                    layout.IMAGE,
-                    rr.EncodedImage(contents=encode_jpeg(img, self.config.jpeg_quality), media_type="image/jpeg"),
-                )
+                s.log(layout.IMAGE, rr.EncodedImage(contents=encode_jpeg(img, self.config.jpeg_quality),
+                                                    media_type="image/jpeg"))
             else:
                 s.log(layout.IMAGE, rr.Image(img, color_model="BGR" if img.ndim == 3 else "L"))
 
@@ -274,10 +257,8 @@ class VisionRecorder(Recorder):
             b = np.asarray(box, dtype=np.float64).reshape(4)
             score = finite(face.presence_score)
             label = "face" if score is None else f"face {score:.2f}"
-            s.log(
-                layout.FACE_BOX,
-                rr.Boxes2D(mins=[b[:2]], sizes=[b[2:] - b[:2]], labels=[label], colors=[layout.BOX_COLOR]),
-            )
+            s.log(layout.FACE_BOX, rr.Boxes2D(mins=[b[:2]], sizes=[b[2:] - b[:2]], labels=[label],
+                                             colors=[layout.BOX_COLOR]))
         lm = face.landmarks
         if lm is not None:
             pts = np.asarray(lm, dtype=np.float64)[:, :2]
@@ -291,7 +272,8 @@ class VisionRecorder(Recorder):
         lines: list[tuple[str, str]] = []
         if self._last_face is not None and present != self._last_face:
             reason = (face.reason if face is not None else None) or rec.unknown_reason
-            lines.append(("face found", "INFO") if present else (f"face lost{f': {reason}' if reason else ''}", "WARN"))
+            lines.append(("face found", "INFO") if present
+                         else (f"face lost{f': {reason}' if reason else ''}", "WARN"))
         self._last_face = present
         unknown = None
         if finite(rec.reaction_time_s) is None:
