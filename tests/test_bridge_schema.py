@@ -19,6 +19,7 @@ from bridge.schema import (
     MAX_PAYLOAD_BYTES,
     ControlStateMsg,
     MessageRejected,
+    check_times,
     decode_control_state,
     decode_driver_state,
     encode_control_state,
@@ -384,3 +385,33 @@ def test_wire_vocabulary_matches_both_packages() -> None:
     states = _good2()["states"]
     assert isinstance(states, dict)
     assert {f.name for f in fields(DriverStatus)} - {"timestamp_s"} == set(states)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("wall_time_s", -5.0), ("publish_time_s", -5.0), ("source_timestamp_s", -1e9), ("source_timestamp_s", 1e15)],
+)
+def test_impossible_times_are_out_of_range(field: str, value: float) -> None:
+    obj = _good()
+    obj[field] = value
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes(obj))
+    assert info.value.reason == "out_of_range" and field in str(info.value)
+    state = _state(**({field: value} if field != "publish_time_s" else {}))
+    with pytest.raises(BridgeError, match="cannot encode"):
+        encode_driver_state(state, "ego", value if field == "publish_time_s" else 1.7e9)
+
+
+def test_times_outside_the_clock_window_are_rejected_and_counted() -> None:
+    now = 1.7e9 + 100.0
+    rx = DriverStateReceiver("ego", wall_clock=lambda: now, clock_window_s=10.0)
+    inside = _state(sequence=0, wall_time_s=now - 9.9)
+    assert rx.handle_payload(encode_driver_state(inside, "ego", now + 9.9, seq=0)) is not None
+    for k, (wall, publish) in enumerate([(4e9, now), (now, 4e9), (now - 10.1, now), (now, now + 10.1)], start=1):
+        assert (
+            rx.handle_payload(encode_driver_state(_state(sequence=k, wall_time_s=wall), "ego", publish, seq=k)) is None
+        )
+    stats = rx.stats()
+    assert stats["rejected_by_reason"] == {"clock_window": 4} and stats["accepted"] == 1
+    with pytest.raises(MessageRejected, match=r"wall_time_s=4000000000.000 is \+2299999900.000 s from this clock"):
+        check_times(decode_driver_state(encode_driver_state(_state(wall_time_s=4e9), "ego", now)), now, 10.0)
