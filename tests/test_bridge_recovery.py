@@ -310,3 +310,47 @@ def test_standalone_control_says_it_waits_and_started_without_vision(tmp_path: P
     s: dict[str, Any] = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert s["started_without_vision"] is True and s["waited_for_vision_s"] >= 6.0
     assert s["mode_steps"] == {"failsafe": 50}
+
+
+@pytest.mark.timeout(120)
+def test_controller_rejects_impossible_timestamps_by_reason(tmp_path: Path) -> None:
+    """Negative and far-future wall_time_s / source_timestamp_s from a peer on the bus: none is used, each is
+    counted by its reason in the controller's receive statistics."""
+    port = free_tcp_port()
+    argv = [sys.executable, "-m", "bridge.cli", "control", "--listen", f"tcp/127.0.0.1:{port}", "--rt-priority", "0"]
+    argv += ["--duration", "0.5", "--wait-for-vision", "4", "--out", str(tmp_path / "c")]
+    ctrl = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    peer = None
+    try:
+        assert wait_for_tcp("127.0.0.1", port, 60)
+        peer = open_session(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+        pub = peer.declare_publisher(keys.driver_state("ego"))
+        time.sleep(0.5)
+        bad = [("wall_time_s", -5.0), ("wall_time_s", 4e9), ("source_timestamp_s", -1e9), ("source_timestamp_s", 1e15)]
+        for k in range(40):
+            now = time.time()
+            good = DriverState(
+                sequence=k,
+                source_timestamp_s=1.0,
+                wall_time_s=now,
+                face_present=True,
+                reaction_time_s=1.2,
+                confidence=1.0,
+                unknown_reason=None,
+            )
+            obj = json.loads(encode_driver_state(good, "ego", now, seq=k, source_id="timestamps"))
+            field, value = bad[k % 4]
+            obj[field] = value
+            pub.put(json.dumps(obj).encode())
+            time.sleep(0.02)
+        _, err = ctrl.communicate(timeout=60)
+    finally:
+        if peer is not None:
+            peer.close()
+        if ctrl.poll() is None:
+            ctrl.kill()
+            ctrl.wait(timeout=10)
+    assert ctrl.returncode == 0, err.decode(errors="replace")[-2000:]
+    rx = json.loads((tmp_path / "c" / "summary.json").read_text())["receive"]
+    # -5 and the two source timestamps fail their ranges; 4e9 (year 2096) is outside the 10 s clock window
+    assert rx["rejected_by_reason"] == {"out_of_range": 30, "clock_window": 10} and rx["accepted"] == 0, rx
