@@ -193,9 +193,11 @@ def register(sub: Any) -> None:
         help="the whole system: vision + controller processes joined over Zenoh on loopback",
         description="Start the controller and the vision process, connected peer to peer on 127.0.0.1 "
         "(no multicast, no router), authenticated with fresh credentials, and supervise them: a vision process "
-        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted with backoff (1, 2, "
-        "4 ... s; at most [run] vision_restarts_per_minute, 5, then the run stops with exit 1) while the "
-        "controller stays in fail-safe; a dead controller stops vision (exit 1). Ctrl-C or SIGTERM stops both "
+        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted, the first time at once "
+        "by a standby process that keeps the driver's calibration, then with backoff (1, 2, 4 ... s; at most [run] "
+        "vision_restarts_per_minute, 5, then the run stops with exit 1) while the controller stays in fail-safe; "
+        "a vision process that reaches the end of its file is done, not restarted; a dead controller stops vision "
+        "(exit 1). Ctrl-C or SIGTERM stops both "
         "cleanly (exit 130 / 143). OUT/summary.json says how the run ended and lists the restarts. With --rerun "
         "both processes write one recording.",
     )
