@@ -213,7 +213,8 @@ def test_run_removes_its_credentials_on_sigterm(tmp_path: Path) -> None:
     reader.start()
     try:
         assert wait_for_tcp("127.0.0.1", port, 60), "the controller never listened"
-        assert len(list(runtime.iterdir())) == 1
+        # the credentials folder and the run's private folder (the driver snapshot), both removed at the end
+        assert sorted(d.name.split("-")[1] for d in runtime.iterdir()) == ["auth", "run"]
         # both children past start-up (a signal inside a child's interpreter start-up is not what this tests)
         assert ready.wait(90), "".join(lines)[-2000:]
         proc.send_signal(signal.SIGTERM)
