@@ -4,8 +4,9 @@ At the start (:func:`restore_driver`) the process reads PATH: a valid snapshot m
 calibrated (R from the first frame with a face); a missing file means "first process of this run" (calibrate, one
 info line); a corrupt, foreign or older-version file means recalibrate, with one warning saying why. While it runs
 (:class:`SnapshotKeeper`, a session hook) it writes the snapshot atomically once the driver is calibrated, when the
-road zone becomes learnt, and every ``every_s`` seconds after that (the open-eye level drifts slowly), and once
-more when the session ends. A failed write is one warning and the run goes on (the next restart recalibrates).
+neutral pose (the road zone) becomes calibrated, every ``every_s`` seconds after that (the open-eye level and the
+neutral pose drift slowly), and once more when the session ends. A failed write is one warning and the run goes
+on (the next restart recalibrates).
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ def restore_driver(pipeline: DmsPipeline, path: Path) -> DriverSnapshot | None:
         log.warning("driver snapshot not used, calibrating again: this pipeline's monitor cannot take it")
         return None
     age_s = time.time() - snap.saved_at_wall_s
-    zone = "learnt road zone" if snap.road_zone is not None else "default road zone"
-    log.info("driver calibration restored from %s (taken %.1f s ago; %s): no recalibration", path, age_s, zone)
+    neutral = "neutral pose calibrated" if snap.neutral.calibrated else "neutral pose still to learn"
+    log.info("driver calibration restored from %s (taken %.1f s ago; %s): no recalibration", path, age_s, neutral)
     return snap
 
 
@@ -58,13 +59,13 @@ class SnapshotKeeper:
 
     def on_item(self, item: PipelineItem) -> None:
         now = self._clock()
-        zone_learnt = self.pipeline.states.road_zone.learnt
+        zone_learnt = self.pipeline.states.neutral.calibrated
         due = self._last_s is None or now - self._last_s >= self.every_s or zone_learnt != self._last_zone_learnt
         if due:
             self._write(now, zone_learnt)
 
     def on_finish(self, events: list[DriverEvent]) -> None:
-        self._write(self._clock(), self.pipeline.states.road_zone.learnt)
+        self._write(self._clock(), self.pipeline.states.neutral.calibrated)
 
     def _write(self, now: float, zone_learnt: bool) -> None:
         snap = self.pipeline.driver_snapshot()

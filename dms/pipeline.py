@@ -288,7 +288,6 @@ class DmsPipeline:
         values = (b.open_level, b.mfv, b.h_f, b.yaw_deg, b.pitch_deg, mon.open_level, mon.closed_ratio)
         if not all(math.isfinite(v) for v in values) or b.open_level <= 0.0 or mon.open_level <= 0.0:
             return None  # not a calibration another process could use
-        zone = self.states.road_zone
         return DriverSnapshot(
             calibration_open_level=b.open_level,
             mfv_baseline=b.mfv,
@@ -296,7 +295,7 @@ class DmsPipeline:
             head=HeadNeutral(b.yaw_deg, b.pitch_deg),
             eye_open_level=mon.open_level,
             closed_ratio=mon.closed_ratio,
-            road_zone=zone if zone.learnt else None,
+            neutral=self.states.neutral,
             saved_at_wall_s=time.time(),
         )
 
@@ -308,8 +307,8 @@ class DmsPipeline:
         if not isinstance(self.monitor, DriverMonitor):
             return False
         self.monitor.restore_calibration(snapshot.baselines, snapshot.eye_open_level, snapshot.closed_ratio)
-        if snapshot.road_zone is not None:
-            self.states.restore_road_zone(snapshot.road_zone)
+        if snapshot.neutral.calibrated:
+            self.states.restore_neutral(snapshot.neutral)
         return True
 
     def finish(self) -> list[DriverEvent]:

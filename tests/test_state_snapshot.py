@@ -14,7 +14,7 @@ from dms.config import load_config
 from dms.features import FrameFeatures
 from dms.pipeline import DmsPipeline
 from dms.sources import Frame
-from dms.state.attention import RoadZone
+from dms.state.attention import UNKNOWN_NEUTRAL, NeutralPose
 from dms.state.snapshot import (
     SNAPSHOT_VERSION,
     DriverSnapshot,
@@ -34,7 +34,7 @@ SNAP = DriverSnapshot(
     head=HeadNeutral(yaw_deg=4.0, pitch_deg=-12.5),
     eye_open_level=0.30,
     closed_ratio=0.40,
-    road_zone=RoadZone(3.0, -8.0, True),
+    neutral=NeutralPose(head_yaw_deg=2.0, head_pitch_deg=-6.0, gaze_yaw_deg=3.0, gaze_pitch_deg=-8.0, calibrated=True),
     saved_at_wall_s=1.7e9,
 )
 
@@ -48,8 +48,9 @@ def test_round_trip_through_a_file(tmp_path: Path) -> None:
     assert read_snapshot(path) == SNAP
     obj = json.loads(path.read_text())
     assert obj["kind"] == "driver_snapshot" and obj["version"] == SNAPSHOT_VERSION
-    no_zone = DriverSnapshot(**{**vars(SNAP), "road_zone": None})
-    assert read_snapshot(write_snapshot(tmp_path / "b.json", no_zone)).road_zone is None
+    unknown = DriverSnapshot(**{**vars(SNAP), "neutral": UNKNOWN_NEUTRAL})  # NaN angles travel as null
+    back = read_snapshot(write_snapshot(tmp_path / "b.json", unknown)).neutral
+    assert not back.calibrated and all(math.isnan(v) for v in (back.head_yaw_deg, back.gaze_pitch_deg))
 
 
 def _edited(**changes: object) -> dict[str, object]:
@@ -72,7 +73,8 @@ def _edited(**changes: object) -> dict[str, object]:
         (_edited(h_f_baseline=True), "h_f_baseline must be a finite number"),
         (_edited(head={"yaw_deg": 200.0, "pitch_deg": 0.0}), "head.yaw_deg=200 outside [-180, 180]"),
         (_edited(head={"yaw_deg": 1.0}), "missing field head.pitch_deg"),
-        (_edited(road_zone=[1, 2]), "road_zone must be an object"),
+        (_edited(neutral=[1, 2]), "neutral must be an object"),
+        (_edited(neutral={**SNAP.neutral.to_dict(), "gaze_yaw_deg": None}), "a calibrated pose needs every angle"),
         ([1, 2], "not a JSON object"),
     ],
 )
@@ -152,9 +154,15 @@ def test_a_restarted_pipeline_estimates_on_its_first_frame() -> None:
     assert item.state.open_eye_level == pytest.approx(OPEN)
 
 
-def test_restored_road_zone_is_used_at_once() -> None:
+def test_restored_neutral_pose_and_its_road_zone_are_used_at_once() -> None:
     pipe = _pipeline()
     assert pipe.restore_driver(SNAP)
-    assert pipe.states.road_zone == RoadZone(3.0, -8.0, True)
+    assert pipe.states.neutral == SNAP.neutral
+    status = pipe.process(_frame(0)).status  # the road zone is centred on the neutral gaze at once
+    assert status is not None and (status.road_yaw_deg, status.road_pitch_deg, status.road_zone_learnt) == (
+        3.0,
+        -8.0,
+        True,
+    )
     snap = pipe.driver_snapshot()
-    assert snap is not None and snap.road_zone == SNAP.road_zone
+    assert snap is not None and snap.neutral == SNAP.neutral

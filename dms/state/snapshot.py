@@ -2,9 +2,10 @@
 
 A :class:`DriverSnapshot` is the part of one driver's state that takes seconds of video to learn and does not
 change from one frame to the next: the calibration baselines (:class:`dms.state.calibration.Baselines`: open-eye
-EFV level, MFV, H_F), the drift-tracked open-eye level and the adapted closed-eye ratio of the eye detector, the
-head's neutral pose (today the calibration's median yaw and pitch) and the learnt road zone
-(:class:`dms.state.attention.RoadZone`, None until learnt). Windows (PERCLOS, blinks, yawns, glances), episodes in
+EFV level, MFV, H_F, and the head's median yaw and pitch that the look-away detector measures against), the
+drift-tracked open-eye level and the adapted closed-eye ratio of the eye detector, and the driver's neutral
+(road-facing) head pose and gaze (:class:`dms.state.attention.NeutralPose`; the road zone is centred on its gaze
+once it is calibrated). Windows (PERCLOS, blinks, yawns, glances), episodes in
 progress and the awareness budget are not in it: they describe the last seconds, and a restarted process starts
 them again from its first frame.
 
@@ -29,7 +30,7 @@ from typing import Any
 
 from control.infra.atomic import atomic_write
 from dms.errors import DmsError
-from dms.state.attention import RoadZone
+from dms.state.attention import NeutralPose
 from dms.state.calibration import Baselines
 
 SNAPSHOT_KIND = "driver_snapshot"
@@ -43,7 +44,7 @@ class SnapshotError(DmsError):
 
 @dataclass(frozen=True)
 class HeadNeutral:
-    """The driver's neutral head pose (deg): looking straight ahead, as calibrated."""
+    """The head pose (deg) of the calibration period, the look-away detector's reference."""
 
     yaw_deg: float
     pitch_deg: float
@@ -59,7 +60,7 @@ class DriverSnapshot:
     head: HeadNeutral
     eye_open_level: float  # the eye detector's drift-tracked open-eye EFV level (> 0)
     closed_ratio: float  # EFV / open level of a fully closed eye, adapted to the driver (0..1)
-    road_zone: RoadZone | None  # the learnt road zone; None while the default zone applies
+    neutral: NeutralPose  # road-facing head pose and gaze (its road zone applies once it is calibrated)
     saved_at_wall_s: float  # time.time() when it was taken
     version: int = SNAPSHOT_VERSION
 
@@ -75,7 +76,6 @@ class DriverSnapshot:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        zone = self.road_zone
         return {
             "kind": SNAPSHOT_KIND,
             "version": self.version,
@@ -85,7 +85,7 @@ class DriverSnapshot:
             "head": {"yaw_deg": self.head.yaw_deg, "pitch_deg": self.head.pitch_deg},
             "eye_open_level": self.eye_open_level,
             "closed_ratio": self.closed_ratio,
-            "road_zone": None if zone is None else {"yaw_deg": zone.yaw_deg, "pitch_deg": zone.pitch_deg},
+            "neutral": self.neutral.to_dict(),
             "saved_at_wall_s": self.saved_at_wall_s,
         }
 
@@ -101,11 +101,13 @@ class DriverSnapshot:
             raise SnapshotError(f"version {version!r}, this program reads version {SNAPSHOT_VERSION}")
         _keys(obj, _TOP_KEYS, "")
         head = _object(obj["head"], ("yaw_deg", "pitch_deg"), "head")
-        zone_obj = obj["road_zone"]
-        zone = None
-        if zone_obj is not None:
-            z = _object(zone_obj, ("yaw_deg", "pitch_deg"), "road_zone")
-            zone = RoadZone(_angle(z, "yaw_deg", "road_zone."), _angle(z, "pitch_deg", "road_zone."), True)
+        neutral_obj = obj["neutral"]
+        if not isinstance(neutral_obj, Mapping):
+            raise SnapshotError("neutral must be an object")
+        try:
+            neutral = NeutralPose.from_dict(neutral_obj)
+        except ValueError as exc:
+            raise SnapshotError(str(exc)) from None
         return cls(
             calibration_open_level=_number(obj, "calibration_open_level", lo=0.0, lo_open=True),
             mfv_baseline=_number(obj, "mfv_baseline"),
@@ -113,7 +115,7 @@ class DriverSnapshot:
             head=HeadNeutral(_angle(head, "yaw_deg", "head."), _angle(head, "pitch_deg", "head.")),
             eye_open_level=_number(obj, "eye_open_level", lo=0.0, lo_open=True),
             closed_ratio=_number(obj, "closed_ratio", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
-            road_zone=zone,
+            neutral=neutral,
             saved_at_wall_s=_number(obj, "saved_at_wall_s", lo=0.0),
         )
 
@@ -127,7 +129,7 @@ _TOP_KEYS = (
     "head",
     "eye_open_level",
     "closed_ratio",
-    "road_zone",
+    "neutral",
     "saved_at_wall_s",
 )
 
