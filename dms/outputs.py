@@ -11,8 +11,9 @@ copy, so it needs no free space). An interrupted run (Ctrl-C, SIGTERM) closes wi
 A failed write or checkpoint (disk full, permission, a vanished folder) raises
 :class:`~control.infra.outputs.OutputWriteError` (one line; ``hmvfas`` exits 1). The work file is never deleted
 after a failure: it is cut back to its last complete row and renamed onto ``frames.csv`` (``summary.json``
-marked ``stopped_by: "write error"`` when it still fits), or, when even the rename fails, kept under its own
-name; the message says how many rows were kept and where.
+marked ``stopped_by: "write error"`` when it still fits, its counts taken from the rows kept, so the two agree
+even when rows buffered in memory were lost), or, when even the rename fails, kept under its own name; the
+message says how many rows were kept and where.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 
 from control.infra.atomic import atomic_target, atomic_write, commit
 from control.infra.outputs import OutputWriteError, describe_os_error
+from control.infra.provenance import PROVENANCE_KEY
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
@@ -215,8 +217,10 @@ class RunWriter:
             raise DmsError(f"unknown frames format {frames_format!r}; use one of {', '.join(FRAME_FORMATS)}")
         self.frames_format = frames_format
         self.info["frames_file"] = FRAMES_CSV if frames_format == "csv" else "frames.parquet"
-        self._parquet = FramesParquetWriter(self.out_dir) if frames_format == "parquet" else None
-        self._landmarks = LandmarksWriter(self.out_dir) if landmarks else None
+        # what produced the run (dms.provenance), kept last in summary.json and in the Parquet files' metadata
+        self.provenance: dict[str, Any] | None = self.info.pop(PROVENANCE_KEY, None)
+        self._parquet = FramesParquetWriter(self.out_dir, self.provenance) if frames_format == "parquet" else None
+        self._landmarks = LandmarksWriter(self.out_dir, self.provenance) if landmarks else None
         if landmarks:
             self.info["landmarks_file"] = "landmarks.parquet"
         self._work = self.out_dir / f".{FRAMES_CSV}.work"
@@ -278,18 +282,26 @@ class RunWriter:
                 self._fh.flush()
                 target = self.out_dir / FRAMES_CSV
                 if final:
+                    # the summary first: when it does not fit, the work file is still there for the salvage,
+                    # which renames it onto frames.csv (freeing the last copy's space) and then writes a summary
+                    # of exactly the rows kept; frames.csv renamed first would leave the older summary beside it
+                    self._write_summary(complete)
                     self._fh.close()
                     self._fh = None
                     commit(self._work, target)
-                else:
-                    with atomic_target(target) as tmp:
-                        shutil.copyfile(self._work, tmp)
-            atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
-            self.last_summary = self.summary(complete=complete)
-            atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
+                    self._last_ckpt = time.monotonic()
+                    return
+                with atomic_target(target) as tmp:
+                    shutil.copyfile(self._work, tmp)
+            self._write_summary(complete)
         except OSError as exc:
             raise self._fail(exc) from None
         self._last_ckpt = time.monotonic()
+
+    def _write_summary(self, complete: bool) -> None:
+        atomic_write_json(self.out_dir / EVENTS_JSON, self.events)
+        self.last_summary = self.summary(complete=complete)
+        atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
 
     def summary(self, *, complete: bool) -> dict[str, Any]:
         a = self.acc
@@ -331,6 +343,8 @@ class RunWriter:
             }
         )
         out.update(self.extra)
+        if self.provenance is not None:
+            out[PROVENANCE_KEY] = self.provenance
         return out
 
     def close(self, *, complete: bool) -> None:
@@ -381,10 +395,14 @@ class RunWriter:
             commit(self._work, target)
         except OSError:
             return OutputWriteError(f"{failed} ({_count_rows(self._work)} rows kept in {self._work})")
-        try:  # best effort: the summary of the rows kept (it may not fit either)
+        try:  # best effort: the summary of the rows kept (it may not fit either), counted from the file: rows
+            # the writer had accepted into its buffer were lost with the failed flush
+            self.acc = SummaryAccumulator()
+            for record in read_frames_csv(target):
+                self.acc.add(record)
             self.last_summary = self.summary(complete=False)
             atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)
-        except OSError:
+        except (OSError, ValueError):
             pass
         return OutputWriteError(f"{failed} ({rows} rows kept in {target})")
 

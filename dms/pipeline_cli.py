@@ -13,6 +13,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from control.infra.provenance import Invocation
+
 DESCRIPTION = """\
 Driver monitoring over SOURCE: a video file (anything OpenCV's FFmpeg reads), a folder of images, a camera
 index (a bare integer: 0, 1, ...), or a folder of videos (batch, searched recursively: one result folder per
@@ -54,6 +56,11 @@ def register(sub: Any) -> None:
         metavar="SPEC",
         help="run a folder of videos on Dask: local:N, tcp://HOST:PORT or a scheduler .json file "
         "(needs hmvfas[cluster])",
+    )
+    p.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="with --cluster local:N: serve Dask's dashboard on 127.0.0.1:8787 (needs bokeh; off by default)",
     )
     p.add_argument(
         "--resume", action="store_true", help="folder of videos: skip videos whose summary.json says complete"
@@ -161,6 +168,7 @@ def handle(args: argparse.Namespace) -> int:
         raise DmsError(f"--max-frames must be >= 1, got {args.max_frames}")
     source = parse_source(args.source, args.camera)
     cfg = load_config(args.config, args.sets)
+    invocation = Invocation("dms", None if args.config is None else str(args.config), tuple(args.sets))
     out = args.out if args.out is not None else Path("out") / "dms" / source.stem
     problem = output_dir_problem(out)
     if problem is not None:  # refused before any frame is read
@@ -177,9 +185,9 @@ def handle(args: argparse.Namespace) -> int:
                     "folder (one stream) or a folder of videos (a batch), not both"
                 )
             if not images and find_videos(source.path, exclude=out):
-                return _handle_batch(args, cfg, source.path, out)
-    if args.jobs > 1 or args.cluster is not None or args.resume:
-        raise DmsError("--jobs, --cluster and --resume need a folder of videos as SOURCE")
+                return _handle_batch(args, cfg, source.path, out, invocation)
+    if args.jobs > 1 or args.cluster is not None or args.resume or args.dashboard:
+        raise DmsError("--jobs, --cluster, --dashboard and --resume need a folder of videos as SOURCE")
 
     stop = StopFlag()
     hooks = []
@@ -203,6 +211,7 @@ def handle(args: argparse.Namespace) -> int:
             frames_format=args.frames_format,
             landmarks=args.landmarks,
             hooks=hooks,
+            invocation=invocation,
         )
     summary = result.summary
     assert summary is not None
@@ -221,18 +230,22 @@ def handle(args: argparse.Namespace) -> int:
     return 0
 
 
-def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -> int:
-    from dms.batch.run import format_table, run_batch
+def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, invocation: Invocation) -> int:
+    from dms.batch.run import BatchInterrupted, format_table, run_batch
+    from dms.errors import DmsError
 
     if args.live or args.loop:
-        from dms.errors import DmsError
-
         raise DmsError("--live/--loop do not apply to a folder of videos")
+    if args.dashboard:
+        from dms.batch.cluster import require_bokeh
+
+        if not (args.cluster or "").startswith("local:"):
+            raise DmsError("--dashboard applies to --cluster local:N (a running scheduler serves its own)")
+        require_bokeh()  # before any output is written
 
     def report(row: dict[str, Any]) -> None:
         if not args.json:
-            tail = f" ({row['reason']})" if row["reason"] else ""
-            print(f"  {row['video']}: {row['status']}{tail}", file=sys.stderr, flush=True)
+            print(f"  {row['video']}: {row_outcome(row)}", file=sys.stderr, flush=True)
 
     terminated: list[bool] = []
 
@@ -253,23 +266,52 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -
             resume=args.resume,
             frames_format=args.frames_format,
             landmarks=args.landmarks,
+            dashboard=args.dashboard,
+            invocation=invocation,
         )
-    except KeyboardInterrupt:
-        if not terminated:
-            raise  # Ctrl-C: hmvfas prints "interrupted", exit 130
-        print("hmvfas dms: terminated (SIGTERM); batch_summary.csv lists what was done", file=sys.stderr)
-        return 143
+    except BatchInterrupted as stopped:
+        how = "terminated (SIGTERM)" if terminated else "interrupted"
+        print(f"hmvfas dms: {how}; {interrupted_note(stopped.result, out)}", file=sys.stderr)
+        return 143 if terminated else 130
     finally:
         signal.signal(signal.SIGTERM, old)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         print(format_table(result["rows"]))
-        tp = result["throughput_fps"] or 0.0
+        where = "--cluster " + args.cluster if args.cluster else "--jobs " + str(args.jobs)
         print(
-            f"{result['ok']}/{result['videos']} videos ok, {result['frames_processed']} frames in "
-            f"{result['wall_s']:.1f} s ({tp:.1f} frames/s, "
-            f"{'--cluster ' + args.cluster if args.cluster else '--jobs ' + str(args.jobs)}); "
-            f"table in {out / 'batch_summary.csv'}"
+            f"{result['ok']}/{result['videos']} videos ok, {throughput_note(result)}, {where}; table in "
+            f"{out / 'batch_summary.csv'}"
         )
     return 0 if result["failed"] == 0 else 1
+
+
+def row_outcome(row: dict[str, Any]) -> str:
+    """``ok``, ``failed (reason)``, ``ok after retry (1 worker death while it ran)``, ..."""
+    from dms.batch.run import RETRY_NOTE
+
+    reason = str(row["reason"])
+    if reason.startswith(RETRY_NOTE):
+        return f"{row['status']} {reason}"
+    return f"{row['status']} ({reason})" if reason else str(row["status"])
+
+
+def throughput_note(result: dict[str, Any]) -> str:
+    """``N frames in T s (F frames/s)`` of this run; videos skipped by --resume are named, not counted."""
+    tp = result["throughput_fps"] or 0.0
+    note = f"{result['frames_this_run']} frames in {result['wall_s']:.1f} s ({tp:.1f} frames/s"
+    if result["resumed"]:
+        note += f"; {result['resumed']} video(s) already complete, not counted"
+    return note + ")"
+
+
+def interrupted_note(result: dict[str, Any], out: Path) -> str:
+    """What an interrupted batch did and how to go on, in one line."""
+    done = result["ok"] + result["failed"]
+    earlier = f", {result['resumed']} of them from an earlier run" if result["resumed"] else ""
+    return (
+        f"{done} of {result['videos']} videos finished ({result['ok']} ok, {result['failed']} failed{earlier}), "
+        f"{result['not_run']} not run; {out / 'batch_summary.csv'} lists them; run the same command with --resume "
+        "to continue"
+    )
