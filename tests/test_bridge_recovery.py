@@ -260,16 +260,16 @@ def test_kill_and_stop_of_the_vision_child_recover_within_seconds(tmp_path: Path
             watch.close()
         run.kill()
     print(f"recovery: {timings}")
-    assert timings["SIGKILL"] <= 3.0 and timings["SIGSTOP"] <= 4.0, timings
+    text = run.text()
+    assert timings["SIGKILL"] <= 3.0 and timings["SIGSTOP"] <= 4.0, (timings, text[-3000:])
     summary = json.loads((run.out / "summary.json").read_text())
     assert [r["reason"] for r in summary["restarts"]] == [
         "killed by SIGKILL",
         "hung (no estimate for more than 2 s; killed)",
-    ]
-    assert [r["delay_s"] for r in summary["restarts"]] == [0.0, 1.0]  # immediate, then the backoff
-    assert all(r["standby"] for r in summary["restarts"])
-    text = run.text()
-    assert text.count("driver calibration restored") == 2 and "Traceback" not in text
+    ], (summary, text[-3000:])
+    assert [r["delay_s"] for r in summary["restarts"]] == [0.0, 1.0], summary  # immediate, then the backoff
+    assert all(r["standby"] for r in summary["restarts"]), (summary, text[-3000:])
+    assert text.count("driver calibration restored") == 2 and "Traceback" not in text, text[-3000:]
 
 
 def _active_pid(run: Run) -> int:
