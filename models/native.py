@@ -12,16 +12,18 @@ one core, almost all of it fixed per-call overhead; the native loop does the sam
 models/layers.py ``SameConv2d``), and each bias + activation becomes one pass instead of two operators. Nothing
 changes beyond float rounding (tests/test_models_native.py).
 
-Build: ``python -m models.native`` (``make venv`` runs it), or automatically on first use
-(``ensure_loaded(build_if_missing=True)``, what the face backends call); ~10 s with g++ and ninja, once per
-machine, torch version and source. The
-library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
-``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes the source, torch's version, Python's version
-and the compiler flags. The flags never say ``-march=native``: they name the highest instruction-set level this
-CPU has (``isa_level``: x86-64-v4 = AVX-512, v3 = AVX2 + FMA, v2, or baseline x86-64; armv8-a), so a library
-runs on every CPU of its level, and a CPU of another level (a cache directory shared or copied between machines)
-computes another key and builds its own. Concurrent builds are serialised by torch's build lock. Without a
-compiler the networks run on torch's own operators (oneDNN) and say so once.
+Build: ``python -m models.native`` (``make venv`` runs it), or on first use (``ensure_loaded``; the face
+backends pass ``background=True``: the build runs on a thread while they serve on torch's operators): g++ and
+ninja compile five files in parallel (about 30 s of CPU time in all), once per machine, torch version and source.
+The library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
+``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes every source, torch's version, Python's version,
+the compiler flags, the machine and the kernel levels built in. One library carries the kernels of every ISA level
+(models/csrc/kernels.h: x86-64-v4 = AVX-512, x86-64-v3 = AVX2 + FMA, and the portable baseline, which is SSE2 on
+x86-64 and NEON on aarch64); the library as a whole is compiled for the architecture's baseline (never
+``-march=native``) and picks at load the best level this CPU runs (``runnable_isas``), or ``$HMVFAS_ISA``
+(``select_isa`` switches at run time), so it runs well on any CPU it is copied to. Concurrent builds are
+serialised by torch's build lock. Without a compiler the networks run on torch's own operators (oneDNN) and say
+so once.
 
 Only CPU float32 models use it; CUDA models keep cuDNN's depthwise convolution.
 """
@@ -43,12 +45,26 @@ from pathlib import Path
 import torch
 from torch import nn
 
-SOURCE = Path(__file__).resolve().parent / "csrc" / "face_ops.cpp"
+CSRC = Path(__file__).resolve().parent / "csrc"
+SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, threading); the registration and each level's kernels beside it
+SOURCES = (SOURCE, *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")))
+HEADERS = tuple(CSRC / name for name in ("ops.h", "kernels.h", "kernels_impl.h"))
 OP_NAMESPACE = "hmvfas"
-OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_", "blaze_block", "iris_block", "attention_mesh")
+OP_NAMES: tuple[str, ...] = (
+    "depthwise3x3",
+    "bias_prelu_",
+    "blaze_block",
+    "iris_block",
+    "attention_mesh",
+    "runnable_isas",
+    "select_isa",
+)
+ISA_ENV = "HMVFAS_ISA"
+# The kernel variants one library carries, best first: on x86-64 AVX-512 (x86-64-v4), AVX2 + FMA (x86-64-v3)
+# and the portable baseline; elsewhere the portable one only (named by the machine's baseline level).
+X86_KERNEL_LEVELS: tuple[str, ...] = ("x86-64-v4", "x86-64-v3", "x86-64")
 # x86-64 micro-architecture levels (the psABI's; GCC >= 11 -march names) by the /proc/cpuinfo flags each needs
-# (each level also needs the ones before it). The library is built for the highest level this CPU has, never
-# for "native": it then runs on any CPU of that level, and a CPU of another level has another key.
+# (each level also needs the ones before it).
 X86_LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
     ("x86-64-v2", frozenset({"cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"})),
     ("x86-64-v3", frozenset({"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"})),
@@ -68,6 +84,7 @@ class NativeStatus:
 
 _LOAD_LOCK = threading.Lock()  # one load per process: a second TORCH_LIBRARY registration of the namespace fails
 _FAILED: dict[Path, NativeStatus] = {}  # per process: a library that failed to build or load is not retried
+_ENV_KEY = Path(ISA_ENV)  # the _FAILED entry of an invalid $HMVFAS_ISA
 
 
 def cache_dir() -> Path:
@@ -91,7 +108,7 @@ def _cpu_flags() -> frozenset[str]:
 
 
 def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -> str:
-    """The instruction-set level the library is compiled for on this CPU: the highest ``X86_LEVELS`` entry
+    """The highest instruction-set level this CPU's /proc/cpuinfo flags show: the highest ``X86_LEVELS`` entry
     whose flags (and every earlier level's) the CPU has, "x86-64" below v2 (or with unreadable flags);
     "armv8-a" on 64-bit ARM; "" elsewhere (the compiler's default target)."""
     machine = (machine or platform.machine()).lower()
@@ -108,22 +125,41 @@ def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -
     return ""
 
 
+def baseline_level(machine: str | None = None) -> str:
+    """The level every CPU of this architecture has: what the library as a whole is compiled for."""
+    machine = (machine or platform.machine()).lower()
+    if machine in ("x86_64", "amd64"):
+        return "x86-64"
+    return "armv8-a" if machine in ("aarch64", "arm64") else ""
+
+
+def kernel_levels(machine: str | None = None) -> tuple[str, ...]:
+    """The kernel variants a library of this architecture carries, best first."""
+    machine = (machine or platform.machine()).lower()
+    if machine in ("x86_64", "amd64"):
+        return X86_KERNEL_LEVELS
+    return (baseline_level(machine) or "generic",)
+
+
 def compile_flags(level: str | None = None) -> tuple[str, ...]:
-    """g++ flags of the build: -O3 and ``-march=<isa_level()>`` (never -march=native)."""
-    target = isa_level() if level is None else level
+    """g++ flags of the build: -O3 and ``-march=<level>``, by default the architecture's baseline (never
+    -march=native): the wider levels' kernels are compiled for their own level inside their translation units
+    (``#pragma GCC target``) and chosen at load from the CPU's features, so one library runs on every CPU."""
+    target = baseline_level() if level is None else level
     return ("-O3", f"-march={target}") if target else ("-O3",)
 
 
 def build_key() -> str:
-    """16 hex digits naming one build: source bytes, torch version, Python version and compiler flags (which
-    name the instruction-set level: a build is shared by every CPU of that level and by no other)."""
+    """16 hex digits naming one build: every source's bytes, torch version, Python version, compiler flags,
+    the machine and the kernel levels it carries (one build serves every CPU of the architecture)."""
     h = hashlib.sha256()
     for part in (
-        SOURCE.read_bytes(),
+        *(path.read_bytes() for path in (*SOURCES, *HEADERS)),
         torch.__version__.encode(),
         f"{sys.version_info[0]}.{sys.version_info[1]}".encode(),
         " ".join(compile_flags()).encode(),
         platform.machine().encode(),
+        ",".join(kernel_levels()).encode(),
     ):
         h.update(hashlib.sha256(part).digest())
     return h.hexdigest()[:16]
@@ -159,56 +195,155 @@ def build(root: Path | None = None) -> Path:
     try:
         cpp_extension.load(
             name=target.stem,
-            sources=[str(SOURCE)],
+            sources=[str(path) for path in SOURCES],
             extra_cflags=list(compile_flags()),
             build_directory=str(target.parent),
             is_python_module=False,
             verbose=False,
         )
     except Exception as exc:  # compiler missing or failing: one line, the caller falls back to oneDNN
-        detail = next((ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()), str(exc).strip())
+        lines = str(exc).splitlines()
+        detail = next((ln.strip() for ln in lines if "error:" in ln), None)
+        detail = detail or next((ln.strip() for ln in lines if "error" in ln.lower()), str(exc).strip())
         raise RuntimeError(f"building {SOURCE.name} failed: {detail[:300]}") from exc
     if not target.exists():
         raise RuntimeError(f"building {SOURCE.name} produced no {target}")
     return target
 
 
-def ensure_loaded(build_if_missing: bool = True, root: Path | None = None) -> NativeStatus:
-    """Load the native operators into this process (building them first when allowed and not built yet)."""
+def ensure_loaded(build_if_missing: bool = True, root: Path | None = None, background: bool = False) -> NativeStatus:
+    """Load the native operators into this process (building them first when allowed and not built yet); the
+    kernels' level is the best this CPU runs, or ``$HMVFAS_ISA`` when set (``select_isa``).
+
+    ``background``: a missing library is built on a thread (once per process; loaded into the process when
+    done, for the models built after it) and this call returns at once, unavailable: the caller serves on
+    torch's operators meanwhile. One line says so, another the measured build time (``wait_for_build``)."""
     with _LOAD_LOCK:
+        if background and build_if_missing and not is_loaded() and not library_path(root).exists():
+            return _start_background_build(root)
         return _ensure_loaded(build_if_missing, root)
 
 
-def _ensure_loaded(build_if_missing: bool, root: Path | None) -> NativeStatus:
+_BUILDS: dict[Path, tuple[threading.Thread, list[NativeStatus]]] = {}  # per process: background builds
+
+
+def _start_background_build(root: Path | None) -> NativeStatus:
+    path = library_path(root)
+    if path in _FAILED:
+        return _FAILED[path]
+    waiting = NativeStatus(False, f"being built in the background into {path.parent}; torch's operators meanwhile")
+    if path not in _BUILDS:
+        log.warning(
+            "building the native CPU kernels once for this machine in the background into %s; the face networks "
+            "use torch's operators until it is done (python -m models.native builds it ahead)",
+            path.parent,
+        )
+        result: list[NativeStatus] = []
+
+        def run() -> None:
+            with _LOAD_LOCK:
+                result.append(_ensure_loaded(True, root, announce=False))
+
+        thread = threading.Thread(target=run, name="hmvfas-native-build", daemon=True)
+        _BUILDS[path] = (thread, result)
+        thread.start()
+    return waiting
+
+
+def wait_for_build(timeout_s: float | None = None, root: Path | None = None) -> NativeStatus | None:
+    """The outcome of this process's background build (``ensure_loaded(background=True)``) once it is done
+    (waiting up to ``timeout_s``); None when none was started or it is still running."""
+    started = _BUILDS.get(library_path(root))
+    if started is None:
+        return None
+    thread, result = started
+    thread.join(timeout_s)
+    return result[0] if result else None
+
+
+def _ensure_loaded(build_if_missing: bool, root: Path | None, announce: bool = True) -> NativeStatus:
+    if _ENV_KEY in _FAILED:
+        return _FAILED[_ENV_KEY]
     if is_loaded():
-        return NativeStatus(True, "already loaded")
+        return NativeStatus(True, f"already loaded, kernels {active_isa()}")
     path = library_path(root)
     if path in _FAILED:
         return _FAILED[path]
     if path.exists():
         try:
             torch.ops.load_library(str(path))  # type: ignore[no-untyped-call]
-            return NativeStatus(True, f"loaded {path}")
+            return _with_level(f"loaded {path}")
         except (OSError, RuntimeError) as exc:
             if not build_if_missing:
                 return _fail(path, f"cannot load {path}: {str(exc).splitlines()[0]}")
     elif not build_if_missing:
         return NativeStatus(False, f"not built for this machine ({path} missing); run python -m models.native")
-    log.warning("hmvfas: building the native CPU kernels once for this machine (~10 s) into %s", path.parent)
+    if announce:
+        log.warning("building the native CPU kernels once for this machine into %s", path.parent)
     start = time.monotonic()
     try:
         build(root)
     except RuntimeError as exc:
         return _fail(path, str(exc))
-    return NativeStatus(True, f"built {path} in {time.monotonic() - start:.1f} s")
+    took_s = time.monotonic() - start
+    log.warning("built the native CPU kernels in %.1f s into %s", took_s, path.parent)
+    return _with_level(f"built {path} in {took_s:.1f} s")
 
 
-def _fail(path: Path, reason: str) -> NativeStatus:
+def _with_level(done: str) -> NativeStatus:
+    """The status after a load: the level forced by ``$HMVFAS_ISA`` (an invalid one makes the operators
+    unavailable in this process, one line says why) or the best this CPU runs."""
+    wanted = os.environ.get(ISA_ENV, "").strip()
+    if wanted:
+        try:
+            select_isa(wanted)
+        except ValueError as exc:
+            return _fail(_ENV_KEY, f"{ISA_ENV}={wanted}: {exc}")
+    return NativeStatus(True, f"{done}, kernels {active_isa()}{f' ({ISA_ENV})' if wanted else ''}")
+
+
+def _fail(key: Path, reason: str) -> NativeStatus:
     """Record a failed build/load (not retried in this process) and say so once, in one line."""
     status = NativeStatus(False, reason)
-    _FAILED[path] = status
-    log.warning("hmvfas: native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
+    _FAILED[key] = status
+    log.warning("native CPU kernels unavailable (%s); using torch's operators (slower)", reason)
     return status
+
+
+def runnable_isas() -> tuple[str, ...]:
+    """The kernel levels built into the library that this CPU runs, best first (e.g. ("x86-64-v4",
+    "x86-64-v3", "x86-64")): the loaded library's own answer (``__builtin_cpu_supports``), else from the CPU's
+    flags."""
+    if is_loaded():
+        return tuple(str(torch.ops.hmvfas.runnable_isas()).split(","))
+    levels = kernel_levels()
+    if levels != X86_KERNEL_LEVELS:
+        return levels
+    have = isa_level()
+    if have == "x86-64-v4":
+        return levels
+    return levels[1:] if have == "x86-64-v3" else levels[2:]
+
+
+def active_isa() -> str:
+    """The kernel level the native operators use in this process ("" when they are not loaded)."""
+    return str(torch.ops.hmvfas.select_isa("")) if is_loaded() else ""
+
+
+def select_isa(level: str) -> None:
+    """Switch the native kernels of this process to ``level`` (one of ``runnable_isas()``); loads the library
+    first (building it when missing). ValueError (one line) for a level this library lacks or this CPU cannot
+    run; RuntimeError (one line) when the library cannot be built or loaded."""
+    runnable = runnable_isas()
+    if level not in runnable:
+        known = kernel_levels()
+        why = "not a level this CPU runs" if level in known else "not a kernel level of this library"
+        raise ValueError(f"{level!r} is {why} (this CPU runs {', '.join(runnable)})")
+    if not is_loaded():
+        status = ensure_loaded(build_if_missing=True)
+        if not status.available:
+            raise RuntimeError(f"native kernels unavailable: {status.reason}")
+    torch.ops.hmvfas.select_isa(level)
 
 
 def native_capable(module: nn.Module) -> bool:
@@ -234,15 +369,16 @@ def native_capable(module: nn.Module) -> bool:
     )
 
 
-def enable(model: nn.Module, build_if_missing: bool = True) -> NativeStatus:
-    """Switch every native-capable layer of ``model`` to the native operators (when they load).
+def enable(model: nn.Module, build_if_missing: bool = True, background: bool = False) -> NativeStatus:
+    """Switch every native-capable layer of ``model`` to the native operators (when they load; ``background``:
+    a missing library is built on a thread while the model stays on torch's operators, ``ensure_loaded``).
 
     Returns the load status; on failure the model is unchanged (torch's operators); a failed build or load
     is logged once per process (one line on stderr) and not retried."""
     layers = [m for m in model.modules() if native_capable(m)]
     if not layers:
         return NativeStatus(False, "no CPU layer with a native form")
-    status = ensure_loaded(build_if_missing)
+    status = ensure_loaded(build_if_missing, background=background)
     if not status.available:
         return status
     for m in layers:
@@ -254,8 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m models.native",
         description="Build (or check) the native CPU kernels of the face networks for this machine: a torch C++ "
-        "extension compiled with g++ and ninja into the cache directory (~10 s, once per machine, torch version "
-        "and source).",
+        "extension compiled with g++ and ninja into the cache directory (every ISA level in one library, chosen at "
+        "load; ~30 s of CPU time in parallel files, once per machine, torch version and source).",
     )
     parser.add_argument("--check", action="store_true", help="only report whether a build for this machine exists")
     parser.add_argument(
@@ -270,7 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not status.available:
         print(f"python -m models.native: error: {status.reason}", file=sys.stderr)
         return 1
-    print(f"native kernels: {status.reason}")
+    print(f"native kernels: {status.reason}; levels this CPU runs: {', '.join(runnable_isas())}")
     return 0
 
 
