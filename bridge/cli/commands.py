@@ -125,9 +125,7 @@ def register(sub: Any) -> None:
         "states of a dms frames.csv when it has them; the first row is t = 0 and past its end R and states are "
         "unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
-    c.add_argument(
-        "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
-    )
+    c.add_argument("--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)")
     c.add_argument(
         "--trace-start",
         choices=TRACE_STARTS,
@@ -176,7 +174,17 @@ def register(sub: Any) -> None:
         help="lower this process's CPU priority by N (hmvfas run uses 5 so the controller's "
         "10 ms loop wins when the cores are busy; default 0)",
     )
+    v.add_argument(
+        "--driver-snapshot",
+        type=Path,
+        default=None,
+        metavar="PATH.json",
+        help="start from the calibrated driver in this file when it is valid (no recalibration), and keep it "
+        "there (written atomically once calibrated, then every 5 s); hmvfas run gives each vision process one "
+        "in its private folder, so a restarted one publishes R as soon as it sees the face",
+    )
     v.add_argument("--heartbeat-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
+    v.add_argument("--standby-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
     _add_common(v)
     add_zenoh_arguments(v)
     _add_rerun(v)
@@ -188,9 +196,11 @@ def register(sub: Any) -> None:
         help="the whole system: vision + controller processes joined over Zenoh on loopback",
         description="Start the controller and the vision process, connected peer to peer on 127.0.0.1 "
         "(no multicast, no router), authenticated with fresh credentials, and supervise them: a vision process "
-        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted with backoff (1, 2, "
-        "4 ... s; at most [run] vision_restarts_per_minute, 5, then the run stops with exit 1) while the "
-        "controller stays in fail-safe; a dead controller stops vision (exit 1). Ctrl-C or SIGTERM stops both "
+        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted, the first time at once "
+        "by a standby process that keeps the driver's calibration, then with backoff (1, 2, 4 ... s; at most [run] "
+        "vision_restarts_per_minute, 5, then the run stops with exit 1) while the controller stays in fail-safe; "
+        "a vision process that reaches the end of its file is done, not restarted; a dead controller stops vision "
+        "(exit 1). Ctrl-C or SIGTERM stops both "
         "cleanly (exit 130 / 143). OUT/summary.json says how the run ended and lists the restarts. With --rerun "
         "both processes write one recording.",
     )
@@ -238,13 +248,12 @@ def register(sub: Any) -> None:
         metavar="ENDPOINT",
         help="endpoint to bind (default tcp/127.0.0.1:7447; use tcp/0.0.0.0:7447 for the network)",
     )
-    ro.add_argument(
-        "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
-    )
+    ro.add_argument("--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration")
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
 
     register_auth(sub)  # hmvfas auth init
+
 
 def _control(args: argparse.Namespace) -> int:
     from bridge.controller_main import main_control
