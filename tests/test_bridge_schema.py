@@ -19,6 +19,7 @@ from bridge.schema import (
     MAX_PAYLOAD_BYTES,
     ControlStateMsg,
     MessageRejected,
+    check_times,
     decode_control_state,
     decode_driver_state,
     encode_control_state,
@@ -141,7 +142,7 @@ def test_missing_field_rejected() -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=300) | st.text(max_size=200).map(str.encode))
 def test_receiver_never_raises_on_arbitrary_bytes(payload: bytes) -> None:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     rx.handle_payload(payload)
     stats = rx.stats()
     assert stats["accepted"] + stats["rejected"] == 1
@@ -158,7 +159,7 @@ def test_receiver_never_raises_on_arbitrary_bytes(payload: bytes) -> None:
 def test_receiver_never_raises_on_mutated_fields(change: dict[str, object]) -> None:
     obj = _good()
     obj.update(change)
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     msg = rx.handle_payload(json.dumps(obj).encode())
     if msg is not None:  # whatever got through is fully valid
         assert msg.reaction_time_s is None or 0.0 <= msg.reaction_time_s <= 10.0
@@ -166,7 +167,7 @@ def test_receiver_never_raises_on_mutated_fields(change: dict[str, object]) -> N
 
 
 def test_receiver_counts_by_reason_and_keeps_last_valid() -> None:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     good = encode_driver_state(_state(sequence=0), "ego", 1.0)
     assert rx.handle_payload(good) is not None
     for bad in (
@@ -356,7 +357,7 @@ def test_encoder_refuses_driver_states_the_receiver_would_reject() -> None:
 
 
 def test_receiver_accepts_and_counts_both_schemas() -> None:
-    rx = DriverStateReceiver("ego")
+    rx = DriverStateReceiver("ego", clock_window_s=math.inf)
     for k in range(3):
         assert rx.handle_payload(encode_driver_state(_state(sequence=k), "ego", 1.0, seq=k, schema=1)) is not None
     for k in range(3, 5):
@@ -384,3 +385,33 @@ def test_wire_vocabulary_matches_both_packages() -> None:
     states = _good2()["states"]
     assert isinstance(states, dict)
     assert {f.name for f in fields(DriverStatus)} - {"timestamp_s"} == set(states)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("wall_time_s", -5.0), ("publish_time_s", -5.0), ("source_timestamp_s", -1e9), ("source_timestamp_s", 1e15)],
+)
+def test_impossible_times_are_out_of_range(field: str, value: float) -> None:
+    obj = _good()
+    obj[field] = value
+    with pytest.raises(MessageRejected) as info:
+        decode_driver_state(_bytes(obj))
+    assert info.value.reason == "out_of_range" and field in str(info.value)
+    state = _state(**({field: value} if field != "publish_time_s" else {}))
+    with pytest.raises(BridgeError, match="cannot encode"):
+        encode_driver_state(state, "ego", value if field == "publish_time_s" else 1.7e9)
+
+
+def test_times_outside_the_clock_window_are_rejected_and_counted() -> None:
+    now = 1.7e9 + 100.0
+    rx = DriverStateReceiver("ego", wall_clock=lambda: now, clock_window_s=10.0)
+    inside = _state(sequence=0, wall_time_s=now - 9.9)
+    assert rx.handle_payload(encode_driver_state(inside, "ego", now + 9.9, seq=0)) is not None
+    for k, (wall, publish) in enumerate([(4e9, now), (now, 4e9), (now - 10.1, now), (now, now + 10.1)], start=1):
+        assert (
+            rx.handle_payload(encode_driver_state(_state(sequence=k, wall_time_s=wall), "ego", publish, seq=k)) is None
+        )
+    stats = rx.stats()
+    assert stats["rejected_by_reason"] == {"clock_window": 4} and stats["accepted"] == 1
+    with pytest.raises(MessageRejected, match=r"wall_time_s=4000000000.000 is \+2299999900.000 s from this clock"):
+        check_times(decode_driver_state(encode_driver_state(_state(wall_time_s=4e9), "ego", now)), now, 10.0)
