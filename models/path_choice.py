@@ -311,7 +311,7 @@ def measure(
                 n.run(x)
         except Exception as exc:  # any failure of one path rules it out; the others still run
             failed.add(key)
-            log.debug("hmvfas: %s on %s failed while timing: %s", n.network, c.label, str(exc).splitlines()[:1])
+            log.debug("%s on %s failed while timing: %s", n.network, c.label, str(exc).splitlines()[:1])
 
     for n, c, x in plan:
         attempt(n, c, x, timed=False)
@@ -490,7 +490,7 @@ def choose(
         try:
             timings = load_cached(cache, key)
         except CacheError as exc:
-            log.warning("hmvfas: the face-path cache is unusable (%s); timing the paths again", exc)
+            log.warning("the face-path cache is unusable (%s); timing the paths again", exc)
         if timings is not None:
             source, detail = "cache", str(cache)
     if timings is None:
@@ -505,7 +505,7 @@ def choose(
             detail = str(cache)
         except OSError as exc:
             log.warning(
-                "hmvfas: cannot cache the face-path timings in %s (%s); they are timed again next run",
+                "cannot cache the face-path timings in %s (%s); they are timed again next run",
                 cache,
                 exc.strerror or exc,
             )

@@ -15,10 +15,14 @@ handlers, so ``hmvfas --help`` and ``hmvfas simulate`` stay fast and never load 
 from __future__ import annotations
 
 import argparse
+import io
+import os
+import re
 import signal
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 from bridge.errors import BridgeError
 from control.errors import ControlError
@@ -36,12 +40,6 @@ def build_parser() -> argparse.ArgumentParser:
         "estimates the driver's reaction time R; the controller shares acceleration authority with the driver.",
     )
     parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
-    parser.add_argument(
-        "-v", "--verbose", action="count", default=0, help="more diagnostics on stderr (debug messages)"
-    )
-    parser.add_argument(
-        "-q", "--quiet", action="count", default=0, help="fewer diagnostics: -q warnings and errors, -qq errors only"
-    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     from bridge.cli import commands, demo, info
     from control import cli as control_cli
@@ -52,7 +50,57 @@ def build_parser() -> argparse.ArgumentParser:
     commands.register(sub)
     demo.register(sub)
     info.register(sub)
+    add_diagnostics_options(parser)  # last: on every sub-command registered above
     return parser
+
+
+VERBOSE_HELP = (
+    "more diagnostics on stderr: debug messages (the device, the weights and their hashes, whether the native "
+    "kernels are used and why, the configuration file in effect)"
+)
+QUIET_HELP = "fewer diagnostics: -q warnings and errors, -qq errors only"
+
+
+def add_diagnostics_options(parser: argparse.ArgumentParser, depth: int = 0) -> None:
+    """``-v/--verbose`` and ``-q/--quiet`` on ``parser`` and on every sub-command below it, so that they work
+    before or after the sub-command (``hmvfas -v dms CLIP``, ``hmvfas dms CLIP -q``). Each level counts into
+    its own attribute (``verbose``, ``verbose_1``, ...: argparse copies a sub-command's namespace over its
+    parent's, so one shared attribute would lose the count given before the sub-command);
+    :func:`diagnostics_flags` adds them up."""
+    suffix = f"_{depth}" if depth else ""
+    default: Any = 0 if depth == 0 else argparse.SUPPRESS
+    parser.add_argument("-v", "--verbose", dest=f"verbose{suffix}", action="count", default=default, help=VERBOSE_HELP)
+    parser.add_argument("-q", "--quiet", dest=f"quiet{suffix}", action="count", default=default, help=QUIET_HELP)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in {id(p): p for p in action.choices.values()}.values():  # aliases share a parser
+                add_diagnostics_options(child, depth + 1)
+
+
+def parse_args(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
+    """``parser.parse_args``, but an unknown argument is reported by the sub-command it was given to, with that
+    command's usage (``hmvfas simulate: error: unrecognized arguments: --duration 1``), not the top level's."""
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        leaf = parser
+        while True:
+            sub = next((a for a in leaf._actions if isinstance(a, argparse._SubParsersAction)), None)
+            name = None if sub is None else getattr(args, str(sub.dest), None)
+            if sub is None or name not in sub.choices:
+                break
+            leaf = sub.choices[name]
+        leaf.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
+def diagnostics_flags(args: argparse.Namespace) -> tuple[int, int]:
+    """(-v count, -q count) given anywhere on the command line (see :func:`add_diagnostics_options`)."""
+    found = vars(args)
+
+    def total(name: str) -> int:
+        return sum(int(v) for k, v in found.items() if k == name or re.fullmatch(rf"{name}_\d+", k))
+
+    return total("verbose"), total("quiet")
 
 
 def _version() -> str:
@@ -145,12 +193,44 @@ class _StopSignals:
         return 143 if term else 130
 
 
+STDOUT_CLOSED = 141  # 128 + SIGPIPE: what a shell reports for a command stopped by a closed pipe
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``hmvfas scenarios run --json | head``): stop quietly. As Python's
+    documentation of SIGPIPE recommends, stdout is pointed at devnull so that the flush at interpreter exit
+    does not raise the same error again (a second traceback)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stdout is not a file descriptor (in-process callers): nothing left to flush into the pipe
+    return STDOUT_CLOSED
+
+
+def _reraise_closed_pipe(exc: BaseException) -> None:
+    """A command that wrapped the closed stdout's BrokenPipeError in its own error (``except OSError``) still
+    ends quietly: the BrokenPipeError is raised again for :func:`main`."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, BrokenPipeError):
+            raise seen
+        seen = seen.__cause__ or seen.__context__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``hmvfas`` console script. Exit status: 0 done, 1 failed (e.g. a collision), 2 bad input (one line),
-    130 Ctrl-C (SIGINT), 143 SIGTERM."""
+    130 Ctrl-C (SIGINT), 141 stdout closed by its reader (quietly), 143 SIGTERM."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return _main(argv)
+        try:
+            status = _main(argv)
+        finally:  # flushed here, inside the handler below (also for --help and --version: SystemExit)
+            sys.stdout.flush()
+        return status
+    except BrokenPipeError:
+        return _stdout_closed()
     finally:  # called in-process (tests, embedding): leave the caller's handlers as they were
         for s, h in previous.items():
             if h is not None:
@@ -166,9 +246,9 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         stop.install()
         parser = build_parser()
-        args = parser.parse_args(argv)
+        args = parse_args(parser, argv)
         command = args.command
-        configure_logging(level_from_flags(args.verbose, args.quiet))
+        configure_logging(level_from_flags(*diagnostics_flags(args)))
         if command in NATIVE_COMMANDS:
             with stop.deferred():
                 import cv2  # noqa: F401  (loaded here, with stop signals held back: see _StopSignals.deferred)
@@ -181,11 +261,13 @@ def _main(argv: Sequence[str] | None) -> int:
     except USER_ERRORS as exc:
         if stop.received is not None:  # a stop signal inside an import, re-raised as another error
             return stop.status(command, terminated=False)
+        _reraise_closed_pipe(exc)
         print(f"hmvfas{f' {command}' if command else ''}: error: {exc}", file=sys.stderr)
         return 2
     except OutputWriteError as exc:  # a write failed mid-run (disk full, permission, vanished folder)
         if stop.received is not None:
             return stop.status(command, terminated=False)
+        _reraise_closed_pipe(exc)
         print(f"hmvfas{f' {command}' if command else ''}: error: {exc}", file=sys.stderr)
         return 1
     except Exception:

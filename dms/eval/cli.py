@@ -69,6 +69,7 @@ def _non_negative_int(text: str) -> int:
 
 def _common(p: argparse.ArgumentParser) -> None:
     from dms.eval.blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
+    from dms.pipeline_cli import add_device_argument
 
     p.add_argument("path", metavar="PATH", help="a video, or a folder searched recursively")
     p.add_argument("--labels", type=Path, metavar="FILE", help="label file of a single video (.tag or .csv)")
@@ -88,7 +89,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print every clip's events and matches as JSON")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write one PNG per clip into DIR")
     p.add_argument("--jobs", type=_positive_int, default=1, metavar="N", help="worker processes across clips")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
+    add_device_argument(p)
     p.add_argument(
         "--config",
         type=Path,
@@ -149,6 +150,7 @@ def register(sub: Any) -> None:
     )
     e.set_defaults(func=_events)
     from dms.eval.head_pose import DEFAULT_THRESHOLD_DEG
+    from dms.pipeline_cli import add_device_argument
 
     h = esub.add_parser(
         "head-pose",
@@ -174,7 +176,7 @@ def register(sub: Any) -> None:
         help="predicted yaw column (pitch: the matching pitch column; default: yaw_deg)",
     )
     h.add_argument("--json", action="store_true", help="print the scores as JSON")
-    h.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
+    add_device_argument(h)
     h.add_argument("--config", type=Path, metavar="PATH.toml", help="dms configuration (as for hmvfas dms)")
     h.set_defaults(func=_head_pose)
 
