@@ -19,6 +19,12 @@ the final metric landmarks use ``s1 s2``, and the last Procrustes solve gives th
 ``sum_i w_i |s R a_i + t - b_i|^2`` over a rotation R (det +1), a scale s and a translation t, with the weighted
 centroids, the SVD of the weighted cross-covariance and the reflection fix (Umeyama / Akca).
 
+Cost (one core, about 80 us per face for one face per call, ``python -m bench geometry``): every target is linear in
+the near-plane basis points, so the three passes need only the basis's moments (one product over its 33 points)
+and two 3x3 solves (pass 3's cross-covariance is pass 2's divided by s2), done on Python floats in closed form
+(:func:`signed_sv_sum`, :func:`closed_rotation`; LAPACK's SVD where that form would lose digits); the 478-point
+metric face is one product at the end.
+
 Outputs (:class:`FaceGeometry`): the 4x4 pose transform (canonical face model -> camera space, cm, as
 FaceLandmarker's ``facial_transformation_matrixes``: camera x right, y up, z towards the viewer, the face at
 negative z), yaw/pitch/roll in the conventions of :func:`dms.features.head_pose_deg` (yaw + = nose towards image
@@ -67,6 +73,9 @@ class GeometryModel:
     src_mean: np.ndarray  # (3,) weighted centroid of the basis
     src_cw: np.ndarray  # (K, 3) w_k (a_k - mean)
     src_spread: float  # sum_k w_k |a_k - mean|^2
+    moments: np.ndarray  # (K, 4) [w_k (a_k - mean), w_k]: the right factor of every sum the fit needs
+    src_cw_sum: tuple[float, float, float]  # sum_k w_k (a_k - mean): 0 up to rounding, kept for exactness
+    src_mean_floats: tuple[float, float, float]  # src_mean as Python floats (the per-face solve's arithmetic)
 
 
 @lru_cache(maxsize=1)
@@ -83,9 +92,12 @@ def geometry_model() -> GeometryModel:
     centred = src - mean
     cw = weights[:, None] * centred
     spread = float((cw * centred).sum())
-    for arr in (canonical, ids, weights, mean, cw):
+    moments = np.hstack([cw, weights[:, None]])
+    cw_sum = cw.sum(axis=0)
+    for arr in (canonical, ids, weights, mean, cw, moments):
         arr.setflags(write=False)
-    return GeometryModel(canonical, ids, weights, mean, cw, spread)
+    floats = (float(cw_sum[0]), float(cw_sum[1]), float(cw_sum[2])), (float(mean[0]), float(mean[1]), float(mean[2]))
+    return GeometryModel(canonical, ids, weights, mean, cw, spread, moments, *floats)
 
 
 @dataclass(frozen=True)
@@ -101,6 +113,12 @@ class Camera:
         if self.focal_px > 0.0:
             return NEAR * h / self.focal_px  # 2 near tan(fov / 2) with tan(fov / 2) = (h / 2) / f
         return np.full_like(h, 2.0 * NEAR * math.tan(0.5 * math.radians(self.vertical_fov_deg)))
+
+    def near_per_px(self, frame_h: float) -> float:
+        """Near-plane units per px (the frustum height at the near plane over the frame height)."""
+        if self.focal_px > 0.0:
+            return NEAR / self.focal_px
+        return 2.0 * NEAR * math.tan(0.5 * math.radians(self.vertical_fov_deg)) / frame_h
 
     def focal_length_px(self, frame_h: float) -> float:
         """Focal length in px for a frame ``frame_h`` px high."""
@@ -119,19 +137,32 @@ class FaceGeometry:
     reasons: tuple[str | None, ...]
 
 
+Rows3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+FAST_MIN_GAP = 1e-2  # the closed form answers where sigma2 + sign(det) sigma3 >= this share of sigma1, else the SVD
+
+
 def _cross_cov(dst: np.ndarray, model: GeometryModel) -> np.ndarray:
     """sum_k w_k b_k (a_k - a_mean)^T for targets ``dst`` (N, K, 3): (N, 3, 3)."""
     cov: np.ndarray = np.swapaxes(dst, 1, 2) @ model.src_cw
     return cov
 
 
+def _svd_solve(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For cross-covariances (N, 3, 3) = U S V^T by LAPACK's SVD: the signed sum trace(E S) = s1 + s2 + sign s3
+    (E = diag(1, 1, sign det), the reflection fix), s2 / s1 and the rotation U E V^T (det +1)."""
+    u, sv, vt = np.linalg.svd(cov)
+    sign = np.where(np.linalg.det(cov) < 0.0, -1.0, 1.0)
+    u[:, :, 2] *= sign[:, None]
+    total: np.ndarray = sv[:, 0] + sv[:, 1] + sign * sv[:, 2]
+    ratio: np.ndarray = sv[:, 1] / sv[:, 0]
+    rot: np.ndarray = u @ vt
+    return total, ratio, rot
+
+
 def procrustes_scale(dst: np.ndarray, model: GeometryModel) -> np.ndarray:
     """The scale s of the weighted orthogonal Procrustes fit of the basis onto ``dst`` (N, K, 3), without R:
     s = trace(E S) / spread, S the singular values of the cross-covariance, E the reflection fix."""
-    cov = _cross_cov(dst, model)
-    sv = np.linalg.svd(cov, compute_uv=False)
-    sign = np.where(np.linalg.det(cov) < 0.0, -1.0, 1.0)
-    scale: np.ndarray = (sv[:, 0] + sv[:, 1] + sign * sv[:, 2]) / model.src_spread
+    scale: np.ndarray = _svd_solve(_cross_cov(dst, model))[0] / model.src_spread
     return scale
 
 
@@ -141,64 +172,130 @@ def procrustes(
     """Weighted orthogonal Procrustes of the basis onto ``dst`` (N, K, 3): minimise sum_k w_k |s R a_k + t - b_k|^2
     over R (det +1), s, t. Returns (s (N,), R (N, 3, 3), t (N, 3), second / largest singular value of the
     cross-covariance (N,): near 0 when the target is a line or a point, so R is not determined; a flat target
-    still determines it, the third axis by orthogonality)."""
-    cov = _cross_cov(dst, model)
-    u, sv, vt = np.linalg.svd(cov)
-    sign = np.where(np.linalg.det(cov) < 0.0, -1.0, 1.0)
-    u[:, :, 2] *= sign[:, None]
-    rot = u @ vt
-    scale = (sv[:, 0] + sv[:, 1] + sign * sv[:, 2]) / model.src_spread
+    still determines it, the third axis by orthogonality). By SVD; :func:`face_geometry` uses the closed form
+    of :func:`signed_sv_sum` and :func:`closed_rotation` for the same numbers."""
+    total, ratio, rot = _svd_solve(_cross_cov(dst, model))
+    scale = total / model.src_spread
     dst_mean = np.einsum("k,nkc->nc", model.basis_weights, dst)
     trans = dst_mean - scale[:, None] * (rot @ model.src_mean)
-    return scale, rot, trans, sv[:, 1] / sv[:, 0]
+    return scale, rot, trans, ratio
 
 
-_FLIP_Y = np.array([1.0, -1.0, 1.0])
-_FLIP_Z = np.array([1.0, 1.0, -1.0])
+def _det3(m: Rows3) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = m
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
-def _unproject(near_pts: np.ndarray, depth_offset: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """Near-plane points -> metric camera space (right-handed, face at negative z) for a canonical-to-runtime
-    ``scale``: depth ``(z - offset + near) / scale``, then x, y times depth / near."""
-    depth = (near_pts[..., 2] - depth_offset[:, None] + NEAR) / scale[:, None]
-    out = near_pts.copy()
-    out[..., 2] = NEAR
-    out *= (depth / NEAR)[..., None]
-    out *= _FLIP_Z
-    return out
+def _gram3(m: Rows3) -> Rows3:
+    """m^T m."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    ab, ac, bc = a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i
+    return (a * a + d * d + g * g, ab, ac), (ab, b * b + e * e + h * h, bc), (ac, bc, c * c + f * f + i * i)
 
 
-def _input_reasons(lm: np.ndarray, frame_wh: np.ndarray, model: GeometryModel) -> list[str | None]:
-    """Why each face cannot be fitted (None when it can): frame size, finiteness, MediaPipe's compactness limit
-    (here on the extent: all 468 points within ``TOO_COMPACT`` of the frame size), the basis mostly outside."""
-    n = lm.shape[0]
-    size_ok = np.asarray((frame_wh >= 1.0).all(axis=1) & (frame_wh < math.inf).all(axis=1))
-    pts = lm[:, :NUM_MESH, :2]
-    finite = np.asarray(np.isfinite(pts.sum(axis=(1, 2)) + lm[:, :NUM_MESH, 2].sum(axis=1)))
-    if size_ok.all() and finite.all():  # the common case: no division by a bad size, no NaN compared
-        extent = ((pts.max(axis=1) - pts.min(axis=1)) / frame_wh).max(axis=1)
-        b = lm[:, model.basis_ids, :2]
-        outside = ((b < 0.0) | (b > frame_wh[:, None, :])).any(axis=2) @ model.basis_weights
-        if (extent > TOO_COMPACT).all() and (outside <= MAX_OUTSIDE_WEIGHT).all():
-            return [None] * n
-    reasons: list[str | None] = []
-    for i in range(n):
-        if not size_ok[i]:
-            reasons.append("invalid frame size")
-        elif not finite[i]:
-            reasons.append("landmarks not finite")
-        else:
-            wh = frame_wh[i]
-            ext = float(((pts[i].max(axis=0) - pts[i].min(axis=0)) / wh).max())
-            b = lm[i, model.basis_ids, :2]
-            out = float(((b < 0.0) | (b > wh)).any(axis=1) @ model.basis_weights)
-            if not ext > TOO_COMPACT:
-                reasons.append("landmarks too compact")
-            elif out > MAX_OUTSIDE_WEIGHT:
-                reasons.append("face mostly outside the frame")
-            else:
-                reasons.append(None)
-    return reasons
+def signed_sv_sum(m: Rows3) -> tuple[float, float] | None:
+    """(s1 + s2 + sign(det m) s3, s2 / s1) of the singular values s1 >= s2 >= s3 of a 3x3 ``m`` in closed form;
+    None where that form would lose digits (s2 + sign s3 < ``FAST_MIN_GAP`` s1: a line, a point, a mirrored
+    target with s2 = s3; not finite), for the SVD to answer.
+
+    With A = m^T m (eigenvalues l_i = s_i^2): l1 by the trigonometric solution of A's characteristic cubic
+    (q = tr A / 3, p^2 = tr (A - q)^2 / 6, r = det(A - q) / 2 p^3, l1 = q + 2 p cos(acos(r) / 3)); s1 = sqrt l1;
+    and as l2 + l3 = tr A - l1 and s1 s2 s3' = det m (s3' = sign(det m) s3), (s2 + s3')^2 = tr A - l1 + 2 det m / s1.
+    The sum is stationary in l1 where s1 = s2 (where the cubic's root is least accurate), so it keeps full
+    precision; s2^2 is the larger root of t^2 - (tr A - l1) t + (det m)^2 / l1."""
+    det = _det3(m)
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = _gram3(m)
+    tr = a00 + a11 + a22
+    if not (math.isfinite(tr) and math.isfinite(det) and tr > 0.0):
+        return None
+    q = tr / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0)
+    l1 = q
+    if p > 1e-12 * q:  # else A = q I: all singular values equal
+        det_b = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+        r = min(1.0, max(-1.0, det_b / (2.0 * p * p * p)))
+        l1 = q + 2.0 * p * math.cos(math.acos(r) / 3.0)
+    s1 = math.sqrt(l1)
+    gap2 = tr - l1 + 2.0 * det / s1
+    if not gap2 >= (FAST_MIN_GAP * s1) ** 2:
+        return None
+    rest = tr - l1  # l2 + l3
+    l2 = 0.5 * (rest + math.sqrt(max(rest * rest - 4.0 * det * det / l1, 0.0)))
+    return s1 + math.sqrt(gap2), math.sqrt(l2 / l1)
+
+
+def closed_rotation(m: Rows3, total: float) -> Rows3:
+    """The rotation U E V^T of ``m`` = U S V^T (E = diag(1, 1, sign det m)), given ``total`` = s1 + s2 + s3'
+    from :func:`signed_sv_sum` (s3' = sign(det m) s3).
+
+    R = m P^-1 with P = V diag(s1, s2, s3') V^T, and by Cayley-Hamilton for P (invariants i1 = total,
+    i2 = (i1^2 - tr m^T m) / 2, i3 = det m): R = ((i1^2 - i2) m + i1 cof(m) - m m^T m) / (i1 i2 - i3), cof(m) the
+    cofactor matrix (det(m) m^-T). The denominator is (s1 + s2)(s1 + s3')(s2 + s3'), > 0 where
+    :func:`signed_sv_sum` answers."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    (g00, g01, g02), (_, g11, g12), (_, _, g22) = _gram3(m)
+    det = _det3(m)
+    i2 = 0.5 * (total * total - (g00 + g11 + g22))
+    km, inv = total * total - i2, 1.0 / (total * i2 - det)
+    kc = total
+
+    def row(x: float, y: float, z: float, c0: float, c1: float, c2: float) -> tuple[float, float, float]:
+        """One row of R from the row (x, y, z) of m and of its cofactor matrix."""
+        return (
+            (km * x + kc * c0 - (x * g00 + y * g01 + z * g02)) * inv,
+            (km * y + kc * c1 - (x * g01 + y * g11 + z * g12)) * inv,
+            (km * z + kc * c2 - (x * g02 + y * g12 + z * g22)) * inv,
+        )
+
+    return (
+        row(a, b, c, e * i - f * h, f * g - d * i, d * h - e * g),
+        row(d, e, f, c * h - b * i, a * i - c * g, b * g - a * h),
+        row(g, h, i, b * f - c * e, c * d - a * f, a * e - b * d),
+    )
+
+
+def _solve(m: Rows3, rotation: bool) -> tuple[float, float, Rows3 | None]:
+    """(s1 + s2 + sign s3, s2 / s1, the rotation U E V^T when asked) of one 3x3: closed form, else the SVD."""
+    fast = signed_sv_sum(m)
+    if fast is not None:
+        return fast[0], fast[1], closed_rotation(m, fast[0]) if rotation else None
+    cov = np.asarray(m, dtype=np.float64)[None]
+    if not np.isfinite(cov).all():
+        return math.nan, math.nan, None
+    total, ratio, rot = _svd_solve(cov)
+    r = rot[0].tolist()
+    return float(total[0]), float(ratio[0]), ((r[0][0], r[0][1], r[0][2]), (r[1][0], r[1][1], r[1][2]),
+                                              (r[2][0], r[2][1], r[2][2]))  # fmt: skip
+
+
+def _pose_angles_one_deg(r: Rows3) -> tuple[float, float, float]:
+    """:func:`pose_angles_deg` of one rotation, on floats: with F R F = [ex ey ez] (F = diag(1, -1, -1)),
+    ex = (r00, -r10, -r20), ey_z = r21, ez_z = r22."""
+    yaw = math.degrees(math.atan2(-r[2][0], math.hypot(r[0][0], r[1][0])))
+    pitch = math.degrees(-math.atan2(r[2][1], r[2][2]))
+    roll = math.degrees(math.atan2(-r[1][0], r[0][0]))
+    return yaw, pitch, roll
+
+
+def _input_reason(
+    lm: np.ndarray, i: int, sums: list[float], lo: list[float], hi: list[float], wh: list[float], model: GeometryModel
+) -> str | None:
+    """Why face ``i`` of ``lm`` (N, P, 3) cannot be fitted (None when it can), from its frame size ``wh`` and the
+    sums (x, y, z), minima and maxima (x, y) of its 468 mesh points: frame size, finiteness, MediaPipe's
+    compactness limit (here on the extent: all points within ``TOO_COMPACT`` of the frame size), the basis weight
+    outside the frame (> ``MAX_OUTSIDE_WEIGHT``; looked at only when the mesh leaves the frame)."""
+    if not (1.0 <= wh[0] < math.inf and 1.0 <= wh[1] < math.inf):
+        return "invalid frame size"
+    if not math.isfinite(sums[0] + sums[1] + sums[2]):
+        return "landmarks not finite"
+    if not max((hi[0] - lo[0]) / wh[0], (hi[1] - lo[1]) / wh[1]) > TOO_COMPACT:
+        return "landmarks too compact"
+    if min(lo) < 0.0 or hi[0] > wh[0] or hi[1] > wh[1]:
+        b = lm[i, model.basis_ids, :2]
+        if float(((b < 0.0) | (b > np.asarray(wh))).any(axis=1) @ model.basis_weights) > MAX_OUTSIDE_WEIGHT:
+            return "face mostly outside the frame"
+    return None
 
 
 def pose_angles_deg(rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -244,30 +341,41 @@ def face_geometry(
     if lm.ndim != 3 or lm.shape[1] < NUM_MESH or lm.shape[2] < 3 or wh.shape[0] != n:
         return _nan_geometry(n, 0, (f"landmarks must be (N, >= {NUM_MESH}, 3), got {lm.shape}",) * n)
     lm = lm[:, :, :3]
-    reasons = _input_reasons(lm, wh, model)
-    if all(r is None for r in reasons):
-        with np.errstate(all="ignore"):
-            transform, metric, good = _fit(lm, wh, cam, model)
-        if good.all():
-            yaw, pitch, roll = pose_angles_deg(transform[:, :3, :3] / _col_norm(transform))
-            return FaceGeometry(transform, yaw, pitch, roll, metric, tuple(reasons))
+    lm_t = np.ascontiguousarray(lm.transpose(0, 2, 1))  # (N, 3, P): reductions over the points run contiguous
+    mesh = lm_t[:, :, :NUM_MESH]
+    sums, lo, hi = mesh.sum(axis=2).tolist(), mesh[:, :2].min(axis=2).tolist(), mesh[:, :2].max(axis=2).tolist()
+    sizes: list[list[float]] = wh.tolist()
+    reasons = [_input_reason(lm, i, sums[i], lo[i], hi[i], sizes[i], model) for i in range(n)]
+    idx = [i for i, r in enumerate(reasons) if r is None]
+    if not idx:
+        return _nan_geometry(n, lm.shape[1], tuple(reasons))
+    every = len(idx) == n
+    sel_t = lm_t if every else lm_t[idx]
+    feats = np.empty((len(idx), 5, model.basis_ids.size))  # x, y, z, x z, y z px of the basis
+    feats[:, :3] = sel_t.take(model.basis_ids, axis=2)
+    np.multiply(feats[:, :2], feats[:, 2:3], out=feats[:, 3:])
+    moments = (feats @ model.moments).tolist()
+    fits = [
+        _fit_face(moments[j], cam.near_per_px(sizes[i][1]), sizes[i], sums[i][2] / NUM_MESH, model)
+        for j, i in enumerate(idx)
+    ]
+    coeffs = np.array([f[1] if f is not None else _NAN_COEFFS for f in fits])
+    metric = _metric_cm(sel_t, coeffs)
+    finite = np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2))).tolist()
+    good = [f is not None and ok for f, ok in zip(fits, finite, strict=True)]
+    if all(good) and every:
+        transform = np.array([f[0] for f in fits if f is not None])
+        angles = np.array([f[2] for f in fits if f is not None]).T
+        return FaceGeometry(transform, angles[0], angles[1], angles[2], metric, tuple(reasons))
     out = _nan_geometry(n, lm.shape[1], tuple(reasons))
-    idx = np.flatnonzero([r is None for r in reasons])
-    if idx.size:
-        with np.errstate(all="ignore"):
-            t, m, good = _fit(lm[idx], wh[idx], cam, model)
-        rs = list(reasons)
-        for j, i in enumerate(idx):
-            if good[j]:
-                out.transform[i], out.metric_cm[i] = t[j], m[j]
-            else:
-                rs[i] = "degenerate landmarks"
-        gi = idx[good]
-        if gi.size:
-            y, pt, r = pose_angles_deg(t[good, :3, :3] / _col_norm(t[good]))
-            out.yaw_deg[gi], out.pitch_deg[gi], out.roll_deg[gi] = y, pt, r
-        out = FaceGeometry(out.transform, out.yaw_deg, out.pitch_deg, out.roll_deg, out.metric_cm, tuple(rs))
-    return out
+    for j, i in enumerate(idx):
+        fit = fits[j]
+        if fit is None or not good[j]:
+            reasons[i] = "degenerate landmarks"
+            continue
+        out.transform[i], out.metric_cm[i] = fit[0], metric[j]
+        out.yaw_deg[i], out.pitch_deg[i], out.roll_deg[i] = fit[2]
+    return replace(out, reasons=tuple(reasons))
 
 
 def _nan_geometry(n: int, p: int, reasons: tuple[str | None, ...]) -> FaceGeometry:
@@ -277,38 +385,84 @@ def _nan_geometry(n: int, p: int, reasons: tuple[str | None, ...]) -> FaceGeomet
     )
 
 
-def _col_norm(t: np.ndarray) -> np.ndarray:
-    norms: np.ndarray = np.linalg.norm(t[:, :3, 0], axis=1)[:, None, None]
-    return norms
+_NAN_COEFFS = ((math.nan,) * 3,) * 5
+Fit = tuple[list[list[float]], tuple[tuple[float, ...], ...], tuple[float, float, float]]
 
 
-def _fit(
-    lm: np.ndarray, wh: np.ndarray, cam: Camera, model: GeometryModel
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """MediaPipe's steps for fittable faces: (transforms (M, 4, 4), metric landmarks (M, P, 3), fit ok (M,))."""
-    ids = model.basis_ids
-    k = cam.height_at_near(wh[:, 1]) / wh[:, 1]
-    centre = np.zeros((lm.shape[0], 1, 3))
-    centre[:, 0, :2] = 0.5 * wh
-    kk = k[:, None, None] * _FLIP_Y
-    depth_offset = lm[:, :NUM_MESH, 2].mean(axis=1) * k
-    basis = (lm[:, ids] - centre) * kk  # near-plane coordinates of the basis (MediaPipe's ProjectXY)
-    s1 = procrustes_scale(basis * _FLIP_Z, model)  # first pass on the near plane itself (handedness changed)
-    s2 = procrustes_scale(_unproject(basis, depth_offset, s1), model)
-    total = s1 * s2
-    scale, rot, trans, conditioning = procrustes(_unproject(basis, depth_offset, total), model)
-    metric_cam = _unproject((lm - centre) * kk, depth_offset, total)
-    m = lm.shape[0]
-    transform = np.zeros((m, 4, 4))
-    transform[:, :3, :3] = scale[:, None, None] * rot
-    transform[:, :3, 3] = trans
-    transform[:, 3, 3] = 1.0
-    # the landmarks in the canonical frame: (s R)^-1 (b - t) = R^T (b - t) / s
-    metric = (metric_cam - trans[:, None, :]) @ (rot / scale[:, None, None])
-    good = (s1 > _EPS) & (s2 > _EPS) & (scale > _EPS) & (conditioning > MIN_CONDITIONING)
-    good &= np.isfinite(transform).all(axis=(1, 2))
-    good &= np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2)))
-    return transform, metric, good
+def _fit_face(
+    moments: list[list[float]], near_per_px: float, size: list[float], z_mean_px: float, model: GeometryModel
+) -> Fit | None:
+    """MediaPipe's steps for one face, from the ``moments`` (5, 4) of its basis: the sums over the basis of
+    (x, y, z, x z, y z) px times (w (a - a_mean), w); None where the fit is degenerate. Returns the transform
+    (4, 4), the coefficients of :func:`_metric_cm` (5, 3) and (yaw, pitch, roll) deg.
+
+    On the near plane a basis point is n = k (x - w/2, h/2 - y, z) (k = ``near_per_px``); MediaPipe's targets are
+    linear in those, so their cross-covariances and means come from the moments:
+    pass 1, (n_x, n_y, -n_z): a scale s1; pass 2, (n_z + c)/(s1 near) (n_x, n_y, -near) with c = near - mean n_z
+    over the mesh: a scale s2; pass 3 is pass 2's target divided by s2, so its cross-covariance is pass 2's / s2
+    (the same rotation, scale s = 1 up to rounding) and its mean pass 2's / s2; t = mean - s R a_mean."""
+    (px, py, pz, pxz, pyz), (w0, w1, w2) = moments, model.src_cw_sum
+    k, cx, cy = near_per_px, 0.5 * size[0], 0.5 * size[1]
+    kk, c = k * k, NEAR - k * z_mean_px
+    # sum_k n (w (a - mean), w) and sum_k n n_z (...) on the near plane, from the px moments (sum w = 1)
+    fx = (k * (px[0] - cx * w0), k * (px[1] - cx * w1), k * (px[2] - cx * w2), k * (px[3] - cx))
+    fy = (-k * (py[0] - cy * w0), -k * (py[1] - cy * w1), -k * (py[2] - cy * w2), -k * (py[3] - cy))
+    fz = (k * pz[0], k * pz[1], k * pz[2], k * pz[3])
+    fxz = [kk * (pxz[j] - cx * pz[j]) for j in range(4)]
+    fyz = [-kk * (pyz[j] - cy * pz[j]) for j in range(4)]
+    spread = model.src_spread
+    s1 = _solve(((fx[0], fx[1], fx[2]), (fy[0], fy[1], fy[2]), (-fz[0], -fz[1], -fz[2])), rotation=False)[0]
+    s1 /= spread
+    if not s1 > _EPS:
+        return None
+    u = 1.0 / (s1 * NEAR)
+    mx = ((fxz[0] + c * fx[0]) * u, (fxz[1] + c * fx[1]) * u, (fxz[2] + c * fx[2]) * u, (fxz[3] + c * fx[3]) * u)
+    my = ((fyz[0] + c * fy[0]) * u, (fyz[1] + c * fy[1]) * u, (fyz[2] + c * fy[2]) * u, (fyz[3] + c * fy[3]) * u)
+    nu = -NEAR * u
+    mz = (nu * (fz[0] + c * w0), nu * (fz[1] + c * w1), nu * (fz[2] + c * w2), nu * (fz[3] + c))
+    total, conditioning, rot = _solve(((mx[0], mx[1], mx[2]), (my[0], my[1], my[2]), (mz[0], mz[1], mz[2])), True)
+    s2 = total / spread
+    if not (s2 > _EPS and conditioning > MIN_CONDITIONING and rot is not None):
+        return None
+    scale = total / s2 / spread  # pass 3: s = trace(E S / s2) / spread
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
+    a0, a1, a2 = model.src_mean_floats
+    tx = mx[3] / s2 - scale * (r00 * a0 + r01 * a1 + r02 * a2)
+    ty = my[3] / s2 - scale * (r10 * a0 + r11 * a1 + r12 * a2)
+    tz = mz[3] / s2 - scale * (r20 * a0 + r21 * a1 + r22 * a2)
+    transform = [
+        [scale * r00, scale * r01, scale * r02, tx],
+        [scale * r10, scale * r11, scale * r12, ty],
+        [scale * r20, scale * r21, scale * r22, tz],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+    if not (scale > _EPS and math.isfinite(sum(transform[0]) + sum(transform[1]) + sum(transform[2]))):
+        return None
+    # metric = (b - t) R / s (row vectors): rows of Q = R / s, per point (z a + b) (x A_x + y A_y + a0) - t Q
+    q0, q1, q2 = ([v / scale for v in r] for r in rot)
+    inv_depth = 1.0 / (s1 * s2 * NEAR)
+    coeffs = (
+        (k * q0[0], k * q0[1], k * q0[2]),
+        (-k * q1[0], -k * q1[1], -k * q1[2]),
+        tuple(k * (cy * q1[j] - cx * q0[j]) - NEAR * q2[j] for j in range(3)),
+        tuple(-(tx * q0[j] + ty * q1[j] + tz * q2[j]) for j in range(3)),
+        (k * inv_depth, c * inv_depth, 0.0),
+    )
+    return transform, coeffs, _pose_angles_one_deg(rot)
+
+
+def _metric_cm(lm_t: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
+    """The landmarks (M, P, 3) in the canonical frame, cm, from their px ``lm_t`` (M, 3, P): the last pass's
+    target b = (n_z + c)/(s1 s2 near) (n_x, n_y, -near) taken back by (b - t) R / s, which per point is
+    d (x A_x + y A_y + a0) - t R / s with d = a z + b, i.e. the product (d x, d y, d, 1) @ ``coeffs`` (M, 5, 3)
+    rows (A_x, A_y, a0, -t R / s), the last row being (a, b, 0)."""
+    v = np.ones((lm_t.shape[0], 4, lm_t.shape[2]))
+    d = v[:, 2]
+    np.multiply(lm_t[:, 2], coeffs[:, 4, 0:1], out=d)
+    d += coeffs[:, 4, 1:2]
+    np.multiply(lm_t[:, 0:2], d[:, None], out=v[:, 0:2])
+    out: np.ndarray = np.swapaxes(v, 1, 2) @ coeffs[:, 0:4]
+    return out
 
 
 def project_face(
