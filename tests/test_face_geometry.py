@@ -15,6 +15,7 @@ import pytest
 from dms.face_geometry import (
     NUM_MESH,
     Camera,
+    closed_rotation,
     face_geometry,
     geometry_model,
     pose_angles_deg,
@@ -22,6 +23,7 @@ from dms.face_geometry import (
     procrustes_scale,
     project_face,
     rotation_from_angles,
+    signed_sv_sum,
     with_geometry,
 )
 from dms.features import compute_frame_features, head_pose_deg, transform_pose_deg
@@ -214,3 +216,113 @@ def test_pose_axes_for_rerun_point_where_the_head_does() -> None:
     np.testing.assert_allclose(axes[1:], iod * np.array([[math.cos(math.radians(30)), 0.0], [0.0, -1.0],
                                                          [math.sin(math.radians(30)), 0.0]]), atol=1e-9)  # fmt: skip
     assert pose_axes_px(np.full((4, 4), math.nan), lm) is None and pose_axes_px(None, lm) is None
+
+
+def _svd_reference(m: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """(s1 + s2 + sign(det) s3, s2 / s1, U diag(1, 1, sign det) V^T) of a 3x3 by numpy's SVD."""
+    u, s, vt = np.linalg.svd(m)
+    sign = 1.0 if np.linalg.det(m) >= 0.0 else -1.0
+    return float(s[0] + s[1] + sign * s[2]), float(s[1] / s[0]), u @ np.diag([1.0, 1.0, sign]) @ vt
+
+
+def _matrix(sv: tuple[float, float, float], mirrored: bool, rng: np.random.Generator) -> np.ndarray:
+    q1, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q2, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    m = q1 @ np.diag(sv) @ q2
+    return m if (np.linalg.det(m) < 0.0) == mirrored else m * np.array([1.0, 1.0, -1.0])
+
+
+def test_the_closed_form_3x3_solve_matches_the_svd_or_hands_over_to_it() -> None:
+    """signed_sv_sum / closed_rotation against numpy's SVD on random matrices: generic, mirrored (det < 0),
+    repeated singular values, a nearly flat target (s3 ~ 1e-9) and a thin one (s2 = 0.02 s1): the sum and the
+    rotation to 1e-12 (s2 / s1, which only meets the 1e-3 conditioning limit, to 1e-7);
+    where the closed form would lose digits (a mirrored target with s2 = s3, a line, zero, NaN) it answers None."""
+    rng = np.random.default_rng(11)
+    cases = [tuple(rng.uniform(0.1, 3.0, 3)) for _ in range(200)]
+    cases += [(2.0, 2.0, 0.5), (2.0, 0.5, 0.5), (1.0, 1.0, 1.0), (3.0, 1.0, 1e-9), (1.0, 0.02, 0.0)]
+    checked = 0
+    for sv in cases:
+        for mirrored in (False, True):
+            s = sorted(sv, reverse=True)
+            if mirrored and s[1] - s[2] < 0.05 * s[0]:
+                continue  # the hand-over cases below
+            m = _matrix(sv, mirrored, rng)
+            total, ratio, rot = _svd_reference(m)
+            got = signed_sv_sum(tuple(map(tuple, m)))  # type: ignore[arg-type]
+            assert got is not None, (sv, mirrored)
+            assert got[0] == pytest.approx(total, rel=1e-12, abs=1e-15)
+            assert got[1] == pytest.approx(ratio, rel=1e-7)  # ~1e-8 where s1 = s2: only compared with 1e-3
+            r = np.asarray(closed_rotation(tuple(map(tuple, m)), got[0]))  # type: ignore[arg-type]
+            if s[1] + (-1 if mirrored else 1) * s[2] > 1e-6 * s[0] and s[1] > 1e-6 * s[0]:
+                np.testing.assert_allclose(r, rot, atol=1e-12)
+            np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+            assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-12)
+            checked += 1
+    assert checked >= 380  # of 410: the mirrored ones with s2 within 5 % of s3 are the hand-over cases
+    for sv, mirrored in (((2.0, 1.0, 1.0), True), ((1.0, 1.0, 1.0), True), ((1.0, 1e-4, 0.0), False)):
+        assert signed_sv_sum(tuple(map(tuple, _matrix(sv, mirrored, rng)))) is None  # type: ignore[arg-type]
+    assert signed_sv_sum(((0.0,) * 3,) * 3) is None and signed_sv_sum(((math.nan, 0.0, 0.0),) * 3) is None
+
+
+def _reference_geometry(lm: np.ndarray, wh: tuple[int, int], cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """MediaPipe's five steps written out on the points with numpy's SVD (transform (4, 4), metric face (P, 3))."""
+    m = geometry_model()
+    w_k, src = m.basis_weights, m.canonical_cm[m.basis_ids]
+    k = 1.0 / cam.focal_length_px(wh[1])  # near = 1
+    near = (lm - np.array([wh[0] / 2, wh[1] / 2, 0.0])) * np.array([k, -k, k])
+    offset = near[:NUM_MESH, 2].mean()
+
+    def fit(dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        a_mean, b_mean = w_k @ src, w_k @ dst
+        cov = (w_k[:, None] * (dst - b_mean)).T @ (src - a_mean)
+        total, _, rot = _svd_reference(cov)
+        scale = total / float(w_k @ ((src - a_mean) ** 2).sum(axis=1))
+        return scale, rot, b_mean - scale * rot @ a_mean
+
+    def unproject(pts: np.ndarray, scale: float) -> np.ndarray:
+        depth = (pts[:, 2] - offset + 1.0) / scale
+        return np.stack([pts[:, 0] * depth, pts[:, 1] * depth, -depth], axis=1)
+
+    basis = near[m.basis_ids]
+    s1 = fit(basis * np.array([1.0, 1.0, -1.0]))[0]
+    s2 = fit(unproject(basis, s1))[0]
+    scale, rot, t = fit(unproject(basis, s1 * s2))
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = scale * rot, t
+    return transform, (unproject(near, s1 * s2) - t) @ rot / scale
+
+
+def test_the_fast_fit_equals_mediapipes_steps_written_out_with_the_svd() -> None:
+    """300 random faces (poses, places, noise, lenses), also mirrored (handedness flipped: the reflection fix),
+    nearly flat (depth x 1e-3) and squashed to a thin band (height x 0.03): transform and metric face agree
+    with the step-by-step SVD solve to 1e-9 (cm; the rotation part to 1e-11), one at a time and batched."""
+    rng = np.random.default_rng(21)
+    faces, cams = [], []
+    for i in range(300):
+        cam = Camera(focal_px=float(rng.uniform(500.0, 3000.0))) if i % 3 == 0 else Camera()
+        rot = rotation_from_angles(rng.uniform(-70, 70), rng.uniform(-40, 40), rng.uniform(-40, 40))
+        t = _place(rng.uniform(-0.5, 0.5) * W / 2, rng.uniform(-0.5, 0.5) * H / 2, rng.uniform(50, 120), cam)
+        lm = project_face(rot, t, (W, H), cam) + rng.normal(0.0, rng.uniform(0.0, 3.0), (NUM_MESH, 3))
+        kind = i % 5
+        if kind == 1:
+            lm[:, 0] = W - lm[:, 0]  # mirrored image
+        elif kind == 2:
+            lm[:, 2] *= 1e-3
+        elif kind == 3:
+            lm[:, 1] = H / 2 + 0.03 * (lm[:, 1] - H / 2)
+        faces.append(np.vstack([lm, lm[:10]]))
+        cams.append(cam)
+    for lm, cam in zip(faces, cams, strict=True):
+        got = face_geometry(lm, (W, H), cam)
+        assert got.reasons == (None,)
+        want_t, want_m = _reference_geometry(lm, (W, H), cam)
+        np.testing.assert_allclose(got.transform[0, :3, :3], want_t[:3, :3], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(got.transform[0], want_t, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got.metric_cm[0], want_m, rtol=0, atol=1e-9)
+        y, p, r = pose_angles_deg(want_t[None, :3, :3])
+        assert (got.yaw_deg[0], got.pitch_deg[0], got.roll_deg[0]) == pytest.approx((y[0], p[0], r[0]), abs=1e-9)
+    default = [i for i, c in enumerate(cams) if c == Camera()]
+    one = [face_geometry(faces[i], (W, H)) for i in default]
+    batch = face_geometry(np.stack([faces[i] for i in default]), (W, H))
+    np.testing.assert_array_equal(batch.transform, np.concatenate([g.transform for g in one]))
+    np.testing.assert_array_equal(batch.metric_cm, np.concatenate([g.metric_cm for g in one]))
