@@ -202,7 +202,8 @@ def signed_sv_sum(m: Rows3) -> tuple[float, float] | None:
     (q = tr A / 3, p^2 = tr (A - q)^2 / 6, r = det(A - q) / 2 p^3, l1 = q + 2 p cos(acos(r) / 3)); s1 = sqrt l1;
     and as l2 + l3 = tr A - l1 and s1 s2 s3' = det m (s3' = sign(det m) s3), (s2 + s3')^2 = tr A - l1 + 2 det m / s1.
     The sum is stationary in l1 where s1 = s2 (where the cubic's root is least accurate), so it keeps full
-    precision; s2^2 is the larger root of t^2 - (tr A - l1) t + (det m)^2 / l1."""
+    precision; s2^2 is the larger root of t^2 - (tr A - l1) t + (det m)^2 / l1 (s2 / s1 to ~1e-8 where s1 = s2,
+    enough for the ``MIN_CONDITIONING`` test it serves)."""
     det = _det3(m)
     (a00, a01, a02), (_, a11, a12), (_, _, a22) = _gram3(m)
     tr = a00 + a11 + a22
@@ -359,22 +360,19 @@ def face_geometry(
         _fit_face(moments[j], cam.near_per_px(sizes[i][1]), sizes[i], sums[i][2] / NUM_MESH, model)
         for j, i in enumerate(idx)
     ]
-    coeffs = np.array([f[1] if f is not None else _NAN_COEFFS for f in fits])
-    metric = _metric_cm(sel_t, coeffs)
-    finite = np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2))).tolist()
-    good = [f is not None and ok for f, ok in zip(fits, finite, strict=True)]
-    if all(good) and every:
-        transform = np.array([f[0] for f in fits if f is not None])
-        angles = np.array([f[2] for f in fits if f is not None]).T
+    packed = np.array([_NAN_FIT if f is None else f for f in fits])  # (M, 34): transform, angles, coefficients
+    transform, angles = packed[:, :16].reshape(-1, 4, 4), packed[:, 16:19].T
+    metric = _metric_cm(sel_t, packed[:, 19:].reshape(-1, 5, 3))
+    good = np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2))).tolist()  # a failed fit's coefficients are NaN
+    if every and all(good):
         return FaceGeometry(transform, angles[0], angles[1], angles[2], metric, tuple(reasons))
     out = _nan_geometry(n, lm.shape[1], tuple(reasons))
     for j, i in enumerate(idx):
-        fit = fits[j]
-        if fit is None or not good[j]:
+        if not good[j]:
             reasons[i] = "degenerate landmarks"
             continue
-        out.transform[i], out.metric_cm[i] = fit[0], metric[j]
-        out.yaw_deg[i], out.pitch_deg[i], out.roll_deg[i] = fit[2]
+        out.transform[i], out.metric_cm[i] = transform[j], metric[j]
+        out.yaw_deg[i], out.pitch_deg[i], out.roll_deg[i] = angles[:, j]
     return replace(out, reasons=tuple(reasons))
 
 
@@ -385,16 +383,15 @@ def _nan_geometry(n: int, p: int, reasons: tuple[str | None, ...]) -> FaceGeomet
     )
 
 
-_NAN_COEFFS = ((math.nan,) * 3,) * 5
-Fit = tuple[list[list[float]], tuple[tuple[float, ...], ...], tuple[float, float, float]]
+_NAN_FIT = (math.nan,) * 34
 
 
 def _fit_face(
     moments: list[list[float]], near_per_px: float, size: list[float], z_mean_px: float, model: GeometryModel
-) -> Fit | None:
+) -> tuple[float, ...] | None:
     """MediaPipe's steps for one face, from the ``moments`` (5, 4) of its basis: the sums over the basis of
-    (x, y, z, x z, y z) px times (w (a - a_mean), w); None where the fit is degenerate. Returns the transform
-    (4, 4), the coefficients of :func:`_metric_cm` (5, 3) and (yaw, pitch, roll) deg.
+    (x, y, z, x z, y z) px times (w (a - a_mean), w); None where the fit is degenerate. Returns 34 numbers: the
+    transform (4, 4, row by row), (yaw, pitch, roll) deg and the coefficients of :func:`_metric_cm` (5, 3).
 
     On the near plane a basis point is n = k (x - w/2, h/2 - y, z) (k = ``near_per_px``); MediaPipe's targets are
     linear in those, so their cross-covariances and means come from the moments:
@@ -430,25 +427,29 @@ def _fit_face(
     tx = mx[3] / s2 - scale * (r00 * a0 + r01 * a1 + r02 * a2)
     ty = my[3] / s2 - scale * (r10 * a0 + r11 * a1 + r12 * a2)
     tz = mz[3] / s2 - scale * (r20 * a0 + r21 * a1 + r22 * a2)
-    transform = [
-        [scale * r00, scale * r01, scale * r02, tx],
-        [scale * r10, scale * r11, scale * r12, ty],
-        [scale * r20, scale * r21, scale * r22, tz],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
-    if not (scale > _EPS and math.isfinite(sum(transform[0]) + sum(transform[1]) + sum(transform[2]))):
+    transform = (
+        (scale * r00, scale * r01, scale * r02, tx,
+         scale * r10, scale * r11, scale * r12, ty,
+         scale * r20, scale * r21, scale * r22, tz,
+         0.0, 0.0, 0.0, 1.0)
+    )  # fmt: skip
+    if not (scale > _EPS and math.isfinite(sum(transform))):
         return None
     # metric = (b - t) R / s (row vectors): rows of Q = R / s, per point (z a + b) (x A_x + y A_y + a0) - t Q
     q0, q1, q2 = ([v / scale for v in r] for r in rot)
     inv_depth = 1.0 / (s1 * s2 * NEAR)
     coeffs = (
-        (k * q0[0], k * q0[1], k * q0[2]),
-        (-k * q1[0], -k * q1[1], -k * q1[2]),
-        tuple(k * (cy * q1[j] - cx * q0[j]) - NEAR * q2[j] for j in range(3)),
-        tuple(-(tx * q0[j] + ty * q1[j] + tz * q2[j]) for j in range(3)),
-        (k * inv_depth, c * inv_depth, 0.0),
-    )
-    return transform, coeffs, _pose_angles_one_deg(rot)
+        k * q0[0], k * q0[1], k * q0[2],
+        -k * q1[0], -k * q1[1], -k * q1[2],
+        k * (cy * q1[0] - cx * q0[0]) - NEAR * q2[0],
+        k * (cy * q1[1] - cx * q0[1]) - NEAR * q2[1],
+        k * (cy * q1[2] - cx * q0[2]) - NEAR * q2[2],
+        -(tx * q0[0] + ty * q1[0] + tz * q2[0]),
+        -(tx * q0[1] + ty * q1[1] + tz * q2[1]),
+        -(tx * q0[2] + ty * q1[2] + tz * q2[2]),
+        k * inv_depth, c * inv_depth, 0.0,
+    )  # fmt: skip
+    return transform + _pose_angles_one_deg(rot) + coeffs
 
 
 def _metric_cm(lm_t: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
