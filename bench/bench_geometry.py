@@ -6,6 +6,7 @@ faces (the canonical model at random poses, 1 px noise, 1280x720). ``python -m b
 from __future__ import annotations
 
 import os
+import platform
 import time
 
 import numpy as np
@@ -26,6 +27,17 @@ def _faces(n: int) -> np.ndarray:
         lm = np.vstack([lm, lm[:10]])  # 478 rows, as the attention mesh gives
         out.append(lm + rng.normal(0.0, 1.0, lm.shape))
     return np.asarray(out)
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main() -> int:
@@ -50,6 +62,7 @@ def main() -> int:
         old.append((t2 - t1) / len(faces))
         batched.append((t3 - t2) / len(faces))
     g, o, b = (float(np.median(x)) * 1e6 for x in (one, old, batched))
+    print(f"cpu: {_cpu_name()}, load average {os.getloadavg()[0]:.2f} (read the ratio to the old estimate under load)")
     print(f"faces: {len(faces)} x {rounds} rounds, interleaved (median of the rounds, us per face)")
     print(
         f"face geometry, one face per call:  {g:8.1f} us  (goal < {GOAL_US:.0f} us: "

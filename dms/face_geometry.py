@@ -41,6 +41,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -264,7 +265,8 @@ def _solve(m: Rows3, rotation: bool) -> tuple[float, float, Rows3 | None]:
     cov = np.asarray(m, dtype=np.float64)[None]
     if not np.isfinite(cov).all():
         return math.nan, math.nan, None
-    total, ratio, rot = _svd_solve(cov)
+    with np.errstate(all="ignore"):
+        total, ratio, rot = _svd_solve(cov)
     r = rot[0].tolist()
     return float(total[0]), float(ratio[0]), ((r[0][0], r[0][1], r[0][2]), (r[1][0], r[1][1], r[1][2]),
                                               (r[2][0], r[2][1], r[2][2]))  # fmt: skip
@@ -292,7 +294,7 @@ def _input_reason(
         return "landmarks not finite"
     if not max((hi[0] - lo[0]) / wh[0], (hi[1] - lo[1]) / wh[1]) > TOO_COMPACT:
         return "landmarks too compact"
-    if min(lo) < 0.0 or hi[0] > wh[0] or hi[1] > wh[1]:
+    if lo[0] < 0.0 or lo[1] < 0.0 or hi[0] > wh[0] or hi[1] > wh[1]:
         b = lm[i, model.basis_ids, :2]
         if float(((b < 0.0) | (b > np.asarray(wh))).any(axis=1) @ model.basis_weights) > MAX_OUTSIDE_WEIGHT:
             return "face mostly outside the frame"
@@ -337,33 +339,41 @@ def face_geometry(
         lm = lm[None]
     n = lm.shape[0] if lm.ndim == 3 else 1
     wh = np.asarray(frame_wh, dtype=np.float64).reshape(-1, 2)
-    if wh.shape[0] == 1 and n > 1:
-        wh = np.repeat(wh, n, axis=0)
-    if lm.ndim != 3 or lm.shape[1] < NUM_MESH or lm.shape[2] < 3 or wh.shape[0] != n:
+    sizes: list[list[float]] = wh.tolist() * n if wh.shape[0] == 1 else wh.tolist()
+    if lm.ndim != 3 or lm.shape[1] < NUM_MESH or lm.shape[2] < 3 or len(sizes) != n:
         return _nan_geometry(n, 0, (f"landmarks must be (N, >= {NUM_MESH}, 3), got {lm.shape}",) * n)
     lm = lm[:, :, :3]
     lm_t = np.ascontiguousarray(lm.transpose(0, 2, 1))  # (N, 3, P): reductions over the points run contiguous
     mesh = lm_t[:, :, :NUM_MESH]
-    sums, lo, hi = mesh.sum(axis=2).tolist(), mesh[:, :2].min(axis=2).tolist(), mesh[:, :2].max(axis=2).tolist()
-    sizes: list[list[float]] = wh.tolist()
+    sums, lo, hi = mesh.sum(axis=2).tolist(), mesh.min(axis=2).tolist(), mesh.max(axis=2).tolist()
     reasons = [_input_reason(lm, i, sums[i], lo[i], hi[i], sizes[i], model) for i in range(n)]
     idx = [i for i, r in enumerate(reasons) if r is None]
     if not idx:
         return _nan_geometry(n, lm.shape[1], tuple(reasons))
     every = len(idx) == n
     sel_t = lm_t if every else lm_t[idx]
-    feats = np.empty((len(idx), 5, model.basis_ids.size))  # x, y, z, x z, y z px of the basis
-    feats[:, :3] = sel_t.take(model.basis_ids, axis=2)
-    np.multiply(feats[:, :2], feats[:, 2:3], out=feats[:, 3:])
-    moments = (feats @ model.moments).tolist()
+    bounded = all(max(-min(lo[i]), *hi[i]) < _BOUND for i in idx)  # no product of two px values can overflow
+    with nullcontext() if bounded else np.errstate(all="ignore"):
+        feats = np.empty((len(idx), 5, model.basis_ids.size))  # x, y, z, x z, y z px of the basis
+        feats[:, :3] = sel_t.take(model.basis_ids, axis=2)
+        np.multiply(feats[:, :2], feats[:, 2:3], out=feats[:, 3:])
+        moments = (feats @ model.moments).tolist()
     fits = [
         _fit_face(moments[j], cam.near_per_px(sizes[i][1]), sizes[i], sums[i][2] / NUM_MESH, model)
         for j, i in enumerate(idx)
     ]
-    packed = np.array([_NAN_FIT if f is None else f for f in fits])  # (M, 34): transform, angles, coefficients
+    packed = np.array([_NAN_FIT if f is None else f for f in fits])  # (M, 37): transform, angles, coefficients
     transform, angles = packed[:, :16].reshape(-1, 4, 4), packed[:, 16:19].T
-    metric = _metric_cm(sel_t, packed[:, 19:].reshape(-1, 5, 3))
-    good = np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2))).tolist()  # a failed fit's coefficients are NaN
+    coeffs = packed[:, 19:].reshape(-1, 6, 3)
+    # the metric face is finite where the fit is and no product in it can overflow (the mesh's px and the
+    # coefficients below 1e100 in size); else it is looked at (a failed fit's coefficients are NaN)
+    good = [f is not None and all(abs(v) < _BOUND for v in f[19:]) for f in fits]
+    if bounded and all(good):
+        metric = _metric_cm(sel_t, coeffs)
+    else:
+        with np.errstate(all="ignore"):
+            metric = _metric_cm(sel_t, coeffs)
+            good = np.isfinite(metric[:, :NUM_MESH].sum(axis=(1, 2))).tolist()
     if every and all(good):
         return FaceGeometry(transform, angles[0], angles[1], angles[2], metric, tuple(reasons))
     out = _nan_geometry(n, lm.shape[1], tuple(reasons))
@@ -383,15 +393,16 @@ def _nan_geometry(n: int, p: int, reasons: tuple[str | None, ...]) -> FaceGeomet
     )
 
 
-_NAN_FIT = (math.nan,) * 34
+_NAN_FIT = (math.nan,) * 37
+_BOUND = 1e100  # |value| below which a sum of six products of two such values cannot overflow
 
 
 def _fit_face(
     moments: list[list[float]], near_per_px: float, size: list[float], z_mean_px: float, model: GeometryModel
 ) -> tuple[float, ...] | None:
     """MediaPipe's steps for one face, from the ``moments`` (5, 4) of its basis: the sums over the basis of
-    (x, y, z, x z, y z) px times (w (a - a_mean), w); None where the fit is degenerate. Returns 34 numbers: the
-    transform (4, 4, row by row), (yaw, pitch, roll) deg and the coefficients of :func:`_metric_cm` (5, 3).
+    (x, y, z, x z, y z) px times (w (a - a_mean), w); None where the fit is degenerate. Returns 37 numbers: the
+    transform (4, 4, row by row), (yaw, pitch, roll) deg and the coefficients of :func:`_metric_cm` (6, 3).
 
     On the near plane a basis point is n = k (x - w/2, h/2 - y, z) (k = ``near_per_px``); MediaPipe's targets are
     linear in those, so their cross-covariances and means come from the moments:
@@ -438,16 +449,17 @@ def _fit_face(
     # metric = (b - t) R / s (row vectors): rows of Q = R / s, per point (z a + b) (x A_x + y A_y + a0) - t Q
     q0, q1, q2 = ([v / scale for v in r] for r in rot)
     inv_depth = 1.0 / (s1 * s2 * NEAR)
+    al, be = k * inv_depth, c * inv_depth  # the depth factor d = al z + be
+    ax, ay = (k * q0[0], k * q0[1], k * q0[2]), (-k * q1[0], -k * q1[1], -k * q1[2])
+    ac = [k * (cy * q1[j] - cx * q0[j]) - NEAR * q2[j] for j in range(3)]
+    b0 = [be * ac[j] - (tx * q0[j] + ty * q1[j] + tz * q2[j]) for j in range(3)]
     coeffs = (
-        k * q0[0], k * q0[1], k * q0[2],
-        -k * q1[0], -k * q1[1], -k * q1[2],
-        k * (cy * q1[0] - cx * q0[0]) - NEAR * q2[0],
-        k * (cy * q1[1] - cx * q0[1]) - NEAR * q2[1],
-        k * (cy * q1[2] - cx * q0[2]) - NEAR * q2[2],
-        -(tx * q0[0] + ty * q1[0] + tz * q2[0]),
-        -(tx * q0[1] + ty * q1[1] + tz * q2[1]),
-        -(tx * q0[2] + ty * q1[2] + tz * q2[2]),
-        k * inv_depth, c * inv_depth, 0.0,
+        al * ax[0], al * ax[1], al * ax[2],
+        al * ay[0], al * ay[1], al * ay[2],
+        be * ax[0], be * ax[1], be * ax[2],
+        be * ay[0], be * ay[1], be * ay[2],
+        al * ac[0], al * ac[1], al * ac[2],
+        b0[0], b0[1], b0[2],
     )  # fmt: skip
     return transform + _pose_angles_one_deg(rot) + coeffs
 
@@ -455,14 +467,13 @@ def _fit_face(
 def _metric_cm(lm_t: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     """The landmarks (M, P, 3) in the canonical frame, cm, from their px ``lm_t`` (M, 3, P): the last pass's
     target b = (n_z + c)/(s1 s2 near) (n_x, n_y, -near) taken back by (b - t) R / s, which per point is
-    d (x A_x + y A_y + a0) - t R / s with d = a z + b, i.e. the product (d x, d y, d, 1) @ ``coeffs`` (M, 5, 3)
-    rows (A_x, A_y, a0, -t R / s), the last row being (a, b, 0)."""
-    v = np.ones((lm_t.shape[0], 4, lm_t.shape[2]))
-    d = v[:, 2]
-    np.multiply(lm_t[:, 2], coeffs[:, 4, 0:1], out=d)
-    d += coeffs[:, 4, 1:2]
-    np.multiply(lm_t[:, 0:2], d[:, None], out=v[:, 0:2])
-    out: np.ndarray = np.swapaxes(v, 1, 2) @ coeffs[:, 0:4]
+    d (x A_x + y A_y + a0) - t R / s with d = al z + be, i.e. (x z, y z, x, y, z, 1) @ ``coeffs`` (M, 6, 3)."""
+    m, _, p = lm_t.shape
+    u = np.empty((m, 6, p))
+    np.multiply(lm_t[:, 0:2], lm_t[:, 2:3], out=u[:, 0:2])
+    u[:, 2:5] = lm_t
+    u[:, 5] = 1.0
+    out: np.ndarray = np.swapaxes(u, 1, 2) @ coeffs
     return out
 
 

@@ -8,6 +8,7 @@ noise; the fit must give the angles back.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -326,3 +327,17 @@ def test_the_fast_fit_equals_mediapipes_steps_written_out_with_the_svd() -> None
     batch = face_geometry(np.stack([faces[i] for i in default]), (W, H))
     np.testing.assert_array_equal(batch.transform, np.concatenate([g.transform for g in one]))
     np.testing.assert_array_equal(batch.metric_cm, np.concatenate([g.metric_cm for g in one]))
+
+
+def test_absurd_magnitudes_give_a_reason_not_an_overflowing_face() -> None:
+    """One mesh point at 1e200 px (x and depth): the metric face would overflow, so the face is degenerate, NaN,
+    with no numpy warning; the same face scaled by 1e150 with its frame is still fitted (the fit is scale-free)."""
+    good = project_face(rotation_from_angles(10.0, 0.0, 0.0), _place(0, 0, 60), (W, H))
+    far = good.copy()
+    far[5] = (1e200, 300.0, 1e200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        g = face_geometry(far, (W, H))
+        big = face_geometry(good * 1e150, (W * 1e150, H * 1e150))
+    assert g.reasons == ("degenerate landmarks",) and np.isnan(g.metric_cm).all() and np.isnan(g.yaw_deg).all()
+    assert big.reasons == (None,) and big.yaw_deg[0] == pytest.approx(10.0, abs=1e-9)
