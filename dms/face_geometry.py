@@ -367,7 +367,7 @@ def face_geometry(
     coeffs = packed[:, 19:].reshape(-1, 6, 3)
     # the metric face is finite where the fit is and no product in it can overflow (the mesh's px and the
     # coefficients below 1e100 in size); else it is looked at (a failed fit's coefficients are NaN)
-    good = [f is not None and all(abs(v) < _BOUND for v in f[19:]) for f in fits]
+    good = [f is not None and _bounded(f[19:]) for f in fits]
     if bounded and all(good):
         metric = _metric_cm(sel_t, coeffs)
     else:
@@ -462,6 +462,11 @@ def _fit_face(
         b0[0], b0[1], b0[2],
     )  # fmt: skip
     return transform + _pose_angles_one_deg(rot) + coeffs
+
+
+def _bounded(values: Sequence[float]) -> bool:
+    """All ``values`` finite and below ``_BOUND`` in size (a NaN makes the sum NaN)."""
+    return math.isfinite(sum(values)) and -_BOUND < min(values) and max(values) < _BOUND
 
 
 def _metric_cm(lm_t: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
