@@ -1,7 +1,9 @@
 """Cost of the head-pose fit (dms/face_geometry.py, MediaPipe's face geometry in numpy) per face, on one core
 (goal: under 100 us per face per frame), interleaved with the four-point estimate it replaced
 (dms.features.head_pose_deg) and with the fit batched over 16 faces (the batched face stage). Synthetic 478-point
-faces (the canonical model at random poses, 1 px noise, 1280x720). ``python -m bench geometry``."""
+faces (the canonical model at random poses, 1 px noise, 1280x720). ``taskset -c 1 python -m bench geometry``; medians
+of interleaved rounds, with the best round and the load average (on a shared machine read the ratio to the old
+estimate)."""
 
 from __future__ import annotations
 
@@ -62,6 +64,7 @@ def main() -> int:
         old.append((t2 - t1) / len(faces))
         batched.append((t3 - t2) / len(faces))
     g, o, b = (float(np.median(x)) * 1e6 for x in (one, old, batched))
+    g_best, o_best, b_best = (min(x) * 1e6 for x in (one, old, batched))
     print(f"cpu: {_cpu_name()}, load average {os.getloadavg()[0]:.2f} (read the ratio to the old estimate under load)")
     print(f"faces: {len(faces)} x {rounds} rounds, interleaved (median of the rounds, us per face)")
     print(
@@ -70,6 +73,7 @@ def main() -> int:
     )
     print(f"face geometry, 16 faces per call:  {b:8.1f} us")
     print(f"four-point estimate (old):         {o:8.1f} us  (geometry / old = {g / o:.2f}x)")
+    print(f"best round (least disturbed by other load): {g_best:.1f} / {b_best:.1f} / {o_best:.1f} us")
     return 0
 
 

@@ -416,8 +416,13 @@ def _fit_face(
     fx = (k * (px[0] - cx * w0), k * (px[1] - cx * w1), k * (px[2] - cx * w2), k * (px[3] - cx))
     fy = (-k * (py[0] - cy * w0), -k * (py[1] - cy * w1), -k * (py[2] - cy * w2), -k * (py[3] - cy))
     fz = (k * pz[0], k * pz[1], k * pz[2], k * pz[3])
-    fxz = [kk * (pxz[j] - cx * pz[j]) for j in range(4)]
-    fyz = [-kk * (pyz[j] - cy * pz[j]) for j in range(4)]
+    fxz = (
+        kk * (pxz[0] - cx * pz[0]), kk * (pxz[1] - cx * pz[1]), kk * (pxz[2] - cx * pz[2]), kk * (pxz[3] - cx * pz[3])
+    )
+    kk = -kk
+    fyz = (
+        kk * (pyz[0] - cy * pz[0]), kk * (pyz[1] - cy * pz[1]), kk * (pyz[2] - cy * pz[2]), kk * (pyz[3] - cy * pz[3])
+    )
     spread = model.src_spread
     s1 = _solve(((fx[0], fx[1], fx[2]), (fy[0], fy[1], fy[2]), (-fz[0], -fz[1], -fz[2])), rotation=False)[0]
     s1 /= spread
@@ -447,12 +452,23 @@ def _fit_face(
     if not (scale > _EPS and math.isfinite(sum(transform))):
         return None
     # metric = (b - t) R / s (row vectors): rows of Q = R / s, per point (z a + b) (x A_x + y A_y + a0) - t Q
-    q0, q1, q2 = ([v / scale for v in r] for r in rot)
+    inv_s = 1.0 / scale
+    q0 = (r00 * inv_s, r01 * inv_s, r02 * inv_s)
+    q1 = (r10 * inv_s, r11 * inv_s, r12 * inv_s)
+    q2 = (r20 * inv_s, r21 * inv_s, r22 * inv_s)
     inv_depth = 1.0 / (s1 * s2 * NEAR)
     al, be = k * inv_depth, c * inv_depth  # the depth factor d = al z + be
     ax, ay = (k * q0[0], k * q0[1], k * q0[2]), (-k * q1[0], -k * q1[1], -k * q1[2])
-    ac = [k * (cy * q1[j] - cx * q0[j]) - NEAR * q2[j] for j in range(3)]
-    b0 = [be * ac[j] - (tx * q0[j] + ty * q1[j] + tz * q2[j]) for j in range(3)]
+    ac = (
+        k * (cy * q1[0] - cx * q0[0]) - NEAR * q2[0],
+        k * (cy * q1[1] - cx * q0[1]) - NEAR * q2[1],
+        k * (cy * q1[2] - cx * q0[2]) - NEAR * q2[2],
+    )
+    b0 = (
+        be * ac[0] - (tx * q0[0] + ty * q1[0] + tz * q2[0]),
+        be * ac[1] - (tx * q0[1] + ty * q1[1] + tz * q2[1]),
+        be * ac[2] - (tx * q0[2] + ty * q1[2] + tz * q2[2]),
+    )
     coeffs = (
         al * ax[0], al * ax[1], al * ax[2],
         al * ay[0], al * ay[1], al * ay[2],
