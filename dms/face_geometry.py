@@ -19,7 +19,7 @@ the final metric landmarks use ``s1 s2``, and the last Procrustes solve gives th
 ``sum_i w_i |s R a_i + t - b_i|^2`` over a rotation R (det +1), a scale s and a translation t, with the weighted
 centroids, the SVD of the weighted cross-covariance and the reflection fix (Umeyama / Akca).
 
-Cost (one core, about 80 us per face for one face per call, ``python -m bench geometry``): every target is linear in
+Cost (one core, under 100 us per face called one at a time, ``python -m bench geometry``): every target is linear in
 the near-plane basis points, so the three passes need only the basis's moments (one product over its 33 points)
 and two 3x3 solves (pass 3's cross-covariance is pass 2's divided by s2), done on Python floats in closed form
 (:func:`signed_sv_sum`, :func:`closed_rotation`; LAPACK's SVD where that form would lose digits); the 478-point
