@@ -23,7 +23,7 @@ from typing import Any
 
 from bridge.schema import ControlStateMsg
 from control.infra.atomic import commit, temp_path_for
-from control.infra.outputs import OutputWriteError, describe_os_error
+from control.infra.outputs import OutputWriteError, count_complete_rows, describe_os_error
 
 log = logging.getLogger("hmvfas.controller")
 
@@ -52,15 +52,6 @@ def trace_csv(rows: Sequence[ControlStateMsg]) -> str:
     for r in rows:
         w.writerow(trace_row(r, names))
     return buf.getvalue()
-
-
-def _complete_rows(path: Path) -> int:
-    """Complete data rows in a trace file (newline-terminated lines after the header), read in chunks."""
-    lines = 0
-    with path.open("rb") as fh:
-        while chunk := fh.read(1 << 20):
-            lines += chunk.count(b"\n")
-    return max(lines - 1, 0)
 
 
 class TraceWriter:
@@ -120,7 +111,7 @@ class TraceWriter:
                 return self.path
             except OSError as exc:
                 self.error = exc
-        kept = f"{_complete_rows(self.work)} rows kept in {self.work}" if self.work.exists() else "no rows kept"
+        kept = f"{count_complete_rows(self.work)} rows kept in {self.work}" if self.work.exists() else "no rows kept"
         raise OutputWriteError(f"cannot write {self.path}: {describe_os_error(self.error)} ({kept})")
 
     def discard(self) -> None:

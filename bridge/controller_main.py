@@ -15,9 +15,7 @@ import json
 import logging
 import math
 import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
@@ -30,6 +28,7 @@ from bridge.control_trace import TraceWriter, trace_csv
 from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
+from bridge.process import StopSignals
 from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
@@ -197,16 +196,8 @@ def main_control(args: argparse.Namespace) -> int:
     loop = _build_loop(args.scenario, args.controller, args.config, args.duration)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
-    stop = threading.Event()
-    stopped_by: list[str] = []  # the signal that stopped the run (its summary's stopped_by)
-
-    def _stop(signum: int, frame: object) -> None:
-        if not stopped_by:
-            stopped_by.append(signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
+    signals = StopSignals().install()  # signals.by: the signal that stopped the run (its summary's stopped_by)
+    stop = signals.event
     if args.rt_priority:
         _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
     writer = TraceWriter(args.out / TRACE_CSV, loop.gain_names)
@@ -230,13 +221,7 @@ def main_control(args: argparse.Namespace) -> int:
             stack.callback(pub.close)
             publish = pub
         check_parent(args.exit_with_parent)
-
-        def _parent_gone() -> None:
-            if not stopped_by:
-                stopped_by.append("parent_gone")
-            stop.set()
-
-        watch_parent(args.exit_with_parent, _parent_gone)
+        watch_parent(args.exit_with_parent, lambda: signals.stop("parent_gone"))
         log.info(
             "session %s; waiting up to %.0f s for the first valid estimate",
             describe_endpoints(build_config(zsettings)),
@@ -269,9 +254,9 @@ def main_control(args: argparse.Namespace) -> int:
     info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
     summary = _summary(info, loop, result, dt)
     # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
-    summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
+    summary["stopped_by"] = signals.by or ("collision" if result.collided else None)
     rc = _write_results(args.out, summary, writer)
-    return 143 if rc == 130 and stopped_by == ["SIGTERM"] else rc
+    return 143 if rc == 130 and signals.by == "SIGTERM" else rc
 
 
 TRACE_CSV = "control_trace.csv"

@@ -27,8 +27,8 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any, Literal, Protocol
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -38,8 +38,8 @@ from bridge.schema import ControlStateMsg
 from control.csvio import ReactionTrace
 from control.infra.histogram import LogHistogram
 from control.replay import replay_schedule, step_conditions
-from control.response import ModeChange
-from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, Mode, gain_names
+from control.types import FAILSAFE, NORMAL, ControlState, DriverCondition, Mode, ModeChange, gain_names
+from control.watchdog import Watchdog
 
 log = logging.getLogger("hmvfas.controller")
 
@@ -58,20 +58,6 @@ class StepLoop(Protocol):
     def last_transition(self) -> ModeChange | None:
         """The loop's mode change at its last step (its reason names why, also for a change back to normal)."""
         ...
-
-
-class WatchdogLike(Protocol):
-    """control.watchdog.Watchdog."""
-
-    stale_limit_s: float
-
-    def evaluate(
-        self,
-        now_s: float,
-        last_valid_estimate_time_s: float | None,
-        reaction_time_s: float | None,
-        vision_alive: bool,
-    ) -> tuple[Mode, str | None]: ...
 
 
 class StepLogger(Protocol):
@@ -131,14 +117,27 @@ def to_message(
 
 
 @dataclass(frozen=True)
-class Transition:
+class StepModeChange:
+    """A mode change of the step driver: the control record (``change.t_s`` is sim time) and where in the run
+    it happened."""
+
     step: int
-    sim_time_s: float
     wall_time_s: float
     clock_s: float  # the driver's clock (time.monotonic() live, simulated time in replay), s
-    from_mode: Mode | Literal["start"]
-    to_mode: Mode
-    reason: str | None
+    change: ModeChange
+
+    def as_dict(self) -> dict[str, Any]:
+        """The summary's row: step, sim_time_s, wall_time_s, clock_s, from_mode, to_mode, reason."""
+        c = self.change
+        return {
+            "step": self.step,
+            "sim_time_s": c.t_s,
+            "wall_time_s": self.wall_time_s,
+            "clock_s": self.clock_s,
+            "from_mode": c.from_mode,
+            "to_mode": c.to_mode,
+            "reason": c.reason,
+        }
 
 
 @dataclass
@@ -146,7 +145,7 @@ class RunResult:
     """Everything one controller run produced, in bounded memory: counters and a lateness histogram; the rows
     themselves go to the driver's ``sink`` as they are made (e.g. :class:`bridge.control_trace.TraceWriter`)."""
 
-    transitions: list[Transition] = field(default_factory=list)
+    transitions: list[StepModeChange] = field(default_factory=list)
     steps: int = 0
     steps_planned: int = 0
     failsafe_steps: int = 0
@@ -192,7 +191,7 @@ class RunResult:
             "start_lateness_max_s": late.max,
             "start_lateness_resolution": f"{late.rel:.0%} of the value or {late.floor_s * 1e6:g} us",
             "waited_for_vision_s": self.waited_for_vision_s,
-            "transitions": [asdict(t) for t in self.transitions],
+            "transitions": [t.as_dict() for t in self.transitions],
             "mode_steps": dict(self.mode_steps),
             "hazard_steps": self.hazard_steps,
             "warning_level_steps": dict(self.warning_level_steps),
@@ -206,7 +205,7 @@ class StepDriver:
     def __init__(
         self,
         loop: StepLoop,
-        watchdog: WatchdogLike,
+        watchdog: Watchdog,
         *,
         vehicle: str,
         logger: StepLogger | None = None,
@@ -264,9 +263,9 @@ class StepDriver:
             loop_change = self.loop.last_transition
             if why is None and loop_change is not None and loop_change.to_mode == mode:
                 why = loop_change.reason  # e.g. "driver responsive for 3 s", "estimate valid again"
-            tr = Transition(k, msg.sim_time_s, wall_time_s, clock_s, self._mode or "start", mode, why)
-            self.result.transitions.append(tr)
-            text = f"t={msg.sim_time_s:.2f} s: {tr.from_mode} -> {mode}" + (f" ({why})" if why else "")
+            change = ModeChange(msg.sim_time_s, self._mode or "start", mode, why)
+            self.result.transitions.append(StepModeChange(k, wall_time_s, clock_s, change))
+            text = f"t={msg.sim_time_s:.2f} s: {change.message}"
             log.log(logging.WARNING if mode != NORMAL else logging.INFO, text)
             if self.logger is not None:
                 self.logger.log_event(text, warn=mode != NORMAL, sim_time_s=msg.sim_time_s)

@@ -1,9 +1,11 @@
-"""What every child process of ``hmvfas run`` does the same way: follow its parent."""
+"""What the processes of ``hmvfas run`` do the same way: follow their parent, and stop on SIGINT/SIGTERM
+(:class:`StopSignals`: the controller and the router)."""
 
 from __future__ import annotations
 
 import logging
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -41,3 +43,27 @@ def watch_parent(pid: int | None, on_gone: Callable[[], None], period_s: float =
     thread = threading.Thread(target=run, name="parent-watch", daemon=True)
     thread.start()
     return thread
+
+
+class StopSignals:
+    """SIGINT and SIGTERM set ``event`` (a loop waiting on it stops; nothing is raised); ``by`` names the first
+    reason ("SIGINT", "SIGTERM", or what :meth:`stop` was given, e.g. "parent_gone"), None until one came."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.by: str | None = None
+
+    def install(self) -> StopSignals:
+        """Install the handler for SIGINT and SIGTERM (main thread only); returns self."""
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
+        return self
+
+    def stop(self, reason: str) -> None:
+        """Stop for ``reason`` (kept when it is the first)."""
+        if self.by is None:
+            self.by = reason
+        self.event.set()
+
+    def _on_signal(self, signum: int, frame: object) -> None:
+        self.stop(signal.Signals(signum).name)

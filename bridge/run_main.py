@@ -6,7 +6,6 @@ import argparse
 import json
 import signal
 import sys
-import threading
 import time
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field, fields
@@ -15,6 +14,7 @@ from typing import Any
 
 from bridge.errors import BridgeError
 from bridge.launcher import RunOutcome, RunPlan, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
+from bridge.process import StopSignals
 from bridge.recording.config import RecordingConfig
 from bridge.settings import RunSection, load_bridge_config
 from bridge.supervise import RestartPolicy
@@ -236,16 +236,7 @@ def main_router(args: argparse.Namespace) -> int:
     from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
 
     listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
-    stopped_by: list[str] = []
-    stop = threading.Event()
-
-    def _stop(signum: int, frame: object) -> None:
-        if not stopped_by:
-            stopped_by.append(signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    signals = StopSignals().install()
     auth = None if args.auth is None else load_credentials(args.auth)
     settings = ZenohSettings(mode="router", listen=listen, config_path=args.zenoh_config, auth=auth)
     cfg = build_config(settings)
@@ -253,9 +244,9 @@ def main_router(args: argparse.Namespace) -> int:
     session = open_session(settings)
     try:
         print(f"hmvfas router: {describe_endpoints(cfg)} (Ctrl-C to stop)", flush=True)
-        while not stop.wait(0.5):
+        while not signals.event.wait(0.5):
             pass
     finally:
         session.close()
-    print(f"hmvfas router: stopped ({stopped_by[0] if stopped_by else 'stopped'})", flush=True)
-    return 143 if stopped_by == ["SIGTERM"] else 130
+    print(f"hmvfas router: stopped ({signals.by or 'stopped'})", flush=True)
+    return 143 if signals.by == "SIGTERM" else 130

@@ -13,8 +13,8 @@ from control.errors import ControlError
 from control.lead import LeadProfile, eq62_lead
 from control.metrics import MetricsAccumulator, RunMetrics
 from control.params import ControlConfig
-from control.response import ModeChange, ResponseTracker, response_eta
-from control.types import HELD_STOP, MRM, ControlState, DriverCondition, gain_names
+from control.response import ResponseTracker, response_eta
+from control.types import HELD_STOP, MRM, ControlState, DriverCondition, ModeChange, gain_names
 
 
 class SharedControlLoop:

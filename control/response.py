@@ -36,7 +36,7 @@ import math
 from dataclasses import dataclass, replace
 
 from control.params import ResponseParams
-from control.types import FAILSAFE, HELD_STOP, MRM, NORMAL, DriverCondition, Mode
+from control.types import FAILSAFE, HELD_STOP, MRM, NORMAL, DriverCondition, Mode, ModeChange
 
 UNRESPONSIVE = "unresponsive driver"
 _EPS = 1e-9
@@ -154,21 +154,6 @@ def mrm_request(mode: Mode, previous_mps2: float, dt_s: float, p: ResponseParams
         return floor
     target = previous_mps2 - p.mrm_jerk_mps3 * dt_s
     return floor if target < floor else target
-
-
-@dataclass(frozen=True)
-class ModeChange:
-    """A change of the controller's mode at ``t_s`` (sim time) with its reason."""
-
-    t_s: float
-    from_mode: Mode
-    to_mode: Mode
-    reason: str | None
-
-    @property
-    def message(self) -> str:
-        text = f"{self.from_mode} -> {self.to_mode}"
-        return f"{text} ({self.reason})" if self.reason else text
 
 
 class ResponseTracker:

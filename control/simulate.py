@@ -17,9 +17,9 @@ from control.engine import Engine, StepOut, resolve_reaction
 from control.lead import LeadProfile
 from control.metrics import RunMetrics, compute
 from control.params import ControlConfig
-from control.response import ModeChange, ResponseTracker, response_eta
+from control.response import ResponseTracker, response_eta
 from control.scenarios import Scenario
-from control.types import FAILSAFE, HELD_STOP, MODES, MRM, NORMAL, Mode
+from control.types import FAILSAFE, HELD_STOP, MODES, MRM, NORMAL, Mode, ModeChange
 
 FIELDS = StepOut._fields
 

@@ -22,6 +22,24 @@ WARNING_LEVELS: tuple[WarningLevel, ...] = ("none", "pre_alert", "alert", "criti
 
 
 @dataclass(frozen=True)
+class ModeChange:
+    """A change of the controller's mode at ``t_s`` (sim time, or the watchdog's clock) with its reason; the one
+    record of a mode change (the watchdog, the response tracker and the bridge's step driver all keep these).
+    ``from_mode`` is "start" for a run's first mode."""
+
+    t_s: float
+    from_mode: Mode | Literal["start"]
+    to_mode: Mode
+    reason: str | None
+
+    @property
+    def message(self) -> str:
+        """"from -> to (reason)", or "from -> to" without a reason."""
+        text = f"{self.from_mode} -> {self.to_mode}"
+        return f"{text} ({self.reason})" if self.reason else text
+
+
+@dataclass(frozen=True)
 class DriverCondition:
     """What the controller knows of the driver beyond R: the driver states of one estimate (``driver_state``
     schema 2; a schema-1 source gives none, and the controller then acts on R alone, as the paper does).

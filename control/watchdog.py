@@ -6,10 +6,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from control.errors import ControlError
-from control.types import FAILSAFE, NORMAL, Mode
+from control.types import FAILSAFE, NORMAL, Mode, ModeChange
 
 
 def assess(
@@ -33,18 +32,11 @@ def assess(
     return NORMAL, None
 
 
-@dataclass(frozen=True)
-class Transition:
-    t_s: float
-    from_mode: Mode
-    to_mode: Mode
-    reason: str | None
-
-    @property
-    def message(self) -> str:
-        if self.to_mode == FAILSAFE:
-            return f"entered fail-safe: {self.reason}"
-        return "left fail-safe: estimate valid again"
+def describe(change: ModeChange) -> str:
+    """The watchdog's one line for a change: "entered fail-safe: <reason>" or "left fail-safe: ..."."""
+    if change.to_mode == FAILSAFE:
+        return f"entered fail-safe: {change.reason}"
+    return "left fail-safe: estimate valid again"
 
 
 class Watchdog:
@@ -56,8 +48,8 @@ class Watchdog:
         self.stale_limit_s = stale_limit_s
         self.mode: Mode = initial_mode
         self.reason: str | None = None
-        self.last_transition: Transition | None = None
-        self.transitions: list[Transition] = []
+        self.last_transition: ModeChange | None = None
+        self.transitions: list[ModeChange] = []
 
     def evaluate(
         self,
@@ -71,7 +63,7 @@ class Watchdog:
         )
         self.last_transition = None
         if mode != self.mode:
-            tr = Transition(now_s, self.mode, mode, reason)
+            tr = ModeChange(now_s, self.mode, mode, reason)
             self.last_transition = tr
             self.transitions.append(tr)
         self.mode, self.reason = mode, reason

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from control.infra.atomic import atomic_target, atomic_write, commit
-from control.infra.outputs import OutputWriteError, describe_os_error
+from control.infra.outputs import OutputWriteError, count_complete_rows, describe_os_error
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
@@ -149,15 +149,6 @@ class SummaryAccumulator:
         self.latency_ms.append(r.latency_ms)
 
 
-def _count_rows(path: Path) -> int:
-    """Complete data rows (newline-terminated lines after the header) of a CSV file, read in chunks."""
-    lines = 0
-    with path.open("rb") as fh:
-        while chunk := fh.read(1 << 20):
-            lines += chunk.count(b"\n")
-    return max(lines - 1, 0)
-
-
 def _cut_to_last_row(path: Path) -> int:
     """Truncate ``path`` after its last newline (a write cut short leaves half a row); returns the rows kept.
     Truncating frees space, so it works on a full disk."""
@@ -174,7 +165,7 @@ def _cut_to_last_row(path: Path) -> int:
                 break
             end = start
         fh.truncate(end)
-    return _count_rows(path)
+    return count_complete_rows(path)
 
 
 class RunWriter:
@@ -380,7 +371,7 @@ class RunWriter:
             rows = _cut_to_last_row(self._work)
             commit(self._work, target)
         except OSError:
-            return OutputWriteError(f"{failed} ({_count_rows(self._work)} rows kept in {self._work})")
+            return OutputWriteError(f"{failed} ({count_complete_rows(self._work)} rows kept in {self._work})")
         try:  # best effort: the summary of the rows kept (it may not fit either)
             self.last_summary = self.summary(complete=False)
             atomic_write_json(self.out_dir / SUMMARY_JSON, self.last_summary)

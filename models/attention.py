@@ -25,9 +25,9 @@ from models import detection as det
 from models import roi as roi_mod
 from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionMesh, AttentionOutputs
 from models.attention_native import NativeAttentionMesh
-from models.device import select_device
+from models.backend import open_net
 from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
-from models.loading import WEIGHTS_DIR, load_model
+from models.loading import WEIGHTS_DIR
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult, sigmoid
 from models.roi import Roi
 
@@ -100,11 +100,8 @@ class TorchAttentionBackend:
         weights_dir: Path = WEIGHTS_DIR,
         native: bool = True,
     ) -> None:
-        from models.pipeline import enable_native
-
-        self.device = device if isinstance(device, torch.device) else select_device(device)
-        self.module = cast(AttentionMesh, load_model("attention_mesh", self.device, weights_dir))
-        self.native_status = enable_native(native, self.module)
+        self.device, module, self.native_status = open_net("attention_mesh", device, weights_dir, native)
+        self.module = cast(AttentionMesh, module)
         self.eager: nn.Module = RefinedAttentionMesh(self.module).eval()
         self.net: nn.Module = self.eager
         if self.native_status.available and self.device.type == "cpu":

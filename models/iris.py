@@ -27,10 +27,10 @@ import numpy as np
 import torch
 
 from models import roi as roi_mod
+from models.backend import open_net
 from models.batch import run_net
-from models.device import select_device
 from models.irisnet import INPUT_SIZE, NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
-from models.loading import WEIGHTS_DIR, load_model
+from models.loading import WEIGHTS_DIR
 from models.roi import Roi
 from models.types import LEFT_EYE_CONTOUR_TO_MESH as LEFT_EYE_CONTOUR_TO_MESH
 from models.types import RIGHT_EYE_CONTOUR_TO_MESH as RIGHT_EYE_CONTOUR_TO_MESH
@@ -64,11 +64,7 @@ class TorchIrisBackend:
         weights_dir: Path = WEIGHTS_DIR,
         native: bool = True,
     ) -> None:
-        from models.pipeline import enable_native
-
-        self.device = device if isinstance(device, torch.device) else select_device(device)
-        self.net = load_model("iris_landmark", self.device, weights_dir)
-        self.native_status = enable_native(native, self.net)
+        self.device, self.net, self.native_status = open_net("iris_landmark", device, weights_dir, native)
 
     def iris(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         contours, iris = run_net(self.net, x, self.device)

@@ -17,13 +17,11 @@ import torch
 from torch import nn
 
 from models import detection as det
-from models import native
 from models import roi as roi_mod
+from models.backend import enable_native, open_net
 from models.batch import run_net
 from models.detection import Detection
-from models.device import select_device
 from models.loading import WEIGHTS_DIR, load_model
-from models.native import NativeStatus
 from models.roi import Roi
 
 
@@ -51,18 +49,6 @@ class BatchInferenceBackend(InferenceBackend, Protocol):
         ...
 
 
-def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
-    """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
-    library), or why nothing was switched."""
-    if not wanted:
-        return NativeStatus(False, "disabled by configuration")
-    status = NativeStatus(False, "no CPU model")
-    for model in models:
-        if next(model.parameters()).device.type == "cpu":
-            status = native.enable(model)
-    return status
-
-
 class TorchBackend:
     """BlazeFace short range and FaceMesh as torch modules (channels_last, inference mode) on one device, run
     eagerly (no TorchScript, no compiler at run time).
@@ -79,11 +65,9 @@ class TorchBackend:
         weights_dir: Path = WEIGHTS_DIR,
         native: bool = True,
     ) -> None:
-        self.device = device if isinstance(device, torch.device) else select_device(device)
+        self.device, self.blazeface, self.native_status = open_net("blazeface_short", device, weights_dir, native)
         self.weights_dir = weights_dir
         self.native = native
-        self.blazeface = load_model("blazeface_short", self.device, weights_dir)
-        self.native_status = enable_native(native, self.blazeface)
         self._facemesh: nn.Module | None = None
 
     @property

@@ -13,8 +13,7 @@ from bridge.errors import BridgeError
 from bridge.receiver import DriverStateReceiver
 from bridge.schema import DriverStateMsg, encode_driver_state
 from control.loop import SharedControlLoop
-from control.response import ModeChange
-from control.types import ControlState, DriverCondition
+from control.types import ControlState, DriverCondition, ModeChange
 from control.watchdog import Watchdog
 from dms.types import DriverState
 from tests.synthetic_vision import UNRESPONSIVE_FLAGS, unresponsive_status

@@ -60,7 +60,7 @@ def test_replay_failsafe_windows_match_watchdog_rules() -> None:
     assert all(rows[k].eta == 1.0 for k in expected_fail)
     assert d.result.steps == 320 and d.result.failsafe_steps == len(expected_fail)
     assert d.result.min_gap_m == min(r.gap_m for r in rows)
-    assert [(t.from_mode, t.to_mode, t.step) for t in d.result.transitions] == [
+    assert [(t.change.from_mode, t.change.to_mode, t.step) for t in d.result.transitions] == [
         ("start", "normal", 0),
         ("normal", "failsafe", 151),
         ("failsafe", "normal", 200),
@@ -68,9 +68,9 @@ def test_replay_failsafe_windows_match_watchdog_rules() -> None:
         ("failsafe", "normal", 260),
         ("normal", "failsafe", 300),
     ]
-    assert d.result.transitions[1].reason == "estimate stale 0.51 s"
-    assert d.result.transitions[3].reason == "reaction time unknown"
-    assert d.result.transitions[5].reason == "past the end of the reaction trace"
+    assert d.result.transitions[1].change.reason == "estimate stale 0.51 s"
+    assert d.result.transitions[3].change.reason == "reaction time unknown"
+    assert d.result.transitions[5].change.reason == "past the end of the reaction trace"
 
 
 def test_replay_equals_hand_stepped_loop_and_is_deterministic() -> None:

@@ -15,7 +15,7 @@ from control.loop import SharedControlLoop
 from control.scenarios import constant_scenario
 from control.simulate import run, trace_metrics
 from control.types import ControlState
-from control.watchdog import Watchdog, assess
+from control.watchdog import Watchdog, assess, describe
 
 CFG = load_config()
 
@@ -92,14 +92,16 @@ def test_watchdog_modes_and_transitions() -> None:
     assert wd.evaluate(1.0, 0.95, 0.8, True) == ("normal", None)
     assert (
         wd.last_transition is not None
-        and wd.last_transition.message == "left fail-safe: estimate valid again"
+        and describe(wd.last_transition) == "left fail-safe: estimate valid again"
+        and wd.last_transition.message == "failsafe -> normal"
     )
     assert wd.evaluate(1.3, 0.95, 0.8, True) == ("normal", None) and wd.last_transition is None
     mode, reason = wd.evaluate(1.57, 0.95, 0.8, True)
     assert (mode, reason) == ("failsafe", "estimate stale 0.62 s")
     assert (
         wd.last_transition is not None
-        and wd.last_transition.message == "entered fail-safe: estimate stale 0.62 s"
+        and describe(wd.last_transition) == "entered fail-safe: estimate stale 0.62 s"
+        and wd.last_transition.message == "normal -> failsafe (estimate stale 0.62 s)"
     )
     assert wd.evaluate(1.6, 1.59, 0.8, False) == ("failsafe", "vision process not alive")
     assert wd.last_transition is None

@@ -4,7 +4,8 @@
 file where a parent folder should be, a folder that is not writable), so every command refuses before it
 reads a frame or runs a step. :class:`OutputWriteError` is what a writer raises when the disk fills up, a
 permission changes or the folder vanishes mid-run: ``hmvfas`` prints its one line and exits 1; the message
-says what was kept. Stdlib only (callers raise their own package's error with the text).
+says what was kept (:func:`count_complete_rows` of a streamed CSV's work file). Stdlib only (callers raise
+their own package's error with the text).
 """
 
 from __future__ import annotations
@@ -38,3 +39,13 @@ def output_dir_problem(path: str | os.PathLike[str]) -> str | None:
     if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
         return f"output folder {p} is not writable ({probe}: permission denied)"
     return None
+
+
+def count_complete_rows(path: Path) -> int:
+    """Complete data rows of a CSV file with one header line (newline-terminated lines after the header),
+    read in 1 MiB chunks (a trace of millions of rows is never held in memory)."""
+    lines = 0
+    with path.open("rb") as fh:
+        while chunk := fh.read(1 << 20):
+            lines += chunk.count(b"\n")
+    return max(lines - 1, 0)

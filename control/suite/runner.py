@@ -13,10 +13,10 @@ from numpy.typing import NDArray
 from control.lead import LeadProfile, constant_lead, eq62_lead, from_speeds
 from control.loop import SharedControlLoop
 from control.params import ControlConfig
-from control.response import ModeChange, authority_floor
+from control.response import authority_floor
 from control.suite.catalogue import DriveScenario, Expect, Never
 from control.suite.driver import LOOKS, SyntheticDriver
-from control.types import MODES, WARNING_LEVELS, DriverCondition, Mode
+from control.types import MODES, WARNING_LEVELS, DriverCondition, Mode, ModeChange
 
 V = TypeVar("V")
 STATES = ("distracted", "microsleep", "sleep", "unobserved", "unresponsive")
