@@ -22,8 +22,8 @@ import math
 
 from bridge.errors import BridgeError
 from bridge.schema import DriverStateMsg
+from bridge.wire import WireStatus
 from control.types import WARNING_LEVELS, DriverCondition, WarningLevel
-from dms.state.driver_states import DriverStatus
 
 
 def warning_level_of(text: str) -> WarningLevel:
@@ -34,9 +34,9 @@ def warning_level_of(text: str) -> WarningLevel:
     raise BridgeError(f"warning level {text!r} is not one of {WARNING_LEVELS}")
 
 
-def driver_condition(status: DriverStatus) -> DriverCondition:
-    """The control side's view of the vision side's :class:`DriverStatus` (same names; ``eyes_on_road`` is
-    ``not eyes_off_road``, None staying unknown)."""
+def driver_condition(status: WireStatus) -> DriverCondition:
+    """The control side's view of the driver states a message carries (the vision side's DriverStatus; same
+    names; ``eyes_on_road`` is ``not eyes_off_road``, None staying unknown)."""
     return DriverCondition(
         distracted=status.distracted,
         fatigue_level=status.fatigue_level,

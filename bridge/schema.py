@@ -13,13 +13,14 @@ Two message kinds share one envelope ``{"schema": N, "kind": ..., "vehicle": ...
     Schema 2 adds ``flags`` (object of the temporal state's booleans: eye_closed, blink_active, yawn_active,
     long_closure_active, looking_away, calibrated; or null) and ``states`` (the driver states of
     ``dms.state.driver_states.DriverStatus`` field by field except its timestamp, which is the message's
-    source_timestamp_s; or null = not computed): gaze_yaw_deg / gaze_pitch_deg (deg, -180..180, or null),
+    source_timestamp_s; or null = not computed; decoded as :class:`bridge.wire.WireStatus`):
+    gaze_yaw_deg / gaze_pitch_deg (deg, -180..180, or null),
     gaze_source (iris | head | none), road_yaw_deg / road_pitch_deg (deg, -180..180), road_zone_learnt (bool),
     eyes_off_road (bool or null = unknown), eyes_off_road_s, glance_away_window_s (s >= 0), distracted (bool),
     distraction_reason (long_glance | time_sharing when distracted, else null), fatigue_level (none | drowsy |
     microsleep | sleep), drowsy_reason (perclos | blink_duration | yawns or null), no_face_s (s >= 0),
     unobserved (bool), unresponsive_s (s >= 0), unresponsive (bool), awareness (0..1), warning_level (none |
-    pre_alert | alert | critical), warning_reason (a code of dms.state.driver_states.WARNING_REASONS when the
+    pre_alert | alert | critical), warning_reason (a code of bridge.wire.WARNING_REASONS when the
     level is above none, else null). A schema-1 message is accepted as before (flags and states None).
 
 ``control_state`` (controller -> anyone, key ``hmvfas/<vehicle>/control/state``)
@@ -36,6 +37,9 @@ never accepted as a number), finite numbers, ranges and enumerations (``out_of_r
 objects of schema 2 the same way (their field names prefixed, e.g. ``states.awareness``) and the consistency of
 reasons with their states (``bad_type``). Anything wrong raises :class:`MessageRejected`
 with a short ``reason`` code used for counting; the receiver counts, logs and drops it.
+
+A decoded message holds the wire's own types (bridge/wire.py), never the vision package's: the controller
+process that decodes it does not import ``dms``.
 """
 
 from __future__ import annotations
@@ -48,11 +52,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bridge.errors import BridgeError
+from bridge.wire import (
+    DISTRACTION_REASONS,
+    DROWSY_REASONS,
+    FATIGUE_LEVELS,
+    GAZE_SOURCES,
+    WARNING_LEVELS,
+    WARNING_REASONS,
+    EstimateRecord,
+    WireFlags,
+    WireStatus,
+)
 from control.types import MODES, WarningLevel
-from dms.gaze import GazeSource
-from dms.state.awareness import WARNING_LEVELS as DMS_WARNING_LEVELS
-from dms.state.driver_states import FATIGUE_LEVELS, WARNING_REASONS, DriverStatus
-from dms.types import DriverState, FrameFlags
 
 SCHEMA_VERSION = 1  # control_state, and the oldest driver_state still accepted
 DRIVER_STATE_SCHEMAS = (1, 2)  # the driver_state schemas a controller accepts
@@ -105,22 +116,8 @@ class DriverStateMsg:
     confidence: float
     features: Mapping[str, float] = field(default_factory=dict)
     schema: int = SCHEMA_VERSION  # the driver_state schema it arrived in (1 or 2)
-    flags: FrameFlags | None = None  # schema 2 (None in schema 1)
-    states: DriverStatus | None = None  # schema 2, None in schema 1 or when the producer computed none
-
-    def to_driver_state(self) -> DriverState:
-        return DriverState(
-            sequence=self.frame_index,
-            source_timestamp_s=self.source_timestamp_s,
-            wall_time_s=self.wall_time_s,
-            face_present=self.face_present,
-            reaction_time_s=self.reaction_time_s,
-            confidence=self.confidence,
-            unknown_reason=self.unknown_reason,
-            features=dict(self.features),
-            flags=self.flags,
-            status=self.states,
-        )
+    flags: WireFlags | None = None  # schema 2 (None in schema 1)
+    states: WireStatus | None = None  # schema 2, None in schema 1 or when the producer computed none
 
 
 @dataclass(frozen=True)
@@ -210,15 +207,15 @@ def _finite_map(name: str, values: Mapping[str, float]) -> dict[str, float]:
 
 
 def encode_driver_state(
-    state: DriverState,
+    state: EstimateRecord,
     vehicle: str,
     publish_time_s: float,
     seq: int | None = None,
     source_id: str = "local",
     schema: int = DRIVER_STATE_SCHEMA,
 ) -> bytes:
-    """Serialise one DriverState (raises BridgeError on a non-finite R, timestamp or confidence, or driver
-    states the receiver would reject).
+    """Serialise one estimate (a ``dms.types.DriverState``; raises BridgeError on a non-finite R, timestamp or
+    confidence, or driver states the receiver would reject).
 
     ``seq`` is the publisher's message counter (default: the state's own sequence); the state's sequence is
     sent as ``frame_index``. ``schema`` 2 (the default) adds the state's ``flags`` and ``status`` (null where
@@ -258,7 +255,7 @@ def encode_driver_state(
     return _dumps(obj)
 
 
-def _encode_object(name: str, record: FrameFlags | DriverStatus, specs: Mapping[str, _Spec]) -> dict[str, Any]:
+def _encode_object(name: str, record: object, specs: Mapping[str, _Spec]) -> dict[str, Any]:
     """The ``specs`` fields of a frozen record as a JSON object, checked as the receiver will check them."""
     values = vars(record)  # a frozen dataclass's fields (dataclasses.asdict deep-copies: 5x slower)
     obj = {f: values[f] for f in specs}
@@ -314,7 +311,8 @@ _FLAG_FIELDS: dict[str, _Spec] = {
 }
 _ANGLE_DEG = (-180.0, 180.0)
 _DURATION_S = (0.0, math.inf)
-# every field of dms.state.driver_states.DriverStatus but timestamp_s (= the message's source_timestamp_s)
+# every field of bridge.wire.WireStatus (= dms.state.driver_states.DriverStatus) but timestamp_s (= the
+# message's source_timestamp_s)
 _STATE_FIELDS: dict[str, _Spec] = {
     "gaze_yaw_deg": ("number", True, _ANGLE_DEG),
     "gaze_pitch_deg": ("number", True, _ANGLE_DEG),
@@ -337,16 +335,13 @@ _STATE_FIELDS: dict[str, _Spec] = {
     "warning_level": ("enum", False, None),
     "warning_reason": ("enum", True, None),
 }
-GAZE_SOURCES: tuple[GazeSource, ...] = ("iris", "head", "none")
-DISTRACTION_REASONS = ("long_glance", "time_sharing")
-DROWSY_REASONS = ("perclos", "blink_duration", "yawns")
 # the values an "enum" field may take (by field name)
 _ENUMS: dict[str, tuple[str, ...]] = {
     "gaze_source": GAZE_SOURCES,
     "distraction_reason": DISTRACTION_REASONS,
     "fatigue_level": FATIGUE_LEVELS,
     "drowsy_reason": DROWSY_REASONS,
-    "warning_level": DMS_WARNING_LEVELS,
+    "warning_level": WARNING_LEVELS,
     "warning_reason": WARNING_REASONS,
 }
 _DRIVER_FIELDS_2: dict[str, _Spec] = {
@@ -486,13 +481,13 @@ def _decode(obj: Mapping[str, Any], fields: Mapping[str, _Spec], vehicle: str | 
     return out
 
 
-def _driver_status(d: Mapping[str, Any], timestamp_s: float) -> DriverStatus:
-    """The validated ``states`` object as the vision side's DriverStatus; its reasons must match its states."""
+def _driver_status(d: Mapping[str, Any], timestamp_s: float) -> WireStatus:
+    """The validated ``states`` object as a :class:`WireStatus`; its reasons must match its states."""
     if d["distracted"] != (d["distraction_reason"] is not None):
         raise MessageRejected("bad_type", "states.distraction_reason must be given exactly when distracted")
     if (d["warning_level"] == "none") != (d["warning_reason"] is None):
         raise MessageRejected("bad_type", "states.warning_reason must be given exactly above level none")
-    return DriverStatus(timestamp_s=timestamp_s, **d)
+    return WireStatus(timestamp_s=timestamp_s, **d)
 
 
 def decode_driver_state(payload: bytes, vehicle: str | None = None) -> DriverStateMsg:
@@ -509,7 +504,7 @@ def decode_driver_state(payload: bytes, vehicle: str | None = None) -> DriverSta
     return DriverStateMsg(
         **d,
         schema=version,
-        flags=None if flags is None else FrameFlags(**flags),
+        flags=None if flags is None else WireFlags(**flags),
         states=None if states is None else _driver_status(states, d["source_timestamp_s"]),
     )
 

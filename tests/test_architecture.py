@@ -228,3 +228,24 @@ def test_infra_is_a_standard_library_leaf() -> None:
     assert {k: v for k, v in offences.items() if v} == {}
     # importing the leaf runs control/__init__.py: it must import nothing
     assert imported_modules(ROOT / "control" / "__init__.py") == set()
+
+
+def _closure(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen: set[str] = set()
+    todo = [start]
+    while todo:
+        for dep in graph.get(todo.pop(), ()):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return seen
+
+
+def test_controller_process_never_loads_the_vision_package() -> None:
+    """The controller decodes driver_state messages into the wire's own types (bridge.wire), so nothing it
+    imports, directly or not, is in dms or models."""
+    graph = import_graph()
+    assert _closure({"a": {"b"}, "b": {"c"}, "c": set()}, "a") == {"b", "c"}
+    reached = _closure(graph, "bridge.controller_main")
+    assert "bridge.schema" in reached and "bridge.wire" in reached
+    assert sorted(m for m in reached if m.split(".")[0] in ("dms", "models")) == []

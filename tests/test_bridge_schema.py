@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import typing
 from dataclasses import fields, replace
 
 import pytest
@@ -18,12 +19,14 @@ from bridge.schema import (
     DRIVER_STATE_SCHEMAS,
     MAX_PAYLOAD_BYTES,
     ControlStateMsg,
+    DriverStateMsg,
     MessageRejected,
     decode_control_state,
     decode_driver_state,
     encode_control_state,
     encode_driver_state,
 )
+from bridge.wire import WireFlags, WireStatus
 from dms.state.driver_states import DriverStatus
 from dms.types import DriverState, FrameFlags
 
@@ -40,6 +43,22 @@ def _state(**kw: object) -> DriverState:
     )
     base.update(kw)
     return DriverState(**base)  # type: ignore[arg-type]
+
+
+def _as_vision_state(msg: DriverStateMsg) -> DriverState:
+    """A decoded message back as the vision side's record (the round trip the tests check)."""
+    return DriverState(
+        sequence=msg.frame_index,
+        source_timestamp_s=msg.source_timestamp_s,
+        wall_time_s=msg.wall_time_s,
+        face_present=msg.face_present,
+        reaction_time_s=msg.reaction_time_s,
+        confidence=msg.confidence,
+        unknown_reason=msg.unknown_reason,
+        features=dict(msg.features),
+        flags=None if msg.flags is None else FrameFlags(**vars(msg.flags)),
+        status=None if msg.states is None else DriverStatus(**vars(msg.states)),
+    )
 
 
 def _good() -> dict[str, object]:
@@ -63,7 +82,7 @@ def test_driver_state_round_trip() -> None:
     s = _state()
     msg = decode_driver_state(encode_driver_state(s, "ego", publish_time_s=123.5), "ego")
     assert msg.publish_time_s == 123.5
-    assert msg.to_driver_state() == s
+    assert _as_vision_state(msg) == s
 
 
 def test_unknown_estimate_round_trip_keeps_reason() -> None:
@@ -261,8 +280,8 @@ def test_schema2_round_trip_carries_flags_and_driver_states() -> None:
     assert obj["states"]["warning_level"] == "alert" and obj["flags"]["looking_away"] is True
     assert "timestamp_s" not in obj["states"]  # sent once, as source_timestamp_s
     msg = decode_driver_state(payload, "ego")
-    assert msg.schema == 2 and msg.flags == FLAGS and msg.states == STATUS
-    assert msg.to_driver_state() == s
+    assert msg.schema == 2 and msg.flags == WireFlags(**vars(FLAGS)) and msg.states == WireStatus(**vars(STATUS))
+    assert _as_vision_state(msg) == s
 
 
 def test_schema2_nulls_and_schema1_encoding() -> None:
@@ -272,7 +291,7 @@ def test_schema2_nulls_and_schema1_encoding() -> None:
     obj = json.loads(old)
     assert obj["schema"] == 1 and "states" not in obj and "flags" not in obj
     msg = decode_driver_state(old)
-    assert msg.schema == 1 and msg.states is None and msg.to_driver_state() == _state()
+    assert msg.schema == 1 and msg.states is None and _as_vision_state(msg) == _state()
     # schema 1 has no flags/states fields: sending them is an unknown field, leaving them out in 2 a missing one
     with pytest.raises(MessageRejected) as info:
         decode_driver_state(_bytes({**_good2(), "schema": 1}))
@@ -371,7 +390,7 @@ def test_receiver_accepts_and_counts_both_schemas() -> None:
     assert stats["accepted"] == 5 and stats["accepted_by_schema"] == {"1": 3, "2": 2}
     assert stats["rejected_by_reason"] == {"out_of_range": 1}
     latest = rx.snapshot().latest
-    assert latest is not None and latest.seq == 4 and latest.states == STATUS
+    assert latest is not None and latest.seq == 4 and latest.states == WireStatus(**vars(STATUS))
 
 
 def test_wire_vocabulary_matches_both_packages() -> None:
@@ -384,3 +403,18 @@ def test_wire_vocabulary_matches_both_packages() -> None:
     states = _good2()["states"]
     assert isinstance(states, dict)
     assert {f.name for f in fields(DriverStatus)} - {"timestamp_s"} == set(states)
+
+
+def test_wire_types_are_the_vision_records_field_by_field() -> None:
+    """bridge.wire copies the vision side's records and vocabularies (so the controller needs no dms): same
+    fields in the same order, same enumerations."""
+    from bridge import wire
+    from dms import gaze
+    from dms.state import awareness, driver_states
+
+    assert [f.name for f in fields(WireStatus)] == [f.name for f in fields(DriverStatus)]
+    assert [f.name for f in fields(WireFlags)] == [f.name for f in fields(FrameFlags)]
+    assert wire.WARNING_REASONS == driver_states.WARNING_REASONS
+    assert wire.FATIGUE_LEVELS == driver_states.FATIGUE_LEVELS
+    assert wire.WARNING_LEVELS == awareness.WARNING_LEVELS
+    assert wire.GAZE_SOURCES == typing.get_args(gaze.GazeSource)
