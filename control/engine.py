@@ -1,5 +1,6 @@
 """The one scalar step of the shared-control system (spec section 2 and 2c), used by the offline simulation
-and by the live loop alike. Floats and ``math`` only, for speed."""
+and by the live loop alike. Floats and ``math`` only, for speed; the equations are :mod:`control.kernel`'s,
+which the vectorised batch (:mod:`control.vector`) runs on arrays."""
 
 from __future__ import annotations
 
@@ -9,6 +10,15 @@ from typing import NamedTuple
 from control.allocation import authority
 from control.controllers import Controller, NullController
 from control.delay import DelayBuffer, delay_steps
+from control.kernel import (
+    blended_mps2,
+    disturbance_chi_e,
+    euler_update,
+    idm_accel_mps2,
+    idm_desired_gap_m,
+    machine_request_mps2,
+    mirrored_errors,
+)
 from control.params import ControlConfig
 
 
@@ -117,17 +127,15 @@ class Engine:
         buf.push(v, v_lead, s)
         vd, vld, sd = buf.get(delay_steps(r_driver_s, dt, k))
         # IDM on the delayed state (eq 3-6), clipped
-        s_star = self._s0 + vd * self._tg + vd * (vd - vld) / self.bnorm
+        s_star = idm_desired_gap_m(self._s0, self._tg, self.bnorm, vd, vld)
         if s_star < self._s0:
             s_star = self._s0
         ratio = s_star / (sd if sd > self.smin else self.smin)
-        a_drv = self.idm_a * (1.0 - vd**4 / self.idm_v4 - ratio * ratio)
+        a_drv = idm_accel_mps2(self.idm_a, self.idm_v4, vd, ratio)
         amin, amax = self.amin, self.amax
         a_drv = amin if a_drv < amin else (amax if a_drv > amax else a_drv)
         # mirrored errors and Km
-        ref = self._s0 + self._tg * v
-        e1m = ref - s
-        e2m = v + self._tg * a - v_lead
+        ref, e1m, e2m = mirrored_errors(self._s0, self._tg, s, v, a, v_lead)
         tau = self.tau
         capped = False
         if self.driver_only:
@@ -138,16 +146,16 @@ class Engine:
             km = self._kappa * (eta if eta > self._floor else self._floor)
             hold = eta < self._floor or self._prev_sat
             w = self._ctl.command(t, e1m, e2m, km, hold)
-            h = a + (tau / self._tg) * w
+            h = machine_request_mps2(a, tau, self._tg, w)
             sat_now = h < amin or h > amax
             if self.limit_req:
                 h = amin if h < amin else (amax if h > amax else h)
-            u = (1.0 - eta) * a_drv + eta * h
+            u = blended_mps2(eta, a_drv, h)
             u = amin if u < amin else (amax if u > amax else u)
             if u_cap_mps2 is not None and u > u_cap_mps2:
                 u = u_cap_mps2
                 capped = True
-        chi_e = -(a_lead - a - (self._tg / tau) * (1.0 - eta) * (a_drv - a))
+        chi_e = disturbance_chi_e(a_lead, a, self._tg, tau, eta, a_drv)
         collision = s <= 0.0
         out = StepOut(
             t,
@@ -174,9 +182,7 @@ class Engine:
             self.collided = True
             return out
         self._prev_sat = sat_now or capped
-        self.s = s + dt * (v_lead - v)
-        v_new = v + dt * a
-        a_new = a + dt * (u - a) / tau
+        self.s, v_new, a_new = euler_update(s, v, a, u, v_lead, dt, tau)
         if v_new < 0.0:
             v_new = 0.0
             if a_new < 0.0:

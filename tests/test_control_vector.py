@@ -126,3 +126,34 @@ def test_boundary_counts_the_runs_of_each_config_apart(monkeypatch: pytest.Monke
     assert collides.runs == coarse + 3 * points and collides.r_star_s == pytest.approx(1.0, abs=tol)
     assert safe.r_star_s is None and safe.runs == coarse
     assert collides.runs + safe.runs == sum(simulated)
+
+
+def test_step_kernel_gives_the_same_bits_on_floats_and_arrays() -> None:
+    """control.kernel is the engine's (floats) and the batch's (arrays) one set of step equations: on the same
+    inputs each function returns exactly the same numbers both ways, but IDM's v**4 (numpy's power and Python's
+    differ in the last bit for ~5 % of inputs: 1e-12 relative); and a hand-computed IDM value."""
+    from control import kernel as kn
+
+    rng = np.random.default_rng(7)
+    x = [rng.uniform(0.5, 30.0, 16) for _ in range(7)]
+    vl, dt = 13.25, 0.01
+    calls = [
+        lambda *a: kn.idm_desired_gap_m(*a[:5]),
+        lambda *a: kn.idm_accel_mps2(*a[:4]),
+        lambda *a: kn.mirrored_errors(*a[:5], vl),
+        lambda *a: kn.machine_request_mps2(*a[:4]),
+        lambda *a: kn.blended_mps2(*a[:3]),
+        lambda *a: kn.disturbance_chi_e(vl, *a[:5]),
+        lambda *a: kn.euler_update(*a[:4], vl, dt, a[4]),
+    ]
+    for n, f in enumerate(calls):
+        arr = np.asarray(f(*x), dtype=np.float64)
+        per = np.array([f(*(float(col[i]) for col in x)) for i in range(16)], dtype=np.float64)
+        got = arr.T if arr.ndim == 2 else arr
+        if n == 1:
+            assert np.allclose(got, per, rtol=1e-12, atol=0.0)
+        else:
+            assert np.array_equal(got, per), n
+    # s* = 2 + 10 * 1.5 + 10 * (10 - 8) / (2 * sqrt(1 * 1.5)) = 17 + 20 / 2.449489...
+    gap = kn.idm_desired_gap_m(2.0, 1.5, 2.0 * math.sqrt(1.5), 10.0, 8.0)
+    assert gap == pytest.approx(17.0 + 20.0 / 2.449489742783178, rel=1e-15)
