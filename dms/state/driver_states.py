@@ -28,11 +28,11 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from dms.errors import DmsError
 from dms.gaze import Gaze
-from dms.state.attention import Glance, GlanceTracker, RoadZoneLearner, off_road
+from dms.state.attention import Glance, GlanceTracker, RoadZone, RoadZoneLearner, off_road
 from dms.state.awareness import (
     WARNING_LEVELS,
     Drive,
@@ -116,6 +116,30 @@ class DriverStatus:
     awareness: float  # [0, 1]
     warning_level: str  # none | pre_alert | alert | critical
     warning_reason: str | None  # a code of WARNING_REASONS (None at level none)
+
+
+class _Attention(NamedTuple):
+    zone: RoadZone
+    away: bool | None  # eyes off the road zone (None = unknown: eyes closed, no face)
+    away_s: float
+    window_s: float
+    distracted: bool
+    reason: str  # long_glance | time_sharing (used when distracted)
+    discarded: bool  # a glance off the default zone undone when the zone was learnt
+
+
+class _Fatigue(NamedTuple):
+    sleep: bool
+    microsleep: bool
+    drowsy: str | None
+    fatigue: FatigueLevel
+
+
+class _Observation(NamedTuple):
+    no_face_s: float
+    unobserved: bool
+    unresp_s: float
+    unresponsive: bool
 
 
 class _Open:
@@ -211,38 +235,11 @@ class DriverStatesTracker:
             self._blinks.popleft()
         return drowsy_reason(perclos, covered_s, [d for _, d in self._blinks], yawns, self.cfg)
 
-    # ---------------------------------------------------------------- public API
-    def update(
-        self,
-        t: float,
-        frame: int | None,
-        *,
-        valid: bool,
-        eye_closed: bool,
-        eye_closed_s: float,
-        long_closure_active: bool,
-        perclos: float,
-        perclos_covered_s: float,
-        yawns_in_window: int,
-        gaze: Gaze,
-        head_yaw_deg: float,
-        head_pitch_deg: float,
-        new_events: list[DriverEvent],
-    ) -> tuple[DriverStatus, list[StateEvent]]:
-        """Advance by one frame; a timestamp not after the previous one returns the last status unchanged."""
+    def _attention(
+        self, t: float, frame: int | None, gaze: Gaze, eyes_open: bool, valid: bool, out: list[StateEvent]
+    ) -> _Attention:
+        """The road zone, the glance away in progress and distraction (long glance or time sharing)."""
         cfg = self.cfg
-        out: list[StateEvent] = []
-        if self.last is not None and self._last_t is not None and t <= self._last_t:
-            return self.last, out
-        dt = 0.0 if self._last_t is None else t - self._last_t
-        if dt > 0.0:
-            self._last_dt = dt
-        step_s = min(dt, self.max_gap_s)
-        self._last_t, self._last_frame = t, frame
-        self._closures(new_events, out)
-
-        # attention
-        eyes_open = valid and not eye_closed
         was_learnt = self._zone.zone.learnt
         zone = self._zone.add(t, gaze, eyes_open)
         away = off_road(gaze, zone, cfg) if eyes_open else None
@@ -257,18 +254,43 @@ class DriverStatesTracker:
         distracted = long_glance or vats
         reason = "long_glance" if long_glance else "time_sharing"
         self._set("distraction", distracted, t, frame, out, reason)
+        return _Attention(zone, away, away_s, window_s, distracted, reason, discarded)
 
-        # fatigue
-        sleep = valid and eye_closed and eye_closed_s >= cfg.sleep_s - 1e-9
+    def _fatigue(
+        self,
+        t: float,
+        frame: int | None,
+        valid: bool,
+        eye_closed: bool,
+        eye_closed_s: float,
+        long_closure_active: bool,
+        perclos: float,
+        perclos_covered_s: float,
+        yawns_in_window: int,
+        out: list[StateEvent],
+    ) -> _Fatigue:
+        """Sleep, microsleep and drowsiness, and the fatigue level they give."""
+        sleep = valid and eye_closed and eye_closed_s >= self.cfg.sleep_s - 1e-9
         if sleep:
             self._slept = True
         microsleep = valid and long_closure_active and not sleep
         drowsy = self._drowsy(t, perclos, perclos_covered_s, yawns_in_window)
         self._set("sleep", sleep, t, frame, out)
         self._set("drowsy", drowsy is not None, t, frame, out, drowsy)
-        fatigue = fatigue_level(sleep, microsleep, drowsy)
+        return _Fatigue(sleep, microsleep, drowsy, fatigue_level(sleep, microsleep, drowsy))
 
-        # unobserved, unresponsive
+    def _observation(
+        self,
+        t: float,
+        frame: int | None,
+        valid: bool,
+        eye_closed: bool,
+        head_yaw_deg: float,
+        head_pitch_deg: float,
+        out: list[StateEvent],
+    ) -> _Observation:
+        """Unobserved (no face for long) and unresponsive (no face or eyes closed, and the head still)."""
+        cfg = self.cfg
         if valid:
             self._no_face_since = None
         elif self._no_face_since is None:
@@ -291,23 +313,35 @@ class DriverStatesTracker:
         unresp_s = 0.0 if self._unresp_since is None else t - self._unresp_since
         unresponsive = unresp_s >= cfg.unresponsive_s - 1e-9
         self._set("unresponsive", unresponsive, t, frame, out)
+        return _Observation(no_face_s, unobserved, unresp_s, unresponsive)
 
-        # awareness and warning
-        # (the state of the previous frame held over the interval since it, as a glance lasts t - onset)
-        if discarded:
+    def _warning(
+        self,
+        t: float,
+        frame: int | None,
+        step_s: float,
+        eyes_open: bool,
+        att: _Attention,
+        fat: _Fatigue,
+        obs: _Observation,
+        out: list[StateEvent],
+    ) -> None:
+        """Awareness over the interval since the previous frame (that frame's drive held over it, as a glance
+        lasts t - onset), then the warning level and its event."""
+        if att.discarded:
             self.awareness, self._drive = max(self.awareness, self._aw_at_glance_onset), "hold"
-        self.awareness = awareness_step(self.awareness, self._drive, step_s, cfg)
+        self.awareness = awareness_step(self.awareness, self._drive, step_s, self.cfg)
         if self._glances.onset_s == t:
             self._aw_at_glance_onset = self.awareness
-        drive = awareness_drive(sleep or microsleep, eyes_open, away)
+        drive = awareness_drive(fat.sleep or fat.microsleep, eyes_open, att.away)
         if self._drive == "fatigued":
             self._drain_reason = "eyes_closed"
         elif self._drive == "distracted":
             self._drain_reason = "eyes_off_road"
         self._drive = drive
-        floor, floor_reason = warning_floor(unresponsive, fatigue)
+        floor, floor_reason = warning_floor(obs.unresponsive, fat.fatigue)
         held_s = t - self._level_since
-        level, self._aw_level = warning_level(self.awareness, floor, self._level, self._aw_level, held_s, cfg)
+        level, self._aw_level = warning_level(self.awareness, floor, self._level, self._aw_level, held_s, self.cfg)
         if level != self._level:
             w = self._open.pop("warning", None)
             if w is not None:
@@ -318,6 +352,56 @@ class DriverStatesTracker:
             self._level, self._level_since = level, t
         elif "warning" in self._open:
             self._open["warning"].last_frame = frame
+
+    # ---------------------------------------------------------------- public API
+    def update(
+        self,
+        t: float,
+        frame: int | None,
+        *,
+        valid: bool,
+        eye_closed: bool,
+        eye_closed_s: float,
+        long_closure_active: bool,
+        perclos: float,
+        perclos_covered_s: float,
+        yawns_in_window: int,
+        gaze: Gaze,
+        head_yaw_deg: float,
+        head_pitch_deg: float,
+        new_events: list[DriverEvent],
+    ) -> tuple[DriverStatus, list[StateEvent]]:
+        """Advance by one frame; a timestamp not after the previous one returns the last status unchanged.
+        One helper per state, in this order: attention, fatigue, observation (unobserved, unresponsive), then
+        awareness and the warning level from them."""
+        out: list[StateEvent] = []
+        if self.last is not None and self._last_t is not None and t <= self._last_t:
+            return self.last, out
+        dt = 0.0 if self._last_t is None else t - self._last_t
+        if dt > 0.0:
+            self._last_dt = dt
+        step_s = min(dt, self.max_gap_s)
+        self._last_t, self._last_frame = t, frame
+        self._closures(new_events, out)
+        eyes_open = valid and not eye_closed
+        att = self._attention(t, frame, gaze, eyes_open, valid, out)
+        fat = self._fatigue(
+            t,
+            frame,
+            valid,
+            eye_closed,
+            eye_closed_s,
+            long_closure_active,
+            perclos,
+            perclos_covered_s,
+            yawns_in_window,
+            out,
+        )
+        obs = self._observation(t, frame, valid, eye_closed, head_yaw_deg, head_pitch_deg, out)
+        self._warning(t, frame, step_s, eyes_open, att, fat, obs, out)
+        zone, away, away_s, window_s, distracted, reason, _ = att
+        _, _, drowsy, fatigue = fat
+        no_face_s, unobserved, unresp_s, unresponsive = obs
         w = self._open.get("warning")
         status = DriverStatus(
             timestamp_s=t,
