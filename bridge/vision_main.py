@@ -130,7 +130,7 @@ def main_vision(args: argparse.Namespace) -> int:
     from control.infra.statusline import StatusLine
     from dms.config import load_config
     from dms.live_status import LiveStatus
-    from dms.session import run_session
+    from dms.session import SessionOptions, run_session
 
     configure_logging(role="vision")  # the level set by hmvfas -v/-q (or the parent's, for a child)
     cfg = load_bridge_config(args.bridge_config)
@@ -175,18 +175,21 @@ def main_vision(args: argparse.Namespace) -> int:
         def extra() -> str:
             return f"controller {'yes' if pub.matched else 'NO'} | peers {zenoh_peers(session)}"
 
-        result = run_session(
-            source,
-            dms_cfg,
+        options = SessionOptions(
             out_dir=args.out,
             live=args.live,
             loop=args.loop,
             progress=False,
+            max_frames=args.max_frames,
+            info={"vehicle": vehicle},
+        )
+        result = run_session(
+            source,
+            dms_cfg,
+            options,
             stop=stop,
             pipeline=pipe,
-            max_frames=args.max_frames,
             hooks=[PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat), LiveStatus(line, extra)],
-            info={"vehicle": vehicle},
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""
     log.info(

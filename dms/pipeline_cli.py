@@ -153,7 +153,7 @@ def handle(args: argparse.Namespace) -> int:
 
         print(config_to_toml(load_config(args.config, args.sets)), end="")
         return 0
-    from dms.session import StopFlag, parse_source, run_session
+    from dms.session import SessionOptions, StopFlag, parse_source, run_session
 
     if args.jobs < 1:
         raise DmsError(f"--jobs must be >= 1, got {args.jobs}")
@@ -191,19 +191,16 @@ def handle(args: argparse.Namespace) -> int:
         line.attach_logging()
         hooks.append(LiveStatus(line))
     with _stop_on_signals(stop):
-        result = run_session(
-            source,
-            cfg,
+        options = SessionOptions(
             out_dir=out,
             live=args.live,
             loop=args.loop,
             device=args.device,
-            stop=stop,
             max_frames=args.max_frames,
             frames_format=args.frames_format,
             landmarks=args.landmarks,
-            hooks=hooks,
         )
+        result = run_session(source, cfg, options, stop=stop, hooks=hooks)
     summary = result.summary
     assert summary is not None
     if args.json:

@@ -14,15 +14,17 @@ index, anything else must be an existing file or folder (one-line :class:`~dms.e
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
+from dms.outputs import RunWriter
 from dms.pipeline import DmsPipeline, PipelineItem, open_pipeline_source
-from dms.sources import CaptureFactory
+from dms.progress import Progress
+from dms.sources import CaptureFactory, FrameSource
 from dms.state.temporal import DriverEvent
 
 
@@ -82,6 +84,31 @@ class StopFlag:
         return self.reason is not None
 
 
+# the value types of SessionOptions.info (it goes into summary.json as it is)
+InfoValue = str | int | float | bool | None
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """How one session runs: the plain values (the objects it runs with, the pipeline, hooks, stop flag and
+    capture factory, are :func:`run_session`'s own arguments).
+
+    ``out_dir`` None writes no files. ``progress`` None shows a bar only when stderr is a terminal (never for
+    live sources). ``info`` adds keys to the summary's source description. ``frames_format`` "csv" |
+    "parquet" picks ``frames.csv`` or ``frames.parquet``; ``landmarks`` also writes ``landmarks.parquet``
+    (see :mod:`dms.columnar`). ``max_frames``: stop after that many frames."""
+
+    out_dir: Path | None = None
+    live: bool = False
+    loop: bool = False
+    device: str | None = None
+    progress: bool | None = None
+    max_frames: int | None = None
+    info: Mapping[str, InfoValue] = field(default_factory=dict)
+    frames_format: str = "csv"
+    landmarks: bool = False
+
+
 @dataclass(frozen=True)
 class SessionResult:
     """How a session ended: counts, whether the source was exhausted, why it stopped otherwise."""
@@ -92,115 +119,134 @@ class SessionResult:
     complete: bool  # the source ended by itself
     stopped_by: str | None  # SIGINT, SIGTERM, max_frames, an exception's name; None when complete
     events: list[DriverEvent] = field(default_factory=list)  # every event, incl. those closed by finish()
-    summary: dict[str, Any] | None = None  # what summary.json says (None without an output folder)
+    # summary.json's document as written (None without an output folder); its keys: dms.outputs.RunWriter.summary
+    summary: dict[str, Any] | None = None
+
+
+def _open_writer(
+    source: SourceSpec, src: FrameSource, pipe: DmsPipeline, cfg: DmsConfig, opts: SessionOptions
+) -> RunWriter | None:
+    """The output folder's writer (None without ``out_dir``), its summary describing the source and run."""
+    if opts.out_dir is None:
+        return None
+    described: dict[str, Any] = {
+        "source": source.name,
+        "source_kind": src.kind,
+        "live": src.live,
+        "loop": opts.loop,
+        "source_fps": src.fps,
+        "frame_count_hint": src.frame_count_hint,
+        "device": pipe.device,
+        "face_mode": cfg.pipeline.face_mode,
+        "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
+        **opts.info,
+    }
+    return RunWriter(
+        Path(opts.out_dir),
+        info=described,
+        checkpoint_s=cfg.pipeline.checkpoint_s,
+        frames_format=opts.frames_format,
+        landmarks=opts.landmarks,
+    )
+
+
+def _write_item(writer: RunWriter | None, hooks: Sequence[SessionHook], item: PipelineItem) -> None:
+    if writer is not None:
+        writer.write(item.record, item.face)
+        if item.events:
+            writer.add_events(item.events)
+        if item.state_events:
+            writer.add_events(item.state_events)
+    for hook in hooks:
+        hook.on_item(item)
+
+
+def _why_stopped(stop: StopFlag | None, pipe: DmsPipeline, src: FrameSource, opts: SessionOptions) -> str | None:
+    """Why the loop over the frames ended (None: the source ended by itself, complete)."""
+    if stop:
+        return stop.reason or "stopped"
+    if opts.max_frames is not None and pipe.frames_processed >= opts.max_frames:
+        return "max_frames"
+    if src.truncated:  # the file ended well before its announced duration: not complete
+        return "source truncated"
+    return None
+
+
+def _finish(
+    pipe: DmsPipeline,
+    src: FrameSource,
+    writer: RunWriter | None,
+    hooks: Sequence[SessionHook],
+    stopped_by: str | None,
+    complete: bool,
+) -> None:
+    """The end of the stream: the events still open to the outputs and hooks, then the outputs closed
+    (marked stopped, with the source's counts), even when finishing raised."""
+    try:
+        closed = pipe.finish()
+        if writer is not None:
+            writer.add_events(closed)
+            writer.add_events(pipe.finished_state_events)
+        for hook in hooks:
+            hook.on_finish(closed)
+    finally:
+        if writer is not None:
+            if stopped_by is not None:
+                writer.mark_stopped(stopped_by)
+            writer.extra = {
+                "frames_decoded": src.frames_decoded,
+                "dropped_frames": src.dropped_frames,
+                "source_warnings": src.warnings,
+                "source_truncated": src.truncated,
+                "frames_missing": src.frames_missing,
+            }
+            writer.close(complete=complete)
 
 
 def run_session(
     source: SourceSpec,
     config: DmsConfig | None = None,
+    options: SessionOptions | None = None,
     *,
-    out_dir: Path | None = None,
-    live: bool = False,
-    loop: bool = False,
-    device: str | None = None,
-    capture_factory: CaptureFactory | None = None,
-    progress: bool | None = None,
-    stop: StopFlag | None = None,
     pipeline: DmsPipeline | None = None,
-    max_frames: int | None = None,
     hooks: Sequence[SessionHook] = (),
-    info: dict[str, Any] | None = None,
-    frames_format: str = "csv",
-    landmarks: bool = False,
+    stop: StopFlag | None = None,
+    capture_factory: CaptureFactory | None = None,
 ) -> SessionResult:
-    """Run the pipeline over ``source`` until it ends, ``stop`` is set or ``max_frames`` frames are done.
+    """Run the pipeline over ``source`` until it ends, ``stop`` is set or ``options.max_frames`` frames are
+    done (``options``: :class:`SessionOptions`, default: no output folder).
 
-    ``out_dir`` None writes no files. ``progress`` None shows a bar only when stderr is a terminal (never
-    for live sources). ``info`` adds keys to the summary's source description. A hook that raises ends the
-    session (outputs closed and marked stopped by the exception's name) and the exception propagates.
-    ``frames_format`` "csv" | "parquet" picks ``frames.csv`` or ``frames.parquet``; ``landmarks`` also writes
-    ``landmarks.parquet`` (see :mod:`dms.columnar`).
+    ``pipeline`` None builds one from ``config`` on ``options.device``. A hook that raises ends the session
+    (outputs closed and marked stopped by the exception's name) and the exception propagates.
     """
-    from dms.outputs import RunWriter
-    from dms.progress import Progress
-
+    opts = options if options is not None else SessionOptions()
     cfg = config if config is not None else load_config(None)
-    spec: str | Path | None = source.path
-    src = open_pipeline_source(spec, cfg, live=live, loop=loop, camera=source.camera, capture_factory=capture_factory)
+    src = open_pipeline_source(
+        source.path, cfg, live=opts.live, loop=opts.loop, camera=source.camera, capture_factory=capture_factory
+    )
     with src:
         if stop is not None:
             src.interrupt = lambda: bool(stop)  # ends a wait on a stalled camera at Ctrl-C
-        pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=device)
-        writer: RunWriter | None = None
-        if out_dir is not None:
-            described = {
-                "source": source.name,
-                "source_kind": src.kind,
-                "live": src.live,
-                "loop": loop,
-                "source_fps": src.fps,
-                "frame_count_hint": src.frame_count_hint,
-                "device": pipe.device,
-                "face_mode": cfg.pipeline.face_mode,
-                "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
-                **(info or {}),
-            }
-            writer = RunWriter(
-                Path(out_dir),
-                info=described,
-                checkpoint_s=cfg.pipeline.checkpoint_s,
-                frames_format=frames_format,
-                landmarks=landmarks,
-            )
-        show = (not src.live) if progress is None else progress
-        bar = Progress(src.name, None if loop else src.frame_count_hint, enabled=None if show else False)
+        pipe = pipeline if pipeline is not None else DmsPipeline(cfg, device=opts.device)
+        writer = _open_writer(source, src, pipe, cfg, opts)
+        show = (not src.live) if opts.progress is None else opts.progress
+        bar = Progress(src.name, None if opts.loop else src.frame_count_hint, enabled=None if show else False)
         complete = False
         stopped_by: str | None = None
         try:
             for item in pipe.run(src):
-                if writer is not None:
-                    writer.write(item.record, item.face)
-                    if item.events:
-                        writer.add_events(item.events)
-                    if item.state_events:
-                        writer.add_events(item.state_events)
-                for hook in hooks:
-                    hook.on_item(item)
+                _write_item(writer, hooks, item)
                 bar.update()
-                if stop or (max_frames is not None and pipe.frames_processed >= max_frames):
+                if stop or (opts.max_frames is not None and pipe.frames_processed >= opts.max_frames):
                     break
-            if stop:
-                stopped_by = stop.reason or "stopped"
-            elif max_frames is not None and pipe.frames_processed >= max_frames:
-                stopped_by = "max_frames"
-            elif src.truncated:  # the file ended well before its announced duration: not complete
-                stopped_by = "source truncated"
-            else:
-                complete = True
+            stopped_by = _why_stopped(stop, pipe, src, opts)
+            complete = stopped_by is None
         except BaseException as exc:
             stopped_by = type(exc).__name__
             raise
         finally:
             bar.close(finished=complete)
-            try:
-                closed = pipe.finish()
-                if writer is not None:
-                    writer.add_events(closed)
-                    writer.add_events(pipe.finished_state_events)
-                for hook in hooks:
-                    hook.on_finish(closed)
-            finally:
-                if writer is not None:
-                    if stopped_by is not None:
-                        writer.mark_stopped(stopped_by)
-                    writer.extra = {
-                        "frames_decoded": src.frames_decoded,
-                        "dropped_frames": src.dropped_frames,
-                        "source_warnings": src.warnings,
-                        "source_truncated": src.truncated,
-                        "frames_missing": src.frames_missing,
-                    }
-                    writer.close(complete=complete)
+            _finish(pipe, src, writer, hooks, stopped_by, complete)
         return SessionResult(
             frames_processed=pipe.frames_processed,
             frames_decoded=src.frames_decoded,

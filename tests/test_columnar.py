@@ -21,7 +21,7 @@ from dms.config import load_config
 from dms.errors import DmsError
 from dms.outputs import RunWriter
 from dms.records import COLUMNS, FrameRecord
-from dms.session import SourceSpec, run_session
+from dms.session import SessionOptions, SourceSpec, run_session
 from models.types import FrameResult
 
 pa = pytest.importorskip("pyarrow")
@@ -36,8 +36,9 @@ TIMING = {"wall_time_s", "decode_ms", "face_ms", "features_ms", "estimate_ms", "
 def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     cfg = load_config(None)
     csv_dir, pq_dir = tmp_path_factory.mktemp("csv"), tmp_path_factory.mktemp("pq")
-    run_session(SourceSpec(path=CLIP), cfg, out_dir=csv_dir, progress=False)
-    run_session(SourceSpec(path=CLIP), cfg, out_dir=pq_dir, progress=False, frames_format="parquet", landmarks=True)
+    run_session(SourceSpec(path=CLIP), cfg, SessionOptions(out_dir=csv_dir, progress=False))
+    pq = SessionOptions(out_dir=pq_dir, progress=False, frames_format="parquet", landmarks=True)
+    run_session(SourceSpec(path=CLIP), cfg, pq)
     return csv_dir, pq_dir
 
 
@@ -129,10 +130,7 @@ def test_interrupted_parquet_run_keeps_its_rows(tmp_path: Path) -> None:
     result = run_session(
         SourceSpec(path=CLIP),
         load_config(None),
-        out_dir=tmp_path,
-        progress=False,
-        frames_format="parquet",
-        max_frames=9,
+        SessionOptions(out_dir=tmp_path, progress=False, frames_format="parquet", max_frames=9),
     )
     summary = result.summary
     assert summary is not None

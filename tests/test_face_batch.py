@@ -20,7 +20,7 @@ from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig
 from dms.pipeline import DmsPipeline
-from dms.session import SourceSpec, run_session
+from dms.session import SessionOptions, SourceSpec, run_session
 from models import native
 from models.batch import run_net
 from models.layers import Pointwise, per_sample_gemm, sample_accumulate, sample_product
@@ -257,7 +257,9 @@ def shared_stage() -> FaceStage:
 def _run(clip: Path, out: Path, batch_frames: int, stage: FaceStage, **kw: Any) -> dict[str, Any]:
     cfg = _config(batch_frames)
     pipe = DmsPipeline(cfg, device="cpu", face_stage=stage)
-    summary = run_session(SourceSpec(path=clip), cfg, out_dir=out, progress=False, pipeline=pipe, **kw).summary
+    summary = run_session(
+        SourceSpec(path=clip), cfg, SessionOptions(out_dir=out, progress=False, **kw), pipeline=pipe
+    ).summary
     assert summary is not None
     return summary
 
@@ -332,6 +334,8 @@ def test_attention_mesh_batches_in_per_frame_mode(tmp_path: Path) -> None:
 
 def _run_cfg(cfg: DmsConfig, clip: Path, out: Path, stage: FaceStage, **kw: Any) -> dict[str, Any]:
     pipe = DmsPipeline(cfg, device="cpu", face_stage=stage)
-    summary = run_session(SourceSpec(path=clip), cfg, out_dir=out, progress=False, pipeline=pipe, **kw).summary
+    summary = run_session(
+        SourceSpec(path=clip), cfg, SessionOptions(out_dir=out, progress=False, **kw), pipeline=pipe
+    ).summary
     assert summary is not None
     return summary

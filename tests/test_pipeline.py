@@ -20,7 +20,7 @@ from dms.errors import DmsError
 from dms.outputs import RunWriter, percentiles, read_frames_csv
 from dms.pipeline import DmsPipeline, iter_pipeline, iter_records
 from dms.records import COLUMNS, PER_FRAME_COLUMNS, FrameRecord
-from dms.session import SourceSpec, StopFlag, run_session
+from dms.session import SessionOptions, SourceSpec, StopFlag, run_session
 from dms.state.temporal import DriverEvent
 from tests.data_paths import SAMPLES, TEST_DATA
 
@@ -29,9 +29,18 @@ CLIP = VIDEOS / "bbaf2n.mpg"  # frontal GRID speaker, 75 frames at 25 fps
 
 
 
-def _run(source: SourceSpec, out: Path, cfg: DmsConfig, **kwargs: Any) -> dict[str, Any]:
-    """The summary.json of one run session into ``out``."""
-    summary = run_session(source, cfg, out_dir=out, **kwargs).summary
+def _run(
+    source: SourceSpec,
+    out: Path,
+    cfg: DmsConfig,
+    pipeline: DmsPipeline | None = None,
+    stop: StopFlag | None = None,
+    capture_factory: Any = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """The summary.json of one run session into ``out`` (``options``: SessionOptions fields)."""
+    opts = SessionOptions(out_dir=out, **options)
+    summary = run_session(source, cfg, opts, pipeline=pipeline, stop=stop, capture_factory=capture_factory).summary
     assert summary is not None
     return summary
 

@@ -26,7 +26,7 @@ from control.types import MODES
 from dms.config import load_config as load_dms_config
 from dms.outputs import read_frames_csv
 from dms.pipeline import DmsPipeline
-from dms.session import parse_source, run_session
+from dms.session import SessionOptions, parse_source, run_session
 from tests.data_paths import SAMPLES
 
 DT = 0.01
@@ -37,7 +37,7 @@ def frames_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("covered")
     cfg = load_dms_config(None)
     src = parse_source(str(SAMPLES / "grid_joined_covered.mp4"))
-    run_session(src, cfg, out_dir=out, pipeline=DmsPipeline(cfg, device="cpu"))
+    run_session(src, cfg, SessionOptions(out_dir=out), pipeline=DmsPipeline(cfg, device="cpu"))
     return out / "frames.csv"
 
 

@@ -13,9 +13,15 @@ import pytest
 from dms.config import load_config
 from dms.features import FrameFeatures
 from dms.pipeline import DmsPipeline, PipelineItem
-from dms.session import SourceSpec, StopFlag, run_session
+from dms.session import SessionOptions, SourceSpec, StopFlag, run_session
 from dms.state.temporal import DriverEvent, DriverMonitor, TemporalState
 from models.types import FrameResult
+
+
+def OUT(folder: Path) -> SessionOptions:
+    """Outputs into ``folder``, no progress bar."""
+    return SessionOptions(out_dir=folder, progress=False)
+
 
 N_FRAMES = 12
 OPEN_AT_END = DriverEvent("long_closure", onset_s=0.2, offset_s=0.48, duration_s=0.28, onset_frame=5, peak=0.9)
@@ -79,7 +85,7 @@ def _pipeline() -> tuple[DmsPipeline, _MonitorWithOpenEvent]:
 def test_outputs_and_hooks_get_the_events_closed_at_the_end(clip: Path, tmp_path: Path) -> None:
     pipe, monitor = _pipeline()
     hook = _Collect()
-    result = run_session(SourceSpec(path=clip), out_dir=tmp_path, pipeline=pipe, hooks=[hook], progress=False)
+    result = run_session(SourceSpec(path=clip), None, OUT(tmp_path), pipeline=pipe, hooks=[hook])
     assert result.complete and result.stopped_by is None and monitor.finished == 1
     assert (result.frames_processed, result.frames_decoded, result.dropped_frames) == (N_FRAMES, N_FRAMES, 0)
     assert [i.record.frame_index for i in hook.items] == list(range(N_FRAMES))
@@ -95,7 +101,9 @@ def test_without_an_output_folder_the_counts_and_events_still_come_back(clip: Pa
     """The vision process's case: nothing written, everything published through the hook."""
     pipe, _ = _pipeline()
     hook = _Collect()
-    result = run_session(SourceSpec(path=clip), pipeline=pipe, hooks=[hook], progress=False, max_frames=5)
+    result = run_session(
+        SourceSpec(path=clip), None, SessionOptions(progress=False, max_frames=5), pipeline=pipe, hooks=[hook]
+    )
     assert result.summary is None and not list(tmp_path.iterdir())
     assert (result.frames_processed, result.complete, result.stopped_by) == (5, False, "max_frames")
     assert result.frames_decoded >= 5 and hook.finish_events == [OPEN_AT_END]
@@ -105,7 +113,9 @@ def test_a_stop_request_ends_after_the_frame_in_progress(clip: Path, tmp_path: P
     pipe, _ = _pipeline()
     stop = StopFlag()
     hook = _Collect(stop_after=4, stop=stop)
-    result = run_session(SourceSpec(path=clip), out_dir=tmp_path, pipeline=pipe, hooks=[hook], stop=stop)
+    result = run_session(
+        SourceSpec(path=clip), None, SessionOptions(out_dir=tmp_path), pipeline=pipe, hooks=[hook], stop=stop
+    )
     assert (result.frames_processed, result.stopped_by, result.complete) == (4, "SIGTERM", False)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["complete"] is False and summary["stopped_by"] == "SIGTERM" and summary["frames_processed"] == 4
@@ -120,7 +130,7 @@ def test_a_failing_hook_ends_the_session_and_keeps_the_outputs(clip: Path, tmp_p
 
     pipe, _ = _pipeline()
     with pytest.raises(RuntimeError, match="publisher gone"):
-        run_session(SourceSpec(path=clip), out_dir=tmp_path, pipeline=pipe, hooks=[_Boom()], progress=False)
+        run_session(SourceSpec(path=clip), None, OUT(tmp_path), pipeline=pipe, hooks=[_Boom()])
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["stopped_by"] == "RuntimeError" and summary["frames_processed"] == 3
     assert json.loads((tmp_path / "events.json").read_text())[0]["kind"] == "long_closure"

@@ -20,7 +20,7 @@ from dms.config import load_config
 from dms.outputs import read_frames_csv
 from dms.pipeline import DmsPipeline
 from dms.records import FrameRecord
-from dms.session import parse_source, run_session
+from dms.session import SessionOptions, parse_source, run_session
 from tests.data_paths import SAMPLES, shared
 
 GRID_SPEAKERS = sorted(p.name for p in SAMPLES.glob("*.mpg"))
@@ -44,7 +44,9 @@ def pipeline_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
         if path not in cache:
             out = tmp_path_factory.mktemp(path.stem)
             cfg = load_config(None)
-            run_session(parse_source(str(path)), cfg, out_dir=out, pipeline=DmsPipeline(cfg, device="cpu"))
+            run_session(
+                parse_source(str(path)), cfg, SessionOptions(out_dir=out), pipeline=DmsPipeline(cfg, device="cpu")
+            )
             cache[path] = Run(
                 read_frames_csv(out / "frames.csv"),
                 json.loads((out / "events.json").read_text()),

@@ -210,7 +210,7 @@ def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, An
     """One video through ``stage`` (None: this worker's shared face stage); ``batch_videos``: how many videos run
     side by side with it (summary.json's ``face_batch_videos``)."""
     from dms.pipeline import DmsPipeline, resolve_device
-    from dms.session import SourceSpec, run_session
+    from dms.session import SessionOptions, SourceSpec, run_session
     from models.errors import ModelError
 
     t0 = time.monotonic()
@@ -220,16 +220,14 @@ def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, An
         face.reset()  # a new video is a new stream: forget the previous video's face
         device = resolve_device(job.device or job.config.pipeline.device)
         pipe = DmsPipeline(job.config, device=device, face_stage=face)
-        result = run_session(
-            SourceSpec(path=video),
-            job.config,
+        options = SessionOptions(
             out_dir=out_dir,
-            pipeline=pipe,
             progress=False,
             frames_format=job.frames_format,
             landmarks=job.landmarks,
             info={"face_batch_videos": batch_videos},
         )
+        result = run_session(SourceSpec(path=video), job.config, options, pipeline=pipe)
         summary = result.summary
         assert summary is not None  # an output folder was given
     except (DmsError, ModelError) as exc:
