@@ -12,7 +12,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from bridge.auth import add_auth_arguments
+from bridge.auth import register as register_auth
 from bridge.errors import BridgeError
+from bridge.zsession import add_zenoh_arguments
 from control.types import TRACE_STARTS
 from dms.pipeline_cli import add_source_arguments
 
@@ -93,11 +96,15 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
 
 
 def register(sub: Any) -> None:
-    from bridge.auth import add_auth_arguments
-    from bridge.auth import register as register_auth
-    from bridge.zsession import add_zenoh_arguments
+    """The bridge's sub-commands on ``sub`` (the ``hmvfas`` sub-parsers), one function each, and ``auth``."""
+    _register_control(sub)
+    _register_vision(sub)
+    _register_run(sub)
+    _register_router(sub)
+    register_auth(sub)  # hmvfas auth init
 
-    # ---------------------------------------------------------------- control
+
+def _register_control(sub: Any) -> None:
     c = sub.add_parser(
         "control",
         help="the controller process: shared vehicle-following control fed by R over Zenoh",
@@ -151,7 +158,8 @@ def register(sub: Any) -> None:
     _add_rerun(c)
     c.set_defaults(func=_control)
 
-    # ---------------------------------------------------------------- vision
+
+def _register_vision(sub: Any) -> None:
     v = sub.add_parser(
         "vision",
         help="the vision process: driver monitoring on a video/camera, estimates published over Zenoh",
@@ -179,7 +187,8 @@ def register(sub: Any) -> None:
     _add_rerun(v)
     v.set_defaults(func=_vision)
 
-    # ---------------------------------------------------------------- run
+
+def _register_run(sub: Any) -> None:
     r = sub.add_parser(
         "run",
         help="the whole system: vision + controller processes joined over Zenoh on loopback",
@@ -220,7 +229,8 @@ def register(sub: Any) -> None:
     add_auth_arguments(r)  # --auth PATH (default: fresh credentials for each run), --insecure
     r.set_defaults(func=_run)
 
-    # ---------------------------------------------------------------- router
+
+def _register_router(sub: Any) -> None:
     ro = sub.add_parser(
         "router",
         help="a Zenoh router in a Python process (for several machines)",
@@ -241,7 +251,6 @@ def register(sub: Any) -> None:
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
 
-    register_auth(sub)  # hmvfas auth init
 
 def _control(args: argparse.Namespace) -> int:
     from bridge.controller_main import main_control
