@@ -249,3 +249,46 @@ def test_controller_process_never_loads_the_vision_package() -> None:
     reached = _closure(graph, "bridge.controller_main")
     assert "bridge.schema" in reached and "bridge.wire" in reached
     assert sorted(m for m in reached if m.split(".")[0] in ("dms", "models")) == []
+
+
+# ------------------------------------------------------------------ functions: short, or say why not
+MAX_FUNCTION_LINES = 80
+LONG_REASON = "Long because:"
+
+
+def long_functions(path: Path, limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    """``name (lines)`` of each function or method in ``path`` longer than ``limit`` lines (from its ``def``
+    to its last line) whose docstring does not give a reason with a line starting "Long because:"."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno is not None:
+            lines = node.end_lineno - node.lineno + 1
+            doc = ast.get_docstring(node) or ""
+            excused = any(line.strip().startswith(LONG_REASON) for line in doc.splitlines())
+            if lines > limit and not excused:
+                found.append(f"{node.name} ({lines})")
+    return found
+
+
+def test_length_checker_counts_lines_and_reads_the_reason(tmp_path: Path) -> None:
+    body = "".join(f"    x{i} = {i}\n" for i in range(5))
+    src = tmp_path / "m.py"
+    src.write_text(
+        f"def short():\n{body}\n"
+        f"def long():\n    '''Does it.'''\n{body}{body}\n"
+        f"def excused():\n    '''Does it.\n\n    Long because: one table.'''\n{body}{body}\n"
+    )
+    assert long_functions(src, limit=10) == ["long (12)"]
+    assert long_functions(src, limit=12) == []
+
+
+def test_no_function_over_the_length_limit_without_a_reason() -> None:
+    """No function of the four packages is over 80 lines unless its docstring says why ("Long because: ...")."""
+    offences = {
+        str(f.relative_to(ROOT)): found
+        for pkg in PACKAGES
+        for f in sorted((ROOT / pkg).rglob("*.py"))
+        if (found := long_functions(f))
+    }
+    assert offences == {}

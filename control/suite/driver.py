@@ -96,15 +96,9 @@ class SyntheticDriver:
                 kept = i
         return max(entered, min(self._aw_level, kept))
 
-    def step(self, t_s: float, look: Look) -> DriverCondition:
+    def _distracted(self, t_s: float, face: bool, away: bool | None) -> bool:
+        """Glances and time-sharing: a long glance, or too much glance-away time within the window."""
         k = self.k
-        if look not in LOOKS:
-            raise ValueError(f"unknown look {look!r} (one of {', '.join(LOOKS)})")
-        dt = 0.0 if self._last_t is None else t_s - self._last_t
-        self._last_t = t_s
-        face = look != "no_face"
-        away: bool | None = True if look == "away" else False if look == "road" else None
-        # glances and time-sharing
         if self._glance_onset is not None and (not face or away is False):
             if t_s - self._glance_onset >= k.glance_min_s - _EPS:
                 self._glances.append((self._glance_onset, t_s))
@@ -118,8 +112,11 @@ class SyntheticDriver:
         window_s = sum(max(0.0, min(b, t_s) - max(a, lo)) for a, b in self._glances)
         if away_s >= k.glance_min_s - _EPS:
             window_s += min(away_s, k.vats_window_s)
-        distracted = away_s >= k.long_glance_s - _EPS or window_s > k.vats_away_s + _EPS
-        # fatigue, unobserved, unresponsive
+        return away_s >= k.long_glance_s - _EPS or window_s > k.vats_away_s + _EPS
+
+    def _fatigue(self, t_s: float, look: Look) -> tuple[bool, bool, FatigueLevel]:
+        """(sleep, microsleep, fatigue level) from how long the eyes have been closed."""
+        k = self.k
         if look == "closed":
             self._closed_since = t_s if self._closed_since is None else self._closed_since
         else:
@@ -128,6 +125,11 @@ class SyntheticDriver:
         sleep = look == "closed" and closed_s >= k.sleep_s - _EPS
         microsleep = look == "closed" and closed_s >= k.long_closure_s - _EPS and not sleep
         fatigue: FatigueLevel = "sleep" if sleep else "microsleep" if microsleep else "none"
+        return sleep, microsleep, fatigue
+
+    def _observed(self, t_s: float, face: bool, look: Look) -> tuple[bool, bool]:
+        """(unobserved, unresponsive): no face for long; eyes closed or no face, and still, for long."""
+        k = self.k
         if face:
             self._no_face_since = None
         elif self._no_face_since is None:
@@ -138,7 +140,13 @@ class SyntheticDriver:
         else:
             self._still_since = None
         unresponsive = self._still_since is not None and t_s - self._still_since >= k.unresponsive_s - _EPS
-        # awareness over the interval since the last sample, by what that sample showed
+        return unobserved, unresponsive
+
+    def _warning(
+        self, t_s: float, dt: float, away: bool | None, sleep: bool, microsleep: bool, unresponsive: bool
+    ) -> None:
+        """Awareness over the interval since the last sample, by what that sample showed; then the level."""
+        k = self.k
         self._awareness_step(dt)
         if self._drive == "fatigued":
             self._drain_reason = "eyes_closed"
@@ -172,6 +180,20 @@ class SyntheticDriver:
             if level > 0:
                 self._reason = floor_reason if floor >= aw and floor_reason is not None else self._drain_reason
             self._level, self._level_since = level, t_s
+
+    def step(self, t_s: float, look: Look) -> DriverCondition:
+        """The driver's condition after a sample at ``t_s`` showing ``look``: attention, fatigue, observation,
+        then awareness and the warning level from them (the order of dms.state.driver_states)."""
+        if look not in LOOKS:
+            raise ValueError(f"unknown look {look!r} (one of {', '.join(LOOKS)})")
+        dt = 0.0 if self._last_t is None else t_s - self._last_t
+        self._last_t = t_s
+        face = look != "no_face"
+        away: bool | None = True if look == "away" else False if look == "road" else None
+        distracted = self._distracted(t_s, face, away)
+        sleep, microsleep, fatigue = self._fatigue(t_s, look)
+        unobserved, unresponsive = self._observed(t_s, face, look)
+        self._warning(t_s, dt, away, sleep, microsleep, unresponsive)
         return DriverCondition(
             distracted=distracted,
             fatigue_level=fatigue,

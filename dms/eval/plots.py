@@ -22,7 +22,10 @@ def plot_name(score: ClipScore) -> str:
 
 
 def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
-    """The PNG of one clip (see the module docstring)."""
+    """The PNG of one clip (see the module docstring).
+
+    Long because: one figure drawn top to bottom (the EFV panel, then the labelled/detected lanes with their
+    match lines); the pieces share the axes, the time scale and the colours and are not used apart."""
     import matplotlib
 
     matplotlib.use("Agg")
