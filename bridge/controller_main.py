@@ -10,7 +10,6 @@ A metrics table is printed at the end, also after Ctrl-C (the run is then marked
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -19,7 +18,7 @@ import sys
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -32,6 +31,7 @@ from bridge.process import StopSignals
 from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
+from bridge.zsession import ZenohOptions
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
 
@@ -168,48 +168,80 @@ def replay_control(
     return _write_results(out, _summary(info, loop, result, dt), writer)
 
 
-def main_control(args: argparse.Namespace) -> int:
-    from bridge.recording import ControlRecorder, config_from_args
+@dataclass(frozen=True)
+class ControlOptions:
+    """What ``hmvfas control`` needs (built from its command line by bridge.cli.options); the field names are
+    the command's option names. ``reaction_trace`` set: the offline replay (no Zenoh)."""
+
+    out: Path = Path("out/control")
+    scenario: str = "eq62"
+    controller: str = "a-ftsmc"
+    config: Path | None = None  # control configuration
+    duration: float | None = None
+    time_scale: float = 1.0
+    stale_limit: float | None = None
+    rt_priority: int = 0
+    reaction_trace: Path | None = None
+    loop_trace: bool = False
+    trace_start: str = "first-row"
+    wait_for_vision: float | None = None
+    vehicle: str | None = None
+    bridge_config: Path | None = None
+    exit_with_parent: int | None = None  # set by hmvfas run: the parent's pid
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+
+
+def main_control(opts: ControlOptions) -> int:
+    """``hmvfas control``: the replay of ``opts.reaction_trace``, or the live controller."""
+    configure_logging(role="control")  # the level set by hmvfas -v/-q (or the parent's, for a child)
+    if opts.reaction_trace is not None:
+        return replay_control(
+            opts.reaction_trace,
+            out=opts.out,
+            scenario=opts.scenario,
+            controller=opts.controller,
+            config=opts.config,
+            duration=opts.duration,
+            stale_limit=opts.stale_limit,
+            loop_trace=opts.loop_trace,
+            trace_start=opts.trace_start,
+            vehicle=opts.vehicle,
+            bridge_config=opts.bridge_config,
+            recording=opts.recording,
+        )
+    return _control_live(opts)
+
+
+def _control_live(opts: ControlOptions) -> int:
+    """The live controller: wait for vision, run the scenario in real time, write the results (each resource
+    entered on one ExitStack in the order it must be released: trace writer, recorder, session, receiver,
+    publisher, status line)."""
+    from bridge.recording import ControlRecorder
     from control.watchdog import Watchdog
 
-    configure_logging(role="control")  # the level set by hmvfas -v/-q (or the parent's, for a child)
-    if args.reaction_trace is not None:
-        return replay_control(
-            args.reaction_trace,
-            out=args.out,
-            scenario=args.scenario,
-            controller=args.controller,
-            config=args.config,
-            duration=args.duration,
-            stale_limit=args.stale_limit,
-            loop_trace=args.loop_trace,
-            trace_start=args.trace_start,
-            vehicle=args.vehicle,
-            bridge_config=args.bridge_config,
-            recording=config_from_args(args),
-        )
-    check_out_dir(args.out)
-    cfg = load_bridge_config(args.bridge_config)
-    vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
-    stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
-    wait_s = args.wait_for_vision if args.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
-    loop = _build_loop(args.scenario, args.controller, args.config, args.duration)
+    check_out_dir(opts.out)
+    cfg = load_bridge_config(opts.bridge_config)
+    vehicle = keys.check_vehicle_id(opts.vehicle or cfg.bridge.vehicle)
+    stale = opts.stale_limit if opts.stale_limit is not None else cfg.bridge.stale_limit_s
+    wait_s = opts.wait_for_vision if opts.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
+    loop = _build_loop(opts.scenario, opts.controller, opts.config, opts.duration)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     signals = StopSignals().install()  # signals.by: the signal that stopped the run (its summary's stopped_by)
     stop = signals.event
-    if args.rt_priority:
-        _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
-    writer = TraceWriter(args.out / TRACE_CSV, loop.gain_names)
+    if opts.rt_priority:
+        _set_realtime(int(opts.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
+    writer = TraceWriter(opts.out / TRACE_CSV, loop.gain_names)
     with ExitStack() as stack:
         stack.enter_context(_discard_on_error(writer))
-        recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
+        recorder = stack.enter_context(ControlRecorder(opts.recording))
         logger = recorder if recorder.enabled else None
         from bridge.process import check_parent, watch_parent
         from bridge.receiver import DriverStateReceiver
-        from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_args
+        from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_options
 
-        zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="controller")
+        zsettings = settings_from_options(opts.zenoh, cfg.zenoh.lease_ms, role="controller")
         session = open_session(zsettings)
         stack.callback(session.close)
         receiver = DriverStateReceiver(vehicle)
@@ -220,8 +252,8 @@ def main_control(args: argparse.Namespace) -> int:
             pub = _Publisher(session, vehicle)
             stack.callback(pub.close)
             publish = pub
-        check_parent(args.exit_with_parent)
-        watch_parent(args.exit_with_parent, lambda: signals.stop("parent_gone"))
+        check_parent(opts.exit_with_parent)
+        watch_parent(opts.exit_with_parent, lambda: signals.stop("parent_gone"))
         log.info(
             "session %s; waiting up to %.0f s for the first valid estimate",
             describe_endpoints(build_config(zsettings)),
@@ -233,7 +265,7 @@ def main_control(args: argparse.Namespace) -> int:
         # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
         from bridge.status import ControllerStatus
 
-        status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
+        status = ControllerStatus(receiver, session, n_steps * dt, opts.exit_with_parent is None, publish)
         driver = StepDriver(
             loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer
         )
@@ -242,20 +274,20 @@ def main_control(args: argparse.Namespace) -> int:
         stack.callback(status.close)
         log.info(
             "running %s with %s: %d steps of %.0f ms (time scale %g)",
-            args.scenario,
-            args.controller,
+            opts.scenario,
+            opts.controller,
             n_steps,
             dt * 1e3,
-            args.time_scale,
+            opts.time_scale,
         )
         # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
         sys.setswitchinterval(0.0005)
-        result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
-    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale)
+        result = run_live(driver, receiver, n_steps, dt / opts.time_scale, stop)
+    info = _RunInfo(opts.scenario, opts.controller, "live", None, stale, opts.time_scale)
     summary = _summary(info, loop, result, dt)
     # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
     summary["stopped_by"] = signals.by or ("collision" if result.collided else None)
-    rc = _write_results(args.out, summary, writer)
+    rc = _write_results(opts.out, summary, writer)
     return 143 if rc == 130 and signals.by == "SIGTERM" else rc
 
 

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import sys
 import time
 from contextlib import ExitStack
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +42,7 @@ class RunOptions:
     live: bool = False
     loop: bool = False
     config: Path | None = None
+    sets: tuple[str, ...] = ()  # --set TABLE.KEY=VALUE of the dms configuration, handed to the vision process
     device: str | None = None
     camera: int | None = None  # deprecated --camera N
     scenario: str = "eq62"
@@ -61,20 +61,22 @@ class RunOptions:
     insecure: bool = False  # allow non-loopback endpoints without credentials
     recording: RecordingConfig = field(default_factory=RecordingConfig)
 
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> RunOptions:
-        """The options of a parsed ``hmvfas run`` command line."""
-        from bridge.recording import config_from_args
 
-        names = [f.name for f in fields(cls) if f.name != "recording"]
-        return cls(**{n: getattr(args, n) for n in names}, recording=config_from_args(args))
+@dataclass(frozen=True)
+class RouterOptions:
+    """What ``hmvfas router`` needs (bridge.cli.options builds it from its command line)."""
+
+    listen: tuple[str, ...] = ()  # none: tcp/127.0.0.1:7447
+    zenoh_config: Path | None = None
+    auth: Path | None = None
+    insecure: bool = False
 
 
-def main_run(args: argparse.Namespace) -> int:
+def main_run(opts: RunOptions) -> int:
     """``hmvfas run``; SIGTERM unwinds like Ctrl-C (children stopped, credentials removed) and exits 143."""
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        return run_system(RunOptions.from_args(args))
+        return run_system(opts)
     except _Terminated:
         print("hmvfas run: terminated (SIGTERM): both processes stopped", file=sys.stderr, flush=True)
         return 143
@@ -110,29 +112,7 @@ def run_system(args: RunOptions) -> int:
         creds = given if given is not None else stack.enter_context(run_credentials())
         common += ["--auth", str(creds.dictionary_path), *(["--insecure"] if args.insecure else [])]
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
-        ctrl = [
-            *hmvfas_argv(),
-            "control",
-            "--listen",
-            endpoint,
-            "--scenario",
-            args.scenario,
-            "--controller",
-            args.controller,
-            *_opt("--config", args.control_config),
-            *_opt("--duration", args.duration),
-            "--time-scale",
-            str(args.time_scale),
-            *_opt("--stale-limit", args.stale_limit),
-            "--rt-priority",
-            str(args.rt_priority),
-            "--wait-for-vision",
-            str(startup),
-            "--out",
-            str(out / "control"),
-            *common,
-            *(host.child_argv("control") if host else []),
-        ]
+        ctrl = _control_argv(args, endpoint, startup, out, [*common, *(host.child_argv("control") if host else [])])
 
         def vision_argv(instance: int) -> list[str]:
             """Instance 0 writes OUT/vision, restart n writes OUT/vision-restart-n (never over another's)."""
@@ -145,6 +125,7 @@ def run_system(args: RunOptions) -> int:
                 *(["--live"] if args.live else []),
                 *(["--loop"] if args.loop else []),
                 *_opt("--config", args.config),
+                *(arg for s in args.sets for arg in ("--set", s)),
                 *_opt("--device", args.device),
                 "--out",
                 str(out / vision_folder(instance)),
@@ -166,6 +147,32 @@ def run_system(args: RunOptions) -> int:
         if host is not None:
             host.wait_while_serving()
     return report_run(out, outcome, t_start, rrd)
+
+
+def _control_argv(args: RunOptions, endpoint: str, startup_s: float, out: Path, common: list[str]) -> list[str]:
+    """The controller child's command line: it listens on ``endpoint`` and waits ``startup_s`` for vision."""
+    return [
+        *hmvfas_argv(),
+        "control",
+        "--listen",
+        endpoint,
+        "--scenario",
+        args.scenario,
+        "--controller",
+        args.controller,
+        *_opt("--config", args.control_config),
+        *_opt("--duration", args.duration),
+        "--time-scale",
+        str(args.time_scale),
+        *_opt("--stale-limit", args.stale_limit),
+        "--rt-priority",
+        str(args.rt_priority),
+        "--wait-for-vision",
+        str(startup_s),
+        "--out",
+        str(out / "control"),
+        *common,
+    ]
 
 
 def vision_folder(instance: int) -> str:
@@ -229,7 +236,7 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
     return outcome.exit_status
 
 
-def main_router(args: argparse.Namespace) -> int:
+def main_router(args: RouterOptions) -> int:
     """``hmvfas router`` until SIGINT (exit 130) or SIGTERM (exit 143); ``--auth``/``--insecure`` as for the
     other commands (an unauthenticated router is allowed on loopback only)."""
     from bridge.auth import check_open_session, load_credentials
@@ -240,7 +247,7 @@ def main_router(args: argparse.Namespace) -> int:
     auth = None if args.auth is None else load_credentials(args.auth)
     settings = ZenohSettings(mode="router", listen=listen, config_path=args.zenoh_config, auth=auth)
     cfg = build_config(settings)
-    check_open_session(cfg, insecure=bool(args.insecure), prog="hmvfas router")
+    check_open_session(cfg, insecure=args.insecure, prog="hmvfas router")
     session = open_session(settings)
     try:
         print(f"hmvfas router: {describe_endpoints(cfg)} (Ctrl-C to stop)", flush=True)

@@ -14,21 +14,23 @@ none of its estimates had a subscriber. Exit status: 0 done, 1 nothing received 
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import signal
 import threading
 import time
 from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from bridge import keys
 from bridge.logs import configure_logging
 from bridge.process import check_parent
+from bridge.recording.config import RecordingConfig
 from bridge.recording.vision import VisionRecorder
 from bridge.settings import load_bridge_config
 from bridge.vision_node import VisionPublisher
-from bridge.zsession import open_session, settings_from_args
+from bridge.zsession import ZenohOptions, open_session, settings_from_options
 from dms.pipeline import DmsPipeline, PipelineItem
 from dms.session import StopFlag, parse_source
 from dms.state.temporal import DriverEvent
@@ -123,8 +125,54 @@ class MatchReport:
         self._timer.cancel()
 
 
-def main_vision(args: argparse.Namespace) -> int:
-    from bridge.recording import config_from_args
+@dataclass(frozen=True)
+class VisionOptions:
+    """What ``hmvfas vision`` needs (built from its command line by bridge.cli.options); the field names are
+    the command's option names. ``config`` and ``sets``: the dms configuration file and its ``--set``
+    overrides, as for ``hmvfas dms``."""
+
+    source: str | None
+    camera: int | None = None  # deprecated --camera N
+    live: bool = False
+    loop: bool = False
+    config: Path | None = None
+    sets: tuple[str, ...] = ()
+    device: str | None = None
+    out: Path | None = None
+    max_frames: int | None = None
+    nice: int = 0
+    heartbeat_fd: int | None = None  # set by hmvfas run: one byte per published estimate
+    vehicle: str | None = None
+    bridge_config: Path | None = None
+    exit_with_parent: int | None = None  # set by hmvfas run: the parent's pid
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+
+
+def _stop_on_signals() -> StopFlag:
+    """A StopFlag that SIGINT and SIGTERM set (the session stops after the frame in progress)."""
+    stop = StopFlag()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.reason = signal.Signals(signum).name
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    return stop
+
+
+def _heartbeat_and_nice(args: VisionOptions) -> int | None:
+    """The heartbeat pipe made non-blocking (None without one) and the CPU priority lowered by ``nice``."""
+    heartbeat = args.heartbeat_fd
+    if heartbeat is not None:
+        os.set_blocking(heartbeat, False)
+    if args.nice:
+        os.nice(max(0, int(args.nice)))
+    return heartbeat
+
+
+def main_vision(args: VisionOptions) -> int:
+    """``hmvfas vision``: the dms session on the source, every estimate published; the exit status."""
     from bridge.status import zenoh_peers
     from bridge.zsession import build_config, describe_endpoints
     from control.infra.statusline import StatusLine
@@ -136,20 +184,10 @@ def main_vision(args: argparse.Namespace) -> int:
     cfg = load_bridge_config(args.bridge_config)
     vehicle = args.vehicle or cfg.bridge.vehicle
     source = parse_source(args.source, args.camera)
-    zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="vision")
-    dms_cfg = load_config(args.config)
-    stop = StopFlag()
-
-    def _stop(signum: int, frame: object) -> None:
-        stop.reason = signal.Signals(signum).name
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
-    heartbeat = getattr(args, "heartbeat_fd", None)
-    if heartbeat is not None:
-        os.set_blocking(heartbeat, False)
-    if args.nice:
-        os.nice(max(0, int(args.nice)))
+    zsettings = settings_from_options(args.zenoh, cfg.zenoh.lease_ms, role="vision")
+    dms_cfg = load_config(args.config, list(args.sets))
+    stop = _stop_on_signals()
+    heartbeat = _heartbeat_and_nice(args)
     t_load = time.monotonic()
     pipe = DmsPipeline(dms_cfg, device=args.device)  # model loading happens before the liveliness token appears
     log.info("pipeline ready in %.1f s (device %s)", time.monotonic() - t_load, pipe.device)
@@ -166,7 +204,7 @@ def main_vision(args: argparse.Namespace) -> int:
         )
         log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
         report.start(pub.matched)
-        recorder = stack.enter_context(VisionRecorder(config_from_args(args)))
+        recorder = stack.enter_context(VisionRecorder(args.recording))
         # the status line only for a process of its own on a terminal (hmvfas run's two children share one)
         line = StatusLine("hmvfas vision: ", enabled=False if args.exit_with_parent is not None else None)
         line.attach_logging()

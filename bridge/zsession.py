@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bridge.auth import Credentials, add_auth_arguments, check_open_session, load_credentials
+from bridge.auth import Credentials, check_open_session, load_credentials
 from bridge.errors import BridgeError
 
 MODES = ("peer", "client", "router")
@@ -145,68 +145,46 @@ def wait_for_tcp(host: str, port: int, timeout_s: float) -> bool:
     return False
 
 
-def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
-    """The shared ``--connect/--listen/--mode/--zenoh-config`` options."""
-    g = parser.add_argument_group("Zenoh")
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to dial, e.g. tcp/192.168.1.10:7447 (repeatable; with no endpoint at all, "
-        f"hmvfas vision dials {DEFAULT_ENDPOINT})",
-    )
-    g.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="endpoint to bind, e.g. tcp/0.0.0.0:7447 (repeatable; with no endpoint at all, hmvfas control "
-        f"listens on {DEFAULT_ENDPOINT}; otherwise the default is loopback, random port)",
-    )
-    g.add_argument("--mode", choices=MODES, default=default_mode, help=f"Zenoh mode (default {default_mode})")
-    g.add_argument(
-        "--zenoh-config",
-        type=Path,
-        default=None,
-        metavar="PATH.json5",
-        help="full Zenoh configuration (TLS, access control); --connect/--listen/--mode override it",
-    )
-    g.add_argument(
-        "--lease-ms",
-        type=int,
-        default=None,
-        help="link lease: a hung peer is declared gone after this long (ms, default 1000)",
-    )
-    add_auth_arguments(parser)
+@dataclass(frozen=True)
+class ZenohOptions:
+    """The Zenoh options of a command line (``--mode``, ``--listen``, ``--connect``, ``--zenoh-config``,
+    ``--lease-ms``, ``--auth``, ``--insecure``; bridge.cli.options builds it), before the defaults of
+    :func:`settings_from_options`."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    zenoh_config: Path | None = None
+    lease_ms: int | None = None  # None: the bridge configuration's [zenoh] lease_ms
+    auth: Path | None = None  # credentials file (hmvfas auth init)
+    insecure: bool = False  # allow non-loopback endpoints without credentials
 
 
-def settings_from_args(args: Any, default_lease_ms: int = 1000, role: str = "") -> ZenohSettings:
-    """ZenohSettings from the options of :func:`add_zenoh_arguments`.
+def settings_from_options(opts: ZenohOptions, default_lease_ms: int = 1000, role: str = "") -> ZenohSettings:
+    """ZenohSettings from a command line's :class:`ZenohOptions`.
 
     With no endpoint and no configuration file at all, a peer-mode ``role="controller"`` listens on
     :data:`DEFAULT_ENDPOINT` and a ``role="vision"`` connects to it, so ``hmvfas control`` and
     ``hmvfas vision SOURCE`` started in two terminals find each other (there is no scouting).
     """
-    lease = default_lease_ms if args.lease_ms is None else int(args.lease_ms)
+    lease = default_lease_ms if opts.lease_ms is None else int(opts.lease_ms)
     if lease <= 0:
         raise BridgeError("--lease-ms must be positive")
-    listen, connect = tuple(args.listen), tuple(args.connect)
-    if not listen and not connect and args.zenoh_config is None and args.mode == "peer":
+    listen, connect = tuple(opts.listen), tuple(opts.connect)
+    if not listen and not connect and opts.zenoh_config is None and opts.mode == "peer":
         if role == "controller":
             listen = (DEFAULT_ENDPOINT,)
         elif role == "vision":
             connect = (DEFAULT_ENDPOINT,)
-    auth_path = getattr(args, "auth", None)
     settings = ZenohSettings(
-        mode=args.mode,
+        mode=opts.mode,
         listen=listen,
         connect=connect,
-        config_path=args.zenoh_config,
+        config_path=opts.zenoh_config,
         lease_ms=lease,
-        auth=None if auth_path is None else load_credentials(auth_path),
+        auth=None if opts.auth is None else load_credentials(opts.auth),
     )
     # before any model loading or session: refuse an unauthenticated non-loopback session, announce an open one
     prog = {"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas")
-    check_open_session(build_config(settings), insecure=bool(getattr(args, "insecure", False)), prog=prog)
+    check_open_session(build_config(settings), insecure=opts.insecure, prog=prog)
     return settings

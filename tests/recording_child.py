@@ -13,7 +13,9 @@ import signal
 import sys
 import time
 
-from bridge.recording import ControlRecorder, VisionRecorder, add_rerun_arguments, config_from_args
+from bridge.cli.arguments import add_rerun_arguments
+from bridge.cli.options import recording_config as config_from_args
+from bridge.recording import ControlRecorder, VisionRecorder
 from tests.recording_support import sample_frames, synthetic_control, synthetic_face, synthetic_record
 
 

@@ -21,7 +21,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import replace
 
-from bridge.zsession import add_zenoh_arguments, open_session, settings_from_args
+from bridge.cli.arguments import add_zenoh_arguments
+from bridge.cli.options import zenoh_options
+from bridge.zsession import open_session, settings_from_options
 from dms.state.driver_states import DriverStatus
 from dms.types import FrameFlags
 
@@ -142,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    session = open_session(settings_from_args(args))
+    session = open_session(settings_from_options(zenoh_options(args)))
     try:
         with VisionPublisher(session, args.vehicle, schema=args.schema) as pub:
             matched = pub.wait_for_subscriber(args.wait_subscriber)

@@ -292,3 +292,39 @@ def test_no_function_over_the_length_limit_without_a_reason() -> None:
         if (found := long_functions(f))
     }
     assert offences == {}
+
+
+# ------------------------------------------------------------------ argparse only in the CLI layer
+# The CLI layer: the modules that parse command lines and turn them into typed options for the process code.
+CLI_LAYER_PACKAGES = ("bridge.cli",)  # the `hmvfas` parser, its sub-commands, the shared argument groups, options
+CLI_LAYER_MODULES = {
+    "control.cli": "hmvfas simulate / sweep / boundary",
+    "control.suite.cli": "hmvfas scenarios",
+    "dms.pipeline_cli": "hmvfas dms, and SOURCE's options shared with vision and run",
+    "dms.eval.cli": "hmvfas eval",
+    "models.convert": "python -m models.convert (a tool of its own)",
+    "models.native": "python -m models.native (builds the native kernels)",
+    "bridge.recording.screenshot": "python -m bridge.recording.screenshot (a tool of its own)",
+    "bridge.auth": "hmvfas auth init and --auth (to move into bridge.cli with its credentials code apart)",
+}
+
+
+def in_cli_layer(module: str) -> bool:
+    return module in CLI_LAYER_MODULES or any(
+        module == p or module.startswith(p + ".") for p in CLI_LAYER_PACKAGES
+    )
+
+
+def test_argparse_only_in_the_cli_layer() -> None:
+    """Process code takes typed options (ControlOptions, VisionOptions, RunOptions, RecordingConfig, ...) built in
+    the CLI layer; no other module imports argparse (an ``argparse.Namespace`` never reaches it)."""
+    assert in_cli_layer("bridge.cli.options") and in_cli_layer("dms.eval.cli") and not in_cli_layer("bridge.climb")
+    users = sorted(
+        name
+        for name, path in project_modules().items()
+        if "argparse" in {m.split(".")[0] for m in imported_modules(path)}
+    )
+    assert [m for m in users if not in_cli_layer(m)] == []
+    assert {"bridge.cli.options", "bridge.cli.commands"} <= set(users)
+    for main in ("bridge.controller_main", "bridge.vision_main", "bridge.run_main", "bridge.recording.config"):
+        assert main not in users, main

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -93,7 +94,12 @@ def test_bridge_settings_defaults_and_overrides(tmp_path: Path) -> None:
 def test_lone_processes_meet_on_the_default_endpoint() -> None:
     import argparse
 
-    from bridge.zsession import DEFAULT_ENDPOINT, add_zenoh_arguments, settings_from_args
+    from bridge.cli.arguments import add_zenoh_arguments
+    from bridge.cli.options import zenoh_options
+    from bridge.zsession import DEFAULT_ENDPOINT, settings_from_options
+
+    def settings_from_args(args: argparse.Namespace, role: str = "") -> ZenohSettings:
+        return settings_from_options(zenoh_options(args), role=role)
 
     p = argparse.ArgumentParser()
     add_zenoh_arguments(p)

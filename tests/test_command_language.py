@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from bridge.cli import build_parser
-from bridge.run_main import RunOptions
+from bridge.cli.options import run_options
 from dms.errors import DmsError
 from dms.session import SourceSpec, parse_source
 
@@ -23,7 +23,7 @@ def test_source_config_and_device_mean_the_same_everywhere(command: str) -> None
 
 def test_run_names_the_controller_configuration_apart() -> None:
     args = build_parser().parse_args(["run", "clip.mp4", "--config", "dms.toml", "--control-config", "ctl.toml"])
-    opts = RunOptions.from_args(args)
+    opts = run_options(args)
     assert (opts.config, opts.control_config, opts.source) == (Path("dms.toml"), Path("ctl.toml"), "clip.mp4")
     assert opts.rt_priority == 10 and opts.recording.rrd_path is None
     control = build_parser().parse_args(["control", "--config", "ctl.toml"])
@@ -56,3 +56,19 @@ def test_missing_source_is_one_line_and_exit_2(argv: list[str], capsys: pytest.C
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"hmvfas {argv[0]}: error: no such file or directory: missing.mp4"]
+
+
+def test_vision_and_run_take_set_as_dms_does() -> None:
+    """--set TABLE.KEY=VALUE means the same dms setting for dms, vision and run (run hands it to vision)."""
+    from bridge.cli.options import vision_options
+    from dms.config import load_config
+
+    sets = ["face.detect_every_n_frames=5", "source.image_fps=12"]
+    for command in ("dms", "vision", "run"):
+        args = build_parser().parse_args([command, "0", *(a for s in sets for a in ("--set", s))])
+        assert args.sets == sets, command
+    vision = vision_options(build_parser().parse_args(["vision", "0", "--set", sets[0]]))
+    run = run_options(build_parser().parse_args(["run", "0", "--set", sets[1]]))
+    assert (vision.sets, run.sets) == ((sets[0],), (sets[1],))
+    cfg = load_config(None, list(vision.sets + run.sets))
+    assert (cfg.face.detect_every_n_frames, cfg.source.image_fps) == (5, 12.0)

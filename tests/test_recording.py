@@ -18,14 +18,14 @@ import cv2
 import numpy as np
 import pytest
 
+from bridge.cli.arguments import add_rerun_arguments
+from bridge.cli.options import recording_config as config_from_args
 from bridge.errors import BridgeError
 from bridge.recording import (
     ControlRecorder,
     RecordingConfig,
     RecordingHost,
     VisionRecorder,
-    add_rerun_arguments,
-    config_from_args,
     layout,
 )
 from bridge.recording.control import step_row

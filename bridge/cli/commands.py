@@ -14,8 +14,8 @@ from typing import Any
 
 from bridge.auth import add_auth_arguments
 from bridge.auth import register as register_auth
+from bridge.cli.arguments import add_rerun_arguments, add_set_argument, add_zenoh_arguments
 from bridge.errors import BridgeError
-from bridge.zsession import add_zenoh_arguments
 from control.types import TRACE_STARTS
 from dms.pipeline_cli import add_source_arguments
 
@@ -28,8 +28,6 @@ def positive(text: str) -> float:
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
-    from bridge.recording.config import add_rerun_arguments
-
     add_rerun_arguments(p)
 
 
@@ -171,6 +169,7 @@ def _register_vision(sub: Any) -> None:
         "143 SIGTERM.",
     )
     add_source_arguments(v)
+    add_set_argument(v, "dms setting (as hmvfas dms --set)")
     v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
     v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     v.add_argument(
@@ -201,6 +200,7 @@ def _register_run(sub: Any) -> None:
         "both processes write one recording.",
     )
     add_source_arguments(r)
+    add_set_argument(r, "dms setting of the vision process (as hmvfas dms --set)")
     _add_control_options(r, rt_priority=10, config_flag="--control-config")
     r.add_argument(
         "--out",
@@ -252,10 +252,13 @@ def _register_router(sub: Any) -> None:
     ro.set_defaults(func=_router)
 
 
+# The handlers import the process modules when they run (zenoh, torch through the vision pipeline), so that
+# `hmvfas --help` stays fast; bridge.cli.options turns the parsed command line into the typed options.
 def _control(args: argparse.Namespace) -> int:
+    from bridge.cli.options import control_options
     from bridge.controller_main import main_control
 
-    return main_control(args)
+    return main_control(control_options(args))
 
 
 def check_out(out: Path | None) -> None:
@@ -268,20 +271,23 @@ def check_out(out: Path | None) -> None:
 
 
 def _vision(args: argparse.Namespace) -> int:
+    from bridge.cli.options import vision_options
     from bridge.vision_main import main_vision
 
     check_out(args.out)
-    return main_vision(args)
+    return main_vision(vision_options(args))
 
 
 def _run(args: argparse.Namespace) -> int:
+    from bridge.cli.options import run_options
     from bridge.run_main import main_run
 
     check_out(args.out)
-    return main_run(args)
+    return main_run(run_options(args))
 
 
 def _router(args: argparse.Namespace) -> int:
+    from bridge.cli.options import router_options
     from bridge.run_main import main_router
 
-    return main_router(args)
+    return main_router(router_options(args))

@@ -2,8 +2,7 @@
 
 Public API::
 
-    add_rerun_arguments(parser)          # --rerun PATH.rrd, --rerun-spawn, --rerun-serve, --no-frames, ...
-    config = config_from_args(args)      # -> RecordingConfig
+    config = RecordingConfig(...)        # from --rerun PATH.rrd, --rerun-spawn, ... (bridge.cli.options)
     with VisionRecorder(config) as rec:  # vision process
         rec.log(frame_record, frame_bgr, face_result); rec.log_events(events)
     with ControlRecorder(config) as rec: # controller process
@@ -19,7 +18,7 @@ from __future__ import annotations
 from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
-from bridge.recording.config import RecordingConfig, add_rerun_arguments, config_from_args
+from bridge.recording.config import RecordingConfig
 
 if TYPE_CHECKING:
     from bridge.recording.control import ControlRecorder
@@ -50,7 +49,5 @@ __all__ = [
     "RecordingConfig",
     "RecordingHost",
     "VisionRecorder",
-    "add_rerun_arguments",
-    "config_from_args",
     "merge_rrd",
 ]

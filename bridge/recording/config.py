@@ -1,13 +1,13 @@
-"""Recording configuration and the shared ``--rerun*`` command-line flags.
+"""Recording configuration: where and how a process logs to Rerun.
 
-Every process that logs to Rerun takes the same flags (``add_rerun_arguments``) and turns them into one
-``RecordingConfig`` (``config_from_args``). ``hmvfas run`` adds two hidden flags when it starts its children
-(``--rerun-recording-id``, ``--rerun-connect``) so both processes write into one recording.
+Every process that logs to Rerun takes the same ``--rerun*`` flags (``bridge.cli.arguments``, the CLI layer)
+and gets one ``RecordingConfig`` (``bridge.cli.options.recording_config``). ``hmvfas run`` adds
+two hidden flags when it starts its children (``--rerun-recording-id``, ``--rerun-connect``) so both processes
+write into one recording.
 """
 
 from __future__ import annotations
 
-import argparse
 import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -75,52 +75,3 @@ class RecordingConfig:
         if self.recording_id:
             return self
         return replace(self, recording_id=f"hmvfas-{uuid.uuid4().hex[:12]}")
-
-
-def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``--rerun*`` flags (and the privacy flags) to a sub-command's parser."""
-    g = parser.add_argument_group("Rerun diagnostics (video, face, signals and decisions on one timeline)")
-    g.add_argument("--rerun", metavar="PATH.rrd", type=Path, default=None,
-                   help="write a Rerun recording to PATH.rrd (open it later with `rerun PATH.rrd`)")
-    g.add_argument("--rerun-spawn", action="store_true",
-                   help="start the native Rerun viewer and stream to it")
-    g.add_argument("--rerun-serve", action="store_true",
-                   help="serve the Rerun web viewer (http://BIND:WEB_PORT) and stream to it")
-    g.add_argument("--rerun-bind", default="127.0.0.1", metavar="ADDR",
-                   help="address the web viewer binds to (default 127.0.0.1: this machine only)")
-    g.add_argument("--rerun-web-port", type=int, default=DEFAULT_WEB_PORT, metavar="PORT",
-                   help=f"web viewer HTTP port (default {DEFAULT_WEB_PORT})")
-    g.add_argument("--rerun-grpc-port", type=int, default=DEFAULT_GRPC_PORT, metavar="PORT",
-                   help=f"gRPC port of the viewer/proxy (default {DEFAULT_GRPC_PORT})")
-    g.add_argument("--no-frames", action="store_true",
-                   help="privacy: log everything except the camera images (driver video is personal data)")
-    g.add_argument("--blur-faces", action="store_true",
-                   help="privacy: blur the face region of logged frames "
-                   "(the whole frame when no face is found)")
-    g.add_argument("--rerun-jpeg-quality", type=int, default=DEFAULT_JPEG_QUALITY, metavar="Q",
-                   help="JPEG quality of logged frames, 1..100; 0 logs raw images "
-                   f"(default {DEFAULT_JPEG_QUALITY})")
-    g.add_argument("--rerun-queue", type=int, default=DEFAULT_QUEUE_SIZE, metavar="N",
-                   help="frames buffered for the logging thread before frames are dropped "
-                   f"(default {DEFAULT_QUEUE_SIZE})")
-    # Set by `hmvfas run` for its child processes: one recording id, and the live proxy to stream to.
-    g.add_argument("--rerun-recording-id", default=None, help=argparse.SUPPRESS)
-    g.add_argument("--rerun-connect", default=None, help=argparse.SUPPRESS)
-
-
-def config_from_args(args: argparse.Namespace) -> RecordingConfig:
-    """Build the ``RecordingConfig`` from flags added by ``add_rerun_arguments``."""
-    return RecordingConfig(
-        rrd_path=getattr(args, "rerun", None),
-        spawn=bool(getattr(args, "rerun_spawn", False)),
-        serve=bool(getattr(args, "rerun_serve", False)),
-        serve_bind=getattr(args, "rerun_bind", "127.0.0.1"),
-        web_port=int(getattr(args, "rerun_web_port", DEFAULT_WEB_PORT)),
-        grpc_port=int(getattr(args, "rerun_grpc_port", DEFAULT_GRPC_PORT)),
-        connect_url=getattr(args, "rerun_connect", None),
-        recording_id=getattr(args, "rerun_recording_id", None),
-        frames=not bool(getattr(args, "no_frames", False)),
-        blur_faces=bool(getattr(args, "blur_faces", False)),
-        jpeg_quality=int(getattr(args, "rerun_jpeg_quality", DEFAULT_JPEG_QUALITY)),
-        queue_size=int(getattr(args, "rerun_queue", DEFAULT_QUEUE_SIZE)),
-    )
