@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import json
 import os
 import re
 import secrets
@@ -164,7 +165,6 @@ def is_loopback_endpoint(endpoint: str) -> bool:
 
 def config_is_authenticated(cfg: Any) -> bool:
     """Whether a zenoh.Config authenticates peers: usrpwd with a user, or TLS with mutual authentication."""
-    import json
 
     def get(key: str) -> Any:
         try:
@@ -179,7 +179,6 @@ def config_is_authenticated(cfg: Any) -> bool:
 
 def config_endpoints(cfg: Any) -> list[str]:
     """The listen and connect endpoints a zenoh.Config uses in its mode."""
-    import json
 
     try:
         mode = json.loads(cfg.get_json("mode")) or "peer"

@@ -22,18 +22,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
+
 from bridge import keys
 from bridge.control_trace import TraceWriter, trace_csv
 from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
-from bridge.process import StopSignals
+from bridge.process import StopSignals, check_parent, watch_parent
+from bridge.receiver import DriverStateReceiver
+from bridge.recording import ControlRecorder
 from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
-from bridge.zsession import ZenohOptions
+from bridge.status import ControllerStatus
+from bridge.zsession import ZenohOptions, build_config, describe_endpoints, open_session, settings_from_options
+from control.config import load_config
+from control.csvio import read_reaction_trace
+from control.errors import ControlError
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
+from control.replay import replay_schedule, shortfall_warning, start_trace
+from control.scenarios import load_lead
+from control.watchdog import Watchdog
 
 if TYPE_CHECKING:
     from control.loop import SharedControlLoop
@@ -90,9 +101,8 @@ def metrics_table(summary: dict[str, Any]) -> str:
 
 
 def _build_loop(scenario: str, controller: str, config: Path | None, duration: float | None) -> SharedControlLoop:
-    from control.config import load_config
+    # lazy: loads scipy (start-up time)
     from control.loop import SharedControlLoop
-    from control.scenarios import load_lead
 
     overrides = {"sim": {"duration_s": float(duration)}} if duration is not None else None
     cfg = load_config(config, overrides)
@@ -104,6 +114,7 @@ class _Publisher:
     """Publishes each step on hmvfas/<vehicle>/control/state (never blocks the loop: DROP)."""
 
     def __init__(self, session: Any, vehicle: str) -> None:
+        # lazy: loads zenoh (start-up time)
         import zenoh
 
         self._pub = session.declare_publisher(
@@ -137,12 +148,7 @@ def replay_control(
 ) -> int:
     """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
     Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
-    import numpy as np
 
-    from bridge.recording import ControlRecorder
-    from control.csvio import read_reaction_trace
-    from control.replay import replay_schedule, shortfall_warning, start_trace
-    from control.watchdog import Watchdog
 
     check_out_dir(out)
     cfg = load_bridge_config(bridge_config)
@@ -217,8 +223,6 @@ def _control_live(opts: ControlOptions) -> int:
     """The live controller: wait for vision, run the scenario in real time, write the results (each resource
     entered on one ExitStack in the order it must be released: trace writer, recorder, session, receiver,
     publisher, status line)."""
-    from bridge.recording import ControlRecorder
-    from control.watchdog import Watchdog
 
     check_out_dir(opts.out)
     cfg = load_bridge_config(opts.bridge_config)
@@ -237,9 +241,6 @@ def _control_live(opts: ControlOptions) -> int:
         stack.enter_context(_discard_on_error(writer))
         recorder = stack.enter_context(ControlRecorder(opts.recording))
         logger = recorder if recorder.enabled else None
-        from bridge.process import check_parent, watch_parent
-        from bridge.receiver import DriverStateReceiver
-        from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_options
 
         zsettings = settings_from_options(opts.zenoh, cfg.zenoh.lease_ms, role="controller")
         session = open_session(zsettings)
@@ -263,7 +264,6 @@ def _control_live(opts: ControlOptions) -> int:
         if receiver.snapshot().last_valid_recv_s is None and not stop.is_set():
             log.warning("no valid estimate after %.1f s: starting in fail-safe", waited)
         # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
-        from bridge.status import ControllerStatus
 
         status = ControllerStatus(receiver, session, n_steps * dt, opts.exit_with_parent is None, publish)
         driver = StepDriver(
@@ -365,8 +365,6 @@ class _RunInfo:
 
 
 def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: float) -> dict[str, Any]:
-    from control.errors import ControlError
-
     s = result.summary(dt)
     try:
         metrics = loop.metrics().to_json()

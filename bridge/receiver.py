@@ -102,6 +102,7 @@ class DriverStateReceiver:
         self.handle_payload(bytes(sample.payload.to_bytes()))
 
     def _on_liveliness(self, sample: Any) -> None:
+        # lazy: loads zenoh (start-up time)
         import zenoh
 
         key = str(sample.key_expr)

@@ -11,12 +11,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bridge.auth import check_open_session, load_credentials, run_credentials
 from bridge.errors import BridgeError
 from bridge.launcher import RunOutcome, RunPlan, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
 from bridge.process import StopSignals
+from bridge.recording import RecordingHost
 from bridge.recording.config import RecordingConfig
 from bridge.settings import RunSection, load_bridge_config
 from bridge.supervise import RestartPolicy
+from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
+from control.infra.atomic import atomic_write
 
 
 def _opt(flag: str, value: Any) -> list[str]:
@@ -86,8 +90,7 @@ def main_run(opts: RunOptions) -> int:
 
 def run_system(args: RunOptions) -> int:
     """Both processes on loopback until the scenario ends or Ctrl-C; returns the exit status."""
-    from bridge.auth import load_credentials, run_credentials
-    from bridge.recording import RecordingHost
+    # lazy: loads OpenCV (start-up time)
     from dms.session import parse_source
 
     source = parse_source(args.source, args.camera)
@@ -200,7 +203,6 @@ def _written_since(path: Path, t_wall_s: float) -> bool:
 def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path | None) -> int:
     """OUT/summary.json (how the run ended, the vision restarts), the result lines of the outputs that exist,
     the one-line reason of a failed run last; returns the exit status."""
-    from control.infra.atomic import atomic_write
 
     control_ok = _written_since(out / "control" / "summary.json", t_start_wall_s)
     visions = [vision_folder(i) for i in range(outcome.vision_instances)]
@@ -239,8 +241,6 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
 def main_router(args: RouterOptions) -> int:
     """``hmvfas router`` until SIGINT (exit 130) or SIGTERM (exit 143); ``--auth``/``--insecure`` as for the
     other commands (an unauthenticated router is allowed on loopback only)."""
-    from bridge.auth import check_open_session, load_credentials
-    from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
 
     listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
     signals = StopSignals().install()

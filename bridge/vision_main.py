@@ -29,10 +29,14 @@ from bridge.process import check_parent
 from bridge.recording.config import RecordingConfig
 from bridge.recording.vision import VisionRecorder
 from bridge.settings import load_bridge_config
+from bridge.status import zenoh_peers
 from bridge.vision_node import VisionPublisher
-from bridge.zsession import ZenohOptions, open_session, settings_from_options
+from bridge.zsession import ZenohOptions, build_config, describe_endpoints, open_session, settings_from_options
+from control.infra.statusline import StatusLine
+from dms.config import load_config
+from dms.live_status import LiveStatus
 from dms.pipeline import DmsPipeline, PipelineItem
-from dms.session import StopFlag, parse_source
+from dms.session import SessionOptions, StopFlag, parse_source, run_session
 from dms.state.temporal import DriverEvent
 
 log = logging.getLogger("hmvfas.vision")
@@ -173,12 +177,6 @@ def _heartbeat_and_nice(args: VisionOptions) -> int | None:
 
 def main_vision(args: VisionOptions) -> int:
     """``hmvfas vision``: the dms session on the source, every estimate published; the exit status."""
-    from bridge.status import zenoh_peers
-    from bridge.zsession import build_config, describe_endpoints
-    from control.infra.statusline import StatusLine
-    from dms.config import load_config
-    from dms.live_status import LiveStatus
-    from dms.session import SessionOptions, run_session
 
     configure_logging(role="vision")  # the level set by hmvfas -v/-q (or the parent's, for a child)
     cfg = load_bridge_config(args.bridge_config)

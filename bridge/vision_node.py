@@ -40,6 +40,7 @@ class VisionPublisher:
         schema: int = DRIVER_STATE_SCHEMA,
         on_matching: Callable[[bool], None] | None = None,
     ) -> None:
+        # lazy: loads zenoh (start-up time)
         import zenoh
 
         if schema not in DRIVER_STATE_SCHEMAS:
@@ -72,6 +73,7 @@ class VisionPublisher:
             self._on_matching_cb(self.matched)
 
     def _on_query(self, query: Any) -> None:
+        # lazy: loads zenoh (start-up time)
         import zenoh
 
         with self._lock:

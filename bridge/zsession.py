@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,7 @@ def _check_endpoint(ep: str) -> str:
 
 def build_config(settings: ZenohSettings) -> Any:
     """A ``zenoh.Config`` for ``settings`` (raises BridgeError for a bad file, endpoint or value)."""
+    # lazy: loads zenoh (start-up time)
     import zenoh
 
     if settings.mode not in MODES:
@@ -89,6 +91,7 @@ def build_config(settings: ZenohSettings) -> Any:
 
 def open_session(settings: ZenohSettings) -> Any:
     """Open a Zenoh session. An unreachable connect endpoint does not fail: the session keeps retrying."""
+    # lazy: loads zenoh (start-up time)
     import zenoh
 
     cfg = build_config(settings)
@@ -133,7 +136,6 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 def wait_for_tcp(host: str, port: int, timeout_s: float) -> bool:
     """True once something accepts TCP connections on host:port, False after ``timeout_s``."""
-    import time
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -121,12 +121,14 @@ def register(sub: Any) -> None:
     )
     add_sweep_args(sw)
     sw.set_defaults(func=cmd_sweep)
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.suite import cli as suite_cli
 
     suite_cli.register(sub)
 
 
 def _controllers(text: str) -> list[str]:
+    # lazy: loads scipy (start-up time)
     from control.controllers import CONTROLLERS, check_name
 
     if text == "all":
@@ -158,12 +160,14 @@ def _reaction_times(values: list[str] | None) -> list[float] | None:
 
 
 def _config(args: argparse.Namespace) -> Any:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import load_config
 
     return load_config(args.config, args.sets)
 
 
 def _print_config(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import config_to_toml
 
     print(config_to_toml(_config(args)), end="")
@@ -177,10 +181,12 @@ def _safe(name: str) -> str:
 def cmd_simulate(args: argparse.Namespace) -> int:
     if args.print_config:
         return _print_config(args)
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.replay import DEFAULT_STALE_LIMIT_S
     from control.scenarios import build_scenarios
 
     if args.out:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.outputs import output_dir_problem
 
         problem = output_dir_problem(args.out)
@@ -206,6 +212,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     try:
         return simulate(cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json)
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.outputs import OutputWriteError, describe_os_error
 
         raise OutputWriteError(f"cannot write to {out}: {describe_os_error(exc)}") from None
@@ -222,6 +229,7 @@ def simulate(
 ) -> int:
     """``hmvfas simulate`` as a function: every scenario with every controller; the table (or JSON) on stdout,
     and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status."""
+    # lazy: the command's code loads when it runs (CLI start-up): scipy
     from control import report
     from control.csvio import write_csv_atomic
     from control.infra.atomic import atomic_write
@@ -251,6 +259,7 @@ def simulate(
                 )
                 write_csv_atomic(out / _safe(f"{sc.name}_R{sc.label}_{name}.csv"), header, rows)
         if out is not None and plots:
+            # lazy: loads scipy (start-up time)
             from control.plots import plot_runs
 
             plot_runs(traces, out / _safe(f"{sc.name}_R{sc.label}.png"), f"{sc.name}, R = {sc.label} s")
@@ -270,6 +279,7 @@ def simulate(
 
 
 def _grid_configs(cfg: Any, specs: list[str]) -> tuple[list[Any], list[str]]:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import apply_overrides
     from control.infra.tomlconfig import assignments_to_mapping, parse_assignment
 
@@ -292,6 +302,7 @@ def _grid_configs(cfg: Any, specs: list[str]) -> tuple[list[Any], list[str]]:
 def cmd_sweep(args: argparse.Namespace) -> int:
     if args.print_config:
         return _print_config(args)
+    # lazy: the command's code loads when it runs (CLI start-up): scipy
     from control import report
     from control.scenarios import load_lead
     from control.sweep import boundary

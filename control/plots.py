@@ -39,9 +39,10 @@ def figure(traces: Sequence[Trace], title: str) -> Figure:
     panel, the controllers' legend once above the panels (so it covers no curve), the lead over the whole
     run (from the last full-length trace: a run that collides stops early), gap = 0 in black, one eta line per group
     of controllers with the same eta."""
-    import matplotlib
+    import matplotlib  # lazy: heavy, optional (and the Agg backend must be chosen before pyplot loads)
 
     matplotlib.use("Agg")
+    # lazy: heavy, optional
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
@@ -100,6 +101,7 @@ def figure(traces: Sequence[Trace], title: str) -> Figure:
 
 def plot_runs(traces: Sequence[Trace], path: str | Path, title: str) -> None:
     """:func:`figure` of ``traces`` written (atomically) as a PNG to ``path``."""
+    # lazy: loads matplotlib (heavy, optional)
     import matplotlib.pyplot as plt
 
     fig = figure(traces, title)

@@ -6,6 +6,7 @@ from typing import Any
 
 
 def register(sub: Any) -> None:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms import pipeline_cli
     from dms.eval import cli as eval_cli
 

@@ -38,6 +38,7 @@ ROW_GROUP_ROWS = 4096
 
 def _pa() -> Any:
     try:
+        # lazy: loads pyarrow (heavy, optional)
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError as exc:  # pragma: no cover - pyarrow is a dependency

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 from control.infra.tomlconfig import load, section, setting, to_toml
 from dms.errors import DmsError
+from dms.state.states_config import DriverStatesConfig
+from dms.state.temporal import TemporalConfig
 
 if TYPE_CHECKING:
     from dms.face import FaceStageConfig
@@ -89,20 +91,17 @@ class EstimatorConfig:
 
 
 def _default_face() -> FaceStageConfig:
+    # lazy: loads OpenCV, torch (start-up time)
     from dms.face import FaceStageConfig
 
     return FaceStageConfig()
 
 
 def _default_temporal() -> TemporalConfig:
-    from dms.state.temporal import TemporalConfig
-
     return TemporalConfig()
 
 
 def _default_states() -> DriverStatesConfig:
-    from dms.state.states_config import DriverStatesConfig
-
     return DriverStatesConfig()
 
 

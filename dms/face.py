@@ -31,11 +31,18 @@ import numpy as np
 
 from control.infra.tomlconfig import check, setting
 from dms.errors import DmsError
-from models.attention import LEFT_IRIS_SLICE, NUM_REFINED, RIGHT_IRIS_SLICE, AttentionBackend, AttentionPipeline
+from models.attention import (
+    LEFT_IRIS_SLICE,
+    NUM_REFINED,
+    RIGHT_IRIS_SLICE,
+    AttentionBackend,
+    AttentionPipeline,
+    TorchAttentionBackend,
+)
 from models.detection import Detection, iou_xyxy
 from models.errors import ModelError
-from models.iris import IrisBackend, IrisRefiner
-from models.pipeline import FacePipeline, InferenceBackend, MeshResult
+from models.iris import IrisBackend, IrisRefiner, TorchIrisBackend
+from models.pipeline import FacePipeline, InferenceBackend, MeshResult, TorchBackend
 from models.roi import Roi, roi_from_keypoints, roi_from_landmarks
 from models.types import FrameResult
 
@@ -91,6 +98,7 @@ class FaceStageConfig:
 
 def prepare_frame(frame: object) -> tuple[np.ndarray | None, str | None]:
     """(BGR uint8 contiguous frame, None) or (None, reason) for a frame that cannot be used."""
+    # lazy: loads OpenCV (start-up time)
     import cv2
 
     if not isinstance(frame, np.ndarray):
@@ -186,7 +194,6 @@ class FaceStage:
         self.config = config or FaceStageConfig()
         own_networks = backend is None
         if backend is None:
-            from models.pipeline import TorchBackend
 
             backend = TorchBackend(device or "auto", native=self.config.native_kernels)
         self.backend = backend
@@ -194,7 +201,6 @@ class FaceStage:
         self.pipeline: FacePipeline
         if self.config.landmark_model == "attention":
             if attention_backend is None:
-                from models.attention import TorchAttentionBackend
 
                 attention_backend = TorchAttentionBackend(
                     getattr(backend, "device", None) or device or "auto",
@@ -207,7 +213,6 @@ class FaceStage:
             if iris_backend is None and callable(getattr(backend, "iris", None)):
                 iris_backend = backend  # type: ignore[assignment]
             if iris_backend is None:
-                from models.iris import TorchIrisBackend
 
                 iris_backend = TorchIrisBackend(
                     getattr(backend, "device", None) or device or "auto",

@@ -33,6 +33,7 @@ import numpy as np
 
 from control.infra.atomic import atomic_target, atomic_write, commit
 from control.infra.outputs import OutputWriteError, count_complete_rows, describe_os_error
+from dms.columnar import FRAME_FORMATS, FramesParquetWriter, LandmarksWriter
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
@@ -200,7 +201,6 @@ class RunWriter:
         self._stopped_by: str | None = None
         self._t0_wall = time.time()
         self._t0 = time.monotonic()
-        from dms.columnar import FRAME_FORMATS, FramesParquetWriter, LandmarksWriter
 
         if frames_format not in FRAME_FORMATS:
             raise DmsError(f"unknown frames format {frames_format!r}; use one of {', '.join(FRAME_FORMATS)}")

@@ -42,13 +42,13 @@ import numpy as np
 
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
-from dms.estimator import ReactionEstimate
-from dms.features import FrameFeatures
+from dms.estimator import FuzzyReactionEstimator, ReactionEstimate
+from dms.features import FrameFeatures, compute_frame_features
 from dms.gaze import frame_gaze
 from dms.records import STATUS_COLUMNS, FrameRecord
 from dms.sources import CaptureFactory, Frame, FrameSource, open_source
 from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
-from dms.state.temporal import DriverEvent, TemporalState
+from dms.state.temporal import DriverEvent, DriverMonitor, TemporalState
 from models.types import FrameResult
 
 if TYPE_CHECKING:
@@ -108,6 +108,7 @@ def _opt(value: float | None) -> float | None:
 
 def resolve_device(spec: str) -> str:
     """ "auto" -> "cuda" or "cpu" (what the face networks will actually use); ModelError when unavailable."""
+    # lazy: loads torch (start-up time)
     from models.device import select_device
 
     return str(select_device(spec))
@@ -115,6 +116,7 @@ def resolve_device(spec: str) -> str:
 
 def build_face_stage(cfg: DmsConfig, device: str | None = None) -> FaceStage:
     """The configured ``dms.face.FaceStage`` on ``device`` (default: ``[pipeline] device``)."""
+    # lazy: loads torch (start-up time)
     from dms.face import FaceStage
     from models.device import configure_threads
 
@@ -123,22 +125,16 @@ def build_face_stage(cfg: DmsConfig, device: str | None = None) -> FaceStage:
 
 
 def _build_estimator(cfg: DmsConfig) -> EstimatorLike:
-    from dms.estimator import FuzzyReactionEstimator
-
     est: EstimatorLike = FuzzyReactionEstimator.from_toml(cfg.rules_path)
     return est
 
 
 def _build_monitor(cfg: DmsConfig) -> MonitorLike:
-    from dms.state.temporal import DriverMonitor
-
     mon: MonitorLike = DriverMonitor(cfg.temporal)
     return mon
 
 
 def _compute_features(face: FrameResult) -> FrameFeatures | None:
-    from dms.features import compute_frame_features
-
     return compute_frame_features(face)
 
 
@@ -174,6 +170,7 @@ class DmsPipeline:
         # injected stage that is not a FaceStage runs frame by frame
         self.batched_face: BatchFaceStageLike | None = None
         if self.per_frame_face and self.batch_frames > 1:
+            # lazy: loads torch (start-up time)
             from dms.batch.face_batch import BatchedFaceStage
             from dms.face import FaceStage
 

@@ -144,15 +144,18 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.infra.outputs import output_dir_problem
     from dms.config import load_config
     from dms.errors import DmsError
 
     if args.print_config:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from dms.config import config_to_toml
 
         print(config_to_toml(load_config(args.config, args.sets)), end="")
         return 0
+    # lazy: loads OpenCV (start-up time)
     from dms.session import SessionOptions, StopFlag, parse_source, run_session
 
     if args.jobs < 1:
@@ -166,6 +169,7 @@ def handle(args: argparse.Namespace) -> int:
     if problem is not None:  # refused before any frame is read
         raise DmsError(problem)
     if source.path is not None:
+        # lazy: loads OpenCV (start-up time)
         from dms.batch.run import find_videos
         from dms.sources import list_images, list_videos
 
@@ -184,6 +188,7 @@ def handle(args: argparse.Namespace) -> int:
     stop = StopFlag()
     hooks = []
     if args.live:  # a one-line status (fps, R, state) on a terminal; the progress bar is for files
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.statusline import StatusLine
         from dms.live_status import LiveStatus
 
@@ -219,9 +224,11 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path) -> int:
+    # lazy: loads OpenCV (start-up time)
     from dms.batch.run import format_table, run_batch
 
     if args.live or args.loop:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from dms.errors import DmsError
 
         raise DmsError("--live/--loop do not apply to a folder of videos")

@@ -30,6 +30,7 @@ from models.facemesh import _BACKBONE
 from models.layers import BlazeBlock, FullFrameConv, Pointwise, SameConv2d, linear_act, stem_rows
 from models.mediapipe_ops import landmarks_to_transform_matrices, transform_landmarks, transform_tensor_bilinear_rows
 from models.streams import StreamBlocks, StreamHeads
+from models.types import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.types import LIPS_TO_MESH as LIPS_TO_MESH
 
 INPUT_SIZE = 192
@@ -150,7 +151,6 @@ class AttentionMesh(nn.Module):
         self.left_eye = _EyeHead()
         self.native = False  # native stem bias + PReLU (models.native.enable)
         self.fused = True  # the sub-networks as fused streams (False: one by one; same results)
-        from models.types import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 
         # the three crops' subsets, padded to one length by repeating their first index (bounds unchanged)
         subsets = [LIPS_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH, LEFT_EYE_CONTOUR_TO_MESH]

@@ -28,6 +28,7 @@ import numpy as np
 
 from control.infra.atomic import atomic_write, commit
 from models.errors import ModelError
+from models.tflite_reader import channel_paddings, custom_ops, mul_constants, read_layers
 
 DEFAULT_CACHE = Path.home() / ".cache" / "hmvfas"
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -161,10 +162,11 @@ def extract_tflite(cache_dir: Path = DEFAULT_CACHE) -> dict[str, Path]:
 
 def tflite_to_state_dict(spec: ModelSpec, buf: bytes) -> dict[str, np.ndarray]:
     """Weights of one .tflite model as a float32 state dict of the matching torch module (checked per key)."""
+    # lazy: loads torch (start-up time)
     import torch
 
+    # lazy: loads torch (start-up time)
     from models.loading import build_model
-    from models.tflite_reader import channel_paddings, read_layers
 
     for pad in channel_paddings(buf):
         if pad[0] != [0, 0] or pad[1] != [0, 0] or pad[2] != [0, 0] or pad[3][0] != 0:
@@ -215,9 +217,9 @@ def check_attention_graph(buf: bytes) -> None:
     """The attention model's custom-operator options and constants must be the ones models/attention_mesh.py
     hard-codes (crop subsets, rotation landmarks, crop size and scale, the landmark scalings); ModelError
     otherwise."""
+    # lazy: loads torch, OpenCV (start-up time)
     from models import attention_mesh as am
     from models.iris import LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
-    from models.tflite_reader import custom_ops, mul_constants
 
     expected = [
         (am.LIPS_TO_MESH, am.LIPS_ROTATION),

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from models import convert
 from models.irisnet import NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
 
 
@@ -22,10 +23,10 @@ class LiteRtBackend:
     """BlazeFace, FaceMesh and the iris net as TFLite interpreters (``num_threads`` each)."""
 
     def __init__(self, paths: dict[str, Path] | None = None, num_threads: int = 1) -> None:
+        # lazy: loads LiteRT (heavy, optional)
         from ai_edge_litert.interpreter import Interpreter
 
         if paths is None:
-            from models import convert
 
             paths = convert.extract_tflite()
         self.det = Interpreter(model_path=str(paths["blazeface_short"]), num_threads=num_threads)

@@ -48,6 +48,7 @@ def load_model(key: str, device: torch.device | str = "cpu", weights_dir: Path =
     """The model with its converted weights, in eval mode, channels_last, on ``device``.
 
     The safetensors file's SHA-256 must match the manifest (ModelError otherwise)."""
+    # lazy: loads safetensors (heavy, optional)
     from safetensors.torch import load
 
     entry = read_manifest(weights_dir).get(key)

@@ -43,6 +43,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from models.layers import SameConv2d
+
 SOURCE = Path(__file__).resolve().parent / "csrc" / "face_ops.cpp"
 OP_NAMESPACE = "hmvfas"
 OP_NAMES: tuple[str, ...] = ("depthwise3x3", "bias_prelu_", "blaze_block", "iris_block", "attention_mesh")
@@ -148,6 +150,7 @@ def is_loaded() -> bool:
 
 def build(root: Path | None = None) -> Path:
     """Compile the extension into ``library_path(root)`` and load it; raises RuntimeError (one line) on failure."""
+    # lazy: loads torch (start-up time)
     from torch.utils import cpp_extension
 
     target = library_path(root)
@@ -215,7 +218,6 @@ def native_capable(module: nn.Module) -> bool:
     """A module with a native form whose float32 parameters are on the CPU: a 3x3 depthwise ``SameConv2d``
     (``depthwise3x3``), or a block, head or network whose bias + activation steps can use ``bias_prelu_``
     (every such module has a boolean ``native`` attribute, off by default)."""
-    from models.layers import SameConv2d
 
     params = list(module.parameters())
     on_cpu = bool(params) and all(p.device.type == "cpu" and p.dtype == torch.float32 for p in params)

@@ -27,6 +27,7 @@ class LayerWeights:
 
 
 def _builtin_names() -> dict[int, str]:
+    # lazy: loads the tflite package (heavy, optional)
     import tflite
 
     return {v: k for k, v in vars(tflite.BuiltinOperator).items() if not k.startswith("_") and isinstance(v, int)}
@@ -34,6 +35,7 @@ def _builtin_names() -> dict[int, str]:
 
 def _ops(buf: bytes) -> tuple[Any, Any, list[tuple[str, Any]]]:
     """(model, subgraph 0, [(builtin op name, op)] in graph order) of a TFLite flatbuffer."""
+    # lazy: loads the tflite package (heavy, optional)
     import tflite
 
     model = tflite.Model.GetRootAsModel(buf, 0)
@@ -49,6 +51,7 @@ def _ops(buf: bytes) -> tuple[Any, Any, list[tuple[str, Any]]]:
 
 def read_layers(buf: bytes) -> dict[str, LayerWeights]:
     """All conv / depthwise / PReLU weights of subgraph 0, keyed by op output name."""
+    # lazy: loads the tflite package (heavy, optional)
     import tflite
 
     try:
@@ -115,6 +118,7 @@ def channel_paddings(buf: bytes) -> list[list[list[int]]]:
 
 def custom_ops(buf: bytes) -> list[tuple[str, int, dict[str, Any]]]:
     """(custom code, operator version, flexbuffer options) of every CUSTOM op of subgraph 0, in graph order."""
+    # lazy: loads flatbuffers (heavy, optional)
     from flatbuffers import flexbuffers
 
     model, _, ops = _ops(buf)

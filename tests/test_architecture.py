@@ -328,3 +328,59 @@ def test_argparse_only_in_the_cli_layer() -> None:
     assert {"bridge.cli.options", "bridge.cli.commands"} <= set(users)
     for main in ("bridge.controller_main", "bridge.vision_main", "bridge.run_main", "bridge.recording.config"):
         assert main not in users, main
+
+
+# ------------------------------------------------------------------ imports at the top, lazy ones say why
+LAZY_MARK = "# lazy:"
+
+
+def unexplained_lazy_imports(path: Path) -> list[str]:
+    """``line: module`` of each import inside a function of ``path`` that is of the standard library or numpy
+    (never worth deferring), or has no ``# lazy: why`` comment on its lines or above its block of imports."""
+    text = path.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    tree = ast.parse(text, filename=str(path))
+    found = []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue
+        imports = [n for n in ast.walk(fn) if isinstance(n, ast.Import | ast.ImportFrom)]
+        starts = {n.lineno: n for n in imports}
+        for n in imports:
+            module = n.names[0].name if isinstance(n, ast.Import) else (n.module or "")
+            if module.split(".")[0] in sys.stdlib_module_names or module.split(".")[0] == "numpy":
+                found.append(f"{n.lineno}: {module} (standard library or numpy: import it at the top)")
+                continue
+            first = n.lineno
+            while first - 1 >= 1:  # up through the block of imports this one belongs to
+                above = [m for m in starts.values() if m.end_lineno == first - 1]
+                if not above:
+                    break
+                first = above[0].lineno
+            block = lines[first - 1 : n.end_lineno or n.lineno]  # its block of imports, down to this one
+            if not any(LAZY_MARK in line for line in [*block, lines[first - 2] if first >= 2 else ""]):
+                found.append(f"{n.lineno}: {module}")
+    return found
+
+
+def test_lazy_import_checker(tmp_path: Path) -> None:
+    src = tmp_path / "m.py"
+    src.write_text(
+        "def f():\n    # lazy: loads torch\n    import torch\n    from models.x import y\n\n"
+        "def g():\n    import json\n    import rerun  # lazy: optional\n    import cv2\n    x = 1\n    import zenoh\n"
+    )
+    want = ["7: json (standard library or numpy: import it at the top)", "11: zenoh"]  # cv2: rerun's block
+    assert unexplained_lazy_imports(src) == want
+
+
+def test_imports_inside_functions_say_why() -> None:
+    """Imports sit at the top of a module; one inside a function defers a heavy or optional package (torch, cv2,
+    zenoh, rerun, matplotlib, pyarrow, dask, scipy ...: directly or through the project module it imports) or
+    keeps a command line's start-up short, and says so with a ``# lazy: why`` comment."""
+    offences = {
+        str(f.relative_to(ROOT)): found
+        for pkg in PACKAGES
+        for f in sorted((ROOT / pkg).rglob("*.py"))
+        if (found := unexplained_lazy_imports(f))
+    }
+    assert offences == {}

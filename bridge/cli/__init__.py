@@ -18,10 +18,15 @@ import signal
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
 
+from bridge.cli import commands, demo
 from bridge.errors import BridgeError
+from bridge.logs import configure_logging, level_from_flags
+from control import cli as control_cli
 from control.errors import ControlError
 from control.infra.outputs import OutputWriteError
+from dms import cli as dms_cli
 from dms.errors import DmsError
 from models.errors import ModelError
 
@@ -42,9 +47,6 @@ def build_parser() -> argparse.ArgumentParser:
         "-q", "--quiet", action="count", default=0, help="fewer diagnostics: -q warnings and errors, -qq errors only"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from bridge.cli import commands, demo
-    from control import cli as control_cli
-    from dms import cli as dms_cli
 
     control_cli.register(sub)
     dms_cli.register(sub)
@@ -54,8 +56,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("hmvfas")
     except PackageNotFoundError:  # running from a source tree that was never installed
@@ -156,8 +156,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    from bridge.logs import configure_logging, level_from_flags
-
     _tolerate_any_file_name()
     stop = _StopSignals()
     command: str | None = None
@@ -169,6 +167,7 @@ def _main(argv: Sequence[str] | None) -> int:
         configure_logging(level_from_flags(args.verbose, args.quiet))
         if command in NATIVE_COMMANDS:
             with stop.deferred():
+                # lazy: loads OpenCV, torch (start-up time)
                 import cv2  # noqa: F401  (loaded here, with stop signals held back: see _StopSignals.deferred)
                 import torch  # noqa: F401
         return int(args.func(args) or 0)

@@ -255,6 +255,7 @@ def _register_router(sub: Any) -> None:
 # The handlers import the process modules when they run (zenoh, torch through the vision pipeline), so that
 # `hmvfas --help` stays fast; bridge.cli.options turns the parsed command line into the typed options.
 def _control(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): OpenCV
     from bridge.cli.options import control_options
     from bridge.controller_main import main_control
 
@@ -263,6 +264,7 @@ def _control(args: argparse.Namespace) -> int:
 
 def check_out(out: Path | None) -> None:
     """An output folder that cannot be written is refused before any work (one line, exit 2)."""
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.infra.outputs import output_dir_problem
 
     problem = None if out is None else output_dir_problem(out)
@@ -271,6 +273,7 @@ def check_out(out: Path | None) -> None:
 
 
 def _vision(args: argparse.Namespace) -> int:
+    # lazy: loads OpenCV (start-up time)
     from bridge.cli.options import vision_options
     from bridge.vision_main import main_vision
 
@@ -279,6 +282,7 @@ def _vision(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): OpenCV
     from bridge.cli.options import run_options
     from bridge.run_main import main_run
 
@@ -287,6 +291,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _router(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): OpenCV
     from bridge.cli.options import router_options
     from bridge.run_main import main_router
 

@@ -7,6 +7,7 @@ It calls the command functions (:func:`control.cli.simulate`, :func:`bridge.run_
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def run_demo(source: str, out: Path, *, duration_s: float = DEMO_DURATION_S, time_scale: float = 1.0) -> int:
     """The three parts in turn; stops at the first that fails and returns its exit status."""
+    # lazy: the command's code loads when it runs (CLI start-up): scipy, OpenCV
     from bridge.controller_main import replay_control
     from bridge.recording.config import RecordingConfig
     from bridge.run_main import RunOptions, run_system
@@ -135,8 +137,6 @@ def _say(text: str, *, err: bool = False, prefix: bool = True) -> None:
 
 
 def _print_demo_comparison(out: Path) -> None:
-    import json
-
     try:
         live = json.loads((out / "control" / "summary.json").read_text())
         rep = json.loads((out / "replay" / "summary.json").read_text())

@@ -76,6 +76,7 @@ class Recorder:
         return self._worker.submit(item, droppable=droppable) if self._worker is not None else False
 
     def _style(self, paths: Mapping[str, tuple[str, tuple[int, int, int]]] | None = None) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         for path, (name, color) in (paths or {}).items():
@@ -83,6 +84,7 @@ class Recorder:
 
     def _style_states(self, lanes: Mapping[str, tuple[tuple[str, str, tuple[int, int, int]], ...]]) -> None:
         """The labels and colours of each state lane's values (layout.STATES), static."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         for path, values in lanes.items():
@@ -91,6 +93,7 @@ class Recorder:
                                                         colors=[c for _, _, c in values]), static=True)
 
     def scalar(self, path: str, value: Any) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         v = finite(value)
@@ -112,6 +115,7 @@ class Recorder:
         if self._worker is not None:
             self._worker.close()
         if self._open is not None:
+            # lazy: loads rerun (heavy, optional)
             import rerun as rr
 
             if self.stats.items_dropped or self.stats.images_dropped or self.stats.errors:

@@ -141,6 +141,7 @@ class ControlRecorder(Recorder):
         if not isinstance(item, _StateItem):
             self._flush()
         if isinstance(item, _TextItem):
+            # lazy: loads rerun (heavy, optional)
             import rerun as rr
 
             self._set_times(item.wall_time_s, item.sim_time_s)
@@ -159,6 +160,7 @@ class ControlRecorder(Recorder):
 
     def _flush(self) -> None:
         """Send the buffered steps, one ``send_columns`` per entity (logging thread, or after it ended)."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         rows, self._rows = self._rows, []
@@ -177,6 +179,7 @@ class ControlRecorder(Recorder):
             )
 
     def _mode_event(self, old: str | None, new: str, reason: str | None) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         if new == self._mode:
@@ -186,6 +189,7 @@ class ControlRecorder(Recorder):
         self._mode = new
 
     def _handle_state(self, item: _StateItem) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         msg = item.state

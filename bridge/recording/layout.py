@@ -161,6 +161,7 @@ def default_blueprint(live: bool = False) -> Any:
     ``live`` (a viewer is watching as the data arrives): the time cursor follows the newest data. Otherwise
     (a file) playback starts paused, so the frame under the cursor is decoded and shown at once.
     """
+    # lazy: loads rerun (heavy, optional)
     import rerun.blueprint as rrb
 
     camera = rrb.Spatial2DView(origin=f"/{CAMERA}", name="Camera")

@@ -24,6 +24,7 @@ from urllib.parse import quote
 import numpy as np
 
 from bridge.errors import BridgeError
+from bridge.recording.sinks import LiveViewer
 from control.infra.atomic import atomic_target
 
 CHROMIUM = "/usr/bin/chromium"
@@ -37,6 +38,7 @@ def capture(url: str, out_png: Path, *, wait_s: float = 40.0, width: int = 1600,
     if not os.access(executable, os.X_OK):
         raise BridgeError(f"{executable} not found: install Debian chromium (apt-get install chromium)")
     try:
+        # lazy: loads playwright (heavy, optional)
         from playwright.sync_api import sync_playwright
     except ImportError as exc:
         raise BridgeError("playwright is not installed (pip install playwright)") from exc
@@ -61,6 +63,7 @@ def colour_pixels(rgb: np.ndarray, colour: Sequence[int], tol: int = 40) -> int:
 
 
 def read_png_rgb(path: Path) -> np.ndarray:
+    # lazy: loads OpenCV (start-up time)
     import cv2
 
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -83,7 +86,6 @@ class _CorsHandler(SimpleHTTPRequestHandler):
 @contextmanager
 def serve_file_in_viewer(rrd: Path) -> Iterator[str]:
     """The web viewer (``rerun --serve-web``, 127.0.0.1) opening ``rrd`` served over HTTP; yields the URL."""
-    from bridge.recording.sinks import LiveViewer
 
     handler = functools.partial(_CorsHandler, directory=str(rrd.resolve().parent))
     httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)

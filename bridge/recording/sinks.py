@@ -10,6 +10,7 @@ recording) and removes the parts.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import shutil
@@ -24,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from bridge.errors import BridgeError
 from bridge.recording.config import RecordingConfig
@@ -36,6 +38,7 @@ RRD_TMP_SUFFIX = ".tmp.rrd"  # rerun's file sink and ``rrd merge`` get a name th
 def rerun_binary() -> str:
     """The real viewer binary shipped in the rerun-sdk wheel (not the Python wrapper, which spawns it)."""
     try:
+        # lazy: loads rerun's viewer (heavy, optional)
         import rerun_cli
     except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
         raise BridgeError("rerun-sdk is not installed (pip install rerun-sdk)") from exc
@@ -55,7 +58,6 @@ def grpc_url(host: str, port: int) -> str:
 
 def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
     """The browser URL that opens the web viewer connected to the proxy."""
-    from urllib.parse import quote
 
     host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
     return f"http://{host}:{web_port}/?url={quote(grpc_url(host, grpc_port), safe='')}"
@@ -71,7 +73,6 @@ def free_port(host: str = "127.0.0.1") -> int:
 def _die_with_parent() -> None:  # pragma: no cover - runs in the forked child
     """Linux: the web server gets SIGTERM when the process that started it dies (no orphan servers)."""
     try:
-        import ctypes
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
@@ -221,6 +222,7 @@ class OpenStream:
 
 def open_stream(config: RecordingConfig, blueprint: Any | None = None) -> OpenStream:
     """Create the config's RecordingStream (never the global one) with all its sinks."""
+    # lazy: loads rerun (heavy, optional)
     import rerun as rr
 
     if config.rrd_path is not None:

@@ -201,6 +201,7 @@ class VisionRecorder(Recorder):
 
     def _emit(self, lines: list[tuple[str, str]]) -> None:
         """One TextLog row per time point (rows at one time would shadow each other in a dataframe query)."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         if lines:
@@ -208,6 +209,7 @@ class VisionRecorder(Recorder):
             self.stream.log(layout.VISION_EVENTS, rr.TextLog("; ".join(t for t, _ in lines), level=level))
 
     def _handle_frame(self, item: _FrameItem) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         rec, face = item.record, item.face
@@ -242,6 +244,7 @@ class VisionRecorder(Recorder):
 
     def _state(self, path: str, value: str) -> None:
         """A StateChange on ``path`` when its value changed since the last one logged."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         if self._last_states.get(path) != value:
@@ -249,6 +252,7 @@ class VisionRecorder(Recorder):
             self._last_states[path] = value
 
     def _log_face(self, face: FrameResult) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         s = self.stream

@@ -72,6 +72,7 @@ def register(sub: Any) -> None:
 
 
 def _scenarios(names: list[str] | None) -> list[Any]:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.suite.catalogue import by_name
 
     try:
@@ -100,6 +101,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): scipy
     from control.config import load_config
     from control.controllers import check_name
     from control.infra.atomic import atomic_write
@@ -108,6 +110,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, args.sets)
     if args.print_config:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.config import config_to_toml
 
         print(config_to_toml(cfg), end="")
@@ -122,6 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         res = evaluate(sc, cfg, controller)
         results.append(res)
         if args.out is not None and not args.no_plots:
+            # lazy: loads scipy (start-up time)
             from control.suite.plot import plot_result
 
             plot_result(res, args.out / f"{sc.name}.png")

@@ -31,10 +31,10 @@ def plot_result(res: ScenarioResult, path: str | Path) -> None:
     """Four panels over time: the driver (what they do, awareness, warning level, states), authority (R, eta and
     the driver-state floor), mode and hazard, and the motion (speeds, gap, acceleration); the expected deadlines
     as dotted lines. Written atomically."""
-    import matplotlib
+    import matplotlib  # lazy: heavy, optional (and the Agg backend must be chosen before pyplot loads)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: heavy, optional
     from matplotlib.patches import Patch
 
     tl, sc = res.timeline, res.scenario

@@ -75,6 +75,7 @@ def parse_cluster_spec(text: str) -> ClusterSpec:
 
 def _distributed() -> Any:
     try:
+        # lazy: loads dask (heavy, optional)
         import distributed
     except ImportError as exc:
         raise DmsError(INSTALL_HINT) from exc

@@ -23,6 +23,7 @@ import json
 import multiprocessing
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,12 +31,16 @@ from typing import Any
 
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error
+from dms.batch.cluster import parse_cluster_spec, run_on_cluster
 from dms.batch.job import BatchJob
 from dms.config import DmsConfig
 from dms.errors import DmsError
 from dms.outputs import SUMMARY_JSON, atomic_write_json
+from dms.pipeline import DmsPipeline, build_face_stage, resolve_device
 from dms.progress import Progress
+from dms.session import SessionOptions, SourceSpec, run_session
 from dms.sources import VIDEO_EXTENSIONS, natural_key
+from models.errors import ModelError
 
 TABLE_COLUMNS: tuple[str, ...] = (
     "video",
@@ -145,7 +150,6 @@ def _worker_init() -> None:
 @functools.lru_cache(maxsize=4)
 def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
     """The face networks of this worker process, built once (about 1.5 s) and reused for every video."""
-    from dms.pipeline import build_face_stage
 
     return build_face_stage(config, device)
 
@@ -166,10 +170,11 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
     """Process several videos side by side in this worker, each tracked on its own, their network calls batched
     across the videos (dms/batch/lockstep.py; each video's results are those of running it alone). The jobs share
     one configuration and device. Never raises for a bad video."""
-    import threading
 
+    # lazy: loads torch (start-up time)
     import torch
 
+    # lazy: loads torch (start-up time)
     from dms.batch.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from dms.face import FaceStage
     from models.attention import AttentionPipeline
@@ -209,9 +214,6 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
 def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, Any]:
     """One video through ``stage`` (None: this worker's shared face stage); ``batch_videos``: how many videos run
     side by side with it (summary.json's ``face_batch_videos``)."""
-    from dms.pipeline import DmsPipeline, resolve_device
-    from dms.session import SessionOptions, SourceSpec, run_session
-    from models.errors import ModelError
 
     t0 = time.monotonic()
     video, out_dir, name = Path(job.video), Path(job.out_dir), job.name or None
@@ -256,6 +258,7 @@ def _spread_devices(jobs: list[BatchJob], device: str | None, workers: int) -> l
     if device not in ("cuda", "auto") or workers < 2:
         return jobs
     try:
+        # lazy: loads torch (start-up time)
         import torch
     except ImportError:
         return jobs
@@ -319,7 +322,6 @@ def run_batch(
     instead. ``resume``: skip videos already complete in ``out_dir``. ``progress``: a bar over the whole
     batch (videos done) on a terminal; None shows it when stderr is a TTY.
     """
-    from dms.batch.cluster import parse_cluster_spec, run_on_cluster
 
     folder = Path(folder)
     if not folder.is_dir():

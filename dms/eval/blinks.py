@@ -237,6 +237,7 @@ def find_clips(root: Path, label_suffix: str = ".tag") -> list[Path]:
 
 def rebuilt_frames(path: Path) -> Iterator[tuple[int, np.ndarray, bool]]:
     """(video index, image, decoded-here) for every rebuilt frame, gaps filled with the previous image."""
+    # lazy: loads OpenCV (start-up time)
     from dms.sources import open_source
 
     with open_source(path) as src:
@@ -257,6 +258,7 @@ def rebuilt_frames(path: Path) -> Iterator[tuple[int, np.ndarray, bool]]:
 
 
 def _video_fps(path: Path) -> float:
+    # lazy: loads OpenCV (start-up time)
     from dms.sources import open_source
 
     with open_source(path) as src:
@@ -341,6 +343,7 @@ def overall(scores: list[ClipScore]) -> dict[str, float]:
 def face_stage_processor(device: str = "cpu", config: Any = None) -> FrameProcessor:
     """The project's face stage (dms.face) as a FrameProcessor (``config``: a FaceStageConfig or None)."""
     try:
+        # lazy: loads OpenCV, torch (start-up time)
         from dms.face import FaceStage, FaceStageConfig
     except ImportError as exc:
         raise DmsError(f"the face stage (dms.face) is not available: {exc}") from exc

@@ -66,6 +66,7 @@ def _non_negative_int(text: str) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
 
     p.add_argument("path", metavar="PATH", help="a video, or a folder searched recursively")
@@ -96,6 +97,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: Any) -> None:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import EVENT_KINDS
 
     p = sub.add_parser("eval", help="evaluate the driver-monitoring stage on labelled data")
@@ -126,6 +128,7 @@ def register(sub: Any) -> None:
 
 
 def _kinds(text: str) -> tuple[str, ...]:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.errors import DmsError
     from dms.eval.blinks import EVENT_KINDS
 
@@ -138,6 +141,7 @@ def _kinds(text: str) -> tuple[str, ...]:
 
 
 def _blinks(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import BLINK_KINDS
 
     return _run(args, BLINK_KINDS, ".tag")
@@ -149,6 +153,7 @@ def _events(args: argparse.Namespace) -> int:
 
 def _clips(args: argparse.Namespace, suffix: str) -> list[tuple[Path, Path]]:
     """(video, label file) pairs."""
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.errors import DmsError
     from dms.eval.blinks import VIDEO_SUFFIXES, find_clips
 
@@ -178,6 +183,7 @@ def _plot_names(videos: list[Path]) -> list[str]:
 
 
 def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.config import load_config
     from dms.eval.blinks import LabelSpec, check_labels, score_trace
     from dms.eval.jobs import FaceStageFactory, run_traces
@@ -194,6 +200,7 @@ def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
     scores = [score_trace(t, s, kinds, args.mapping, args.slack_frames) for t, s in zip(traces, specs, strict=True)]
     written: list[Path] = []
     if args.plots is not None:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from dms.eval.plots import write_plot
 
         for name, trace, score in zip(_plot_names(videos), traces, scores, strict=True):

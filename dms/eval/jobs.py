@@ -13,11 +13,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+
 from dms.config import DmsConfig
 from dms.errors import DmsError
 from dms.eval.blinks import ClipTrace, FrameProcessor, trace_clip
 from dms.progress import Progress
 from dms.state.temporal import TemporalConfig
+from models.errors import ModelError
+from models.types import FrameResult
 
 
 class ProcessorFactory(Protocol):
@@ -38,10 +42,8 @@ class FaceStageFactory:
     device: str | None = None
 
     def __call__(self) -> FrameProcessor:
-        import numpy as np
-
+        # lazy: loads OpenCV (start-up time)
         from dms.pipeline import build_face_stage
-        from models.types import FrameResult
 
         key = (self.config, self.device)
         stage = _STAGES.get(key)
@@ -75,8 +77,10 @@ def _trace_job(video: str, factory: ProcessorFactory, temporal: TemporalConfig) 
 
 
 def _frame_count(path: Path) -> int:
+    # lazy: loads OpenCV (start-up time)
     import cv2
 
+    # lazy: loads OpenCV (start-up time)
     from dms.readers.capture import opencv_path
 
     with opencv_path(path) as name:
@@ -155,7 +159,6 @@ def _run_pool(
             raise
     _drain(q, bar)
     if errors:
-        from models.errors import ModelError
 
         k = min(errors)
         err = errors[k]

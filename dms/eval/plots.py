@@ -9,6 +9,8 @@ import os
 import uuid
 from pathlib import Path
 
+import numpy as np
+
 from dms.errors import DmsError
 from dms.eval.blinks import ClipScore, ClipTrace
 
@@ -26,11 +28,11 @@ def render_clip(trace: ClipTrace, score: ClipScore) -> bytes:
 
     Long because: one figure drawn top to bottom (the EFV panel, then the labelled/detected lanes with their
     match lines); the pieces share the axes, the time scale and the colours and are not used apart."""
-    import matplotlib
+    import matplotlib  # lazy: heavy, optional (and the Agg backend must be chosen before pyplot loads)
 
     matplotlib.use("Agg")
+    # lazy: heavy, optional
     import matplotlib.pyplot as plt
-    import numpy as np
     from matplotlib.patches import Rectangle
 
     fps = trace.fps
