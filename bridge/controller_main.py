@@ -17,7 +17,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, closing, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -26,7 +26,7 @@ import numpy as np
 
 from bridge import keys
 from bridge.control_trace import TraceWriter, trace_csv
-from bridge.controller_node import RunResult, StepDriver, run_live, run_replay, wait_for_estimate
+from bridge.controller_node import RunResult, StepDriver, StepLogger, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
 from bridge.process import StopSignals, check_parent, watch_parent
@@ -47,6 +47,7 @@ from control.scenarios import load_lead
 from control.watchdog import Watchdog
 
 if TYPE_CHECKING:
+    from bridge.recording import ControlRecorder
     from control.loop import SharedControlLoop
 
 log = logging.getLogger("hmvfas.controller")
@@ -100,14 +101,44 @@ def metrics_table(summary: dict[str, Any]) -> str:
     return "\n".join([line, *(f"{k:<{width}}  {v}" for k, v in rows), line])
 
 
-def _build_loop(scenario: str, controller: str, config: Path | None, duration: float | None) -> SharedControlLoop:
+def _build_loop(
+    scenario: str,
+    controller: str,
+    config: Path | None,
+    duration: float | None,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
+) -> SharedControlLoop:
+    """The loop of a run; with ``plant`` "sumo" on a SUMO plant (control.sumo.live), closed by the caller
+    through ``loop.plant.close()``."""
     # lazy: loads scipy (start-up time)
     from control.loop import SharedControlLoop
 
     overrides = {"sim": {"duration_s": float(duration)}} if duration is not None else None
     cfg = load_config(config, overrides)
+    if plant == "sumo":
+        # lazy: loads scipy (start-up time)
+        from control.sumo.runs import live_parts
+
+        lead, sumo = live_parts(cfg, scenario, world)
+        return SharedControlLoop(lead, controller, cfg, plant=sumo)
     lead, _ = load_lead(scenario, cfg)
     return SharedControlLoop(lead, controller, cfg)
+
+
+def _step_logger(recorder: ControlRecorder, loop: SharedControlLoop) -> StepLogger | None:
+    """The recorder (None when disabled); on a SUMO plant with the top-down traffic view beside it."""
+    if not recorder.enabled:
+        return None
+    # lazy: loads scipy (start-up time)
+    from control.sumo.plant import SumoPlant
+
+    if isinstance(loop.plant, SumoPlant):
+        # lazy: loads scipy (start-up time)
+        from bridge.recording.traffic import TrafficLogger
+
+        return TrafficLogger(recorder, loop.plant, loop.config.sumo.view_radius_m)
+    return recorder
 
 
 class _Publisher:
@@ -145,6 +176,8 @@ def replay_control(
     vehicle: str | None = None,
     bridge_config: Path | None = None,
     recording: RecordingConfig | None = None,
+    plant: str = "builtin",
+    world: tuple[str, Path] | None = None,
 ) -> int:
     """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
     Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
@@ -154,13 +187,17 @@ def replay_control(
     cfg = load_bridge_config(bridge_config)
     vehicle_id = keys.check_vehicle_id(vehicle or cfg.bridge.vehicle)
     stale = stale_limit if stale_limit is not None else cfg.bridge.stale_limit_s
-    loop = _build_loop(scenario, controller, config, duration)
+    loop = _build_loop(scenario, controller, config, duration, plant, world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     trace = start_trace(read_reaction_trace(reaction_trace), trace_start)
     writer = TraceWriter(out / TRACE_CSV, loop.gain_names)
-    with _discard_on_error(writer), ControlRecorder(recording or RecordingConfig()) as recorder:
-        logger = recorder if recorder.enabled else None
+    with (
+        closing(loop.plant),
+        _discard_on_error(writer),
+        ControlRecorder(recording or RecordingConfig()) as recorder,
+    ):
+        logger = _step_logger(recorder, loop)
         if not loop_trace:
             warning = shortfall_warning(
                 replay_schedule(trace, np.arange(n_steps, dtype=np.float64) * dt, stale_limit_s=stale),
@@ -194,6 +231,8 @@ class ControlOptions:
     vehicle: str | None = None
     bridge_config: Path | None = None
     exit_with_parent: int | None = None  # set by hmvfas run: the parent's pid
+    plant: str = "builtin"  # or "sumo" (--plant)
+    world: tuple[str, Path] | None = None  # (ego, sumocfg) of --ego/--sumo-config (control.cli.check_plant_args)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
 
@@ -215,21 +254,22 @@ def main_control(opts: ControlOptions) -> int:
             vehicle=opts.vehicle,
             bridge_config=opts.bridge_config,
             recording=opts.recording,
+            plant=opts.plant,
+            world=opts.world,
         )
     return _control_live(opts)
 
 
 def _control_live(opts: ControlOptions) -> int:
     """The live controller: wait for vision, run the scenario in real time, write the results (each resource
-    entered on one ExitStack in the order it must be released: trace writer, recorder, session, receiver,
-    publisher, status line)."""
-
+    entered on one ExitStack in the order it must be released: plant, trace writer, recorder, session,
+    receiver, publisher, status line)."""
     check_out_dir(opts.out)
     cfg = load_bridge_config(opts.bridge_config)
     vehicle = keys.check_vehicle_id(opts.vehicle or cfg.bridge.vehicle)
     stale = opts.stale_limit if opts.stale_limit is not None else cfg.bridge.stale_limit_s
     wait_s = opts.wait_for_vision if opts.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
-    loop = _build_loop(opts.scenario, opts.controller, opts.config, opts.duration)
+    loop = _build_loop(opts.scenario, opts.controller, opts.config, opts.duration, opts.plant, opts.world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
     signals = StopSignals().install()  # signals.by: the signal that stopped the run (its summary's stopped_by)
@@ -238,9 +278,10 @@ def _control_live(opts: ControlOptions) -> int:
         _set_realtime(int(opts.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
     writer = TraceWriter(opts.out / TRACE_CSV, loop.gain_names)
     with ExitStack() as stack:
+        stack.enter_context(closing(loop.plant))
         stack.enter_context(_discard_on_error(writer))
         recorder = stack.enter_context(ControlRecorder(opts.recording))
-        logger = recorder if recorder.enabled else None
+        logger = _step_logger(recorder, loop)
 
         zsettings = settings_from_options(opts.zenoh, cfg.zenoh.lease_ms, role="controller")
         session = open_session(zsettings)
@@ -380,8 +421,18 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             "time_scale": info.time_scale,
             "metrics": _finite_json(metrics),
             "finished_at_wall_s": time.time(),
+            "plant": loop.plant.name,
+            "traffic": loop.plant.traffic,
         }
     )
+    # lazy: loads scipy (start-up time)
+    from control.sumo.plant import SumoPlant
+
+    if isinstance(loop.plant, SumoPlant):  # collisions among SUMO traffic (the ego's own is "collision")
+        s["sumo_collisions"] = [
+            {"t_s": round(c.t_s, 3), "collider": c.collider, "victim": c.victim, "type": c.kind}
+            for c in loop.plant.collisions
+        ]
     return s
 
 

@@ -74,6 +74,10 @@ class WireStatus:
     awareness: float  # [0, 1]
     warning_level: WarningLevel
     warning_reason: str | None  # WARNING_REASONS above level none
+    # head pose minus the driver's neutral pose, deg (None = unknown); calibrated once neutral_calibrated
+    yaw_from_neutral_deg: float | None = None
+    pitch_from_neutral_deg: float | None = None
+    neutral_calibrated: bool = False
 
 
 class EstimateRecord(Protocol):

@@ -8,6 +8,7 @@ it loads no control code."""
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from pathlib import Path
 
@@ -249,6 +250,10 @@ def test_controller_process_never_loads_the_vision_package() -> None:
     reached = _closure(graph, "bridge.controller_main")
     assert "bridge.schema" in reached and "bridge.wire" in reached
     assert sorted(m for m in reached if m.split(".")[0] in ("dms", "models")) == []
+    # and at run time (bridge.recording's lazy attributes included): a fresh interpreter importing the process
+    code = "import sys, bridge.controller_main; print(sorted({m.split('.')[0] for m in sys.modules}))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert {"dms", "models", "torch", "cv2"} & set(ast.literal_eval(out.stdout)) == set()
 
 
 # ------------------------------------------------------------------ functions: short, or say why not

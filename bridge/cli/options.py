@@ -17,6 +17,7 @@ from bridge.recording.config import RecordingConfig
 from bridge.run_main import RouterOptions, RunOptions
 from bridge.vision_main import VisionOptions
 from bridge.zsession import ZenohOptions
+from control.cli import check_plant_args
 
 
 def recording_config(args: argparse.Namespace) -> RecordingConfig:
@@ -68,6 +69,8 @@ def control_options(args: argparse.Namespace) -> ControlOptions:
         vehicle=args.vehicle,
         bridge_config=args.bridge_config,
         exit_with_parent=args.exit_with_parent,
+        plant=args.plant,
+        world=check_plant_args(args),
         zenoh=zenoh_options(args),
         recording=recording_config(args),
     )
@@ -108,6 +111,9 @@ def run_options(args: argparse.Namespace) -> RunOptions:
         camera=args.camera,
         scenario=args.scenario,
         controller=args.controller,
+        plant=args.plant,
+        sumo_config=args.sumo_config,
+        ego=args.ego,
         control_config=args.control_config,
         duration=args.duration,
         time_scale=args.time_scale,

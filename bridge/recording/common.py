@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import atexit
-import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 from bridge.recording import layout
 from bridge.recording.config import RecordingConfig
 from bridge.recording.sinks import LiveViewer, OpenStream, open_stream
 from bridge.recording.worker import LogWorker, WorkerStats
-from dms.records import FrameRecord
 
 T = TypeVar("T")
 
@@ -30,15 +28,6 @@ def finite(value: Any) -> float | None:
     except (TypeError, ValueError):
         return None
     return f if math.isfinite(f) else None
-
-
-def latency_fields(record: FrameRecord) -> Iterator[tuple[str, float]]:
-    """Every finite ``*_ms`` field of a frame record (stage latencies), name without the suffix."""
-    for f in dataclasses.fields(record):
-        if f.name.endswith("_ms"):
-            v = finite(getattr(record, f.name))
-            if v is not None:
-                yield f.name[: -len("_ms")], v
 
 
 class Recorder:

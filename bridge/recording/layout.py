@@ -25,6 +25,9 @@ FACE_BOX = "camera/image/face/box"  # Boxes2D
 FACE_LANDMARKS = "camera/image/face/landmarks"  # Points2D, all 468 FaceMesh points, small and grey
 FACE_EYES = "camera/image/face/eyes"  # Points2D, the 12 eye points used by EFV (highlighted)
 FACE_MOUTH = "camera/image/face/mouth"  # Points2D, the 8 inner-mouth points used by MFV (highlighted)
+# Arrows2D from the nose tip: the head's axes from the face transform (red = subject's left, green = up,
+# blue = out of the face, i.e. where the nose points), one interocular distance long at full length
+FACE_POSE = "camera/image/face/pose"
 
 DRIVER = "driver"
 EFV = "driver/eye/efv"
@@ -61,6 +64,7 @@ VISION_LATENCY = "latency/vision"  # latency/vision/<stage>_ms, one Scalars enti
 
 # --- controller ------------------------------------------------------------------------------------------
 CONTROL = "control"
+TRAFFIC = "control/traffic"  # top-down SUMO traffic around the ego (--plant sumo; bridge/recording/traffic.py)
 CONTROL_R = "control/reaction_time_s"  # R the controller uses (after hold / fail-safe)
 # The leaf of each controller entity is the ControlStateMsg / ControlState field it shows (one vocabulary).
 ETA = "control/authority/eta"  # machine authority eta in [0, 1] (1 = the machine alone)
@@ -152,6 +156,7 @@ BOX_COLOR = (0, 255, 0)
 LANDMARK_COLOR = (170, 170, 170)
 EYE_COLOR = (0, 220, 255)
 MOUTH_COLOR = (255, 60, 200)
+POSE_COLORS = ((255, 60, 60), (60, 255, 60), (60, 120, 255))  # head axes x, y, z
 
 
 def default_blueprint(live: bool = False) -> Any:
@@ -188,6 +193,7 @@ def default_blueprint(live: bool = False) -> Any:
     accel = rrb.TimeSeriesView(origin="/control/accel", name="Accelerations (m/s²)")
     gap = rrb.TimeSeriesView(origin="/control/gap", name="Gap (m)")
     speed = rrb.TimeSeriesView(origin="/control/speed", name="Speeds (m/s)")
+    traffic = rrb.Spatial2DView(origin=f"/{TRAFFIC}", name="Traffic (SUMO, m from the ego, north up)")
     errors = rrb.TimeSeriesView(origin="/control/error", name="Errors")
     gains = rrb.TimeSeriesView(origin=f"/{GAINS}", name="Adaptive gains")
     latency = rrb.TimeSeriesView(origin="/latency", name="Stage latency (ms)")
@@ -195,7 +201,7 @@ def default_blueprint(live: bool = False) -> Any:
         rrb.Horizontal(
             rrb.Vertical(camera, events, row_shares=[3, 2]),
             rrb.Vertical(states, rrb.Tabs(attention, eye, mouth, flags, head), reaction, row_shares=[2, 2, 2]),
-            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed), rrb.Tabs(errors, gains, latency),
+            rrb.Vertical(modes, accel, rrb.Tabs(gap, speed, traffic), rrb.Tabs(errors, gains, latency),
                          row_shares=[2, 3, 3, 3]),
             column_shares=[4, 3, 3],
         ),

@@ -9,17 +9,19 @@ FrameRecord field it shows.
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bridge.recording import layout
-from bridge.recording.common import Recorder, finite, latency_fields
+from bridge.recording.common import Recorder, finite
 from bridge.recording.config import RecordingConfig
 from bridge.recording.images import blur_face, encode_jpeg
+from dms.face_geometry import pose_axes_px
 from dms.records import FrameRecord
 from dms.state.driver_states import StateEvent
 from dms.state.temporal import DriverEvent
@@ -72,6 +74,15 @@ VISION_STATES: dict[str, Callable[[FrameRecord], str]] = {
 STAGE_NAMES = {"latency": "capture_to_r"}  # FrameRecord.latency_ms: capture (or release) to R available
 LEVEL_RANK = {"TRACE": 0, "DEBUG": 1, "INFO": 2, "WARN": 3, "ERROR": 4, "CRITICAL": 5}
 VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS}
+
+
+def latency_fields(record: FrameRecord) -> Iterator[tuple[str, float]]:
+    """Every finite ``*_ms`` field of a frame record (stage latencies), name without the suffix."""
+    for f in dataclasses.fields(record):
+        if f.name.endswith("_ms"):
+            v = finite(getattr(record, f.name))
+            if v is not None:
+                yield f.name[: -len("_ms")], v
 
 
 @dataclass(frozen=True)
@@ -270,6 +281,12 @@ class VisionRecorder(Recorder):
             if len(pts) > max(EYE_IDX.max(), MOUTH_IDX.max()):
                 s.log(layout.FACE_EYES, rr.Points2D(pts[EYE_IDX], radii=2.5, colors=[layout.EYE_COLOR]))
                 s.log(layout.FACE_MOUTH, rr.Points2D(pts[MOUTH_IDX], radii=2.5, colors=[layout.MOUTH_COLOR]))
+            axes = pose_axes_px(face.face_transform, np.asarray(lm, dtype=np.float64))
+            if axes is not None:
+                s.log(layout.FACE_POSE, rr.Arrows2D(origins=[axes[0]] * 3, vectors=axes[1:],
+                                                    colors=list(layout.POSE_COLORS)))
+            else:
+                s.log(layout.FACE_POSE, rr.Clear(recursive=False))  # no stale axes on a face without a pose
 
     def _transitions(self, rec: FrameRecord, face: FrameResult | None, present: bool) -> list[tuple[str, str]]:
         """Face lost/found and R unknown/available, on the frame where they change."""
