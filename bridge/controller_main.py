@@ -42,6 +42,8 @@ from control.csvio import read_reaction_trace
 from control.errors import ControlError
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
+from control.infra.provenance import Invocation
+from control.provenance import control_provenance, run_inputs
 from control.replay import replay_schedule, shortfall_warning, start_trace
 from control.scenarios import load_lead
 from control.watchdog import Watchdog
@@ -207,7 +209,7 @@ def replay_control(
                 log.warning("%s", warning)
         driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle_id, logger=logger, sink=writer)
         result = run_replay(driver, trace, n_steps, dt, loop_trace=loop_trace)
-    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0)
+    info = _RunInfo(scenario, controller, "replay", reaction_trace, stale, 1.0, config, duration)
     return _write_results(out, _summary(info, loop, result, dt), writer)
 
 
@@ -324,7 +326,7 @@ def _control_live(opts: ControlOptions) -> int:
         # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
         sys.setswitchinterval(0.0005)
         result = run_live(driver, receiver, n_steps, dt / opts.time_scale, stop)
-    info = _RunInfo(opts.scenario, opts.controller, "live", None, stale, opts.time_scale)
+    info = _RunInfo(opts.scenario, opts.controller, "live", None, stale, opts.time_scale, opts.config, opts.duration)
     summary = _summary(info, loop, result, dt)
     # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
     summary["stopped_by"] = signals.by or ("collision" if result.collided else None)
@@ -403,6 +405,8 @@ class _RunInfo:
     reaction_trace: Path | None
     stale_limit_s: float
     time_scale: float
+    config_file: Path | None = None  # --config (the provenance's)
+    duration_s: float | None = None  # --duration, an override of sim.duration_s
 
 
 def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: float) -> dict[str, Any]:
@@ -423,6 +427,7 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             "finished_at_wall_s": time.time(),
             "plant": loop.plant.name,
             "traffic": loop.plant.traffic,
+            "provenance": _provenance(info, loop),
         }
     )
     # lazy: loads scipy (start-up time)
@@ -434,6 +439,13 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             for c in loop.plant.collisions
         ]
     return s
+
+
+def _provenance(info: _RunInfo, loop: SharedControlLoop) -> dict[str, Any]:
+
+    overrides = () if info.duration_s is None else (f"sim.duration_s={float(info.duration_s)!r}",)
+    invocation = Invocation("control", None if info.config_file is None else str(info.config_file), overrides)
+    return control_provenance(loop.config, invocation, run_inputs(info.scenario, info.reaction_trace))
 
 
 def _finite_json(obj: Any) -> Any:

@@ -21,6 +21,7 @@ from bridge.settings import RunSection, load_bridge_config
 from bridge.supervise import RestartPolicy
 from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
 from control.infra.atomic import atomic_write
+from control.infra.provenance import Invocation, build_provenance
 
 
 def _opt(flag: str, value: Any) -> list[str]:
@@ -226,6 +227,8 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
         "restarts": [asdict(r) for r in outcome.restarts],
         "started_at_wall_s": t_start_wall_s,
         "finished_at_wall_s": time.time(),
+        # the run's own provenance; its processes' (configuration, inputs, models) are in control/ and vision*/
+        "provenance": build_provenance(Invocation("run"), config={}, inputs=[]),
     }
     atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if control_ok:

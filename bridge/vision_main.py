@@ -32,6 +32,7 @@ from bridge.settings import load_bridge_config
 from bridge.status import zenoh_peers
 from bridge.vision_node import VisionPublisher
 from bridge.zsession import ZenohOptions, build_config, describe_endpoints, open_session, settings_from_options
+from control.infra.provenance import Invocation
 from control.infra.statusline import StatusLine
 from dms.config import load_config
 from dms.live_status import LiveStatus
@@ -218,6 +219,7 @@ def main_vision(args: VisionOptions) -> int:
             progress=False,
             max_frames=args.max_frames,
             info={"vehicle": vehicle},
+            invocation=Invocation("vision", None if args.config is None else str(args.config), args.sets),
         )
         result = run_session(
             source,

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from control.errors import ControlError
+from control.infra.provenance import Invocation, file_identity
 from control.types import MODES, TRACE_STARTS, gain_names
 
 if TYPE_CHECKING:
@@ -293,8 +294,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             print(f"hmvfas simulate: warning: {sc.warning}", file=sys.stderr)
     out = Path(args.out) if args.out else None
     try:
+        # lazy: the command's code loads when it runs (CLI start-up)
+        from control.provenance import run_inputs
+
+        invocation = Invocation("simulate", None if args.config is None else str(args.config), tuple(args.sets))
+        inputs = run_inputs(args.scenario, args.reaction_trace)
+        if isinstance(world, tuple):  # --sumo-config FILE.sumocfg
+            inputs.append({**file_identity(world[1]), "role": "SUMO configuration"})
         return simulate(
-            cfg, names, scenarios, out, plots=not args.no_plots, as_json=args.json, plant=args.plant, world=world
+            cfg,
+            names,
+            scenarios,
+            out,
+            plots=not args.no_plots,
+            as_json=args.json,
+            plant=args.plant,
+            world=world,
+            invocation=invocation,
+            inputs=inputs,
         )
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
         # lazy: the command's code loads when it runs (CLI start-up)
@@ -313,9 +330,12 @@ def simulate(
     as_json: bool = False,
     plant: str = "builtin",
     world: tuple[str, Path] | str | None = None,
+    invocation: Invocation | None = None,
+    inputs: Sequence[dict[str, Any]] = (),
 ) -> int:
     """``hmvfas simulate`` as a function: every scenario with every controller; the table (or JSON) on stdout,
-    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json``. Returns the exit status.
+    and with ``out`` the trace CSVs, plots, ``table.txt`` and ``summary.json`` (``{"runs": [one object per run],
+    "provenance": ...}``; ``invocation`` and ``inputs`` go into the provenance). Returns the exit status.
     ``plant``: "builtin" or "sumo" (:mod:`control.plant`); ``world`` (with sumo): None = the generated straight
     road, a traffic world's name (ring, onramp, queue), or (ego, FILE.sumocfg) of --sumo-config."""
     # lazy: the command's code loads when it runs (CLI start-up): scipy
@@ -362,7 +382,14 @@ def simulate(
     text = report.table(metrics)
     if out is not None:
         atomic_write(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
-        atomic_write(out / "summary.json", report.to_json(metrics) + "\n")
+        # lazy: the command's code loads when it runs (CLI start-up)
+        from control.provenance import control_provenance
+
+        where = world[1] if isinstance(world, tuple) else world
+        plant_block = {"name": plant, "world": None if where is None else str(where)}
+        provenance = control_provenance(cfg, invocation or Invocation("simulate"), inputs, {"plant": plant_block})
+        summary = {"runs": [m.to_json() for m in metrics], "provenance": provenance}
+        atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if as_json:
         print(report.to_json(metrics))
     else:

@@ -19,10 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from control.infra.provenance import Invocation
 from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.outputs import RunWriter
-from dms.pipeline import DmsPipeline, PipelineItem, open_pipeline_source
+from dms.pipeline import DmsPipeline, PipelineItem, face_stage_record, open_pipeline_source
 from dms.progress import Progress
 from dms.sources import CaptureFactory, FrameSource
 from dms.state.temporal import DriverEvent
@@ -96,7 +97,8 @@ class SessionOptions:
     ``out_dir`` None writes no files. ``progress`` None shows a bar only when stderr is a terminal (never for
     live sources). ``info`` adds keys to the summary's source description. ``frames_format`` "csv" |
     "parquet" picks ``frames.csv`` or ``frames.parquet``; ``landmarks`` also writes ``landmarks.parquet``
-    (see :mod:`dms.columnar`). ``max_frames``: stop after that many frames."""
+    (see :mod:`dms.columnar`). ``max_frames``: stop after that many frames. ``invocation`` (command, config
+    file, overrides) goes into the summary's ``provenance`` block (:mod:`dms.provenance`; default: ``dms``)."""
 
     out_dir: Path | None = None
     live: bool = False
@@ -107,6 +109,7 @@ class SessionOptions:
     info: Mapping[str, InfoValue] = field(default_factory=dict)
     frames_format: str = "csv"
     landmarks: bool = False
+    invocation: Invocation | None = None
 
 
 @dataclass(frozen=True)
@@ -129,6 +132,8 @@ def _open_writer(
     """The output folder's writer (None without ``out_dir``), its summary describing the source and run."""
     if opts.out_dir is None:
         return None
+    from dms.provenance import run_provenance  # lazy: loads torch (the model files' identities)
+
     described: dict[str, Any] = {
         "source": source.name,
         "source_kind": src.kind,
@@ -139,8 +144,16 @@ def _open_writer(
         "device": pipe.device,
         "face_mode": cfg.pipeline.face_mode,
         "face_batch_frames": pipe.batch_frames if pipe.will_batch(src) else 1,
+        "face_stage": face_stage_record(pipe.face_stage),
         **opts.info,
     }
+    described["provenance"] = run_provenance(
+        cfg,
+        opts.invocation or Invocation("dms"),
+        source=source.path,
+        camera=source.camera,
+        frame_count=src.frame_count_hint,
+    )
     return RunWriter(
         Path(opts.out_dir),
         info=described,

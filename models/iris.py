@@ -31,6 +31,7 @@ from models.backend import open_net
 from models.batch import run_net
 from models.irisnet import INPUT_SIZE, NUM_CONTOUR_POINTS, NUM_IRIS_POINTS
 from models.loading import WEIGHTS_DIR
+from models.path_choice import BLOCKS, TORCH, set_native_layers
 from models.roi import Roi
 from models.types import LEFT_EYE_CONTOUR_TO_MESH as LEFT_EYE_CONTOUR_TO_MESH
 from models.types import RIGHT_EYE_CONTOUR_TO_MESH as RIGHT_EYE_CONTOUR_TO_MESH
@@ -65,6 +66,17 @@ class TorchIrisBackend:
         native: bool = True,
     ) -> None:
         self.device, self.net, self.native_status = open_net("iris_landmark", device, weights_dir, native)
+
+    def paths(self) -> tuple[str, ...]:
+        """The paths of the net (models/path_choice.py), most native first."""
+        return (BLOCKS, TORCH) if self.native_status.available and self.device.type == "cpu" else (TORCH,)
+
+    def use_path(self, path: str) -> None:
+        """Run on ``path`` (one of ``paths()``; ValueError otherwise) from now on."""
+        if path not in self.paths():
+            raise ValueError(f"iris_landmark: path {path!r} not available here (only {', '.join(self.paths())})")
+        if self.native_status.available:
+            set_native_layers(self.net, path == BLOCKS)
 
     def iris(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         contours, iris = run_net(self.net, x, self.device)

@@ -4,7 +4,8 @@ Layout of this subpackage (below the process entry points it calls, never import
 
 - ``bridge.cli`` (here): :func:`main` (the console script) and :func:`build_parser`;
 - :mod:`bridge.cli.commands`: the bridge's sub-commands ``control``, ``vision``, ``run``, ``router``;
-- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser).
+- :mod:`bridge.cli.demo`: ``hmvfas demo``, which calls the command functions directly (no parser);
+- :mod:`bridge.cli.info`: ``hmvfas info OUT``, the provenance of an output folder.
 
 Each package exposes ``register(subparsers)`` in its ``cli`` module (``control.cli``, ``dms.cli``); a
 registered sub-command sets ``func(args) -> int``. Heavy imports (torch, zenoh, rerun) happen inside the
@@ -20,7 +21,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from importlib.metadata import PackageNotFoundError, version
 
-from bridge.cli import commands, demo
+from bridge.cli import commands, demo, info
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging, level_from_flags
 from control import cli as control_cli
@@ -52,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     dms_cli.register(sub)
     commands.register(sub)
     demo.register(sub)
+    info.register(sub)
     return parser
 
 
