@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import signal
 import sys
+import tempfile
 import time
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,7 +23,7 @@ from bridge.recording import RecordingHost
 from bridge.recording.config import RecordingConfig
 from bridge.settings import RunSection, load_bridge_config
 from bridge.supervise import RestartPolicy
-from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session
+from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session, zenoh_config_path
 from control.infra.atomic import atomic_write
 from control.infra.provenance import Invocation, build_provenance
 
@@ -117,6 +121,8 @@ def run_system(args: RunOptions) -> int:
     with ExitStack() as stack:
         # fresh credentials for this run unless --auth: removed when this block ends (also on errors, SIGTERM)
         creds = given if given is not None else stack.enter_context(run_credentials())
+        # the driver's calibration, kept by each vision process for the next one (removed with the run)
+        snapshot = stack.enter_context(private_run_folder()) / "driver_snapshot.json"
         common += ["--auth", str(creds.dictionary_path), *(["--insecure"] if args.insecure else [])]
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
         ctrl = _control_argv(args, endpoint, startup, out, [*common, *(host.child_argv("control") if host else [])])
@@ -138,6 +144,8 @@ def run_system(args: RunOptions) -> int:
                 str(out / vision_folder(instance)),
                 "--nice",
                 "5",
+                "--driver-snapshot",
+                str(snapshot),
                 *common,
                 *(host.child_argv("vision") if host else []),
             ]
@@ -148,7 +156,14 @@ def run_system(args: RunOptions) -> int:
             file=sys.stderr,
             flush=True,
         )
-        plan = RunPlan(ctrl, vision_argv, port, cfg.run.shutdown_grace_s, restart_policy(cfg.run, startup))
+        plan = RunPlan(
+            ctrl,
+            vision_argv,
+            port,
+            cfg.run.shutdown_grace_s,
+            restart_policy(cfg.run, startup),
+            standby=cfg.run.vision_standby,
+        )
         outcome = run_children(plan)
         rrd = host.finish() if host is not None else None
         if host is not None:
@@ -184,6 +199,19 @@ def _control_argv(args: RunOptions, endpoint: str, startup_s: float, out: Path, 
         str(out / "control"),
         *common,
     ]
+
+
+@contextmanager
+def private_run_folder() -> Iterator[Path]:
+    """A folder only this user can enter (0700; in ``$XDG_RUNTIME_DIR`` when set, else the temporary folder),
+    removed with everything in it when the block ends (also on errors and SIGTERM)."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    folder = Path(tempfile.mkdtemp(prefix="hmvfas-run-", dir=base if base and os.path.isdir(base) else None))
+    try:
+        os.chmod(folder, 0o700)
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def vision_folder(instance: int) -> str:
@@ -255,7 +283,7 @@ def main_router(args: RouterOptions) -> int:
     listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
     signals = StopSignals().install()
     auth = None if args.auth is None else load_credentials(args.auth)
-    settings = ZenohSettings(mode="router", listen=listen, config_path=args.zenoh_config, auth=auth)
+    settings = ZenohSettings(mode="router", listen=listen, config_path=zenoh_config_path(args.zenoh_config), auth=auth)
     cfg = build_config(settings)
     check_open_session(cfg, insecure=args.insecure, prog="hmvfas router")
     session = open_session(settings)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import signal
 import threading
 import time
@@ -29,6 +30,7 @@ from bridge.process import check_parent
 from bridge.recording.config import RecordingConfig
 from bridge.recording.vision import VisionRecorder
 from bridge.settings import load_bridge_config
+from bridge.snapshot_file import SnapshotKeeper, restore_driver
 from bridge.status import zenoh_peers
 from bridge.vision_node import VisionPublisher
 from bridge.zsession import ZenohOptions, build_config, describe_endpoints, open_session, settings_from_options
@@ -41,6 +43,9 @@ from dms.session import SessionOptions, StopFlag, parse_source, run_session
 from dms.state.temporal import DriverEvent
 
 log = logging.getLogger("hmvfas.vision")
+
+BEAT_BYTE = b"."  # heartbeat: one estimate published
+DONE_BYTE = b"E"  # heartbeat: no more estimates on purpose (end of the source, or stopping)
 
 
 class PublishHook:
@@ -74,7 +79,7 @@ class PublishHook:
         if self.heartbeat_fd is None:
             return
         try:
-            os.write(self.heartbeat_fd, b".")
+            os.write(self.heartbeat_fd, BEAT_BYTE)
         except BlockingIOError:
             pass
         except OSError:  # the parent closed its end: it is gone (check_parent ends this process)
@@ -83,6 +88,17 @@ class PublishHook:
     def on_finish(self, events: list[DriverEvent]) -> None:
         closed = self.pipeline.finished_state_events if self.pipeline is not None else []
         self.recorder.log_events([*events, *closed])
+        self.done()
+
+    def done(self) -> None:
+        """Tell the supervising ``hmvfas run`` that this process has stopped publishing on purpose (its source
+        ended, or it stops): no hang from now on; its exit status says whether it failed."""
+        if self.heartbeat_fd is None:
+            return
+        try:
+            os.write(self.heartbeat_fd, DONE_BYTE)
+        except OSError:  # a full pipe or a parent gone: the exit itself is seen anyway
+            pass
 
 
 class MatchReport:
@@ -130,6 +146,26 @@ class MatchReport:
         self._timer.cancel()
 
 
+def wait_for_go(fd: int, stop: StopFlag) -> bool:
+    """A standby process (``--standby-fd``, set by ``hmvfas run``): its models are loaded and its session is
+    open; block until the supervisor writes one byte (take over now: True) or closes the pipe, or a stop signal
+    arrives (False)."""
+    os.set_blocking(fd, True)
+    log.info("standby: ready to take over")
+    while not stop:
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if not ready:
+            continue
+        try:
+            data = os.read(fd, 1)
+        except OSError:
+            return False
+        if data:
+            log.info("standby: taking over")
+        return bool(data)
+    return False
+
+
 @dataclass(frozen=True)
 class VisionOptions:
     """What ``hmvfas vision`` needs (built from its command line by bridge.cli.options); the field names are
@@ -147,6 +183,8 @@ class VisionOptions:
     max_frames: int | None = None
     nice: int = 0
     heartbeat_fd: int | None = None  # set by hmvfas run: one byte per published estimate
+    standby_fd: int | None = None  # set by hmvfas run: a standby waits for one byte on it before it starts
+    driver_snapshot: Path | None = None  # set by hmvfas run: the driver's calibration kept across restarts
     vehicle: str | None = None
     bridge_config: Path | None = None
     exit_with_parent: int | None = None  # set by hmvfas run: the parent's pid
@@ -194,14 +232,18 @@ def main_vision(args: VisionOptions) -> int:
     with ExitStack() as stack:
         session = open_session(zsettings)
         stack.callback(session.close)
+        standby = args.standby_fd
+        if standby is not None and not wait_for_go(standby, stop):
+            return 0  # a standby that was never needed: nothing published, nothing written
+        snapshot_path = args.driver_snapshot
+        if snapshot_path is not None:
+            restore_driver(pipe, snapshot_path)
         report = MatchReport(keys.driver_state(vehicle), where)
         stack.callback(report.close)
         pub = stack.enter_context(
-            VisionPublisher(
-                session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching
-            )
+            VisionPublisher(session, vehicle, schema=cfg.bridge.driver_state_schema, on_matching=report.on_matching)
         )
-        log.info("publishing on %s; session %s", keys.driver_state(vehicle), where)
+        log.info("publishing on %s as source_id %s; session %s", keys.driver_state(vehicle), pub.source_id, where)
         report.start(pub.matched)
         recorder = stack.enter_context(VisionRecorder(args.recording))
         # the status line only for a process of its own on a terminal (hmvfas run's two children share one)
@@ -227,7 +269,11 @@ def main_vision(args: VisionOptions) -> int:
             options,
             stop=stop,
             pipeline=pipe,
-            hooks=[PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat), LiveStatus(line, extra)],
+            hooks=[
+                PublishHook(pub, recorder, args.exit_with_parent, pipe, heartbeat),
+                LiveStatus(line, extra),
+                *([SnapshotKeeper(pipe, snapshot_path)] if snapshot_path is not None else []),
+            ],
         )
     stopped = f" (stopped: {result.stopped_by})" if result.stopped_by else ""
     log.info(

@@ -3,13 +3,14 @@
 Defaults are safe for one machine: peer mode, multicast and gossip scouting off (nothing is discovered,
 only the endpoints given are used), listen endpoints bound to loopback, and a short link lease (1 s instead of
 Zenoh's 10 s) so that a hung peer is declared dead quickly. ``--zenoh-config PATH.json5`` loads a full Zenoh
-configuration (TLS, access control, ...) as the base; explicitly given ``--listen`` / ``--connect`` /
-``--mode`` still win.
+configuration (TLS, access control, ...) as the base; without it, the file named by ``$ZENOH_CONFIG`` (Zenoh's
+own convention) is; explicitly given ``--listen`` / ``--connect`` / ``--mode`` still win.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import time
 from dataclasses import dataclass, field
@@ -21,6 +22,21 @@ from bridge.errors import BridgeError
 
 MODES = ("peer", "client", "router")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a lone `hmvfas control` listens and `hmvfas vision` dials
+CONFIG_ENV = "ZENOH_CONFIG"  # Zenoh's own variable for a configuration file (zenoh.Config.from_env)
+
+
+def zenoh_config_path(given: Path | None) -> Path | None:
+    """The Zenoh configuration file to use: ``--zenoh-config`` when given, else ``$ZENOH_CONFIG`` when set and
+    not empty (a missing file named there is one line, BridgeError), else None (the built-in defaults)."""
+    if given is not None:
+        return given
+    named = os.environ.get(CONFIG_ENV, "").strip()
+    if not named:
+        return None
+    path = Path(named)
+    if not path.is_file():
+        raise BridgeError(f"${CONFIG_ENV} names {path}, which is not a file (unset it or give --zenoh-config)")
+    return path
 
 
 @dataclass(frozen=True)
@@ -37,6 +53,7 @@ class ZenohSettings:
     multicast: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # further "path/to/key": value insertions
     auth: Credentials | None = None  # usrpwd authentication (bridge.auth)
+    listen_none: bool = False  # dial only: no listen endpoint at all (the vision process, see settings_from_options)
 
 
 def _check_endpoint(ep: str) -> str:
@@ -71,7 +88,9 @@ def build_config(settings: ZenohSettings) -> Any:
                 "period_increase_factor": 2,
             }
             cfg.insert_json5("connect/retry", json.dumps(retry))
-            if not settings.listen and settings.mode != "client":
+            if settings.listen_none and not settings.listen:
+                cfg.insert_json5("listen/endpoints", json.dumps([]))
+            elif not settings.listen and settings.mode != "client":
                 # never listen on every interface by default (Zenoh's own default is tcp/[::]:0)
                 cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
         if settings.config_path is None or settings.mode != "peer":
@@ -167,13 +186,16 @@ def settings_from_options(opts: ZenohOptions, default_lease_ms: int = 1000, role
 
     With no endpoint and no configuration file at all, a peer-mode ``role="controller"`` listens on
     :data:`DEFAULT_ENDPOINT` and a ``role="vision"`` connects to it, so ``hmvfas control`` and
-    ``hmvfas vision SOURCE`` started in two terminals find each other (there is no scouting).
+    ``hmvfas vision SOURCE`` started in two terminals find each other (there is no scouting). A vision process
+    without ``--listen`` and without a configuration file listens nowhere: it only dials, so no peer can dial it
+    and subscribe to its driver state or query it (its estimates go to the peers it dialled).
     """
     lease = default_lease_ms if opts.lease_ms is None else int(opts.lease_ms)
     if lease <= 0:
         raise BridgeError("--lease-ms must be positive")
     listen, connect = tuple(opts.listen), tuple(opts.connect)
-    if not listen and not connect and opts.zenoh_config is None and opts.mode == "peer":
+    config_path = zenoh_config_path(opts.zenoh_config)
+    if not listen and not connect and config_path is None and opts.mode == "peer":
         if role == "controller":
             listen = (DEFAULT_ENDPOINT,)
         elif role == "vision":
@@ -182,9 +204,10 @@ def settings_from_options(opts: ZenohOptions, default_lease_ms: int = 1000, role
         mode=opts.mode,
         listen=listen,
         connect=connect,
-        config_path=opts.zenoh_config,
+        config_path=config_path,
         lease_ms=lease,
         auth=None if opts.auth is None else load_credentials(opts.auth),
+        listen_none=role == "vision" and not listen and config_path is None and opts.mode == "peer",
     )
     # before any model loading or session: refuse an unauthenticated non-loopback session, announce an open one
     prog = {"controller": "hmvfas control", "vision": "hmvfas vision"}.get(role, "hmvfas")

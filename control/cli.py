@@ -89,7 +89,7 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
         "fail-safe) or at its first known R (the rows before it dropped: as a live controller that waited for "
         "its first valid estimate); the same option as hmvfas control's",
     )
-    p.add_argument("--out", default=None, metavar="DIR", help="write per-run trace CSVs, plots, table, JSON")
+    p.add_argument("--out", default=None, metavar="OUT", help="write per-run trace CSVs, plots, table, JSON")
     p.add_argument("--no-plots", action="store_true", help="with --out: skip the PNG plots")
     add_plant_args(p)
 
@@ -110,7 +110,7 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sumo-config",
         default=None,
-        metavar="FILE.sumocfg",
+        metavar="PATH.sumocfg",
         help="with --plant sumo: drive vehicle --ego of this SUMO scenario (all other vehicles are SUMO's) for "
         "sim.duration_s from the ego's departure; SUMO's step length is set to sim.dt_s",
     )
@@ -299,7 +299,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         invocation = Invocation("simulate", None if args.config is None else str(args.config), tuple(args.sets))
         inputs = run_inputs(args.scenario, args.reaction_trace)
-        if isinstance(world, tuple):  # --sumo-config FILE.sumocfg
+        if isinstance(world, tuple):  # --sumo-config PATH.sumocfg
             inputs.append({**file_identity(world[1]), "role": "SUMO configuration"})
         return simulate(
             cfg,
@@ -313,6 +313,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             invocation=invocation,
             inputs=inputs,
         )
+    except BrokenPipeError:  # stdout's reader went away: the entry point stops quietly (bridge.cli.main)
+        raise
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
         # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.outputs import OutputWriteError, describe_os_error

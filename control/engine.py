@@ -183,7 +183,7 @@ class Engine:
             return out
         self._prev_sat = sat_now or capped
         self.s, v_new, a_new = euler_update(s, v, a, u, v_lead, dt, tau)
-        if v_new < 0.0:
+        if v_new < 0.0 or (v_new == 0.0 and a_new < 0.0):  # stopped: no backward acceleration
             v_new = 0.0
             if a_new < 0.0:
                 a_new = 0.0

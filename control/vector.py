@@ -161,7 +161,7 @@ class _Plant:
     def advance(self, u: F64, v_lead: float, alive: NDArray[np.bool_]) -> None:
         """Euler step of the runs still alive (the stop clamp as the engine's)."""
         s_new, v_new, a_new = euler_update(self.s, self.v, self.a, u, v_lead, self.dt, self.tau)
-        neg = v_new < 0.0
+        neg = (v_new < 0.0) | ((v_new == 0.0) & (a_new < 0.0))  # stopped: no backward acceleration
         v_new = np.where(neg, 0.0, v_new)
         a_new = np.where(neg & (a_new < 0.0), 0.0, a_new)
         self.s = np.where(alive, s_new, self.s)

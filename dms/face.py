@@ -298,9 +298,9 @@ class FaceStage:
             why = "CUDA" if b.device.type != "cpu" else f"native kernels unavailable: {b.native_status.reason}"
             plan = dataclasses.replace(plan, detail=why)
         if plan.source == "measured" and plan.measure_s is not None:
-            log.debug("hmvfas: timed the face networks' paths in %.1f s", plan.measure_s)
+            log.debug("timed the face networks' paths in %.1f s", plan.measure_s)
         for line in plan.describe():
-            log.debug("hmvfas: %s", line)
+            log.debug("%s", line)
         return plan
 
     def path_record(self) -> dict[str, Any] | None:

@@ -31,6 +31,7 @@ temporal state, estimate and the yielded items stay per frame.
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -48,11 +49,15 @@ from dms.gaze import frame_gaze
 from dms.records import STATUS_COLUMNS, FrameRecord
 from dms.sources import CaptureFactory, Frame, FrameSource, open_source
 from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
+from dms.state.snapshot import DriverSnapshot, HeadNeutral
 from dms.state.temporal import DriverEvent, DriverMonitor, TemporalState
 from models.types import FrameResult
 
 if TYPE_CHECKING:
     from dms.face import FaceStage
+    from dms.state.snapshot import DriverSnapshot
+
+log = logging.getLogger("hmvfas.dms")
 
 
 class FaceStageLike(Protocol):
@@ -172,6 +177,7 @@ class DmsPipeline:
         spec = device or self.config.pipeline.device
         # the device actually used ("auto" resolved); an injected stage is described by the spec
         self.device = resolve_device(spec) if face_stage is None else spec
+        log.debug("device %s (asked for %s: --device, else [pipeline] device)", self.device, spec)
         self.face_stage: FaceStageLike = (
             face_stage if face_stage is not None else build_face_stage(self.config, self.device)
         )
@@ -284,6 +290,39 @@ class DmsPipeline:
             **{name: getattr(status, name) for name in STATUS_COLUMNS},
         )
         return PipelineItem(record, frame, face, feats, state, est, new_events, status, state_events)
+
+    def driver_snapshot(self) -> DriverSnapshot | None:
+        """The calibrated driver as a :class:`dms.state.snapshot.DriverSnapshot` (None while calibrating, or with
+        an injected monitor that is not a ``DriverMonitor``)."""
+
+        mon = self.monitor
+        b = mon.baselines if isinstance(mon, DriverMonitor) else None
+        if not isinstance(mon, DriverMonitor) or b is None:
+            return None
+        values = (b.open_level, b.mfv, b.h_f, b.yaw_deg, b.pitch_deg, mon.open_level, mon.closed_ratio)
+        if not all(math.isfinite(v) for v in values) or b.open_level <= 0.0 or mon.open_level <= 0.0:
+            return None  # not a calibration another process could use
+        return DriverSnapshot(
+            calibration_open_level=b.open_level,
+            mfv_baseline=b.mfv,
+            h_f_baseline=b.h_f,
+            head=HeadNeutral(b.yaw_deg, b.pitch_deg),
+            eye_open_level=mon.open_level,
+            closed_ratio=mon.closed_ratio,
+            neutral=self.states.neutral,
+            saved_at_wall_s=time.time(),
+        )
+
+    def restore_driver(self, snapshot: DriverSnapshot) -> bool:
+        """Start from an earlier process's calibrated driver (before the first frame); False when the monitor
+        cannot take it (an injected one that is not a ``DriverMonitor``)."""
+
+        if not isinstance(self.monitor, DriverMonitor):
+            return False
+        self.monitor.restore_calibration(snapshot.baselines, snapshot.eye_open_level, snapshot.closed_ratio)
+        if snapshot.neutral.calibrated:
+            self.states.restore_neutral(snapshot.neutral)
+        return True
 
     def finish(self) -> list[DriverEvent]:
         """Close open events at the end of the stream; returns the events completed now (idempotent)."""

@@ -7,6 +7,7 @@ the weights folder, and switch it to the native operators on the CPU when wanted
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import torch
@@ -17,17 +18,26 @@ from models.device import select_device
 from models.loading import load_model
 from models.native import NativeStatus
 
+log = logging.getLogger("hmvfas.models")
+
 
 def enable_native(wanted: bool, *models: nn.Module) -> NativeStatus:
     """``models.native.enable`` on each CPU model when ``wanted``; the status of the last (all share one
     library), or why nothing was switched. A library not built yet is built in the background (models stay
-    on torch's operators in this process meanwhile; ``make venv`` builds it at install)."""
-    if not wanted:
-        return NativeStatus(False, "disabled by configuration")
+    on torch's operators in this process meanwhile; ``make venv`` builds it at install). With ``-v`` one line
+    per network says whether it uses them and why not."""
     status = NativeStatus(False, "no CPU model")
     for model in models:
-        if next(model.parameters()).device.type == "cpu":
+        if not wanted:
+            status = NativeStatus(False, "disabled by configuration ([face] native_kernels = false)")
+        elif next(model.parameters()).device.type == "cpu":
             status = native.enable(model, background=True)
+        else:
+            status = NativeStatus(False, f"on {next(model.parameters()).device} (native kernels are CPU only)")
+        log.debug(
+            "native kernels for %s: %s (%s)", type(model).__name__, "used" if status.available else "not used",
+            status.reason,
+        )
     return status
 
 

@@ -6,6 +6,7 @@ ports with the converted weights); tests plug in a TFLite interpreter with the s
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,6 +25,8 @@ from models.detection import Detection
 from models.loading import WEIGHTS_DIR, load_model
 from models.path_choice import BLOCKS, TORCH, set_native_layers
 from models.roi import Roi
+
+log = logging.getLogger("hmvfas.models")
 
 
 class InferenceBackend(Protocol):

@@ -157,3 +157,18 @@ def test_step_kernel_gives_the_same_bits_on_floats_and_arrays() -> None:
     # s* = 2 + 10 * 1.5 + 10 * (10 - 8) / (2 * sqrt(1 * 1.5)) = 17 + 20 / 2.449489...
     gap = kn.idm_desired_gap_m(2.0, 1.5, 2.0 * math.sqrt(1.5), 10.0, 8.0)
     assert gap == pytest.approx(17.0 + 20.0 / 2.449489742783178, rel=1e-15)
+
+
+def test_a_stopped_vehicle_never_accelerates_backwards() -> None:
+    """Physical invariant of the plant at standstill, in both paths: the driver-only eq62 run with R = 1.2 s
+    stops twice (near 37 s and 77 s) under a braking command; the plant used to alternate a between 0 and
+    dt (u - a) / tau = -0.2 m/s^2 on every other step while stopped (the stray marks in the acceleration panel
+    and 0.7 m/s^3 of its jerk RMS)."""
+    tr = run(constant_scenario(LEAD, 1.2), "driver", CFG)
+    stopped = tr["speed_mps"] == 0.0
+    assert stopped.sum() > 400  # it does stop, for several seconds
+    assert np.all(tr["a_mps2"][stopped] >= 0.0)
+    res = simulate_batch("driver", LEAD, np.array([[1.2]]), [CFG], record=True)
+    assert res.traces is not None
+    v, a = res.traces["speed_mps"][:, 0], res.traces["a_mps2"][:, 0]
+    assert np.all(a[v == 0.0] >= 0.0)

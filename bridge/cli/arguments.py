@@ -10,7 +10,7 @@ from typing import Any
 
 from bridge.auth import add_auth_arguments
 from bridge.recording.config import DEFAULT_GRPC_PORT, DEFAULT_JPEG_QUALITY, DEFAULT_QUEUE_SIZE, DEFAULT_WEB_PORT
-from bridge.zsession import DEFAULT_ENDPOINT, MODES
+from bridge.zsession import CONFIG_ENV, DEFAULT_ENDPOINT, MODES
 
 
 def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,6 +42,7 @@ def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
     # Set by `hmvfas run` for its child processes: one recording id, and the live proxy to stream to.
     g.add_argument("--rerun-recording-id", default=None, help=argparse.SUPPRESS)
     g.add_argument("--rerun-connect", default=None, help=argparse.SUPPRESS)
+    g.add_argument("--rerun-part", action="store_true", help=argparse.SUPPRESS)  # the parent compacts the parts
 
 
 def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
@@ -69,7 +70,8 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
         type=Path,
         default=None,
         metavar="PATH.json5",
-        help="full Zenoh configuration (TLS, access control); --connect/--listen/--mode override it",
+        help=f"full Zenoh configuration (TLS, access control; default ${CONFIG_ENV} when set); "
+        "--connect/--listen/--mode override it",
     )
     g.add_argument(
         "--lease-ms",
@@ -83,5 +85,5 @@ def add_zenoh_arguments(parser: Any, *, default_mode: str = "peer") -> None:
 def add_set_argument(p: argparse.ArgumentParser, what: str = "setting") -> None:
     """``--set TABLE.KEY=VALUE`` (repeatable), as ``hmvfas dms`` has it."""
     p.add_argument(
-        "--set", dest="sets", action="append", default=[], metavar="TABLE.KEY=VALUE", help=f"override one {what}"
+        "--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE", help=f"override one {what}"
     )

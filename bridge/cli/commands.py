@@ -37,7 +37,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         "--bridge-config",
         type=Path,
         default=None,
-        metavar="FILE.toml",
+        metavar="PATH.toml",
         help="bridge settings (stale limit, lease, ...; python -m bridge.settings prints them)",
     )
     p.add_argument("--exit-with-parent", type=int, default=None, help=argparse.SUPPRESS)
@@ -58,7 +58,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
         config_flag,
         type=Path,
         default=None,
-        metavar="FILE.toml",
+        metavar="PATH.toml",
         help="control configuration (hmvfas simulate --print-config prints it)",
     )
     p.add_argument(
@@ -126,14 +126,12 @@ def _register_control(sub: Any) -> None:
         "--reaction-trace",
         type=Path,
         default=None,
-        metavar="frames.csv",
+        metavar="PATH.csv",
         help="offline replay: R from a CSV (timestamp_s/t_s, reaction_time_s; empty = unknown) and the driver "
         "states of a dms frames.csv when it has them; the first row is t = 0 and past its end R and states are "
         "unknown (fail-safe), as in hmvfas simulate --reaction-trace",
     )
-    c.add_argument(
-        "--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)"
-    )
+    c.add_argument("--loop-trace", action="store_true", help="repeat the --reaction-trace (as --loop does live)")
     c.add_argument(
         "--trace-start",
         choices=TRACE_STARTS,
@@ -153,6 +151,7 @@ def _register_control(sub: Any) -> None:
         "--out",
         type=Path,
         default=Path("out/control"),
+        metavar="OUT",
         help="output folder: control_trace.csv, summary.json (default out/control)",
     )
     _add_common(c)
@@ -174,8 +173,8 @@ def _register_vision(sub: Any) -> None:
     )
     add_source_arguments(v)
     add_set_argument(v, "dms setting (as hmvfas dms --set)")
-    v.add_argument("--out", type=Path, default=None, help="also write frames.csv / summary.json here")
-    v.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    v.add_argument("--out", type=Path, default=None, metavar="OUT", help="also write frames.csv / summary.json here")
+    v.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N processed frames")
     v.add_argument(
         "--nice",
         type=int,
@@ -184,7 +183,17 @@ def _register_vision(sub: Any) -> None:
         help="lower this process's CPU priority by N (hmvfas run uses 5 so the controller's "
         "10 ms loop wins when the cores are busy; default 0)",
     )
+    v.add_argument(
+        "--driver-snapshot",
+        type=Path,
+        default=None,
+        metavar="PATH.json",
+        help="start from the calibrated driver in this file when it is valid (no recalibration), and keep it "
+        "there (written atomically once calibrated, then every 5 s); hmvfas run gives each vision process one "
+        "in its private folder, so a restarted one publishes R as soon as it sees the face",
+    )
     v.add_argument("--heartbeat-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
+    v.add_argument("--standby-fd", type=int, default=None, help=argparse.SUPPRESS)  # set by hmvfas run
     _add_common(v)
     add_zenoh_arguments(v)
     _add_rerun(v)
@@ -197,11 +206,13 @@ def _register_run(sub: Any) -> None:
         help="the whole system: vision + controller processes joined over Zenoh on loopback",
         description="Start the controller and the vision process, connected peer to peer on 127.0.0.1 "
         "(no multicast, no router), authenticated with fresh credentials, and supervise them: a vision process "
-        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted with backoff (1, 2, "
-        "4 ... s; at most [run] vision_restarts_per_minute, 5, then the run stops with exit 1) while the "
-        "controller stays in fail-safe; a dead controller stops vision (exit 1). Ctrl-C or SIGTERM stops both "
-        "cleanly (exit 130 / 143). OUT/summary.json says how the run ended and lists the restarts. With --rerun "
-        "both processes write one recording.",
+        "that dies or hangs (no estimate for [run] vision_hang_limit_s, 2 s) is restarted, the first time at once "
+        "by a standby process that keeps the driver's calibration, then with backoff (1, 2, 4 ... s; at most [run] "
+        "vision_restarts_per_minute, 5, then the run stops) while the controller stays in fail-safe; a vision "
+        "process that reaches the end of its file is done, not restarted; a dead controller stops vision. "
+        "OUT/summary.json says how the run ended and lists the restarts. With --rerun both processes write one "
+        "recording. Exit status: 0 done, 1 the controller died or the vision restarts ran out, 2 bad input, 130 "
+        "Ctrl-C, 143 SIGTERM (both processes stopped cleanly).",
     )
     add_source_arguments(r)
     add_set_argument(r, "dms setting of the vision process (as hmvfas dms --set)")
@@ -210,6 +221,7 @@ def _register_run(sub: Any) -> None:
         "--out",
         type=Path,
         default=Path("out/run"),
+        metavar="OUT",
         help="output folder: control/ (trace, summary), vision/ (frames.csv; vision-restart-N/ after restarts) "
         "and summary.json (how the run ended, the restarts) (default out/run)",
     )
@@ -219,7 +231,7 @@ def _register_run(sub: Any) -> None:
         type=Path,
         default=None,
         metavar="PATH.json5",
-        help="Zenoh configuration given to both processes",
+        help="Zenoh configuration given to both processes (default $ZENOH_CONFIG when set: they inherit it)",
     )
     r.add_argument(
         "--startup-timeout",
@@ -239,7 +251,7 @@ def _register_router(sub: Any) -> None:
         "router",
         help="a Zenoh router in a Python process (for several machines)",
         description="Run a Zenoh router until Ctrl-C (exit 130) or SIGTERM (exit 143). Other processes join it "
-        "with `--mode client --connect tcp/HOST:PORT` (or as peers with --connect); with --auth FILE they must "
+        "with `--mode client --connect tcp/HOST:PORT` (or as peers with --connect); with --auth PATH they must "
         "present the same credentials. Without credentials it listens on loopback only (unless --insecure).",
     )
     ro.add_argument(
@@ -250,7 +262,11 @@ def _register_router(sub: Any) -> None:
         help="endpoint to bind (default tcp/127.0.0.1:7447; use tcp/0.0.0.0:7447 for the network)",
     )
     ro.add_argument(
-        "--zenoh-config", type=Path, default=None, metavar="PATH.json5", help="Zenoh configuration"
+        "--zenoh-config",
+        type=Path,
+        default=None,
+        metavar="PATH.json5",
+        help="Zenoh configuration (default $ZENOH_CONFIG when set)",
     )
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)

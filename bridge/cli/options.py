@@ -35,6 +35,7 @@ def recording_config(args: argparse.Namespace) -> RecordingConfig:
         blur_faces=bool(args.blur_faces),
         jpeg_quality=int(args.rerun_jpeg_quality),
         queue_size=int(args.rerun_queue),
+        compact=not args.rerun_part,
     )
 
 
@@ -90,6 +91,8 @@ def vision_options(args: argparse.Namespace) -> VisionOptions:
         max_frames=args.max_frames,
         nice=args.nice,
         heartbeat_fd=args.heartbeat_fd,
+        standby_fd=args.standby_fd,
+        driver_snapshot=args.driver_snapshot,
         vehicle=args.vehicle,
         bridge_config=args.bridge_config,
         exit_with_parent=args.exit_with_parent,

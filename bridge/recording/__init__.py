@@ -22,7 +22,7 @@ from bridge.recording.config import RecordingConfig
 
 if TYPE_CHECKING:
     from bridge.recording.control import ControlRecorder
-    from bridge.recording.sinks import LiveViewer, RecordingHost, merge_rrd
+    from bridge.recording.sinks import LiveViewer, RecordingHost, optimize_rrd
     from bridge.recording.vision import VisionRecorder
 
 # loaded on first use, so the CLI's flags (config only) do not import numpy/cv2
@@ -31,7 +31,7 @@ _LAZY = {
     "VisionRecorder": "bridge.recording.vision",
     "LiveViewer": "bridge.recording.sinks",
     "RecordingHost": "bridge.recording.sinks",
-    "merge_rrd": "bridge.recording.sinks",
+    "optimize_rrd": "bridge.recording.sinks",
     "layout": "bridge.recording.layout",
 }
 
@@ -49,5 +49,5 @@ __all__ = [
     "RecordingConfig",
     "RecordingHost",
     "VisionRecorder",
-    "merge_rrd",
+    "optimize_rrd",
 ]

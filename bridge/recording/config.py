@@ -34,7 +34,9 @@ class RecordingConfig:
       ``serve``     serve the web viewer on ``serve_bind`` (``web_port``) with a gRPC proxy (``grpc_port``);
       ``connect_url`` stream to an already running gRPC proxy (set by ``hmvfas run`` for its children).
     Privacy: ``frames=False`` logs everything but the camera images; ``blur_faces`` blurs the face region
-    (the whole frame when no face was found) before encoding.
+    (the whole frame when no face was found) before encoding. ``compact``: on close, the file's chunks are
+    merged (``rerun rrd optimize``: the SDK cuts a chunk per entity every 200 ms); off for the part files of
+    ``hmvfas run``'s children, which the parent compacts when it merges them.
     """
 
     rrd_path: Path | None = None
@@ -52,6 +54,7 @@ class RecordingConfig:
     queue_size: int = DEFAULT_QUEUE_SIZE
     queue_policy: QueuePolicy = "drop"
     send_blueprint: bool = True
+    compact: bool = True
 
     def __post_init__(self) -> None:
         if not 0 <= self.jpeg_quality <= 100:

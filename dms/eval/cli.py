@@ -72,6 +72,7 @@ def _non_negative_int(text: str) -> int:
 def _common(p: argparse.ArgumentParser) -> None:
     # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
+    from dms.pipeline_cli import add_device_argument
 
     p.add_argument("path", metavar="PATH", help="a video, or a folder searched recursively")
     p.add_argument("--labels", type=Path, metavar="FILE", help="label file of a single video (.tag or .csv)")
@@ -91,7 +92,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print every clip's events and matches as JSON")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write one PNG per clip into DIR")
     p.add_argument("--jobs", type=_positive_int, default=1, metavar="N", help="worker processes across clips")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
+    add_device_argument(p)
     p.add_argument(
         "--config",
         type=Path,
@@ -154,6 +155,7 @@ def register(sub: Any) -> None:
     e.set_defaults(func=_events)
     # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.head_pose import DEFAULT_THRESHOLD_DEG
+    from dms.pipeline_cli import add_device_argument
 
     h = esub.add_parser(
         "head-pose",
@@ -179,7 +181,7 @@ def register(sub: Any) -> None:
         help="predicted yaw column (pitch: the matching pitch column; default: yaw_deg)",
     )
     h.add_argument("--json", action="store_true", help="print the scores as JSON")
-    h.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: config, auto)")
+    add_device_argument(h)
     h.add_argument("--config", type=Path, metavar="PATH.toml", help="dms configuration (as for hmvfas dms)")
     h.set_defaults(func=_head_pose)
 
