@@ -133,7 +133,7 @@ def test_zenoh_config_env_is_the_default_configuration(tmp_path: Path, monkeypat
     """Zenoh's convention: $ZENOH_CONFIG names the configuration file when --zenoh-config is not given."""
     from bridge.cli import build_parser
     from bridge.cli.options import zenoh_options
-    from bridge.zsession import ZenohSettings, settings_from_options
+    from bridge.zsession import settings_from_options
 
     def settings_from_args(args: argparse.Namespace, role: str = "") -> ZenohSettings:
         return settings_from_options(zenoh_options(args), role=role)
