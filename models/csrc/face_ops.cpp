@@ -56,8 +56,18 @@ std::vector<const hmvfas::Kernels*> runnable_tables() {
   std::vector<const hmvfas::Kernels*> out;
 #if defined(__x86_64__)
   __builtin_cpu_init();
-  if (__builtin_cpu_supports("x86-64-v4")) out.push_back(&hmvfas::kernels_x86_64_v4());
-  if (__builtin_cpu_supports("x86-64-v3")) out.push_back(&hmvfas::kernels_x86_64_v3());
+#if !defined(__clang__) && __GNUC__ >= 12
+  const bool v3 = __builtin_cpu_supports("x86-64-v3");
+  const bool v4 = __builtin_cpu_supports("x86-64-v4");
+#else  // older GCC and clang: the levels' vector features one by one (each checked with the OS's register state)
+  const bool v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                  __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
+  const bool v4 = v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+                  __builtin_cpu_supports("avx512cd") && __builtin_cpu_supports("avx512dq") &&
+                  __builtin_cpu_supports("avx512vl");
+#endif
+  if (v4) out.push_back(&hmvfas::kernels_x86_64_v4());
+  if (v3) out.push_back(&hmvfas::kernels_x86_64_v3());
 #endif
   out.push_back(&hmvfas::kernels_portable());
   return out;
