@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet --upgrade pip
 	# torch first, pinned: the CPU build lying on local disk (an unpinned torch pulls a multi-GB CUDA build)
 	$(PIP) install --quiet $(TORCH) $(if $(TORCH_INDEX_URL),--index-url $(TORCH_INDEX_URL))
-	$(PIP) install --quiet -e '.[dev,cluster]'
+	$(PIP) install --quiet -e '.[dev,cluster,sumo]'
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	# native CPU kernels of the face networks, every ISA level in one library (g++, ~30 s of CPU in parallel files):
 	# without them a face stage builds them in the background and uses torch's operators meanwhile

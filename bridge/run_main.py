@@ -47,6 +47,9 @@ class RunOptions:
     camera: int | None = None  # deprecated --camera N
     scenario: str = "eq62"
     controller: str = "a-ftsmc"
+    plant: str = "builtin"
+    sumo_config: str | None = None
+    ego: str | None = None
     control_config: Path | None = None
     duration: float | None = None
     time_scale: float = 1.0
@@ -119,6 +122,10 @@ def run_system(args: RunOptions) -> int:
             args.scenario,
             "--controller",
             args.controller,
+            "--plant",
+            args.plant,
+            *_opt("--sumo-config", args.sumo_config),
+            *_opt("--ego", args.ego),
             *_opt("--config", args.control_config),
             *_opt("--duration", args.duration),
             "--time-scale",
@@ -194,6 +201,7 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
     """OUT/summary.json (how the run ended, the vision restarts), the result lines of the outputs that exist,
     the one-line reason of a failed run last; returns the exit status."""
     from control.infra.atomic import atomic_write
+    from control.infra.provenance import Invocation, build_provenance
 
     control_ok = _written_since(out / "control" / "summary.json", t_start_wall_s)
     visions = [vision_folder(i) for i in range(outcome.vision_instances)]
@@ -210,6 +218,8 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
         "restarts": [asdict(r) for r in outcome.restarts],
         "started_at_wall_s": t_start_wall_s,
         "finished_at_wall_s": time.time(),
+        # the run's own provenance; its processes' (configuration, inputs, models) are in control/ and vision*/
+        "provenance": build_provenance(Invocation("run"), config={}, inputs=[]),
     }
     atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if control_ok:
