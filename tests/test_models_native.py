@@ -156,7 +156,9 @@ def test_enabled_networks_equal_torch_operators(key: str, isa: str):
 
 
 def test_enable_leaves_model_unchanged_when_unavailable(monkeypatch: pytest.MonkeyPatch):
-    monkeypatch.setattr(native, "ensure_loaded", lambda build_if_missing=True: native.NativeStatus(False, "no g++"))
+    monkeypatch.setattr(
+        native, "ensure_loaded", lambda build_if_missing=True, background=False: native.NativeStatus(False, "no g++")
+    )
     model = load_model("facemesh")
     status = native.enable(model)
     assert status == native.NativeStatus(False, "no g++")
