@@ -96,6 +96,7 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
 
 def add_plant_args(p: argparse.ArgumentParser) -> None:
     """--plant, --sumo-config, --ego (simulate, scenarios run, control)."""
+    # lazy: loads scipy (start-up time)
     from control.plant import PLANTS
 
     p.add_argument(
@@ -149,12 +150,14 @@ def register(sub: Any) -> None:
     )
     add_sweep_args(sw)
     sw.set_defaults(func=cmd_sweep)
+    # lazy: loads scipy (start-up time)
     from control.suite import cli as suite_cli
 
     suite_cli.register(sub)
 
 
 def _controllers(text: str, plant: str = "builtin") -> list[str]:
+    # lazy: loads scipy (start-up time)
     from control.controllers import CONTROLLERS, check_name
     from control.plant import PEER_NAMES
 
@@ -173,6 +176,7 @@ def _controllers(text: str, plant: str = "builtin") -> list[str]:
 
 
 def _worlds() -> tuple[str, ...]:
+    # lazy: loads scipy (start-up time)
     from control.sumo.traffic import WORLDS
 
     return WORLDS
@@ -182,6 +186,7 @@ def check_plant_args(args: argparse.Namespace) -> tuple[str, Path] | None:
     """(ego, sumocfg) of --sumo-config/--ego, None without; refuses a bad combination in one line, and
     --plant sumo without SUMO installed says how to install it."""
     if args.plant == "sumo":
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.sumo.api import missing
 
         problem = missing()
@@ -217,12 +222,14 @@ def _reaction_times(values: list[str] | None) -> list[float] | None:
 
 
 def _config(args: argparse.Namespace) -> Any:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import load_config
 
     return load_config(args.config, args.sets)
 
 
 def _print_config(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import config_to_toml
 
     print(config_to_toml(_config(args)), end="")
@@ -236,10 +243,12 @@ def _safe(name: str) -> str:
 def cmd_simulate(args: argparse.Namespace) -> int:
     if args.print_config:
         return _print_config(args)
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.replay import DEFAULT_STALE_LIMIT_S
     from control.scenarios import build_scenarios
 
     if args.out:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.outputs import output_dir_problem
 
         problem = output_dir_problem(args.out)
@@ -253,6 +262,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not (math.isfinite(stale) and stale > 0.0):
         raise ControlError(f"--stale-limit must be a positive number of seconds, got {stale}")
     if own_world is not None:
+        # lazy: loads scipy (start-up time)
         from control.sumo.runs import sumocfg_scenarios
 
         peers = [n for n in names if n.startswith("sumo-")]
@@ -263,6 +273,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             own_world[1], cfg, _reaction_times(args.reaction_time), args.reaction_trace, stale, args.trace_start
         )
     elif args.plant == "sumo" and args.scenario in _worlds():
+        # lazy: loads scipy (start-up time)
         from control.sumo.runs import world_scenarios
 
         if args.reaction_trace is not None:
@@ -283,6 +294,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             print(f"hmvfas simulate: warning: {sc.warning}", file=sys.stderr)
     out = Path(args.out) if args.out else None
     try:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.provenance import run_inputs
 
         invocation = Invocation("simulate", None if args.config is None else str(args.config), tuple(args.sets))
@@ -304,6 +316,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     except BrokenPipeError:  # stdout's reader went away: the entry point stops quietly (bridge.cli.main)
         raise
     except OSError as exc:  # disk full, permission, the folder gone: one line, exit 1
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.outputs import OutputWriteError, describe_os_error
 
         raise OutputWriteError(f"cannot write to {out}: {describe_os_error(exc)}") from None
@@ -327,6 +340,7 @@ def simulate(
     "provenance": ...}``; ``invocation`` and ``inputs`` go into the provenance). Returns the exit status.
     ``plant``: "builtin" or "sumo" (:mod:`control.plant`); ``world`` (with sumo): None = the generated straight
     road, a traffic world's name (ring, onramp, queue), or (ego, FILE.sumocfg) of --sumo-config."""
+    # lazy: the command's code loads when it runs (CLI start-up): scipy
     from control import report
     from control.csvio import write_csv_atomic
     from control.infra.atomic import atomic_write
@@ -337,6 +351,7 @@ def simulate(
         traces = []
         for name in names:
             if plant == "sumo":
+                # lazy: loads scipy (start-up time)
                 from control.sumo.runs import run_sumo
 
                 tr = run_sumo(sc, name, cfg, world)
@@ -362,12 +377,14 @@ def simulate(
                 )
                 write_csv_atomic(out / _safe(f"{sc.name}_R{sc.label}_{name}.csv"), header, rows)
         if out is not None and plots:
+            # lazy: loads scipy (start-up time)
             from control.plots import plot_runs
 
             plot_runs(traces, out / _safe(f"{sc.name}_R{sc.label}.png"), f"{sc.name}, R = {sc.label} s")
     text = report.table(metrics)
     if out is not None:
         atomic_write(out / "table.txt", text + "\n\n" + report.LEGEND + "\n")
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.provenance import control_provenance
 
         where = world[1] if isinstance(world, tuple) else world
@@ -387,6 +404,7 @@ def simulate(
 
 
 def _grid_configs(cfg: Any, specs: list[str]) -> tuple[list[Any], list[str]]:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import apply_overrides
     from control.infra.tomlconfig import assignments_to_mapping, parse_assignment
 
@@ -409,6 +427,7 @@ def _grid_configs(cfg: Any, specs: list[str]) -> tuple[list[Any], list[str]]:
 def cmd_sweep(args: argparse.Namespace) -> int:
     if args.print_config:
         return _print_config(args)
+    # lazy: the command's code loads when it runs (CLI start-up): scipy
     from control import report
     from control.scenarios import load_lead
     from control.sweep import boundary

@@ -80,6 +80,7 @@ LANDMARK_DOCS: dict[str, str] = {
 
 def _pa() -> Any:
     try:
+        # lazy: loads pyarrow (heavy, optional)
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError as exc:  # pragma: no cover - pyarrow is a dependency

@@ -8,6 +8,7 @@ it loads no control code."""
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from pathlib import Path
 
@@ -228,3 +229,163 @@ def test_infra_is_a_standard_library_leaf() -> None:
     assert {k: v for k, v in offences.items() if v} == {}
     # importing the leaf runs control/__init__.py: it must import nothing
     assert imported_modules(ROOT / "control" / "__init__.py") == set()
+
+
+def _closure(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen: set[str] = set()
+    todo = [start]
+    while todo:
+        for dep in graph.get(todo.pop(), ()):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return seen
+
+
+def test_controller_process_never_loads_the_vision_package() -> None:
+    """The controller decodes driver_state messages into the wire's own types (bridge.wire), so nothing it
+    imports, directly or not, is in dms or models."""
+    graph = import_graph()
+    assert _closure({"a": {"b"}, "b": {"c"}, "c": set()}, "a") == {"b", "c"}
+    reached = _closure(graph, "bridge.controller_main")
+    assert "bridge.schema" in reached and "bridge.wire" in reached
+    assert sorted(m for m in reached if m.split(".")[0] in ("dms", "models")) == []
+    # and at run time (bridge.recording's lazy attributes included): a fresh interpreter importing the process
+    code = "import sys, bridge.controller_main; print(sorted({m.split('.')[0] for m in sys.modules}))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert {"dms", "models", "torch", "cv2"} & set(ast.literal_eval(out.stdout)) == set()
+
+
+# ------------------------------------------------------------------ functions: short, or say why not
+MAX_FUNCTION_LINES = 80
+LONG_REASON = "Long because:"
+
+
+def long_functions(path: Path, limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    """``name (lines)`` of each function or method in ``path`` longer than ``limit`` lines (from its ``def``
+    to its last line) whose docstring does not give a reason with a line starting "Long because:"."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno is not None:
+            lines = node.end_lineno - node.lineno + 1
+            doc = ast.get_docstring(node) or ""
+            excused = any(line.strip().startswith(LONG_REASON) for line in doc.splitlines())
+            if lines > limit and not excused:
+                found.append(f"{node.name} ({lines})")
+    return found
+
+
+def test_length_checker_counts_lines_and_reads_the_reason(tmp_path: Path) -> None:
+    body = "".join(f"    x{i} = {i}\n" for i in range(5))
+    src = tmp_path / "m.py"
+    src.write_text(
+        f"def short():\n{body}\n"
+        f"def long():\n    '''Does it.'''\n{body}{body}\n"
+        f"def excused():\n    '''Does it.\n\n    Long because: one table.'''\n{body}{body}\n"
+    )
+    assert long_functions(src, limit=10) == ["long (12)"]
+    assert long_functions(src, limit=12) == []
+
+
+def test_no_function_over_the_length_limit_without_a_reason() -> None:
+    """No function of the four packages is over 80 lines unless its docstring says why ("Long because: ...")."""
+    offences = {
+        str(f.relative_to(ROOT)): found
+        for pkg in PACKAGES
+        for f in sorted((ROOT / pkg).rglob("*.py"))
+        if (found := long_functions(f))
+    }
+    assert offences == {}
+
+
+# ------------------------------------------------------------------ argparse only in the CLI layer
+# The CLI layer: the modules that parse command lines and turn them into typed options for the process code.
+CLI_LAYER_PACKAGES = ("bridge.cli",)  # the `hmvfas` parser, its sub-commands, the shared argument groups, options
+CLI_LAYER_MODULES = {
+    "control.cli": "hmvfas simulate / sweep / boundary",
+    "control.suite.cli": "hmvfas scenarios",
+    "dms.pipeline_cli": "hmvfas dms, and SOURCE's options shared with vision and run",
+    "dms.eval.cli": "hmvfas eval",
+    "models.convert": "python -m models.convert (a tool of its own)",
+    "models.native": "python -m models.native (builds the native kernels)",
+    "bridge.recording.screenshot": "python -m bridge.recording.screenshot (a tool of its own)",
+    "bridge.auth": "hmvfas auth init and --auth (to move into bridge.cli with its credentials code apart)",
+}
+
+
+def in_cli_layer(module: str) -> bool:
+    return module in CLI_LAYER_MODULES or any(
+        module == p or module.startswith(p + ".") for p in CLI_LAYER_PACKAGES
+    )
+
+
+def test_argparse_only_in_the_cli_layer() -> None:
+    """Process code takes typed options (ControlOptions, VisionOptions, RunOptions, RecordingConfig, ...) built in
+    the CLI layer; no other module imports argparse (an ``argparse.Namespace`` never reaches it)."""
+    assert in_cli_layer("bridge.cli.options") and in_cli_layer("dms.eval.cli") and not in_cli_layer("bridge.climb")
+    users = sorted(
+        name
+        for name, path in project_modules().items()
+        if "argparse" in {m.split(".")[0] for m in imported_modules(path)}
+    )
+    assert [m for m in users if not in_cli_layer(m)] == []
+    assert {"bridge.cli.options", "bridge.cli.commands"} <= set(users)
+    for main in ("bridge.controller_main", "bridge.vision_main", "bridge.run_main", "bridge.recording.config"):
+        assert main not in users, main
+
+
+# ------------------------------------------------------------------ imports at the top, lazy ones say why
+LAZY_MARK = "# lazy:"
+
+
+def unexplained_lazy_imports(path: Path) -> list[str]:
+    """``line: module`` of each import inside a function of ``path`` that is of the standard library or numpy
+    (never worth deferring), or has no ``# lazy: why`` comment on its lines or above its block of imports."""
+    text = path.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    tree = ast.parse(text, filename=str(path))
+    found = []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue
+        imports = [n for n in ast.walk(fn) if isinstance(n, ast.Import | ast.ImportFrom)]
+        starts = {n.lineno: n for n in imports}
+        for n in imports:
+            module = n.names[0].name if isinstance(n, ast.Import) else (n.module or "")
+            if module.split(".")[0] in sys.stdlib_module_names or module.split(".")[0] == "numpy":
+                found.append(f"{n.lineno}: {module} (standard library or numpy: import it at the top)")
+                continue
+            first = n.lineno
+            while first - 1 >= 1:  # up through the block of imports this one belongs to
+                above = [m for m in starts.values() if m.end_lineno == first - 1]
+                if not above:
+                    break
+                first = above[0].lineno
+            block = lines[first - 1 : n.end_lineno or n.lineno]  # its block of imports, down to this one
+            if not any(LAZY_MARK in line for line in [*block, lines[first - 2] if first >= 2 else ""]):
+                found.append(f"{n.lineno}: {module}")
+    return found
+
+
+def test_lazy_import_checker(tmp_path: Path) -> None:
+    src = tmp_path / "m.py"
+    src.write_text(
+        "def f():\n    # lazy: loads torch\n    import torch\n    from models.x import y\n\n"
+        "def g():\n    import json\n    import rerun  # lazy: optional\n    import cv2\n    x = 1\n    import zenoh\n"
+    )
+    want = ["7: json (standard library or numpy: import it at the top)", "11: zenoh"]  # cv2: rerun's block
+    assert unexplained_lazy_imports(src) == want
+
+
+def test_imports_inside_functions_say_why() -> None:
+    """Imports sit at the top of a module; one inside a function defers a heavy or optional package (torch, cv2,
+    zenoh, rerun, matplotlib, pyarrow, dask, scipy ...: directly or through the project module it imports) or
+    keeps a command line's start-up short, and says so with a ``# lazy: why`` comment."""
+    offences = {
+        str(f.relative_to(ROOT)): found
+        for pkg in PACKAGES
+        for f in sorted((ROOT / pkg).rglob("*.py"))
+        if (found := unexplained_lazy_imports(f))
+    }
+    assert offences == {}

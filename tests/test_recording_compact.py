@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from bridge.recording import RecordingConfig, RecordingHost, add_rerun_arguments, config_from_args
+from bridge.cli.arguments import add_rerun_arguments
+from bridge.cli.options import recording_config as config_from_args
+from bridge.recording import RecordingConfig, RecordingHost
 from bridge.recording.sinks import open_stream
 from tests.recording_support import rrd_cli
 

@@ -12,6 +12,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from bridge.auth import add_auth_arguments
+from bridge.auth import register as register_auth
+from bridge.cli.arguments import add_rerun_arguments, add_set_argument, add_zenoh_arguments
 from bridge.errors import BridgeError
 from control.types import TRACE_STARTS
 from dms.pipeline_cli import add_source_arguments
@@ -25,8 +28,6 @@ def positive(text: str) -> float:
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
-    from bridge.recording.config import add_rerun_arguments
-
     add_rerun_arguments(p)
 
 
@@ -82,6 +83,7 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
         metavar="S",
         help="fail-safe when the newest valid R is older than this (wall-clock s, default 0.5)",
     )
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.cli import add_plant_args
 
     add_plant_args(p)
@@ -96,11 +98,15 @@ def _add_control_options(p: argparse.ArgumentParser, rt_priority: int = 0, confi
 
 
 def register(sub: Any) -> None:
-    from bridge.auth import add_auth_arguments
-    from bridge.auth import register as register_auth
-    from bridge.zsession import add_zenoh_arguments
+    """The bridge's sub-commands on ``sub`` (the ``hmvfas`` sub-parsers), one function each, and ``auth``."""
+    _register_control(sub)
+    _register_vision(sub)
+    _register_run(sub)
+    _register_router(sub)
+    register_auth(sub)  # hmvfas auth init
 
-    # ---------------------------------------------------------------- control
+
+def _register_control(sub: Any) -> None:
     c = sub.add_parser(
         "control",
         help="the controller process: shared vehicle-following control fed by R over Zenoh",
@@ -153,7 +159,8 @@ def register(sub: Any) -> None:
     _add_rerun(c)
     c.set_defaults(func=_control)
 
-    # ---------------------------------------------------------------- vision
+
+def _register_vision(sub: Any) -> None:
     v = sub.add_parser(
         "vision",
         help="the vision process: driver monitoring on a video/camera, estimates published over Zenoh",
@@ -165,6 +172,7 @@ def register(sub: Any) -> None:
         "143 SIGTERM.",
     )
     add_source_arguments(v)
+    add_set_argument(v, "dms setting (as hmvfas dms --set)")
     v.add_argument("--out", type=Path, default=None, metavar="OUT", help="also write frames.csv / summary.json here")
     v.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N processed frames")
     v.add_argument(
@@ -191,7 +199,8 @@ def register(sub: Any) -> None:
     _add_rerun(v)
     v.set_defaults(func=_vision)
 
-    # ---------------------------------------------------------------- run
+
+def _register_run(sub: Any) -> None:
     r = sub.add_parser(
         "run",
         help="the whole system: vision + controller processes joined over Zenoh on loopback",
@@ -206,6 +215,7 @@ def register(sub: Any) -> None:
         "Ctrl-C, 143 SIGTERM (both processes stopped cleanly).",
     )
     add_source_arguments(r)
+    add_set_argument(r, "dms setting of the vision process (as hmvfas dms --set)")
     _add_control_options(r, rt_priority=10, config_flag="--control-config")
     r.add_argument(
         "--out",
@@ -235,7 +245,8 @@ def register(sub: Any) -> None:
     add_auth_arguments(r)  # --auth PATH (default: fresh credentials for each run), --insecure
     r.set_defaults(func=_run)
 
-    # ---------------------------------------------------------------- router
+
+def _register_router(sub: Any) -> None:
     ro = sub.add_parser(
         "router",
         help="a Zenoh router in a Python process (for several machines)",
@@ -260,17 +271,20 @@ def register(sub: Any) -> None:
     add_auth_arguments(ro)  # --auth PATH (clients and peers must present it), --insecure
     ro.set_defaults(func=_router)
 
-    register_auth(sub)  # hmvfas auth init
 
-
+# The handlers import the process modules when they run (zenoh, torch through the vision pipeline), so that
+# `hmvfas --help` stays fast; bridge.cli.options turns the parsed command line into the typed options.
 def _control(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): OpenCV
+    from bridge.cli.options import control_options
     from bridge.controller_main import main_control
 
-    return main_control(args)
+    return main_control(control_options(args))
 
 
 def check_out(out: Path | None) -> None:
     """An output folder that cannot be written is refused before any work (one line, exit 2)."""
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.infra.outputs import output_dir_problem
 
     problem = None if out is None else output_dir_problem(out)
@@ -279,20 +293,26 @@ def check_out(out: Path | None) -> None:
 
 
 def _vision(args: argparse.Namespace) -> int:
+    # lazy: loads OpenCV (start-up time)
+    from bridge.cli.options import vision_options
     from bridge.vision_main import main_vision
 
     check_out(args.out)
-    return main_vision(args)
+    return main_vision(vision_options(args))
 
 
 def _run(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): OpenCV
+    from bridge.cli.options import run_options
     from bridge.run_main import main_run
 
     check_out(args.out)
-    return main_run(args)
+    return main_run(run_options(args))
 
 
 def _router(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up): OpenCV
+    from bridge.cli.options import router_options
     from bridge.run_main import main_router
 
-    return main_router(args)
+    return main_router(router_options(args))

@@ -63,6 +63,7 @@ class TrafficLogger:
     def log_step(self, msg: ControlStateMsg) -> None:
         self._rec.log_step(msg)
         if self._n % EVERY_STEPS == 0 and self._rec.stream is not None:
+            # lazy: loads rerun (heavy, optional)
             import rerun as rr
 
             lines, colors, labels = strips(self._plant.nearby(self._radius), self._plant.lead_id)

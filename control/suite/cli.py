@@ -83,6 +83,7 @@ def register(sub: Any) -> None:
 
 def _scenarios(names: list[str] | None, plant: str = "builtin") -> list[Any]:
     """The DriveScenarios and (with --plant sumo) TrafficScenarios called ``names`` (all when empty)."""
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.suite.catalogue import SCENARIOS, by_name
     from control.suite.traffic import TRAFFIC_SCENARIOS
 
@@ -97,6 +98,7 @@ def _scenarios(names: list[str] | None, plant: str = "builtin") -> list[Any]:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.suite.traffic import TrafficScenario
 
     scs = _scenarios(None, args.plant)
@@ -126,6 +128,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.config import load_config
     from control.controllers import check_name
     from control.infra.atomic import atomic_write
@@ -134,6 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, args.sets)
     if args.print_config:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.config import config_to_toml
 
         print(config_to_toml(cfg), end="")
@@ -142,11 +146,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if controller == "driver":
         raise ControlError("the scenario suite needs a machine controller (the driver-only run has no response)")
     if args.plant == "sumo":
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.sumo.api import missing
 
         problem = missing()
         if problem is not None:
             raise ControlError(problem)
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.suite.traffic import TrafficScenario, evaluate_traffic
 
     scs = _scenarios(args.names, args.plant)
@@ -161,11 +167,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             res = evaluate(sc, cfg, controller)
         results.append(res)
         if args.out is not None and not args.no_plots:
+            # lazy: the command's code loads when it runs (CLI start-up)
             from control.suite.plot import plot_result
 
             plot_result(res, args.out / f"{res.scenario.name}.png")
     text = table(results)
     if args.out is not None:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.provenance import Invocation
         from control.provenance import control_provenance
 
@@ -184,6 +192,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _evaluate_on_sumo(sc: Any, cfg: Any, controller: str) -> Any:
     """A driver-state scenario on the SUMO plant: its scripted lead on a generated straight road."""
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.suite.runner import evaluate, lead_for
     from control.sumo.plant import scripted_plant
 

@@ -40,10 +40,14 @@ def figure(res: ScenarioResult) -> Figure:
     """Six panels over time: the driver (what they do, awareness, states), the warning level (named levels),
     authority (eta, the driver-state floor and R, each its own colour and style), mode (shaded, with a legend
     for the shading) and hazard, the motion (speed, lead speed, command u) and the gap; the expected deadlines as
-    dotted lines in the panel of their kind."""
+    dotted lines in the panel of their kind.
+
+    Long because: one figure drawn panel by panel on shared axes and colours; the panels are not used apart."""
+    # lazy: loads matplotlib (heavy, optional)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: loads matplotlib (heavy, optional)
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
@@ -126,6 +130,7 @@ def figure(res: ScenarioResult) -> Figure:
 
 def plot_result(res: ScenarioResult, path: str | Path) -> None:
     """:func:`figure` of ``res`` written (atomically) as a PNG to ``path``."""
+    # lazy: loads matplotlib (heavy, optional)
     import matplotlib.pyplot as plt
 
     fig = figure(res)

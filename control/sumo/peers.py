@@ -24,12 +24,11 @@ from control.engine import StepOut
 from control.errors import ControlError
 from control.params import ControlConfig
 from control.plant import PlantEnded
-from control.response import ModeChange
 from control.scenarios import Scenario
 from control.simulate import FIELDS, Trace
 from control.sumo.net import VType
 from control.sumo.plant import EGO_ID, SumoPlant
-from control.types import MODES, NORMAL
+from control.types import MODES, NORMAL, ModeChange
 
 SUMO_DECEL_MPS2 = 4.5  # SUMO's default decel of a passenger car
 PEERS: dict[str, str] = {"sumo-krauss": "Krauss", "sumo-idm": "IDM", "sumo-acc": "ACC", "sumo-cacc": "CACC"}

@@ -88,6 +88,7 @@ def parse_cluster_spec(text: str) -> ClusterSpec:
 
 def _distributed() -> Any:
     try:
+        # lazy: loads dask (heavy, optional)
         import distributed
     except ImportError as exc:
         raise DmsError(INSTALL_HINT) from exc
@@ -159,6 +160,7 @@ def open_client(spec: ClusterSpec, *, timeout_s: float = 30.0, dashboard: bool =
 def require_bokeh() -> None:
     """DmsError (one line) unless bokeh, which Dask's dashboard needs, is installed."""
     try:
+        # lazy: bokeh, optional (only --dashboard needs it)
         import bokeh  # noqa: F401
     except ImportError as exc:
         raise DmsError(
@@ -188,6 +190,7 @@ def run_task(
 ) -> dict[str, Any]:
     """One Dask task (runs on a worker): the sight check, then ``run(job)``."""
     try:
+        # lazy: loads dask (heavy, optional)
         from distributed import get_worker
 
         where = f"{get_worker().address} ({socket.gethostname()})"

@@ -25,6 +25,7 @@ import multiprocessing
 import os
 import secrets
 import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -33,12 +34,16 @@ from typing import Any
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error
 from control.infra.provenance import Invocation
+from dms.batch.cluster import MARKER_PREFIX, absolute_job, parse_cluster_spec, run_on_cluster
 from dms.batch.job import BatchJob
 from dms.config import DmsConfig
 from dms.errors import DmsError
 from dms.outputs import SUMMARY_JSON, atomic_write_json
+from dms.pipeline import DmsPipeline, build_face_stage, resolve_device
 from dms.progress import Progress
+from dms.session import SessionOptions, SourceSpec, run_session
 from dms.sources import VIDEO_EXTENSIONS, natural_key
+from models.errors import ModelError
 
 RESUMED = "resumed: already complete"
 TABLE_COLUMNS: tuple[str, ...] = (
@@ -176,7 +181,6 @@ def _worker_init() -> None:
 @functools.lru_cache(maxsize=4)
 def _worker_face_stage(config: DmsConfig, device: str | None) -> Any:
     """The face networks of this worker process, built once (about 1.5 s) and reused for every video."""
-    from dms.pipeline import build_face_stage
 
     return build_face_stage(config, device)
 
@@ -197,10 +201,11 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
     """Process several videos side by side in this worker, each tracked on its own, their network calls batched
     across the videos (dms/batch/lockstep.py; each video's results are those of running it alone). The jobs share
     one configuration and device. Never raises for a bad video."""
-    import threading
 
+    # lazy: loads torch (start-up time)
     import torch
 
+    # lazy: loads torch (start-up time)
     from dms.batch.lockstep import Lockstep, LockstepAttention, LockstepBackend, lockstep_networks
     from dms.face import FaceStage
     from models.attention import AttentionPipeline
@@ -240,9 +245,6 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
 def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, Any]:
     """One video through ``stage`` (None: this worker's shared face stage); ``batch_videos``: how many videos run
     side by side with it (summary.json's ``face_batch_videos``)."""
-    from dms.pipeline import DmsPipeline, resolve_device
-    from dms.session import SourceSpec, run_session
-    from models.errors import ModelError
 
     t0 = time.monotonic()
     video, out_dir, name = Path(job.video), Path(job.out_dir), job.name or None
@@ -251,17 +253,15 @@ def _run_video(job: BatchJob, stage: Any, batch_videos: int = 1) -> dict[str, An
         face.reset()  # a new video is a new stream: forget the previous video's face
         device = resolve_device(job.device or job.config.pipeline.device)
         pipe = DmsPipeline(job.config, device=device, face_stage=face)
-        result = run_session(
-            SourceSpec(path=video),
-            job.config,
+        options = SessionOptions(
             out_dir=out_dir,
-            pipeline=pipe,
             progress=False,
             frames_format=job.frames_format,
             landmarks=job.landmarks,
             info={"face_batch_videos": batch_videos},
             invocation=job.invocation,
         )
+        result = run_session(SourceSpec(path=video), job.config, options, pipeline=pipe)
         summary = result.summary
         assert summary is not None  # an output folder was given
     except (DmsError, ModelError) as exc:
@@ -290,6 +290,7 @@ def _spread_devices(jobs: list[BatchJob], device: str | None, workers: int) -> l
     if device not in ("cuda", "auto") or workers < 2:
         return jobs
     try:
+        # lazy: loads torch (start-up time)
         import torch
     except ImportError:
         return jobs
@@ -357,9 +358,10 @@ def run_batch(
     is a TTY. Ctrl-C: the tables are written, then :class:`BatchInterrupted` (a KeyboardInterrupt) is raised.
     ``invocation``: the command line's config file and overrides, in every summary's ``provenance`` and in
     ``batch_summary.json``'s.
-    """
-    from dms.batch.cluster import MARKER_PREFIX, absolute_job, parse_cluster_spec, run_on_cluster
 
+    Long because: the signature and this docstring are 27 of its lines (every option of a batch, documented
+    once); the body is under 60.
+    """
     folder = Path(os.path.abspath(folder))  # resolved on the client: workers may run in any folder
     if not folder.is_dir():
         raise DmsError(f"not a directory: {folder}")
@@ -423,6 +425,7 @@ def run_batch(
 def batch_provenance(config: DmsConfig, invocation: Invocation, folder: Path, videos: int) -> dict[str, Any]:
     """``batch_summary.json``'s provenance: the batch's configuration and models, the folder as its input (each
     video's own identity is in its ``summary.json``)."""
+    # lazy: loads torch (start-up time)
     from dms.provenance import run_provenance
 
     block = run_provenance(config, invocation, source=None)
