@@ -10,31 +10,43 @@ A metrics table is printed at the end, also after Ctrl-C (the run is then marked
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, closing, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
 
 from bridge import keys
 from bridge.control_trace import TraceWriter, trace_csv
 from bridge.controller_node import RunResult, StepDriver, StepLogger, run_live, run_replay, wait_for_estimate
 from bridge.errors import BridgeError
 from bridge.logs import configure_logging
+from bridge.process import StopSignals, check_parent, watch_parent
+from bridge.receiver import DriverStateReceiver
+from bridge.recording import ControlRecorder
 from bridge.recording.config import RecordingConfig
 from bridge.schema import ControlStateMsg, encode_control_state
 from bridge.settings import load_bridge_config
+from bridge.status import ControllerStatus
+from bridge.zsession import ZenohOptions, build_config, describe_endpoints, open_session, settings_from_options
+from control.config import load_config
+from control.csvio import read_reaction_trace
+from control.errors import ControlError
 from control.infra.atomic import atomic_write
 from control.infra.outputs import OutputWriteError, describe_os_error, output_dir_problem
+from control.infra.provenance import Invocation
+from control.provenance import control_provenance, run_inputs
+from control.replay import replay_schedule, shortfall_warning, start_trace
+from control.scenarios import load_lead
+from control.watchdog import Watchdog
 
 if TYPE_CHECKING:
     from bridge.recording import ControlRecorder
@@ -102,13 +114,13 @@ def _build_loop(
 ) -> SharedControlLoop:
     """The loop of a run; with ``plant`` "sumo" on a SUMO plant (control.sumo.live), closed by the caller
     through ``loop.plant.close()``."""
-    from control.config import load_config
+    # lazy: loads scipy (start-up time)
     from control.loop import SharedControlLoop
-    from control.scenarios import load_lead
 
     overrides = {"sim": {"duration_s": float(duration)}} if duration is not None else None
     cfg = load_config(config, overrides)
     if plant == "sumo":
+        # lazy: loads scipy (start-up time)
         from control.sumo.runs import live_parts
 
         lead, sumo = live_parts(cfg, scenario, world)
@@ -121,9 +133,11 @@ def _step_logger(recorder: ControlRecorder, loop: SharedControlLoop) -> StepLogg
     """The recorder (None when disabled); on a SUMO plant with the top-down traffic view beside it."""
     if not recorder.enabled:
         return None
+    # lazy: loads scipy (start-up time)
     from control.sumo.plant import SumoPlant
 
     if isinstance(loop.plant, SumoPlant):
+        # lazy: loads scipy (start-up time)
         from bridge.recording.traffic import TrafficLogger
 
         return TrafficLogger(recorder, loop.plant, loop.config.sumo.view_radius_m)
@@ -134,6 +148,7 @@ class _Publisher:
     """Publishes each step on hmvfas/<vehicle>/control/state (never blocks the loop: DROP)."""
 
     def __init__(self, session: Any, vehicle: str) -> None:
+        # lazy: loads zenoh (start-up time)
         import zenoh
 
         self._pub = session.declare_publisher(
@@ -169,12 +184,7 @@ def replay_control(
 ) -> int:
     """``hmvfas control --reaction-trace``: the controller on a recorded estimate, on simulated time (no
     Zenoh); writes ``out`` and prints the metrics table. Returns the exit status (1 after a collision)."""
-    import numpy as np
 
-    from bridge.recording import ControlRecorder
-    from control.csvio import read_reaction_trace
-    from control.replay import replay_schedule, shortfall_warning, start_trace
-    from control.watchdog import Watchdog
 
     check_out_dir(out)
     cfg = load_bridge_config(bridge_config)
@@ -204,62 +214,79 @@ def replay_control(
     return _write_results(out, _summary(info, loop, result, dt), writer)
 
 
-def main_control(args: argparse.Namespace) -> int:
-    from bridge.recording import ControlRecorder, config_from_args
-    from control.watchdog import Watchdog
+@dataclass(frozen=True)
+class ControlOptions:
+    """What ``hmvfas control`` needs (built from its command line by bridge.cli.options); the field names are
+    the command's option names. ``reaction_trace`` set: the offline replay (no Zenoh)."""
 
+    out: Path = Path("out/control")
+    scenario: str = "eq62"
+    controller: str = "a-ftsmc"
+    config: Path | None = None  # control configuration
+    duration: float | None = None
+    time_scale: float = 1.0
+    stale_limit: float | None = None
+    rt_priority: int = 0
+    reaction_trace: Path | None = None
+    loop_trace: bool = False
+    trace_start: str = "first-row"
+    wait_for_vision: float | None = None
+    vehicle: str | None = None
+    bridge_config: Path | None = None
+    exit_with_parent: int | None = None  # set by hmvfas run: the parent's pid
+    plant: str = "builtin"  # or "sumo" (--plant)
+    world: tuple[str, Path] | None = None  # (ego, sumocfg) of --ego/--sumo-config (control.cli.check_plant_args)
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+
+
+def main_control(opts: ControlOptions) -> int:
+    """``hmvfas control``: the replay of ``opts.reaction_trace``, or the live controller."""
     configure_logging(role="control")  # the level set by hmvfas -v/-q (or the parent's, for a child)
-    from control.cli import check_plant_args
-
-    world = check_plant_args(args)
-    if args.reaction_trace is not None:
+    if opts.reaction_trace is not None:
         return replay_control(
-            args.reaction_trace,
-            out=args.out,
-            scenario=args.scenario,
-            controller=args.controller,
-            config=args.config,
-            duration=args.duration,
-            stale_limit=args.stale_limit,
-            loop_trace=args.loop_trace,
-            trace_start=args.trace_start,
-            vehicle=args.vehicle,
-            bridge_config=args.bridge_config,
-            recording=config_from_args(args),
-            plant=args.plant,
-            world=world,
+            opts.reaction_trace,
+            out=opts.out,
+            scenario=opts.scenario,
+            controller=opts.controller,
+            config=opts.config,
+            duration=opts.duration,
+            stale_limit=opts.stale_limit,
+            loop_trace=opts.loop_trace,
+            trace_start=opts.trace_start,
+            vehicle=opts.vehicle,
+            bridge_config=opts.bridge_config,
+            recording=opts.recording,
+            plant=opts.plant,
+            world=opts.world,
         )
-    check_out_dir(args.out)
-    cfg = load_bridge_config(args.bridge_config)
-    vehicle = keys.check_vehicle_id(args.vehicle or cfg.bridge.vehicle)
-    stale = args.stale_limit if args.stale_limit is not None else cfg.bridge.stale_limit_s
-    wait_s = args.wait_for_vision if args.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
-    loop = _build_loop(args.scenario, args.controller, args.config, args.duration, args.plant, world)
+    return _control_live(opts)
+
+
+def _control_live(opts: ControlOptions) -> int:
+    """The live controller: wait for vision, run the scenario in real time, write the results (each resource
+    entered on one ExitStack in the order it must be released: plant, trace writer, recorder, session,
+    receiver, publisher, status line)."""
+    check_out_dir(opts.out)
+    cfg = load_bridge_config(opts.bridge_config)
+    vehicle = keys.check_vehicle_id(opts.vehicle or cfg.bridge.vehicle)
+    stale = opts.stale_limit if opts.stale_limit is not None else cfg.bridge.stale_limit_s
+    wait_s = opts.wait_for_vision if opts.wait_for_vision is not None else cfg.bridge.wait_for_vision_s
+    loop = _build_loop(opts.scenario, opts.controller, opts.config, opts.duration, opts.plant, opts.world)
     dt = float(loop.dt_s)
     n_steps = int(round(loop.config.sim.duration_s / dt))
-    stop = threading.Event()
-    stopped_by: list[str] = []  # the signal that stopped the run (its summary's stopped_by)
-
-    def _stop(signum: int, frame: object) -> None:
-        if not stopped_by:
-            stopped_by.append(signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
-    if args.rt_priority:
-        _set_realtime(int(args.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
-    writer = TraceWriter(args.out / TRACE_CSV, loop.gain_names)
+    signals = StopSignals().install()  # signals.by: the signal that stopped the run (its summary's stopped_by)
+    stop = signals.event
+    if opts.rt_priority:
+        _set_realtime(int(opts.rt_priority))  # before any thread exists: Zenoh's and Rerun's threads inherit it
+    writer = TraceWriter(opts.out / TRACE_CSV, loop.gain_names)
     with ExitStack() as stack:
         stack.enter_context(closing(loop.plant))
         stack.enter_context(_discard_on_error(writer))
-        recorder = stack.enter_context(ControlRecorder(config_from_args(args)))
+        recorder = stack.enter_context(ControlRecorder(opts.recording))
         logger = _step_logger(recorder, loop)
-        from bridge.process import check_parent, watch_parent
-        from bridge.receiver import DriverStateReceiver
-        from bridge.zsession import build_config, describe_endpoints, open_session, settings_from_args
 
-        zsettings = settings_from_args(args, cfg.zenoh.lease_ms, role="controller")
+        zsettings = settings_from_options(opts.zenoh, cfg.zenoh.lease_ms, role="controller")
         session = open_session(zsettings)
         stack.callback(session.close)
         receiver = DriverStateReceiver(vehicle, clock_window_s=cfg.bridge.clock_window_s)
@@ -270,14 +297,8 @@ def main_control(args: argparse.Namespace) -> int:
             pub = _Publisher(session, vehicle)
             stack.callback(pub.close)
             publish = pub
-        check_parent(args.exit_with_parent)
-
-        def _parent_gone() -> None:
-            if not stopped_by:
-                stopped_by.append("parent_gone")
-            stop.set()
-
-        watch_parent(args.exit_with_parent, _parent_gone)
+        check_parent(opts.exit_with_parent)
+        watch_parent(opts.exit_with_parent, lambda: signals.stop("parent_gone"))
         log.info(
             "session %s; waiting up to %.0f s for the first valid estimate",
             describe_endpoints(build_config(zsettings)),
@@ -292,9 +313,8 @@ def main_control(args: argparse.Namespace) -> int:
                 waited,
             )
         # a one-line status on a terminal, for a process of its own (hmvfas run's two children share one)
-        from bridge.status import ControllerStatus
 
-        status = ControllerStatus(receiver, session, n_steps * dt, args.exit_with_parent is None, publish)
+        status = ControllerStatus(receiver, session, n_steps * dt, opts.exit_with_parent is None, publish)
         driver = StepDriver(loop, Watchdog(stale), vehicle=vehicle, logger=logger, publish=status.publish, sink=writer)
         driver.result.waited_for_vision_s = waited
         driver.result.started_without_vision = without_vision
@@ -302,21 +322,21 @@ def main_control(args: argparse.Namespace) -> int:
         stack.callback(status.close)
         log.info(
             "running %s with %s: %d steps of %.0f ms (time scale %g)",
-            args.scenario,
-            args.controller,
+            opts.scenario,
+            opts.controller,
             n_steps,
             dt * 1e3,
-            args.time_scale,
+            opts.time_scale,
         )
         # the loop needs the GIL back quickly from the Zenoh callback and logging threads (default 5 ms)
         sys.setswitchinterval(0.0005)
-        result = run_live(driver, receiver, n_steps, dt / args.time_scale, stop)
-    info = _RunInfo(args.scenario, args.controller, "live", None, stale, args.time_scale, args.config, args.duration)
+        result = run_live(driver, receiver, n_steps, dt / opts.time_scale, stop)
+    info = _RunInfo(opts.scenario, opts.controller, "live", None, stale, opts.time_scale, opts.config, opts.duration)
     summary = _summary(info, loop, result, dt)
     # why the run ended early: SIGINT, SIGTERM, parent_gone or collision; None when the scenario ran to its end
-    summary["stopped_by"] = stopped_by[0] if stopped_by else ("collision" if result.collided else None)
-    rc = _write_results(args.out, summary, writer)
-    return 143 if rc == 130 and stopped_by == ["SIGTERM"] else rc
+    summary["stopped_by"] = signals.by or ("collision" if result.collided else None)
+    rc = _write_results(opts.out, summary, writer)
+    return 143 if rc == 130 and signals.by == "SIGTERM" else rc
 
 
 TRACE_CSV = "control_trace.csv"
@@ -395,8 +415,6 @@ class _RunInfo:
 
 
 def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: float) -> dict[str, Any]:
-    from control.errors import ControlError
-
     s = result.summary(dt)
     try:
         metrics = loop.metrics().to_json()
@@ -417,6 +435,7 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
             "provenance": _provenance(info, loop),
         }
     )
+    # lazy: loads scipy (start-up time)
     from control.sumo.plant import SumoPlant
 
     if isinstance(loop.plant, SumoPlant):  # collisions among SUMO traffic (the ego's own is "collision")
@@ -428,8 +447,6 @@ def _summary(info: _RunInfo, loop: SharedControlLoop, result: RunResult, dt: flo
 
 
 def _provenance(info: _RunInfo, loop: SharedControlLoop) -> dict[str, Any]:
-    from control.infra.provenance import Invocation
-    from control.provenance import control_provenance, run_inputs
 
     overrides = () if info.duration_s is None else (f"sim.duration_s={float(info.duration_s)!r}",)
     invocation = Invocation("control", None if info.config_file is None else str(info.config_file), overrides)

@@ -2,26 +2,30 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
 import signal
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bridge.auth import check_open_session, load_credentials, run_credentials
 from bridge.errors import BridgeError
 from bridge.launcher import RunOutcome, RunPlan, hmvfas_argv, parent_watch_argv, plan_endpoint, run_children
+from bridge.process import StopSignals
+from bridge.recording import RecordingHost
 from bridge.recording.config import RecordingConfig
 from bridge.settings import RunSection, load_bridge_config
 from bridge.supervise import RestartPolicy
+from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session, zenoh_config_path
+from control.infra.atomic import atomic_write
+from control.infra.provenance import Invocation, build_provenance
 
 
 def _opt(flag: str, value: Any) -> list[str]:
@@ -47,6 +51,7 @@ class RunOptions:
     live: bool = False
     loop: bool = False
     config: Path | None = None
+    sets: tuple[str, ...] = ()  # --set TABLE.KEY=VALUE of the dms configuration, handed to the vision process
     device: str | None = None
     camera: int | None = None  # deprecated --camera N
     scenario: str = "eq62"
@@ -68,20 +73,22 @@ class RunOptions:
     insecure: bool = False  # allow non-loopback endpoints without credentials
     recording: RecordingConfig = field(default_factory=RecordingConfig)
 
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> RunOptions:
-        """The options of a parsed ``hmvfas run`` command line."""
-        from bridge.recording import config_from_args
 
-        names = [f.name for f in fields(cls) if f.name != "recording"]
-        return cls(**{n: getattr(args, n) for n in names}, recording=config_from_args(args))
+@dataclass(frozen=True)
+class RouterOptions:
+    """What ``hmvfas router`` needs (bridge.cli.options builds it from its command line)."""
+
+    listen: tuple[str, ...] = ()  # none: tcp/127.0.0.1:7447
+    zenoh_config: Path | None = None
+    auth: Path | None = None
+    insecure: bool = False
 
 
-def main_run(args: argparse.Namespace) -> int:
+def main_run(opts: RunOptions) -> int:
     """``hmvfas run``; SIGTERM unwinds like Ctrl-C (children stopped, credentials removed) and exits 143."""
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        return run_system(RunOptions.from_args(args))
+        return run_system(opts)
     except _Terminated:
         print("hmvfas run: terminated (SIGTERM): both processes stopped", file=sys.stderr, flush=True)
         return 143
@@ -91,8 +98,7 @@ def main_run(args: argparse.Namespace) -> int:
 
 def run_system(args: RunOptions) -> int:
     """Both processes on loopback until the scenario ends or Ctrl-C; returns the exit status."""
-    from bridge.auth import load_credentials, run_credentials
-    from bridge.recording import RecordingHost
+    # lazy: loads OpenCV (start-up time)
     from dms.session import parse_source
 
     source = parse_source(args.source, args.camera)
@@ -119,33 +125,7 @@ def run_system(args: RunOptions) -> int:
         snapshot = stack.enter_context(private_run_folder()) / "driver_snapshot.json"
         common += ["--auth", str(creds.dictionary_path), *(["--insecure"] if args.insecure else [])]
         host = stack.enter_context(RecordingHost(rec)) if rec.enabled else None
-        ctrl = [
-            *hmvfas_argv(),
-            "control",
-            "--listen",
-            endpoint,
-            "--scenario",
-            args.scenario,
-            "--controller",
-            args.controller,
-            "--plant",
-            args.plant,
-            *_opt("--sumo-config", args.sumo_config),
-            *_opt("--ego", args.ego),
-            *_opt("--config", args.control_config),
-            *_opt("--duration", args.duration),
-            "--time-scale",
-            str(args.time_scale),
-            *_opt("--stale-limit", args.stale_limit),
-            "--rt-priority",
-            str(args.rt_priority),
-            "--wait-for-vision",
-            str(startup),
-            "--out",
-            str(out / "control"),
-            *common,
-            *(host.child_argv("control") if host else []),
-        ]
+        ctrl = _control_argv(args, endpoint, startup, out, [*common, *(host.child_argv("control") if host else [])])
 
         def vision_argv(instance: int) -> list[str]:
             """Instance 0 writes OUT/vision, restart n writes OUT/vision-restart-n (never over another's)."""
@@ -158,6 +138,7 @@ def run_system(args: RunOptions) -> int:
                 *(["--live"] if args.live else []),
                 *(["--loop"] if args.loop else []),
                 *_opt("--config", args.config),
+                *(arg for s in args.sets for arg in ("--set", s)),
                 *_opt("--device", args.device),
                 "--out",
                 str(out / vision_folder(instance)),
@@ -188,6 +169,36 @@ def run_system(args: RunOptions) -> int:
         if host is not None:
             host.wait_while_serving()
     return report_run(out, outcome, t_start, rrd)
+
+
+def _control_argv(args: RunOptions, endpoint: str, startup_s: float, out: Path, common: list[str]) -> list[str]:
+    """The controller child's command line: it listens on ``endpoint`` and waits ``startup_s`` for vision."""
+    return [
+        *hmvfas_argv(),
+        "control",
+        "--listen",
+        endpoint,
+        "--scenario",
+        args.scenario,
+        "--controller",
+        args.controller,
+        "--plant",
+        args.plant,
+        *_opt("--sumo-config", args.sumo_config),
+        *_opt("--ego", args.ego),
+        *_opt("--config", args.control_config),
+        *_opt("--duration", args.duration),
+        "--time-scale",
+        str(args.time_scale),
+        *_opt("--stale-limit", args.stale_limit),
+        "--rt-priority",
+        str(args.rt_priority),
+        "--wait-for-vision",
+        str(startup_s),
+        "--out",
+        str(out / "control"),
+        *common,
+    ]
 
 
 @contextmanager
@@ -228,8 +239,6 @@ def _written_since(path: Path, t_wall_s: float) -> bool:
 def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path | None) -> int:
     """OUT/summary.json (how the run ended, the vision restarts), the result lines of the outputs that exist,
     the one-line reason of a failed run last; returns the exit status."""
-    from control.infra.atomic import atomic_write
-    from control.infra.provenance import Invocation, build_provenance
 
     control_ok = _written_since(out / "control" / "summary.json", t_start_wall_s)
     visions = [vision_folder(i) for i in range(outcome.vision_instances)]
@@ -267,33 +276,22 @@ def report_run(out: Path, outcome: RunOutcome, t_start_wall_s: float, rrd: Path 
     return outcome.exit_status
 
 
-def main_router(args: argparse.Namespace) -> int:
+def main_router(args: RouterOptions) -> int:
     """``hmvfas router`` until SIGINT (exit 130) or SIGTERM (exit 143); ``--auth``/``--insecure`` as for the
     other commands (an unauthenticated router is allowed on loopback only)."""
-    from bridge.auth import check_open_session, load_credentials
-    from bridge.zsession import ZenohSettings, build_config, describe_endpoints, open_session, zenoh_config_path
 
     listen = tuple(args.listen) or ("tcp/127.0.0.1:7447",)
-    stopped_by: list[str] = []
-    stop = threading.Event()
-
-    def _stop(signum: int, frame: object) -> None:
-        if not stopped_by:
-            stopped_by.append(signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    signals = StopSignals().install()
     auth = None if args.auth is None else load_credentials(args.auth)
     settings = ZenohSettings(mode="router", listen=listen, config_path=zenoh_config_path(args.zenoh_config), auth=auth)
     cfg = build_config(settings)
-    check_open_session(cfg, insecure=bool(args.insecure), prog="hmvfas router")
+    check_open_session(cfg, insecure=args.insecure, prog="hmvfas router")
     session = open_session(settings)
     try:
         print(f"hmvfas router: {describe_endpoints(cfg)} (Ctrl-C to stop)", flush=True)
-        while not stop.wait(0.5):
+        while not signals.event.wait(0.5):
             pass
     finally:
         session.close()
-    print(f"hmvfas router: stopped ({stopped_by[0] if stopped_by else 'stopped'})", flush=True)
-    return 143 if stopped_by == ["SIGTERM"] else 130
+    print(f"hmvfas router: stopped ({signals.by or 'stopped'})", flush=True)
+    return 143 if signals.by == "SIGTERM" else 130

@@ -14,8 +14,8 @@ from control.lead import LeadProfile, eq62_lead
 from control.metrics import MetricsAccumulator, RunMetrics
 from control.params import ControlConfig
 from control.plant import Plant, PlantEnded, ProfilePlant, plant_step
-from control.response import ModeChange, ResponseTracker, response_eta
-from control.types import HELD_STOP, MRM, ControlState, DriverCondition, gain_names
+from control.response import ResponseTracker, response_eta
+from control.types import HELD_STOP, MRM, ControlState, DriverCondition, ModeChange, gain_names
 
 
 class SharedControlLoop:

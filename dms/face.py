@@ -134,6 +134,7 @@ class FaceStageConfig:
 
 def prepare_frame(frame: object) -> tuple[np.ndarray | None, str | None]:
     """(BGR uint8 contiguous frame, None) or (None, reason) for a frame that cannot be used."""
+    # lazy: loads OpenCV (start-up time)
     import cv2
 
     if not isinstance(frame, np.ndarray):

@@ -33,8 +33,9 @@ from typing import Any
 import numpy as np
 
 from control.infra.atomic import atomic_target, atomic_write, commit
-from control.infra.outputs import OutputWriteError, describe_os_error
+from control.infra.outputs import OutputWriteError, count_complete_rows, describe_os_error
 from control.infra.provenance import PROVENANCE_KEY
+from dms.columnar import FRAME_FORMATS, FramesParquetWriter, LandmarksWriter
 from dms.errors import DmsError
 from dms.records import COLUMNS, FrameRecord
 from dms.state.awareness import WARNING_LEVELS
@@ -151,15 +152,6 @@ class SummaryAccumulator:
         self.latency_ms.append(r.latency_ms)
 
 
-def _count_rows(path: Path) -> int:
-    """Complete data rows (newline-terminated lines after the header) of a CSV file, read in chunks."""
-    lines = 0
-    with path.open("rb") as fh:
-        while chunk := fh.read(1 << 20):
-            lines += chunk.count(b"\n")
-    return max(lines - 1, 0)
-
-
 def _cut_to_last_row(path: Path) -> int:
     """Truncate ``path`` after its last newline (a write cut short leaves half a row); returns the rows kept.
     Truncating frees space, so it works on a full disk."""
@@ -176,7 +168,7 @@ def _cut_to_last_row(path: Path) -> int:
                 break
             end = start
         fh.truncate(end)
-    return _count_rows(path)
+    return count_complete_rows(path)
 
 
 class RunWriter:
@@ -211,7 +203,6 @@ class RunWriter:
         self._stopped_by: str | None = None
         self._t0_wall = time.time()
         self._t0 = time.monotonic()
-        from dms.columnar import FRAME_FORMATS, FramesParquetWriter, LandmarksWriter
 
         if frames_format not in FRAME_FORMATS:
             raise DmsError(f"unknown frames format {frames_format!r}; use one of {', '.join(FRAME_FORMATS)}")
@@ -394,7 +385,7 @@ class RunWriter:
             rows = _cut_to_last_row(self._work)
             commit(self._work, target)
         except OSError:
-            return OutputWriteError(f"{failed} ({_count_rows(self._work)} rows kept in {self._work})")
+            return OutputWriteError(f"{failed} ({count_complete_rows(self._work)} rows kept in {self._work})")
         try:  # best effort: the summary of the rows kept (it may not fit either), counted from the file: rows
             # the writer had accepted into its buffer were lost with the failed flush
             self.acc = SummaryAccumulator()

@@ -167,16 +167,19 @@ def _print_summary(summary: dict[str, Any], out: Path) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from control.infra.outputs import output_dir_problem
     from dms.config import load_config
     from dms.errors import DmsError
 
     if args.print_config:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from dms.config import config_to_toml
 
         print(config_to_toml(load_config(args.config, args.sets)), end="")
         return 0
-    from dms.session import StopFlag, parse_source, run_session
+    # lazy: loads OpenCV (start-up time)
+    from dms.session import SessionOptions, StopFlag, parse_source, run_session
 
     if args.jobs < 1:
         raise DmsError(f"--jobs must be >= 1, got {args.jobs}")
@@ -190,6 +193,7 @@ def handle(args: argparse.Namespace) -> int:
     if problem is not None:  # refused before any frame is read
         raise DmsError(problem)
     if source.path is not None:
+        # lazy: loads OpenCV (start-up time)
         from dms.batch.run import find_videos
         from dms.sources import list_images, list_videos
 
@@ -208,6 +212,7 @@ def handle(args: argparse.Namespace) -> int:
     stop = StopFlag()
     hooks = []
     if args.live:  # a one-line status (fps, R, state) on a terminal; the progress bar is for files
+        # lazy: the command's code loads when it runs (CLI start-up)
         from control.infra.statusline import StatusLine
         from dms.live_status import LiveStatus
 
@@ -215,20 +220,17 @@ def handle(args: argparse.Namespace) -> int:
         line.attach_logging()
         hooks.append(LiveStatus(line))
     with _stop_on_signals(stop):
-        result = run_session(
-            source,
-            cfg,
+        options = SessionOptions(
             out_dir=out,
             live=args.live,
             loop=args.loop,
             device=args.device,
-            stop=stop,
             max_frames=args.max_frames,
             frames_format=args.frames_format,
             landmarks=args.landmarks,
-            hooks=hooks,
             invocation=invocation,
         )
+        result = run_session(source, cfg, options, stop=stop, hooks=hooks)
     summary = result.summary
     assert summary is not None
     if args.json:
@@ -247,12 +249,16 @@ def handle(args: argparse.Namespace) -> int:
 
 
 def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, invocation: Invocation) -> int:
+    # lazy: loads OpenCV (start-up time)
     from dms.batch.run import BatchInterrupted, format_table, run_batch
+
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.errors import DmsError
 
     if args.live or args.loop:
         raise DmsError("--live/--loop do not apply to a folder of videos")
     if args.dashboard:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from dms.batch.cluster import require_bokeh
 
         if not (args.cluster or "").startswith("local:"):
@@ -305,6 +311,7 @@ def _handle_batch(args: argparse.Namespace, cfg: Any, folder: Path, out: Path, i
 
 def row_outcome(row: dict[str, Any]) -> str:
     """``ok``, ``failed (reason)``, ``ok after retry (1 worker death while it ran)``, ..."""
+    # lazy: loads OpenCV (start-up time)
     from dms.batch.run import RETRY_NOTE
 
     reason = str(row["reason"])

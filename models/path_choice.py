@@ -44,6 +44,8 @@ import numpy as np
 from torch import nn
 
 from control.infra.atomic import atomic_write
+from models import native
+from models.native import native_capable
 
 NATIVE = "native"  # the whole network as one native operator
 BLOCKS = "blocks"  # the eager module, blocks on the native kernels
@@ -448,7 +450,6 @@ def store(path: Path, key: Mapping[str, Any], timings: Timings, chosen: Sequence
 
 def set_native_layers(model: nn.Module, on: bool) -> None:
     """Every native-capable layer of ``model`` on the native kernels (``on``) or on torch's operators."""
-    from models.native import native_capable
 
     for m in model.modules():
         if native_capable(m):
@@ -528,7 +529,6 @@ def apply_plan(plan: PathPlan, nets: Sequence[NetworkPaths], select_isa: Callabl
 def runnable_levels() -> tuple[str, ...]:
     """The kernel levels of the loaded native library that this CPU runs, best first (``models.native
     .runnable_isas``; () when the library is not loaded); with ``$HMVFAS_ISA`` set only the level it forced."""
-    from models import native
 
     if not native.is_loaded():
         return ()
@@ -539,14 +539,12 @@ def runnable_levels() -> tuple[str, ...]:
 
 def select_level(level: str) -> None:
     """Run the native kernels at ``level`` from now on (process-wide; ``models.native.select_isa``)."""
-    from models import native
 
     native.select_isa(level)
 
 
 def active_level() -> str:
     """The level the native kernels run at now ("" when they are not loaded)."""
-    from models import native
 
     return native.active_isa()
 
@@ -555,9 +553,9 @@ def face_paths(nets: Sequence[NetworkPaths], forced: str | None, setting: str = 
     """The face networks' paths on this machine, applied to their backends: ``forced`` (a path name from the
     configuration, ``setting`` its text for the record) or, when None, :func:`choose` with the cache beside the
     native build (``cache_file``)."""
+    # lazy: loads torch (start-up time)
     import torch
 
-    from models import native
 
     levels = runnable_levels()
     threads = torch.get_num_threads()
@@ -572,6 +570,5 @@ def face_paths(nets: Sequence[NetworkPaths], forced: str | None, setting: str = 
 
 def cache_file() -> Path:
     """``<cache_dir>/native/<build key>/face_paths.json``: beside the native library it was measured with."""
-    from models import native
 
     return native.cache_dir() / "native" / native.build_key() / CACHE_NAME

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -93,7 +94,12 @@ def test_bridge_settings_defaults_and_overrides(tmp_path: Path) -> None:
 def test_lone_processes_meet_on_the_default_endpoint() -> None:
     import argparse
 
-    from bridge.zsession import DEFAULT_ENDPOINT, add_zenoh_arguments, settings_from_args
+    from bridge.cli.arguments import add_zenoh_arguments
+    from bridge.cli.options import zenoh_options
+    from bridge.zsession import DEFAULT_ENDPOINT, settings_from_options
+
+    def settings_from_args(args: argparse.Namespace, role: str = "") -> ZenohSettings:
+        return settings_from_options(zenoh_options(args), role=role)
 
     p = argparse.ArgumentParser()
     add_zenoh_arguments(p)
@@ -126,7 +132,11 @@ def test_bridge_settings_print_as_commented_toml_that_loads_back(tmp_path: Path)
 def test_zenoh_config_env_is_the_default_configuration(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Zenoh's convention: $ZENOH_CONFIG names the configuration file when --zenoh-config is not given."""
     from bridge.cli import build_parser
-    from bridge.zsession import settings_from_args
+    from bridge.cli.options import zenoh_options
+    from bridge.zsession import settings_from_options
+
+    def settings_from_args(args: argparse.Namespace, role: str = "") -> ZenohSettings:
+        return settings_from_options(zenoh_options(args), role=role)
 
     env_file, flag_file = tmp_path / "env.json5", tmp_path / "flag.json5"
     env_file.write_text(

@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import atexit
-import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 from bridge.recording import layout
 from bridge.recording.config import RecordingConfig
 from bridge.recording.sinks import LiveViewer, OpenStream, open_stream
 from bridge.recording.worker import LogWorker, WorkerStats
-from dms.records import FrameRecord
 
 T = TypeVar("T")
 
@@ -30,15 +28,6 @@ def finite(value: Any) -> float | None:
     except (TypeError, ValueError):
         return None
     return f if math.isfinite(f) else None
-
-
-def latency_fields(record: FrameRecord) -> Iterator[tuple[str, float]]:
-    """Every finite ``*_ms`` field of a frame record (stage latencies), name without the suffix."""
-    for f in dataclasses.fields(record):
-        if f.name.endswith("_ms"):
-            v = finite(getattr(record, f.name))
-            if v is not None:
-                yield f.name[: -len("_ms")], v
 
 
 class Recorder:
@@ -76,6 +65,7 @@ class Recorder:
         return self._worker.submit(item, droppable=droppable) if self._worker is not None else False
 
     def _style(self, paths: Mapping[str, tuple[str, tuple[int, int, int]]] | None = None) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         for path, (name, color) in (paths or {}).items():
@@ -83,6 +73,7 @@ class Recorder:
 
     def _style_states(self, lanes: Mapping[str, tuple[tuple[str, str, tuple[int, int, int]], ...]]) -> None:
         """The labels and colours of each state lane's values (layout.STATES), static."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         for path, values in lanes.items():
@@ -91,6 +82,7 @@ class Recorder:
                                                         colors=[c for _, _, c in values]), static=True)
 
     def scalar(self, path: str, value: Any) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         v = finite(value)
@@ -112,6 +104,7 @@ class Recorder:
         if self._worker is not None:
             self._worker.close()
         if self._open is not None:
+            # lazy: loads rerun (heavy, optional)
             import rerun as rr
 
             if self.stats.items_dropped or self.stats.images_dropped or self.stats.errors:

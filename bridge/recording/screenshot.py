@@ -36,6 +36,8 @@ from urllib.parse import quote
 import numpy as np
 
 from bridge.errors import BridgeError
+from bridge.logs import configure_logging
+from bridge.recording.sinks import LiveViewer
 from control.infra.atomic import atomic_target
 
 CHROMIUM = "/usr/bin/chromium"
@@ -164,6 +166,7 @@ def capture(url: str, out_png: Path, *, timeout_s: float = 600.0, settle_s: floa
     if not os.access(executable, os.X_OK):
         raise BridgeError(f"{executable} not found: install Debian chromium (apt-get install chromium)")
     try:
+        # lazy: loads playwright (heavy, optional)
         from playwright.sync_api import TimeoutError as PlaywrightTimeout
         from playwright.sync_api import sync_playwright
     except ImportError as exc:
@@ -202,6 +205,7 @@ def capture(url: str, out_png: Path, *, timeout_s: float = 600.0, settle_s: floa
 
 
 def _png_to_rgb(png: bytes) -> np.ndarray:
+    # lazy: loads OpenCV (start-up time)
     import cv2
 
     bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
@@ -217,6 +221,7 @@ def colour_pixels(rgb: np.ndarray, colour: Sequence[int], tol: int = 40) -> int:
 
 
 def read_png_rgb(path: Path) -> np.ndarray:
+    # lazy: loads OpenCV (start-up time)
     import cv2
 
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -239,7 +244,6 @@ class _CorsHandler(SimpleHTTPRequestHandler):
 @contextmanager
 def serve_file_in_viewer(rrd: Path) -> Iterator[str]:
     """The web viewer (``rerun --serve-web``, 127.0.0.1) opening ``rrd`` served over HTTP; yields the URL."""
-    from bridge.recording.sinks import LiveViewer
 
     handler = functools.partial(_CorsHandler, directory=str(rrd.resolve().parent))
     httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
@@ -281,7 +285,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("-v", "--verbose", action="store_true", help="say what each poll saw (stderr)")
     args = ap.parse_args(argv)
     if args.verbose:
-        from bridge.logs import configure_logging
 
         configure_logging(logging.DEBUG, role="screenshot")
     try:

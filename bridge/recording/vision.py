@@ -9,15 +9,16 @@ FrameRecord field it shows.
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bridge.recording import layout
-from bridge.recording.common import Recorder, finite, latency_fields
+from bridge.recording.common import Recorder, finite
 from bridge.recording.config import RecordingConfig
 from bridge.recording.images import blur_face, encode_jpeg
 from dms.face_geometry import pose_axes_px
@@ -73,6 +74,15 @@ VISION_STATES: dict[str, Callable[[FrameRecord], str]] = {
 STAGE_NAMES = {"latency": "capture_to_r"}  # FrameRecord.latency_ms: capture (or release) to R available
 LEVEL_RANK = {"TRACE": 0, "DEBUG": 1, "INFO": 2, "WARN": 3, "ERROR": 4, "CRITICAL": 5}
 VISION_SERIES = {p: layout.SERIES[p] for p in VISION_SCALARS}
+
+
+def latency_fields(record: FrameRecord) -> Iterator[tuple[str, float]]:
+    """Every finite ``*_ms`` field of a frame record (stage latencies), name without the suffix."""
+    for f in dataclasses.fields(record):
+        if f.name.endswith("_ms"):
+            v = finite(getattr(record, f.name))
+            if v is not None:
+                yield f.name[: -len("_ms")], v
 
 
 @dataclass(frozen=True)
@@ -202,6 +212,7 @@ class VisionRecorder(Recorder):
 
     def _emit(self, lines: list[tuple[str, str]]) -> None:
         """One TextLog row per time point (rows at one time would shadow each other in a dataframe query)."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         if lines:
@@ -209,6 +220,7 @@ class VisionRecorder(Recorder):
             self.stream.log(layout.VISION_EVENTS, rr.TextLog("; ".join(t for t, _ in lines), level=level))
 
     def _handle_frame(self, item: _FrameItem) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         rec, face = item.record, item.face
@@ -243,6 +255,7 @@ class VisionRecorder(Recorder):
 
     def _state(self, path: str, value: str) -> None:
         """A StateChange on ``path`` when its value changed since the last one logged."""
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         if self._last_states.get(path) != value:
@@ -250,6 +263,7 @@ class VisionRecorder(Recorder):
             self._last_states[path] = value
 
     def _log_face(self, face: FrameResult) -> None:
+        # lazy: loads rerun (heavy, optional)
         import rerun as rr
 
         s = self.stream

@@ -24,6 +24,7 @@ import numpy as np
 from control.params import ControlConfig
 from control.suite.catalogue import _UNRESPONSIVE_EXPECTS, _UNRESPONSIVE_NEVERS, ALERT_R, DriveScenario, Never
 from control.suite.runner import Check, ScenarioResult, evaluate
+from control.sumo.traffic import open_world
 
 WAVE_RANGE_MPS = 3.0
 WAVE_STOP_MPS = 1.0
@@ -104,7 +105,6 @@ def traffic_by_name(names: list[str] | None) -> list[TrafficScenario]:
 def evaluate_traffic(ts: TrafficScenario, cfg: ControlConfig, controller: str = "a-ftsmc") -> ScenarioResult:
     """Run ``ts`` in its SUMO world and check it; the result's ``extra`` holds the lead's speed range, SUMO's
     collisions and the ego's lead changes."""
-    from control.sumo.traffic import open_world
 
     plant = open_world(ts.world, cfg)
     try:

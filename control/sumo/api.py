@@ -39,6 +39,7 @@ def missing() -> str | None:
 
 def _sumo_home() -> Path:
     try:
+        # lazy: SUMO (optional: hmvfas[sumo])
         import sumo  # eclipse-sumo's wheel: the binaries and data under sumo.SUMO_HOME
     except ImportError:
         raise ControlError(f"--plant sumo needs Eclipse SUMO: {INSTALL_HINT}") from None
@@ -62,6 +63,7 @@ def _libsumo() -> Any | None:
         # kept off stdout so --json stays JSON
         quiet = io.StringIO()
         with contextlib.redirect_stdout(quiet):
+            # lazy: SUMO (optional: hmvfas[sumo])
             import libsumo
         if quiet.getvalue().strip():
             log.debug("libsumo: %s", quiet.getvalue().strip())
@@ -113,6 +115,7 @@ def start(args: list[str], use_traci: bool = False, error_log: Path | None = Non
             with _stderr_into(error_log):
                 lib.start(cmd)
             return lib
+        # lazy: SUMO (optional: hmvfas[sumo])
         import traci
 
         quiet = io.StringIO()  # traci prints its connection retries on stdout

@@ -9,6 +9,8 @@ labelled images or frames.
 from __future__ import annotations
 
 import argparse
+import csv
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -68,6 +70,7 @@ def _non_negative_int(text: str) -> int:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import DEFAULT_MAPPING, MAPPINGS, SLACK_FRAMES
     from dms.pipeline_cli import add_device_argument
 
@@ -122,6 +125,7 @@ def _threshold(text: str) -> float:
 
 
 def register(sub: Any) -> None:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import EVENT_KINDS
 
     p = sub.add_parser("eval", help="evaluate the driver-monitoring stage on labelled data")
@@ -149,6 +153,7 @@ def register(sub: Any) -> None:
         help=f"event kinds to score, comma-separated: {', '.join(EVENT_KINDS)}",
     )
     e.set_defaults(func=_events)
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.head_pose import DEFAULT_THRESHOLD_DEG
     from dms.pipeline_cli import add_device_argument
 
@@ -182,6 +187,7 @@ def register(sub: Any) -> None:
 
 
 def _kinds(text: str) -> tuple[str, ...]:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.errors import DmsError
     from dms.eval.blinks import EVENT_KINDS
 
@@ -194,6 +200,7 @@ def _kinds(text: str) -> tuple[str, ...]:
 
 
 def _blinks(args: argparse.Namespace) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.eval.blinks import BLINK_KINDS
 
     return _run(args, BLINK_KINDS, ".tag")
@@ -205,6 +212,7 @@ def _events(args: argparse.Namespace) -> int:
 
 def _clips(args: argparse.Namespace, suffix: str) -> list[tuple[Path, Path]]:
     """(video, label file) pairs."""
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.errors import DmsError
     from dms.eval.blinks import VIDEO_SUFFIXES, find_clips
 
@@ -234,6 +242,7 @@ def _plot_names(videos: list[Path]) -> list[str]:
 
 
 def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.config import load_config
     from dms.eval.blinks import LabelSpec, check_labels, score_trace
     from dms.eval.jobs import FaceStageFactory, run_traces
@@ -250,6 +259,7 @@ def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
     scores = [score_trace(t, s, kinds, args.mapping, args.slack_frames) for t, s in zip(traces, specs, strict=True)]
     written: list[Path] = []
     if args.plots is not None:
+        # lazy: the command's code loads when it runs (CLI start-up)
         from dms.eval.plots import write_plot
 
         for name, trace, score in zip(_plot_names(videos), traces, scores, strict=True):
@@ -265,9 +275,8 @@ def _run(args: argparse.Namespace, kinds: tuple[str, ...], suffix: str) -> int:
 
 
 def _head_pose(args: argparse.Namespace) -> int:
-    import csv
-    import dataclasses
 
+    # lazy: the command's code loads when it runs (CLI start-up)
     from dms.config import load_config
     from dms.errors import DmsError
     from dms.eval.head_pose import predictions_from_rows, read_labels, score_head_pose, score_json, score_text
@@ -283,6 +292,7 @@ def _head_pose(args: argparse.Namespace) -> int:
         if rows and args.column not in rows[0]:
             raise DmsError(f"{args.predictions}: no {args.column} column")
     else:
+        # lazy: loads OpenCV (start-up time)
         from dms.pipeline import iter_records
 
         if not Path(args.source).exists():
