@@ -451,33 +451,40 @@ def _fit_face(
     )  # fmt: skip
     if not (scale > _EPS and math.isfinite(sum(transform))):
         return None
-    # metric = (b - t) R / s (row vectors): rows of Q = R / s, per point (z a + b) (x A_x + y A_y + a0) - t Q
+    t = (tx, ty, tz)
+    return transform + _pose_angles_one_deg(rot) + _metric_coeffs(rot, scale, t, k, (cx, cy), c, s1 * s2)
+
+
+def _metric_coeffs(
+    rot: Rows3, scale: float, t: tuple[float, float, float], k: float, centre: tuple[float, float], c: float,
+    s12: float,
+) -> tuple[float, ...]:
+    """The 18 coefficients of :func:`_metric_cm` (6 rows of 3): the metric face is (b - t) Q with Q = R / s (row
+    vectors), b = d (n_x, n_y, -near) the last pass's target (d = (n_z + c) / (s1 s2 near), n = k (x - cx, cy - y,
+    z)); per px point that is (al z + be)(x A_x + y A_y + A_c) - t Q with A_x = k Q_0, A_y = -k Q_1,
+    A_c = k (cy Q_1 - cx Q_0) - near Q_2, al = k / (s1 s2 near), be = c / (s1 s2 near); expanded over
+    (x z, y z, x, y, z, 1): rows al A_x, al A_y, be A_x, be A_y, al A_c, be A_c - t Q."""
+    (cx, cy), (tx, ty, tz) = centre, t
     inv_s = 1.0 / scale
-    q0 = (r00 * inv_s, r01 * inv_s, r02 * inv_s)
-    q1 = (r10 * inv_s, r11 * inv_s, r12 * inv_s)
-    q2 = (r20 * inv_s, r21 * inv_s, r22 * inv_s)
-    inv_depth = 1.0 / (s1 * s2 * NEAR)
-    al, be = k * inv_depth, c * inv_depth  # the depth factor d = al z + be
+    q0, q1, q2 = ((r[0] * inv_s, r[1] * inv_s, r[2] * inv_s) for r in rot)
+    inv_depth = 1.0 / (s12 * NEAR)
+    al, be = k * inv_depth, c * inv_depth
     ax, ay = (k * q0[0], k * q0[1], k * q0[2]), (-k * q1[0], -k * q1[1], -k * q1[2])
     ac = (
         k * (cy * q1[0] - cx * q0[0]) - NEAR * q2[0],
         k * (cy * q1[1] - cx * q0[1]) - NEAR * q2[1],
         k * (cy * q1[2] - cx * q0[2]) - NEAR * q2[2],
     )
-    b0 = (
-        be * ac[0] - (tx * q0[0] + ty * q1[0] + tz * q2[0]),
-        be * ac[1] - (tx * q0[1] + ty * q1[1] + tz * q2[1]),
-        be * ac[2] - (tx * q0[2] + ty * q1[2] + tz * q2[2]),
-    )
-    coeffs = (
+    return (
         al * ax[0], al * ax[1], al * ax[2],
         al * ay[0], al * ay[1], al * ay[2],
         be * ax[0], be * ax[1], be * ax[2],
         be * ay[0], be * ay[1], be * ay[2],
         al * ac[0], al * ac[1], al * ac[2],
-        b0[0], b0[1], b0[2],
+        be * ac[0] - (tx * q0[0] + ty * q1[0] + tz * q2[0]),
+        be * ac[1] - (tx * q0[1] + ty * q1[1] + tz * q2[1]),
+        be * ac[2] - (tx * q0[2] + ty * q1[2] + tz * q2[2]),
     )  # fmt: skip
-    return transform + _pose_angles_one_deg(rot) + coeffs
 
 
 def _bounded(values: Sequence[float]) -> bool:
