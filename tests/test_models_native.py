@@ -302,7 +302,8 @@ def test_default_backends_use_no_deprecated_api():
 
 def test_runnable_levels_agree_with_the_cpu_flags():
     """The loaded library's own answer (cpuid through __builtin_cpu_supports) is the list /proc/cpuinfo's flags
-    give, best first, ending in the portable baseline; the best is active unless $HMVFAS_ISA chose another."""
+    give, best first, ending in the portable baseline; the best is active at load unless $HMVFAS_ISA chose another
+    (checked in a fresh process: in this one the face-path choice of earlier tests may have switched the level)."""
     flags_level = native.isa_level()
     expected = {
         "x86-64-v4": ("x86-64-v4", "x86-64-v3", "x86-64"),
@@ -312,7 +313,9 @@ def test_runnable_levels_agree_with_the_cpu_flags():
     }.get(flags_level, native.kernel_levels())
     assert native.is_loaded()
     assert native.runnable_isas() == expected
-    assert native.active_isa() == os.environ.get(native.ISA_ENV, expected[0])
+    code = "from models import native; assert native.ensure_loaded(False).available; print(native.active_isa())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == os.environ.get(native.ISA_ENV, expected[0])
 
 
 def test_select_isa_switches_and_rejects_levels_with_one_line():
