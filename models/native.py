@@ -99,14 +99,23 @@ def cache_dir() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "hmvfas"
 
 
-def _cpu_flags() -> frozenset[str]:
-    """This CPU's feature flags from /proc/cpuinfo (empty when unreadable)."""
+def cpuinfo_field(name: str) -> str:
+    """The first value of field ``name`` ("flags", "model name", ...) in /proc/cpuinfo ("" when unreadable or
+    absent)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return frozenset()
-    line = next((ln for ln in text.splitlines() if ln.split(":", 1)[0].strip() == "flags"), "")
-    return frozenset(line.split(":", 1)[1].split()) if ":" in line else frozenset()
+        return ""
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() == name:
+            return value.strip()
+    return ""
+
+
+def _cpu_flags() -> frozenset[str]:
+    """This CPU's feature flags from /proc/cpuinfo (empty when unreadable)."""
+    return frozenset(cpuinfo_field("flags").split())
 
 
 def isa_level(machine: str | None = None, flags: frozenset[str] | None = None) -> str:

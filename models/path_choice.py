@@ -332,23 +332,11 @@ def measure(
 # ------------------------------------------------------------------------------------------------- caching
 
 
-def _cpuinfo_field(name: str) -> str:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return ""
-    for line in text.splitlines():
-        key, sep, value = line.partition(":")
-        if sep and key.strip() == name:
-            return value.strip()
-    return ""
-
-
 def cpu_identity() -> tuple[str, str]:
     """(CPU model name, 16 hex digits of the sorted feature flags) of this machine (/proc/cpuinfo, else
     ``platform.processor()`` and no flags)."""
-    model = _cpuinfo_field("model name") or platform.processor() or platform.machine()
-    flags = " ".join(sorted(_cpuinfo_field("flags").split()))
+    model = native.cpuinfo_field("model name") or platform.processor() or platform.machine()
+    flags = " ".join(sorted(native.cpuinfo_field("flags").split()))
     return model, hashlib.sha256(flags.encode()).hexdigest()[:16]
 
 
