@@ -8,13 +8,13 @@ deprecated API. The eager ``RefinedAttentionMesh`` stays the reference and the f
 ``native_kernels = false``); both give the same landmarks up to float summation order
 (tests/test_attention_native.py).
 
-The program is a list of tensors and a list of ints that the C++ side reads in order (version 2; the ints start
+The program is a list of tensors and a list of ints that the C++ side reads in order (version 3; the ints start
 with the version and the ``fused`` flag):
 
 - stem: weight, bias, slope | pad before, pad after, stride;
 - backbone: | block count, index of the block whose output the crops sample, that map's side; then each block;
 - mesh head: | block count, blocks; reduce weight, bias, slope, weight as (K, O) | per-sample rows; the narrow
-  block; mesh and face-flag convolutions (weight (O, P*C) in H, W, C order, bias);
+  block; mesh and face-flag convolutions (weight (O, P*C) in H, W, C order, bias, the weight as (P*C, O));
 - crops: subsets (R, K), rotation landmarks left (R,), right (R,) | crop side;
 - trunks: | count, stream blocks (S = R); branch channels (index_select of the trunks' columns); | S, count,
   stream blocks; heads: reduce weights (S, W, 32), bias, slope; | count, the narrow stream block; final weights
@@ -38,7 +38,7 @@ from models import attention_mesh as am
 from models.layers import BlazeBlock, FullFrameConv, native_positions, native_slope
 from models.streams import StreamBlocks
 
-PROGRAM_VERSION = 2
+PROGRAM_VERSION = 3
 # the five sub-network streams (lips, right contour, right iris, left contour, left iris): their crops, point
 # counts and their order in the refinement's x, y table (mesh, lips, right eye, left eye, right iris, left iris)
 STREAM_REGIONS = (0, 1, 1, 2, 2)
@@ -74,7 +74,8 @@ class _Packer:
 
     def full_frame(self, conv: FullFrameConv) -> None:
         assert conv.bias is not None
-        self.t(conv.weight.permute(0, 2, 3, 1).reshape(conv.out_channels, -1), conv.bias)
+        weight = conv.weight.permute(0, 2, 3, 1).reshape(conv.out_channels, -1)
+        self.t(weight, conv.bias, weight.t())
 
     def stream_blocks(self, streams: StreamBlocks) -> None:
         self.i(len(streams.specs))

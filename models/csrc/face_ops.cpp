@@ -491,12 +491,23 @@ void stream_accumulate(at::Tensor& out, const at::Tensor& x, const at::Tensor& w
 }
 
 // A k x k VALID convolution over a whole k x k map, one product per sample: (N*P, C) rows -> (N, O); tensors:
-// the (O, P*C) weight in H, W, C order and the bias. Each sample is its own (1, P*C) x (P*C, O) call, the call
-// of a batch of one (a batched product over expanded weights is not: its sums depend on N).
+// the (O, P*C) weight in H, W, C order, the bias and the weight as (P*C, O). Fused: each sample's row alone
+// through ``linear_rows`` (inputs in ascending order; the (P*C, O) weight read in rows, which streams from
+// memory several times faster than BLAS's transposed product of the (O, P*C) one). Else each sample is its own
+// (1, P*C) x (P*C, O) call, the call of a batch of one (a batched product over expanded weights is not: its sums
+// depend on N).
 at::Tensor run_full_frame(Program& p, const at::Tensor& rows, int64_t n) {
   const at::Tensor& weight = p.t();
   const at::Tensor& bias = p.t();
+  const at::Tensor& weight_rows = p.t();
   const at::Tensor flat = rows.reshape({n, -1});
+  if (p.fused && flat.is_contiguous() && weight_rows.size(0) == flat.size(1)) {
+    at::Tensor out = at::empty({n, weight_rows.size(1)}, rows.options());
+    const std::vector<float> identity(weight_rows.size(1), 1.0f);  // PReLU slope 1: no activation
+    linear_rows(flat.data_ptr<float>(), flat.size(1), n, weight_rows, bias.data_ptr<float>(), identity.data(),
+                out.data_ptr<float>(), out.size(1));
+    return out;
+  }
   const at::Tensor wt = weight.t();
   if (n == 1) return at::mm(flat, wt).add_(bias);
   at::Tensor out = at::empty({n, weight.size(0)}, rows.options());
@@ -504,11 +515,31 @@ at::Tensor run_full_frame(Program& p, const at::Tensor& rows, int64_t n) {
   return out.add_(bias);
 }
 
+// The first column of each stream's ``cin`` input columns when ``select`` (the columns of the streams' input,
+// S*cin indices) takes each stream's columns as one contiguous run of ``rows``; empty otherwise.
+std::vector<int64_t> stream_columns(const at::Tensor& select, int64_t streams, int64_t cin, int64_t width) {
+  if (select.scalar_type() != at::kLong || select.dim() != 1 || select.numel() != streams * cin) return {};
+  const at::Tensor idx = select.contiguous();
+  const int64_t* c = idx.data_ptr<int64_t>();
+  std::vector<int64_t> first(streams);
+  for (int64_t s = 0; s < streams; ++s) {
+    first[s] = c[s * cin];
+    if (first[s] < 0 || first[s] + cin > width) return {};
+    for (int64_t k = 1; k < cin; ++k) {
+      if (c[s * cin + k] != first[s] + k) return {};
+    }
+  }
+  return first;
+}
+
 // S fused streams of one BlazeBlock each on (M, S*cin) rows: tensors (9, S*cin) taps, (S*cin) dw bias,
 // (S, cin, cout) pw weights, (S*cout) pw bias and slopes; ints size, stride. The products run per stream on
 // strided column blocks (no stacking copies); the skip (max-pool on stride 2) is added into the first cin
-// channels of each stream. ``rows`` is consumed (a stride-1 block with cin == cout adds into it).
-at::Tensor run_stream_block(Program& p, const at::Tensor& rows, int64_t streams) {
+// channels of each stream. ``rows`` is consumed (a stride-1 block with cin == cout adds into it). ``select``
+// (when given): the streams' input is ``rows.index_select(1, *select)``; the fused kernels read those columns in
+// place when each stream's are one contiguous run.
+at::Tensor run_stream_block(Program& p, const at::Tensor& rows_in, int64_t streams,
+                            const at::Tensor* select = nullptr) {
   const at::Tensor& taps = p.t();
   const at::Tensor& dw_bias = p.t();
   const at::Tensor& pw = p.t();
@@ -520,22 +551,31 @@ at::Tensor run_stream_block(Program& p, const at::Tensor& rows, int64_t streams)
   const int64_t cout = pw.size(2);
   const int64_t out_size = size / stride;
   const int64_t key = p.fused ? fused_key(cin, cout) : 0;
+  std::vector<int64_t> first;
   if (key != 0 && size % stride == 0) {
+    if (select != nullptr) {
+      first = stream_columns(*select, streams, cin, rows_in.size(1));
+    } else {
+      for (int64_t s = 0; s < streams; ++s) first.push_back(s * cin);
+    }
+  }
+  if (!first.empty()) {
     // each stream through the fused block kernel on its column block (weights already (cin, cout) per stream)
-    const int64_t n = rows.size(0) / (size * size);
-    at::Tensor out = at::empty({n * out_size * out_size, streams * cout}, rows.options());
-    const at::Tensor x = rows.contiguous();
+    const int64_t n = rows_in.size(0) / (size * size);
+    at::Tensor out = at::empty({n * out_size * out_size, streams * cout}, rows_in.options());
+    const at::Tensor x = rows_in.contiguous();
     const at::Tensor w = pw.contiguous();
     for (int64_t s = 0; s < streams; ++s) {
-      const hmvfas::FusedArgs args{x.data_ptr<float>() + s * cin, out.data_ptr<float>() + s * cout, size, stride,
+      const hmvfas::FusedArgs args{x.data_ptr<float>() + first[s], out.data_ptr<float>() + s * cout, size, stride,
                                    stride == 2 ? 0 : 1, taps.data_ptr<float>() + s * cin,
                                    dw_bias.data_ptr<float>() + s * cin, w.data_ptr<float>() + s * cin * cout,
                                    pw_bias.data_ptr<float>() + s * cout, slope.data_ptr<float>() + s * cout,
-                                   streams * cin, streams * cout, streams * cin};
+                                   x.size(1), streams * cout, streams * cin};
       fused_rows(key, args, n);
     }
     return out;
   }
+  const at::Tensor rows = select != nullptr ? rows_in.index_select(1, *select) : rows_in;
   const at::Tensor h = depthwise3x3(rows, taps, dw_bias, size, stride, stride == 2 ? 0 : 1, out_size);
   at::Tensor skip = stride == 2 ? max_pool_rows(rows, size) : rows;
   at::Tensor out;
@@ -553,10 +593,11 @@ at::Tensor run_stream_block(Program& p, const at::Tensor& rows, int64_t streams)
   return out;
 }
 
-// ``count`` stream blocks.
-at::Tensor run_stream_blocks(Program& p, at::Tensor rows, int64_t streams) {
+// ``count`` stream blocks; ``select``: the first one's input columns (``run_stream_block``).
+at::Tensor run_stream_blocks(Program& p, at::Tensor rows, int64_t streams, const at::Tensor* select = nullptr) {
   const int64_t count = p.i();
-  for (int64_t k = 0; k < count; ++k) rows = run_stream_block(p, rows, streams);
+  if (count == 0 && select != nullptr) return rows.index_select(1, *select);
+  for (int64_t k = 0; k < count; ++k) rows = run_stream_block(p, rows, streams, k == 0 ? select : nullptr);
   return rows;
 }
 
@@ -669,7 +710,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   TORCH_CHECK(scalars.size() == 3, "hmvfas::attention_mesh: expected 3 scalars");
   const std::vector<at::Tensor> tensors = params.vec();
   Program p{tensors, ints};
-  TORCH_CHECK(p.i() == 2, "hmvfas::attention_mesh: unknown program version");
+  TORCH_CHECK(p.i() == 3, "hmvfas::attention_mesh: unknown program version");
   p.fused = p.i() != 0;
   const int64_t n = input.size(0);
   const float to_feature = static_cast<float>(scalars[0]);
@@ -724,7 +765,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   rows = run_stream_blocks(p, rows, regions);
   const at::Tensor& branch_channels = p.t();
   const int64_t streams = p.i();
-  rows = run_stream_blocks(p, rows.index_select(1, branch_channels), streams);
+  rows = run_stream_blocks(p, rows, streams, &branch_channels);
   const at::Tensor& red_w = p.t();  // (S, width, 32)
   const at::Tensor& red_b = p.t();
   const at::Tensor& red_slope = p.t();
@@ -753,9 +794,18 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const at::Tensor flat = narrowed.view({n, positions, streams, reduced_width})
                               .permute({2, 0, 1, 3})
                               .reshape({streams, n, positions * reduced_width});
-  // (S, N, widest): one row per sample and stream, each sample through the call of a batch of one
+  // (S, N, widest): one row per sample and stream, each sample through the call of a batch of one (fused: each
+  // row alone through ``linear_rows``)
   at::Tensor heads;
-  if (n == 1) {
+  if (p.fused && fin_w.is_contiguous() && fin_b.is_contiguous()) {
+    heads = at::empty({streams, n, fin_w.size(2)}, flat.options());
+    const std::vector<float> identity(fin_w.size(2), 1.0f);  // PReLU slope 1: no activation
+    for (int64_t s = 0; s < streams; ++s) {
+      const at::Tensor xs = flat.select(0, s);
+      linear_rows(xs.data_ptr<float>(), xs.size(1), n, fin_w.select(0, s), fin_b.data_ptr<float>() + s * fin_w.size(2),
+                  identity.data(), heads.data_ptr<float>() + s * n * fin_w.size(2), fin_w.size(2));
+    }
+  } else if (n == 1) {
     heads = at::baddbmm(fin_b, flat, fin_w);
   } else {
     heads = at::empty({streams, n, fin_w.size(2)}, flat.options());

@@ -332,8 +332,41 @@ inline void linear_columns(const hmvfas::LinearArgs& a, int64_t begin, int64_t e
   for (; r < end; ++r) linear_block<OB, 1>(a, r, o0);
 }
 
+// One row, OB output vectors at o0: OB independent accumulator chains, the weight read in runs of OB vectors per
+// input and prefetched a few inputs ahead (a full-frame head's weight, ~1.6 MB, streams from L3 or memory).
+template <int OB>
+inline void linear_strip(const hmvfas::LinearArgs& a, int64_t r, int64_t o0) {
+  constexpr int64_t kAhead = 8;  // inputs
+  vf acc[OB];
+  for (int q = 0; q < OB; ++q) acc[q] = ld(a.bias + o0 + W * q);
+  const float* x = a.x + r * a.ldx;
+  for (int64_t k = 0; k < a.k; ++k) {
+    const float* pf = a.wt + (k + kAhead) * a.o + o0;
+    for (int l = 0; l < OB * W; l += 16) __builtin_prefetch(pf + l);
+    const float v = x[k];
+    const float* w = a.wt + k * a.o + o0;
+    for (int q = 0; q < OB; ++q) acc[q] += v * ld(w + W * q);
+  }
+  float* yo = a.y + r * a.ldy + o0;
+  for (int q = 0; q < OB; ++q) st(yo + W * q, prelu(acc[q], ld(a.slope + o0 + W * q)));
+}
+
 void linear_rows(const hmvfas::LinearArgs& a, int64_t begin, int64_t end) {
   int64_t o0 = 0;
+  if (end - begin < cmin(HV_PW_GMAX, HV_PW_ACC / 4)) {
+    // fewer rows than a register block (a sample's full-frame heads): each row alone in wide column strips, the
+    // same order per output (bias, then the inputs ascending) as the blocks below
+    constexpr int OB = HV_PW_ACC;
+    for (; o0 + OB * W <= a.o; o0 += OB * W) {
+      for (int64_t r = begin; r < end; ++r) linear_strip<OB>(a, r, o0);
+    }
+    for (; o0 + 4 * W <= a.o; o0 += 4 * W) {
+      for (int64_t r = begin; r < end; ++r) linear_strip<4>(a, r, o0);
+    }
+    for (; o0 + W <= a.o; o0 += W) {
+      for (int64_t r = begin; r < end; ++r) linear_strip<1>(a, r, o0);
+    }
+  }
   for (; o0 + 4 * W <= a.o; o0 += 4 * W) linear_columns<4>(a, begin, end, o0);
   for (; o0 + W <= a.o; o0 += W) linear_columns<1>(a, begin, end, o0);
   for (; o0 < a.o; ++o0) {  // scalar tail, the same order
