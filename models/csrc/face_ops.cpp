@@ -305,7 +305,7 @@ bool fused_rows(int64_t key, const hmvfas::FusedArgs& args, int64_t n) {
   const hmvfas::Kernels& k = K();
   const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * cout));
   at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
-    std::vector<float> scratch(out_size * cin + 16);
+    std::vector<float> scratch(std::max<int64_t>(out_size, 64) * cin + 16);  // a row group's depthwise sums
     k.fused_rows(cin, cout, args, begin, end, scratch.data());
   });
   return true;

@@ -66,7 +66,7 @@ struct Kernels {
   void (*depthwise_rows)(const DepthwiseArgs&, int64_t begin, int64_t end);
   // x = PReLU(x + bias) in place on rows [begin, end) of (M, c)
   void (*bias_act_rows)(float* x, const float* bias, const float* slope, int64_t c, int64_t begin, int64_t end);
-  // false when (cin, cout) has no fused form; ``scratch``: out_size * cin floats
+  // false when (cin, cout) has no fused form; ``scratch``: max(out_size, 64) * cin floats
   bool (*fused_rows)(int64_t cin, int64_t cout, const FusedArgs&, int64_t begin, int64_t end, float* scratch);
   void (*stem_rows)(const StemArgs&, int64_t begin, int64_t end);
   void (*linear_rows)(const LinearArgs&, int64_t begin, int64_t end);

@@ -131,21 +131,28 @@ inline void multiply_add(vf (&acc)[G][OB], const float* w, const float* x, int64
   }
 }
 
+// Positions oj .. oj + G - 1 counted from the start of output row oi (they may run on into the next rows of a
+// row group: the rows of a sample are contiguous in ``yrow`` and ``drow``).
 template <int CIN, int COUT, int OB, int G>
 inline void pointwise_block(const hmvfas::FusedArgs& a, float* yrow, const float* drow, const float* xb, int64_t oi,
                             int64_t oj, int ob) {
   constexpr int QI = CIN / W;
   const int64_t size = a.size, ldx = a.ldx;
+  const int64_t out_size = size / a.stride;
   vf acc[G][OB];
   for (int g = 0; g < G; ++g) {
+    // the skip's input position: (oi, oj + g) on stride 1 (out_size == size), its 2x2 window on stride 2
+    const int64_t flat = oi * out_size + oj + g;
+    const float* sp = a.stride == 1 ? xb + flat * ldx
+                                    : xb + (2 * (flat / out_size) * size + 2 * (flat % out_size)) * ldx;
     for (int q = 0; q < OB; ++q) {
       const int qa = ob + q;
       acc[g][q] = ld(a.pw_bias + W * qa);
       if (qa >= QI) continue;  // the skip is zero-padded in channels
       if (a.stride == 1) {
-        acc[g][q] += ld(xb + (oi * size + oj + g) * ldx + W * qa);
+        acc[g][q] += ld(sp + W * qa);
       } else {
-        const float* p = xb + (2 * oi * size + 2 * (oj + g)) * ldx + W * qa;
+        const float* p = sp + W * qa;
         const float* r = p + size * ldx;
         acc[g][q] += vmax(vmax(ld(p), ld(p + ldx)), vmax(ld(r), ld(r + ldx)));
       }
@@ -208,6 +215,25 @@ inline void depthwise_row(const hmvfas::FusedArgs& a, const float* xb, int64_t i
   }
 }
 
+// The last ``count`` (< G) positions of a row group as one block of that many.
+template <int CIN, int COUT, int OB, int G>
+inline void pointwise_tail(const hmvfas::FusedArgs& a, float* yrow, const float* drow, const float* xb, int64_t oi,
+                           int64_t oj, int ob, int64_t count) {
+  if constexpr (G > 1) {
+    if (count == G - 1) {
+      pointwise_block<CIN, COUT, OB, G - 1>(a, yrow, drow, xb, oi, oj, ob);
+    } else {
+      pointwise_tail<CIN, COUT, OB, G - 1>(a, yrow, drow, xb, oi, oj, ob, count);
+    }
+  }
+}
+
+// Rows in groups of up to kGroupPositions output positions of one sample and kGroupFloats depthwise sums (a
+// small map's rows together: the 1x1 weight is read once per group and register blocks run on across rows;
+// ``drow`` holds the group's depthwise sums, L1-resident: at most max(out_size, kGroupPositions) * CIN floats).
+constexpr int64_t kGroupPositions = 64;
+constexpr int64_t kGroupFloats = 4096;
+
 template <int CIN, int COUT>
 void fused_block_rows(const hmvfas::FusedArgs& a, int64_t begin, int64_t end, float* drow) {
   static_assert(CIN % W == 0 && COUT % W == 0 && COUT >= CIN, "channel counts must be multiples of the vector");
@@ -216,17 +242,24 @@ void fused_block_rows(const hmvfas::FusedArgs& a, int64_t begin, int64_t end, fl
   constexpr int G = cmin(HV_PW_GMAX, HV_PW_ACC / OB);
   static_assert(QO % OB == 0, "output blocks must divide the outputs");
   const int64_t out_size = a.size / a.stride;
-  for (int64_t task = begin; task < end; ++task) {
+  const int64_t group = imax(1, cmin(kGroupPositions, kGroupFloats / CIN) / out_size);
+  for (int64_t task = begin; task < end;) {
     const int64_t bi = task / out_size;
     const int64_t oi = task % out_size;
+    int64_t rows = group < out_size - oi ? group : out_size - oi;  // rows of this sample
+    if (rows > end - task) rows = end - task;
     const float* xb = a.x + bi * a.size * a.size * a.ldx;
     float* yrow = a.y + (bi * out_size + oi) * out_size * a.ldy;
-    depthwise_row<CIN>(a, xb, oi * a.stride - a.pad_before, out_size, drow);
+    for (int64_t r = 0; r < rows; ++r) {
+      depthwise_row<CIN>(a, xb, (oi + r) * a.stride - a.pad_before, out_size, drow + r * out_size * CIN);
+    }
+    const int64_t positions = rows * out_size;
     for (int ob = 0; ob < QO; ob += OB) {
       int64_t oj = 0;
-      for (; oj + G <= out_size; oj += G) pointwise_block<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob);
-      for (; oj < out_size; ++oj) pointwise_block<CIN, COUT, OB, 1>(a, yrow, drow, xb, oi, oj, ob);
+      for (; oj + G <= positions; oj += G) pointwise_block<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob);
+      if (oj < positions) pointwise_tail<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob, positions - oj);
     }
+    task += rows;
   }
 }
 
@@ -247,7 +280,7 @@ bool fused_rows(int64_t cin, int64_t cout, const hmvfas::FusedArgs& a, int64_t b
 
 void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
   constexpr int NQ = 16 / W;
-  constexpr int G = NQ <= 2 ? 4 : 2;
+  constexpr int G = 8 / NQ;  // 8 accumulator vectors: two FMA pipes x four cycles of latency
   const int64_t size = a.size, out_size = a.out_size, stride = a.stride, pad_before = a.pad_before;
   // bias and slopes read where used (L1): kept in registers across the loop they would crowd out accumulators
   const float* b = a.bias;

@@ -5,7 +5,7 @@
 #define HV_WIDTH 16
 #define HV_DW_CHUNK 8
 #define HV_PW_ACC 16
-#define HV_PW_GMAX 4
+#define HV_PW_GMAX 8
 #define HV_LEVEL "x86-64-v4"
 #define HV_TABLE kernels_x86_64_v4
 #pragma GCC target("arch=x86-64-v4")
