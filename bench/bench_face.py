@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from control.infra.atomic import atomic_write
 
@@ -115,7 +115,7 @@ def _timed(fn: Callable[[], object], repeats: int) -> list[float]:
 
 RUNTIMES = {
     "auto": "torch, each network's path chosen by measurement (the default; models/path_choice.py)",
-    "native": "the attention mesh as one native operator, the detector's blocks native (native_kernels = native)",
+    "native": "the attention mesh and the detector each as one native operator (native_kernels = native)",
     "blocks": "the eager modules with native blocks (native_kernels = blocks)",
     "torch": "torch operators only (native_kernels = torch)",
     "litert": "same pipeline, nets on LiteRT/XNNPACK",
@@ -134,9 +134,11 @@ VARIANTS: tuple[tuple[str, str, str], ...] = (
 
 def path_variants(levels: Sequence[str]) -> list[tuple[str, str, str]]:
     """The default face stage (attention mesh, tracking) on every forced path: native and blocks at each level
-    (best first), then torch's operators."""
+    (best first), then torch's operators; and the per_frame mode (the detector on every frame) on the native
+    path at each level (the mesh and the detector each one native operator)."""
     forced = [f"{path}@{level}" for level in levels for path in ("native", "blocks")] + ["torch"]
-    return [(runtime, "attention", "tracking") for runtime in forced]
+    tracking = [(runtime, "attention", "tracking") for runtime in forced]
+    return tracking + [(f"native@{level}", "attention", "per_frame") for level in levels]
 
 
 def _runtime_env(runtime: str, env: dict[str, str]) -> dict[str, str]:
@@ -432,6 +434,11 @@ def _nets_worker(cores: int, threads: int, compile_too: bool) -> dict[str, Any]:
         native.enable(fast)
         x = torch.rand(8, 3, s, s).contiguous(memory_format=torch.channels_last)
         variants: dict[str, Callable[[Any], Any]] = {"eager + native (default)": fast, "eager, torch operators": plain}
+        if key == "blazeface_short":
+            from models.blazeface import BlazeFace
+            from models.blazeface_native import NativeBlazeFace
+
+            variants["one native operator"] = NativeBlazeFace(cast(BlazeFace, fast)).run
         setup: dict[str, float] = {}
         with torch.inference_mode():
             t = time.perf_counter()

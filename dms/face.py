@@ -265,7 +265,7 @@ class FaceStage:
             nets.append(
                 NetworkPaths(
                     "blazeface_short",
-                    b.paths(),
+                    b.paths("blazeface_short"),
                     lambda p: b.use_path("blazeface_short", p),
                     b.detector,
                     (1, 128, 128, 3),
@@ -274,7 +274,9 @@ class FaceStage:
             )
             if self.config.landmark_model == "facemesh":
                 nets.append(
-                    NetworkPaths("facemesh", b.paths(), lambda p: b.use_path("facemesh", p), b.mesh, (1, 192, 192, 3))
+                    NetworkPaths(
+                        "facemesh", b.paths("facemesh"), lambda p: b.use_path("facemesh", p), b.mesh, (1, 192, 192, 3)
+                    )
                 )
         pipe = self.pipeline
         if isinstance(pipe, AttentionPipeline) and isinstance(pipe.attention, TorchAttentionBackend):

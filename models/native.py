@@ -49,8 +49,12 @@ from models.layers import SameConv2d
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 SOURCE = CSRC / "face_ops.cpp"  # the operators (ATen, threading); the registration and each level's kernels beside it
-SOURCES = (SOURCE, *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")))
-HEADERS = tuple(CSRC / name for name in ("ops.h", "kernels.h", "kernels_impl.h"))
+SOURCES = (
+    SOURCE,
+    *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")),
+    *(CSRC / name for name in ("blazeface.cpp", "detector_v4.cpp", "detector_v3.cpp", "detector_base.cpp")),
+)
+HEADERS = tuple(CSRC / name for name in ("ops.h", "kernels.h", "kernels_impl.h", "detector.h", "detector_impl.h"))
 OP_NAMESPACE = "hmvfas"
 OP_NAMES: tuple[str, ...] = (
     "depthwise3x3",
@@ -58,6 +62,7 @@ OP_NAMES: tuple[str, ...] = (
     "blaze_block",
     "iris_block",
     "attention_mesh",
+    "blazeface",
     "runnable_isas",
     "select_isa",
 )

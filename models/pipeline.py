@@ -11,7 +11,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Protocol, cast, runtime_checkable
 
 import numpy as np
 import torch
@@ -20,10 +20,12 @@ from torch import nn
 from models import detection as det
 from models import roi as roi_mod
 from models.backend import enable_native, open_net
-from models.batch import run_net
+from models.batch import nhwc_input, run_net
+from models.blazeface import BlazeFace
+from models.blazeface_native import NativeBlazeFace
 from models.detection import Detection
 from models.loading import WEIGHTS_DIR, load_model
-from models.path_choice import BLOCKS, TORCH, set_native_layers
+from models.path_choice import BLOCKS, NATIVE, TORCH, set_native_layers
 from models.roi import Roi
 
 log = logging.getLogger("hmvfas.models")
@@ -59,7 +61,9 @@ class TorchBackend:
 
     ``native`` (default True): on the CPU every BlazeBlock runs as one fused native operator and the stems'
     bias + activation as another (models/native.py), built on first use; without a compiler the modules stay
-    on torch's operators (one line on stderr says so). ``native_status`` tells which.
+    on torch's operators (one line on stderr says so). ``native_status`` tells which. With them the detector
+    also has the ``native`` path (models/path_choice.py): the whole of BlazeFace as one native call
+    (``NativeBlazeFace``, models/blazeface_native.py), which it starts on.
 
     FaceMesh is loaded on first use (``facemesh``): the face stage with the attention mesh never runs it."""
 
@@ -73,6 +77,9 @@ class TorchBackend:
         self.weights_dir = weights_dir
         self.native = native
         self._facemesh: nn.Module | None = None
+        self._native_detector: NativeBlazeFace | None = None
+        self.detector_path = TORCH
+        self.use_path("blazeface_short", self.paths("blazeface_short")[0])
 
     @property
     def facemesh(self) -> nn.Module:
@@ -82,20 +89,26 @@ class TorchBackend:
             enable_native(self.native, self._facemesh)
         return self._facemesh
 
-    def paths(self) -> tuple[str, ...]:
-        """The paths of both networks (models/path_choice.py), most native first: ``blocks`` (native blocks)
-        when the native kernels loaded on the CPU, and ``torch``."""
-        return (BLOCKS, TORCH) if self.native_status.available and self.device.type == "cpu" else (TORCH,)
+    def paths(self, network: str = "facemesh") -> tuple[str, ...]:
+        """The paths of ``network`` (models/path_choice.py), most native first: when the native kernels loaded
+        on the CPU, ``native`` (the detector only: one native call) and ``blocks`` (native blocks); ``torch``."""
+        if not (self.native_status.available and self.device.type == "cpu"):
+            return (TORCH,)
+        return (NATIVE, BLOCKS, TORCH) if network == "blazeface_short" else (BLOCKS, TORCH)
 
     def use_path(self, network: str, path: str) -> None:
         """Run ``network`` ("blazeface_short" or "facemesh") on ``path`` (one of ``paths()``) from now on."""
-        if path not in self.paths():
-            raise ValueError(f"{network}: path {path!r} not available here (only {', '.join(self.paths())})")
         models = {"blazeface_short": lambda: self.blazeface, "facemesh": lambda: self.facemesh}
         if network not in models:
             raise ValueError(f"unknown network {network!r}; this backend runs {', '.join(models)}")
+        if path not in self.paths(network):
+            raise ValueError(f"{network}: path {path!r} not available here (only {', '.join(self.paths(network))})")
         if self.native_status.available:
-            set_native_layers(models[network](), path == BLOCKS)
+            set_native_layers(models[network](), path != TORCH)
+        if network == "blazeface_short":
+            if path == NATIVE and self._native_detector is None:
+                self._native_detector = NativeBlazeFace(cast(BlazeFace, self.blazeface))
+            self.detector_path = path
 
     def detector(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         reg, logits = self.detector_batch(x)
@@ -106,6 +119,12 @@ class TorchBackend:
         return lm[0], float(logits[0])
 
     def detector_batch(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.detector_path == NATIVE and self._native_detector is not None:
+            if x.ndim != 4 or x.shape[0] == 0:
+                raise ValueError(f"expected a non-empty (N, H, W, C) batch, got shape {x.shape}")
+            with torch.inference_mode():  # CPU: no device move, no nn.Module call machinery
+                r, lg = self._native_detector.run(nhwc_input(x, self.device))
+                return r.numpy(), lg.numpy()[:, :, 0]
         reg, logit = run_net(self.blazeface, x, self.device)
         return reg, logit[:, :, 0]
 

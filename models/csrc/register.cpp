@@ -21,6 +21,9 @@ TORCH_LIBRARY(hmvfas, m) {
   // the whole attention mesh from a packed program (models/attention_native.py): (N, 3, 192, 192) RGB in [0, 1]
   // -> refined landmarks (N, 478, 3) in crop px and the face-presence logits (N,)
   m.def("attention_mesh(Tensor input, Tensor[] params, int[] ints, float[] scalars) -> (Tensor, Tensor)");
+  // the BlazeFace short-range detector from a packed program (models/blazeface_native.py): (N, 3, 128, 128) RGB
+  // in [-1, 1] -> regressors (N, 896, 16) and logits (N, 896, 1), as models/blazeface.py
+  m.def("blazeface(Tensor input, Tensor[] params, int[] ints) -> (Tensor, Tensor)");
   // the ISA levels of the kernels (kernels.h): the ones this CPU runs, best first, comma-separated; switch to
   // one ("" keeps the current), returns the level in use
   m.def("runnable_isas() -> str", &hmvfas::op_runnable_isas);
@@ -34,4 +37,5 @@ TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {
   m.impl("iris_block", &hmvfas::op_iris_block);
   m.impl("attention_mesh", &hmvfas::op_attention_mesh);
   m.impl("fused_blaze_block", &hmvfas::op_fused_blaze_block);
+  m.impl("blazeface", &hmvfas::op_blazeface);
 }
