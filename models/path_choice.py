@@ -2,7 +2,8 @@
 
 A face network can run on up to three paths (``PATHS``):
 
-- ``native``: the whole network as one native operator (the attention mesh, models/attention_native.py);
+- ``native``: the whole network as one native operator (the attention mesh, models/attention_native.py; the
+  BlazeFace detector, models/blazeface_native.py);
 - ``blocks``: the eager torch module with its blocks and bias + activation steps on the native kernels
   (models/native.py);
 - ``torch``: the eager torch module on torch's own operators (oneDNN; also the path on CUDA and without a
