@@ -10,8 +10,8 @@ the padded weights, biases and taps are zero, so the padded channels stay zero a
 ``BlazeFace`` stays the reference and the fallback (no compiler, CUDA, ``native_kernels = false``); both give
 the same outputs up to float summation order (tests/test_blazeface_native.py).
 
-The program (version 1; the layout is documented in blazeface.cpp) is a list of tensors and a list of ints that
-the C++ side reads in order.
+The program (version 1; the layout is documented in blazeface.cpp) is one float32 vector of weights (the arrays
+one after another, each on a 64-byte boundary) and a list of ints, both read in order by the C++ side.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from models.layers import BlazeBlock, Pointwise
 
 PROGRAM_VERSION = 1
 LANE = 8  # channel padding: hmvfas::kDetectorLane (models/csrc/detector.h)
+ALIGN = 16  # floats: every array of the weight vector starts on a 64-byte boundary (kAlign in blazeface.cpp)
 COORDS = bf.NUM_COORDS
 STEM_CHANNELS = 24
 
@@ -56,8 +57,14 @@ def _head(regressor: Pointwise, classifier: Pointwise, anchors: int) -> tuple[to
     return _pad2(weight, weight.shape[0], cout), _pad1(bias, cout)
 
 
-def pack(net: bf.BlazeFace) -> tuple[list[torch.Tensor], list[int]]:
-    """The program of ``net`` (CPU float32 weights) for ``torch.ops.hmvfas.blazeface``."""
+def flatten(arrays: list[torch.Tensor]) -> torch.Tensor:
+    """The arrays one after another in one float32 vector, each zero-padded to a multiple of ``ALIGN`` values."""
+    parts = [F.pad(a.detach().float().reshape(-1), (0, -a.numel() % ALIGN)) for a in arrays]
+    return torch.cat(parts).contiguous()
+
+
+def pack(net: bf.BlazeFace) -> tuple[torch.Tensor, list[int]]:
+    """The program of ``net`` (CPU float32 weights) for ``torch.ops.hmvfas.blazeface``: weights, ints."""
     tensors: list[torch.Tensor] = []
     ints: list[int] = [PROGRAM_VERSION, LANE, bf.INPUT_SIZE]
     stem = net.stem.conv
@@ -95,7 +102,7 @@ def pack(net: bf.BlazeFace) -> tuple[list[torch.Tensor], list[int]]:
         first += side * side * anchors
     if first != bf.NUM_ANCHORS:
         raise ValueError(f"the heads give {first} anchors, not {bf.NUM_ANCHORS}")
-    return [t.contiguous() for t in tensors], ints
+    return flatten(tensors), ints
 
 
 class NativeBlazeFace(nn.Module):
@@ -107,12 +114,12 @@ class NativeBlazeFace(nn.Module):
         super().__init__()
         if next(net.parameters()).device.type != "cpu":
             raise ValueError("the native detector runs on the CPU only")
-        self.params, self.ints = pack(net)
+        self.weights, self.ints = pack(net)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.run(x)
 
     def run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``forward`` without the nn.Module call machinery."""
-        out: tuple[torch.Tensor, torch.Tensor] = torch.ops.hmvfas.blazeface(x, self.params, self.ints)
+        out: tuple[torch.Tensor, torch.Tensor] = torch.ops.hmvfas.blazeface(x, self.weights, self.ints)
         return out

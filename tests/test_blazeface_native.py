@@ -21,7 +21,7 @@ import torch
 
 from models import blazeface as bf
 from models import native
-from models.blazeface_native import LANE, NativeBlazeFace, pack, padded
+from models.blazeface_native import ALIGN, LANE, NativeBlazeFace, pack, padded
 from models.loading import load_model
 from models.path_choice import BLOCKS, NATIVE, TORCH
 from tests.model_support import kernel_level
@@ -167,20 +167,25 @@ def test_backend_paths_switch_what_runs():
 
 
 def test_native_detector_rejects_bad_programs_and_inputs(net: bf.BlazeFace):
-    params, ints = pack(net)
+    weights, ints = pack(net)
+    assert weights.dim() == 1 and weights.numel() % ALIGN == 0
     op = torch.ops.hmvfas.blazeface
     x = _inputs(1, seed=0)
     with pytest.raises(RuntimeError, match="program version"):
-        op(x, params, [99] + ints[1:])
+        op(x, weights, [99] + ints[1:])
     with pytest.raises(RuntimeError, match="channel lane"):
-        op(x, params, [ints[0], 4] + ints[2:])
-    with pytest.raises(RuntimeError, match="too few tensors"):
-        op(x, params[:-3], ints)
+        op(x, weights, [ints[0], 4] + ints[2:])
+    with pytest.raises(RuntimeError, match="too few weights"):
+        op(x, weights[:-ALIGN], ints)
     with pytest.raises(RuntimeError, match="not consumed"):
-        op(x, params, ints + [0])
+        op(x, torch.cat((weights, torch.zeros(ALIGN))), ints)
+    with pytest.raises(RuntimeError, match="not consumed"):
+        op(x, weights, ints + [0])
+    with pytest.raises(RuntimeError, match="block 0 does not fit"):
+        op(x, weights, ints[:4] + [ints[4] + 8] + ints[5:])  # 32 input channels: not the stem's 24
     with pytest.raises(RuntimeError, match="float32 CPU"):
-        op(x.double(), params, ints)
+        op(x.double(), weights, ints)
+    with pytest.raises(RuntimeError, match="one contiguous float32 CPU vector"):
+        op(x, weights.double(), ints)
     with pytest.raises(RuntimeError, match=r"\(N, 3, 128, 128\)"):
-        op(x[:, :, :64, :64], params, ints)
-    with pytest.raises(RuntimeError, match="values"):
-        op(x, [params[0][:10]] + params[1:], ints)
+        op(x[:, :, :64, :64], weights, ints)

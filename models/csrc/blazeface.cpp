@@ -5,12 +5,14 @@
 // the eager module (~60 operators) is paid once. Same arithmetic as the eager module up to float summation order
 // (tests/test_blazeface_native.py); a sample's outputs never depend on its batch.
 //
-// Program (version 1), read in order: ints version, lane (kDetectorLane), input size, block count; tensors stem
-// weight (75, 24) in (ki, kj, c) x out order and bias (24); per block tensors depthwise taps (9, cinp), depthwise
-// bias (cinp), 1x1 weight (cinp, coutp), 1x1 bias (coutp) and ints cin, cinp, coutp, size, stride, pad before;
-// then ints head count and per head ints the block it reads, its input channels, anchors per cell, the first
-// anchor's index and tensors weight (cin, coutp), bias (coutp), whose columns are the regressors (anchors x 16)
-// then the classifier logits (anchors), zero-padded to coutp.
+// Program (version 1): one float32 tensor of weights (one argument instead of ~70: the dispatcher boxes each
+// tensor of a list) holding the arrays below one after another, each starting on a 64-byte boundary (its size
+// rounded up to kAlign floats), and a list of ints, both read in order: ints version, lane (kDetectorLane), input
+// size, block count; arrays stem weight (75, 24) in (ki, kj, c) x out order and bias (24); per block arrays
+// depthwise taps (9, cinp), depthwise bias (cinp), 1x1 weight (cinp, coutp), 1x1 bias (coutp) and ints cin,
+// cinp, coutp, size, stride, pad before; then ints head count and per head ints the block it reads, its input
+// channels, anchors per cell, the first anchor's index and arrays weight (cin, coutp), bias (coutp), whose
+// columns are the regressors (anchors x 16) then the classifier logits (anchors), zero-padded to coutp.
 
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/empty.h>
@@ -29,6 +31,7 @@
 namespace {
 
 constexpr int64_t kVersion = 1;
+constexpr int64_t kAlign = 16;  // floats
 constexpr int64_t kCoords = 16;
 
 const hmvfas::DetectorKernels& detector_table() {
@@ -41,16 +44,16 @@ const hmvfas::DetectorKernels& detector_table() {
 }
 
 struct Reader {
-  at::TensorList tensors;
+  const float* weights;
+  int64_t size;
   at::IntArrayRef ints;
-  size_t ti = 0, ii = 0;
+  int64_t wi = 0;
+  size_t ii = 0;
   const float* t(int64_t numel) {
-    TORCH_CHECK(ti < tensors.size(), "hmvfas::blazeface: program has too few tensors");
-    const at::Tensor& x = tensors[ti++];
-    TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == at::kFloat && x.is_contiguous() && x.numel() == numel,
-                "hmvfas::blazeface: program tensor ", ti - 1, " is not a contiguous float32 CPU tensor of ", numel,
-                " values");
-    return x.data_ptr<float>();
+    TORCH_CHECK(wi + numel <= size, "hmvfas::blazeface: program has too few weights");
+    const float* out = weights + wi;
+    wi += (numel + kAlign - 1) / kAlign * kAlign;
+    return out;
   }
   int64_t i() {
     TORCH_CHECK(ii < ints.size(), "hmvfas::blazeface: program has too few ints");
@@ -71,8 +74,12 @@ struct Head {
 
 int64_t padded(int64_t c) { return (c + hmvfas::kDetectorLane - 1) / hmvfas::kDetectorLane * hmvfas::kDetectorLane; }
 
-std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, at::TensorList params, at::IntArrayRef ints) {
-  Reader p{params, ints};
+std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, const at::Tensor& weights,
+                                             at::IntArrayRef ints) {
+  TORCH_CHECK(weights.device().is_cpu() && weights.scalar_type() == at::kFloat && weights.dim() == 1 &&
+                  weights.is_contiguous(),
+              "hmvfas::blazeface: weights must be one contiguous float32 CPU vector");
+  Reader p{weights.data_ptr<float>(), weights.numel(), ints};
   TORCH_CHECK(p.i() == kVersion, "hmvfas::blazeface: unknown program version");
   TORCH_CHECK(p.i() == hmvfas::kDetectorLane, "hmvfas::blazeface: program packed for another channel lane");
   const int64_t size = p.i();
@@ -130,7 +137,7 @@ std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, at::Tensor
     head_scratch = std::max(head_scratch, side * side * hd.coutp);
     heads.push_back(hd);
   }
-  TORCH_CHECK(p.ti == params.size() && p.ii == ints.size(), "hmvfas::blazeface: program not consumed");
+  TORCH_CHECK(p.wi == p.size && p.ii == ints.size(), "hmvfas::blazeface: program not consumed");
 
   const int64_t n = input.size(0);
   const at::Tensor x = input.contiguous(at::MemoryFormat::ChannelsLast);  // NHWC memory
@@ -186,8 +193,9 @@ std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, at::Tensor
 
 namespace hmvfas {
 
-std::tuple<at::Tensor, at::Tensor> op_blazeface(const at::Tensor& input, at::TensorList params, at::IntArrayRef ints) {
-  return blazeface(input, params, ints);
+std::tuple<at::Tensor, at::Tensor> op_blazeface(const at::Tensor& input, const at::Tensor& weights,
+                                                at::IntArrayRef ints) {
+  return blazeface(input, weights, ints);
 }
 
 }  // namespace hmvfas

@@ -27,7 +27,8 @@ at::Tensor op_fused_blaze_block(const at::Tensor& rows, const at::Tensor& taps, 
 std::tuple<at::Tensor, at::Tensor> op_attention_mesh(const at::Tensor& input, at::TensorList params,
                                                      at::IntArrayRef ints, c10::ArrayRef<double> scalars);
 // the BlazeFace detector from a packed program (blazeface.cpp, models/blazeface_native.py)
-std::tuple<at::Tensor, at::Tensor> op_blazeface(const at::Tensor& input, at::TensorList params, at::IntArrayRef ints);
+std::tuple<at::Tensor, at::Tensor> op_blazeface(const at::Tensor& input, const at::Tensor& weights,
+                                                at::IntArrayRef ints);
 std::string op_runnable_isas();
 std::string op_select_isa(const std::string& level);
 

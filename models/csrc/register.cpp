@@ -23,7 +23,7 @@ TORCH_LIBRARY(hmvfas, m) {
   m.def("attention_mesh(Tensor input, Tensor[] params, int[] ints, float[] scalars) -> (Tensor, Tensor)");
   // the BlazeFace short-range detector from a packed program (models/blazeface_native.py): (N, 3, 128, 128) RGB
   // in [-1, 1] -> regressors (N, 896, 16) and logits (N, 896, 1), as models/blazeface.py
-  m.def("blazeface(Tensor input, Tensor[] params, int[] ints) -> (Tensor, Tensor)");
+  m.def("blazeface(Tensor input, Tensor weights, int[] ints) -> (Tensor, Tensor)");
   // the ISA levels of the kernels (kernels.h): the ones this CPU runs, best first, comma-separated; switch to
   // one ("" keeps the current), returns the level in use
   m.def("runnable_isas() -> str", &hmvfas::op_runnable_isas);
