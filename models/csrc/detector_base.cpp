@@ -6,6 +6,7 @@
 #define DT_ACC 12
 #define DT_OBMAX 4
 #define DT_GMAX 6
+#define DT_DWP 2
 #define DT_DWCHUNK 4
 #if defined(__x86_64__)
 #define DT_LEVEL "x86-64"

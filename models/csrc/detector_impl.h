@@ -1,7 +1,8 @@
 // The detector's loops, compiled once per instruction-set level (see detector.h). The including file defines
 // DT_WIDTH (floats per vector), DT_ACC (accumulator vectors a 1x1 register block may keep live), DT_OBMAX
-// (output vectors per block at most), DT_GMAX (positions per block at most), DT_DWCHUNK (channel vectors a
-// depthwise position sums at once), DT_LEVEL and DT_TABLE, then sets its target. Internal linkage only.
+// (output vectors per block at most), DT_GMAX (positions per block at most), DT_DWP and DT_DWCHUNK (positions and
+// channel vectors a depthwise block sums at once), DT_LEVEL and DT_TABLE, then sets its target. Internal linkage
+// only.
 
 namespace {
 
@@ -80,13 +81,26 @@ inline void rows_block(const Rows& r, int64_t p0, int ob) {
   }
 }
 
-// ``count`` positions x OB output vectors from vector ``ob``: blocks of G positions, then one at a time.
+// The last ``count - p`` < H + 1 positions as one block of exactly that many (a block of one position would be
+// bound by the FMA latency of its few chains).
+template <int OB, int SKIP, bool RELU, int H>
+inline void rows_rest(const Rows& r, int64_t p, int64_t count, int ob) {
+  if constexpr (H > 0) {
+    if (count - p == H) {
+      rows_block<OB, H, SKIP, RELU>(r, p, ob);
+    } else {
+      rows_rest<OB, SKIP, RELU, H - 1>(r, p, count, ob);
+    }
+  }
+}
+
+// ``count`` positions x OB output vectors from vector ``ob``: blocks of G positions, then one of the rest.
 template <int OB, int SKIP, bool RELU>
 inline void rows_columns(const Rows& r, int64_t count, int ob) {
   constexpr int G = cmin(DT_GMAX, DT_ACC / OB);
   int64_t p = 0;
   for (; p + G <= count; p += G) rows_block<OB, G, SKIP, RELU>(r, p, ob);
-  for (; p < count; ++p) rows_block<OB, 1, SKIP, RELU>(r, p, ob);
+  rows_rest<OB, SKIP, RELU, G - 1>(r, p, count, ob);
 }
 
 // All QO output vectors of ``count`` positions: blocks of OB vectors, then the remaining QO % OB.
@@ -99,65 +113,90 @@ inline void rows_all(const Rows& r, int64_t count) {
   if constexpr (TAIL != 0) rows_columns<TAIL, SKIP, RELU>(r, count, ob);
 }
 
-// ---- 3x3 depthwise of one output row into ``drow`` (L1): DQ channel vectors at a time, one chain per kernel row
+// ---- 3x3 depthwise of one output row into ``drow`` (L1): every output = bias, then the taps 0..8 in order (those
+// in the padding skipped: they add zero), one chain each. Inside the map P positions x DQ channel vectors at a
+// time, so that each tap vector loaded serves P positions (the loop is otherwise bound by its loads).
 
-template <int DQ>
-inline void depthwise_chunk(const hmvfas::DetBlockArgs& a, int64_t cinp, const float* xb, int64_t i0, int64_t j0,
-                            int q0, float* out) {
+template <int P, int DQ>
+inline void depthwise_block(const hmvfas::DetBlockArgs& a, int64_t cinp, const float* base, int q0, float* out) {
+  const int64_t size = a.size, step = a.stride * cinp;
+  vf acc[P][DQ];
+  for (int p = 0; p < P; ++p) {
+    for (int q = 0; q < DQ; ++q) acc[p][q] = ld(a.dw_bias + W * (q0 + q));
+  }
+#pragma GCC unroll 9
+  for (int t = 0; t < 9; ++t) {
+    const float* src = base + ((t / 3) * size + t % 3) * cinp + W * q0;
+    const float* w = a.taps + t * cinp + W * q0;
+    for (int q = 0; q < DQ; ++q) {
+      const vf wq = ld(w + W * q);
+      for (int p = 0; p < P; ++p) acc[p][q] += ld(src + p * step + W * q) * wq;
+    }
+  }
+  for (int p = 0; p < P; ++p) {
+    for (int q = 0; q < DQ; ++q) st(out + p * cinp + W * (q0 + q), acc[p][q]);
+  }
+}
+
+// P positions (all taps inside the map) from ``base``, every channel vector.
+template <int CINP, int P>
+inline void depthwise_positions(const hmvfas::DetBlockArgs& a, const float* base, float* out) {
+  constexpr int QI = CINP / W;
+  constexpr int DQ = cmin(QI, DT_DWCHUNK);
+  constexpr int TAIL = QI % DQ;
+  int q0 = 0;
+  for (; q0 + DQ <= QI; q0 += DQ) depthwise_block<P, DQ>(a, CINP, base, q0, out);
+  if constexpr (TAIL != 0) depthwise_block<P, TAIL>(a, CINP, base, q0, out);
+}
+
+template <int CINP, int H>
+inline void depthwise_rest(const hmvfas::DetBlockArgs& a, const float* base, int64_t left, float* out) {
+  if constexpr (H > 0) {
+    if (left == H) {
+      depthwise_positions<CINP, H>(a, base, out);
+    } else {
+      depthwise_rest<CINP, H - 1>(a, base, left, out);
+    }
+  }
+}
+
+// One position at the border: the taps inside the map, in order.
+template <int CINP>
+inline void depthwise_border(const hmvfas::DetBlockArgs& a, const float* xb, int64_t i0, int64_t j0, float* out) {
   const int64_t size = a.size;
-  vf dv[DQ];
-  for (int q = 0; q < DQ; ++q) dv[q] = ld(a.dw_bias + W * (q0 + q));
-  if (i0 >= 0 && i0 + 2 < size && j0 >= 0 && j0 + 2 < size) {
-    const float* base = xb + (i0 * size + j0) * cinp + W * q0;
-    const float* tp = a.taps + W * q0;
-    vf r1[DQ], r2[DQ];
-    for (int q = 0; q < DQ; ++q) r1[q] = r2[q] = zero_v();
-#pragma GCC unroll 3
-    for (int kj = 0; kj < 3; ++kj) {
-      const float* s0 = base + kj * cinp;
-      const float* s1 = s0 + size * cinp;
-      const float* s2 = s1 + size * cinp;
-      for (int q = 0; q < DQ; ++q) {
-        dv[q] += ld(s0 + W * q) * ld(tp + kj * cinp + W * q);
-        r1[q] += ld(s1 + W * q) * ld(tp + (3 + kj) * cinp + W * q);
-        r2[q] += ld(s2 + W * q) * ld(tp + (6 + kj) * cinp + W * q);
-      }
+  for (int q = 0; q < CINP / W; ++q) {
+    vf acc = ld(a.dw_bias + W * q);
+    for (int t = 0; t < 9; ++t) {
+      const int64_t i = i0 + t / 3, j = j0 + t % 3;
+      if (i < 0 || i >= size || j < 0 || j >= size) continue;
+      acc += ld(xb + (i * size + j) * CINP + W * q) * ld(a.taps + t * CINP + W * q);
     }
-    for (int q = 0; q < DQ; ++q) st(out + W * (q0 + q), dv[q] + (r1[q] + r2[q]));
-    return;
+    st(out + W * q, acc);
   }
-  // at the border: the same three chains, the taps in the padding skipped (they add zero)
-  vf r[3][DQ];
-  for (int q = 0; q < DQ; ++q) {
-    r[0][q] = dv[q];
-    r[1][q] = r[2][q] = zero_v();
-  }
-  for (int ki = 0; ki < 3; ++ki) {
-    const int64_t i = i0 + ki;
-    if (i < 0 || i >= size) continue;
-    for (int kj = 0; kj < 3; ++kj) {
-      const int64_t j = j0 + kj;
-      if (j < 0 || j >= size) continue;
-      const float* src = xb + (i * size + j) * cinp + W * q0;
-      const float* w = a.taps + (3 * ki + kj) * cinp + W * q0;
-      for (int q = 0; q < DQ; ++q) r[ki][q] += ld(src + W * q) * ld(w + W * q);
-    }
-  }
-  for (int q = 0; q < DQ; ++q) st(out + W * (q0 + q), r[0][q] + (r[1][q] + r[2][q]));
 }
 
 template <int CINP>
 inline void depthwise_row(const hmvfas::DetBlockArgs& a, const float* xb, int64_t i0, int64_t out_size, float* drow) {
-  constexpr int QI = CINP / W;
-  constexpr int DQ = cmin(QI, DT_DWCHUNK);
-  constexpr int TAIL = QI % DQ;
-  for (int64_t oj = 0; oj < out_size; ++oj) {
-    const int64_t j0 = oj * a.stride - a.pad_before;
-    float* out = drow + oj * CINP;
-    int q0 = 0;
-    for (; q0 + DQ <= QI; q0 += DQ) depthwise_chunk<DQ>(a, CINP, xb, i0, j0, q0, out);
-    if constexpr (TAIL != 0) depthwise_chunk<TAIL>(a, CINP, xb, i0, j0, q0, out);
+  constexpr int P = DT_DWP;
+  const int64_t size = a.size, stride = a.stride, pad = a.pad_before;
+  int64_t first = 0, last = out_size - 1;  // the output columns whose three input columns are inside the map
+  while (first < out_size && first * stride - pad < 0) ++first;
+  while (last >= 0 && last * stride - pad + 2 >= size) --last;
+  const bool rows_inside = i0 >= 0 && i0 + 2 < size;
+  if (!rows_inside || first > last) {
+    for (int64_t oj = 0; oj < out_size; ++oj) depthwise_border<CINP>(a, xb, i0, oj * stride - pad, drow + oj * CINP);
+    return;
   }
+  for (int64_t oj = 0; oj < first; ++oj) depthwise_border<CINP>(a, xb, i0, oj * stride - pad, drow + oj * CINP);
+  const float* row = xb + i0 * size * CINP;
+  int64_t oj = first;
+  for (; oj + P - 1 <= last; oj += P) {
+    depthwise_positions<CINP, P>(a, row + (oj * stride - pad) * CINP, drow + oj * CINP);
+  }
+  if (oj <= last) {
+    depthwise_rest<CINP, P - 1>(a, row + (oj * stride - pad) * CINP, last + 1 - oj, drow + oj * CINP);
+  }
+  for (oj = last + 1; oj < out_size; ++oj) depthwise_border<CINP>(a, xb, i0, oj * stride - pad, drow + oj * CINP);
 }
 
 template <int CINP, int COUTP>
@@ -218,9 +257,48 @@ bool linear_rows(const hmvfas::DetLinearArgs& a, int64_t begin, int64_t end) {
 
 // ---- the 5x5/2 stem to 24 channels: 75 broadcast multiply-adds per position, G positions at once
 
+constexpr int kStemQ = 24 / W;
+
+// G interior positions from column oj of output row ``yrow`` (input rows ki_lo..ki_hi-1 of the window inside the
+// map, every column inside): bias, then the taps in (ki, kj, c) order.
+template <int G>
+inline void stem_block(const hmvfas::DetStemArgs& a, const float* xb, float* yrow, int64_t oj, int ki_lo, int ki_hi) {
+  vf acc[G][kStemQ];
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < kStemQ; ++q) acc[g][q] = ld(a.bias + W * q);
+  }
+  const float* base = xb + (2 * oj - a.pad_before) * 3;
+  for (int ki = ki_lo; ki < ki_hi; ++ki) {
+    const float* row = base + ki * a.size * 3;
+    for (int t = 0; t < 15; ++t) {  // (kj, c): the row's 15 inputs of the first position, in order
+      const float* wk = a.wt + (ki * 15 + t) * 24;
+      vf w[kStemQ];
+      for (int q = 0; q < kStemQ; ++q) w[q] = ld(wk + W * q);
+      for (int g = 0; g < G; ++g) {
+        const float v = row[g * 6 + t];
+        for (int q = 0; q < kStemQ; ++q) acc[g][q] += v * w[q];
+      }
+    }
+  }
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < kStemQ; ++q) st(yrow + (oj + g) * 24 + W * q, relu(acc[g][q]));
+  }
+}
+
+template <int H>
+inline void stem_rest(const hmvfas::DetStemArgs& a, const float* xb, float* yrow, int64_t oj, int64_t left, int ki_lo,
+                      int ki_hi) {
+  if constexpr (H > 0) {
+    if (left == H) {
+      stem_block<H>(a, xb, yrow, oj, ki_lo, ki_hi);
+    } else {
+      stem_rest<H - 1>(a, xb, yrow, oj, left, ki_lo, ki_hi);
+    }
+  }
+}
+
 void stem_rows(const hmvfas::DetStemArgs& a, int64_t begin, int64_t end) {
-  constexpr int NQ = 24 / W;
-  constexpr int G = cmin(8, DT_ACC / NQ);
+  constexpr int G = cmin(8, DT_ACC / kStemQ);
   const int64_t size = a.size, out_size = a.out_size, pad = a.pad_before;
   // output columns whose five input columns are all inside the map
   const int64_t j_first = (pad + 1) / 2;
@@ -229,13 +307,14 @@ void stem_rows(const hmvfas::DetStemArgs& a, int64_t begin, int64_t end) {
   for (int64_t oi = begin; oi < end; ++oi) {
     float* yrow = a.y + oi * out_size * 24;
     const int64_t i0 = 2 * oi - pad;
+    const float* xb = a.x + i0 * size * 3;  // the window's first input row (may lie above the map: never read)
     int ki_lo = 0, ki_hi = 5;
     while (i0 + ki_lo < 0) ++ki_lo;
     while (i0 + ki_hi - 1 >= size) --ki_hi;
-    auto one = [&](int64_t oj) {
+    auto one = [&](int64_t oj) {  // a border position: the taps outside the map skipped (they add zero)
       const int64_t j0 = 2 * oj - pad;
-      vf acc[NQ];
-      for (int q = 0; q < NQ; ++q) acc[q] = ld(a.bias + W * q);
+      vf acc[kStemQ];
+      for (int q = 0; q < kStemQ; ++q) acc[q] = ld(a.bias + W * q);
       for (int ki = ki_lo; ki < ki_hi; ++ki) {
         for (int kj = 0; kj < 5; ++kj) {
           const int64_t j = j0 + kj;
@@ -243,35 +322,18 @@ void stem_rows(const hmvfas::DetStemArgs& a, int64_t begin, int64_t end) {
           const float* src = a.x + ((i0 + ki) * size + j) * 3;
           const float* wk = a.wt + (ki * 5 + kj) * 3 * 24;
           for (int c = 0; c < 3; ++c) {
-            for (int q = 0; q < NQ; ++q) acc[q] += src[c] * ld(wk + c * 24 + W * q);
+            for (int q = 0; q < kStemQ; ++q) acc[q] += src[c] * ld(wk + c * 24 + W * q);
           }
         }
       }
-      for (int q = 0; q < NQ; ++q) st(yrow + oj * 24 + W * q, relu(acc[q]));
+      for (int q = 0; q < kStemQ; ++q) st(yrow + oj * 24 + W * q, relu(acc[q]));
     };
     int64_t oj = 0;
     for (; oj < j_first && oj < out_size; ++oj) one(oj);
-    for (; oj + G - 1 <= j_last; oj += G) {
-      vf acc[G][NQ];
-      for (int g = 0; g < G; ++g) {
-        for (int q = 0; q < NQ; ++q) acc[g][q] = ld(a.bias + W * q);
-      }
-      const float* base = a.x + (2 * oj - pad) * 3;
-      for (int ki = ki_lo; ki < ki_hi; ++ki) {
-        const float* row = base + (i0 + ki) * size * 3;
-        for (int t = 0; t < 15; ++t) {  // (kj, c): the row's 15 inputs of the first position, in order
-          const float* wk = a.wt + (ki * 15 + t) * 24;
-          vf w[NQ];
-          for (int q = 0; q < NQ; ++q) w[q] = ld(wk + W * q);
-          for (int g = 0; g < G; ++g) {
-            const float v = row[g * 6 + t];
-            for (int q = 0; q < NQ; ++q) acc[g][q] += v * w[q];
-          }
-        }
-      }
-      for (int g = 0; g < G; ++g) {
-        for (int q = 0; q < NQ; ++q) st(yrow + (oj + g) * 24 + W * q, relu(acc[g][q]));
-      }
+    for (; oj + G - 1 <= j_last; oj += G) stem_block<G>(a, xb, yrow, oj, ki_lo, ki_hi);
+    if (oj <= j_last) {
+      stem_rest<G - 1>(a, xb, yrow, oj, j_last + 1 - oj, ki_lo, ki_hi);
+      oj = j_last + 1;
     }
     for (; oj < out_size; ++oj) one(oj);
   }

@@ -7,7 +7,8 @@
 #define DT_ACC 12
 #define DT_OBMAX 4
 #define DT_GMAX 6
-#define DT_DWCHUNK 4
+#define DT_DWP 4
+#define DT_DWCHUNK 3
 #define DT_LEVEL "x86-64-v3"
 #define DT_TABLE detector_x86_64_v3
 #pragma GCC target("arch=x86-64-v3")

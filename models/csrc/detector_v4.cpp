@@ -8,6 +8,7 @@
 #define DT_ACC 24
 #define DT_OBMAX 6
 #define DT_GMAX 8
+#define DT_DWP 4
 #define DT_DWCHUNK 6
 #define DT_LEVEL "x86-64-v4"
 #define DT_TABLE detector_x86_64_v4
