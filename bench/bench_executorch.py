@@ -11,7 +11,7 @@ the project. The measurement runs there as one worker process (``--worker``), wh
    tracked from the landmarks after that (the eager modules on torch's operators), giving the attention mesh's
    192x192 crops and BlazeFace's 128x128 letterboxed inputs as the face stage makes them;
 2. the programs: the attention mesh with the refinement merge and BlazeFace rebuilt as plain modules from the
-   project's weights (bench/plain_nets.py), ``torch.export`` with a dynamic batch 1-16, lowered with the XNNPACK
+   project's weights (bench/plain_nets.py), ``torch.export`` with a dynamic batch 1-15, lowered with the XNNPACK
    partitioner, written as ``.pte`` files under ``.cache/executorch/`` (keyed by the weights, the rebuild's
    source and the versions; ``--rebuild`` redoes them);
 3. accuracy: every output of every real input against the eager module on torch's operators (max abs difference,
@@ -53,7 +53,9 @@ RESULTS = ROOT / "bench" / "results" / "executorch.json"
 EXECUTORCH_VERSION = "1.5.1"
 CLIP = ROOT / "sample_videos" / "bbaf2n.mpg"
 FRAME_WH = (640, 480)
-MAX_BATCH = 16  # the exported programs' dynamic batch: 1..MAX_BATCH
+# the exported programs' dynamic batch bound (torch.export Dim max): ExecuTorch's memory plan takes it as exclusive,
+# so the programs run batches of 1..MAX_BATCH - 1 (16 fails to resize the input, measured with 1.5.1)
+MAX_BATCH = 16
 
 
 def _torch_version() -> str:
@@ -149,7 +151,7 @@ def _program_key(name: str) -> str:
 
 
 def _export(name: str, plain: Any, example: Any, rebuild: bool) -> tuple[Path, float | None]:
-    """The ``.pte`` of ``plain`` (dynamic batch 1..MAX_BATCH, XNNPACK partitions): (path, seconds it took to
+    """The ``.pte`` of ``plain`` (dynamic batch 1..MAX_BATCH - 1, XNNPACK partitions): (path, seconds it took to
     build, None when it was cached)."""
     import torch
     from executorch.backends.xnnpack.partition.xnnpack_partitioner import XnnpackPartitioner
@@ -173,8 +175,7 @@ def _delegates(path: Path) -> int:
 
 
 def _chunked(execute: Callable[[list[Any]], Sequence[Any]], x: Any, size: int = 8) -> list[Any]:
-    """A program's outputs on ``x`` run in batches of ``size`` (its planned memory holds fewer than MAX_BATCH
-    samples: a 16-sample input fails to resize), concatenated."""
+    """A program's outputs on ``x`` run in batches of ``size`` (at most MAX_BATCH - 1), concatenated."""
     import torch
 
     parts = [execute([x[i : i + size].contiguous()]) for i in range(0, x.shape[0], size)]
@@ -397,13 +398,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--rebuild", action="store_true", help="re-export the .pte programs even when cached")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
+    args = parser.parse_args(list(argv) if argv is not None else [])  # `python -m bench` calls main()
     try:
         args.batches = [int(b) for b in str(args.batches).split(",") if b]
     except ValueError:
         parser.error(f"--batches must be integers, got {args.batches!r}")
-    if not args.batches or not all(1 <= b <= MAX_BATCH for b in args.batches):
-        parser.error(f"--batches must lie in 1..{MAX_BATCH}")
+    if not args.batches or not all(1 <= b < MAX_BATCH for b in args.batches):
+        parser.error(f"--batches must lie in 1..{MAX_BATCH - 1}")
     if args.frames < max(args.batches) or args.rounds < 1 or args.calls < 1:
         parser.error("--frames must cover the largest batch; --rounds and --calls at least 1")
     if args.core not in os.sched_getaffinity(0):
@@ -418,7 +419,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if python is None:
         print(f"bench executorch: skipped (no ExecuTorch {EXECUTORCH_VERSION} venv at {ET_VENV}; run with --install)")
         return 0
-    cmd = [str(python), "-m", "bench.bench_executorch", "--worker", *(argv if argv is not None else sys.argv[1:])]
+    cmd = [str(python), "-m", "bench.bench_executorch", "--worker", *(argv or [])]
     cmd = [c for c in cmd if c != "--install"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("HMVFAS_ISA", None)  # the worker switches levels itself
@@ -435,4 +436,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))
