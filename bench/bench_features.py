@@ -65,17 +65,19 @@ def main() -> int:
         t0 = time.perf_counter()
         f = compute_frame_features(res)
         t1 = time.perf_counter()
-        s = mon.update(i / 30.0, f, i)
+        g = frame_gaze(res, f, states.cfg.eye_gaze_gain)  # the gaze: counted with the driver states
+        tg = time.perf_counter()
+        s = mon.update(i / 30.0, f, i, g)
         t2 = time.perf_counter()
         est.estimate(s, f)
         t3 = time.perf_counter()
-        states.observe(s, frame_gaze(res, f, states.cfg.eye_gaze_gain), i)
+        states.observe(s, g, i)
         t4 = time.perf_counter()
         if s.calibrated:  # measure steady state, not the calibration replay
             t_feat.append(t1 - t0)
-            t_mon.append(t2 - t1)
+            t_mon.append(t2 - tg)
             t_est.append(t3 - t2)
-            t_states.append(t4 - t3)
+            t_states.append(t4 - t3 + tg - t1)
     feat, monitor, estim = _median_us(t_feat), _median_us(t_mon), _median_us(t_est)
     st, st99 = _median_us(t_states), float(np.percentile(t_states, 99)) * 1e6
     total = feat + estim

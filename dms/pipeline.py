@@ -45,11 +45,11 @@ from dms.config import DmsConfig, load_config
 from dms.errors import DmsError
 from dms.estimator import FuzzyReactionEstimator, ReactionEstimate
 from dms.features import FrameFeatures, compute_frame_features
-from dms.gaze import frame_gaze
+from dms.gaze import Gaze, frame_gaze
 from dms.records import STATUS_COLUMNS, FrameRecord
 from dms.sources import CaptureFactory, Frame, FrameSource, open_source
 from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
-from dms.state.snapshot import DriverSnapshot, HeadNeutral
+from dms.state.snapshot import DriverSnapshot
 from dms.state.temporal import DriverEvent, DriverMonitor, TemporalState
 from models.types import FrameResult
 
@@ -90,7 +90,11 @@ class MonitorLike(Protocol):
     """``dms.state.temporal.DriverMonitor``."""
 
     def update(
-        self, timestamp_s: float, features: FrameFeatures | None, frame_index: int | None = None
+        self,
+        timestamp_s: float,
+        features: FrameFeatures | None,
+        frame_index: int | None = None,
+        gaze: Gaze | None = None,
     ) -> TemporalState: ...
 
     def finish(self, timestamp_s: float | None = None) -> list[DriverEvent]: ...
@@ -149,7 +153,7 @@ def _build_estimator(cfg: DmsConfig) -> EstimatorLike:
 
 
 def _build_monitor(cfg: DmsConfig) -> MonitorLike:
-    mon: MonitorLike = DriverMonitor(cfg.temporal)
+    mon: MonitorLike = DriverMonitor(cfg.temporal, cfg.states)
     return mon
 
 
@@ -240,11 +244,10 @@ class DmsPipeline:
         t1 = time.perf_counter()
         feats = self.features_fn(face) if face.face_present else None
         t2 = time.perf_counter()
-        state = self.monitor.update(frame.timestamp_s, feats, frame.index)
+        gaze = frame_gaze(face, feats, self.config.states.eye_gaze_gain)
+        state = self.monitor.update(frame.timestamp_s, feats, frame.index, gaze)
         est = self.estimator.estimate(state, feats)
-        status, state_events = self.states.observe(
-            state, frame_gaze(face, feats, self.config.states.eye_gaze_gain), frame.index
-        )
+        status, state_events = self.states.observe(state, gaze, frame.index)
         t3 = time.perf_counter()
         done_wall = time.monotonic()
         new_events = list(state.new_events)
@@ -299,17 +302,16 @@ class DmsPipeline:
         b = mon.baselines if isinstance(mon, DriverMonitor) else None
         if not isinstance(mon, DriverMonitor) or b is None:
             return None
-        values = (b.open_level, b.mfv, b.h_f, b.yaw_deg, b.pitch_deg, mon.open_level, mon.closed_ratio)
+        values = (b.open_level, b.mfv, b.h_f, mon.open_level, mon.closed_ratio)
         if not all(math.isfinite(v) for v in values) or b.open_level <= 0.0 or mon.open_level <= 0.0:
             return None  # not a calibration another process could use
         return DriverSnapshot(
             calibration_open_level=b.open_level,
             mfv_baseline=b.mfv,
             h_f_baseline=b.h_f,
-            head=HeadNeutral(b.yaw_deg, b.pitch_deg),
             eye_open_level=mon.open_level,
             closed_ratio=mon.closed_ratio,
-            neutral=self.states.neutral,
+            neutral=mon.neutral,
             saved_at_wall_s=time.time(),
         )
 
@@ -319,9 +321,9 @@ class DmsPipeline:
 
         if not isinstance(self.monitor, DriverMonitor):
             return False
-        self.monitor.restore_calibration(snapshot.baselines, snapshot.eye_open_level, snapshot.closed_ratio)
-        if snapshot.neutral.calibrated:
-            self.states.restore_neutral(snapshot.neutral)
+        self.monitor.restore_calibration(
+            snapshot.baselines, snapshot.eye_open_level, snapshot.closed_ratio, snapshot.neutral
+        )
         return True
 
     def finish(self) -> list[DriverEvent]:

@@ -20,6 +20,7 @@ from control.suite.driver import DmsTimings, SyntheticDriver
 from control.suite.runner import evaluate, mrm_max_decel_mps2, piecewise
 from control.types import MODES
 from dms.gaze import NO_GAZE, Gaze
+from dms.state.attention import NeutralPoseLearner
 from dms.state.config import TemporalConfig
 from dms.state.driver_states import DriverStatesTracker
 from dms.state.states_config import DriverStatesConfig
@@ -39,6 +40,7 @@ def test_timings_are_the_dms_defaults() -> None:
 def tracker_trace(sc: DriveScenario) -> list[tuple[object, ...]]:
     """The dms tracker's states on the scenario's behaviour (gaze 40 deg off for 'away', head still)."""
     tracker = DriverStatesTracker(DriverStatesConfig(), TemporalConfig().long_closure_s)
+    neutral = NeutralPoseLearner(tracker.cfg, tracker.max_gap_s)  # the temporal stage's part
     closed_since: float | None = None
     out = []
     for k in range(int(round(sc.duration_s / DT)) + 1):
@@ -53,6 +55,7 @@ def tracker_trace(sc: DriveScenario) -> list[tuple[object, ...]]:
         else:
             yaw = 40.0 if look == "away" else 0.0
             gaze = Gaze(yaw, 0.0, yaw, 0.0, "iris")
+        neutral.add(t, gaze, face and not closed)
         s, _ = tracker.update(
             t,
             k,
@@ -67,6 +70,7 @@ def tracker_trace(sc: DriveScenario) -> list[tuple[object, ...]]:
             head_yaw_deg=0.0,
             head_pitch_deg=0.0,
             new_events=[],
+            neutral=neutral.neutral,
         )
         out.append(
             (

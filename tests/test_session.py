@@ -12,6 +12,7 @@ import pytest
 
 from dms.config import load_config
 from dms.features import FrameFeatures
+from dms.gaze import Gaze
 from dms.pipeline import DmsPipeline, PipelineItem
 from dms.session import SessionOptions, SourceSpec, StopFlag, run_session
 from dms.state.temporal import DriverEvent, DriverMonitor, TemporalState
@@ -43,9 +44,13 @@ class _MonitorWithOpenEvent:
         self.finished = 0
 
     def update(
-        self, timestamp_s: float, features: FrameFeatures | None, frame_index: int | None = None
+        self,
+        timestamp_s: float,
+        features: FrameFeatures | None,
+        frame_index: int | None = None,
+        gaze: Gaze | None = None,
     ) -> TemporalState:
-        return self.inner.update(timestamp_s, features, frame_index)
+        return self.inner.update(timestamp_s, features, frame_index, gaze)
 
     def finish(self, timestamp_s: float | None = None) -> list[DriverEvent]:
         self.finished += 1

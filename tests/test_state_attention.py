@@ -6,7 +6,7 @@ import math
 from collections import deque
 
 from dms.gaze import NO_GAZE, Gaze
-from dms.state.attention import GlanceTracker, RoadZone, RoadZoneLearner, default_zone, off_road, time_in_window_s
+from dms.state.attention import GlanceTracker, NeutralPoseLearner, RoadZone, default_zone, off_road, time_in_window_s
 from dms.state.states_config import DriverStatesConfig
 
 CFG = DriverStatesConfig()
@@ -26,18 +26,20 @@ def test_off_road_against_the_defaults_is_wider_by_the_margin() -> None:
 
 
 def test_the_road_zone_is_the_median_of_the_first_2_s_of_eyes_open_gaze() -> None:
-    learner = RoadZoneLearner(CFG, max_gap_s=0.5)
+    learner = NeutralPoseLearner(CFG, max_gap_s=0.5)
     yaws = [10.0, 12.0, 11.0, 50.0]  # one outlier: the median ignores it
     k = 0
     zone = learner.zone
     while not zone.learnt:
         t = k * 0.1
-        zone = learner.add(t, g(yaws[k % 4], -4.0), eyes_open=True)
+        learner.add(t, g(yaws[k % 4], -4.0), eyes_open=True)
+        zone = learner.zone
         learner.add(t + 0.05, g(80.0), eyes_open=False)  # eyes closed: not used (and breaks nothing)
         k += 1
     assert k == 21  # 2.0 s = 20 intervals of 0.1 s after the first sample
     assert zone == RoadZone(11.0, -4.0, True)  # 21 samples: 10 x6, 11 x5, 12 x5, 50 x5 -> the 11th is 11
-    assert learner.add(5.0, g(70.0), True) == zone  # fixed once learnt
+    learner.add(5.0, g(70.0), True)
+    assert learner.zone == zone  # an off-road sample does not move it
 
 
 def test_time_in_window_counts_overlaps_only() -> None:

@@ -20,11 +20,12 @@ def test_open_level_ignores_closures_and_baselines_are_medians() -> None:
     assert math.isnan(c.open_level()) and c.progress == 0.0
     # 21 frames at 10 fps (2.0 s): 5 shut (0.10) and 16 open (0.30); the 0.8 quantile is an open value
     for i in range(21):
-        c.add(i / 10, feat(0.10 if 5 <= i < 10 else 0.30, yaw=40.0 if i in (1, 2) else 2.0), i)
+        c.add(i / 10, feat(0.10 if 5 <= i < 10 else 0.30, mfv=0.9 if i in (1, 2) else 0.05), i)
     assert c.valid_s == pytest.approx(2.0) and c.progress == 1.0
     b = c.baselines()
     assert b.open_level == pytest.approx(0.30)
-    assert (b.yaw_deg, b.pitch_deg, b.mfv, b.h_f) == (2.0, -1.0, 0.05, 1.5)  # medians: the glances do not count
+    assert (b.mfv, b.h_f) == (0.05, 1.5)  # medians: the two wide openings do not count
+    assert not hasattr(b, "yaw_deg")  # the head's reference is the neutral pose (dms.state.attention)
     assert [frame for _, _, frame in c.frames] == list(range(21))
 
 

@@ -15,6 +15,7 @@ import pytest
 
 from dms.errors import DmsError
 from dms.gaze import NO_GAZE, Gaze
+from dms.state.attention import NeutralPoseLearner
 from dms.state.driver_states import DriverStatesTracker, DriverStatus, StateEvent
 from dms.state.events import DriverEvent
 from dms.state.states_config import DriverStatesConfig
@@ -41,6 +42,7 @@ def run(
     script: Callable[[float], Sample], end_s: float, cfg: DriverStatesConfig | None = None
 ) -> tuple[list[DriverStatus], list[StateEvent]]:
     tracker = DriverStatesTracker(cfg)
+    neutral = NeutralPoseLearner(tracker.cfg, tracker.max_gap_s)  # the temporal stage's part
     statuses: list[DriverStatus] = []
     events: list[StateEvent] = []
     k = 0
@@ -50,6 +52,7 @@ def run(
         gaze = Gaze(s.yaw_deg or 0.0, 0.0, 0.0, 0.0, "iris") if face else NO_GAZE
         if face and s.closed:
             gaze = Gaze(s.head_yaw_deg, 0.0, 0.0, 0.0, "head")
+        neutral.add(t, gaze, face and not s.closed)
         status, evs = tracker.update(
             t,
             k,
@@ -64,6 +67,7 @@ def run(
             head_yaw_deg=s.head_yaw_deg if s.closed else (s.yaw_deg or 0.0),
             head_pitch_deg=0.0,
             new_events=list(s.events),
+            neutral=neutral.neutral,
         )
         statuses.append(status)
         events.extend(evs)
@@ -282,9 +286,11 @@ def test_the_status_columns_go_to_frames_csv_and_old_files_still_read() -> None:
 def test_a_glance_off_the_default_zone_only_is_dropped_and_its_drain_undone_when_the_zone_is_learnt() -> None:
     # a camera below the face: gaze pitch 45 deg from the start, beyond the default zone (15 + 10 deg)
     tracker = DriverStatesTracker()
+    neutral = NeutralPoseLearner(tracker.cfg, tracker.max_gap_s)
     events: list[StateEvent] = []
     statuses = []
     for k in range(int(4 * FPS)):
+        gaze = Gaze(0.0, 45.0, 0.0, 0.0, "iris")
         status, evs = tracker.update(
             k * DT,
             k,
@@ -295,10 +301,11 @@ def test_a_glance_off_the_default_zone_only_is_dropped_and_its_drain_undone_when
             perclos=0.0,
             perclos_covered_s=0.0,
             yawns_in_window=0,
-            gaze=Gaze(0.0, 45.0, 0.0, 0.0, "iris"),
+            gaze=gaze,
             head_yaw_deg=0.0,
             head_pitch_deg=45.0,
             new_events=[],
+            neutral=neutral.add(k * DT, gaze, True),
         )
         statuses.append(status)
         events.extend(evs)

@@ -1,16 +1,21 @@
-"""The driver's neutral pose (dms.state.attention.NeutralPose / RoadZoneLearner) and the columns relative to it."""
+"""The driver's neutral pose (dms.state.attention.NeutralPose / NeutralPoseLearner): one model, kept by the temporal
+stage, that the look-away detector, yaw_dev_deg, the road zone and the *_from_neutral_deg columns all read."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import pytest
 
+from dms.features import FrameFeatures
 from dms.gaze import Gaze
-from dms.state.attention import UNKNOWN_NEUTRAL, NeutralPose, RoadZone, RoadZoneLearner
-from dms.state.driver_states import DriverStatesTracker
+from dms.state.attention import UNKNOWN_NEUTRAL, NeutralPose, NeutralPoseLearner, RoadZone
+from dms.state.config import TemporalConfig
+from dms.state.driver_states import DriverStatesTracker, DriverStatus
 from dms.state.states_config import DriverStatesConfig
+from dms.state.temporal import DriverMonitor, TemporalState
 
 CFG = DriverStatesConfig()
 
@@ -20,7 +25,7 @@ def gz(head_yaw: float, head_pitch: float = 0.0, eye_yaw: float = 0.0, eye_pitch
 
 
 def test_the_running_estimate_is_there_from_the_first_sample_and_calibrates_after_road_calibration_s() -> None:
-    learner = RoadZoneLearner(CFG, max_gap_s=0.5)
+    learner = NeutralPoseLearner(CFG, max_gap_s=0.5)
     assert learner.neutral == UNKNOWN_NEUTRAL
     learner.add(0.0, gz(-12.0, 4.0, eye_yaw=2.0), eyes_open=True)
     assert learner.neutral == NeutralPose(-12.0, 4.0, -10.0, 4.0, False)
@@ -36,7 +41,7 @@ def test_the_running_estimate_is_there_from_the_first_sample_and_calibrates_afte
 
 def test_after_calibration_the_neutral_follows_the_on_road_samples_not_the_glances() -> None:
     cfg = dataclasses.replace(CFG, neutral_update_s=10.0)
-    learner = RoadZoneLearner(cfg, max_gap_s=0.5)
+    learner = NeutralPoseLearner(cfg, max_gap_s=0.5)
     t = 0.0
     while not learner.neutral.calibrated:
         learner.add(t, gz(0.0), True)
@@ -46,7 +51,7 @@ def test_after_calibration_the_neutral_follows_the_on_road_samples_not_the_glanc
         learner.add(t, gz(40.0 if k % 10 == 0 else -5.0), True)
         t += 0.1
     assert learner.neutral.head_yaw_deg == pytest.approx(-5.0) and learner.zone.yaw_deg == pytest.approx(-5.0)
-    frozen = RoadZoneLearner(dataclasses.replace(CFG, neutral_update_s=0.0), max_gap_s=0.5)
+    frozen = NeutralPoseLearner(dataclasses.replace(CFG, neutral_update_s=0.0), max_gap_s=0.5)
     for k in range(200):
         frozen.add(0.1 * k, gz(0.0 if k < 25 else -5.0), True)
     assert frozen.neutral.head_yaw_deg == 0.0  # neutral_update_s = 0: kept from calibration
@@ -68,32 +73,90 @@ def test_neutral_pose_round_trips_and_rejects_bad_fields() -> None:
             NeutralPose.from_dict(bad)
 
 
-def _update(tr: DriverStatesTracker, t: float, gaze: Gaze) -> tuple[float | None, float | None, bool]:
-    status, _ = tr.update(
-        t,
-        None,
-        valid=True,
-        eye_closed=False,
-        eye_closed_s=0.0,
-        long_closure_active=False,
-        perclos=0.0,
-        perclos_covered_s=0.0,
-        yawns_in_window=0,
-        gaze=gaze,
-        head_yaw_deg=gaze.yaw_deg - gaze.eye_yaw_deg,
-        head_pitch_deg=gaze.pitch_deg - gaze.eye_pitch_deg,
-        new_events=[],
-    )
-    return status.yaw_from_neutral_deg, status.pitch_from_neutral_deg, status.neutral_calibrated
+# ---------------------------------------------------------------- one model for the head and the gaze decisions
 
 
-def test_the_status_reports_the_pose_relative_to_the_neutral_and_a_restart_resumes_it() -> None:
-    tr = DriverStatesTracker()
-    assert _update(tr, 0.0, gz(-20.0, 5.0)) == (0.0, 0.0, False)  # the first sample is its own neutral
-    for k in range(1, 21):
-        _update(tr, 0.1 * k, gz(-20.0, 5.0))
-    assert _update(tr, 2.1, gz(10.0, -5.0)) == (30.0, -10.0, True)  # 30 deg to the driver's left of the road
-    snap = tr.neutral.to_dict()
-    fresh = DriverStatesTracker()
-    fresh.restore_neutral(NeutralPose.from_dict(snap))
-    assert _update(fresh, 0.0, gz(10.0, -5.0)) == (30.0, -10.0, True)  # no recalibration after the restart
+def face(yaw: float, pitch: float = 0.0) -> FrameFeatures:
+    return FrameFeatures(0.3, 0.3, 0.3, 0.05, 1.5, yaw, pitch, 0.0, 80.0, 0.9)
+
+
+def _run(
+    yaw_of: Callable[[float], float], seconds: float, monitor: DriverMonitor, tracker: DriverStatesTracker
+) -> list[tuple[TemporalState, DriverStatus]]:
+    out = []
+    for k in range(round(seconds * FPS)):
+        t = k / FPS
+        f = face(yaw_of(t))
+        g = gz(f.yaw_deg, eye_yaw=1.0)  # the eyes 1 deg right of the head throughout
+        state = monitor.update(t, f, k, g)
+        status, _ = tracker.observe(state, g, k)
+        out.append((state, status))
+    return out
+
+
+FPS = 30.0
+GLANCE = (80.0, 81.5)  # a look at the left mirror: the head 15 deg left of the settled pose
+
+
+def settling_driver(t: float) -> float:
+    """Yaw 0 for the first 2 s, then settling linearly to +12 deg over 30 s; a glance to -3 deg during GLANCE."""
+    if GLANCE[0] <= t < GLANCE[1]:
+        return -3.0
+    return 12.0 * min(1.0, max(0.0, t - 2.0) / 30.0)
+
+
+def test_looking_away_follows_a_settling_driver_and_fires_on_the_glance_not_the_drift() -> None:
+    # a 10 deg threshold: against the calibration's own yaw (0) the drift itself (12 deg) would be looking away,
+    # and the glance (-3 deg) would not
+    monitor = DriverMonitor(TemporalConfig(look_away_yaw_deg=10.0))
+    rows = _run(settling_driver, 90.0, monitor, DriverStatesTracker())
+    drift = [(s, st) for s, st in rows if s.timestamp_s < GLANCE[0]]
+    assert all(s.calibrated for s, _ in drift[90:]) and not any(s.looking_away for s, _ in drift)
+    # the neutral lags the ramp by at most half the elapsed time plus the 1 s refresh: 0.4 deg/s x (32 / 2 + 1)
+    worst = max(abs(s.yaw_dev_deg) for s, _ in drift)
+    assert 5.0 < worst <= 6.8
+    (event,) = [e for s, _ in rows for e in s.new_events if e.kind == "look_away"]
+    assert event.onset_s == pytest.approx(GLANCE[0], abs=0.5 / FPS)
+    assert event.duration_s == pytest.approx(GLANCE[1] - GLANCE[0], abs=1.0 / FPS)
+    # at 80 s the last 60 s hold 12 s of the ramp (7.2 .. 12 deg) and 48 s at 12 deg: the neutral yaw is 12
+    at = next((s, st) for s, st in rows if s.timestamp_s >= GLANCE[0] + 0.5)
+    assert at[0].neutral.head_yaw_deg == 12.0 and at[0].neutral.gaze_yaw_deg == 13.0
+    assert at[0].looking_away and at[0].yaw_dev_deg == -15.0  # -3 - 12
+    assert at[1].yaw_from_neutral_deg == -15.0 and at[1].road_yaw_deg == 13.0  # the states read the same model
+    # one reference on every frame (the states' head yaw is the gaze less the eye-in-head part: rounding only)
+    assert all(st.yaw_from_neutral_deg == pytest.approx(s.yaw_dev_deg, abs=1e-12) for s, st in rows)
+
+
+def test_a_restored_neutral_pose_is_the_look_away_reference_from_the_first_frame() -> None:
+    cfg = TemporalConfig(look_away_yaw_deg=10.0)
+    first = DriverMonitor(cfg)
+    _run(settling_driver, 70.0, first, DriverStatesTracker())
+    saved = NeutralPose.from_dict(first.neutral.to_dict())
+    assert saved.calibrated and saved.head_yaw_deg == 12.0
+    b = first.baselines
+    assert b is not None
+    restarted = DriverMonitor(cfg)
+    restarted.restore_calibration(b, first.open_level, first.closed_ratio, saved)
+    tracker = DriverStatesTracker()
+    (s, st), *_ = _run(lambda t: -3.0, 1.0, restarted, tracker)
+    assert s.calibrated and s.neutral == saved and s.yaw_dev_deg == -15.0 and s.looking_away
+    assert st.neutral_calibrated and st.yaw_from_neutral_deg == -15.0 and st.road_zone_learnt
+    # without it the first frame is its own neutral: nothing is relative to the settled pose
+    (s, st), *_ = _run(lambda t: -3.0, 1.0 / FPS, DriverMonitor(cfg), DriverStatesTracker())
+    assert s.yaw_dev_deg == 0.0 and not s.neutral.calibrated and not s.looking_away
+    # an uncalibrated neutral pose in a snapshot is learnt again, not trusted
+    again = DriverMonitor(cfg)
+    again.restore_calibration(b, first.open_level, first.closed_ratio, dataclasses.replace(saved, calibrated=False))
+    assert again.neutral == UNKNOWN_NEUTRAL
+
+
+def test_a_degenerate_head_pose_is_unknown_not_an_exception() -> None:
+    monitor = DriverMonitor()
+    for k in range(90):
+        monitor.update(k / FPS, face(4.0), k)
+    before = monitor.neutral
+    for k, bad in enumerate((math.nan, math.inf)):
+        s = monitor.update(3.0 + k / FPS, face(bad), 90 + k)
+        assert not s.features_valid and math.isnan(s.yaw_dev_deg) and not s.looking_away
+    s = monitor.update(3.1, face(4.0), 92, Gaze(math.nan, math.nan, math.nan, math.nan, "none"))
+    assert s.neutral == before and s.yaw_dev_deg == 0.0  # a NaN gaze is no sample; the head pose still counts

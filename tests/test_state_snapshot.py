@@ -18,7 +18,6 @@ from dms.state.attention import UNKNOWN_NEUTRAL, NeutralPose
 from dms.state.snapshot import (
     SNAPSHOT_VERSION,
     DriverSnapshot,
-    HeadNeutral,
     SnapshotError,
     read_snapshot,
     write_snapshot,
@@ -31,7 +30,6 @@ SNAP = DriverSnapshot(
     calibration_open_level=0.31,
     mfv_baseline=0.05,
     h_f_baseline=2.0,
-    head=HeadNeutral(yaw_deg=4.0, pitch_deg=-12.5),
     eye_open_level=0.30,
     closed_ratio=0.40,
     neutral=NeutralPose(head_yaw_deg=2.0, head_pitch_deg=-6.0, gaze_yaw_deg=3.0, gaze_pitch_deg=-8.0, calibrated=True),
@@ -71,8 +69,8 @@ def _edited(**changes: object) -> dict[str, object]:
         (_edited(closed_ratio=1.0), "closed_ratio=1 outside (0, 1)"),
         (_edited(mfv_baseline="0.05"), "mfv_baseline must be a finite number"),
         (_edited(h_f_baseline=True), "h_f_baseline must be a finite number"),
-        (_edited(head={"yaw_deg": 200.0, "pitch_deg": 0.0}), "head.yaw_deg=200 outside [-180, 180]"),
-        (_edited(head={"yaw_deg": 1.0}), "missing field head.pitch_deg"),
+        (_edited(head={"yaw_deg": 1.0, "pitch_deg": 0.0}), "unknown field head"),  # version 1's own head pose
+        (_edited(version=1), "version 1"),
         (_edited(neutral=[1, 2]), "neutral must be an object"),
         (_edited(neutral={**SNAP.neutral.to_dict(), "gaze_yaw_deg": None}), "a calibrated pose needs every angle"),
         ([1, 2], "not a JSON object"),
@@ -111,8 +109,15 @@ def test_restored_monitor_is_calibrated_with_the_given_levels() -> None:
     assert s.calibrated and s.calibration_progress == 1.0
     # closure = (1 - EFV / level) / (1 - closed_ratio) = (1 - 0.7) / 0.6 = 0.5
     assert s.eye_closure == pytest.approx(0.5)
-    # yaw against the restored neutral pose: 30 - 4 = 26 deg
-    assert s.yaw_dev_deg == pytest.approx(26.0) and s.pitch_dev_deg == pytest.approx(0.0)
+    # restored without a neutral pose and the eyes half shut (closed by close_ratio 0.8): no neutral sample yet
+    assert math.isnan(s.yaw_dev_deg) and not s.neutral.calibrated and not s.looking_away
+    m = DriverMonitor(cfg)
+    m.restore_calibration(SNAP.baselines, SNAP.eye_open_level, SNAP.closed_ratio, SNAP.neutral)
+    s = m.update(0.0, feat(efv=0.21, yaw=30.0, pitch=-12.5))
+    # the head against the restored neutral pose's head part (2, -6), not its gaze part (3, -8)
+    assert (s.yaw_dev_deg, s.pitch_dev_deg, s.looking_away) == (28.0, -6.5, False)  # within 30 and 20 deg
+    s = m.update(0.1, feat(efv=0.21, yaw=33.0, pitch=-12.5))
+    assert s.yaw_dev_deg == 31.0 and s.looking_away and s.looking_away_s == 0.0  # beyond 30 deg: at once
     with pytest.raises(Exception, match="before the first frame"):
         m.restore_calibration(SNAP.baselines, 0.3, 0.4)
 
@@ -144,7 +149,7 @@ def test_a_restarted_pipeline_estimates_on_its_first_frame() -> None:
     snap = first.driver_snapshot()
     assert snap is not None
     assert snap.calibration_open_level == pytest.approx(OPEN) and snap.eye_open_level == pytest.approx(OPEN)
-    assert (snap.head.yaw_deg, snap.head.pitch_deg) == (0.0, 0.0)
+    assert (snap.neutral.head_yaw_deg, snap.neutral.head_pitch_deg) == (0.0, 0.0) and snap.neutral.calibrated
 
     second = _pipeline()
     assert second.restore_driver(snap)
@@ -157,7 +162,7 @@ def test_a_restarted_pipeline_estimates_on_its_first_frame() -> None:
 def test_restored_neutral_pose_and_its_road_zone_are_used_at_once() -> None:
     pipe = _pipeline()
     assert pipe.restore_driver(SNAP)
-    assert pipe.states.neutral == SNAP.neutral
+    assert isinstance(pipe.monitor, DriverMonitor) and pipe.monitor.neutral == SNAP.neutral
     status = pipe.process(_frame(0)).status  # the road zone is centred on the neutral gaze at once
     assert status is not None and (status.road_yaw_deg, status.road_pitch_deg, status.road_zone_learnt) == (
         3.0,

@@ -5,7 +5,9 @@
   ``road_calibration_s`` of them it is calibrated, and from then on it follows the median of the on-road samples
   of the last ``neutral_update_s`` (refreshed every second), so a driver who settles into the seat moves it and a
   glance away does not. A dashboard or A-pillar camera does not see the driver straight on: looking at the road is
-  the neutral pose, not yaw 0 (openpilot's pose offsets are the same idea).
+  the neutral pose, not yaw 0 (openpilot's pose offsets are the same idea). One :class:`NeutralPoseLearner` per
+  driver, in the temporal stage, keeps it; every head and gaze decision reads that one: the look-away detector
+  (:mod:`dms.state.head`, its head part), the road zone (its gaze part) and the ``*_from_neutral_deg`` columns.
 - Road zone: until the neutral pose is calibrated, centred on ``default_road_{yaw,pitch}_deg`` and
   ``default_margin_deg`` wider on each side; then centred on the neutral gaze.
 - Eyes off road: |gaze - centre| beyond ``road_yaw_deg`` / ``road_pitch_deg`` (:func:`off_road`).
@@ -113,14 +115,29 @@ UNKNOWN_NEUTRAL = NeutralPose(math.nan, math.nan, math.nan, math.nan, False)
 REFRESH_S = 1.0  # the calibrated neutral pose is recomputed at most this often
 
 
-class RoadZoneLearner:
-    """The driver's :class:`NeutralPose` (head pose and gaze) and the road zone centred on its gaze part."""
+def road_zone(neutral: NeutralPose, cfg: DriverStatesConfig) -> RoadZone:
+    """The road zone of a neutral pose: centred on its gaze once it is calibrated, else the defaults."""
+    if neutral.calibrated:
+        return RoadZone(neutral.gaze_yaw_deg, neutral.gaze_pitch_deg, True)
+    return default_zone(cfg)
+
+
+def head_sample(gaze: Gaze) -> tuple[float, float, float, float] | None:
+    """(gaze yaw, gaze pitch, head yaw, head pitch) of one gaze (the head pose is the gaze less its eye-in-head
+    part); None when any of them is not finite (no face, a degenerate head pose)."""
+    sample = (gaze.yaw_deg, gaze.pitch_deg, gaze.yaw_deg - gaze.eye_yaw_deg, gaze.pitch_deg - gaze.eye_pitch_deg)
+    return sample if all(math.isfinite(v) for v in sample) else None
+
+
+class NeutralPoseLearner:
+    """Learns and keeps the driver's :class:`NeutralPose` (head pose and gaze; see the module docstring). One per
+    driver, owned by the temporal stage (:class:`dms.state.temporal.DriverMonitor`); the look-away detector, the
+    road zone and the ``*_from_neutral_deg`` columns all read :attr:`neutral`."""
 
     def __init__(self, cfg: DriverStatesConfig, max_gap_s: float) -> None:
         self.cfg = cfg
         self.max_gap_s = max_gap_s
         self.neutral = UNKNOWN_NEUTRAL
-        self._zone = default_zone(cfg)
         self._samples: list[tuple[float, float, float, float]] = []  # calibration: (gaze yaw, pitch, head yaw, pitch)
         self._recent: deque[tuple[float, float, float, float, float]] = deque()  # calibrated: (t, ...) on road
         self._last_t: float | None = None
@@ -129,34 +146,25 @@ class RoadZoneLearner:
 
     @property
     def zone(self) -> RoadZone:
-        """The road zone in use (the defaults until the neutral pose is calibrated)."""
-        return self._zone
-
-    @zone.setter
-    def zone(self, zone: RoadZone) -> None:
-        """A road zone from elsewhere (a restarted process): the neutral gaze; the head keeps its estimate."""
-        self._zone = zone
-        if zone.learnt:
-            n = self.neutral
-            self.neutral = NeutralPose(n.head_yaw_deg, n.head_pitch_deg, zone.yaw_deg, zone.pitch_deg, True)
+        """The road zone of the current neutral pose (:func:`road_zone`)."""
+        return road_zone(self.neutral, self.cfg)
 
     def restore(self, neutral: NeutralPose) -> None:
-        """Start from the neutral pose of an earlier process of the same run (:meth:`NeutralPose.from_dict`)."""
-        self.neutral = neutral
+        """Start from the neutral pose of an earlier process of the same run (:meth:`NeutralPose.from_dict`); only
+        a calibrated one is kept (an uncalibrated running estimate is learnt again from the first frames)."""
         if neutral.calibrated:
-            self._zone = RoadZone(neutral.gaze_yaw_deg, neutral.gaze_pitch_deg, True)
+            self.neutral = neutral
             self._samples = []
 
-    def add(self, t: float, gaze: Gaze, eyes_open: bool) -> RoadZone:
-        """One sample (the head pose is the gaze less its eye-in-head part); returns the road zone in use."""
-        head_yaw, head_pitch = gaze.yaw_deg - gaze.eye_yaw_deg, gaze.pitch_deg - gaze.eye_pitch_deg
-        sample = (gaze.yaw_deg, gaze.pitch_deg, head_yaw, head_pitch)
-        if not eyes_open or not all(math.isfinite(v) for v in sample):
-            return self._zone
+    def add(self, t: float, gaze: Gaze, eyes_open: bool) -> NeutralPose:
+        """One sample; samples with the eyes closed or a non-finite angle are ignored. Returns the neutral pose."""
+        sample = head_sample(gaze)
+        if not eyes_open or sample is None or not math.isfinite(t):
+            return self.neutral
         if self.neutral.calibrated:
             self._follow(t, sample)
-            return self._zone
-        if self._last_t is not None and t - self._last_t <= self.max_gap_s:
+            return self.neutral
+        if self._last_t is not None and 0.0 < t - self._last_t <= self.max_gap_s:
             self.learnt_s += t - self._last_t
         self._last_t = t
         self._samples.append(sample)
@@ -164,10 +172,9 @@ class RoadZoneLearner:
         done = self.learnt_s >= self.cfg.road_calibration_s - 1e-9
         self.neutral = NeutralPose(float(med[2]), float(med[3]), float(med[0]), float(med[1]), done)
         if done:
-            self._zone = RoadZone(float(med[0]), float(med[1]), True)
             self._samples = []
             self._refreshed_t = t
-        return self._zone
+        return self.neutral
 
     def _follow(self, t: float, sample: tuple[float, float, float, float]) -> None:
         """After calibration: keep the on-road samples of the last ``neutral_update_s``; refresh every second."""
@@ -188,7 +195,6 @@ class RoadZoneLearner:
             return
         med = np.median(np.asarray(self._recent)[:, 1:], axis=0)
         self.neutral = NeutralPose(float(med[2]), float(med[3]), float(med[0]), float(med[1]), True)
-        self._zone = RoadZone(float(med[0]), float(med[1]), True)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,12 @@
 """Per-driver calibration: robust baselines from the first ``calibration_s`` seconds of valid frames.
 
 The open-eye EFV level is the ``open_level_quantile`` (default 0.8) quantile of the calibration EFV, so blinks
-and even long closures in that period (up to ~80 % of it) do not pull it down; the mouth, entropy and head-pose
-baselines are medians of the same frames. Every frame seen while calibrating is kept, so that the detectors can
-replay them with the final level when calibration completes (a blink in the first second is not lost).
+and even long closures in that period (up to ~80 % of it) do not pull it down; the mouth and entropy baselines
+are medians of the same frames. The head's reference is not here: it is the driver's neutral pose
+(:class:`dms.state.attention.NeutralPoseLearner`), learnt from the first frame on and kept updated.
+
+Every frame seen while calibrating is kept, so that the detectors can replay them with the final level when
+calibration completes (a blink in the first second is not lost).
 """
 
 from __future__ import annotations
@@ -19,13 +22,11 @@ from dms.state.config import TemporalConfig
 
 @dataclass(frozen=True)
 class Baselines:
-    """The calibrated driver: open-eye EFV level and the medians of MFV, H_F, yaw and pitch (degrees)."""
+    """The calibrated driver: open-eye EFV level and the medians of MFV and H_F."""
 
     open_level: float
     mfv: float
     h_f: float
-    yaw_deg: float
-    pitch_deg: float
 
 
 class Calibration:
@@ -36,8 +37,6 @@ class Calibration:
         self.efv: list[float] = []
         self.mfv: list[float] = []
         self.h_f: list[float] = []
-        self.yaw: list[float] = []
-        self.pitch: list[float] = []
         self.valid_s = 0.0
         self.frames: list[tuple[float, FrameFeatures | None, int | None]] = []  # everything seen, for the replay
         self._last_valid_t: float | None = None
@@ -54,8 +53,6 @@ class Calibration:
         self.efv.append(f.efv)
         self.mfv.append(f.mfv)
         self.h_f.append(f.h_f)
-        self.yaw.append(f.yaw_deg)
-        self.pitch.append(f.pitch_deg)
         if dt is not None:
             self.valid_s += dt
         self._last_valid_t = t
@@ -81,6 +78,4 @@ class Calibration:
             open_level=self.open_level(),
             mfv=float(np.nanmedian(self.mfv)),
             h_f=float(np.nanmedian(self.h_f)),
-            yaw_deg=float(np.nanmedian(self.yaw)),
-            pitch_deg=float(np.nanmedian(self.pitch)),
         )

@@ -32,7 +32,7 @@ from typing import Literal, NamedTuple
 
 from dms.errors import DmsError
 from dms.gaze import Gaze
-from dms.state.attention import Glance, GlanceTracker, NeutralPose, RoadZone, RoadZoneLearner, off_road
+from dms.state.attention import UNKNOWN_NEUTRAL, Glance, GlanceTracker, NeutralPose, RoadZone, off_road, road_zone
 from dms.state.awareness import (
     WARNING_LEVELS,
     Drive,
@@ -42,6 +42,7 @@ from dms.state.awareness import (
     warning_level,
 )
 from dms.state.events import DriverEvent
+from dms.state.head import head_from_neutral_deg
 from dms.state.states_config import DriverStatesConfig
 from dms.state.temporal import TemporalState
 
@@ -177,7 +178,7 @@ class DriverStatesTracker:
             raise DmsError("states config: need sleep_s > temporal.long_closure_s")
         self.max_gap_s = max_gap_s
         self.long_closure_s = long_closure_s
-        self._zone = RoadZoneLearner(self.cfg, max_gap_s)
+        self._neutral = UNKNOWN_NEUTRAL  # of the last frame (the temporal stage learns it)
         self._glances = GlanceTracker(self.cfg)
         self._open: dict[StateKind, _Open] = {}
         self._blinks: deque[tuple[float, float]] = deque()  # (onset_s, duration_s) of closures in blink_window_s
@@ -199,12 +200,9 @@ class DriverStatesTracker:
 
     @property
     def neutral(self) -> NeutralPose:
-        """The driver's neutral head pose and gaze (serialisable: ``to_dict`` / ``NeutralPose.from_dict``)."""
-        return self._zone.neutral
-
-    def restore_neutral(self, neutral: NeutralPose) -> None:
-        """Start from the neutral pose of an earlier vision process of the same run (before the first frame)."""
-        self._zone.restore(neutral)
+        """The driver's neutral head pose and gaze of the last frame (learnt by the temporal stage,
+        :attr:`dms.state.temporal.DriverMonitor.neutral`, and handed over with each frame)."""
+        return self._neutral
 
     # ---------------------------------------------------------------- helpers
     def _set(
@@ -250,12 +248,20 @@ class DriverStatesTracker:
         return drowsy_reason(perclos, covered_s, [d for _, d in self._blinks], yawns, self.cfg)
 
     def _attention(
-        self, t: float, frame: int | None, gaze: Gaze, eyes_open: bool, valid: bool, out: list[StateEvent]
+        self,
+        t: float,
+        frame: int | None,
+        gaze: Gaze,
+        eyes_open: bool,
+        valid: bool,
+        neutral: NeutralPose,
+        out: list[StateEvent],
     ) -> _Attention:
         """The road zone, the glance away in progress and distraction (long glance or time sharing)."""
         cfg = self.cfg
-        was_learnt = self._zone.zone.learnt
-        zone = self._zone.add(t, gaze, eyes_open)
+        was_learnt = self._neutral.calibrated
+        zone = road_zone(neutral, cfg)
+        self._neutral = neutral
         away = off_road(gaze, zone, cfg) if eyes_open else None
         discarded = zone.learnt and not was_learnt and away is False and self._glances.onset_s is not None
         if discarded:
@@ -384,10 +390,11 @@ class DriverStatesTracker:
         head_yaw_deg: float,
         head_pitch_deg: float,
         new_events: list[DriverEvent],
+        neutral: NeutralPose,
     ) -> tuple[DriverStatus, list[StateEvent]]:
-        """Advance by one frame; a timestamp not after the previous one returns the last status unchanged.
-        One helper per state, in this order: attention, fatigue, observation (unobserved, unresponsive), then
-        awareness and the warning level from them."""
+        """Advance by one frame (``neutral``: the temporal stage's neutral pose after it); a timestamp not after the
+        previous one returns the last status unchanged. One helper per state, in this order: attention, fatigue,
+        observation (unobserved, unresponsive), then awareness and the warning level from them."""
         out: list[StateEvent] = []
         if self.last is not None and self._last_t is not None and t <= self._last_t:
             return self.last, out
@@ -398,7 +405,7 @@ class DriverStatesTracker:
         self._last_t, self._last_frame = t, frame
         self._closures(new_events, out)
         eyes_open = valid and not eye_closed
-        att = self._attention(t, frame, gaze, eyes_open, valid, out)
+        att = self._attention(t, frame, gaze, eyes_open, valid, neutral, out)
         fat = self._fatigue(
             t,
             frame,
@@ -417,9 +424,7 @@ class DriverStatesTracker:
         _, _, drowsy, fatigue = fat
         no_face_s, unobserved, unresp_s, unresponsive = obs
         w = self._open.get("warning")
-        neutral = self._zone.neutral
-        yaw_n = head_yaw_deg - neutral.head_yaw_deg if valid else math.nan
-        pitch_n = head_pitch_deg - neutral.head_pitch_deg if valid else math.nan
+        yaw_n, pitch_n = head_from_neutral_deg(head_yaw_deg, head_pitch_deg, neutral) if valid else (math.nan,) * 2
         status = DriverStatus(
             timestamp_s=t,
             gaze_yaw_deg=gaze.yaw_deg if math.isfinite(gaze.yaw_deg) else None,
@@ -467,6 +472,7 @@ class DriverStatesTracker:
             head_yaw_deg=gaze.yaw_deg - gaze.eye_yaw_deg,
             head_pitch_deg=gaze.pitch_deg - gaze.eye_pitch_deg,
             new_events=state.new_events,
+            neutral=state.neutral,
         )
 
     def finish(self, events: list[DriverEvent] | None = None) -> list[StateEvent]:

@@ -2,12 +2,11 @@
 
 A :class:`DriverSnapshot` is the part of one driver's state that takes seconds of video to learn and does not
 change from one frame to the next: the calibration baselines (:class:`dms.state.calibration.Baselines`: open-eye
-EFV level, MFV, H_F, and the head's median yaw and pitch that the look-away detector measures against), the
-drift-tracked open-eye level and the adapted closed-eye ratio of the eye detector, and the driver's neutral
-(road-facing) head pose and gaze (:class:`dms.state.attention.NeutralPose`; the road zone is centred on its gaze
-once it is calibrated). Windows (PERCLOS, blinks, yawns, glances), episodes in
-progress and the awareness budget are not in it: they describe the last seconds, and a restarted process starts
-them again from its first frame.
+EFV level, MFV, H_F), the drift-tracked open-eye level and the adapted closed-eye ratio of the eye detector, and
+the driver's neutral (road-facing) head pose and gaze (:class:`dms.state.attention.NeutralPose`: the look-away
+detector measures the head against it, and the road zone is centred on its gaze, once it is calibrated).
+Windows (PERCLOS, blinks, yawns, glances), episodes in progress and the awareness budget are not in it: they
+describe the last seconds, and a restarted process starts them again from its first frame.
 
 ``hmvfas run`` gives each vision process one path in the run's private folder: the process writes the snapshot
 there (atomically, :func:`write_snapshot`) once the driver is calibrated and again every few seconds, and a
@@ -34,20 +33,14 @@ from dms.state.attention import NeutralPose
 from dms.state.calibration import Baselines
 
 SNAPSHOT_KIND = "driver_snapshot"
-SNAPSHOT_VERSION = 1  # bump when a field changes meaning; an older file is then recalibrated, not misread
+# bump when a field changes meaning; an older file is then recalibrated, not misread (2: no separate calibration
+# head pose, the look-away detector's reference is the neutral pose)
+SNAPSHOT_VERSION = 2
 MAX_SNAPSHOT_BYTES = 64 * 1024
 
 
 class SnapshotError(DmsError):
     """A snapshot file that cannot be used (missing, unreadable, corrupt, another version): one line."""
-
-
-@dataclass(frozen=True)
-class HeadNeutral:
-    """The head pose (deg) of the calibration period, the look-away detector's reference."""
-
-    yaw_deg: float
-    pitch_deg: float
 
 
 @dataclass(frozen=True)
@@ -57,10 +50,9 @@ class DriverSnapshot:
     calibration_open_level: float  # open-eye EFV level from the calibration period (> 0)
     mfv_baseline: float  # median MFV of the calibration period
     h_f_baseline: float  # median H_F of the calibration period
-    head: HeadNeutral
     eye_open_level: float  # the eye detector's drift-tracked open-eye EFV level (> 0)
     closed_ratio: float  # EFV / open level of a fully closed eye, adapted to the driver (0..1)
-    neutral: NeutralPose  # road-facing head pose and gaze (its road zone applies once it is calibrated)
+    neutral: NeutralPose  # road-facing head pose and gaze (restored when it is calibrated)
     saved_at_wall_s: float  # time.time() when it was taken
     version: int = SNAPSHOT_VERSION
 
@@ -71,8 +63,6 @@ class DriverSnapshot:
             open_level=self.calibration_open_level,
             mfv=self.mfv_baseline,
             h_f=self.h_f_baseline,
-            yaw_deg=self.head.yaw_deg,
-            pitch_deg=self.head.pitch_deg,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -82,7 +72,6 @@ class DriverSnapshot:
             "calibration_open_level": self.calibration_open_level,
             "mfv_baseline": self.mfv_baseline,
             "h_f_baseline": self.h_f_baseline,
-            "head": {"yaw_deg": self.head.yaw_deg, "pitch_deg": self.head.pitch_deg},
             "eye_open_level": self.eye_open_level,
             "closed_ratio": self.closed_ratio,
             "neutral": self.neutral.to_dict(),
@@ -100,7 +89,6 @@ class DriverSnapshot:
         if version != SNAPSHOT_VERSION or isinstance(version, bool):
             raise SnapshotError(f"version {version!r}, this program reads version {SNAPSHOT_VERSION}")
         _keys(obj, _TOP_KEYS, "")
-        head = _object(obj["head"], ("yaw_deg", "pitch_deg"), "head")
         neutral_obj = obj["neutral"]
         if not isinstance(neutral_obj, Mapping):
             raise SnapshotError("neutral must be an object")
@@ -112,7 +100,6 @@ class DriverSnapshot:
             calibration_open_level=_number(obj, "calibration_open_level", lo=0.0, lo_open=True),
             mfv_baseline=_number(obj, "mfv_baseline"),
             h_f_baseline=_number(obj, "h_f_baseline"),
-            head=HeadNeutral(_angle(head, "yaw_deg", "head."), _angle(head, "pitch_deg", "head.")),
             eye_open_level=_number(obj, "eye_open_level", lo=0.0, lo_open=True),
             closed_ratio=_number(obj, "closed_ratio", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
             neutral=neutral,
@@ -126,7 +113,6 @@ _TOP_KEYS = (
     "calibration_open_level",
     "mfv_baseline",
     "h_f_baseline",
-    "head",
     "eye_open_level",
     "closed_ratio",
     "neutral",
@@ -141,13 +127,6 @@ def _keys(obj: Mapping[str, Any], keys: tuple[str, ...], prefix: str) -> None:
     missing = [k for k in keys if k not in obj]
     if missing:
         raise SnapshotError(f"missing field {prefix}{missing[0]}")
-
-
-def _object(value: object, keys: tuple[str, ...], name: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise SnapshotError(f"{name} must be an object")
-    _keys(value, keys, f"{name}.")
-    return value
 
 
 def _number(
@@ -167,10 +146,6 @@ def _number(
         lb, hb = "(" if lo_open else "[", ")" if hi_open else "]"
         raise SnapshotError(f"{prefix}{key}={x:g} outside {lb}{lo:g}, {hi:g}{hb}")
     return x
-
-
-def _angle(obj: Mapping[str, Any], key: str, prefix: str) -> float:
-    return _number(obj, key, prefix, -180.0, 180.0)
 
 
 def write_snapshot(path: str | Path, snapshot: DriverSnapshot) -> Path:
