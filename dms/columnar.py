@@ -61,7 +61,7 @@ RECORD_DOCS_FALLBACK: dict[str, str] = {
     "blink_active": "a blink is in progress",
     "yawn_active": "a yawn is in progress",
     "long_closure_active": "a long eye closure is in progress",
-    "looking_away": "head yaw or pitch beyond the look-away threshold from the calibrated baseline",
+    "looking_away": "head yaw or pitch beyond the look-away threshold from the driver's neutral head pose",
     "calibrated": "the driver's open-eye level and baselines are calibrated",
 }
 LANDMARK_DOCS: dict[str, str] = {

@@ -3,6 +3,9 @@
 The golden files were computed by tests/golden/make_golden.py on the code before the split: every decoded frame
 (index, timestamp, pixel hash) of the sample clips, and every TemporalState and event of the temporal stage fed
 with the features the pipeline computed on those clips and with a synthetic stream that has every event kind.
+temporal.json was regenerated with ``make_golden --temporal-only`` (the same stored features) when the look-away
+reference became the driver's neutral pose (issue 21): yaw_dev_deg / pitch_dev_deg and the synthetic look-aways'
+peaks changed; every looking_away flag, looking_away_s and event boundary stayed the same.
 """
 
 from __future__ import annotations

@@ -268,7 +268,7 @@ def test_looking_away_episode() -> None:
     (away,) = kinds(events, "look_away")
     assert away.onset_s == pytest.approx(3.0, abs=1 / 30 + 1e-9)
     assert away.duration_s == pytest.approx(2.0, abs=1 / 30 + 1e-9)
-    assert away.peak == pytest.approx(43.0)  # deviation from the calibrated yaw baseline 2 deg
+    assert away.peak == pytest.approx(43.0)  # deviation from the neutral head yaw, 2 deg (every on-road sample)
     s = next(s for s in states if abs(s.timestamp_s - 4.5) < 0.01)
     assert s.looking_away and s.looking_away_s == pytest.approx(1.5, abs=0.04)
     assert s.yaw_dev_deg == pytest.approx(43.0)

@@ -46,8 +46,12 @@ class TemporalConfig:
     talk_mfv_swing: float = setting(0.1, "an MFV reversal of at least this amplitude is a mouth movement", "1", lo=0)
     talk_window_s: float = setting(1.0, "window of the talking detector", "s", lo=0.0)
     talk_min_swings: int = setting(2, "reversals within talk_window_s that mean talking (and not a yawn)", lo=0)
-    look_away_yaw_deg: float = setting(30.0, "|yaw - baseline| above this: looking away", "deg", lo=0.0)
-    look_away_pitch_deg: float = setting(20.0, "|pitch - baseline| above this: looking away", "deg", lo=0.0)
+    look_away_yaw_deg: float = setting(
+        30.0, "|head yaw - the driver's neutral head yaw| above this: looking away", "deg", lo=0.0
+    )
+    look_away_pitch_deg: float = setting(
+        20.0, "|head pitch - the driver's neutral head pitch| above this: looking away", "deg", lo=0.0
+    )
     look_away_min_s: float = setting(0.5, "shorter glances make no look_away event", "s", lo=0.0)
 
     def __post_init__(self) -> None:

@@ -29,11 +29,12 @@ class DriverStatesConfig:
         "1",
         lo=0.0,
     )
-    # ---- road zone (dms/state/attention.py)
+    # ---- neutral pose and road zone (dms/state/attention.py; the temporal stage learns the neutral pose)
     road_calibration_s: float = setting(
         2.0,
-        "valid eyes-open time whose median gaze becomes the driver's road direction (like openpilot's pose"
-        " offsets, shortened to the temporal calibration so short clips calibrate; chosen)",
+        "valid eyes-open time whose median head pose and gaze become the driver's calibrated neutral pose (the"
+        " look-away reference and the road direction; like openpilot's pose offsets, shortened to the temporal"
+        " calibration so short clips calibrate; chosen)",
         "s",
         lo=0.0,
         lo_open=True,
@@ -49,8 +50,9 @@ class DriverStatesConfig:
     )
     neutral_update_s: float = setting(
         60.0,
-        "after calibration the neutral pose (road zone and head) follows the median of the on-road, eyes-open"
-        " samples of this last stretch, refreshed every second (0 = kept from calibration; chosen)",
+        "after calibration the neutral pose (road zone, look-away reference, *_from_neutral_deg) follows the"
+        " median of the on-road, eyes-open samples of this last stretch, refreshed every second (0 = kept from"
+        " calibration; chosen)",
         "s",
         lo=0.0,
     )

@@ -3,7 +3,8 @@
 Written before the sources and DriverMonitor were split into readers / detectors, and run on that code, so the
 split is checked to be bit-identical (tests/test_golden.py). Run from the repository root:
 
-    python -m tests.golden.make_golden
+    python -m tests.golden.make_golden                  # everything, the clip features recomputed by the pipeline
+    python -m tests.golden.make_golden --temporal-only  # the temporal stage only, on the stored clip features
 
 ``sources.json``: for each sample clip, every decoded frame's index and timestamp and one SHA-256 over all the
 pixels, recorded and looped. ``temporal.json``: the FrameFeatures the pipeline computed on the sample clips (the
@@ -13,6 +14,7 @@ with blinks, long closures, yawns, talking, look-aways and gaps, a SHA-256 over 
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import hashlib
 import json
@@ -144,13 +146,27 @@ def clip_features(clip: Path) -> list[list[Any]]:
     return rows
 
 
-def main() -> None:
-    sources = {name: source_digest(ROOT / "sample_videos" / name) for name in CLIPS}
-    sources["bbaf2n.mpg (loop)"] = source_digest(ROOT / "sample_videos" / CLIPS[0], loop=True, limit=LOOPED_FRAMES)
-    (HERE / "sources.json").write_text(json.dumps(sources, indent=1) + "\n")
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--temporal-only",
+        action="store_true",
+        help="recompute only the temporal stage's states and events, on the clip features already stored in"
+        " temporal.json (a change of the temporal stage; the features, its input, and sources.json stay as they are)",
+    )
+    args = ap.parse_args(argv)
+    if args.temporal_only:
+        stored = json.loads((HERE / "temporal.json").read_text())
+        clip_rows = {name: stored[name]["features"] for name in CLIPS}
+    else:
+        sources = {name: source_digest(ROOT / "sample_videos" / name) for name in CLIPS}
+        loop = source_digest(ROOT / "sample_videos" / CLIPS[0], loop=True, limit=LOOPED_FRAMES)
+        sources["bbaf2n.mpg (loop)"] = loop
+        (HERE / "sources.json").write_text(json.dumps(sources, indent=1) + "\n")
+        clip_rows = {name: clip_features(ROOT / "sample_videos" / name) for name in CLIPS}
     temporal: dict[str, Any] = {"synthetic": run_monitor(synthetic_stream())}
     for name in CLIPS:
-        rows = clip_features(ROOT / "sample_videos" / name)
+        rows = clip_rows[name]
         stream = [(ts, features_from_json(f), int(index)) for index, ts, f in rows]
         temporal[name] = {"features": rows, **run_monitor(stream)}
     (HERE / "temporal.json").write_text(json.dumps(temporal, separators=(",", ":")) + "\n")
