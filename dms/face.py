@@ -56,6 +56,10 @@ MAX_FRAME_SIDE_PX = 16384  # larger frames are rejected rather than resampled
 MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
 LANDMARK_MODELS = ("attention", "facemesh")
 NATIVE_KERNEL_CHOICES = ("auto", NATIVE, BLOCKS, TORCH)
+# detector calls per frame of a tracking face stage, as the path choice weighs them (it re-detects only when the
+# track is lost: 5 of 150 frames on the sample clips; 0.1 leaves room for harder video): one process-wide kernel
+# level is chosen for the weighted sum of the networks' times (models.path_choice.decide)
+TRACKING_DETECTOR_CALLS = 0.1
 
 log = logging.getLogger("hmvfas.dms.face")
 
@@ -222,12 +226,16 @@ class FaceStage:
         backend: InferenceBackend | None = None,
         iris_backend: IrisBackend | None = None,
         attention_backend: AttentionBackend | None = None,
+        per_frame: bool = False,
     ) -> None:
         """``device``: torch device of the networks (default auto); ``backend`` replaces the torch networks (tests).
+        ``per_frame``: the caller resets the stage before every frame (``[pipeline] face_mode = "per_frame"``), so
+        the detector runs on every frame; the path choice weighs it so (else ``TRACKING_DETECTOR_CALLS``).
         ``iris_backend`` replaces the torch iris net when ``config.refine_eyes``; by default ``backend`` is used
         when it has an ``iris`` method, else the torch iris net on the face networks' device.
         ``attention_backend`` likewise replaces the torch attention mesh (``landmark_model = "attention"``)."""
         self.config = config or FaceStageConfig()
+        self.per_frame = per_frame
         own_networks = backend is None
         native = self.config.forced_path != TORCH
         if backend is None:
@@ -270,6 +278,7 @@ class FaceStage:
                     b.detector,
                     (1, 128, 128, 3),
                     (-1.0, 1.0),
+                    1.0 if self.per_frame else TRACKING_DETECTOR_CALLS,
                 )
             )
             if self.config.landmark_model == "facemesh":

@@ -140,7 +140,9 @@ def build_face_stage(cfg: DmsConfig, device: str | None = None) -> FaceStage:
     from models.device import configure_threads
 
     configure_threads(cfg.pipeline.torch_threads)
-    return FaceStage(cfg.face, resolve_device(device or cfg.pipeline.device))
+    return FaceStage(
+        cfg.face, resolve_device(device or cfg.pipeline.device), per_frame=cfg.pipeline.face_mode == "per_frame"
+    )
 
 
 def _build_estimator(cfg: DmsConfig) -> EstimatorLike:

@@ -27,6 +27,7 @@ there is) with a reason per network; :meth:`PathPlan.record` is what ``summary.j
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import logging
@@ -34,6 +35,7 @@ import math
 import os
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -252,6 +254,9 @@ class NetworkPaths:
     run: Callable[[np.ndarray], object]
     input_shape: tuple[int, int, int, int]
     value_range: tuple[float, float] = (0.0, 1.0)
+    # how often the network runs per frame: its weight when one level is chosen for the process (the detector
+    # of a tracking face stage runs only when the track is lost, dms.face.TRACKING_DETECTOR_CALLS)
+    calls_per_frame: float = 1.0
 
     def candidates(self, levels: Sequence[str]) -> list[Candidate]:
         out: list[Candidate] = []
@@ -487,7 +492,7 @@ def choose(
         timings = measure(nets, levels, select_isa, budget_s, clock)
         spent = time.perf_counter() - t0
     timings = {n.network: timings[n.network] for n in nets}  # the stage's order (the cache's is sorted)
-    isa, chosen = decide(timings, levels)
+    isa, chosen = decide(timings, levels, {n.network: n.calls_per_frame for n in nets})
     if source == "measured" and cache is not None:
         try:
             store(cache, key, timings, chosen)
@@ -544,7 +549,6 @@ def face_paths(nets: Sequence[NetworkPaths], forced: str | None, setting: str = 
     # lazy: loads torch (start-up time)
     import torch
 
-
     levels = runnable_levels()
     threads = torch.get_num_threads()
     if forced is not None:
@@ -560,3 +564,76 @@ def cache_file() -> Path:
     """``<cache_dir>/native/<build key>/face_paths.json``: beside the native library it was measured with."""
 
     return native.cache_dir() / "native" / native.build_key() / CACHE_NAME
+
+
+def cache_report(path: Path) -> list[str]:
+    """What ``path`` (a face-path cache) holds, one line per entry and network: when it was timed, the thread
+    count, each candidate's median ms (fastest first) and the path chosen. CacheError when it is corrupt."""
+    lines: list[str] = []
+    for entry in _read_entries(path):
+        key = entry["key"]
+        when = entry.get("measured_utc", "?")
+        chosen = entry.get("chosen", {}) if isinstance(entry.get("chosen"), dict) else {}
+        try:
+            timings = _timings_of(entry, key)
+        except (ValueError, KeyError, AttributeError) as exc:
+            raise CacheError(f"{path}: {exc}") from exc
+        for net, row in timings.items():
+            ranked = sorted(row.items(), key=lambda kv: kv[1])
+            times = ", ".join(f"{c.label} {_fmt_ms(ms)}" for c, ms in ranked)
+            lines.append(f"{when} threads={key.get('threads', '?')} {net}: runs {chosen.get(net, '?')} ({times})")
+    return lines
+
+
+def forget_cache(path: Path) -> bool:
+    """Delete the face-path cache ``path`` so that the next face stage times its paths again; False when there
+    was none."""
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        return False
+    return True
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m models.path_choice``: print this build's face-path cache, or delete it (``--retime``)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m models.path_choice",
+        description="The face networks' paths as measured on this machine (cached beside the native build): which "
+        "path each network runs on and every candidate's time per call, fastest first.",
+    )
+    parser.add_argument(
+        "--retime",
+        action="store_true",
+        help="delete this build's face-path cache, so that the next face stage times every path again (after a "
+        "run timed on a loaded machine, say)",
+    )
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help=f"cache root (default {native.cache_dir()}; env HMVFAS_CACHE_DIR)",
+    )
+    args = parser.parse_args(argv)
+    path = (args.cache_dir or native.cache_dir()) / "native" / native.build_key() / CACHE_NAME
+    if args.retime:
+        what = f"deleted {path}" if forget_cache(path) else f"no face-path cache at {path}"
+        print(f"{what}; the next face stage times every path again (about a second)")
+        return 0
+    try:
+        lines = cache_report(path)
+    except CacheError as exc:
+        print(f"python -m models.path_choice: error: {exc}", file=sys.stderr)
+        return 1
+    if not lines:
+        print(f"no face paths timed for this build yet ({path}): the first face stage times them")
+        return 0
+    try:
+        print("\n".join([f"face paths timed on this machine ({path}):", *(f"  {line}" for line in lines)]), flush=True)
+    except BrokenPipeError:  # the reader went away (`| head`): stop quietly, as the hmvfas commands do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

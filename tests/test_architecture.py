@@ -309,6 +309,7 @@ CLI_LAYER_MODULES = {
     "dms.eval.cli": "hmvfas eval",
     "models.convert": "python -m models.convert (a tool of its own)",
     "models.native": "python -m models.native (builds the native kernels)",
+    "models.path_choice": "python -m models.path_choice (prints or clears the face-path cache)",
     "bridge.recording.screenshot": "python -m bridge.recording.screenshot (a tool of its own)",
     "bridge.auth": "hmvfas auth init and --auth (to move into bridge.cli with its credentials code apart)",
 }

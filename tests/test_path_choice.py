@@ -4,6 +4,7 @@ the backends actually switched to the chosen path."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -209,6 +210,28 @@ def test_choose_applies_the_plan_to_the_backends(tmp_path: Path):
     assert plan.record()["networks"]["blazeface_short"]["timings_ms"]["torch"] is None  # failed: JSON null
 
 
+def test_choose_weighs_each_network_by_its_calls_per_frame(tmp_path: Path):
+    """One level for the process: the detector of a tracking stage runs on few frames, so its faster level must not
+    outweigh the mesh's. Mesh v4 1.5 / v3 3.0 ms, detector v4 3.0 / v3 1.0 ms: per frame at calls 1 and 1, v4 4.5
+    vs v3 4.0 (v3 wins); at detector calls 0.1, v4 1.5 + 0.3 = 1.8 vs v3 3.0 + 0.1 = 3.1 (v4 wins)."""
+    costs = {
+        "attention_mesh": {"native@x86-64-v4": 1.5, "native@x86-64-v3": 3.0, "torch": 9.0},
+        "blazeface_short": {"blocks@x86-64-v4": 3.0, "blocks@x86-64-v3": 1.0, "torch": 9.0},
+    }
+    for detector_calls, level in ((1.0, V3), (0.1, V4)):
+        nets, select, clock = fake_machine(costs)
+        nets[1].paths = (BLOCKS, TORCH)
+        nets[0].paths = (NATIVE, TORCH)
+        handles = [
+            nets[0].handle(),
+            dataclasses.replace(nets[1].handle(), calls_per_frame=detector_calls),
+        ]
+        cache = tmp_path / f"{level}.json"
+        plan = pc.choose(handles, [V4, V3], select, cache, {"threads": 1}, clock=lambda c=clock: c[0])
+        assert plan.isa == level, detector_calls
+        assert [(n.path, n.level) for n in nets] == [(NATIVE, level), (BLOCKS, level)]
+
+
 # ------------------------------------------------------------------------------------------------- cache
 
 
@@ -241,6 +264,28 @@ def test_cache_hit_and_stale_key(tmp_path: Path):
     assert doc["entries"][0]["chosen"] == {"attention_mesh": "native@x86-64-v4"}
     assert pc.load_cached(path, _key()) == _timings()
     assert list(tmp_path.rglob(".*.tmp")) == []  # written atomically, nothing left behind
+
+
+def test_cli_reports_and_forgets_the_face_path_cache(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    from models import native
+
+    path = tmp_path / "native" / native.build_key() / pc.CACHE_NAME
+    assert pc.main(["--cache-dir", str(tmp_path)]) == 0
+    assert "no face paths timed for this build yet" in capsys.readouterr().out
+    timings = {"attention_mesh": {c("torch"): 8.0, c("native@x86-64-v4"): 1.5}}
+    _, chosen = pc.decide(timings, [V4])
+    pc.store(path, _key(), timings, chosen)
+    assert pc.main(["--cache-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "threads=1 attention_mesh: runs native@x86-64-v4 (native@x86-64-v4 1.50 ms, torch 8.00 ms)" in out
+    assert pc.main(["--retime", "--cache-dir", str(tmp_path)]) == 0
+    assert f"deleted {path}" in capsys.readouterr().out and not path.exists()
+    assert pc.main(["--retime", "--cache-dir", str(tmp_path)]) == 0
+    assert "no face-path cache" in capsys.readouterr().out
+    path.write_text("{not json")
+    assert pc.main(["--cache-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("python -m models.path_choice: error: ") and "is not JSON" in err[0]
 
 
 @pytest.mark.parametrize(
