@@ -21,7 +21,8 @@ the compiler flags, the machine and the kernel levels built in. One library carr
 (models/csrc/kernels.h: x86-64-v4 = AVX-512, x86-64-v3 = AVX2 + FMA, and the portable baseline, which is SSE2 on
 x86-64 and NEON on aarch64); the library as a whole is compiled for the architecture's baseline (never
 ``-march=native``) and picks at load the best level this CPU runs (``runnable_isas``), or ``$HMVFAS_ISA``
-(``select_isa`` switches at run time), so it runs well on any CPU it is copied to. Concurrent builds are
+(which also hides the levels above it, so an AVX-512 machine runs as an AVX2 one would; ``select_isa`` switches
+at run time), so it runs well on any CPU it is copied to. Concurrent builds are
 serialised by torch's build lock. Without a compiler the networks run on torch's own operators (oneDNN) and say
 so once.
 
@@ -325,16 +326,23 @@ def _fail(key: Path, reason: str) -> NativeStatus:
 def runnable_isas() -> tuple[str, ...]:
     """The kernel levels built into the library that this CPU runs, best first (e.g. ("x86-64-v4",
     "x86-64-v3", "x86-64")): the loaded library's own answer (``__builtin_cpu_supports``), else from the CPU's
-    flags."""
+    flags; none above ``$HMVFAS_ISA`` when it is set (``select_isa`` refuses them too)."""
     if is_loaded():
-        return tuple(str(torch.ops.hmvfas.runnable_isas()).split(","))
+        return _capped(tuple(str(torch.ops.hmvfas.runnable_isas()).split(",")))
     levels = kernel_levels()
     if levels != X86_KERNEL_LEVELS:
-        return levels
+        return _capped(levels)
     have = isa_level()
     if have == "x86-64-v4":
-        return levels
-    return levels[1:] if have == "x86-64-v3" else levels[2:]
+        return _capped(levels)
+    return _capped(levels[1:] if have == "x86-64-v3" else levels[2:])
+
+
+def _capped(levels: tuple[str, ...]) -> tuple[str, ...]:
+    """``levels`` without those above ``$HMVFAS_ISA`` (when it names one of them): a process with
+    ``HMVFAS_ISA=x86-64-v3`` on an AVX-512 CPU runs, tests and benches as an AVX2 CPU would."""
+    wanted = os.environ.get(ISA_ENV, "").strip()
+    return levels[levels.index(wanted) :] if wanted in levels else levels
 
 
 def active_isa() -> str:

@@ -311,6 +311,9 @@ def test_runnable_levels_agree_with_the_cpu_flags():
         "x86-64-v2": ("x86-64",),
         "x86-64": ("x86-64",),
     }.get(flags_level, native.kernel_levels())
+    forced = os.environ.get(native.ISA_ENV, "").strip()
+    if forced in expected:  # $HMVFAS_ISA hides the levels above it: this CPU runs as one of that level would
+        expected = expected[expected.index(forced) :]
     assert native.is_loaded()
     assert native.runnable_isas() == expected
     code = "from models import native; assert native.ensure_loaded(False).available; print(native.active_isa())"
