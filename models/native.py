@@ -14,7 +14,7 @@ changes beyond float rounding (tests/test_models_native.py).
 
 Build: ``python -m models.native`` (``make venv`` runs it), or on first use (``ensure_loaded``; the face
 backends pass ``background=True``: the build runs on a thread while they serve on torch's operators): g++ and
-ninja compile five files in parallel (about 30 s of CPU time in all), once per machine, torch version and source.
+ninja compile nine files in parallel (about 55 s of CPU time in all), once per machine, torch version and source.
 The library lives in ``cache_dir()`` (``$HMVFAS_CACHE_DIR``, else ``$XDG_CACHE_HOME/hmvfas``, else
 ``~/.cache/hmvfas``) under ``native/<key>``, where the key hashes every source, torch's version, Python's version,
 the compiler flags, the machine and the kernel levels built in. One library carries the kernels of every ISA level
@@ -415,7 +415,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m models.native",
         description="Build (or check) the native CPU kernels of the face networks for this machine: a torch C++ "
         "extension compiled with g++ and ninja into the cache directory (every ISA level in one library, chosen at "
-        "load; ~30 s of CPU time in parallel files, once per machine, torch version and source).",
+        "load; ~55 s of CPU time in parallel files, once per machine, torch version and source).",
     )
     parser.add_argument("--check", action="store_true", help="only report whether a build for this machine exists")
     parser.add_argument(
