@@ -55,7 +55,9 @@ SOURCES = (
     *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")),
     *(CSRC / name for name in ("blazeface.cpp", "detector_v4.cpp", "detector_v3.cpp", "detector_base.cpp")),
 )
-HEADERS = tuple(CSRC / name for name in ("ops.h", "kernels.h", "kernels_impl.h", "detector.h", "detector_impl.h"))
+HEADERS = tuple(
+    CSRC / name for name in ("ops.h", "simd.h", "kernels.h", "kernels_impl.h", "detector.h", "detector_impl.h")
+)
 OP_NAMESPACE = "hmvfas"
 OP_NAMES: tuple[str, ...] = (
     "depthwise3x3",

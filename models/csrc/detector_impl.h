@@ -4,22 +4,13 @@
 // channel vectors a depthwise block sums at once), DT_LEVEL and DT_TABLE, then sets its target. Internal linkage
 // only.
 
+#define HV_SIMD_WIDTH DT_WIDTH
+#include "simd.h"
+
 namespace {
 
-constexpr int W = DT_WIDTH;
 static_assert(hmvfas::kDetectorLane % W == 0, "the vector must divide the channel lane");
-typedef float vf __attribute__((vector_size(W * 4)));
-
-inline vf ld(const float* p) {
-  vf v;
-  __builtin_memcpy(&v, p, sizeof(vf));
-  return v;
-}
-inline void st(float* p, vf v) { __builtin_memcpy(p, &v, sizeof(vf)); }
-inline vf zero_v() { return vf{}; }
 inline vf relu(vf v) { return v > zero_v() ? v : zero_v(); }
-inline vf vmax(vf a, vf b) { return a > b ? a : b; }
-constexpr int cmin(int a, int b) { return a < b ? a : b; }
 
 // ---- 1x1 products on rows: acc[g][q] = bias (+ skip) + sum over k < cin, ascending, of x[g][k] * w[k][q]
 
@@ -35,23 +26,6 @@ struct Rows {
   float* y;
   int64_t ldy;
 };
-
-template <int OB, int G>
-inline void multiply_add(vf (&acc)[G][OB], const float* w, const float* x, int64_t ldx) {
-  if constexpr (G > OB) {
-    vf wq[OB];
-    for (int q = 0; q < OB; ++q) wq[q] = ld(w + W * q);
-    for (int g = 0; g < G; ++g) {
-      const float v = x[g * ldx];
-      for (int q = 0; q < OB; ++q) acc[g][q] += v * wq[q];
-    }
-  } else {
-    for (int q = 0; q < OB; ++q) {
-      const vf wq = ld(w + W * q);
-      for (int g = 0; g < G; ++g) acc[g][q] += x[g * ldx] * wq;
-    }
-  }
-}
 
 template <int OB, int G, int SKIP, bool RELU>
 inline void rows_block(const Rows& r, int64_t p0, int ob) {

@@ -4,22 +4,13 @@
 // most), HV_LEVEL (the level's name) and HV_TABLE (the table's function name), then sets its target.
 // Everything here has internal linkage, and nothing from a header is instantiated here (no std templates).
 
+#define HV_SIMD_WIDTH HV_WIDTH
+#include "simd.h"
+
 namespace {
 
-constexpr int W = HV_WIDTH;
-typedef float vf __attribute__((vector_size(W * 4)));
-
-inline vf ld(const float* p) {
-  vf v;
-  __builtin_memcpy(&v, p, sizeof(vf));
-  return v;
-}
-inline void st(float* p, vf v) { __builtin_memcpy(p, &v, sizeof(vf)); }
-inline vf zero_v() { return vf{}; }
 inline vf prelu(vf v, vf a) { return v > zero_v() ? v : v * a; }
-inline vf vmax(vf a, vf b) { return a > b ? a : b; }
 inline float prelu1(float v, float a) { return v > 0.0f ? v : v * a; }
-constexpr int cmin(int a, int b) { return a < b ? a : b; }
 inline int64_t imax(int64_t a, int64_t b) { return a > b ? a : b; }
 
 // ---- 3x3 depthwise on NHWC rows
@@ -110,26 +101,6 @@ void bias_act_rows(float* x, const float* b, const float* slope, int64_t c, int6
 // ---- a BlazeBlock fused per output row: the row's depthwise sums into ``drow`` (L1), then the 1x1 product,
 // skip (max-pool on stride 2), bias and PReLU in registers, blocks of G positions x OB output vectors (each
 // weight vector loaded once per block), one write per output position.
-
-// acc[g][q] += x[g * ldx] * w[q] for one input channel: G broadcasts x OB weight vectors. The loop nest keeps
-// the fewer of the two live beside the G x OB accumulators (G broadcasts and one weight vector, or OB weight
-// vectors and one broadcast), so that a block fits the register file (16 ymm on x86-64-v3: 12 + 3 + 1).
-template <int OB, int G>
-inline void multiply_add(vf (&acc)[G][OB], const float* w, const float* x, int64_t ldx) {
-  if constexpr (G > OB) {
-    vf wq[OB];
-    for (int q = 0; q < OB; ++q) wq[q] = ld(w + W * q);
-    for (int g = 0; g < G; ++g) {
-      const float v = x[g * ldx];
-      for (int q = 0; q < OB; ++q) acc[g][q] += v * wq[q];
-    }
-  } else {
-    for (int q = 0; q < OB; ++q) {
-      const vf wq = ld(w + W * q);
-      for (int g = 0; g < G; ++g) acc[g][q] += x[g * ldx] * wq;
-    }
-  }
-}
 
 // Positions oj .. oj + G - 1 counted from the start of output row oi (they may run on into the next rows of a
 // row group: the rows of a sample are contiguous in ``yrow`` and ``drow``).
