@@ -618,7 +618,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     path = (args.cache_dir or native.cache_dir()) / "native" / native.build_key() / CACHE_NAME
     if args.retime:
-        what = f"deleted {path}" if forget_cache(path) else f"no face-path cache at {path}"
+        try:
+            gone = forget_cache(path)
+        except OSError as exc:
+            print(f"python -m models.path_choice: error: cannot delete {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
+        what = f"deleted {path}" if gone else f"no face-path cache at {path}"
         print(f"{what}; the next face stage times every path again (about a second)")
         return 0
     try:

@@ -282,6 +282,11 @@ def test_cli_reports_and_forgets_the_face_path_cache(tmp_path: Path, capsys: pyt
     assert f"deleted {path}" in capsys.readouterr().out and not path.exists()
     assert pc.main(["--retime", "--cache-dir", str(tmp_path)]) == 0
     assert "no face-path cache" in capsys.readouterr().out
+    path.mkdir()  # a folder where the file should be: cannot be deleted as a file, one line says so
+    assert pc.main(["--retime", "--cache-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"cannot delete {path}" in err[0]
+    path.rmdir()
     path.write_text("{not json")
     assert pc.main(["--cache-dir", str(tmp_path)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
