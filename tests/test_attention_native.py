@@ -6,7 +6,6 @@ BlazeBlock against the unfused native block: each on every kernel ISA level this
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import cast
 
@@ -30,17 +29,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 LEVELS = native.runnable_isas()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def loaded() -> None:
-    status = native.ensure_loaded()
-    assert status.available, status.reason  # CI machines have g++ and ninja: the kernels must build there
-
-
-@pytest.fixture(params=LEVELS)
-def isa(request: pytest.FixtureRequest) -> Iterator[str]:
-    """Each kernel level this CPU runs, selected for the test."""
-    with kernel_level(request.param) as level:
-        yield level
+pytestmark = pytest.mark.usefixtures("native_loaded")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,6 @@ and more)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import cast
 
 import numpy as np
@@ -31,17 +30,7 @@ BOX_TOL_PX = 0.01  # frame px on a real face (regressors ~30 input px there: 1e-
 LEVELS = native.runnable_isas()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def loaded() -> None:
-    status = native.ensure_loaded()
-    assert status.available, status.reason  # CI machines have g++ and ninja: the kernels must build there
-
-
-@pytest.fixture(params=LEVELS)
-def isa(request: pytest.FixtureRequest) -> Iterator[str]:
-    """Each kernel level this CPU runs, selected for the test."""
-    with kernel_level(request.param) as level:
-        yield level
+pytestmark = pytest.mark.usefixtures("native_loaded")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -32,10 +32,7 @@ LEVELS = native.runnable_isas()
 VARIANTS = [(path, level) for path in (NATIVE, BLOCKS) for level in LEVELS] + [(TORCH, "")]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def loaded() -> None:
-    status = native.ensure_loaded()
-    assert status.available, status.reason  # CI machines have g++ and ninja: the kernels must build there
+pytestmark = pytest.mark.usefixtures("native_loaded")  # tests/conftest.py
 
 
 def _results(path: Path, forced: str) -> dict[int, FrameResult]:

@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,17 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LEVELS = native.runnable_isas()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def loaded() -> None:
-    status = native.ensure_loaded()
-    assert status.available, status.reason  # CI machines have g++ and ninja: the kernel must build there
-
-
-@pytest.fixture(params=LEVELS)
-def isa(request: pytest.FixtureRequest) -> Iterator[str]:
-    """Each kernel level this CPU runs, selected for the test."""
-    with kernel_level(request.param) as level:
-        yield level
+pytestmark = pytest.mark.usefixtures("native_loaded")  # tests/conftest.py
 
 
 def _reference(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, stride: int) -> torch.Tensor:

@@ -378,14 +378,6 @@ def test_native_kernels_refuses_other_words():
         load_config(None, ["face.native_kernels=fast"])
 
 
-@pytest.fixture(scope="module")
-def native_loaded() -> None:
-    from models import native
-
-    status = native.ensure_loaded()
-    assert status.available, status.reason
-
-
 def test_attention_backend_paths_switch_the_module_and_agree(native_loaded: None):
     """Each path really runs what it names (the native operator, native blocks, torch's operators) and all three
     give the same landmarks to float rounding (the tolerance of tests/test_attention_native.py)."""
