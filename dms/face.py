@@ -34,7 +34,7 @@ import numpy as np
 
 from control.infra.tomlconfig import check, setting, toml_value
 from dms.errors import DmsError
-from dms.face_geometry import DEFAULT_FOV_DEG, Camera, with_geometry
+from dms.face_geometry import DEFAULT_FOV_DEG, Camera, pose_fields
 from models.attention import (
     LEFT_IRIS_SLICE,
     NUM_REFINED,
@@ -48,7 +48,7 @@ from models.errors import ModelError
 from models.iris import IrisBackend, IrisRefiner, TorchIrisBackend
 from models.path_choice import BLOCKS, NATIVE, TORCH, NetworkPaths, PathPlan, face_paths
 from models.pipeline import FacePipeline, InferenceBackend, MeshResult, TorchBackend
-from models.roi import Roi, roi_from_keypoints, roi_from_landmarks
+from models.roi import Roi, roi_from_keypoints, roi_from_landmarks, xy_bounds
 from models.types import FrameResult
 
 MIN_FRAME_SIDE_PX = 16  # smaller frames cannot hold a detectable face
@@ -60,6 +60,7 @@ NATIVE_KERNEL_CHOICES = ("auto", NATIVE, BLOCKS, TORCH)
 # track is lost: 5 of 150 frames on the sample clips; 0.1 leaves room for harder video): one process-wide kernel
 # level is chosen for the weighted sum of the networks' times (models.path_choice.decide)
 TRACKING_DETECTOR_CALLS = 0.1
+_IRIS_CENTRES = [RIGHT_IRIS_SLICE.start, LEFT_IRIS_SLICE.start]  # landmarks 468 and 473 of the attention mesh
 
 log = logging.getLogger("hmvfas.dms.face")
 
@@ -180,8 +181,7 @@ def prepare_frame(frame: object) -> tuple[np.ndarray | None, str | None]:
 
 def landmark_box(landmarks: np.ndarray) -> np.ndarray:
     """(4,) axis-aligned bounds x0, y0, x1, y1 of the landmarks' x, y (px)."""
-    xy = landmarks[:, :2]
-    return np.concatenate([xy.min(0), xy.max(0)]).astype(np.float64)
+    return xy_bounds(landmarks)
 
 
 def driver_scores(
@@ -414,12 +414,14 @@ class FaceStage:
         self._roi = roi if roi.size >= MIN_ROI_SIDE_PX and inside else None
         landmarks, iris_px = mesh.landmarks, None
         if len(landmarks) == NUM_REFINED:  # the attention mesh: irises at 468 (right eye) and 473 (left eye)
-            iris_px = landmarks[[RIGHT_IRIS_SLICE.start, LEFT_IRIS_SLICE.start], :2].copy()
+            iris_px = landmarks[_IRIS_CENTRES, :2]  # a new array (fancy indexing copies)
         if self.refiner is not None:
             refined = self.refiner.refine(frame, mesh.landmarks)
             if refined is not None:
                 landmarks, iris_px = refined.landmarks_478, refined.iris_px
-        result = FrameResult(
+        # the head pose as dms.face_geometry.with_geometry would add it, without building the result twice
+        transform, metric, pose_reason = pose_fields(landmarks, (w, h), self.config.camera)
+        return FrameResult(
             face_present=True,
             num_faces=num_faces,
             box_xyxy=box,
@@ -430,5 +432,7 @@ class FaceStage:
             reason=None,
             iris_px=iris_px,
             frame_wh=(w, h),
+            face_transform=transform,
+            metric_landmarks_cm=metric,
+            pose_reason=pose_reason,
         )
-        return with_geometry([result], self.config.camera)[0]

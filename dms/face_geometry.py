@@ -529,15 +529,86 @@ def project_face(
     return out
 
 
+PoseFields = tuple[np.ndarray | None, np.ndarray | None, str | None]
+_NAN_TRANSFORM = np.full((4, 4), math.nan)
+_NAN_TRANSFORM.setflags(write=False)
+
+
+def pose_fields(
+    landmarks_px: np.ndarray, frame_wh: tuple[int, int] | tuple[float, float], camera: Camera | None = None
+) -> PoseFields:
+    """The head-pose fields of one face-stage result (``face_transform``, ``metric_landmarks_cm``,
+    ``pose_reason``), exactly as :func:`with_geometry` sets them: the steps of :func:`face_geometry` for one face
+    with the same reductions and matrix products (the same numbers to the bit), without the batch's stacking and
+    packing. ``landmarks_px`` (P >= 468, >= 3) px; a ``frame_wh`` that is not two Python numbers goes through
+    :func:`face_geometry`. Never raises on bad values (NaN transform and a reason)."""
+    shape = np.shape(landmarks_px)
+    if len(shape) != 2 or shape[1] < 3 or shape[0] < NUM_MESH:
+        return None, None, f"landmarks must be (>= {NUM_MESH}, 3)"
+    lm = np.asarray(landmarks_px, dtype=np.float64)
+    w_any, h_any = frame_wh
+    if type(w_any) not in (int, float) or type(h_any) not in (int, float):
+        geo = face_geometry(lm[None, :, :3], np.array([frame_wh], dtype=np.float64), camera)
+        fitted = geo.reasons[0] is None
+        return geo.transform[0], geo.metric_cm[0] if fitted else None, geo.reasons[0]
+    size = [float(w_any), float(h_any)]
+    model = geometry_model()
+    lm = lm[:, :3]
+    lm_t = np.ascontiguousarray(lm.T)  # (3, P), as face_geometry's (N, 3, P)
+    mesh = lm_t[:, :NUM_MESH]
+    sums, lo, hi = mesh.sum(axis=1).tolist(), mesh.min(axis=1).tolist(), mesh.max(axis=1).tolist()
+    reason = _input_reason(lm[None], 0, sums, lo, hi, size, model)
+    if reason is not None:
+        return _NAN_TRANSFORM.copy(), None, reason
+    bounded = max(-min(lo), *hi) < _BOUND
+    with nullcontext() if bounded else np.errstate(all="ignore"):
+        feats = np.empty((5, model.basis_ids.size))
+        feats[:3] = lm_t.take(model.basis_ids, axis=1)
+        np.multiply(feats[:2], feats[2:3], out=feats[3:])
+        moments = (feats @ model.moments).tolist()
+    fit = _fit_face(moments, (camera or Camera()).near_per_px(size[1]), size, sums[2] / NUM_MESH, model)
+    if fit is None:
+        return _NAN_TRANSFORM.copy(), None, "degenerate landmarks"
+    coeffs = np.array(fit[19:]).reshape(6, 3)
+    if bounded and _bounded(fit[19:]):
+        metric = _metric_one(lm_t, coeffs)
+    else:
+        with np.errstate(all="ignore"):
+            metric = _metric_one(lm_t, coeffs)
+            if not math.isfinite(float(metric[:NUM_MESH].sum())):
+                return _NAN_TRANSFORM.copy(), None, "degenerate landmarks"
+    return np.array(fit[:16]).reshape(4, 4), metric, None
+
+
+def _metric_one(lm_t: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
+    """:func:`_metric_cm` of one face: ``lm_t`` (3, P) px, ``coeffs`` (6, 3) -> (P, 3) cm (the same product)."""
+    u = np.empty((6, lm_t.shape[1]))
+    np.multiply(lm_t[0:2], lm_t[2:3], out=u[0:2])
+    u[2:5] = lm_t
+    u[5] = 1.0
+    out: np.ndarray = u.T @ coeffs
+    return out
+
+
 def with_geometry(results: Sequence[FrameResult], camera: Camera | None = None) -> list[FrameResult]:
     """The face-stage results with their head-pose fit (``face_transform``, ``metric_landmarks_cm``,
-    ``pose_reason``): one vectorised fit over the faces with landmarks and a frame size that have none yet."""
+    ``pose_reason``): one vectorised fit over the faces with landmarks and a frame size that have none yet
+    (:func:`pose_fields` when there is one such face)."""
     out = list(results)
     todo = [
         i
         for i, r in enumerate(out)
         if r.face_present and r.landmarks is not None and r.frame_wh is not None and r.face_transform is None
     ]
+    if len(todo) == 1:
+        one = out[todo[0]]
+        assert one.landmarks is not None and one.frame_wh is not None
+        transform, metric, reason = pose_fields(one.landmarks, one.frame_wh, camera)
+        if transform is None:
+            out[todo[0]] = replace(one, pose_reason=reason)
+        else:
+            out[todo[0]] = replace(one, face_transform=transform, metric_landmarks_cm=metric, pose_reason=reason)
+        return out
     by_shape: dict[int, list[int]] = {}
     for i in todo:
         lm = out[i].landmarks

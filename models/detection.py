@@ -6,6 +6,7 @@ Coordinates are continuous frame pixels: (0, 0) is the top-left corner of the to
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -96,9 +97,17 @@ def decode(
     input_size: int = INPUT_SIZE,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw outputs (896, 16) and (896,) -> boxes (K, 4) xyxy, keypoints (K, 6, 2) (both normalised
-    to the input) and scores (K,), for the K anchors scoring above ``min_score`` with a positive size."""
-    scores = 1.0 / (1.0 + np.exp(-np.clip(logits.reshape(-1).astype(np.float64), -RAW_SCORE_LIMIT, RAW_SCORE_LIMIT)))
-    keep = np.flatnonzero(scores > min_score)
+    to the input) and scores (K,), for the K anchors scoring above ``min_score`` with a positive size.
+
+    Only the anchors whose logit exceeds :func:`logit_floor` (a few of the 896) get a score and a box: the others
+    score at most ``min_score`` (the same anchors and numbers as scoring all of them)."""
+    lg = logits.reshape(-1)
+    floor = logit_floor(min_score)
+    cand = np.flatnonzero(lg > floor) if floor is not None else np.arange(lg.size)
+    x = lg[cand].astype(np.float64)
+    scores = 1.0 / (1.0 + np.exp(-np.clip(x, -RAW_SCORE_LIMIT, RAW_SCORE_LIMIT)))
+    passed = scores > min_score
+    keep = cand[passed]
     raw = regressors.reshape(-1, 16)[keep].astype(np.float64) / input_size
     anc = anchors[keep].astype(np.float64)
     centre = raw[:, 0:2] + anc
@@ -106,7 +115,25 @@ def decode(
     boxes = np.concatenate([centre - half, centre + half], axis=1)
     keypoints = raw[:, 4:].reshape(-1, NUM_KEYPOINTS, 2) + anc[:, None, :]
     valid = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-    return boxes[valid], keypoints[valid], scores[keep][valid]
+    return boxes[valid], keypoints[valid], scores[passed][valid]
+
+
+LOGIT_MARGIN = 4.0  # logit units below the exact threshold that decode's pre-test leaves for rounding
+
+
+def logit_floor(min_score: float) -> float | None:
+    """A logit at or below which the float64 score 1 / (1 + exp(-clip(x))) cannot exceed ``min_score`` (None when
+    every anchor must be scored: ``min_score`` outside (0, 1) or the floor below the -RAW_SCORE_LIMIT clip).
+
+    It is logit(min_score) - LOGIT_MARGIN. At that margin the true sigmoid is below p = ``min_score`` by
+    p (1 - p)(e^4 - 1) / (1 + (1 - p)(e^4 - 1)): at least 53 (1 - p) >= 53 * 2^-53 near p = 1 (float64's smallest
+    1 - p) and ~0.98 p near 0, far more than the few ulp of the computed sigmoid; the float32 rounding of the
+    floor (|floor| < 745, so < 5e-5) and of log/log1p are as small."""
+    p = float(min_score)
+    if not 0.0 < p < 1.0:
+        return None
+    floor = math.log(p) - math.log1p(-p) - LOGIT_MARGIN
+    return floor if floor > -RAW_SCORE_LIMIT else None
 
 
 def iou_xyxy(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -118,6 +145,41 @@ def iou_xyxy(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.where(union > 0.0, inter / np.where(union > 0.0, union, 1.0), 0.0)
 
 
+FEW_BOXES = 64  # weighted_nms groups up to this many finite boxes on Python floats (fewer numpy calls)
+
+
+def _overlaps(box: list[float], other: list[float], iou_threshold: float) -> bool:
+    """``iou_xyxy(box, other[None])[0] > iou_threshold`` for finite boxes, on floats (the same operations; a
+    zero's sign, which min/max may pick differently, cannot change the test)."""
+    ix = max(min(box[2], other[2]) - max(box[0], other[0]), 0.0)
+    iy = max(min(box[3], other[3]) - max(box[1], other[1]), 0.0)
+    inter = ix * iy
+    union = (box[2] - box[0]) * (box[3] - box[1]) + (other[2] - other[0]) * (other[3] - other[1]) - inter
+    return (inter / union if union > 0.0 else 0.0) > iou_threshold
+
+
+def _weighted_nms_few(
+    flat: list[list[float]], boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray, iou_threshold: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`weighted_nms` of boxes already sorted by score, finite (``flat`` = ``boxes.tolist()``): the groups
+    found on floats, their weighted means by the same array sums."""
+    out_b, out_k, out_s = [], [], []
+    remaining = list(range(len(flat)))
+    while remaining:
+        top = flat[remaining[0]]
+        group = [i for i in remaining if _overlaps(top, flat[i], iou_threshold)] or remaining[:1]
+        w = scores[group][:, None]
+        total = w.sum()
+        out_b.append((boxes[group] * w).sum(0) / total)
+        out_k.append((keypoints[group] * w[:, :, None]).sum(0) / total)
+        out_s.append(scores[remaining[0]])
+        taken = set(group)
+        remaining = [i for i in remaining if i not in taken]
+    if not out_s:
+        return np.zeros((0, 4)), np.zeros((0, NUM_KEYPOINTS, 2)), np.zeros(0)
+    return np.array(out_b), np.array(out_k), np.array(out_s)
+
+
 def weighted_nms(
     boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray, iou_threshold: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,6 +189,10 @@ def weighted_nms(
     order = np.argsort(-scores, kind="stable")
     boxes, keypoints, scores = boxes[order], keypoints[order], scores[order]
     out_b, out_k, out_s = [], [], []
+    if len(scores) <= FEW_BOXES:
+        flat = boxes.tolist()
+        if math.isfinite(sum(sum(b) for b in flat)):
+            return _weighted_nms_few(flat, boxes, keypoints, scores, iou_threshold)
     remaining = np.arange(len(scores))
     while remaining.size:
         top = remaining[0]
@@ -137,8 +203,9 @@ def weighted_nms(
             overlap = np.zeros(remaining.size, bool)
             overlap[0] = True
         w = scores[group][:, None]
-        out_b.append((boxes[group] * w).sum(0) / w.sum())
-        out_k.append((keypoints[group] * w[:, :, None]).sum(0) / w.sum())
+        total = w.sum()
+        out_b.append((boxes[group] * w).sum(0) / total)
+        out_k.append((keypoints[group] * w[:, :, None]).sum(0) / total)
         out_s.append(scores[top])
         remaining = remaining[~overlap]
     if not out_s:
@@ -149,11 +216,18 @@ def weighted_nms(
 def detections_in_frame(
     boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray, lb: Letterbox, input_size: int = INPUT_SIZE
 ) -> list[Detection]:
-    """Undo the letterbox: normalised input coordinates -> frame pixels."""
+    """Undo the letterbox: normalised input coordinates -> frame pixels (all detections in one pass; each
+    Detection holds its own rows)."""
+    if len(scores) != len(boxes) or len(keypoints) != len(boxes):
+        raise ValueError(f"{len(boxes)} boxes, {len(keypoints)} keypoint sets and {len(scores)} scores")
+    sx, sy, px, py = lb.scale_x, lb.scale_y, lb.pad_x, lb.pad_y
     result = []
-    for b, k, s in zip(boxes, keypoints, scores, strict=True):
-        corners = lb.to_frame(b.reshape(2, 2) * input_size).reshape(4)
-        result.append(Detection(corners, lb.to_frame(k * input_size), float(s)))
+    for b, k, s in zip(boxes.tolist(), keypoints.tolist(), scores.tolist(), strict=True):
+        # Letterbox.to_frame of the input px, value by value: (v * input_size - pad) / scale
+        corners = [(b[0] * input_size - px) / sx, (b[1] * input_size - py) / sy,
+                   (b[2] * input_size - px) / sx, (b[3] * input_size - py) / sy]  # fmt: skip
+        points = [[(x * input_size - px) / sx, (y * input_size - py) / sy] for x, y in k]
+        result.append(Detection(np.array(corners), np.array(points).reshape(-1, 2), float(s)))
     return result
 
 

@@ -44,13 +44,22 @@ def _normalize_radians(angle: float) -> float:
 
 def _angle(p0: np.ndarray, p1: np.ndarray) -> float:
     """Rotation that makes the p0 -> p1 line horizontal (MediaPipe ComputeRotation with target angle 0)."""
-    return _normalize_radians(-math.atan2(-(float(p1[1]) - float(p0[1])), float(p1[0]) - float(p0[0])))
+    return _angle_xy(float(p0[0]), float(p0[1]), float(p1[0]), float(p1[1]))
+
+
+def _angle_xy(x0: float, y0: float, x1: float, y1: float) -> float:
+    """:func:`_angle` of (x0, y0) -> (x1, y1)."""
+    return _normalize_radians(-math.atan2(-(y1 - y0), x1 - x0))
+
+
+def _box_roi(box: list[float], angle: float, scale: float) -> Roi:
+    x0, y0, x1, y1 = box
+    return Roi((x0 + x1) / 2.0, (y0 + y1) / 2.0, scale * max(x1 - x0, y1 - y0), angle)
 
 
 def roi_from_box(box_xyxy: np.ndarray, p0: np.ndarray, p1: np.ndarray, scale: float = ROI_SCALE) -> Roi:
     """Square ROI centred on the box, side = scale * longer box side, rotated by the p0 -> p1 line."""
-    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
-    return Roi((x0 + x1) / 2.0, (y0 + y1) / 2.0, scale * max(x1 - x0, y1 - y0), _angle(p0, p1))
+    return _box_roi([float(v) for v in box_xyxy], _angle(p0, p1), scale)
 
 
 def roi_from_keypoints(box_xyxy: np.ndarray, keypoints: np.ndarray, scale: float = ROI_SCALE) -> Roi:
@@ -62,9 +71,21 @@ def roi_from_landmarks(landmarks: np.ndarray, scale: float = ROI_SCALE, box_xyxy
     """Tracking ROI for the next frame: axis-aligned bounds of the landmarks, rotated by points 33 -> 263.
 
     ``box_xyxy``: those bounds when the caller already has them (x0, y0, x1, y1 px of the landmarks' x, y)."""
-    xy = landmarks[:, :2]
-    box = np.concatenate([xy.min(0), xy.max(0)]) if box_xyxy is None else box_xyxy
-    return roi_from_box(box, xy[ROTATION_LANDMARKS[0]], xy[ROTATION_LANDMARKS[1]], scale)
+    box = xy_bounds(landmarks) if box_xyxy is None else box_xyxy
+    x0, y0 = landmarks[ROTATION_LANDMARKS[0]].tolist()[:2]
+    x1, y1 = landmarks[ROTATION_LANDMARKS[1]].tolist()[:2]
+    return _box_roi([float(v) for v in box], _angle_xy(x0, y0, x1, y1), scale)
+
+
+def xy_bounds(points: np.ndarray) -> np.ndarray:
+    """(4,) float64 x0, y0, x1, y1: the axis-aligned bounds of the (K >= 1, >= 2) points' x, y (NaN when one is
+    NaN). Reduced along rows of their transpose: numpy's min over axis 0 of a (K, 3) array steps one row at a time
+    (~20 us for 478 points), over a contiguous row it is vectorised (~3 us)."""
+    xy_t = np.ascontiguousarray(points[:, :2].T)
+    out = np.empty(4)
+    np.min(xy_t, axis=1, out=out[:2])
+    np.max(xy_t, axis=1, out=out[2:])
+    return out
 
 
 def crop_matrix(roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
@@ -94,14 +115,11 @@ def project_landmarks(raw: np.ndarray, roi: Roi, crop_size: int = CROP_SIZE) -> 
 
     x, y: c + R k (u - crop_size / 2) with k = size / crop_size, as one 3x3 affine map (one matrix product)."""
     k = roi.size / crop_size
-    a = _rotation(roi.angle) * k
-    m = np.zeros((3, 3))
-    m[:2, :2] = a
-    m[2, 2] = k
-    offset = np.array([roi.cx, roi.cy, 0.0])
-    offset[:2] -= a.sum(axis=1) * (crop_size / 2.0)
-    out: np.ndarray = np.asarray(raw, dtype=np.float64).reshape(-1, 3) @ m.T
-    out += offset
+    c, s = math.cos(roi.angle) * k, math.sin(roi.angle) * k  # k R = [[c, -s], [s, c]]
+    half = crop_size / 2.0
+    m_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, k]])  # (k R | k)^T: row vectors times it
+    out: np.ndarray = np.asarray(raw, dtype=np.float64).reshape(-1, 3) @ m_t
+    out += (roi.cx - (c + -s) * half, roi.cy - (s + c) * half, 0.0)
     return out
 
 
