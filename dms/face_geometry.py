@@ -23,7 +23,8 @@ Cost (one core, under 100 us per face called one at a time, ``python -m bench ge
 the near-plane basis points, so the three passes need only the basis's moments (one product over its 33 points)
 and two 3x3 solves (pass 3's cross-covariance is pass 2's divided by s2), done on Python floats in closed form
 (:func:`signed_sv_sum`, :func:`closed_rotation`; LAPACK's SVD where that form would lose digits); the 478-point
-metric face is one product at the end.
+metric face is one product at the end. One face (the face stage's step) goes through :func:`pose_fields`: the
+same steps and products without the batch's stacking and packing.
 
 Outputs (:class:`FaceGeometry`): the 4x4 pose transform (canonical face model -> camera space, cm, as
 FaceLandmarker's ``facial_transformation_matrixes``: camera x right, y up, z towards the viewer, the face at
