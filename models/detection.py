@@ -216,12 +216,17 @@ def weighted_nms(
 def detections_in_frame(
     boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray, lb: Letterbox, input_size: int = INPUT_SIZE
 ) -> list[Detection]:
-    """Undo the letterbox: normalised input coordinates -> frame pixels (all detections in one pass; each
-    Detection holds its own rows)."""
+    """Undo the letterbox: normalised input coordinates -> frame pixels (on floats, value by value the
+    operations of ``Letterbox.to_frame``; by it where a scale is 0)."""
     if len(scores) != len(boxes) or len(keypoints) != len(boxes):
         raise ValueError(f"{len(boxes)} boxes, {len(keypoints)} keypoint sets and {len(scores)} scores")
     sx, sy, px, py = lb.scale_x, lb.scale_y, lb.pad_x, lb.pad_y
     result = []
+    if not (sx and sy):
+        for b, k, s in zip(boxes, keypoints, scores, strict=True):
+            corners = lb.to_frame(b.reshape(2, 2) * input_size).reshape(4)
+            result.append(Detection(corners, lb.to_frame(k * input_size), float(s)))
+        return result
     for b, k, s in zip(boxes.tolist(), keypoints.tolist(), scores.tolist(), strict=True):
         # Letterbox.to_frame of the input px, value by value: (v * input_size - pad) / scale
         corners = [(b[0] * input_size - px) / sx, (b[1] * input_size - py) / sy,

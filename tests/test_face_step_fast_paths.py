@@ -250,6 +250,9 @@ def test_detections_in_frame_equal_the_letterbox_mapping() -> None:
         _assert_same(d.keypoints, lb.to_frame(k * 128))
         assert type(d.score) is float and d.score == s
     assert det.detections_in_frame(np.zeros((0, 4)), np.zeros((0, 6, 2)), np.zeros(0), lb) == []
+    with np.errstate(divide="ignore"):  # a zero scale (no letterbox makes one) maps to inf as the array form does
+        flat = det.detections_in_frame(boxes, kps, scores, det.Letterbox(0.0, 0.25, 0.0, 16.0))
+    assert np.isinf(flat[0].box_xyxy[[0, 2]]).all() and flat[0].box_xyxy[1] == found[0].box_xyxy[1]
     with pytest.raises(ValueError):
         det.detections_in_frame(boxes, kps, scores[:2], lb)
 
