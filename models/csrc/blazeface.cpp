@@ -21,6 +21,10 @@
 
 #include <algorithm>
 #include <cstdint>
+#ifdef HMVFAS_DETECTOR_PROFILE
+#include <chrono>
+#include <cstdio>
+#endif
 #include <string>
 #include <tuple>
 #include <vector>
@@ -72,10 +76,54 @@ struct Head {
   const float* bias;
 };
 
+#ifdef HMVFAS_DETECTOR_PROFILE
+// A debug build's wall time per phase (g++ -DHMVFAS_DETECTOR_PROFILE; never in a shipped build): 0 setup, 1 the
+// stem, 2 + b block b, 2 + blocks + h head h, in us per sample, printed to stderr at exit.
+struct Profile {
+  static constexpr int kPhases = 24;
+  double ns[kPhases] = {};
+  int64_t samples = 0;
+  ~Profile() {
+    if (samples == 0) return;
+    double total = 0;
+    for (double v : ns) total += v;
+    std::fprintf(stderr, "hmvfas::blazeface profile, %lld samples, us per sample:", static_cast<long long>(samples));
+    for (int i = 0; i < kPhases; ++i) std::fprintf(stderr, " %d:%.1f", i, ns[i] / 1e3 / samples);
+    std::fprintf(stderr, " total %.1f\n", total / 1e3 / samples);
+  }
+};
+Profile g_profile;
+struct Tick {
+  std::chrono::steady_clock::time_point t = std::chrono::steady_clock::now();
+  void lap(int phase) {
+    const auto now = std::chrono::steady_clock::now();
+    g_profile.ns[std::min(phase, Profile::kPhases - 1)] += std::chrono::duration<double, std::nano>(now - t).count();
+    t = now;
+  }
+};
+#define DET_TICK Tick tick
+#define DET_LAP(i) tick.lap(i)
+#else
+#define DET_TICK
+#define DET_LAP(i)
+#endif
+
+// Scratch that lives with its thread across calls, grown and never shrunk, 64-byte aligned (every value read is
+// written first in the call): no ~1 MB allocation per frame, whose pages the kernel would fault in and zero
+// again whenever the allocator has given them back (in the per_frame face step, between the other networks'
+// allocations: ~15-40 page faults per frame).
+float* thread_scratch(int64_t floats) {
+  thread_local std::vector<float> buffer;
+  if (static_cast<int64_t>(buffer.size()) < floats + kAlign) buffer.resize(floats + kAlign);
+  const auto address = reinterpret_cast<std::uintptr_t>(buffer.data());
+  return reinterpret_cast<float*>((address + 63) & ~static_cast<std::uintptr_t>(63));
+}
+
 int64_t padded(int64_t c) { return (c + hmvfas::kDetectorLane - 1) / hmvfas::kDetectorLane * hmvfas::kDetectorLane; }
 
 std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, const at::Tensor& weights,
                                              at::IntArrayRef ints) {
+  DET_TICK;
   TORCH_CHECK(weights.device().is_cpu() && weights.scalar_type() == at::kFloat && weights.dim() == 1 &&
                   weights.is_contiguous(),
               "hmvfas::blazeface: weights must be one contiguous float32 CPU vector");
@@ -145,17 +193,21 @@ std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, const at::
   at::Tensor logits = at::empty({n, anchors_total, 1}, input.options());
   // the maps of one sample (two ping-pong maps, the heads' rows) and each thread's depthwise row, uninitialised
   const int64_t threads = at::get_num_threads();
-  const at::Tensor buffer = at::empty({2 * biggest + head_scratch + threads * scratch}, input.options());
-  float* ping = buffer.data_ptr<float>();
+  float* ping = thread_scratch(2 * biggest + head_scratch + threads * scratch);
   float* pong = ping + biggest;
   float* head_out = pong + biggest;
   float* rows_scratch = head_out + head_scratch;
   const float* xp = x.data_ptr<float>();
   float* reg = regressors.data_ptr<float>();
   float* logit = logits.data_ptr<float>();
+#ifdef HMVFAS_DETECTOR_PROFILE
+  g_profile.samples += n;
+#endif
+  DET_LAP(0);
   for (int64_t s = 0; s < n; ++s) {
     const hmvfas::DetStemArgs stem{xp + s * size * size * 3, stem_w, stem_b, ping, size, stem_out, 1};
     at::parallel_for(0, stem_out, 4, [&](int64_t begin, int64_t end) { k.stem_rows(stem, begin, end); });
+    DET_LAP(1);
     float* cur = ping;
     float* next = pong;
     for (int64_t b = 0; b < count; ++b) {
@@ -168,6 +220,7 @@ std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, const at::
         TORCH_CHECK(ok, "hmvfas::blazeface: no kernel for block ", b, " (", blk.cinp, ", ", blk.coutp, ")");
       });
       std::swap(cur, next);
+      DET_LAP(2 + static_cast<int>(b));
       for (const Head& hd : heads) {
         if (hd.after != b) continue;
         const int64_t positions = blk.out_size * blk.out_size;
@@ -183,6 +236,7 @@ std::tuple<at::Tensor, at::Tensor> blazeface(const at::Tensor& input, const at::
           std::copy(row, row + hd.anchors * kCoords, rs + q * hd.anchors * kCoords);
           std::copy(row + hd.anchors * kCoords, row + hd.anchors * (kCoords + 1), ls + q * hd.anchors);
         }
+        DET_LAP(2 + static_cast<int>(count + (&hd - heads.data())));
       }
     }
   }
