@@ -223,9 +223,9 @@ def detections_in_frame(
     sx, sy, px, py = lb.scale_x, lb.scale_y, lb.pad_x, lb.pad_y
     result = []
     if not (sx and sy):
-        for b, k, s in zip(boxes, keypoints, scores, strict=True):
-            corners = lb.to_frame(b.reshape(2, 2) * input_size).reshape(4)
-            result.append(Detection(corners, lb.to_frame(k * input_size), float(s)))
+        for box, kps, score in zip(boxes, keypoints, scores, strict=True):
+            mapped = lb.to_frame(box.reshape(2, 2) * input_size).reshape(4)
+            result.append(Detection(mapped, lb.to_frame(kps * input_size), float(score)))
         return result
     for b, k, s in zip(boxes.tolist(), keypoints.tolist(), scores.tolist(), strict=True):
         # Letterbox.to_frame of the input px, value by value: (v * input_size - pad) / scale
