@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from models import crops
 from models import detection as det
 from models import roi as roi_mod
 from models.attention_mesh import LIPS_TO_MESH, NUM_IRIS, NUM_MESH, AttentionMesh, AttentionOutputs
@@ -29,7 +30,7 @@ from models.backend import open_net
 from models.iris import EYELID_POINTS, LEFT_EYE_CONTOUR_TO_MESH, RIGHT_EYE_CONTOUR_TO_MESH
 from models.loading import WEIGHTS_DIR
 from models.path_choice import NATIVE, PATHS, TORCH, set_native_layers
-from models.pipeline import FacePipeline, InferenceBackend, MeshResult, sigmoid
+from models.pipeline import FacePipeline, InferenceBackend, MeshResult, TorchBackend, sigmoid
 from models.roi import Roi
 
 NUM_REFINED = NUM_MESH + 2 * NUM_IRIS  # 478
@@ -139,7 +140,12 @@ class TorchAttentionBackend:
 
 
 class AttentionPipeline(FacePipeline):
-    """``FacePipeline`` with the attention mesh: ``landmarks`` gives (478, 3) refined landmarks in frame px."""
+    """``FacePipeline`` with the attention mesh: ``landmarks`` gives (478, 3) refined landmarks in frame px.
+
+    The networks' inputs are MediaPipe's crops (``roi.crop_mediapipe``, ``detection.letterbox_mediapipe``). When
+    the torch backends run with the native kernels on the CPU, they are made natively (models/crops.py: one pass
+    from the uint8 frame into the float input; the rotated mesh crop only at a vectorised kernel level):
+    ``native_mesh_crops`` and ``native_detector_input`` say so; otherwise with OpenCV."""
 
     def __init__(
         self,
@@ -151,13 +157,37 @@ class AttentionPipeline(FacePipeline):
         super().__init__(backend, min_score, nms_iou)
         self.attention = attention
         self._input = np.empty((1, 192, 192, 3), dtype=np.float32)  # reused: one allocation, not one per frame
+        self.native_mesh_crops = (
+            isinstance(attention, TorchAttentionBackend)
+            and attention.native_status.available
+            and attention.device.type == "cpu"
+            and crops.mesh_native()
+        )
+        self.native_detector_input = (
+            isinstance(backend, TorchBackend)
+            and backend.native_status.available
+            and backend.device.type == "cpu"
+            and crops.available()
+        )
 
     def letterbox(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, det.Letterbox]:
         return det.letterbox_mediapipe(frame_bgr)  # detect and detect_batch: MediaPipe's letterbox
 
+    def detector_input(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, det.Letterbox]:
+        if not self.native_detector_input:
+            return super().detector_input(frame_bgr)
+        x = np.empty((1, det.INPUT_SIZE, det.INPUT_SIZE, 3), dtype=np.float32)  # the caller keeps it (batches)
+        return x, crops.detector_input(frame_bgr, x[0])
+
+    def mesh_input(self, frame_bgr: np.ndarray, roi: Roi, out: np.ndarray) -> None:
+        """The mesh's input for ``roi`` into ``out`` ((192, 192, 3) float32 RGB in [0, 1])."""
+        if self.native_mesh_crops:
+            crops.mesh_input(frame_bgr, roi, out)
+        else:
+            np.multiply(roi_mod.crop_mediapipe(frame_bgr, roi), np.float32(1.0 / 255.0), out=out)
+
     def landmarks(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
-        patch = roi_mod.crop_mediapipe(frame_bgr, roi)
-        np.multiply(patch, np.float32(1.0 / 255.0), out=self._input[0])  # det.to_input_tensor(patch, 0, 1)
+        self.mesh_input(frame_bgr, roi, self._input[0])
         raw, logits = self.attention.attention_mesh(self._input)
         return MeshResult(roi_mod.project_landmarks(raw[0], roi), sigmoid(float(logits[0])), roi)
 
@@ -170,7 +200,7 @@ class AttentionPipeline(FacePipeline):
             return []
         x = np.empty((len(frames_bgr), *self._input.shape[1:]), dtype=np.float32)
         for i, (frame, roi) in enumerate(zip(frames_bgr, rois, strict=True)):
-            np.multiply(roi_mod.crop_mediapipe(frame, roi), np.float32(1.0 / 255.0), out=x[i])
+            self.mesh_input(frame, roi, x[i])
         raws, logits = self.attention.attention_mesh(x)
         return [
             MeshResult(roi_mod.project_landmarks(raw, roi), sigmoid(float(logit)), roi)

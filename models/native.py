@@ -54,6 +54,7 @@ SOURCES = (
     SOURCE,
     *(CSRC / name for name in ("register.cpp", "kernels_v4.cpp", "kernels_v3.cpp", "kernels_base.cpp")),
     *(CSRC / name for name in ("blazeface.cpp", "detector_v4.cpp", "detector_v3.cpp", "detector_base.cpp")),
+    CSRC / "crops.cpp",  # the networks' input crops (models/crops.py)
 )
 HEADERS = tuple(
     CSRC / name for name in ("ops.h", "simd.h", "kernels.h", "kernels_impl.h", "detector.h", "detector_impl.h")
@@ -66,6 +67,7 @@ OP_NAMES: tuple[str, ...] = (
     "iris_block",
     "attention_mesh",
     "blazeface",
+    "affine_crop",
     "runnable_isas",
     "select_isa",
 )

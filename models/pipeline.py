@@ -158,10 +158,15 @@ class FacePipeline:
         """The detector's input image and its letterbox (the attention pipeline uses MediaPipe's)."""
         return det.letterbox(frame_bgr)
 
+    def detector_input(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, det.Letterbox]:
+        """The detector's (1, 128, 128, 3) float32 input in [-1, 1] and its letterbox."""
+        rgb, lb = self.letterbox(frame_bgr)
+        return det.to_input_tensor(rgb, -1.0, 1.0), lb
+
     def detect(self, frame_bgr: np.ndarray) -> list[Detection]:
         """All faces scoring above ``min_score`` after weighted NMS, best score first, in frame pixels."""
-        rgb, lb = self.letterbox(frame_bgr)
-        reg, logits = self.backend.detector(det.to_input_tensor(rgb, -1.0, 1.0))
+        x, lb = self.detector_input(frame_bgr)
+        reg, logits = self.backend.detector(x)
         boxes, kps, scores = det.decode(reg, logits, self.anchors, self.min_score)
         boxes, kps, scores = det.weighted_nms(boxes, kps, scores, self.nms_iou)
         return det.detections_in_frame(boxes, kps, scores, lb)
@@ -176,8 +181,8 @@ class FacePipeline:
         batched form); the same detections as frame-by-frame calls."""
         if not isinstance(self.backend, BatchInferenceBackend) or not frames_bgr:
             return [self.detect(f) for f in frames_bgr]
-        boxes = [self.letterbox(f) for f in frames_bgr]
-        x = np.concatenate([det.to_input_tensor(rgb, -1.0, 1.0) for rgb, _ in boxes])
+        boxes = [self.detector_input(f) for f in frames_bgr]
+        x = np.concatenate([x for x, _ in boxes])
         regs, logits = self.backend.detector_batch(x)
         out = []
         for (_, lb), reg, logit in zip(boxes, regs, logits, strict=True):

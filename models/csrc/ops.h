@@ -29,6 +29,9 @@ std::tuple<at::Tensor, at::Tensor> op_attention_mesh(const at::Tensor& input, at
 // the BlazeFace detector from a packed program (blazeface.cpp, models/blazeface_native.py)
 std::tuple<at::Tensor, at::Tensor> op_blazeface(const at::Tensor& input, const at::Tensor& weights,
                                                 at::IntArrayRef ints);
+// a network input from a uint8 BGR frame: bilinear affine crop to float32 RGB * scale + offset (crops.cpp)
+at::Tensor& op_affine_crop(const at::Tensor& frame, at::Tensor& out, at::ArrayRef<double> matrix, double scale,
+                           double offset, bool replicate);
 std::string op_runnable_isas();
 std::string op_select_isa(const std::string& level);
 

@@ -24,6 +24,10 @@ TORCH_LIBRARY(hmvfas, m) {
   // the BlazeFace short-range detector from a packed program (models/blazeface_native.py): (N, 3, 128, 128) RGB
   // in [-1, 1] -> regressors (N, 896, 16) and logits (N, 896, 1), as models/blazeface.py
   m.def("blazeface(Tensor input, Tensor weights, int[] ints) -> (Tensor, Tensor)");
+  // a network input from a uint8 (H, W, 3) BGR frame (crops.cpp, models/crops.py): ``out`` (Ho, Wo, 3) float32 =
+  // RGB bilinear samples at the 2x3 map ``matrix`` (output column, row, 1 -> frame x, y) * scale + offset
+  m.def("affine_crop(Tensor frame, Tensor(a!) out, float[] matrix, float scale, float offset, bool replicate)"
+        " -> Tensor(a!)");
   // the ISA levels of the kernels (kernels.h): the ones this CPU runs, best first, comma-separated; switch to
   // one ("" keeps the current), returns the level in use
   m.def("runnable_isas() -> str", &hmvfas::op_runnable_isas);
@@ -38,4 +42,5 @@ TORCH_LIBRARY_IMPL(hmvfas, CPU, m) {
   m.impl("attention_mesh", &hmvfas::op_attention_mesh);
   m.impl("fused_blaze_block", &hmvfas::op_fused_blaze_block);
   m.impl("blazeface", &hmvfas::op_blazeface);
+  m.impl("affine_crop", &hmvfas::op_affine_crop);
 }
