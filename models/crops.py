@@ -8,8 +8,11 @@ network straight into the input buffer, in one pass (cv2.warpAffine + cvtColor +
   of side max(w, h), zero border), mapped to [-1, 1].
 
 The cv2 functions stay the reference and the fallback (native kernels unavailable or ``face.native_kernels =
-false``). The native crop interpolates the uint8 pixels in float without OpenCV's 1/32 px coordinate and uint8
-result rounding, so the two differ by up to ~1/255 of the range (tests/test_native_crops.py). The rotated crop's
+false``). Both inputs round each sample to an integer level before scaling, as the uint8 crop of cv2 (and of
+MediaPipe's ImageToTensorCalculator) does: the landmarks' agreement with MediaPipe depends on it (unrounded float
+samples moved them by up to 1.3 px on 500x375 images through the detector's keypoints). The letterbox is then
+bit-identical to the cv2 path and the mesh crop differs by one level in ~2e-4 of its values (float summation order;
+tests/test_native_crops.py). ``round_levels=False`` gives the unrounded bilinear samples. The rotated crop's
 native form runs vectorised on AVX2 (kernel levels x86-64-v3 and v4); at the portable level it was measured slower
 than OpenCV on a cold frame, so ``mesh_native`` says whether to use it.
 """
@@ -52,18 +55,26 @@ def _frame_tensor(frame_bgr: np.ndarray) -> torch.Tensor:
 
 
 def affine_input(
-    frame_bgr: np.ndarray, matrix: np.ndarray, out: np.ndarray, scale: float, offset: float, replicate: bool
+    frame_bgr: np.ndarray,
+    matrix: np.ndarray,
+    out: np.ndarray,
+    scale: float,
+    offset: float,
+    replicate: bool,
+    round_levels: bool = True,
 ) -> np.ndarray:
     """Write ``out`` ((Ho, Wo, 3) float32, C-contiguous) = RGB bilinear samples of the frame at the 2x3 map
-    ``matrix`` (output column, row, 1 -> frame x, y in pixel-index coordinates, as cv2.WARP_INVERSE_MAP), times
-    ``scale`` plus ``offset``; outside the frame the border is replicated or 0. Returns ``out``. ModelError for a
-    non-finite map or a frame that is not (H, W, 3) uint8."""
+    ``matrix`` (output column, row, 1 -> frame x, y in pixel-index coordinates, as cv2.WARP_INVERSE_MAP), each
+    rounded to an integer level when ``round_levels`` (a uint8 crop's values), times ``scale`` plus ``offset``;
+    outside the frame the border is replicated or 0. Returns ``out``. ModelError for a non-finite map or a frame
+    that is not (H, W, 3) uint8."""
     values = [float(v) for v in np.asarray(matrix, dtype=np.float64).reshape(6)]
     if not all(math.isfinite(v) for v in values):
         raise ModelError(f"cannot crop through a non-finite map {values}")
     if out.dtype != np.float32 or out.ndim != 3 or out.shape[2] != 3 or not out.flags.c_contiguous:
         raise ValueError(f"out must be a C-contiguous (Ho, Wo, 3) float32 array, got {out.dtype} {out.shape}")
-    torch.ops.hmvfas.affine_crop(_frame_tensor(frame_bgr), torch.from_numpy(out), values, scale, offset, replicate)
+    frame = _frame_tensor(frame_bgr)
+    torch.ops.hmvfas.affine_crop(frame, torch.from_numpy(out), values, scale, offset, replicate, round_levels)
     return out
 
 

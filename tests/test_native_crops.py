@@ -7,16 +7,20 @@ Tolerances:
   in all; bilinear interpolation is continuous with a slope of at most 255 levels per px, so the value is off by
   <= 0.05 levels, plus float32 rounding of the interpolation (< 1e-4 levels): 0.06 levels, i.e. 0.06/255 of the
   output range (times the output scale).
-- vs cv2.warpAffine + cvtColor: OpenCV rounds coordinates to 1/32 px (<= 1/64 px off in x and y) and its result to
-  uint8 (<= 0.5 levels). On a frame whose intensity changes by at most G levels per px that is <= 2 G / 64 + 0.5
-  levels; the smooth test frame has G <= 24 (checked), so <= 1.25 levels: 1.3/255.
+  (``round_levels=False``: the unrounded samples.)
+- vs cv2.warpAffine + cvtColor (the default, ``round_levels=True``: each sample rounded to a level as cv2's uint8
+  crop is): OpenCV 5 samples in float32 too, so the two differ only where a sample lies within float rounding of a
+  .5 level boundary (its coordinates are rounded differently: ~1e-5 px): by exactly one level there, in a small
+  fraction of the values (bound asserted: 1e-2; measured ~2e-4 on the sample clips' rotated crops, 8e-3 on the
+  smooth frame at angle 0). The MediaPipe letterbox of a 640x480 frame is bit-identical. An older OpenCV (4.x: coordinates on
+  a 1/32 px grid, <= 1/64 px off) differs by <= 2 G / 64 + 1 levels on a frame of gradient G levels per px; the
+  smooth test frame has G <= 24 (checked): CV2_LEVELS = 1.8 covers both.
 """
 
 from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 
@@ -29,7 +33,8 @@ from models.roi import Roi
 pytestmark = pytest.mark.usefixtures("native_loaded")  # tests/conftest.py
 
 REF_LEVELS = 0.06  # levels of 255 (module docstring)
-CV2_LEVELS = 1.3
+CV2_LEVELS = 1.8
+CV2_DIFFERING = 1e-2  # the fraction of values allowed to differ from cv2's by (at most) one level
 
 
 def reference(frame: np.ndarray, m: np.ndarray, oh: int, ow: int, replicate: bool) -> np.ndarray:
@@ -48,9 +53,8 @@ def reference(frame: np.ndarray, m: np.ndarray, oh: int, ow: int, replicate: boo
         v = src[np.clip(yi, 0, h - 1).astype(int), np.clip(xi, 0, w - 1).astype(int)]
         return v if replicate else v * inside[..., None]
 
-    out = (
-        (1 - fy) * ((1 - fx) * px(y0, x0) + fx * px(y0, x0 + 1))
-        + fy * ((1 - fx) * px(y0 + 1, x0) + fx * px(y0 + 1, x0 + 1))
+    out = (1 - fy) * ((1 - fx) * px(y0, x0) + fx * px(y0, x0 + 1)) + fy * (
+        (1 - fx) * px(y0 + 1, x0) + fx * px(y0 + 1, x0 + 1)
     )
     return out[..., ::-1]
 
@@ -82,20 +86,21 @@ ROIS = (
 def test_mesh_crop_matches_float64_reference_on_every_level(roi: Roi, isa: str) -> None:
     frame = random_frame(480, 640)
     out = np.empty((192, 192, 3), np.float32)
-    crops.mesh_input(frame, roi, out)
+    crops.affine_input(frame, roi_mod.crop_matrix_mediapipe(roi), out, 1.0 / 255.0, 0.0, True, round_levels=False)
     want = reference(frame, roi_mod.crop_matrix_mediapipe(roi), 192, 192, True) / 255.0
     np.testing.assert_allclose(out, want, rtol=0, atol=REF_LEVELS / 255.0)
 
 
-@pytest.mark.parametrize("roi", ROIS[:4])
+@pytest.mark.parametrize("roi", ROIS)
 def test_mesh_crop_matches_opencv(roi: Roi) -> None:
     frame = smooth_frame()
     steepest = max(np.abs(np.diff(frame.astype(int), axis=a)).max() for a in (0, 1))
     assert steepest <= 24  # the gradient bound the tolerance assumes
     out = np.empty((192, 192, 3), np.float32)
     crops.mesh_input(frame, roi, out)
-    want = roi_mod.crop_mediapipe(frame, roi).astype(np.float64) / 255.0
+    want = roi_mod.crop_mediapipe(frame, roi) * np.float32(1.0 / 255.0)  # the fallback's values, exactly
     np.testing.assert_allclose(out, want, rtol=0, atol=CV2_LEVELS / 255.0)
+    assert np.mean(out != want) <= CV2_DIFFERING
 
 
 @pytest.mark.parametrize(("h", "w"), [(480, 640), (640, 480), (333, 501), (128, 128), (7, 5), (1, 1)])
@@ -105,12 +110,17 @@ def test_detector_input_is_mediapipes_letterbox(h: int, w: int, isa: str) -> Non
     lb = crops.detector_input(frame, x)
     rgb, want_lb = det.letterbox_mediapipe(frame)
     assert lb == want_lb
+    want = det.to_input_tensor(rgb, -1.0, 1.0)[0]
+    np.testing.assert_allclose(x, want, rtol=0, atol=CV2_LEVELS * 2.0 / 255.0)
+    assert np.mean(x != want) <= CV2_DIFFERING
     m, _ = crops.letterbox_matrix(h, w)
+    unrounded = np.empty_like(x)
+    crops.affine_input(frame, m, unrounded, 2.0 / 255.0, -1.0, False, round_levels=False)
     ref = reference(frame, m, 128, 128, False) * (2.0 / 255.0) - 1.0
-    np.testing.assert_allclose(x, ref, rtol=0, atol=2 * REF_LEVELS / 255.0)
-    if (h, w) == (480, 640):  # every sample on a pixel centre: OpenCV is exact too
-        np.testing.assert_allclose(x, det.to_input_tensor(rgb, -1.0, 1.0)[0], rtol=0, atol=1e-6)
-        assert (x[:16] == -1.0).all() and (x[112:] == -1.0).all()  # the zero border above and below
+    np.testing.assert_allclose(unrounded, ref, rtol=0, atol=2 * REF_LEVELS / 255.0)
+    if (h, w) == (480, 640):  # every sample on a pixel centre (5 px apart): the zero border above and below
+        assert (x[:16] == -1.0).all() and (x[112:] == -1.0).all()
+        np.testing.assert_array_equal(x, want)
 
 
 @pytest.mark.parametrize(("h", "w"), [(1, 1), (1, 7), (6, 1), (2, 2), (5, 7), (31, 17)])
@@ -120,8 +130,11 @@ def test_tiny_and_odd_frames(h: int, w: int, replicate: bool, isa: str) -> None:
     for angle in (0.0, 0.4, -2.0):
         m = roi_mod.crop_matrix_mediapipe(Roi(w / 2, h / 2, 2.5 * max(h, w), angle), 24)
         out = np.empty((24, 24, 3), np.float32)
-        crops.affine_input(frame, m, out, 1.0 / 255.0, 0.0, replicate)
+        crops.affine_input(frame, m, out, 1.0 / 255.0, 0.0, replicate, round_levels=False)
         np.testing.assert_allclose(out, reference(frame, m, 24, 24, replicate) / 255.0, atol=REF_LEVELS / 255.0)
+        crops.affine_input(frame, m, out, 1.0, 0.0, replicate)  # rounded: the levels of the reference, rounded
+        ref = reference(frame, m, 24, 24, replicate)
+        assert np.all((out == np.round(ref)) | (np.abs(ref - np.floor(ref) - 0.5) < 1e-3))
 
 
 def test_non_contiguous_frames_read_through_their_strides() -> None:
@@ -130,7 +143,7 @@ def test_non_contiguous_frames_read_through_their_strides() -> None:
     views = (base[10:300, 20:400], base[::2, ::3], base[::-1], np.asfortranarray(base[:300, :400]))
     for view in views:
         out = np.empty((64, 64, 3), np.float32)
-        crops.mesh_input(view, roi, out)
+        crops.affine_input(view, roi_mod.crop_matrix_mediapipe(roi, 64), out, 1 / 255, 0.0, True, round_levels=False)
         want = reference(np.ascontiguousarray(view), roi_mod.crop_matrix_mediapipe(roi, 64), 64, 64, True) / 255.0
         np.testing.assert_allclose(out, want, rtol=0, atol=REF_LEVELS / 255.0)
 
@@ -158,7 +171,8 @@ def test_huge_finite_maps_stay_inside_the_frame(isa: str) -> None:
 def test_bad_frames_and_buffers_are_refused() -> None:
     out = np.empty((8, 8, 3), np.float32)
     m = np.eye(2, 3)
-    for frame in (np.zeros((4, 4), np.uint8), np.zeros((4, 4, 4), np.uint8), np.zeros((4, 4, 3)), np.zeros((0, 4, 3), np.uint8)):
+    bad = (np.zeros((4, 4), np.uint8), np.zeros((4, 4, 4), np.uint8), np.zeros((4, 4, 3)), np.zeros((0, 4, 3), "u1"))
+    for frame in bad:
         with pytest.raises(ModelError):
             crops.affine_input(frame, m, out, 1.0, 0.0, True)
     with pytest.raises(ValueError, match="contiguous"):

@@ -34,6 +34,11 @@
 
 #include "ops.h"
 
+// No contraction of a * b + c into one fused multiply-add (GCC's vector intrinsics are plain vector operators to
+// it): the scaled levels must round as numpy's separate multiply and add do (the cv2 path's values, bit for bit).
+// The fused multiply-adds wanted are written as _mm256_fmadd_ps.
+#pragma GCC optimize("fp-contract=off")
+
 #if defined(__x86_64__)
 #include <immintrin.h>
 #endif
@@ -49,7 +54,15 @@ struct CropArgs {
   double m[6];
   float scale, offset;
   bool replicate;
+  bool round;  // the interpolated value rounded to an integer level (a uint8 crop, as cv2's) before the scaling
 };
+
+// v to the nearest integer, ties to even (cvRound's rounding), for 0 <= v < 2^22: the float adder rounds it.
+inline float round_level(float v) {
+  constexpr float kMagic = 12582912.0f;  // 1.5 * 2^23
+  volatile float t = v + kMagic;  // volatile: no algebraic folding of (v + M) - M
+  return t - kMagic;
+}
 
 // One axis's neighbours of coordinate v in [0, n): indices i0, i1 (inside the frame) and weights w0, w1.
 struct Taps {
@@ -113,7 +126,7 @@ void general_pixels(const CropArgs& a, int64_t r, int64_t c_begin) {
   const uint8_t* __restrict src = a.src;
   const int64_t w = a.w, h = a.h, rs = a.row_stride, ow = a.ow;
   const float scale = a.scale, offset = a.offset;
-  const bool replicate = a.replicate;
+  const bool replicate = a.replicate, round = a.round;
   float* __restrict out = a.dst + r * ow * 3;
   for (int64_t c = c_begin; c < ow; ++c) {
     const float fc = static_cast<float>(c);
@@ -125,12 +138,15 @@ void general_pixels(const CropArgs& a, int64_t r, int64_t c_begin) {
     const uint8_t* p01 = r0 + tx.i1 * 3;
     const uint8_t* p10 = r1 + tx.i0 * 3;
     const uint8_t* p11 = r1 + tx.i1 * 3;
-    const float w00 = ty.w0 * tx.w0 * scale, w01 = ty.w0 * tx.w1 * scale;
-    const float w10 = ty.w1 * tx.w0 * scale, w11 = ty.w1 * tx.w1 * scale;
+    const float ws = round ? 1.0f : scale;  // rounded levels are scaled after the rounding
+    const float w00 = ty.w0 * tx.w0 * ws, w01 = ty.w0 * tx.w1 * ws;
+    const float w10 = ty.w1 * tx.w0 * ws, w11 = ty.w1 * tx.w1 * ws;
     float v[3];
-    for (int k = 0; k < 3; ++k)
+    for (int k = 0; k < 3; ++k) {
       v[k] = w00 * static_cast<float>(p00[k]) + w01 * static_cast<float>(p01[k]) + w10 * static_cast<float>(p10[k]) +
-             w11 * static_cast<float>(p11[k]) + offset;
+             w11 * static_cast<float>(p11[k]);
+      v[k] = (round ? round_level(v[k]) * scale : v[k]) + offset;
+    }
     out[3 * c] = v[2];  // BGR -> RGB
     out[3 * c + 1] = v[1];
     out[3 * c + 2] = v[0];
@@ -179,12 +195,15 @@ __attribute__((target("avx2,fma"))) inline void pixels8(const uint8_t* src, __m2
   r = _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32(v, 16), byte));
 }
 
-// w00 p00 + w01 p01 + w10 p10 + w11 p11 + offset
+// v = w00 p00 + w01 p01 + w10 p10 + w11 p11; v + offset, or with ``scale``: round(v) * scale + offset
 __attribute__((target("avx2,fma"))) inline __m256 mix8(__m256 w00, __m256 w01, __m256 w10, __m256 w11, __m256 p00,
-                                                      __m256 p01, __m256 p10, __m256 p11, __m256 offset) {
+                                                      __m256 p01, __m256 p10, __m256 p11, __m256 offset,
+                                                      const __m256* scale) {
   const __m256 top = _mm256_fmadd_ps(w01, p01, _mm256_mul_ps(w00, p00));
   const __m256 bottom = _mm256_fmadd_ps(w11, p11, _mm256_mul_ps(w10, p10));
-  return _mm256_add_ps(_mm256_add_ps(top, bottom), offset);
+  const __m256 v = _mm256_add_ps(top, bottom);
+  if (scale == nullptr) return _mm256_add_ps(v, offset);
+  return _mm256_add_ps(_mm256_mul_ps(_mm256_round_ps(v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC), *scale), offset);
 }
 
 // Output row r of the general map, 8 pixels at a time (the rest one by one). Needs a frame of >= 4 bytes whose
@@ -205,8 +224,10 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
     __m256 wx0, wx1, wy0, wy1;
     taps8(_mm256_fmadd_ps(fc, m0, _mm256_set1_ps(xr)), static_cast<int32_t>(a.w), a.replicate, x0, x1, wx0, wx1);
     taps8(_mm256_fmadd_ps(fc, m3, _mm256_set1_ps(yr)), static_cast<int32_t>(a.h), a.replicate, y0, y1, wy0, wy1);
-    wy0 = _mm256_mul_ps(wy0, scale);
-    wy1 = _mm256_mul_ps(wy1, scale);
+    if (!a.round) {  // scaled weights; rounded levels are scaled after the rounding
+      wy0 = _mm256_mul_ps(wy0, scale);
+      wy1 = _mm256_mul_ps(wy1, scale);
+    }
     const __m256i row0 = _mm256_mullo_epi32(y0, stride), row1 = _mm256_mullo_epi32(y1, stride);
     const __m256i col0 = _mm256_mullo_epi32(x0, three), col1 = _mm256_mullo_epi32(x1, three);
     const __m256 w00 = _mm256_mul_ps(wy0, wx0), w01 = _mm256_mul_ps(wy0, wx1);
@@ -216,10 +237,11 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
     pixels8(a.src, _mm256_add_epi32(row0, col1), limit, w01, b01, g01, r01);
     pixels8(a.src, _mm256_add_epi32(row1, col0), limit, w10, b10, g10, r10);
     pixels8(a.src, _mm256_add_epi32(row1, col1), limit, w11, b11, g11, r11);
+    const __m256* rounded = a.round ? &scale : nullptr;
     alignas(32) float rgb[3][8];
-    _mm256_store_ps(rgb[0], mix8(w00, w01, w10, w11, r00, r01, r10, r11, offset));
-    _mm256_store_ps(rgb[1], mix8(w00, w01, w10, w11, g00, g01, g10, g11, offset));
-    _mm256_store_ps(rgb[2], mix8(w00, w01, w10, w11, b00, b01, b10, b11, offset));
+    _mm256_store_ps(rgb[0], mix8(w00, w01, w10, w11, r00, r01, r10, r11, offset, rounded));
+    _mm256_store_ps(rgb[1], mix8(w00, w01, w10, w11, g00, g01, g10, g11, offset, rounded));
+    _mm256_store_ps(rgb[2], mix8(w00, w01, w10, w11, b00, b01, b10, b11, offset, rounded));
     float* o = out + 3 * c;
     for (int k = 0; k < 8; ++k) {
       o[3 * k] = rgb[0][k];
@@ -251,8 +273,10 @@ void crop_separable(const CropArgs& a) {
   int64_t lo = a.w, hi = -1;  // the source columns read (for the touch)
   for (int64_t c = 0; c < a.ow; ++c) {
     Taps t = taps_of(static_cast<float>(a.m[0] * static_cast<double>(c) + a.m[2]), a.w, a.replicate);
-    t.w0 *= a.scale;
-    t.w1 *= a.scale;
+    if (!a.round) {  // scaled weights; rounded levels are scaled after the rounding
+      t.w0 *= a.scale;
+      t.w1 *= a.scale;
+    }
     if (t.w1 == 0.0f) t.i1 = t.i0;  // not read (same pixel)
     if (t.w0 == 0.0f) t.i0 = t.i1;
     cols[static_cast<size_t>(c)] = t;
@@ -289,7 +313,7 @@ void crop_separable(const CropArgs& a) {
         const uint8_t* p1 = r0 + tx.i1 * 3;
         for (int k = 0; k < 3; ++k) {
           const float v = wy * (tx.w0 * static_cast<float>(p0[k]) + tx.w1 * static_cast<float>(p1[k]));
-          out[3 * c + 2 - k] = v + a.offset;
+          out[3 * c + 2 - k] = (a.round ? round_level(v) * a.scale : v) + a.offset;
         }
       }
       continue;
@@ -303,7 +327,8 @@ void crop_separable(const CropArgs& a) {
       for (int k = 0; k < 3; ++k) {
         const float top = tx.w0 * static_cast<float>(p00[k]) + tx.w1 * static_cast<float>(p01[k]);
         const float bottom = tx.w0 * static_cast<float>(p10[k]) + tx.w1 * static_cast<float>(p11[k]);
-        out[3 * c + 2 - k] = ty.w0 * top + ty.w1 * bottom + a.offset;
+        const float v = ty.w0 * top + ty.w1 * bottom;
+        out[3 * c + 2 - k] = (a.round ? round_level(v) * a.scale : v) + a.offset;
       }
     }
   }
@@ -312,7 +337,7 @@ void crop_separable(const CropArgs& a) {
 }  // namespace
 
 at::Tensor& op_affine_crop(const at::Tensor& frame, at::Tensor& out, at::ArrayRef<double> matrix, double scale,
-                           double offset, bool replicate) {
+                           double offset, bool replicate, bool round) {
   TORCH_CHECK(frame.device().is_cpu() && frame.scalar_type() == at::kByte && frame.dim() == 3 && frame.size(2) == 3 &&
                   frame.size(0) >= 1 && frame.size(1) >= 1,
               "hmvfas::affine_crop: frame must be uint8 CPU (H, W, 3) with H, W >= 1");
@@ -336,6 +361,7 @@ at::Tensor& op_affine_crop(const at::Tensor& frame, at::Tensor& out, at::ArrayRe
   a.scale = static_cast<float>(scale);
   a.offset = static_cast<float>(offset);
   a.replicate = replicate;
+  a.round = round;
   if (a.oh == 0 || a.ow == 0) return out;
   const int64_t bytes = (a.h - 1) * a.row_stride + a.w * 3;
   const std::string level = op_select_isa("");  // the vector path on the levels that have AVX2 + FMA

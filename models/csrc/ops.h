@@ -31,7 +31,7 @@ std::tuple<at::Tensor, at::Tensor> op_blazeface(const at::Tensor& input, const a
                                                 at::IntArrayRef ints);
 // a network input from a uint8 BGR frame: bilinear affine crop to float32 RGB * scale + offset (crops.cpp)
 at::Tensor& op_affine_crop(const at::Tensor& frame, at::Tensor& out, at::ArrayRef<double> matrix, double scale,
-                           double offset, bool replicate);
+                           double offset, bool replicate, bool round);
 std::string op_runnable_isas();
 std::string op_select_isa(const std::string& level);
 

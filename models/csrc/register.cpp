@@ -25,9 +25,10 @@ TORCH_LIBRARY(hmvfas, m) {
   // in [-1, 1] -> regressors (N, 896, 16) and logits (N, 896, 1), as models/blazeface.py
   m.def("blazeface(Tensor input, Tensor weights, int[] ints) -> (Tensor, Tensor)");
   // a network input from a uint8 (H, W, 3) BGR frame (crops.cpp, models/crops.py): ``out`` (Ho, Wo, 3) float32 =
-  // RGB bilinear samples at the 2x3 map ``matrix`` (output column, row, 1 -> frame x, y) * scale + offset
-  m.def("affine_crop(Tensor frame, Tensor(a!) out, float[] matrix, float scale, float offset, bool replicate)"
-        " -> Tensor(a!)");
+  // RGB bilinear samples at the 2x3 map ``matrix`` (output column, row, 1 -> frame x, y) * scale + offset;
+  // ``round``: each sample rounded to an integer level first (the uint8 crop cv2 gives)
+  m.def("affine_crop(Tensor frame, Tensor(a!) out, float[] matrix, float scale, float offset, bool replicate,"
+        " bool round) -> Tensor(a!)");
   // the ISA levels of the kernels (kernels.h): the ones this CPU runs, best first, comma-separated; switch to
   // one ("" keeps the current), returns the level in use
   m.def("runnable_isas() -> str", &hmvfas::op_runnable_isas);
