@@ -7,6 +7,10 @@ runs on every frame in turn, the methods interleaved round by round: the mesh in
 multiply vs ``crops.mesh_input``) and the detector input (``letterbox_mediapipe`` + ``to_input_tensor`` vs
 ``crops.detector_input``). Prints the median microseconds per frame of each and the ratio; run it pinned to one core
 (``taskset -c 1``) and at each kernel level with ``HMVFAS_ISA``.
+
+``--face-step``: instead, the whole default face step (``FaceStage.process``, tracking and per_frame mode) with the
+OpenCV crops and with the native ones (the pipeline's ``native_mesh_crops`` / ``native_detector_input``), the two
+interleaved round by round on the same stage.
 """
 
 from __future__ import annotations
@@ -32,7 +36,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_crops", description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=150, help="cold frames per round (default 150)")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    parser.add_argument("--face-step", action="store_true", help="time the whole face step, OpenCV vs native crops")
     args = parser.parse_args(argv)
+    if args.face_step:
+        return _face_step(args.frames, args.rounds)
 
     from bench.bench_face import _frames
     from models import crops, native
@@ -68,6 +75,45 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"round {r}: mesh cv2 {got['mesh cv2']:.0f} native {got['mesh native']:.0f} "
             f"({got['mesh cv2'] / got['mesh native']:.2f}x); detector cv2 {got['detector cv2']:.0f} "
             f"native {got['detector native']:.0f} ({got['detector cv2'] / got['detector native']:.2f}x)"
+        )
+    return 0
+
+
+def _face_step(n_frames: int, rounds: int) -> int:
+    from bench.bench_face import _frames
+    from dms.face import FaceStage, FaceStageConfig
+    from models import native
+    from models.attention import AttentionPipeline
+    from models.pipeline import TorchBackend
+
+    status = native.ensure_loaded()
+    if not status.available:
+        raise SystemExit(f"bench crops: error: native kernels unavailable ({status.reason})")
+    frames = _frames(n_frames)
+    stage = FaceStage(FaceStageConfig(), backend=TorchBackend("cpu"))
+    pipe = stage.pipeline
+    if not isinstance(pipe, AttentionPipeline):
+        raise SystemExit("bench crops: error: the default face stage is not the attention pipeline")
+    native_flags = (pipe.native_mesh_crops, pipe.native_detector_input)
+    print(f"kernels {native.active_isa()}; native crops here: mesh {native_flags[0]}, detector {native_flags[1]}")
+    for r in range(rounds):
+        got: dict[str, float] = {}
+        for mode in ("tracking", "per_frame"):
+            for name, flags in (("cv2", (False, False)), ("native", native_flags)):
+                pipe.native_mesh_crops, pipe.native_detector_input = flags
+                stage.reset()
+                samples = []
+                for f in frames:
+                    t = time.perf_counter()
+                    if mode == "per_frame":
+                        stage.reset()
+                    stage.process(f)
+                    samples.append(time.perf_counter() - t)
+                got[f"{mode} {name}"] = 1e3 * statistics.median(samples)
+        print(
+            f"round {r}: tracking cv2 {got['tracking cv2']:.3f} ms native {got['tracking native']:.3f} ms "
+            f"({got['tracking cv2'] / got['tracking native']:.3f}x); per_frame cv2 {got['per_frame cv2']:.3f} ms "
+            f"native {got['per_frame native']:.3f} ms ({got['per_frame cv2'] / got['per_frame native']:.3f}x)"
         )
     return 0
 
