@@ -12,9 +12,9 @@ Tolerances:
   crop is): OpenCV 5 samples in float32 too, so the two differ only where a sample lies within float rounding of a
   .5 level boundary (its coordinates are rounded differently: ~1e-5 px): by exactly one level there, in a small
   fraction of the values (bound asserted: 1e-2; measured ~2e-4 on the sample clips' rotated crops, 8e-3 on the
-  smooth frame at angle 0). The MediaPipe letterbox of a 640x480 frame is bit-identical. An older OpenCV (4.x: coordinates on
-  a 1/32 px grid, <= 1/64 px off) differs by <= 2 G / 64 + 1 levels on a frame of gradient G levels per px; the
-  smooth test frame has G <= 24 (checked): CV2_LEVELS = 1.8 covers both.
+  smooth frame at angle 0). The MediaPipe letterbox of a 640x480 frame is bit-identical. An older OpenCV (4.x:
+  coordinates on a 1/32 px grid, <= 1/64 px off) differs by <= 2 G / 64 + 1 levels on a frame of gradient G
+  levels per px; the smooth test frame has G <= 24 (checked): CV2_LEVELS = 1.8 covers both.
 """
 
 from __future__ import annotations

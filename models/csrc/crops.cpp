@@ -97,8 +97,7 @@ void touch_rows(const CropArgs& a, int64_t r0, int64_t r1, int64_t b0, int64_t b
     for (int64_t b = b0; b < b1; b += 64) acc += row[b];
     acc += row[b1 - 1];
   }
-  static volatile unsigned sink;  // keeps the loads
-  sink = acc;
+  asm volatile("" : : "r"(acc));  // keeps the loads (no store: safe from any thread)
 }
 
 // The bounding box of the source pixels the general map reads (its four output corners), touched.
