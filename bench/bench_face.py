@@ -142,8 +142,10 @@ def path_variants(levels: Sequence[str]) -> list[tuple[str, str, str]]:
 
 
 def _runtime_env(runtime: str, env: dict[str, str]) -> dict[str, str]:
-    """The worker's environment: ``HMVFAS_ISA`` set for a runtime pinned to a level, else removed."""
-    out = {k: v for k, v in env.items() if k != "HMVFAS_ISA"}
+    """The worker's environment: ``HMVFAS_ISA`` set to the level of a runtime pinned to one; otherwise the
+    caller's ``HMVFAS_ISA`` (a ceiling: ``HMVFAS_ISA=x86-64-v3`` benches the default stage as an AVX2 CPU runs it)
+    is kept."""
+    out = dict(env)
     _, _, level = runtime.partition("@")
     if level:
         out["HMVFAS_ISA"] = level
