@@ -54,6 +54,9 @@ from models.types import FrameResult
 MIN_FRAME_SIDE_PX = 16  # smaller frames cannot hold a detectable face
 MAX_FRAME_SIDE_PX = 16384  # larger frames are rejected rather than resampled
 MIN_ROI_SIDE_PX = 8.0  # a tracking ROI smaller than this is dropped
+# a tracking ROI larger than this many times the frame's longer side is dropped (the detector runs instead): a face
+# filling the frame gives ~1.5-2; only broken landmarks give more
+MAX_ROI_FRAME_RATIO = 4.0
 LANDMARK_MODELS = ("attention", "facemesh")
 NATIVE_KERNEL_CHOICES = ("auto", NATIVE, BLOCKS, TORCH)
 # detector calls per frame of a tracking face stage, as the path choice weighs them (it re-detects only when the
@@ -411,7 +414,8 @@ class FaceStage:
         roi = roi_from_landmarks(mesh.landmarks, box_xyxy=box)
         h, w = frame.shape[:2]
         inside = -roi.size / 2 < roi.cx < w + roi.size / 2 and -roi.size / 2 < roi.cy < h + roi.size / 2
-        self._roi = roi if roi.size >= MIN_ROI_SIDE_PX and inside else None
+        fits = MIN_ROI_SIDE_PX <= roi.size <= MAX_ROI_FRAME_RATIO * max(w, h)
+        self._roi = roi if fits and inside else None
         landmarks, iris_px = mesh.landmarks, None
         if len(landmarks) == NUM_REFINED:  # the attention mesh: irises at 468 (right eye) and 473 (left eye)
             iris_px = landmarks[_IRIS_CENTRES, :2]  # a new array (fancy indexing copies)

@@ -81,9 +81,8 @@ def affine_input(
 def mesh_input(frame_bgr: np.ndarray, roi: Roi, out: np.ndarray) -> np.ndarray:
     """The mesh's input for ``roi`` into ``out`` ((S, S, 3) float32): MediaPipe's crop (``crop_mediapipe``: the
     map of ``crop_matrix_mediapipe``, border replicated) in RGB, times 1/255. ModelError for a non-finite ROI."""
-    if not all(math.isfinite(v) for v in (roi.cx, roi.cy, roi.size, roi.angle)):
-        raise ModelError(f"cannot crop a non-finite ROI {roi}")
-    return affine_input(frame_bgr, roi_mod.crop_matrix_mediapipe(roi, out.shape[0]), out, 1.0 / 255.0, 0.0, True)
+    m = roi_mod.crop_matrix_mediapipe(roi_mod.finite_roi(roi), out.shape[0])
+    return affine_input(frame_bgr, m, out, 1.0 / 255.0, 0.0, True)
 
 
 def letterbox_matrix(height: int, width: int, size: int = det.INPUT_SIZE) -> tuple[np.ndarray, det.Letterbox]:

@@ -13,10 +13,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from models.errors import ModelError
+
 CROP_SIZE = 192
 ROI_SCALE = 1.5  # the square ROI is 1.5x the longer side of the face box
 # FaceMesh points fixing the ROI rotation when tracking: outer corners of the image-left/right eye.
 ROTATION_LANDMARKS = (33, 263)
+# The farthest a crop may sample from the frame's origin, px: cv2.warpAffine's fixed-point coordinates overflow (and
+# it crashes the process) from about 1e9 px; no real ROI comes near this.
+MAX_CROP_COORD_PX = float(2**20)
 
 
 @dataclass(frozen=True)
@@ -97,11 +102,32 @@ def crop_matrix(roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
     return np.concatenate([a, b[:, None]], axis=1)
 
 
+def checked_crop_matrix(m: np.ndarray, out_size: int) -> np.ndarray:
+    """``m`` (2x3, output pixel -> frame pixel) when every pixel of an out_size x out_size crop samples the frame
+    within ``MAX_CROP_COORD_PX`` of its origin; ModelError otherwise (a non-finite or absurd ROI), so that OpenCV
+    never sees a map that overflows its fixed-point coordinates."""
+    a, b, c, d, e, f = (float(v) for v in np.asarray(m).reshape(6))
+    s = float(out_size)
+    reach = [abs(a * x + b * y + c) for x in (0.0, s) for y in (0.0, s)]
+    reach += [abs(d * x + e * y + f) for x in (0.0, s) for y in (0.0, s)]
+    if not all(r <= MAX_CROP_COORD_PX for r in reach):  # False for NaN too
+        raise ModelError(f"cannot crop: the ROI's map {np.asarray(m).tolist()} samples beyond {MAX_CROP_COORD_PX:g} px")
+    return m
+
+
+def finite_roi(roi: Roi) -> Roi:
+    """``roi`` when its centre, size and angle are finite numbers; ModelError otherwise."""
+    if not all(math.isfinite(v) for v in (roi.cx, roi.cy, roi.size, roi.angle)):
+        raise ModelError(f"cannot crop a non-finite ROI {roi}")
+    return roi
+
+
 def crop(frame_bgr: np.ndarray, roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
-    """The rotated ROI resampled (bilinear, black outside the frame) to out_size x out_size, RGB uint8."""
+    """The rotated ROI resampled (bilinear, black outside the frame) to out_size x out_size, RGB uint8.
+    ModelError for a ROI that is not finite or samples beyond ``MAX_CROP_COORD_PX``."""
     patch = cv2.warpAffine(
         frame_bgr,
-        crop_matrix(roi, out_size),
+        checked_crop_matrix(crop_matrix(finite_roi(roi), out_size), out_size),
         (out_size, out_size),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_CONSTANT,
@@ -134,10 +160,11 @@ def crop_matrix_mediapipe(roi: Roi, out_size: int = CROP_SIZE) -> np.ndarray:
 
 def crop_mediapipe(frame_bgr: np.ndarray, roi: Roi, out_size: int = CROP_SIZE, replicate: bool = True) -> np.ndarray:
     """The ROI resampled as MediaPipe's face-landmark graph does (``crop_matrix_mediapipe``, bilinear, border
-    replicated by default), RGB uint8."""
+    replicated by default), RGB uint8. ModelError for a ROI that is not finite or samples beyond
+    ``MAX_CROP_COORD_PX``."""
     patch = cv2.warpAffine(
         frame_bgr,
-        crop_matrix_mediapipe(roi, out_size),
+        checked_crop_matrix(crop_matrix_mediapipe(finite_roi(roi), out_size), out_size),
         (out_size, out_size),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_REPLICATE if replicate else cv2.BORDER_CONSTANT,

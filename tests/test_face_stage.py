@@ -12,6 +12,7 @@ from dms.errors import DmsError
 from dms.face import FaceStage, FaceStageConfig, prepare_frame, select_driver
 from models.device import configure_threads
 from models.errors import ModelError
+from models.pipeline import MeshResult
 from tests.data_paths import SAMPLES, TEST_DATA, face_clips, read_frames, shared, shared_available
 
 # One torch thread: the suite shares two cores with other jobs, and spinning OpenMP workers under
@@ -286,3 +287,34 @@ def test_cuda_request_without_cuda_is_a_one_line_model_error():
         pytest.skip("CUDA present: nothing to reject")
     with pytest.raises(ModelError, match="CUDA is not available"):
         FaceStage(FaceStageConfig(), device="cuda")
+
+
+def test_absurd_tracked_landmarks_drop_the_track_and_the_detector_runs(astronaut: np.ndarray, monkeypatch):
+    """Landmarks a broken network might give (1e9 px: a ROI thousands of frames wide) are not tracked: the next
+    frame runs the detector on the real face (OpenCV's warp would overflow on such a ROI and crash the process)."""
+    stage = FaceStage(FaceStageConfig(), device="cpu")
+    good = stage.pipeline.landmarks
+    huge = stage.process(astronaut).landmarks * 1e9
+    stage.reset()
+    monkeypatch.setattr(stage.pipeline, "landmarks", lambda frame, roi: MeshResult(huge, 1.0, roi))
+    assert stage.process(astronaut).face_present  # accepted once (presence 1), its ROI is not tracked
+    assert stage.tracking_roi is None
+    monkeypatch.setattr(stage.pipeline, "landmarks", good)
+    r = stage.process(astronaut)
+    assert r.face_present and r.detector_ran
+
+
+@pytest.mark.parametrize("scale", [1e8, 1e30, float("inf"), float("nan")])
+def test_cv2_crops_refuse_maps_beyond_the_coordinate_limit(astronaut: np.ndarray, scale: float):
+    """cv2.warpAffine crashes the process on maps of ~1e8 px per output pixel (measured, OpenCV 5.1): the crop
+    functions refuse them with one ModelError instead; a ROI just inside the limit still crops."""
+    from models import roi as roi_mod
+
+    far = roi_mod.Roi(0.0, 0.0, scale, 0.0)
+    for crop in (roi_mod.crop, roi_mod.crop_mediapipe):
+        with pytest.raises(ModelError, match="cannot crop"):
+            crop(astronaut, far)
+    edge = roi_mod.MAX_CROP_COORD_PX
+    assert roi_mod.crop_mediapipe(astronaut, roi_mod.Roi(0.0, 0.0, edge, 0.0)).shape == (192, 192, 3)
+    with pytest.raises(ModelError):
+        roi_mod.crop_mediapipe(astronaut, roi_mod.Roi(0.0, 0.0, 2.01 * edge, 0.0))
