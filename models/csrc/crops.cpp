@@ -29,6 +29,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <string>
 #include <vector>
 
@@ -86,14 +87,25 @@ inline Taps taps_of(float v, int64_t n, bool replicate) {
   return {std::min(std::max(k0, 0), last), std::min(k1, last), w0, w1};
 }
 
-// Every cache line of source rows [r0, r1], bytes [b0, b1) of each, read once with ordinary loads, in ascending
-// order: a cold frame streams in at bandwidth (the hardware prefetcher follows the runs) and the bilinear pass then
-// finds it in cache. (Software prefetch instructions were measured here to be dropped under load: a cold crop cost
-// the same with them as without; ordinary loads cannot be dropped.)
-void touch_rows(const CropArgs& a, int64_t r0, int64_t r1, int64_t b0, int64_t b1) {
+// Every cache line of bytes [b0, b1) of the source rows row_of(0), ..., row_of(n - 1), read once with ordinary
+// loads in ascending columns, 8 rows side by side: a cold frame streams in at bandwidth (the hardware prefetcher
+// follows the runs, 8 in flight; one row at a time was measured ~1.4x slower on a 350-row box, ~2x on the letterbox's
+// rows 5 apart) and the bilinear pass then finds it in cache. (Software prefetch instructions were measured here to
+// be dropped under load: a cold crop cost the same with them as without; ordinary loads cannot be dropped.)
+template <class RowOf>
+void touch_rows(const CropArgs& a, int64_t n, RowOf row_of, int64_t b0, int64_t b1) {
+  constexpr int kRows = 8;
   unsigned acc = 0;
-  for (int64_t r = r0; r <= r1; ++r) {
-    const uint8_t* row = a.src + r * a.row_stride;
+  int64_t i = 0;
+  for (; i + kRows <= n; i += kRows) {
+    const uint8_t* rows[kRows];
+    for (int k = 0; k < kRows; ++k) rows[k] = a.src + row_of(i + k) * a.row_stride;
+    for (int64_t b = b0; b < b1; b += 64)
+      for (int k = 0; k < kRows; ++k) acc += rows[k][b];
+    for (int k = 0; k < kRows; ++k) acc += rows[k][b1 - 1];
+  }
+  for (; i < n; ++i) {
+    const uint8_t* row = a.src + row_of(i) * a.row_stride;
     for (int64_t b = b0; b < b1; b += 64) acc += row[b];
     acc += row[b1 - 1];
   }
@@ -112,7 +124,8 @@ void touch_source(const CropArgs& a) {
   const auto inside = [](double v, int64_t n) {
     return static_cast<int64_t>(std::clamp(std::floor(v), 0.0, static_cast<double>(n - 1)));
   };
-  touch_rows(a, inside(y0, a.h), inside(y1 + 1.0, a.h), inside(x0, a.w) * 3, inside(x1 + 1.0, a.w) * 3 + 3);
+  const int64_t r0 = inside(y0, a.h), r1 = inside(y1 + 1.0, a.h);
+  touch_rows(a, r1 - r0 + 1, [r0](int64_t i) { return r0 + i; }, inside(x0, a.w) * 3, inside(x1 + 1.0, a.w) * 3 + 3);
 }
 
 // Columns [c_begin, ow) of output row r of the general map, one pixel at a time.
@@ -176,22 +189,61 @@ __attribute__((target("avx2,fma"))) inline void taps8(__m256 v, int32_t n, bool 
   i1 = _mm256_min_epi32(k1, last);
 }
 
-// The 3 bytes of the pixels at byte offsets ``off`` as floats b, g, r where ``weight`` is not 0 (0 elsewhere: a
-// neighbour of weight 0 is not read). Dword gathers; the one dword that would end past the frame's last byte is
-// read one byte earlier and shifted.
-__attribute__((target("avx2,fma"))) inline void pixels8(const uint8_t* src, __m256i off, int32_t limit, __m256 weight,
-                                                        __m256& b, __m256& g, __m256& r) {
-  const __m256i late = _mm256_cmpgt_epi32(off, _mm256_set1_epi32(limit));  // -1 where off > limit
-  const __m256i at = _mm256_add_epi32(off, late);
-  const __m256i shift = _mm256_and_si256(late, _mm256_set1_epi32(8));
-  const __m256i read = _mm256_castps_si256(_mm256_cmp_ps(weight, _mm256_setzero_ps(), _CMP_NEQ_OQ));
-  const __m256i word =
-      _mm256_mask_i32gather_epi32(_mm256_setzero_si256(), reinterpret_cast<const int*>(src), at, read, 1);
-  const __m256i v = _mm256_srlv_epi32(word, shift);
-  const __m256i byte = _mm256_set1_epi32(0xff);
-  b = _mm256_cvtepi32_ps(_mm256_and_si256(v, byte));
-  g = _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32(v, 8), byte));
-  r = _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32(v, 16), byte));
+// The 8 bytes of the frame at byte offset o (little endian), for 0 <= o <= bytes - 3: bytes past the frame's end
+// are not read (0 there).
+inline uint64_t load8(const uint8_t* src, int32_t o, int32_t bytes) {
+  uint64_t v = 0;
+  std::memcpy(&v, src + o, static_cast<size_t>(std::min(bytes - o, 8)));
+  return v;
+}
+
+// 8 pixels' floats r, g, b interleaved into the 24 floats at o (RGB RGB ...): 3 permutes, 6 blends, 3 stores.
+__attribute__((target("avx2,fma"))) inline void store_rgb8(float* o, __m256 r, __m256 g, __m256 b) {
+  const __m256 rp = _mm256_permutevar8x32_ps(r, _mm256_setr_epi32(0, 3, 6, 1, 4, 7, 2, 5));
+  const __m256 gp = _mm256_permutevar8x32_ps(g, _mm256_setr_epi32(5, 0, 3, 6, 1, 4, 7, 2));
+  const __m256 bp = _mm256_permutevar8x32_ps(b, _mm256_setr_epi32(2, 5, 0, 3, 6, 1, 4, 7));
+  _mm256_storeu_ps(o, _mm256_blend_ps(_mm256_blend_ps(rp, gp, 0x92), bp, 0x24));  // r0 g0 b0 r1 g1 b1 r2 g2
+  _mm256_storeu_ps(o + 8, _mm256_blend_ps(_mm256_blend_ps(bp, rp, 0x92), gp, 0x24));  // b2 r3 g3 b3 r4 g4 b4 r5
+  _mm256_storeu_ps(o + 16, _mm256_blend_ps(_mm256_blend_ps(gp, bp, 0x92), rp, 0x24));  // g5 b5 r6 g6 b6 r7 g7 b7
+}
+
+// One source row's neighbours of 8 pixels (byte offsets ``off`` of the left neighbours; ``same``: -1 where the
+// right neighbour is the left one, the clamped border) as floats [left, right][b, g, r]. One 8-byte scalar load per
+// pixel holds both neighbours (6 bytes; byte shuffles pick the channels); measured faster here than dword or qword
+// gathers (AVX2 or AVX-512) by ~1.3x. Every byte read lies inside the frame (a load that would end past its last
+// byte reads only the bytes up to it).
+__attribute__((target("avx2,fma"))) inline void neighbours8(const uint8_t* src, __m256i off, int32_t bytes,
+                                                            __m256i same, bool any_same, __m256 (&p)[2][3]) {
+  const __m128i lo = _mm256_castsi256_si128(off), hi = _mm256_extracti128_si256(off, 1);
+  const uint64_t o01 = static_cast<uint64_t>(_mm_cvtsi128_si64(lo)), o23 = static_cast<uint64_t>(_mm_extract_epi64(lo, 1));
+  const uint64_t o45 = static_cast<uint64_t>(_mm_cvtsi128_si64(hi)), o67 = static_cast<uint64_t>(_mm_extract_epi64(hi, 1));
+  const bool tail = !_mm256_testz_si256(_mm256_cmpgt_epi32(off, _mm256_set1_epi32(bytes - 8)), _mm256_set1_epi32(-1));
+  auto at = [&](uint64_t pair, bool upper) {
+    const int32_t o = static_cast<int32_t>(upper ? pair >> 32 : pair & 0xffffffffu);
+    uint64_t v;
+    if (__builtin_expect(tail, 0))
+      v = load8(src, o, bytes);
+    else
+      std::memcpy(&v, src + o, 8);
+    return static_cast<long long>(v);
+  };
+  // qa: pixels 0, 1 | 4, 5; qb: 2, 3 | 6, 7 (per 128-bit lane; the 64-bit unpacks below restore the order)
+  const __m256i qa = _mm256_setr_epi64x(at(o01, false), at(o01, true), at(o45, false), at(o45, true));
+  const __m256i qb = _mm256_setr_epi64x(at(o23, false), at(o23, true), at(o67, false), at(o67, true));
+#pragma GCC unroll 3
+  for (int k = 0; k < 3; ++k) {
+    // per 128-bit lane, qwords q0, q1 -> dwords [q0 byte k, q1 byte k, q0 byte k + 3, q1 byte k + 3]
+    const char z = -128, k0 = static_cast<char>(k), k1 = static_cast<char>(k + 8), k2 = static_cast<char>(k + 3),
+               k3 = static_cast<char>(k + 11);
+    const __m256i pick = _mm256_setr_epi8(k0, z, z, z, k1, z, z, z, k2, z, z, z, k3, z, z, z, k0, z, z, z, k1, z, z, z,
+                                          k2, z, z, z, k3, z, z, z);
+    const __m256i sa = _mm256_shuffle_epi8(qa, pick), sb = _mm256_shuffle_epi8(qb, pick);
+    const __m256i left = _mm256_unpacklo_epi64(sa, sb);
+    __m256i right = _mm256_unpackhi_epi64(sa, sb);
+    if (any_same) right = _mm256_blendv_epi8(right, left, same);
+    p[0][k] = _mm256_cvtepi32_ps(left);
+    p[1][k] = _mm256_cvtepi32_ps(right);
+  }
 }
 
 // v = w00 p00 + w01 p01 + w10 p10 + w11 p11; v + offset, or with ``scale``: round(v) * scale + offset
@@ -213,7 +265,7 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
   const __m256 m0 = _mm256_set1_ps(static_cast<float>(a.m[0])), m3 = _mm256_set1_ps(static_cast<float>(a.m[3]));
   const __m256 scale = _mm256_set1_ps(a.scale), offset = _mm256_set1_ps(a.offset);
   const __m256i stride = _mm256_set1_epi32(static_cast<int32_t>(a.row_stride)), three = _mm256_set1_epi32(3);
-  const int32_t limit = static_cast<int32_t>((a.h - 1) * a.row_stride + a.w * 3 - 4);
+  const int32_t bytes = static_cast<int32_t>((a.h - 1) * a.row_stride + a.w * 3);
   const __m256 iota = _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7);
   float* out = a.dst + r * a.ow * 3;
   int64_t c = 0;
@@ -227,26 +279,18 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
       wy0 = _mm256_mul_ps(wy0, scale);
       wy1 = _mm256_mul_ps(wy1, scale);
     }
-    const __m256i row0 = _mm256_mullo_epi32(y0, stride), row1 = _mm256_mullo_epi32(y1, stride);
-    const __m256i col0 = _mm256_mullo_epi32(x0, three), col1 = _mm256_mullo_epi32(x1, three);
+    const __m256i col0 = _mm256_mullo_epi32(x0, three);
     const __m256 w00 = _mm256_mul_ps(wy0, wx0), w01 = _mm256_mul_ps(wy0, wx1);
     const __m256 w10 = _mm256_mul_ps(wy1, wx0), w11 = _mm256_mul_ps(wy1, wx1);
-    __m256 b00, g00, r00, b01, g01, r01, b10, g10, r10, b11, g11, r11;
-    pixels8(a.src, _mm256_add_epi32(row0, col0), limit, w00, b00, g00, r00);
-    pixels8(a.src, _mm256_add_epi32(row0, col1), limit, w01, b01, g01, r01);
-    pixels8(a.src, _mm256_add_epi32(row1, col0), limit, w10, b10, g10, r10);
-    pixels8(a.src, _mm256_add_epi32(row1, col1), limit, w11, b11, g11, r11);
+    const __m256i same = _mm256_cmpeq_epi32(x0, x1);  // x1 is x0 + 1 but where clamped to x0 (frame's side)
+    const bool any_same = !_mm256_testz_si256(same, same);
+    __m256 top[2][3], bottom[2][3];  // [left, right neighbour][b, g, r]
+    neighbours8(a.src, _mm256_add_epi32(_mm256_mullo_epi32(y0, stride), col0), bytes, same, any_same, top);
+    neighbours8(a.src, _mm256_add_epi32(_mm256_mullo_epi32(y1, stride), col0), bytes, same, any_same, bottom);
     const __m256* rounded = a.round ? &scale : nullptr;
-    alignas(32) float rgb[3][8];
-    _mm256_store_ps(rgb[0], mix8(w00, w01, w10, w11, r00, r01, r10, r11, offset, rounded));
-    _mm256_store_ps(rgb[1], mix8(w00, w01, w10, w11, g00, g01, g10, g11, offset, rounded));
-    _mm256_store_ps(rgb[2], mix8(w00, w01, w10, w11, b00, b01, b10, b11, offset, rounded));
-    float* o = out + 3 * c;
-    for (int k = 0; k < 8; ++k) {
-      o[3 * k] = rgb[0][k];
-      o[3 * k + 1] = rgb[1][k];
-      o[3 * k + 2] = rgb[2][k];
-    }
+    store_rgb8(out + 3 * c, mix8(w00, w01, w10, w11, top[0][2], top[1][2], bottom[0][2], bottom[1][2], offset, rounded),
+               mix8(w00, w01, w10, w11, top[0][1], top[1][1], bottom[0][1], bottom[1][1], offset, rounded),
+               mix8(w00, w01, w10, w11, top[0][0], top[1][0], bottom[0][0], bottom[1][0], offset, rounded));
   }
   general_pixels(a, r, c);
 }
@@ -266,12 +310,23 @@ void crop_general(const CropArgs& a, bool avx2) {
   }
 }
 
-// An axis-aligned map (m1 = m3 = 0): separable tables, rows of weight 0 never read.
+// An axis-aligned map (m1 = m3 = 0): separable tables, rows of weight 0 never read. Where every column and a row
+// sample exactly one pixel each (weights 1 and 0: MediaPipe's letterbox of a 640x480 frame, 5 px steps), the value
+// is that pixel's level v (1 * (1 * v + 0 * v') is v exactly, and so is its rounding), written as the table entry
+// v * scale + offset: the same operations, so the same bits as the bilinear loop, ~3x faster (measured here).
 void crop_separable(const CropArgs& a) {
   std::vector<Taps> cols(static_cast<size_t>(a.ow));
+  std::vector<int32_t> exact(static_cast<size_t>(a.ow));  // a column's byte offset when it samples one pixel, -1 none
+  bool all_exact = a.scale > 0.0f;  // (a positive scale: no signed zeros to tell apart)
   int64_t lo = a.w, hi = -1;  // the source columns read (for the touch)
   for (int64_t c = 0; c < a.ow; ++c) {
     Taps t = taps_of(static_cast<float>(a.m[0] * static_cast<double>(c) + a.m[2]), a.w, a.replicate);
+    if (t.w0 == 1.0f && t.w1 == 0.0f)
+      exact[static_cast<size_t>(c)] = t.i0 * 3;
+    else if (t.w0 == 0.0f && t.w1 == 0.0f)
+      exact[static_cast<size_t>(c)] = -1;
+    else
+      all_exact = false;
     if (!a.round) {  // scaled weights; rounded levels are scaled after the rounding
       t.w0 *= a.scale;
       t.w1 *= a.scale;
@@ -284,16 +339,25 @@ void crop_separable(const CropArgs& a) {
       hi = std::max<int64_t>(hi, t.i1);
     }
   }
+  float level[256];  // v * scale + offset
+  if (all_exact)
+    for (int v = 0; v < 256; ++v) level[v] = static_cast<float>(v) * a.scale + a.offset;
   auto row_taps = [&](int64_t r) {
     Taps t = taps_of(static_cast<float>(a.m[4] * static_cast<double>(r) + a.m[5]), a.h, a.replicate);
     if (t.w1 == 0.0f) t.i1 = t.i0;
     if (t.w0 == 0.0f) t.i0 = t.i1;
     return t;
   };
-  for (int64_t r = 0; r < a.oh && lo <= hi; ++r) {  // the rows of weight > 0, touched (touch_rows)
-    const Taps t = row_taps(r);
-    if (t.w0 != 0.0f) touch_rows(a, t.i0, t.i0, lo * 3, hi * 3 + 3);
-    if (t.w1 != 0.0f && t.i1 != t.i0) touch_rows(a, t.i1, t.i1, lo * 3, hi * 3 + 3);
+  if (lo <= hi) {  // the rows of weight > 0, touched (touch_rows)
+    std::vector<int32_t> rows;
+    rows.reserve(static_cast<size_t>(2 * a.oh));
+    for (int64_t r = 0; r < a.oh; ++r) {
+      const Taps t = row_taps(r);
+      if (t.w0 != 0.0f) rows.push_back(t.i0);
+      if (t.w1 != 0.0f && t.i1 != t.i0) rows.push_back(t.i1);
+    }
+    touch_rows(a, static_cast<int64_t>(rows.size()), [&rows](int64_t i) { return rows[static_cast<size_t>(i)]; },
+               lo * 3, hi * 3 + 3);
   }
   for (int64_t r = 0; r < a.oh; ++r) {
     const Taps ty = row_taps(r);
@@ -304,6 +368,20 @@ void crop_separable(const CropArgs& a) {
     }
     const uint8_t* r0 = a.src + ty.i0 * a.row_stride;
     const uint8_t* r1 = a.src + ty.i1 * a.row_stride;
+    if (all_exact && ty.w0 == 1.0f && ty.w1 == 0.0f) {  // one pixel per sample (above)
+      for (int64_t c = 0; c < a.ow; ++c) {
+        const int32_t o = exact[static_cast<size_t>(c)];
+        float* px = out + 3 * c;
+        if (o < 0) {  // a column outside the frame: weights 0, level 0
+          px[0] = px[1] = px[2] = level[0];
+          continue;
+        }
+        px[0] = level[r0[o + 2]];  // BGR -> RGB
+        px[1] = level[r0[o + 1]];
+        px[2] = level[r0[o]];
+      }
+      continue;
+    }
     if (ty.i0 == ty.i1) {  // one source row (the other's weight is 0, or both clamp to one row)
       const float wy = ty.w0 + ty.w1;
       for (int64_t c = 0; c < a.ow; ++c) {
