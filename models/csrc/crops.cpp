@@ -257,9 +257,9 @@ __attribute__((target("avx2,fma"))) inline __m256 mix8(__m256 w00, __m256 w01, _
   return _mm256_add_ps(_mm256_mul_ps(_mm256_round_ps(v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC), *scale), offset);
 }
 
-// Output row r of the general map, 8 pixels at a time (the rest one by one). Needs a frame of >= 4 bytes whose
-// byte offsets fit in int32.
-__attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int64_t r) {
+// Columns [c_begin, ow) of output row r of the general map, 8 pixels at a time (the rest one by one). Needs a
+// frame of >= 4 bytes whose byte offsets fit in int32.
+__attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int64_t r, int64_t c_begin) {
   const float xr = static_cast<float>(a.m[1] * static_cast<double>(r) + a.m[2]);
   const float yr = static_cast<float>(a.m[4] * static_cast<double>(r) + a.m[5]);
   const __m256 m0 = _mm256_set1_ps(static_cast<float>(a.m[0])), m3 = _mm256_set1_ps(static_cast<float>(a.m[3]));
@@ -268,7 +268,7 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
   const int32_t bytes = static_cast<int32_t>((a.h - 1) * a.row_stride + a.w * 3);
   const __m256 iota = _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7);
   float* out = a.dst + r * a.ow * 3;
-  int64_t c = 0;
+  int64_t c = c_begin;
   for (; c + 8 <= a.ow; c += 8) {
     const __m256 fc = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(c)), iota);
     __m256i x0, x1, y0, y1;
@@ -294,15 +294,144 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
   }
   general_pixels(a, r, c);
 }
+
+// The general map at AVX-512 (the x86-64-v4 level), 16 pixels at a time: the operations per pixel of the AVX2 path
+// (so the same bits), measured ~1.15x faster hot than 8 at a time here (Zen 4).
+#define HMVFAS_V4 __attribute__((target("avx512f,avx512bw,avx512vl,avx512dq,avx2,fma")))
+
+// taps8 for 16 coordinates.
+HMVFAS_V4 inline void taps16(__m512 v, int32_t n, bool replicate, __m512i& i0, __m512i& i1, __m512& w0, __m512& w1) {
+  v = _mm512_max_ps(v, _mm512_set1_ps(-1.0f));  // NaN -> -1 (max returns the second operand)
+  v = _mm512_min_ps(v, _mm512_set1_ps(static_cast<float>(n)));
+  const __m512i k1 = _mm512_cvttps_epi32(_mm512_add_ps(v, _mm512_set1_ps(1.0f)));
+  const __m512i k0 = _mm512_sub_epi32(k1, _mm512_set1_epi32(1));
+  w1 = _mm512_sub_ps(v, _mm512_cvtepi32_ps(k0));
+  w0 = _mm512_sub_ps(_mm512_set1_ps(1.0f), w1);
+  const __m512i last = _mm512_set1_epi32(n - 1);
+  if (!replicate) {
+    const __mmask16 in0 = _mm512_cmpge_epi32_mask(k0, _mm512_setzero_si512()) & _mm512_cmple_epi32_mask(k0, last);
+    w0 = _mm512_maskz_mov_ps(in0, w0);
+    w1 = _mm512_maskz_mov_ps(_mm512_cmple_epi32_mask(k1, last), w1);
+  }
+  i0 = _mm512_min_epi32(_mm512_max_epi32(k0, _mm512_setzero_si512()), last);
+  i1 = _mm512_min_epi32(k1, last);
+}
+
+// mix8 for 16 pixels.
+HMVFAS_V4 inline __m512 mix16(__m512 w00, __m512 w01, __m512 w10, __m512 w11, __m512 p00, __m512 p01, __m512 p10,
+                              __m512 p11, __m512 offset, const __m512* scale) {
+  const __m512 top = _mm512_fmadd_ps(w01, p01, _mm512_mul_ps(w00, p00));
+  const __m512 bottom = _mm512_fmadd_ps(w11, p11, _mm512_mul_ps(w10, p10));
+  const __m512 v = _mm512_add_ps(top, bottom);
+  if (scale == nullptr) return _mm512_add_ps(v, offset);
+  const __m512 level = _mm512_roundscale_ps(v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  return _mm512_add_ps(_mm512_mul_ps(level, *scale), offset);
+}
+
+// 16 pixels' r, g, b interleaved into the 48 floats at o: per output vector, r and g paired, then b put in.
+HMVFAS_V4 inline void store_rgb16(float* o, __m512 r, __m512 g, __m512 b) {
+  // float 16 k + e is channel (16 k + e) % 3 of pixel (16 k + e) / 3; indices >= 16 pick the second operand
+  alignas(64) static constexpr int32_t kRg[3][16] = {{0, 16, 0, 1, 17, 0, 2, 18, 0, 3, 19, 0, 4, 20, 0, 5},
+                                                     {21, 0, 6, 22, 0, 7, 23, 0, 8, 24, 0, 9, 25, 0, 10, 26},
+                                                     {0, 11, 27, 0, 12, 28, 0, 13, 29, 0, 14, 30, 0, 15, 31, 0}};
+  alignas(64) static constexpr int32_t kB[3][16] = {{0, 1, 16, 3, 4, 17, 6, 7, 18, 9, 10, 19, 12, 13, 20, 15},
+                                                    {0, 21, 2, 3, 22, 5, 6, 23, 8, 9, 24, 11, 12, 25, 14, 15},
+                                                    {26, 1, 2, 27, 4, 5, 28, 7, 8, 29, 10, 11, 30, 13, 14, 31}};
+#pragma GCC unroll 3
+  for (int k = 0; k < 3; ++k) {
+    const __m512 rg = _mm512_permutex2var_ps(r, _mm512_load_si512(kRg[k]), g);
+    _mm512_storeu_ps(o + 16 * k, _mm512_permutex2var_ps(rg, _mm512_load_si512(kB[k]), b));
+  }
+}
+
+// neighbours8 for 16 pixels (``same``: the lanes whose right neighbour is the left one).
+HMVFAS_V4 inline void neighbours16(const uint8_t* src, __m512i off, int32_t bytes, __mmask16 same,
+                                   __m512 (&p)[2][3]) {
+  uint64_t pairs[8];  // the offsets out of the register (a store and reloads were measured slower)
+  for (int j = 0; j < 4; ++j) {
+    const __m128i q = j == 0 ? _mm512_castsi512_si128(off)
+                      : j == 1 ? _mm512_extracti32x4_epi32(off, 1)
+                      : j == 2 ? _mm512_extracti32x4_epi32(off, 2)
+                               : _mm512_extracti32x4_epi32(off, 3);
+    pairs[2 * j] = static_cast<uint64_t>(_mm_cvtsi128_si64(q));
+    pairs[2 * j + 1] = static_cast<uint64_t>(_mm_extract_epi64(q, 1));
+  }
+  const bool tail = _mm512_cmpgt_epi32_mask(off, _mm512_set1_epi32(bytes - 8)) != 0;
+  auto at = [&](int i) {
+    const int32_t o = static_cast<int32_t>((i & 1) ? pairs[i >> 1] >> 32 : pairs[i >> 1] & 0xffffffffu);
+    uint64_t v;
+    if (__builtin_expect(tail, 0))
+      v = load8(src, o, bytes);
+    else
+      std::memcpy(&v, src + o, 8);
+    return static_cast<long long>(v);
+  };
+  // per 128-bit lane j: qa holds pixels 4 j, 4 j + 1, qb 4 j + 2, 4 j + 3 (the 64-bit unpacks restore the order)
+  const __m512i qa = _mm512_setr_epi64(at(0), at(1), at(4), at(5), at(8), at(9), at(12), at(13));
+  const __m512i qb = _mm512_setr_epi64(at(2), at(3), at(6), at(7), at(10), at(11), at(14), at(15));
+#pragma GCC unroll 3
+  for (int k = 0; k < 3; ++k) {
+    const char z = -128, k0 = static_cast<char>(k), k1 = static_cast<char>(k + 8), k2 = static_cast<char>(k + 3),
+               k3 = static_cast<char>(k + 11);
+    const __m512i pick = _mm512_broadcast_i32x4(_mm_setr_epi8(k0, z, z, z, k1, z, z, z, k2, z, z, z, k3, z, z, z));
+    const __m512i sa = _mm512_shuffle_epi8(qa, pick), sb = _mm512_shuffle_epi8(qb, pick);
+    const __m512i left = _mm512_unpacklo_epi64(sa, sb);
+    const __m512i right = _mm512_mask_blend_epi32(same, _mm512_unpackhi_epi64(sa, sb), left);
+    p[0][k] = _mm512_cvtepi32_ps(left);
+    p[1][k] = _mm512_cvtepi32_ps(right);
+  }
+}
+
+// general_row_avx2 16 pixels at a time (the rest 8 at a time, then one by one).
+HMVFAS_V4 void general_row_avx512(const CropArgs& a, int64_t r) {
+  const float xr = static_cast<float>(a.m[1] * static_cast<double>(r) + a.m[2]);
+  const float yr = static_cast<float>(a.m[4] * static_cast<double>(r) + a.m[5]);
+  const __m512 m0 = _mm512_set1_ps(static_cast<float>(a.m[0])), m3 = _mm512_set1_ps(static_cast<float>(a.m[3]));
+  const __m512 scale = _mm512_set1_ps(a.scale), offset = _mm512_set1_ps(a.offset);
+  const __m512i stride = _mm512_set1_epi32(static_cast<int32_t>(a.row_stride)), three = _mm512_set1_epi32(3);
+  const int32_t bytes = static_cast<int32_t>((a.h - 1) * a.row_stride + a.w * 3);
+  const __m512 iota = _mm512_setr_ps(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  float* out = a.dst + r * a.ow * 3;
+  int64_t c = 0;
+  for (; c + 16 <= a.ow; c += 16) {
+    const __m512 fc = _mm512_add_ps(_mm512_set1_ps(static_cast<float>(c)), iota);
+    __m512i x0, x1, y0, y1;
+    __m512 wx0, wx1, wy0, wy1;
+    taps16(_mm512_fmadd_ps(fc, m0, _mm512_set1_ps(xr)), static_cast<int32_t>(a.w), a.replicate, x0, x1, wx0, wx1);
+    taps16(_mm512_fmadd_ps(fc, m3, _mm512_set1_ps(yr)), static_cast<int32_t>(a.h), a.replicate, y0, y1, wy0, wy1);
+    if (!a.round) {  // scaled weights; rounded levels are scaled after the rounding
+      wy0 = _mm512_mul_ps(wy0, scale);
+      wy1 = _mm512_mul_ps(wy1, scale);
+    }
+    const __m512i col0 = _mm512_mullo_epi32(x0, three);
+    const __m512 w00 = _mm512_mul_ps(wy0, wx0), w01 = _mm512_mul_ps(wy0, wx1);
+    const __m512 w10 = _mm512_mul_ps(wy1, wx0), w11 = _mm512_mul_ps(wy1, wx1);
+    const __mmask16 same = _mm512_cmpeq_epi32_mask(x0, x1);
+    __m512 top[2][3], bottom[2][3];
+    neighbours16(a.src, _mm512_add_epi32(_mm512_mullo_epi32(y0, stride), col0), bytes, same, top);
+    neighbours16(a.src, _mm512_add_epi32(_mm512_mullo_epi32(y1, stride), col0), bytes, same, bottom);
+    const __m512* rounded = a.round ? &scale : nullptr;
+    store_rgb16(out + 3 * c,
+                mix16(w00, w01, w10, w11, top[0][2], top[1][2], bottom[0][2], bottom[1][2], offset, rounded),
+                mix16(w00, w01, w10, w11, top[0][1], top[1][1], bottom[0][1], bottom[1][1], offset, rounded),
+                mix16(w00, w01, w10, w11, top[0][0], top[1][0], bottom[0][0], bottom[1][0], offset, rounded));
+  }
+  general_row_avx2(a, r, c);
+}
+#undef HMVFAS_V4
 #endif
 
 // The general (rotated) map, row by row, after touching its source region.
-void crop_general(const CropArgs& a, bool avx2) {
+void crop_general(const CropArgs& a, bool avx2, bool avx512) {
   touch_source(a);
   for (int64_t r = 0; r < a.oh; ++r) {
 #if defined(__x86_64__)
+    if (avx512) {
+      general_row_avx512(a, r);
+      continue;
+    }
     if (avx2) {
-      general_row_avx2(a, r);
+      general_row_avx2(a, r, 0);
       continue;
     }
 #endif
@@ -446,7 +575,7 @@ at::Tensor& op_affine_crop(const at::Tensor& frame, at::Tensor& out, at::ArrayRe
   if (a.m[1] == 0.0 && a.m[3] == 0.0 && (!avx2 || std::abs(a.m[4]) >= 2.0))
     crop_separable(a);
   else
-    crop_general(a, avx2);
+    crop_general(a, avx2, avx2 && level == "x86-64-v4");
   return out;
 }
 
