@@ -12,13 +12,22 @@
 // gives defined values and every read stays inside the frame; the Python side refuses a non-finite map anyway.
 //
 // Memory: a cold 640x480 frame comes from DRAM, and a bilinear pass that meets it line by line waits one miss
-// latency per line. So the source region is first read once with ordinary loads in ascending rows and columns
-// (touch_rows: the bounding box of a rotated crop; only the rows of weight > 0 of an axis-aligned one), which the
-// hardware prefetcher streams at bandwidth, and the bilinear pass then runs on cached data. Rotated maps run 8
-// pixels at a time on AVX2 + FMA (the x86-64-v3 and v4 levels; masked dword gathers, a neighbour of weight 0 is not
-// read), else one pixel at a time. An axis-aligned map that steps >= 2 source rows per output row (the letterbox;
-// MediaPipe's of a 640x480 frame samples every 5th pixel of every 5th row exactly) takes a separable path: per-column
-// and per-row neighbour tables, a row of weight 0 never read.
+// latency per line (measured ~4x slower than touching first). So the source region is first read once with
+// ordinary loads in ascending columns, 8 rows side by side (touch_rows: the bounding box of a rotated crop; only the
+// rows of weight > 0 of an axis-aligned one), which the hardware prefetcher streams at bandwidth, and the bilinear
+// pass then runs on cached data.
+//
+// Compute: once cached, the rotated crop was bound by its instruction count, not memory (measured here, Zen 4: the
+// same loop with the pixel reads replaced by a constant took ~1/3 of the time, reads from a 4 KB window as long as
+// from the frame). Masked dword gathers (4 per 8 pixels) and a scalar RGB interleave cost most of it; now each
+// pixel's two neighbours in a source row come from one 8-byte scalar load, byte shuffles pick the channels, and
+// permutes (AVX2: permute + blend; AVX-512: two-source permutes) interleave RGB into full-width stores. Gathers (dword
+// or qword, AVX2 or AVX-512) were measured slower than the scalar loads. Rotated maps run 8 pixels at a time on AVX2
+// + FMA (x86-64-v3), 16 at AVX-512 (v4), else one pixel at a time (the Python side uses OpenCV there: slower
+// natively). An axis-aligned map that steps >= 2 source rows per output row (the letterbox; MediaPipe's of a 640x480
+// frame samples every 5th pixel of every 5th row exactly) takes a separable path: per-column and per-row neighbour
+// tables, a row of weight 0 never read, and a sample of exactly one pixel written from a 256-entry table of levels.
+// The v3 and v4 paths give the same bits (the same operations per pixel); the one-pixel loop sums in another order.
 //
 // Arithmetic: coordinates per row in double, per pixel in float (error ~1e-5 px for frames up to a few thousand
 // pixels); weights and the interpolation in float. Results do not depend on the batch (one frame per call).
@@ -215,8 +224,10 @@ __attribute__((target("avx2,fma"))) inline void store_rgb8(float* o, __m256 r, _
 __attribute__((target("avx2,fma"))) inline void neighbours8(const uint8_t* src, __m256i off, int32_t bytes,
                                                             __m256i same, bool any_same, __m256 (&p)[2][3]) {
   const __m128i lo = _mm256_castsi256_si128(off), hi = _mm256_extracti128_si256(off, 1);
-  const uint64_t o01 = static_cast<uint64_t>(_mm_cvtsi128_si64(lo)), o23 = static_cast<uint64_t>(_mm_extract_epi64(lo, 1));
-  const uint64_t o45 = static_cast<uint64_t>(_mm_cvtsi128_si64(hi)), o67 = static_cast<uint64_t>(_mm_extract_epi64(hi, 1));
+  const uint64_t o01 = static_cast<uint64_t>(_mm_cvtsi128_si64(lo));
+  const uint64_t o23 = static_cast<uint64_t>(_mm_extract_epi64(lo, 1));
+  const uint64_t o45 = static_cast<uint64_t>(_mm_cvtsi128_si64(hi));
+  const uint64_t o67 = static_cast<uint64_t>(_mm_extract_epi64(hi, 1));
   const bool tail = !_mm256_testz_si256(_mm256_cmpgt_epi32(off, _mm256_set1_epi32(bytes - 8)), _mm256_set1_epi32(-1));
   auto at = [&](uint64_t pair, bool upper) {
     const int32_t o = static_cast<int32_t>(upper ? pair >> 32 : pair & 0xffffffffu);
