@@ -24,11 +24,12 @@ import math
 import numpy as np
 import pytest
 
-from models import crops
+from models import crops, native
 from models import detection as det
 from models import roi as roi_mod
 from models.errors import ModelError
 from models.roi import Roi
+from tests.model_support import kernel_level
 
 pytestmark = pytest.mark.usefixtures("native_loaded")  # tests/conftest.py
 
@@ -121,6 +122,34 @@ def test_detector_input_is_mediapipes_letterbox(h: int, w: int, isa: str) -> Non
     if (h, w) == (480, 640):  # every sample on a pixel centre (5 px apart): the zero border above and below
         assert (x[:16] == -1.0).all() and (x[112:] == -1.0).all()
         np.testing.assert_array_equal(x, want)
+
+
+def test_vector_levels_give_the_same_bits() -> None:
+    """The AVX2 (8 pixels at a time) and AVX-512 (16) rotated crops do the same operations per pixel: equal bit for
+    bit on widths that exercise the 16-, 8- and 1-pixel loops, on borders, and near the frame's last byte (its
+    8-byte loads end there)."""
+    levels = [lv for lv in native.runnable_isas() if lv in crops.VECTOR_LEVELS]
+    if len(levels) < 2:
+        pytest.skip(f"this CPU runs one vector level only ({levels})")
+    frame = random_frame(333, 501, seed=11)
+    cases = [
+        (roi, n, rep, rnd)
+        for roi in ROIS + (Roi(495.0, 330.0, 40.0, 0.7),)
+        for n in (192, 29, 7)
+        for rep in (True, False)
+        for rnd in (True, False)
+    ]
+    got: dict[str, list[np.ndarray]] = {}
+    for level in levels:
+        with kernel_level(level):
+            got[level] = []
+            for roi, n, rep, rnd in cases:
+                out = np.empty((n, n, 3), np.float32)
+                crops.affine_input(frame, roi_mod.crop_matrix_mediapipe(roi, n), out, 1 / 255, 0.0, rep, rnd)
+                got[level].append(out)
+    for level in levels[1:]:
+        for want, have in zip(got[levels[0]], got[level], strict=True):
+            np.testing.assert_array_equal(have, want)
 
 
 @pytest.mark.parametrize(("h", "w"), [(1, 1), (1, 7), (6, 1), (2, 2), (5, 7), (31, 17)])
