@@ -329,7 +329,12 @@ def _batch_worker(frames_path: str, cores: int, threads: int, batches: Sequence[
         videos = [frames[v * length : (v + 1) * length] for v in range(size)]
         lock = Lockstep(size, lockstep_networks(backend, pipeline.attention))
         stages = [
-            FaceStage(stage.config, backend=LockstepBackend(lock, backend), attention_backend=LockstepAttention(lock))
+            FaceStage(
+                stage.config,
+                backend=LockstepBackend(lock, backend),
+                attention_backend=LockstepAttention(lock),
+                input_crops=pipeline.input_crops,
+            )
             for _ in range(size)
         ]
         found = [0] * size

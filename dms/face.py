@@ -41,6 +41,7 @@ from models.attention import (
     RIGHT_IRIS_SLICE,
     AttentionBackend,
     AttentionPipeline,
+    InputCrops,
     TorchAttentionBackend,
 )
 from models.detection import Detection, iou_xyxy
@@ -230,13 +231,16 @@ class FaceStage:
         iris_backend: IrisBackend | None = None,
         attention_backend: AttentionBackend | None = None,
         per_frame: bool = False,
+        input_crops: InputCrops | None = None,
     ) -> None:
         """``device``: torch device of the networks (default auto); ``backend`` replaces the torch networks (tests).
         ``per_frame``: the caller resets the stage before every frame (``[pipeline] face_mode = "per_frame"``), so
         the detector runs on every frame; the path choice weighs it so (else ``TRACKING_DETECTOR_CALLS``).
         ``iris_backend`` replaces the torch iris net when ``config.refine_eyes``; by default ``backend`` is used
         when it has an ``iris`` method, else the torch iris net on the face networks' device.
-        ``attention_backend`` likewise replaces the torch attention mesh (``landmark_model = "attention"``)."""
+        ``attention_backend`` likewise replaces the torch attention mesh (``landmark_model = "attention"``).
+        ``input_crops``: which network inputs the attention pipeline makes natively (default: decided from its
+        backends; the lockstep's participants take the shared stage's, ``pipeline.input_crops``)."""
         self.config = config or FaceStageConfig()
         self.per_frame = per_frame
         own_networks = backend is None
@@ -252,7 +256,7 @@ class FaceStage:
                     getattr(backend, "device", None) or device or "auto", native=native
                 )
             self.pipeline = AttentionPipeline(
-                backend, attention_backend, self.config.min_detector_score, self.config.nms_iou
+                backend, attention_backend, self.config.min_detector_score, self.config.nms_iou, input_crops
             )
         elif self.config.refine_eyes:
             if iris_backend is None and callable(getattr(backend, "iris", None)):

@@ -14,6 +14,7 @@ The crop, ROI and projection are the FaceMesh ones (models/roi.py); ``AttentionP
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, cast
 
@@ -139,13 +140,23 @@ class TorchAttentionBackend:
             return landmarks.cpu().numpy(), logits.cpu().numpy()
 
 
+@dataclass(frozen=True)
+class InputCrops:
+    """How a face pipeline makes its networks' inputs: natively (models/crops.py) or with OpenCV. Participants of a
+    lockstep batch (dms/batch/lockstep.py) take the shared pipeline's, so that their results equal a lone stage's."""
+
+    mesh_native: bool  # the attention mesh's rotated crop
+    detector_native: bool  # the detector's letterbox
+
+
 class AttentionPipeline(FacePipeline):
     """``FacePipeline`` with the attention mesh: ``landmarks`` gives (478, 3) refined landmarks in frame px.
 
     The networks' inputs are MediaPipe's crops (``roi.crop_mediapipe``, ``detection.letterbox_mediapipe``). When
     the torch backends run with the native kernels on the CPU, they are made natively (models/crops.py: one pass
     from the uint8 frame into the float input; the rotated mesh crop only at a vectorised kernel level):
-    ``native_mesh_crops`` and ``native_detector_input`` say so; otherwise with OpenCV."""
+    ``native_mesh_crops`` and ``native_detector_input`` say so; otherwise with OpenCV. ``input_crops`` sets them
+    instead (backends that wrap the torch ones: the lockstep's)."""
 
     def __init__(
         self,
@@ -153,22 +164,29 @@ class AttentionPipeline(FacePipeline):
         attention: AttentionBackend,
         min_score: float = 0.5,
         nms_iou: float = 0.3,
+        input_crops: InputCrops | None = None,
     ) -> None:
         super().__init__(backend, min_score, nms_iou)
         self.attention = attention
         self._input = np.empty((1, 192, 192, 3), dtype=np.float32)  # reused: one allocation, not one per frame
-        self.native_mesh_crops = (
-            isinstance(attention, TorchAttentionBackend)
-            and attention.native_status.available
-            and attention.device.type == "cpu"
-            and crops.mesh_native()
-        )
-        self.native_detector_input = (
-            isinstance(backend, TorchBackend)
-            and backend.native_status.available
-            and backend.device.type == "cpu"
-            and crops.available()
-        )
+        if input_crops is None:
+            input_crops = InputCrops(
+                mesh_native=isinstance(attention, TorchAttentionBackend)
+                and attention.native_status.available
+                and attention.device.type == "cpu"
+                and crops.mesh_native(),
+                detector_native=isinstance(backend, TorchBackend)
+                and backend.native_status.available
+                and backend.device.type == "cpu"
+                and crops.available(),
+            )
+        self.native_mesh_crops = input_crops.mesh_native and crops.available()
+        self.native_detector_input = input_crops.detector_native and crops.available()
+
+    @property
+    def input_crops(self) -> InputCrops:
+        """The crops this pipeline makes natively (``native_mesh_crops``, ``native_detector_input``)."""
+        return InputCrops(self.native_mesh_crops, self.native_detector_input)
 
     def letterbox(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, det.Letterbox]:
         return det.letterbox_mediapipe(frame_bgr)  # detect and detect_batch: MediaPipe's letterbox

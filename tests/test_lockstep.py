@@ -136,7 +136,10 @@ def test_videos_tracked_side_by_side_get_their_results_alone() -> None:
 
     def work(i: int) -> None:
         stage = FaceStage(
-            alone.config, backend=LockstepBackend(lock, backend), attention_backend=LockstepAttention(lock)
+            alone.config,
+            backend=LockstepBackend(lock, backend),
+            attention_backend=LockstepAttention(lock),
+            input_crops=pipeline.input_crops,
         )
         try:
             got[i] = [stage.process(f) for f in videos[i]]

@@ -217,7 +217,12 @@ def run_lockstep_jobs(jobs: list[BatchJob]) -> list[dict[str, Any]]:
         return [run_job(j) for j in jobs]
     lock = Lockstep(len(jobs), lockstep_networks(backend, pipeline.attention))
     stages = [
-        FaceStage(j.config.face, backend=LockstepBackend(lock, backend), attention_backend=LockstepAttention(lock))
+        FaceStage(
+            j.config.face,
+            backend=LockstepBackend(lock, backend),
+            attention_backend=LockstepAttention(lock),
+            input_crops=pipeline.input_crops,
+        )
         for j in jobs
     ]
     rows: list[dict[str, Any] | None] = [None] * len(jobs)
