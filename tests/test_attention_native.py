@@ -103,6 +103,27 @@ def test_native_mesh_is_batch_invariant(mesh: AttentionMesh, isa: str):
             assert torch.equal(alone[0], landmarks[k]) and torch.equal(logit[0], logits[k])
 
 
+def test_native_mesh_same_bits_on_one_thread_and_two(mesh: AttentionMesh, isa: str):
+    """One thread runs the stem and the blocks on the 96x96 and 48x48 maps as a wavefront of rows (each layer's
+    next rows as soon as the rows they read exist: face_ops.cpp ``run_wavefront``), two threads layer by layer
+    with the rows spread over the threads: the same row calls on the same inputs, so the same bits (a row run
+    before its inputs existed would read uninitialised memory), alone and in a batch."""
+    x = _inputs(3, seed=5)
+    net = NativeAttentionMesh(mesh, *refinement_sources())
+    before = torch.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            with torch.inference_mode():
+                out[threads] = (net(x), net(x[1:2]))
+    finally:
+        torch.set_num_threads(before)
+    (one, one_alone), (two, two_alone) = out[1], out[2]
+    assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1])
+    assert torch.equal(one_alone[0], two_alone[0]) and torch.equal(one_alone[0][0], one[0][1])
+
+
 def test_levels_agree_within_float_tolerance(mesh: AttentionMesh):
     """Every level this CPU runs gives the landmarks of the best one up to float summation order (FMA or not,
     8 or 16 lanes), and the levels are really different code (not all the same bits)."""

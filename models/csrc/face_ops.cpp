@@ -48,7 +48,62 @@
 #include "kernels.h"
 #include "ops.h"
 
+#if defined(HMVFAS_PROFILE)
+#include <chrono>
+#include <cstdio>
+#endif
+
 namespace {
+
+// HMVFAS_PROFILE (off; a developer's build with -DHMVFAS_PROFILE): the attention mesh's phases timed in order
+// (HV_MARK closes the phase since the previous mark), each phase's median over the calls printed to stderr at
+// exit. Off, the marks compile to nothing.
+#if defined(HMVFAS_PROFILE)
+struct PhaseProfile {
+  static constexpr int kMax = 96;
+  static constexpr int kCalls = 2048;
+  char name[kMax][48] = {};
+  std::vector<float> us = std::vector<float>(kMax * kCalls);  // [phase][call]
+  int64_t calls = 0;
+  int at = 0;
+  std::chrono::steady_clock::time_point last;
+  void start() { ++calls; at = 0; last = std::chrono::steady_clock::now(); }
+  void mark(const char* label, int64_t size = 0, int64_t cin = 0, int64_t cout = 0) {
+    const auto now = std::chrono::steady_clock::now();
+    if (at < kMax) {
+      if (size) {
+        std::snprintf(name[at], 48, "%s %lldx%lld %lld->%lld", label, static_cast<long long>(size),
+                      static_cast<long long>(size), static_cast<long long>(cin), static_cast<long long>(cout));
+      } else {
+        std::snprintf(name[at], 48, "%s", label);
+      }
+      if (calls <= kCalls) {
+        us[at * kCalls + calls - 1] = std::chrono::duration<float, std::micro>(now - last).count();
+      }
+      ++at;
+    }
+    last = std::chrono::steady_clock::now();
+  }
+  ~PhaseProfile() {  // medians over the calls
+    const int64_t m = std::min<int64_t>(calls, kCalls);
+    if (m == 0) return;
+    double sum = 0;
+    for (int k = 0; k < kMax && name[k][0]; ++k) {
+      std::vector<float> v(us.begin() + k * kCalls, us.begin() + k * kCalls + m);
+      std::nth_element(v.begin(), v.begin() + m / 2, v.end());
+      sum += v[m / 2];
+      std::fprintf(stderr, "phase %2d %-28s %8.1f us\n", k, name[k], v[m / 2]);
+    }
+    std::fprintf(stderr, "phase sum of medians %8.1f us over %lld calls\n", sum, static_cast<long long>(calls));
+  }
+};
+PhaseProfile g_profile;
+#define HV_PROFILE_START() g_profile.start()
+#define HV_MARK(...) g_profile.mark(__VA_ARGS__)
+#else
+#define HV_PROFILE_START() (void)0
+#define HV_MARK(...) (void)0
+#endif
 
 // The kernel table this process runs (kernels.h): the best level this CPU supports unless ``select_isa`` or
 // models/native.py (HMVFAS_ISA) chose another it can run.
@@ -305,7 +360,10 @@ bool fused_rows(int64_t key, const hmvfas::FusedArgs& args, int64_t n) {
   const hmvfas::Kernels& k = K();
   const int64_t grain = std::max<int64_t>(1, 16384 / std::max<int64_t>(1, out_size * cout));
   at::parallel_for(0, n * out_size, grain, [&](int64_t begin, int64_t end) {
-    std::vector<float> scratch(std::max<int64_t>(out_size, 64) * cin + 16);  // a row group's depthwise sums
+    // a row group's depthwise sums: one buffer per thread, kept between calls (no allocation per block)
+    thread_local std::vector<float> scratch;
+    const size_t need = static_cast<size_t>(std::max<int64_t>(out_size, 64) * cin + 16);
+    if (scratch.size() < need) scratch.resize(need);
     k.fused_rows(cin, cout, args, begin, end, scratch.data());
   });
   return true;
@@ -349,30 +407,43 @@ at::Tensor fused_blaze_block_op(const at::Tensor& rows, const at::Tensor& taps, 
 // ---- the stem of the face networks: a 3x3 convolution of (N, S, S, 3) NHWC pixels to 16 channels with TFLite
 // 'SAME' padding, then bias + PReLU. oneDNN spends ~0.2 ms on the attention mesh's 192x192 stem on one core; here
 // each output position is 27 broadcast multiply-adds into 16 lanes, several positions at a time (kernels.h).
-at::Tensor stem_rows(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias, const at::Tensor& slope,
-                     int64_t stride, int64_t pad_before) {
-  const int64_t n = x.size(0);
+// The stem's weight as (tap, input channel) -> 16 outputs, its output and its arguments; rows run by the caller.
+struct Stem {
+  alignas(64) float wt[27 * 16];
+  at::Tensor x, out;
+  hmvfas::StemArgs args;
+  int64_t n, out_size;
+};
+
+void prepare_stem(Stem& st, const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                  const at::Tensor& slope, int64_t stride, int64_t pad_before) {
+  st.n = x.size(0);
   const int64_t size = x.size(1);
-  const int64_t out_size = (size + stride - 1) / stride;
-  alignas(64) float wt[27 * 16];  // (tap, input channel) -> 16 outputs
+  st.out_size = (size + stride - 1) / stride;
   const at::Tensor w = weight.contiguous();
   const float* wp = w.data_ptr<float>();  // (16, 3, 3, 3)
   for (int64_t o = 0; o < 16; ++o) {
     for (int64_t c = 0; c < 3; ++c) {
-      for (int64_t t = 0; t < 9; ++t) wt[(t * 3 + c) * 16 + o] = wp[(o * 3 + c) * 9 + t];
+      for (int64_t t = 0; t < 9; ++t) st.wt[(t * 3 + c) * 16 + o] = wp[(o * 3 + c) * 9 + t];
     }
   }
-  at::Tensor out = at::empty({n * out_size * out_size, 16}, x.options());
+  st.out = at::empty({st.n * st.out_size * st.out_size, 16}, x.options());
   // output columns whose three input columns are all inside the map
   const int64_t j_first = pad_before == 0 ? 0 : 1;
-  int64_t j_last = out_size - 1;
+  int64_t j_last = st.out_size - 1;
   while (j_last >= 0 && j_last * stride - pad_before + 2 >= size) --j_last;
-  const at::Tensor xc = x.contiguous();
-  const hmvfas::StemArgs args{xc.data_ptr<float>(), wt, bias.data_ptr<float>(), slope.data_ptr<float>(),
-                              out.data_ptr<float>(), size, out_size, stride, pad_before, j_first, j_last};
+  st.x = x.contiguous();
+  st.args = hmvfas::StemArgs{st.x.data_ptr<float>(), st.wt, bias.data_ptr<float>(), slope.data_ptr<float>(),
+                             st.out.data_ptr<float>(), size, st.out_size, stride, pad_before, j_first, j_last};
+}
+
+at::Tensor stem_rows(const at::Tensor& x, const at::Tensor& weight, const at::Tensor& bias, const at::Tensor& slope,
+                     int64_t stride, int64_t pad_before) {
+  Stem st;
+  prepare_stem(st, x, weight, bias, slope, stride, pad_before);
   const hmvfas::Kernels& k = K();
-  at::parallel_for(0, n * out_size, 8, [&](int64_t begin, int64_t end) { k.stem_rows(args, begin, end); });
-  return out;
+  at::parallel_for(0, st.n * st.out_size, 8, [&](int64_t begin, int64_t end) { k.stem_rows(st.args, begin, end); });
+  return st.out;
 }
 
 // act(x @ wt + bias) on (M, ldx-strided) rows into (M, ldy-strided) rows on the active level: wt (K, O)
@@ -411,24 +482,119 @@ struct Program {
 
 // One BlazeBlock record: 6 tensors (taps, dw bias, pw weight, pw bias, slope, pw weight as (cin, cout)) and 5
 // ints (size, stride, pad_before, positions, accumulate).
-at::Tensor run_block(Program& p, at::Tensor rows) {
-  const at::Tensor& taps = p.t();
-  const at::Tensor& dw_bias = p.t();
-  const at::Tensor& pw_weight = p.t();
-  const at::Tensor& pw_bias = p.t();
-  const at::Tensor& slope = p.t();
-  const at::Tensor& wt = p.t();
-  const int64_t size = p.i();
-  const int64_t stride = p.i();
-  const int64_t pad_before = p.i();
-  const int64_t positions = p.i();
-  const bool accumulate = p.i() != 0;
+struct BlockRecord {
+  const at::Tensor* taps;
+  const at::Tensor* dw_bias;
+  const at::Tensor* pw_weight;
+  const at::Tensor* pw_bias;
+  const at::Tensor* slope;
+  const at::Tensor* wt;
+  int64_t size, stride, pad_before, positions;
+  bool accumulate;
+};
+
+BlockRecord read_block(Program& p) {
+  BlockRecord r;
+  r.taps = &p.t();
+  r.dw_bias = &p.t();
+  r.pw_weight = &p.t();
+  r.pw_bias = &p.t();
+  r.slope = &p.t();
+  r.wt = &p.t();
+  r.size = p.i();
+  r.stride = p.i();
+  r.pad_before = p.i();
+  r.positions = p.i();
+  r.accumulate = p.i() != 0;
+  return r;
+}
+
+at::Tensor run_block(const Program& p, const BlockRecord& r, at::Tensor rows) {
   if (p.fused) {
-    at::Tensor out = fused_blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before, wt);
-    if (out.defined()) return out;
+    at::Tensor out = fused_blaze_block(rows, *r.taps, *r.dw_bias, *r.pw_weight, *r.pw_bias, *r.slope, r.size,
+                                       r.stride, r.pad_before, *r.wt);
+    if (out.defined()) {
+      HV_MARK(r.stride == 2 ? "block/2" : "block", r.size, rows.size(1), out.size(1));
+      return out;
+    }
   }
-  return blaze_block(rows, taps, dw_bias, pw_weight, pw_bias, slope, size, stride, pad_before, positions,
-                     accumulate);
+  at::Tensor out = blaze_block(rows, *r.taps, *r.dw_bias, *r.pw_weight, *r.pw_bias, *r.slope, r.size, r.stride,
+                               r.pad_before, r.positions, r.accumulate);
+  HV_MARK(r.stride == 2 ? "block/2 unfused" : "block unfused", r.size, rows.size(1), out.size(1));
+  return out;
+}
+
+at::Tensor run_block(Program& p, at::Tensor rows) { return run_block(p, read_block(p), rows); }
+
+// The stem and the leading fused blocks on the large maps (sides >= kWaveMinSize) as one wavefront, sample by
+// sample: each layer computes its next output rows as soon as the rows it reads exist, a few rows of the last
+// layer at a time, so that a map's rows are read back from L1/L2 while fresh (layer by layer, each 96x96x16 map,
+// 590 KB, went out to L3 between its producer and its consumer). Every row is the same call on the same inputs
+// as layer by layer: the same bits. Returns the outputs of the blocks it ran (``recs`` from the front), the stem's
+// first; one thread only (the layer-by-layer path spreads rows over threads).
+constexpr int64_t kWaveMinSize = 48;
+constexpr int64_t kWaveBand = 2;  // rows of the last layer per step
+
+std::vector<at::Tensor> run_wavefront(Stem& stem, const std::vector<BlockRecord>& recs) {
+  struct Layer {
+    hmvfas::FusedArgs args;
+    int64_t cin, cout, key, in_size, out_size, stride, pad_before;
+  };
+  std::vector<Layer> layers;
+  std::vector<at::Tensor> outs{stem.out};
+  int64_t cin = 16, side = stem.out_size;
+  for (const BlockRecord& r : recs) {
+    const int64_t cout = r.pw_weight->size(0);
+    const int64_t key = fused_key(cin, cout);
+    if (key == 0 || r.size != side || r.size < kWaveMinSize || r.size % r.stride != 0 || r.slope->numel() != cout ||
+        r.wt->size(0) != cin || r.wt->size(1) != cout || !r.wt->is_contiguous())
+      break;
+    const int64_t out_size = r.size / r.stride;
+    at::Tensor out = at::empty({stem.n * out_size * out_size, cout}, stem.out.options());
+    const hmvfas::FusedArgs args{outs.back().data_ptr<float>(), out.data_ptr<float>(), r.size, r.stride,
+                                 r.pad_before, r.taps->data_ptr<float>(), r.dw_bias->data_ptr<float>(),
+                                 r.wt->data_ptr<float>(), r.pw_bias->data_ptr<float>(), r.slope->data_ptr<float>(),
+                                 cin, cout, cin};
+    layers.push_back({args, cin, cout, key, r.size, out_size, r.stride, r.pad_before});
+    outs.push_back(out);
+    cin = cout;
+    side = out_size;
+  }
+  const hmvfas::Kernels& k = K();
+  int64_t widest = 0;
+  for (const Layer& l : layers) widest = std::max<int64_t>(widest, std::max<int64_t>(l.out_size, 64) * l.cin + 16);
+  thread_local std::vector<float> scratch;
+  if (scratch.size() < static_cast<size_t>(widest)) scratch.resize(widest);
+  const size_t count = layers.size();
+  std::vector<int64_t> done(count + 1), want(count + 1);
+  for (int64_t bi = 0; bi < stem.n; ++bi) {
+    std::fill(done.begin(), done.end(), 0);
+    const int64_t last = count == 0 ? stem.out_size : layers[count - 1].out_size;
+    for (int64_t target = 0; target < last;) {
+      target = std::min(last, target + kWaveBand);
+      want[count] = target;
+      for (size_t l = count; l > 0; --l) {  // the rows of layer l - 1 that rows [0, want[l]) of layer l read
+        const Layer& y = layers[l - 1];
+        const int64_t hi = (want[l] - 1) * y.stride - y.pad_before + 3;
+        want[l - 1] = std::min(y.in_size, std::max<int64_t>(hi, 0));
+      }
+      if (target == last) {  // the end: every row of every map (the feature tap is read whole)
+        want[0] = stem.out_size;
+        for (size_t l = 0; l < count; ++l) want[l + 1] = layers[l].out_size;
+      }
+      if (want[0] > done[0]) k.stem_rows(stem.args, bi * stem.out_size + done[0], bi * stem.out_size + want[0]);
+      done[0] = std::max(done[0], want[0]);
+      for (size_t l = 0; l < count; ++l) {
+        const Layer& y = layers[l];
+        if (want[l + 1] > done[l + 1]) {
+          k.fused_rows(y.cin, y.cout, y.args, bi * y.out_size + done[l + 1], bi * y.out_size + want[l + 1],
+                       scratch.data());
+          done[l + 1] = want[l + 1];
+        }
+      }
+    }
+  }
+  return outs;
 }
 
 // ``count`` blocks.
@@ -573,6 +739,7 @@ at::Tensor run_stream_block(Program& p, const at::Tensor& rows_in, int64_t strea
                                    x.size(1), streams * cout, streams * cin};
       fused_rows(key, args, n);
     }
+    HV_MARK(stride == 2 ? "streams/2" : "streams", size, cin, cout);
     return out;
   }
   const at::Tensor rows = select != nullptr ? rows_in.index_select(1, *select) : rows_in;
@@ -590,6 +757,7 @@ at::Tensor run_stream_block(Program& p, const at::Tensor& rows_in, int64_t strea
   }
   stream_accumulate(out, h, pw, out_size * out_size);
   bias_act_inplace(out, pw_bias, slope);
+  HV_MARK("streams unfused", size, cin, cout);
   return out;
 }
 
@@ -657,48 +825,22 @@ at::Tensor crop_matrices(const at::Tensor& mesh, const at::Tensor& subsets, cons
 
 // TransformTensorBilinear v2 (models/mediapipe_ops.py) of (N*H*W, C) rows through (N, R, 6) matrices ->
 // (N*out*out, R*C) rows, the R crops side by side per output position: t = M (u + 1/2, v + 1/2) - 1/2, zero
-// where t leaves [0, W-1] x [0, H-1], else bilinear between the four neighbours (zero outside the map).
+// where t leaves [0, W-1] x [0, H-1], else bilinear between the four neighbours (zero outside the map): each
+// level's ``crop_rows`` (kernels.h), tasks (sample, crop, output row).
 at::Tensor bilinear_crops(const at::Tensor& rows, const at::Tensor& matrices, int64_t in_size, int64_t out_size) {
   const int64_t c = rows.size(1);
   const int64_t n = matrices.size(0);
   const int64_t regions = matrices.size(1);
+  TORCH_CHECK(rows.is_contiguous() && matrices.is_contiguous() && rows.size(0) == n * in_size * in_size,
+              "hmvfas::attention_mesh: bad crop input");
   at::Tensor out = at::empty({n * out_size * out_size, regions * c}, rows.options());
-  const float* x = rows.data_ptr<float>();
-  const float* mat = matrices.data_ptr<float>();
-  float* y = out.data_ptr<float>();
-  const float hi = static_cast<float>(in_size - 1);
-  for (int64_t b = 0; b < n; ++b) {
-    const float* xb = x + b * in_size * in_size * c;
-    for (int64_t r = 0; r < regions; ++r) {
-      const float* m = mat + (b * regions + r) * 6;
-      for (int64_t v = 0; v < out_size; ++v) {
-        for (int64_t u = 0; u < out_size; ++u) {
-          const float fu = static_cast<float>(u) + 0.5f;
-          const float fv = static_cast<float>(v) + 0.5f;
-          const float tx = m[0] * fu + m[1] * fv + m[2] - 0.5f;
-          const float ty = m[3] * fu + m[4] * fv + m[5] - 0.5f;
-          float* yo = y + ((b * out_size + v) * out_size + u) * regions * c + r * c;
-          if (!(tx >= 0 && tx <= hi && ty >= 0 && ty <= hi)) {
-            std::fill(yo, yo + c, 0.0f);
-            continue;
-          }
-          const int64_t x0 = static_cast<int64_t>(std::floor(tx));
-          const int64_t y0 = static_cast<int64_t>(std::floor(ty));
-          const float fx = tx - static_cast<float>(x0);
-          const float fy = ty - static_cast<float>(y0);
-          const float w[4] = {(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy};
-          const int64_t xs[4] = {x0, x0 + 1, x0, x0 + 1};
-          const int64_t ys[4] = {y0, y0, y0 + 1, y0 + 1};
-          std::fill(yo, yo + c, 0.0f);
-          for (int q = 0; q < 4; ++q) {
-            if (xs[q] >= in_size || ys[q] >= in_size || w[q] == 0.0f) continue;
-            const float* src = xb + (ys[q] * in_size + xs[q]) * c;
-            for (int64_t ch = 0; ch < c; ++ch) yo[ch] += w[q] * src[ch];
-          }
-        }
-      }
-    }
-  }
+  const hmvfas::CropArgs args{rows.data_ptr<float>(), matrices.data_ptr<float>(), out.data_ptr<float>(), c, in_size,
+                              out_size, regions};
+  const hmvfas::Kernels& k = K();
+  // one task = one output row of one crop of one sample
+  const int64_t grain = std::max<int64_t>(1, 8192 / std::max<int64_t>(1, out_size * c));
+  at::parallel_for(0, n * regions * out_size, grain,
+                   [&](int64_t begin, int64_t end) { k.crop_rows(args, begin, end); });
   return out;
 }
 
@@ -717,6 +859,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const float crop_scale = static_cast<float>(scalars[1]);
   const float point_scale = static_cast<float>(scalars[2]);
   at::NoGradGuard no_grad;
+  HV_PROFILE_START();
   // stem: TFLite 'SAME' pad, unbiased convolution, bias + PReLU on NHWC rows
   const at::Tensor& stem_w = p.t();
   const at::Tensor& stem_b = p.t();
@@ -725,23 +868,37 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const int64_t pad_after = p.i();
   const int64_t stem_stride = p.i();
   const at::Tensor x = input.contiguous(at::MemoryFormat::ChannelsLast);
+  // backbone, the feature map tapped after block ``feature_after``
+  const int64_t blocks = p.i();
+  const int64_t feature_after = p.i();
+  const int64_t feature_size = p.i();
+  std::vector<BlockRecord> recs;
+  for (int64_t k = 0; k < blocks; ++k) recs.push_back(read_block(p));
+  const bool fused_stem = p.fused && stem_w.size(0) == 16 && stem_w.size(1) == 3 && stem_w.size(2) == 3 &&
+                          stem_w.size(3) == 3 && input.size(2) == input.size(3) && pad_before <= 1;
   at::Tensor h;
-  if (p.fused && stem_w.size(0) == 16 && stem_w.size(1) == 3 && stem_w.size(2) == 3 && stem_w.size(3) == 3 &&
-      input.size(2) == input.size(3) && pad_before <= 1) {
+  at::Tensor features;
+  int64_t first = 0;  // the first block not run yet
+  if (fused_stem && at::get_num_threads() == 1) {
+    Stem stem;
+    prepare_stem(stem, x.permute({0, 2, 3, 1}), stem_w, stem_b, stem_slope, stem_stride, pad_before);
+    const std::vector<at::Tensor> outs = run_wavefront(stem, recs);
+    first = static_cast<int64_t>(outs.size()) - 1;
+    h = outs.back();
+    if (feature_after < first) features = outs[feature_after + 1];
+    HV_MARK("stem + wavefront blocks");
+  } else if (fused_stem) {
     h = stem_rows(x.permute({0, 2, 3, 1}), stem_w, stem_b, stem_slope, stem_stride, pad_before);
+    HV_MARK("stem");
   } else {
     const at::Tensor conv = at::conv2d(
         at::constant_pad_nd(x, {pad_before, pad_after, pad_before, pad_after}, 0.0), stem_w, {}, stem_stride);
     h = conv.permute({0, 2, 3, 1}).reshape({-1, conv.size(1)}).contiguous();
     bias_act_inplace(h, stem_b, stem_slope);
+    HV_MARK("stem");
   }
-  // backbone, the feature map tapped after block ``feature_after``
-  const int64_t blocks = p.i();
-  const int64_t feature_after = p.i();
-  const int64_t feature_size = p.i();
-  at::Tensor features;
-  for (int64_t k = 0; k < blocks; ++k) {
-    h = run_block(p, h);
+  for (int64_t k = first; k < blocks; ++k) {
+    h = run_block(p, recs[k], h);
     if (k == feature_after) features = h;
   }
   TORCH_CHECK(features.defined() && features.size(0) == n * feature_size * feature_size,
@@ -749,9 +906,12 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   // mesh head: blocks, reduce + PReLU, a narrow block; the mesh and the face flag off the narrow map
   h = run_blocks(p, h);
   h = run_linear_act(p, h);
+  HV_MARK("mesh reduce");
   const at::Tensor narrow = run_block(p, h);
   const at::Tensor mesh = run_full_frame(p, narrow, n).view({n, -1, 3});  // contiguous (N, 468, 3)
+  HV_MARK("mesh full frame");
   const at::Tensor flag = run_full_frame(p, narrow, n).view({n});
+  HV_MARK("flag full frame");
   // the attention crops
   const at::Tensor& subsets = p.t();
   const at::Tensor& rot_left = p.t();
@@ -760,7 +920,9 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
   const at::Tensor matrices = crop_matrices(mesh, subsets, rot_left, rot_right, to_feature,
                                             static_cast<float>(crop_size), crop_scale);
   const int64_t regions = subsets.size(0);
+  HV_MARK("crop matrices");
   at::Tensor rows = bilinear_crops(features, matrices, feature_size, crop_size);  // (N*P, R*C)
+  HV_MARK("bilinear crops");
   // the sub-networks: R trunks side by side, their channels regrouped into S branches, then the S heads
   rows = run_stream_blocks(p, rows, regions);
   const at::Tensor& branch_channels = p.t();
@@ -787,6 +949,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
     stream_accumulate(reduced, rows, red_w, head_positions);
     bias_act_inplace(reduced, red_b, red_slope);
   }
+  HV_MARK("heads reduce");
   const at::Tensor narrowed = run_stream_blocks(p, reduced, streams);  // (N*P, S*32)
   const at::Tensor& fin_w = p.t();  // (S, P*32, widest)
   const at::Tensor& fin_b = p.t();  // (S, 1, widest)
@@ -813,6 +976,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
       heads.narrow(1, b, 1).copy_(at::baddbmm(fin_b, flat.narrow(1, b, 1).contiguous(), fin_w));
     }
   }
+  HV_MARK("heads final");
   // each stream's points through its crop's matrix (TransformLandmarks, the translation scaled by
   // ``point_scale``) into the refined x, y table, then the merge: landmark j takes row sources[j]
   const at::Tensor& sources = p.t();  // (L,)
@@ -872,6 +1036,7 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
       ob[3 * j + 2] = j < mesh_points ? mb[3 * j + 2] : iris_z[(j - mesh_points) / iris_points];
     }
   }
+  HV_MARK("merge");
   return {landmarks, flag};
 }
 

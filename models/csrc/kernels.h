@@ -61,6 +61,18 @@ struct LinearArgs {
   int64_t k, o, ldx, ldy;
 };
 
+// The attention crops (TransformTensorBilinear v2) of (N*S*S, c) NHWC maps through (N, R, 6) affine matrices into
+// (N*out*out, R*c) rows, the R crops side by side per output position: tasks (sample, region, output row). A
+// crop point t = M (u + 1/2, v + 1/2) - 1/2 is zero outside [0, S-1]^2, else the bilinear sum of its (up to) four
+// neighbours inside the map, in the order (x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1). Compiled
+// without contracted multiply-adds: every level samples the same points and writes the same bits.
+struct CropArgs {
+  const float* x;
+  const float* matrices;  // (N, R, 6): a00, a01, tx, a10, a11, ty
+  float* y;
+  int64_t c, in_size, out_size, regions;
+};
+
 struct Kernels {
   const char* level;  // "x86-64-v4", "x86-64-v3", "x86-64" (or "armv8-a", "generic": the portable one)
   void (*depthwise_rows)(const DepthwiseArgs&, int64_t begin, int64_t end);
@@ -70,6 +82,7 @@ struct Kernels {
   bool (*fused_rows)(int64_t cin, int64_t cout, const FusedArgs&, int64_t begin, int64_t end, float* scratch);
   void (*stem_rows)(const StemArgs&, int64_t begin, int64_t end);
   void (*linear_rows)(const LinearArgs&, int64_t begin, int64_t end);
+  void (*crop_rows)(const CropArgs&, int64_t begin, int64_t end);
 };
 
 const Kernels& kernels_portable();

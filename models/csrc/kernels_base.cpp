@@ -4,6 +4,8 @@
 
 #define HV_WIDTH 4
 #define HV_DW_CHUNK 4
+#define HV_DW_POS 1
+#define HV_DW_ACC 12
 #define HV_PW_ACC 12
 #define HV_PW_GMAX 6
 #if defined(__x86_64__)

@@ -1,7 +1,9 @@
 // The kernels' loops, compiled once per instruction-set level (see kernels.h). The including file defines
 // HV_WIDTH (floats per vector), HV_DW_CHUNK (vectors of channels a depthwise position sums at once, three
-// chains each), HV_PW_ACC (accumulator vectors of a 1x1 register block), HV_PW_GMAX (positions per block at
-// most), HV_LEVEL (the level's name) and HV_TABLE (the table's function name), then sets its target.
+// chains each), HV_DW_POS (interior depthwise positions summed at once, sharing each tap vector), HV_DW_ACC
+// (accumulator vectors of such a group), HV_PW_ACC (accumulator vectors of a 1x1 register block), HV_PW_GMAX
+// (positions per block at most), HV_LEVEL (the level's name) and HV_TABLE (the table's function name), then sets
+// its target.
 // Everything here has internal linkage, and nothing from a header is instantiated here (no std templates).
 
 #define HV_SIMD_WIDTH HV_WIDTH
@@ -104,7 +106,11 @@ void bias_act_rows(float* x, const float* b, const float* slope, int64_t c, int6
 
 // Positions oj .. oj + G - 1 counted from the start of output row oi (they may run on into the next rows of a
 // row group: the rows of a sample are contiguous in ``yrow`` and ``drow``).
-template <int CIN, int COUT, int OB, int G>
+// ``PF``: the weight rows kPrefetchRows inputs ahead are prefetched (the first block of a strip: a wide block's
+// weight, 16-64 KB, comes from L2 or L3, where the next block of the strip finds it in L1).
+constexpr int64_t kPrefetchRows = 16;
+
+template <int CIN, int COUT, int OB, int G, bool PF = false>
 inline void pointwise_block(const hmvfas::FusedArgs& a, float* yrow, const float* drow, const float* xb, int64_t oi,
                             int64_t oj, int ob) {
   constexpr int QI = CIN / W;
@@ -131,23 +137,80 @@ inline void pointwise_block(const hmvfas::FusedArgs& a, float* yrow, const float
   }
   const float* dg = drow + oj * CIN;
   const float* wb = a.wt + W * ob;
-  for (int k = 0; k < CIN; ++k) multiply_add<OB, G>(acc, wb + k * COUT, dg + k, CIN);
+  for (int k = 0; k < CIN; ++k) {
+    if constexpr (PF) {
+      const float* pf = wb + (k + kPrefetchRows) * COUT;  // past the end: a prefetch never faults
+      for (int l = 0; l < OB * W; l += 16) __builtin_prefetch(pf + l);
+    }
+    multiply_add<OB, G>(acc, wb + k * COUT, dg + k, CIN);
+  }
   for (int g = 0; g < G; ++g) {
     float* yo = yrow + (oj + g) * a.ldy + W * ob;
     for (int q = 0; q < OB; ++q) st(yo + W * q, prelu(acc[g][q], ld(a.slope + W * (ob + q))));
   }
 }
 
-// One output row's depthwise sums, DQ vectors of channels at a time in three chains (one per kernel row).
+// P interior positions from oj on (all their taps inside the map) at once, DQ vectors of channels at a time: each
+// tap vector loaded once for the P positions (one position alone loads a tap per multiply-add, which made the
+// depthwise part bound by loads); per position the same three chains and order as one position alone.
+template <int CIN, int P>
+inline void depthwise_interior(const hmvfas::FusedArgs& a, const float* xb, int64_t i0, int64_t oj, float* drow) {
+  constexpr int QI = CIN / W;
+  constexpr int DQ = cmin(QI, cmin(HV_DW_CHUNK, HV_DW_ACC / (3 * P)));
+  static_assert(DQ >= 1 && QI % DQ == 0, "channel chunks must divide the channels");
+  const int64_t size = a.size, ldx = a.ldx, ldt = a.ldt, step = a.stride * ldx;
+  const float* base = xb + (i0 * size + oj * a.stride - a.pad_before) * ldx;
+  for (int q0 = 0; q0 < QI; q0 += DQ) {
+    vf dv[P][DQ], r1[P][DQ], r2[P][DQ];
+    for (int p = 0; p < P; ++p) {
+      for (int q = 0; q < DQ; ++q) {
+        dv[p][q] = ld(a.dw_bias + W * (q0 + q));
+        r1[p][q] = r2[p][q] = zero_v();
+      }
+    }
+    const float* tp = a.taps + W * q0;
+#pragma GCC unroll 3
+    for (int kj = 0; kj < 3; ++kj) {
+      const float* s0 = base + kj * ldx + W * q0;
+      const float* s1 = s0 + size * ldx;
+      const float* s2 = s1 + size * ldx;
+      for (int q = 0; q < DQ; ++q) {
+        const vf t0 = ld(tp + kj * ldt + W * q);
+        const vf t1 = ld(tp + (3 + kj) * ldt + W * q);
+        const vf t2 = ld(tp + (6 + kj) * ldt + W * q);
+        for (int p = 0; p < P; ++p) {
+          dv[p][q] += ld(s0 + p * step + W * q) * t0;
+          r1[p][q] += ld(s1 + p * step + W * q) * t1;
+          r2[p][q] += ld(s2 + p * step + W * q) * t2;
+        }
+      }
+    }
+    for (int p = 0; p < P; ++p) {
+      for (int q = 0; q < DQ; ++q) st(drow + (oj + p) * CIN + W * (q0 + q), dv[p][q] + (r1[p][q] + r2[p][q]));
+    }
+  }
+}
+
+// One output row's depthwise sums, DQ vectors of channels at a time in three chains (one per kernel row);
+// interior positions HV_DW_POS at a time.
 template <int CIN>
 inline void depthwise_row(const hmvfas::FusedArgs& a, const float* xb, int64_t i0, int64_t out_size, float* drow) {
   constexpr int QI = CIN / W;
   constexpr int DQ = cmin(QI, HV_DW_CHUNK);
+  constexpr int P = HV_DW_POS;
   static_assert(QI % DQ == 0, "channel chunks must divide the channels");
   const int64_t size = a.size, ldx = a.ldx, ldt = a.ldt;
-  for (int64_t oj = 0; oj < out_size; ++oj) {
+  const bool rows_inside = i0 >= 0 && i0 + 2 < size;
+  for (int64_t oj = 0; oj < out_size;) {
     const int64_t j0 = oj * a.stride - a.pad_before;
-    const bool inside = i0 >= 0 && i0 + 2 < size && j0 >= 0 && j0 + 2 < size;
+    if constexpr (P > 1) {
+      if (rows_inside && j0 >= 0 && oj + P <= out_size && (oj + P - 1) * a.stride - a.pad_before + 2 < size) {
+        depthwise_interior<CIN, P>(a, xb, i0, oj, drow);
+        oj += P;
+        continue;
+      }
+    }
+    const bool inside = rows_inside && j0 >= 0 && j0 + 2 < size;
     for (int q0 = 0; q0 < QI; q0 += DQ) {
       vf dv[DQ];
       for (int q = 0; q < DQ; ++q) dv[q] = ld(a.dw_bias + W * (q0 + q));
@@ -183,6 +246,7 @@ inline void depthwise_row(const hmvfas::FusedArgs& a, const float* xb, int64_t i
       }
       for (int q = 0; q < DQ; ++q) st(drow + oj * CIN + W * (q0 + q), dv[q]);
     }
+    ++oj;
   }
 }
 
@@ -212,6 +276,7 @@ void fused_block_rows(const hmvfas::FusedArgs& a, int64_t begin, int64_t end, fl
   constexpr int OB = cmin(QO, 4);
   constexpr int G = cmin(HV_PW_GMAX, HV_PW_ACC / OB);
   static_assert(QO % OB == 0, "output blocks must divide the outputs");
+  constexpr bool kWide = CIN * COUT >= 64 * 64;  // weights beyond L1
   const int64_t out_size = a.size / a.stride;
   const int64_t group = imax(1, cmin(kGroupPositions, kGroupFloats / CIN) / out_size);
   for (int64_t task = begin; task < end;) {
@@ -227,6 +292,10 @@ void fused_block_rows(const hmvfas::FusedArgs& a, int64_t begin, int64_t end, fl
     const int64_t positions = rows * out_size;
     for (int ob = 0; ob < QO; ob += OB) {
       int64_t oj = 0;
+      if (kWide && oj + G <= positions) {
+        pointwise_block<CIN, COUT, OB, G, true>(a, yrow, drow, xb, oi, oj, ob);
+        oj += G;
+      }
       for (; oj + G <= positions; oj += G) pointwise_block<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob);
       if (oj < positions) pointwise_tail<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob, positions - oj);
     }
@@ -248,6 +317,48 @@ bool fused_rows(int64_t cin, int64_t cout, const hmvfas::FusedArgs& a, int64_t b
 }
 
 // ---- the 16-channel stem: 27 broadcast multiply-adds per position into NQ accumulators, G positions at once
+
+// G interior columns from oj on (all three input columns inside the map) of one output row.
+template <int G>
+inline void stem_block(const hmvfas::StemArgs& a, const float* xb, float* yrow, int64_t oj, int64_t i0, int ki_lo,
+                       int ki_hi) {
+  constexpr int NQ = 16 / W;
+  const int64_t size = a.size, stride = a.stride;
+  const float* b = a.bias;
+  const float* s = a.slope;
+  vf acc[G][NQ];
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < NQ; ++q) acc[g][q] = ld(b + W * q);
+  }
+  const float* base = xb + (oj * stride - a.pad_before) * 3;
+  for (int ki = ki_lo; ki < ki_hi; ++ki) {
+    const float* row = base + (i0 + ki) * size * 3;
+    for (int kj = 0; kj < 3; ++kj) {
+      const float* wk = a.wt + (ki * 3 + kj) * 3 * 16;
+      for (int c = 0; c < 3; ++c) {
+        vf w[NQ];
+        for (int q = 0; q < NQ; ++q) w[q] = ld(wk + c * 16 + W * q);
+        for (int g = 0; g < G; ++g) {
+          const float v = row[(g * stride + kj) * 3 + c];
+          for (int q = 0; q < NQ; ++q) acc[g][q] += v * w[q];
+        }
+      }
+    }
+  }
+  for (int g = 0; g < G; ++g) {
+    for (int q = 0; q < NQ; ++q) st(yrow + (oj + g) * 16 + W * q, prelu(acc[g][q], ld(s + W * q)));
+  }
+}
+
+// The interior columns [oj, j_last] in blocks of G, then G/2, ... (the row's last interior columns in blocks too:
+// a position alone is one chain of 27 dependent multiply-adds per vector, latency-bound).
+template <int G>
+inline int64_t stem_interior(const hmvfas::StemArgs& a, const float* xb, float* yrow, int64_t oj, int64_t i0,
+                             int ki_lo, int ki_hi) {
+  for (; oj + G - 1 <= a.j_last; oj += G) stem_block<G>(a, xb, yrow, oj, i0, ki_lo, ki_hi);
+  if constexpr (G > 1) oj = stem_interior<G / 2>(a, xb, yrow, oj, i0, ki_lo, ki_hi);
+  return oj;
+}
 
 void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
   constexpr int NQ = 16 / W;
@@ -284,30 +395,7 @@ void stem_rows(const hmvfas::StemArgs& a, int64_t begin, int64_t end) {
     };
     int64_t oj = 0;
     for (; oj < a.j_first && oj < out_size; ++oj) one(oj);
-    for (; oj + G - 1 <= a.j_last; oj += G) {
-      vf acc[G][NQ];
-      for (int g = 0; g < G; ++g) {
-        for (int q = 0; q < NQ; ++q) acc[g][q] = ld(b + W * q);
-      }
-      const float* base = xb + (oj * stride - pad_before) * 3;
-      for (int ki = ki_lo; ki < ki_hi; ++ki) {
-        const float* row = base + (i0 + ki) * size * 3;
-        for (int kj = 0; kj < 3; ++kj) {
-          const float* wk = a.wt + (ki * 3 + kj) * 3 * 16;
-          for (int c = 0; c < 3; ++c) {
-            vf w[NQ];
-            for (int q = 0; q < NQ; ++q) w[q] = ld(wk + c * 16 + W * q);
-            for (int g = 0; g < G; ++g) {
-              const float v = row[(g * stride + kj) * 3 + c];
-              for (int q = 0; q < NQ; ++q) acc[g][q] += v * w[q];
-            }
-          }
-        }
-      }
-      for (int g = 0; g < G; ++g) {
-        for (int q = 0; q < NQ; ++q) st(yrow + (oj + g) * 16 + W * q, prelu(acc[g][q], ld(s + W * q)));
-      }
-    }
+    oj = stem_interior<G>(a, xb, yrow, oj, i0, ki_lo, ki_hi);
     for (; oj < out_size; ++oj) one(oj);
   }
 }
@@ -340,7 +428,7 @@ inline void linear_columns(const hmvfas::LinearArgs& a, int64_t begin, int64_t e
 // input and prefetched a few inputs ahead (a full-frame head's weight, ~1.6 MB, streams from L3 or memory).
 template <int OB>
 inline void linear_strip(const hmvfas::LinearArgs& a, int64_t r, int64_t o0) {
-  constexpr int64_t kAhead = 8;  // inputs
+  constexpr int64_t kAhead = 24;  // inputs
   vf acc[OB];
   for (int q = 0; q < OB; ++q) acc[q] = ld(a.bias + o0 + W * q);
   const float* x = a.x + r * a.ldx;
@@ -382,7 +470,61 @@ void linear_rows(const hmvfas::LinearArgs& a, int64_t begin, int64_t end) {
   }
 }
 
-const hmvfas::Kernels kTable = {HV_LEVEL, depthwise_rows, bias_act_rows, fused_rows, stem_rows, linear_rows};
+// ---- the attention crops (kernels.h): per output point its taps (pointer, weight) in the fixed order, then the
+// channels W at a time. No contraction (optimize attribute): the points and the sums are the same bits on every
+// level (the baseline has no FMA), and the border test sees the same coordinates as the eager module's.
+
+__attribute__((optimize("fp-contract=off"))) void crop_rows(const hmvfas::CropArgs& a, int64_t begin,
+                                                             int64_t end) {
+  const int64_t c = a.c, size = a.in_size, out = a.out_size, regions = a.regions;
+  const int64_t ldy = regions * c;
+  const float hi = static_cast<float>(size - 1);
+  for (int64_t task = begin; task < end; ++task) {
+    const int64_t v = task % out;
+    const int64_t r = (task / out) % regions;
+    const int64_t b = task / (out * regions);
+    const float* m = a.matrices + (b * regions + r) * 6;
+    const float* xb = a.x + b * size * size * c;
+    float* yrow = a.y + (b * out + v) * out * ldy + r * c;
+    const float fv = static_cast<float>(v) + 0.5f;
+    for (int64_t u = 0; u < out; ++u) {
+      const float fu = static_cast<float>(u) + 0.5f;
+      const float tx = m[0] * fu + m[1] * fv + m[2] - 0.5f;
+      const float ty = m[3] * fu + m[4] * fv + m[5] - 0.5f;
+      float* yo = yrow + u * ldy;
+      const float* src[4];
+      float w[4];
+      int k = 0;
+      if (tx >= 0 && tx <= hi && ty >= 0 && ty <= hi) {
+        const int64_t x0 = static_cast<int64_t>(tx);  // tx >= 0: truncation is the floor
+        const int64_t y0 = static_cast<int64_t>(ty);
+        const float fx = tx - static_cast<float>(x0);
+        const float fy = ty - static_cast<float>(y0);
+        const float wq[4] = {(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy};
+        for (int q = 0; q < 4; ++q) {
+          const int64_t xq = x0 + (q & 1), yq = y0 + (q >> 1);
+          if (xq >= size || yq >= size || wq[q] == 0.0f) continue;
+          src[k] = xb + (yq * size + xq) * c;
+          w[k] = wq[q];
+          ++k;
+        }
+      }
+      int64_t ch = 0;
+      for (; ch + W <= c; ch += W) {
+        vf acc = zero_v();
+        for (int t = 0; t < k; ++t) acc += w[t] * ld(src[t] + ch);
+        st(yo + ch, acc);
+      }
+      for (; ch < c; ++ch) {
+        float acc = 0.0f;
+        for (int t = 0; t < k; ++t) acc += w[t] * src[t][ch];
+        yo[ch] = acc;
+      }
+    }
+  }
+}
+
+const hmvfas::Kernels kTable = {HV_LEVEL, depthwise_rows, bias_act_rows, fused_rows, stem_rows, linear_rows, crop_rows};
 
 }  // namespace
 

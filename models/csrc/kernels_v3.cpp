@@ -5,6 +5,8 @@
 #if defined(__x86_64__)
 #define HV_WIDTH 8
 #define HV_DW_CHUNK 4
+#define HV_DW_POS 2
+#define HV_DW_ACC 6  // two interior positions x three chains of one vector (12 spilled the tap pointers)
 #define HV_PW_ACC 12
 #define HV_PW_GMAX 6
 #define HV_LEVEL "x86-64-v3"

@@ -4,6 +4,8 @@
 #if defined(__x86_64__)
 #define HV_WIDTH 16
 #define HV_DW_CHUNK 8
+#define HV_DW_POS 4
+#define HV_DW_ACC 24
 #define HV_PW_ACC 16
 #define HV_PW_GMAX 8
 #define HV_LEVEL "x86-64-v4"
