@@ -250,15 +250,15 @@ inline void depthwise_row(const hmvfas::FusedArgs& a, const float* xb, int64_t i
   }
 }
 
-// The last ``count`` (< G) positions of a row group as one block of that many.
-template <int CIN, int COUT, int OB, int G>
+// ``count`` (< G) positions of a row group as one block of that many.
+template <int CIN, int COUT, int OB, int G, bool PF = false>
 inline void pointwise_tail(const hmvfas::FusedArgs& a, float* yrow, const float* drow, const float* xb, int64_t oi,
                            int64_t oj, int ob, int64_t count) {
   if constexpr (G > 1) {
     if (count == G - 1) {
-      pointwise_block<CIN, COUT, OB, G - 1>(a, yrow, drow, xb, oi, oj, ob);
+      pointwise_block<CIN, COUT, OB, G - 1, PF>(a, yrow, drow, xb, oi, oj, ob);
     } else {
-      pointwise_tail<CIN, COUT, OB, G - 1>(a, yrow, drow, xb, oi, oj, ob, count);
+      pointwise_tail<CIN, COUT, OB, G - 1, PF>(a, yrow, drow, xb, oi, oj, ob, count);
     }
   }
 }
@@ -290,14 +290,25 @@ void fused_block_rows(const hmvfas::FusedArgs& a, int64_t begin, int64_t end, fl
       depthwise_row<CIN>(a, xb, (oi + r) * a.stride - a.pad_before, out_size, drow + r * out_size * CIN);
     }
     const int64_t positions = rows * out_size;
+    // the fewest blocks of at most G positions, their sizes balanced (4 positions at G = 3: 2 + 2, not 3 + 1,
+    // whose block of one is one latency-bound chain per vector); a position's sum does not depend on its block
+    const int64_t blocks = (positions + G - 1) / G;
+    const int64_t small = positions / blocks, larger = positions % blocks;  // ``larger`` blocks of small + 1
     for (int ob = 0; ob < QO; ob += OB) {
       int64_t oj = 0;
-      if (kWide && oj + G <= positions) {
-        pointwise_block<CIN, COUT, OB, G, true>(a, yrow, drow, xb, oi, oj, ob);
-        oj += G;
+      for (int64_t k = 0; k < blocks; ++k) {
+        const int64_t count = small + (k < larger ? 1 : 0);
+        if (count == G && kWide && k == 0) {
+          pointwise_block<CIN, COUT, OB, G, true>(a, yrow, drow, xb, oi, oj, ob);
+        } else if (count == G) {
+          pointwise_block<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob);
+        } else if (kWide && k == 0) {
+          pointwise_tail<CIN, COUT, OB, G, true>(a, yrow, drow, xb, oi, oj, ob, count);
+        } else {
+          pointwise_tail<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob, count);
+        }
+        oj += count;
       }
-      for (; oj + G <= positions; oj += G) pointwise_block<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob);
-      if (oj < positions) pointwise_tail<CIN, COUT, OB, G>(a, yrow, drow, xb, oi, oj, ob, positions - oj);
     }
     task += rows;
   }
