@@ -104,10 +104,9 @@ def test_native_mesh_is_batch_invariant(mesh: AttentionMesh, isa: str):
 
 
 def test_native_mesh_same_bits_on_one_thread_and_two(mesh: AttentionMesh, isa: str):
-    """One thread runs the stem and the blocks on the 96x96 and 48x48 maps as a wavefront of rows (each layer's
-    next rows as soon as the rows they read exist: face_ops.cpp ``run_wavefront``), two threads layer by layer
-    with the rows spread over the threads: the same row calls on the same inputs, so the same bits (a row run
-    before its inputs existed would read uninitialised memory), alone and in a batch."""
+    """One thread and two (the rows of every layer spread over the threads) give the same bits, alone and in a
+    batch: each row is the same call on the same inputs whichever thread runs it, and no per-thread buffer (the
+    fused blocks' depthwise scratch, kept per thread between calls) carries anything from one row to the next."""
     x = _inputs(3, seed=5)
     net = NativeAttentionMesh(mesh, *refinement_sources())
     before = torch.get_num_threads()

@@ -526,77 +526,6 @@ at::Tensor run_block(const Program& p, const BlockRecord& r, at::Tensor rows) {
 
 at::Tensor run_block(Program& p, at::Tensor rows) { return run_block(p, read_block(p), rows); }
 
-// The stem and the leading fused blocks on the large maps (sides >= kWaveMinSize) as one wavefront, sample by
-// sample: each layer computes its next output rows as soon as the rows it reads exist, a few rows of the last
-// layer at a time, so that a map's rows are read back from L1/L2 while fresh (layer by layer, each 96x96x16 map,
-// 590 KB, went out to L3 between its producer and its consumer). Every row is the same call on the same inputs
-// as layer by layer: the same bits. Returns the outputs of the blocks it ran (``recs`` from the front), the stem's
-// first; one thread only (the layer-by-layer path spreads rows over threads).
-constexpr int64_t kWaveMinSize = 48;
-constexpr int64_t kWaveBand = 2;  // rows of the last layer per step
-
-std::vector<at::Tensor> run_wavefront(Stem& stem, const std::vector<BlockRecord>& recs) {
-  struct Layer {
-    hmvfas::FusedArgs args;
-    int64_t cin, cout, key, in_size, out_size, stride, pad_before;
-  };
-  std::vector<Layer> layers;
-  std::vector<at::Tensor> outs{stem.out};
-  int64_t cin = 16, side = stem.out_size;
-  for (const BlockRecord& r : recs) {
-    const int64_t cout = r.pw_weight->size(0);
-    const int64_t key = fused_key(cin, cout);
-    if (key == 0 || r.size != side || r.size < kWaveMinSize || r.size % r.stride != 0 || r.slope->numel() != cout ||
-        r.wt->size(0) != cin || r.wt->size(1) != cout || !r.wt->is_contiguous())
-      break;
-    const int64_t out_size = r.size / r.stride;
-    at::Tensor out = at::empty({stem.n * out_size * out_size, cout}, stem.out.options());
-    const hmvfas::FusedArgs args{outs.back().data_ptr<float>(), out.data_ptr<float>(), r.size, r.stride,
-                                 r.pad_before, r.taps->data_ptr<float>(), r.dw_bias->data_ptr<float>(),
-                                 r.wt->data_ptr<float>(), r.pw_bias->data_ptr<float>(), r.slope->data_ptr<float>(),
-                                 cin, cout, cin};
-    layers.push_back({args, cin, cout, key, r.size, out_size, r.stride, r.pad_before});
-    outs.push_back(out);
-    cin = cout;
-    side = out_size;
-  }
-  const hmvfas::Kernels& k = K();
-  int64_t widest = 0;
-  for (const Layer& l : layers) widest = std::max<int64_t>(widest, std::max<int64_t>(l.out_size, 64) * l.cin + 16);
-  thread_local std::vector<float> scratch;
-  if (scratch.size() < static_cast<size_t>(widest)) scratch.resize(widest);
-  const size_t count = layers.size();
-  std::vector<int64_t> done(count + 1), want(count + 1);
-  for (int64_t bi = 0; bi < stem.n; ++bi) {
-    std::fill(done.begin(), done.end(), 0);
-    const int64_t last = count == 0 ? stem.out_size : layers[count - 1].out_size;
-    for (int64_t target = 0; target < last;) {
-      target = std::min(last, target + kWaveBand);
-      want[count] = target;
-      for (size_t l = count; l > 0; --l) {  // the rows of layer l - 1 that rows [0, want[l]) of layer l read
-        const Layer& y = layers[l - 1];
-        const int64_t hi = (want[l] - 1) * y.stride - y.pad_before + 3;
-        want[l - 1] = std::min(y.in_size, std::max<int64_t>(hi, 0));
-      }
-      if (target == last) {  // the end: every row of every map (the feature tap is read whole)
-        want[0] = stem.out_size;
-        for (size_t l = 0; l < count; ++l) want[l + 1] = layers[l].out_size;
-      }
-      if (want[0] > done[0]) k.stem_rows(stem.args, bi * stem.out_size + done[0], bi * stem.out_size + want[0]);
-      done[0] = std::max(done[0], want[0]);
-      for (size_t l = 0; l < count; ++l) {
-        const Layer& y = layers[l];
-        if (want[l + 1] > done[l + 1]) {
-          k.fused_rows(y.cin, y.cout, y.args, bi * y.out_size + done[l + 1], bi * y.out_size + want[l + 1],
-                       scratch.data());
-          done[l + 1] = want[l + 1];
-        }
-      }
-    }
-  }
-  return outs;
-}
-
 // ``count`` blocks.
 at::Tensor run_blocks(Program& p, at::Tensor rows) {
   const int64_t count = p.i();
@@ -878,26 +807,16 @@ std::tuple<at::Tensor, at::Tensor> attention_mesh(const at::Tensor& input, at::T
                           stem_w.size(3) == 3 && input.size(2) == input.size(3) && pad_before <= 1;
   at::Tensor h;
   at::Tensor features;
-  int64_t first = 0;  // the first block not run yet
-  if (fused_stem && at::get_num_threads() == 1) {
-    Stem stem;
-    prepare_stem(stem, x.permute({0, 2, 3, 1}), stem_w, stem_b, stem_slope, stem_stride, pad_before);
-    const std::vector<at::Tensor> outs = run_wavefront(stem, recs);
-    first = static_cast<int64_t>(outs.size()) - 1;
-    h = outs.back();
-    if (feature_after < first) features = outs[feature_after + 1];
-    HV_MARK("stem + wavefront blocks");
-  } else if (fused_stem) {
+  if (fused_stem) {
     h = stem_rows(x.permute({0, 2, 3, 1}), stem_w, stem_b, stem_slope, stem_stride, pad_before);
-    HV_MARK("stem");
   } else {
     const at::Tensor conv = at::conv2d(
         at::constant_pad_nd(x, {pad_before, pad_after, pad_before, pad_after}, 0.0), stem_w, {}, stem_stride);
     h = conv.permute({0, 2, 3, 1}).reshape({-1, conv.size(1)}).contiguous();
     bias_act_inplace(h, stem_b, stem_slope);
-    HV_MARK("stem");
   }
-  for (int64_t k = first; k < blocks; ++k) {
+  HV_MARK("stem");
+  for (int64_t k = 0; k < blocks; ++k) {
     h = run_block(p, recs[k], h);
     if (k == feature_after) features = h;
   }
