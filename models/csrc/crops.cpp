@@ -278,15 +278,20 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
   const __m256i stride = _mm256_set1_epi32(static_cast<int32_t>(a.row_stride)), three = _mm256_set1_epi32(3);
   const int32_t bytes = static_cast<int32_t>((a.h - 1) * a.row_stride + a.w * 3);
   const __m256 iota = _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7);
-  float* out = a.dst + r * a.ow * 3;
+  // locals: the stores to ``out`` could otherwise alias every field of ``a`` (reloaded after each store)
+  const uint8_t* __restrict src = a.src;
+  const int32_t w = static_cast<int32_t>(a.w), h = static_cast<int32_t>(a.h);
+  const bool replicate = a.replicate, levels = a.round;
+  const int64_t ow = a.ow;
+  float* __restrict out = a.dst + r * a.ow * 3;
   int64_t c = c_begin;
-  for (; c + 8 <= a.ow; c += 8) {
+  for (; c + 8 <= ow; c += 8) {
     const __m256 fc = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(c)), iota);
     __m256i x0, x1, y0, y1;
     __m256 wx0, wx1, wy0, wy1;
-    taps8(_mm256_fmadd_ps(fc, m0, _mm256_set1_ps(xr)), static_cast<int32_t>(a.w), a.replicate, x0, x1, wx0, wx1);
-    taps8(_mm256_fmadd_ps(fc, m3, _mm256_set1_ps(yr)), static_cast<int32_t>(a.h), a.replicate, y0, y1, wy0, wy1);
-    if (!a.round) {  // scaled weights; rounded levels are scaled after the rounding
+    taps8(_mm256_fmadd_ps(fc, m0, _mm256_set1_ps(xr)), w, replicate, x0, x1, wx0, wx1);
+    taps8(_mm256_fmadd_ps(fc, m3, _mm256_set1_ps(yr)), h, replicate, y0, y1, wy0, wy1);
+    if (!levels) {  // scaled weights; rounded levels are scaled after the rounding
       wy0 = _mm256_mul_ps(wy0, scale);
       wy1 = _mm256_mul_ps(wy1, scale);
     }
@@ -296,9 +301,9 @@ __attribute__((target("avx2,fma"))) void general_row_avx2(const CropArgs& a, int
     const __m256i same = _mm256_cmpeq_epi32(x0, x1);  // x1 is x0 + 1 but where clamped to x0 (frame's side)
     const bool any_same = !_mm256_testz_si256(same, same);
     __m256 top[2][3], bottom[2][3];  // [left, right neighbour][b, g, r]
-    neighbours8(a.src, _mm256_add_epi32(_mm256_mullo_epi32(y0, stride), col0), bytes, same, any_same, top);
-    neighbours8(a.src, _mm256_add_epi32(_mm256_mullo_epi32(y1, stride), col0), bytes, same, any_same, bottom);
-    const __m256* rounded = a.round ? &scale : nullptr;
+    neighbours8(src, _mm256_add_epi32(_mm256_mullo_epi32(y0, stride), col0), bytes, same, any_same, top);
+    neighbours8(src, _mm256_add_epi32(_mm256_mullo_epi32(y1, stride), col0), bytes, same, any_same, bottom);
+    const __m256* rounded = levels ? &scale : nullptr;
     store_rgb8(out + 3 * c, mix8(w00, w01, w10, w11, top[0][2], top[1][2], bottom[0][2], bottom[1][2], offset, rounded),
                mix8(w00, w01, w10, w11, top[0][1], top[1][1], bottom[0][1], bottom[1][1], offset, rounded),
                mix8(w00, w01, w10, w11, top[0][0], top[1][0], bottom[0][0], bottom[1][0], offset, rounded));
@@ -402,15 +407,20 @@ HMVFAS_V4 void general_row_avx512(const CropArgs& a, int64_t r) {
   const __m512i stride = _mm512_set1_epi32(static_cast<int32_t>(a.row_stride)), three = _mm512_set1_epi32(3);
   const int32_t bytes = static_cast<int32_t>((a.h - 1) * a.row_stride + a.w * 3);
   const __m512 iota = _mm512_setr_ps(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-  float* out = a.dst + r * a.ow * 3;
+  // locals: the stores to ``out`` could otherwise alias every field of ``a`` (reloaded after each store)
+  const uint8_t* __restrict src = a.src;
+  const int32_t w = static_cast<int32_t>(a.w), h = static_cast<int32_t>(a.h);
+  const bool replicate = a.replicate, levels = a.round;
+  const int64_t ow = a.ow;
+  float* __restrict out = a.dst + r * a.ow * 3;
   int64_t c = 0;
-  for (; c + 16 <= a.ow; c += 16) {
+  for (; c + 16 <= ow; c += 16) {
     const __m512 fc = _mm512_add_ps(_mm512_set1_ps(static_cast<float>(c)), iota);
     __m512i x0, x1, y0, y1;
     __m512 wx0, wx1, wy0, wy1;
-    taps16(_mm512_fmadd_ps(fc, m0, _mm512_set1_ps(xr)), static_cast<int32_t>(a.w), a.replicate, x0, x1, wx0, wx1);
-    taps16(_mm512_fmadd_ps(fc, m3, _mm512_set1_ps(yr)), static_cast<int32_t>(a.h), a.replicate, y0, y1, wy0, wy1);
-    if (!a.round) {  // scaled weights; rounded levels are scaled after the rounding
+    taps16(_mm512_fmadd_ps(fc, m0, _mm512_set1_ps(xr)), w, replicate, x0, x1, wx0, wx1);
+    taps16(_mm512_fmadd_ps(fc, m3, _mm512_set1_ps(yr)), h, replicate, y0, y1, wy0, wy1);
+    if (!levels) {  // scaled weights; rounded levels are scaled after the rounding
       wy0 = _mm512_mul_ps(wy0, scale);
       wy1 = _mm512_mul_ps(wy1, scale);
     }
@@ -419,9 +429,9 @@ HMVFAS_V4 void general_row_avx512(const CropArgs& a, int64_t r) {
     const __m512 w10 = _mm512_mul_ps(wy1, wx0), w11 = _mm512_mul_ps(wy1, wx1);
     const __mmask16 same = _mm512_cmpeq_epi32_mask(x0, x1);
     __m512 top[2][3], bottom[2][3];
-    neighbours16(a.src, _mm512_add_epi32(_mm512_mullo_epi32(y0, stride), col0), bytes, same, top);
-    neighbours16(a.src, _mm512_add_epi32(_mm512_mullo_epi32(y1, stride), col0), bytes, same, bottom);
-    const __m512* rounded = a.round ? &scale : nullptr;
+    neighbours16(src, _mm512_add_epi32(_mm512_mullo_epi32(y0, stride), col0), bytes, same, top);
+    neighbours16(src, _mm512_add_epi32(_mm512_mullo_epi32(y1, stride), col0), bytes, same, bottom);
+    const __m512* rounded = levels ? &scale : nullptr;
     store_rgb16(out + 3 * c,
                 mix16(w00, w01, w10, w11, top[0][2], top[1][2], bottom[0][2], bottom[1][2], offset, rounded),
                 mix16(w00, w01, w10, w11, top[0][1], top[1][1], bottom[0][1], bottom[1][1], offset, rounded),
