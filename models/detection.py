@@ -185,14 +185,14 @@ def weighted_nms(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """MediaPipe's weighted NMS: take the best remaining box, average (score-weighted) it with every
     remaining box overlapping it by IoU > threshold (itself included), keep the best score, drop the group;
-    repeat."""
+    repeat. Up to ``FEW_BOXES`` finite boxes are grouped on Python floats (the same groups and sums)."""
     order = np.argsort(-scores, kind="stable")
     boxes, keypoints, scores = boxes[order], keypoints[order], scores[order]
-    out_b, out_k, out_s = [], [], []
     if len(scores) <= FEW_BOXES:
         flat = boxes.tolist()
-        if math.isfinite(sum(sum(b) for b in flat)):
+        if math.isfinite(sum(sum(b) for b in flat)):  # else (NaN, inf or overflow) the array form below
             return _weighted_nms_few(flat, boxes, keypoints, scores, iou_threshold)
+    out_b, out_k, out_s = [], [], []
     remaining = np.arange(len(scores))
     while remaining.size:
         top = remaining[0]
